@@ -75,6 +75,8 @@ struct Upward {
     /// Largest softening support `3 eps` in the node.
     hsoft: Vec<f64>,
     mult: Vec<f64>,
+    /// The multipoles in the reduced form the M2L uses ([`Tables::reduce_multipoles`]).
+    reduced: Vec<f64>,
     /// Nodes in each node's subtree (pre-order: the subtree of i is i..i + nsub[i]).
     nsub: Vec<usize>,
     /// Accuracy-driven acceptance: tolerance, smallest |a| per node, order, G.
@@ -188,6 +190,8 @@ pub fn fmm_gravity(
     let mut child_local = vec![0.0; t.len()];
     for i in 0..tree.nodes.len() {
         let node = tree.nodes[i];
+        // The M2L filled only the coefficients with k_z <= 1.
+        t.complete_local(&mut nodes[i].local);
         if node.is_leaf() {
             let z = up.z[i];
             for a in node.range() {
@@ -235,6 +239,7 @@ fn upward(tree: &Tree, t: &Tables, pos: &[[f64; 3]], mass: &[f64], eps: &[f64]) 
         mass: vec![0.0; nn],
         hsoft: vec![0.0; nn],
         mult: vec![0.0; nn * nt],
+        reduced: vec![0.0; nn * nt],
         nsub: vec![1; nn],
         tolerance: None,
     };
@@ -303,6 +308,13 @@ fn upward(tree: &Tree, t: &Tables, pos: &[[f64; 3]], mass: &[f64], eps: &[f64]) 
         }
     }
     up.mass = node_mass;
+    for (m, r) in up
+        .mult
+        .chunks_exact(nt)
+        .zip(up.reduced.chunks_exact_mut(nt))
+    {
+        t.reduce_multipoles(m, r);
+    }
     up
 }
 
@@ -434,14 +446,14 @@ impl Walk<'_> {
             // Order <= 8 has at most 165 coefficients: a stack buffer, no allocation.
             let mut dbuf = [0.0; 165];
             let d = &mut dbuf[..nt];
-            self.t.derivatives(r, d);
+            self.t.derivatives_reduced(r, d);
             let (ma, mb) = (
-                &self.up.mult[a * nt..(a + 1) * nt],
-                &self.up.mult[b * nt..(b + 1) * nt],
+                &self.up.reduced[a * nt..(a + 1) * nt],
+                &self.up.reduced[b * nt..(b + 1) * nt],
             );
             let (la, lb) = (&mut na[0], &mut nb[0]);
             self.t
-                .m2l_mutual(d, self.g, ma, mb, &mut la.local, &mut lb.local);
+                .m2l_mutual_reduced(d, self.g, ma, mb, &mut la.local, &mut lb.local);
             la.m2l += 1;
             return;
         }
