@@ -110,6 +110,64 @@ fn main() {
         }
         out.push_str("}\n\n");
     }
+    // M2P + P2L between a particle (a cell of one point, at A) and a cell B: the mutual M2L
+    // with A's multipoles a monopole, keeping of A's local expansion only what its one
+    // particle needs (phi = L_0, a = -grad L at t = 0).
+    for p in 1..=MAX_ORDER {
+        let e = exps(p);
+        let len = e.len();
+        writeln!(
+            out,
+            "#[inline(always)]\n#[allow(clippy::all)]\npub(super) fn m2p_p2l_reduced_{p}(d: &[f64], g: f64, mi: f64, mb: &[f64], lb: &mut [f64]) -> [f64; 4] {{\n    \
+             let d: &[f64; {len}] = (&d[..{len}]).try_into().unwrap();\n    \
+             let mb: &[f64; {len}] = (&mb[..{len}]).try_into().unwrap();\n    \
+             let lb: &mut [f64; {len}] = (&mut lb[..{len}]).try_into().unwrap();"
+        )
+        .unwrap();
+        let mut la = Vec::new();
+        for k in [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]] {
+            if deg(k) > p {
+                continue;
+            }
+            let mut sa = Vec::new();
+            for (n, &en) in e.iter().enumerate() {
+                if en[2] > 1 || deg(en) == 1 || deg(en) + deg(k) > p {
+                    continue;
+                }
+                let nk = index(&e, [en[0] + k[0], en[1] + k[1], en[2] + k[2]]);
+                let op = if deg(en) % 2 == 0 { "+" } else { "-" };
+                sa.push(format!("{op} mb[{n}] * d[{nk}]"));
+            }
+            la.push(format!("-g * (0.0 {})", sa.join(" ")));
+        }
+        writeln!(
+            out,
+            "    let (phi, lx, ly, lz) = ({}, {}, {}, {});",
+            la[0], la[1], la[2], la[3]
+        )
+        .unwrap();
+        for (k, &ek) in e.iter().enumerate() {
+            if ek[2] > 1 {
+                continue;
+            }
+            let sign_k = if deg(ek) % 2 == 0 { "" } else { "-" };
+            writeln!(out, "    lb[{k}] -= {sign_k}g * mi * d[{k}];").unwrap();
+        }
+        out.push_str("    [phi, -lx, -ly, -lz]\n}\n\n");
+    }
+    writeln!(
+        out,
+        "#[inline]\npub(super) fn m2p_p2l_reduced_of_order(p: usize, d: &[f64], g: f64, mi: f64, mb: &[f64], lb: &mut [f64]) -> [f64; 4] {{\n    match p {{"
+    )
+    .unwrap();
+    for p in 1..=MAX_ORDER {
+        writeln!(out, "        {p} => m2p_p2l_reduced_{p}(d, g, mi, mb, lb),").unwrap();
+    }
+    writeln!(
+        out,
+        "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
+    )
+    .unwrap();
     // Dispatch by order.
     for (name, args, call) in [
         ("derivatives", "r: [f64; 3], d: &mut [f64]", "r, d"),

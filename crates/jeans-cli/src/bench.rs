@@ -110,11 +110,12 @@ pub fn gravity(
             let speedup = first.map(|f1| f1 / t_force).unwrap_or(1.0);
             first.get_or_insert(t_force);
             println!(
-                "threads {t}: tree {:.3} us/particle, forces {:.3} us wall/particle = {:.3} us CPU/particle; M2L {:.1} and P2P pairs {:.1} per particle; speed-up vs first {speedup:.2}",
+                "threads {t}: tree {:.3} us/particle, forces {:.3} us wall/particle = {:.3} us CPU/particle; M2L {:.1}, M2P {:.1} and P2P pairs {:.1} per particle; speed-up vs first {speedup:.2}",
                 t_tree * 1e6 / n as f64,
                 t_force * 1e6 / n as f64,
                 t_force * 1e6 * t as f64 / n as f64,
                 f.m2l as f64 / n as f64,
+                f.m2p as f64 / n as f64,
                 f.p2p_pairs as f64 / n as f64
             );
             if !checked {
@@ -152,12 +153,17 @@ pub fn gravity_table(n: usize) -> Result<(), String> {
     use jeans::tree::{SplitRule, Tree};
     let (pos, _, mass) = jeans::ics::sphere::plummer(n, 1.0, 1.0, 100.0, 1);
     let eps = vec![1e-3; n];
-    let (tree, order) = Tree::build(&pos, 8, SplitRule::Midpoint, Boundary::Open);
+    let (tree, order) = Tree::build(
+        &pos,
+        jeans::tree::DEFAULT_LEAF_SIZE,
+        SplitRule::Midpoint,
+        Boundary::Open,
+    );
     let tpos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
     let tmass: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
     let d = direct_gravity(&tpos, &tmass, &eps, 1.0);
     let thetas = [0.3, 0.4, 0.5, 0.6, 0.7];
-    println!("99th percentile relative force error (median in brackets), Plummer sphere, N = {n}, eps = 1e-3, fixed theta, leaves of 8; every particle against the direct sum. Made by `jeans bench gravity --table --n {n}`.\n");
+    println!("99th percentile relative force error (median in brackets), Plummer sphere, N = {n}, eps = 1e-3, fixed theta, leaves of {}; every particle against the direct sum. Made by `jeans bench gravity --table --n {n}`.\n", jeans::tree::DEFAULT_LEAF_SIZE);
     print!("| p |");
     for t in thetas {
         print!(" theta = {t} |");

@@ -81,7 +81,12 @@ pub fn forces(
         let d = direct_gravity(&pos, &mass, &vec![softening; n], params.g);
         (d.acc, d.pot)
     } else {
-        let (tree, order) = Tree::build(&pos, 8, SplitRule::Midpoint, Boundary::Open);
+        let (tree, order) = Tree::build(
+            &pos,
+            jeans::tree::DEFAULT_LEAF_SIZE,
+            SplitRule::Midpoint,
+            Boundary::Open,
+        );
         let tpos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
         let tmass: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
         let r = fmm_gravity(&tree, &tpos, &tmass, &vec![softening; n], &params)?;

@@ -65,7 +65,7 @@ enum Command {
         #[arg(long, default_value_t = 5)]
         order: usize,
         /// Opening angle.
-        #[arg(long, default_value_t = 0.35)]
+        #[arg(long, default_value_t = 0.5)]
         theta: f64,
         /// Relative force tolerance (accuracy-driven acceptance) instead of theta alone.
         #[arg(long)]
@@ -99,7 +99,7 @@ enum BenchKind {
         #[arg(long, default_value_t = 5)]
         order: usize,
         /// Opening angle.
-        #[arg(long, default_value_t = 0.35)]
+        #[arg(long, default_value_t = 0.5)]
         theta: f64,
         /// Mass-dependent opening angle theta(M) (Dehnen 2002).
         #[arg(long)]
@@ -111,7 +111,7 @@ enum BenchKind {
         #[arg(long, default_value_t = 2000)]
         sample: usize,
         /// Maximum particles per tree leaf.
-        #[arg(long, default_value_t = 8)]
+        #[arg(long, default_value_t = jeans::tree::DEFAULT_LEAF_SIZE)]
         leaf_size: usize,
         /// Print the error-versus-theta table for orders 1..6 (docs/gravity-accuracy.md)
         /// instead of timing one setting.

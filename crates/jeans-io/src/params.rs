@@ -186,7 +186,7 @@ pub struct TreeSection {
 impl Default for TreeSection {
     fn default() -> Self {
         Self {
-            leaf_size: 12,
+            leaf_size: jeans::tree::DEFAULT_LEAF_SIZE,
             split: "midpoint".to_owned(),
         }
     }
@@ -238,7 +238,7 @@ pub struct GravitySection {
     pub softening: f64,
     /// Multipole expansion order, in [1, 8]. Default 5.
     pub order: usize,
-    /// Opening angle, in (0, 1). Default 0.35.
+    /// Opening angle, in (0, 1). Default 0.5.
     pub theta: f64,
 }
 
@@ -249,7 +249,7 @@ impl Default for GravitySection {
             g: 1.0,
             softening: 0.01,
             order: 5,
-            theta: 0.35,
+            theta: 0.5,
         }
     }
 }

@@ -46,7 +46,7 @@ impl SphConfig {
                 ..DensityParams::default()
             },
             viscosity: Some(ViscosityParams::default()),
-            leaf_size: 12,
+            leaf_size: crate::tree::DEFAULT_LEAF_SIZE,
             split: SplitRule::Midpoint,
         }
     }

@@ -4,7 +4,7 @@ use jeans::boundary::Boundary;
 use jeans::gravity::direct::direct_gravity;
 use jeans::gravity::fmm::{fmm_gravity, GravityParams};
 use jeans::ics::sphere::plummer;
-use jeans::tree::{SplitRule, Tree};
+use jeans::tree::{SplitRule, Tree, DEFAULT_LEAF_SIZE};
 
 /// Relative force errors |a_fmm - a_direct| / |a_direct|, sorted.
 fn errors(
@@ -13,7 +13,7 @@ fn errors(
     eps: f64,
     params: &GravityParams,
 ) -> (Vec<f64>, Vec<[f64; 3]>, f64) {
-    let (tree, order) = Tree::build(pos, 8, SplitRule::Midpoint, Boundary::Open);
+    let (tree, order) = Tree::build(pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, Boundary::Open);
     let tpos: Vec<_> = order.iter().map(|&i| pos[i]).collect();
     let tmass: Vec<_> = order.iter().map(|&i| mass[i]).collect();
     let teps = vec![eps; pos.len()];
@@ -56,7 +56,7 @@ fn clumps(n: usize, seed: u64) -> Vec<[f64; 3]> {
     pos
 }
 
-/// The default (p = 5, theta = 0.35) meets the 99th percentile <= 1e-3 on a Plummer
+/// The default (p = 5, theta = 0.5) meets the 99th percentile <= 1e-3 on a Plummer
 /// sphere and on a clumpy model (N = 2e4, softening 1e-3 far below the interparticle
 /// distance), and at fixed theta the error falls with the order, as the expansion theory
 /// says (error ~ theta^p).
@@ -98,7 +98,7 @@ fn fmm_conserves_momentum() {
     let (pos, _, mass) = plummer(n, 1.0, 1.0, 50.0, 3);
     let params = GravityParams::default();
     let (_, acc, _) = errors(&pos, &mass, 1e-2, &params);
-    let (tree, order) = Tree::build(&pos, 8, SplitRule::Midpoint, Boundary::Open);
+    let (tree, order) = Tree::build(&pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, Boundary::Open);
     let _ = tree;
     let m: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
     let mut p = [0.0; 3];

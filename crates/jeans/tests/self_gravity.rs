@@ -35,7 +35,7 @@ fn config(eos: EquationOfState) -> SphConfig {
 const GRAVITY: GravityConfig = GravityConfig {
     params: GravityParams {
         order: 5,
-        theta: 0.35,
+        theta: 0.5,
         mass_dependent_theta: false,
         tolerance: None,
         g: 1.0,
@@ -88,7 +88,12 @@ fn self_gravitating_ball_conserves_momentum_and_energy() {
 fn uniform_sphere_potential_energy() {
     let n = 20_000;
     let (pos, mass) = uniform_sphere(n, 1.0, 1.0, 4);
-    let (tree, order) = Tree::build(&pos, 8, SplitRule::Midpoint, Boundary::Open);
+    let (tree, order) = Tree::build(
+        &pos,
+        jeans::tree::DEFAULT_LEAF_SIZE,
+        SplitRule::Midpoint,
+        Boundary::Open,
+    );
     let tpos: Vec<_> = order.iter().map(|&i| pos[i]).collect();
     let tmass: Vec<_> = order.iter().map(|&i| mass[i]).collect();
     let res = fmm_gravity(

@@ -43,12 +43,14 @@ pub struct GravityParams {
 
 impl Default for GravityParams {
     fn default() -> Self {
-        // Measured (jeans bench gravity, Plummer N = 2e4): p = 5, theta = 0.35 gives a 99th
-        // percentile relative force error of 8e-4, the cheapest of the settings tried that
-        // meet the 1e-3 goal (p = 4 needs theta = 0.25 and 2.6x the P2P work).
+        // Measured (jeans bench gravity, Plummer, leaves of 12): p = 5, theta = 0.5 gives a
+        // 99th percentile relative force error of 5.5e-4 at N = 1e4, 5.1e-4 at 2e4 and
+        // 4.1e-4 at 1e5: the 1e-3 goal with a margin of 2 at every N. theta = 0.55 costs
+        // 15% less but reaches 1.0e-3 on the test's Plummer sphere at N = 2e4; theta = 0.6,
+        // 1.5e-3 at N = 1e4; p = 4 needs theta < 0.5; p = 6, theta = 0.6 costs the same.
         GravityParams {
             order: 5,
-            theta: 0.35,
+            theta: 0.5,
             mass_dependent_theta: false,
             tolerance: None,
             g: 1.0,
@@ -62,6 +64,8 @@ pub struct GravityResult {
     pub acc: Vec<[f64; 3]>,
     pub pot: Vec<f64>,
     pub m2l: u64,
+    /// Particle-cell interactions (M2P with its mutual P2L).
+    pub m2p: u64,
     pub p2p_pairs: u64,
 }
 
@@ -94,6 +98,7 @@ struct ParticleAcc {
 struct NodeAcc {
     local: Vec<f64>,
     m2l: u64,
+    m2p: u64,
     p2p: u64,
 }
 
@@ -176,6 +181,12 @@ pub fn fmm_gravity(
         mass,
         eps,
         g: params.g,
+        soa: Soa {
+            x: pos.iter().map(|p| p[0]).collect(),
+            y: pos.iter().map(|p| p[1]).collect(),
+            z: pos.iter().map(|p| p[2]).collect(),
+            gm: mass.iter().map(|m| params.g * m).collect(),
+        },
     };
     let mut nodes: Vec<NodeAcc> = (0..tree.nodes.len())
         .map(|_| NodeAcc {
@@ -225,6 +236,7 @@ pub fn fmm_gravity(
         acc: parts.iter().map(|p| p.acc).collect(),
         pot: parts.iter().map(|p| p.pot).collect(),
         m2l: nodes.iter().map(|n| n.m2l).sum(),
+        m2p: nodes.iter().map(|n| n.m2p).sum(),
         p2p_pairs: nodes.iter().map(|n| n.p2p).sum(),
     })
 }
@@ -365,7 +377,21 @@ struct Walk<'a> {
     mass: &'a [f64],
     eps: &'a [f64],
     g: f64,
+    soa: Soa,
 }
+
+/// Positions and `G m` as separate arrays, for the vectorised leaf-pair kernel.
+struct Soa {
+    x: Vec<f64>,
+    y: Vec<f64>,
+    z: Vec<f64>,
+    gm: Vec<f64>,
+}
+
+/// Lanes of the vectorised P2P (two SSE2 or one AVX register of f64).
+const LANES: usize = 4;
+/// Largest leaf the vectorised P2P takes (larger ones use the scalar loop).
+const P2P_MAX: usize = 32;
 
 impl Walk<'_> {
     /// Splits the node slice of subtree `i` (whose first entry is node i) into node i and
@@ -460,8 +486,16 @@ impl Walk<'_> {
         let (ta, tb) = (&self.tree.nodes[a], &self.tree.nodes[b]);
         match (ta.is_leaf(), tb.is_leaf()) {
             (true, true) => self.p2p_mutual(a, &mut na[0], pa, b, pb),
-            (false, true) => self.split_first(a, na, pa, b, nb, pb),
-            (true, false) => self.split_second(a, na, pa, b, nb, pb),
+            (false, true) => {
+                if !self.leaf_cell(b, pb, a, &mut na[0]) {
+                    self.split_first(a, na, pa, b, nb, pb)
+                }
+            }
+            (true, false) => {
+                if !self.leaf_cell(a, pa, b, &mut nb[0]) {
+                    self.split_second(a, na, pa, b, nb, pb)
+                }
+            }
             (false, false) => {
                 let (ra, rb) = (self.up.rmax[a], self.up.rmax[b]);
                 if (ta.count + tb.count) as usize > TASK_CUTOFF && ra < 2.0 * rb && rb < 2.0 * ra {
@@ -517,6 +551,62 @@ impl Walk<'_> {
         self.mutual(a, na, pa, b2, nb2, pb2);
     }
 
+    /// Leaf `a` against cell `b` particle by particle (M2P and its mutual P2L), if B's
+    /// expansion is acceptable as seen from each particle of A: then A's own extent, which
+    /// limits the accuracy of an M2L (a sparse leaf can be wide), does not enter, and B need
+    /// not be opened down to its leaves. Returns false (nothing done) otherwise.
+    fn leaf_cell(&self, a: usize, pa: &mut [ParticleAcc], b: usize, nb: &mut NodeAcc) -> bool {
+        let up = self.up;
+        let zb = up.z[b];
+        let rb = up.rmax[b];
+        let range = self.tree.nodes[a].range();
+        if up.rmax[a] < rb {
+            return false;
+        }
+        for i in range.clone() {
+            let r = [
+                self.pos[i][0] - zb[0],
+                self.pos[i][1] - zb[1],
+                self.pos[i][2] - zb[2],
+            ];
+            let dist = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
+            let ok = match &up.tolerance {
+                Some((tol, amin, p, g)) => {
+                    let err = g * rb.powi(*p) / dist.powi(*p + 2);
+                    rb < 0.8 * dist
+                        && err * up.mass[b] <= tol * amin[a]
+                        && err * self.mass[i] <= tol * amin[b]
+                }
+                None => up.rcrit[b] < dist,
+            };
+            let soft = up.hsoft[b].max(super::softening::SUPPORT_PER_EPS * self.eps[i]);
+            if !(ok && dist - rb > soft) {
+                return false;
+            }
+        }
+        let nt = self.t.len();
+        let mb = &up.reduced[b * nt..(b + 1) * nt];
+        let mut dbuf = [0.0; 165];
+        let d = &mut dbuf[..nt];
+        for (i, oi) in range.zip(pa.iter_mut()) {
+            let r = [
+                self.pos[i][0] - zb[0],
+                self.pos[i][1] - zb[1],
+                self.pos[i][2] - zb[2],
+            ];
+            self.t.derivatives_reduced(r, d);
+            let (phi, acc) = self
+                .t
+                .m2p_p2l_reduced(d, self.g, self.mass[i], mb, &mut nb.local);
+            oi.pot += phi;
+            for k in 0..3 {
+                oi.acc[k] += acc[k];
+            }
+            nb.m2p += 1;
+        }
+        true
+    }
+
     #[inline(always)]
     fn pair(&self, i: usize, j: usize, oi: &mut ParticleAcc, oj: &mut ParticleAcc) {
         let (xi, xj) = (self.pos[i], self.pos[j]);
@@ -552,12 +642,98 @@ impl Walk<'_> {
         pb: &mut [ParticleAcc],
     ) {
         let (ra, rb) = (self.tree.nodes[a].range(), self.tree.nodes[b].range());
+        if rb.len() <= P2P_MAX && self.beyond_softening(a, b) {
+            self.p2p_newtonian(ra.clone(), pa, rb.clone(), pb);
+            na.p2p += (ra.len() * rb.len()) as u64;
+            return;
+        }
         for (i, oi) in ra.clone().zip(pa.iter_mut()) {
             for (j, oj) in rb.clone().zip(pb.iter_mut()) {
                 self.pair(i, j, oi, oj);
             }
         }
         na.p2p += (ra.len() * rb.len()) as u64;
+    }
+}
+
+impl Walk<'_> {
+    /// Whether every particle pair of leaves `a` and `b` is farther apart than the softening
+    /// support (their boxes are), so that the force is exactly Newtonian and `r > 0`.
+    fn beyond_softening(&self, a: usize, b: usize) -> bool {
+        let (na, nb) = (&self.tree.nodes[a], &self.tree.nodes[b]);
+        let mut gap2 = 0.0;
+        for k in 0..3 {
+            let g = (nb.lo[k] - na.hi[k]).max(na.lo[k] - nb.hi[k]).max(0.0);
+            gap2 += g * g;
+        }
+        let h = self.up.hsoft[a].max(self.up.hsoft[b]);
+        gap2 > h * h && gap2 > 0.0
+    }
+
+    /// Newtonian mutual P2P of two leaves, `LANES` sink particles of B at a time in fixed-size
+    /// arrays that the compiler turns into vector instructions. B is padded to a multiple of
+    /// `LANES` with copies of its first particle of zero mass (finite `r`, no contribution).
+    fn p2p_newtonian(
+        &self,
+        ra: std::ops::Range<usize>,
+        pa: &mut [ParticleAcc],
+        rb: std::ops::Range<usize>,
+        pb: &mut [ParticleAcc],
+    ) {
+        let s = &self.soa;
+        let nb = rb.len();
+        let padded = nb.div_ceil(LANES) * LANES;
+        let mut bx = [0.0; P2P_MAX];
+        let mut by = [0.0; P2P_MAX];
+        let mut bz = [0.0; P2P_MAX];
+        let mut bgm = [0.0; P2P_MAX];
+        for j in 0..padded {
+            let src = rb.start + if j < nb { j } else { 0 };
+            bx[j] = s.x[src];
+            by[j] = s.y[src];
+            bz[j] = s.z[src];
+            bgm[j] = if j < nb { s.gm[src] } else { 0.0 };
+        }
+        let mut b_ax = [0.0; P2P_MAX];
+        let mut b_ay = [0.0; P2P_MAX];
+        let mut b_az = [0.0; P2P_MAX];
+        let mut b_pot = [0.0; P2P_MAX];
+        for (i, oi) in ra.zip(pa.iter_mut()) {
+            let (xi, yi, zi, gmi) = (s.x[i], s.y[i], s.z[i], s.gm[i]);
+            let mut ax = [0.0; LANES];
+            let mut ay = [0.0; LANES];
+            let mut az = [0.0; LANES];
+            let mut pot = [0.0; LANES];
+            for c in (0..padded).step_by(LANES) {
+                for l in 0..LANES {
+                    let j = c + l;
+                    let (dx, dy, dz) = (xi - bx[j], yi - by[j], zi - bz[j]);
+                    let r2 = dx * dx + dy * dy + dz * dz;
+                    let rinv = 1.0 / r2.sqrt();
+                    let f = rinv * rinv * rinv;
+                    let (fx, fy, fz) = (f * dx, f * dy, f * dz);
+                    ax[l] -= bgm[j] * fx;
+                    ay[l] -= bgm[j] * fy;
+                    az[l] -= bgm[j] * fz;
+                    pot[l] -= bgm[j] * rinv;
+                    b_ax[j] += gmi * fx;
+                    b_ay[j] += gmi * fy;
+                    b_az[j] += gmi * fz;
+                    b_pot[j] -= gmi * rinv;
+                }
+            }
+            let sum = |v: [f64; LANES]| (v[0] + v[1]) + (v[2] + v[3]);
+            oi.acc[0] += sum(ax);
+            oi.acc[1] += sum(ay);
+            oi.acc[2] += sum(az);
+            oi.pot += sum(pot);
+        }
+        for (j, oj) in pb.iter_mut().enumerate().take(nb) {
+            oj.acc[0] += b_ax[j];
+            oj.acc[1] += b_ay[j];
+            oj.acc[2] += b_az[j];
+            oj.pot += b_pot[j];
+        }
     }
 }
 

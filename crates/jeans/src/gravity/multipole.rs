@@ -293,6 +293,24 @@ impl Tables {
         }
     }
 
+    /// Mutual interaction of one particle (mass `mi` at `z_B + R`, `d = D(R)` from
+    /// [`Tables::derivatives_reduced`]) with cell B's reduced multipoles `mb`: returns the
+    /// particle's potential and acceleration (M2P) and adds the particle's field to B's
+    /// local coefficients with `k_z <= 1` (P2L). It is the mutual M2L with a one-point cell,
+    /// so momentum is conserved exactly as there.
+    #[inline]
+    pub fn m2p_p2l_reduced(
+        &self,
+        d: &[f64],
+        g: f64,
+        mi: f64,
+        mb: &[f64],
+        lb: &mut [f64],
+    ) -> (f64, [f64; 3]) {
+        let [phi, ax, ay, az] = m2p_p2l_reduced_of_order(self.order, d, g, mi, mb, lb);
+        (phi, [ax, ay, az])
+    }
+
     /// One-sided M2L: the local expansion at A due to B's multipoles.
     pub fn m2l(&self, d: &[f64], g: f64, mb: &[f64], la: &mut [f64]) {
         for &(k, n, nk, sign, _) in &self.m2l {
@@ -531,6 +549,50 @@ mod tests {
                     la2[i],
                     lb2[i]
                 );
+            }
+        }
+    }
+
+    /// M2P + P2L equals the reduced mutual M2L with a one-point cell A (multipoles: its mass
+    /// alone), whose local expansion gives phi = L_0 and a = -grad L at the point.
+    #[test]
+    fn m2p_p2l_equals_m2l_with_a_point() {
+        let mut rng = SplitMix64::new(23);
+        for p in 1..=MAX_ORDER {
+            let t = Tables::new(p);
+            let mb: Vec<f64> = (0..t.len())
+                .map(|i| {
+                    if t.degree[i] == 1 {
+                        0.0
+                    } else {
+                        rng.next_f64() - 0.5
+                    }
+                })
+                .collect();
+            let mut rb = vec![0.0; t.len()];
+            t.reduce_multipoles(&mb, &mut rb);
+            let mut ma = vec![0.0; t.len()];
+            ma[0] = 0.7;
+            let r = [-0.8, 1.2, 0.5];
+            let mut d = vec![0.0; t.len()];
+            t.derivatives_reduced(r, &mut d);
+            let (mut la, mut lb) = (vec![0.0; t.len()], vec![0.0; t.len()]);
+            t.m2l_mutual_reduced(&d, 1.5, &ma, &rb, &mut la, &mut lb);
+            let mut lb2 = vec![0.0; t.len()];
+            let (phi, acc) = t.m2p_p2l_reduced(&d, 1.5, 0.7, &rb, &mut lb2);
+            assert_eq!(phi, la[0]);
+            if p >= 1 {
+                assert_eq!(acc[0], -la[t.index([1, 0, 0])]);
+                assert_eq!(acc[1], -la[t.index([0, 1, 0])]);
+                assert_eq!(acc[2], -la[t.index([0, 0, 1])]);
+            }
+            for i in 0..t.len() {
+                if t.exps[i][2] <= 1 {
+                    assert!(
+                        (lb[i] - lb2[i]).abs() <= 1e-15 * lb[i].abs(),
+                        "p {p} coefficient {i}"
+                    );
+                }
             }
         }
     }

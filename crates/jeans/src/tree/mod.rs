@@ -64,6 +64,11 @@ pub struct Tree {
     pub leaf_size: usize,
 }
 
+/// Default maximum particles per leaf, for the SPH neighbour search and the FMM alike:
+/// measured (`jeans bench gravity`, Plummer N = 1e5, p = 5, theta = 0.6) 8, 12 and 16 cost
+/// 5.3, 4.8 and 4.7 us per particle; 12 keeps the SPH gather lists short.
+pub const DEFAULT_LEAF_SIZE: usize = 12;
+
 /// Below this many particles a subtree is built on one thread.
 const PARALLEL_CUTOFF: usize = 8192;
 
