@@ -154,17 +154,29 @@ pub fn initial_conditions(
             Ok((p, Particles::default(), Boundary::Open, Reference::None))
         }
         "file" => {
+            use jeans_io::initial_conditions::{read_initial_conditions, BoundaryChoice, IcOptions};
             let path = base.join(&ic.file);
-            let (mut p, collisionless, b, _time) = jeans_io::snapshot::particles_from_file(&path, config.kernel)?;
-            if let EquationOfState::Adiabatic { .. } = config.eos {
-                if let Some(i) = p.u.iter().position(|&u| !(u > 0.0)) {
-                    return Err(format!("{}: /PartType0/InternalEnergies of particle {} = {}: an adiabatic run needs u > 0", path.display(), p.id[i], p.u[i]));
-                }
+            let boundary = BoundaryChoice::from_name(&ic.boundary).ok_or_else(|| format!("[initial_conditions] boundary = {:?}: expected \"auto\", \"periodic\" or \"open\"", ic.boundary))?;
+            let adiabatic = match config.eos {
+                EquationOfState::Adiabatic { gamma } => Some(gamma),
+                _ => None,
+            };
+            let opts = IcOptions { kernel: config.kernel, boundary, gamma: adiabatic };
+            let read = read_initial_conditions(&path, &opts)?;
+            let mut p = read.gas;
+            eprintln!("jeans: initial conditions {} ({} layout): {} gas, {} collisionless particles, {}", path.display(), read.format.name(), p.len(), read.collisionless.len(), match read.boundary { Boundary::Open => "isolated".to_string(), Boundary::Periodic(b) => format!("periodic box {b:?}") });
+            for note in &read.notes {
+                eprintln!("jeans: initial conditions: {note}");
             }
-            if !matches!(config.eos, EquationOfState::Adiabatic { .. }) {
+            let u_name = if read.format == jeans_io::initial_conditions::IcFormat::Jeans { "InternalEnergies" } else { "InternalEnergy" };
+            if adiabatic.is_some() {
+                if let Some(i) = p.u.iter().position(|&u| !(u > 0.0)) {
+                    return Err(format!("{}: /PartType0/{u_name} of particle {} = {}: an adiabatic run needs u > 0", path.display(), p.id[i], p.u[i]));
+                }
+            } else {
                 p.u.iter_mut().for_each(|u| *u = 0.0);
             }
-            Ok((p, collisionless, b, Reference::None)) } other => Err(format!("[initial_conditions] kind = {other:?}: unknown problem (sod, isothermal_shock, uniform_box, file)")),
+            Ok((p, read.collisionless, read.boundary, Reference::None)) } other => Err(format!("[initial_conditions] kind = {other:?}: unknown problem (sod, isothermal_shock, uniform_box, file)")),
     }
 }
 

@@ -30,7 +30,8 @@ use std::io::Write;
 use std::panic::{self, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 
-use hdf5_pure::{AttrValue, DType, FileBuilder, GroupBuilder};
+pub use hdf5_pure::AttrValue;
+use hdf5_pure::{DType, FileBuilder, GroupBuilder};
 
 /// Number of SWIFT particle types (gas, dark matter, background dark matter,
 /// sinks, stars, black holes, neutrinos): the length of every `NumPart_*` array.
@@ -306,10 +307,175 @@ pub fn read_snapshot(path: &Path) -> Result<Snapshot, SnapshotError> {
         action: "reading the file".into(),
         source,
     })?;
+    guard_parser(path, || parse_snapshot(path, bytes))
+}
+
+/// One dataset of a [`RawGroup`], stored in single precision (f32 floats, u32 integers)
+/// where `single_precision`, as GADGET's files often are.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RawDataset {
+    /// Dataset name inside its group.
+    pub name: String,
+    /// The values (read back widened to f64 and u64).
+    pub values: DatasetValues,
+    /// Stored as f32 / u32 rather than f64 / u64.
+    pub single_precision: bool,
+}
+
+/// A root-level group with any attributes and datasets: the shape of the initial-conditions
+/// files other codes (GADGET, SWIFT) write, which the Jeans layout above does not cover.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RawGroup {
+    /// Group name, e.g. `Header` or `PartType0`.
+    pub name: String,
+    /// Attributes in name order (as read back).
+    pub attrs: Vec<(String, AttrValue)>,
+    /// The datasets written, or those read (see [`read_raw`]).
+    pub datasets: Vec<RawDataset>,
+}
+
+impl RawGroup {
+    /// The attribute `name`, if present.
+    pub fn attr(&self, name: &str) -> Option<&AttrValue> {
+        self.attrs.iter().find(|(n, _)| n == name).map(|(_, v)| v)
+    }
+
+    /// The dataset `name`, if present (and read).
+    pub fn dataset(&self, name: &str) -> Option<&RawDataset> {
+        self.datasets.iter().find(|d| d.name == name)
+    }
+}
+
+/// Writes root-level groups of attributes and datasets, atomically as [`write_snapshot`]:
+/// for tests that need files laid out as other codes write them.
+pub fn write_raw(path: &Path, groups: &[RawGroup]) -> Result<(), SnapshotError> {
+    let unwritable = |object: String, reason: &str| SnapshotError::Unwritable {
+        path: path.to_path_buf(),
+        object,
+        reason: reason.into(),
+    };
+    let mut b = FileBuilder::new();
+    for group in groups {
+        if group.name.is_empty() || group.name.contains('/') {
+            return Err(unwritable(
+                format!("group {:?}", group.name),
+                "a group name must be non-empty and hold no '/'",
+            ));
+        }
+        let mut g = b.create_group(&group.name);
+        for (name, value) in &group.attrs {
+            g.set_attr(name, value.clone());
+        }
+        for ds in &group.datasets {
+            if ds.name.is_empty() || ds.name.contains('/') {
+                return Err(unwritable(
+                    format!("/{}/{:?}", group.name, ds.name),
+                    "a dataset name must be non-empty and hold no '/'",
+                ));
+            }
+            let d = g.create_dataset(&ds.name);
+            match (&ds.values, ds.single_precision) {
+                (DatasetValues::F64(v), false) => {
+                    d.with_f64_data(v);
+                }
+                (DatasetValues::F64(v), true) => {
+                    d.with_f32_data(&v.iter().map(|&x| x as f32).collect::<Vec<_>>());
+                }
+                (DatasetValues::F64x3(v), single) => {
+                    let flat: Vec<f64> = v.iter().flatten().copied().collect();
+                    if single {
+                        d.with_f32_data(&flat.iter().map(|&x| x as f32).collect::<Vec<_>>());
+                    } else {
+                        d.with_f64_data(&flat);
+                    }
+                    d.with_shape(&[v.len() as u64, 3]);
+                }
+                (DatasetValues::U64(v), false) => {
+                    d.with_u64_data(v);
+                }
+                (DatasetValues::U64(v), true) => {
+                    let narrow: Result<Vec<u32>, _> = v.iter().map(|&x| u32::try_from(x)).collect();
+                    let narrow = narrow.map_err(|_| {
+                        unwritable(
+                            format!("/{}/{}", group.name, ds.name),
+                            "an integer does not fit 32 bits",
+                        )
+                    })?;
+                    d.with_u32_data(&narrow);
+                }
+            }
+        }
+        b.add_group(g.finish());
+    }
+    write_atomically(path, |file| b.finish_to(file))
+}
+
+/// Reads every root-level group's attributes, and of each group the datasets that `wanted`
+/// names (others are not read, so datasets of shapes Jeans has no use for do no harm).
+/// Errors name the file and object; this never panics.
+pub fn read_raw(path: &Path, wanted: &[&str]) -> Result<Vec<RawGroup>, SnapshotError> {
+    let bytes = fs::read(path).map_err(|source| SnapshotError::Io {
+        path: path.to_path_buf(),
+        action: "reading the file".into(),
+        source,
+    })?;
+    guard_parser(path, || parse_raw(path, bytes, wanted))
+}
+
+fn parse_raw(path: &Path, bytes: Vec<u8>, wanted: &[&str]) -> Result<Vec<RawGroup>, SnapshotError> {
+    let file = open_checked(path, bytes)?;
+    let r = Reader { path, file };
+    let mut groups = Vec::new();
+    for name in r.root_groups()? {
+        let object = format!("/{name}");
+        let group = r.file.group(&name).map_err(|e| r.hdf5(&object, e))?;
+        let mut attrs: Vec<(String, AttrValue)> = group
+            .attrs()
+            .map_err(|e| r.hdf5(&object, e))?
+            .into_iter()
+            .collect();
+        attrs.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut present = group.datasets().map_err(|e| r.hdf5(&object, e))?;
+        present.sort();
+        let mut datasets = Vec::new();
+        for ds_name in present.into_iter().filter(|d| wanted.contains(&d.as_str())) {
+            let dname = format!("{object}/{ds_name}");
+            let ds = group.dataset(&ds_name).map_err(|e| r.hdf5(&dname, e))?;
+            let dtype = ds.dtype().map_err(|e| r.hdf5(&dname, e))?;
+            let single_precision = matches!(
+                dtype,
+                DType::F32
+                    | DType::U32
+                    | DType::I32
+                    | DType::U16
+                    | DType::I16
+                    | DType::U8
+                    | DType::I8
+            );
+            datasets.push(RawDataset {
+                values: read_values(&r, &ds, &dname)?,
+                name: ds_name,
+                single_precision,
+            });
+        }
+        groups.push(RawGroup {
+            name,
+            attrs,
+            datasets,
+        });
+    }
+    Ok(groups)
+}
+
+/// Runs a parse of untrusted bytes, turning a parser panic into an error naming the file.
+fn guard_parser<T>(
+    path: &Path,
+    parse: impl FnOnce() -> Result<T, SnapshotError>,
+) -> Result<T, SnapshotError> {
     // hdf5-pure did not panic on any truncation or byte corruption tried, but a
     // parser of untrusted input panicking must not take the simulation down.
     // The hook is not silenced: the panic message on stderr helps a bug report.
-    match panic::catch_unwind(AssertUnwindSafe(|| parse_snapshot(path, bytes))) {
+    match panic::catch_unwind(AssertUnwindSafe(parse)) {
         Ok(result) => result,
         Err(payload) => {
             let message = payload
@@ -873,7 +1039,8 @@ impl Reader<'_> {
     }
 }
 
-fn parse_snapshot(path: &Path, bytes: Vec<u8>) -> Result<Snapshot, SnapshotError> {
+/// Opens the bytes as HDF5 and refuses a truncated file.
+fn open_checked(path: &Path, bytes: Vec<u8>) -> Result<hdf5_pure::File, SnapshotError> {
     let len = bytes.len() as u64;
     let file = hdf5_pure::File::from_bytes(bytes).map_err(|source| SnapshotError::Hdf5 {
         path: path.to_path_buf(),
@@ -890,6 +1057,11 @@ fn parse_snapshot(path: &Path, bytes: Vec<u8>) -> Result<Snapshot, SnapshotError
             reason: format!("truncated: {len} bytes where the superblock records {end}"),
         });
     }
+    Ok(file)
+}
+
+fn parse_snapshot(path: &Path, bytes: Vec<u8>) -> Result<Snapshot, SnapshotError> {
+    let file = open_checked(path, bytes)?;
     let r = Reader { path, file };
     let roots = r.root_groups()?;
 

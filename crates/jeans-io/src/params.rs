@@ -30,6 +30,7 @@ use toml::Spanned;
 
 const IC_KINDS: &[&str] = &["isothermal_shock", "sod", "uniform_box", "collapse", "file"];
 const LATTICES: &[&str] = &["glass", "cubic"];
+const IC_BOUNDARIES: &[&str] = &["auto", "periodic", "open"];
 const KERNELS: &[&str] = &["wendland_c2", "cubic_spline", "wendland_c4", "wendland_c6"];
 const EOS_NAMES: &[&str] = &["isothermal", "adiabatic", "barotropic"];
 const TREE_SPLITS: &[&str] = &["midpoint", "median"];
@@ -89,6 +90,9 @@ pub struct InitialConditionsSection {
     /// `file`: HDF5 initial conditions in the snapshot layout (relative paths are taken
     /// from the parameter file's folder).
     pub file: String,
+    /// `file`: `"auto"` (default: what the file states, or periodic when its BoxSize holds
+    /// every particle), `"periodic"` (BoxSize) or `"open"`.
+    pub boundary: String,
     /// Lattice/glass layers per unit length on the dense side (particles per
     /// side for `uniform_box`), in [4, 4096]. Default 32.
     pub resolution: usize,
@@ -109,6 +113,7 @@ impl Default for InitialConditionsSection {
         Self {
             kind: "isothermal_shock".to_owned(),
             file: String::new(),
+            boundary: "auto".to_owned(),
             resolution: 32,
             seed: 1,
             lattice: "glass".to_owned(),
@@ -539,7 +544,13 @@ impl RunParams {
                 "initial_conditions",
                 "file",
                 Val::Str(&ic.file),
-                "kind = \"file\": HDF5 initial conditions (snapshot layout), relative to this file's folder",
+                "kind = \"file\": HDF5 initial conditions (Jeans, SWIFT or GADGET), relative to this file's folder",
+            ),
+            e(
+                "initial_conditions",
+                "boundary",
+                Val::Str(&ic.boundary),
+                &format!("kind = \"file\": {}; auto = as the file states, else periodic when its BoxSize holds every particle", names(IC_BOUNDARIES)),
             ),
             e(
                 "initial_conditions",
@@ -725,6 +736,11 @@ impl RunParams {
                 "file",
                 (ic.kind == "file" && ic.file.is_empty())
                     .then(|| "must name an HDF5 file when kind = \"file\"".to_owned()),
+            ),
+            (
+                "initial_conditions",
+                "boundary",
+                one_of(&ic.boundary, IC_BOUNDARIES),
             ),
             (
                 "initial_conditions",

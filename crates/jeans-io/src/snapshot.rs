@@ -305,44 +305,6 @@ fn group_particles(
             ));
         }
     }
-    let bad = |name: &str, i: usize, value: String, why: &str| {
-        Err(format!(
-            "{where_}: /PartType{pt}/{name} of particle {} (index {i}) = {value}: {why}",
-            ids[i]
-        ))
-    };
-    for i in 0..n {
-        if !pos[i].iter().all(|x| x.is_finite()) {
-            return bad("Coordinates", i, format!("{:?}", pos[i]), "must be finite");
-        }
-        if !vel[i].iter().all(|x| x.is_finite()) {
-            return bad("Velocities", i, format!("{:?}", vel[i]), "must be finite");
-        }
-        if !(mass[i].is_finite() && mass[i] > 0.0) {
-            return bad(
-                "Masses",
-                i,
-                format!("{}", mass[i]),
-                "must be finite and > 0",
-            );
-        }
-        if !(h[i].is_finite() && h[i] >= 0.0) {
-            return bad(
-                "SmoothingLengths",
-                i,
-                format!("{}", h[i]),
-                "must be finite and >= 0",
-            );
-        }
-        if !(u[i].is_finite() && u[i] >= 0.0) {
-            return bad(
-                "InternalEnergies",
-                i,
-                format!("{}", u[i]),
-                "must be finite and >= 0",
-            );
-        }
-    }
     if !snap.header.periodic {
         let s = snap.header.coordinate_offset;
         for x in pos.iter_mut() {
@@ -353,5 +315,52 @@ fn group_particles(
     p.id = ids;
     p.h = h;
     p.u = u;
+    check_values(
+        &where_.to_string(),
+        pt,
+        [
+            "Coordinates",
+            "Velocities",
+            "Masses",
+            "SmoothingLengths",
+            "InternalEnergies",
+        ],
+        &p,
+    )?;
     Ok(p)
+}
+
+/// Refuses non-finite positions and velocities, masses <= 0, negative smoothing lengths or
+/// energies, naming the file, the dataset (`names`: coordinates, velocities, masses, h, u),
+/// the particle and the value.
+pub(crate) fn check_values(
+    file: &str,
+    pt: usize,
+    names: [&str; 5],
+    p: &Particles,
+) -> Result<(), String> {
+    let bad = |k: usize, i: usize, value: String, why: &str| {
+        Err(format!(
+            "{file}: /PartType{pt}/{} of particle {} (index {i}) = {value}: {why}",
+            names[k], p.id[i]
+        ))
+    };
+    for i in 0..p.len() {
+        if !p.pos[i].iter().all(|x| x.is_finite()) {
+            return bad(0, i, format!("{:?}", p.pos[i]), "must be finite");
+        }
+        if !p.vel[i].iter().all(|x| x.is_finite()) {
+            return bad(1, i, format!("{:?}", p.vel[i]), "must be finite");
+        }
+        if !(p.mass[i].is_finite() && p.mass[i] > 0.0) {
+            return bad(2, i, format!("{}", p.mass[i]), "must be finite and > 0");
+        }
+        if !(p.h[i].is_finite() && p.h[i] >= 0.0) {
+            return bad(3, i, format!("{}", p.h[i]), "must be finite and >= 0");
+        }
+        if !(p.u[i].is_finite() && p.u[i] >= 0.0) {
+            return bad(4, i, format!("{}", p.u[i]), "must be finite and >= 0");
+        }
+    }
+    Ok(())
 }
