@@ -621,3 +621,91 @@ fn collisionless_run_from_ic_file() {
     assert!(stderr(&o).contains("[gravity] enabled"), "{}", stderr(&o));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A GADGET-style file (f32 data, u32 IDs, masses from MassTable, no SmoothingLength) runs:
+/// h comes from the nearest neighbours, the masses from the table, the box is periodic since
+/// BoxSize holds every particle; a missing Coordinates dataset is one clear error.
+#[test]
+fn gadget_initial_conditions_run() {
+    use jeans_io::hdf5_snapshot::{write_raw, AttrValue, RawDataset, RawGroup};
+    let dir = scratch("gadget");
+    let (p, _) = jeans::ics::lattice::uniform_box(8, 1.0, 1.0, 0.2, 3, 1.3);
+    let n = p.len();
+    let counts = AttrValue::U32Array(vec![n as u32, 0, 0, 0, 0, 0]);
+    let ds = |name: &str, values| RawDataset {
+        name: name.into(),
+        values,
+        single_precision: true,
+    };
+    let mass = 1.0 / n as f64;
+    let mut groups = vec![
+        RawGroup {
+            name: "Header".into(),
+            attrs: vec![
+                ("NumPart_ThisFile".into(), counts.clone()),
+                ("NumPart_Total".into(), counts),
+                (
+                    "MassTable".into(),
+                    AttrValue::F64Array(vec![mass, 0.0, 0.0, 0.0, 0.0, 0.0]),
+                ),
+                ("BoxSize".into(), AttrValue::F64(1.0)),
+                ("Time".into(), AttrValue::F64(0.0)),
+            ],
+            datasets: vec![],
+        },
+        RawGroup {
+            name: "PartType0".into(),
+            attrs: vec![],
+            datasets: vec![
+                ds("Coordinates", DatasetValues::F64x3(p.pos.clone())),
+                ds("Velocities", DatasetValues::F64x3(vec![[0.0; 3]; n])),
+                ds("ParticleIDs", DatasetValues::U64((1..=n as u64).collect())),
+                ds("InternalEnergy", DatasetValues::F64(vec![1.0; n])),
+            ],
+        },
+    ];
+    write_raw(&dir.join("gadget.hdf5"), &groups).unwrap();
+    let params = dir.join("run.toml");
+    std::fs::write(&params, "[initial_conditions]\nkind = \"file\"\nfile = \"gadget.hdf5\"\n[hydro]\neos = \"adiabatic\"\n[time]\nt_end = 0.01\n[output]\nsnapshot_interval = 0.01\n").unwrap();
+    let run = || {
+        jeans(&[
+            "run",
+            params.to_str().unwrap(),
+            "--output",
+            dir.join("out").to_str().unwrap(),
+        ])
+    };
+    let out = run();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("(GADGET layout)"), "{}", stderr(&out));
+    let s = read_snapshot(&dir.join("out/snapshot_0000.hdf5")).unwrap();
+    assert!(s.header.periodic);
+    let get = |name: &str| {
+        s.groups[0]
+            .datasets
+            .iter()
+            .find(|d| d.name == name)
+            .unwrap()
+            .values
+            .clone()
+    };
+    assert_eq!(
+        get("Masses"),
+        DatasetValues::F64(vec![mass; n])
+    );
+    let DatasetValues::F64(h) = get("SmoothingLengths") else {
+        panic!("SmoothingLengths are scalars")
+    };
+    assert!(h.iter().all(|&h| h > 0.0 && h < 0.5), "{:?}", &h[..4]);
+
+    groups[1].datasets.remove(0);
+    write_raw(&dir.join("gadget.hdf5"), &groups).unwrap();
+    let out = run();
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("gadget.hdf5") && err.contains("missing dataset /PartType0/Coordinates"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
