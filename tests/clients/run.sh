@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Three-client test: small real `jeans run`s (a periodic Sod tube; the isolated, self-
+# gravitating collapse; initial conditions in GADGET and SWIFT layout written with h5py),
+# then yt, swiftsimio and pynbody must each read the particle count, total mass, maximum
+# density and time that h5py reads from the datasets and the run logged.
+#
+# Python: $JEANS_CLIENTS_VENV (default target/clients-venv, created by setup_venv.sh when
+# absent). Output: $JEANS_CLIENTS_OUT (default target/clients-test), kept for inspection.
+set -euo pipefail
+root=$(cd "$(dirname "$0")/../.." && pwd)
+here="$root/tests/clients"
+venv=${JEANS_CLIENTS_VENV:-$root/target/clients-venv}
+out=${JEANS_CLIENTS_OUT:-$root/target/clients-test}
+if [ ! -x "$venv/bin/python" ]; then
+    "$here/setup_venv.sh" "$venv"
+fi
+py="$venv/bin/python"
+(cd "$root" && cargo build --release --quiet --bin jeans)
+jeans="$root/target/release/jeans"
+rm -rf "$out"
+mkdir -p "$out"
+passed=0
+failed=0
+check() { # NAME COMMAND...: counts one result
+    if "${@:2}"; then passed=$((passed + 1)); else failed=$((failed + 1)); echo "FAILED: $1"; fi
+}
+
+# Runs PARAMS into DIR, then checks its last snapshot in the three clients.
+run_and_check() {
+    local name=$1 params=$2 dir="$out/$1"
+    if ! "$jeans" run "$params" --output "$dir" 2> "$dir.log"; then
+        cat "$dir.log"
+        echo "FAILED: $name: jeans run"
+        failed=$((failed + 1))
+        return
+    fi
+    local count time last
+    count=$(sed -n 's/^jeans: .*: \([0-9]*\) particles, kernel.*/\1/p' "$dir.log")
+    time=$(sed -n 's/^jeans: done: t = \([^,]*\),.*/\1/p' "$dir.log")
+    last=$(ls "$dir"/snapshot_*.hdf5 | sort | tail -n 1)
+    # The last row of log.csv must be at the same time.
+    local csv_time
+    csv_time=$(tail -n 1 "$dir/log.csv" | cut -d, -f2)
+    check "$name: log.csv time $csv_time = done line t = $time" \
+        "$py" -c "import sys; sys.exit(float('$csv_time') != float('$time'))"
+    check "$name: expected values" "$py" "$here/expected.py" "$last" "$dir/expected.json" --count "$count" --time "$time"
+    check "$name: clients" "$py" "$here/check_clients.py" "$last" "$dir/expected.json"
+}
+
+start=$(date +%s)
+run_and_check periodic "$here/periodic.toml"
+run_and_check collapse "$here/collapse.toml"
+for kind in gadget swift; do
+    mkdir -p "$out/ic_$kind"
+    cp "$here/ic.toml" "$out/ic_$kind/params.toml"
+    "$py" "$here/foreign_ics.py" write "$kind" "$out/ic_$kind/ic.hdf5"
+    run_and_check "ic_$kind/run" "$out/ic_$kind/params.toml"
+    if [ -f "$out/ic_$kind/run/snapshot_0000.hdf5" ]; then
+        check "$kind initial conditions read back" "$py" "$here/foreign_ics.py" compare "$kind" \
+            "$out/ic_$kind/ic.hdf5" "$out/ic_$kind/run/snapshot_0000.hdf5"
+    fi
+done
+echo "client test: $(($(date +%s) - start)) s, output in $out"
+echo "clients: $passed passed, $failed failed"
+[ "$failed" -eq 0 ]
