@@ -689,10 +689,7 @@ fn gadget_initial_conditions_run() {
             .values
             .clone()
     };
-    assert_eq!(
-        get("Masses"),
-        DatasetValues::F64(vec![mass; n])
-    );
+    assert_eq!(get("Masses"), DatasetValues::F64(vec![mass; n]));
     let DatasetValues::F64(h) = get("SmoothingLengths") else {
         panic!("SmoothingLengths are scalars")
     };

@@ -1321,6 +1321,7 @@ threads = 4
 [initial_conditions]
 kind = "sod"
 file = "unused.hdf5"
+boundary = "open"
 resolution = 64
 seed = 12345
 lattice = "cubic"
@@ -1442,6 +1443,7 @@ snapshot_prefix = "sod"
         assert_eq!(p.initial_conditions.resolution, 64);
         assert_eq!(p.initial_conditions.seed, 12345);
         assert_eq!(p.initial_conditions.lattice, "cubic");
+        assert_eq!(p.initial_conditions.boundary, "open");
         assert_eq!(p.hydro.kernel, "cubic_spline");
         assert_eq!(p.hydro.eta, Some(1.2));
         assert_eq!(p.hydro.gamma, 1.4);
@@ -1479,7 +1481,7 @@ snapshot_prefix = "sod"
     #[test]
     fn flatten_lists_every_parameter() {
         let flat = RunParams::default().flatten();
-        assert_eq!(flat.len(), 40);
+        assert_eq!(flat.len(), 41);
         let get = |k: &str| flat.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
         assert_eq!(get("simulation:name"), Some("jeans"));
         assert_eq!(get("hydro:eta"), Some("default"));
@@ -1743,6 +1745,7 @@ snapshot_prefix = "sod"
         for (section, key) in [
             ("initial_conditions", "kind"),
             ("initial_conditions", "lattice"),
+            ("initial_conditions", "boundary"),
             ("hydro", "eos"),
             ("tree", "split"),
         ] {
