@@ -2,4 +2,7 @@
 
 pub mod hdf5_snapshot;
 pub mod params;
+pub mod plot;
+pub mod raster;
+pub mod render;
 pub mod snapshot;

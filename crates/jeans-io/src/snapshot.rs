@@ -219,9 +219,18 @@ pub fn particles_from_file(
     kernel: KernelKind,
 ) -> Result<(Particles, Particles, Boundary, f64), String> {
     let snap = crate::hdf5_snapshot::read_snapshot(path).map_err(|e| e.to_string())?;
+    particles_from_snapshot(&snap, path, kernel)
+}
+
+/// [`particles_from_file`] on a snapshot already read from `path` (named in the errors).
+pub fn particles_from_snapshot(
+    snap: &Snapshot,
+    path: &std::path::Path,
+    kernel: KernelKind,
+) -> Result<(Particles, Particles, Boundary, f64), String> {
     let group = |pt: usize| -> Result<Particles, String> {
         match snap.groups.iter().find(|g| g.part_type == pt) {
-            Some(g) => group_particles(&snap, g, path, kernel),
+            Some(g) => group_particles(snap, g, path, kernel),
             None => Ok(Particles::default()),
         }
     };

@@ -1,0 +1,372 @@
+//! `jeans plot`: the energy and momentum budget of a run from its `log.csv` (written by
+//! `jeans run`, one row per step), drawn as line plots.
+
+use crate::raster::{self, Canvas, Rgb, BLACK, GREY, WHITE};
+use std::path::Path;
+
+/// Columns the plot needs, by their header names in `log.csv`.
+const NEEDED: [&str; 11] = [
+    "time",
+    "kinetic",
+    "thermal",
+    "potential",
+    "total",
+    "px",
+    "py",
+    "pz",
+    "lx",
+    "ly",
+    "lz",
+];
+
+/// The budget columns of a log, one entry per row.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Budgets {
+    pub time: Vec<f64>,
+    pub kinetic: Vec<f64>,
+    pub thermal: Vec<f64>,
+    pub potential: Vec<f64>,
+    pub total: Vec<f64>,
+    pub momentum: Vec<[f64; 3]>,
+    pub angular_momentum: Vec<[f64; 3]>,
+}
+
+/// Parses `log.csv` text; `name` is the file named in errors, which give the line and the
+/// column (number and header name) of the first bad field.
+pub fn parse_log(text: &str, name: &str) -> Result<Budgets, String> {
+    let mut lines = text.lines().enumerate();
+    let header = loop {
+        match lines.next() {
+            Some((_, l)) if l.trim().is_empty() => continue,
+            Some((i, l)) => break (i + 1, l),
+            None => {
+                return Err(format!(
+                    "{name}: empty file: expected a header line naming the columns {}",
+                    NEEDED.join(",")
+                ))
+            }
+        }
+    };
+    let cols: Vec<&str> = header.1.split(',').map(str::trim).collect();
+    let mut index = [0usize; 11];
+    for (k, want) in NEEDED.iter().enumerate() {
+        index[k] = cols.iter().position(|c| c == want).ok_or_else(|| {
+            format!(
+                "{name}:{}: the header has no column {want:?} (found: {})",
+                header.0,
+                header.1.trim()
+            )
+        })?;
+    }
+    let mut b = Budgets::default();
+    for (i, line) in lines {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        if fields.len() != cols.len() {
+            return Err(format!(
+                "{name}:{}: {} fields, the header has {}",
+                i + 1,
+                fields.len(),
+                cols.len()
+            ));
+        }
+        let mut v = [0.0; 11];
+        for k in 0..11 {
+            let c = index[k];
+            v[k] = fields[c]
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| {
+                    format!(
+                        "{name}:{}: column {} ({}): {:?} is not a finite number",
+                        i + 1,
+                        c + 1,
+                        NEEDED[k],
+                        fields[c]
+                    )
+                })?;
+        }
+        b.time.push(v[0]);
+        b.kinetic.push(v[1]);
+        b.thermal.push(v[2]);
+        b.potential.push(v[3]);
+        b.total.push(v[4]);
+        b.momentum.push([v[5], v[6], v[7]]);
+        b.angular_momentum.push([v[8], v[9], v[10]]);
+    }
+    if b.time.is_empty() {
+        return Err(format!("{name}: no data rows after the header"));
+    }
+    Ok(b)
+}
+
+/// Distinct colours (matplotlib's "tab10" blue, orange, green, red).
+pub const COLOURS: [Rgb; 4] = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40]];
+
+pub struct Series<'a> {
+    pub name: &'a str,
+    pub colour: Rgb,
+    pub y: Vec<f64>,
+}
+
+const PANEL_W: usize = 640;
+const PANEL_H: usize = 170;
+const LEFT: usize = 100;
+const GAP: usize = 56;
+const TOP: usize = 34;
+
+/// Size of the budget figure (four panels stacked).
+pub fn figure_size() -> (usize, usize) {
+    (LEFT + PANEL_W + 30, TOP + 4 * (PANEL_H + GAP) + 10)
+}
+
+/// `(E - E0) / |E0|`, or over the largest `|kinetic| + |thermal| + |potential|` when E0 = 0.
+pub fn relative_drift(b: &Budgets) -> Vec<f64> {
+    let e0 = b.total[0];
+    let scale = if e0 != 0.0 {
+        e0.abs()
+    } else {
+        (0..b.total.len())
+            .map(|i| b.kinetic[i].abs() + b.thermal[i].abs() + b.potential[i].abs())
+            .fold(0.0, f64::max)
+    };
+    let scale = if scale > 0.0 { scale } else { 1.0 };
+    b.total.iter().map(|e| (e - e0) / scale).collect()
+}
+
+fn norm(v: &[f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+/// The whole figure: energies, relative drift of the total, |p| and |L| against time.
+pub fn figure(b: &Budgets, title: &str) -> Canvas {
+    let (w, h) = figure_size();
+    let mut c = Canvas::new(w, h, WHITE);
+    c.text(LEFT as i64, 10, title, 1, BLACK);
+    let s = |name, k: usize, y: &[f64]| Series {
+        name,
+        colour: COLOURS[k],
+        y: y.to_vec(),
+    };
+    let drift_label = if b.total[0] != 0.0 {
+        "(E - E0) / |E0|"
+    } else {
+        "(E - E0) / max(|K|+|U|+|W|)"
+    };
+    let panels: [(&str, Vec<Series>); 4] = [
+        (
+            "energy",
+            vec![
+                s("kinetic", 0, &b.kinetic),
+                s("thermal", 1, &b.thermal),
+                s("potential", 2, &b.potential),
+                s("total", 3, &b.total),
+            ],
+        ),
+        (
+            drift_label,
+            vec![s("total energy drift", 3, &relative_drift(b))],
+        ),
+        (
+            "|p|",
+            vec![s(
+                "momentum |p|",
+                0,
+                &b.momentum.iter().map(norm).collect::<Vec<_>>(),
+            )],
+        ),
+        (
+            "|L|",
+            vec![s(
+                "angular momentum |L|",
+                2,
+                &b.angular_momentum.iter().map(norm).collect::<Vec<_>>(),
+            )],
+        ),
+    ];
+    for (k, (ylabel, series)) in panels.iter().enumerate() {
+        let y0 = TOP + k * (PANEL_H + GAP);
+        let xlabel = if k == 3 { "time [code units]" } else { "time" };
+        panel(&mut c, LEFT, y0, &b.time, series, xlabel, ylabel);
+    }
+    c
+}
+
+/// Data range padded by 5%; a constant series gets +-10% of its value (or +-1 at zero).
+fn padded_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+        (a.min(v), b.max(v))
+    });
+    if !(lo.is_finite() && hi.is_finite()) {
+        return (0.0, 1.0);
+    }
+    let span = hi - lo;
+    if span <= 1e-12 * hi.abs().max(lo.abs()) || span == 0.0 {
+        let d = if hi != 0.0 { 0.1 * hi.abs() } else { 1.0 };
+        (lo - d, hi + d)
+    } else {
+        (lo - 0.05 * span, hi + 0.05 * span)
+    }
+}
+
+/// One panel at (x0, y0): frame, grid, ticks with numbers, the lines and a legend.
+fn panel(
+    c: &mut Canvas,
+    x0: usize,
+    y0: usize,
+    t: &[f64],
+    series: &[Series],
+    xlabel: &str,
+    ylabel: &str,
+) {
+    let (x0, y0, pw, ph) = (x0 as i64, y0 as i64, PANEL_W as i64, PANEL_H as i64);
+    let (tlo, thi) = padded_range(t.iter().copied());
+    let (ylo, yhi) = padded_range(series.iter().flat_map(|s| s.y.iter().copied()));
+    let px = |v: f64| x0 as f64 + (v - tlo) / (thi - tlo) * pw as f64;
+    let py = |v: f64| (y0 + ph) as f64 - (v - ylo) / (yhi - ylo) * ph as f64;
+    for tv in raster::nice_ticks(tlo, thi, 8) {
+        let x = px(tv) as i64;
+        c.fill_rect(x, y0, 1, ph, GREY);
+        c.fill_rect(x, y0 + ph, 1, 5, BLACK);
+        let s = raster::format_number(tv);
+        c.text(
+            x - (raster::text_width(&s, 1) / 2) as i64,
+            y0 + ph + 8,
+            &s,
+            1,
+            BLACK,
+        );
+    }
+    for yv in raster::nice_ticks(ylo, yhi, 5) {
+        let y = py(yv) as i64;
+        c.fill_rect(x0, y, pw, 1, GREY);
+        c.fill_rect(x0 - 5, y, 5, 1, BLACK);
+        let s = raster::format_number(yv);
+        c.text(
+            x0 - 8 - raster::text_width(&s, 1) as i64,
+            y - 4,
+            &s,
+            1,
+            BLACK,
+        );
+    }
+    c.rect(x0, y0, pw + 1, ph + 1, BLACK);
+    c.text(
+        x0 + pw / 2 - (raster::text_width(xlabel, 1) / 2) as i64,
+        y0 + ph + 22,
+        xlabel,
+        1,
+        BLACK,
+    );
+    c.text_up(
+        8,
+        y0 + ph / 2 - (raster::text_width(ylabel, 1) / 2) as i64,
+        ylabel,
+        1,
+        BLACK,
+    );
+    for s in series {
+        for i in 1..t.len().min(s.y.len()) {
+            c.line(
+                px(t[i - 1]),
+                py(s.y[i - 1]),
+                px(t[i]),
+                py(s.y[i]),
+                2.0,
+                s.colour,
+            );
+        }
+        if t.len() == 1 {
+            c.fill_rect(px(t[0]) as i64 - 2, py(s.y[0]) as i64 - 2, 5, 5, s.colour);
+        }
+    }
+    // Legend in the top-right corner, on white.
+    let lw = series
+        .iter()
+        .map(|s| raster::text_width(s.name, 1))
+        .max()
+        .unwrap_or(0) as i64
+        + 36;
+    let (lx, ly) = (x0 + pw - lw - 6, y0 + 6);
+    c.fill_rect(lx, ly, lw, 14 * series.len() as i64 + 6, WHITE);
+    c.rect(lx, ly, lw, 14 * series.len() as i64 + 6, BLACK);
+    for (k, s) in series.iter().enumerate() {
+        let y = ly + 6 + 14 * k as i64;
+        c.fill_rect(lx + 6, y + 3, 20, 3, s.colour);
+        c.text(lx + 30, y, s.name, 1, BLACK);
+    }
+}
+
+/// Reads `log`, draws the budget figure and writes it to `output`.
+pub fn plot_file(log: &Path, output: &Path) -> Result<(), String> {
+    let bytes = std::fs::read(log).map_err(|e| format!("cannot read {}: {e}", log.display()))?;
+    let text =
+        String::from_utf8(bytes).map_err(|e| format!("{}: not UTF-8 text: {e}", log.display()))?;
+    let b = parse_log(&text, &log.display().to_string())?;
+    let title = format!(
+        "energy budget of {} ({} rows, t = {} .. {})",
+        log.display(),
+        b.time.len(),
+        raster::format_number(b.time[0]),
+        raster::format_number(*b.time.last().unwrap_or(&0.0))
+    );
+    figure(&b, &title).write_png(output)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = "step,time,dt,kinetic,thermal,potential,total,px,py,pz,lx,ly,lz,wall\n\
+        0,0,0,1,2,-4,-1,0,0,0,0,0,1,0.1\n\
+        1,0.5,0.5,1.5,2,-4.5,-1.001,3e-17,0,0,0,0,1,0.1\n";
+
+    #[test]
+    fn parses_columns_by_name() {
+        let b = parse_log(GOOD, "log.csv").unwrap();
+        assert_eq!(b.time, vec![0.0, 0.5]);
+        assert_eq!(b.potential, vec![-4.0, -4.5]);
+        assert_eq!(b.momentum[1], [3e-17, 0.0, 0.0]);
+        let d = relative_drift(&b);
+        assert!((d[1] + 1e-3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn bad_csv_names_line_and_column() {
+        let bad = GOOD.replace("1.5,2,-4.5", "1.5,abc,-4.5");
+        let e = parse_log(&bad, "log.csv").unwrap_err();
+        assert!(
+            e.contains("log.csv:3: column 5 (thermal)") && e.contains("abc"),
+            "{e}"
+        );
+        let short = GOOD.replace(",0.1\n1,", "\n1,");
+        let e = parse_log(&short, "log.csv").unwrap_err();
+        assert!(e.contains("log.csv:2: 13 fields, the header has 14"), "{e}");
+        let e = parse_log("step,time\n0,1\n", "x.csv").unwrap_err();
+        assert!(
+            e.contains("x.csv:1: the header has no column \"kinetic\""),
+            "{e}"
+        );
+        assert!(parse_log("", "x.csv").unwrap_err().contains("empty file"));
+        let header_only = GOOD.lines().next().unwrap();
+        assert!(parse_log(header_only, "x.csv")
+            .unwrap_err()
+            .contains("no data rows"));
+    }
+
+    /// Each series is drawn in its own colour inside its panel.
+    #[test]
+    fn figure_draws_every_series() {
+        let b = parse_log(GOOD, "log.csv").unwrap();
+        let c = figure(&b, "test");
+        assert_eq!((c.width, c.height), figure_size());
+        for colour in COLOURS {
+            // More pixels than the legend swatch alone (20 x 3): the line is there too.
+            let n = c.pixels.iter().filter(|p| **p == colour).count();
+            assert!(n > 60 + 100, "colour {colour:?}: {n} pixels");
+        }
+    }
+}
