@@ -1,8 +1,9 @@
-//! The `jeans` program: `run`, `bench` (DESIGN.md §4b).
+//! The `jeans` program: `run`, `bench`, `render`, `plot`, `info` (DESIGN.md §4b).
 
 mod bench;
 mod forces;
 mod ic;
+mod render;
 mod run;
 
 use clap::{Parser, Subcommand};
@@ -79,6 +80,54 @@ enum Command {
         /// The O(N^2) direct sum instead of the FMM.
         #[arg(long)]
         direct: bool,
+    },
+    /// Picture of the gas of a snapshot (SPH kernel interpolation; docs/render.md).
+    Render {
+        /// Snapshot (HDF5).
+        snapshot: PathBuf,
+        /// Output PNG file.
+        #[arg(long, short)]
+        output: PathBuf,
+        /// column_density (projected), density_slice (plane through the centre) or
+        /// temperature (mass-weighted projected T; u in code units).
+        #[arg(long, default_value = "column_density")]
+        quantity: String,
+        /// Line of sight: x, y or z.
+        #[arg(long, default_value = "z")]
+        axis: String,
+        /// Side of the (square) window in code length [default: the box if periodic,
+        /// otherwise all the gas].
+        #[arg(long)]
+        width: Option<f64>,
+        /// Pixels across.
+        #[arg(long, default_value_t = 512)]
+        resolution: usize,
+        /// Centre X,Y,Z [default: box centre if periodic, otherwise the centre of mass].
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        centre: Option<Vec<f64>>,
+        /// Mean molecular weight for the temperature (physical units only).
+        #[arg(long, default_value_t = 2.33)]
+        mu: f64,
+        /// Colour range MIN,MAX in the quantity's units [default: the maximum and 4
+        /// decades below].
+        #[arg(long, value_delimiter = ',')]
+        range: Option<Vec<f64>>,
+        /// Worker threads (0 = all cores); the picture does not depend on it.
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+    },
+    /// Energy, momentum and angular-momentum budget of a run, from its log.csv.
+    Plot {
+        /// log.csv written by `jeans run`.
+        log: PathBuf,
+        /// Output PNG file.
+        #[arg(long, short)]
+        output: PathBuf,
+    },
+    /// Header and summary numbers of a snapshot.
+    Info {
+        /// Snapshot (HDF5).
+        snapshot: PathBuf,
     },
     /// Speed and accuracy benchmarks.
     Bench {
@@ -176,6 +225,31 @@ fn main() -> ExitCode {
             seed,
             output,
         } => ic::ic(&kind, n, resolution, seed, &output),
+        Command::Render {
+            snapshot,
+            output,
+            quantity,
+            axis,
+            width,
+            resolution,
+            centre,
+            mu,
+            range,
+            threads,
+        } => render::render(
+            &snapshot,
+            &output,
+            &quantity,
+            &axis,
+            width,
+            resolution,
+            centre.as_deref(),
+            mu,
+            range.as_deref(),
+            threads,
+        ),
+        Command::Plot { log, output } => render::plot(&log, &output),
+        Command::Info { snapshot } => render::info(&snapshot),
         Command::Params => {
             print!(
                 "{}",

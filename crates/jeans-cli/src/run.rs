@@ -299,6 +299,7 @@ fn drive(params: &RunParams, source: &str, out_dir: &Path, base: &Path) -> Resul
         wall * 1e6 / (n as f64 * sim.step.max(1) as f64)
     );
     report_against_reference(&sim, &reference);
+    crate::render::after_run(out_dir, snapshots.last.as_deref());
     Ok(())
 }
 

@@ -1,6 +1,7 @@
 //! Input and output for Jeans: parameter files, HDF5 snapshots, logs.
 
 pub mod hdf5_snapshot;
+pub mod info;
 pub mod params;
 pub mod plot;
 pub mod raster;

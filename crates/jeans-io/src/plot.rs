@@ -117,10 +117,12 @@ const PANEL_H: usize = 170;
 const LEFT: usize = 100;
 const GAP: usize = 56;
 const TOP: usize = 34;
+/// Room right of the panels for the legends, so that they hide no data.
+const LEGEND_W: usize = 220;
 
 /// Size of the budget figure (four panels stacked).
 pub fn figure_size() -> (usize, usize) {
-    (LEFT + PANEL_W + 30, TOP + 4 * (PANEL_H + GAP) + 10)
+    (LEFT + PANEL_W + LEGEND_W, TOP + 4 * (PANEL_H + GAP) + 10)
 }
 
 /// `(E - E0) / |E0|`, or over the largest `|kinetic| + |thermal| + |potential|` when E0 = 0.
@@ -283,15 +285,14 @@ fn panel(
             c.fill_rect(px(t[0]) as i64 - 2, py(s.y[0]) as i64 - 2, 5, 5, s.colour);
         }
     }
-    // Legend in the top-right corner, on white.
+    // Legend right of the panel.
     let lw = series
         .iter()
         .map(|s| raster::text_width(s.name, 1))
         .max()
         .unwrap_or(0) as i64
         + 36;
-    let (lx, ly) = (x0 + pw - lw - 6, y0 + 6);
-    c.fill_rect(lx, ly, lw, 14 * series.len() as i64 + 6, WHITE);
+    let (lx, ly) = (x0 + pw + 12, y0);
     c.rect(lx, ly, lw, 14 * series.len() as i64 + 6, BLACK);
     for (k, s) in series.iter().enumerate() {
         let y = ly + 6 + 14 * k as i64;
