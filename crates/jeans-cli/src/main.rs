@@ -97,7 +97,7 @@ enum Command {
         axis: String,
         /// Side of the (square) window in code length [default: the box if periodic,
         /// otherwise all the gas].
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         width: Option<f64>,
         /// Pixels across.
         #[arg(long, default_value_t = 512)]

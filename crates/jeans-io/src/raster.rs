@@ -216,35 +216,40 @@ pub fn viridis(t: f64) -> Rgb {
     })
 }
 
-/// About `n` round tick values (1, 2 or 5 times a power of ten apart) inside [lo, hi].
+/// About `n` round tick values inside [lo, hi], 1, 2 or 5 times a power of ten apart: the
+/// step whose tick count is nearest to `n`, with at least two ticks where any step gives two.
 pub fn nice_ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
     if !(lo.is_finite() && hi.is_finite()) || hi <= lo {
         return if lo.is_finite() { vec![lo] } else { vec![] };
     }
-    let raw = (hi - lo) / n.max(1) as f64;
-    let e = raw.log10().floor() as i32;
-    let mag = 10f64.powi(e);
-    // The round step nearest to the raw one (in ratio).
-    let k = [1i64, 2, 5, 10]
-        .into_iter()
-        .min_by(|a, b| {
-            let d = |k: i64| (k as f64 * mag / raw).ln().abs();
-            d(*a).total_cmp(&d(*b))
-        })
-        .unwrap_or(1);
-    let step = k as f64 * mag;
-    // Tick i is i*k * 10^e; dividing by 10^-e keeps 0.6 from becoming 0.6000000000000001.
-    let value = |i: i64| {
-        let n = (i * k) as f64;
-        if e >= 0 {
-            n * mag
-        } else {
-            n / 10f64.powi(-e)
-        }
+    let e0 = ((hi - lo) / n.max(1) as f64).log10().floor() as i32;
+    // Tick i of step k 10^e is i k 10^e; dividing by 10^-e keeps 0.6 from becoming
+    // 0.6000000000000001.
+    let ticks = |k: i64, e: i32| -> Vec<f64> {
+        let step = k as f64 * 10f64.powi(e);
+        let value = |i: i64| {
+            let v = (i * k) as f64;
+            if e >= 0 {
+                v * 10f64.powi(e)
+            } else {
+                v / 10f64.powi(-e)
+            }
+        };
+        ((lo / step).ceil() as i64..=(hi / step).floor() as i64)
+            .map(value)
+            .collect()
     };
-    let first = (lo / step).ceil() as i64;
-    let last = (hi / step).floor() as i64;
-    (first..=last).map(value).collect()
+    let mut best: Vec<f64> = Vec::new();
+    for e in [e0 - 1, e0, e0 + 1] {
+        for k in [1, 2, 5] {
+            let t = ticks(k, e);
+            let score = |t: &Vec<f64>| (t.len() < 2, (t.len() as i64 - n as i64).abs());
+            if best.is_empty() || score(&t) < score(&best) {
+                best = t;
+            }
+        }
+    }
+    best
 }
 
 /// A tick label: plain decimals for moderate magnitudes, `1.5e-7` style otherwise; at most

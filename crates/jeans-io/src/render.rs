@@ -619,12 +619,13 @@ pub fn picture(frame: &Frame, opts: &RenderOptions) -> Picture {
     let mut map = render_map(&frame.gas, &kernel, &view, opts.quantity, frame.periodic);
     let phys = physical_units(&frame.units);
     let u = &frame.units;
-    let (name, unit) = match opts.quantity {
+    let (name, symbol, unit) = match opts.quantity {
         Quantity::ColumnDensity => {
             let f = u.mass_cgs / u.length_cgs.powi(2);
             map.values.iter_mut().for_each(|v| *v *= f);
             (
-                "column density Σ",
+                "column density",
+                "Σ",
                 if phys { "g cm^-2" } else { "code units" },
             )
         }
@@ -632,16 +633,17 @@ pub fn picture(frame: &Frame, opts: &RenderOptions) -> Picture {
             let f = u.mass_cgs / u.length_cgs.powi(3);
             map.values.iter_mut().for_each(|v| *v *= f);
             (
-                "density ρ (slice)",
+                "density slice",
+                "ρ",
                 if phys { "g cm^-3" } else { "code units" },
             )
         }
         Quantity::Temperature => match temperature_factor(frame, opts.mu) {
             Some(f) => {
                 map.values.iter_mut().for_each(|v| *v *= f);
-                ("temperature T (mass-weighted)", "K")
+                ("mass-weighted temperature", "T", "K")
             }
-            None => ("internal energy u (mass-weighted)", "code units"),
+            None => ("mass-weighted internal energy", "u", "code units"),
         },
     };
     let axis = ["x", "y", "z"][opts.axis];
@@ -659,13 +661,10 @@ pub fn picture(frame: &Frame, opts: &RenderOptions) -> Picture {
     };
     Picture {
         title: format!(
-            "{run}{name}, t = {}{slice}",
+            "{run}{name} {symbol}, t = {}{slice}",
             raster::format_number(frame.time)
         ),
-        label: format!(
-            "log10 {} [{unit}]",
-            name.split(' ').next_back().unwrap_or("")
-        ),
+        label: format!("log10 {symbol} [{unit}]"),
         map,
         view,
         length_unit: length_unit_name(&frame.units),
