@@ -1152,4 +1152,33 @@ mod tests {
             }
         }
     }
+
+    /// Molecular gas at 10 K (mu = 2.33) has the isothermal sound speed
+    /// c_s = sqrt(k T / (mu m_H)) = 0.1882 km/s; a monatomic (gamma = 5/3) gas with
+    /// u = 3/2 c_s^2 in km/s units must read back as 10 K (1e-3: the four digits of c_s).
+    /// Code units read as u, untouched.
+    #[test]
+    fn temperature_in_physical_units() {
+        let mut frame = Frame {
+            gas: one_particle(0.1, [0.0; 3]),
+            time: 0.0,
+            periodic: None,
+            kernel: KernelKind::WendlandC2,
+            units: UnitSystem {
+                mass_cgs: 1.989e33,
+                length_cgs: 1e5,
+                time_cgs: 1.0,
+            },
+            gamma: 5.0 / 3.0,
+            run_name: String::new(),
+            eos: None,
+        };
+        let u = 1.5 * 0.1882f64.powi(2);
+        let t = u * temperature_factor(&frame, 2.33).unwrap();
+        assert!((t / 10.0 - 1.0).abs() < 1e-3, "T = {t} K");
+        assert_eq!(length_unit_name(&frame.units), "km");
+        frame.units = CODE_UNITS;
+        assert_eq!(temperature_factor(&frame, 2.33), None);
+        assert_eq!(length_unit_name(&frame.units), "code length");
+    }
 }
