@@ -1,6 +1,10 @@
 //! Input and output for Jeans: parameter files, HDF5 snapshots, logs.
 
 pub mod hdf5_snapshot;
+pub mod info;
 pub mod initial_conditions;
 pub mod params;
+pub mod plot;
+pub mod raster;
+pub mod render;
 pub mod snapshot;
