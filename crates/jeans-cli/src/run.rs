@@ -220,6 +220,7 @@ fn drive(params: &RunParams, source: &str, out_dir: &Path, base: &Path) -> Resul
             },
             softening: g.softening,
             collisionless_softening: g.softening,
+            adaptive_softening: g.adaptive_softening,
         };
         Simulation::with_gravity(particles, collisionless, boundary, config, ts, 0.0, gravity)
     } else {

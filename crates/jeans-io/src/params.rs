@@ -241,6 +241,9 @@ pub struct GravitySection {
     pub g: f64,
     /// Plummer-equivalent softening of the gas (support 3 eps), > 0. Default 0.01.
     pub softening: f64,
+    /// Gas softening from h (eps = 2h/3, the SPH support) with the energy-conserving
+    /// correction of Price & Monaghan 2007, instead of `softening`. Default false.
+    pub adaptive_softening: bool,
     /// Multipole expansion order, in [1, 8]. Default 5.
     pub order: usize,
     /// Opening angle, in (0, 1). Default 0.5.
@@ -253,6 +256,7 @@ impl Default for GravitySection {
             enabled: false,
             g: 1.0,
             softening: 0.01,
+            adaptive_softening: false,
             order: 5,
             theta: 0.5,
         }
@@ -649,6 +653,7 @@ impl RunParams {
             e("gravity", "enabled", Val::Bool(gr.enabled), "self-gravity on/off (open boundaries only)"),
             e("gravity", "g", Val::Real(gr.g), "Newton's constant in code units, > 0"),
             e("gravity", "softening", Val::Real(gr.softening), "Plummer-equivalent softening of the gas (kernel support 3 eps), > 0"),
+            e("gravity", "adaptive_softening", Val::Bool(gr.adaptive_softening), "gas softening eps = 2h/3 (support = the SPH kernel's) with the Price & Monaghan (2007) correction, instead of softening"),
             e("gravity", "order", usize_val(gr.order), "multipole expansion order, in [1, 8]"),
             e("gravity", "theta", Val::Real(gr.theta), "opening angle of the multipole acceptance criterion, in (0, 1)"),
             e(

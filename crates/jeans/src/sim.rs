@@ -60,6 +60,10 @@ pub struct GravityConfig {
     pub softening: f64,
     /// The same for collisionless particles.
     pub collisionless_softening: f64,
+    /// Gas softening `eps = 2h/3` (support = the SPH kernel's `2h`) with the energy-conserving
+    /// correction of Price & Monaghan 2007 ([`crate::gravity::adaptive`]) instead of
+    /// `softening`.
+    pub adaptive_softening: bool,
 }
 
 /// Why a simulation cannot start or go on. Every message names the quantity and value.
@@ -283,12 +287,25 @@ impl Simulation {
         );
         self.tree.update_h_max(&self.particles.h);
         apply_eos(&mut self.particles, &cfg.eos);
+        let extra = match self.gravity {
+            Some(g) if g.adaptive_softening => Some(crate::gravity::adaptive::correction_terms(
+                &self.tree,
+                &self.particles,
+                g.params.g,
+            )),
+            _ => None,
+        };
         let t1 = Instant::now();
         self.timers.density += t1 - t0;
         with_kernel!(
             cfg.kernel,
             K,
-            compute_hydro_forces::<K>(&self.tree, &mut self.particles, cfg.viscosity.as_ref())
+            compute_hydro_forces::<K>(
+                &self.tree,
+                &mut self.particles,
+                cfg.viscosity.as_ref(),
+                extra.as_deref()
+            )
         );
         let t2 = Instant::now();
         self.timers.force += t2 - t1;
@@ -311,9 +328,16 @@ impl Simulation {
             }
             q.pot = pot.to_vec();
         };
+        let gas_eps = |i: usize| {
+            if g.adaptive_softening {
+                crate::gravity::adaptive::EPS_PER_H * p.h[i]
+            } else {
+                g.softening
+            }
+        };
         // with_gravity checked boundary, theta and order, the only reasons to refuse.
         if c.is_empty() {
-            let eps = vec![g.softening; p.len()];
+            let eps: Vec<f64> = (0..p.len()).map(gas_eps).collect();
             if let Ok(res) = fmm_gravity(&self.tree, &p.pos, &p.mass, &eps, &g.params) {
                 add(p, &res.acc, &res.pot);
             }
@@ -321,7 +345,12 @@ impl Simulation {
         }
         let (ng, nc) = (p.len(), c.len());
         let pos: Vec<[f64; 3]> = p.pos.iter().chain(&c.pos).copied().collect();
-        let (tree, order) = Tree::build(&pos, 8, self.config.split, self.boundary);
+        let (tree, order) = Tree::build(
+            &pos,
+            self.config.leaf_size,
+            self.config.split,
+            self.boundary,
+        );
         let tpos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
         let tmass: Vec<f64> = order
             .iter()
@@ -331,7 +360,7 @@ impl Simulation {
             .iter()
             .map(|&i| {
                 if i < ng {
-                    g.softening
+                    gas_eps(i)
                 } else {
                     g.collisionless_softening
                 }

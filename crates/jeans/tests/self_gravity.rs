@@ -42,6 +42,7 @@ const GRAVITY: GravityConfig = GravityConfig {
     },
     softening: 0.02,
     collisionless_softening: 0.02,
+    adaptive_softening: false,
 };
 
 /// Every FMM interaction (M2L and P2P) and every SPH pair acts on both sides with opposite
@@ -186,4 +187,64 @@ fn plummer_sphere_of_collisionless_particles_stays_in_equilibrium() {
             r1[k]
         );
     }
+}
+
+/// Adaptive softening (eps = 2h/3) with the Price & Monaghan (2007) correction conserves
+/// energy as the Lagrangian it comes from says: the only energy error left is the
+/// integrator's, which falls as dt^2 in the leapfrog. A collapsing adiabatic ball is run to
+/// the same time with fixed steps dt and dt/2; the relative energy error must fall by at least
+/// 3 (the dt^2 law gives 4; measured 3.5e-5 -> 9.2e-6). Without the correction term the
+/// force is not the gradient of the potential and the error does not fall (measured with the
+/// term switched off: -9.5e-4 -> -9.8e-4). The FMM
+/// runs at p = 6, theta = 0.3 so that its force error (~1e-6) stays below the integrator's.
+#[test]
+fn adaptive_softening_conserves_energy_to_the_integrators_order() {
+    let g = GravityConfig {
+        params: GravityParams {
+            order: 6,
+            theta: 0.3,
+            ..GRAVITY.params
+        },
+        adaptive_softening: true,
+        ..GRAVITY
+    };
+    let run = |dt: f64| {
+        let ts = TimestepParams {
+            courant: 1e3,
+            acceleration: 1e3,
+            energy: 1e3,
+            dt_max: dt,
+            ..TimestepParams::default()
+        };
+        let mut sim = Simulation::with_gravity(
+            ball(0.05),
+            Particles::default(),
+            Boundary::Open,
+            config(EquationOfState::Adiabatic { gamma: 5.0 / 3.0 }),
+            ts,
+            0.0,
+            g,
+        )
+        .unwrap();
+        let b0 = sim.budget();
+        while sim.time < 0.6 - 1e-12 {
+            sim.step(0.6 - sim.time).unwrap();
+        }
+        let b1 = sim.budget();
+        (
+            (b1.total_energy() - b0.total_energy()) / b0.potential.abs(),
+            b0.potential,
+            b1.potential,
+        )
+    };
+    let (e1, w0, w1) = run(0.02);
+    let (e2, _, _) = run(0.01);
+    println!(
+        "adaptive softening: dE/|W| = {e1:.3e} (dt 0.02), {e2:.3e} (dt 0.01); W {w0:.4} -> {w1:.4}"
+    );
+    assert!(w1 < 1.1 * w0, "the ball did not collapse: W {w0} -> {w1}");
+    assert!(
+        e2.abs() * 3.0 < e1.abs(),
+        "energy error {e1} -> {e2}: not dt^2"
+    );
 }

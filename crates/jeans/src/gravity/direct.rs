@@ -8,7 +8,7 @@
 
 use rayon::prelude::*;
 
-use super::softening::{pair_support, potential_and_force};
+use super::softening::pair_potential_and_force;
 
 /// Result of a direct summation: one entry per target.
 #[derive(Clone, Debug, PartialEq)]
@@ -56,10 +56,11 @@ fn one_target(a: usize, pos: &[[f64; 3]], mass: &[f64], eps: &[f64]) -> ([f64; 3
             continue;
         }
         let xb = pos[b];
-        // d_ab = -d_ba exactly, and H_ab = H_ba, so pair terms are exact negatives.
+        // d_ab = -d_ba exactly, and the pair rule is symmetric, so pair terms are exact
+        // negatives.
         let d = [xa[0] - xb[0], xa[1] - xb[1], xa[2] - xb[2]];
         let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-        let (phi, f) = potential_and_force(r2, pair_support(eps[a], eps[b]));
+        let (phi, f) = pair_potential_and_force(r2, eps[a], eps[b]);
         let mf = mass[b] * f;
         for k in 0..3 {
             acc[k].add(mf * d[k]);
@@ -79,8 +80,8 @@ fn check_lengths(pos: &[[f64; 3]], mass: &[f64], eps: &[f64]) {
 
 /// Direct-summation softened gravity of every particle due to all the others:
 /// `acc_a = -G sum_{b != a} m_b f(r_ab) (x_a - x_b)`, `pot_a = G sum_{b != a} m_b phi(r_ab)`,
-/// with the Wendland C2 softening of support `H_ab = pair_support(eps_a, eps_b)`
-/// (see [`super::softening`]).
+/// with the Wendland C2 softening, the mean of the kernels of supports `3 eps_a` and `3 eps_b`
+/// (see [`super::softening::pair_potential_and_force`]).
 ///
 /// Compensated sums, parallel over `a`, deterministic: bit-identical for any thread count and
 /// to [`direct_gravity_at`] on the same targets. Coincident particles with `eps > 0` feel the
@@ -224,15 +225,17 @@ mod tests {
         }
         assert!(rel(d.pot[0], -g * m2 / r) < 1e-15);
 
-        // Inside the softening: the softened force factor of the larger eps.
+        // Inside the softening: the mean of the two kernels' force factors and potentials.
         let pos = [[0.0, 0.0, 0.0], [0.02, 0.0, 0.0]];
         let d = direct_gravity(&pos, &[2.0, 1.0], &[0.01, 0.02], 1.0);
-        let big_h = SUPPORT_PER_EPS * 0.02;
-        assert!(rel(d.acc[0][0], 1.0 * force_factor(0.02, big_h) * 0.02) < 1e-15);
-        assert!(rel(d.pot[1], 2.0 * potential(0.02, big_h)) < 1e-15);
+        let (ha, hb) = (SUPPORT_PER_EPS * 0.01, SUPPORT_PER_EPS * 0.02);
+        let f = 0.5 * (force_factor(0.02, ha) + force_factor(0.02, hb));
+        let phi = 0.5 * (potential(0.02, ha) + potential(0.02, hb));
+        assert!(rel(d.acc[0][0], 1.0 * f * 0.02) < 1e-15);
+        assert!(rel(d.pot[1], 2.0 * phi) < 1e-15);
     }
 
-    /// Pair terms are exact negatives (d_ab = -d_ba, symmetric H) and each a's sum is correct
+    /// Pair terms are exact negatives (d_ab = -d_ba, symmetric pair rule) and each a's sum is correct
     /// to ~eps |a_a|, so sum_a m_a a_a is rounding noise ~ eps sqrt(N) |m a| against
     /// sum_a m_a |a_a| ~ N |m a|: ~1e-17 expected, < 1e-14 required.
     #[test]
@@ -385,9 +388,10 @@ mod tests {
         assert!(bits(&d).iter().all(|&b| f64::from_bits(b).is_finite()));
         // Particle 0: only the third particle pulls, along +x, from r = 1 (Newtonian).
         assert_eq!(d.acc[0], [4.0, 0.0, 0.0]);
-        let big_h = SUPPORT_PER_EPS * 0.1;
-        assert!(rel(d.pot[0], -4.0 + 2.0 * (-3.0 / big_h)) < 1e-15);
-        assert!(rel(d.pot[1], -4.0 + 1.0 * (-3.0 / big_h)) < 1e-15);
+        // The pair potential at r = 0 is the mean of -3/H over the two supports.
+        let phi01 = 0.5 * (-3.0 / (SUPPORT_PER_EPS * 0.05) - 3.0 / (SUPPORT_PER_EPS * 0.1));
+        assert!(rel(d.pot[0], -4.0 + 2.0 * phi01) < 1e-15);
+        assert!(rel(d.pot[1], -4.0 + 1.0 * phi01) < 1e-15);
     }
 
     /// eps = 0 and coincident points: no NaN; the coincident pair contributes nothing.

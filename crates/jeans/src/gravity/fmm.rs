@@ -10,7 +10,7 @@
 //! contributions in an order fixed by the tree alone.
 
 use super::multipole::Tables;
-use super::softening::{pair_support, potential_and_force};
+use super::softening::pair_potential_and_force;
 use crate::boundary::Boundary;
 use crate::tree::Tree;
 
@@ -612,7 +612,7 @@ impl Walk<'_> {
         let (xi, xj) = (self.pos[i], self.pos[j]);
         let d = [xi[0] - xj[0], xi[1] - xj[1], xi[2] - xj[2]];
         let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-        let (phi, f) = potential_and_force(r2, pair_support(self.eps[i], self.eps[j]));
+        let (phi, f) = pair_potential_and_force(r2, self.eps[i], self.eps[j]);
         let (gi, gj) = (self.g * self.mass[j], self.g * self.mass[i]);
         for k in 0..3 {
             oi.acc[k] -= gi * f * d[k];

@@ -19,6 +19,9 @@
 //!
 //! Since `1 - mu(q) = (1 - q)^5 (1 + 5 q + 15 q^2 + 21 q^3)`, `f` and its first four derivatives
 //! (and `phi` with its first five) are continuous at `r = H`.
+//!
+//! Two particles of different softenings interact through the mean of their two kernels
+//! ([`pair_potential_and_force`]), the form adaptive softening needs (Price & Monaghan 2007).
 
 /// Softening support per unit Plummer-equivalent softening: `H = SUPPORT_PER_EPS * eps`.
 pub const SUPPORT_PER_EPS: f64 = 3.0;
@@ -82,11 +85,38 @@ pub fn potential_and_force(r2: f64, big_h: f64) -> (f64, f64) {
     eval(r2.sqrt(), r2, big_h)
 }
 
-/// Softening support of the pair `(a, b)`: `H = 3 max(eps_a, eps_b)`. Symmetric in `a` and `b`,
-/// so that the pair's forces stay exactly equal and opposite.
+/// `(phi, f)` of the pair `(a, b)` with softenings `eps_a`, `eps_b`: the mean of the two
+/// kernels' values, `phi_ab = [phi(r, H_a) + phi(r, H_b)] / 2` (Price & Monaghan 2007, MNRAS
+/// 374, 1347, eq. 17), symmetric in a and b so that the pair's forces stay equal and opposite,
+/// and smooth in each softening, which adaptive softening (eps = h) differentiates.
+#[inline(always)]
+pub fn pair_potential_and_force(r2: f64, eps_a: f64, eps_b: f64) -> (f64, f64) {
+    let (ha, hb) = (SUPPORT_PER_EPS * eps_a, SUPPORT_PER_EPS * eps_b);
+    if ha == hb {
+        return potential_and_force(r2, ha);
+    }
+    let r = r2.sqrt();
+    // Order by support so that (a, b) and (b, a) add the same two numbers in the same order.
+    let (lo, hi) = if ha < hb { (ha, hb) } else { (hb, ha) };
+    let (p1, f1) = eval(r, r2, lo);
+    let (p2, f2) = eval(r, r2, hi);
+    (0.5 * (p1 + p2), 0.5 * (f1 + f2))
+}
+
+/// `d phi / dH` per unit `G m` at distance `r` for support `big_h` (zero beyond it): with
+/// `phi = -P(q)/H`, `dphi/dH = [P(q) + q P'(q)] / H^2`
+/// `= (3 - 21 q^2 + 105 q^4 - 168 q^5 + 105 q^6 - 24 q^7) / H^2`, which vanishes at q = 1.
+/// The h-derivative of the adaptive softening's Lagrangian (Price & Monaghan 2007, eq. 28).
 #[inline]
-pub fn pair_support(eps_a: f64, eps_b: f64) -> f64 {
-    SUPPORT_PER_EPS * eps_a.max(eps_b)
+pub fn potential_dh(r: f64, big_h: f64) -> f64 {
+    if !(r < big_h) {
+        return 0.0;
+    }
+    let hinv = 1.0 / big_h;
+    let q = r * hinv;
+    let q2 = q * q;
+    let poly = 3.0 + q2 * (-21.0 + q2 * (105.0 + q * (-168.0 + q * (105.0 - 24.0 * q))));
+    poly * hinv * hinv
 }
 
 #[cfg(test)]
@@ -365,11 +395,53 @@ mod tests {
         assert_eq!(potential_and_force(0.0, 0.0), (0.0, 0.0));
     }
 
+    /// The pair rule is the mean of the two kernels, bit-symmetric in (a, b), the single
+    /// kernel for equal softenings, and Newtonian beyond the larger support.
     #[test]
-    fn pair_support_is_symmetric_max() {
-        assert_eq!(pair_support(0.1, 0.3), 3.0 * 0.3);
-        assert_eq!(pair_support(0.3, 0.1), pair_support(0.1, 0.3));
-        assert_eq!(pair_support(0.0, 0.0), 0.0);
-        assert_eq!(pair_support(2.0, 2.0), 6.0);
+    fn pair_rule_is_the_symmetric_mean() {
+        for &(ea, eb) in &[(0.1, 0.3), (0.02, 0.0), (0.5, 0.5)] {
+            for k in 0..200 {
+                let r = 0.01 * k as f64;
+                let (pab, fab) = pair_potential_and_force(r * r, ea, eb);
+                let (pba, fba) = pair_potential_and_force(r * r, eb, ea);
+                assert_eq!(
+                    (pab.to_bits(), fab.to_bits()),
+                    (pba.to_bits(), fba.to_bits())
+                );
+                let (ha, hb) = (SUPPORT_PER_EPS * ea, SUPPORT_PER_EPS * eb);
+                let want_p = 0.5 * (potential(r, ha) + potential(r, hb));
+                let want_f = 0.5 * (force_factor(r, ha) + force_factor(r, hb));
+                if r > 0.0 || (ha > 0.0 && hb > 0.0) {
+                    assert!(
+                        rel(pab, want_p) < 1e-15 && rel(fab, want_f) < 1e-15,
+                        "r {r}"
+                    );
+                }
+                if r >= ha.max(hb) && r > 0.0 {
+                    assert!(rel(pab, -1.0 / r) < 1e-15 && rel(fab, 1.0 / (r * r * r)) < 1e-15);
+                }
+            }
+        }
+    }
+
+    /// dphi/dH against a central difference of phi in H (1e-7 relative to 3/H^2, the
+    /// difference's truncation error at step 1e-5 H), zero at and beyond the support.
+    #[test]
+    fn potential_dh_is_the_derivative_in_h() {
+        for &big_h in &SUPPORTS {
+            let dh = 1e-5 * big_h;
+            for k in 0..=100 {
+                let r = big_h * 1.2 * k as f64 / 100.0;
+                let fd = (potential(r, big_h + dh) - potential(r, big_h - dh)) / (2.0 * dh);
+                let want = potential_dh(r, big_h);
+                assert!(
+                    (fd - want).abs() <= 1e-7 * 3.0 / (big_h * big_h),
+                    "H {big_h} r {r}: {want} vs {fd}"
+                );
+                if r >= big_h {
+                    assert_eq!(want, 0.0);
+                }
+            }
+        }
     }
 }

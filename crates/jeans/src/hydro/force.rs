@@ -35,7 +35,10 @@ pub fn apply_eos(p: &mut Particles, eos: &EquationOfState) {
 
 /// Computes `acc`, `du_dt` and `v_sig` for every particle (tree order). Needs density,
 /// `omega`, `pressure`, `sound_speed`, `div_v`, `curl_v` and the tree's `h_max`.
-/// With `viscosity = None` the gas is inviscid.
+/// With `viscosity = None` the gas is inviscid. `extra`, if given, is added to
+/// `P_a / rho_a^2` in the momentum equation only (not in the energy equation): the adaptive
+/// softening's correction term `G zeta_a / 2` ([`crate::gravity::adaptive`]), which has the
+/// same grad-h pair form.
 ///
 /// Each interacting pair (`r < 2 max(h_a, h_b)`) is evaluated once by the symmetric
 /// dual-tree walk ([`Tree::mutual_walk`]) and applied to both particles with opposite signs.
@@ -43,6 +46,7 @@ pub fn compute_hydro_forces<K: Kernel>(
     tree: &Tree,
     p: &mut Particles,
     viscosity: Option<&ViscosityParams>,
+    extra: Option<&[f64]>,
 ) {
     let n = p.len();
     let fswitch: Vec<f64> = match viscosity {
@@ -60,6 +64,8 @@ pub fn compute_hydro_forces<K: Kernel>(
             hinv: 1.0 / (SUPPORT * p.h[i]),
             support2: (SUPPORT * p.h[i]).powi(2),
             pterm: p.pressure[i] / (p.omega[i] * p.rho[i] * p.rho[i]),
+            fterm: p.pressure[i] / (p.omega[i] * p.rho[i] * p.rho[i])
+                + extra.map_or(0.0, |e| e[i] / p.omega[i]),
             c: p.sound_speed[i],
             rho: p.rho[i],
             fswitch: fswitch[i],
@@ -92,7 +98,10 @@ struct Gas {
     m: f64,
     hinv: f64,
     support2: f64,
+    /// `P/(Omega rho^2)`, the energy equation's factor.
     pterm: f64,
+    /// The momentum equation's factor: `pterm`, plus `extra / Omega` with adaptive softening.
+    fterm: f64,
     c: f64,
     rho: f64,
     fswitch: f64,
@@ -123,7 +132,7 @@ impl<K: Kernel> HydroPairs<'_, K> {
         let v = [ga.v[0] - gb.v[0], ga.v[1] - gb.v[1], ga.v[2] - gb.v[2]];
         let vdotr = v[0] * d[0] + v[1] * d[1] + v[2] * d[2];
         // Pressure part; the bracket is symmetric in a <-> b.
-        let mut scal = ga.pterm * wa + gb.pterm * wb;
+        let mut scal = ga.fterm * wa + gb.fterm * wb;
         oa.du_p += gb.m * vdotr * wa;
         ob.du_p += ga.m * vdotr * wb;
         let w = if vdotr < 0.0 { vdotr / rr } else { 0.0 };
