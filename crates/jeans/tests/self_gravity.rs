@@ -248,3 +248,59 @@ fn adaptive_softening_conserves_energy_to_the_integrators_order() {
         "energy error {e1} -> {e2}: not dt^2"
     );
 }
+
+/// The long check, run by hand (`cargo test --release --test self_gravity --
+/// --ignored`; ~10 min on 2 cores): a Plummer sphere of 1e5 collisionless particles for 10
+/// crossing times (t = 25, crossing time ~2.5 at the half-mass radius in G = M = a = 1) with
+/// the default FMM. Two-body relaxation (~N/(8 ln N) = 1000 crossing times) is negligible,
+/// so the 10%, 50% and 90% Lagrangian radii must stay within 3% (their sampling noise at
+/// N = 1e5 is < 1%) and the total energy within 1e-3.
+#[test]
+#[ignore]
+fn plummer_1e5_ten_crossing_times() {
+    let (pos, vel, mass) = jeans::ics::sphere::plummer(100_000, 1.0, 1.0, 50.0, 5);
+    let c = Particles::from_state(pos, vel, mass);
+    let g = GravityConfig {
+        params: GravityParams::default(),
+        softening: 0.01,
+        collisionless_softening: 0.01,
+        adaptive_softening: false,
+    };
+    let ts = TimestepParams {
+        acceleration: 0.1,
+        ..TimestepParams::default()
+    };
+    let mut sim = Simulation::with_gravity(
+        Particles::default(),
+        c,
+        Boundary::Open,
+        config(EquationOfState::Isothermal { sound_speed: 1.0 }),
+        ts,
+        0.0,
+        g,
+    )
+    .unwrap();
+    let (b0, r0) = (sim.budget(), lagrangian_radii(&sim.collisionless));
+    let t_end = 25.0;
+    let mut worst_r: f64 = 0.0;
+    while sim.time < t_end - 1e-12 {
+        sim.step(t_end - sim.time).unwrap();
+        if sim.step % 100 == 0 {
+            let r = lagrangian_radii(&sim.collisionless);
+            worst_r = (0..3).fold(worst_r, |w, k| w.max((r[k] / r0[k] - 1.0).abs()));
+            let de = (sim.budget().total_energy() - b0.total_energy()) / b0.total_energy().abs();
+            println!(
+                "t = {:.2}, step {}: radii {r:.4?}, dE/E {de:.2e}",
+                sim.time, sim.step
+            );
+        }
+    }
+    let (b1, r1) = (sim.budget(), lagrangian_radii(&sim.collisionless));
+    let de = (b1.total_energy() - b0.total_energy()).abs() / b0.total_energy().abs();
+    for k in 0..3 {
+        worst_r = worst_r.max((r1[k] / r0[k] - 1.0).abs());
+    }
+    println!("{} steps: dE/E {de:.2e}, Lagrangian radii {r0:.4?} -> {r1:.4?}, largest change on the way {worst_r:.3}", sim.step);
+    assert!(de < 1e-3, "energy drifted by {de}");
+    assert!(worst_r < 0.03, "a Lagrangian radius changed by {worst_r}");
+}

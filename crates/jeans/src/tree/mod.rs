@@ -387,33 +387,44 @@ fn split_items(
     if !(ext[axis] > 0.0) {
         return None;
     }
-    let mid = match split {
-        SplitRule::Midpoint => {
-            let cut = 0.5 * (lo[axis] + hi[axis]);
-            // Hoare-style partition: x < cut goes left. Both sides are non-empty because the
-            // bounds are tight and ext > 0 (the minimum is < cut <= the maximum).
-            let mut i = 0;
-            let mut j = items.len();
-            while i < j {
-                if items[i].x[axis] < cut {
-                    i += 1;
-                } else {
-                    j -= 1;
-                    items.swap(i, j);
-                }
-            }
-            if i == 0 || i == items.len() {
-                // Only possible when rounding puts cut on an extreme: split by count.
-                median_partition(items, axis)
+    if let SplitRule::Midpoint = split {
+        let cut = 0.5 * (lo[axis] + hi[axis]);
+        // Hoare-style partition (x < cut goes left) that gathers both parts' tight bounds
+        // in the same pass. Both sides are non-empty because the bounds are tight and
+        // ext > 0 (the minimum is < cut <= the maximum).
+        let (mut l, mut r) = (EMPTY, EMPTY);
+        let mut i = 0;
+        let mut j = items.len();
+        while i < j {
+            let x = items[i].x;
+            if x[axis] < cut {
+                grow(&mut l, x);
+                i += 1;
             } else {
-                i
+                j -= 1;
+                items.swap(i, j);
+                grow(&mut r, x);
             }
         }
-        SplitRule::Median => median_partition(items, axis),
-    };
+        if i > 0 && i < items.len() {
+            return Some((i, l, r));
+        }
+        // Only possible when rounding puts cut on an extreme: split by count below.
+    }
+    let mid = median_partition(items, axis);
     let l = bounds(&items[..mid]);
     let r = bounds(&items[mid..]);
     Some((mid, l, r))
+}
+
+const EMPTY: Bounds = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+
+#[inline(always)]
+fn grow(b: &mut Bounds, x: [f64; 3]) {
+    for k in 0..3 {
+        b.0[k] = b.0[k].min(x[k]);
+        b.1[k] = b.1[k].max(x[k]);
+    }
 }
 
 fn median_partition(items: &mut [Item], axis: usize) -> usize {
