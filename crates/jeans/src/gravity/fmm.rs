@@ -33,9 +33,10 @@ pub struct GravityParams {
     /// in mutual form): a cell pair is accepted only if, for both sides, the estimated error
     /// `G M (r_A + r_B)^p / d^(p+2)` of the expansion is below `tolerance` times the
     /// smallest acceleration in the receiving cell, taken from a first, cheap solve. `None`:
-    /// the geometric criterion alone. The estimate is not yet calibrated: measured on a
-    /// Plummer sphere (N = 5000, p = 4) the 99th percentile error is ~100x the tolerance
-    /// (1.5e-2 at 1e-4, 9.5e-4 at 1e-5).
+    /// the geometric criterion alone. With the particle-cell interactions for wide leaves the
+    /// 99th percentile error follows the tolerance (Plummer N = 1e5, p = 5: 1.1e-3 at 1e-3,
+    /// 5.2e-4 at 5e-4, 1.6e-4 at 1e-4), at about the cost of the geometric default for the
+    /// same error, the first solve included.
     pub tolerance: Option<f64>,
     /// Newton's constant in code units.
     pub g: f64,
