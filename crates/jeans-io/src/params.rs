@@ -1954,6 +1954,7 @@ impl RunParams {
         p.hydro.sound_speed = 0.3225;
         p.gravity.enabled = true;
         p.gravity.softening = 0.01;
+        p.gravity.adaptive_softening = true;
         p.time.t_end = 0.9;
         p.output.snapshot_interval = 0.1;
         p
