@@ -156,3 +156,34 @@ fn error_statistics_invariant_under_translation_rotation_permutation() {
         }
     }
 }
+
+/// The walk and the downward pass split work across threads only along subtrees, and each
+/// node and particle receives its contributions in an order fixed by the tree: 1 and 2
+/// threads give bit-identical accelerations and potentials (N above the task cutoff, so the
+/// parallel paths run).
+#[test]
+fn fmm_is_independent_of_thread_count() {
+    let n = 30_000;
+    let (pos, _, mass) = plummer(n, 1.0, 1.0, 50.0, 9);
+    let (tree, order) = Tree::build(&pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, Boundary::Open);
+    let tpos: Vec<_> = order.iter().map(|&i| pos[i]).collect();
+    let tmass: Vec<_> = order.iter().map(|&i| mass[i]).collect();
+    let eps = vec![1e-3; n];
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| fmm_gravity(&tree, &tpos, &tmass, &eps, &GravityParams::default()))
+            .unwrap()
+    };
+    let (one, two) = (run(1), run(2));
+    let bits = |r: &jeans::gravity::fmm::GravityResult| -> Vec<u64> {
+        r.acc
+            .iter()
+            .flat_map(|a| a.iter().map(|v| v.to_bits()))
+            .chain(r.pot.iter().map(|v| v.to_bits()))
+            .collect()
+    };
+    assert_eq!(bits(&one), bits(&two));
+}

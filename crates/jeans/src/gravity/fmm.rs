@@ -197,42 +197,9 @@ pub fn fmm_gravity(
         .collect();
     let mut parts = vec![ParticleAcc::default(); n];
     walk.self_interaction(0, &mut nodes, &mut parts);
-    // Downward pass: pre-order, so each parent's expansion is complete before its children.
-    let mut mono = vec![0.0; t.len()];
-    let mut child_local = vec![0.0; t.len()];
-    for i in 0..tree.nodes.len() {
-        let node = tree.nodes[i];
-        // The M2L filled only the coefficients with k_z <= 1.
-        t.complete_local(&mut nodes[i].local);
-        if node.is_leaf() {
-            let z = up.z[i];
-            for a in node.range() {
-                let (phi, acc) = t.l2p(
-                    &nodes[i].local,
-                    [pos[a][0] - z[0], pos[a][1] - z[1], pos[a][2] - z[2]],
-                    &mut mono,
-                );
-                let pa = &mut parts[a];
-                pa.pot += phi;
-                for k in 0..3 {
-                    pa.acc[k] += acc[k];
-                }
-            }
-        } else {
-            for c in [i + 1, node.right as usize] {
-                let d = [
-                    up.z[c][0] - up.z[i][0],
-                    up.z[c][1] - up.z[i][1],
-                    up.z[c][2] - up.z[i][2],
-                ];
-                child_local.iter_mut().for_each(|v| *v = 0.0);
-                t.l2l(&nodes[i].local, d, &mut mono, &mut child_local);
-                for (dst, src) in nodes[c].local.iter_mut().zip(&child_local) {
-                    *dst += src;
-                }
-            }
-        }
-    }
+    // Downward pass: each parent's expansion is complete before its children's.
+    let mut scratch = DownScratch::new(t.len());
+    walk.downward(0, &mut nodes, &mut parts, &mut scratch);
     Ok(GravityResult {
         acc: parts.iter().map(|p| p.acc).collect(),
         pot: parts.iter().map(|p| p.pot).collect(),
@@ -734,6 +701,82 @@ impl Walk<'_> {
             oj.acc[1] += b_ay[j];
             oj.acc[2] += b_az[j];
             oj.pot += b_pot[j];
+        }
+    }
+}
+
+/// Buffers of the downward pass.
+struct DownScratch {
+    mono: Vec<f64>,
+    child_local: Vec<f64>,
+}
+
+impl DownScratch {
+    fn new(nt: usize) -> Self {
+        DownScratch {
+            mono: vec![0.0; nt],
+            child_local: vec![0.0; nt],
+        }
+    }
+}
+
+impl Walk<'_> {
+    /// L2L and L2P over subtree `i` (whose node slice starts with node i), parallel over
+    /// subtrees like the walk. Each node's arithmetic is the same for any thread count.
+    fn downward(
+        &self,
+        i: usize,
+        nodes: &mut [NodeAcc],
+        parts: &mut [ParticleAcc],
+        s: &mut DownScratch,
+    ) {
+        let (t, up) = (self.t, self.up);
+        let node = self.tree.nodes[i];
+        // The M2L filled only the coefficients with k_z <= 1.
+        t.complete_local(&mut nodes[0].local);
+        if node.is_leaf() {
+            let z = up.z[i];
+            for (a, pa) in node.range().zip(parts.iter_mut()) {
+                let x = self.pos[a];
+                let (phi, acc) = t.l2p(
+                    &nodes[0].local,
+                    [x[0] - z[0], x[1] - z[1], x[2] - z[2]],
+                    &mut s.mono,
+                );
+                pa.pot += phi;
+                for k in 0..3 {
+                    pa.acc[k] += acc[k];
+                }
+            }
+            return;
+        }
+        let (l, r) = (i + 1, node.right as usize);
+        {
+            let (head, tail) = nodes.split_at_mut(1);
+            let parent = &head[0].local;
+            for (c, slot) in [(l, 0), (r, up.nsub[l])] {
+                let d = [
+                    up.z[c][0] - up.z[i][0],
+                    up.z[c][1] - up.z[i][1],
+                    up.z[c][2] - up.z[i][2],
+                ];
+                s.child_local.iter_mut().for_each(|v| *v = 0.0);
+                t.l2l(parent, d, &mut s.mono, &mut s.child_local);
+                for (dst, src) in tail[slot].local.iter_mut().zip(&s.child_local) {
+                    *dst += src;
+                }
+            }
+        }
+        let sp = self.split(i, nodes, parts);
+        let ((l, nl, pl), (r, nr, pr)) = (sp.left, sp.right);
+        if node.count as usize > TASK_CUTOFF {
+            rayon::join(
+                || self.downward(l, nl, pl, s),
+                || self.downward(r, nr, pr, &mut DownScratch::new(t.len())),
+            );
+        } else {
+            self.downward(l, nl, pl, s);
+            self.downward(r, nr, pr, s);
         }
     }
 }
