@@ -215,6 +215,7 @@ fn drive(params: &RunParams, source: &str, out_dir: &Path, base: &Path) -> Resul
             params: jeans::gravity::fmm::GravityParams {
                 order: g.order,
                 theta: g.theta,
+                tolerance: (g.tolerance > 0.0).then_some(g.tolerance),
                 g: g.g,
                 ..Default::default()
             },

@@ -248,6 +248,9 @@ pub struct GravitySection {
     pub order: usize,
     /// Opening angle, in (0, 1). Default 0.5.
     pub theta: f64,
+    /// Relative force tolerance of the accuracy-driven acceptance, in [0, 1); 0 = the
+    /// geometric criterion (theta) alone. Default 0.
+    pub tolerance: f64,
 }
 
 impl Default for GravitySection {
@@ -259,6 +262,7 @@ impl Default for GravitySection {
             adaptive_softening: false,
             order: 5,
             theta: 0.5,
+            tolerance: 0.0,
         }
     }
 }
@@ -656,6 +660,7 @@ impl RunParams {
             e("gravity", "adaptive_softening", Val::Bool(gr.adaptive_softening), "gas softening eps = 2h/3 (support = the SPH kernel's) with the Price & Monaghan (2007) correction, instead of softening"),
             e("gravity", "order", usize_val(gr.order), "multipole expansion order, in [1, 8]"),
             e("gravity", "theta", Val::Real(gr.theta), "opening angle of the multipole acceptance criterion, in (0, 1)"),
+            e("gravity", "tolerance", Val::Real(gr.tolerance), "relative force tolerance of the accuracy-driven acceptance (99th percentile error ~ tolerance), in [0, 1); 0 = theta alone"),
             e(
                 "tree",
                 "leaf_size",
@@ -834,6 +839,15 @@ impl RunParams {
                 "gravity",
                 "theta",
                 real(gr.theta, gr.theta > 0.0 && gr.theta < 1.0, "in (0, 1)"),
+            ),
+            (
+                "gravity",
+                "tolerance",
+                real(
+                    gr.tolerance,
+                    gr.tolerance >= 0.0 && gr.tolerance < 1.0,
+                    "in [0, 1)",
+                ),
             ),
             ("tree", "leaf_size", int_in(tr.leaf_size, 1, 1024)),
             ("tree", "split", one_of(&tr.split, TREE_SPLITS)),
@@ -1353,8 +1367,10 @@ wendland_bias_correction = false
 enabled = true
 g = 2.0
 softening = 0.05
+adaptive_softening = true
 order = 3
 theta = 0.6
+tolerance = 0.001
 
 [tree]
 leaf_size = 16
@@ -1486,7 +1502,7 @@ snapshot_prefix = "sod"
     #[test]
     fn flatten_lists_every_parameter() {
         let flat = RunParams::default().flatten();
-        assert_eq!(flat.len(), 41);
+        assert_eq!(flat.len(), 43);
         let get = |k: &str| flat.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
         assert_eq!(get("simulation:name"), Some("jeans"));
         assert_eq!(get("hydro:eta"), Some("default"));
