@@ -1,5 +1,6 @@
 //! Input and output for Jeans: parameter files, HDF5 snapshots, logs.
 
+pub mod checkpoint;
 pub mod hdf5_snapshot;
 pub mod info;
 pub mod initial_conditions;

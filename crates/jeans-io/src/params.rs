@@ -269,6 +269,10 @@ pub struct OutputSection {
     pub snapshot_interval: f64,
     /// Snapshot file name prefix. Default `"snapshot"`.
     pub snapshot_prefix: String,
+    /// Steps between checkpoints; 0 (default) = by wall time only.
+    pub checkpoint_every_steps: u64,
+    /// Wall-clock minutes between checkpoints, >= 0; 0 = by steps only. Default 30.
+    pub checkpoint_every_minutes: f64,
 }
 
 impl Default for OutputSection {
@@ -277,6 +281,8 @@ impl Default for OutputSection {
             directory: "output".to_owned(),
             snapshot_interval: 0.05,
             snapshot_prefix: "snapshot".to_owned(),
+            checkpoint_every_steps: 0,
+            checkpoint_every_minutes: 30.0,
         }
     }
 }
@@ -718,6 +724,18 @@ impl RunParams {
                 Val::Str(&o.snapshot_prefix),
                 "snapshot file name prefix",
             ),
+            e(
+                "output",
+                "checkpoint_every_steps",
+                Val::Int(o.checkpoint_every_steps),
+                "steps between checkpoints (output/checkpoint.jeans); 0 = by wall time only",
+            ),
+            e(
+                "output",
+                "checkpoint_every_minutes",
+                Val::Real(o.checkpoint_every_minutes),
+                "wall-clock minutes between checkpoints, >= 0; 0 = by steps only (one is always written at the end and on SIGINT/SIGTERM)",
+            ),
         ]
     }
 
@@ -876,6 +894,15 @@ impl RunParams {
                     o.snapshot_interval,
                     o.snapshot_interval > 0.0,
                     "finite and > 0",
+                ),
+            ),
+            (
+                "output",
+                "checkpoint_every_minutes",
+                real(
+                    o.checkpoint_every_minutes,
+                    o.checkpoint_every_minutes >= 0.0,
+                    "finite and >= 0",
                 ),
             ),
         ];
@@ -1368,6 +1395,8 @@ max_steps = 100000
 directory = "out/sod"
 snapshot_interval = 0.025
 snapshot_prefix = "sod"
+checkpoint_every_steps = 50
+checkpoint_every_minutes = 10.0
 "#;
 
     fn parse_err(text: &str) -> (usize, usize, String, String) {
@@ -1716,6 +1745,7 @@ snapshot_prefix = "sod"
             ("time", "dt_min"),
             ("time", "dt_max"),
             ("output", "snapshot_interval"),
+            ("output", "checkpoint_every_minutes"),
         ] {
             for bad in ["nan", "-nan", "+nan", "inf", "-inf"] {
                 if key == "dt_max" && bad == "inf" {
@@ -1786,6 +1816,7 @@ snapshot_prefix = "sod"
             ("time", "dt_max", "0"),
             ("time", "dt_max", "1e-13"),
             ("output", "snapshot_interval", "0"),
+            ("output", "checkpoint_every_minutes", "-1"),
         ];
         for (section, key, value) in bad {
             let text = format!("[{section}]\n{key} = {value}\n");

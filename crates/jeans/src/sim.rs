@@ -255,6 +255,39 @@ impl Simulation {
         Ok(sim)
     }
 
+    /// A simulation continuing from saved state (a checkpoint), bit-identically: the
+    /// particles stay in the order given and no force is recomputed, since the saved `acc`,
+    /// `du_dt` and `div_v` are what the next [`Self::step`] reads first. The tree is left
+    /// empty: `step` rebuilds it before any use. Every per-particle field must have the
+    /// same length.
+    pub fn from_saved_state(
+        particles: Particles,
+        collisionless: Particles,
+        boundary: Boundary,
+        config: SphConfig,
+        timestep: TimestepParams,
+        gravity: Option<GravityConfig>,
+        (time, step): (f64, u64),
+        timers: StageTimes,
+        last_density: DensityReport,
+    ) -> Result<Self, SimError> {
+        let sim = Simulation {
+            particles,
+            boundary,
+            config,
+            timestep,
+            time,
+            step,
+            tree: Tree::build(&[], 1, config.split, boundary).0,
+            timers,
+            last_density,
+            gravity,
+            collisionless,
+        };
+        sim.check_finite()?;
+        Ok(sim)
+    }
+
     /// Rebuilds the tree (renumbering the particles into tree order) and returns the
     /// permutation applied, so that callers can reorder their own per-particle arrays.
     pub fn rebuild_tree(&mut self) -> Vec<usize> {
