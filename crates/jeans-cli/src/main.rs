@@ -4,6 +4,7 @@ mod bench;
 mod forces;
 mod ic;
 mod render;
+mod restart;
 mod run;
 
 use clap::{Parser, Subcommand};
@@ -24,12 +25,17 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run a simulation from a TOML parameter file, or the built-in default problem.
+    /// SIGINT/SIGTERM stop it after the current step with a checkpoint (exit status 130/143).
     Run {
-        /// Parameter file (TOML). Without it, the built-in default runs.
+        /// Parameter file (TOML). Without it, the built-in default runs; with --resume, it
+        /// may change only t_end, max_steps, threads and the checkpoint keys.
         params: Option<PathBuf>,
         /// Output folder (overrides [output] directory).
-        #[arg(long, short)]
+        #[arg(long, short, conflicts_with = "resume")]
         output: Option<PathBuf>,
+        /// Continue the run whose output folder is DIR from its checkpoint (docs/restarts.md).
+        #[arg(long, value_name = "DIR")]
+        resume: Option<PathBuf>,
         /// Worker threads (overrides [simulation] threads; 0 = all cores).
         #[arg(long)]
         threads: Option<usize>,
@@ -197,8 +203,16 @@ fn main() -> ExitCode {
         Command::Run {
             params,
             output,
+            resume,
             threads,
-        } => run::run(params.as_deref(), output, threads),
+        } => match run::run(params.as_deref(), output, threads, resume.as_deref()) {
+            // 128 + signal, the shell's convention for a run ended by a signal.
+            Ok(run::RunEnd::Interrupted(sig)) => {
+                return ExitCode::from(u8::try_from(128 + sig).unwrap_or(1))
+            }
+            Ok(run::RunEnd::Finished) => Ok(()),
+            Err(e) => Err(e),
+        },
         Command::Forces {
             snapshot,
             output,

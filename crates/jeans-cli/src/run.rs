@@ -1,6 +1,7 @@
 //! `jeans run`: parameters -> initial conditions -> evolution -> snapshots and logs.
 
-use indicatif::{ProgressBar, ProgressStyle};
+use crate::restart::Signals;
+use indicatif::{HumanDuration, ProgressBar, ProgressStyle};
 use jeans::boundary::Boundary;
 use jeans::exact::isothermal::{IsothermalRiemann, IsothermalState};
 use jeans::exact::l1_error;
@@ -11,40 +12,75 @@ use jeans::ics::random::SplitMix64;
 use jeans::ics::shock_tube::{Arrangement, ShockTube};
 use jeans::integrate::timestep::TimestepParams;
 use jeans::kernel::KernelKind;
-use jeans::sim::{Simulation, SphConfig};
+use jeans::sim::{GravityConfig, Simulation, SphConfig};
 use jeans::tree::SplitRule;
 use jeans::Particles;
+use jeans_io::checkpoint::{write_checkpoint, Checkpoint, CHECKPOINT_FILE};
 use jeans_io::hdf5_snapshot::write_snapshot;
 use jeans_io::params::RunParams;
 use jeans_io::snapshot::{SnapshotMeta, CODE_UNITS};
+use std::borrow::Cow;
 use std::fs::File;
-use std::io::{BufWriter, IsTerminal, Write};
+use std::io::{BufWriter, IsTerminal, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Duration, Instant};
+
+/// How a run ended without an error.
+pub enum RunEnd {
+    /// Reached `t_end` or `max_steps`.
+    Finished,
+    /// Stopped by this signal after writing a checkpoint.
+    Interrupted(i32),
+}
+
+/// Where a run starts.
+enum Start {
+    /// From the initial conditions of the parameters.
+    Fresh,
+    /// From the checkpoint in the output folder.
+    Resume(Box<Checkpoint<'static>>),
+}
 
 pub fn run(
     params_path: Option<&Path>,
     output: Option<PathBuf>,
     threads: Option<usize>,
-) -> Result<(), String> {
-    let params = match params_path {
-        Some(p) => RunParams::from_file(p).map_err(|e| e.to_string())?,
-        None => RunParams::builtin_default(),
+    resume: Option<&Path>,
+) -> Result<RunEnd, String> {
+    let (params, source, out_dir, start) = match resume {
+        None => {
+            let params = match params_path {
+                Some(p) => RunParams::from_file(p).map_err(|e| e.to_string())?,
+                None => RunParams::builtin_default(),
+            };
+            let source = params_path
+                .map(|p| p.display().to_string())
+                .unwrap_or_else(|| "the built-in default".into());
+            let out_dir = output.unwrap_or_else(|| PathBuf::from(&params.output.directory));
+            (params, source, out_dir, Start::Fresh)
+        }
+        Some(dir) => {
+            let (params, ck) = crate::restart::load(dir, params_path)?;
+            let source = dir.join(CHECKPOINT_FILE).display().to_string();
+            (
+                params,
+                source,
+                dir.to_path_buf(),
+                Start::Resume(Box::new(ck)),
+            )
+        }
     };
-    let source = params_path
-        .map(|p| p.display().to_string())
-        .unwrap_or_else(|| "the built-in default".into());
     let threads = threads.unwrap_or(params.simulation.threads);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .map_err(|e| format!("cannot start {threads} threads: {e}"))?;
-    let out_dir = output.unwrap_or_else(|| PathBuf::from(&params.output.directory));
     let base = params_path
         .and_then(|p| p.parent())
         .map(Path::to_path_buf)
         .unwrap_or_default();
-    pool.install(|| drive(&params, &source, &out_dir, &base))
+    let signals = crate::restart::Signals::install()?;
+    pool.install(|| drive(&params, &source, &out_dir, &base, start, &signals))
 }
 
 /// The method's choices from the parameters (names were checked when the file was read).
@@ -120,17 +156,7 @@ pub fn initial_conditions(
             tube.seed = ic.seed;
             tube.gamma = config.eos.gamma();
             let (p, b) = tube.build();
-            let reference = match config.eos {
-                EquationOfState::Adiabatic { gamma } => {
-                    let st = |s: &jeans::ics::shock_tube::TubeState| PrimitiveState { rho: s.rho, u: s.vx, p: s.pressure };
-                    IdealRiemann::new(st(&tube.left), st(&tube.right), gamma).map(Reference::Ideal).unwrap_or(Reference::None)
-                }
-                EquationOfState::Isothermal { sound_speed } => IsothermalRiemann::new(IsothermalState::new(tube.left.rho, tube.left.vx), IsothermalState::new(tube.right.rho, tube.right.vx), sound_speed)
-                    .map(Reference::Isothermal)
-                    .unwrap_or(Reference::None),
-                _ => Reference::None,
-            };
-            Ok((p, Particles::default(), b, reference))
+            Ok((p, Particles::default(), b, tube_reference(&tube, config)))
         }
         "uniform_box" => {
             let (mut p, b) = uniform_box(ic.resolution, 1.0, ic.density, ic.jitter, ic.seed, eta);
@@ -180,7 +206,72 @@ pub fn initial_conditions(
     }
 }
 
-fn drive(params: &RunParams, source: &str, out_dir: &Path, base: &Path) -> Result<(), String> {
+/// The exact solution of a shock tube's initial states.
+fn tube_reference(tube: &ShockTube, config: &SphConfig) -> Reference {
+    match config.eos {
+        EquationOfState::Adiabatic { gamma } => {
+            let st = |s: &jeans::ics::shock_tube::TubeState| PrimitiveState {
+                rho: s.rho,
+                u: s.vx,
+                p: s.pressure,
+            };
+            IdealRiemann::new(st(&tube.left), st(&tube.right), gamma)
+                .map(Reference::Ideal)
+                .unwrap_or(Reference::None)
+        }
+        EquationOfState::Isothermal { sound_speed } => IsothermalRiemann::new(
+            IsothermalState::new(tube.left.rho, tube.left.vx),
+            IsothermalState::new(tube.right.rho, tube.right.vx),
+            sound_speed,
+        )
+        .map(Reference::Isothermal)
+        .unwrap_or(Reference::None),
+        _ => Reference::None,
+    }
+}
+
+/// The reference of a resumed run, without building its initial conditions again.
+fn reference_of(params: &RunParams, config: &SphConfig) -> Reference {
+    let ic = &params.initial_conditions;
+    let tube = match ic.kind.as_str() {
+        "sod" => ShockTube::sod(ic.resolution),
+        "isothermal_shock" => ShockTube::isothermal(ic.resolution),
+        _ => return Reference::None,
+    };
+    tube_reference(&tube, config)
+}
+
+fn timestep_params(params: &RunParams) -> TimestepParams {
+    TimestepParams {
+        courant: params.time.courant,
+        acceleration: params.time.acceleration,
+        energy: params.time.energy,
+        dt_max: params.time.dt_max,
+        dt_min: params.time.dt_min,
+    }
+}
+
+fn gravity_config(params: &RunParams) -> Option<GravityConfig> {
+    let g = &params.gravity;
+    g.enabled.then(|| GravityConfig {
+        params: jeans::gravity::fmm::GravityParams {
+            order: g.order,
+            theta: g.theta,
+            g: g.g,
+            ..Default::default()
+        },
+        softening: g.softening,
+        collisionless_softening: g.softening,
+    })
+}
+
+/// A fresh run up to its first step: initial conditions, forces, snapshot 0, log row 0.
+fn start_fresh(
+    params: &RunParams,
+    source: &str,
+    out_dir: &Path,
+    base: &Path,
+) -> Result<(Simulation, Snapshots, Log, f64, Reference), String> {
     let config = sph_config(params)?;
     let (particles, collisionless, boundary, reference) =
         initial_conditions(params, &config, base)?;
@@ -189,64 +280,161 @@ fn drive(params: &RunParams, source: &str, out_dir: &Path, base: &Path) -> Resul
     }
     std::fs::create_dir_all(out_dir)
         .map_err(|e| format!("cannot create output folder {}: {e}", out_dir.display()))?;
-    let used = out_dir.join("used_parameters.toml");
-    std::fs::write(&used, params.to_toml_string())
-        .map_err(|e| format!("cannot write {}: {e}", used.display()))?;
-    let n = particles.len();
+    write_used_parameters(params, out_dir)?;
     eprintln!(
-        "jeans: {} from {source}: {n} particles, kernel {}, {:?}, t_end = {}, output in {}",
+        "jeans: {} from {source}: {} particles, kernel {}, {:?}, t_end = {}, output in {}",
         params.initial_conditions.kind,
+        particles.len(),
         config.kernel.name(),
         config.eos,
         params.time.t_end,
         out_dir.display()
     );
-    let ts = TimestepParams {
-        courant: params.time.courant,
-        acceleration: params.time.acceleration,
-        energy: params.time.energy,
-        dt_max: params.time.dt_max,
-        dt_min: params.time.dt_min,
-    };
-    let wall0 = Instant::now();
-    let mut sim = if params.gravity.enabled {
-        let g = &params.gravity;
-        let gravity = jeans::sim::GravityConfig {
-            params: jeans::gravity::fmm::GravityParams {
-                order: g.order,
-                theta: g.theta,
-                g: g.g,
-                ..Default::default()
-            },
-            softening: g.softening,
-            collisionless_softening: g.softening,
-        };
-        Simulation::with_gravity(particles, collisionless, boundary, config, ts, 0.0, gravity)
-    } else {
-        Simulation::new(particles, boundary, config, ts, 0.0)
+    let ts = timestep_params(params);
+    let sim = match gravity_config(params) {
+        Some(g) => Simulation::with_gravity(particles, collisionless, boundary, config, ts, 0.0, g),
+        None => Simulation::new(particles, boundary, config, ts, 0.0),
     }
     .map_err(|e| e.to_string())?;
-    let meta_params = params.flatten();
-    let mut snapshots = Snapshots {
-        dir: out_dir.to_path_buf(),
-        prefix: params.output.snapshot_prefix.clone(),
-        count: 0,
-        last: None,
-        last_time: None,
-        run_name: params.simulation.name.clone(),
-        parameters: meta_params,
-    };
+    let mut snapshots = Snapshots::new(params, out_dir);
     snapshots.write(&sim)?;
     let mut log = Log::create(out_dir)?;
     log.write(&sim, 0.0, 0.0)?;
+    let next_output = params.output.snapshot_interval.min(params.time.t_end);
+    Ok((sim, snapshots, log, next_output, reference))
+}
+
+/// A resumed run: the checkpoint's state, its snapshot counter, its logs cut back to it.
+fn start_resumed(
+    params: &RunParams,
+    source: &str,
+    out_dir: &Path,
+    ck: Checkpoint<'static>,
+) -> Result<(Simulation, Snapshots, Log, f64, Reference), String> {
+    let config = sph_config(params)?;
+    let sim = Simulation::from_saved_state(
+        ck.gas.into_owned(),
+        ck.collisionless.into_owned(),
+        ck.boundary,
+        config,
+        timestep_params(params),
+        gravity_config(params),
+        (ck.time, ck.step),
+        ck.timers,
+        ck.last_density,
+    )
+    .map_err(|e| format!("{source}: {e}"))?;
+    let log = Log::resume(out_dir, &ck.logs, ck.step)?;
+    write_used_parameters(params, out_dir)?;
+    eprintln!(
+        "jeans: resuming {} from {source}: step {}, t = {} of t_end = {}, {} particles",
+        params.simulation.name,
+        sim.step,
+        sim.time,
+        params.time.t_end,
+        sim.particles.len() + sim.collisionless.len(),
+    );
+    let mut snapshots = Snapshots::new(params, out_dir);
+    snapshots.count = usize::try_from(ck.snapshot_count).unwrap_or(usize::MAX);
+    if let Some((name, time)) = ck.last_snapshot {
+        snapshots.last = Some(out_dir.join(name));
+        snapshots.last_time = Some(time);
+    }
+    // min: the schedule is unchanged unless a new t_end cuts it short.
+    let next_output = ck.next_output.min(params.time.t_end);
+    Ok((
+        sim,
+        snapshots,
+        log,
+        next_output,
+        reference_of(params, &config),
+    ))
+}
+
+fn write_used_parameters(params: &RunParams, out_dir: &Path) -> Result<(), String> {
+    let used = out_dir.join("used_parameters.toml");
+    std::fs::write(&used, params.to_toml_string())
+        .map_err(|e| format!("cannot write {}: {e}", used.display()))
+}
+
+/// Writes the checkpoint of the state after the last completed step.
+fn save_checkpoint(
+    params: &RunParams,
+    sim: &Simulation,
+    snapshots: &Snapshots,
+    log: &mut Log,
+    next_output: f64,
+    wall_seconds: f64,
+) -> Result<PathBuf, String> {
+    let path = snapshots.dir.join(CHECKPOINT_FILE);
+    // The logs reach the disk first, so the lengths recorded are there after a crash.
+    let logs = log.sync()?;
+    let ck = Checkpoint {
+        parameters: params.to_toml_string(),
+        code_version: env!("CARGO_PKG_VERSION").into(),
+        time: sim.time,
+        step: sim.step,
+        boundary: sim.boundary,
+        gas: Cow::Borrowed(&sim.particles),
+        collisionless: Cow::Borrowed(&sim.collisionless),
+        timers: sim.timers,
+        last_density: sim.last_density,
+        snapshot_count: snapshots.count as u64,
+        last_snapshot: snapshots
+            .last
+            .as_ref()
+            .zip(snapshots.last_time)
+            .and_then(|(p, t)| Some((p.file_name()?.to_string_lossy().into_owned(), t))),
+        next_output,
+        logs,
+        wall_seconds,
+    };
+    write_checkpoint(&path, &ck).map_err(|e| {
+        format!(
+            "{e}. The run stopped at step {}; the previous checkpoint, if any, is intact: fix the cause and continue with `jeans run --resume {}`",
+            sim.step,
+            snapshots.dir.display()
+        )
+    })?;
+    Ok(path)
+}
+
+fn drive(
+    params: &RunParams,
+    source: &str,
+    out_dir: &Path,
+    base: &Path,
+    start: Start,
+    signals: &Signals,
+) -> Result<RunEnd, String> {
+    let wall0 = Instant::now();
+    let (mut sim, mut snapshots, mut log, mut next_output, reference, wall_before) = match start {
+        Start::Fresh => {
+            let (sim, s, l, o, r) = start_fresh(params, source, out_dir, base)?;
+            (sim, s, l, o, r, 0.0)
+        }
+        Start::Resume(ck) => {
+            let wall = ck.wall_seconds;
+            let (sim, s, l, o, r) = start_resumed(params, source, out_dir, *ck)?;
+            (sim, s, l, o, r, wall)
+        }
+    };
+    let wall = || wall_before + wall0.elapsed().as_secs_f64();
+    let (step0, time0) = (sim.step, sim.time);
+    let loop_start = Instant::now();
+    let mut schedule = crate::restart::Schedule::new(params);
 
     let t_end = params.time.t_end;
     let interval = params.output.snapshot_interval;
-    let mut next_output = interval.min(t_end);
-    let bar = progress_bar(t_end);
+    let max_steps = params.time.max_steps;
+    let bar = progress_bar(t_end, sim.time);
     let mut last_line = Instant::now();
     let done = |t: f64, target: f64| t >= target - 1e-12 * target.abs().max(1e-300);
     while !done(sim.time, t_end) {
+        if max_steps > 0 && sim.step >= max_steps {
+            eprintln!("jeans: stopping at [time] max_steps = {max_steps}");
+            break;
+        }
         let step_start = Instant::now();
         let info = match sim.step(next_output - sim.time) {
             Ok(i) => i,
@@ -265,54 +453,86 @@ fn drive(params: &RunParams, source: &str, out_dir: &Path, base: &Path) -> Resul
         };
         log.write(&sim, info.dt, step_start.elapsed().as_secs_f64())?;
         if info.density.unconverged > 0 {
-            eprintln!(
-                "jeans: warning: step {}: {} particles' h did not converge",
-                info.step, info.density.unconverged
-            );
+            bar.suspend(|| {
+                eprintln!(
+                    "jeans: warning: step {}: {} particles' h did not converge",
+                    info.step, info.density.unconverged
+                )
+            });
         }
         if done(sim.time, next_output) {
             snapshots.write(&sim)?;
             next_output = (next_output + interval).min(t_end);
         }
-        bar.set_position((sim.time / t_end.max(1e-300) * 1000.0) as u64);
+        let eta = eta_seconds(
+            sim.time - time0,
+            t_end - sim.time,
+            loop_start.elapsed().as_secs_f64(),
+        );
+        bar.set_position(bar_position(sim.time, t_end));
         bar.set_message(format!(
             "t = {:.4} / {t_end}  step {}  dt = {:.2e}",
             sim.time, sim.step, info.dt
         ));
         if bar.is_hidden() && last_line.elapsed().as_secs_f64() > 2.0 {
             eprintln!(
-                "jeans: t = {:.5} / {t_end}, step {}, dt = {:.3e}, wall {:.1} s",
+                "jeans: t = {:.5} / {t_end}, step {}, dt = {:.3e}, wall {:.1} s, ETA {}",
                 sim.time,
                 sim.step,
                 info.dt,
-                wall0.elapsed().as_secs_f64()
+                wall(),
+                eta.map(|s| HumanDuration(Duration::from_secs_f64(s)).to_string())
+                    .unwrap_or_else(|| "unknown".into())
             );
             last_line = Instant::now();
         }
-        if params.time.max_steps > 0 && sim.step >= params.time.max_steps {
+        let signal = signals.received();
+        if signal.is_some() || schedule.due(sim.step) {
+            save_checkpoint(params, &sim, &snapshots, &mut log, next_output, wall())?;
+            schedule.written();
+        }
+        if let Some(sig) = signal {
+            bar.abandon();
             eprintln!(
-                "jeans: stopping at [time] max_steps = {}",
-                params.time.max_steps
+                "jeans: {} received: stopped after step {} at t = {}, checkpoint written to {}; continue with `jeans run --resume {}`",
+                crate::restart::signal_name(sig),
+                sim.step,
+                sim.time,
+                out_dir.join(CHECKPOINT_FILE).display(),
+                out_dir.display()
             );
-            break;
+            return Ok(RunEnd::Interrupted(sig));
         }
     }
     bar.finish_and_clear();
     if snapshots.last_time != Some(sim.time) {
         snapshots.write(&sim)?;
     }
-    log.flush()?;
-    let wall = wall0.elapsed().as_secs_f64();
+    let ck = save_checkpoint(params, &sim, &snapshots, &mut log, next_output, wall())?;
+    let n = sim.particles.len() + sim.collisionless.len();
+    let steps = sim.step - step0;
+    let wall_here = wall0.elapsed().as_secs_f64();
     eprintln!(
-        "jeans: done: t = {}, {} steps, {:.1} s wall ({:.2} us per particle-step)",
+        "jeans: done: t = {}, {} steps, {:.1} s wall ({:.2} us per particle-step), checkpoint {}",
         sim.time,
         sim.step,
-        wall,
-        wall * 1e6 / (n as f64 * sim.step.max(1) as f64)
+        wall(),
+        wall_here * 1e6 / (n.max(1) as f64 * steps.max(1) as f64),
+        ck.display()
     );
     report_against_reference(&sim, &reference);
     crate::render::after_run(out_dir, snapshots.last.as_deref());
-    Ok(())
+    Ok(RunEnd::Finished)
+}
+
+/// Seconds left at the rate of simulated time per wall second so far.
+fn eta_seconds(simulated: f64, left: f64, wall: f64) -> Option<f64> {
+    let eta = left.max(0.0) * wall / simulated;
+    (simulated > 0.0 && eta.is_finite()).then_some(eta)
+}
+
+fn bar_position(t: f64, t_end: f64) -> u64 {
+    (t / t_end.max(1e-300) * 1000.0).clamp(0.0, 1000.0) as u64
 }
 
 /// L1 errors of density, velocity and pressure against the exact solution in the region
@@ -352,7 +572,7 @@ fn report_against_reference(sim: &Simulation, reference: &Reference) {
     println!("L1 error against the exact Riemann solution at t = {t} (0.5 <= x <= 1.5, {} particles): density {e_rho:.4}, velocity {e_v:.4}, pressure {e_p:.4}", sel.len());
 }
 
-fn progress_bar(t_end: f64) -> ProgressBar {
+fn progress_bar(t_end: f64, t: f64) -> ProgressBar {
     let bar = if std::io::stderr().is_terminal() {
         ProgressBar::new(1000)
     } else {
@@ -362,7 +582,10 @@ fn progress_bar(t_end: f64) -> ProgressBar {
         ProgressStyle::with_template("{bar:40.cyan/blue} {percent:>3}% {msg}  ETA {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    bar.set_message(format!("t = 0 / {t_end}"));
+    bar.set_message(format!("t = {t} / {t_end}"));
+    // A resumed run starts part-way: its ETA counts from here.
+    bar.set_position(bar_position(t, t_end));
+    bar.reset_eta();
     bar
 }
 
@@ -377,6 +600,18 @@ struct Snapshots {
 }
 
 impl Snapshots {
+    fn new(params: &RunParams, dir: &Path) -> Snapshots {
+        Snapshots {
+            dir: dir.to_path_buf(),
+            prefix: params.output.snapshot_prefix.clone(),
+            count: 0,
+            last: None,
+            last_time: None,
+            run_name: params.simulation.name.clone(),
+            parameters: params.flatten(),
+        }
+    }
+
     fn write(&mut self, sim: &Simulation) -> Result<(), String> {
         let path = self
             .dir
@@ -421,8 +656,64 @@ impl Log {
             txt: open("log.txt")?,
             path: dir.join("log.csv"),
         };
-        writeln!(log.csv, "step,time,dt,kinetic,thermal,potential,total,px,py,pz,lx,ly,lz,wall_step,wall_tree,wall_density,wall_force,wall_integrate,h_iterations_max,h_unconverged,neighbours_mean").map_err(|e| log.err(e))?;
+        writeln!(log.csv, "step,time,dt,kinetic,thermal,potential,total,px,py,pz,lx,ly,lz,wall_step,wall_tree,wall_density,wall_force,wall_gravity,wall_integrate,h_iterations_max,h_unconverged,neighbours_mean").map_err(|e| log.err(e))?;
         Ok(log)
+    }
+
+    /// The logs of a resumed run, cut back to their `lengths` at the checkpoint: rows a
+    /// killed run wrote after it are dropped, since the resumed run writes them again.
+    fn resume(dir: &Path, lengths: &[(String, u64)], step: u64) -> Result<Log, String> {
+        let open = |name: &str| -> Result<BufWriter<File>, String> {
+            let path = dir.join(name);
+            let want = lengths
+                .iter()
+                .find(|(n, _)| n == name)
+                .map(|(_, l)| *l)
+                .ok_or_else(|| {
+                    format!(
+                        "the checkpoint in {} records no length of {name}",
+                        dir.display()
+                    )
+                })?;
+            let io = |e: std::io::Error| format!("cannot continue {}: {e}", path.display());
+            let mut f = std::fs::OpenOptions::new()
+                .write(true)
+                .open(&path)
+                .map_err(io)?;
+            let have = f.metadata().map_err(io)?.len();
+            if have < want {
+                return Err(format!("cannot continue {}: it is {have} bytes, shorter than the {want} bytes it had at the checkpoint (step {step}), so it was changed since", path.display()));
+            }
+            f.set_len(want).map_err(io)?;
+            f.seek(SeekFrom::End(0)).map_err(io)?;
+            Ok(BufWriter::new(f))
+        };
+        Ok(Log {
+            csv: open("log.csv")?,
+            txt: open("log.txt")?,
+            path: dir.join("log.csv"),
+        })
+    }
+
+    /// Flushes both logs to the disk; their names and lengths.
+    fn sync(&mut self) -> Result<Vec<(String, u64)>, String> {
+        self.flush()?;
+        let mut lengths = Vec::new();
+        for (name, w) in [("log.csv", &self.csv), ("log.txt", &self.txt)] {
+            let f = w.get_ref();
+            let len = f
+                .sync_data()
+                .and_then(|_| f.metadata())
+                .map_err(|e| {
+                    format!(
+                        "cannot write {}: {e}",
+                        self.path.with_file_name(name).display()
+                    )
+                })?
+                .len();
+            lengths.push((name.to_string(), len));
+        }
+        Ok(lengths)
     }
 
     fn err(&self, e: std::io::Error) -> String {
@@ -436,7 +727,7 @@ impl Log {
         let potential = b.potential;
         let total = b.total_energy();
         let row = format!(
-            "{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:.6},{:.6},{:.6},{:.6},{:.6},{},{},{:.2}",
+            "{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{},{:.2}",
             sim.step,
             sim.time,
             dt,
@@ -454,6 +745,7 @@ impl Log {
             t.tree.as_secs_f64(),
             t.density.as_secs_f64(),
             t.force.as_secs_f64(),
+            t.gravity.as_secs_f64(),
             t.integrate.as_secs_f64(),
             d.max_iterations,
             d.unconverged,
@@ -462,7 +754,9 @@ impl Log {
         writeln!(self.csv, "{row}").map_err(|e| self.err(e))?;
         writeln!(self.txt, "step {:6}  t = {:.6e}  dt = {:.3e}  E = {:.8e}  (kin {:.4e}, th {:.4e})  h-iter {}  ngb {:.1}  wall {:.3} s", sim.step, sim.time, dt, total, b.kinetic, b.thermal, d.max_iterations, d.mean_neighbours, wall_step)
             .map_err(|e| self.err(e))?;
-        Ok(())
+        // Every row reaches the file at once: `tail -f` follows the run, and a killed run
+        // loses no row (a resumed one cuts them back to its checkpoint).
+        self.flush()
     }
 
     fn flush(&mut self) -> Result<(), String> {

@@ -20,6 +20,7 @@ use jeans::boundary::Boundary;
 use jeans::hydro::DensityReport;
 use jeans::sim::StageTimes;
 use jeans::Particles;
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::fs;
 use std::io::{BufWriter, Write};
@@ -38,7 +39,7 @@ const FRAME_BYTES: usize = 8 + 4 + 8 + 8 + 4;
 
 /// The state of a run after a completed step.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Checkpoint {
+pub struct Checkpoint<'a> {
     /// The run's parameters as TOML (`RunParams::to_toml_string`).
     pub parameters: String,
     /// `jeans` version that wrote the file (bit-identity holds within one build).
@@ -46,9 +47,10 @@ pub struct Checkpoint {
     pub time: f64,
     pub step: u64,
     pub boundary: Boundary,
-    /// Gas particles, every field, in the order the simulation holds them.
-    pub gas: Particles,
-    pub collisionless: Particles,
+    /// Gas particles, every field, in the order the simulation holds them (borrowed when
+    /// writing, so that a checkpoint costs no copy of the particles).
+    pub gas: Cow<'a, Particles>,
+    pub collisionless: Cow<'a, Particles>,
     pub timers: StageTimes,
     pub last_density: DensityReport,
     /// Snapshots written so far (the next one gets this number).
@@ -183,7 +185,7 @@ fn density_report_fields(d: &DensityReport) -> (Vec<u64>, Vec<f64>) {
     )
 }
 
-fn records(ck: &Checkpoint) -> Vec<(String, Data<'_>)> {
+fn records<'c>(ck: &'c Checkpoint<'_>) -> Vec<(String, Data<'c>)> {
     let mut r: Vec<(String, Data<'_>)> = vec![
         ("parameters".into(), Data::Bytes(ck.parameters.as_bytes())),
         (
@@ -293,7 +295,7 @@ fn write_record<W: Write>(w: &mut Hashing<W>, name: &str, data: &Data<'_>) -> st
 }
 
 /// The checkpoint's bytes, written to `out`.
-pub fn encode<W: Write>(out: W, ck: &Checkpoint) -> std::io::Result<W> {
+pub fn encode<W: Write>(out: W, ck: &Checkpoint<'_>) -> std::io::Result<W> {
     let mut w = Hashing {
         inner: out,
         crc: crc32fast::Hasher::new(),
@@ -322,7 +324,7 @@ pub fn temp_path(path: &Path) -> PathBuf {
 /// Writes `ck` to `path` atomically: a temporary file in the same folder, synced, renamed
 /// over `path`, then the folder synced. On any error the temporary file is removed and an
 /// existing checkpoint at `path` is untouched.
-pub fn write_checkpoint(path: &Path, ck: &Checkpoint) -> Result<(), CheckpointError> {
+pub fn write_checkpoint(path: &Path, ck: &Checkpoint<'_>) -> Result<(), CheckpointError> {
     let tmp = temp_path(path);
     let file = fs::OpenOptions::new()
         .write(true)
@@ -378,7 +380,7 @@ fn sync_parent_dir(_path: &Path) -> Result<(), CheckpointError> {
 
 /// Reads and checks a checkpoint written by [`write_checkpoint`]. A truncated, corrupt or
 /// foreign file is an error naming it; nothing is parsed before the checksum matches.
-pub fn read_checkpoint(path: &Path) -> Result<Checkpoint, CheckpointError> {
+pub fn read_checkpoint(path: &Path) -> Result<Checkpoint<'static>, CheckpointError> {
     let bytes = fs::read(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
     decode(&bytes).map_err(|what| err(path, what))
 }
@@ -390,7 +392,7 @@ fn le<const N: usize>(b: &[u8]) -> [u8; N] {
 }
 
 /// Parses the bytes of a checkpoint.
-pub fn decode(b: &[u8]) -> Result<Checkpoint, String> {
+pub fn decode(b: &[u8]) -> Result<Checkpoint<'static>, String> {
     let n = b.len();
     if n < MAGIC.len() || &b[..MAGIC.len()] != MAGIC {
         return Err("not a Jeans checkpoint (it does not start with \"JEANSCKP\")".into());
@@ -569,7 +571,7 @@ impl<'a> Fields<'a> {
         })
     }
 
-    fn checkpoint(&self) -> Result<Checkpoint, String> {
+    fn checkpoint(&self) -> Result<Checkpoint<'static>, String> {
         let boundary = match self.f64s("boundary", None)?.as_slice() {
             [] => Boundary::Open,
             &[x, y, z] => Boundary::Periodic([x, y, z]),
@@ -621,8 +623,8 @@ impl<'a> Fields<'a> {
             time: self.f64_one("time")?,
             step: self.u64_one("step")?,
             boundary,
-            gas: self.particles("gas")?,
-            collisionless: self.particles("collisionless")?,
+            gas: Cow::Owned(self.particles("gas")?),
+            collisionless: Cow::Owned(self.particles("collisionless")?),
             timers,
             last_density,
             snapshot_count: self.u64_one("snapshots/count")?,
@@ -692,15 +694,15 @@ mod tests {
         p
     }
 
-    fn sample() -> Checkpoint {
+    fn sample() -> Checkpoint<'static> {
         Checkpoint {
             parameters: "[time]\nt_end = 1.0\n# é\n".into(),
             code_version: "0.1.0".into(),
             time: 0.123_456_789_012_345_67,
             step: 42,
             boundary: Boundary::Periodic([2.0, 0.25, 0.25]),
-            gas: particles(9, 0.3),
-            collisionless: particles(4, 0.7),
+            gas: Cow::Owned(particles(9, 0.3)),
+            collisionless: Cow::Owned(particles(4, 0.7)),
             timers: StageTimes {
                 tree: Duration::from_nanos(1),
                 density: Duration::from_nanos(22),
@@ -738,7 +740,7 @@ mod tests {
         assert_eq!(bytes_of(&ck), b);
         let mut open = ck.clone();
         open.boundary = Boundary::Open;
-        open.collisionless = Particles::default();
+        open.collisionless = Cow::Owned(Particles::default());
         open.last_snapshot = None;
         open.logs.clear();
         assert_eq!(decode(&bytes_of(&open)).unwrap(), open);
