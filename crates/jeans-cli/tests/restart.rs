@@ -1,0 +1,355 @@
+//! Checkpoints and `jeans run --resume`: a run killed with SIGKILL or stopped with SIGTERM
+//! and resumed ends with the same snapshots, bit for bit, and the same log rows as one that
+//! was never interrupted; bad checkpoints and failed checkpoint writes give clear errors and
+//! lose nothing.
+
+use jeans_io::checkpoint::{read_checkpoint, CHECKPOINT_FILE};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn jeans(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_jeans"))
+        .args(args)
+        .output()
+        .expect("the jeans binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("jeans-restart-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// The collapse example (self-gravity) at 2135 particles: 26 steps to t = 0.9.
+fn collapse_params() -> String {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../examples/collapse/params.toml"
+    ))
+    .unwrap();
+    text.replace("resolution = 32", "resolution = 16")
+        .replace("name = \"collapse\"", "name = \"collapse\"\nthreads = 1")
+        .replace(
+            "snapshot_interval = 0.1",
+            "snapshot_interval = 0.1\ncheckpoint_every_steps = 8",
+        )
+}
+
+/// An adiabatic Sod tube (periodic box, evolving u).
+const SOD: &str = r#"
+[simulation]
+threads = 1
+[initial_conditions]
+kind = "sod"
+resolution = 16
+lattice = "cubic"
+[hydro]
+eos = "adiabatic"
+[time]
+t_end = 0.15
+[output]
+snapshot_interval = 0.05
+checkpoint_every_steps = 4
+"#;
+
+/// A few quick steps of an isothermal tube.
+const SMALL: &str = r#"
+[simulation]
+threads = 1
+[initial_conditions]
+kind = "isothermal_shock"
+resolution = 16
+[time]
+t_end = 1.0
+max_steps = 8
+[output]
+snapshot_interval = 0.025
+checkpoint_every_steps = 4
+"#;
+
+fn spawn(params: &Path, out: &Path) -> Child {
+    let err = std::fs::File::create(out.with_extension("stderr")).unwrap();
+    Command::new(env!("CARGO_BIN_EXE_jeans"))
+        .args(["run", s(params), "--output", s(out)])
+        .stdout(Stdio::null())
+        .stderr(err)
+        .spawn()
+        .expect("the jeans binary starts")
+}
+
+/// The last step of `log.txt` (complete lines only).
+fn logged_step(out: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(out.join("log.txt")).ok()?;
+    let complete = &text[..text.rfind('\n')? + 1];
+    complete
+        .lines()
+        .last()?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
+}
+
+/// Polls the log until the run has completed step `k`; the run must still be going.
+fn wait_for_step(child: &mut Child, out: &Path, k: u64) {
+    let t0 = Instant::now();
+    while logged_step(out).is_none_or(|s| s < k) {
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("the run ended ({status}) before step {k}");
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(600),
+            "no step {k} in 10 minutes"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn snapshot_names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".hdf5"))
+        .collect();
+    v.sort();
+    v
+}
+
+/// log.csv without its wall-time columns.
+fn csv_without_wall(dir: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(dir.join("log.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| !header[i].starts_with("wall_"))
+        .collect();
+    assert!(keep.len() < header.len() && header.contains(&"wall_gravity"));
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            assert_eq!(f.len(), header.len(), "{l}");
+            keep.iter().map(|&i| f[i].to_string()).collect()
+        })
+        .collect()
+}
+
+/// log.txt without the wall time at the end of each line.
+fn txt_without_wall(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("log.txt")).unwrap();
+    text.lines()
+        .map(|l| l[..l.rfind("wall").unwrap_or(l.len())].to_string())
+        .collect()
+}
+
+/// One log row per step, 0..=last, in order: nothing duplicated, nothing lost.
+fn assert_rows_are_steps(dir: &Path, last: u64) {
+    let steps: Vec<u64> = csv_without_wall(dir)
+        .iter()
+        .map(|r| r[0].parse().unwrap())
+        .collect();
+    assert_eq!(steps, (0..=last).collect::<Vec<_>>(), "{}", dir.display());
+}
+
+/// The same snapshots byte for byte, and the same log rows apart from wall times.
+fn assert_same_run(a: &Path, b: &Path) {
+    let names = snapshot_names(a);
+    assert!(names.len() >= 2, "{names:?}");
+    assert_eq!(names, snapshot_names(b));
+    for n in &names {
+        let (x, y) = (
+            std::fs::read(a.join(n)).unwrap(),
+            std::fs::read(b.join(n)).unwrap(),
+        );
+        assert!(
+            x == y,
+            "{n} differs between {} and {}",
+            a.display(),
+            b.display()
+        );
+    }
+    assert_eq!(csv_without_wall(a), csv_without_wall(b));
+    assert_eq!(txt_without_wall(a), txt_without_wall(b));
+}
+
+/// SIGKILL at an arbitrary step between checkpoints, then --resume: the snapshots and logs
+/// are those of the uninterrupted run (self-gravity on).
+#[test]
+fn killed_run_resumes_bit_identically() {
+    let dir = scratch("kill");
+    let params = dir.join("collapse.toml");
+    std::fs::write(&params, collapse_params()).unwrap();
+    let full = dir.join("full");
+    let o = jeans(&["run", s(&params), "--output", s(&full)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let last = logged_step(&full).unwrap();
+    assert!(last >= 20, "only {last} steps");
+
+    let killed = dir.join("killed");
+    let mut child = spawn(&params, &killed);
+    wait_for_step(&mut child, &killed, 10);
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let ck = read_checkpoint(&killed.join(CHECKPOINT_FILE)).unwrap();
+    let at_kill = logged_step(&killed).unwrap();
+    assert!(ck.step >= 8 && ck.step % 8 == 0 && ck.step <= at_kill && at_kill < last);
+
+    let o = jeans(&["run", "--resume", s(&killed)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains(&format!("step {}", ck.step)),
+        "{}",
+        stderr(&o)
+    );
+    assert_same_run(&full, &killed);
+    assert_rows_are_steps(&killed, last);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// SIGTERM: the run finishes its step, writes a checkpoint of it, exits with 143 (128 +
+/// SIGTERM), and the resumed run ends as the uninterrupted one (adiabatic, periodic).
+#[test]
+fn sigterm_writes_a_checkpoint_and_resumes() {
+    let dir = scratch("term");
+    let params = dir.join("sod.toml");
+    std::fs::write(&params, SOD).unwrap();
+    let full = dir.join("full");
+    let o = jeans(&["run", s(&params), "--output", s(&full)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let last = logged_step(&full).unwrap();
+    assert!(last >= 12, "only {last} steps");
+
+    let stopped = dir.join("stopped");
+    let mut child = spawn(&params, &stopped);
+    wait_for_step(&mut child, &stopped, 5);
+    let kill = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let status = child.wait().unwrap();
+    let err = std::fs::read_to_string(stopped.with_extension("stderr")).unwrap();
+    assert_eq!(status.code(), Some(143), "{err}");
+    assert!(
+        err.contains("SIGTERM received") && err.contains("--resume"),
+        "{err}"
+    );
+    // The checkpoint holds the last step that was logged: nothing after it ran.
+    let ck = read_checkpoint(&stopped.join(CHECKPOINT_FILE)).unwrap();
+    assert_eq!(Some(ck.step), logged_step(&stopped));
+    assert!(ck.step >= 5 && ck.step < last, "step {}", ck.step);
+
+    let o = jeans(&["run", "--resume", s(&stopped)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_same_run(&full, &stopped);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A missing, truncated or corrupt checkpoint, or a parameter file that changes the run, is
+/// an error naming the file (and the key); the run does not start and nothing panics.
+#[test]
+fn bad_resumes_give_clear_errors() {
+    let dir = scratch("bad");
+    let params = dir.join("small.toml");
+    std::fs::write(&params, SMALL).unwrap();
+    let out = dir.join("out");
+    let o = jeans(&["run", s(&params), "--output", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let ck_path = out.join(CHECKPOINT_FILE);
+    let good = std::fs::read(&ck_path).unwrap();
+    let fails = |args: &[&str], needles: &[&str]| {
+        let o = jeans(args);
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {e}");
+        assert!(!e.contains("panicked"), "{e}");
+        for n in needles {
+            assert!(e.contains(n), "{args:?}: {e:?} lacks {n:?}");
+        }
+    };
+    fails(
+        &["run", "--resume", s(&dir)],
+        &["no checkpoint", s(&dir.join(CHECKPOINT_FILE))],
+    );
+    std::fs::write(&ck_path, &good[..good.len() / 2]).unwrap();
+    fails(&["run", "--resume", s(&out)], &[s(&ck_path), "truncated"]);
+    let mut flipped = good.clone();
+    flipped[good.len() / 3] ^= 0x10;
+    std::fs::write(&ck_path, &flipped).unwrap();
+    fails(&["run", "--resume", s(&out)], &[s(&ck_path), "corrupt"]);
+    std::fs::write(&ck_path, b"not a checkpoint").unwrap();
+    fails(
+        &["run", "--resume", s(&out)],
+        &[s(&ck_path), "not a Jeans checkpoint"],
+    );
+    std::fs::write(&ck_path, &good).unwrap();
+    let changed = dir.join("changed.toml");
+    std::fs::write(
+        &changed,
+        SMALL.replace("resolution = 16", "resolution = 16\n[hydro]\nalpha = 0.5"),
+    )
+    .unwrap();
+    fails(
+        &["run", s(&changed), "--resume", s(&out)],
+        &["changed.toml", "[hydro] alpha = 0.5", "1.0", "t_end"],
+    );
+    let o = jeans(&["run", "--resume", s(&out), "--output", s(&dir)]);
+    assert_eq!(o.status.code(), Some(2), "clap's usage error");
+    assert!(stderr(&o).contains("--output"), "{}", stderr(&o));
+    // None of it touched the run.
+    assert_eq!(std::fs::read(&ck_path).unwrap(), good);
+    assert_rows_are_steps(&out, 8);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A checkpoint that cannot be written stops the run with an error naming it and leaves
+/// the previous checkpoint as it was; resuming from that one cuts the logs back, so the
+/// rows the failed run wrote after it are not duplicated.
+#[test]
+fn failed_checkpoint_write_keeps_the_previous_one() {
+    let dir = scratch("fail");
+    let params = dir.join("small.toml");
+    std::fs::write(&params, SMALL).unwrap();
+    let out = dir.join("out");
+    let o = jeans(&["run", s(&params), "--output", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let ck_path = out.join(CHECKPOINT_FILE);
+    let before = std::fs::read(&ck_path).unwrap();
+    assert_eq!(read_checkpoint(&ck_path).unwrap().step, 8);
+
+    // Longer, and the temporary file cannot be created: a folder sits at its name.
+    let longer = dir.join("longer.toml");
+    std::fs::write(&longer, SMALL.replace("max_steps = 8", "max_steps = 12")).unwrap();
+    let blocker = out.join(format!("{CHECKPOINT_FILE}.tmp"));
+    std::fs::create_dir(&blocker).unwrap();
+    std::fs::write(blocker.join("x"), b"x").unwrap();
+    let o = jeans(&["run", s(&longer), "--resume", s(&out)]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("checkpoint.jeans.tmp") && e.contains("intact") && !e.contains("panicked"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read(&ck_path).unwrap(), before);
+    assert_eq!(logged_step(&out), Some(12));
+
+    std::fs::remove_dir_all(&blocker).unwrap();
+    let o = jeans(&["run", s(&longer), "--resume", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(read_checkpoint(&ck_path).unwrap().step, 12);
+    assert_rows_are_steps(&out, 12);
+    // Resuming a finished run does nothing more.
+    let o = jeans(&["run", s(&longer), "--resume", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_rows_are_steps(&out, 12);
+    std::fs::remove_dir_all(&dir).ok();
+}
