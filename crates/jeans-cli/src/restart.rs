@@ -99,7 +99,10 @@ impl Schedule {
         let m = params.output.checkpoint_every_minutes;
         Schedule {
             steps: params.output.checkpoint_every_steps,
-            every: (m > 0.0).then(|| Duration::from_secs_f64(m * 60.0)),
+            // Too long to represent: never.
+            every: (m > 0.0)
+                .then(|| Duration::try_from_secs_f64(m * 60.0).ok())
+                .flatten(),
             last: Instant::now(),
         }
     }

@@ -469,20 +469,22 @@ fn drive(
             t_end - sim.time,
             loop_start.elapsed().as_secs_f64(),
         );
+        let eta = eta
+            .and_then(|s| Duration::try_from_secs_f64(s).ok())
+            .map(|d| HumanDuration(d).to_string())
+            .unwrap_or_else(|| "unknown".into());
         bar.set_position(bar_position(sim.time, t_end));
         bar.set_message(format!(
-            "t = {:.4} / {t_end}  step {}  dt = {:.2e}",
+            "t = {:.4} / {t_end}  step {}  dt = {:.2e}  ETA {eta}",
             sim.time, sim.step, info.dt
         ));
         if bar.is_hidden() && last_line.elapsed().as_secs_f64() > 2.0 {
             eprintln!(
-                "jeans: t = {:.5} / {t_end}, step {}, dt = {:.3e}, wall {:.1} s, ETA {}",
+                "jeans: t = {:.5} / {t_end}, step {}, dt = {:.3e}, wall {:.1} s, ETA {eta}",
                 sim.time,
                 sim.step,
                 info.dt,
                 wall(),
-                eta.map(|s| HumanDuration(Duration::from_secs_f64(s)).to_string())
-                    .unwrap_or_else(|| "unknown".into())
             );
             last_line = Instant::now();
         }
@@ -525,7 +527,8 @@ fn drive(
     Ok(RunEnd::Finished)
 }
 
-/// Seconds left at the rate of simulated time per wall second so far.
+/// Seconds left at the rate of simulated time per wall second so far (since the start or
+/// the resume): steps that shrink as a collapse proceeds make it an underestimate.
 fn eta_seconds(simulated: f64, left: f64, wall: f64) -> Option<f64> {
     let eta = left.max(0.0) * wall / simulated;
     (simulated > 0.0 && eta.is_finite()).then_some(eta)
@@ -579,13 +582,14 @@ fn progress_bar(t_end: f64, t: f64) -> ProgressBar {
         ProgressBar::hidden()
     };
     bar.set_style(
-        ProgressStyle::with_template("{bar:40.cyan/blue} {percent:>3}% {msg}  ETA {eta}")
+        // The ETA is ours (in the message), from simulated time per wall second: the bar's
+        // own counts position ticks, which say little about the wall time of a step.
+        ProgressStyle::with_template("{bar:40.cyan/blue} {percent:>3}% {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     bar.set_message(format!("t = {t} / {t_end}"));
-    // A resumed run starts part-way: its ETA counts from here.
+    // A resumed run starts part-way.
     bar.set_position(bar_position(t, t_end));
-    bar.reset_eta();
     bar
 }
 

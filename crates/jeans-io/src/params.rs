@@ -728,7 +728,7 @@ impl RunParams {
                 "output",
                 "checkpoint_every_steps",
                 Val::Int(o.checkpoint_every_steps),
-                "steps between checkpoints (output/checkpoint.jeans); 0 = by wall time only",
+                "steps between checkpoints (checkpoint.jeans in the output folder); 0 = by wall time only",
             ),
             e(
                 "output",
