@@ -1510,7 +1510,7 @@ checkpoint_every_minutes = 10.0
     #[test]
     fn flatten_lists_every_parameter() {
         let flat = RunParams::default().flatten();
-        assert_eq!(flat.len(), 41);
+        assert_eq!(flat.len(), 43);
         let get = |k: &str| flat.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
         assert_eq!(get("simulation:name"), Some("jeans"));
         assert_eq!(get("hydro:eta"), Some("default"));
@@ -1520,6 +1520,8 @@ checkpoint_every_minutes = 10.0
         assert_eq!(get("time:dt_max"), Some("inf"));
         assert_eq!(get("tree:leaf_size"), Some("12"));
         assert_eq!(get("hydro:viscosity"), Some("true"));
+        assert_eq!(get("output:checkpoint_every_steps"), Some("0"));
+        assert_eq!(get("output:checkpoint_every_minutes"), Some("30.0"));
         let mut keys: Vec<_> = flat.iter().map(|(k, _)| k.clone()).collect();
         keys.sort();
         keys.dedup();
