@@ -232,8 +232,9 @@ fn sigterm_writes_a_checkpoint_and_resumes() {
     let stopped = dir.join("stopped");
     let mut child = spawn(&params, &stopped);
     wait_for_step(&mut child, &stopped, 5);
-    let kill = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
+    // The shell's builtin kill: no dependence on a kill binary being installed.
+    let kill = Command::new("sh")
+        .args(["-c", "kill -TERM \"$1\"", "sh", &child.id().to_string()])
         .status()
         .unwrap();
     assert!(kill.success());
@@ -351,5 +352,51 @@ fn failed_checkpoint_write_keeps_the_previous_one() {
     let o = jeans(&["run", s(&longer), "--resume", s(&out)]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_rows_are_steps(&out, 12);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Collisionless particles (a Plummer sphere from `jeans ic`) and a run extended on resume:
+/// stopped by `max_steps`, resumed with `max_steps` lifted, it ends with the particles of the
+/// run that was never stopped, bit for bit.
+#[test]
+fn extended_collisionless_run_matches_the_uninterrupted_one() {
+    use jeans_io::hdf5_snapshot::read_snapshot;
+    let dir = scratch("nbody");
+    let o = jeans(&[
+        "ic",
+        "plummer",
+        "--n",
+        "1000",
+        "-o",
+        s(&dir.join("plummer.hdf5")),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = "[simulation]\nthreads = 1\n[initial_conditions]\nkind = \"file\"\nfile = \"plummer.hdf5\"\n[gravity]\nenabled = true\nsoftening = 0.05\n[time]\nt_end = 2.0\n[output]\nsnapshot_interval = 0.5\n";
+    let params = dir.join("run.toml");
+    std::fs::write(&params, text).unwrap();
+    let short = dir.join("short.toml");
+    std::fs::write(
+        &short,
+        text.replace("t_end = 2.0", "t_end = 2.0\nmax_steps = 13"),
+    )
+    .unwrap();
+    let (full, ext) = (dir.join("full"), dir.join("ext"));
+    let o = jeans(&["run", s(&params), "--output", s(&full)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = jeans(&["run", s(&short), "--output", s(&ext)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        read_checkpoint(&ext.join(CHECKPOINT_FILE)).unwrap().step,
+        13
+    );
+    let o = jeans(&["run", s(&params), "--resume", s(&ext)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let last = |d: &Path| read_snapshot(&d.join(snapshot_names(d).last().unwrap())).unwrap();
+    let (a, b) = (last(&full), last(&ext));
+    assert_eq!(a.header.time, 2.0);
+    assert_eq!(b.header.time, a.header.time);
+    assert!(a.groups.iter().any(|g| g.part_type == 1));
+    assert!(a.groups == b.groups, "the particles differ at the end");
+    assert_eq!(csv_without_wall(&full), csv_without_wall(&ext));
     std::fs::remove_dir_all(&dir).ok();
 }
