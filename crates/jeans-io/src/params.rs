@@ -277,6 +277,10 @@ pub struct OutputSection {
     pub snapshot_interval: f64,
     /// Snapshot file name prefix. Default `"snapshot"`.
     pub snapshot_prefix: String,
+    /// Steps between checkpoints; 0 (default) = by wall time only.
+    pub checkpoint_every_steps: u64,
+    /// Wall-clock minutes between checkpoints, >= 0; 0 = by steps only. Default 30.
+    pub checkpoint_every_minutes: f64,
 }
 
 impl Default for OutputSection {
@@ -285,6 +289,8 @@ impl Default for OutputSection {
             directory: "output".to_owned(),
             snapshot_interval: 0.05,
             snapshot_prefix: "snapshot".to_owned(),
+            checkpoint_every_steps: 0,
+            checkpoint_every_minutes: 30.0,
         }
     }
 }
@@ -728,6 +734,18 @@ impl RunParams {
                 Val::Str(&o.snapshot_prefix),
                 "snapshot file name prefix",
             ),
+            e(
+                "output",
+                "checkpoint_every_steps",
+                Val::Int(o.checkpoint_every_steps),
+                "steps between checkpoints (checkpoint.jeans in the output folder); 0 = by wall time only",
+            ),
+            e(
+                "output",
+                "checkpoint_every_minutes",
+                Val::Real(o.checkpoint_every_minutes),
+                "wall-clock minutes between checkpoints, >= 0; 0 = by steps only (one is always written at the end and on SIGINT/SIGTERM)",
+            ),
         ]
     }
 
@@ -895,6 +913,15 @@ impl RunParams {
                     o.snapshot_interval,
                     o.snapshot_interval > 0.0,
                     "finite and > 0",
+                ),
+            ),
+            (
+                "output",
+                "checkpoint_every_minutes",
+                real(
+                    o.checkpoint_every_minutes,
+                    o.checkpoint_every_minutes >= 0.0,
+                    "finite and >= 0",
                 ),
             ),
         ];
@@ -1389,6 +1416,8 @@ max_steps = 100000
 directory = "out/sod"
 snapshot_interval = 0.025
 snapshot_prefix = "sod"
+checkpoint_every_steps = 50
+checkpoint_every_minutes = 10.0
 "#;
 
     fn parse_err(text: &str) -> (usize, usize, String, String) {
@@ -1512,6 +1541,8 @@ snapshot_prefix = "sod"
         assert_eq!(get("time:dt_max"), Some("inf"));
         assert_eq!(get("tree:leaf_size"), Some("12"));
         assert_eq!(get("hydro:viscosity"), Some("true"));
+        assert_eq!(get("output:checkpoint_every_steps"), Some("0"));
+        assert_eq!(get("output:checkpoint_every_minutes"), Some("30.0"));
         let mut keys: Vec<_> = flat.iter().map(|(k, _)| k.clone()).collect();
         keys.sort();
         keys.dedup();
@@ -1737,6 +1768,7 @@ snapshot_prefix = "sod"
             ("time", "dt_min"),
             ("time", "dt_max"),
             ("output", "snapshot_interval"),
+            ("output", "checkpoint_every_minutes"),
         ] {
             for bad in ["nan", "-nan", "+nan", "inf", "-inf"] {
                 if key == "dt_max" && bad == "inf" {
@@ -1807,6 +1839,7 @@ snapshot_prefix = "sod"
             ("time", "dt_max", "0"),
             ("time", "dt_max", "1e-13"),
             ("output", "snapshot_interval", "0"),
+            ("output", "checkpoint_every_minutes", "-1"),
         ];
         for (section, key, value) in bad {
             let text = format!("[{section}]\n{key} = {value}\n");
