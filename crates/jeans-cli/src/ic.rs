@@ -1,6 +1,8 @@
 //! `jeans ic KIND -o FILE`: the initial conditions of a built-in problem as an HDF5 file in
 //! the snapshot layout, to inspect or edit before `jeans run` reads them back
-//! (`[initial_conditions] kind = "file"`).
+//! (`[initial_conditions] kind = "file"`). With `--params`, the gas problems are set up from
+//! that run's `[initial_conditions]` and `[hydro]` (kernel, eta, equation of state, gamma), so
+//! the file read back gives the same t = 0 state as the run generating them itself.
 
 use jeans::boundary::Boundary;
 use jeans_io::hdf5_snapshot::write_snapshot;
@@ -14,24 +16,36 @@ const COLLISIONLESS: [&str; 2] = ["plummer", "uniform-sphere"];
 const GAS: [&str; 4] = ["isothermal-shock", "sod", "uniform-box", "collapse"];
 
 pub fn ic(
-    kind: &str,
+    name: &str,
     n: usize,
+    params_file: Option<&Path>,
     resolution: Option<usize>,
-    seed: u64,
+    seed: Option<u64>,
     output: &Path,
 ) -> Result<(), String> {
-    let mut params = RunParams::default();
-    params.initial_conditions.seed = seed;
+    // `jeans run` spells the problems with underscores; both spellings are accepted.
+    let kind = name.replace('_', "-");
+    let kind = kind.as_str();
+    let mut params = match params_file {
+        Some(p) => RunParams::from_file(p).map_err(|e| e.to_string())?,
+        None => RunParams::default(),
+    };
+    if let Some(s) = seed {
+        params.initial_conditions.seed = s;
+    }
+    let seed = params.initial_conditions.seed;
     if let Some(r) = resolution {
         params.initial_conditions.resolution = r;
     }
     if !COLLISIONLESS.contains(&kind) && !GAS.contains(&kind) {
         return Err(format!(
-            "jeans ic {kind}: unknown problem; expected one of {}, {}",
+            "jeans ic {name}: unknown problem; expected one of {}, {}",
             GAS.join(", "),
             COLLISIONLESS.join(", ")
         ));
     }
+    // The kernel names the file's SmoothingLengths convention; gamma is the run's.
+    let (mut kernel, mut gamma) = (jeans::kernel::KernelKind::WendlandC2, 5.0 / 3.0);
     let (particles, boundary, part_type) = if COLLISIONLESS.contains(&kind) {
         if n == 0 {
             return Err("--n must be at least 1".into());
@@ -54,13 +68,15 @@ pub fn ic(
         params.validate("", "jeans ic").map_err(|e| e.to_string())?;
         let config = crate::run::sph_config(&params)?;
         let (p, _, b, _) = crate::run::initial_conditions(&params, &config, Path::new("."))?;
+        kernel = config.kernel;
+        gamma = config.eos.gamma();
         (p, b, 0)
     };
     let meta = SnapshotMeta {
         time: 0.0,
         boundary,
-        kernel: jeans::kernel::KernelKind::WendlandC2,
-        gamma: 5.0 / 3.0,
+        kernel,
+        gamma,
         run_name: kind,
         units: CODE_UNITS,
         parameters: params.flatten(),

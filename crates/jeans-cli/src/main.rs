@@ -39,17 +39,21 @@ enum Command {
     /// Write the initial conditions of a built-in problem: isothermal-shock, sod,
     /// uniform-box, collapse (gas) or plummer, uniform-sphere (collisionless, G = M = 1).
     Ic {
-        /// Problem.
+        /// Problem (`_` or `-` between words).
         kind: String,
         /// Particles (plummer, uniform-sphere).
         #[arg(long, default_value_t = 100_000)]
         n: usize,
-        /// [initial_conditions] resolution for the gas problems.
+        /// Run parameter file whose [initial_conditions] and [hydro] set up the gas problems
+        /// as `jeans run` would [default: the defaults].
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// [initial_conditions] resolution for the gas problems (overrides --params).
         #[arg(long)]
         resolution: Option<usize>,
-        /// Random seed.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
+        /// Random seed (overrides --params) [default: 1].
+        #[arg(long)]
+        seed: Option<u64>,
         /// Output HDF5 file.
         #[arg(long, short)]
         output: PathBuf,
@@ -221,10 +225,11 @@ fn main() -> ExitCode {
         Command::Ic {
             kind,
             n,
+            params,
             resolution,
             seed,
             output,
-        } => ic::ic(&kind, n, resolution, seed, &output),
+        } => ic::ic(&kind, n, params.as_deref(), resolution, seed, &output),
         Command::Render {
             snapshot,
             output,

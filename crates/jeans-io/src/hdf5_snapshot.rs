@@ -1690,6 +1690,95 @@ mod tests {
         assert_eq!(read_snapshot(&path).unwrap(), snap);
     }
 
+    /// A disk that fills after `left` bytes: ENOSPC from then on, as a full file system.
+    struct FillsAfter<W> {
+        inner: W,
+        left: usize,
+    }
+
+    impl<W: Write> Write for FillsAfter<W> {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            if self.left == 0 {
+                return Err(std::io::Error::from_raw_os_error(28)); // ENOSPC
+            }
+            let n = buf.len().min(self.left);
+            let n = self.inner.write(&buf[..n])?;
+            self.left -= n;
+            Ok(n)
+        }
+
+        fn flush(&mut self) -> std::io::Result<()> {
+            self.inner.flush()
+        }
+    }
+
+    /// The disk fills part-way through the file (at the first byte, inside a block, one
+    /// byte short of the end): the error names the temporary file and the cause, the
+    /// temporary file is removed and the earlier snapshot is untouched.
+    #[test]
+    fn full_disk_mid_write_leaves_earlier_snapshot_intact() {
+        let dir = TempDir::new("fills");
+        let path = dir.0.join("snap_0003.hdf5");
+        let snap = sample_snapshot();
+        write_snapshot(&path, &snap).unwrap();
+        let before = fs::read(&path).unwrap();
+        let mut newer = snap.clone();
+        newer.header.time = 9.0;
+        for left in [0, 1, 5000, before.len() - 1] {
+            let err = write_atomically(&path, |file| {
+                build_file(&path, &newer)
+                    .unwrap()
+                    .finish_to(FillsAfter { inner: file, left })
+            })
+            .unwrap_err();
+            assert!(matches!(err, SnapshotError::Io { .. }), "{err}");
+            assert_err_names(
+                &err,
+                &[
+                    "snap_0003.hdf5.tmp",
+                    "writing the temporary file",
+                    "os error 28",
+                ],
+            );
+            assert!(
+                !temp_path(&path).unwrap().exists(),
+                "temp file left at {left}"
+            );
+            assert_eq!(
+                fs::read(&path).unwrap(),
+                before,
+                "snapshot changed at {left}"
+            );
+        }
+        // With the whole file let through, the same path writes the newer snapshot.
+        write_atomically(&path, |file| {
+            build_file(&path, &newer).unwrap().finish_to(FillsAfter {
+                inner: file,
+                left: usize::MAX,
+            })
+        })
+        .unwrap();
+        assert_eq!(read_snapshot(&path).unwrap(), newer);
+    }
+
+    /// A real ENOSPC from the kernel: the temporary file is a link to /dev/full.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn dev_full_write_error_is_reported_and_cleaned_up() {
+        let dir = TempDir::new("devfull");
+        let path = dir.0.join("snap.hdf5");
+        let snap = sample_snapshot();
+        write_snapshot(&path, &snap).unwrap();
+        let before = fs::read(&path).unwrap();
+        let tmp = temp_path(&path).unwrap();
+        std::os::unix::fs::symlink("/dev/full", &tmp).unwrap();
+        let err = write_snapshot(&path, &snap).unwrap_err();
+        assert!(matches!(err, SnapshotError::Io { .. }), "{err}");
+        assert_err_names(&err, &["snap.hdf5.tmp", "No space left on device"]);
+        assert!(fs::symlink_metadata(&tmp).is_err(), "the link is left");
+        assert_eq!(fs::read(&path).unwrap(), before);
+    }
+
     #[test]
     fn failed_rename_removes_the_written_temp_file() {
         let dir = TempDir::new("rename");
