@@ -314,12 +314,19 @@ impl<'a> Foreign<'a> {
                     Some(v) => as_counts("NumPart_Total_HighWord", v)?,
                     None => vec![0; low.len()],
                 };
-                Some(
-                    low.iter()
-                        .enumerate()
-                        .map(|(i, &l)| l + (high.get(i).copied().unwrap_or(0) << 32))
-                        .collect::<Vec<u64>>(),
-                )
+                // A corrupt high word must not overflow the sum.
+                let mut total = Vec::with_capacity(low.len());
+                for (i, &l) in low.iter().enumerate() {
+                    let h = high.get(i).copied().unwrap_or(0);
+                    let n = (h >> 32 == 0)
+                        .then(|| l.checked_add(h << 32))
+                        .flatten()
+                        .ok_or_else(|| {
+                            format!("{file}: Header NumPart_Total[{i}] = {l} with NumPart_Total_HighWord[{i}] = {h} is not a particle count")
+                        })?;
+                    total.push(n);
+                }
+                Some(total)
             }
         };
         match (this, total) {
@@ -1185,6 +1192,34 @@ mod tests {
         assert_err(
             write_read("cosmo", &groups, &opts(KernelKind::WendlandC2)),
             &["ComovingIntegrationOn", "cosmological"],
+        );
+        // A count whose high word would overflow 64 bits (wider attribute types than GADGET's).
+        let mut groups = gadget_groups();
+        groups
+            .iter_mut()
+            .find(|g| g.name == "Header")
+            .unwrap()
+            .attrs
+            .retain(|(k, _)| k != "NumPart_ThisFile");
+        set_attr(
+            &mut groups,
+            "Header",
+            "NumPart_Total",
+            AttrValue::F64Array(vec![1e19, 3.0, 0.0, 0.0, 0.0, 0.0]),
+        );
+        set_attr(
+            &mut groups,
+            "Header",
+            "NumPart_Total_HighWord",
+            AttrValue::F64Array(vec![4294967295.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        );
+        assert_err(
+            write_read("overflow", &groups, &opts(KernelKind::WendlandC2)),
+            &[
+                "NumPart_Total[0]",
+                "NumPart_Total_HighWord[0] = 4294967295",
+                "not a particle count",
+            ],
         );
     }
 

@@ -85,7 +85,7 @@ impl Default for SimulationSection {
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct InitialConditionsSection {
-    /// `"isothermal_shock"` (default), `"sod"`, `"uniform_box"` or `"file"`.
+    /// `"isothermal_shock"` (default), `"sod"`, `"uniform_box"`, `"collapse"` or `"file"`.
     pub kind: String,
     /// `file`: HDF5 initial conditions in the snapshot layout (relative paths are taken
     /// from the parameter file's folder).

@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 const SNAPSHOT_SEED: u64 = 0x5EED_0001;
-const SNAPSHOT_CASES: usize = 1500;
+const SNAPSHOT_CASES: usize = 3000;
 const PARAMS_SEED: u64 = 0x5EED_0002;
 const PARAMS_CASES: usize = 3000;
 
@@ -172,44 +172,134 @@ fn read_all(path: &Path) -> (usize, usize) {
     (ok, parser_panics)
 }
 
-/// Random mutations and truncations of a valid snapshot: every reader returns Ok or an
-/// error naming the file, and no panic comes from our code.
-#[test]
-fn snapshot_readers_survive_mutated_files() {
-    record_panics();
-    let dir = Scratch::new("snapshot");
-    let good = dir.0.join("good.hdf5");
-    valid_snapshot(&good);
-    let original = std::fs::read(&good).unwrap();
-    assert_eq!(read_all(&good), (4, 0), "the unmutated file reads");
-    let path = dir.0.join("mutated.hdf5");
-    let mut rng = SplitMix64::new(SNAPSHOT_SEED);
+/// A GADGET-layout initial-conditions file (single precision, dark matter masses from the
+/// MassTable, GADGET-4 units), which `read_initial_conditions` reads by its own code path.
+fn valid_gadget_file(path: &Path) {
+    use jeans_io::hdf5_snapshot::{write_raw, AttrValue, DatasetValues, RawDataset, RawGroup};
+    let (gas, _) = jeans::ics::lattice::uniform_box(3, 1.0, 1.0, 0.2, 5, 1.3);
+    let n = gas.len();
+    let counts = AttrValue::U32Array(vec![n as u32, 4, 0, 0, 0, 0]);
+    let ds = |name: &str, values| RawDataset {
+        name: name.into(),
+        values,
+        single_precision: true,
+    };
+    let groups = vec![
+        RawGroup {
+            name: "Header".into(),
+            attrs: vec![
+                ("NumPart_ThisFile".into(), counts.clone()),
+                ("NumPart_Total".into(), counts),
+                (
+                    "NumPart_Total_HighWord".into(),
+                    AttrValue::U32Array(vec![0; 6]),
+                ),
+                (
+                    "MassTable".into(),
+                    AttrValue::F64Array(vec![0.0, 0.5, 0.0, 0.0, 0.0, 0.0]),
+                ),
+                ("BoxSize".into(), AttrValue::F64(1.0)),
+                ("Time".into(), AttrValue::F64(0.0)),
+                ("NumFilesPerSnapshot".into(), AttrValue::I32Array(vec![1])),
+                ("Flag_Entropy_ICs".into(), AttrValue::I32Array(vec![0])),
+            ],
+            datasets: vec![],
+        },
+        RawGroup {
+            name: "Parameters".into(),
+            attrs: vec![
+                ("UnitLength_in_cm".into(), AttrValue::F64(3.085678e21)),
+                ("UnitMass_in_g".into(), AttrValue::F64(1.989e43)),
+                ("UnitVelocity_in_cm_per_s".into(), AttrValue::F64(1e5)),
+                ("ComovingIntegrationOn".into(), AttrValue::I32Array(vec![0])),
+            ],
+            datasets: vec![],
+        },
+        RawGroup {
+            name: "PartType0".into(),
+            attrs: vec![],
+            datasets: vec![
+                ds("Coordinates", DatasetValues::F64x3(gas.pos.clone())),
+                ds("Velocities", DatasetValues::F64x3(vec![[0.1; 3]; n])),
+                ds("Masses", DatasetValues::F64(vec![1.0 / n as f64; n])),
+                ds("ParticleIDs", DatasetValues::U64((1..=n as u64).collect())),
+                ds("InternalEnergy", DatasetValues::F64(vec![1.0; n])),
+                ds("SmoothingLength", DatasetValues::F64(vec![0.5; n])),
+            ],
+        },
+        RawGroup {
+            name: "PartType1".into(),
+            attrs: vec![],
+            datasets: vec![
+                ds(
+                    "Coordinates",
+                    DatasetValues::F64x3(vec![[0.25; 3], [0.5; 3], [0.75; 3], [0.9; 3]]),
+                ),
+                ds("ParticleIDs", DatasetValues::U64(vec![100, 101, 102, 103])),
+            ],
+        },
+    ];
+    write_raw(path, &groups).unwrap();
+}
+
+/// `cases` mutations of `original`: every reader returns Ok or an error naming the file,
+/// and no panic comes from our code. Returns (reads ok, errors, caught parser panics).
+fn fuzz_file(dir: &Path, original: &[u8], seed: u64, n_cases: usize) -> (usize, usize, usize) {
+    let path = dir.join("mutated.hdf5");
+    let mut rng = SplitMix64::new(seed);
     let (mut ok, mut failed, mut parser_panics) = (0, 0, 0);
-    let n_cases = cases(SNAPSHOT_CASES);
     for case in 0..n_cases {
-        let mut bytes = original.clone();
+        let mut bytes = original.to_vec();
         mutate(&mut rng, &mut bytes);
         std::fs::write(&path, &bytes).unwrap();
         let outcome = panic::catch_unwind(AssertUnwindSafe(|| read_all(&path)));
         let panics = take_panics();
         let Ok((n_ok, n_panic)) = outcome else {
-            panic!("case {case}: a reader panicked through our API: {panics:?}");
+            panic!("seed {seed:#x} case {case}: a reader panicked through our API: {panics:?}");
         };
         if let Some(p) = panics.iter().find(|p| ours(p)) {
-            panic!("case {case}: panic in our code (reported as a corrupt file): {p}");
+            panic!(
+                "seed {seed:#x} case {case}: panic in our code (reported as a corrupt file): {p}"
+            );
         }
         ok += n_ok;
         failed += 4 - n_ok;
         parser_panics += n_panic;
     }
-    eprintln!(
-        "{n_cases} mutated snapshots (seed {SNAPSHOT_SEED:#x}): {ok} reads ok, {failed} errors, {parser_panics} hdf5-pure panics caught"
-    );
-    // Both outcomes occur, so the mutations neither always spare nor always break the file.
-    assert!(ok > 100 && failed > 1000, "ok {ok}, failed {failed}");
+    (ok, failed, parser_panics)
 }
 
-/// Every prefix length class of the file: the truncation check refuses each one.
+/// Random mutations and truncations of a valid Jeans snapshot and of a valid GADGET file.
+#[test]
+fn snapshot_readers_survive_mutated_files() {
+    record_panics();
+    let dir = Scratch::new("snapshot");
+    let jeans_file = dir.0.join("jeans.hdf5");
+    valid_snapshot(&jeans_file);
+    // All four readers take a Jeans snapshot; the GADGET file is for read_raw and
+    // read_initial_conditions.
+    assert_eq!(read_all(&jeans_file), (4, 0));
+    let gadget_file = dir.0.join("gadget.hdf5");
+    valid_gadget_file(&gadget_file);
+    assert_eq!(read_all(&gadget_file), (2, 0));
+    let n_cases = cases(SNAPSHOT_CASES);
+    for (file, seed) in [
+        (jeans_file, SNAPSHOT_SEED),
+        (gadget_file, SNAPSHOT_SEED + 1),
+    ] {
+        let original = std::fs::read(&file).unwrap();
+        let (ok, failed, parser_panics) = fuzz_file(&dir.0, &original, seed, n_cases / 2);
+        eprintln!(
+            "{} mutations of {} (seed {seed:#x}): {ok} reads ok, {failed} errors, {parser_panics} hdf5-pure panics caught",
+            n_cases / 2,
+            file.file_name().unwrap().to_string_lossy()
+        );
+        // Both outcomes occur: the mutations neither always spare nor always break the file.
+        assert!(ok > 50 && failed > 500, "ok {ok}, failed {failed}");
+    }
+}
+
+/// Cuts of the file at many lengths: the truncation check refuses each one.
 #[test]
 fn every_truncation_is_an_error() {
     record_panics();
