@@ -131,18 +131,13 @@ fn corrupt_files_are_refused_everywhere() {
     refused_everywhere(&dir, &bad, &["superblock"]);
     // A byte of the root group's object header, and of the last one (a particle group's):
     // their checksums no longer match.
-    let find = |from: usize, last: bool| {
-        let hits = (from..bytes.len() - 4).filter(|&i| &bytes[i..i + 4] == b"OHDR");
-        if last {
-            hits.last()
-        } else {
-            hits.into_iter().next()
-        }
-        .expect("an object header")
-    };
-    flipped(find(0, false) + 12, 0x5a);
+    let headers: Vec<usize> = (0..bytes.len() - 4)
+        .filter(|&i| &bytes[i..i + 4] == b"OHDR")
+        .collect();
+    assert!(headers.len() > 2, "object headers at {headers:?}");
+    flipped(headers[0] + 12, 0x5a);
     refused_everywhere(&dir, &bad, &["checksum"]);
-    flipped(find(0, true) + 20, 0x01);
+    flipped(headers[headers.len() - 1] + 20, 0x01);
     refused_everywhere(&dir, &bad, &["checksum"]);
     // Random bytes behind a valid signature.
     let mut junk = bytes[..8].to_vec();
