@@ -53,9 +53,10 @@ fn take_panics() -> Vec<String> {
     PANICS.with(|p| std::mem::take(&mut *p.borrow_mut()))
 }
 
-/// A panic located in this workspace's sources (not in a registry crate) is our bug.
+/// A panic located in this workspace's sources is our bug: rustc names them relative to the
+/// workspace root, dependencies and std by absolute paths.
 fn ours(location: &str) -> bool {
-    !location.contains(".cargo") && !location.contains("/rustc/")
+    location.starts_with("crates/")
 }
 
 /// `default`, or `JEANS_FUZZ_CASES` where set.
