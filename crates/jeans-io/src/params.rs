@@ -1531,7 +1531,7 @@ checkpoint_every_minutes = 10.0
     #[test]
     fn flatten_lists_every_parameter() {
         let flat = RunParams::default().flatten();
-        assert_eq!(flat.len(), 43);
+        assert_eq!(flat.len(), 45);
         let get = |k: &str| flat.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
         assert_eq!(get("simulation:name"), Some("jeans"));
         assert_eq!(get("hydro:eta"), Some("default"));
