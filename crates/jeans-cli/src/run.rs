@@ -321,7 +321,7 @@ fn start_resumed(
         config,
         timestep_params(params),
         gravity_config(params),
-        (ck.time, ck.step),
+        (ck.time, ck.step, ck.radiated),
         ck.timers,
         ck.last_density,
     )
@@ -376,6 +376,7 @@ fn save_checkpoint(
         code_version: env!("CARGO_PKG_VERSION").into(),
         time: sim.time,
         step: sim.step,
+        radiated: sim.radiated,
         boundary: sim.boundary,
         gas: Cow::Borrowed(&sim.particles),
         collisionless: Cow::Borrowed(&sim.collisionless),
@@ -662,7 +663,7 @@ impl Log {
             txt: open("log.txt")?,
             path: dir.join("log.csv"),
         };
-        writeln!(log.csv, "step,time,dt,kinetic,thermal,potential,total,px,py,pz,lx,ly,lz,wall_step,wall_tree,wall_density,wall_force,wall_gravity,wall_integrate,h_iterations_max,h_unconverged,neighbours_mean").map_err(|e| log.err(e))?;
+        writeln!(log.csv, "step,time,dt,kinetic,thermal,potential,radiated,total,px,py,pz,lx,ly,lz,wall_step,wall_tree,wall_density,wall_force,wall_gravity,wall_integrate,h_iterations_max,h_unconverged,neighbours_mean").map_err(|e| log.err(e))?;
         Ok(log)
     }
 
@@ -733,13 +734,14 @@ impl Log {
         let potential = b.potential;
         let total = b.total_energy();
         let row = format!(
-            "{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{},{:.2}",
+            "{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{},{:.2}",
             sim.step,
             sim.time,
             dt,
             b.kinetic,
             b.thermal,
             potential,
+            b.radiated,
             total,
             b.momentum[0],
             b.momentum[1],

@@ -46,6 +46,8 @@ pub struct Checkpoint<'a> {
     pub code_version: String,
     pub time: f64,
     pub step: u64,
+    /// Energy removed by a fixed (isothermal, barotropic) EOS so far ([`jeans::sim::Simulation::radiated`]).
+    pub radiated: f64,
     pub boundary: Boundary,
     /// Gas particles, every field, in the order the simulation holds them (borrowed when
     /// writing, so that a checkpoint costs no copy of the particles).
@@ -194,6 +196,7 @@ fn records<'c>(ck: &'c Checkpoint<'_>) -> Vec<(String, Data<'c>)> {
         ),
         ("time".into(), Data::OwnedF64(vec![ck.time])),
         ("step".into(), Data::OwnedU64(vec![ck.step])),
+        ("radiated".into(), Data::OwnedF64(vec![ck.radiated])),
         (
             "boundary".into(),
             Data::OwnedF64(match ck.boundary {
@@ -622,6 +625,7 @@ impl<'a> Fields<'a> {
             code_version: self.string("code_version")?,
             time: self.f64_one("time")?,
             step: self.u64_one("step")?,
+            radiated: self.f64_one("radiated")?,
             boundary,
             gas: Cow::Owned(self.particles("gas")?),
             collisionless: Cow::Owned(self.particles("collisionless")?),
@@ -700,6 +704,7 @@ mod tests {
             code_version: "0.1.0".into(),
             time: 0.123_456_789_012_345_67,
             step: 42,
+            radiated: 0.125,
             boundary: Boundary::Periodic([2.0, 0.25, 0.25]),
             gas: Cow::Owned(particles(9, 0.3)),
             collisionless: Cow::Owned(particles(4, 0.7)),

@@ -27,6 +27,8 @@ pub struct Budgets {
     pub thermal: Vec<f64>,
     pub potential: Vec<f64>,
     pub total: Vec<f64>,
+    /// Energy removed by a fixed EOS (optional column `radiated`; zeros without it).
+    pub radiated: Vec<f64>,
     pub momentum: Vec<[f64; 3]>,
     pub angular_momentum: Vec<[f64; 3]>,
 }
@@ -58,6 +60,7 @@ pub fn parse_log(text: &str, name: &str) -> Result<Budgets, String> {
             )
         })?;
     }
+    let radiated_col = cols.iter().position(|c| *c == "radiated");
     let mut b = Budgets::default();
     for (i, line) in lines {
         if line.trim().is_empty() {
@@ -94,6 +97,22 @@ pub fn parse_log(text: &str, name: &str) -> Result<Budgets, String> {
         b.thermal.push(v[2]);
         b.potential.push(v[3]);
         b.total.push(v[4]);
+        let radiated = match radiated_col {
+            Some(c) => fields[c]
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| {
+                    format!(
+                        "{name}:{}: column {} (radiated): {:?} is not a finite number",
+                        i + 1,
+                        c + 1,
+                        fields[c]
+                    )
+                })?,
+            None => 0.0,
+        };
+        b.radiated.push(radiated);
         b.momentum.push([v[5], v[6], v[7]]);
         b.angular_momentum.push([v[8], v[9], v[10]]);
     }
@@ -158,16 +177,22 @@ pub fn figure(b: &Budgets, title: &str) -> Canvas {
     } else {
         "(E - E0) / max(|K|+|U|+|W|)"
     };
+    let mut energies = vec![
+        s("kinetic", 0, &b.kinetic),
+        s("thermal", 1, &b.thermal),
+        s("potential", 2, &b.potential),
+        s("total", 3, &b.total),
+    ];
+    if b.radiated.iter().any(|&r| r != 0.0) {
+        // Isothermal or barotropic gas: the total includes what the EOS removed.
+        energies.push(Series {
+            name: "radiated (fixed EOS)",
+            colour: [148, 103, 189],
+            y: b.radiated.clone(),
+        });
+    }
     let panels: [(&str, Vec<Series>); 4] = [
-        (
-            "energy",
-            vec![
-                s("kinetic", 0, &b.kinetic),
-                s("thermal", 1, &b.thermal),
-                s("potential", 2, &b.potential),
-                s("total", 3, &b.total),
-            ],
-        ),
+        ("energy", energies),
         (
             drift_label,
             vec![s("total energy drift", 3, &relative_drift(b))],

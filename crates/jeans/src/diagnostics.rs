@@ -11,6 +11,9 @@ pub struct Budget {
     pub thermal: f64,
     /// Gravitational potential energy `1/2 sum m phi`.
     pub potential: f64,
+    /// Energy removed by an EOS that fixes u (isothermal, barotropic): see
+    /// [`crate::sim::Simulation::radiated`]. Part of the conserved total.
+    pub radiated: f64,
     pub momentum: [f64; 3],
     /// About the origin.
     pub angular_momentum: [f64; 3],
@@ -21,7 +24,7 @@ pub struct Budget {
 
 impl Budget {
     pub fn total_energy(&self) -> f64 {
-        self.kinetic + self.thermal + self.potential
+        self.kinetic + self.thermal + self.potential + self.radiated
     }
 
     /// The budget of two sets together (e.g. gas and collisionless particles).
@@ -32,6 +35,7 @@ impl Budget {
             kinetic: self.kinetic + o.kinetic,
             thermal: self.thermal + o.thermal,
             potential: self.potential + o.potential,
+            radiated: self.radiated + o.radiated,
             momentum: add3(self.momentum, o.momentum),
             angular_momentum: add3(self.angular_momentum, o.angular_momentum),
             momentum_scale: self.momentum_scale + o.momentum_scale,
@@ -76,6 +80,7 @@ impl Budget {
             angular_momentum: [t[6], t[7], t[8]],
             momentum_scale: t[9],
             angular_momentum_scale: t[10],
+            radiated: 0.0,
             potential: t[11],
         }
     }

@@ -2,7 +2,7 @@
 //! lengths, equation of state, forces, kick–drift–kick leapfrog — with a timer per stage.
 
 use crate::boundary::Boundary;
-use crate::diagnostics::Budget;
+use crate::diagnostics::{Budget, Neumaier};
 use crate::hydro::{
     apply_eos, compute_density, compute_hydro_forces, DensityParams, DensityReport,
     EquationOfState, ViscosityParams,
@@ -140,6 +140,12 @@ pub struct Simulation {
     pub timestep: TimestepParams,
     pub time: f64,
     pub step: u64,
+    /// Energy the gas lost so far because its EOS fixes u (isothermal, barotropic): the
+    /// compression work and viscous heating an adiabatic gas would have kept, less the
+    /// change of `sum m u`. `kinetic + thermal + potential + radiated` is then conserved to
+    /// the integrator's accuracy for every EOS ([`Budget::total_energy`]). Zero for
+    /// adiabatic gas.
+    pub radiated: f64,
     pub tree: Tree,
     pub timers: StageTimes,
     pub last_density: DensityReport,
@@ -214,6 +220,7 @@ impl Simulation {
             timestep,
             time,
             step: 0,
+            radiated: 0.0,
             tree,
             timers: StageTimes::default(),
             last_density: DensityReport::default(),
@@ -271,7 +278,7 @@ impl Simulation {
         config: SphConfig,
         timestep: TimestepParams,
         gravity: Option<GravityConfig>,
-        (time, step): (f64, u64),
+        (time, step, radiated): (f64, u64, f64),
         timers: StageTimes,
         last_density: DensityReport,
     ) -> Result<Self, SimError> {
@@ -282,6 +289,7 @@ impl Simulation {
             timestep,
             time,
             step,
+            radiated,
             tree: Tree::build(&[], 1, config.split, boundary).0,
             timers,
             last_density,
@@ -459,6 +467,11 @@ impl Simulation {
         }
         let t0 = Instant::now();
         let evolve_u = self.config.eos.evolves_internal_energy();
+        let (u_start, du_start) = if evolve_u {
+            (0.0, 0.0)
+        } else {
+            self.internal_energy_and_rate()
+        };
         let p = &mut self.particles;
         let n = p.len();
         let half = 0.5 * dt;
@@ -525,6 +538,11 @@ impl Simulation {
                 p.u[i] = positive_energy(u_half[o], u_half[o] + half * p.du_dt[i]);
             }
         }
+        if !evolve_u {
+            // The trapezoid, as the leapfrog integrates u of an adiabatic gas.
+            let (u_end, du_end) = self.internal_energy_and_rate();
+            self.radiated += 0.5 * dt * (du_start + du_end) - (u_end - u_start);
+        }
         self.time += dt;
         self.step += 1;
         self.timers.integrate += t1.elapsed();
@@ -539,7 +557,20 @@ impl Simulation {
 
     /// Energy, momentum and angular-momentum budget of the current state.
     pub fn budget(&self) -> Budget {
-        Budget::of(&self.particles).plus(&Budget::of(&self.collisionless))
+        let mut b = Budget::of(&self.particles).plus(&Budget::of(&self.collisionless));
+        b.radiated = self.radiated;
+        b
+    }
+
+    /// `sum m u` and `sum m du/dt` of the gas (compensated sums).
+    fn internal_energy_and_rate(&self) -> (f64, f64) {
+        let p = &self.particles;
+        let (mut u, mut du) = (Neumaier::default(), Neumaier::default());
+        for i in 0..p.len() {
+            u.add(p.mass[i] * p.u[i]);
+            du.add(p.mass[i] * p.du_dt[i]);
+        }
+        (u.total(), du.total())
     }
 
     fn check_finite(&self) -> Result<(), SimError> {

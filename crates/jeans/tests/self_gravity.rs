@@ -304,3 +304,44 @@ fn plummer_1e5_ten_crossing_times() {
     assert!(de < 1e-3, "energy drifted by {de}");
     assert!(worst_r < 0.03, "a Lagrangian radius changed by {worst_r}");
 }
+
+/// An isothermal gas keeps u fixed, so compression work and viscous heating leave the gas:
+/// `Simulation::radiated` books them, and `K + U + W + radiated` is conserved like the
+/// adiabatic total (bound 2e-3 of |W| over 100 steps, as there), while `K + U + W` alone
+/// changes by the radiated energy (measured: 7.7e-4 of |W| with it, -0.61 without, for a
+/// ball at c_s = 0.3 collapsing to t = 1.16). A collapsing ball radiates: the booked energy
+/// must be positive and far larger than the residual.
+#[test]
+fn isothermal_energy_budget_closes_with_the_radiated_energy() {
+    let mut sim = Simulation::with_gravity(
+        ball(0.0),
+        Particles::default(),
+        Boundary::Open,
+        config(EquationOfState::Isothermal { sound_speed: 0.3 }),
+        TimestepParams::default(),
+        0.0,
+        GRAVITY,
+    )
+    .unwrap();
+    let b0 = sim.budget();
+    for _ in 0..100 {
+        sim.step(f64::INFINITY).unwrap();
+    }
+    let b1 = sim.budget();
+    let w = b0.potential.abs();
+    let de = (b1.total_energy() - b0.total_energy()) / w;
+    let de_open = (b1.total_energy() - b1.radiated - b0.total_energy()) / w;
+    println!(
+        "isothermal: t = {:.3}, radiated {:.3e}; dE/|W| with it {de:.2e}, without {de_open:.2e}",
+        sim.time, b1.radiated
+    );
+    assert!(
+        b1.radiated > 0.0,
+        "a collapsing isothermal ball must radiate"
+    );
+    assert!(de.abs() < 2e-3, "energy budget off by {de}");
+    assert!(
+        de_open.abs() > 5.0 * de.abs(),
+        "the radiated energy was negligible"
+    );
+}
