@@ -138,11 +138,12 @@ pub fn fmm_gravity(
     let amin = match params.tolerance {
         None => None,
         Some(tol) if tol > 0.0 && tol.is_finite() => {
-            // A cheap first solve (order 3, theta 0.6) estimates |a| to a few per cent, which
-            // is all the criterion needs.
+            // A cheap first solve (order 2, theta 0.7: 99th percentile error ~1e-1) estimates
+            // |a| well enough for the criterion, whose error estimate is itself good to a
+            // factor of a few.
             let rough = GravityParams {
-                order: 3,
-                theta: 0.6,
+                order: 2,
+                theta: 0.7,
                 mass_dependent_theta: false,
                 tolerance: None,
                 g: params.g,
