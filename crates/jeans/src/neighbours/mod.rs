@@ -509,19 +509,22 @@ mod tests {
         let ratio =
             h.iter().cloned().fold(0.0, f64::max) / h.iter().cloned().fold(f64::INFINITY, f64::min);
         assert!(ratio > 100.0, "h varies by {ratio}");
-        for boundary in [Boundary::Open, Boundary::Periodic([3.0; 3])] {
+        // Every tree builder, the clustering ones included, serves the same search.
+        for (boundary, split) in [Boundary::Open, Boundary::Periodic([3.0; 3])]
+            .into_iter()
+            .flat_map(|b| SplitRule::ALL.map(|s| (b, s)))
+        {
             let pos: Vec<_> = pos.iter().map(|&p| boundary.wrap(p)).collect();
-            let (mut tree, order) = Tree::build(&pos, 12, SplitRule::Midpoint, boundary);
+            let (mut tree, order) = Tree::build(&pos, 12, split, boundary);
             let tpos: Vec<_> = order.iter().map(|&i| pos[i]).collect();
             let th: Vec<_> = order.iter().map(|&i| h[i]).collect();
             tree.update_h_max(&th);
-            assert_eq!(
-                gather_neighbours(&tree, &tpos, &th),
-                brute_force_gather(&tpos, &th, boundary)
-            );
+            let bg = brute_force_gather(&tpos, &th, boundary);
+            assert_eq!(gather_neighbours(&tree, &tpos, &th), bg, "{split:?}");
             assert_eq!(
                 symmetric_neighbours(&tree, &tpos, &th),
-                brute_force_symmetric(&tpos, &th, boundary)
+                brute_force_symmetric(&tpos, &th, boundary),
+                "{split:?}"
             );
         }
     }

@@ -1,15 +1,19 @@
 //! Binary space-partitioning tree (DESIGN.md §3): each node splits its particles in two along
-//! the longest side of their tight bounding box, at the midpoint (default) or at the median.
+//! the longest side of their tight bounding box, at the midpoint (default) or at the median;
+//! or, built bottom-up, the dendrogram of agglomerative clustering ([`cluster`]).
 //! Cells follow the particles, not a global mesh. Nodes are stored in pre-order (left child
 //! at `i + 1`), and the particles are renumbered into tree order so that every node owns a
 //! contiguous range. The same tree serves the SPH neighbour search and (later) gravity.
 
 use crate::boundary::Boundary;
 
+pub mod cluster;
 pub mod walk;
+pub use cluster::Dissimilarity;
 pub use walk::PairVisitor;
 
-/// How a node chooses its splitting plane.
+/// How the tree is built: top-down bisection (a node chooses its splitting plane) or
+/// bottom-up clustering.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum SplitRule {
     /// Midpoint of the longest side of the node's tight bounding box.
@@ -17,15 +21,36 @@ pub enum SplitRule {
     Midpoint,
     /// Median particle along the longest side (balanced tree).
     Median,
+    /// Agglomerative clustering under this dissimilarity (serial, O(N log N) queries).
+    Cluster(Dissimilarity),
 }
 
 impl SplitRule {
+    /// Every rule, in the order of [`SplitRule::NAMES`].
+    pub const ALL: [SplitRule; 5] = [
+        SplitRule::Midpoint,
+        SplitRule::Median,
+        SplitRule::Cluster(Dissimilarity::Centroid),
+        SplitRule::Cluster(Dissimilarity::Ward),
+        SplitRule::Cluster(Dissimilarity::Radius),
+    ];
+    /// The parameter-file names of [`SplitRule::ALL`].
+    pub const NAMES: [&'static str; 5] = [
+        "midpoint",
+        "median",
+        "cluster-centroid",
+        "cluster-ward",
+        "cluster-radius",
+    ];
+
     pub fn from_name(s: &str) -> Option<Self> {
-        match s {
-            "midpoint" => Some(SplitRule::Midpoint),
-            "median" => Some(SplitRule::Median),
-            _ => None,
-        }
+        let k = Self::NAMES.iter().position(|&n| n == s)?;
+        Some(Self::ALL[k])
+    }
+
+    pub fn name(self) -> &'static str {
+        let k = Self::ALL.iter().position(|&r| r == self).unwrap();
+        Self::NAMES[k]
     }
 }
 
@@ -82,15 +107,33 @@ impl Tree {
     /// Builds the tree over `pos` and returns it with the permutation `order` such that tree
     /// position `i` holds input particle `order[i]`. Apply it to the particle set with
     /// [`crate::Particles::permute`] before using the tree. O(N log N), parallel by subtrees,
-    /// and deterministic: the result does not depend on the number of threads.
+    /// and deterministic: the result does not depend on the number of threads. The clustering
+    /// rules weigh every particle the same here; [`Tree::build_with_masses`] weighs them by
+    /// mass.
     pub fn build(
         pos: &[[f64; 3]],
         leaf_size: usize,
         split: SplitRule,
         boundary: Boundary,
     ) -> (Tree, Vec<usize>) {
+        Self::build_with_masses(pos, &[], leaf_size, split, boundary)
+    }
+
+    /// As [`Tree::build`], with the particle masses that the clustering rules weigh centres
+    /// of mass and Ward's criterion by (the bisection rules ignore them).
+    pub fn build_with_masses(
+        pos: &[[f64; 3]],
+        mass: &[f64],
+        leaf_size: usize,
+        split: SplitRule,
+        boundary: Boundary,
+    ) -> (Tree, Vec<usize>) {
         assert!(pos.len() < u32::MAX as usize, "tree indices are u32");
         let leaf_size = leaf_size.max(1);
+        if let SplitRule::Cluster(kind) = split {
+            let (tree, order, _) = cluster::build(pos, mass, leaf_size, kind, boundary);
+            return (tree, order);
+        }
         let mut items: Vec<Item> = pos
             .iter()
             .enumerate()

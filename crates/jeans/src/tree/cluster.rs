@@ -1,0 +1,607 @@
+//! Agglomerative (bottom-up) tree build: binary hierarchical clustering of the particles by
+//! the nearest-neighbour chain algorithm (Murtagh 1983, Comput. J. 26, 354), with an R*-tree
+//! of the cluster centres of mass (`rstar`) for the nearest-neighbour queries under insertion
+//! and removal. The merge dendrogram is cut where a cluster holds at most `leaf_size`
+//! particles and laid out as the same pre-order [`Tree`] the bisection builders make, so the
+//! FMM walk and the SPH neighbour search run on it unchanged.
+//!
+//! Three dissimilarities between clusters a, b (masses m, centres of mass c, separation
+//! d = |c_a - c_b|, bounding radii r about the centre of mass):
+//! - centroid: d. Not reducible in the Lance-Williams sense (a merged centroid can lie
+//!   closer to a third cluster than either part did: dendrogram inversions).
+//! - Ward (1963, JASA 58, 236): growth of the mass-weighted second moment,
+//!   `m_a m_b / (m_a + m_b) d^2`. Reducible, so NN-chain gives exactly the greedy
+//!   (closest pair first) hierarchy.
+//! - radius: the radius of the merged sphere about the merged centre of mass, in the
+//!   sphere-of-spheres form the FMM's upward pass uses,
+//!   `max(d m_b/M + r_a, d m_a/M + r_b)` with `M = m_a + m_b`: the r_max in the multipole
+//!   error bound. Not reducible: the sphere of (a, b) can already hold a small third cluster
+//!   k, and then `D(ab, k) < min(D(a, k), D(b, k))` (a, b at -1, +1, a light k at (0, 0.1):
+//!   D(a, k) ~ 1.005, D(ab, k) ~ 1).
+//!
+//! NN-chain needs reducibility for its result to equal the greedy one and for the chain to
+//! stay a chain: after a merge, an old chain entry's nearest neighbour can become the new
+//! cluster, and then the top of the chain can find an earlier entry (not its predecessor) as
+//! its nearest neighbour. For the non-reducible dissimilarities we then merge the top with
+//! that entry and drop the chain above it ("merge on revisit"): every step still pushes a new
+//! cluster or merges, so the build ends, and it is deterministic (ties go to the predecessor,
+//! then to the lower cluster index). The hierarchy then is a valid binary tree that can differ
+//! from the greedy one; [`ClusterStats::revisits`] counts how often that happened.
+//!
+//! The build is serial and deterministic (the same input gives the same tree).
+
+use super::{Node, Tree};
+use crate::boundary::Boundary;
+use rstar::primitives::GeomWithData;
+use rstar::RTree;
+
+/// How two clusters' dissimilarity is measured (see the module documentation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Dissimilarity {
+    Centroid,
+    Ward,
+    Radius,
+}
+
+impl Dissimilarity {
+    pub const ALL: [Dissimilarity; 3] = [
+        Dissimilarity::Centroid,
+        Dissimilarity::Ward,
+        Dissimilarity::Radius,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Dissimilarity::Centroid => "centroid",
+            Dissimilarity::Ward => "ward",
+            Dissimilarity::Radius => "radius",
+        }
+    }
+}
+
+/// What the clustering build did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ClusterStats {
+    /// Nearest-neighbour queries.
+    pub queries: u64,
+    /// Candidates whose dissimilarity was evaluated, over all queries.
+    pub candidates: u64,
+    /// Merges of the chain's top with an entry other than its predecessor (only possible for
+    /// a non-reducible dissimilarity).
+    pub revisits: u64,
+}
+
+type Entry = GeomWithData<[f64; 3], u32>;
+
+/// Mass bins (factors of two above the lightest particle); the last takes everything heavier.
+const MAX_BINS: usize = 48;
+
+struct Clusters {
+    mass: Vec<f64>,
+    c: Vec<[f64; 3]>,
+    r: Vec<f64>,
+    count: Vec<u32>,
+    /// Children of merged clusters (index >= n), `[u32::MAX; 2]` for particles.
+    child: Vec<[u32; 2]>,
+    /// Smallest particle mass: every cluster weighs at least this.
+    m_min: f64,
+    kind: Dissimilarity,
+}
+
+#[inline(always)]
+fn dist2(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+}
+
+impl Clusters {
+    /// D(a, b), evaluated in an order that makes it exactly symmetric.
+    fn dissimilarity(&self, a: usize, b: usize) -> f64 {
+        let (a, b) = (a.min(b), a.max(b));
+        let d2 = dist2(self.c[a], self.c[b]);
+        let (ma, mb) = (self.mass[a], self.mass[b]);
+        match self.kind {
+            Dissimilarity::Centroid => d2,
+            Dissimilarity::Ward => ma * mb / (ma + mb) * d2,
+            Dissimilarity::Radius => {
+                let d = d2.sqrt();
+                let m = ma + mb;
+                (d * (mb / m) + self.r[a]).max(d * (ma / m) + self.r[b])
+            }
+        }
+    }
+
+    /// The mass bin of a cluster: Ward and radius keep one R*-tree per factor of two in mass,
+    /// so that the search can bound D(a, b) with the masses of the bin (one tree bounded by
+    /// the smallest mass alone examined a number of candidates that grew with N).
+    fn bin(&self, k: usize) -> usize {
+        match self.kind {
+            Dissimilarity::Centroid => 0,
+            _ => ((self.mass[k] / self.m_min).log2().floor().max(0.0) as usize).min(MAX_BINS - 1),
+        }
+    }
+
+    /// A lower bound on D(a, b) over every cluster b of mass bin `bin` at centroid
+    /// distance^2 >= `d2`, so that the candidates (in increasing distance) can stop once it
+    /// passes the best found.
+    fn lower_bound(&self, a: usize, d2: f64, bin: usize) -> f64 {
+        let ma = self.mass[a];
+        // The bin's mass range, widened against the rounding of log2.
+        let m_lo = self.m_min * 2f64.powi(bin as i32) * (1.0 - 1e-9);
+        let m_hi = if bin == MAX_BINS - 1 {
+            f64::INFINITY
+        } else {
+            self.m_min * 2f64.powi(bin as i32 + 1) * (1.0 + 1e-9)
+        };
+        let bound = match self.kind {
+            Dissimilarity::Centroid => d2,
+            // m_a m_b/(m_a + m_b) grows with m_b, and m_b >= m_lo.
+            Dissimilarity::Ward => ma * m_lo / (ma + m_lo) * d2,
+            // With f = m_b/M in [f_lo, f_hi] and r_b >= 0, D >= max(d f + r_a, d (1 - f)):
+            // an increasing and a decreasing function of f, so the minimum is at their
+            // crossing f* = (d - r_a)/(2d), clamped to the interval.
+            Dissimilarity::Radius => {
+                let d = d2.sqrt();
+                let ra = self.r[a];
+                let (f_lo, f_hi) = (m_lo / (ma + m_lo), m_hi / (ma + m_hi));
+                let f = if d > 0.0 {
+                    ((d - ra) / (2.0 * d)).clamp(f_lo, f_hi)
+                } else {
+                    f_lo
+                };
+                (d * f + ra).max(d * (1.0 - f))
+            }
+        };
+        // Round-off margin: the bound must not exceed a D computed the other way.
+        bound * (1.0 - 1e-12)
+    }
+
+    fn merge(&mut self, a: usize, b: usize) -> usize {
+        let k = self.mass.len();
+        let m = self.mass[a] + self.mass[b];
+        let (wa, wb) = (self.mass[a] / m, self.mass[b] / m);
+        let c = [0, 1, 2].map(|q| wa * self.c[a][q] + wb * self.c[b][q]);
+        // The FMM's own bound on the merged radius (sphere of the two spheres).
+        let r = (dist2(c, self.c[a]).sqrt() + self.r[a]).max(dist2(c, self.c[b]).sqrt() + self.r[b]);
+        self.mass.push(m);
+        self.c.push(c);
+        self.r.push(r);
+        self.count.push(self.count[a] + self.count[b]);
+        self.child.push([a.min(b) as u32, a.max(b) as u32]);
+        k
+    }
+}
+
+/// The merge dendrogram of `pos` (weights `mass`): clusters 0..n are the particles, cluster
+/// n + j the j-th merge; the root is the last one.
+fn dendrogram(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> (Clusters, ClusterStats) {
+    let n = pos.len();
+    let mut cl = Clusters {
+        mass: mass.to_vec(),
+        c: pos.to_vec(),
+        r: vec![0.0; n],
+        count: vec![1; n],
+        child: vec![[u32::MAX; 2]; n],
+        m_min: mass.iter().cloned().fold(f64::INFINITY, f64::min),
+        kind,
+    };
+    let mut stats = ClusterStats::default();
+    let mut bins: Vec<Vec<Entry>> = vec![Vec::new(); MAX_BINS];
+    for (i, &x) in pos.iter().enumerate() {
+        bins[cl.bin(i)].push(Entry::new(x, i as u32));
+    }
+    let mut trees: Vec<RTree<Entry>> = bins.into_iter().map(RTree::bulk_load).collect();
+    let mut active = vec![true; 2 * n - 1];
+    active[n..].iter_mut().for_each(|a| *a = false);
+    let mut in_chain = vec![false; 2 * n - 1];
+    let mut chain: Vec<usize> = Vec::new();
+    let mut cursor = 0;
+    for _ in 0..n - 1 {
+        loop {
+            if chain.is_empty() {
+                while !active[cursor] {
+                    cursor += 1;
+                }
+                chain.push(cursor);
+                in_chain[cursor] = true;
+            }
+            let a = *chain.last().unwrap();
+            let prev = (chain.len() >= 2).then(|| chain[chain.len() - 2]);
+            // Ties: predecessor first (what keeps NN-chain from looping on equal distances),
+            // then the lower index. The result is the minimum of (D, rank), whatever order
+            // the bins are searched in.
+            let rank = |b: usize| if Some(b) == prev { 0 } else { b.saturating_add(1) };
+            let (mut best, mut best_d) = (usize::MAX, f64::INFINITY);
+            stats.queries += 1;
+            let own = cl.bin(a);
+            for bin in std::iter::once(own).chain((0..MAX_BINS).filter(|&k| k != own)) {
+                let tree = &trees[bin];
+                if tree.size() == 0
+                    || cl.lower_bound(a, tree.root().envelope().distance_2(&cl.c[a]), bin) > best_d
+                {
+                    continue;
+                }
+                for (e, d2) in tree.nearest_neighbor_iter_with_distance_2(cl.c[a]) {
+                    let b = e.data as usize;
+                    if b == a {
+                        continue;
+                    }
+                    if cl.lower_bound(a, d2, bin) > best_d {
+                        break;
+                    }
+                    stats.candidates += 1;
+                    let d = cl.dissimilarity(a, b);
+                    if d < best_d || (d == best_d && rank(b) < rank(best)) {
+                        best = b;
+                        best_d = d;
+                    }
+                }
+            }
+            let b = best;
+            if Some(b) == prev || in_chain[b] {
+                if Some(b) != prev {
+                    stats.revisits += 1;
+                }
+                // Pop the chain down to and including b (a is the top).
+                while let Some(x) = chain.pop() {
+                    in_chain[x] = false;
+                    if x == b {
+                        break;
+                    }
+                }
+                for x in [a, b] {
+                    trees[cl.bin(x)].remove(&Entry::new(cl.c[x], x as u32));
+                    active[x] = false;
+                }
+                let k = cl.merge(a, b);
+                trees[cl.bin(k)].insert(Entry::new(cl.c[k], k as u32));
+                active[k] = true;
+                break;
+            }
+            chain.push(b);
+            in_chain[b] = true;
+        }
+    }
+    (cl, stats)
+}
+
+/// Builds the clustering tree over `pos` with particle masses `mass` (the weights of Ward and
+/// of the centre of mass; a wrong length, or any non-positive or non-finite mass, makes every
+/// particle weigh the same) and returns it with the permutation into tree order, as
+/// [`Tree::build`], and what the build did.
+pub fn build(
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    leaf_size: usize,
+    kind: Dissimilarity,
+    boundary: Boundary,
+) -> (Tree, Vec<usize>, ClusterStats) {
+    if pos.len() <= 1 {
+        let (t, o) = Tree::build(pos, leaf_size, super::SplitRule::Midpoint, boundary);
+        return (t, o, ClusterStats::default());
+    }
+    let (tree, order, stats, _, _) = build_impl(pos, mass, leaf_size.max(1), kind, boundary);
+    (tree, order, stats)
+}
+
+/// The build, also returning the dendrogram and each node's cluster (for the tests).
+fn build_impl(
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    leaf_size: usize,
+    kind: Dissimilarity,
+    boundary: Boundary,
+) -> (Tree, Vec<usize>, ClusterStats, Clusters, Vec<usize>) {
+    let n = pos.len();
+    let weights: Vec<f64> = if mass.len() == n && mass.iter().all(|&m| m > 0.0 && m.is_finite()) {
+        mass.to_vec()
+    } else {
+        vec![1.0; n]
+    };
+    let (cl, stats) = dendrogram(pos, &weights, kind);
+    // Pre-order layout of the cut dendrogram, iteratively (a chained dendrogram can be deep).
+    let mut nodes: Vec<Node> = Vec::new();
+    let mut node_cluster = Vec::new();
+    let mut order: Vec<usize> = Vec::with_capacity(n);
+    // (cluster, parent node whose `right` this fills, or usize::MAX)
+    let mut stack = vec![(2 * n - 2, usize::MAX)];
+    let mut sub = Vec::new();
+    while let Some((k, parent)) = stack.pop() {
+        let me = nodes.len();
+        if parent != usize::MAX {
+            nodes[parent].right = me as u32;
+        }
+        let start = order.len() as u32;
+        let count = cl.count[k];
+        nodes.push(Node {
+            lo: [0.0; 3],
+            hi: [0.0; 3],
+            start,
+            count,
+            right: 0,
+            h_max: 0.0,
+        });
+        node_cluster.push(k);
+        if count as usize <= leaf_size {
+            // Particles of the cluster, in dendrogram order.
+            sub.push(k);
+            while let Some(q) = sub.pop() {
+                if q < n {
+                    order.push(q);
+                } else {
+                    let [l, r] = cl.child[q];
+                    sub.push(r as usize);
+                    sub.push(l as usize);
+                }
+            }
+        } else {
+            let [l, r] = cl.child[k];
+            // The right child is laid out after the whole left subtree.
+            stack.push((r as usize, me));
+            stack.push((l as usize, usize::MAX));
+        }
+    }
+    // Tight bounds bottom-up (children follow their parent in pre-order).
+    for i in (0..nodes.len()).rev() {
+        let nd = nodes[i];
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        if nd.is_leaf() {
+            for &p in &order[nd.range()] {
+                for q in 0..3 {
+                    lo[q] = lo[q].min(pos[p][q]);
+                    hi[q] = hi[q].max(pos[p][q]);
+                }
+            }
+        } else {
+            for c in [i + 1, nd.right as usize] {
+                for q in 0..3 {
+                    lo[q] = lo[q].min(nodes[c].lo[q]);
+                    hi[q] = hi[q].max(nodes[c].hi[q]);
+                }
+            }
+        }
+        nodes[i].lo = lo;
+        nodes[i].hi = hi;
+    }
+    let leaves = nodes
+        .iter()
+        .enumerate()
+        .filter(|(_, nd)| nd.is_leaf())
+        .map(|(i, _)| i as u32)
+        .collect();
+    (
+        Tree {
+            nodes,
+            leaves,
+            boundary,
+            leaf_size,
+        },
+        order,
+        stats,
+        cl,
+        node_cluster,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gravity::direct::direct_gravity;
+    use crate::gravity::fmm::{fmm_gravity, GravityParams};
+    use crate::ics::random::SplitMix64;
+    use crate::ics::sphere::plummer;
+
+    /// Three Gaussian clumps of different widths plus a sprinkling of uniform background, with
+    /// masses varying by 10x.
+    fn clumpy(n: usize, seed: u64) -> (Vec<[f64; 3]>, Vec<f64>) {
+        let mut rng = SplitMix64::new(seed);
+        let pos = (0..n)
+            .map(|i| {
+                if i % 10 == 0 {
+                    [0, 1, 2].map(|_| 4.0 * rng.next_f64() - 2.0)
+                } else {
+                    let c = [(i % 3) as f64, 0.5 * (i % 2) as f64, 0.0];
+                    let s = 0.02 + 0.1 * (i % 3) as f64;
+                    let g = rng.gaussian3();
+                    [c[0] + s * g[0], c[1] + s * g[1], c[2] + s * g[2]]
+                }
+            })
+            .collect();
+        let mass = (0..n).map(|_| 1.0 + 9.0 * rng.next_f64()).collect();
+        (pos, mass)
+    }
+
+    #[test]
+    fn every_dissimilarity_gives_a_valid_tree_with_tight_bounds_and_right_moments() {
+        for kind in Dissimilarity::ALL {
+            for &n in &[2usize, 3, 13, 100, 3000] {
+                let (pos, mass) = clumpy(n, 5);
+                let (tree, order, _, cl, node_cluster) =
+                    build_impl(&pos, &mass, 8, kind, Boundary::Open);
+                let tpos: Vec<_> = order.iter().map(|&i| pos[i]).collect();
+                tree.validate(&tpos).unwrap();
+                let mut sorted = order.clone();
+                sorted.sort();
+                assert_eq!(sorted, (0..n).collect::<Vec<_>>());
+                assert_eq!(tree.nodes.len(), node_cluster.len());
+                for (i, nd) in tree.nodes.iter().enumerate() {
+                    // Bounds tight: exactly the extremes of the node's particles.
+                    let mut lo = [f64::INFINITY; 3];
+                    let mut hi = [f64::NEG_INFINITY; 3];
+                    let (mut m, mut c) = (0.0, [0.0; 3]);
+                    for &p in &order[nd.range()] {
+                        for q in 0..3 {
+                            lo[q] = lo[q].min(pos[p][q]);
+                            hi[q] = hi[q].max(pos[p][q]);
+                            c[q] += mass[p] * pos[p][q];
+                        }
+                        m += mass[p];
+                    }
+                    assert_eq!((nd.lo, nd.hi), (lo, hi), "{kind:?} n {n} node {i}");
+                    // The dendrogram's mass, centre of mass and radius bound hold for the
+                    // node's particles.
+                    let k = node_cluster[i];
+                    assert_eq!(cl.count[k], nd.count);
+                    assert!((cl.mass[k] - m).abs() <= 1e-12 * m);
+                    let z = c.map(|v| v / m);
+                    assert!(dist2(z, cl.c[k]).sqrt() <= 1e-12 * (1.0 + cl.r[k]));
+                    let rtrue = order[nd.range()]
+                        .iter()
+                        .map(|&p| dist2(pos[p], z).sqrt())
+                        .fold(0.0, f64::max);
+                    assert!(rtrue <= cl.r[k] * (1.0 + 1e-12) + 1e-14, "{kind:?} node {i}");
+                    if nd.is_leaf() {
+                        assert!(nd.count as usize <= 8);
+                    } else {
+                        assert!(nd.count as usize > 8);
+                    }
+                }
+                // Deterministic.
+                let (again, order2, ..) = build_impl(&pos, &mass, 8, kind, Boundary::Open);
+                assert_eq!(order, order2);
+                assert_eq!(tree.nodes, again.nodes);
+            }
+        }
+    }
+
+    /// Greedy agglomeration (merge the globally closest pair, ties to the lowest indices):
+    /// the sets of particles of every merge.
+    fn greedy(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> Vec<Vec<usize>> {
+        let n = pos.len();
+        let mut cl = Clusters {
+            mass: mass.to_vec(),
+            c: pos.to_vec(),
+            r: vec![0.0; n],
+            count: vec![1; n],
+            child: vec![[u32::MAX; 2]; n],
+            m_min: mass.iter().cloned().fold(f64::INFINITY, f64::min),
+            kind,
+        };
+        let mut members: Vec<Vec<usize>> = (0..n).map(|i| vec![i]).collect();
+        let mut active: Vec<usize> = (0..n).collect();
+        let mut merges = Vec::new();
+        while active.len() > 1 {
+            let mut best = (f64::INFINITY, 0, 0);
+            for (x, &a) in active.iter().enumerate() {
+                for &b in &active[x + 1..] {
+                    let d = cl.dissimilarity(a, b);
+                    if d < best.0 {
+                        best = (d, a, b);
+                    }
+                }
+            }
+            let (_, a, b) = best;
+            let k = cl.merge(a, b);
+            let mut m = [members[a].clone(), members[b].clone()].concat();
+            m.sort();
+            members.push(m.clone());
+            merges.push(m);
+            active.retain(|&x| x != a && x != b);
+            active.push(k);
+        }
+        merges.sort();
+        merges
+    }
+
+    fn merges_of(cl: &Clusters, n: usize) -> Vec<Vec<usize>> {
+        let mut members: Vec<Vec<usize>> = (0..n).map(|i| vec![i]).collect();
+        for k in n..cl.count.len() {
+            let [a, b] = cl.child[k];
+            let mut m = [members[a as usize].clone(), members[b as usize].clone()].concat();
+            m.sort();
+            members.push(m);
+        }
+        let mut merges = members.split_off(n);
+        merges.sort();
+        merges
+    }
+
+    #[test]
+    fn ward_is_reducible_so_the_chain_gives_the_greedy_hierarchy() {
+        let (pos, mass) = clumpy(150, 3);
+        let (cl, stats) = dendrogram(&pos, &mass, Dissimilarity::Ward);
+        assert_eq!(stats.revisits, 0);
+        assert_eq!(merges_of(&cl, pos.len()), greedy(&pos, &mass, Dissimilarity::Ward));
+    }
+
+    #[test]
+    fn merged_radius_is_not_reducible() {
+        // a, b at -1, +1 (mass 1 each), a light k just off their midpoint: a and b are each
+        // other's nearest, and the merged sphere of (a, b) already holds k.
+        let pos = [[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.1, 0.0]];
+        let mass = [1.0, 1.0, 1e-3];
+        let mut cl = Clusters {
+            mass: mass.to_vec(),
+            c: pos.to_vec(),
+            r: vec![0.0; 3],
+            count: vec![1; 3],
+            child: vec![[u32::MAX; 2]; 3],
+            m_min: 1e-3,
+            kind: Dissimilarity::Radius,
+        };
+        let (ab, ak, bk) = (
+            cl.dissimilarity(0, 1),
+            cl.dissimilarity(0, 2),
+            cl.dissimilarity(1, 2),
+        );
+        assert!(ab <= ak.min(bk));
+        let m = cl.merge(0, 1);
+        assert!(cl.dissimilarity(m, 2) < ak.min(bk));
+    }
+
+    #[test]
+    fn lower_bounds_hold() {
+        let (pos, mass) = clumpy(400, 8);
+        for kind in Dissimilarity::ALL {
+            let (cl, _) = dendrogram(&pos, &mass, kind);
+            let k = cl.count.len();
+            for a in (0..k).step_by(7) {
+                for b in (0..k).step_by(5) {
+                    let d2 = dist2(cl.c[a], cl.c[b]);
+                    let lb = cl.lower_bound(a, d2, cl.bin(b));
+                    assert!(lb <= cl.dissimilarity(a, b), "{kind:?} {a} {b}");
+                }
+            }
+        }
+    }
+
+    /// The work per particle (nearest-neighbour queries and candidates examined) stays flat
+    /// as N grows tenfold, so the build is O(N log N) with the R*-tree's O(log N) operations.
+    #[test]
+    fn work_per_particle_is_flat_in_n() {
+        for kind in Dissimilarity::ALL {
+            let per = |n: usize| {
+                let (pos, _, mass) = plummer(n, 1.0, 1.0, 50.0, 4);
+                let (_, _, s) = build(&pos, &mass, 12, kind, Boundary::Open);
+                (
+                    s.queries as f64 / n as f64,
+                    s.candidates as f64 / n as f64,
+                )
+            };
+            let (q1, c1) = per(2_000);
+            let (q2, c2) = per(20_000);
+            println!("{kind:?}: queries/particle {q1:.2} -> {q2:.2}, candidates {c1:.1} -> {c2:.1}");
+            assert!(q2 < 1.3 * q1 && c2 < 1.5 * c1, "{kind:?}");
+        }
+    }
+
+    #[test]
+    fn fmm_on_a_clustered_tree_matches_the_direct_sum() {
+        let n = 5000;
+        let (pos, _, mass) = plummer(n, 1.0, 1.0, 50.0, 2);
+        let eps = vec![1e-3; n];
+        for kind in Dissimilarity::ALL {
+            let (tree, order, _) = build(&pos, &mass, 12, kind, Boundary::Open);
+            let tpos: Vec<_> = order.iter().map(|&i| pos[i]).collect();
+            let tmass: Vec<_> = order.iter().map(|&i| mass[i]).collect();
+            let f = fmm_gravity(&tree, &tpos, &tmass, &eps, &GravityParams::default()).unwrap();
+            let d = direct_gravity(&tpos, &tmass, &eps, 1.0);
+            let mut e: Vec<f64> = (0..n)
+                .map(|i| dist2(f.acc[i], d.acc[i]).sqrt() / dist2(d.acc[i], [0.0; 3]).sqrt())
+                .collect();
+            e.sort_by(f64::total_cmp);
+            let p99 = e[(n - 1) * 99 / 100];
+            println!("{kind:?}: 99th percentile {p99:.2e}");
+            assert!(p99 <= 2e-3, "{kind:?}: {p99}");
+        }
+    }
+}
