@@ -75,6 +75,7 @@ pub fn sph(
 pub fn gravity(
     n: usize,
     leaf_size: usize,
+    tree_name: &str,
     params: jeans::gravity::fmm::GravityParams,
     sample: usize,
     threads: &[usize],
@@ -86,10 +87,16 @@ pub fn gravity(
     if n < 2 {
         return Err(format!("--n {n}: need at least 2 particles"));
     }
+    let split = SplitRule::from_name(tree_name).ok_or_else(|| {
+        format!(
+            "--tree {tree_name}: unknown tree builder (one of {})",
+            SplitRule::NAMES.join(", ")
+        )
+    })?;
     let (pos, _, mass) = jeans::ics::sphere::plummer(n, 1.0, 1.0, 100.0, 1);
     let eps = vec![1e-3; n];
     println!(
-        "bench gravity: Plummer sphere, N = {n}, eps = 1e-3, leaves of {leaf_size}, {params:?}"
+        "bench gravity: Plummer sphere, N = {n}, eps = 1e-3, {tree_name} tree, leaves of {leaf_size}, {params:?}"
     );
     let mut first: Option<f64> = None;
     let mut checked = false;
@@ -100,7 +107,7 @@ pub fn gravity(
             .map_err(|e| e.to_string())?;
         pool.install(|| -> Result<(), String> {
             let t0 = Instant::now();
-            let (tree, order_) = Tree::build(&pos, leaf_size, SplitRule::Midpoint, Boundary::Open);
+            let (tree, order_) = Tree::build_with_masses(&pos, &mass, leaf_size, split, Boundary::Open);
             let tpos: Vec<[f64; 3]> = order_.iter().map(|&i| pos[i]).collect();
             let tmass: Vec<f64> = order_.iter().map(|&i| mass[i]).collect();
             let t_tree = t0.elapsed().as_secs_f64();

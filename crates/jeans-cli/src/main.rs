@@ -5,6 +5,7 @@ mod forces;
 mod ic;
 mod render;
 mod run;
+mod treestudy;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -162,6 +163,9 @@ enum BenchKind {
         /// Maximum particles per tree leaf.
         #[arg(long, default_value_t = jeans::tree::DEFAULT_LEAF_SIZE)]
         leaf_size: usize,
+        /// Tree builder: midpoint, median, cluster-centroid, cluster-ward, cluster-radius.
+        #[arg(long, default_value = "midpoint")]
+        tree: String,
         /// Print the error-versus-theta table for orders 1..6 (docs/gravity-accuracy.md)
         /// instead of timing one setting.
         #[arg(long)]
@@ -169,6 +173,42 @@ enum BenchKind {
         /// Thread counts to compare, e.g. --threads 1,2.
         #[arg(long, value_delimiter = ',', default_value = "1,2")]
         threads: Vec<usize>,
+    },
+    /// The tree builders compared (docs/tree-study.md): build time, interactions per particle
+    /// and 99th percentile force error at each theta, per model and N; appends to a CSV and
+    /// draws the error-versus-time figures from all of it.
+    TreeStudy {
+        /// Particle numbers, e.g. --n 10000,100000.
+        #[arg(long, value_delimiter = ',', default_value = "10000")]
+        n: Vec<usize>,
+        /// Opening angles (p = 5).
+        #[arg(long, value_delimiter = ',', default_value = "0.3,0.4,0.5,0.6,0.7")]
+        theta: Vec<f64>,
+        /// Tree builders.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "midpoint,median,cluster-centroid,cluster-ward,cluster-radius"
+        )]
+        trees: Vec<String>,
+        /// Models: plummer, clumps, collapse (needs --collapse).
+        #[arg(long, value_delimiter = ',', default_value = "plummer,clumps")]
+        models: Vec<String>,
+        /// Snapshot of an evolved collapse for the model "collapse".
+        #[arg(long)]
+        collapse: Option<PathBuf>,
+        /// Particles whose error is checked against the direct sum.
+        #[arg(long, default_value_t = 2000)]
+        sample: usize,
+        /// Maximum particles per tree leaf.
+        #[arg(long, default_value_t = jeans::tree::DEFAULT_LEAF_SIZE)]
+        leaf_size: usize,
+        /// CSV the rows are appended to.
+        #[arg(long, default_value = "tree-study.csv")]
+        csv: PathBuf,
+        /// Folder for the figures.
+        #[arg(long, default_value = ".")]
+        figures: PathBuf,
     },
     /// One full SPH step (tree, h-rho, forces, leapfrog) on a periodic, slightly disordered
     /// lattice; reports CPU time per particle per step at each thread count.
@@ -271,11 +311,13 @@ fn main() -> ExitCode {
                     sample,
                     threads,
                     leaf_size,
+                    tree,
                     ..
                 },
         } => bench::gravity(
             n,
             leaf_size,
+            &tree,
             jeans::gravity::fmm::GravityParams {
                 order,
                 theta,
@@ -286,6 +328,30 @@ fn main() -> ExitCode {
             sample,
             &threads,
         ),
+        Command::Bench {
+            what:
+                BenchKind::TreeStudy {
+                    n,
+                    theta,
+                    trees,
+                    models,
+                    collapse,
+                    sample,
+                    leaf_size,
+                    csv,
+                    figures,
+                },
+        } => treestudy::run(&treestudy::Study {
+            ns: n,
+            thetas: theta,
+            trees,
+            models,
+            collapse,
+            sample,
+            leaf_size,
+            csv,
+            figures,
+        }),
         Command::Bench {
             what:
                 BenchKind::Sph {

@@ -33,7 +33,7 @@ const LATTICES: &[&str] = &["glass", "cubic"];
 const IC_BOUNDARIES: &[&str] = &["auto", "periodic", "open"];
 const KERNELS: &[&str] = &["wendland_c2", "cubic_spline", "wendland_c4", "wendland_c6"];
 const EOS_NAMES: &[&str] = &["isothermal", "adiabatic", "barotropic"];
-const TREE_SPLITS: &[&str] = &["midpoint", "median"];
+const TREE_SPLITS: &[&str] = &jeans::tree::SplitRule::NAMES;
 
 /// The section names, in file order.
 const SECTIONS: &[&str] = &[
@@ -184,7 +184,8 @@ impl Default for HydroSection {
 pub struct TreeSection {
     /// Maximum particles per leaf, in [1, 1024]. Default 12.
     pub leaf_size: usize,
-    /// `"midpoint"` (default) or `"median"`.
+    /// `"midpoint"` (default), `"median"`, or agglomerative clustering: `"cluster-centroid"`,
+    /// `"cluster-ward"`, `"cluster-radius"` (docs/tree-study.md).
     pub split: String,
 }
 

@@ -301,6 +301,147 @@ fn panel(
     }
 }
 
+/// The tab10 colours after [`COLOURS`]: purple, brown, pink, grey.
+pub const MORE_COLOURS: [Rgb; 4] = [
+    [148, 103, 189],
+    [140, 86, 75],
+    [227, 119, 194],
+    [127, 127, 127],
+];
+
+/// One curve of an x-y panel: points joined in the order given, each marked by a square.
+pub struct Curve<'a> {
+    pub name: &'a str,
+    pub colour: Rgb,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// One x-y panel: labels and curves (each with its own x values).
+pub struct XyPanel<'a> {
+    pub xlabel: &'a str,
+    pub ylabel: &'a str,
+    pub curves: Vec<Curve<'a>>,
+}
+
+const XY_W: usize = 420;
+const XY_H: usize = 300;
+
+/// Panels side by side, each with its own axes, one shared legend at the right (the curve
+/// names of the first panel). Non-finite points are left out.
+pub fn xy_figure(title: &str, panels: &[XyPanel]) -> Canvas {
+    let legend_w = panels
+        .first()
+        .map(|p| {
+            p.curves
+                .iter()
+                .map(|c| raster::text_width(c.name, 1))
+                .max()
+                .unwrap_or(0)
+        })
+        .unwrap_or(0)
+        + 48;
+    let w = LEFT + panels.len() * (XY_W + LEFT) + legend_w;
+    let h = TOP + XY_H + 50;
+    let mut c = Canvas::new(w, h, WHITE);
+    c.text(LEFT as i64, 10, title, 1, BLACK);
+    for (k, p) in panels.iter().enumerate() {
+        let x0 = (LEFT + k * (XY_W + LEFT)) as i64;
+        xy_panel(&mut c, x0, TOP as i64, p);
+    }
+    if let Some(p) = panels.first() {
+        let (lx, ly) = (
+            (LEFT + panels.len() * (XY_W + LEFT)) as i64 - LEFT as i64 + 12,
+            TOP as i64,
+        );
+        c.rect(
+            lx,
+            ly,
+            legend_w as i64 - 12,
+            14 * p.curves.len() as i64 + 6,
+            BLACK,
+        );
+        for (k, cv) in p.curves.iter().enumerate() {
+            let y = ly + 6 + 14 * k as i64;
+            c.fill_rect(lx + 6, y + 3, 20, 3, cv.colour);
+            c.text(lx + 30, y, cv.name, 1, BLACK);
+        }
+    }
+    c
+}
+
+fn xy_panel(c: &mut Canvas, x0: i64, y0: i64, p: &XyPanel) {
+    let (pw, ph) = (XY_W as i64, XY_H as i64);
+    let finite = |q: &&(f64, f64)| q.0.is_finite() && q.1.is_finite();
+    let all = || {
+        p.curves
+            .iter()
+            .flat_map(|cv| cv.points.iter().filter(finite))
+    };
+    let (xlo, xhi) = padded_range(all().map(|q| q.0));
+    let (ylo, yhi) = padded_range(all().map(|q| q.1));
+    let px = |v: f64| x0 as f64 + (v - xlo) / (xhi - xlo) * pw as f64;
+    let py = |v: f64| (y0 + ph) as f64 - (v - ylo) / (yhi - ylo) * ph as f64;
+    for xv in raster::nice_ticks(xlo, xhi, 6) {
+        let x = px(xv) as i64;
+        c.fill_rect(x, y0, 1, ph, GREY);
+        c.fill_rect(x, y0 + ph, 1, 5, BLACK);
+        let s = raster::format_number(xv);
+        c.text(
+            x - (raster::text_width(&s, 1) / 2) as i64,
+            y0 + ph + 8,
+            &s,
+            1,
+            BLACK,
+        );
+    }
+    for yv in raster::nice_ticks(ylo, yhi, 6) {
+        let y = py(yv) as i64;
+        c.fill_rect(x0, y, pw, 1, GREY);
+        c.fill_rect(x0 - 5, y, 5, 1, BLACK);
+        let s = raster::format_number(yv);
+        c.text(
+            x0 - 8 - raster::text_width(&s, 1) as i64,
+            y - 4,
+            &s,
+            1,
+            BLACK,
+        );
+    }
+    c.rect(x0, y0, pw + 1, ph + 1, BLACK);
+    let xl = p.xlabel;
+    c.text(
+        x0 + pw / 2 - (raster::text_width(xl, 1) / 2) as i64,
+        y0 + ph + 22,
+        xl,
+        1,
+        BLACK,
+    );
+    let yl = p.ylabel;
+    c.text_up(
+        x0 - 80,
+        y0 + ph / 2 - (raster::text_width(yl, 1) / 2) as i64,
+        yl,
+        1,
+        BLACK,
+    );
+    for cv in &p.curves {
+        let pts: Vec<(f64, f64)> = cv.points.iter().filter(finite).copied().collect();
+        for w in pts.windows(2) {
+            c.line(
+                px(w[0].0),
+                py(w[0].1),
+                px(w[1].0),
+                py(w[1].1),
+                2.0,
+                cv.colour,
+            );
+        }
+        for q in &pts {
+            c.fill_rect(px(q.0) as i64 - 2, py(q.1) as i64 - 2, 5, 5, cv.colour);
+        }
+    }
+}
+
 /// Reads `log`, draws the budget figure and writes it to `output`.
 pub fn plot_file(log: &Path, output: &Path) -> Result<(), String> {
     let bytes = std::fs::read(log).map_err(|e| format!("cannot read {}: {e}", log.display()))?;
@@ -356,6 +497,30 @@ mod tests {
         assert!(parse_log(header_only, "x.csv")
             .unwrap_err()
             .contains("no data rows"));
+    }
+
+    /// Every curve of an x-y figure is drawn, in its colour, in each panel.
+    #[test]
+    fn xy_figure_draws_every_curve() {
+        let curve = |name, colour, k: f64| Curve {
+            name,
+            colour,
+            points: (0..5).map(|i| (i as f64, k * i as f64)).collect(),
+        };
+        let panel = |xlabel| XyPanel {
+            xlabel,
+            ylabel: "y",
+            curves: vec![
+                curve("a", COLOURS[0], 1.0),
+                curve("b", MORE_COLOURS[0], -1.0),
+            ],
+        };
+        let c = xy_figure("t", &[panel("x1"), panel("x2")]);
+        for colour in [COLOURS[0], MORE_COLOURS[0]] {
+            let n = c.pixels.iter().filter(|p| **p == colour).count();
+            // Two panels of four segments each, well beyond the legend swatch (20 x 3).
+            assert!(n > 60 + 2 * 200, "colour {colour:?}: {n} pixels");
+        }
     }
 
     /// Each series is drawn in its own colour inside its panel.

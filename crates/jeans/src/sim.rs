@@ -263,8 +263,9 @@ impl Simulation {
     /// permutation applied, so that callers can reorder their own per-particle arrays.
     pub fn rebuild_tree(&mut self) -> Vec<usize> {
         let t0 = Instant::now();
-        let (tree, order) = Tree::build(
+        let (tree, order) = Tree::build_with_masses(
             &self.particles.pos,
+            &self.particles.mass,
             self.config.leaf_size,
             self.config.split,
             self.boundary,
@@ -345,8 +346,10 @@ impl Simulation {
         }
         let (ng, nc) = (p.len(), c.len());
         let pos: Vec<[f64; 3]> = p.pos.iter().chain(&c.pos).copied().collect();
-        let (tree, order) = Tree::build(
+        let mass: Vec<f64> = p.mass.iter().chain(&c.mass).copied().collect();
+        let (tree, order) = Tree::build_with_masses(
             &pos,
+            &mass,
             self.config.leaf_size,
             self.config.split,
             self.boundary,

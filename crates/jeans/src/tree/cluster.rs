@@ -161,7 +161,8 @@ impl Clusters {
         let (wa, wb) = (self.mass[a] / m, self.mass[b] / m);
         let c = [0, 1, 2].map(|q| wa * self.c[a][q] + wb * self.c[b][q]);
         // The FMM's own bound on the merged radius (sphere of the two spheres).
-        let r = (dist2(c, self.c[a]).sqrt() + self.r[a]).max(dist2(c, self.c[b]).sqrt() + self.r[b]);
+        let r =
+            (dist2(c, self.c[a]).sqrt() + self.r[a]).max(dist2(c, self.c[b]).sqrt() + self.r[b]);
         self.mass.push(m);
         self.c.push(c);
         self.r.push(r);
@@ -209,7 +210,13 @@ fn dendrogram(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> (Clusters,
             // Ties: predecessor first (what keeps NN-chain from looping on equal distances),
             // then the lower index. The result is the minimum of (D, rank), whatever order
             // the bins are searched in.
-            let rank = |b: usize| if Some(b) == prev { 0 } else { b.saturating_add(1) };
+            let rank = |b: usize| {
+                if Some(b) == prev {
+                    0
+                } else {
+                    b.saturating_add(1)
+                }
+            };
             let (mut best, mut best_d) = (usize::MAX, f64::INFINITY);
             stats.queries += 1;
             let own = cl.bin(a);
@@ -448,7 +455,10 @@ mod tests {
                         .iter()
                         .map(|&p| dist2(pos[p], z).sqrt())
                         .fold(0.0, f64::max);
-                    assert!(rtrue <= cl.r[k] * (1.0 + 1e-12) + 1e-14, "{kind:?} node {i}");
+                    assert!(
+                        rtrue <= cl.r[k] * (1.0 + 1e-12) + 1e-14,
+                        "{kind:?} node {i}"
+                    );
                     if nd.is_leaf() {
                         assert!(nd.count as usize <= 8);
                     } else {
@@ -520,7 +530,10 @@ mod tests {
         let (pos, mass) = clumpy(150, 3);
         let (cl, stats) = dendrogram(&pos, &mass, Dissimilarity::Ward);
         assert_eq!(stats.revisits, 0);
-        assert_eq!(merges_of(&cl, pos.len()), greedy(&pos, &mass, Dissimilarity::Ward));
+        assert_eq!(
+            merges_of(&cl, pos.len()),
+            greedy(&pos, &mass, Dissimilarity::Ward)
+        );
     }
 
     #[test]
@@ -572,14 +585,13 @@ mod tests {
             let per = |n: usize| {
                 let (pos, _, mass) = plummer(n, 1.0, 1.0, 50.0, 4);
                 let (_, _, s) = build(&pos, &mass, 12, kind, Boundary::Open);
-                (
-                    s.queries as f64 / n as f64,
-                    s.candidates as f64 / n as f64,
-                )
+                (s.queries as f64 / n as f64, s.candidates as f64 / n as f64)
             };
             let (q1, c1) = per(2_000);
             let (q2, c2) = per(20_000);
-            println!("{kind:?}: queries/particle {q1:.2} -> {q2:.2}, candidates {c1:.1} -> {c2:.1}");
+            println!(
+                "{kind:?}: queries/particle {q1:.2} -> {q2:.2}, candidates {c1:.1} -> {c2:.1}"
+            );
             assert!(q2 < 1.3 * q1 && c2 < 1.5 * c1, "{kind:?}");
         }
     }
