@@ -706,3 +706,65 @@ fn gadget_initial_conditions_run() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `jeans bench tree-study` writes one CSV row per (model, tree, theta) and one figure per
+/// (model, N); `bench gravity --tree` takes every builder and names the known ones when
+/// given an unknown one.
+#[test]
+fn tree_study_writes_rows_and_figures() {
+    let d = scratch("tree-study");
+    let csv = d.join("study.csv");
+    let o = jeans(&[
+        "bench",
+        "tree-study",
+        "--n",
+        "800",
+        "--theta",
+        "0.4,0.6",
+        "--trees",
+        "midpoint,cluster-radius",
+        "--models",
+        "plummer,clumps",
+        "--sample",
+        "100",
+        "--csv",
+        csv.to_str().unwrap(),
+        "--figures",
+        d.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let rows: Vec<Vec<&str>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len(), 2 * 2 * 2);
+    for r in &rows {
+        let p99: f64 = r[13].parse().unwrap();
+        assert!(p99 > 0.0 && p99 < 0.05, "{r:?}");
+    }
+    for m in ["plummer", "clumps"] {
+        let png = d.join(format!("tree-study-{m}-800.png"));
+        assert!(
+            std::fs::metadata(&png).unwrap().len() > 1000,
+            "{}",
+            png.display()
+        );
+    }
+    let o = jeans(&[
+        "bench",
+        "gravity",
+        "--n",
+        "500",
+        "--tree",
+        "cluster-ward",
+        "--threads",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("cluster-ward tree"));
+    let o = jeans(&["bench", "gravity", "--n", "500", "--tree", "octree"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("cluster-centroid"), "{}", stderr(&o));
+}

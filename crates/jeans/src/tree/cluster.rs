@@ -73,7 +73,8 @@ pub struct ClusterStats {
 
 type Entry = GeomWithData<[f64; 3], u32>;
 
-/// Mass bins (factors of two above the lightest particle); the last takes everything heavier.
+/// Mass bins above the lightest particle ([`Clusters::bin_log2`] wide); the last takes
+/// everything heavier.
 const MAX_BINS: usize = 48;
 
 struct Clusters {
@@ -110,13 +111,26 @@ impl Clusters {
         }
     }
 
+    /// log2 of the mass ratio a bin spans. Measured (Plummer, N = 1e4 and 1e5): Ward needs
+    /// narrow bins (factor 4 examined 27 times the candidates of factor 2 at 1e5); the
+    /// radius bound depends on mass more weakly, and wider bins mean fewer trees per query.
+    fn bin_log2(&self) -> f64 {
+        match self.kind {
+            Dissimilarity::Ward => 1.0,
+            _ => 3.0,
+        }
+    }
+
     /// The mass bin of a cluster: Ward and radius keep one R*-tree per factor of two in mass,
     /// so that the search can bound D(a, b) with the masses of the bin (one tree bounded by
     /// the smallest mass alone examined a number of candidates that grew with N).
     fn bin(&self, k: usize) -> usize {
         match self.kind {
             Dissimilarity::Centroid => 0,
-            _ => ((self.mass[k] / self.m_min).log2().floor().max(0.0) as usize).min(MAX_BINS - 1),
+            _ => (((self.mass[k] / self.m_min).log2() / self.bin_log2())
+                .floor()
+                .max(0.0) as usize)
+                .min(MAX_BINS - 1),
         }
     }
 
@@ -126,11 +140,11 @@ impl Clusters {
     fn lower_bound(&self, a: usize, d2: f64, bin: usize) -> f64 {
         let ma = self.mass[a];
         // The bin's mass range, widened against the rounding of log2.
-        let m_lo = self.m_min * 2f64.powi(bin as i32) * (1.0 - 1e-9);
+        let m_lo = self.m_min * (self.bin_log2() * bin as f64).exp2() * (1.0 - 1e-9);
         let m_hi = if bin == MAX_BINS - 1 {
             f64::INFINITY
         } else {
-            self.m_min * 2f64.powi(bin as i32 + 1) * (1.0 + 1e-9)
+            self.m_min * (self.bin_log2() * (bin + 1) as f64).exp2() * (1.0 + 1e-9)
         };
         let bound = match self.kind {
             Dissimilarity::Centroid => d2,
@@ -217,10 +231,16 @@ fn dendrogram(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> (Clusters,
                     b.saturating_add(1)
                 }
             };
-            let (mut best, mut best_d) = (usize::MAX, f64::INFINITY);
+            // The predecessor is a candidate whose D is known: it seeds the pruning.
+            let (mut best, mut best_d) = match prev {
+                Some(p) => (p, cl.dissimilarity(a, p)),
+                None => (usize::MAX, f64::INFINITY),
+            };
             stats.queries += 1;
-            let own = cl.bin(a);
-            for bin in std::iter::once(own).chain((0..MAX_BINS).filter(|&k| k != own)) {
+            // Light bins first: a heavy cluster's best partner is usually a light neighbour,
+            // and searching its own (sparse) bin first left a loose bound for the crowded
+            // light bins.
+            for bin in 0..MAX_BINS {
                 let tree = &trees[bin];
                 if tree.size() == 0
                     || cl.lower_bound(a, tree.root().envelope().distance_2(&cl.c[a]), bin) > best_d
@@ -579,6 +599,8 @@ mod tests {
 
     /// The work per particle (nearest-neighbour queries and candidates examined) stays flat
     /// as N grows tenfold, so the build is O(N log N) with the R*-tree's O(log N) operations.
+    /// (Not for Ward at every N: with the r = 100 halo of docs/tree-study.md its candidates
+    /// per query grow from 1.7 at N = 1e4 to 8.9 at 1e5, from isolated halo clusters.)
     #[test]
     fn work_per_particle_is_flat_in_n() {
         for kind in Dissimilarity::ALL {

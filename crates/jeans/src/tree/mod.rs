@@ -512,11 +512,22 @@ mod tests {
     }
 
     #[test]
+    fn every_rule_name_round_trips() {
+        for (rule, name) in SplitRule::ALL.iter().zip(SplitRule::NAMES) {
+            assert_eq!(SplitRule::from_name(name), Some(*rule));
+            assert_eq!(rule.name(), name);
+        }
+        assert_eq!(SplitRule::from_name("cluster"), None);
+    }
+
+    #[test]
     fn coincident_particles_terminate() {
         let pos = vec![[0.5; 3]; 100];
-        let (tree, order) = Tree::build(&pos, 8, SplitRule::Midpoint, Boundary::Open);
-        tree.validate(&order.iter().map(|&i| pos[i]).collect::<Vec<_>>())
-            .unwrap();
+        for split in SplitRule::ALL {
+            let (tree, order) = Tree::build(&pos, 8, split, Boundary::Open);
+            tree.validate(&order.iter().map(|&i| pos[i]).collect::<Vec<_>>())
+                .unwrap();
+        }
     }
 
     #[test]
