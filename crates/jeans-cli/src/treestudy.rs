@@ -99,9 +99,15 @@ fn model(
                 let Some(DatasetValues::F64x3(x)) = find("Coordinates") else {
                     return Err(format!("{}: no Coordinates", path.display()));
                 };
-                let h = match find("SmoothingLength") {
+                let h = match find("SmoothingLengths").or_else(|| find("SmoothingLength")) {
                     Some(DatasetValues::F64(h)) => h.clone(),
-                    _ => vec![0.0; x.len()],
+                    _ if n <= x.len() => vec![0.0; x.len()],
+                    _ => {
+                        return Err(format!(
+                            "{}: splitting particles needs SmoothingLengths",
+                            path.display()
+                        ))
+                    }
                 };
                 x0.extend_from_slice(x);
                 h0.extend(h);
