@@ -137,6 +137,32 @@ fn lagrangian_radii(p: &Particles) -> [f64; 3] {
     [0.1, 0.5, 0.9].map(|q| r[((r.len() - 1) as f64 * q) as usize])
 }
 
+/// A Plummer sphere (G = M = a = 1, truncated at `r_max`) of `n` collisionless particles with
+/// softening `eps`, the default FMM and the step 0.1 sqrt(eps/|a|).
+fn collisionless_plummer(n: usize, r_max: f64, seed: u64, eps: f64) -> Simulation {
+    let (pos, vel, mass) = jeans::ics::sphere::plummer(n, 1.0, 1.0, r_max, seed);
+    let g = GravityConfig {
+        params: GravityParams::default(),
+        softening: eps,
+        collisionless_softening: eps,
+        adaptive_softening: false,
+    };
+    let ts = TimestepParams {
+        acceleration: 0.1,
+        ..TimestepParams::default()
+    };
+    Simulation::with_gravity(
+        Particles::default(),
+        Particles::from_state(pos, vel, mass),
+        Boundary::Open,
+        config(EquationOfState::Isothermal { sound_speed: 1.0 }),
+        ts,
+        0.0,
+        g,
+    )
+    .unwrap()
+}
+
 /// A Plummer sphere of collisionless particles in virial equilibrium stays in equilibrium:
 /// over 5 time units (about 2 crossing times of the half-mass radius, far below the
 /// two-body relaxation time ~N/(8 ln N) t_cross = 30 t_cross at N = 2000) the 10%, 50% and
@@ -145,27 +171,7 @@ fn lagrangian_radii(p: &Particles) -> [f64; 3] {
 /// momentum to round-off (1e-12).
 #[test]
 fn plummer_sphere_of_collisionless_particles_stays_in_equilibrium() {
-    let (pos, vel, mass) = jeans::ics::sphere::plummer(2000, 1.0, 1.0, 20.0, 21);
-    let c = Particles::from_state(pos, vel, mass);
-    let g = GravityConfig {
-        softening: 0.05,
-        collisionless_softening: 0.05,
-        ..GRAVITY
-    };
-    let ts = TimestepParams {
-        acceleration: 0.1,
-        ..TimestepParams::default()
-    };
-    let mut sim = Simulation::with_gravity(
-        Particles::default(),
-        c,
-        Boundary::Open,
-        config(EquationOfState::Isothermal { sound_speed: 1.0 }),
-        ts,
-        0.0,
-        g,
-    )
-    .unwrap();
+    let mut sim = collisionless_plummer(2000, 20.0, 21, 0.05);
     let (b0, r0) = (sim.budget(), lagrangian_radii(&sim.collisionless));
     while sim.time < 5.0 {
         sim.step(5.0 - sim.time).unwrap();
@@ -258,28 +264,7 @@ fn adaptive_softening_conserves_energy_to_the_integrators_order() {
 #[test]
 #[ignore]
 fn plummer_1e5_ten_crossing_times() {
-    let (pos, vel, mass) = jeans::ics::sphere::plummer(100_000, 1.0, 1.0, 50.0, 5);
-    let c = Particles::from_state(pos, vel, mass);
-    let g = GravityConfig {
-        params: GravityParams::default(),
-        softening: 0.01,
-        collisionless_softening: 0.01,
-        adaptive_softening: false,
-    };
-    let ts = TimestepParams {
-        acceleration: 0.1,
-        ..TimestepParams::default()
-    };
-    let mut sim = Simulation::with_gravity(
-        Particles::default(),
-        c,
-        Boundary::Open,
-        config(EquationOfState::Isothermal { sound_speed: 1.0 }),
-        ts,
-        0.0,
-        g,
-    )
-    .unwrap();
+    let mut sim = collisionless_plummer(100_000, 50.0, 5, 0.01);
     let (b0, r0) = (sim.budget(), lagrangian_radii(&sim.collisionless));
     let t_end = 25.0;
     let mut worst_r: f64 = 0.0;
