@@ -4,33 +4,17 @@
 //! non-zero exit and an error naming the file (and the object or key), never a panic, and
 //! leaves files written before untouched.
 
+#[allow(dead_code)]
+mod common;
+use common::{jeans, jeans_ok, run, run_ok, s, scratch, stderr, write_file};
 use jeans_io::hdf5_snapshot::{read_snapshot, write_snapshot, Snapshot};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn jeans(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_jeans"))
-        .args(args)
-        .output()
-        .expect("the jeans binary runs")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("jeans-bad-input-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 /// Runs `args`, which must fail without a panic; the last stderr line is the error and
 /// must contain every needle. Returns that line.
 fn fails(args: &[&str], needles: &[&str]) -> String {
     let o = jeans(args);
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    let err = stderr(&o);
     assert!(!o.status.success(), "{args:?} succeeded: {err}");
     assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
     let last = err.trim().lines().last().unwrap_or_default().to_owned();
@@ -44,8 +28,7 @@ fn fails(args: &[&str], needles: &[&str]) -> String {
 /// A small valid initial-conditions file (512 gas particles, periodic box).
 fn good_ics(dir: &Path) -> PathBuf {
     let good = dir.join("good.hdf5");
-    let o = jeans(&["ic", "uniform-box", "--resolution", "8", "-o", s(&good)]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    jeans_ok(&["ic", "uniform-box", "--resolution", "8", "-o", s(&good)]);
     good
 }
 
@@ -226,8 +209,7 @@ fn missing_required_datasets_are_named() {
 fn unwritable_outputs_are_clear_errors() {
     let dir = scratch("unwritable");
     let good = good_ics(&dir);
-    let blocker = dir.join("plain-file");
-    std::fs::write(&blocker, "not a folder").unwrap();
+    let blocker = write_file(&dir, "plain-file", "not a folder");
     let under = blocker.join("x.hdf5");
     fails(
         &["ic", "sod", "--resolution", "4", "-o", s(&under)],
@@ -299,11 +281,9 @@ const SMALL_RUN: &str = "[initial_conditions]\nkind = \"uniform_box\"\nresolutio
 #[test]
 fn failed_snapshot_write_mid_run_keeps_earlier_snapshots() {
     let dir = scratch("full");
-    let params = dir.join("run.toml");
-    std::fs::write(&params, SMALL_RUN).unwrap();
+    let params = write_file(&dir, "run.toml", SMALL_RUN);
     let out = dir.join("out");
-    let o = jeans(&["run", s(&params), "--output", s(&out)]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    run_ok(&params, &out);
     let second = out.join("snapshot_0001.hdf5");
     let third = out.join("snapshot_0002.hdf5");
     let before = [
@@ -402,8 +382,8 @@ fn more_bad_parameter_files() {
     for (i, (text, needles)) in cases.iter().enumerate() {
         let path = dir.join(format!("case{i}.toml"));
         std::fs::write(&path, text).unwrap();
-        let o = jeans(&["run", s(&path), "--output", s(&dir.join("never"))]);
-        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        let o = run(&path, &dir.join("never"));
+        let err = stderr(&o);
         assert!(!o.status.success(), "{text:?} accepted");
         assert_eq!(err.trim().lines().count(), 1, "{text:?}: {err}");
         assert!(err.contains(&format!("case{i}.toml")), "{text:?}: {err}");
@@ -412,8 +392,7 @@ fn more_bad_parameter_files() {
         }
     }
     // Not UTF-8: the line and column of the first bad byte.
-    let path = dir.join("binary.toml");
-    std::fs::write(&path, b"[hydro]\nkernel = \"\xff\"\n").unwrap();
+    let path = write_file(&dir, "binary.toml", b"[hydro]\nkernel = \"\xff\"\n");
     fails(
         &["run", s(&path), "--output", s(&dir.join("never"))],
         &["binary.toml:2:11", "not valid UTF-8"],

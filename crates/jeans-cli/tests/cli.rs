@@ -1,27 +1,11 @@
 //! The `jeans` program end to end: the default run, determinism of whole snapshots, and one
 //! clear error for each kind of bad input.
 
+#[allow(dead_code)]
+mod common;
+use common::{collapse_three_steps, jeans, jeans_ok, run, run_ok, scratch, stderr, write_file};
 use jeans_io::hdf5_snapshot::{read_snapshot, DatasetValues};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn jeans(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_jeans"))
-        .args(args)
-        .output()
-        .expect("the jeans binary runs")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("jeans-cli-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use std::path::Path;
 
 const SMALL: &str = r#"
 [initial_conditions]
@@ -73,10 +57,9 @@ fn default_run_writes_snapshots_and_log() {
 }
 
 fn run_small(dir: &Path, threads: &str) -> Vec<u8> {
-    let params = dir.join("small.toml");
-    std::fs::write(&params, SMALL).unwrap();
+    let params = write_file(dir, "small.toml", SMALL);
     let out_dir = dir.join(format!("out-{threads}"));
-    let out = jeans(&[
+    jeans_ok(&[
         "run",
         params.to_str().unwrap(),
         "--output",
@@ -84,7 +67,6 @@ fn run_small(dir: &Path, threads: &str) -> Vec<u8> {
         "--threads",
         threads,
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
     std::fs::read(out_dir.join("snapshot_0002.hdf5")).unwrap()
 }
 
@@ -139,12 +121,7 @@ fn bad_parameter_files_give_one_clear_error() {
     for (name, text, needles) in cases {
         let path = dir.join(name);
         std::fs::write(&path, text).unwrap();
-        let out = jeans(&[
-            "run",
-            path.to_str().unwrap(),
-            "--output",
-            dir.join("never").to_str().unwrap(),
-        ]);
+        let out = run(&path, &dir.join("never"));
         let err = stderr(&out);
         assert!(!out.status.success(), "{name}: accepted");
         assert_eq!(err.trim().lines().count(), 1, "{name}: not one line: {err}");
@@ -166,8 +143,7 @@ fn bad_parameter_files_give_one_clear_error() {
 #[test]
 fn unwritable_output_folder_is_a_clear_error() {
     let dir = scratch("unwritable");
-    let blocker = dir.join("file");
-    std::fs::write(&blocker, "not a folder").unwrap();
+    let blocker = write_file(&dir, "file", "not a folder");
     let out = jeans(&["run", "--output", blocker.join("sub").to_str().unwrap()]);
     assert!(!out.status.success());
     let err = stderr(&out);
@@ -208,15 +184,8 @@ fn write_ics(path: &Path, spoil: impl Fn(&mut jeans::Particles)) {
 fn initial_conditions_from_a_file() {
     let dir = scratch("icfile");
     write_ics(&dir.join("good.hdf5"), |_| {});
-    let params = dir.join("run.toml");
-    std::fs::write(&params, "[initial_conditions]\nkind = \"file\"\nfile = \"good.hdf5\"\n[time]\nt_end = 0.01\n[output]\nsnapshot_interval = 0.01\n").unwrap();
-    let out = jeans(&[
-        "run",
-        params.to_str().unwrap(),
-        "--output",
-        dir.join("out").to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    let params = write_file(&dir, "run.toml", "[initial_conditions]\nkind = \"file\"\nfile = \"good.hdf5\"\n[time]\nt_end = 0.01\n[output]\nsnapshot_interval = 0.01\n");
+    run_ok(&params, &dir.join("out"));
     let s = read_snapshot(&dir.join("out/snapshot_0001.hdf5")).unwrap();
     assert_eq!(
         s.groups[0]
@@ -265,12 +234,7 @@ fn bad_initial_conditions_are_named() {
             format!("[initial_conditions]\nkind = \"file\"\nfile = \"{name}\"\n"),
         )
         .unwrap();
-        let out = jeans(&[
-            "run",
-            params.to_str().unwrap(),
-            "--output",
-            dir.join("out").to_str().unwrap(),
-        ]);
+        let out = run(&params, &dir.join("out"));
         let err = stderr(&out);
         assert!(!out.status.success(), "{name} accepted");
         assert_eq!(err.trim().lines().count(), 1, "{name}: {err}");
@@ -286,23 +250,8 @@ fn bad_initial_conditions_are_named() {
 #[test]
 fn collapse_example_smoke() {
     let dir = scratch("collapse");
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../examples/collapse/params.toml"
-    ))
-    .unwrap();
-    let text = text
-        .replace("resolution = 32", "resolution = 16")
-        .replace("t_end = 0.9", "t_end = 0.9\nmax_steps = 3");
-    let params = dir.join("collapse.toml");
-    std::fs::write(&params, text).unwrap();
-    let out = jeans(&[
-        "run",
-        params.to_str().unwrap(),
-        "--output",
-        dir.join("out").to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    let params = write_file(&dir, "collapse.toml", collapse_three_steps());
+    run_ok(&params, &dir.join("out"));
     let last = read_snapshot(&dir.join("out/snapshot_0001.hdf5")).unwrap();
     let pot = last.groups[0]
         .datasets
@@ -354,8 +303,7 @@ fn forces_fmm_against_direct() {
             "0.001",
         ];
         args.extend_from_slice(extra);
-        let o = jeans(&args);
-        assert!(o.status.success(), "{}", stderr(&o));
+        jeans_ok(&args);
         let s = read_snapshot(Path::new(out)).unwrap();
         let get = |name: &str| {
             s.groups[0]
@@ -420,7 +368,7 @@ fn forces_fmm_against_direct() {
 fn ic_files_round_trip() {
     let dir = scratch("ic");
     let tube = dir.join("tube.hdf5");
-    let o = jeans(&[
+    jeans_ok(&[
         "ic",
         "isothermal-shock",
         "--resolution",
@@ -428,19 +376,10 @@ fn ic_files_round_trip() {
         "-o",
         tube.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let params = dir.join("run.toml");
-    std::fs::write(&params, "[initial_conditions]\nkind = \"file\"\nfile = \"tube.hdf5\"\n[time]\nt_end = 0.01\n[output]\nsnapshot_interval = 0.01\n").unwrap();
-    let o = jeans(&[
-        "run",
-        params.to_str().unwrap(),
-        "--output",
-        dir.join("out").to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let params = write_file(&dir, "run.toml", "[initial_conditions]\nkind = \"file\"\nfile = \"tube.hdf5\"\n[time]\nt_end = 0.01\n[output]\nsnapshot_interval = 0.01\n");
+    run_ok(&params, &dir.join("out"));
     let pl = dir.join("plummer.hdf5");
-    let o = jeans(&["ic", "plummer", "--n", "1000", "-o", pl.to_str().unwrap()]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    jeans_ok(&["ic", "plummer", "--n", "1000", "-o", pl.to_str().unwrap()]);
     let s = read_snapshot(&pl).unwrap();
     assert_eq!(s.groups.len(), 1);
     assert_eq!(s.groups[0].part_type, 1);
@@ -540,7 +479,7 @@ fn forces_bad_input() {
     });
     for soft in ["0.01", "0"] {
         let out = dir.join(format!("coincident-{soft}.hdf5"));
-        let o = jeans(&[
+        jeans_ok(&[
             "forces",
             coincident.to_str().unwrap(),
             "-o",
@@ -548,7 +487,6 @@ fn forces_bad_input() {
             "--softening",
             soft,
         ]);
-        assert!(o.status.success(), "{}", stderr(&o));
         let s = read_snapshot(&out).unwrap();
         let DatasetValues::F64x3(a) = &s.groups[0]
             .datasets
@@ -579,15 +517,8 @@ fn collisionless_run_from_ic_file() {
             .status
             .success()
     );
-    let params = dir.join("run.toml");
-    std::fs::write(&params, "[initial_conditions]\nkind = \"file\"\nfile = \"plummer.hdf5\"\n[gravity]\nenabled = true\nsoftening = 0.05\n[time]\nt_end = 0.5\n[output]\nsnapshot_interval = 0.5\n").unwrap();
-    let o = jeans(&[
-        "run",
-        params.to_str().unwrap(),
-        "--output",
-        dir.join("out").to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let params = write_file(&dir, "run.toml", "[initial_conditions]\nkind = \"file\"\nfile = \"plummer.hdf5\"\n[gravity]\nenabled = true\nsoftening = 0.05\n[time]\nt_end = 0.5\n[output]\nsnapshot_interval = 0.5\n");
+    run_ok(&params, &dir.join("out"));
     let s = read_snapshot(&dir.join("out/snapshot_0001.hdf5")).unwrap();
     assert!((s.header.time - 0.5).abs() < 1e-12);
     let g = s
@@ -611,12 +542,7 @@ fn collisionless_run_from_ic_file() {
         "[initial_conditions]\nkind = \"file\"\nfile = \"plummer.hdf5\"\n",
     )
     .unwrap();
-    let o = jeans(&[
-        "run",
-        params.to_str().unwrap(),
-        "--output",
-        dir.join("out2").to_str().unwrap(),
-    ]);
+    let o = run(&params, &dir.join("out2"));
     assert!(!o.status.success());
     assert!(stderr(&o).contains("[gravity] enabled"), "{}", stderr(&o));
     std::fs::remove_dir_all(&dir).ok();
@@ -665,18 +591,8 @@ fn gadget_initial_conditions_run() {
         },
     ];
     write_raw(&dir.join("gadget.hdf5"), &groups).unwrap();
-    let params = dir.join("run.toml");
-    std::fs::write(&params, "[initial_conditions]\nkind = \"file\"\nfile = \"gadget.hdf5\"\n[hydro]\neos = \"adiabatic\"\n[time]\nt_end = 0.01\n[output]\nsnapshot_interval = 0.01\n").unwrap();
-    let run = || {
-        jeans(&[
-            "run",
-            params.to_str().unwrap(),
-            "--output",
-            dir.join("out").to_str().unwrap(),
-        ])
-    };
-    let out = run();
-    assert!(out.status.success(), "{}", stderr(&out));
+    let params = write_file(&dir, "run.toml", "[initial_conditions]\nkind = \"file\"\nfile = \"gadget.hdf5\"\n[hydro]\neos = \"adiabatic\"\n[time]\nt_end = 0.01\n[output]\nsnapshot_interval = 0.01\n");
+    let out = run_ok(&params, &dir.join("out"));
     assert!(stderr(&out).contains("(GADGET layout)"), "{}", stderr(&out));
     let s = read_snapshot(&dir.join("out/snapshot_0000.hdf5")).unwrap();
     assert!(s.header.periodic);
@@ -697,7 +613,7 @@ fn gadget_initial_conditions_run() {
 
     groups[1].datasets.remove(0);
     write_raw(&dir.join("gadget.hdf5"), &groups).unwrap();
-    let out = run();
+    let out = run(&params, &dir.join("out"));
     assert!(!out.status.success());
     let err = stderr(&out);
     assert!(
@@ -714,7 +630,7 @@ fn gadget_initial_conditions_run() {
 fn tree_study_writes_rows_and_figures() {
     let d = scratch("tree-study");
     let csv = d.join("study.csv");
-    let o = jeans(&[
+    jeans_ok(&[
         "bench",
         "tree-study",
         "--n",
@@ -732,7 +648,6 @@ fn tree_study_writes_rows_and_figures() {
         "--figures",
         d.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     let text = std::fs::read_to_string(&csv).unwrap();
     let rows: Vec<Vec<&str>> = text
         .lines()
@@ -752,7 +667,7 @@ fn tree_study_writes_rows_and_figures() {
             png.display()
         );
     }
-    let o = jeans(&[
+    let o = jeans_ok(&[
         "bench",
         "gravity",
         "--n",
@@ -762,7 +677,6 @@ fn tree_study_writes_rows_and_figures() {
         "--threads",
         "1",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains("cluster-ward tree"));
     let o = jeans(&["bench", "gravity", "--n", "500", "--tree", "octree"]);
     assert!(!o.status.success());

@@ -1,38 +1,15 @@
 //! `jeans ic` writes every built-in problem, and running the file gives the same t = 0
 //! snapshot as the run generating the problem itself; every examples/*/params.toml runs.
 
+#[allow(dead_code)]
+mod common;
+use common::{jeans, s, scratch, stderr};
 use jeans_io::hdf5_snapshot::{read_snapshot, DatasetValues, Snapshot};
 use jeans_io::params::RunParams;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn jeans(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_jeans"))
-        .args(args)
-        .output()
-        .expect("the jeans binary runs")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("jeans-ic-ex-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
 
 fn run_ok(params: &Path, out: &Path) {
-    let o = jeans(&[
-        "run",
-        params.to_str().unwrap(),
-        "--output",
-        out.to_str().unwrap(),
-        "--threads",
-        "1",
-    ]);
+    let o = jeans(&["run", s(params), "--output", s(out), "--threads", "1"]);
     assert!(o.status.success(), "{}: {}", params.display(), stderr(&o));
 }
 

@@ -1,27 +1,11 @@
 //! `jeans render`, `jeans plot`, `jeans info` and the pictures a run leaves, end to end on
 //! the output of a real (tiny) run; and one clear error for each kind of bad input.
 
+#[allow(dead_code)]
+mod common;
+use common::{collapse_three_steps, jeans, jeans_ok, run_ok, scratch, stderr, write_file};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use std::sync::OnceLock;
-
-fn jeans(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_jeans"))
-        .args(args)
-        .output()
-        .expect("the jeans binary runs")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("jeans-pictures-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
 
 /// The rotating-collapse example (open boundary, self-gravity) at the smallest resolution
 /// for 3 steps, run once for all the tests of this file.
@@ -29,23 +13,9 @@ fn collapse_output() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = scratch("collapse");
-        let text = std::fs::read_to_string(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../examples/collapse/params.toml"
-        ))
-        .unwrap()
-        .replace("resolution = 32", "resolution = 16")
-        .replace("t_end = 0.9", "t_end = 0.9\nmax_steps = 3");
-        let params = dir.join("collapse.toml");
-        std::fs::write(&params, text).unwrap();
+        let params = write_file(&dir, "collapse.toml", collapse_three_steps());
         let out_dir = dir.join("out");
-        let out = jeans(&[
-            "run",
-            params.to_str().unwrap(),
-            "--output",
-            out_dir.to_str().unwrap(),
-        ]);
-        assert!(out.status.success(), "{}", stderr(&out));
+        let out = run_ok(&params, &out_dir);
         assert!(
             !stderr(&out).contains("warning: could not draw"),
             "{}",
@@ -122,7 +92,7 @@ fn render_each_quantity_and_axis() {
     }
     // A window given by hand: centre and width.
     let png = dir.join("zoom.png");
-    let o = jeans(&[
+    jeans_ok(&[
         "render",
         snap.to_str().unwrap(),
         "-o",
@@ -134,7 +104,6 @@ fn render_each_quantity_and_axis() {
         "--resolution",
         "64",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(decode(&png).0, jeans_io::render::figure_size(64, 64).0);
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -147,7 +116,7 @@ fn render_is_thread_count_independent() {
     let mut files = Vec::new();
     for t in ["1", "2"] {
         let png = dir.join(format!("t{t}.png"));
-        let o = jeans(&[
+        jeans_ok(&[
             "render",
             snap.to_str().unwrap(),
             "-o",
@@ -157,7 +126,6 @@ fn render_is_thread_count_independent() {
             "--resolution",
             "200",
         ]);
-        assert!(o.status.success(), "{}", stderr(&o));
         files.push(std::fs::read(&png).unwrap());
     }
     assert!(
@@ -172,19 +140,17 @@ fn plot_and_info_of_a_run() {
     let out = collapse_output();
     let dir = scratch("plot");
     let png = dir.join("e.png");
-    let o = jeans(&[
+    jeans_ok(&[
         "plot",
         out.join("log.csv").to_str().unwrap(),
         "-o",
         png.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(
         (decode(&png).0, decode(&png).1),
         jeans_io::plot::figure_size()
     );
-    let o = jeans(&["info", out.join("snapshot_0001.hdf5").to_str().unwrap()]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let o = jeans_ok(&["info", out.join("snapshot_0001.hdf5").to_str().unwrap()]);
     let text = String::from_utf8_lossy(&o.stdout);
     for needle in [
         "run name: collapse",
@@ -238,8 +204,7 @@ fn bad_inputs_give_one_clear_error() {
     fails_with(&["info", missing.to_str().unwrap()], &["missing.hdf5"]);
     // A snapshot cut to half its length.
     let bytes = std::fs::read(out.join("snapshot_0001.hdf5")).unwrap();
-    let cut = dir.join("cut.hdf5");
-    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let cut = write_file(&dir, "cut.hdf5", &bytes[..bytes.len() / 2]);
     fails_with(&["render", cut.to_str().unwrap(), "-o", png], &["cut.hdf5"]);
     fails_with(&["info", cut.to_str().unwrap()], &["cut.hdf5"]);
     let snap = out.join("snapshot_0001.hdf5");
@@ -272,14 +237,12 @@ fn bad_inputs_give_one_clear_error() {
     let mut fields: Vec<String> = lines[2].split(',').map(String::from).collect();
     fields[3] = "1.2.3".into();
     lines[2] = fields.join(",");
-    let bad = dir.join("bad.csv");
-    std::fs::write(&bad, lines.join("\n")).unwrap();
+    let bad = write_file(&dir, "bad.csv", lines.join("\n"));
     fails_with(
         &["plot", bad.to_str().unwrap(), "-o", png],
         &["bad.csv:3: column 4 (kinetic)", "1.2.3"],
     );
-    let binary = dir.join("binary.csv");
-    std::fs::write(&binary, [0xff, 0xfe, 0x00, 0x01]).unwrap();
+    let binary = write_file(&dir, "binary.csv", [0xff, 0xfe, 0x00, 0x01]);
     fails_with(
         &["plot", binary.to_str().unwrap(), "-o", png],
         &["binary.csv"],

@@ -3,41 +3,18 @@
 //! was never interrupted; bad checkpoints and failed checkpoint writes give clear errors and
 //! lose nothing.
 
+#[allow(dead_code)]
+mod common;
+use common::{collapse_example, jeans, jeans_ok, run_ok, s, scratch, stderr, write_file};
 use jeans_io::checkpoint::{read_checkpoint, CHECKPOINT_FILE};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn jeans(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_jeans"))
-        .args(args)
-        .output()
-        .expect("the jeans binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("jeans-restart-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 /// The collapse example (self-gravity) at 2135 particles: 26 steps to t = 0.9.
 fn collapse_params() -> String {
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../examples/collapse/params.toml"
-    ))
-    .unwrap();
-    text.replace("resolution = 32", "resolution = 16")
+    collapse_example()
+        .replace("resolution = 32", "resolution = 16")
         .replace("name = \"collapse\"", "name = \"collapse\"\nthreads = 1")
         .replace(
             "snapshot_interval = 0.1",
@@ -76,6 +53,15 @@ max_steps = 8
 snapshot_interval = 0.025
 checkpoint_every_steps = 4
 "#;
+
+/// Runs SMALL in `dir/out`; returns that folder and its checkpoint's path.
+fn small_run(dir: &Path) -> (PathBuf, PathBuf) {
+    let params = write_file(dir, "small.toml", SMALL);
+    let out = dir.join("out");
+    run_ok(&params, &out);
+    let ck_path = out.join(CHECKPOINT_FILE);
+    (out, ck_path)
+}
 
 fn spawn(params: &Path, out: &Path) -> Child {
     let err = std::fs::File::create(out.with_extension("stderr")).unwrap();
@@ -187,11 +173,9 @@ fn assert_same_run(a: &Path, b: &Path) {
 #[test]
 fn killed_run_resumes_bit_identically() {
     let dir = scratch("kill");
-    let params = dir.join("collapse.toml");
-    std::fs::write(&params, collapse_params()).unwrap();
+    let params = write_file(&dir, "collapse.toml", collapse_params());
     let full = dir.join("full");
-    let o = jeans(&["run", s(&params), "--output", s(&full)]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    run_ok(&params, &full);
     let last = logged_step(&full).unwrap();
     assert!(last >= 20, "only {last} steps");
 
@@ -204,8 +188,7 @@ fn killed_run_resumes_bit_identically() {
     let at_kill = logged_step(&killed).unwrap();
     assert!(ck.step >= 8 && ck.step % 8 == 0 && ck.step <= at_kill && at_kill < last);
 
-    let o = jeans(&["run", "--resume", s(&killed)]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let o = jeans_ok(&["run", "--resume", s(&killed)]);
     assert!(
         stderr(&o).contains(&format!("step {}", ck.step)),
         "{}",
@@ -221,11 +204,9 @@ fn killed_run_resumes_bit_identically() {
 #[test]
 fn sigterm_writes_a_checkpoint_and_resumes() {
     let dir = scratch("term");
-    let params = dir.join("sod.toml");
-    std::fs::write(&params, SOD).unwrap();
+    let params = write_file(&dir, "sod.toml", SOD);
     let full = dir.join("full");
-    let o = jeans(&["run", s(&params), "--output", s(&full)]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    run_ok(&params, &full);
     let last = logged_step(&full).unwrap();
     assert!(last >= 12, "only {last} steps");
 
@@ -250,8 +231,7 @@ fn sigterm_writes_a_checkpoint_and_resumes() {
     assert_eq!(Some(ck.step), logged_step(&stopped));
     assert!(ck.step >= 5 && ck.step < last, "step {}", ck.step);
 
-    let o = jeans(&["run", "--resume", s(&stopped)]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    jeans_ok(&["run", "--resume", s(&stopped)]);
     assert_same_run(&full, &stopped);
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -261,12 +241,7 @@ fn sigterm_writes_a_checkpoint_and_resumes() {
 #[test]
 fn bad_resumes_give_clear_errors() {
     let dir = scratch("bad");
-    let params = dir.join("small.toml");
-    std::fs::write(&params, SMALL).unwrap();
-    let out = dir.join("out");
-    let o = jeans(&["run", s(&params), "--output", s(&out)]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let ck_path = out.join(CHECKPOINT_FILE);
+    let (out, ck_path) = small_run(&dir);
     let good = std::fs::read(&ck_path).unwrap();
     let fails = |args: &[&str], needles: &[&str]| {
         let o = jeans(args);
@@ -293,12 +268,11 @@ fn bad_resumes_give_clear_errors() {
         &[s(&ck_path), "not a Jeans checkpoint"],
     );
     std::fs::write(&ck_path, &good).unwrap();
-    let changed = dir.join("changed.toml");
-    std::fs::write(
-        &changed,
+    let changed = write_file(
+        &dir,
+        "changed.toml",
         SMALL.replace("resolution = 16", "resolution = 16\n[hydro]\nalpha = 0.5"),
-    )
-    .unwrap();
+    );
     fails(
         &["run", s(&changed), "--resume", s(&out)],
         &["changed.toml", "[hydro] alpha = 0.5", "1.0", "t_end"],
@@ -318,18 +292,16 @@ fn bad_resumes_give_clear_errors() {
 #[test]
 fn failed_checkpoint_write_keeps_the_previous_one() {
     let dir = scratch("fail");
-    let params = dir.join("small.toml");
-    std::fs::write(&params, SMALL).unwrap();
-    let out = dir.join("out");
-    let o = jeans(&["run", s(&params), "--output", s(&out)]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let ck_path = out.join(CHECKPOINT_FILE);
+    let (out, ck_path) = small_run(&dir);
     let before = std::fs::read(&ck_path).unwrap();
     assert_eq!(read_checkpoint(&ck_path).unwrap().step, 8);
 
     // Longer, and the temporary file cannot be created: a folder sits at its name.
-    let longer = dir.join("longer.toml");
-    std::fs::write(&longer, SMALL.replace("max_steps = 8", "max_steps = 12")).unwrap();
+    let longer = write_file(
+        &dir,
+        "longer.toml",
+        SMALL.replace("max_steps = 8", "max_steps = 12"),
+    );
     let blocker = out.join(format!("{CHECKPOINT_FILE}.tmp"));
     std::fs::create_dir(&blocker).unwrap();
     std::fs::write(blocker.join("x"), b"x").unwrap();
@@ -344,13 +316,11 @@ fn failed_checkpoint_write_keeps_the_previous_one() {
     assert_eq!(logged_step(&out), Some(12));
 
     std::fs::remove_dir_all(&blocker).unwrap();
-    let o = jeans(&["run", s(&longer), "--resume", s(&out)]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    jeans_ok(&["run", s(&longer), "--resume", s(&out)]);
     assert_eq!(read_checkpoint(&ck_path).unwrap().step, 12);
     assert_rows_are_steps(&out, 12);
     // Resuming a finished run does nothing more.
-    let o = jeans(&["run", s(&longer), "--resume", s(&out)]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    jeans_ok(&["run", s(&longer), "--resume", s(&out)]);
     assert_rows_are_steps(&out, 12);
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -362,7 +332,7 @@ fn failed_checkpoint_write_keeps_the_previous_one() {
 fn extended_collisionless_run_matches_the_uninterrupted_one() {
     use jeans_io::hdf5_snapshot::read_snapshot;
     let dir = scratch("nbody");
-    let o = jeans(&[
+    jeans_ok(&[
         "ic",
         "plummer",
         "--n",
@@ -370,27 +340,21 @@ fn extended_collisionless_run_matches_the_uninterrupted_one() {
         "-o",
         s(&dir.join("plummer.hdf5")),
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     let text = "[simulation]\nthreads = 1\n[initial_conditions]\nkind = \"file\"\nfile = \"plummer.hdf5\"\n[gravity]\nenabled = true\nsoftening = 0.05\n[time]\nt_end = 2.0\n[output]\nsnapshot_interval = 0.5\n";
-    let params = dir.join("run.toml");
-    std::fs::write(&params, text).unwrap();
-    let short = dir.join("short.toml");
-    std::fs::write(
-        &short,
+    let params = write_file(&dir, "run.toml", text);
+    let short = write_file(
+        &dir,
+        "short.toml",
         text.replace("t_end = 2.0", "t_end = 2.0\nmax_steps = 13"),
-    )
-    .unwrap();
+    );
     let (full, ext) = (dir.join("full"), dir.join("ext"));
-    let o = jeans(&["run", s(&params), "--output", s(&full)]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let o = jeans(&["run", s(&short), "--output", s(&ext)]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    run_ok(&params, &full);
+    run_ok(&short, &ext);
     assert_eq!(
         read_checkpoint(&ext.join(CHECKPOINT_FILE)).unwrap().step,
         13
     );
-    let o = jeans(&["run", s(&params), "--resume", s(&ext)]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    jeans_ok(&["run", s(&params), "--resume", s(&ext)]);
     let last = |d: &Path| read_snapshot(&d.join(snapshot_names(d).last().unwrap())).unwrap();
     let (a, b) = (last(&full), last(&ext));
     assert_eq!(a.header.time, 2.0);

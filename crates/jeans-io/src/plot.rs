@@ -239,26 +239,30 @@ fn padded_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     }
 }
 
-/// One panel at (x0, y0): frame, grid, ticks with numbers, the lines and a legend.
-fn panel(
-    c: &mut Canvas,
-    x0: usize,
-    y0: usize,
-    t: &[f64],
-    series: &[Series],
-    xlabel: &str,
-    ylabel: &str,
-) {
-    let (x0, y0, pw, ph) = (x0 as i64, y0 as i64, PANEL_W as i64, PANEL_H as i64);
-    let (tlo, thi) = padded_range(t.iter().copied());
-    let (ylo, yhi) = padded_range(series.iter().flat_map(|s| s.y.iter().copied()));
-    let px = |v: f64| x0 as f64 + (v - tlo) / (thi - tlo) * pw as f64;
+/// Where a panel stands on the canvas (top left corner, width and height in pixels), the
+/// ranges it shows and about how many ticks each axis gets.
+struct Axes {
+    x0: i64,
+    y0: i64,
+    w: i64,
+    h: i64,
+    x_range: (f64, f64),
+    y_range: (f64, f64),
+    ticks: (usize, usize),
+}
+
+/// A panel's grid, ticks with numbers, frame and axis labels; the y label stands upwards at
+/// `ylabel_x`.
+fn axes(c: &mut Canvas, a: &Axes, xlabel: &str, ylabel: &str, ylabel_x: i64) {
+    let (x0, y0, pw, ph) = (a.x0, a.y0, a.w, a.h);
+    let ((xlo, xhi), (ylo, yhi)) = (a.x_range, a.y_range);
+    let px = |v: f64| x0 as f64 + (v - xlo) / (xhi - xlo) * pw as f64;
     let py = |v: f64| (y0 + ph) as f64 - (v - ylo) / (yhi - ylo) * ph as f64;
-    for tv in raster::nice_ticks(tlo, thi, 8) {
-        let x = px(tv) as i64;
+    for xv in raster::nice_ticks(xlo, xhi, a.ticks.0) {
+        let x = px(xv) as i64;
         c.fill_rect(x, y0, 1, ph, GREY);
         c.fill_rect(x, y0 + ph, 1, 5, BLACK);
-        let s = raster::format_number(tv);
+        let s = raster::format_number(xv);
         c.text(
             x - (raster::text_width(&s, 1) / 2) as i64,
             y0 + ph + 8,
@@ -267,7 +271,7 @@ fn panel(
             BLACK,
         );
     }
-    for yv in raster::nice_ticks(ylo, yhi, 5) {
+    for yv in raster::nice_ticks(ylo, yhi, a.ticks.1) {
         let y = py(yv) as i64;
         c.fill_rect(x0, y, pw, 1, GREY);
         c.fill_rect(x0 - 5, y, 5, 1, BLACK);
@@ -289,12 +293,39 @@ fn panel(
         BLACK,
     );
     c.text_up(
-        8,
+        ylabel_x,
         y0 + ph / 2 - (raster::text_width(ylabel, 1) / 2) as i64,
         ylabel,
         1,
         BLACK,
     );
+}
+
+/// One panel at (x0, y0): frame, grid, ticks with numbers, the lines and a legend.
+fn panel(
+    c: &mut Canvas,
+    x0: usize,
+    y0: usize,
+    t: &[f64],
+    series: &[Series],
+    xlabel: &str,
+    ylabel: &str,
+) {
+    let (x0, y0, pw, ph) = (x0 as i64, y0 as i64, PANEL_W as i64, PANEL_H as i64);
+    let (tlo, thi) = padded_range(t.iter().copied());
+    let (ylo, yhi) = padded_range(series.iter().flat_map(|s| s.y.iter().copied()));
+    let px = |v: f64| x0 as f64 + (v - tlo) / (thi - tlo) * pw as f64;
+    let py = |v: f64| (y0 + ph) as f64 - (v - ylo) / (yhi - ylo) * ph as f64;
+    let frame = Axes {
+        x0,
+        y0,
+        w: pw,
+        h: ph,
+        x_range: (tlo, thi),
+        y_range: (ylo, yhi),
+        ticks: (8, 5),
+    };
+    axes(c, &frame, xlabel, ylabel, 8);
     for s in series {
         for i in 1..t.len().min(s.y.len()) {
             c.line(
@@ -406,49 +437,16 @@ fn xy_panel(c: &mut Canvas, x0: i64, y0: i64, p: &XyPanel) {
     let (ylo, yhi) = padded_range(all().map(|q| q.1));
     let px = |v: f64| x0 as f64 + (v - xlo) / (xhi - xlo) * pw as f64;
     let py = |v: f64| (y0 + ph) as f64 - (v - ylo) / (yhi - ylo) * ph as f64;
-    for xv in raster::nice_ticks(xlo, xhi, 6) {
-        let x = px(xv) as i64;
-        c.fill_rect(x, y0, 1, ph, GREY);
-        c.fill_rect(x, y0 + ph, 1, 5, BLACK);
-        let s = raster::format_number(xv);
-        c.text(
-            x - (raster::text_width(&s, 1) / 2) as i64,
-            y0 + ph + 8,
-            &s,
-            1,
-            BLACK,
-        );
-    }
-    for yv in raster::nice_ticks(ylo, yhi, 6) {
-        let y = py(yv) as i64;
-        c.fill_rect(x0, y, pw, 1, GREY);
-        c.fill_rect(x0 - 5, y, 5, 1, BLACK);
-        let s = raster::format_number(yv);
-        c.text(
-            x0 - 8 - raster::text_width(&s, 1) as i64,
-            y - 4,
-            &s,
-            1,
-            BLACK,
-        );
-    }
-    c.rect(x0, y0, pw + 1, ph + 1, BLACK);
-    let xl = p.xlabel;
-    c.text(
-        x0 + pw / 2 - (raster::text_width(xl, 1) / 2) as i64,
-        y0 + ph + 22,
-        xl,
-        1,
-        BLACK,
-    );
-    let yl = p.ylabel;
-    c.text_up(
-        x0 - 80,
-        y0 + ph / 2 - (raster::text_width(yl, 1) / 2) as i64,
-        yl,
-        1,
-        BLACK,
-    );
+    let frame = Axes {
+        x0,
+        y0,
+        w: pw,
+        h: ph,
+        x_range: (xlo, xhi),
+        y_range: (ylo, yhi),
+        ticks: (6, 6),
+    };
+    axes(c, &frame, p.xlabel, p.ylabel, x0 - 80);
     for cv in &p.curves {
         let pts: Vec<(f64, f64)> = cv.points.iter().filter(finite).copied().collect();
         for w in pts.windows(2) {

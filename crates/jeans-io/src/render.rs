@@ -619,33 +619,28 @@ pub fn picture(frame: &Frame, opts: &RenderOptions) -> Picture {
     let mut map = render_map(&frame.gas, &kernel, &view, opts.quantity, frame.periodic);
     let phys = physical_units(&frame.units);
     let u = &frame.units;
-    let (name, symbol, unit) = match opts.quantity {
-        Quantity::ColumnDensity => {
-            let f = u.mass_cgs / u.length_cgs.powi(2);
-            map.values.iter_mut().for_each(|v| *v *= f);
-            (
-                "column density",
-                "Σ",
-                if phys { "g cm^-2" } else { "code units" },
-            )
-        }
-        Quantity::DensitySlice => {
-            let f = u.mass_cgs / u.length_cgs.powi(3);
-            map.values.iter_mut().for_each(|v| *v *= f);
-            (
-                "density slice",
-                "ρ",
-                if phys { "g cm^-3" } else { "code units" },
-            )
-        }
+    // The map's values are multiplied by `factor` (code to physical units) where there is one.
+    let (name, symbol, unit, factor) = match opts.quantity {
+        Quantity::ColumnDensity => (
+            "column density",
+            "Σ",
+            if phys { "g cm^-2" } else { "code units" },
+            Some(u.mass_cgs / u.length_cgs.powi(2)),
+        ),
+        Quantity::DensitySlice => (
+            "density slice",
+            "ρ",
+            if phys { "g cm^-3" } else { "code units" },
+            Some(u.mass_cgs / u.length_cgs.powi(3)),
+        ),
         Quantity::Temperature => match temperature_factor(frame, opts.mu) {
-            Some(f) => {
-                map.values.iter_mut().for_each(|v| *v *= f);
-                ("mass-weighted temperature", "T", "K")
-            }
-            None => ("mass-weighted internal energy", "u", "code units"),
+            Some(f) => ("mass-weighted temperature", "T", "K", Some(f)),
+            None => ("mass-weighted internal energy", "u", "code units", None),
         },
     };
+    if let Some(f) = factor {
+        map.values.iter_mut().for_each(|v| *v *= f);
+    }
     let axis = ["x", "y", "z"][opts.axis];
     let slice = match opts.quantity {
         Quantity::DensitySlice => format!(
