@@ -186,19 +186,27 @@ impl Clusters {
     }
 }
 
+impl Clusters {
+    /// One cluster per particle, before any merge.
+    fn singletons(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> Clusters {
+        let n = pos.len();
+        Clusters {
+            mass: mass.to_vec(),
+            c: pos.to_vec(),
+            r: vec![0.0; n],
+            count: vec![1; n],
+            child: vec![[u32::MAX; 2]; n],
+            m_min: mass.iter().cloned().fold(f64::INFINITY, f64::min),
+            kind,
+        }
+    }
+}
+
 /// The merge dendrogram of `pos` (weights `mass`): clusters 0..n are the particles, cluster
 /// n + j the j-th merge; the root is the last one.
 fn dendrogram(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> (Clusters, ClusterStats) {
     let n = pos.len();
-    let mut cl = Clusters {
-        mass: mass.to_vec(),
-        c: pos.to_vec(),
-        r: vec![0.0; n],
-        count: vec![1; n],
-        child: vec![[u32::MAX; 2]; n],
-        m_min: mass.iter().cloned().fold(f64::INFINITY, f64::min),
-        kind,
-    };
+    let mut cl = Clusters::singletons(pos, mass, kind);
     let mut stats = ClusterStats::default();
     let mut bins: Vec<Vec<Entry>> = vec![Vec::new(); MAX_BINS];
     for (i, &x) in pos.iter().enumerate() {
@@ -497,15 +505,7 @@ mod tests {
     /// the sets of particles of every merge.
     fn greedy(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> Vec<Vec<usize>> {
         let n = pos.len();
-        let mut cl = Clusters {
-            mass: mass.to_vec(),
-            c: pos.to_vec(),
-            r: vec![0.0; n],
-            count: vec![1; n],
-            child: vec![[u32::MAX; 2]; n],
-            m_min: mass.iter().cloned().fold(f64::INFINITY, f64::min),
-            kind,
-        };
+        let mut cl = Clusters::singletons(pos, mass, kind);
         let mut members: Vec<Vec<usize>> = (0..n).map(|i| vec![i]).collect();
         let mut active: Vec<usize> = (0..n).collect();
         let mut merges = Vec::new();
