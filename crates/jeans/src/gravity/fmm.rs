@@ -357,6 +357,19 @@ struct Soa {
     gm: Vec<f64>,
 }
 
+/// One side of the multipole acceptance test: a cell, or a single particle (radius 0).
+#[derive(Clone, Copy)]
+struct Side {
+    radius: f64,
+    /// `radius / theta`.
+    rcrit: f64,
+    mass: f64,
+    /// The node whose smallest |a| bounds this side's (tolerance criterion).
+    node: usize,
+    /// Largest softening support.
+    soft: f64,
+}
+
 /// Lanes of the vectorised P2P (two SSE2 or one AVX register of f64).
 const LANES: usize = 4;
 /// Largest leaf the vectorised P2P takes (larger ones use the scalar loop).
@@ -402,8 +415,8 @@ impl Walk<'_> {
         self.mutual(l, nl, pl, r, nr, pr);
     }
 
-    /// Multipole acceptance: well separated by theta, and beyond the softening, so that the
-    /// Newtonian expansion is exact for every pair it replaces.
+    /// The separation `z_a - z_b` if cells a and b are accepted for an M2L
+    /// ([`Self::acceptable`]).
     fn accept(&self, a: usize, b: usize) -> Option<[f64; 3]> {
         let up = self.up;
         let r = [
@@ -412,19 +425,39 @@ impl Walk<'_> {
             up.z[a][2] - up.z[b][2],
         ];
         let dist = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
-        let sum = up.rmax[a] + up.rmax[b];
-        let geometric = match &up.tolerance {
-            // With a tolerance, theta only caps how close cells may be (the expansion must
-            // converge), and the error estimate decides.
+        self.acceptable(dist, self.cell(a), self.cell(b))
+            .then_some(r)
+    }
+
+    /// A node as one side of the acceptance test.
+    fn cell(&self, i: usize) -> Side {
+        let up = self.up;
+        Side {
+            radius: up.rmax[i],
+            rcrit: up.rcrit[i],
+            mass: up.mass[i],
+            node: i,
+            soft: up.hsoft[i],
+        }
+    }
+
+    /// Multipole acceptance of two sides at distance `dist` between their expansion centres:
+    /// well separated by theta (or, with a tolerance, by the error estimate, with theta
+    /// only capping how close they may be so that the expansion converges), and beyond the
+    /// softening, so that the Newtonian expansion is exact for every pair it replaces.
+    fn acceptable(&self, dist: f64, a: Side, b: Side) -> bool {
+        let up = self.up;
+        let sum = a.radius + b.radius;
+        let separated = match &up.tolerance {
             Some((tol, amin, p, g)) => {
                 let err = g * sum.powi(*p) / dist.powi(*p + 2);
                 sum < 0.8 * dist
-                    && err * up.mass[b] <= tol * amin[a]
-                    && err * up.mass[a] <= tol * amin[b]
+                    && err * b.mass <= tol * amin[a.node]
+                    && err * a.mass <= tol * amin[b.node]
             }
-            None => up.rcrit[a] + up.rcrit[b] < dist,
+            None => a.rcrit + b.rcrit < dist,
         };
-        (geometric && dist - sum > up.hsoft[a].max(up.hsoft[b])).then_some(r)
+        separated && dist - sum > a.soft.max(b.soft)
     }
 
     fn mutual(
@@ -539,17 +572,15 @@ impl Walk<'_> {
                 self.pos[i][2] - zb[2],
             ];
             let dist = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
-            let ok = match &up.tolerance {
-                Some((tol, amin, p, g)) => {
-                    let err = g * rb.powi(*p) / dist.powi(*p + 2);
-                    rb < 0.8 * dist
-                        && err * up.mass[b] <= tol * amin[a]
-                        && err * self.mass[i] <= tol * amin[b]
-                }
-                None => up.rcrit[b] < dist,
+            // Particle i is a side of radius zero, with its leaf's smallest |a|.
+            let point = Side {
+                radius: 0.0,
+                rcrit: 0.0,
+                mass: self.mass[i],
+                node: a,
+                soft: super::softening::SUPPORT_PER_EPS * self.eps[i],
             };
-            let soft = up.hsoft[b].max(super::softening::SUPPORT_PER_EPS * self.eps[i]);
-            if !(ok && dist - rb > soft) {
+            if !self.acceptable(dist, point, self.cell(b)) {
                 return false;
             }
         }

@@ -581,11 +581,9 @@ mod tests {
             let mut lb2 = vec![0.0; t.len()];
             let (phi, acc) = t.m2p_p2l_reduced(&d, 1.5, 0.7, &rb, &mut lb2);
             assert_eq!(phi, la[0]);
-            if p >= 1 {
-                assert_eq!(acc[0], -la[t.index([1, 0, 0])]);
-                assert_eq!(acc[1], -la[t.index([0, 1, 0])]);
-                assert_eq!(acc[2], -la[t.index([0, 0, 1])]);
-            }
+            assert_eq!(acc[0], -la[t.index([1, 0, 0])]);
+            assert_eq!(acc[1], -la[t.index([0, 1, 0])]);
+            assert_eq!(acc[2], -la[t.index([0, 0, 1])]);
             for i in 0..t.len() {
                 if t.exps[i][2] <= 1 {
                     assert!(
