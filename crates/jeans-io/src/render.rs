@@ -280,47 +280,12 @@ impl ProjectedKernel {
 /// 16-point Gauss–Legendre on 8 equal pieces of [a, b]: exact for the kernels' polynomial
 /// pieces, and 1e-12 on the smooth chord integrands.
 fn gauss_legendre(f: impl Fn(f64) -> f64, a: f64, b: f64) -> f64 {
+    static NODES: std::sync::OnceLock<Vec<(f64, f64)>> = std::sync::OnceLock::new();
     if !(b > a) {
         return 0.0;
     }
-    let (x, w) = gauss_legendre_16();
-    let pieces = 8;
-    let step = (b - a) / pieces as f64;
-    let mut sum = 0.0;
-    for p in 0..pieces {
-        let lo = a + p as f64 * step;
-        for j in 0..16 {
-            sum += 0.5 * step * w[j] * f(lo + 0.5 * step * (1.0 + x[j]));
-        }
-    }
-    sum
-}
-
-fn gauss_legendre_16() -> ([f64; 16], [f64; 16]) {
-    // Nodes by Newton iteration on the Legendre polynomial P_16.
-    let n = 16;
-    let mut x = [0.0; 16];
-    let mut w = [0.0; 16];
-    for i in 0..n {
-        let mut z = (std::f64::consts::PI * (i as f64 + 0.75) / (n as f64 + 0.5)).cos();
-        for _ in 0..100 {
-            let (mut p1, mut p2) = (1.0, 0.0);
-            for j in 0..n {
-                let p3 = p2;
-                p2 = p1;
-                p1 = ((2 * j + 1) as f64 * z * p2 - j as f64 * p3) / (j + 1) as f64;
-            }
-            let pp = n as f64 * (z * p1 - p2) / (z * z - 1.0);
-            let dz = p1 / pp;
-            z -= dz;
-            x[i] = z;
-            w[i] = 2.0 / ((1.0 - z * z) * pp * pp);
-            if dz.abs() < 1e-15 {
-                break;
-            }
-        }
-    }
-    (x, w)
+    let nodes = NODES.get_or_init(|| jeans::quadrature::gauss_legendre(16));
+    jeans::quadrature::composite(f, a, b, 8, nodes)
 }
 
 /// A rendered field, row 0 at the top (largest vertical coordinate), in code units.

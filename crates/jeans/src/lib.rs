@@ -5,6 +5,7 @@
 
 pub mod kernel;
 pub mod particles;
+pub mod quadrature;
 
 pub use particles::Particles;
 pub mod boundary;

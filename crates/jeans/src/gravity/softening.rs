@@ -179,39 +179,9 @@ mod tests {
         (phi.0 + phi.1, f.0 + f.1)
     }
 
-    /// Gauss–Legendre nodes and weights on [-1, 1] by Newton iteration on P_n.
-    fn gauss_legendre(n: usize) -> Vec<(f64, f64)> {
-        (0..n)
-            .map(|i| {
-                let mut x = (std::f64::consts::PI * (i as f64 + 0.75) / (n as f64 + 0.5)).cos();
-                let mut dp = 0.0;
-                for _ in 0..100 {
-                    let (mut p0, mut p1) = (1.0, x);
-                    for k in 2..=n {
-                        let kf = k as f64;
-                        let p2 = ((2.0 * kf - 1.0) * x * p1 - (kf - 1.0) * p0) / kf;
-                        p0 = p1;
-                        p1 = p2;
-                    }
-                    dp = n as f64 * (x * p1 - p0) / (x * x - 1.0);
-                    let dx = p1 / dp;
-                    x -= dx;
-                    if dx.abs() < 1e-16 {
-                        break;
-                    }
-                }
-                (x, 2.0 / ((1.0 - x * x) * dp * dp))
-            })
-            .collect()
-    }
-
     /// `int_a^b g` by `n`-point Gauss–Legendre.
     fn integrate(g: impl Fn(f64) -> f64, a: f64, b: f64, n: usize) -> f64 {
-        let (c, h) = (0.5 * (a + b), 0.5 * (b - a));
-        gauss_legendre(n)
-            .iter()
-            .map(|&(x, w)| w * h * g(c + h * x))
-            .sum()
+        crate::quadrature::composite(g, a, b, 1, &crate::quadrature::gauss_legendre(n))
     }
 
     /// The Wendland C2 density of unit mass and support `big_h` (Dehnen & Aly 2012, Table 1).

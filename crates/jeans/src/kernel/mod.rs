@@ -293,47 +293,10 @@ mod tests {
     /// so the rule is exact up to round-off; 1e-6 is the bound and leaves no room for
     /// a wrong constant (a wrong C changes the integral at the 1e-2 level or more).
     fn normalisation<K: Kernel>() -> f64 {
-        let (x, w) = gauss_legendre_16();
+        use crate::quadrature::{composite, gauss_legendre};
         let h = 0.37;
-        let big_h = SUPPORT * h;
-        let n = 64;
-        let mut sum = 0.0;
-        for i in 0..n {
-            let a = big_h * i as f64 / n as f64;
-            let b = big_h * (i + 1) as f64 / n as f64;
-            for j in 0..16 {
-                let r = 0.5 * (a + b) + 0.5 * (b - a) * x[j];
-                sum += 0.5 * (b - a) * w[j] * 4.0 * std::f64::consts::PI * r * r * K::w(r, h);
-            }
-        }
-        sum
-    }
-
-    fn gauss_legendre_16() -> ([f64; 16], [f64; 16]) {
-        // Nodes by Newton iteration on P_16 (no table to mistype).
-        let n = 16;
-        let mut x = [0.0; 16];
-        let mut w = [0.0; 16];
-        for i in 0..n {
-            let mut z = (std::f64::consts::PI * (i as f64 + 0.75) / (n as f64 + 0.5)).cos();
-            loop {
-                let (mut p1, mut p2) = (1.0, 0.0);
-                for j in 0..n {
-                    let p3 = p2;
-                    p2 = p1;
-                    p1 = ((2 * j + 1) as f64 * z * p2 - j as f64 * p3) / (j + 1) as f64;
-                }
-                let pp = n as f64 * (z * p1 - p2) / (z * z - 1.0);
-                let z1 = z;
-                z = z1 - p1 / pp;
-                if (z - z1).abs() < 1e-15 {
-                    x[i] = z;
-                    w[i] = 2.0 / ((1.0 - z * z) * pp * pp);
-                    break;
-                }
-            }
-        }
-        (x, w)
+        let w = |r: f64| 4.0 * std::f64::consts::PI * r * r * K::w(r, h);
+        composite(w, 0.0, SUPPORT * h, 64, &gauss_legendre(16))
     }
 
     fn check_kernel<K: Kernel>() {
