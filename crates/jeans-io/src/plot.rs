@@ -251,15 +251,26 @@ struct Axes {
     ticks: (usize, usize),
 }
 
+impl Axes {
+    /// Pixel column of data value `v`.
+    fn px(&self, v: f64) -> f64 {
+        self.x0 as f64 + (v - self.x_range.0) / (self.x_range.1 - self.x_range.0) * self.w as f64
+    }
+
+    /// Pixel row of data value `v` (upwards).
+    fn py(&self, v: f64) -> f64 {
+        (self.y0 + self.h) as f64
+            - (v - self.y_range.0) / (self.y_range.1 - self.y_range.0) * self.h as f64
+    }
+}
+
 /// A panel's grid, ticks with numbers, frame and axis labels; the y label stands upwards at
 /// `ylabel_x`.
 fn axes(c: &mut Canvas, a: &Axes, xlabel: &str, ylabel: &str, ylabel_x: i64) {
     let (x0, y0, pw, ph) = (a.x0, a.y0, a.w, a.h);
     let ((xlo, xhi), (ylo, yhi)) = (a.x_range, a.y_range);
-    let px = |v: f64| x0 as f64 + (v - xlo) / (xhi - xlo) * pw as f64;
-    let py = |v: f64| (y0 + ph) as f64 - (v - ylo) / (yhi - ylo) * ph as f64;
     for xv in raster::nice_ticks(xlo, xhi, a.ticks.0) {
-        let x = px(xv) as i64;
+        let x = a.px(xv) as i64;
         c.fill_rect(x, y0, 1, ph, GREY);
         c.fill_rect(x, y0 + ph, 1, 5, BLACK);
         let s = raster::format_number(xv);
@@ -272,7 +283,7 @@ fn axes(c: &mut Canvas, a: &Axes, xlabel: &str, ylabel: &str, ylabel_x: i64) {
         );
     }
     for yv in raster::nice_ticks(ylo, yhi, a.ticks.1) {
-        let y = py(yv) as i64;
+        let y = a.py(yv) as i64;
         c.fill_rect(x0, y, pw, 1, GREY);
         c.fill_rect(x0 - 5, y, 5, 1, BLACK);
         let s = raster::format_number(yv);
@@ -314,8 +325,6 @@ fn panel(
     let (x0, y0, pw, ph) = (x0 as i64, y0 as i64, PANEL_W as i64, PANEL_H as i64);
     let (tlo, thi) = padded_range(t.iter().copied());
     let (ylo, yhi) = padded_range(series.iter().flat_map(|s| s.y.iter().copied()));
-    let px = |v: f64| x0 as f64 + (v - tlo) / (thi - tlo) * pw as f64;
-    let py = |v: f64| (y0 + ph) as f64 - (v - ylo) / (yhi - ylo) * ph as f64;
     let frame = Axes {
         x0,
         y0,
@@ -326,6 +335,7 @@ fn panel(
         ticks: (8, 5),
     };
     axes(c, &frame, xlabel, ylabel, 8);
+    let (px, py) = (|v: f64| frame.px(v), |v: f64| frame.py(v));
     for s in series {
         for i in 1..t.len().min(s.y.len()) {
             c.line(
@@ -435,8 +445,6 @@ fn xy_panel(c: &mut Canvas, x0: i64, y0: i64, p: &XyPanel) {
     };
     let (xlo, xhi) = padded_range(all().map(|q| q.0));
     let (ylo, yhi) = padded_range(all().map(|q| q.1));
-    let px = |v: f64| x0 as f64 + (v - xlo) / (xhi - xlo) * pw as f64;
-    let py = |v: f64| (y0 + ph) as f64 - (v - ylo) / (yhi - ylo) * ph as f64;
     let frame = Axes {
         x0,
         y0,
@@ -447,6 +455,7 @@ fn xy_panel(c: &mut Canvas, x0: i64, y0: i64, p: &XyPanel) {
         ticks: (6, 6),
     };
     axes(c, &frame, p.xlabel, p.ylabel, x0 - 80);
+    let (px, py) = (|v: f64| frame.px(v), |v: f64| frame.py(v));
     for cv in &p.curves {
         let pts: Vec<(f64, f64)> = cv.points.iter().filter(finite).copied().collect();
         for w in pts.windows(2) {
