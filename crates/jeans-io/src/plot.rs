@@ -269,11 +269,12 @@ impl Axes {
 fn axes(c: &mut Canvas, a: &Axes, xlabel: &str, ylabel: &str, ylabel_x: i64) {
     let (x0, y0, pw, ph) = (a.x0, a.y0, a.w, a.h);
     let ((xlo, xhi), (ylo, yhi)) = (a.x_range, a.y_range);
-    for xv in raster::nice_ticks(xlo, xhi, a.ticks.0) {
+    let xticks = raster::nice_ticks(xlo, xhi, a.ticks.0);
+    for &xv in &xticks {
         let x = a.px(xv) as i64;
         c.fill_rect(x, y0, 1, ph, GREY);
         c.fill_rect(x, y0 + ph, 1, 5, BLACK);
-        let s = raster::format_number(xv);
+        let s = raster::format_tick(xv, &xticks);
         c.text(
             x - (raster::text_width(&s, 1) / 2) as i64,
             y0 + ph + 8,
@@ -282,11 +283,12 @@ fn axes(c: &mut Canvas, a: &Axes, xlabel: &str, ylabel: &str, ylabel_x: i64) {
             BLACK,
         );
     }
-    for yv in raster::nice_ticks(ylo, yhi, a.ticks.1) {
+    let yticks = raster::nice_ticks(ylo, yhi, a.ticks.1);
+    for &yv in &yticks {
         let y = a.py(yv) as i64;
         c.fill_rect(x0, y, pw, 1, GREY);
         c.fill_rect(x0 - 5, y, 5, 1, BLACK);
-        let s = raster::format_number(yv);
+        let s = raster::format_tick(yv, &yticks);
         c.text(
             x0 - 8 - raster::text_width(&s, 1) as i64,
             y - 4,

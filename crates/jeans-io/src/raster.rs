@@ -254,6 +254,23 @@ pub fn nice_ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
 
 /// A tick label: plain decimals for moderate magnitudes, `1.5e-7` style otherwise; at most
 /// four significant digits, trailing zeros dropped.
+/// Label of tick `v` on an axis whose ticks are `ticks` (from [`nice_ticks`]): as many
+/// decimals as the tick step needs, so that a narrow range far from zero (an angular
+/// momentum constant to 1e-6) gets distinct labels; else [`format_number`].
+pub fn format_tick(v: f64, ticks: &[f64]) -> String {
+    let step = match ticks {
+        [a, b, ..] => (b - a).abs(),
+        _ => 0.0,
+    };
+    let a = v.abs();
+    if step > 0.0 && (1e-3..1e5).contains(&a.max(step)) {
+        let decimals = (-step.log10().floor()).clamp(0.0, 12.0) as usize;
+        format!("{v:.decimals$}")
+    } else {
+        format_number(v)
+    }
+}
+
 pub fn format_number(v: f64) -> String {
     if v == 0.0 {
         return "0".into();
@@ -324,6 +341,15 @@ mod tests {
         assert_eq!(format_number(2e-7), "2e-7");
         assert_eq!(format_number(1.25e6), "1.25e6");
         assert_eq!(format_number(100.0), "100");
+        // A range of 4e-6 about 0.2771: every tick gets its own label.
+        let t = nice_ticks(0.277_100_1, 0.277_104_1, 5);
+        let labels: Vec<String> = t.iter().map(|&v| format_tick(v, &t)).collect();
+        assert!(t.len() >= 3);
+        for w in labels.windows(2) {
+            assert_ne!(w[0], w[1], "{labels:?}");
+        }
+        let t = nice_ticks(0.0, 1.0, 5);
+        assert_eq!(format_tick(t[1], &t), "0.2");
     }
 
     #[test]
