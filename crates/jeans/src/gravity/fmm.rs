@@ -35,8 +35,8 @@ pub struct GravityParams {
     /// smallest acceleration in the receiving cell, taken from a first, cheap solve. `None`:
     /// the geometric criterion alone. With the particle-cell interactions for wide leaves the
     /// 99th percentile error follows the tolerance (Plummer N = 1e5, p = 5: 1.1e-3 at 1e-3,
-    /// 5.2e-4 at 5e-4, 1.6e-4 at 1e-4), at about the cost of the geometric default for the
-    /// same error, the first solve included.
+    /// 5.2e-4 at 5e-4, 1.6e-4 at 1e-4), 15-25% cheaper than the geometric default for a
+    /// similar error at N = 1e5, the first solve included.
     pub tolerance: Option<f64>,
     /// Newton's constant in code units.
     pub g: f64,
@@ -47,8 +47,8 @@ impl Default for GravityParams {
         // Measured (jeans bench gravity, Plummer, leaves of 12): p = 5, theta = 0.5 gives a
         // 99th percentile relative force error of 5.5e-4 at N = 1e4, 5.1e-4 at 2e4 and
         // 4.1e-4 at 1e5: the 1e-3 goal with a margin of 2 at every N. theta = 0.55 costs
-        // 15% less but reaches 1.0e-3 on the test's Plummer sphere at N = 2e4; theta = 0.6,
-        // 1.5e-3 at N = 1e4; p = 4 needs theta < 0.5; p = 6, theta = 0.6 costs the same.
+        // 24% less but reaches 1.0e-3 on the test's Plummer sphere at N = 2e4; theta = 0.6,
+        // 1.5e-3 at N = 1e4; p = 4 needs theta < 0.5; p = 6, theta = 0.6 costs about the same.
         GravityParams {
             order: 5,
             theta: 0.5,

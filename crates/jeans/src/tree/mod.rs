@@ -90,8 +90,9 @@ pub struct Tree {
 }
 
 /// Default maximum particles per leaf, for the SPH neighbour search and the FMM alike:
-/// measured (`jeans bench gravity`, Plummer N = 1e5, p = 5, theta = 0.6) 8, 12 and 16 cost
-/// 5.3, 4.8 and 4.7 us per particle; 12 keeps the SPH gather lists short.
+/// measured (`jeans bench gravity`, Plummer N = 1e5, default p = 5, theta = 0.5, CPU time of
+/// the whole bench less its set-up) 8, 12 and 16 cost 8.1, 6.8 and 6.6 us per particle; 12
+/// keeps the SPH gather lists short.
 pub const DEFAULT_LEAF_SIZE: usize = 12;
 
 /// Below this many particles a subtree is built on one thread.
