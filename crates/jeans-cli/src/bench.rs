@@ -112,15 +112,22 @@ pub fn gravity(
             let tmass: Vec<f64> = order_.iter().map(|&i| mass[i]).collect();
             let t_tree = t0.elapsed().as_secs_f64();
             let t1 = Instant::now();
+            let c1 = process_cpu_seconds();
             let f = fmm_gravity(&tree, &tpos, &tmass, &eps, &params)?;
             let t_force = t1.elapsed().as_secs_f64();
+            // CPU time of every thread (other load on a shared machine inflates it less
+            // than the wall clock); wall time x threads where /proc is not there.
+            let c_force = match (c1, process_cpu_seconds()) {
+                (Some(a), Some(b)) => b - a,
+                _ => t_force * t as f64,
+            };
             let speedup = first.map(|f1| f1 / t_force).unwrap_or(1.0);
             first.get_or_insert(t_force);
             println!(
-                "threads {t}: tree {:.3} us/particle, forces {:.3} us wall/particle = {:.3} us CPU/particle; M2L {:.1}, M2P {:.1} and P2P pairs {:.1} per particle; speed-up vs first {speedup:.2}",
+                "threads {t}: tree {:.3} us/particle, forces {:.3} us wall/particle, {:.3} us CPU/particle; M2L {:.1}, M2P {:.1} and P2P pairs {:.1} per particle; speed-up vs first {speedup:.2}",
                 t_tree * 1e6 / n as f64,
                 t_force * 1e6 / n as f64,
-                t_force * 1e6 * t as f64 / n as f64,
+                c_force * 1e6 / n as f64,
                 f.m2l as f64 / n as f64,
                 f.m2p as f64 / n as f64,
                 f.p2p_pairs as f64 / n as f64
@@ -170,7 +177,7 @@ pub fn gravity_table(n: usize) -> Result<(), String> {
     let tmass: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
     let d = direct_gravity(&tpos, &tmass, &eps, 1.0);
     let thetas = [0.3, 0.4, 0.5, 0.6, 0.7];
-    println!("99th percentile relative force error (median in brackets), Plummer sphere, N = {n}, eps = 1e-3, fixed theta, leaves of {}; every particle against the direct sum. Made by `jeans bench gravity --table --n {n}`.\n", jeans::tree::DEFAULT_LEAF_SIZE);
+    println!("99th percentile relative force error (median in brackets), Plummer sphere, N = {n}, eps = 1e-3, fixed theta, FMM leaves of up to {} particles; every particle against the direct sum. Made by `jeans bench gravity --table --n {n}`.\n", jeans::gravity::fmm::DEFAULT_FMM_LEAF);
     print!("| p |");
     for t in thetas {
         print!(" theta = {t} |");
@@ -190,6 +197,7 @@ pub fn gravity_table(n: usize) -> Result<(), String> {
                     mass_dependent_theta: false,
                     tolerance: None,
                     g: 1.0,
+                    ..GravityParams::default()
                 },
             )?;
             let mut e: Vec<f64> = (0..n)
@@ -205,4 +213,15 @@ pub fn gravity_table(n: usize) -> Result<(), String> {
         println!();
     }
     Ok(())
+}
+
+/// User + system CPU seconds of every thread of this process (Linux /proc; clock ticks of
+/// 10 ms, fine for the seconds a benchmark runs), or None elsewhere.
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }

@@ -173,6 +173,9 @@ enum BenchKind {
         /// Maximum particles per tree leaf.
         #[arg(long, default_value_t = jeans::tree::DEFAULT_LEAF_SIZE)]
         leaf_size: usize,
+        /// The FMM treats nodes of at most this many particles as leaves (0: the tree's).
+        #[arg(long, default_value_t = jeans::gravity::fmm::DEFAULT_FMM_LEAF)]
+        fmm_leaf: usize,
         /// Tree builder: midpoint, median, cluster-centroid, cluster-ward, cluster-radius.
         #[arg(long, default_value = "midpoint")]
         tree: String,
@@ -273,6 +276,7 @@ fn main() -> ExitCode {
                 tolerance,
                 g,
                 mass_dependent_theta: false,
+                ..Default::default()
             };
             forces::forces(&snapshot, &output, params, softening, direct)
         }
@@ -330,6 +334,7 @@ fn main() -> ExitCode {
                     sample,
                     threads,
                     leaf_size,
+                    fmm_leaf,
                     tree,
                     ..
                 },
@@ -343,6 +348,7 @@ fn main() -> ExitCode {
                 mass_dependent_theta,
                 tolerance,
                 g: 1.0,
+                leaf_size: fmm_leaf,
             },
             sample,
             &threads,

@@ -203,8 +203,10 @@ pub fn run(s: &Study) -> Result<(), String> {
                     let leaves = tree.leaves.len();
                     let dep = depth(&tree);
                     for &theta in &s.thetas {
+                        // The tree's own leaves, so that the builders are compared as built.
                         let params = GravityParams {
                             theta,
+                            leaf_size: 0,
                             ..GravityParams::default()
                         };
                         let (fmm, f) = timed(w0, || fmm_gravity(&tree, &tpos, &tmass, &eps, &params));

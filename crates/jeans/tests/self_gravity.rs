@@ -39,6 +39,7 @@ const GRAVITY: GravityConfig = GravityConfig {
         mass_dependent_theta: false,
         tolerance: None,
         g: 1.0,
+        leaf_size: jeans::gravity::fmm::DEFAULT_FMM_LEAF,
     },
     softening: 0.02,
     collisionless_softening: 0.02,

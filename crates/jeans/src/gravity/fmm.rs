@@ -10,6 +10,7 @@
 //! contributions in an order fixed by the tree alone.
 
 use super::multipole::Tables;
+use super::simd;
 use super::softening::pair_potential_and_force;
 use crate::boundary::Boundary;
 use crate::tree::Tree;
@@ -40,6 +41,9 @@ pub struct GravityParams {
     pub tolerance: Option<f64>,
     /// Newton's constant in code units.
     pub g: f64,
+    /// The walk treats every node of at most this many particles as a leaf (0: the tree's
+    /// own leaves), so that the FMM can take larger leaves than the SPH search's tree.
+    pub leaf_size: usize,
 }
 
 impl Default for GravityParams {
@@ -55,9 +59,15 @@ impl Default for GravityParams {
             mass_dependent_theta: false,
             tolerance: None,
             g: 1.0,
+            leaf_size: DEFAULT_FMM_LEAF,
         }
     }
 }
+
+/// Default [`GravityParams::leaf_size`]. With the vector P2P a leaf pair is cheap and an M2L
+/// is not: measured (`jeans bench gravity --n 1000000 --theta 0.65`, Plummer, one thread,
+/// AVX-512) leaves of 12, 24 and 32 cost 3.8, 2.9 and 2.8 us of CPU time per particle.
+pub const DEFAULT_FMM_LEAF: usize = 32;
 
 /// Accelerations and potentials (tree order) and what the walk did.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -147,12 +157,17 @@ pub fn fmm_gravity(
                 mass_dependent_theta: false,
                 tolerance: None,
                 g: params.g,
+                leaf_size: params.leaf_size,
             };
             let first = fmm_gravity(tree, pos, mass, eps, &rough)?;
+            let leaves = GravityLeaves::new(tree, params.leaf_size);
             let mut amin = vec![f64::INFINITY; tree.nodes.len()];
             for i in (0..tree.nodes.len()).rev() {
                 let node = tree.nodes[i];
-                amin[i] = if node.is_leaf() {
+                if !leaves.active[i] {
+                    continue;
+                }
+                amin[i] = if leaves.leaf[i] {
                     node.range()
                         .map(|a| {
                             (first.acc[a][0].powi(2)
@@ -170,7 +185,8 @@ pub fn fmm_gravity(
         Some(tol) => return Err(format!("gravity: tolerance = {tol} must be finite and > 0")),
     };
     let t = Tables::new(params.order);
-    let mut up = upward(tree, &t, pos, mass, eps);
+    let leaves = GravityLeaves::new(tree, params.leaf_size);
+    let mut up = upward(tree, &leaves, &t, pos, mass, eps);
     set_critical_radii(&mut up, params);
     if let Some((tol, amin)) = amin {
         up.tolerance = Some((tol, amin, params.order as i32, params.g));
@@ -189,6 +205,8 @@ pub fn fmm_gravity(
             z: pos.iter().map(|p| p[2]).collect(),
             gm: mass.iter().map(|m| params.g * m).collect(),
         },
+        isa: simd::isa(),
+        leaf: &leaves.leaf,
     };
     let mut nodes: Vec<NodeAcc> = (0..tree.nodes.len())
         .map(|_| NodeAcc {
@@ -210,7 +228,44 @@ pub fn fmm_gravity(
     })
 }
 
-fn upward(tree: &Tree, t: &Tables, pos: &[[f64; 3]], mass: &[f64], eps: &[f64]) -> Upward {
+/// Which nodes the FMM treats as leaves (`leaf`: a tree leaf, or at most `leaf_size`
+/// particles under a parent with more) and which it visits at all (`active`: not below a
+/// gravity leaf).
+struct GravityLeaves {
+    leaf: Vec<bool>,
+    active: Vec<bool>,
+}
+
+impl GravityLeaves {
+    fn new(tree: &Tree, leaf_size: usize) -> Self {
+        let nn = tree.nodes.len();
+        let mut leaf = vec![false; nn];
+        let mut active = vec![false; nn];
+        active[0] = true;
+        // Pre-order: a parent is decided before its children.
+        for i in 0..nn {
+            let node = &tree.nodes[i];
+            if !active[i] {
+                continue;
+            }
+            leaf[i] = node.is_leaf() || node.count as usize <= leaf_size;
+            if !leaf[i] {
+                active[i + 1] = true;
+                active[node.right as usize] = true;
+            }
+        }
+        GravityLeaves { leaf, active }
+    }
+}
+
+fn upward(
+    tree: &Tree,
+    leaves: &GravityLeaves,
+    t: &Tables,
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    eps: &[f64],
+) -> Upward {
     let nn = tree.nodes.len();
     let nt = t.len();
     let mut up = Upward {
@@ -228,7 +283,10 @@ fn upward(tree: &Tree, t: &Tables, pos: &[[f64; 3]], mass: &[f64], eps: &[f64]) 
     let mut mono = vec![0.0; nt];
     for i in (0..nn).rev() {
         let node = tree.nodes[i];
-        if node.is_leaf() {
+        if !leaves.active[i] {
+            continue;
+        }
+        if leaves.leaf[i] {
             let (mut m, mut c) = (0.0, [0.0; 3]);
             for a in node.range() {
                 m += mass[a];
@@ -285,16 +343,25 @@ fn upward(tree: &Tree, t: &Tables, pos: &[[f64; 3]], mass: &[f64], eps: &[f64]) 
             up.z[i] = z;
             up.hsoft[i] = up.hsoft[l].max(up.hsoft[r]);
             node_mass[i] = m;
-            up.nsub[i] = 1 + up.nsub[l] + up.nsub[r];
+        }
+    }
+    // Subtree sizes of every node (the walk slices by them, also below gravity leaves).
+    for i in (0..nn).rev() {
+        let node = tree.nodes[i];
+        if !node.is_leaf() {
+            up.nsub[i] = 1 + up.nsub[i + 1] + up.nsub[node.right as usize];
         }
     }
     up.mass = node_mass;
-    for (m, r) in up
+    for (i, (m, r)) in up
         .mult
         .chunks_exact(nt)
         .zip(up.reduced.chunks_exact_mut(nt))
+        .enumerate()
     {
-        t.reduce_multipoles(m, r);
+        if leaves.active[i] {
+            t.reduce_multipoles(m, r);
+        }
     }
     up
 }
@@ -347,6 +414,9 @@ struct Walk<'a> {
     eps: &'a [f64],
     g: f64,
     soa: Soa,
+    isa: simd::Isa,
+    /// Gravity leaves ([`GravityLeaves`]).
+    leaf: &'a [bool],
 }
 
 /// Positions and `G m` as separate arrays, for the vectorised leaf-pair kernel.
@@ -370,10 +440,8 @@ struct Side {
     soft: f64,
 }
 
-/// Lanes of the vectorised P2P (two SSE2 or one AVX register of f64).
-const LANES: usize = 4;
 /// Largest leaf the vectorised P2P takes (larger ones use the scalar loop).
-const P2P_MAX: usize = 32;
+const P2P_MAX: usize = 64;
 
 impl Walk<'_> {
     /// Splits the node slice of subtree `i` (whose first entry is node i) into node i and
@@ -396,7 +464,7 @@ impl Walk<'_> {
 
     fn self_interaction(&self, i: usize, nodes: &mut [NodeAcc], parts: &mut [ParticleAcc]) {
         let node = &self.tree.nodes[i];
-        if node.is_leaf() {
+        if self.leaf[i] {
             self.p2p_self(i, &mut nodes[0], parts);
             return;
         }
@@ -486,7 +554,7 @@ impl Walk<'_> {
             return;
         }
         let (ta, tb) = (&self.tree.nodes[a], &self.tree.nodes[b]);
-        match (ta.is_leaf(), tb.is_leaf()) {
+        match (self.leaf[a], self.leaf[b]) {
             (true, true) => self.p2p_mutual(a, &mut na[0], pa, b, pb),
             (false, true) => {
                 if !self.leaf_cell(b, pb, a, &mut na[0]) {
@@ -670,9 +738,9 @@ impl Walk<'_> {
         gap2 > h * h && gap2 > 0.0
     }
 
-    /// Newtonian mutual P2P of two leaves, `LANES` sink particles of B at a time in fixed-size
-    /// arrays that the compiler turns into vector instructions. B is padded to a multiple of
-    /// `LANES` with copies of its first particle of zero mass (finite `r`, no contribution).
+    /// Newtonian mutual P2P of two leaves: each particle of A against all of B at once in
+    /// vector registers ([`super::simd`]), B padded to a multiple of the lane count with
+    /// zero-mass copies of its first particle (finite `r`, no contribution).
     fn p2p_newtonian(
         &self,
         ra: std::ops::Range<usize>,
@@ -682,7 +750,7 @@ impl Walk<'_> {
     ) {
         let s = &self.soa;
         let nb = rb.len();
-        let padded = nb.div_ceil(LANES) * LANES;
+        let padded = nb.div_ceil(simd::PAD) * simd::PAD;
         let mut bx = [0.0; P2P_MAX];
         let mut by = [0.0; P2P_MAX];
         let mut bz = [0.0; P2P_MAX];
@@ -698,35 +766,22 @@ impl Walk<'_> {
         let mut b_ay = [0.0; P2P_MAX];
         let mut b_az = [0.0; P2P_MAX];
         let mut b_pot = [0.0; P2P_MAX];
+        let mut buf = simd::LeafBuf {
+            x: &bx[..padded],
+            y: &by[..padded],
+            z: &bz[..padded],
+            gm: &bgm[..padded],
+            ax: &mut b_ax[..padded],
+            ay: &mut b_ay[..padded],
+            az: &mut b_az[..padded],
+            pot: &mut b_pot[..padded],
+        };
         for (i, oi) in ra.zip(pa.iter_mut()) {
-            let (xi, yi, zi, gmi) = (s.x[i], s.y[i], s.z[i], s.gm[i]);
-            let mut ax = [0.0; LANES];
-            let mut ay = [0.0; LANES];
-            let mut az = [0.0; LANES];
-            let mut pot = [0.0; LANES];
-            for c in (0..padded).step_by(LANES) {
-                for l in 0..LANES {
-                    let j = c + l;
-                    let (dx, dy, dz) = (xi - bx[j], yi - by[j], zi - bz[j]);
-                    let r2 = dx * dx + dy * dy + dz * dz;
-                    let rinv = 1.0 / r2.sqrt();
-                    let f = rinv * rinv * rinv;
-                    let (fx, fy, fz) = (f * dx, f * dy, f * dz);
-                    ax[l] -= bgm[j] * fx;
-                    ay[l] -= bgm[j] * fy;
-                    az[l] -= bgm[j] * fz;
-                    pot[l] -= bgm[j] * rinv;
-                    b_ax[j] += gmi * fx;
-                    b_ay[j] += gmi * fy;
-                    b_az[j] += gmi * fz;
-                    b_pot[j] -= gmi * rinv;
-                }
-            }
-            let sum = |v: [f64; LANES]| (v[0] + v[1]) + (v[2] + v[3]);
-            oi.acc[0] += sum(ax);
-            oi.acc[1] += sum(ay);
-            oi.acc[2] += sum(az);
-            oi.pot += sum(pot);
+            let a = simd::p2p_row(self.isa, s.x[i], s.y[i], s.z[i], s.gm[i], &mut buf);
+            oi.acc[0] += a[0];
+            oi.acc[1] += a[1];
+            oi.acc[2] += a[2];
+            oi.pot += a[3];
         }
         for (j, oj) in pb.iter_mut().enumerate().take(nb) {
             oj.acc[0] += b_ax[j];
@@ -766,7 +821,7 @@ impl Walk<'_> {
         let node = self.tree.nodes[i];
         // The M2L filled only the coefficients with k_z <= 1.
         t.complete_local(&mut nodes[0].local);
-        if node.is_leaf() {
+        if self.leaf[i] {
             let z = up.z[i];
             for (a, pa) in node.range().zip(parts.iter_mut()) {
                 let x = self.pos[a];

@@ -1,0 +1,244 @@
+//! The Newtonian leaf-pair kernel of the FMM with explicit vector instructions, chosen once at
+//! run time: AVX-512 (8 lanes, `1/sqrt` from `vrsqrt14pd` refined by two Newton steps),
+//! else AVX2 + FMA (4 lanes), else portable code the compiler vectorises for the baseline.
+//! The result differs between the paths by rounding only (a few ulp); on one machine it is
+//! the same for every run and thread count.
+//!
+//! The only module allowed `unsafe`: calling a `#[target_feature]` function after detecting
+//! the feature, and unaligned vector loads and stores within the slices' bounds.
+#![allow(unsafe_code)]
+
+/// Sink-side buffers of one leaf, padded to a multiple of [`PAD`] with zero-mass copies of
+/// its first particle (finite `r`, no contribution).
+pub(super) struct LeafBuf<'a> {
+    pub x: &'a [f64],
+    pub y: &'a [f64],
+    pub z: &'a [f64],
+    pub gm: &'a [f64],
+    pub ax: &'a mut [f64],
+    pub ay: &'a mut [f64],
+    pub az: &'a mut [f64],
+    pub pot: &'a mut [f64],
+}
+
+/// Every path pads to this many lanes.
+pub(super) const PAD: usize = 8;
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub(super) enum Isa {
+    Avx512,
+    Avx2,
+    Portable,
+}
+
+/// The best instruction set this CPU has, detected once. The environment variable
+/// `JEANS_ISA=portable|avx2|avx512` caps it (to compare the paths in one build).
+pub(super) fn isa() -> Isa {
+    static ISA: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
+    *ISA.get_or_init(|| {
+        let cap = std::env::var("JEANS_ISA").unwrap_or_default();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if (cap.is_empty() || cap == "avx512") && is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+            if cap != "portable"
+                && is_x86_feature_detected!("avx2")
+                && is_x86_feature_detected!("fma")
+            {
+                return Isa::Avx2;
+            }
+        }
+        let _ = cap;
+        Isa::Portable
+    })
+}
+
+/// Adds to `b` the Newtonian attraction of particle `(xi, yi, zi)` of `G m_i = gmi` and
+/// returns the attraction of `b` on it, `[a_x, a_y, a_z, phi]` (both per unit G m of the
+/// receiver's partner already folded in). `b.x.len()` is a multiple of [`PAD`].
+#[inline]
+pub(super) fn p2p_row(isa: Isa, xi: f64, yi: f64, zi: f64, gmi: f64, b: &mut LeafBuf) -> [f64; 4] {
+    debug_assert_eq!(b.x.len() % PAD, 0);
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `isa()` returned Avx512 only where the CPU has AVX-512F.
+        Isa::Avx512 => unsafe { row_avx512(xi, yi, zi, gmi, b) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `isa()` returned Avx2 only where the CPU has AVX2 and FMA.
+        Isa::Avx2 => unsafe { row_avx2(xi, yi, zi, gmi, b) },
+        _ => row_portable(xi, yi, zi, gmi, b),
+    }
+}
+
+#[inline(always)]
+fn row_generic<const L: usize>(xi: f64, yi: f64, zi: f64, gmi: f64, b: &mut LeafBuf) -> [f64; 4] {
+    let mut ax = [0.0; L];
+    let mut ay = [0.0; L];
+    let mut az = [0.0; L];
+    let mut pot = [0.0; L];
+    for c in (0..b.x.len()).step_by(L) {
+        for l in 0..L {
+            let j = c + l;
+            let (dx, dy, dz) = (xi - b.x[j], yi - b.y[j], zi - b.z[j]);
+            let r2 = dx * dx + dy * dy + dz * dz;
+            let rinv = 1.0 / r2.sqrt();
+            let f = rinv * rinv * rinv;
+            let (fx, fy, fz) = (f * dx, f * dy, f * dz);
+            ax[l] -= b.gm[j] * fx;
+            ay[l] -= b.gm[j] * fy;
+            az[l] -= b.gm[j] * fz;
+            pot[l] -= b.gm[j] * rinv;
+            b.ax[j] += gmi * fx;
+            b.ay[j] += gmi * fy;
+            b.az[j] += gmi * fz;
+            b.pot[j] -= gmi * rinv;
+        }
+    }
+    let sum = |v: [f64; L]| v.iter().sum::<f64>();
+    [sum(ax), sum(ay), sum(az), sum(pot)]
+}
+
+fn row_portable(xi: f64, yi: f64, zi: f64, gmi: f64, b: &mut LeafBuf) -> [f64; 4] {
+    row_generic::<4>(xi, yi, zi, gmi, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn row_avx2(xi: f64, yi: f64, zi: f64, gmi: f64, b: &mut LeafBuf) -> [f64; 4] {
+    row_generic::<4>(xi, yi, zi, gmi, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn row_avx512(xi: f64, yi: f64, zi: f64, gmi: f64, b: &mut LeafBuf) -> [f64; 4] {
+    use std::arch::x86_64::*;
+    let n = b.x.len();
+    let (vx, vy, vz, vg) = (
+        _mm512_set1_pd(xi),
+        _mm512_set1_pd(yi),
+        _mm512_set1_pd(zi),
+        _mm512_set1_pd(gmi),
+    );
+    let (half, three_halves) = (_mm512_set1_pd(0.5), _mm512_set1_pd(1.5));
+    let mut ax = _mm512_setzero_pd();
+    let mut ay = _mm512_setzero_pd();
+    let mut az = _mm512_setzero_pd();
+    let mut pot = _mm512_setzero_pd();
+    let mut c = 0;
+    while c < n {
+        // SAFETY: c + 8 <= n for every slice (all have the padded length n).
+        let (bx, by, bz, bg) = (
+            _mm512_loadu_pd(b.x.as_ptr().add(c)),
+            _mm512_loadu_pd(b.y.as_ptr().add(c)),
+            _mm512_loadu_pd(b.z.as_ptr().add(c)),
+            _mm512_loadu_pd(b.gm.as_ptr().add(c)),
+        );
+        let (dx, dy, dz) = (
+            _mm512_sub_pd(vx, bx),
+            _mm512_sub_pd(vy, by),
+            _mm512_sub_pd(vz, bz),
+        );
+        let r2 = _mm512_fmadd_pd(dx, dx, _mm512_fmadd_pd(dy, dy, _mm512_mul_pd(dz, dz)));
+        // 1/sqrt(r2): 14-bit estimate, two Newton steps y <- y (3/2 - r2/2 y^2) to ~1 ulp.
+        let hr2 = _mm512_mul_pd(half, r2);
+        let mut y = _mm512_rsqrt14_pd(r2);
+        y = _mm512_mul_pd(y, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves));
+        y = _mm512_mul_pd(y, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves));
+        let f = _mm512_mul_pd(_mm512_mul_pd(y, y), y);
+        let (fx, fy, fz) = (
+            _mm512_mul_pd(f, dx),
+            _mm512_mul_pd(f, dy),
+            _mm512_mul_pd(f, dz),
+        );
+        ax = _mm512_fnmadd_pd(bg, fx, ax);
+        ay = _mm512_fnmadd_pd(bg, fy, ay);
+        az = _mm512_fnmadd_pd(bg, fz, az);
+        pot = _mm512_fnmadd_pd(bg, y, pot);
+        let (pax, pay, paz, pp) = (
+            b.ax.as_mut_ptr().add(c),
+            b.ay.as_mut_ptr().add(c),
+            b.az.as_mut_ptr().add(c),
+            b.pot.as_mut_ptr().add(c),
+        );
+        _mm512_storeu_pd(pax, _mm512_fmadd_pd(vg, fx, _mm512_loadu_pd(pax)));
+        _mm512_storeu_pd(pay, _mm512_fmadd_pd(vg, fy, _mm512_loadu_pd(pay)));
+        _mm512_storeu_pd(paz, _mm512_fmadd_pd(vg, fz, _mm512_loadu_pd(paz)));
+        _mm512_storeu_pd(pp, _mm512_fnmadd_pd(vg, y, _mm512_loadu_pd(pp)));
+        c += 8;
+    }
+    [
+        _mm512_reduce_add_pd(ax),
+        _mm512_reduce_add_pd(ay),
+        _mm512_reduce_add_pd(az),
+        _mm512_reduce_add_pd(pot),
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every path this CPU has gives the exact Newtonian sums to a few ulp (the 1e-14 bound
+    /// allows ~50 ulp of rounding in 16-term sums; a wrong lane or a missing Newton step
+    /// would be off by 1e-4 or more).
+    #[test]
+    fn every_path_matches_the_scalar_sum() {
+        let n = 16;
+        let mut rng = crate::ics::random::SplitMix64::new(3);
+        let bx: Vec<f64> = (0..n).map(|_| rng.next_f64()).collect();
+        let by: Vec<f64> = (0..n).map(|_| rng.next_f64()).collect();
+        let bz: Vec<f64> = (0..n).map(|_| rng.next_f64()).collect();
+        let mut bgm: Vec<f64> = (0..n).map(|_| 0.5 + rng.next_f64()).collect();
+        bgm[n - 1] = 0.0;
+        let (xi, yi, zi, gmi) = (2.5, -1.0, 0.3, 0.7);
+        let mut isas = vec![Isa::Portable];
+        if isa() != Isa::Portable {
+            isas.push(Isa::Avx2);
+        }
+        if isa() == Isa::Avx512 {
+            isas.push(Isa::Avx512);
+        }
+        for isa in isas {
+            let (mut ax, mut ay, mut az, mut pot) =
+                (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+            let mut b = LeafBuf {
+                x: &bx,
+                y: &by,
+                z: &bz,
+                gm: &bgm,
+                ax: &mut ax,
+                ay: &mut ay,
+                az: &mut az,
+                pot: &mut pot,
+            };
+            let got = p2p_row(isa, xi, yi, zi, gmi, &mut b);
+            let mut want = [0.0; 4];
+            for j in 0..n {
+                let d = [xi - bx[j], yi - by[j], zi - bz[j]];
+                let r = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                for k in 0..3 {
+                    want[k] -= bgm[j] * d[k] / r.powi(3);
+                }
+                want[3] -= bgm[j] / r;
+                let bj = [ax[j], ay[j], az[j], pot[j]];
+                for k in 0..3 {
+                    let w = gmi * d[k] / r.powi(3);
+                    assert!((bj[k] - w).abs() <= 1e-14 * w.abs(), "{isa:?} b[{j}][{k}]");
+                }
+                assert!(
+                    (bj[3] + gmi / r).abs() <= 1e-14 * gmi / r,
+                    "{isa:?} pot[{j}]"
+                );
+            }
+            for k in 0..4 {
+                assert!(
+                    (got[k] - want[k]).abs() <= 1e-14 * want[k].abs(),
+                    "{isa:?} {k}: {} vs {}",
+                    got[k],
+                    want[k]
+                );
+            }
+        }
+    }
+}
