@@ -100,11 +100,11 @@ fn main() {
                     continue;
                 }
                 let nk = index(&e, [en[0] + ek[0], en[1] + ek[1], en[2] + ek[2]]);
-                let op = if deg(en) % 2 == 0 { "+" } else { "-" };
+                let op = if deg(en).is_multiple_of(2) { "+" } else { "-" };
                 sa.push(format!("{op} mb[{n}] * d[{nk}]"));
                 sb.push(format!("+ ma[{n}] * d[{nk}]"));
             }
-            let sign_k = if deg(ek) % 2 == 0 { "" } else { "-" };
+            let sign_k = if deg(ek).is_multiple_of(2) { "" } else { "-" };
             writeln!(out, "    la[{k}] -= g * (0.0 {});", sa.join(" ")).unwrap();
             writeln!(out, "    lb[{k}] -= {sign_k}g * (0.0 {});", sb.join(" ")).unwrap();
         }
@@ -135,7 +135,7 @@ fn main() {
                     continue;
                 }
                 let nk = index(&e, [en[0] + k[0], en[1] + k[1], en[2] + k[2]]);
-                let op = if deg(en) % 2 == 0 { "+" } else { "-" };
+                let op = if deg(en).is_multiple_of(2) { "+" } else { "-" };
                 sa.push(format!("{op} mb[{n}] * d[{nk}]"));
             }
             la.push(format!("-g * (0.0 {})", sa.join(" ")));
@@ -150,7 +150,7 @@ fn main() {
             if ek[2] > 1 {
                 continue;
             }
-            let sign_k = if deg(ek) % 2 == 0 { "" } else { "-" };
+            let sign_k = if deg(ek).is_multiple_of(2) { "" } else { "-" };
             writeln!(out, "    lb[{k}] -= {sign_k}g * mi * d[{k}];").unwrap();
         }
         out.push_str("    [phi, -lx, -ly, -lz]\n}\n\n");

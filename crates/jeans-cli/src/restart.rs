@@ -108,7 +108,7 @@ impl Schedule {
     }
 
     pub fn due(&self, step: u64) -> bool {
-        (self.steps > 0 && step % self.steps == 0)
+        (self.steps > 0 && step.is_multiple_of(self.steps))
             || self.every.is_some_and(|e| self.last.elapsed() >= e)
     }
 

@@ -186,7 +186,7 @@ fn killed_run_resumes_bit_identically() {
     child.wait().unwrap();
     let ck = read_checkpoint(&killed.join(CHECKPOINT_FILE)).unwrap();
     let at_kill = logged_step(&killed).unwrap();
-    assert!(ck.step >= 8 && ck.step % 8 == 0 && ck.step <= at_kill && at_kill < last);
+    assert!(ck.step >= 8 && ck.step.is_multiple_of(8) && ck.step <= at_kill && at_kill < last);
 
     let o = jeans_ok(&["run", "--resume", s(&killed)]);
     assert!(

@@ -271,7 +271,7 @@ fn plummer_1e5_ten_crossing_times() {
     let mut worst_r: f64 = 0.0;
     while sim.time < t_end - 1e-12 {
         sim.step(t_end - sim.time).unwrap();
-        if sim.step % 100 == 0 {
+        if sim.step.is_multiple_of(100) {
             let r = lagrangian_radii(&sim.collisionless);
             worst_r = (0..3).fold(worst_r, |w, k| w.max((r[k] / r0[k] - 1.0).abs()));
             let de = (sim.budget().total_energy() - b0.total_energy()) / b0.total_energy().abs();

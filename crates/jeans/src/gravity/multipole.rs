@@ -102,8 +102,16 @@ impl Tables {
                         t.exps[k][1] + t.exps[n][1],
                         t.exps[k][2] + t.exps[n][2],
                     ];
-                    let sign = if t.degree[n] % 2 == 0 { 1.0 } else { -1.0 };
-                    let sign_k = if t.degree[k] % 2 == 0 { 1.0 } else { -1.0 };
+                    let sign = if t.degree[n].is_multiple_of(2) {
+                        1.0
+                    } else {
+                        -1.0
+                    };
+                    let sign_k = if t.degree[k].is_multiple_of(2) {
+                        1.0
+                    } else {
+                        -1.0
+                    };
                     t.m2l
                         .push((k as u16, n as u16, t.index(e) as u16, sign, sign_k));
                 }
