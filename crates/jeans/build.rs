@@ -26,6 +26,44 @@ fn index(e: &[[usize; 3]], n: [usize; 3]) -> usize {
     e.iter().position(|x| *x == n).unwrap()
 }
 
+/// The derivatives `D_n(r)` with `n_z <= 2` as lane locals `d{idx}` (after `d0`, `ir2`).
+fn lane_derivatives(out: &mut String, e: &[[usize; 3]]) {
+    let len = e.len();
+    for idx in 1..len {
+        let n = e[idx];
+        if n[2] > 2 {
+            continue;
+        }
+        let i = (0..3).find(|&i| n[i] > 0).unwrap();
+        let mut mp = n;
+        mp[i] -= 1;
+        let mut terms = Vec::new();
+        for j in 0..3 {
+            let c1 = if j == i { 1.0 } else { 0.0 } + 2.0 * mp[j] as f64;
+            if c1 != 0.0 && n[j] >= 1 {
+                let mut s = n;
+                s[j] -= 1;
+                terms.push((
+                    format!("V::splat({c1:?}) * r[{j}]"),
+                    format!("d{}", index(e, s)),
+                ));
+            }
+            let mj = mp[j] as f64;
+            let c2 = if j == i { mp[i] as f64 } else { 0.0 } + mj * (mj - 1.0);
+            if c2 != 0.0 && n[j] >= 2 {
+                let mut s = n;
+                s[j] -= 2;
+                terms.push((format!("V::splat({c2:?})"), format!("d{}", index(e, s))));
+            }
+        }
+        let mut expr = format!("{} * {}", terms[0].0, terms[0].1);
+        for (c, d) in &terms[1..] {
+            expr = format!("V::fma({c}, {d}, {expr})");
+        }
+        writeln!(out, "    let d{idx} = -({expr}) * ir2;").unwrap();
+    }
+}
+
 fn deg(n: [usize; 3]) -> usize {
     n[0] + n[1] + n[2]
 }
@@ -110,6 +148,145 @@ fn main() {
         }
         out.push_str("}\n\n");
     }
+    // The mutual M2L of `LANES` cell pairs at once, each lane one pair: derivatives (n_z <= 2)
+    // as locals, then the reduced contraction as two chains (even and odd source degree) of
+    // fused multiply-adds. Generic over the lane type, so that one text compiles to AVX-512,
+    // AVX2 or baseline code. `la`/`lb` are overwritten with the pair's contributions.
+    for p in 1..=MAX_ORDER {
+        let e = exps(p);
+        let len = e.len();
+        writeln!(
+            out,
+            "#[inline(always)]\n#[allow(clippy::all, unused_variables)]\npub(super) fn m2l_batch_{p}<V: Lanes>(r: [V; 3], g: V, ma: &[V], mb: &[V], la: &mut [V], lb: &mut [V]) {{\n    \
+             let ma: &[V; {len}] = (&ma[..{len}]).try_into().unwrap();\n    \
+             let mb: &[V; {len}] = (&mb[..{len}]).try_into().unwrap();\n    \
+             let la: &mut [V; {len}] = (&mut la[..{len}]).try_into().unwrap();\n    \
+             let lb: &mut [V; {len}] = (&mut lb[..{len}]).try_into().unwrap();\n    \
+             let ir2 = (V::fma(r[0], r[0], V::fma(r[1], r[1], r[2] * r[2]))).recip();\n    \
+             let d0 = ir2.sqrt();"
+        )
+        .unwrap();
+        lane_derivatives(&mut out, &e);
+        for (k, &ek) in e.iter().enumerate() {
+            if ek[2] > 1 {
+                continue;
+            }
+            // Chains: [a even, a odd, b even, b odd] by the degree of n.
+            let mut chains: [Option<String>; 4] = [None, None, None, None];
+            for (n, &en) in e.iter().enumerate() {
+                if en[2] > 1 || deg(en) == 1 || deg(en) + deg(ek) > p {
+                    continue;
+                }
+                let nk = index(&e, [en[0] + ek[0], en[1] + ek[1], en[2] + ek[2]]);
+                let odd = !deg(en).is_multiple_of(2) as usize;
+                for (c, src) in [(odd, "mb"), (2 + odd, "ma")] {
+                    chains[c] = Some(match &chains[c] {
+                        None => format!("{src}[{n}] * d{nk}"),
+                        Some(prev) => format!("V::fma({src}[{n}], d{nk}, {prev})"),
+                    });
+                }
+            }
+            let z = "V::splat(0.0)".to_string();
+            let ch: Vec<String> = chains
+                .iter()
+                .map(|c| c.clone().unwrap_or(z.clone()))
+                .collect();
+            // la = -g (even - odd); lb = -(-1)^|k| g (even + odd).
+            writeln!(out, "    la[{k}] = g * (({}) - ({}));", ch[1], ch[0]).unwrap();
+            if deg(ek).is_multiple_of(2) {
+                writeln!(out, "    lb[{k}] = -(g * (({}) + ({})));", ch[2], ch[3]).unwrap();
+            } else {
+                writeln!(out, "    lb[{k}] = g * (({}) + ({}));", ch[2], ch[3]).unwrap();
+            }
+        }
+        out.push_str("}\n\n");
+    }
+    writeln!(
+        out,
+        "#[inline(always)]\npub(super) fn m2l_batch_of_order<V: Lanes>(p: usize, r: [V; 3], g: V, ma: &[V], mb: &[V], la: &mut [V], lb: &mut [V]) {{\n    match p {{"
+    )
+    .unwrap();
+    for p in 1..=MAX_ORDER {
+        writeln!(out, "        {p} => m2l_batch_{p}(r, g, ma, mb, la, lb),").unwrap();
+    }
+    writeln!(
+        out,
+        "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
+    )
+    .unwrap();
+    // M2P + P2L of `LANES` particles (lane l at `z_B + r[.][l]`, G m = `gm`) with one cell B:
+    // returns each particle's [phi, a_x, a_y, a_z] and adds each lane's P2L to `lb`.
+    for p in 1..=MAX_ORDER {
+        let e = exps(p);
+        let len = e.len();
+        writeln!(
+            out,
+            "#[inline(always)]\n#[allow(clippy::all, unused_variables)]\npub(super) fn m2p_batch_{p}<V: Lanes>(r: [V; 3], g: V, gm: V, mb: &[f64], lb: &mut [V]) -> [V; 4] {{\n    \
+             let mb: &[f64; {len}] = (&mb[..{len}]).try_into().unwrap();\n    \
+             let lb: &mut [V; {len}] = (&mut lb[..{len}]).try_into().unwrap();\n    \
+             let ir2 = (V::fma(r[0], r[0], V::fma(r[1], r[1], r[2] * r[2]))).recip();\n    \
+             let d0 = ir2.sqrt();"
+        )
+        .unwrap();
+        lane_derivatives(&mut out, &e);
+        let mut la = Vec::new();
+        for k in [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]] {
+            if deg(k) > p {
+                la.push("V::splat(0.0)".to_string());
+                continue;
+            }
+            let mut chains: [Option<String>; 2] = [None, None];
+            for (n, &en) in e.iter().enumerate() {
+                if en[2] > 1 || deg(en) == 1 || deg(en) + deg(k) > p {
+                    continue;
+                }
+                let nk = index(&e, [en[0] + k[0], en[1] + k[1], en[2] + k[2]]);
+                let odd = !deg(en).is_multiple_of(2) as usize;
+                chains[odd] = Some(match &chains[odd] {
+                    None => format!("V::splat(mb[{n}]) * d{nk}"),
+                    Some(prev) => format!("V::fma(V::splat(mb[{n}]), d{nk}, {prev})"),
+                });
+            }
+            let ch: Vec<String> = chains
+                .iter()
+                .map(|c| c.clone().unwrap_or("V::splat(0.0)".into()))
+                .collect();
+            // L = -g (even - odd).
+            la.push(format!("g * (({}) - ({}))", ch[1], ch[0]));
+        }
+        writeln!(out, "    let ngm = -gm;").unwrap();
+        for (k, &ek) in e.iter().enumerate() {
+            if ek[2] > 1 {
+                continue;
+            }
+            // lb -= (-1)^|k| G m D_k.
+            let c = if deg(ek).is_multiple_of(2) {
+                "ngm"
+            } else {
+                "gm"
+            };
+            writeln!(out, "    lb[{k}] = V::fma({c}, d{k}, lb[{k}]);").unwrap();
+        }
+        writeln!(
+            out,
+            "    [{}, -({}), -({}), -({})]\n}}\n",
+            la[0], la[1], la[2], la[3]
+        )
+        .unwrap();
+    }
+    writeln!(
+        out,
+        "#[inline(always)]\npub(super) fn m2p_batch_of_order<V: Lanes>(p: usize, r: [V; 3], g: V, gm: V, mb: &[f64], lb: &mut [V]) -> [V; 4] {{\n    match p {{"
+    )
+    .unwrap();
+    for p in 1..=MAX_ORDER {
+        writeln!(out, "        {p} => m2p_batch_{p}(r, g, gm, mb, lb),").unwrap();
+    }
+    writeln!(
+        out,
+        "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
+    )
+    .unwrap();
     // M2P + P2L between a particle (a cell of one point, at A) and a cell B: the mutual M2L
     // with A's multipoles a monopole, keeping of A's local expansion only what its one
     // particle needs (phi = L_0, a = -grad L at t = 0).
@@ -168,6 +345,109 @@ fn main() {
         "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
     )
     .unwrap();
+    // Monomials x^n/n!, P2M, L2P and the M2M/L2L shifts as straight-line code (the table
+    // loops cost an index lookup and a division per term). Recursion as in
+    // `Tables::monomials`: x^n/n! = x^(n-e_i)/(n-e_i)! * x_i/n_i, i the first non-zero axis.
+    for p in 1..=MAX_ORDER {
+        let e = exps(p);
+        let len = e.len();
+        let mono = |out: &mut String, x: &str, first: &str| {
+            writeln!(out, "    let t0 = {first};").unwrap();
+            for idx in 1..len {
+                let n = e[idx];
+                let i = (0..3).find(|&i| n[i] > 0).unwrap();
+                let mut less = n;
+                less[i] -= 1;
+                let ni = n[i];
+                let f = if ni == 1 {
+                    format!("{x}[{i}]")
+                } else {
+                    format!("({x}[{i}] * {:?})", 1.0 / ni as f64)
+                };
+                writeln!(out, "    let t{idx} = t{} * {f};", index(&e, less)).unwrap();
+            }
+        };
+        writeln!(out, "#[inline(always)]\n#[allow(clippy::all)]\npub(super) fn p2m_{p}(m: f64, x: [f64; 3], mult: &mut [f64]) {{\n    let mult: &mut [f64; {len}] = (&mut mult[..{len}]).try_into().unwrap();").unwrap();
+        mono(&mut out, "x", "m");
+        for idx in 0..len {
+            writeln!(out, "    mult[{idx}] += t{idx};").unwrap();
+        }
+        out.push_str("}\n\n");
+        // L2P: phi = sum_n L_n t^n/n!, a_i = -sum_n L_{n+e_i} t^n/n!.
+        writeln!(out, "#[inline(always)]\n#[allow(clippy::all)]\npub(super) fn l2p_{p}(l: &[f64], x: [f64; 3]) -> [f64; 4] {{\n    let l: &[f64; {len}] = (&l[..{len}]).try_into().unwrap();").unwrap();
+        mono(&mut out, "x", "1.0");
+        let mut sums = vec![Vec::new(); 4];
+        for idx in 0..len {
+            let n = e[idx];
+            sums[0].push(format!("t{idx} * l[{idx}]"));
+            if deg(n) < p {
+                for i in 0..3 {
+                    let mut f = n;
+                    f[i] += 1;
+                    sums[1 + i].push(format!("t{idx} * l[{}]", index(&e, f)));
+                }
+            }
+        }
+        let s: Vec<String> = sums.iter().map(|v| v.join(" + ")).collect();
+        writeln!(
+            out,
+            "    [{}, -({}), -({}), -({})]\n}}\n",
+            s[0], s[1], s[2], s[3]
+        )
+        .unwrap();
+        // M2M: M'_n += sum_{k<=n} M_k d^(n-k)/(n-k)!; L2L: L'_j += sum_{k>=j} L_k d^(k-j)/(k-j)!.
+        for (name, up) in [("m2m", true), ("l2l", false)] {
+            writeln!(out, "#[inline(always)]\n#[allow(clippy::all)]\npub(super) fn {name}_{p}(src: &[f64], d: [f64; 3], dst: &mut [f64]) {{\n    let src: &[f64; {len}] = (&src[..{len}]).try_into().unwrap();\n    let dst: &mut [f64; {len}] = (&mut dst[..{len}]).try_into().unwrap();").unwrap();
+            mono(&mut out, "d", "1.0");
+            for (a, &ea) in e.iter().enumerate() {
+                let mut terms = Vec::new();
+                for (b, &eb) in e.iter().enumerate() {
+                    let (lo, hi) = if up { (eb, ea) } else { (ea, eb) };
+                    if (0..3).all(|c| lo[c] <= hi[c]) {
+                        let diff = index(&e, [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]]);
+                        terms.push(format!("src[{b}] * t{diff}"));
+                    }
+                }
+                writeln!(out, "    dst[{a}] += {};", terms.join(" + ")).unwrap();
+            }
+            out.push_str("}\n\n");
+        }
+    }
+    for (name, args, call, ret) in [
+        (
+            "p2m",
+            "m: f64, x: [f64; 3], mult: &mut [f64]",
+            "m, x, mult",
+            "",
+        ),
+        ("l2p", "l: &[f64], x: [f64; 3]", "l, x", " -> [f64; 4]"),
+        (
+            "m2m",
+            "src: &[f64], d: [f64; 3], dst: &mut [f64]",
+            "src, d, dst",
+            "",
+        ),
+        (
+            "l2l",
+            "src: &[f64], d: [f64; 3], dst: &mut [f64]",
+            "src, d, dst",
+            "",
+        ),
+    ] {
+        writeln!(
+            out,
+            "#[inline]\npub(super) fn {name}_of_order(p: usize, {args}){ret} {{\n    match p {{"
+        )
+        .unwrap();
+        for p in 1..=MAX_ORDER {
+            writeln!(out, "        {p} => {name}_{p}({call}),").unwrap();
+        }
+        writeln!(
+            out,
+            "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
+        )
+        .unwrap();
+    }
     // Dispatch by order.
     for (name, args, call) in [
         ("derivatives", "r: [f64; 3], d: &mut [f64]", "r, d"),

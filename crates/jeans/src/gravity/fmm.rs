@@ -207,10 +207,28 @@ pub fn fmm_gravity(
         },
         isa: simd::isa(),
         leaf: &leaves.leaf,
+        geom: (0..tree.nodes.len())
+            .map(|i| Geom {
+                z: up.z[i],
+                rmax: up.rmax[i],
+                rcrit: up.rcrit[i],
+                mass: up.mass[i],
+                hsoft: up.hsoft[i],
+            })
+            .collect(),
+        m2l_reads: (0..t.len())
+            .filter(|&k| t.exps[k][2] <= 1 && t.degree[k] != 1)
+            .collect(),
+        m2l_writes: (0..t.len()).filter(|&k| t.exps[k][2] <= 1).collect(),
     };
+    // Local expansions only where the walk goes (not below gravity leaves).
     let mut nodes: Vec<NodeAcc> = (0..tree.nodes.len())
-        .map(|_| NodeAcc {
-            local: vec![0.0; t.len()],
+        .map(|i| NodeAcc {
+            local: if leaves.active[i] {
+                vec![0.0; t.len()]
+            } else {
+                Vec::new()
+            },
             ..Default::default()
         })
         .collect();
@@ -280,7 +298,6 @@ fn upward(
         tolerance: None,
     };
     let mut node_mass = vec![0.0; nn];
-    let mut mono = vec![0.0; nt];
     for i in (0..nn).rev() {
         let node = tree.nodes[i];
         if !leaves.active[i] {
@@ -305,7 +322,7 @@ fn upward(
             for a in node.range() {
                 let d = [pos[a][0] - z[0], pos[a][1] - z[1], pos[a][2] - z[2]];
                 r2 = r2.max(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-                t.p2m(mass[a], pos[a], z, &mut mono, mult);
+                t.p2m(mass[a], pos[a], z, mult);
             }
             up.z[i] = z;
             up.rmax[i] = r2.sqrt();
@@ -325,7 +342,7 @@ fn upward(
             for c in [l, r] {
                 let d = [up.z[c][0] - z[0], up.z[c][1] - z[1], up.z[c][2] - z[2]];
                 let off = (c - i - 1) * nt;
-                t.m2m(&tail[off..off + nt], d, &mut mono, parent);
+                t.m2m(&tail[off..off + nt], d, parent);
                 rmax = rmax.max((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() + up.rmax[c]);
             }
             // The box's farthest corner bounds the radius too; take the tighter bound.
@@ -417,6 +434,33 @@ struct Walk<'a> {
     isa: simd::Isa,
     /// Gravity leaves ([`GravityLeaves`]).
     leaf: &'a [bool],
+    /// What the acceptance test reads of each node, one cache line per node.
+    geom: Vec<Geom>,
+    /// Reduced multipole coefficients the M2L reads (n_z <= 1, no dipole) and local ones it
+    /// writes (k_z <= 1).
+    m2l_reads: Vec<usize>,
+    m2l_writes: Vec<usize>,
+}
+
+/// A node's expansion centre, radii, mass and softening support, packed (the walk reads them
+/// together for every pair it tests).
+#[derive(Clone, Copy, Default)]
+#[repr(align(64))]
+struct Geom {
+    z: [f64; 3],
+    rmax: f64,
+    rcrit: f64,
+    mass: f64,
+    hsoft: f64,
+}
+
+/// An accepted cell pair whose M2L waits for a full batch: a in the first subtree of the
+/// recursion that queued it, b in the second, `r = z_a - z_b`.
+#[derive(Clone, Copy)]
+struct M2lPair {
+    a: u32,
+    b: u32,
+    r: [f64; 3],
 }
 
 /// Positions and `G m` as separate arrays, for the vectorised leaf-pair kernel.
@@ -480,17 +524,81 @@ impl Walk<'_> {
             self.self_interaction(l, nl, pl);
             self.self_interaction(r, nr, pr);
         }
-        self.mutual(l, nl, pl, r, nr, pr);
+        self.mutual_root(l, nl, pl, r, nr, pr);
+    }
+
+    /// The mutual interactions of subtrees a and b, the M2Ls of cell pairs queued and done
+    /// in batches of [`simd::BATCH`] at the end (in queue order, so the sums do not depend on
+    /// the thread count).
+    fn mutual_root(
+        &self,
+        a: usize,
+        na: &mut [NodeAcc],
+        pa: &mut [ParticleAcc],
+        b: usize,
+        nb: &mut [NodeAcc],
+        pb: &mut [ParticleAcc],
+    ) {
+        let mut q = Vec::new();
+        self.mutual(a, na, pa, b, nb, pb, &mut q);
+        self.flush_m2l(&q, a, na, b, nb);
+    }
+
+    /// The queued M2Ls, [`simd::BATCH`] pairs per call of the generated kernel: gather the
+    /// pairs' reduced multipoles into lanes, then add each lane's result to its cells.
+    fn flush_m2l(
+        &self,
+        q: &[M2lPair],
+        a0: usize,
+        na: &mut [NodeAcc],
+        b0: usize,
+        nb: &mut [NodeAcc],
+    ) {
+        if q.is_empty() {
+            return;
+        }
+        const B: usize = simd::BATCH;
+        let nt = self.t.len();
+        let mut buf = vec![[0.0; B]; 4 * nt];
+        let (ma, rest) = buf.split_at_mut(nt);
+        let (mb, rest) = rest.split_at_mut(nt);
+        let (la, lb) = rest.split_at_mut(nt);
+        let reduced = &self.up.reduced;
+        for chunk in q.chunks(B) {
+            // Unused lanes compute a harmless pair at unit distance; they are not added.
+            let mut r = [[1.0; B], [0.0; B], [0.0; B]];
+            for (l, e) in chunk.iter().enumerate() {
+                let (ia, ib) = (e.a as usize * nt, e.b as usize * nt);
+                for k in 0..3 {
+                    r[k][l] = e.r[k];
+                }
+                for &n in &self.m2l_reads {
+                    ma[n][l] = reduced[ia + n];
+                    mb[n][l] = reduced[ib + n];
+                }
+            }
+            simd::m2l_batch(self.isa, self.t.order, r, self.g, ma, mb, la, lb);
+            for (l, e) in chunk.iter().enumerate() {
+                let (da, db) = (
+                    &mut na[e.a as usize - a0].local,
+                    &mut nb[e.b as usize - b0].local,
+                );
+                for &k in &self.m2l_writes {
+                    da[k] += la[k][l];
+                    db[k] += lb[k][l];
+                }
+            }
+        }
+        na[0].m2l += q.len() as u64;
     }
 
     /// The separation `z_a - z_b` if cells a and b are accepted for an M2L
     /// ([`Self::acceptable`]).
     fn accept(&self, a: usize, b: usize) -> Option<[f64; 3]> {
-        let up = self.up;
         let r = [
-            up.z[a][0] - up.z[b][0],
-            up.z[a][1] - up.z[b][1],
-            up.z[a][2] - up.z[b][2],
+            self.geom[a].z[0] - self.geom[b].z[0],
+            self.geom[a].z[1] - self.geom[b].z[1],
+            self.geom[a].z[2] - self.geom[b].z[2],
         ];
         let dist = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
         self.acceptable(dist, self.cell(a), self.cell(b))
@@ -499,13 +607,12 @@ impl Walk<'_> {
 
     /// A node as one side of the acceptance test.
     fn cell(&self, i: usize) -> Side {
-        let up = self.up;
         Side {
-            radius: up.rmax[i],
-            rcrit: up.rcrit[i],
-            mass: up.mass[i],
+            radius: self.geom[i].rmax,
+            rcrit: self.geom[i].rcrit,
+            mass: self.geom[i].mass,
             node: i,
-            soft: up.hsoft[i],
+            soft: self.geom[i].hsoft,
         }
     }
 
@@ -528,6 +635,7 @@ impl Walk<'_> {
         separated && dist - sum > a.soft.max(b.soft)
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn mutual(
         &self,
         a: usize,
@@ -536,21 +644,14 @@ impl Walk<'_> {
         b: usize,
         nb: &mut [NodeAcc],
         pb: &mut [ParticleAcc],
+        q: &mut Vec<M2lPair>,
     ) {
         if let Some(r) = self.accept(a, b) {
-            let nt = self.t.len();
-            // Order <= 8 has at most 165 coefficients: a stack buffer, no allocation.
-            let mut dbuf = [0.0; 165];
-            let d = &mut dbuf[..nt];
-            self.t.derivatives_reduced(r, d);
-            let (ma, mb) = (
-                &self.up.reduced[a * nt..(a + 1) * nt],
-                &self.up.reduced[b * nt..(b + 1) * nt],
-            );
-            let (la, lb) = (&mut na[0], &mut nb[0]);
-            self.t
-                .m2l_mutual_reduced(d, self.g, ma, mb, &mut la.local, &mut lb.local);
-            la.m2l += 1;
+            q.push(M2lPair {
+                a: a as u32,
+                b: b as u32,
+                r,
+            });
             return;
         }
         let (ta, tb) = (&self.tree.nodes[a], &self.tree.nodes[b]);
@@ -558,16 +659,16 @@ impl Walk<'_> {
             (true, true) => self.p2p_mutual(a, &mut na[0], pa, b, pb),
             (false, true) => {
                 if !self.leaf_cell(b, pb, a, &mut na[0]) {
-                    self.split_first(a, na, pa, b, nb, pb)
+                    self.split_first(a, na, pa, b, nb, pb, q)
                 }
             }
             (true, false) => {
                 if !self.leaf_cell(a, pa, b, &mut nb[0]) {
-                    self.split_second(a, na, pa, b, nb, pb)
+                    self.split_second(a, na, pa, b, nb, pb, q)
                 }
             }
             (false, false) => {
-                let (ra, rb) = (self.up.rmax[a], self.up.rmax[b]);
+                let (ra, rb) = (self.geom[a].rmax, self.geom[b].rmax);
                 if (ta.count + tb.count) as usize > TASK_CUTOFF && ra < 2.0 * rb && rb < 2.0 * ra {
                     // Both split; the two pairs of each round touch disjoint subtrees.
                     let sa = self.split(a, na, pa);
@@ -575,22 +676,23 @@ impl Walk<'_> {
                     let ((a1, na1, pa1), (a2, na2, pa2)) = (sa.left, sa.right);
                     let ((b1, nb1, pb1), (b2, nb2, pb2)) = (sb.left, sb.right);
                     rayon::join(
-                        || self.mutual(a1, na1, pa1, b1, nb1, pb1),
-                        || self.mutual(a2, na2, pa2, b2, nb2, pb2),
+                        || self.mutual_root(a1, na1, pa1, b1, nb1, pb1),
+                        || self.mutual_root(a2, na2, pa2, b2, nb2, pb2),
                     );
                     rayon::join(
-                        || self.mutual(a1, na1, pa1, b2, nb2, pb2),
-                        || self.mutual(a2, na2, pa2, b1, nb1, pb1),
+                        || self.mutual_root(a1, na1, pa1, b2, nb2, pb2),
+                        || self.mutual_root(a2, na2, pa2, b1, nb1, pb1),
                     );
                 } else if ra >= rb {
-                    self.split_first(a, na, pa, b, nb, pb);
+                    self.split_first(a, na, pa, b, nb, pb, q);
                 } else {
-                    self.split_second(a, na, pa, b, nb, pb);
+                    self.split_second(a, na, pa, b, nb, pb, q);
                 }
             }
         }
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn split_first(
         &self,
         a: usize,
@@ -599,13 +701,15 @@ impl Walk<'_> {
         b: usize,
         nb: &mut [NodeAcc],
         pb: &mut [ParticleAcc],
+        q: &mut Vec<M2lPair>,
     ) {
         let s = self.split(a, na, pa);
         let ((a1, na1, pa1), (a2, na2, pa2)) = (s.left, s.right);
-        self.mutual(a1, na1, pa1, b, nb, pb);
-        self.mutual(a2, na2, pa2, b, nb, pb);
+        self.mutual(a1, na1, pa1, b, nb, pb, q);
+        self.mutual(a2, na2, pa2, b, nb, pb, q);
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn split_second(
         &self,
         a: usize,
@@ -614,11 +718,12 @@ impl Walk<'_> {
         b: usize,
         nb: &mut [NodeAcc],
         pb: &mut [ParticleAcc],
+        q: &mut Vec<M2lPair>,
     ) {
         let s = self.split(b, nb, pb);
         let ((b1, nb1, pb1), (b2, nb2, pb2)) = (s.left, s.right);
-        self.mutual(a, na, pa, b1, nb1, pb1);
-        self.mutual(a, na, pa, b2, nb2, pb2);
+        self.mutual(a, na, pa, b1, nb1, pb1, q);
+        self.mutual(a, na, pa, b2, nb2, pb2, q);
     }
 
     /// Leaf `a` against cell `b` particle by particle (M2P and its mutual P2L), if B's
@@ -626,11 +731,10 @@ impl Walk<'_> {
     /// limits the accuracy of an M2L (a sparse leaf can be wide), does not enter, and B need
     /// not be opened down to its leaves. Returns false (nothing done) otherwise.
     fn leaf_cell(&self, a: usize, pa: &mut [ParticleAcc], b: usize, nb: &mut NodeAcc) -> bool {
-        let up = self.up;
-        let zb = up.z[b];
-        let rb = up.rmax[b];
+        let zb = self.geom[b].z;
+        let rb = self.geom[b].rmax;
         let range = self.tree.nodes[a].range();
-        if up.rmax[a] < rb {
+        if self.geom[a].rmax < rb {
             return false;
         }
         for i in range.clone() {
@@ -652,26 +756,34 @@ impl Walk<'_> {
                 return false;
             }
         }
+        const B: usize = simd::BATCH;
         let nt = self.t.len();
-        let mb = &up.reduced[b * nt..(b + 1) * nt];
-        let mut dbuf = [0.0; 165];
-        let d = &mut dbuf[..nt];
-        for (i, oi) in range.zip(pa.iter_mut()) {
-            let r = [
-                self.pos[i][0] - zb[0],
-                self.pos[i][1] - zb[1],
-                self.pos[i][2] - zb[2],
-            ];
-            self.t.derivatives_reduced(r, d);
-            let (phi, acc) = self
-                .t
-                .m2p_p2l_reduced(d, self.g, self.mass[i], mb, &mut nb.local);
-            oi.pot += phi;
-            for k in 0..3 {
-                oi.acc[k] += acc[k];
+        let mb = &self.up.reduced[b * nt..(b + 1) * nt];
+        let mut lb = vec![[0.0; B]; nt];
+        let start = range.start;
+        for (c, chunk) in pa.chunks_mut(B).enumerate() {
+            // Unused lanes: a massless particle at unit distance (no P2L, result not used).
+            let mut r = [[1.0; B], [0.0; B], [0.0; B]];
+            let mut gm = [0.0; B];
+            for l in 0..chunk.len() {
+                let i = start + c * B + l;
+                for k in 0..3 {
+                    r[k][l] = self.pos[i][k] - zb[k];
+                }
+                gm[l] = self.g * self.mass[i];
             }
-            nb.m2p += 1;
+            let f = simd::m2p_batch(self.isa, self.t.order, r, self.g, gm, mb, &mut lb);
+            for (l, oi) in chunk.iter_mut().enumerate() {
+                oi.pot += f[0][l];
+                for k in 0..3 {
+                    oi.acc[k] += f[1 + k][l];
+                }
+            }
         }
+        for &k in &self.m2l_writes {
+            nb.local[k] += lb[k].iter().sum::<f64>();
+        }
+        nb.m2p += range.len() as u64;
         true
     }
 
@@ -734,7 +846,7 @@ impl Walk<'_> {
             let g = (nb.lo[k] - na.hi[k]).max(na.lo[k] - nb.hi[k]).max(0.0);
             gap2 += g * g;
         }
-        let h = self.up.hsoft[a].max(self.up.hsoft[b]);
+        let h = self.geom[a].hsoft.max(self.geom[b].hsoft);
         gap2 > h * h && gap2 > 0.0
     }
 
@@ -794,14 +906,12 @@ impl Walk<'_> {
 
 /// Buffers of the downward pass.
 struct DownScratch {
-    mono: Vec<f64>,
     child_local: Vec<f64>,
 }
 
 impl DownScratch {
     fn new(nt: usize) -> Self {
         DownScratch {
-            mono: vec![0.0; nt],
             child_local: vec![0.0; nt],
         }
     }
@@ -822,14 +932,10 @@ impl Walk<'_> {
         // The M2L filled only the coefficients with k_z <= 1.
         t.complete_local(&mut nodes[0].local);
         if self.leaf[i] {
-            let z = up.z[i];
+            let z = self.geom[i].z;
             for (a, pa) in node.range().zip(parts.iter_mut()) {
                 let x = self.pos[a];
-                let (phi, acc) = t.l2p(
-                    &nodes[0].local,
-                    [x[0] - z[0], x[1] - z[1], x[2] - z[2]],
-                    &mut s.mono,
-                );
+                let (phi, acc) = t.l2p(&nodes[0].local, [x[0] - z[0], x[1] - z[1], x[2] - z[2]]);
                 pa.pot += phi;
                 for k in 0..3 {
                     pa.acc[k] += acc[k];
@@ -843,12 +949,12 @@ impl Walk<'_> {
             let parent = &head[0].local;
             for (c, slot) in [(l, 0), (r, up.nsub[l])] {
                 let d = [
-                    up.z[c][0] - up.z[i][0],
-                    up.z[c][1] - up.z[i][1],
-                    up.z[c][2] - up.z[i][2],
+                    self.geom[c].z[0] - self.geom[i].z[0],
+                    self.geom[c].z[1] - self.geom[i].z[1],
+                    self.geom[c].z[2] - self.geom[i].z[2],
                 ];
                 s.child_local.iter_mut().for_each(|v| *v = 0.0);
-                t.l2l(parent, d, &mut s.mono, &mut s.child_local);
+                t.l2l(parent, d, &mut s.child_local);
                 for (dst, src) in tail[slot].local.iter_mut().zip(&s.child_local) {
                     *dst += src;
                 }

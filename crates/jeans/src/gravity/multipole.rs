@@ -11,6 +11,7 @@
 //!
 //! Coefficients are stored by increasing total order, then lexicographically.
 
+use super::simd::Lanes;
 include!(concat!(env!("OUT_DIR"), "/fmm_kernels.rs"));
 
 /// The largest supported expansion order.
@@ -196,16 +197,19 @@ impl Tables {
     }
 
     /// P2M: adds the multipoles of mass `m` at `x` about `z`.
-    pub fn p2m(&self, m: f64, x: [f64; 3], z: [f64; 3], mono: &mut [f64], mult: &mut [f64]) {
-        self.monomials([x[0] - z[0], x[1] - z[1], x[2] - z[2]], mono);
-        for (c, &v) in mult.iter_mut().zip(mono.iter()) {
-            *c += m * v;
-        }
+    pub fn p2m(&self, m: f64, x: [f64; 3], z: [f64; 3], mult: &mut [f64]) {
+        p2m_of_order(self.order, m, [x[0] - z[0], x[1] - z[1], x[2] - z[2]], mult);
     }
 
     /// M2M or L2L-type shift. M2M: `M'_n += sum_{k<=n} M_k delta^{n-k}/(n-k)!` with
     /// `delta = z_child - z_parent`. Implemented with the precomputed pairs.
-    pub fn m2m(&self, child: &[f64], delta: [f64; 3], mono: &mut [f64], parent: &mut [f64]) {
+    /// Straight-line code per order from `build.rs`; [`Tables::m2m_table`] is the reference.
+    pub fn m2m(&self, child: &[f64], delta: [f64; 3], parent: &mut [f64]) {
+        m2m_of_order(self.order, child, delta, parent);
+    }
+
+    /// [`Tables::m2m`] by the table of shift terms (the tests' reference).
+    pub fn m2m_table(&self, child: &[f64], delta: [f64; 3], mono: &mut [f64], parent: &mut [f64]) {
         self.monomials(delta, mono);
         for &(n, k, nk) in &self.shift {
             parent[n as usize] += child[k as usize] * mono[nk as usize];
@@ -213,7 +217,12 @@ impl Tables {
     }
 
     /// L2L: `L'_j += sum_{k>=j} L_k delta^{k-j}/(k-j)!` with `delta = z_child - z_parent`.
-    pub fn l2l(&self, parent: &[f64], delta: [f64; 3], mono: &mut [f64], child: &mut [f64]) {
+    pub fn l2l(&self, parent: &[f64], delta: [f64; 3], child: &mut [f64]) {
+        l2l_of_order(self.order, parent, delta, child);
+    }
+
+    /// [`Tables::l2l`] by the table of shift terms (the tests' reference).
+    pub fn l2l_table(&self, parent: &[f64], delta: [f64; 3], mono: &mut [f64], child: &mut [f64]) {
         self.monomials(delta, mono);
         // In the (n, k, n-k) pairs, n plays k and k plays j here.
         for &(k, j, kj) in &self.shift {
@@ -328,7 +337,13 @@ impl Tables {
 
     /// L2P: potential and acceleration at `z + t`: `phi = sum_k t^k/k! L_k`,
     /// `a_i = -sum_j t^j/j! L_{j+e_i}`.
-    pub fn l2p(&self, l: &[f64], t: [f64; 3], mono: &mut [f64]) -> (f64, [f64; 3]) {
+    pub fn l2p(&self, l: &[f64], t: [f64; 3]) -> (f64, [f64; 3]) {
+        let [phi, ax, ay, az] = l2p_of_order(self.order, l, t);
+        (phi, [ax, ay, az])
+    }
+
+    /// [`Tables::l2p`] by index loops (the tests' reference).
+    pub fn l2p_table(&self, l: &[f64], t: [f64; 3], mono: &mut [f64]) -> (f64, [f64; 3]) {
         self.monomials(t, mono);
         let mut phi = 0.0;
         let mut acc = [0.0; 3];
@@ -351,6 +366,44 @@ impl Tables {
 mod tests {
     use super::*;
     use crate::ics::random::SplitMix64;
+
+    /// The generated P2M, M2M, L2L and L2P equal the table loops to rounding (1e-13
+    /// relative to the largest term: the two sum the same products in another order, and
+    /// the monomials multiply by 1/n_i where the tables divide by n_i).
+    #[test]
+    fn generated_shifts_equal_the_tables() {
+        let mut rng = SplitMix64::new(11);
+        for p in 1..=8 {
+            let t = Tables::new(p);
+            let nt = t.len();
+            let mut mono = vec![0.0; nt];
+            let v: Vec<f64> = (0..nt).map(|_| rng.next_f64() - 0.5).collect();
+            let x = [0.3, -0.2, 0.45];
+            let close = |a: &[f64], b: &[f64]| {
+                let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-13 * scale)
+            };
+            let (mut a, mut b) = (vec![0.0; nt], vec![0.0; nt]);
+            t.m2m(&v, x, &mut a);
+            t.m2m_table(&v, x, &mut mono, &mut b);
+            assert!(close(&a, &b), "m2m order {p}");
+            let (mut a, mut b) = (vec![0.0; nt], vec![0.0; nt]);
+            t.l2l(&v, x, &mut a);
+            t.l2l_table(&v, x, &mut mono, &mut b);
+            assert!(close(&a, &b), "l2l order {p}");
+            let (pa, aa) = t.l2p(&v, x);
+            let (pb, ab) = t.l2p_table(&v, x, &mut mono);
+            assert!(
+                close(&[pa, aa[0], aa[1], aa[2]], &[pb, ab[0], ab[1], ab[2]]),
+                "l2p order {p}"
+            );
+            let mut a = vec![0.0; nt];
+            t.p2m(0.7, x, [0.0; 3], &mut a);
+            t.monomials(x, &mut mono);
+            let b: Vec<f64> = mono.iter().map(|m| 0.7 * m).collect();
+            assert!(close(&a, &b), "p2m order {p}");
+        }
+    }
 
     #[test]
     fn derivatives_match_closed_forms_and_are_harmonic() {
@@ -449,14 +502,9 @@ mod tests {
             for (c, z) in zc.iter().enumerate() {
                 let mut mc = vec![0.0; t.len()];
                 for (x, m) in src.iter().filter(|(x, _)| (x[0] < 0.0) == (c == 0)) {
-                    t.p2m(*m, *x, *z, &mut mono, &mut mc);
+                    t.p2m(*m, *x, *z, &mut mc);
                 }
-                t.m2m(
-                    &mc,
-                    [z[0] - zp[0], z[1] - zp[1], z[2] - zp[2]],
-                    &mut mono,
-                    &mut mp,
-                );
+                t.m2m(&mc, [z[0] - zp[0], z[1] - zp[1], z[2] - zp[2]], &mut mp);
             }
             let za = [6.0, 1.0, 0.0];
             let mut d = vec![0.0; t.len()];
@@ -469,16 +517,11 @@ mod tests {
             t.l2l(
                 &la,
                 [zchild[0] - za[0], zchild[1] - za[1], zchild[2] - za[2]],
-                &mut mono,
                 &mut lc,
             );
             let mut worst: f64 = 0.0;
             for x in &sink {
-                let (phi, acc) = t.l2p(
-                    &lc,
-                    [x[0] - zchild[0], x[1] - zchild[1], x[2] - zchild[2]],
-                    &mut mono,
-                );
+                let (phi, acc) = t.l2p(&lc, [x[0] - zchild[0], x[1] - zchild[1], x[2] - zchild[2]]);
                 let (mut phi_d, mut acc_d) = (0.0, [0.0; 3]);
                 for (y, m) in &src {
                     let dd = [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
@@ -507,6 +550,114 @@ mod tests {
 
     /// The reduced mutual M2L (folded multipoles without dipole, completed locals) equals
     /// the full one to round-off for every order: it only uses that D is harmonic.
+    /// The batched M2L and M2P (each lane a different pair, every instruction set this CPU
+    /// has) equal the scalar reduced kernels lane by lane: the same products summed in
+    /// another order (two chains, fused multiply-adds), so to 1e-12 of the largest term.
+    #[test]
+    fn batched_kernels_equal_the_scalar_ones() {
+        use super::super::simd::{self, Isa, BATCH};
+        let mut rng = SplitMix64::new(23);
+        let mut isas = vec![Isa::Portable];
+        if simd::isa() != Isa::Portable {
+            isas.push(Isa::Avx2);
+        }
+        if simd::isa() == Isa::Avx512 {
+            isas.push(Isa::Avx512);
+        }
+        for p in 1..=MAX_ORDER {
+            let t = Tables::new(p);
+            let nt = t.len();
+            let mut reduced = || {
+                let m: Vec<f64> = (0..nt)
+                    .map(|i| {
+                        if t.degree[i] == 1 {
+                            0.0
+                        } else {
+                            rng.next_f64() - 0.5
+                        }
+                    })
+                    .collect();
+                let mut r = vec![0.0; nt];
+                t.reduce_multipoles(&m, &mut r);
+                r
+            };
+            let ma: Vec<Vec<f64>> = (0..BATCH).map(|_| reduced()).collect();
+            let mb: Vec<Vec<f64>> = (0..BATCH).map(|_| reduced()).collect();
+            let r: Vec<[f64; 3]> = (0..BATCH)
+                .map(|l| {
+                    [
+                        1.0 + 0.1 * l as f64,
+                        -0.4 + 0.05 * l as f64,
+                        0.9 - 0.2 * l as f64,
+                    ]
+                })
+                .collect();
+            let gm: Vec<f64> = (0..BATCH).map(|l| 0.5 + 0.1 * l as f64).collect();
+            let g = 1.3;
+            let writes: Vec<usize> = (0..nt).filter(|&k| t.exps[k][2] <= 1).collect();
+            for &isa in &isas {
+                let mut rl = [[0.0; BATCH]; 3];
+                let (mut mal, mut mbl) = (vec![[0.0; BATCH]; nt], vec![[0.0; BATCH]; nt]);
+                for l in 0..BATCH {
+                    for k in 0..3 {
+                        rl[k][l] = r[l][k];
+                    }
+                    for n in 0..nt {
+                        mal[n][l] = ma[l][n];
+                        mbl[n][l] = mb[l][n];
+                    }
+                }
+                let (mut la, mut lb) = (vec![[0.0; BATCH]; nt], vec![[0.0; BATCH]; nt]);
+                simd::m2l_batch(isa, p, rl, g, &mal, &mbl, &mut la, &mut lb);
+                let mut pl = vec![[0.0; BATCH]; nt];
+                let f = simd::m2p_batch(
+                    isa,
+                    p,
+                    rl,
+                    g,
+                    gm.clone().try_into().unwrap(),
+                    &mb[0],
+                    &mut pl,
+                );
+                let mut p2l = vec![0.0; nt];
+                for l in 0..BATCH {
+                    let mut d = vec![0.0; nt];
+                    t.derivatives_reduced(r[l], &mut d);
+                    let (mut sa, mut sb) = (vec![0.0; nt], vec![0.0; nt]);
+                    t.m2l_mutual_reduced(&d, g, &ma[l], &mb[l], &mut sa, &mut sb);
+                    let scale = sa.iter().chain(&sb).fold(0.0f64, |a, v| a.max(v.abs()));
+                    for &k in &writes {
+                        assert!(
+                            (la[k][l] - sa[k]).abs() <= 1e-12 * scale,
+                            "{isa:?} p {p} la[{k}] lane {l}"
+                        );
+                        assert!(
+                            (lb[k][l] - sb[k]).abs() <= 1e-12 * scale,
+                            "{isa:?} p {p} lb[{k}] lane {l}"
+                        );
+                    }
+                    let (phi, acc) = t.m2p_p2l_reduced(&d, g, gm[l] / g, &mb[0], &mut p2l);
+                    let want = [phi, acc[0], acc[1], acc[2]];
+                    let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                    for k in 0..4 {
+                        assert!(
+                            (f[k][l] - want[k]).abs() <= 1e-12 * scale,
+                            "{isa:?} p {p} m2p {k} lane {l}"
+                        );
+                    }
+                }
+                let scale = p2l.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                for &k in &writes {
+                    let got: f64 = pl[k].iter().sum();
+                    assert!(
+                        (got - p2l[k]).abs() <= 1e-12 * scale,
+                        "{isa:?} p {p} p2l[{k}]"
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn reduced_m2l_equals_full() {
         let mut rng = SplitMix64::new(17);

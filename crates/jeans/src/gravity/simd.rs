@@ -175,6 +175,233 @@ unsafe fn row_avx512(xi: f64, yi: f64, zi: f64, gmi: f64, b: &mut LeafBuf) -> [f
     ]
 }
 
+/// Cell pairs per batched M2L.
+pub(super) const BATCH: usize = 8;
+/// One coefficient of `BATCH` cell pairs.
+pub(super) type Lane8 = [f64; BATCH];
+
+/// Arithmetic of the generated batched kernels (`m2l_batch_{p}` in `build.rs`).
+pub(super) trait Lanes:
+    Copy
+    + std::ops::Add<Output = Self>
+    + std::ops::Sub<Output = Self>
+    + std::ops::Mul<Output = Self>
+    + std::ops::Neg<Output = Self>
+{
+    fn splat(x: f64) -> Self;
+    /// `a * b + c`, fused where the instruction set has it.
+    fn fma(a: Self, b: Self, c: Self) -> Self;
+    fn sqrt(self) -> Self;
+    fn recip(self) -> Self;
+}
+
+/// `BATCH` lanes; `FUSED` chooses `f64::mul_add` (one instruction with FMA, a slow library
+/// call without) or a separate multiply and add.
+#[derive(Clone, Copy)]
+#[repr(transparent)]
+pub(super) struct F8<const FUSED: bool>(Lane8);
+
+macro_rules! lane_op {
+    ($tr:ident, $f:ident, $op:tt) => {
+        impl<const FUSED: bool> std::ops::$tr for F8<FUSED> {
+            type Output = Self;
+            #[inline(always)]
+            fn $f(self, o: Self) -> Self {
+                F8(std::array::from_fn(|l| self.0[l] $op o.0[l]))
+            }
+        }
+    };
+}
+lane_op!(Add, add, +);
+lane_op!(Sub, sub, -);
+lane_op!(Mul, mul, *);
+
+impl<const FUSED: bool> std::ops::Neg for F8<FUSED> {
+    type Output = Self;
+    #[inline(always)]
+    fn neg(self) -> Self {
+        F8(self.0.map(|x| -x))
+    }
+}
+
+impl<const FUSED: bool> Lanes for F8<FUSED> {
+    #[inline(always)]
+    fn splat(x: f64) -> Self {
+        F8([x; BATCH])
+    }
+    #[inline(always)]
+    fn fma(a: Self, b: Self, c: Self) -> Self {
+        if FUSED {
+            F8(std::array::from_fn(|l| a.0[l].mul_add(b.0[l], c.0[l])))
+        } else {
+            F8(std::array::from_fn(|l| a.0[l] * b.0[l] + c.0[l]))
+        }
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        F8(self.0.map(f64::sqrt))
+    }
+    #[inline(always)]
+    fn recip(self) -> Self {
+        F8(self.0.map(|x| 1.0 / x))
+    }
+}
+
+/// Views lanes as the lane type (same layout: `F8` is `repr(transparent)`).
+#[inline(always)]
+fn lanes<const B: bool>(x: &[Lane8]) -> &[F8<B>] {
+    // SAFETY: F8<B> is repr(transparent) over Lane8: same size, alignment and validity.
+    unsafe { std::slice::from_raw_parts(x.as_ptr().cast(), x.len()) }
+}
+
+#[inline(always)]
+fn lanes_mut<const B: bool>(x: &mut [Lane8]) -> &mut [F8<B>] {
+    // SAFETY: as in `lanes`; the borrow is unique.
+    unsafe { std::slice::from_raw_parts_mut(x.as_mut_ptr().cast(), x.len()) }
+}
+
+/// `BATCH` mutual M2Ls at order `p` (lane l: separation `r[.][l]`, reduced multipoles
+/// `ma[.][l]`, `mb[.][l]`); writes each pair's contributions to `la`, `lb` (k_z <= 1).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn m2l_batch(
+    isa: Isa,
+    p: usize,
+    r: [Lane8; 3],
+    g: f64,
+    ma: &[Lane8],
+    mb: &[Lane8],
+    la: &mut [Lane8],
+    lb: &mut [Lane8],
+) {
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `isa()` returned Avx512 only where the CPU has AVX-512F (and so FMA).
+        Isa::Avx512 => unsafe { m2l_batch_avx512(p, r, g, ma, mb, la, lb) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `isa()` returned Avx2 only where the CPU has AVX2 and FMA.
+        Isa::Avx2 => unsafe { m2l_batch_avx2(p, r, g, ma, mb, la, lb) },
+        _ => m2l_batch_generic::<false>(p, r, g, ma, mb, la, lb),
+    }
+}
+
+#[inline(always)]
+fn m2l_batch_generic<const B: bool>(
+    p: usize,
+    r: [Lane8; 3],
+    g: f64,
+    ma: &[Lane8],
+    mb: &[Lane8],
+    la: &mut [Lane8],
+    lb: &mut [Lane8],
+) {
+    super::multipole::m2l_batch_of_order::<F8<B>>(
+        p,
+        r.map(F8),
+        F8::splat(g),
+        lanes(ma),
+        lanes(mb),
+        lanes_mut(la),
+        lanes_mut(lb),
+    );
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn m2l_batch_avx512(
+    p: usize,
+    r: [Lane8; 3],
+    g: f64,
+    ma: &[Lane8],
+    mb: &[Lane8],
+    la: &mut [Lane8],
+    lb: &mut [Lane8],
+) {
+    m2l_batch_generic::<true>(p, r, g, ma, mb, la, lb)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn m2l_batch_avx2(
+    p: usize,
+    r: [Lane8; 3],
+    g: f64,
+    ma: &[Lane8],
+    mb: &[Lane8],
+    la: &mut [Lane8],
+    lb: &mut [Lane8],
+) {
+    m2l_batch_generic::<true>(p, r, g, ma, mb, la, lb)
+}
+
+/// `BATCH` particle-cell interactions with one cell (lane l: particle at `z_B + r[.][l]`
+/// of `G m = gm[l]`; zero for unused lanes): each particle's `[phi, a_x, a_y, a_z]`, and
+/// each lane's P2L added to `lb`.
+pub(super) fn m2p_batch(
+    isa: Isa,
+    p: usize,
+    r: [Lane8; 3],
+    g: f64,
+    gm: Lane8,
+    mb: &[f64],
+    lb: &mut [Lane8],
+) -> [Lane8; 4] {
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `isa()` returned Avx512 only where the CPU has AVX-512F (and so FMA).
+        Isa::Avx512 => unsafe { m2p_batch_avx512(p, r, g, gm, mb, lb) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `isa()` returned Avx2 only where the CPU has AVX2 and FMA.
+        Isa::Avx2 => unsafe { m2p_batch_avx2(p, r, g, gm, mb, lb) },
+        _ => m2p_batch_generic::<false>(p, r, g, gm, mb, lb),
+    }
+}
+
+#[inline(always)]
+fn m2p_batch_generic<const B: bool>(
+    p: usize,
+    r: [Lane8; 3],
+    g: f64,
+    gm: Lane8,
+    mb: &[f64],
+    lb: &mut [Lane8],
+) -> [Lane8; 4] {
+    super::multipole::m2p_batch_of_order::<F8<B>>(
+        p,
+        r.map(F8),
+        F8::splat(g),
+        F8(gm),
+        mb,
+        lanes_mut(lb),
+    )
+    .map(|v| v.0)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn m2p_batch_avx512(
+    p: usize,
+    r: [Lane8; 3],
+    g: f64,
+    gm: Lane8,
+    mb: &[f64],
+    lb: &mut [Lane8],
+) -> [Lane8; 4] {
+    m2p_batch_generic::<true>(p, r, g, gm, mb, lb)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn m2p_batch_avx2(
+    p: usize,
+    r: [Lane8; 3],
+    g: f64,
+    gm: Lane8,
+    mb: &[f64],
+    lb: &mut [Lane8],
+) -> [Lane8; 4] {
+    m2p_batch_generic::<true>(p, r, g, gm, mb, lb)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
