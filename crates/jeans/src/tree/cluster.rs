@@ -32,8 +32,8 @@
 
 use super::{Node, Tree};
 use crate::boundary::Boundary;
-use rstar::primitives::GeomWithData;
-use rstar::RTree;
+use rstar::{Envelope, PointDistance, RTree, RTreeObject, RTreeParams, AABB};
+use std::marker::PhantomData;
 
 /// How two clusters' dissimilarity is measured (see the module documentation).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -71,11 +71,246 @@ pub struct ClusterStats {
     pub revisits: u64,
 }
 
-type Entry = GeomWithData<[f64; 3], u32>;
+#[inline(always)]
+fn dist2(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+}
 
-/// Mass bins above the lightest particle ([`Clusters::bin_log2`] wide); the last takes
-/// everything heavier.
-const MAX_BINS: usize = 48;
+/// D between clusters of masses `ma`, `mb` and radii `ra`, `rb` whose centres of mass are
+/// `d2` apart (squared). Exactly symmetric in (a, b): every operation is commutative or the
+/// two terms of a max swap.
+#[inline(always)]
+fn dissim(kind: Dissimilarity, d2: f64, ma: f64, ra: f64, mb: f64, rb: f64) -> f64 {
+    match kind {
+        Dissimilarity::Centroid => d2,
+        Dissimilarity::Ward => ma * mb / (ma + mb) * d2,
+        Dissimilarity::Radius => {
+            let d = d2.sqrt();
+            let m = ma + mb;
+            (d * (mb / m) + ra).max(d * (ma / m) + rb)
+        }
+    }
+}
+
+/// A lower bound on D(a, b) over every cluster b at squared centroid distance >= `d2` with
+/// mass in `[m_lo, m_hi]` and radius >= `r_lo`, for a cluster a of mass `ma`, radius `ra`.
+#[inline(always)]
+fn lower_bound(
+    kind: Dissimilarity,
+    d2: f64,
+    ma: f64,
+    ra: f64,
+    m_lo: f64,
+    m_hi: f64,
+    r_lo: f64,
+) -> f64 {
+    let bound = match kind {
+        Dissimilarity::Centroid => d2,
+        // m_a m_b/(m_a + m_b) grows with m_b, and m_b >= m_lo.
+        Dissimilarity::Ward => ma * m_lo / (ma + m_lo) * d2,
+        // D = max(d f + r_a, d (1 - f) + r_b) with f = m_b/M: increasing in d and r_b, so
+        // D >= max(d f + r_a, d (1 - f) + r_lo) at the smallest d, minimised over f in
+        // [f(m_lo), f(m_hi)]: an increasing and a decreasing function of f, so the minimum is
+        // at their crossing f* = (d + r_lo - r_a)/(2d), clamped to the interval.
+        Dissimilarity::Radius => {
+            let d = d2.sqrt();
+            let (f_lo, f_hi) = (m_lo / (ma + m_lo), (m_hi / (ma + m_hi)).min(1.0));
+            let f = if d > 0.0 {
+                ((d + r_lo - ra) / (2.0 * d)).clamp(f_lo, f_hi.max(f_lo))
+            } else {
+                f_lo
+            };
+            (d * f + ra).max(d * (1.0 - f) + r_lo)
+        }
+    };
+    // Round-off margin: the bound must not exceed a D computed the other way.
+    bound * (1.0 - 1e-12)
+}
+
+/// The dissimilarity as a type, so that the R*-tree's envelopes can compute its bound.
+trait Linkage: Copy + Clone + PartialEq + std::fmt::Debug + 'static {
+    const KIND: Dissimilarity;
+}
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct CentroidLinkage;
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct WardLinkage;
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct RadiusLinkage;
+impl Linkage for CentroidLinkage {
+    const KIND: Dissimilarity = Dissimilarity::Centroid;
+}
+impl Linkage for WardLinkage {
+    const KIND: Dissimilarity = Dissimilarity::Ward;
+}
+impl Linkage for RadiusLinkage {
+    const KIND: Dissimilarity = Dissimilarity::Radius;
+}
+
+/// A point of the R*-tree: a centre of mass, and for a query point the querying cluster's
+/// mass and radius, which the bounds need. rstar sees the three coordinates only (points it
+/// makes itself, such as envelope centres, carry zero mass and radius and are never queried).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+struct At {
+    x: [f64; 3],
+    m: f64,
+    r: f64,
+}
+
+impl rstar::Point for At {
+    type Scalar = f64;
+    const DIMENSIONS: usize = 3;
+    fn generate(mut f: impl FnMut(usize) -> f64) -> Self {
+        At {
+            x: [f(0), f(1), f(2)],
+            m: 0.0,
+            r: 0.0,
+        }
+    }
+    fn nth(&self, i: usize) -> f64 {
+        self.x[i]
+    }
+    fn nth_mut(&mut self, i: usize) -> &mut f64 {
+        &mut self.x[i]
+    }
+}
+
+/// The envelope of an R*-tree node: the bounding box of its clusters' centres of mass (all
+/// that the R* insertion, split and bulk load look at), with the range of their masses and
+/// their smallest radius. Its "distance" to a query cluster is the lower bound on D over the
+/// node ([`lower_bound`]), and a cluster's distance to the query is D itself, so rstar's
+/// best-first `nearest_neighbor_iter` yields the clusters in increasing D: one R*-tree
+/// whose every node bounds the dissimilarity with its own masses.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Bounds<K> {
+    aabb: AABB<[f64; 3]>,
+    m_lo: f64,
+    m_hi: f64,
+    r_lo: f64,
+    kind: PhantomData<K>,
+}
+
+impl<K: Linkage> Envelope for Bounds<K> {
+    type Point = At;
+    fn new_empty() -> Self {
+        Bounds {
+            aabb: AABB::new_empty(),
+            m_lo: f64::INFINITY,
+            m_hi: f64::NEG_INFINITY,
+            r_lo: f64::INFINITY,
+            kind: PhantomData,
+        }
+    }
+    fn contains_point(&self, p: &At) -> bool {
+        self.aabb.contains_point(&p.x)
+    }
+    fn contains_envelope(&self, o: &Self) -> bool {
+        self.aabb.contains_envelope(&o.aabb)
+            && self.m_lo <= o.m_lo
+            && self.m_hi >= o.m_hi
+            && self.r_lo <= o.r_lo
+    }
+    fn merge(&mut self, o: &Self) {
+        self.aabb.merge(&o.aabb);
+        self.m_lo = self.m_lo.min(o.m_lo);
+        self.m_hi = self.m_hi.max(o.m_hi);
+        self.r_lo = self.r_lo.min(o.r_lo);
+    }
+    fn merged(&self, o: &Self) -> Self {
+        let mut m = *self;
+        m.merge(o);
+        m
+    }
+    fn intersects(&self, o: &Self) -> bool {
+        self.aabb.intersects(&o.aabb)
+    }
+    fn intersection_area(&self, o: &Self) -> f64 {
+        self.aabb.intersection_area(&o.aabb)
+    }
+    fn area(&self) -> f64 {
+        self.aabb.area()
+    }
+    fn distance_2(&self, q: &At) -> f64 {
+        lower_bound(
+            K::KIND,
+            self.aabb.distance_2(&q.x),
+            q.m,
+            q.r,
+            self.m_lo,
+            self.m_hi,
+            self.r_lo,
+        )
+    }
+    /// Only rstar's single `nearest_neighbor` uses this (an upper bound); never called here.
+    fn min_max_dist_2(&self, _q: &At) -> f64 {
+        f64::INFINITY
+    }
+    fn center(&self) -> At {
+        At {
+            x: self.aabb.center(),
+            m: 0.0,
+            r: 0.0,
+        }
+    }
+    fn perimeter_value(&self) -> f64 {
+        self.aabb.perimeter_value()
+    }
+    fn sort_envelopes<T: RTreeObject<Envelope = Self>>(axis: usize, envelopes: &mut [T]) {
+        envelopes.sort_unstable_by(|l, r| {
+            l.envelope().aabb.lower()[axis].total_cmp(&r.envelope().aabb.lower()[axis])
+        });
+    }
+    fn partition_envelopes<T: RTreeObject<Envelope = Self>>(
+        axis: usize,
+        envelopes: &mut [T],
+        selection_size: usize,
+    ) {
+        envelopes.select_nth_unstable_by(selection_size, |l, r| {
+            l.envelope().aabb.lower()[axis].total_cmp(&r.envelope().aabb.lower()[axis])
+        });
+    }
+}
+
+/// A cluster in the R*-tree.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Entry<K> {
+    c: [f64; 3],
+    m: f64,
+    r: f64,
+    id: u32,
+    kind: PhantomData<K>,
+}
+
+impl<K: Linkage> RTreeObject for Entry<K> {
+    type Envelope = Bounds<K>;
+    fn envelope(&self) -> Bounds<K> {
+        Bounds {
+            aabb: AABB::from_point(self.c),
+            m_lo: self.m,
+            m_hi: self.m,
+            r_lo: self.r,
+            kind: PhantomData,
+        }
+    }
+}
+
+impl<K: Linkage> PointDistance for Entry<K> {
+    fn distance_2(&self, q: &At) -> f64 {
+        dissim(K::KIND, dist2(q.x, self.c), q.m, q.r, self.m, self.r)
+    }
+    fn contains_point(&self, q: &At) -> bool {
+        self.c == q.x
+    }
+}
+
+/// R*-tree node sizes: rstar's defaults (6 children at most, 3 at least, 2 reinserted).
+struct Params;
+impl RTreeParams for Params {
+    const MIN_SIZE: usize = 3;
+    const MAX_SIZE: usize = 6;
+    const REINSERTION_COUNT: usize = 2;
+    type DefaultInsertionStrategy = rstar::RStarInsertionStrategy;
+}
 
 struct Clusters {
     mass: Vec<f64>,
@@ -84,14 +319,7 @@ struct Clusters {
     count: Vec<u32>,
     /// Children of merged clusters (index >= n), `[u32::MAX; 2]` for particles.
     child: Vec<[u32; 2]>,
-    /// Smallest particle mass: every cluster weighs at least this.
-    m_min: f64,
     kind: Dissimilarity,
-}
-
-#[inline(always)]
-fn dist2(a: [f64; 3], b: [f64; 3]) -> f64 {
-    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
 }
 
 impl Clusters {
@@ -99,74 +327,25 @@ impl Clusters {
     fn dissimilarity(&self, a: usize, b: usize) -> f64 {
         let (a, b) = (a.min(b), a.max(b));
         let d2 = dist2(self.c[a], self.c[b]);
-        let (ma, mb) = (self.mass[a], self.mass[b]);
-        match self.kind {
-            Dissimilarity::Centroid => d2,
-            Dissimilarity::Ward => ma * mb / (ma + mb) * d2,
-            Dissimilarity::Radius => {
-                let d = d2.sqrt();
-                let m = ma + mb;
-                (d * (mb / m) + self.r[a]).max(d * (ma / m) + self.r[b])
-            }
+        dissim(self.kind, d2, self.mass[a], self.r[a], self.mass[b], self.r[b])
+    }
+
+    fn entry<K: Linkage>(&self, k: usize) -> Entry<K> {
+        Entry {
+            c: self.c[k],
+            m: self.mass[k],
+            r: self.r[k],
+            id: k as u32,
+            kind: PhantomData,
         }
     }
 
-    /// log2 of the mass ratio a bin spans. Measured (Plummer, N = 1e4 and 1e5): Ward needs
-    /// narrow bins (factor 4 examined 27 times the candidates of factor 2 at 1e5); the
-    /// radius bound depends on mass more weakly, and wider bins mean fewer trees per query.
-    fn bin_log2(&self) -> f64 {
-        match self.kind {
-            Dissimilarity::Ward => 1.0,
-            _ => 3.0,
+    fn query(&self, k: usize) -> At {
+        At {
+            x: self.c[k],
+            m: self.mass[k],
+            r: self.r[k],
         }
-    }
-
-    /// The mass bin of a cluster: Ward and radius keep one R*-tree per factor of two in mass,
-    /// so that the search can bound D(a, b) with the masses of the bin (one tree bounded by
-    /// the smallest mass alone examined a number of candidates that grew with N).
-    fn bin(&self, k: usize) -> usize {
-        match self.kind {
-            Dissimilarity::Centroid => 0,
-            _ => (((self.mass[k] / self.m_min).log2() / self.bin_log2())
-                .floor()
-                .max(0.0) as usize)
-                .min(MAX_BINS - 1),
-        }
-    }
-
-    /// A lower bound on D(a, b) over every cluster b of mass bin `bin` at centroid
-    /// distance^2 >= `d2`, so that the candidates (in increasing distance) can stop once it
-    /// passes the best found.
-    fn lower_bound(&self, a: usize, d2: f64, bin: usize) -> f64 {
-        let ma = self.mass[a];
-        // The bin's mass range, widened against the rounding of log2.
-        let m_lo = self.m_min * (self.bin_log2() * bin as f64).exp2() * (1.0 - 1e-9);
-        let m_hi = if bin == MAX_BINS - 1 {
-            f64::INFINITY
-        } else {
-            self.m_min * (self.bin_log2() * (bin + 1) as f64).exp2() * (1.0 + 1e-9)
-        };
-        let bound = match self.kind {
-            Dissimilarity::Centroid => d2,
-            // m_a m_b/(m_a + m_b) grows with m_b, and m_b >= m_lo.
-            Dissimilarity::Ward => ma * m_lo / (ma + m_lo) * d2,
-            // With f = m_b/M in [f_lo, f_hi] and r_b >= 0, D >= max(d f + r_a, d (1 - f)):
-            // an increasing and a decreasing function of f, so the minimum is at their
-            // crossing f* = (d - r_a)/(2d), clamped to the interval.
-            Dissimilarity::Radius => {
-                let d = d2.sqrt();
-                let ra = self.r[a];
-                let (f_lo, f_hi) = (m_lo / (ma + m_lo), m_hi / (ma + m_hi));
-                let f = if d > 0.0 {
-                    ((d - ra) / (2.0 * d)).clamp(f_lo, f_hi)
-                } else {
-                    f_lo
-                };
-                (d * f + ra).max(d * (1.0 - f))
-            }
-        };
-        // Round-off margin: the bound must not exceed a D computed the other way.
-        bound * (1.0 - 1e-12)
     }
 
     fn merge(&mut self, a: usize, b: usize) -> usize {
@@ -196,7 +375,6 @@ impl Clusters {
             r: vec![0.0; n],
             count: vec![1; n],
             child: vec![[u32::MAX; 2]; n],
-            m_min: mass.iter().cloned().fold(f64::INFINITY, f64::min),
             kind,
         }
     }
@@ -205,14 +383,19 @@ impl Clusters {
 /// The merge dendrogram of `pos` (weights `mass`): clusters 0..n are the particles, cluster
 /// n + j the j-th merge; the root is the last one.
 fn dendrogram(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> (Clusters, ClusterStats) {
-    let n = pos.len();
-    let mut cl = Clusters::singletons(pos, mass, kind);
-    let mut stats = ClusterStats::default();
-    let mut bins: Vec<Vec<Entry>> = vec![Vec::new(); MAX_BINS];
-    for (i, &x) in pos.iter().enumerate() {
-        bins[cl.bin(i)].push(Entry::new(x, i as u32));
+    match kind {
+        Dissimilarity::Centroid => dendrogram_with::<CentroidLinkage>(pos, mass),
+        Dissimilarity::Ward => dendrogram_with::<WardLinkage>(pos, mass),
+        Dissimilarity::Radius => dendrogram_with::<RadiusLinkage>(pos, mass),
     }
-    let mut trees: Vec<RTree<Entry>> = bins.into_iter().map(RTree::bulk_load).collect();
+}
+
+fn dendrogram_with<K: Linkage>(pos: &[[f64; 3]], mass: &[f64]) -> (Clusters, ClusterStats) {
+    let n = pos.len();
+    let mut cl = Clusters::singletons(pos, mass, K::KIND);
+    let mut stats = ClusterStats::default();
+    let mut tree: RTree<Entry<K>, Params> =
+        RTree::bulk_load_with_params((0..n).map(|i| cl.entry(i)).collect());
     let mut active = vec![true; 2 * n - 1];
     active[n..].iter_mut().for_each(|a| *a = false);
     let mut in_chain = vec![false; 2 * n - 1];
@@ -230,8 +413,7 @@ fn dendrogram(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> (Clusters,
             let a = *chain.last().unwrap();
             let prev = (chain.len() >= 2).then(|| chain[chain.len() - 2]);
             // Ties: predecessor first (what keeps NN-chain from looping on equal distances),
-            // then the lower index. The result is the minimum of (D, rank), whatever order
-            // the bins are searched in.
+            // then the lower index.
             let rank = |b: usize| {
                 if Some(b) == prev {
                     0
@@ -239,36 +421,27 @@ fn dendrogram(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> (Clusters,
                     b.saturating_add(1)
                 }
             };
-            // The predecessor is a candidate whose D is known: it seeds the pruning.
+            // The predecessor is a candidate whose D is known: it bounds the search.
             let (mut best, mut best_d) = match prev {
                 Some(p) => (p, cl.dissimilarity(a, p)),
                 None => (usize::MAX, f64::INFINITY),
             };
             stats.queries += 1;
-            // Light bins first: a heavy cluster's best partner is usually a light neighbour,
-            // and searching its own (sparse) bin first left a loose bound for the crowded
-            // light bins.
-            for bin in 0..MAX_BINS {
-                let tree = &trees[bin];
-                if tree.size() == 0
-                    || cl.lower_bound(a, tree.root().envelope().distance_2(&cl.c[a]), bin) > best_d
-                {
+            // The clusters in increasing D (node bounds as the keys of rstar's best-first
+            // search); every one at the smallest D is a candidate, for the tie rule.
+            for (e, key) in tree.nearest_neighbor_iter_with_distance_2(cl.query(a)) {
+                let b = e.id as usize;
+                if b == a {
                     continue;
                 }
-                for (e, d2) in tree.nearest_neighbor_iter_with_distance_2(cl.c[a]) {
-                    let b = e.data as usize;
-                    if b == a {
-                        continue;
-                    }
-                    if cl.lower_bound(a, d2, bin) > best_d {
-                        break;
-                    }
-                    stats.candidates += 1;
-                    let d = cl.dissimilarity(a, b);
-                    if d < best_d || (d == best_d && rank(b) < rank(best)) {
-                        best = b;
-                        best_d = d;
-                    }
+                if key > best_d {
+                    break;
+                }
+                stats.candidates += 1;
+                let d = cl.dissimilarity(a, b);
+                if d < best_d || (d == best_d && rank(b) < rank(best)) {
+                    best = b;
+                    best_d = d;
                 }
             }
             let b = best;
@@ -284,11 +457,11 @@ fn dendrogram(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> (Clusters,
                     }
                 }
                 for x in [a, b] {
-                    trees[cl.bin(x)].remove(&Entry::new(cl.c[x], x as u32));
+                    tree.remove(&cl.entry(x));
                     active[x] = false;
                 }
                 let k = cl.merge(a, b);
-                trees[cl.bin(k)].insert(Entry::new(cl.c[k], k as u32));
+                tree.insert(cl.entry(k));
                 active[k] = true;
                 break;
             }
@@ -568,7 +741,6 @@ mod tests {
             r: vec![0.0; 3],
             count: vec![1; 3],
             child: vec![[u32::MAX; 2]; 3],
-            m_min: 1e-3,
             kind: Dissimilarity::Radius,
         };
         let (ab, ak, bk) = (
@@ -581,20 +753,76 @@ mod tests {
         assert!(cl.dissimilarity(m, 2) < ak.min(bk));
     }
 
-    #[test]
-    fn lower_bounds_hold() {
+    /// The node bound (an envelope's "distance") never exceeds D to any cluster the node
+    /// holds: over random groups of a dendrogram's clusters (masses from one particle to
+    /// all, radii from zero up) and every query cluster, inside and outside the group's box.
+    fn node_bounds_hold_for<K: Linkage>() {
         let (pos, mass) = clumpy(400, 8);
-        for kind in Dissimilarity::ALL {
-            let (cl, _) = dendrogram(&pos, &mass, kind);
-            let k = cl.count.len();
-            for a in (0..k).step_by(7) {
-                for b in (0..k).step_by(5) {
-                    let d2 = dist2(cl.c[a], cl.c[b]);
-                    let lb = cl.lower_bound(a, d2, cl.bin(b));
-                    assert!(lb <= cl.dissimilarity(a, b), "{kind:?} {a} {b}");
+        let (cl, _) = dendrogram(&pos, &mass, K::KIND);
+        let k = cl.count.len();
+        let mut rng = SplitMix64::new(3);
+        let mut tight = 0;
+        for _ in 0..400 {
+            let size = 1 + (rng.next_f64() * 12.0) as usize;
+            let group: Vec<usize> = (0..size)
+                .map(|_| (rng.next_f64() * k as f64) as usize % k)
+                .collect();
+            let env = group.iter().fold(Bounds::<K>::new_empty(), |e, &b| {
+                e.merged(&cl.entry::<K>(b).envelope())
+            });
+            for a in (0..k).step_by(3) {
+                let lb = env.distance_2(&cl.query(a));
+                let d = group
+                    .iter()
+                    .map(|&b| cl.dissimilarity(a, b))
+                    .fold(f64::INFINITY, f64::min);
+                assert!(lb <= d, "{:?}: a {a} group {group:?}: {lb} > {d}", K::KIND);
+                // A single cluster's envelope bounds within the round-off margin.
+                if size == 1 {
+                    assert!(lb >= d * (1.0 - 1e-9) - 1e-300, "{:?}", K::KIND);
+                    tight += 1;
                 }
             }
         }
+        assert!(tight > 0);
+    }
+
+    #[test]
+    fn lower_bounds_hold() {
+        node_bounds_hold_for::<CentroidLinkage>();
+        node_bounds_hold_for::<WardLinkage>();
+        node_bounds_hold_for::<RadiusLinkage>();
+    }
+
+    /// With the node bounds as envelope distances, rstar's best-first iterator yields the
+    /// clusters in nondecreasing D, each with its D, all of them: what the nearest-neighbour
+    /// query relies on.
+    fn rstar_yields_increasing_dissimilarity_for<K: Linkage>() {
+        let (pos, mass) = clumpy(300, 4);
+        let (cl, _) = dendrogram(&pos, &mass, K::KIND);
+        let k = cl.count.len();
+        let tree: RTree<Entry<K>, Params> =
+            RTree::bulk_load_with_params((0..k).map(|i| cl.entry(i)).collect());
+        for a in (0..k).step_by(11) {
+            let got: Vec<(usize, f64)> = tree
+                .nearest_neighbor_iter_with_distance_2(cl.query(a))
+                .map(|(e, key)| (e.id as usize, key))
+                .collect();
+            assert_eq!(got.len(), k);
+            for w in got.windows(2) {
+                assert!(w[0].1 <= w[1].1, "{:?}", K::KIND);
+            }
+            for &(b, key) in &got {
+                assert_eq!(key, cl.dissimilarity(a, b), "{:?}", K::KIND);
+            }
+        }
+    }
+
+    #[test]
+    fn rstar_yields_increasing_dissimilarity() {
+        rstar_yields_increasing_dissimilarity_for::<CentroidLinkage>();
+        rstar_yields_increasing_dissimilarity_for::<WardLinkage>();
+        rstar_yields_increasing_dissimilarity_for::<RadiusLinkage>();
     }
 
     /// The work per particle (nearest-neighbour queries and candidates examined) stays flat
