@@ -32,7 +32,8 @@
 
 use super::{Node, Tree};
 use crate::boundary::Boundary;
-use rstar::{Envelope, PointDistance, RTree, RTreeObject, RTreeParams, AABB};
+use rstar::{Envelope, PointDistance, RTree, RTreeObject, RTreeParams, SelectionFunction, AABB};
+use std::cell::Cell;
 use std::marker::PhantomData;
 
 /// How two clusters' dissimilarity is measured (see the module documentation).
@@ -312,6 +313,28 @@ impl RTreeParams for Params {
     type DefaultInsertionStrategy = rstar::RStarInsertionStrategy;
 }
 
+/// Mass bins above the lightest particle, `BIN_LOG2` wide in log2; the last takes everything
+/// heavier.
+const MAX_BINS: usize = 48;
+const BIN_LOG2: f64 = 100.0;
+
+/// Prunes an R*-tree search to the nodes whose bound is at most the best D found so far (a
+/// cell that the search loop lowers as it goes): rstar's depth-first selection iterator.
+struct Within<'a, K> {
+    q: At,
+    best: &'a Cell<f64>,
+    kind: PhantomData<K>,
+}
+
+impl<K: Linkage> SelectionFunction<Entry<K>> for Within<'_, K> {
+    fn should_unpack_parent(&self, env: &Bounds<K>) -> bool {
+        env.distance_2(&self.q) <= self.best.get()
+    }
+    fn should_unpack_leaf(&self, e: &Entry<K>) -> bool {
+        e.distance_2(&self.q) <= self.best.get()
+    }
+}
+
 struct Clusters {
     mass: Vec<f64>,
     c: Vec<[f64; 3]>,
@@ -319,6 +342,8 @@ struct Clusters {
     count: Vec<u32>,
     /// Children of merged clusters (index >= n), `[u32::MAX; 2]` for particles.
     child: Vec<[u32; 2]>,
+    /// Smallest particle mass: every cluster weighs at least this.
+    m_min: f64,
     kind: Dissimilarity,
 }
 
@@ -328,6 +353,17 @@ impl Clusters {
         let (a, b) = (a.min(b), a.max(b));
         let d2 = dist2(self.c[a], self.c[b]);
         dissim(self.kind, d2, self.mass[a], self.r[a], self.mass[b], self.r[b])
+    }
+
+    /// The mass bin of a cluster (one R*-tree each; see [`BIN_LOG2`]).
+    fn bin(&self, k: usize) -> usize {
+        match self.kind {
+            Dissimilarity::Centroid => 0,
+            _ => (((self.mass[k] / self.m_min).log2() / BIN_LOG2)
+                .floor()
+                .max(0.0) as usize)
+                .min(MAX_BINS - 1),
+        }
     }
 
     fn entry<K: Linkage>(&self, k: usize) -> Entry<K> {
@@ -375,6 +411,7 @@ impl Clusters {
             r: vec![0.0; n],
             count: vec![1; n],
             child: vec![[u32::MAX; 2]; n],
+            m_min: mass.iter().cloned().fold(f64::INFINITY, f64::min),
             kind,
         }
     }
@@ -390,25 +427,53 @@ fn dendrogram(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> (Clusters,
     }
 }
 
+/// Where the chains start: the particles in increasing distance to their nearest neighbour
+/// (ties in index order), then the merged clusters in index order.
+fn chain_starts(pos: &[[f64; 3]]) -> Vec<usize> {
+    let n = pos.len();
+    let pts: RTree<rstar::primitives::GeomWithData<[f64; 3], u32>> = RTree::bulk_load(
+        pos.iter()
+            .enumerate()
+            .map(|(i, &p)| rstar::primitives::GeomWithData::new(p, i as u32))
+            .collect(),
+    );
+    let mut keyed: Vec<(f64, usize)> = (0..n)
+        .map(|i| {
+            let d2 = pts
+                .nearest_neighbor_iter_with_distance_2(pos[i])
+                .find(|(e, _)| e.data as usize != i)
+                .map_or(0.0, |(_, d2)| d2);
+            (d2, i)
+        })
+        .collect();
+    keyed.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+    keyed.into_iter().map(|(_, i)| i).chain(n..2 * n - 1).collect()
+}
+
 fn dendrogram_with<K: Linkage>(pos: &[[f64; 3]], mass: &[f64]) -> (Clusters, ClusterStats) {
     let n = pos.len();
     let mut cl = Clusters::singletons(pos, mass, K::KIND);
     let mut stats = ClusterStats::default();
-    let mut tree: RTree<Entry<K>, Params> =
-        RTree::bulk_load_with_params((0..n).map(|i| cl.entry(i)).collect());
+    let mut bins: Vec<Vec<Entry<K>>> = vec![Vec::new(); MAX_BINS];
+    for i in 0..n {
+        bins[cl.bin(i)].push(cl.entry(i));
+    }
+    let mut trees: Vec<RTree<Entry<K>, Params>> =
+        bins.into_iter().map(RTree::bulk_load_with_params).collect();
     let mut active = vec![true; 2 * n - 1];
     active[n..].iter_mut().for_each(|a| *a = false);
     let mut in_chain = vec![false; 2 * n - 1];
     let mut chain: Vec<usize> = Vec::new();
+    let starts = chain_starts(pos);
     let mut cursor = 0;
     for _ in 0..n - 1 {
         loop {
             if chain.is_empty() {
-                while !active[cursor] {
+                while !active[starts[cursor]] {
                     cursor += 1;
                 }
-                chain.push(cursor);
-                in_chain[cursor] = true;
+                chain.push(starts[cursor]);
+                in_chain[starts[cursor]] = true;
             }
             let a = *chain.last().unwrap();
             let prev = (chain.len() >= 2).then(|| chain[chain.len() - 2]);
@@ -422,26 +487,50 @@ fn dendrogram_with<K: Linkage>(pos: &[[f64; 3]], mass: &[f64]) -> (Clusters, Clu
                 }
             };
             // The predecessor is a candidate whose D is known: it bounds the search.
-            let (mut best, mut best_d) = match prev {
-                Some(p) => (p, cl.dissimilarity(a, p)),
-                None => (usize::MAX, f64::INFINITY),
+            let (mut best, best_d) = match prev {
+                Some(p) => (p, Cell::new(cl.dissimilarity(a, p))),
+                None => (usize::MAX, Cell::new(f64::INFINITY)),
             };
             stats.queries += 1;
-            // The clusters in increasing D (node bounds as the keys of rstar's best-first
-            // search); every one at the smallest D is a candidate, for the tie rule.
-            for (e, key) in tree.nearest_neighbor_iter_with_distance_2(cl.query(a)) {
-                let b = e.id as usize;
-                if b == a {
-                    continue;
-                }
-                if key > best_d {
-                    break;
-                }
+            let q = cl.query(a);
+            let mut consider = |b: usize, best: &mut usize| {
                 stats.candidates += 1;
                 let d = cl.dissimilarity(a, b);
-                if d < best_d || (d == best_d && rank(b) < rank(best)) {
-                    best = b;
-                    best_d = d;
+                if d < best_d.get() || (d == best_d.get() && rank(b) < rank(*best)) {
+                    *best = b;
+                    best_d.set(d);
+                }
+            };
+            let own = cl.bin(a);
+            for bin in std::iter::once(own).chain((0..MAX_BINS).filter(|&b| b != own)) {
+                let tree = &trees[bin];
+                if tree.size() == 0 || tree.root().envelope().distance_2(&q) > best_d.get() {
+                    continue;
+                }
+                if best == usize::MAX {
+                    // Nothing to prune with yet: best first, in increasing D.
+                    for (e, key) in tree.nearest_neighbor_iter_with_distance_2(q) {
+                        let b = e.id as usize;
+                        if b == a {
+                            continue;
+                        }
+                        if key > best_d.get() {
+                            break;
+                        }
+                        consider(b, &mut best);
+                    }
+                } else {
+                    let within = Within {
+                        q,
+                        best: &best_d,
+                        kind: PhantomData,
+                    };
+                    for e in tree.locate_with_selection_function(within) {
+                        let b = e.id as usize;
+                        if b != a {
+                            consider(b, &mut best);
+                        }
+                    }
                 }
             }
             let b = best;
@@ -457,11 +546,11 @@ fn dendrogram_with<K: Linkage>(pos: &[[f64; 3]], mass: &[f64]) -> (Clusters, Clu
                     }
                 }
                 for x in [a, b] {
-                    tree.remove(&cl.entry(x));
+                    trees[cl.bin(x)].remove(&cl.entry(x));
                     active[x] = false;
                 }
                 let k = cl.merge(a, b);
-                tree.insert(cl.entry(k));
+                trees[cl.bin(k)].insert(cl.entry(k));
                 active[k] = true;
                 break;
             }
@@ -491,6 +580,39 @@ pub fn build(
     (tree, order, stats)
 }
 
+/// The particles in Morton (Z-curve) order of their positions, 21 bits a coordinate in the
+/// bounding box (ties in input order).
+fn morton_order(pos: &[[f64; 3]]) -> Vec<usize> {
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in pos {
+        for q in 0..3 {
+            lo[q] = lo[q].min(p[q]);
+            hi[q] = hi[q].max(p[q]);
+        }
+    }
+    let spread = |v: u64| {
+        let mut x = v & 0x1f_ffff;
+        x = (x | x << 32) & 0x1f_0000_0000_ffff;
+        x = (x | x << 16) & 0x1f_0000_ff00_00ff;
+        x = (x | x << 8) & 0x100f_00f0_0f00_f00f;
+        x = (x | x << 4) & 0x10c3_0c30_c30c_30c3;
+        (x | x << 2) & 0x1249_2492_4924_9249
+    };
+    let key = |p: &[f64; 3]| {
+        let mut k = 0;
+        for q in 0..3 {
+            let w = hi[q] - lo[q];
+            let t = if w > 0.0 { (p[q] - lo[q]) / w } else { 0.0 };
+            let c = (t * 2_097_151.0).clamp(0.0, 2_097_151.0) as u64;
+            k |= spread(c) << q;
+        }
+        k
+    };
+    let mut keyed: Vec<(u64, usize)> = pos.iter().enumerate().map(|(i, p)| (key(p), i)).collect();
+    keyed.sort_unstable();
+    keyed.into_iter().map(|(_, i)| i).collect()
+}
+
 /// The build, also returning the dendrogram and each node's cluster (for the tests).
 fn build_impl(
     pos: &[[f64; 3]],
@@ -505,7 +627,12 @@ fn build_impl(
     } else {
         vec![1.0; n]
     };
-    let (cl, stats) = dendrogram(pos, &weights, kind);
+    // Cluster in Morton order: chains then start next to where the last one ended, and the
+    // cluster arrays and R*-tree leaves that a query touches lie close in memory.
+    let perm = morton_order(pos);
+    let ppos: Vec<[f64; 3]> = perm.iter().map(|&i| pos[i]).collect();
+    let pw: Vec<f64> = perm.iter().map(|&i| weights[i]).collect();
+    let (cl, stats) = dendrogram(&ppos, &pw, kind);
     // Pre-order layout of the cut dendrogram, iteratively (a chained dendrogram can be deep).
     let mut nodes: Vec<Node> = Vec::new();
     let mut node_cluster = Vec::new();
@@ -534,7 +661,7 @@ fn build_impl(
             sub.push(k);
             while let Some(q) = sub.pop() {
                 if q < n {
-                    order.push(q);
+                    order.push(perm[q]);
                 } else {
                     let [l, r] = cl.child[q];
                     sub.push(r as usize);
@@ -741,6 +868,7 @@ mod tests {
             r: vec![0.0; 3],
             count: vec![1; 3],
             child: vec![[u32::MAX; 2]; 3],
+            m_min: 1e-3,
             kind: Dissimilarity::Radius,
         };
         let (ab, ak, bk) = (
