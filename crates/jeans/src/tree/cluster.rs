@@ -313,11 +313,6 @@ impl RTreeParams for Params {
     type DefaultInsertionStrategy = rstar::RStarInsertionStrategy;
 }
 
-/// Mass bins above the lightest particle, `BIN_LOG2` wide in log2; the last takes everything
-/// heavier.
-const MAX_BINS: usize = 48;
-const BIN_LOG2: f64 = 100.0;
-
 /// Prunes an R*-tree search to the nodes whose bound is at most the best D found so far (a
 /// cell that the search loop lowers as it goes): rstar's depth-first selection iterator.
 struct Within<'a, K> {
@@ -342,8 +337,6 @@ struct Clusters {
     count: Vec<u32>,
     /// Children of merged clusters (index >= n), `[u32::MAX; 2]` for particles.
     child: Vec<[u32; 2]>,
-    /// Smallest particle mass: every cluster weighs at least this.
-    m_min: f64,
     kind: Dissimilarity,
 }
 
@@ -353,17 +346,6 @@ impl Clusters {
         let (a, b) = (a.min(b), a.max(b));
         let d2 = dist2(self.c[a], self.c[b]);
         dissim(self.kind, d2, self.mass[a], self.r[a], self.mass[b], self.r[b])
-    }
-
-    /// The mass bin of a cluster (one R*-tree each; see [`BIN_LOG2`]).
-    fn bin(&self, k: usize) -> usize {
-        match self.kind {
-            Dissimilarity::Centroid => 0,
-            _ => (((self.mass[k] / self.m_min).log2() / BIN_LOG2)
-                .floor()
-                .max(0.0) as usize)
-                .min(MAX_BINS - 1),
-        }
     }
 
     fn entry<K: Linkage>(&self, k: usize) -> Entry<K> {
@@ -411,7 +393,6 @@ impl Clusters {
             r: vec![0.0; n],
             count: vec![1; n],
             child: vec![[u32::MAX; 2]; n],
-            m_min: mass.iter().cloned().fold(f64::INFINITY, f64::min),
             kind,
         }
     }
@@ -427,113 +408,146 @@ fn dendrogram(pos: &[[f64; 3]], mass: &[f64], kind: Dissimilarity) -> (Clusters,
     }
 }
 
-/// Where the chains start: the particles in increasing distance to their nearest neighbour
-/// (ties in index order), then the merged clusters in index order.
-fn chain_starts(pos: &[[f64; 3]]) -> Vec<usize> {
-    let n = pos.len();
-    let pts: RTree<rstar::primitives::GeomWithData<[f64; 3], u32>> = RTree::bulk_load(
-        pos.iter()
-            .enumerate()
-            .map(|(i, &p)| rstar::primitives::GeomWithData::new(p, i as u32))
-            .collect(),
-    );
-    let mut keyed: Vec<(f64, usize)> = (0..n)
-        .map(|i| {
-            let d2 = pts
-                .nearest_neighbor_iter_with_distance_2(pos[i])
-                .find(|(e, _)| e.data as usize != i)
-                .map_or(0.0, |(_, d2)| d2);
-            (d2, i)
-        })
-        .collect();
-    keyed.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
-    keyed.into_iter().map(|(_, i)| i).chain(n..2 * n - 1).collect()
+/// The cluster that `x` is now part of (`parent`: the merge each cluster went into, with
+/// the paths shortened as they are walked).
+fn root(parent: &mut [u32], x: usize) -> usize {
+    let mut r = x;
+    while parent[r] != u32::MAX {
+        r = parent[r] as usize;
+    }
+    let mut y = x;
+    while parent[y] != u32::MAX {
+        let next = parent[y] as usize;
+        parent[y] = r as u32;
+        y = next;
+    }
+    r
+}
+
+/// The nearest neighbour of cluster `a` under D, ties to `prev` (the chain's predecessor),
+/// then to the lower index: a depth-first search of the R*-tree that skips every node whose
+/// bound exceeds the best D so far. The predecessor and `seed` (any other cluster, or
+/// `usize::MAX`) give the first bound; a search with neither visits every node.
+fn nearest<K: Linkage>(
+    cl: &Clusters,
+    tree: &RTree<Entry<K>, Params>,
+    a: usize,
+    prev: Option<usize>,
+    seed: usize,
+    stats: &mut ClusterStats,
+) -> usize {
+    let rank = |b: usize| {
+        if Some(b) == prev {
+            0
+        } else {
+            b.saturating_add(1)
+        }
+    };
+    let mut best = usize::MAX;
+    let best_d = Cell::new(f64::INFINITY);
+    let mut consider = |b: usize, best: &mut usize| {
+        stats.candidates += 1;
+        let d = cl.dissimilarity(a, b);
+        if d < best_d.get() || (d == best_d.get() && rank(b) < rank(*best)) {
+            *best = b;
+            best_d.set(d);
+        }
+    };
+    for s in prev.into_iter().chain((seed != usize::MAX).then_some(seed)) {
+        consider(s, &mut best);
+    }
+    let within = Within {
+        q: cl.query(a),
+        best: &best_d,
+        kind: PhantomData,
+    };
+    for e in tree.locate_with_selection_function(within) {
+        if e.id as usize != a {
+            consider(e.id as usize, &mut best);
+        }
+    }
+    stats.queries += 1;
+    best
+}
+
+/// How many insertions and removals a tree of `size` clusters takes before it is bulk-loaded
+/// again: rstar's removal leaves nodes underfull and R* insertion lets boxes overlap, so a
+/// tree that has been edited as often as it has entries is deeper and looser than a packed
+/// one. Re-packing then costs O(N log N) over the whole build.
+fn repack_after(size: usize) -> usize {
+    size.max(64)
 }
 
 fn dendrogram_with<K: Linkage>(pos: &[[f64; 3]], mass: &[f64]) -> (Clusters, ClusterStats) {
     let n = pos.len();
     let mut cl = Clusters::singletons(pos, mass, K::KIND);
     let mut stats = ClusterStats::default();
-    let mut bins: Vec<Vec<Entry<K>>> = vec![Vec::new(); MAX_BINS];
-    for i in 0..n {
-        bins[cl.bin(i)].push(cl.entry(i));
-    }
-    let mut trees: Vec<RTree<Entry<K>, Params>> =
-        bins.into_iter().map(RTree::bulk_load_with_params).collect();
-    let mut active = vec![true; 2 * n - 1];
-    active[n..].iter_mut().for_each(|a| *a = false);
+    let mut tree: RTree<Entry<K>, Params> =
+        RTree::bulk_load_with_params((0..n).map(|i| cl.entry(i)).collect());
+    let mut edits = 0;
+    // The merge each cluster went into (u32::MAX: still active), and a particle of each
+    // cluster.
+    let mut parent = vec![u32::MAX; 2 * n - 1];
+    let mut rep: Vec<u32> = (0..n as u32).collect();
+    // A cluster other than a near it, to seed a search without a predecessor: the cluster
+    // holding the particle next to a's first particle along the input order (the builder
+    // passes the particles in Morton order), or failing that rstar's best-first nearest.
+    let near = |cl: &Clusters,
+                a: usize,
+                rep: &[u32],
+                parent: &mut [u32],
+                tree: &RTree<Entry<K>, Params>| {
+        let p = rep[a] as usize;
+        for q in [p + 1, p.wrapping_sub(1), p + 2, p.wrapping_sub(2)] {
+            if q < n {
+                let r = root(parent, q);
+                if r != a {
+                    return r;
+                }
+            }
+        }
+        tree.nearest_neighbor_iter_with_distance_2(cl.query(a))
+            .find(|(e, _)| e.id as usize != a)
+            .map_or(usize::MAX, |(e, _)| e.id as usize)
+    };
+    // Chain starts, the smallest key first: a particle's key is D to the nearest of its
+    // neighbours along the Morton order, a merged cluster's the D of its merge (a lower bound
+    // on D to its nearest neighbour for a reducible dissimilarity). The chains then run
+    // roughly in the greedy (closest pair first) order, and never start in a sparse region
+    // while a dense one next to it is still unmerged: there, every query would have to rule
+    // out the many small clusters of the dense region, at nearly the same D. Keys are
+    // non-negative, so their bits order as the values do.
+    let mut starts: std::collections::BinaryHeap<std::cmp::Reverse<(u64, u32)>> = (0..n)
+        .map(|i| {
+            let key = [i.wrapping_sub(1), i + 1]
+                .into_iter()
+                .filter(|&j| j < n)
+                .map(|j| cl.dissimilarity(i, j))
+                .fold(f64::INFINITY, f64::min);
+            std::cmp::Reverse((key.to_bits(), i as u32))
+        })
+        .collect();
     let mut in_chain = vec![false; 2 * n - 1];
     let mut chain: Vec<usize> = Vec::new();
-    let starts = chain_starts(pos);
-    let mut cursor = 0;
     for _ in 0..n - 1 {
         loop {
             if chain.is_empty() {
-                while !active[starts[cursor]] {
-                    cursor += 1;
-                }
-                chain.push(starts[cursor]);
-                in_chain[starts[cursor]] = true;
+                let s = loop {
+                    let std::cmp::Reverse((_, s)) = starts.pop().expect("an active cluster");
+                    if parent[s as usize] == u32::MAX {
+                        break s as usize;
+                    }
+                };
+                chain.push(s);
+                in_chain[s] = true;
             }
             let a = *chain.last().unwrap();
             let prev = (chain.len() >= 2).then(|| chain[chain.len() - 2]);
-            // Ties: predecessor first (what keeps NN-chain from looping on equal distances),
-            // then the lower index.
-            let rank = |b: usize| {
-                if Some(b) == prev {
-                    0
-                } else {
-                    b.saturating_add(1)
-                }
+            let seed = match prev {
+                Some(_) => usize::MAX,
+                None => near(&cl, a, &rep, &mut parent, &tree),
             };
-            // The predecessor is a candidate whose D is known: it bounds the search.
-            let (mut best, best_d) = match prev {
-                Some(p) => (p, Cell::new(cl.dissimilarity(a, p))),
-                None => (usize::MAX, Cell::new(f64::INFINITY)),
-            };
-            stats.queries += 1;
-            let q = cl.query(a);
-            let mut consider = |b: usize, best: &mut usize| {
-                stats.candidates += 1;
-                let d = cl.dissimilarity(a, b);
-                if d < best_d.get() || (d == best_d.get() && rank(b) < rank(*best)) {
-                    *best = b;
-                    best_d.set(d);
-                }
-            };
-            let own = cl.bin(a);
-            for bin in std::iter::once(own).chain((0..MAX_BINS).filter(|&b| b != own)) {
-                let tree = &trees[bin];
-                if tree.size() == 0 || tree.root().envelope().distance_2(&q) > best_d.get() {
-                    continue;
-                }
-                if best == usize::MAX {
-                    // Nothing to prune with yet: best first, in increasing D.
-                    for (e, key) in tree.nearest_neighbor_iter_with_distance_2(q) {
-                        let b = e.id as usize;
-                        if b == a {
-                            continue;
-                        }
-                        if key > best_d.get() {
-                            break;
-                        }
-                        consider(b, &mut best);
-                    }
-                } else {
-                    let within = Within {
-                        q,
-                        best: &best_d,
-                        kind: PhantomData,
-                    };
-                    for e in tree.locate_with_selection_function(within) {
-                        let b = e.id as usize;
-                        if b != a {
-                            consider(b, &mut best);
-                        }
-                    }
-                }
-            }
-            let b = best;
+            let b = nearest(&cl, &tree, a, prev, seed, &mut stats);
             if Some(b) == prev || in_chain[b] {
                 if Some(b) != prev {
                     stats.revisits += 1;
@@ -545,13 +559,21 @@ fn dendrogram_with<K: Linkage>(pos: &[[f64; 3]], mass: &[f64]) -> (Clusters, Clu
                         break;
                     }
                 }
+                let d = cl.dissimilarity(a, b);
                 for x in [a, b] {
-                    trees[cl.bin(x)].remove(&cl.entry(x));
-                    active[x] = false;
+                    tree.remove(&cl.entry(x));
                 }
                 let k = cl.merge(a, b);
-                trees[cl.bin(k)].insert(cl.entry(k));
-                active[k] = true;
+                parent[a] = k as u32;
+                parent[b] = k as u32;
+                rep.push(rep[a]);
+                tree.insert(cl.entry(k));
+                starts.push(std::cmp::Reverse((d.max(0.0).to_bits(), k as u32)));
+                edits += 3;
+                if edits > repack_after(tree.size()) {
+                    tree = RTree::bulk_load_with_params(tree.iter().copied().collect());
+                    edits = 0;
+                }
                 break;
             }
             chain.push(b);
@@ -868,7 +890,6 @@ mod tests {
             r: vec![0.0; 3],
             count: vec![1; 3],
             child: vec![[u32::MAX; 2]; 3],
-            m_min: 1e-3,
             kind: Dissimilarity::Radius,
         };
         let (ab, ak, bk) = (
