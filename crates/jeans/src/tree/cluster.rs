@@ -28,6 +28,28 @@
 //! then to the lower cluster index). The hierarchy then is a valid binary tree that can differ
 //! from the greedy one; [`ClusterStats::revisits`] counts how often that happened.
 //!
+//! The queries (measured in docs/tree-study.md; the build time per particle went from
+//! growing 3x per decade of N to about the midpoint builder's own cache-driven growth):
+//! - One R*-tree of all clusters whose node envelopes ([`Bounds`]) carry, besides the box of
+//!   the centres of mass, the range of the clusters' masses and their smallest radius, so
+//!   that each node gives its own lower bound on D ([`lower_bound`]). (One tree per mass bin,
+//!   bounded by the bin's lightest mass, made every query search every bin: O(log^2 N).)
+//! - A query is rstar's depth-first selection iterator, pruned at every node whose bound
+//!   exceeds the best D found so far, seeded with the chain's predecessor or with a cluster
+//!   that holds a neighbouring particle, so that it starts with a tight bound and needs no
+//!   priority queue.
+//! - The particles are clustered in Morton order, and the chains start in a greedy-like
+//!   order (smallest estimated D first, [`StartQueue`]). Starting chains in index order let
+//!   a large, sparse cluster of the Plummer halo grow by absorbing, one at a time, particles
+//!   of a still unmerged dense core: each of its queries then had to rule out the thousands
+//!   of core particles whose D lies within a factor 2 of the nearest, and the candidates per
+//!   query grew with N (Ward: 1.7 at N = 1e4, 8.9 at 1e5; 109 us per particle at 1e6).
+//! - The tree is bulk-loaded again after as many edits as it has entries.
+//!
+//! The start order does not change a reducible (Ward) hierarchy, which is the greedy one
+//! whatever the order; for centroid and radius it can change which pairs merge after an
+//! inversion.
+//!
 //! The build is serial and deterministic (the same input gives the same tree).
 
 use super::{Node, Tree};
@@ -67,6 +89,8 @@ pub struct ClusterStats {
     pub queries: u64,
     /// Candidates whose dissimilarity was evaluated, over all queries.
     pub candidates: u64,
+    /// R*-tree nodes and clusters whose bound was evaluated by the queries' searches.
+    pub visits: u64,
     /// Merges of the chain's top with an entry other than its predecessor (only possible for
     /// a non-reducible dissimilarity).
     pub revisits: u64,
@@ -180,8 +204,9 @@ impl rstar::Point for At {
 /// that the R* insertion, split and bulk load look at), with the range of their masses and
 /// their smallest radius. Its "distance" to a query cluster is the lower bound on D over the
 /// node ([`lower_bound`]), and a cluster's distance to the query is D itself, so rstar's
-/// best-first `nearest_neighbor_iter` yields the clusters in increasing D: one R*-tree
-/// whose every node bounds the dissimilarity with its own masses.
+/// best-first `nearest_neighbor_iter` yields the clusters in increasing D and its selection
+/// iterator can prune by D: one R*-tree whose every node bounds the dissimilarity with its
+/// own masses.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Bounds<K> {
     aabb: AABB<[f64; 3]>,
@@ -318,14 +343,17 @@ impl RTreeParams for Params {
 struct Within<'a, K> {
     q: At,
     best: &'a Cell<f64>,
+    visits: &'a Cell<u64>,
     kind: PhantomData<K>,
 }
 
 impl<K: Linkage> SelectionFunction<Entry<K>> for Within<'_, K> {
     fn should_unpack_parent(&self, env: &Bounds<K>) -> bool {
+        self.visits.set(self.visits.get() + 1);
         env.distance_2(&self.q) <= self.best.get()
     }
     fn should_unpack_leaf(&self, e: &Entry<K>) -> bool {
+        self.visits.set(self.visits.get() + 1);
         e.distance_2(&self.q) <= self.best.get()
     }
 }
@@ -345,7 +373,14 @@ impl Clusters {
     fn dissimilarity(&self, a: usize, b: usize) -> f64 {
         let (a, b) = (a.min(b), a.max(b));
         let d2 = dist2(self.c[a], self.c[b]);
-        dissim(self.kind, d2, self.mass[a], self.r[a], self.mass[b], self.r[b])
+        dissim(
+            self.kind,
+            d2,
+            self.mass[a],
+            self.r[a],
+            self.mass[b],
+            self.r[b],
+        )
     }
 
     fn entry<K: Linkage>(&self, k: usize) -> Entry<K> {
@@ -424,6 +459,36 @@ fn root(parent: &mut [u32], x: usize) -> usize {
     r
 }
 
+/// A bucket queue of clusters by key, a quarter octave a bucket (the key's exponent and two
+/// leading mantissa bits; a non-negative float's bits order as its value), last in first out
+/// within a bucket: an O(1) priority queue, as exact as the chain starts need.
+#[derive(Default)]
+struct StartQueue {
+    buckets: Vec<Vec<u32>>,
+    lowest: usize,
+}
+
+impl StartQueue {
+    fn push(&mut self, key: f64, k: usize) {
+        let b = (key.max(0.0).to_bits() >> 50) as usize;
+        if self.buckets.len() <= b {
+            self.buckets.resize_with(b + 1, Vec::new);
+        }
+        self.buckets[b].push(k as u32);
+        self.lowest = self.lowest.min(b);
+    }
+
+    fn pop(&mut self) -> Option<usize> {
+        while self.lowest < self.buckets.len() {
+            if let Some(k) = self.buckets[self.lowest].pop() {
+                return Some(k as usize);
+            }
+            self.lowest += 1;
+        }
+        None
+    }
+}
+
 /// The nearest neighbour of cluster `a` under D, ties to `prev` (the chain's predecessor),
 /// then to the lower index: a depth-first search of the R*-tree that skips every node whose
 /// bound exceeds the best D so far. The predecessor and `seed` (any other cluster, or
@@ -456,9 +521,11 @@ fn nearest<K: Linkage>(
     for s in prev.into_iter().chain((seed != usize::MAX).then_some(seed)) {
         consider(s, &mut best);
     }
+    let visits = Cell::new(0);
     let within = Within {
         q: cl.query(a),
         best: &best_d,
+        visits: &visits,
         kind: PhantomData,
     };
     for e in tree.locate_with_selection_function(within) {
@@ -467,6 +534,7 @@ fn nearest<K: Linkage>(
         }
     }
     stats.queries += 1;
+    stats.visits += visits.get();
     best
 }
 
@@ -516,26 +584,25 @@ fn dendrogram_with<K: Linkage>(pos: &[[f64; 3]], mass: &[f64]) -> (Clusters, Clu
     // roughly in the greedy (closest pair first) order, and never start in a sparse region
     // while a dense one next to it is still unmerged: there, every query would have to rule
     // out the many small clusters of the dense region, at nearly the same D. Keys are
-    // non-negative, so their bits order as the values do.
-    let mut starts: std::collections::BinaryHeap<std::cmp::Reverse<(u64, u32)>> = (0..n)
-        .map(|i| {
-            let key = [i.wrapping_sub(1), i + 1]
-                .into_iter()
-                .filter(|&j| j < n)
-                .map(|j| cl.dissimilarity(i, j))
-                .fold(f64::INFINITY, f64::min);
-            std::cmp::Reverse((key.to_bits(), i as u32))
-        })
-        .collect();
+    // bucketed (a quarter octave each), which is order enough and O(1) a step.
+    let mut starts = StartQueue::default();
+    for i in 0..n {
+        let key = [i.wrapping_sub(1), i + 1]
+            .into_iter()
+            .filter(|&j| j < n)
+            .map(|j| cl.dissimilarity(i, j))
+            .fold(f64::INFINITY, f64::min);
+        starts.push(key, i);
+    }
     let mut in_chain = vec![false; 2 * n - 1];
     let mut chain: Vec<usize> = Vec::new();
     for _ in 0..n - 1 {
         loop {
             if chain.is_empty() {
                 let s = loop {
-                    let std::cmp::Reverse((_, s)) = starts.pop().expect("an active cluster");
-                    if parent[s as usize] == u32::MAX {
-                        break s as usize;
+                    let s = starts.pop().expect("an active cluster");
+                    if parent[s] == u32::MAX {
+                        break s;
                     }
                 };
                 chain.push(s);
@@ -568,7 +635,7 @@ fn dendrogram_with<K: Linkage>(pos: &[[f64; 3]], mass: &[f64]) -> (Clusters, Clu
                 parent[b] = k as u32;
                 rep.push(rep[a]);
                 tree.insert(cl.entry(k));
-                starts.push(std::cmp::Reverse((d.max(0.0).to_bits(), k as u32)));
+                starts.push(d, k);
                 edits += 3;
                 if edits > repack_after(tree.size()) {
                     tree = RTree::bulk_load_with_params(tree.iter().copied().collect());
@@ -974,25 +1041,51 @@ mod tests {
         rstar_yields_increasing_dissimilarity_for::<RadiusLinkage>();
     }
 
-    /// The work per particle (nearest-neighbour queries and candidates examined) stays flat
-    /// as N grows tenfold, so the build is O(N log N) with the R*-tree's O(log N) operations.
-    /// (Not for Ward at every N: with the r = 100 halo of docs/tree-study.md its candidates
-    /// per query grow from 1.7 at N = 1e4 to 8.9 at 1e5, from isolated halo clusters.)
+    /// The work per particle (nearest-neighbour queries, candidates examined, R*-tree nodes
+    /// and clusters visited) stays flat, or for the visits grows like the tree's depth, as N
+    /// grows tenfold on a Plummer sphere with a halo to r = 50: the build is O(N log N).
+    /// (Before the node bounds, the seeded depth-first search and the greedy-like chain
+    /// starts, Ward's candidates per query grew from 1.7 at N = 1e4 to 8.9 at 1e5.)
     #[test]
     fn work_per_particle_is_flat_in_n() {
         for kind in Dissimilarity::ALL {
             let per = |n: usize| {
                 let (pos, _, mass) = plummer(n, 1.0, 1.0, 50.0, 4);
                 let (_, _, s) = build(&pos, &mass, 12, kind, Boundary::Open);
-                (s.queries as f64 / n as f64, s.candidates as f64 / n as f64)
+                let n = n as f64;
+                (
+                    s.queries as f64 / n,
+                    s.candidates as f64 / n,
+                    s.visits as f64 / n,
+                )
             };
-            let (q1, c1) = per(2_000);
-            let (q2, c2) = per(20_000);
+            let (q1, c1, v1) = per(2_000);
+            let (q2, c2, v2) = per(20_000);
             println!(
-                "{kind:?}: queries/particle {q1:.2} -> {q2:.2}, candidates {c1:.1} -> {c2:.1}"
+                "{kind:?}: queries/particle {q1:.2} -> {q2:.2}, candidates {c1:.1} -> {c2:.1}, \
+                 visits {v1:.0} -> {v2:.0}"
             );
-            assert!(q2 < 1.3 * q1 && c2 < 1.5 * c1, "{kind:?}");
+            assert!(q2 < 1.2 * q1 && c2 < 1.2 * c1, "{kind:?}");
+            // log(2e4)/log(2e3) = 1.3
+            assert!(v2 < 1.5 * v1, "{kind:?}");
         }
+    }
+
+    #[test]
+    fn start_queue_pops_by_quarter_octave() {
+        let mut q = StartQueue::default();
+        for (k, key) in [4.0, 0.0, 1.0, 1.1, f64::INFINITY, 1e-300, 2.0]
+            .into_iter()
+            .enumerate()
+        {
+            q.push(key, k);
+        }
+        let order: Vec<usize> = std::iter::from_fn(|| q.pop()).collect();
+        // 1.0 and 1.1 share a bucket (last in, first out); every other key is alone.
+        assert_eq!(order, vec![1, 5, 3, 2, 6, 0, 4]);
+        q.push(3.0, 7);
+        q.push(0.5, 8);
+        assert_eq!((q.pop(), q.pop(), q.pop()), (Some(8), Some(7), None));
     }
 
     #[test]
