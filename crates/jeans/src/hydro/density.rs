@@ -4,8 +4,9 @@
 //! fallback, then the grad-h term `Omega_a = 1 + h_a/(3 rho_a) d rho_a/d h_a` (Price 2012
 //! eq. 29; Springel & Hernquist 2002) and the velocity divergence and curl at the new h.
 
+use crate::boundary::Boundary;
 use crate::kernel::{Kernel, SUPPORT};
-use crate::neighbours::{ranges_within, Candidates};
+use crate::neighbours::ranges_within;
 use crate::tree::Tree;
 use crate::Particles;
 use std::ops::Range;
@@ -84,15 +85,6 @@ struct Solved {
     researches: usize,
 }
 
-/// One candidate neighbour: distance, mass, separation `x_a - x_b` and `v_a - v_b`.
-#[derive(Clone, Copy)]
-struct Cand {
-    r: f64,
-    m: f64,
-    d: [f64; 3],
-    v: [f64; 3],
-}
-
 /// Solves h and rho for every particle (in tree order), using `p.h` as the first guess, and
 /// sets `h, rho, omega, div_v, curl_v, n_neighbours`. Update the tree's `h_max` afterwards.
 pub fn compute_density<K: Kernel>(
@@ -166,17 +158,177 @@ pub fn compute_density<K: Kernel>(
 /// Particles per neighbour-search group: larger groups share one tree walk and candidate
 /// gather among more particles, at the price of more candidates per particle; the cost was
 /// measured flat between 8 and 48 (`jeans bench sph`, 2e5 particles).
-const GROUP_SIZE: usize = 16;
+const GROUP_SIZE: usize = 32;
 
-/// Per-task buffers of the h-rho solve, reused from leaf to leaf.
+/// Per-task buffers of the h-rho solve, reused from group to group (no allocation per group).
 #[derive(Default)]
 struct Scratch {
     ranges: Vec<Range<usize>>,
-    set: Candidates,
-    cands: Vec<Cand>,
+    group: Group,
+    /// Squared distances from the current particle to every group candidate.
+    d2: Vec<f64>,
     sel: Vec<u32>,
+    list: List,
     pending: Vec<usize>,
     still: Vec<usize>,
+}
+
+/// The candidates of a group: the particles within the search radius of its box, struct of
+/// arrays, each position at its periodic image nearest the box centre (plain subtractions in
+/// the pair loops) unless `min_image` says that one image is not right for every pair.
+#[derive(Default)]
+struct Group {
+    x: [Vec<f64>; 3],
+    v: [Vec<f64>; 3],
+    m: Vec<f64>,
+    idx: Vec<u32>,
+    min_image: bool,
+}
+
+impl Group {
+    /// Fills the group from the leaf `ranges` of [`ranges_within`], keeping only particles
+    /// within `radius` of the box `lo..hi` (about half of what the leaves hold), branch-free.
+    fn gather(
+        &mut self,
+        boundary: &Boundary,
+        p: &Particles,
+        ranges: &[Range<usize>],
+        lo: &[f64; 3],
+        hi: &[f64; 3],
+        radius: f64,
+    ) {
+        let c = [
+            0.5 * (lo[0] + hi[0]),
+            0.5 * (lo[1] + hi[1]),
+            0.5 * (lo[2] + hi[2]),
+        ];
+        // As in Candidates::gather: the image nearest the centre is the nearest to every
+        // particle of the box when radius plus the box's half-extent is below L/2.
+        let (shift, l) = match boundary {
+            Boundary::Open => (false, [0.0; 3]),
+            Boundary::Periodic(l) => (true, *l),
+        };
+        self.min_image = shift && (0..3).any(|k| radius + 0.5 * (hi[k] - lo[k]) >= 0.5 * l[k]);
+        let total: usize = ranges.iter().map(|r| r.len()).sum();
+        for k in 0..3 {
+            self.x[k].resize(total, 0.0);
+            self.v[k].resize(total, 0.0);
+        }
+        self.m.resize(total, 0.0);
+        self.idx.resize(total, 0);
+        let r2 = radius * radius;
+        let mut n = 0;
+        for b in ranges.iter().flat_map(|r| r.clone()) {
+            let mut x = p.pos[b];
+            let mut g2 = 0.0;
+            for k in 0..3 {
+                if shift && !self.min_image {
+                    let d = x[k] - c[k];
+                    if d > 0.5 * l[k] {
+                        x[k] -= l[k];
+                    } else if d < -0.5 * l[k] {
+                        x[k] += l[k];
+                    }
+                }
+                let g = (lo[k] - x[k]).max(x[k] - hi[k]).max(0.0);
+                g2 += g * g;
+            }
+            for k in 0..3 {
+                self.x[k][n] = x[k];
+                self.v[k][n] = p.vel[b][k];
+            }
+            self.m[n] = p.mass[b];
+            self.idx[n] = b as u32;
+            n += (self.min_image || g2 < r2) as usize;
+        }
+        for k in 0..3 {
+            self.x[k].truncate(n);
+            self.v[k].truncate(n);
+        }
+        self.m.truncate(n);
+        self.idx.truncate(n);
+    }
+}
+
+/// One particle's candidates within the search radius, struct of arrays padded to a
+/// multiple of [`LANES`] with massless entries at `r_search` (outside every trial support),
+/// so that the sums run in fixed blocks the compiler vectorises.
+#[derive(Default)]
+struct List {
+    r: Vec<f64>,
+    m: Vec<f64>,
+    /// `x_a - x_b` and `v_a - v_b`.
+    d: [Vec<f64>; 3],
+    v: [Vec<f64>; 3],
+    /// Kernel values `f(q)` and `f'(q)/q` at the current trial h.
+    f: Vec<f64>,
+    dfq: Vec<f64>,
+}
+
+/// Block width of the candidate sums (independent partial sums, combined in a fixed order).
+const LANES: usize = 4;
+
+impl List {
+    /// Fills the list with the group candidates `sel` of particle `xa, va`, whose squared
+    /// distances are `d2`.
+    fn fill(
+        &mut self,
+        group: &Group,
+        boundary: &Boundary,
+        sel: &[u32],
+        d2: &[f64],
+        xa: [f64; 3],
+        va: [f64; 3],
+        r_search: f64,
+    ) {
+        let k = sel.len();
+        let np = k.div_ceil(LANES) * LANES;
+        for a in [&mut self.r, &mut self.m, &mut self.f, &mut self.dfq]
+            .into_iter()
+            .chain(&mut self.d)
+            .chain(&mut self.v)
+        {
+            a.resize(np, 0.0);
+        }
+        let [dx, dy, dz] = &mut self.d;
+        let [vx, vy, vz] = &mut self.v;
+        let (r, m) = (&mut self.r[..np], &mut self.m[..np]);
+        let (dx, dy, dz) = (&mut dx[..np], &mut dy[..np], &mut dz[..np]);
+        let (vx, vy, vz) = (&mut vx[..np], &mut vy[..np], &mut vz[..np]);
+        let [gx, gy, gz] = &group.x;
+        let [gvx, gvy, gvz] = &group.v;
+        for (i, &j) in sel.iter().enumerate() {
+            let j = j as usize;
+            let mut d = [xa[0] - gx[j], xa[1] - gy[j], xa[2] - gz[j]];
+            if group.min_image {
+                d = boundary.separation(d, [0.0; 3]);
+            }
+            r[i] = d2[j];
+            m[i] = group.m[j];
+            (dx[i], dy[i], dz[i]) = (d[0], d[1], d[2]);
+            (vx[i], vy[i], vz[i]) = (va[0] - gvx[j], va[1] - gvy[j], va[2] - gvz[j]);
+        }
+        for i in k..np {
+            r[i] = r_search * r_search;
+            m[i] = 0.0;
+            (dx[i], dy[i], dz[i]) = (0.0, 0.0, 0.0);
+            (vx[i], vy[i], vz[i]) = (0.0, 0.0, 0.0);
+        }
+        for r in r.iter_mut() {
+            *r = r.sqrt();
+        }
+    }
+
+    /// `f(q)` and `f'(q)/q` at `q = r hinv` for every entry: a plain map that vectorises,
+    /// the piecewise kernels becoming blends.
+    #[inline(always)]
+    fn kernel<K: Kernel>(&mut self, hinv: f64) {
+        for ((f, g), &r) in self.f.iter_mut().zip(self.dfq.iter_mut()).zip(&self.r) {
+            let q = r * hinv;
+            *f = K::f(q);
+            *g = K::df_over_q(q);
+        }
+    }
 }
 
 fn solve_group<K: Kernel>(
@@ -192,9 +344,10 @@ fn solve_group<K: Kernel>(
     let range = node.range();
     let Scratch {
         ranges,
-        set,
-        cands,
+        group,
+        d2,
         sel,
+        list,
         pending,
         still,
     } = scratch;
@@ -207,40 +360,45 @@ fn solve_group<K: Kernel>(
     let mut researches = 0;
     while !pending.is_empty() {
         let r_search = SUPPORT * h_search;
+        let r2_search = r_search * r_search;
         ranges.clear();
         ranges_within(tree, &node.lo, &node.hi, r_search, ranges);
-        set.gather(&tree.boundary, &p.pos, ranges, &node.lo, &node.hi, r_search);
-        let r2_search = r_search * r_search;
+        group.gather(&tree.boundary, p, ranges, &node.lo, &node.hi, r_search);
+        let ng = group.idx.len();
         still.clear();
         let mut grow_to: f64 = 0.0;
         for &a in pending.iter() {
-            cands.clear();
             let (xa, va) = (p.pos[a], p.vel[a]);
-            set.prefilter(xa, r2_search, sel);
-            for &j in sel.iter() {
-                let j = j as usize;
-                let d = set.separation(&tree.boundary, xa, j);
-                let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                if r2 < r2_search {
-                    let b = set.idx[j] as usize;
-                    if b != a {
-                        let vb = p.vel[b];
-                        let v = [va[0] - vb[0], va[1] - vb[1], va[2] - vb[2]];
-                        cands.push(Cand {
-                            r: r2.sqrt(),
-                            m: p.mass[b],
-                            d,
-                            v,
-                        });
-                    }
-                }
+            // Squared distances to every group candidate (plain subtractions: vectorised),
+            // then the indices of those inside the search sphere, branch-free.
+            let [gx, gy, gz] = &group.x;
+            d2.clear();
+            if group.min_image {
+                d2.extend((0..ng).map(|j| {
+                    let d = tree.boundary.separation(xa, [gx[j], gy[j], gz[j]]);
+                    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                }));
+            } else {
+                d2.extend(gx.iter().zip(gy).zip(gz).map(|((x, y), z)| {
+                    let d = [xa[0] - x, xa[1] - y, xa[2] - z];
+                    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                }));
             }
+            sel.clear();
+            sel.resize(ng, 0);
+            let mut k = 0;
+            for (j, (&r2, &b)) in d2.iter().zip(&group.idx).enumerate() {
+                sel[k] = j as u32;
+                k += (r2 < r2_search && b as usize != a) as usize;
+            }
+            sel.truncate(k);
+            list.fill(group, &tree.boundary, sel, d2, xa, va, r_search);
             let h0 = if out[a - range.start].h > 0.0 {
                 out[a - range.start].h
             } else {
                 guess(a)
             };
-            match newton::<K>(p.mass[a], h0, cands, r_search, params, eps) {
+            match newton::<K>(p.mass[a], h0, list, r_search, params, eps) {
                 Ok(mut s) => {
                     s.researches = researches;
                     out[a - range.start] = s;
@@ -276,11 +434,12 @@ fn solve_group<K: Kernel>(
 /// Newton–Raphson with bisection bracket on `f(h) = rho(h) - m (eta/h)^3`. `f < 0` as
 /// `h -> 0` (only the self term, and `eta^3 > W(0)` normalisation) and `f > 0` for large h,
 /// so a bracket always exists. Returns `Err(h)` if the support `2h` leaves the candidate
-/// sphere of radius `r_search` (the caller searches again from `h`).
+/// sphere of radius `r_search` (the caller searches again from `h`). Each trial sums rho and
+/// `d rho/d h` only; the velocity divergence and curl are summed once, at the accepted h.
 fn newton<K: Kernel>(
     m_a: f64,
     h0: f64,
-    cands: &[Cand],
+    list: &mut List,
     r_search: f64,
     params: &DensityParams,
     eps: f64,
@@ -295,8 +454,7 @@ fn newton<K: Kernel>(
         if SUPPORT * h > r_search {
             return Err(h);
         }
-        let sums = density_sums::<K>(m_a, h, cands, self_w);
-        let (rho, drho_dh) = (sums.rho, sums.drho_dh);
+        let (rho, drho_dh) = rho_sums::<K>(m_a, h, list, self_w);
         let rho_h = m_a * eta3 / (h * h * h);
         let f = rho - rho_h;
         let fp = drho_dh + 3.0 * rho_h / h;
@@ -324,19 +482,19 @@ fn newton<K: Kernel>(
         }
         // Converged when the next step would change h by less than the tolerance: h and the
         // rho just computed at it are then consistent and satisfy the h-rho relation to
-        // within that tolerance, so no further sum is needed.
+        // within that tolerance, so no further rho sum is needed.
         let converged = (h_new - h).abs() <= params.tolerance * h;
         if converged || it >= params.max_iterations || (limited && h_new == h) {
             let omega = 1.0 + h / (3.0 * rho) * drho_dh;
             let norm = 1.0 / (omega * rho);
-            let c = sums.curl;
+            let (n, div, c) = velocity_sums::<K>(h, list);
             return Ok(Solved {
                 h,
                 rho,
                 omega,
-                div_v: -sums.div * norm,
+                div_v: -div * norm,
                 curl_v: norm * (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt(),
-                n: sums.n,
+                n,
                 iterations: it,
                 converged: converged || limited,
                 limited,
@@ -347,40 +505,68 @@ fn newton<K: Kernel>(
     }
 }
 
-/// Sums at one trial h: `rho(h)`, `d rho/d h`, the neighbour count and the raw velocity
-/// divergence and curl sums (Price 2012 eqs. 62–63), so that a particle whose first trial h
-/// already converges needs one pass over its neighbours.
-#[derive(Clone, Copy, Default)]
-struct Sums {
-    rho: f64,
-    drho_dh: f64,
-    n: u32,
-    div: f64,
-    curl: [f64; 3],
-}
-
+/// `rho(h) = sum_b m_b W(r_ab, h)` with the (bias-corrected) self term, and
+/// `d rho/d h = sum_b m_b dW/dh` (Price 2012 eq. 29's sum), in [`LANES`] partial sums.
+/// `W = C/H^3 f(q)` and `dW/dh = -SUPPORT C/H^4 (3 f + q f')` with `H = SUPPORT h`, so the
+/// common factors leave the loop. Leaves the kernel values at h in the list.
 #[inline]
-fn density_sums<K: Kernel>(m_a: f64, h: f64, cands: &[Cand], self_w: f64) -> Sums {
-    let mut s = Sums {
-        rho: self_w * m_a * K::w(0.0, h),
-        drho_dh: self_w * m_a * K::dw_dh(0.0, h),
-        ..Default::default()
-    };
-    let rmax = SUPPORT * h;
-    let hinv = 1.0 / rmax;
-    for c in cands {
-        if c.r < rmax {
-            let (w, dwdh, g) = K::w_dwdh_grad_hinv(c.r, hinv);
-            s.rho += c.m * w;
-            s.drho_dh += c.m * dwdh;
-            s.n += 1;
-            let g = c.m * g;
-            let (d, v) = (c.d, c.v);
-            s.div += g * (v[0] * d[0] + v[1] * d[1] + v[2] * d[2]);
-            s.curl[0] += g * (v[1] * d[2] - v[2] * d[1]);
-            s.curl[1] += g * (v[2] * d[0] - v[0] * d[2]);
-            s.curl[2] += g * (v[0] * d[1] - v[1] * d[0]);
+fn rho_sums<K: Kernel>(m_a: f64, h: f64, list: &mut List, self_w: f64) -> (f64, f64) {
+    let hinv = 1.0 / (SUPPORT * h);
+    list.kernel::<K>(hinv);
+    let mut sw = [0.0; LANES];
+    let mut sd = [0.0; LANES];
+    let blocks = list.r.len() / LANES;
+    for i in 0..blocks {
+        let s = i * LANES..(i + 1) * LANES;
+        let (r, m) = (&list.r[s.clone()], &list.m[s.clone()]);
+        let (f, dfq) = (&list.f[s.clone()], &list.dfq[s]);
+        for l in 0..LANES {
+            let q = r[l] * hinv;
+            sw[l] += m[l] * f[l];
+            sd[l] += m[l] * (3.0 * f[l] + q * q * dfq[l]);
         }
     }
-    s
+    let f0 = self_w * m_a * K::f(0.0);
+    let sum_w = f0 + ((sw[0] + sw[1]) + (sw[2] + sw[3]));
+    let sum_d = 3.0 * f0 + ((sd[0] + sd[1]) + (sd[2] + sd[3]));
+    let c = K::NORM * hinv * hinv * hinv;
+    (c * sum_w, -SUPPORT * c * hinv * sum_d)
+}
+
+/// Neighbours inside the support and the raw velocity divergence and curl sums at h:
+/// `sum_b m_b v_ab . grad_a W_ab` and `sum_b m_b v_ab x grad_a W_ab` (Price 2012
+/// eqs. 62–63), normalised by the caller. Uses the kernel values [`rho_sums`] left at h.
+#[inline]
+fn velocity_sums<K: Kernel>(h: f64, list: &List) -> (u32, f64, [f64; 3]) {
+    let rmax = SUPPORT * h;
+    let hinv = 1.0 / rmax;
+    let mut n = [0u32; LANES];
+    let mut div = [0.0; LANES];
+    let mut curl = [[0.0; LANES]; 3];
+    let [dx, dy, dz] = &list.d;
+    let [vx, vy, vz] = &list.v;
+    let blocks = list.r.len() / LANES;
+    for i in 0..blocks {
+        let s = i * LANES..(i + 1) * LANES;
+        let (r, m, dfq) = (&list.r[s.clone()], &list.m[s.clone()], &list.dfq[s.clone()]);
+        let (dx, dy, dz) = (&dx[s.clone()], &dy[s.clone()], &dz[s.clone()]);
+        let (vx, vy, vz) = (&vx[s.clone()], &vy[s.clone()], &vz[s]);
+        for l in 0..LANES {
+            n[l] += (r[l] < rmax) as u32;
+            let g = m[l] * dfq[l];
+            div[l] += g * (vx[l] * dx[l] + vy[l] * dy[l] + vz[l] * dz[l]);
+            curl[0][l] += g * (vy[l] * dz[l] - vz[l] * dy[l]);
+            curl[1][l] += g * (vz[l] * dx[l] - vx[l] * dz[l]);
+            curl[2][l] += g * (vx[l] * dy[l] - vy[l] * dx[l]);
+        }
+    }
+    // grad_a W = (x_a - x_b) C/H^5 f'(q)/q.
+    let h2 = hinv * hinv;
+    let c = K::NORM * h2 * h2 * hinv;
+    let sum = |a: [f64; LANES]| c * ((a[0] + a[1]) + (a[2] + a[3]));
+    (
+        n.iter().sum(),
+        sum(div),
+        [sum(curl[0]), sum(curl[1]), sum(curl[2])],
+    )
 }

@@ -9,8 +9,8 @@
 use super::eos::EquationOfState;
 use super::viscosity::{balsara, ViscosityParams};
 use crate::kernel::{Kernel, SUPPORT};
-use crate::neighbours::{SphPairs, SymmetricSearch};
-use crate::tree::Tree;
+use crate::neighbours::{image_shift, nodes_within};
+use crate::tree::{PairVisitor, Tree};
 use crate::Particles;
 use rayon::prelude::*;
 
@@ -41,7 +41,9 @@ pub fn apply_eos(p: &mut Particles, eos: &EquationOfState) {
 /// same grad-h pair form.
 ///
 /// Each interacting pair (`r < 2 max(h_a, h_b)`) is evaluated once by the symmetric
-/// dual-tree walk ([`Tree::mutual_walk`]) and applied to both particles with opposite signs.
+/// dual-tree walk ([`Tree::mutual_walk`]) and applied to both particles with opposite signs;
+/// the pairs are found as [`crate::neighbours::SymmetricSearch`] finds them, on positions and
+/// supports held as struct of arrays so that the distance tests are branch-free.
 pub fn compute_hydro_forces<K: Kernel>(
     tree: &Tree,
     p: &mut Particles,
@@ -79,11 +81,13 @@ pub fn compute_hydro_forces<K: Kernel>(
         n
     ];
     let visitor = HydroPairs::<K> {
+        x: [0, 1, 2].map(|k| gas.iter().map(|g| g.x[k]).collect()),
+        support2: gas.iter().map(|g| g.support2).collect(),
         gas: &gas,
         visc: viscosity.copied(),
         kernel: std::marker::PhantomData,
     };
-    tree.mutual_walk(&SymmetricSearch(&visitor), &mut out);
+    tree.mutual_walk(&visitor, &mut out);
     for (i, o) in out.into_iter().enumerate() {
         p.acc[i] = o.acc;
         p.du_dt[i] = gas[i].pterm * o.du_p + o.du_visc;
@@ -117,13 +121,20 @@ struct Acc {
 }
 
 struct HydroPairs<'a, K> {
+    /// Positions and `(SUPPORT h)^2` by coordinate, tree order: the pair tests' data.
+    x: [Vec<f64>; 3],
+    support2: Vec<f64>,
     gas: &'a [Gas],
     visc: Option<ViscosityParams>,
     kernel: std::marker::PhantomData<K>,
 }
 
+/// Partners of one particle tested per block in the leaf loops (a stack buffer).
+const BLOCK: usize = 16;
+
 impl<K: Kernel> HydroPairs<'_, K> {
-    /// One pair: `d = x_a - x_b`, both sides updated.
+    /// One pair: `d = x_a - x_b`, both sides updated. Branch-free: for a receding pair
+    /// `w = 0`, so the viscous terms add exact zeros.
     #[inline(always)]
     fn interact(&self, ga: &Gas, gb: &Gas, d: [f64; 3], r2: f64, oa: &mut Acc, ob: &mut Acc) {
         let rr = r2.sqrt();
@@ -138,20 +149,19 @@ impl<K: Kernel> HydroPairs<'_, K> {
         let w = if vdotr < 0.0 { vdotr / rr } else { 0.0 };
         let beta = self.visc.map_or(3.0, |vp| vp.beta);
         let vsig = ga.c + gb.c - beta * w;
-        oa.vsig = oa.vsig.max(vsig);
-        ob.vsig = ob.vsig.max(vsig);
+        oa.vsig = if vsig > oa.vsig { vsig } else { oa.vsig };
+        ob.vsig = if vsig > ob.vsig { vsig } else { ob.vsig };
         if let Some(vp) = self.visc {
-            if w < 0.0 {
-                // Monaghan 1997 eq. 4.8 form: Pi_ab = -(alpha/2) v_sig w_ab / rho_ab.
-                let alpha = vp.alpha * 0.5 * (ga.fswitch + gb.fswitch);
-                let pi = -alpha * vsig * w / (ga.rho + gb.rho);
-                let gbar = 0.5 * (wa + wb);
-                scal += pi * gbar;
-                // Viscous heating, shared equally: du_a = du_b = 1/2 m Pi v_ab . grad W.
-                let heat = 0.5 * pi * gbar * vdotr;
-                oa.du_visc += gb.m * heat;
-                ob.du_visc += ga.m * heat;
-            }
+            // Monaghan 1997 eq. 4.8 form: Pi_ab = -(alpha/2) v_sig w_ab / rho_ab, zero unless
+            // approaching (w < 0).
+            let alpha = vp.alpha * 0.5 * (ga.fswitch + gb.fswitch);
+            let pi = -alpha * vsig * w / (ga.rho + gb.rho);
+            let gbar = 0.5 * (wa + wb);
+            scal += pi * gbar;
+            // Viscous heating, shared equally: du_a = du_b = 1/2 m Pi v_ab . grad W.
+            let heat = 0.5 * pi * gbar * vdotr;
+            oa.du_visc += gb.m * heat;
+            ob.du_visc += ga.m * heat;
         }
         let sa = gb.m * scal;
         let sb = ga.m * scal;
@@ -160,23 +170,110 @@ impl<K: Kernel> HydroPairs<'_, K> {
             ob.acc[k] += sb * d[k];
         }
     }
+
+    /// Particle `i` (at `xi`, image-shifted) against the particles `js` (ascending, all
+    /// after `i` in the accumulation order), whose accumulators are `out_js`: the squared
+    /// distances and the test `r < SUPPORT max(h_i, h_j)` branch-free per block, then the
+    /// pairs that pass, in order.
+    #[inline(always)]
+    fn one_against(
+        &self,
+        i: usize,
+        xi: [f64; 3],
+        js: std::ops::Range<usize>,
+        oi: &mut Acc,
+        out_js: &mut [Acc],
+        min_image: Option<&crate::boundary::Boundary>,
+    ) {
+        let [x, y, z] = &self.x;
+        let s2i = self.support2[i];
+        let gi = &self.gas[i];
+        let mut start = js.start;
+        while start < js.end {
+            let end = (start + BLOCK).min(js.end);
+            let mut hits = [0u32; BLOCK];
+            let mut nh = 0;
+            for j in start..end {
+                let mut d = [xi[0] - x[j], xi[1] - y[j], xi[2] - z[j]];
+                if let Some(b) = min_image {
+                    d = b.separation(d, [0.0; 3]);
+                }
+                let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                let s2j = self.support2[j];
+                let lim = if s2j > s2i { s2j } else { s2i };
+                hits[nh] = j as u32;
+                nh += (r2 < lim) as usize;
+            }
+            for &j in &hits[..nh] {
+                let j = j as usize;
+                let mut d = [xi[0] - x[j], xi[1] - y[j], xi[2] - z[j]];
+                if let Some(b) = min_image {
+                    d = b.separation(d, [0.0; 3]);
+                }
+                let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                self.interact(gi, &self.gas[j], d, r2, oi, &mut out_js[j - js.start]);
+            }
+            start = end;
+        }
+    }
 }
 
-impl<K: Kernel> SphPairs for HydroPairs<'_, K> {
+impl<K: Kernel> PairVisitor for HydroPairs<'_, K> {
     type Acc = Acc;
 
     #[inline(always)]
-    fn position(&self, i: usize) -> [f64; 3] {
-        self.gas[i].x
+    fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool {
+        nodes_within(tree, a, b)
     }
 
-    #[inline(always)]
-    fn support2(&self, i: usize) -> f64 {
-        self.gas[i].support2
+    fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [Acc]) {
+        let na = &tree.nodes[a];
+        let rg = na.range();
+        // Shift zero when the leaf and its reach fit in half the box; else minimum images.
+        let min_image = image_shift(tree, na, na)
+            .is_none()
+            .then_some(&tree.boundary);
+        for i in rg.clone() {
+            let xi = [self.x[0][i], self.x[1][i], self.x[2][i]];
+            let (lo, hi) = out.split_at_mut(i + 1 - rg.start);
+            let oi = &mut lo[i - rg.start];
+            self.one_against(i, xi, i + 1..rg.end, oi, hi, min_image);
+        }
     }
 
-    #[inline(always)]
-    fn pair(&self, i: usize, j: usize, d: [f64; 3], r2: f64, oi: &mut Acc, oj: &mut Acc) {
-        self.interact(&self.gas[i], &self.gas[j], d, r2, oi, oj);
+    fn leaf_pair(&self, tree: &Tree, a: usize, b: usize, out_a: &mut [Acc], out_b: &mut [Acc]) {
+        let (na, nb) = (&tree.nodes[a], &tree.nodes[b]);
+        let (s, min_image) = match image_shift(tree, na, nb) {
+            Some(s) => (s, None),
+            None => ([0.0; 3], Some(&tree.boundary)),
+        };
+        let reach2 = (SUPPORT * nb.h_max).powi(2);
+        for (i, oi) in na.range().zip(out_a.iter_mut()) {
+            // d = x_i - (x_j + s)
+            let xi = [
+                self.x[0][i] - s[0],
+                self.x[1][i] - s[1],
+                self.x[2][i] - s[2],
+            ];
+            // Skip b's particles at once when i is out of reach of b's box (most i of a leaf
+            // pair that touches only at a corner); with minimum images test them all.
+            if min_image.is_none() {
+                let mut g2 = 0.0;
+                for k in 0..3 {
+                    let g = nb.lo[k] - xi[k];
+                    let g = if xi[k] - nb.hi[k] > g {
+                        xi[k] - nb.hi[k]
+                    } else {
+                        g
+                    };
+                    g2 += if g > 0.0 { g * g } else { 0.0 };
+                }
+                let s2i = self.support2[i];
+                if !(g2 < if s2i > reach2 { s2i } else { reach2 }) {
+                    continue;
+                }
+            }
+            self.one_against(i, xi, nb.range(), oi, out_b, min_image);
+        }
     }
 }

@@ -89,6 +89,17 @@ pub trait Kernel: Copy + Send + Sync + Default + std::fmt::Debug + 'static {
     }
 }
 
+/// `(x)_+ = max(x, 0)` as a select (0 for NaN), which vectorises on plain SSE2 where
+/// `f64::max`'s NaN rules cost enough for the compiler to keep the neighbour loops scalar.
+#[inline(always)]
+fn plus(x: f64) -> f64 {
+    if x > 0.0 {
+        x
+    } else {
+        0.0
+    }
+}
+
 /// Cubic spline M4 (Monaghan & Lattanzio 1985; Monaghan 1992 eq. 2.6), `u = r/h = 2q`:
 /// `1 - 3/2 u^2 + 3/4 u^3` for `u < 1`, `(2 - u)^3 / 4` for `1 <= u < 2`, times `1/(pi h^3)`.
 #[derive(Clone, Copy, Debug, Default)]
@@ -98,29 +109,32 @@ impl Kernel for CubicSpline {
     const NAME: &'static str = "cubic_spline";
     // 1/(pi h^3) = 8/(pi H^3)
     const NORM: f64 = 8.0 / std::f64::consts::PI;
+    // Both pieces evaluated and one selected, with t = (2-u)_+ zero outside the support:
+    // no branch, so the neighbour loops vectorise and do not mispredict on r < h.
     #[inline(always)]
     fn f(q: f64) -> f64 {
         let u = 2.0 * q;
+        let t = plus(2.0 - u);
+        let inner = 1.0 - 1.5 * u * u + 0.75 * u * u * u;
+        let outer = 0.25 * t * t * t;
         if u < 1.0 {
-            1.0 - 1.5 * u * u + 0.75 * u * u * u
-        } else if u < 2.0 {
-            let t = 2.0 - u;
-            0.25 * t * t * t
+            inner
         } else {
-            0.0
+            outer
         }
     }
     #[inline(always)]
     fn df_over_q(q: f64) -> f64 {
         // d/dq f(2q) = 2 f_u'(u); divided by q = u/2 gives 4 f_u'(u)/u.
         let u = 2.0 * q;
+        let t = plus(2.0 - u);
+        let inner = 4.0 * (-3.0 + 2.25 * u);
+        // u >= 1 wherever this piece is selected; 0 - x keeps +0 outside the support.
+        let outer = 0.0 - 4.0 * (0.75 * t * t) / u;
         if u < 1.0 {
-            4.0 * (-3.0 + 2.25 * u)
-        } else if u < 2.0 {
-            let t = 2.0 - u;
-            4.0 * (-0.75 * t * t) / u
+            inner
         } else {
-            0.0
+            outer
         }
     }
 }
@@ -135,13 +149,13 @@ impl Kernel for WendlandC2 {
     // t = (1-q)_+ makes the functions vanish outside the support without a branch.
     #[inline(always)]
     fn f(q: f64) -> f64 {
-        let t = (1.0 - q).max(0.0);
+        let t = plus(1.0 - q);
         let t2 = t * t;
         t2 * t2 * (1.0 + 4.0 * q)
     }
     #[inline(always)]
     fn df_over_q(q: f64) -> f64 {
-        let t = (1.0 - q).max(0.0);
+        let t = plus(1.0 - q);
         -20.0 * t * t * t
     }
 }
@@ -155,24 +169,16 @@ impl Kernel for WendlandC4 {
     const NORM: f64 = 495.0 / (32.0 * std::f64::consts::PI);
     #[inline(always)]
     fn f(q: f64) -> f64 {
-        if q < 1.0 {
-            let t = 1.0 - q;
-            let t2 = t * t;
-            t2 * t2 * t2 * (1.0 + 6.0 * q + 35.0 / 3.0 * q * q)
-        } else {
-            0.0
-        }
+        let t = plus(1.0 - q);
+        let t2 = t * t;
+        t2 * t2 * t2 * (1.0 + 6.0 * q + 35.0 / 3.0 * q * q)
     }
     #[inline(always)]
     fn df_over_q(q: f64) -> f64 {
         // f' = -(56/3) q (1-q)^5 (1+5q)
-        if q < 1.0 {
-            let t = 1.0 - q;
-            let t2 = t * t;
-            -56.0 / 3.0 * t2 * t2 * t * (1.0 + 5.0 * q)
-        } else {
-            0.0
-        }
+        let t = plus(1.0 - q);
+        let t2 = t * t;
+        -56.0 / 3.0 * t2 * t2 * t * (1.0 + 5.0 * q)
     }
 }
 
@@ -185,26 +191,18 @@ impl Kernel for WendlandC6 {
     const NORM: f64 = 1365.0 / (64.0 * std::f64::consts::PI);
     #[inline(always)]
     fn f(q: f64) -> f64 {
-        if q < 1.0 {
-            let t = 1.0 - q;
-            let t2 = t * t;
-            let t4 = t2 * t2;
-            t4 * t4 * (1.0 + 8.0 * q + 25.0 * q * q + 32.0 * q * q * q)
-        } else {
-            0.0
-        }
+        let t = plus(1.0 - q);
+        let t2 = t * t;
+        let t4 = t2 * t2;
+        t4 * t4 * (1.0 + 8.0 * q + 25.0 * q * q + 32.0 * q * q * q)
     }
     #[inline(always)]
     fn df_over_q(q: f64) -> f64 {
         // f' = -22 q (1-q)^7 (1 + 7q + 16 q^2)
-        if q < 1.0 {
-            let t = 1.0 - q;
-            let t2 = t * t;
-            let t4 = t2 * t2;
-            -22.0 * t4 * t2 * t * (1.0 + 7.0 * q + 16.0 * q * q)
-        } else {
-            0.0
-        }
+        let t = plus(1.0 - q);
+        let t2 = t * t;
+        let t4 = t2 * t2;
+        -22.0 * t4 * t2 * t * (1.0 + 7.0 * q + 16.0 * q * q)
     }
 }
 

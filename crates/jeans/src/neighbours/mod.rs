@@ -22,7 +22,7 @@ pub fn ranges_within(
     stack.push(0u32);
     while let Some(i) = stack.pop() {
         let n = &tree.nodes[i as usize];
-        if tree.boundary.box_distance2(lo, hi, &n.lo, &n.hi) >= r2 {
+        if box_distance2(&tree.boundary, lo, hi, &n.lo, &n.hi) >= r2 {
             continue;
         }
         if n.is_leaf() {
@@ -263,9 +263,7 @@ impl<P: SphPairs> PairVisitor for SymmetricSearch<'_, P> {
     type Acc = P::Acc;
 
     fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool {
-        let (na, nb) = (&tree.nodes[a], &tree.nodes[b]);
-        let r = SUPPORT * na.h_max.max(nb.h_max);
-        tree.boundary.box_distance2(&na.lo, &na.hi, &nb.lo, &nb.hi) < r * r
+        nodes_within(tree, a, b)
     }
 
     fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [P::Acc]) {
@@ -315,10 +313,56 @@ impl<P: SphPairs> PairVisitor for SymmetricSearch<'_, P> {
     }
 }
 
+/// Whether nodes `a` and `b` come within `SUPPORT max(h_max)` of each other: the symmetric
+/// search's node test. Needs [`Tree::update_h_max`].
+#[inline(always)]
+pub(crate) fn nodes_within(tree: &Tree, a: usize, b: usize) -> bool {
+    let (na, nb) = (&tree.nodes[a], &tree.nodes[b]);
+    let h = if na.h_max > nb.h_max {
+        na.h_max
+    } else {
+        nb.h_max
+    };
+    let r = SUPPORT * h;
+    box_distance2(&tree.boundary, &na.lo, &na.hi, &nb.lo, &nb.hi) < r * r
+}
+
+/// [`Boundary::box_distance2`] (the same arithmetic, so the same result) written with
+/// selects, inlined into the walks, where it is called once per node pair.
+#[inline(always)]
+fn box_distance2(
+    boundary: &Boundary,
+    lo_a: &[f64; 3],
+    hi_a: &[f64; 3],
+    lo_b: &[f64; 3],
+    hi_b: &[f64; 3],
+) -> f64 {
+    let l = match boundary {
+        Boundary::Periodic(l) => *l,
+        Boundary::Open => [f64::INFINITY; 3],
+    };
+    let mut d2 = 0.0;
+    for k in 0..3 {
+        let ca = 0.5 * (lo_a[k] + hi_a[k]);
+        let cb = 0.5 * (lo_b[k] + hi_b[k]);
+        let half = 0.5 * (hi_a[k] - lo_a[k]) + 0.5 * (hi_b[k] - lo_b[k]);
+        let d = (ca - cb).abs();
+        // Nearest image per axis; never taken when open (L = infinity).
+        let d = if d > l[k] - d { l[k] - d } else { d };
+        let gap = d - half;
+        d2 += if gap > 0.0 { gap * gap } else { 0.0 };
+    }
+    d2
+}
+
 /// The periodic shift to add to leaf b's positions so that they are the images nearest to
 /// leaf a, if one shift is right for every pair that can interact (the two leaves plus the
 /// largest support fit in half the box); otherwise each pair takes its own minimum image.
-fn image_shift(tree: &Tree, na: &crate::tree::Node, nb: &crate::tree::Node) -> Option<[f64; 3]> {
+pub(crate) fn image_shift(
+    tree: &Tree,
+    na: &crate::tree::Node,
+    nb: &crate::tree::Node,
+) -> Option<[f64; 3]> {
     let Boundary::Periodic(l) = tree.boundary else {
         return Some([0.0; 3]);
     };
