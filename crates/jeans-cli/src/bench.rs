@@ -26,7 +26,7 @@ pub fn sph(
             .num_threads(t)
             .build()
             .map_err(|e| e.to_string())?;
-        let (wall, stages, ngb) = pool.install(|| -> Result<_, String> {
+        let (wall, cpu, stages, ngb) = pool.install(|| -> Result<_, String> {
             let (mut p, boundary) = uniform_box(n_side, 1.0, 1.0, 0.1, 7, eta);
             let mut rng = SplitMix64::new(8);
             for v in p.vel.iter_mut() {
@@ -46,21 +46,29 @@ pub fn sph(
                 .map_err(|e| e.to_string())?;
             sim.step(f64::INFINITY).map_err(|e| e.to_string())?;
             sim.timers = StageTimes::default();
-            let t0 = Instant::now();
+            let (t0, c0) = (Instant::now(), process_cpu_seconds());
             for _ in 0..steps {
                 sim.step(f64::INFINITY).map_err(|e| e.to_string())?;
             }
-            Ok((t0.elapsed().as_secs_f64(), sim.timers, sim.last_density))
+            let cpu = process_cpu_seconds().zip(c0).map(|(c1, c0)| c1 - c0);
+            Ok((
+                t0.elapsed().as_secs_f64(),
+                cpu,
+                sim.timers,
+                sim.last_density,
+            ))
         })?;
         let per = |d: std::time::Duration| d.as_secs_f64() * 1e6 / (n * steps) as f64;
         let wall_us = wall * 1e6 / (n * steps) as f64;
-        let cpu_us = wall_us * t as f64;
+        // Measured CPU time where the OS reports it (on a shared machine wall x threads
+        // counts the time other processes hold the cores).
+        let cpu_us = cpu.map_or(wall_us * t as f64, |c| c * 1e6 / (n * steps) as f64);
         let speedup = first.map(|w1| w1 / wall).unwrap_or(1.0);
         if first.is_none() {
             first = Some(wall);
         }
         println!(
-            "threads {t}: {wall_us:.3} us wall/particle/step = {cpu_us:.3} us CPU/particle/step (tree {:.3}, density {:.3}, force {:.3}, leapfrog {:.3} us wall); mean neighbours {:.1}, h trials per particle {:.2}; speed-up vs first {speedup:.2}",
+            "threads {t}: {wall_us:.3} us wall/particle/step, {cpu_us:.3} us CPU/particle/step (stages in us wall: tree {:.3}, density {:.3}, force {:.3}, leapfrog {:.3}); mean neighbours {:.1}, h trials per particle {:.2}; speed-up vs first {speedup:.2}",
             per(stages.tree),
             per(stages.density),
             per(stages.force),

@@ -155,6 +155,11 @@ pub fn compute_density<K: Kernel>(
     report
 }
 
+/// Margin of a particle's candidate list over its support `2h`: the lattice bench's h
+/// changes by ~1e-3 a step, so 5% rarely needs a refill, and the list is a third shorter
+/// than the group's search sphere (15% beyond the largest h).
+const LIST_MARGIN: f64 = 1.05;
+
 /// Particles per neighbour-search group: larger groups share one tree walk and candidate
 /// gather among more particles, at the price of more candidates per particle; the cost was
 /// measured flat between 8 and 48 (`jeans bench sph`, 2e5 particles).
@@ -260,9 +265,9 @@ struct List {
     /// `x_a - x_b` and `v_a - v_b`.
     d: [Vec<f64>; 3],
     v: [Vec<f64>; 3],
-    /// Kernel values `f(q)` and `f'(q)/q` at the current trial h.
+    /// Kernel values `f(q)` and `q f'(q)` at the current trial h.
     f: Vec<f64>,
-    dfq: Vec<f64>,
+    qdf: Vec<f64>,
 }
 
 /// Block width of the candidate sums (independent partial sums, combined in a fixed order).
@@ -283,7 +288,7 @@ impl List {
     ) {
         let k = sel.len();
         let np = k.div_ceil(LANES) * LANES;
-        for a in [&mut self.r, &mut self.m, &mut self.f, &mut self.dfq]
+        for a in [&mut self.r, &mut self.m, &mut self.f, &mut self.qdf]
             .into_iter()
             .chain(&mut self.d)
             .chain(&mut self.v)
@@ -319,14 +324,14 @@ impl List {
         }
     }
 
-    /// `f(q)` and `f'(q)/q` at `q = r hinv` for every entry: a plain map that vectorises,
+    /// `f(q)` and `q f'(q)` at `q = r hinv` for every entry: a plain map that vectorises,
     /// the piecewise kernels becoming blends.
     #[inline(always)]
     fn kernel<K: Kernel>(&mut self, hinv: f64) {
-        for ((f, g), &r) in self.f.iter_mut().zip(self.dfq.iter_mut()).zip(&self.r) {
+        for ((f, g), &r) in self.f.iter_mut().zip(self.qdf.iter_mut()).zip(&self.r) {
             let q = r * hinv;
             *f = K::f(q);
-            *g = K::df_over_q(q);
+            *g = q * K::df(q);
         }
     }
 }
@@ -360,7 +365,6 @@ fn solve_group<K: Kernel>(
     let mut researches = 0;
     while !pending.is_empty() {
         let r_search = SUPPORT * h_search;
-        let r2_search = r_search * r_search;
         ranges.clear();
         ranges_within(tree, &node.lo, &node.hi, r_search, ranges);
         group.gather(&tree.boundary, p, ranges, &node.lo, &node.hi, r_search);
@@ -384,30 +388,45 @@ fn solve_group<K: Kernel>(
                     d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
                 }));
             }
-            sel.clear();
-            sel.resize(ng, 0);
-            let mut k = 0;
-            for (j, (&r2, &b)) in d2.iter().zip(&group.idx).enumerate() {
-                sel[k] = j as u32;
-                k += (r2 < r2_search && b as usize != a) as usize;
-            }
-            sel.truncate(k);
-            list.fill(group, &tree.boundary, sel, d2, xa, va, r_search);
             let h0 = if out[a - range.start].h > 0.0 {
                 out[a - range.start].h
             } else {
                 guess(a)
             };
-            match newton::<K>(p.mass[a], h0, list, r_search, params, eps) {
-                Ok(mut s) => {
-                    s.researches = researches;
-                    out[a - range.start] = s;
+            // The list holds the candidates within LIST_MARGIN of this particle's own support
+            // (every trial sum runs over it), not the group's whole search sphere; when h
+            // outgrows it, it is refilled wider from the group, up to the search sphere.
+            let mut r_list = (SUPPORT * h0 * LIST_MARGIN).min(r_search);
+            let (mut h0, mut trials) = (h0, 0);
+            loop {
+                let r2_list = r_list * r_list;
+                sel.clear();
+                sel.resize(ng, 0);
+                let mut k = 0;
+                for (j, (&r2, &b)) in d2.iter().zip(&group.idx).enumerate() {
+                    sel[k] = j as u32;
+                    k += (r2 < r2_list && b as usize != a) as usize;
                 }
-                Err(h_needed) => {
-                    out[a - range.start].h = h_needed;
-                    grow_to = grow_to.max(h_needed);
-                    still.push(a);
+                sel.truncate(k);
+                list.fill(group, &tree.boundary, sel, d2, xa, va, r_list);
+                match newton::<K>(p.mass[a], h0, list, r_list, params, eps) {
+                    Ok(mut s) => {
+                        s.researches = researches;
+                        s.iterations += trials;
+                        out[a - range.start] = s;
+                    }
+                    Err((h_needed, it)) if r_list < r_search && SUPPORT * h_needed <= r_search => {
+                        r_list = (SUPPORT * h_needed * LIST_MARGIN).min(r_search);
+                        (h0, trials) = (h_needed, trials + it);
+                        continue;
+                    }
+                    Err((h_needed, _)) => {
+                        out[a - range.start].h = h_needed;
+                        grow_to = grow_to.max(h_needed);
+                        still.push(a);
+                    }
                 }
+                break;
             }
         }
         // A particle whose support grew past the search sphere: search again, wider. A
@@ -433,8 +452,8 @@ fn solve_group<K: Kernel>(
 
 /// Newton–Raphson with bisection bracket on `f(h) = rho(h) - m (eta/h)^3`. `f < 0` as
 /// `h -> 0` (only the self term, and `eta^3 > W(0)` normalisation) and `f > 0` for large h,
-/// so a bracket always exists. Returns `Err(h)` if the support `2h` leaves the candidate
-/// sphere of radius `r_search` (the caller searches again from `h`). Each trial sums rho and
+/// so a bracket always exists. Returns `Err((h, sums done))` if the support `2h` leaves the
+/// candidate sphere of radius `r_search` (the caller searches again from `h`). Each trial sums rho and
 /// `d rho/d h` only; the velocity divergence and curl are summed once, at the accepted h.
 fn newton<K: Kernel>(
     m_a: f64,
@@ -443,7 +462,7 @@ fn newton<K: Kernel>(
     r_search: f64,
     params: &DensityParams,
     eps: f64,
-) -> Result<Solved, f64> {
+) -> Result<Solved, (f64, usize)> {
     let eta3 = params.eta.powi(3);
     let self_w = 1.0 - eps;
     let (mut lo, mut hi) = (0.0f64, f64::INFINITY);
@@ -452,7 +471,7 @@ fn newton<K: Kernel>(
     loop {
         it += 1;
         if SUPPORT * h > r_search {
-            return Err(h);
+            return Err((h, it - 1));
         }
         let (rho, drho_dh) = rho_sums::<K>(m_a, h, list, self_w);
         let rho_h = m_a * eta3 / (h * h * h);
@@ -508,7 +527,7 @@ fn newton<K: Kernel>(
 /// `rho(h) = sum_b m_b W(r_ab, h)` with the (bias-corrected) self term, and
 /// `d rho/d h = sum_b m_b dW/dh` (Price 2012 eq. 29's sum), in [`LANES`] partial sums.
 /// `W = C/H^3 f(q)` and `dW/dh = -SUPPORT C/H^4 (3 f + q f')` with `H = SUPPORT h`, so the
-/// common factors leave the loop. Leaves the kernel values at h in the list.
+/// common factors leave the loop.
 #[inline]
 fn rho_sums<K: Kernel>(m_a: f64, h: f64, list: &mut List, self_w: f64) -> (f64, f64) {
     let hinv = 1.0 / (SUPPORT * h);
@@ -518,12 +537,11 @@ fn rho_sums<K: Kernel>(m_a: f64, h: f64, list: &mut List, self_w: f64) -> (f64, 
     let blocks = list.r.len() / LANES;
     for i in 0..blocks {
         let s = i * LANES..(i + 1) * LANES;
-        let (r, m) = (&list.r[s.clone()], &list.m[s.clone()]);
-        let (f, dfq) = (&list.f[s.clone()], &list.dfq[s]);
+        let m = &list.m[s.clone()];
+        let (f, qdf) = (&list.f[s.clone()], &list.qdf[s]);
         for l in 0..LANES {
-            let q = r[l] * hinv;
             sw[l] += m[l] * f[l];
-            sd[l] += m[l] * (3.0 * f[l] + q * q * dfq[l]);
+            sd[l] += m[l] * (3.0 * f[l] + qdf[l]);
         }
     }
     let f0 = self_w * m_a * K::f(0.0);
@@ -535,11 +553,15 @@ fn rho_sums<K: Kernel>(m_a: f64, h: f64, list: &mut List, self_w: f64) -> (f64, 
 
 /// Neighbours inside the support and the raw velocity divergence and curl sums at h:
 /// `sum_b m_b v_ab . grad_a W_ab` and `sum_b m_b v_ab x grad_a W_ab` (Price 2012
-/// eqs. 62–63), normalised by the caller. Uses the kernel values [`rho_sums`] left at h.
+/// eqs. 62–63), normalised by the caller.
 #[inline]
-fn velocity_sums<K: Kernel>(h: f64, list: &List) -> (u32, f64, [f64; 3]) {
+fn velocity_sums<K: Kernel>(h: f64, list: &mut List) -> (u32, f64, [f64; 3]) {
     let rmax = SUPPORT * h;
     let hinv = 1.0 / rmax;
+    // f'(q)/q into the q f' buffer (done with), as a map that vectorises.
+    for (g, &r) in list.qdf.iter_mut().zip(&list.r) {
+        *g = K::df_over_q(r * hinv);
+    }
     let mut n = [0u32; LANES];
     let mut div = [0.0; LANES];
     let mut curl = [[0.0; LANES]; 3];
@@ -548,7 +570,7 @@ fn velocity_sums<K: Kernel>(h: f64, list: &List) -> (u32, f64, [f64; 3]) {
     let blocks = list.r.len() / LANES;
     for i in 0..blocks {
         let s = i * LANES..(i + 1) * LANES;
-        let (r, m, dfq) = (&list.r[s.clone()], &list.m[s.clone()], &list.dfq[s.clone()]);
+        let (r, m, dfq) = (&list.r[s.clone()], &list.m[s.clone()], &list.qdf[s.clone()]);
         let (dx, dy, dz) = (&dx[s.clone()], &dy[s.clone()], &dz[s.clone()]);
         let (vx, vy, vz) = (&vx[s.clone()], &vy[s.clone()], &vz[s]);
         for l in 0..LANES {

@@ -51,60 +51,63 @@ pub fn compute_hydro_forces<K: Kernel>(
     extra: Option<&[f64]>,
 ) {
     let n = p.len();
-    let fswitch: Vec<f64> = match viscosity {
-        Some(v) if v.balsara => (0..n)
-            .map(|i| balsara(p.div_v[i], p.curl_v[i], p.sound_speed[i], p.h[i]))
-            .collect(),
-        _ => vec![1.0; n],
+    let balsara_on = matches!(viscosity, Some(v) if v.balsara);
+    let pterm = |p: &Particles, i: usize| p.pressure[i] / (p.omega[i] * p.rho[i] * p.rho[i]);
+    let visitor = {
+        let p = &*p;
+        // Everything the pair loop reads about a partner, in one record; positions and
+        // supports, which the tests read, by coordinate.
+        let gas: Vec<Gas> = (0..n)
+            .into_par_iter()
+            .map(|i| Gas {
+                v: p.vel[i],
+                m: p.mass[i],
+                hinv: 1.0 / (SUPPORT * p.h[i]),
+                fterm: pterm(p, i) + extra.map_or(0.0, |e| e[i] / p.omega[i]),
+                c: p.sound_speed[i],
+                rho: p.rho[i],
+                fswitch: if balsara_on {
+                    balsara(p.div_v[i], p.curl_v[i], p.sound_speed[i], p.h[i])
+                } else {
+                    1.0
+                },
+            })
+            .collect();
+        HydroPairs::<K> {
+            x: [0, 1, 2].map(|k| p.pos.par_iter().map(|x| x[k]).collect()),
+            support2: p.h.par_iter().map(|&h| (SUPPORT * h).powi(2)).collect(),
+            gas,
+            visc: viscosity.copied(),
+            kernel: std::marker::PhantomData,
+        }
     };
-    // Everything the pair loop reads about a particle, in one record.
-    let gas: Vec<Gas> = (0..n)
-        .map(|i| Gas {
-            x: p.pos[i],
-            v: p.vel[i],
-            m: p.mass[i],
-            hinv: 1.0 / (SUPPORT * p.h[i]),
-            support2: (SUPPORT * p.h[i]).powi(2),
-            pterm: p.pressure[i] / (p.omega[i] * p.rho[i] * p.rho[i]),
-            fterm: p.pressure[i] / (p.omega[i] * p.rho[i] * p.rho[i])
-                + extra.map_or(0.0, |e| e[i] / p.omega[i]),
-            c: p.sound_speed[i],
-            rho: p.rho[i],
-            fswitch: fswitch[i],
+    let mut out = vec![Acc::default(); n];
+    tree.mutual_walk(&visitor, &mut out);
+    let du: Vec<(f64, f64)> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let o = &out[i];
+            (
+                pterm(p, i) * o.du_p + o.du_visc,
+                o.vsig.max(2.0 * p.sound_speed[i]),
+            )
         })
         .collect();
-    let mut out = vec![
-        Acc {
-            vsig: 0.0,
-            ..Acc::default()
-        };
-        n
-    ];
-    let visitor = HydroPairs::<K> {
-        x: [0, 1, 2].map(|k| gas.iter().map(|g| g.x[k]).collect()),
-        support2: gas.iter().map(|g| g.support2).collect(),
-        gas: &gas,
-        visc: viscosity.copied(),
-        kernel: std::marker::PhantomData,
-    };
-    tree.mutual_walk(&visitor, &mut out);
-    for (i, o) in out.into_iter().enumerate() {
+    for (i, (o, (du_dt, v_sig))) in out.iter().zip(du).enumerate() {
         p.acc[i] = o.acc;
-        p.du_dt[i] = gas[i].pterm * o.du_p + o.du_visc;
-        p.v_sig[i] = o.vsig.max(2.0 * gas[i].c);
+        p.du_dt[i] = du_dt;
+        p.v_sig[i] = v_sig;
     }
 }
 
+/// What the pair loop reads about a particle besides position and support (72 bytes).
 #[derive(Clone, Copy, Debug)]
 struct Gas {
-    x: [f64; 3],
     v: [f64; 3],
     m: f64,
     hinv: f64,
-    support2: f64,
-    /// `P/(Omega rho^2)`, the energy equation's factor.
-    pterm: f64,
-    /// The momentum equation's factor: `pterm`, plus `extra / Omega` with adaptive softening.
+    /// The momentum equation's factor: `P/(Omega rho^2)`, plus `extra / Omega` with adaptive
+    /// softening.
     fterm: f64,
     c: f64,
     rho: f64,
@@ -120,11 +123,11 @@ struct Acc {
     vsig: f64,
 }
 
-struct HydroPairs<'a, K> {
+struct HydroPairs<K> {
     /// Positions and `(SUPPORT h)^2` by coordinate, tree order: the pair tests' data.
     x: [Vec<f64>; 3],
     support2: Vec<f64>,
-    gas: &'a [Gas],
+    gas: Vec<Gas>,
     visc: Option<ViscosityParams>,
     kernel: std::marker::PhantomData<K>,
 }
@@ -132,7 +135,7 @@ struct HydroPairs<'a, K> {
 /// Partners of one particle tested per block in the leaf loops (a stack buffer).
 const BLOCK: usize = 16;
 
-impl<K: Kernel> HydroPairs<'_, K> {
+impl<K: Kernel> HydroPairs<K> {
     /// One pair: `d = x_a - x_b`, both sides updated. Branch-free: for a receding pair
     /// `w = 0`, so the viscous terms add exact zeros.
     #[inline(always)]
@@ -218,7 +221,7 @@ impl<K: Kernel> HydroPairs<'_, K> {
     }
 }
 
-impl<K: Kernel> PairVisitor for HydroPairs<'_, K> {
+impl<K: Kernel> PairVisitor for HydroPairs<K> {
     type Acc = Acc;
 
     #[inline(always)]

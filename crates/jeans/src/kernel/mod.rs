@@ -137,6 +137,19 @@ impl Kernel for CubicSpline {
             outer
         }
     }
+    /// `f'(q) = 2 f_u'(u)` directly, without the division of `q * df_over_q`.
+    #[inline(always)]
+    fn df(q: f64) -> f64 {
+        let u = 2.0 * q;
+        let t = plus(2.0 - u);
+        let inner = 2.0 * (-3.0 * u + 2.25 * u * u);
+        let outer = 0.0 - 2.0 * (0.75 * t * t);
+        if u < 1.0 {
+            inner
+        } else {
+            outer
+        }
+    }
 }
 
 /// Wendland C2 in 3D (Dehnen & Aly 2012, Table 1): `21/(2 pi) (1-q)^4 (1+4q)`.
