@@ -161,8 +161,9 @@ pub fn compute_density<K: Kernel>(
 const LIST_MARGIN: f64 = 1.05;
 
 /// Particles per neighbour-search group: larger groups share one tree walk and candidate
-/// gather among more particles, at the price of more candidates per particle; the cost was
-/// measured flat between 8 and 48 (`jeans bench sph`, 2e5 particles).
+/// gather among more particles, at the price of more candidates for each particle to scan;
+/// measured (`jeans bench sph --n 300000`, 1 thread, whole step) 16, 32 and 64 cost 3.56,
+/// 3.45 and 3.55 us CPU per particle.
 const GROUP_SIZE: usize = 32;
 
 /// Per-task buffers of the h-rho solve, reused from group to group (no allocation per group).
@@ -359,9 +360,10 @@ fn solve_group<K: Kernel>(
     pending.clear();
     pending.extend(range.clone());
     let guess = |a: usize| p.h[a].clamp(params.h_min.max(f64::MIN_POSITIVE), params.h_max);
-    // Search a little beyond the current h so that the usual small change of h between
-    // steps needs no second search.
-    let mut h_search = pending.iter().map(|&a| guess(a)).fold(0.0, f64::max) * 1.15;
+    // Search a little beyond the predicted h so that the usual small change of h between
+    // steps needs no second search (8%: 2% less CPU per step than 15% on the bench, whose
+    // h changes by ~1e-3 a step; a larger change costs one more gather, not accuracy).
+    let mut h_search = pending.iter().map(|&a| guess(a)).fold(0.0, f64::max) * 1.08;
     let mut researches = 0;
     while !pending.is_empty() {
         let r_search = SUPPORT * h_search;
