@@ -199,9 +199,10 @@ impl Candidates {
 }
 
 /// For each particle `a` (tree order), the sorted indices `b != a` with
-/// `|r_ab| < SUPPORT * h_a` (the gather neighbours that enter the density sum), found the way
-/// the density solve finds them: leaf ranges, [`Candidates`] with periodic images resolved
-/// per leaf, the f32 pre-filter, then the exact f64 test.
+/// `|r_ab| < SUPPORT * h_a` (the gather neighbours that enter the density sum): leaf ranges
+/// from [`ranges_within`] (as the density solve uses them), [`Candidates`] with periodic
+/// images resolved per leaf, the f32 pre-filter, then the exact f64 test. (The density solve
+/// keeps its own arrays with the same image rule and tests in f64 only.)
 pub fn gather_neighbours(tree: &Tree, pos: &[[f64; 3]], h: &[f64]) -> Vec<Vec<u32>> {
     tree.leaves
         .par_iter()
