@@ -247,7 +247,7 @@ pub struct GravitySection {
     pub adaptive_softening: bool,
     /// Multipole expansion order, in [1, 8]. Default 5.
     pub order: usize,
-    /// Opening angle, in (0, 1). Default 0.5.
+    /// Opening angle, in (0, 1). Default 0.55 (`GravityParams::default`).
     pub theta: f64,
     /// Relative force tolerance of the accuracy-driven acceptance, in [0, 1); 0 = the
     /// geometric criterion (theta) alone. Default 0.
@@ -261,8 +261,8 @@ impl Default for GravitySection {
             g: 1.0,
             softening: 0.01,
             adaptive_softening: false,
-            order: 5,
-            theta: 0.5,
+            order: jeans::gravity::fmm::GravityParams::default().order,
+            theta: jeans::gravity::fmm::GravityParams::default().theta,
             tolerance: 0.0,
         }
     }

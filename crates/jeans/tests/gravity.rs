@@ -56,7 +56,7 @@ fn clumps(n: usize, seed: u64) -> Vec<[f64; 3]> {
     pos
 }
 
-/// The default (p = 5, theta = 0.5) meets the 99th percentile <= 1e-3 on a Plummer
+/// The default (p = 5, theta = 0.55, FMM leaves of 32) meets the 99th percentile <= 1e-3 on a Plummer
 /// sphere and on a clumpy model (N = 2e4, softening 1e-3 far below the interparticle
 /// distance), and at fixed theta the error falls with the order, as the expansion theory
 /// says (error ~ theta^p).

@@ -48,14 +48,14 @@ pub struct GravityParams {
 
 impl Default for GravityParams {
     fn default() -> Self {
-        // Measured (jeans bench gravity, Plummer, leaves of 12): p = 5, theta = 0.5 gives a
-        // 99th percentile relative force error of 5.5e-4 at N = 1e4, 5.1e-4 at 2e4 and
-        // 4.1e-4 at 1e5: the 1e-3 goal with a margin of 2 at every N. theta = 0.55 costs
-        // 24% less but reaches 1.0e-3 on the test's Plummer sphere at N = 2e4; theta = 0.6,
-        // 1.5e-3 at N = 1e4; p = 4 needs theta < 0.5; p = 6, theta = 0.6 costs about the same.
+        // Measured (jeans bench gravity, Plummer, FMM leaves of 32, every particle up to
+        // N = 2e4): p = 5, theta = 0.55 gives a 99th percentile relative force error of
+        // 5.2e-4 at N = 1e4, 2e4 and 1e5 (2.9e-4 at 1e6): the 1e-3 goal with a margin of 2
+        // at every N. theta = 0.6 reaches 8.3e-4 to 8.9e-4 at 1e4-2e4 (margin 1.2); theta =
+        // 0.5 costs 20% more for 2.7e-4 to 3.2e-4.
         GravityParams {
             order: 5,
-            theta: 0.5,
+            theta: 0.55,
             mass_dependent_theta: false,
             tolerance: None,
             g: 1.0,

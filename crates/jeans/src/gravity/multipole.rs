@@ -494,7 +494,6 @@ mod tests {
         let mut prev = f64::INFINITY;
         for p in 1..=8 {
             let t = Tables::new(p);
-            let mut mono = vec![0.0; t.len()];
             // Two child cells of the source, shifted to the parent (M2M).
             let zc = [[-0.25, 0.0, 0.0], [0.25, 0.0, 0.0]];
             let zp = [0.05, 0.02, -0.03];

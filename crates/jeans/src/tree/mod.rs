@@ -89,10 +89,9 @@ pub struct Tree {
     pub leaf_size: usize,
 }
 
-/// Default maximum particles per leaf, for the SPH neighbour search and the FMM alike:
-/// measured (`jeans bench gravity`, Plummer N = 1e5, default p = 5, theta = 0.5, CPU time of
-/// the whole bench less its set-up) 8, 12 and 16 cost 8.1, 6.8 and 6.6 us per particle; 12
-/// keeps the SPH gather lists short.
+/// Default maximum particles per leaf (the SPH search's groups build on it; the FMM takes
+/// nodes of up to `gravity::fmm::DEFAULT_FMM_LEAF` particles as its leaves): 12 keeps the
+/// SPH gather lists short.
 pub const DEFAULT_LEAF_SIZE: usize = 12;
 
 /// Below this many particles a subtree is built on one thread.
