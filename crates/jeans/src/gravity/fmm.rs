@@ -557,8 +557,28 @@ impl Walk<'_> {
         if q.is_empty() {
             return;
         }
-        const B: usize = simd::BATCH;
         let nt = self.t.len();
+        na[0].m2l += q.len() as u64;
+        if self.isa != simd::Isa::Avx512 {
+            // Eight lanes of f64 fill 16 AVX2 registers twice over: the batched kernel
+            // spills and is slower there than one pair at a time (measured, N = 1e6,
+            // p = 5: 5.4 against 4.1 us per particle).
+            let mut d = [0.0; 165];
+            for e in q {
+                let (ia, ib) = (e.a as usize * nt, e.b as usize * nt);
+                self.t.derivatives_reduced(e.r, &mut d[..nt]);
+                self.t.m2l_mutual_reduced(
+                    &d[..nt],
+                    self.g,
+                    &self.up.reduced[ia..ia + nt],
+                    &self.up.reduced[ib..ib + nt],
+                    &mut na[e.a as usize - a0].local,
+                    &mut nb[e.b as usize - b0].local,
+                );
+            }
+            return;
+        }
+        const B: usize = simd::BATCH;
         let mut buf = vec![[0.0; B]; 4 * nt];
         let (ma, rest) = buf.split_at_mut(nt);
         let (mb, rest) = rest.split_at_mut(nt);
@@ -589,7 +609,6 @@ impl Walk<'_> {
                 }
             }
         }
-        na[0].m2l += q.len() as u64;
     }
 
     /// The separation `z_a - z_b` if cells a and b are accepted for an M2L
@@ -756,8 +775,30 @@ impl Walk<'_> {
                 return false;
             }
         }
-        const B: usize = simd::BATCH;
         let nt = self.t.len();
+        nb.m2p += range.len() as u64;
+        if self.isa != simd::Isa::Avx512 {
+            // One particle at a time, as for the M2L (see `flush_m2l`).
+            let mb = &self.up.reduced[b * nt..(b + 1) * nt];
+            let mut d = [0.0; 165];
+            for (i, oi) in range.zip(pa.iter_mut()) {
+                let r = [
+                    self.pos[i][0] - zb[0],
+                    self.pos[i][1] - zb[1],
+                    self.pos[i][2] - zb[2],
+                ];
+                self.t.derivatives_reduced(r, &mut d[..nt]);
+                let (phi, acc) =
+                    self.t
+                        .m2p_p2l_reduced(&d[..nt], self.g, self.mass[i], mb, &mut nb.local);
+                oi.pot += phi;
+                for k in 0..3 {
+                    oi.acc[k] += acc[k];
+                }
+            }
+            return true;
+        }
+        const B: usize = simd::BATCH;
         let mb = &self.up.reduced[b * nt..(b + 1) * nt];
         let mut lb = vec![[0.0; B]; nt];
         let start = range.start;
@@ -783,7 +824,6 @@ impl Walk<'_> {
         for &k in &self.m2l_writes {
             nb.local[k] += lb[k].iter().sum::<f64>();
         }
-        nb.m2p += range.len() as u64;
         true
     }
 

@@ -103,10 +103,87 @@ fn row_portable(xi: f64, yi: f64, zi: f64, gmi: f64, b: &mut LeafBuf) -> [f64; 4
     row_generic::<4>(xi, yi, zi, gmi, b)
 }
 
+/// AVX2 has no f64 reciprocal square root: take the f32 one (12 bits) and refine it by
+/// three Newton steps (24, 48, then ~1 ulp). r^2 outside [1e-30, 1e30] (beyond f32's range
+/// or near it) takes the exact division instead, for the whole group of four.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn row_avx2(xi: f64, yi: f64, zi: f64, gmi: f64, b: &mut LeafBuf) -> [f64; 4] {
-    row_generic::<4>(xi, yi, zi, gmi, b)
+    use std::arch::x86_64::*;
+    let n = b.x.len();
+    let (vx, vy, vz, vg) = (
+        _mm256_set1_pd(xi),
+        _mm256_set1_pd(yi),
+        _mm256_set1_pd(zi),
+        _mm256_set1_pd(gmi),
+    );
+    let (half, three_halves, one) = (
+        _mm256_set1_pd(0.5),
+        _mm256_set1_pd(1.5),
+        _mm256_set1_pd(1.0),
+    );
+    let (lo, hi) = (_mm256_set1_pd(1e-30), _mm256_set1_pd(1e30));
+    let mut ax = _mm256_setzero_pd();
+    let mut ay = _mm256_setzero_pd();
+    let mut az = _mm256_setzero_pd();
+    let mut pot = _mm256_setzero_pd();
+    let mut c = 0;
+    while c < n {
+        // SAFETY: c + 4 <= n for every slice (all have the padded length n, a multiple of 8).
+        let (bx, by, bz, bg) = (
+            _mm256_loadu_pd(b.x.as_ptr().add(c)),
+            _mm256_loadu_pd(b.y.as_ptr().add(c)),
+            _mm256_loadu_pd(b.z.as_ptr().add(c)),
+            _mm256_loadu_pd(b.gm.as_ptr().add(c)),
+        );
+        let (dx, dy, dz) = (
+            _mm256_sub_pd(vx, bx),
+            _mm256_sub_pd(vy, by),
+            _mm256_sub_pd(vz, bz),
+        );
+        let r2 = _mm256_fmadd_pd(dx, dx, _mm256_fmadd_pd(dy, dy, _mm256_mul_pd(dz, dz)));
+        let out_of_range = _mm256_movemask_pd(_mm256_or_pd(
+            _mm256_cmp_pd::<_CMP_LT_OQ>(r2, lo),
+            _mm256_cmp_pd::<_CMP_GT_OQ>(r2, hi),
+        ));
+        let y = if out_of_range == 0 {
+            let hr2 = _mm256_mul_pd(half, r2);
+            let mut y = _mm256_cvtps_pd(_mm_rsqrt_ps(_mm256_cvtpd_ps(r2)));
+            for _ in 0..3 {
+                y = _mm256_mul_pd(y, _mm256_fnmadd_pd(hr2, _mm256_mul_pd(y, y), three_halves));
+            }
+            y
+        } else {
+            _mm256_div_pd(one, _mm256_sqrt_pd(r2))
+        };
+        let f = _mm256_mul_pd(_mm256_mul_pd(y, y), y);
+        let (fx, fy, fz) = (
+            _mm256_mul_pd(f, dx),
+            _mm256_mul_pd(f, dy),
+            _mm256_mul_pd(f, dz),
+        );
+        ax = _mm256_fnmadd_pd(bg, fx, ax);
+        ay = _mm256_fnmadd_pd(bg, fy, ay);
+        az = _mm256_fnmadd_pd(bg, fz, az);
+        pot = _mm256_fnmadd_pd(bg, y, pot);
+        let (pax, pay, paz, pp) = (
+            b.ax.as_mut_ptr().add(c),
+            b.ay.as_mut_ptr().add(c),
+            b.az.as_mut_ptr().add(c),
+            b.pot.as_mut_ptr().add(c),
+        );
+        _mm256_storeu_pd(pax, _mm256_fmadd_pd(vg, fx, _mm256_loadu_pd(pax)));
+        _mm256_storeu_pd(pay, _mm256_fmadd_pd(vg, fy, _mm256_loadu_pd(pay)));
+        _mm256_storeu_pd(paz, _mm256_fmadd_pd(vg, fz, _mm256_loadu_pd(paz)));
+        _mm256_storeu_pd(pp, _mm256_fnmadd_pd(vg, y, _mm256_loadu_pd(pp)));
+        c += 4;
+    }
+    let sum = |v: __m256d| {
+        let mut a = [0.0; 4];
+        _mm256_storeu_pd(a.as_mut_ptr(), v);
+        (a[0] + a[1]) + (a[2] + a[3])
+    };
+    [sum(ax), sum(ay), sum(az), sum(pot)]
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -418,6 +495,10 @@ mod tests {
         let bz: Vec<f64> = (0..n).map(|_| rng.next_f64()).collect();
         let mut bgm: Vec<f64> = (0..n).map(|_| 0.5 + rng.next_f64()).collect();
         bgm[n - 1] = 0.0;
+        // One source 1e16 away takes the AVX2 path's exact fallback for its group.
+        let (mut bx, mut by) = (bx, by);
+        bx[5] = 1e16;
+        by[5] = -3e15;
         let (xi, yi, zi, gmi) = (2.5, -1.0, 0.3, 0.7);
         let mut isas = vec![Isa::Portable];
         if isa() != Isa::Portable {
