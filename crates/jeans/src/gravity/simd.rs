@@ -337,28 +337,63 @@ fn lanes_mut<const B: bool>(x: &mut [Lane8]) -> &mut [F8<B>] {
     unsafe { std::slice::from_raw_parts_mut(x.as_mut_ptr().cast(), x.len()) }
 }
 
-/// `BATCH` mutual M2Ls at order `p` (lane l: separation `r[.][l]`, reduced multipoles
-/// `ma[.][l]`, `mb[.][l]`); writes each pair's contributions to `la`, `lb` (k_z <= 1).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn m2l_batch(
-    isa: Isa,
-    p: usize,
-    r: [Lane8; 3],
-    g: f64,
-    ma: &[Lane8],
-    mb: &[Lane8],
-    la: &mut [Lane8],
-    lb: &mut [Lane8],
-) {
-    match isa {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: `isa()` returned Avx512 only where the CPU has AVX-512F (and so FMA).
-        Isa::Avx512 => unsafe { m2l_batch_avx512(p, r, g, ma, mb, la, lb) },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: `isa()` returned Avx2 only where the CPU has AVX2 and FMA.
-        Isa::Avx2 => unsafe { m2l_batch_avx2(p, r, g, ma, mb, la, lb) },
-        _ => m2l_batch_generic::<false>(p, r, g, ma, mb, la, lb),
-    }
+/// Defines `$name(isa, args)`: the lane-generic `$generic` compiled for AVX-512 or AVX2 (both
+/// with FMA) where `isa` says the CPU has it, else the portable build without fused
+/// multiply-adds.
+macro_rules! lane_dispatch {
+    ($(#[$meta:meta])* $name:ident = $generic:ident($($arg:ident: $ty:ty),*) -> $ret:ty) => {
+        $(#[$meta])*
+        #[allow(clippy::too_many_arguments, clippy::unused_unit)]
+        pub(super) fn $name(isa: Isa, $($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,fma")]
+            unsafe fn avx512($($arg: $ty),*) -> $ret {
+                $generic::<true>($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx2($($arg: $ty),*) -> $ret {
+                $generic::<true>($($arg),*)
+            }
+            match isa {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `isa()` returned Avx512 only where the CPU has AVX-512F (and FMA).
+                Isa::Avx512 => unsafe { avx512($($arg),*) },
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `isa()` returned Avx2 only where the CPU has AVX2 and FMA.
+                Isa::Avx2 => unsafe { avx2($($arg),*) },
+                _ => $generic::<false>($($arg),*),
+            }
+        }
+    };
+}
+
+lane_dispatch! {
+    /// `BATCH` mutual M2Ls at order `p` (lane l: separation `r[.][l]`, reduced multipoles
+    /// `ma[.][l]`, `mb[.][l]`); writes each pair's contributions to `la`, `lb` (k_z <= 1).
+    m2l_batch = m2l_batch_generic(
+        p: usize,
+        r: [Lane8; 3],
+        g: f64,
+        ma: &[Lane8],
+        mb: &[Lane8],
+        la: &mut [Lane8],
+        lb: &mut [Lane8]
+    ) -> ()
+}
+
+lane_dispatch! {
+    /// `BATCH` particle-cell interactions with one cell (lane l: particle at `z_B + r[.][l]`
+    /// of `G m = gm[l]`; zero for unused lanes): each particle's `[phi, a_x, a_y, a_z]`, and
+    /// each lane's P2L added to `lb`.
+    m2p_batch = m2p_batch_generic(
+        p: usize,
+        r: [Lane8; 3],
+        g: f64,
+        gm: Lane8,
+        mb: &[f64],
+        lb: &mut [Lane8]
+    ) -> [Lane8; 4]
 }
 
 #[inline(always)]
@@ -382,57 +417,6 @@ fn m2l_batch_generic<const B: bool>(
     );
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,fma")]
-unsafe fn m2l_batch_avx512(
-    p: usize,
-    r: [Lane8; 3],
-    g: f64,
-    ma: &[Lane8],
-    mb: &[Lane8],
-    la: &mut [Lane8],
-    lb: &mut [Lane8],
-) {
-    m2l_batch_generic::<true>(p, r, g, ma, mb, la, lb)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn m2l_batch_avx2(
-    p: usize,
-    r: [Lane8; 3],
-    g: f64,
-    ma: &[Lane8],
-    mb: &[Lane8],
-    la: &mut [Lane8],
-    lb: &mut [Lane8],
-) {
-    m2l_batch_generic::<true>(p, r, g, ma, mb, la, lb)
-}
-
-/// `BATCH` particle-cell interactions with one cell (lane l: particle at `z_B + r[.][l]`
-/// of `G m = gm[l]`; zero for unused lanes): each particle's `[phi, a_x, a_y, a_z]`, and
-/// each lane's P2L added to `lb`.
-pub(super) fn m2p_batch(
-    isa: Isa,
-    p: usize,
-    r: [Lane8; 3],
-    g: f64,
-    gm: Lane8,
-    mb: &[f64],
-    lb: &mut [Lane8],
-) -> [Lane8; 4] {
-    match isa {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: `isa()` returned Avx512 only where the CPU has AVX-512F (and so FMA).
-        Isa::Avx512 => unsafe { m2p_batch_avx512(p, r, g, gm, mb, lb) },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: `isa()` returned Avx2 only where the CPU has AVX2 and FMA.
-        Isa::Avx2 => unsafe { m2p_batch_avx2(p, r, g, gm, mb, lb) },
-        _ => m2p_batch_generic::<false>(p, r, g, gm, mb, lb),
-    }
-}
-
 #[inline(always)]
 fn m2p_batch_generic<const B: bool>(
     p: usize,
@@ -451,32 +435,6 @@ fn m2p_batch_generic<const B: bool>(
         lanes_mut(lb),
     )
     .map(|v| v.0)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,fma")]
-unsafe fn m2p_batch_avx512(
-    p: usize,
-    r: [Lane8; 3],
-    g: f64,
-    gm: Lane8,
-    mb: &[f64],
-    lb: &mut [Lane8],
-) -> [Lane8; 4] {
-    m2p_batch_generic::<true>(p, r, g, gm, mb, lb)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn m2p_batch_avx2(
-    p: usize,
-    r: [Lane8; 3],
-    g: f64,
-    gm: Lane8,
-    mb: &[f64],
-    lb: &mut [Lane8],
-) -> [Lane8; 4] {
-    m2p_batch_generic::<true>(p, r, g, gm, mb, lb)
 }
 
 #[cfg(test)]
