@@ -50,7 +50,7 @@ impl Default for GravityParams {
     fn default() -> Self {
         // Measured (jeans bench gravity, Plummer, FMM leaves of 32, every particle up to
         // N = 2e4): p = 5, theta = 0.55 gives a 99th percentile relative force error of
-        // 5.2e-4 at N = 1e4, 2e4 and 1e5 (2.9e-4 at 1e6): the 1e-3 goal with a margin of 2
+        // 5.2e-4 at N = 1e4, 2e4 and 1e5 (1.7e-4 at 1e6): the 1e-3 goal with a margin of 2
         // at every N. theta = 0.6 reaches 8.3e-4 to 8.9e-4 at 1e4-2e4 (margin 1.2); theta =
         // 0.5 costs 20% more for 2.7e-4 to 3.2e-4.
         GravityParams {
@@ -66,7 +66,8 @@ impl Default for GravityParams {
 
 /// Default [`GravityParams::leaf_size`]. With the vector P2P a leaf pair is cheap and an M2L
 /// is not: measured (`jeans bench gravity --n 1000000 --theta 0.65`, Plummer, one thread,
-/// AVX-512) leaves of 12, 24 and 32 cost 3.8, 2.9 and 2.8 us of CPU time per particle.
+/// AVX-512, before the batched M2L) leaves of 12, 24 and 32 cost 3.8, 2.9 and 2.8 us of CPU
+/// time per particle.
 pub const DEFAULT_FMM_LEAF: usize = 32;
 
 /// Accelerations and potentials (tree order) and what the walk did.
