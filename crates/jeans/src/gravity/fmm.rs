@@ -83,13 +83,8 @@ pub struct GravityResult {
 
 /// Per-node data of the upward pass (read-only during the walk).
 struct Upward {
-    z: Vec<[f64; 3]>,
-    rmax: Vec<f64>,
-    /// `r_max / theta(M)`: the MAC radius.
-    rcrit: Vec<f64>,
-    mass: Vec<f64>,
-    /// Largest softening support `3 eps` in the node.
-    hsoft: Vec<f64>,
+    /// Expansion centre, radii, mass and softening support of each node.
+    geom: Vec<Geom>,
     mult: Vec<f64>,
     /// The multipoles in the reduced form the M2L uses ([`Tables::reduce_multipoles`]).
     reduced: Vec<f64>,
@@ -97,6 +92,20 @@ struct Upward {
     nsub: Vec<usize>,
     /// Accuracy-driven acceptance: tolerance, smallest |a| per node, order, G.
     tolerance: Option<(f64, Vec<f64>, i32, f64)>,
+}
+
+/// A node's expansion centre, radii, mass and softening support, in one cache line (the
+/// walk reads them together for every pair it tests).
+#[derive(Clone, Copy, Default)]
+#[repr(align(64))]
+struct Geom {
+    z: [f64; 3],
+    rmax: f64,
+    /// `r_max / theta(M)`: the MAC radius.
+    rcrit: f64,
+    mass: f64,
+    /// Largest softening support `3 eps` in the node.
+    hsoft: f64,
 }
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -146,6 +155,7 @@ pub fn fmm_gravity(
     if n == 0 {
         return Ok(GravityResult::default());
     }
+    let leaves = GravityLeaves::new(tree, params.leaf_size);
     let amin = match params.tolerance {
         None => None,
         Some(tol) if tol > 0.0 && tol.is_finite() => {
@@ -161,7 +171,6 @@ pub fn fmm_gravity(
                 leaf_size: params.leaf_size,
             };
             let first = fmm_gravity(tree, pos, mass, eps, &rough)?;
-            let leaves = GravityLeaves::new(tree, params.leaf_size);
             let mut amin = vec![f64::INFINITY; tree.nodes.len()];
             for i in (0..tree.nodes.len()).rev() {
                 let node = tree.nodes[i];
@@ -186,7 +195,6 @@ pub fn fmm_gravity(
         Some(tol) => return Err(format!("gravity: tolerance = {tol} must be finite and > 0")),
     };
     let t = Tables::new(params.order);
-    let leaves = GravityLeaves::new(tree, params.leaf_size);
     let mut up = upward(tree, &leaves, &t, pos, mass, eps);
     set_critical_radii(&mut up, params);
     if let Some((tol, amin)) = amin {
@@ -208,15 +216,6 @@ pub fn fmm_gravity(
         },
         isa: simd::isa(),
         leaf: &leaves.leaf,
-        geom: (0..tree.nodes.len())
-            .map(|i| Geom {
-                z: up.z[i],
-                rmax: up.rmax[i],
-                rcrit: up.rcrit[i],
-                mass: up.mass[i],
-                hsoft: up.hsoft[i],
-            })
-            .collect(),
         m2l_reads: (0..t.len())
             .filter(|&k| t.exps[k][2] <= 1 && t.degree[k] != 1)
             .collect(),
@@ -288,17 +287,12 @@ fn upward(
     let nn = tree.nodes.len();
     let nt = t.len();
     let mut up = Upward {
-        z: vec![[0.0; 3]; nn],
-        rmax: vec![0.0; nn],
-        rcrit: vec![0.0; nn],
-        mass: vec![0.0; nn],
-        hsoft: vec![0.0; nn],
+        geom: vec![Geom::default(); nn],
         mult: vec![0.0; nn * nt],
         reduced: vec![0.0; nn * nt],
         nsub: vec![1; nn],
         tolerance: None,
     };
-    let mut node_mass = vec![0.0; nn];
     for i in (0..nn).rev() {
         let node = tree.nodes[i];
         if !leaves.active[i] {
@@ -311,7 +305,9 @@ fn upward(
                 for k in 0..3 {
                     c[k] += mass[a] * pos[a][k];
                 }
-                up.hsoft[i] = up.hsoft[i].max(super::softening::SUPPORT_PER_EPS * eps[a]);
+                up.geom[i].hsoft = up.geom[i]
+                    .hsoft
+                    .max(super::softening::SUPPORT_PER_EPS * eps[a]);
             }
             let z = if m > 0.0 {
                 [c[0] / m, c[1] / m, c[2] / m]
@@ -325,14 +321,16 @@ fn upward(
                 r2 = r2.max(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
                 t.p2m(mass[a], pos[a], z, mult);
             }
-            up.z[i] = z;
-            up.rmax[i] = r2.sqrt();
-            node_mass[i] = m;
+            up.geom[i].z = z;
+            up.geom[i].rmax = r2.sqrt();
+            up.geom[i].mass = m;
         } else {
             let (l, r) = (i + 1, node.right as usize);
-            let m = node_mass[l] + node_mass[r];
+            let m = up.geom[l].mass + up.geom[r].mass;
             let z = if m > 0.0 {
-                [0, 1, 2].map(|k| (node_mass[l] * up.z[l][k] + node_mass[r] * up.z[r][k]) / m)
+                [0, 1, 2].map(|k| {
+                    (up.geom[l].mass * up.geom[l].z[k] + up.geom[r].mass * up.geom[r].z[k]) / m
+                })
             } else {
                 centre(&node.lo, &node.hi)
             };
@@ -341,10 +339,14 @@ fn upward(
             let parent = &mut head[i * nt..];
             let mut rmax: f64 = 0.0;
             for c in [l, r] {
-                let d = [up.z[c][0] - z[0], up.z[c][1] - z[1], up.z[c][2] - z[2]];
+                let d = [
+                    up.geom[c].z[0] - z[0],
+                    up.geom[c].z[1] - z[1],
+                    up.geom[c].z[2] - z[2],
+                ];
                 let off = (c - i - 1) * nt;
                 t.m2m(&tail[off..off + nt], d, parent);
-                rmax = rmax.max((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() + up.rmax[c]);
+                rmax = rmax.max((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() + up.geom[c].rmax);
             }
             // The box's farthest corner bounds the radius too; take the tighter bound.
             let corner = (0..3)
@@ -356,11 +358,11 @@ fn upward(
                 })
                 .sum::<f64>()
                 .sqrt();
-            up.rmax[i] = rmax.min(corner);
+            up.geom[i].rmax = rmax.min(corner);
 
-            up.z[i] = z;
-            up.hsoft[i] = up.hsoft[l].max(up.hsoft[r]);
-            node_mass[i] = m;
+            up.geom[i].z = z;
+            up.geom[i].hsoft = up.geom[l].hsoft.max(up.geom[r].hsoft);
+            up.geom[i].mass = m;
         }
     }
     // Subtree sizes of every node (the walk slices by them, also below gravity leaves).
@@ -370,7 +372,6 @@ fn upward(
             up.nsub[i] = 1 + up.nsub[i + 1] + up.nsub[node.right as usize];
         }
     }
-    up.mass = node_mass;
     for (i, (m, r)) in up
         .mult
         .chunks_exact(nt)
@@ -388,11 +389,11 @@ fn upward(
 fn set_critical_radii(up: &mut Upward, params: &GravityParams) {
     let p = params.order as i32;
     let t0 = params.theta;
-    let total = up.mass[0];
+    let total = up.geom[0].mass;
     let lhs0 = t0.powi(p + 2) / (1.0 - t0).powi(2);
-    for i in 0..up.rmax.len() {
-        let theta = if params.mass_dependent_theta && total > 0.0 && up.mass[i] > 0.0 {
-            let target = lhs0 * (up.mass[i] / total).powf(-1.0 / 3.0);
+    for i in 0..up.geom.len() {
+        let theta = if params.mass_dependent_theta && total > 0.0 && up.geom[i].mass > 0.0 {
+            let target = lhs0 * (up.geom[i].mass / total).powf(-1.0 / 3.0);
             // theta^(p+2)/(1-theta)^2 increases from 0 to infinity on (0, 1): bisect.
             let (mut lo, mut hi): (f64, f64) = (t0, 0.99);
             if hi.powi(p + 2) / (1.0 - hi).powi(2) <= target {
@@ -411,7 +412,7 @@ fn set_critical_radii(up: &mut Upward, params: &GravityParams) {
         } else {
             t0
         };
-        up.rcrit[i] = up.rmax[i] / theta;
+        up.geom[i].rcrit = up.geom[i].rmax / theta;
     }
 }
 
@@ -435,24 +436,10 @@ struct Walk<'a> {
     isa: simd::Isa,
     /// Gravity leaves ([`GravityLeaves`]).
     leaf: &'a [bool],
-    /// What the acceptance test reads of each node, one cache line per node.
-    geom: Vec<Geom>,
     /// Reduced multipole coefficients the M2L reads (n_z <= 1, no dipole) and local ones it
     /// writes (k_z <= 1).
     m2l_reads: Vec<usize>,
     m2l_writes: Vec<usize>,
-}
-
-/// A node's expansion centre, radii, mass and softening support, packed (the walk reads them
-/// together for every pair it tests).
-#[derive(Clone, Copy, Default)]
-#[repr(align(64))]
-struct Geom {
-    z: [f64; 3],
-    rmax: f64,
-    rcrit: f64,
-    mass: f64,
-    hsoft: f64,
 }
 
 /// An accepted cell pair whose M2L waits for a full batch: a in the first subtree of the
@@ -563,7 +550,8 @@ impl Walk<'_> {
         if self.isa != simd::Isa::Avx512 {
             // Eight lanes of f64 fill 16 AVX2 registers twice over: the batched kernel
             // spills and is slower there than one pair at a time (measured, N = 1e6,
-            // p = 5: 5.4 against 4.1 us per particle).
+            // p = 5, theta 0.65, one thread, CPU time of the whole force: AVX2 3.25
+            // against 3.13 us per particle, portable code 6.87 against 5.36).
             let mut d = [0.0; 165];
             for e in q {
                 let (ia, ib) = (e.a as usize * nt, e.b as usize * nt);
@@ -580,45 +568,49 @@ impl Walk<'_> {
             return;
         }
         const B: usize = simd::BATCH;
-        let mut buf = vec![[0.0; B]; 4 * nt];
-        let (ma, rest) = buf.split_at_mut(nt);
-        let (mb, rest) = rest.split_at_mut(nt);
-        let (la, lb) = rest.split_at_mut(nt);
-        let reduced = &self.up.reduced;
-        for chunk in q.chunks(B) {
-            // Unused lanes compute a harmless pair at unit distance; they are not added.
-            let mut r = [[1.0; B], [0.0; B], [0.0; B]];
-            for (l, e) in chunk.iter().enumerate() {
-                let (ia, ib) = (e.a as usize * nt, e.b as usize * nt);
-                for k in 0..3 {
-                    r[k][l] = e.r[k];
+        LANE_SCRATCH.with_borrow_mut(|buf| {
+            if buf.len() < 4 * nt {
+                buf.resize(4 * nt, [0.0; B]);
+            }
+            let (ma, rest) = buf.split_at_mut(nt);
+            let (mb, rest) = rest.split_at_mut(nt);
+            let (la, lb) = rest.split_at_mut(nt);
+            let reduced = &self.up.reduced;
+            for chunk in q.chunks(B) {
+                // Unused lanes compute a harmless pair at unit distance; they are not added.
+                let mut r = [[1.0; B], [0.0; B], [0.0; B]];
+                for (l, e) in chunk.iter().enumerate() {
+                    let (ia, ib) = (e.a as usize * nt, e.b as usize * nt);
+                    for k in 0..3 {
+                        r[k][l] = e.r[k];
+                    }
+                    for &n in &self.m2l_reads {
+                        ma[n][l] = reduced[ia + n];
+                        mb[n][l] = reduced[ib + n];
+                    }
                 }
-                for &n in &self.m2l_reads {
-                    ma[n][l] = reduced[ia + n];
-                    mb[n][l] = reduced[ib + n];
+                simd::m2l_batch(self.isa, self.t.order, r, self.g, ma, mb, la, lb);
+                for (l, e) in chunk.iter().enumerate() {
+                    let (da, db) = (
+                        &mut na[e.a as usize - a0].local,
+                        &mut nb[e.b as usize - b0].local,
+                    );
+                    for &k in &self.m2l_writes {
+                        da[k] += la[k][l];
+                        db[k] += lb[k][l];
+                    }
                 }
             }
-            simd::m2l_batch(self.isa, self.t.order, r, self.g, ma, mb, la, lb);
-            for (l, e) in chunk.iter().enumerate() {
-                let (da, db) = (
-                    &mut na[e.a as usize - a0].local,
-                    &mut nb[e.b as usize - b0].local,
-                );
-                for &k in &self.m2l_writes {
-                    da[k] += la[k][l];
-                    db[k] += lb[k][l];
-                }
-            }
-        }
+        });
     }
 
     /// The separation `z_a - z_b` if cells a and b are accepted for an M2L
     /// ([`Self::acceptable`]).
     fn accept(&self, a: usize, b: usize) -> Option<[f64; 3]> {
         let r = [
-            self.geom[a].z[0] - self.geom[b].z[0],
-            self.geom[a].z[1] - self.geom[b].z[1],
-            self.geom[a].z[2] - self.geom[b].z[2],
+            self.up.geom[a].z[0] - self.up.geom[b].z[0],
+            self.up.geom[a].z[1] - self.up.geom[b].z[1],
+            self.up.geom[a].z[2] - self.up.geom[b].z[2],
         ];
         let dist = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
         self.acceptable(dist, self.cell(a), self.cell(b))
@@ -628,11 +620,11 @@ impl Walk<'_> {
     /// A node as one side of the acceptance test.
     fn cell(&self, i: usize) -> Side {
         Side {
-            radius: self.geom[i].rmax,
-            rcrit: self.geom[i].rcrit,
-            mass: self.geom[i].mass,
+            radius: self.up.geom[i].rmax,
+            rcrit: self.up.geom[i].rcrit,
+            mass: self.up.geom[i].mass,
             node: i,
-            soft: self.geom[i].hsoft,
+            soft: self.up.geom[i].hsoft,
         }
     }
 
@@ -688,7 +680,7 @@ impl Walk<'_> {
                 }
             }
             (false, false) => {
-                let (ra, rb) = (self.geom[a].rmax, self.geom[b].rmax);
+                let (ra, rb) = (self.up.geom[a].rmax, self.up.geom[b].rmax);
                 if (ta.count + tb.count) as usize > TASK_CUTOFF && ra < 2.0 * rb && rb < 2.0 * ra {
                     // Both split; the two pairs of each round touch disjoint subtrees.
                     let sa = self.split(a, na, pa);
@@ -751,10 +743,10 @@ impl Walk<'_> {
     /// limits the accuracy of an M2L (a sparse leaf can be wide), does not enter, and B need
     /// not be opened down to its leaves. Returns false (nothing done) otherwise.
     fn leaf_cell(&self, a: usize, pa: &mut [ParticleAcc], b: usize, nb: &mut NodeAcc) -> bool {
-        let zb = self.geom[b].z;
-        let rb = self.geom[b].rmax;
+        let zb = self.up.geom[b].z;
+        let rb = self.up.geom[b].rmax;
         let range = self.tree.nodes[a].range();
-        if self.geom[a].rmax < rb {
+        if self.up.geom[a].rmax < rb {
             return false;
         }
         for i in range.clone() {
@@ -801,30 +793,39 @@ impl Walk<'_> {
         }
         const B: usize = simd::BATCH;
         let mb = &self.up.reduced[b * nt..(b + 1) * nt];
-        let mut lb = vec![[0.0; B]; nt];
-        let start = range.start;
-        for (c, chunk) in pa.chunks_mut(B).enumerate() {
-            // Unused lanes: a massless particle at unit distance (no P2L, result not used).
-            let mut r = [[1.0; B], [0.0; B], [0.0; B]];
-            let mut gm = [0.0; B];
-            for l in 0..chunk.len() {
-                let i = start + c * B + l;
-                for k in 0..3 {
-                    r[k][l] = self.pos[i][k] - zb[k];
-                }
-                gm[l] = self.g * self.mass[i];
+        LANE_SCRATCH.with_borrow_mut(|buf| {
+            if buf.len() < nt {
+                buf.resize(nt, [0.0; B]);
             }
-            let f = simd::m2p_batch(self.isa, self.t.order, r, self.g, gm, mb, &mut lb);
-            for (l, oi) in chunk.iter_mut().enumerate() {
-                oi.pot += f[0][l];
-                for k in 0..3 {
-                    oi.acc[k] += f[1 + k][l];
+            let lb = &mut buf[..nt];
+            // The kernel accumulates into the entries it writes: zero those.
+            for &k in &self.m2l_writes {
+                lb[k] = [0.0; B];
+            }
+            let start = range.start;
+            for (c, chunk) in pa.chunks_mut(B).enumerate() {
+                // Unused lanes: a massless particle at unit distance (no P2L, result not used).
+                let mut r = [[1.0; B], [0.0; B], [0.0; B]];
+                let mut gm = [0.0; B];
+                for l in 0..chunk.len() {
+                    let i = start + c * B + l;
+                    for k in 0..3 {
+                        r[k][l] = self.pos[i][k] - zb[k];
+                    }
+                    gm[l] = self.g * self.mass[i];
+                }
+                let f = simd::m2p_batch(self.isa, self.t.order, r, self.g, gm, mb, lb);
+                for (l, oi) in chunk.iter_mut().enumerate() {
+                    oi.pot += f[0][l];
+                    for k in 0..3 {
+                        oi.acc[k] += f[1 + k][l];
+                    }
                 }
             }
-        }
-        for &k in &self.m2l_writes {
-            nb.local[k] += lb[k].iter().sum::<f64>();
-        }
+            for &k in &self.m2l_writes {
+                nb.local[k] += lb[k].iter().sum::<f64>();
+            }
+        });
         true
     }
 
@@ -887,7 +888,7 @@ impl Walk<'_> {
             let g = (nb.lo[k] - na.hi[k]).max(na.lo[k] - nb.hi[k]).max(0.0);
             gap2 += g * g;
         }
-        let h = self.geom[a].hsoft.max(self.geom[b].hsoft);
+        let h = self.up.geom[a].hsoft.max(self.up.geom[b].hsoft);
         gap2 > h * h && gap2 > 0.0
     }
 
@@ -904,45 +905,76 @@ impl Walk<'_> {
         let s = &self.soa;
         let nb = rb.len();
         let padded = nb.div_ceil(simd::PAD) * simd::PAD;
-        let mut bx = [0.0; P2P_MAX];
-        let mut by = [0.0; P2P_MAX];
-        let mut bz = [0.0; P2P_MAX];
-        let mut bgm = [0.0; P2P_MAX];
-        for j in 0..padded {
-            let src = rb.start + if j < nb { j } else { 0 };
-            bx[j] = s.x[src];
-            by[j] = s.y[src];
-            bz[j] = s.z[src];
-            bgm[j] = if j < nb { s.gm[src] } else { 0.0 };
-        }
-        let mut b_ax = [0.0; P2P_MAX];
-        let mut b_ay = [0.0; P2P_MAX];
-        let mut b_az = [0.0; P2P_MAX];
-        let mut b_pot = [0.0; P2P_MAX];
-        let mut buf = simd::LeafBuf {
-            x: &bx[..padded],
-            y: &by[..padded],
-            z: &bz[..padded],
-            gm: &bgm[..padded],
-            ax: &mut b_ax[..padded],
-            ay: &mut b_ay[..padded],
-            az: &mut b_az[..padded],
-            pot: &mut b_pot[..padded],
-        };
-        for (i, oi) in ra.zip(pa.iter_mut()) {
-            let a = simd::p2p_row(self.isa, s.x[i], s.y[i], s.z[i], s.gm[i], &mut buf);
-            oi.acc[0] += a[0];
-            oi.acc[1] += a[1];
-            oi.acc[2] += a[2];
-            oi.pot += a[3];
-        }
-        for (j, oj) in pb.iter_mut().enumerate().take(nb) {
-            oj.acc[0] += b_ax[j];
-            oj.acc[1] += b_ay[j];
-            oj.acc[2] += b_az[j];
-            oj.pot += b_pot[j];
-        }
+        P2P_SCRATCH.with_borrow_mut(|w| {
+            // Every entry below `padded` is written here: no zeroing of the whole buffer.
+            for j in 0..padded {
+                let src = rb.start + if j < nb { j } else { 0 };
+                w.x[j] = s.x[src];
+                w.y[j] = s.y[src];
+                w.z[j] = s.z[src];
+                w.gm[j] = if j < nb { s.gm[src] } else { 0.0 };
+            }
+            for acc in [&mut w.ax, &mut w.ay, &mut w.az, &mut w.pot] {
+                acc[..padded].fill(0.0);
+            }
+            let mut buf = simd::LeafBuf {
+                x: &w.x[..padded],
+                y: &w.y[..padded],
+                z: &w.z[..padded],
+                gm: &w.gm[..padded],
+                ax: &mut w.ax[..padded],
+                ay: &mut w.ay[..padded],
+                az: &mut w.az[..padded],
+                pot: &mut w.pot[..padded],
+            };
+            for (i, oi) in ra.zip(pa.iter_mut()) {
+                let a = simd::p2p_row(self.isa, s.x[i], s.y[i], s.z[i], s.gm[i], &mut buf);
+                oi.acc[0] += a[0];
+                oi.acc[1] += a[1];
+                oi.acc[2] += a[2];
+                oi.pot += a[3];
+            }
+            for (j, oj) in pb.iter_mut().enumerate().take(nb) {
+                oj.acc[0] += w.ax[j];
+                oj.acc[1] += w.ay[j];
+                oj.acc[2] += w.az[j];
+                oj.pot += w.pot[j];
+            }
+        });
     }
+}
+
+/// The sink leaf's padded positions, masses and accumulators of [`Walk::p2p_newtonian`], one
+/// per thread (a fresh 4 KB of zeroed arrays per leaf pair showed as 2% memset in perf).
+struct P2pScratch {
+    x: [f64; P2P_MAX],
+    y: [f64; P2P_MAX],
+    z: [f64; P2P_MAX],
+    gm: [f64; P2P_MAX],
+    ax: [f64; P2P_MAX],
+    ay: [f64; P2P_MAX],
+    az: [f64; P2P_MAX],
+    pot: [f64; P2P_MAX],
+}
+
+thread_local! {
+    static P2P_SCRATCH: std::cell::RefCell<P2pScratch> = const {
+        std::cell::RefCell::new(P2pScratch {
+            x: [0.0; P2P_MAX],
+            y: [0.0; P2P_MAX],
+            z: [0.0; P2P_MAX],
+            gm: [0.0; P2P_MAX],
+            ax: [0.0; P2P_MAX],
+            ay: [0.0; P2P_MAX],
+            az: [0.0; P2P_MAX],
+            pot: [0.0; P2P_MAX],
+        })
+    };
+    /// Lane buffers of the batched M2L and M2P (`4 nt` lanes-of-8), grown once per thread;
+    /// neither kernel reads an entry it has not written in the same call.
+    static LANE_SCRATCH: std::cell::RefCell<Vec<simd::Lane8>> = const {
+        std::cell::RefCell::new(Vec::new())
+    };
 }
 
 /// Buffers of the downward pass.
@@ -973,7 +1005,7 @@ impl Walk<'_> {
         // The M2L filled only the coefficients with k_z <= 1.
         t.complete_local(&mut nodes[0].local);
         if self.leaf[i] {
-            let z = self.geom[i].z;
+            let z = self.up.geom[i].z;
             for (a, pa) in node.range().zip(parts.iter_mut()) {
                 let x = self.pos[a];
                 let (phi, acc) = t.l2p(&nodes[0].local, [x[0] - z[0], x[1] - z[1], x[2] - z[2]]);
@@ -990,9 +1022,9 @@ impl Walk<'_> {
             let parent = &head[0].local;
             for (c, slot) in [(l, 0), (r, up.nsub[l])] {
                 let d = [
-                    self.geom[c].z[0] - self.geom[i].z[0],
-                    self.geom[c].z[1] - self.geom[i].z[1],
-                    self.geom[c].z[2] - self.geom[i].z[2],
+                    self.up.geom[c].z[0] - self.up.geom[i].z[0],
+                    self.up.geom[c].z[1] - self.up.geom[i].z[1],
+                    self.up.geom[c].z[2] - self.up.geom[i].z[2],
                 ];
                 s.child_local.iter_mut().for_each(|v| *v = 0.0);
                 t.l2l(parent, d, &mut s.child_local);
