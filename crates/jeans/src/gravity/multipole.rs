@@ -367,6 +367,20 @@ mod tests {
     use super::*;
     use crate::ics::random::SplitMix64;
 
+    /// Random multipoles in [-0.5, 0.5) with the zero dipole of an expansion about the centre
+    /// of mass.
+    fn random_moments(t: &Tables, rng: &mut SplitMix64) -> Vec<f64> {
+        (0..t.len())
+            .map(|i| {
+                if t.degree[i] == 1 {
+                    0.0
+                } else {
+                    rng.next_f64() - 0.5
+                }
+            })
+            .collect()
+    }
+
     /// The generated P2M, M2M, L2L and L2P equal the table loops to rounding (1e-13
     /// relative to the largest term: the two sum the same products in another order, and
     /// the monomials multiply by 1/n_i where the tables divide by n_i).
@@ -554,28 +568,14 @@ mod tests {
     /// another order (two chains, fused multiply-adds), so to 1e-12 of the largest term.
     #[test]
     fn batched_kernels_equal_the_scalar_ones() {
-        use super::super::simd::{self, Isa, BATCH};
+        use super::super::simd::{self, BATCH};
         let mut rng = SplitMix64::new(23);
-        let mut isas = vec![Isa::Portable];
-        if simd::isa() != Isa::Portable {
-            isas.push(Isa::Avx2);
-        }
-        if simd::isa() == Isa::Avx512 {
-            isas.push(Isa::Avx512);
-        }
+        let isas = simd::available_isas();
         for p in 1..=MAX_ORDER {
             let t = Tables::new(p);
             let nt = t.len();
             let mut reduced = || {
-                let m: Vec<f64> = (0..nt)
-                    .map(|i| {
-                        if t.degree[i] == 1 {
-                            0.0
-                        } else {
-                            rng.next_f64() - 0.5
-                        }
-                    })
-                    .collect();
+                let m = random_moments(&t, &mut rng);
                 let mut r = vec![0.0; nt];
                 t.reduce_multipoles(&m, &mut r);
                 r
@@ -662,18 +662,7 @@ mod tests {
         let mut rng = SplitMix64::new(17);
         for p in 1..=MAX_ORDER {
             let t = Tables::new(p);
-            let mut moments = || {
-                (0..t.len())
-                    .map(|i| {
-                        if t.degree[i] == 1 {
-                            0.0
-                        } else {
-                            rng.next_f64() - 0.5
-                        }
-                    })
-                    .collect::<Vec<f64>>()
-            };
-            let (ma, mb) = (moments(), moments());
+            let (ma, mb) = (random_moments(&t, &mut rng), random_moments(&t, &mut rng));
             let r = [1.3, -0.4, 0.9];
             let mut d = vec![0.0; t.len()];
             t.derivatives(r, &mut d);
@@ -718,15 +707,7 @@ mod tests {
         let mut rng = SplitMix64::new(23);
         for p in 1..=MAX_ORDER {
             let t = Tables::new(p);
-            let mb: Vec<f64> = (0..t.len())
-                .map(|i| {
-                    if t.degree[i] == 1 {
-                        0.0
-                    } else {
-                        rng.next_f64() - 0.5
-                    }
-                })
-                .collect();
+            let mb = random_moments(&t, &mut rng);
             let mut rb = vec![0.0; t.len()];
             t.reduce_multipoles(&mb, &mut rb);
             let mut ma = vec![0.0; t.len()];
