@@ -119,6 +119,14 @@ pub fn gravity(
             let tpos: Vec<[f64; 3]> = order_.iter().map(|&i| pos[i]).collect();
             let tmass: Vec<f64> = order_.iter().map(|&i| mass[i]).collect();
             let t_tree = t0.elapsed().as_secs_f64();
+            // What each step of a run pays: a rebuild over particles already in the last
+            // tree's order.
+            let t0 = Instant::now();
+            let (retree, reorder) = Tree::build_with_masses(&tpos, &tmass, leaf_size, split, Boundary::Open);
+            let _repos: Vec<[f64; 3]> = reorder.iter().map(|&i| tpos[i]).collect();
+            let _remass: Vec<f64> = reorder.iter().map(|&i| tmass[i]).collect();
+            let t_retree = t0.elapsed().as_secs_f64();
+            drop(retree);
             let t1 = Instant::now();
             let c1 = process_cpu_seconds();
             let f = fmm_gravity(&tree, &tpos, &tmass, &eps, &params)?;
@@ -132,8 +140,9 @@ pub fn gravity(
             let speedup = first.map(|f1| f1 / t_force).unwrap_or(1.0);
             first.get_or_insert(t_force);
             println!(
-                "threads {t}: tree {:.3} us/particle, forces {:.3} us wall/particle, {:.3} us CPU/particle; M2L {:.1}, M2P {:.1} and P2P pairs {:.1} per particle; speed-up vs first {speedup:.2}",
+                "threads {t}: tree {:.3} us/particle (rebuild in tree order {:.3}), forces {:.3} us wall/particle, {:.3} us CPU/particle; M2L {:.1}, M2P {:.1} and P2P pairs {:.1} per particle; speed-up vs first {speedup:.2}",
                 t_tree * 1e6 / n as f64,
+                t_retree * 1e6 / n as f64,
                 t_force * 1e6 / n as f64,
                 c_force * 1e6 / n as f64,
                 f.m2l as f64 / n as f64,

@@ -320,10 +320,35 @@ fn build_subtree(
     leaf_size: usize,
     split: SplitRule,
 ) -> Vec<Node> {
+    let (pieces, total) = build_pieces(items, offset, lo, hi, leaf_size, split);
+    let mut nodes = Vec::with_capacity(total);
+    for p in pieces {
+        nodes.extend_from_slice(&p);
+    }
+    for (g, n) in nodes.iter_mut().enumerate() {
+        if n.right != 0 {
+            n.right += g as u32;
+        }
+    }
+    nodes
+}
+
+/// The subtree's nodes in pre-order as consecutive pieces (one per serial subtree and one
+/// per node above them), with `right` relative to the node itself, so that pieces join
+/// without renumbering.
+fn build_pieces(
+    items: &mut [Item],
+    offset: usize,
+    lo: [f64; 3],
+    hi: [f64; 3],
+    leaf_size: usize,
+    split: SplitRule,
+) -> (Vec<Vec<Node>>, usize) {
     if items.len() <= PARALLEL_CUTOFF {
         let mut nodes = Vec::with_capacity(2 * items.len() / leaf_size.max(1) + 1);
         build_serial(items, offset, lo, hi, leaf_size, split, &mut nodes);
-        return nodes;
+        let len = nodes.len();
+        return (vec![nodes], len);
     }
     let node = Node {
         lo,
@@ -334,13 +359,13 @@ fn build_subtree(
         h_max: 0.0,
     };
     let Some((mid, left_box, right_box)) = split_items(items, lo, hi, split) else {
-        return vec![node];
+        return (vec![vec![node]], 1);
     };
     let (left_items, right_items) = items.split_at_mut(mid);
-    let (left, right) = rayon::join(
-        || build_subtree(left_items, offset, left_box.0, left_box.1, leaf_size, split),
+    let ((left, nl), (right, nr)) = rayon::join(
+        || build_pieces(left_items, offset, left_box.0, left_box.1, leaf_size, split),
         || {
-            build_subtree(
+            build_pieces(
                 right_items,
                 offset + mid,
                 right_box.0,
@@ -350,22 +375,14 @@ fn build_subtree(
             )
         },
     );
-    let mut nodes = Vec::with_capacity(1 + left.len() + right.len());
-    let right_index = 1 + left.len() as u32;
-    nodes.push(Node {
-        right: right_index,
+    let mut pieces = Vec::with_capacity(1 + left.len() + right.len());
+    pieces.push(vec![Node {
+        right: 1 + nl as u32,
         ..node
-    });
-    nodes.extend(left.into_iter().map(|n| shift(n, 1)));
-    nodes.extend(right.into_iter().map(|n| shift(n, right_index)));
-    nodes
-}
-
-fn shift(mut n: Node, by: u32) -> Node {
-    if !n.is_leaf() {
-        n.right += by;
-    }
-    n
+    }]);
+    pieces.extend(left);
+    pieces.extend(right);
+    (pieces, 1 + nl + nr)
 }
 
 fn build_serial(
@@ -396,8 +413,7 @@ fn build_serial(
     build_serial(
         left_items, offset, left_box.0, left_box.1, leaf_size, split, nodes,
     );
-    let right_index = nodes.len();
-    nodes[me].right = right_index as u32;
+    nodes[me].right = (nodes.len() - me) as u32;
     build_serial(
         right_items,
         offset + mid,
@@ -432,22 +448,27 @@ fn split_items(
     }
     if let SplitRule::Midpoint = split {
         let cut = 0.5 * (lo[axis] + hi[axis]);
-        // Hoare-style partition (x < cut goes left) that gathers both parts' tight bounds
-        // in the same pass. Both sides are non-empty because the bounds are tight and
-        // ext > 0 (the minimum is < cut <= the maximum).
+        // Hoare partition (x < cut goes left) that gathers both parts' tight bounds in the
+        // same pass and moves only misplaced particles: the Plummer-like outskirts give
+        // many splits with nearly all particles on one side, which then cost one read.
+        // Both sides are non-empty because the bounds are tight and ext > 0 (the minimum
+        // is < cut <= the maximum).
         let (mut l, mut r) = (EMPTY, EMPTY);
         let mut i = 0;
         let mut j = items.len();
-        while i < j {
-            let x = items[i].x;
-            if x[axis] < cut {
-                grow(&mut l, x);
+        loop {
+            while i < j && items[i].x[axis] < cut {
+                grow(&mut l, items[i].x);
                 i += 1;
-            } else {
-                j -= 1;
-                items.swap(i, j);
-                grow(&mut r, x);
             }
+            while i < j && !(items[j - 1].x[axis] < cut) {
+                grow(&mut r, items[j - 1].x);
+                j -= 1;
+            }
+            if i >= j {
+                break;
+            }
+            items.swap(i, j - 1);
         }
         if i > 0 && i < items.len() {
             return Some((i, l, r));
@@ -464,9 +485,11 @@ const EMPTY: Bounds = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
 
 #[inline(always)]
 fn grow(b: &mut Bounds, x: [f64; 3]) {
+    // Comparisons rather than f64::min/max, whose NaN handling costs more than the rest of
+    // the partition loop; both ignore a NaN coordinate alike.
     for k in 0..3 {
-        b.0[k] = b.0[k].min(x[k]);
-        b.1[k] = b.1[k].max(x[k]);
+        b.0[k] = if x[k] < b.0[k] { x[k] } else { b.0[k] };
+        b.1[k] = if x[k] > b.1[k] { x[k] } else { b.1[k] };
     }
 }
 
