@@ -64,6 +64,16 @@ fn lane_derivatives(out: &mut String, e: &[[usize; 3]]) {
     }
 }
 
+/// Position of `n` (which has `n_z <= 1`) among the coefficients with `n_z <= 1`: the
+/// compact layout of reduced multipoles and walk-time locals (`Tables::compact`).
+fn cidx(e: &[[usize; 3]], n: [usize; 3]) -> usize {
+    assert!(n[2] <= 1);
+    e.iter()
+        .filter(|x| x[2] <= 1)
+        .position(|x| *x == n)
+        .unwrap()
+}
+
 fn deg(n: [usize; 3]) -> usize {
     n[0] + n[1] + n[2]
 }
@@ -75,6 +85,7 @@ fn main() {
     for p in 1..=MAX_ORDER {
         let e = exps(p);
         let len = e.len();
+        let nc = (p + 1) * (p + 1);
         // Derivatives by the recursion documented at `Tables::derivatives`: all of them, and
         // the subset with n_z <= 2 that the reduced M2L reads (closed under the recursion,
         // which steps in the first non-zero axis).
@@ -122,29 +133,31 @@ fn main() {
             out,
             "#[inline(always)]\n#[allow(clippy::all)]\npub(super) fn m2l_mutual_reduced_{p}(d: &[f64], g: f64, ma: &[f64], mb: &[f64], la: &mut [f64], lb: &mut [f64]) {{\n    \
              let d: &[f64; {len}] = (&d[..{len}]).try_into().unwrap();\n    \
-             let ma: &[f64; {len}] = (&ma[..{len}]).try_into().unwrap();\n    \
-             let mb: &[f64; {len}] = (&mb[..{len}]).try_into().unwrap();\n    \
-             let la: &mut [f64; {len}] = (&mut la[..{len}]).try_into().unwrap();\n    \
-             let lb: &mut [f64; {len}] = (&mut lb[..{len}]).try_into().unwrap();"
+             let ma: &[f64; {nc}] = (&ma[..{nc}]).try_into().unwrap();\n    \
+             let mb: &[f64; {nc}] = (&mb[..{nc}]).try_into().unwrap();\n    \
+             let la: &mut [f64; {nc}] = (&mut la[..{nc}]).try_into().unwrap();\n    \
+             let lb: &mut [f64; {nc}] = (&mut lb[..{nc}]).try_into().unwrap();"
         )
         .unwrap();
-        for (k, &ek) in e.iter().enumerate() {
+        for &ek in &e {
             if ek[2] > 1 {
                 continue;
             }
             let (mut sa, mut sb) = (Vec::new(), Vec::new());
-            for (n, &en) in e.iter().enumerate() {
+            for &en in &e {
                 if en[2] > 1 || deg(en) == 1 || deg(en) + deg(ek) > p {
                     continue;
                 }
                 let nk = index(&e, [en[0] + ek[0], en[1] + ek[1], en[2] + ek[2]]);
                 let op = if deg(en).is_multiple_of(2) { "+" } else { "-" };
-                sa.push(format!("{op} mb[{n}] * d[{nk}]"));
-                sb.push(format!("+ ma[{n}] * d[{nk}]"));
+                let cn = cidx(&e, en);
+                sa.push(format!("{op} mb[{cn}] * d[{nk}]"));
+                sb.push(format!("+ ma[{cn}] * d[{nk}]"));
             }
             let sign_k = if deg(ek).is_multiple_of(2) { "" } else { "-" };
-            writeln!(out, "    la[{k}] -= g * (0.0 {});", sa.join(" ")).unwrap();
-            writeln!(out, "    lb[{k}] -= {sign_k}g * (0.0 {});", sb.join(" ")).unwrap();
+            let ck = cidx(&e, ek);
+            writeln!(out, "    la[{ck}] -= g * (0.0 {});", sa.join(" ")).unwrap();
+            writeln!(out, "    lb[{ck}] -= {sign_k}g * (0.0 {});", sb.join(" ")).unwrap();
         }
         out.push_str("}\n\n");
     }
@@ -154,35 +167,36 @@ fn main() {
     // AVX2 or baseline code. `la`/`lb` are overwritten with the pair's contributions.
     for p in 1..=MAX_ORDER {
         let e = exps(p);
-        let len = e.len();
+        let nc = (p + 1) * (p + 1);
         writeln!(
             out,
             "#[inline(always)]\n#[allow(clippy::all, unused_variables)]\npub(super) fn m2l_batch_{p}<V: Lanes>(r: [V; 3], g: V, ma: &[V], mb: &[V], la: &mut [V], lb: &mut [V]) {{\n    \
-             let ma: &[V; {len}] = (&ma[..{len}]).try_into().unwrap();\n    \
-             let mb: &[V; {len}] = (&mb[..{len}]).try_into().unwrap();\n    \
-             let la: &mut [V; {len}] = (&mut la[..{len}]).try_into().unwrap();\n    \
-             let lb: &mut [V; {len}] = (&mut lb[..{len}]).try_into().unwrap();\n    \
+             let ma: &[V; {nc}] = (&ma[..{nc}]).try_into().unwrap();\n    \
+             let mb: &[V; {nc}] = (&mb[..{nc}]).try_into().unwrap();\n    \
+             let la: &mut [V; {nc}] = (&mut la[..{nc}]).try_into().unwrap();\n    \
+             let lb: &mut [V; {nc}] = (&mut lb[..{nc}]).try_into().unwrap();\n    \
              let ir2 = (V::fma(r[0], r[0], V::fma(r[1], r[1], r[2] * r[2]))).recip();\n    \
              let d0 = ir2.sqrt();"
         )
         .unwrap();
         lane_derivatives(&mut out, &e);
-        for (k, &ek) in e.iter().enumerate() {
+        for &ek in &e {
             if ek[2] > 1 {
                 continue;
             }
             // Chains: [a even, a odd, b even, b odd] by the degree of n.
             let mut chains: [Option<String>; 4] = [None, None, None, None];
-            for (n, &en) in e.iter().enumerate() {
+            for &en in &e {
                 if en[2] > 1 || deg(en) == 1 || deg(en) + deg(ek) > p {
                     continue;
                 }
                 let nk = index(&e, [en[0] + ek[0], en[1] + ek[1], en[2] + ek[2]]);
                 let odd = !deg(en).is_multiple_of(2) as usize;
+                let cn = cidx(&e, en);
                 for (c, src) in [(odd, "mb"), (2 + odd, "ma")] {
                     chains[c] = Some(match &chains[c] {
-                        None => format!("{src}[{n}] * d{nk}"),
-                        Some(prev) => format!("V::fma({src}[{n}], d{nk}, {prev})"),
+                        None => format!("{src}[{cn}] * d{nk}"),
+                        Some(prev) => format!("V::fma({src}[{cn}], d{nk}, {prev})"),
                     });
                 }
             }
@@ -192,11 +206,12 @@ fn main() {
                 .map(|c| c.clone().unwrap_or(z.clone()))
                 .collect();
             // la = -g (even - odd); lb = -(-1)^|k| g (even + odd).
-            writeln!(out, "    la[{k}] = g * (({}) - ({}));", ch[1], ch[0]).unwrap();
+            let ck = cidx(&e, ek);
+            writeln!(out, "    la[{ck}] = g * (({}) - ({}));", ch[1], ch[0]).unwrap();
             if deg(ek).is_multiple_of(2) {
-                writeln!(out, "    lb[{k}] = -(g * (({}) + ({})));", ch[2], ch[3]).unwrap();
+                writeln!(out, "    lb[{ck}] = -(g * (({}) + ({})));", ch[2], ch[3]).unwrap();
             } else {
-                writeln!(out, "    lb[{k}] = g * (({}) + ({}));", ch[2], ch[3]).unwrap();
+                writeln!(out, "    lb[{ck}] = g * (({}) + ({}));", ch[2], ch[3]).unwrap();
             }
         }
         out.push_str("}\n\n");
@@ -218,12 +233,12 @@ fn main() {
     // returns each particle's [phi, a_x, a_y, a_z] and adds each lane's P2L to `lb`.
     for p in 1..=MAX_ORDER {
         let e = exps(p);
-        let len = e.len();
+        let nc = (p + 1) * (p + 1);
         writeln!(
             out,
             "#[inline(always)]\n#[allow(clippy::all, unused_variables)]\npub(super) fn m2p_batch_{p}<V: Lanes>(r: [V; 3], g: V, gm: V, mb: &[f64], lb: &mut [V]) -> [V; 4] {{\n    \
-             let mb: &[f64; {len}] = (&mb[..{len}]).try_into().unwrap();\n    \
-             let lb: &mut [V; {len}] = (&mut lb[..{len}]).try_into().unwrap();\n    \
+             let mb: &[f64; {nc}] = (&mb[..{nc}]).try_into().unwrap();\n    \
+             let lb: &mut [V; {nc}] = (&mut lb[..{nc}]).try_into().unwrap();\n    \
              let ir2 = (V::fma(r[0], r[0], V::fma(r[1], r[1], r[2] * r[2]))).recip();\n    \
              let d0 = ir2.sqrt();"
         )
@@ -236,15 +251,16 @@ fn main() {
                 continue;
             }
             let mut chains: [Option<String>; 2] = [None, None];
-            for (n, &en) in e.iter().enumerate() {
+            for &en in &e {
                 if en[2] > 1 || deg(en) == 1 || deg(en) + deg(k) > p {
                     continue;
                 }
                 let nk = index(&e, [en[0] + k[0], en[1] + k[1], en[2] + k[2]]);
                 let odd = !deg(en).is_multiple_of(2) as usize;
+                let cn = cidx(&e, en);
                 chains[odd] = Some(match &chains[odd] {
-                    None => format!("V::splat(mb[{n}]) * d{nk}"),
-                    Some(prev) => format!("V::fma(V::splat(mb[{n}]), d{nk}, {prev})"),
+                    None => format!("V::splat(mb[{cn}]) * d{nk}"),
+                    Some(prev) => format!("V::fma(V::splat(mb[{cn}]), d{nk}, {prev})"),
                 });
             }
             let ch: Vec<String> = chains
@@ -265,7 +281,8 @@ fn main() {
             } else {
                 "gm"
             };
-            writeln!(out, "    lb[{k}] = V::fma({c}, d{k}, lb[{k}]);").unwrap();
+            let ck = cidx(&e, ek);
+            writeln!(out, "    lb[{ck}] = V::fma({c}, d{k}, lb[{ck}]);").unwrap();
         }
         writeln!(
             out,
@@ -293,12 +310,13 @@ fn main() {
     for p in 1..=MAX_ORDER {
         let e = exps(p);
         let len = e.len();
+        let nc = (p + 1) * (p + 1);
         writeln!(
             out,
             "#[inline(always)]\n#[allow(clippy::all)]\npub(super) fn m2p_p2l_reduced_{p}(d: &[f64], g: f64, mi: f64, mb: &[f64], lb: &mut [f64]) -> [f64; 4] {{\n    \
              let d: &[f64; {len}] = (&d[..{len}]).try_into().unwrap();\n    \
-             let mb: &[f64; {len}] = (&mb[..{len}]).try_into().unwrap();\n    \
-             let lb: &mut [f64; {len}] = (&mut lb[..{len}]).try_into().unwrap();"
+             let mb: &[f64; {nc}] = (&mb[..{nc}]).try_into().unwrap();\n    \
+             let lb: &mut [f64; {nc}] = (&mut lb[..{nc}]).try_into().unwrap();"
         )
         .unwrap();
         let mut la = Vec::new();
@@ -307,13 +325,14 @@ fn main() {
                 continue;
             }
             let mut sa = Vec::new();
-            for (n, &en) in e.iter().enumerate() {
+            for &en in &e {
                 if en[2] > 1 || deg(en) == 1 || deg(en) + deg(k) > p {
                     continue;
                 }
                 let nk = index(&e, [en[0] + k[0], en[1] + k[1], en[2] + k[2]]);
                 let op = if deg(en).is_multiple_of(2) { "+" } else { "-" };
-                sa.push(format!("{op} mb[{n}] * d[{nk}]"));
+                let cn = cidx(&e, en);
+                sa.push(format!("{op} mb[{cn}] * d[{nk}]"));
             }
             la.push(format!("-g * (0.0 {})", sa.join(" ")));
         }
@@ -328,7 +347,8 @@ fn main() {
                 continue;
             }
             let sign_k = if deg(ek).is_multiple_of(2) { "" } else { "-" };
-            writeln!(out, "    lb[{k}] -= {sign_k}g * mi * d[{k}];").unwrap();
+            let ck = cidx(&e, ek);
+            writeln!(out, "    lb[{ck}] -= {sign_k}g * mi * d[{k}];").unwrap();
         }
         out.push_str("    [phi, -lx, -ly, -lz]\n}\n\n");
     }

@@ -85,8 +85,13 @@ pub struct GravityResult {
 struct Upward {
     /// Expansion centre, radii, mass and softening support of each node.
     geom: Vec<Geom>,
-    mult: Vec<f64>,
-    /// The multipoles in the reduced form the M2L uses ([`Tables::reduce_multipoles`]).
+    /// Each node's position among the nodes the walk visits (`u32::MAX` below the gravity
+    /// leaves): the multipoles are stored densely by it, so that the walk's reads stay in
+    /// fewer cache lines and pages.
+    slot: Vec<u32>,
+    /// The multipoles in the reduced form the M2L uses ([`Tables::reduce_multipoles`]), in
+    /// the compact layout ([`Tables::compact`]: `(p + 1)^2` per node instead of
+    /// `(p + 1)(p + 2)(p + 3)/6`), by slot.
     reduced: Vec<f64>,
     /// Nodes in each node's subtree (pre-order: the subtree of i is i..i + nsub[i]).
     nsub: Vec<usize>,
@@ -114,7 +119,8 @@ struct ParticleAcc {
     pot: f64,
 }
 
-/// Per-node accumulator of the walk: the local expansion and interaction counts.
+/// Per-node accumulator of the walk: the local expansion (compact layout: the walk writes
+/// only `k_z <= 1`) and interaction counts.
 #[derive(Clone, Debug, Default)]
 struct NodeAcc {
     local: Vec<f64>,
@@ -216,16 +222,12 @@ pub fn fmm_gravity(
         },
         isa: simd::isa(),
         leaf: &leaves.leaf,
-        m2l_reads: (0..t.len())
-            .filter(|&k| t.exps[k][2] <= 1 && t.degree[k] != 1)
-            .collect(),
-        m2l_writes: (0..t.len()).filter(|&k| t.exps[k][2] <= 1).collect(),
     };
     // Local expansions only where the walk goes (not below gravity leaves).
     let mut nodes: Vec<NodeAcc> = (0..tree.nodes.len())
         .map(|i| NodeAcc {
             local: if leaves.active[i] {
-                vec![0.0; t.len()]
+                vec![0.0; t.compact_len()]
             } else {
                 Vec::new()
             },
@@ -286,10 +288,21 @@ fn upward(
 ) -> Upward {
     let nn = tree.nodes.len();
     let nt = t.len();
+    let mut slot = vec![u32::MAX; nn];
+    let mut n_active = 0;
+    for i in 0..nn {
+        if leaves.active[i] {
+            slot[i] = n_active as u32;
+            n_active += 1;
+        }
+    }
+    // Full multipoles for the M2M, by slot; pre-order, so a parent's slot precedes its
+    // children's.
+    let mut mult = vec![0.0; n_active * nt];
     let mut up = Upward {
         geom: vec![Geom::default(); nn],
-        mult: vec![0.0; nn * nt],
-        reduced: vec![0.0; nn * nt],
+        slot,
+        reduced: vec![0.0; n_active * t.compact_len()],
         nsub: vec![1; nn],
         tolerance: None,
     };
@@ -315,7 +328,8 @@ fn upward(
                 centre(&node.lo, &node.hi)
             };
             let mut r2: f64 = 0.0;
-            let mult = &mut up.mult[i * nt..(i + 1) * nt];
+            let si = up.slot[i] as usize;
+            let mult = &mut mult[si * nt..(si + 1) * nt];
             for a in node.range() {
                 let d = [pos[a][0] - z[0], pos[a][1] - z[1], pos[a][2] - z[2]];
                 r2 = r2.max(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
@@ -335,8 +349,9 @@ fn upward(
                 centre(&node.lo, &node.hi)
             };
             // Children come after their parent in pre-order: M2M straight into the parent's slot.
-            let (head, tail) = up.mult.split_at_mut((i + 1) * nt);
-            let parent = &mut head[i * nt..];
+            let si = up.slot[i] as usize;
+            let (head, tail) = mult.split_at_mut((si + 1) * nt);
+            let parent = &mut head[si * nt..];
             let mut rmax: f64 = 0.0;
             for c in [l, r] {
                 let d = [
@@ -344,7 +359,7 @@ fn upward(
                     up.geom[c].z[1] - z[1],
                     up.geom[c].z[2] - z[2],
                 ];
-                let off = (c - i - 1) * nt;
+                let off = (up.slot[c] as usize - si - 1) * nt;
                 t.m2m(&tail[off..off + nt], d, parent);
                 rmax = rmax.max((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() + up.geom[c].rmax);
             }
@@ -372,15 +387,13 @@ fn upward(
             up.nsub[i] = 1 + up.nsub[i + 1] + up.nsub[node.right as usize];
         }
     }
-    for (i, (m, r)) in up
-        .mult
+    let mut full = vec![0.0; nt];
+    for (m, r) in mult
         .chunks_exact(nt)
-        .zip(up.reduced.chunks_exact_mut(nt))
-        .enumerate()
+        .zip(up.reduced.chunks_exact_mut(t.compact_len()))
     {
-        if leaves.active[i] {
-            t.reduce_multipoles(m, r);
-        }
+        t.reduce_multipoles(m, &mut full);
+        t.to_compact(&full, r);
     }
     up
 }
@@ -436,10 +449,6 @@ struct Walk<'a> {
     isa: simd::Isa,
     /// Gravity leaves ([`GravityLeaves`]).
     leaf: &'a [bool],
-    /// Reduced multipole coefficients the M2L reads (n_z <= 1, no dipole) and local ones it
-    /// writes (k_z <= 1).
-    m2l_reads: Vec<usize>,
-    m2l_writes: Vec<usize>,
 }
 
 /// An accepted cell pair whose M2L waits for a full batch: a in the first subtree of the
@@ -545,7 +554,7 @@ impl Walk<'_> {
         if q.is_empty() {
             return;
         }
-        let nt = self.t.len();
+        let (nt, nc) = (self.t.len(), self.t.compact_len());
         na[0].m2l += q.len() as u64;
         if self.isa != simd::Isa::Avx512 {
             // Eight lanes of f64 fill 16 AVX2 registers twice over: the batched kernel
@@ -554,13 +563,16 @@ impl Walk<'_> {
             // against 3.13 us per particle, portable code 6.87 against 5.36).
             let mut d = [0.0; 165];
             for e in q {
-                let (ia, ib) = (e.a as usize * nt, e.b as usize * nt);
+                let (ia, ib) = (
+                    self.up.slot[e.a as usize] as usize * nc,
+                    self.up.slot[e.b as usize] as usize * nc,
+                );
                 self.t.derivatives_reduced(e.r, &mut d[..nt]);
                 self.t.m2l_mutual_reduced(
                     &d[..nt],
                     self.g,
-                    &self.up.reduced[ia..ia + nt],
-                    &self.up.reduced[ib..ib + nt],
+                    &self.up.reduced[ia..ia + nc],
+                    &self.up.reduced[ib..ib + nc],
                     &mut na[e.a as usize - a0].local,
                     &mut nb[e.b as usize - b0].local,
                 );
@@ -569,24 +581,26 @@ impl Walk<'_> {
         }
         const B: usize = simd::BATCH;
         LANE_SCRATCH.with_borrow_mut(|buf| {
-            if buf.len() < 4 * nt {
-                buf.resize(4 * nt, [0.0; B]);
+            if buf.len() < 4 * nc {
+                buf.resize(4 * nc, [0.0; B]);
             }
-            let (ma, rest) = buf.split_at_mut(nt);
-            let (mb, rest) = rest.split_at_mut(nt);
-            let (la, lb) = rest.split_at_mut(nt);
+            let (ma, rest) = buf.split_at_mut(nc);
+            let (mb, rest) = rest.split_at_mut(nc);
+            let (la, lb) = rest.split_at_mut(nc);
             let reduced = &self.up.reduced;
             for chunk in q.chunks(B) {
                 // Unused lanes compute a harmless pair at unit distance; they are not added.
                 let mut r = [[1.0; B], [0.0; B], [0.0; B]];
                 for (l, e) in chunk.iter().enumerate() {
-                    let (ia, ib) = (e.a as usize * nt, e.b as usize * nt);
+                    let ia = self.up.slot[e.a as usize] as usize * nc;
+                    let ib = self.up.slot[e.b as usize] as usize * nc;
                     for k in 0..3 {
                         r[k][l] = e.r[k];
                     }
-                    for &n in &self.m2l_reads {
-                        ma[n][l] = reduced[ia + n];
-                        mb[n][l] = reduced[ib + n];
+                    let (sa, sb) = (&reduced[ia..ia + nc], &reduced[ib..ib + nc]);
+                    for n in 0..nc {
+                        ma[n][l] = sa[n];
+                        mb[n][l] = sb[n];
                     }
                 }
                 simd::m2l_batch(self.isa, self.t.order, r, self.g, ma, mb, la, lb);
@@ -595,7 +609,7 @@ impl Walk<'_> {
                         &mut na[e.a as usize - a0].local,
                         &mut nb[e.b as usize - b0].local,
                     );
-                    for &k in &self.m2l_writes {
+                    for k in 0..nc {
                         da[k] += la[k][l];
                         db[k] += lb[k][l];
                     }
@@ -768,11 +782,12 @@ impl Walk<'_> {
                 return false;
             }
         }
-        let nt = self.t.len();
+        let (nt, nc) = (self.t.len(), self.t.compact_len());
+        let sb = self.up.slot[b] as usize * nc;
+        let mb = &self.up.reduced[sb..sb + nc];
         nb.m2p += range.len() as u64;
         if self.isa != simd::Isa::Avx512 {
             // One particle at a time, as for the M2L (see `flush_m2l`).
-            let mb = &self.up.reduced[b * nt..(b + 1) * nt];
             let mut d = [0.0; 165];
             for (i, oi) in range.zip(pa.iter_mut()) {
                 let r = [
@@ -792,16 +807,13 @@ impl Walk<'_> {
             return true;
         }
         const B: usize = simd::BATCH;
-        let mb = &self.up.reduced[b * nt..(b + 1) * nt];
         LANE_SCRATCH.with_borrow_mut(|buf| {
-            if buf.len() < nt {
-                buf.resize(nt, [0.0; B]);
+            if buf.len() < nc {
+                buf.resize(nc, [0.0; B]);
             }
-            let lb = &mut buf[..nt];
-            // The kernel accumulates into the entries it writes: zero those.
-            for &k in &self.m2l_writes {
-                lb[k] = [0.0; B];
-            }
+            let lb = &mut buf[..nc];
+            // The kernel accumulates into its lanes.
+            lb.fill([0.0; B]);
             let start = range.start;
             for (c, chunk) in pa.chunks_mut(B).enumerate() {
                 // Unused lanes: a massless particle at unit distance (no P2L, result not used).
@@ -822,8 +834,8 @@ impl Walk<'_> {
                     }
                 }
             }
-            for &k in &self.m2l_writes {
-                nb.local[k] += lb[k].iter().sum::<f64>();
+            for (dst, lane) in nb.local.iter_mut().zip(lb.iter()) {
+                *dst += lane.iter().sum::<f64>();
             }
         });
         true
@@ -977,14 +989,16 @@ thread_local! {
     };
 }
 
-/// Buffers of the downward pass.
+/// Buffers of the downward pass: a node's full local expansion and a child's share of it.
 struct DownScratch {
+    local: Vec<f64>,
     child_local: Vec<f64>,
 }
 
 impl DownScratch {
     fn new(nt: usize) -> Self {
         DownScratch {
+            local: vec![0.0; nt],
             child_local: vec![0.0; nt],
         }
     }
@@ -1002,13 +1016,13 @@ impl Walk<'_> {
     ) {
         let (t, up) = (self.t, self.up);
         let node = self.tree.nodes[i];
-        // The M2L filled only the coefficients with k_z <= 1.
-        t.complete_local(&mut nodes[0].local);
+        // The walk filled only the coefficients with k_z <= 1; the rest follow from them.
+        t.local_from_compact(&nodes[0].local, &mut s.local);
         if self.leaf[i] {
             let z = self.up.geom[i].z;
             for (a, pa) in node.range().zip(parts.iter_mut()) {
                 let x = self.pos[a];
-                let (phi, acc) = t.l2p(&nodes[0].local, [x[0] - z[0], x[1] - z[1], x[2] - z[2]]);
+                let (phi, acc) = t.l2p(&s.local, [x[0] - z[0], x[1] - z[1], x[2] - z[2]]);
                 pa.pot += phi;
                 for k in 0..3 {
                     pa.acc[k] += acc[k];
@@ -1018,8 +1032,8 @@ impl Walk<'_> {
         }
         let (l, r) = (i + 1, node.right as usize);
         {
-            let (head, tail) = nodes.split_at_mut(1);
-            let parent = &head[0].local;
+            let tail = &mut nodes[1..];
+            // The shifted expansion is harmonic too: its compact part carries it all.
             for (c, slot) in [(l, 0), (r, up.nsub[l])] {
                 let d = [
                     self.up.geom[c].z[0] - self.up.geom[i].z[0],
@@ -1027,9 +1041,9 @@ impl Walk<'_> {
                     self.up.geom[c].z[2] - self.up.geom[i].z[2],
                 ];
                 s.child_local.iter_mut().for_each(|v| *v = 0.0);
-                t.l2l(parent, d, &mut s.child_local);
-                for (dst, src) in tail[slot].local.iter_mut().zip(&s.child_local) {
-                    *dst += src;
+                t.l2l(&s.local, d, &mut s.child_local);
+                for (dst, &k) in tail[slot].local.iter_mut().zip(&t.compact) {
+                    *dst += s.child_local[k];
                 }
             }
         }

@@ -43,6 +43,10 @@ pub struct Tables {
     /// Local coefficients with `k_z >= 2` from harmonicity, by increasing `k_z`:
     /// `L_k = -L_{k - 2e_z + 2e_x} - L_{k - 2e_z + 2e_y}`.
     unfold: Vec<(u16, u16, u16)>,
+    /// The coefficients with `n_z <= 1`, in table order: the `(p + 1)^2` that reduced
+    /// multipoles and walk-time local expansions keep (the *compact* layout the reduced
+    /// kernels read and write).
+    pub compact: Vec<usize>,
 }
 
 #[derive(Clone, Debug)]
@@ -93,6 +97,7 @@ impl Tables {
             rec: Vec::new(),
             fold: Vec::new(),
             unfold: Vec::new(),
+            compact: Vec::new(),
         };
         let n_terms = t.exps.len();
         for k in 0..n_terms {
@@ -166,7 +171,30 @@ impl Tables {
         };
         t.unfold = high.iter().map(|&i| pair(&t, i)).collect();
         t.fold = high.iter().rev().map(|&i| pair(&t, i)).collect();
+        t.compact = (0..n_terms).filter(|&i| t.exps[i][2] <= 1).collect();
+        debug_assert_eq!(t.compact.len(), (order + 1) * (order + 1));
         t
+    }
+
+    /// Number of coefficients in the compact layout, `(p + 1)^2`.
+    pub fn compact_len(&self) -> usize {
+        self.compact.len()
+    }
+
+    /// The compact layout of full coefficients `full` (reduced multipoles, or locals).
+    pub fn to_compact(&self, full: &[f64], out: &mut [f64]) {
+        for (o, &k) in out.iter_mut().zip(&self.compact) {
+            *o = full[k];
+        }
+    }
+
+    /// A full local expansion from its compact coefficients (`k_z <= 1`), completed by
+    /// harmonicity ([`Tables::complete_local`]).
+    pub fn local_from_compact(&self, compact: &[f64], full: &mut [f64]) {
+        for (&c, &k) in compact.iter().zip(&self.compact) {
+            full[k] = c;
+        }
+        self.complete_local(full);
     }
 
     /// Number of coefficients up to the order.
@@ -270,7 +298,8 @@ impl Tables {
     /// The mutual M2L of [`Tables::m2l_mutual`] from reduced multipoles
     /// ([`Tables::reduce_multipoles`]) whose dipoles vanish (expansions about the centres of
     /// mass), into the local coefficients with `k_z <= 1` (complete them with
-    /// [`Tables::complete_local`]). Straight-line code generated per order by `build.rs`;
+    /// [`Tables::local_from_compact`]). `ma`, `mb`, `la`, `lb` are in the compact layout
+    /// ([`Tables::compact`]). Straight-line code generated per order by `build.rs`;
     /// for p = 5 it does 226 of the 462 products of the full form.
     #[inline]
     pub fn m2l_mutual_reduced(
@@ -314,7 +343,7 @@ impl Tables {
     /// [`Tables::derivatives_reduced`]) with cell B's reduced multipoles `mb`: returns the
     /// particle's potential and acceleration (M2P) and adds the particle's field to B's
     /// local coefficients with `k_z <= 1` (P2L). It is the mutual M2L with a one-point cell,
-    /// so momentum is conserved exactly as there.
+    /// so momentum is conserved exactly as there. `mb` and `lb` are compact.
     #[inline]
     pub fn m2p_p2l_reduced(
         &self,
@@ -574,11 +603,14 @@ mod tests {
         for p in 1..=MAX_ORDER {
             let t = Tables::new(p);
             let nt = t.len();
+            let nc = t.compact_len();
             let mut reduced = || {
                 let m = random_moments(&t, &mut rng);
                 let mut r = vec![0.0; nt];
                 t.reduce_multipoles(&m, &mut r);
-                r
+                let mut c = vec![0.0; nc];
+                t.to_compact(&r, &mut c);
+                c
             };
             let ma: Vec<Vec<f64>> = (0..BATCH).map(|_| reduced()).collect();
             let mb: Vec<Vec<f64>> = (0..BATCH).map(|_| reduced()).collect();
@@ -593,22 +625,21 @@ mod tests {
                 .collect();
             let gm: Vec<f64> = (0..BATCH).map(|l| 0.5 + 0.1 * l as f64).collect();
             let g = 1.3;
-            let writes: Vec<usize> = (0..nt).filter(|&k| t.exps[k][2] <= 1).collect();
             for &isa in &isas {
                 let mut rl = [[0.0; BATCH]; 3];
-                let (mut mal, mut mbl) = (vec![[0.0; BATCH]; nt], vec![[0.0; BATCH]; nt]);
+                let (mut mal, mut mbl) = (vec![[0.0; BATCH]; nc], vec![[0.0; BATCH]; nc]);
                 for l in 0..BATCH {
                     for k in 0..3 {
                         rl[k][l] = r[l][k];
                     }
-                    for n in 0..nt {
+                    for n in 0..nc {
                         mal[n][l] = ma[l][n];
                         mbl[n][l] = mb[l][n];
                     }
                 }
-                let (mut la, mut lb) = (vec![[0.0; BATCH]; nt], vec![[0.0; BATCH]; nt]);
+                let (mut la, mut lb) = (vec![[0.0; BATCH]; nc], vec![[0.0; BATCH]; nc]);
                 simd::m2l_batch(isa, p, rl, g, &mal, &mbl, &mut la, &mut lb);
-                let mut pl = vec![[0.0; BATCH]; nt];
+                let mut pl = vec![[0.0; BATCH]; nc];
                 let f = simd::m2p_batch(
                     isa,
                     p,
@@ -618,14 +649,14 @@ mod tests {
                     &mb[0],
                     &mut pl,
                 );
-                let mut p2l = vec![0.0; nt];
+                let mut p2l = vec![0.0; nc];
                 for l in 0..BATCH {
                     let mut d = vec![0.0; nt];
                     t.derivatives_reduced(r[l], &mut d);
-                    let (mut sa, mut sb) = (vec![0.0; nt], vec![0.0; nt]);
+                    let (mut sa, mut sb) = (vec![0.0; nc], vec![0.0; nc]);
                     t.m2l_mutual_reduced(&d, g, &ma[l], &mb[l], &mut sa, &mut sb);
                     let scale = sa.iter().chain(&sb).fold(0.0f64, |a, v| a.max(v.abs()));
-                    for &k in &writes {
+                    for k in 0..nc {
                         assert!(
                             (la[k][l] - sa[k]).abs() <= 1e-12 * scale,
                             "{isa:?} p {p} la[{k}] lane {l}"
@@ -646,7 +677,7 @@ mod tests {
                     }
                 }
                 let scale = p2l.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-                for &k in &writes {
+                for k in 0..nc {
                     let got: f64 = pl[k].iter().sum();
                     assert!(
                         (got - p2l[k]).abs() <= 1e-12 * scale,
@@ -676,13 +707,20 @@ mod tests {
                 }
             }
             let d = d_reduced;
-            let (mut ra, mut rb) = (vec![0.0; t.len()], vec![0.0; t.len()]);
-            t.reduce_multipoles(&ma, &mut ra);
-            t.reduce_multipoles(&mb, &mut rb);
+            let nc = t.compact_len();
+            let compact = |m: &[f64]| {
+                let mut r = vec![0.0; t.len()];
+                t.reduce_multipoles(m, &mut r);
+                let mut c = vec![0.0; nc];
+                t.to_compact(&r, &mut c);
+                c
+            };
+            let (ra, rb) = (compact(&ma), compact(&mb));
+            let (mut ca, mut cb) = (vec![0.0; nc], vec![0.0; nc]);
+            t.m2l_mutual_reduced(&d, 1.0, &ra, &rb, &mut ca, &mut cb);
             let (mut la2, mut lb2) = (vec![0.0; t.len()], vec![0.0; t.len()]);
-            t.m2l_mutual_reduced(&d, 1.0, &ra, &rb, &mut la2, &mut lb2);
-            t.complete_local(&mut la2);
-            t.complete_local(&mut lb2);
+            t.local_from_compact(&ca, &mut la2);
+            t.local_from_compact(&cb, &mut lb2);
             // Round-off of sums of up to ~100 terms of size |M| |D| ~ 1: 1e-12 of the
             // largest coefficient.
             let scale = la.iter().chain(&lb).fold(0.0f64, |a, v| a.max(v.abs()));
@@ -708,28 +746,31 @@ mod tests {
         for p in 1..=MAX_ORDER {
             let t = Tables::new(p);
             let mb = random_moments(&t, &mut rng);
-            let mut rb = vec![0.0; t.len()];
-            t.reduce_multipoles(&mb, &mut rb);
-            let mut ma = vec![0.0; t.len()];
+            let nc = t.compact_len();
+            let mut full = vec![0.0; t.len()];
+            t.reduce_multipoles(&mb, &mut full);
+            let mut rb = vec![0.0; nc];
+            t.to_compact(&full, &mut rb);
+            let mut ma = vec![0.0; nc];
             ma[0] = 0.7;
             let r = [-0.8, 1.2, 0.5];
             let mut d = vec![0.0; t.len()];
             t.derivatives_reduced(r, &mut d);
-            let (mut la, mut lb) = (vec![0.0; t.len()], vec![0.0; t.len()]);
+            let (mut la, mut lb) = (vec![0.0; nc], vec![0.0; nc]);
             t.m2l_mutual_reduced(&d, 1.5, &ma, &rb, &mut la, &mut lb);
-            let mut lb2 = vec![0.0; t.len()];
+            let mut lb2 = vec![0.0; nc];
             let (phi, acc) = t.m2p_p2l_reduced(&d, 1.5, 0.7, &rb, &mut lb2);
+            // The compact layout starts 1, x, y, z like the full one.
+            assert_eq!(t.compact[..4], [0, 1, 2, 3]);
             assert_eq!(phi, la[0]);
-            assert_eq!(acc[0], -la[t.index([1, 0, 0])]);
-            assert_eq!(acc[1], -la[t.index([0, 1, 0])]);
-            assert_eq!(acc[2], -la[t.index([0, 0, 1])]);
-            for i in 0..t.len() {
-                if t.exps[i][2] <= 1 {
-                    assert!(
-                        (lb[i] - lb2[i]).abs() <= 1e-15 * lb[i].abs(),
-                        "p {p} coefficient {i}"
-                    );
-                }
+            assert_eq!(acc[0], -la[1]);
+            assert_eq!(acc[1], -la[2]);
+            assert_eq!(acc[2], -la[3]);
+            for i in 0..nc {
+                assert!(
+                    (lb[i] - lb2[i]).abs() <= 1e-15 * lb[i].abs(),
+                    "p {p} coefficient {i}"
+                );
             }
         }
     }
