@@ -93,8 +93,9 @@ struct Upward {
     /// the compact layout ([`Tables::compact`]: `(p + 1)^2` per node instead of
     /// `(p + 1)(p + 2)(p + 3)/6`), by slot.
     reduced: Vec<f64>,
-    /// Nodes in each node's subtree (pre-order: the subtree of i is i..i + nsub[i]).
-    nsub: Vec<usize>,
+    /// Visited nodes in each visited node's subtree (pre-order: the subtree of i holds
+    /// slots `slot[i]..slot[i] + nsub[i]`).
+    nsub: Vec<u32>,
     /// Accuracy-driven acceptance: tolerance, smallest |a| per node, order, G.
     tolerance: Option<(f64, Vec<f64>, i32, f64)>,
 }
@@ -119,14 +120,22 @@ struct ParticleAcc {
     pot: f64,
 }
 
-/// Per-node accumulator of the walk: the local expansion (compact layout: the walk writes
-/// only `k_z <= 1`) and interaction counts.
-#[derive(Clone, Debug, Default)]
-struct NodeAcc {
-    local: Vec<f64>,
+/// Interaction counts of a node (by slot).
+#[derive(Clone, Copy, Debug, Default)]
+struct Counts {
     m2l: u64,
     m2p: u64,
     p2p: u64,
+}
+
+/// What the walk writes for one subtree: per visited node (by slot, the subtree's root
+/// first) its counts and its local expansion (compact layout: the walk writes only
+/// `k_z <= 1`; `(p + 1)^2` values per slot, all in one array), and per particle (tree
+/// order) its potential and acceleration. Tasks that run at once own disjoint `Sub`s.
+struct Sub<'s> {
+    counts: &'s mut [Counts],
+    local: &'s mut [f64],
+    parts: &'s mut [ParticleAcc],
 }
 
 /// Below this many particles in a task the walk runs on one thread.
@@ -224,27 +233,25 @@ pub fn fmm_gravity(
         leaf: &leaves.leaf,
     };
     // Local expansions only where the walk goes (not below gravity leaves).
-    let mut nodes: Vec<NodeAcc> = (0..tree.nodes.len())
-        .map(|i| NodeAcc {
-            local: if leaves.active[i] {
-                vec![0.0; t.compact_len()]
-            } else {
-                Vec::new()
-            },
-            ..Default::default()
-        })
-        .collect();
+    let n_active = up.nsub[0] as usize;
+    let mut counts = vec![Counts::default(); n_active];
+    let mut local = vec![0.0; n_active * t.compact_len()];
     let mut parts = vec![ParticleAcc::default(); n];
-    walk.self_interaction(0, &mut nodes, &mut parts);
+    let mut root = Sub {
+        counts: &mut counts,
+        local: &mut local,
+        parts: &mut parts,
+    };
+    walk.self_interaction(0, &mut root);
     // Downward pass: each parent's expansion is complete before its children's.
     let mut scratch = DownScratch::new(t.len());
-    walk.downward(0, &mut nodes, &mut parts, &mut scratch);
+    walk.downward(0, &mut root, &mut scratch);
     Ok(GravityResult {
         acc: parts.iter().map(|p| p.acc).collect(),
         pot: parts.iter().map(|p| p.pot).collect(),
-        m2l: nodes.iter().map(|n| n.m2l).sum(),
-        m2p: nodes.iter().map(|n| n.m2p).sum(),
-        p2p_pairs: nodes.iter().map(|n| n.p2p).sum(),
+        m2l: counts.iter().map(|n| n.m2l).sum(),
+        m2p: counts.iter().map(|n| n.m2p).sum(),
+        p2p_pairs: counts.iter().map(|n| n.p2p).sum(),
     })
 }
 
@@ -303,7 +310,7 @@ fn upward(
         geom: vec![Geom::default(); nn],
         slot,
         reduced: vec![0.0; n_active * t.compact_len()],
-        nsub: vec![1; nn],
+        nsub: vec![0; nn],
         tolerance: None,
     };
     for i in (0..nn).rev() {
@@ -380,11 +387,13 @@ fn upward(
             up.geom[i].mass = m;
         }
     }
-    // Subtree sizes of every node (the walk slices by them, also below gravity leaves).
+    // Visited nodes per subtree (the walk slices its outputs by them).
     for i in (0..nn).rev() {
-        let node = tree.nodes[i];
-        if !node.is_leaf() {
-            up.nsub[i] = 1 + up.nsub[i + 1] + up.nsub[node.right as usize];
+        if leaves.active[i] {
+            up.nsub[i] = 1;
+            if !leaves.leaf[i] {
+                up.nsub[i] += up.nsub[i + 1] + up.nsub[tree.nodes[i].right as usize];
+            }
         }
     }
     let mut full = vec![0.0; nt];
@@ -451,8 +460,8 @@ struct Walk<'a> {
     leaf: &'a [bool],
 }
 
-/// An accepted cell pair whose M2L waits for a full batch: a in the first subtree of the
-/// recursion that queued it, b in the second, `r = z_a - z_b`.
+/// An accepted cell pair whose M2L waits for a full batch: the slots of a, in the first
+/// subtree of the recursion that queued it, and of b, in the second; `r = z_a - z_b`.
 #[derive(Clone, Copy)]
 struct M2lPair {
     a: u32,
@@ -485,77 +494,75 @@ struct Side {
 const P2P_MAX: usize = 64;
 
 impl Walk<'_> {
-    /// Splits the node slice of subtree `i` (whose first entry is node i) into node i and
-    /// the subtrees of its children; likewise the particle slice.
-    fn split<'s>(
-        &self,
-        i: usize,
-        nodes: &'s mut [NodeAcc],
-        parts: &'s mut [ParticleAcc],
-    ) -> Split<'s> {
+    /// Splits the outputs of subtree `i` (whose first entries are node i's) into those of
+    /// its children's subtrees.
+    fn split<'s>(&self, i: usize, sub: &'s mut Sub<'_>) -> Split<'s> {
         let l = i + 1;
-        let rest = &mut nodes[1..];
-        let (nl, nr) = rest.split_at_mut(self.up.nsub[l]);
-        let (pl, pr) = parts.split_at_mut(self.tree.nodes[l].count as usize);
+        let nl = self.up.nsub[l] as usize;
+        let nc = self.t.compact_len();
+        let (cl, cr) = sub.counts[1..].split_at_mut(nl);
+        let (ll, lr) = sub.local[nc..].split_at_mut(nl * nc);
+        let (pl, pr) = sub.parts.split_at_mut(self.tree.nodes[l].count as usize);
         Split {
-            left: (l, nl, pl),
-            right: (self.tree.nodes[i].right as usize, nr, pr),
+            left: (
+                l,
+                Sub {
+                    counts: cl,
+                    local: ll,
+                    parts: pl,
+                },
+            ),
+            right: (
+                self.tree.nodes[i].right as usize,
+                Sub {
+                    counts: cr,
+                    local: lr,
+                    parts: pr,
+                },
+            ),
         }
     }
 
-    fn self_interaction(&self, i: usize, nodes: &mut [NodeAcc], parts: &mut [ParticleAcc]) {
+    fn self_interaction(&self, i: usize, sub: &mut Sub) {
         let node = &self.tree.nodes[i];
         if self.leaf[i] {
-            self.p2p_self(i, &mut nodes[0], parts);
+            self.p2p_self(i, &mut sub.counts[0], sub.parts);
             return;
         }
         let big = node.count as usize > TASK_CUTOFF;
-        let s = self.split(i, nodes, parts);
-        let ((l, nl, pl), (r, nr, pr)) = (s.left, s.right);
+        let s = self.split(i, sub);
+        let ((l, mut sl), (r, mut sr)) = (s.left, s.right);
         if big {
             rayon::join(
-                || self.self_interaction(l, nl, pl),
-                || self.self_interaction(r, nr, pr),
+                || self.self_interaction(l, &mut sl),
+                || self.self_interaction(r, &mut sr),
             );
         } else {
-            self.self_interaction(l, nl, pl);
-            self.self_interaction(r, nr, pr);
+            self.self_interaction(l, &mut sl);
+            self.self_interaction(r, &mut sr);
         }
-        self.mutual_root(l, nl, pl, r, nr, pr);
+        self.mutual_root(l, &mut sl, r, &mut sr);
     }
 
     /// The mutual interactions of subtrees a and b, the M2Ls of cell pairs queued and done
     /// in batches of [`simd::BATCH`] at the end (in queue order, so the sums do not depend on
     /// the thread count).
-    fn mutual_root(
-        &self,
-        a: usize,
-        na: &mut [NodeAcc],
-        pa: &mut [ParticleAcc],
-        b: usize,
-        nb: &mut [NodeAcc],
-        pb: &mut [ParticleAcc],
-    ) {
+    fn mutual_root(&self, a: usize, sa: &mut Sub, b: usize, sb: &mut Sub) {
         let mut q = Vec::new();
-        self.mutual(a, na, pa, b, nb, pb, &mut q);
-        self.flush_m2l(&q, a, na, b, nb);
+        self.mutual(a, sa, b, sb, &mut q);
+        self.flush_m2l(&q, a, sa, b, sb);
     }
 
     /// The queued M2Ls, [`simd::BATCH`] pairs per call of the generated kernel: gather the
     /// pairs' reduced multipoles into lanes, then add each lane's result to its cells.
-    fn flush_m2l(
-        &self,
-        q: &[M2lPair],
-        a0: usize,
-        na: &mut [NodeAcc],
-        b0: usize,
-        nb: &mut [NodeAcc],
-    ) {
+    fn flush_m2l(&self, q: &[M2lPair], a0: usize, sa: &mut Sub, b0: usize, sb: &mut Sub) {
         if q.is_empty() {
             return;
         }
         let (nt, nc) = (self.t.len(), self.t.compact_len());
-        na[0].m2l += q.len() as u64;
+        sa.counts[0].m2l += q.len() as u64;
+        let (sa0, sb0) = (self.up.slot[a0] as usize, self.up.slot[b0] as usize);
+        let reduced = &self.up.reduced;
         if self.isa != simd::Isa::Avx512 {
             // Eight lanes of f64 fill 16 AVX2 registers twice over: the batched kernel
             // spills and is slower there than one pair at a time (measured, N = 1e6,
@@ -563,18 +570,16 @@ impl Walk<'_> {
             // against 3.13 us per particle, portable code 6.87 against 5.36).
             let mut d = [0.0; 165];
             for e in q {
-                let (ia, ib) = (
-                    self.up.slot[e.a as usize] as usize * nc,
-                    self.up.slot[e.b as usize] as usize * nc,
-                );
+                let (ia, ib) = (e.a as usize * nc, e.b as usize * nc);
+                let (oa, ob) = ((e.a as usize - sa0) * nc, (e.b as usize - sb0) * nc);
                 self.t.derivatives_reduced(e.r, &mut d[..nt]);
                 self.t.m2l_mutual_reduced(
                     &d[..nt],
                     self.g,
-                    &self.up.reduced[ia..ia + nc],
-                    &self.up.reduced[ib..ib + nc],
-                    &mut na[e.a as usize - a0].local,
-                    &mut nb[e.b as usize - b0].local,
+                    &reduced[ia..ia + nc],
+                    &reduced[ib..ib + nc],
+                    &mut sa.local[oa..oa + nc],
+                    &mut sb.local[ob..ob + nc],
                 );
             }
             return;
@@ -587,28 +592,39 @@ impl Walk<'_> {
             let (ma, rest) = buf.split_at_mut(nc);
             let (mb, rest) = rest.split_at_mut(nc);
             let (la, lb) = rest.split_at_mut(nc);
-            let reduced = &self.up.reduced;
-            for chunk in q.chunks(B) {
+            let fetch = |sa: &Sub, sb: &Sub, chunk: &[M2lPair]| {
+                for e in chunk {
+                    let (ia, ib) = (e.a as usize * nc, e.b as usize * nc);
+                    let (oa, ob) = ((e.a as usize - sa0) * nc, (e.b as usize - sb0) * nc);
+                    simd::prefetch(&reduced[ia..ia + nc]);
+                    simd::prefetch(&reduced[ib..ib + nc]);
+                    simd::prefetch(&sa.local[oa..oa + nc]);
+                    simd::prefetch(&sb.local[ob..ob + nc]);
+                }
+            };
+            fetch(sa, sb, &q[..q.len().min(B)]);
+            for (c, chunk) in q.chunks(B).enumerate() {
+                if let Some(next) = q.get((c + 1) * B..((c + 2) * B).min(q.len())) {
+                    fetch(sa, sb, next);
+                }
                 // Unused lanes compute a harmless pair at unit distance; they are not added.
                 let mut r = [[1.0; B], [0.0; B], [0.0; B]];
                 for (l, e) in chunk.iter().enumerate() {
-                    let ia = self.up.slot[e.a as usize] as usize * nc;
-                    let ib = self.up.slot[e.b as usize] as usize * nc;
+                    let (ia, ib) = (e.a as usize * nc, e.b as usize * nc);
                     for k in 0..3 {
                         r[k][l] = e.r[k];
                     }
-                    let (sa, sb) = (&reduced[ia..ia + nc], &reduced[ib..ib + nc]);
+                    let (ra, rb) = (&reduced[ia..ia + nc], &reduced[ib..ib + nc]);
                     for n in 0..nc {
-                        ma[n][l] = sa[n];
-                        mb[n][l] = sb[n];
+                        ma[n][l] = ra[n];
+                        mb[n][l] = rb[n];
                     }
                 }
                 simd::m2l_batch(self.isa, self.t.order, r, self.g, ma, mb, la, lb);
                 for (l, e) in chunk.iter().enumerate() {
-                    let (da, db) = (
-                        &mut na[e.a as usize - a0].local,
-                        &mut nb[e.b as usize - b0].local,
-                    );
+                    let (oa, ob) = ((e.a as usize - sa0) * nc, (e.b as usize - sb0) * nc);
+                    let da = &mut sa.local[oa..oa + nc];
+                    let db = &mut sb.local[ob..ob + nc];
                     for k in 0..nc {
                         da[k] += la[k][l];
                         db[k] += lb[k][l];
@@ -661,102 +677,72 @@ impl Walk<'_> {
         separated && dist - sum > a.soft.max(b.soft)
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn mutual(
-        &self,
-        a: usize,
-        na: &mut [NodeAcc],
-        pa: &mut [ParticleAcc],
-        b: usize,
-        nb: &mut [NodeAcc],
-        pb: &mut [ParticleAcc],
-        q: &mut Vec<M2lPair>,
-    ) {
+    fn mutual(&self, a: usize, sa: &mut Sub, b: usize, sb: &mut Sub, q: &mut Vec<M2lPair>) {
         if let Some(r) = self.accept(a, b) {
             q.push(M2lPair {
-                a: a as u32,
-                b: b as u32,
+                a: self.up.slot[a],
+                b: self.up.slot[b],
                 r,
             });
             return;
         }
         let (ta, tb) = (&self.tree.nodes[a], &self.tree.nodes[b]);
         match (self.leaf[a], self.leaf[b]) {
-            (true, true) => self.p2p_mutual(a, &mut na[0], pa, b, pb),
+            (true, true) => self.p2p_mutual(a, &mut sa.counts[0], sa.parts, b, sb.parts),
             (false, true) => {
-                if !self.leaf_cell(b, pb, a, &mut na[0]) {
-                    self.split_first(a, na, pa, b, nb, pb, q)
+                if !self.leaf_cell(b, sb.parts, a, sa) {
+                    self.split_first(a, sa, b, sb, q)
                 }
             }
             (true, false) => {
-                if !self.leaf_cell(a, pa, b, &mut nb[0]) {
-                    self.split_second(a, na, pa, b, nb, pb, q)
+                if !self.leaf_cell(a, sa.parts, b, sb) {
+                    self.split_second(a, sa, b, sb, q)
                 }
             }
             (false, false) => {
                 let (ra, rb) = (self.up.geom[a].rmax, self.up.geom[b].rmax);
                 if (ta.count + tb.count) as usize > TASK_CUTOFF && ra < 2.0 * rb && rb < 2.0 * ra {
                     // Both split; the two pairs of each round touch disjoint subtrees.
-                    let sa = self.split(a, na, pa);
-                    let sb = self.split(b, nb, pb);
-                    let ((a1, na1, pa1), (a2, na2, pa2)) = (sa.left, sa.right);
-                    let ((b1, nb1, pb1), (b2, nb2, pb2)) = (sb.left, sb.right);
+                    let xa = self.split(a, sa);
+                    let xb = self.split(b, sb);
+                    let ((a1, mut sa1), (a2, mut sa2)) = (xa.left, xa.right);
+                    let ((b1, mut sb1), (b2, mut sb2)) = (xb.left, xb.right);
                     rayon::join(
-                        || self.mutual_root(a1, na1, pa1, b1, nb1, pb1),
-                        || self.mutual_root(a2, na2, pa2, b2, nb2, pb2),
+                        || self.mutual_root(a1, &mut sa1, b1, &mut sb1),
+                        || self.mutual_root(a2, &mut sa2, b2, &mut sb2),
                     );
                     rayon::join(
-                        || self.mutual_root(a1, na1, pa1, b2, nb2, pb2),
-                        || self.mutual_root(a2, na2, pa2, b1, nb1, pb1),
+                        || self.mutual_root(a1, &mut sa1, b2, &mut sb2),
+                        || self.mutual_root(a2, &mut sa2, b1, &mut sb1),
                     );
                 } else if ra >= rb {
-                    self.split_first(a, na, pa, b, nb, pb, q);
+                    self.split_first(a, sa, b, sb, q);
                 } else {
-                    self.split_second(a, na, pa, b, nb, pb, q);
+                    self.split_second(a, sa, b, sb, q);
                 }
             }
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn split_first(
-        &self,
-        a: usize,
-        na: &mut [NodeAcc],
-        pa: &mut [ParticleAcc],
-        b: usize,
-        nb: &mut [NodeAcc],
-        pb: &mut [ParticleAcc],
-        q: &mut Vec<M2lPair>,
-    ) {
-        let s = self.split(a, na, pa);
-        let ((a1, na1, pa1), (a2, na2, pa2)) = (s.left, s.right);
-        self.mutual(a1, na1, pa1, b, nb, pb, q);
-        self.mutual(a2, na2, pa2, b, nb, pb, q);
+    fn split_first(&self, a: usize, sa: &mut Sub, b: usize, sb: &mut Sub, q: &mut Vec<M2lPair>) {
+        let s = self.split(a, sa);
+        let ((a1, mut sa1), (a2, mut sa2)) = (s.left, s.right);
+        self.mutual(a1, &mut sa1, b, sb, q);
+        self.mutual(a2, &mut sa2, b, sb, q);
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn split_second(
-        &self,
-        a: usize,
-        na: &mut [NodeAcc],
-        pa: &mut [ParticleAcc],
-        b: usize,
-        nb: &mut [NodeAcc],
-        pb: &mut [ParticleAcc],
-        q: &mut Vec<M2lPair>,
-    ) {
-        let s = self.split(b, nb, pb);
-        let ((b1, nb1, pb1), (b2, nb2, pb2)) = (s.left, s.right);
-        self.mutual(a, na, pa, b1, nb1, pb1, q);
-        self.mutual(a, na, pa, b2, nb2, pb2, q);
+    fn split_second(&self, a: usize, sa: &mut Sub, b: usize, sb: &mut Sub, q: &mut Vec<M2lPair>) {
+        let s = self.split(b, sb);
+        let ((b1, mut sb1), (b2, mut sb2)) = (s.left, s.right);
+        self.mutual(a, sa, b1, &mut sb1, q);
+        self.mutual(a, sa, b2, &mut sb2, q);
     }
 
     /// Leaf `a` against cell `b` particle by particle (M2P and its mutual P2L), if B's
     /// expansion is acceptable as seen from each particle of A: then A's own extent, which
     /// limits the accuracy of an M2L (a sparse leaf can be wide), does not enter, and B need
     /// not be opened down to its leaves. Returns false (nothing done) otherwise.
-    fn leaf_cell(&self, a: usize, pa: &mut [ParticleAcc], b: usize, nb: &mut NodeAcc) -> bool {
+    fn leaf_cell(&self, a: usize, pa: &mut [ParticleAcc], b: usize, sb: &mut Sub) -> bool {
         let zb = self.up.geom[b].z;
         let rb = self.up.geom[b].rmax;
         let range = self.tree.nodes[a].range();
@@ -783,9 +769,10 @@ impl Walk<'_> {
             }
         }
         let (nt, nc) = (self.t.len(), self.t.compact_len());
-        let sb = self.up.slot[b] as usize * nc;
-        let mb = &self.up.reduced[sb..sb + nc];
-        nb.m2p += range.len() as u64;
+        let ib = self.up.slot[b] as usize * nc;
+        let mb = &self.up.reduced[ib..ib + nc];
+        sb.counts[0].m2p += range.len() as u64;
+        let lb_node = &mut sb.local[..nc];
         if self.isa != simd::Isa::Avx512 {
             // One particle at a time, as for the M2L (see `flush_m2l`).
             let mut d = [0.0; 165];
@@ -798,7 +785,7 @@ impl Walk<'_> {
                 self.t.derivatives_reduced(r, &mut d[..nt]);
                 let (phi, acc) =
                     self.t
-                        .m2p_p2l_reduced(&d[..nt], self.g, self.mass[i], mb, &mut nb.local);
+                        .m2p_p2l_reduced(&d[..nt], self.g, self.mass[i], mb, lb_node);
                 oi.pot += phi;
                 for k in 0..3 {
                     oi.acc[k] += acc[k];
@@ -834,7 +821,7 @@ impl Walk<'_> {
                     }
                 }
             }
-            for (dst, lane) in nb.local.iter_mut().zip(lb.iter()) {
+            for (dst, lane) in lb_node.iter_mut().zip(lb.iter()) {
                 *dst += lane.iter().sum::<f64>();
             }
         });
@@ -856,29 +843,37 @@ impl Walk<'_> {
         oj.pot += gj * phi;
     }
 
-    fn p2p_self(&self, a: usize, na: &mut NodeAcc, pa: &mut [ParticleAcc]) {
+    fn p2p_self(&self, a: usize, na: &mut Counts, pa: &mut [ParticleAcc]) {
         let rg = self.tree.nodes[a].range();
+        na.p2p += (rg.len() * rg.len().saturating_sub(1) / 2) as u64;
+        if rg.len() <= P2P_MAX {
+            self.p2p_near(rg, pa, None);
+            return;
+        }
         for i in 0..rg.len() {
             for j in i + 1..rg.len() {
                 let (lo, hi) = pa.split_at_mut(j);
                 self.pair(rg.start + i, rg.start + j, &mut lo[i], &mut hi[0]);
             }
         }
-        na.p2p += (rg.len() * rg.len().saturating_sub(1) / 2) as u64;
     }
 
     fn p2p_mutual(
         &self,
         a: usize,
-        na: &mut NodeAcc,
+        na: &mut Counts,
         pa: &mut [ParticleAcc],
         b: usize,
         pb: &mut [ParticleAcc],
     ) {
         let (ra, rb) = (self.tree.nodes[a].range(), self.tree.nodes[b].range());
-        if rb.len() <= P2P_MAX && self.beyond_softening(a, b) {
-            self.p2p_newtonian(ra.clone(), pa, rb.clone(), pb);
-            na.p2p += (ra.len() * rb.len()) as u64;
+        na.p2p += (ra.len() * rb.len()) as u64;
+        if rb.len() <= P2P_MAX {
+            if self.beyond_softening(a, b) {
+                self.p2p_newtonian(ra, pa, rb, pb);
+            } else {
+                self.p2p_near(ra, pa, Some((rb, pb)));
+            }
             return;
         }
         for (i, oi) in ra.clone().zip(pa.iter_mut()) {
@@ -886,7 +881,6 @@ impl Walk<'_> {
                 self.pair(i, j, oi, oj);
             }
         }
-        na.p2p += (ra.len() * rb.len()) as u64;
     }
 }
 
@@ -918,17 +912,7 @@ impl Walk<'_> {
         let nb = rb.len();
         let padded = nb.div_ceil(simd::PAD) * simd::PAD;
         P2P_SCRATCH.with_borrow_mut(|w| {
-            // Every entry below `padded` is written here: no zeroing of the whole buffer.
-            for j in 0..padded {
-                let src = rb.start + if j < nb { j } else { 0 };
-                w.x[j] = s.x[src];
-                w.y[j] = s.y[src];
-                w.z[j] = s.z[src];
-                w.gm[j] = if j < nb { s.gm[src] } else { 0.0 };
-            }
-            for acc in [&mut w.ax, &mut w.ay, &mut w.az, &mut w.pot] {
-                acc[..padded].fill(0.0);
-            }
+            fill_sink(w, s, rb.clone(), padded);
             let mut buf = simd::LeafBuf {
                 x: &w.x[..padded],
                 y: &w.y[..padded],
@@ -956,13 +940,106 @@ impl Walk<'_> {
     }
 }
 
-/// The sink leaf's padded positions, masses and accumulators of [`Walk::p2p_newtonian`], one
-/// per thread (a fresh 4 KB of zeroed arrays per leaf pair showed as 2% memset in perf).
+impl Walk<'_> {
+    /// Mutual P2P of leaf A with leaf B (`Some`), or of leaf A with itself (`None`: each
+    /// pair once), when some pairs may lie within the softening: the vector kernel takes the
+    /// Newtonian pairs ([`simd::p2p_row_near`]) and the exact softened kernel the rest.
+    /// B has at most [`P2P_MAX`] particles.
+    fn p2p_near(
+        &self,
+        ra: std::ops::Range<usize>,
+        pa: &mut [ParticleAcc],
+        mut other: Option<(std::ops::Range<usize>, &mut [ParticleAcc])>,
+    ) {
+        let s = &self.soa;
+        let rb = other.as_ref().map_or(ra.clone(), |o| o.0.clone());
+        let nb = rb.len();
+        let padded = nb.div_ceil(simd::PAD) * simd::PAD;
+        let support2 = |i: usize| (super::softening::SUPPORT_PER_EPS * self.eps[i]).powi(2);
+        P2P_SCRATCH.with_borrow_mut(|w| {
+            fill_sink(w, s, rb.clone(), padded);
+            for j in 0..padded {
+                w.h2[j] = support2(rb.start + if j < nb { j } else { 0 });
+            }
+            let mut buf = simd::LeafBuf {
+                x: &w.x[..padded],
+                y: &w.y[..padded],
+                z: &w.z[..padded],
+                gm: &w.gm[..padded],
+                ax: &mut w.ax[..padded],
+                ay: &mut w.ay[..padded],
+                az: &mut w.az[..padded],
+                pot: &mut w.pot[..padded],
+            };
+            for (k, i) in ra.clone().enumerate() {
+                let xi = [s.x[i], s.y[i], s.z[i], s.gm[i]];
+                let j0 = if other.is_none() { k + 1 } else { 0 };
+                let (a, mut left) = simd::p2p_row_near(
+                    self.isa,
+                    xi,
+                    support2(i),
+                    j0,
+                    nb,
+                    &mut buf,
+                    &w.h2[..padded],
+                );
+                for (d, v) in pa[k].acc.iter_mut().zip(a) {
+                    *d += v;
+                }
+                pa[k].pot += a[3];
+                // The pairs within the softening, by the exact kernel.
+                while left != 0 {
+                    let j = left.trailing_zeros() as usize;
+                    left &= left - 1;
+                    match other.as_mut() {
+                        Some((_, pb)) => self.pair(i, rb.start + j, &mut pa[k], &mut pb[j]),
+                        None => {
+                            let (lo, hi) = pa.split_at_mut(j);
+                            self.pair(i, rb.start + j, &mut lo[k], &mut hi[0]);
+                        }
+                    }
+                }
+            }
+            let pb = match other {
+                Some((_, pb)) => pb,
+                None => pa,
+            };
+            for (j, oj) in pb.iter_mut().enumerate().take(nb) {
+                oj.acc[0] += w.ax[j];
+                oj.acc[1] += w.ay[j];
+                oj.acc[2] += w.az[j];
+                oj.pot += w.pot[j];
+            }
+        });
+    }
+}
+
+/// Copies the sink leaf `rb` into the scratch, padded to `padded` entries with zero-mass
+/// copies of its first particle, and zeroes its accumulators (every entry below `padded`
+/// is written: no zeroing of the whole buffer).
+fn fill_sink(w: &mut P2pScratch, s: &Soa, rb: std::ops::Range<usize>, padded: usize) {
+    let nb = rb.len();
+    for j in 0..padded {
+        let src = rb.start + if j < nb { j } else { 0 };
+        w.x[j] = s.x[src];
+        w.y[j] = s.y[src];
+        w.z[j] = s.z[src];
+        w.gm[j] = if j < nb { s.gm[src] } else { 0.0 };
+    }
+    for acc in [&mut w.ax, &mut w.ay, &mut w.az, &mut w.pot] {
+        acc[..padded].fill(0.0);
+    }
+}
+
+/// The sink leaf's padded positions, masses, squared softening supports and accumulators of
+/// [`Walk::p2p_newtonian`] and [`Walk::p2p_near`], one per thread (a fresh 4 KB of zeroed
+/// arrays per leaf pair showed as 2% memset in perf).
 struct P2pScratch {
     x: [f64; P2P_MAX],
     y: [f64; P2P_MAX],
     z: [f64; P2P_MAX],
     gm: [f64; P2P_MAX],
+    h2: [f64; P2P_MAX],
     ax: [f64; P2P_MAX],
     ay: [f64; P2P_MAX],
     az: [f64; P2P_MAX],
@@ -976,6 +1053,7 @@ thread_local! {
             y: [0.0; P2P_MAX],
             z: [0.0; P2P_MAX],
             gm: [0.0; P2P_MAX],
+            h2: [0.0; P2P_MAX],
             ax: [0.0; P2P_MAX],
             ay: [0.0; P2P_MAX],
             az: [0.0; P2P_MAX],
@@ -1007,20 +1085,15 @@ impl DownScratch {
 impl Walk<'_> {
     /// L2L and L2P over subtree `i` (whose node slice starts with node i), parallel over
     /// subtrees like the walk. Each node's arithmetic is the same for any thread count.
-    fn downward(
-        &self,
-        i: usize,
-        nodes: &mut [NodeAcc],
-        parts: &mut [ParticleAcc],
-        s: &mut DownScratch,
-    ) {
+    fn downward(&self, i: usize, sub: &mut Sub, s: &mut DownScratch) {
         let (t, up) = (self.t, self.up);
         let node = self.tree.nodes[i];
         // The walk filled only the coefficients with k_z <= 1; the rest follow from them.
-        t.local_from_compact(&nodes[0].local, &mut s.local);
+        let nc = t.compact_len();
+        t.local_from_compact(&sub.local[..nc], &mut s.local);
         if self.leaf[i] {
             let z = self.up.geom[i].z;
-            for (a, pa) in node.range().zip(parts.iter_mut()) {
+            for (a, pa) in node.range().zip(sub.parts.iter_mut()) {
                 let x = self.pos[a];
                 let (phi, acc) = t.l2p(&s.local, [x[0] - z[0], x[1] - z[1], x[2] - z[2]]);
                 pa.pot += phi;
@@ -1032,9 +1105,9 @@ impl Walk<'_> {
         }
         let (l, r) = (i + 1, node.right as usize);
         {
-            let tail = &mut nodes[1..];
+            let tail = &mut sub.local[nc..];
             // The shifted expansion is harmonic too: its compact part carries it all.
-            for (c, slot) in [(l, 0), (r, up.nsub[l])] {
+            for (c, slot) in [(l, 0), (r, up.nsub[l] as usize)] {
                 let d = [
                     self.up.geom[c].z[0] - self.up.geom[i].z[0],
                     self.up.geom[c].z[1] - self.up.geom[i].z[1],
@@ -1042,28 +1115,28 @@ impl Walk<'_> {
                 ];
                 s.child_local.iter_mut().for_each(|v| *v = 0.0);
                 t.l2l(&s.local, d, &mut s.child_local);
-                for (dst, &k) in tail[slot].local.iter_mut().zip(&t.compact) {
+                for (dst, &k) in tail[slot * nc..(slot + 1) * nc].iter_mut().zip(&t.compact) {
                     *dst += s.child_local[k];
                 }
             }
         }
-        let sp = self.split(i, nodes, parts);
-        let ((l, nl, pl), (r, nr, pr)) = (sp.left, sp.right);
+        let sp = self.split(i, sub);
+        let ((l, mut sl), (r, mut sr)) = (sp.left, sp.right);
         if node.count as usize > TASK_CUTOFF {
             rayon::join(
-                || self.downward(l, nl, pl, s),
-                || self.downward(r, nr, pr, &mut DownScratch::new(t.len())),
+                || self.downward(l, &mut sl, s),
+                || self.downward(r, &mut sr, &mut DownScratch::new(t.len())),
             );
         } else {
-            self.downward(l, nl, pl, s);
-            self.downward(r, nr, pr, s);
+            self.downward(l, &mut sl, s);
+            self.downward(r, &mut sr, s);
         }
     }
 }
 
-/// A subtree's node and particle slices split into those of its two children (the node's
-/// own entry, first in its slice, is not needed while walking below it).
+/// A subtree's outputs split into those of its two children (the node's own entries,
+/// first in its slices, are not needed while walking below it).
 struct Split<'s> {
-    left: (usize, &'s mut [NodeAcc], &'s mut [ParticleAcc]),
-    right: (usize, &'s mut [NodeAcc], &'s mut [ParticleAcc]),
+    left: (usize, Sub<'s>),
+    right: (usize, Sub<'s>),
 }

@@ -58,6 +58,32 @@ pub(super) fn isa() -> Isa {
     })
 }
 
+/// Asks the CPU to fetch the cache lines of `data` (a hint: no effect on results). The
+/// walk's queued M2Ls read and write node data scattered over ~100 MB at N = 1e6; fetching
+/// the next batch's while the current one computes hides part of the misses.
+#[inline(always)]
+pub(super) fn prefetch(data: &[f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let p = data.as_ptr() as *const i8;
+        let bytes = std::mem::size_of_val(data);
+        let mut off = 0;
+        while off < bytes {
+            // SAFETY: SSE is part of the x86_64 baseline; a prefetch of an address inside
+            // the slice never faults.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(p.add(off)) };
+            off += 64;
+        }
+        // The last line, when the slice does not start on a line boundary.
+        if bytes > 0 {
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(p.add(bytes - 1)) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = data;
+}
+
 /// Adds to `b`'s accumulators the acceleration and potential due to particle
 /// `(xi, yi, zi)` of `G m_i = gmi`, and returns those due to `b` at the particle,
 /// `[a_x, a_y, a_z, phi]`. `b.x.len()` is a multiple of [`PAD`].
@@ -251,6 +277,163 @@ unsafe fn row_avx512(xi: f64, yi: f64, zi: f64, gmi: f64, b: &mut LeafBuf) -> [f
         _mm512_reduce_add_pd(az),
         _mm512_reduce_add_pd(pot),
     ]
+}
+
+/// As [`p2p_row`] for a particle near (or inside) leaf `b`: only the pairs `j0 <= j < nb`
+/// whose separation is at least both softening supports (`r^2 >= max(h2i, h2[j])`, and
+/// `r > 0`) are done here, where the force is exactly Newtonian; the others are returned as
+/// bit `j` of the mask for the caller's softened scalar kernel. `h2` holds `(3 eps_j)^2`,
+/// padded like `b`; `nb <= 64`.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub(super) fn p2p_row_near(
+    isa: Isa,
+    xi: [f64; 4],
+    h2i: f64,
+    j0: usize,
+    nb: usize,
+    b: &mut LeafBuf,
+    h2: &[f64],
+) -> ([f64; 4], u64) {
+    debug_assert!(nb <= 64 && b.x.len() % PAD == 0 && h2.len() == b.x.len());
+    if j0 >= nb {
+        return ([0.0; 4], 0);
+    }
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `isa()` returned Avx512 only where the CPU has AVX-512F.
+        Isa::Avx512 => unsafe { row_near_avx512(xi, h2i, j0, nb, b, h2) },
+        _ => row_near_portable(xi, h2i, j0, nb, b, h2),
+    }
+}
+
+/// [`p2p_row_near`] one pair at a time (the exact `1/sqrt`).
+fn row_near_portable(
+    xi: [f64; 4],
+    h2i: f64,
+    j0: usize,
+    nb: usize,
+    b: &mut LeafBuf,
+    h2: &[f64],
+) -> ([f64; 4], u64) {
+    let [x, y, z, gmi] = xi;
+    let mut out = [0.0; 4];
+    let mut left = 0u64;
+    for j in j0..nb {
+        let (dx, dy, dz) = (x - b.x[j], y - b.y[j], z - b.z[j]);
+        let r2 = dx * dx + dy * dy + dz * dz;
+        if !(r2 >= h2i.max(h2[j]) && r2 > 0.0) {
+            left |= 1 << j;
+            continue;
+        }
+        let rinv = 1.0 / r2.sqrt();
+        let f = rinv * rinv * rinv;
+        let (fx, fy, fz) = (f * dx, f * dy, f * dz);
+        out[0] -= b.gm[j] * fx;
+        out[1] -= b.gm[j] * fy;
+        out[2] -= b.gm[j] * fz;
+        out[3] -= b.gm[j] * rinv;
+        b.ax[j] += gmi * fx;
+        b.ay[j] += gmi * fy;
+        b.az[j] += gmi * fz;
+        b.pot[j] -= gmi * rinv;
+    }
+    (out, left)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn row_near_avx512(
+    xi: [f64; 4],
+    h2i: f64,
+    j0: usize,
+    nb: usize,
+    b: &mut LeafBuf,
+    h2: &[f64],
+) -> ([f64; 4], u64) {
+    use std::arch::x86_64::*;
+    let n = b.x.len();
+    let (vx, vy, vz, vg) = (
+        _mm512_set1_pd(xi[0]),
+        _mm512_set1_pd(xi[1]),
+        _mm512_set1_pd(xi[2]),
+        _mm512_set1_pd(xi[3]),
+    );
+    let vh2 = _mm512_set1_pd(h2i);
+    let (half, three_halves, zero) = (
+        _mm512_set1_pd(0.5),
+        _mm512_set1_pd(1.5),
+        _mm512_setzero_pd(),
+    );
+    // Lanes j in [j0, nb) as a 64-bit mask over the whole buffer.
+    let lanes = (if nb >= 64 { u64::MAX } else { (1u64 << nb) - 1 }) & !((1u64 << j0) - 1);
+    let mut left = 0u64;
+    let mut ax = _mm512_setzero_pd();
+    let mut ay = _mm512_setzero_pd();
+    let mut az = _mm512_setzero_pd();
+    let mut pot = _mm512_setzero_pd();
+    let mut c = j0 / 8 * 8;
+    while c < n {
+        let valid = (lanes >> c) as u8;
+        if valid == 0 {
+            break;
+        }
+        // SAFETY: c + 8 <= n for every slice (all have the padded length n).
+        let (bx, by, bz, bg, bh2) = (
+            _mm512_loadu_pd(b.x.as_ptr().add(c)),
+            _mm512_loadu_pd(b.y.as_ptr().add(c)),
+            _mm512_loadu_pd(b.z.as_ptr().add(c)),
+            _mm512_loadu_pd(b.gm.as_ptr().add(c)),
+            _mm512_loadu_pd(h2.as_ptr().add(c)),
+        );
+        let (dx, dy, dz) = (
+            _mm512_sub_pd(vx, bx),
+            _mm512_sub_pd(vy, by),
+            _mm512_sub_pd(vz, bz),
+        );
+        let r2 = _mm512_fmadd_pd(dx, dx, _mm512_fmadd_pd(dy, dy, _mm512_mul_pd(dz, dz)));
+        let newtonian = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(r2, _mm512_max_pd(vh2, bh2))
+            & _mm512_cmp_pd_mask::<_CMP_GT_OQ>(r2, zero);
+        let act = valid & newtonian;
+        left |= ((valid & !newtonian) as u64) << c;
+        // 1/sqrt(r2) as in `row_avx512`; zero in the lanes not done here (an r2 of 0
+        // would give inf).
+        let hr2 = _mm512_mul_pd(half, r2);
+        let mut y = _mm512_rsqrt14_pd(r2);
+        y = _mm512_mul_pd(y, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves));
+        y = _mm512_mul_pd(y, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves));
+        let y = _mm512_maskz_mov_pd(act, y);
+        let f = _mm512_mul_pd(_mm512_mul_pd(y, y), y);
+        let (fx, fy, fz) = (
+            _mm512_mul_pd(f, dx),
+            _mm512_mul_pd(f, dy),
+            _mm512_mul_pd(f, dz),
+        );
+        ax = _mm512_fnmadd_pd(bg, fx, ax);
+        ay = _mm512_fnmadd_pd(bg, fy, ay);
+        az = _mm512_fnmadd_pd(bg, fz, az);
+        pot = _mm512_fnmadd_pd(bg, y, pot);
+        let (pax, pay, paz, pp) = (
+            b.ax.as_mut_ptr().add(c),
+            b.ay.as_mut_ptr().add(c),
+            b.az.as_mut_ptr().add(c),
+            b.pot.as_mut_ptr().add(c),
+        );
+        _mm512_storeu_pd(pax, _mm512_fmadd_pd(vg, fx, _mm512_loadu_pd(pax)));
+        _mm512_storeu_pd(pay, _mm512_fmadd_pd(vg, fy, _mm512_loadu_pd(pay)));
+        _mm512_storeu_pd(paz, _mm512_fmadd_pd(vg, fz, _mm512_loadu_pd(paz)));
+        _mm512_storeu_pd(pp, _mm512_fnmadd_pd(vg, y, _mm512_loadu_pd(pp)));
+        c += 8;
+    }
+    (
+        [
+            _mm512_reduce_add_pd(ax),
+            _mm512_reduce_add_pd(ay),
+            _mm512_reduce_add_pd(az),
+            _mm512_reduce_add_pd(pot),
+        ],
+        left,
+    )
 }
 
 /// Cell pairs per batched M2L.
@@ -511,6 +694,77 @@ mod tests {
                     got[k],
                     want[k]
                 );
+            }
+        }
+    }
+
+    /// The near-field row leaves to the caller exactly the pairs inside either softening
+    /// support, the coincident one and those below `j0` or beyond `nb` (the padding), and
+    /// gives the others' Newtonian sums to a few ulp as above, on every path.
+    #[test]
+    fn near_row_hands_back_the_softened_pairs() {
+        let n = 24;
+        let nb = 21;
+        let mut rng = crate::ics::random::SplitMix64::new(5);
+        let mut bx: Vec<f64> = (0..n).map(|_| rng.next_f64()).collect();
+        let mut by: Vec<f64> = (0..n).map(|_| rng.next_f64()).collect();
+        let mut bz: Vec<f64> = (0..n).map(|_| rng.next_f64()).collect();
+        let bgm: Vec<f64> = (0..n)
+            .map(|j| if j < nb { 0.5 + rng.next_f64() } else { 0.0 })
+            .collect();
+        let h2: Vec<f64> = (0..n)
+            .map(|j| if j % 3 == 0 { 0.09 } else { 0.01 })
+            .collect();
+        let xi = [bx[4], by[4], bz[4], 0.7];
+        // Particle 4 itself is in the row (r = 0); particle 9 sits just inside its support.
+        (bx[9], by[9], bz[9]) = (xi[0] + 0.095, xi[1], xi[2]);
+        let h2i = 0.01;
+        let j0 = 2;
+        for isa in available_isas() {
+            let (mut ax, mut ay, mut az, mut pot) =
+                (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+            let mut b = LeafBuf {
+                x: &bx,
+                y: &by,
+                z: &bz,
+                gm: &bgm,
+                ax: &mut ax,
+                ay: &mut ay,
+                az: &mut az,
+                pot: &mut pot,
+            };
+            let (got, left) = p2p_row_near(isa, xi, h2i, j0, nb, &mut b, &h2);
+            let mut want = [0.0; 4];
+            let mut want_left = 0u64;
+            for j in j0..nb {
+                let d = [xi[0] - bx[j], xi[1] - by[j], xi[2] - bz[j]];
+                let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                if !(r2 >= h2i.max(h2[j]) && r2 > 0.0) {
+                    want_left |= 1 << j;
+                    assert_eq!([ax[j], ay[j], az[j], pot[j]], [0.0; 4], "{isa:?} {j}");
+                    continue;
+                }
+                let r = r2.sqrt();
+                for k in 0..3 {
+                    want[k] -= bgm[j] * d[k] / r.powi(3);
+                    let w = xi[3] * d[k] / r.powi(3);
+                    let bj = [ax[j], ay[j], az[j]][k];
+                    assert!((bj - w).abs() <= 1e-14 * w.abs(), "{isa:?} b[{j}][{k}]");
+                }
+                want[3] -= bgm[j] / r;
+            }
+            assert!(want_left & (1 << 4) != 0 && want_left & (1 << 9) != 0);
+            assert_eq!(left, want_left, "{isa:?}: {left:b} vs {want_left:b}");
+            for k in 0..4 {
+                assert!(
+                    (got[k] - want[k]).abs() <= 1e-14 * want[k].abs(),
+                    "{isa:?} {k}: {} vs {}",
+                    got[k],
+                    want[k]
+                );
+            }
+            for j in (0..j0).chain(nb..n) {
+                assert_eq!([ax[j], ay[j], az[j], pot[j]], [0.0; 4], "{isa:?} {j}");
             }
         }
     }
