@@ -5,5 +5,5 @@ pub mod adaptive;
 pub mod direct;
 pub mod fmm;
 pub mod multipole;
-mod simd;
+pub(crate) mod simd;
 pub mod softening;

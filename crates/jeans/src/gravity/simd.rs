@@ -8,8 +8,9 @@
 //! The result differs between the paths by rounding only (a few ulp); on one machine it is
 //! the same for every run and thread count.
 //!
-//! The only module allowed `unsafe`: calling a `#[target_feature]` function after detecting
-//! the feature, and unaligned vector loads and stores within the slices' bounds.
+//! With `hydro/simd.rs`, the only modules allowed `unsafe`: calling a `#[target_feature]`
+//! function after detecting the feature, and unaligned vector loads and stores within the
+//! slices' bounds.
 #![allow(unsafe_code)]
 
 /// Sink-side buffers of one leaf, padded to a multiple of [`PAD`] with zero-mass copies of
@@ -29,7 +30,7 @@ pub(super) struct LeafBuf<'a> {
 pub(super) const PAD: usize = 8;
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
-pub(super) enum Isa {
+pub(crate) enum Isa {
     Avx512,
     Avx2,
     Portable,
@@ -37,7 +38,7 @@ pub(super) enum Isa {
 
 /// The best instruction set this CPU has, detected once. The environment variable
 /// `JEANS_ISA=portable|avx2|avx512` caps it (to compare the paths in one build).
-pub(super) fn isa() -> Isa {
+pub(crate) fn isa() -> Isa {
     static ISA: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
     *ISA.get_or_init(|| {
         let cap = std::env::var("JEANS_ISA").unwrap_or_default();

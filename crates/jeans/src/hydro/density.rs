@@ -4,6 +4,7 @@
 //! fallback, then the grad-h term `Omega_a = 1 + h_a/(3 rho_a) d rho_a/d h_a` (Price 2012
 //! eq. 29; Springel & Hernquist 2002) and the velocity divergence and curl at the new h.
 
+use super::simd::select_within;
 use crate::boundary::Boundary;
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::ranges_within;
@@ -72,7 +73,7 @@ pub fn self_contribution_correction(kernel_name: &str, n_h: f64) -> f64 {
 }
 
 #[derive(Clone, Copy, Debug, Default)]
-struct Solved {
+pub(super) struct Solved {
     h: f64,
     rho: f64,
     omega: f64,
@@ -121,7 +122,7 @@ pub fn compute_density<K: Kernel>(
             &mut solved,
             &Scratch::default,
             &|scratch: &mut Scratch, leaf, out: &mut [Solved]| {
-                solve_group::<K>(tree, p, leaf, params, eps, scratch, out)
+                super::simd::solve_group_dispatch::<K>(tree, p, leaf, params, eps, scratch, out)
             },
         );
     }
@@ -168,12 +169,14 @@ const GROUP_SIZE: usize = 32;
 
 /// Per-task buffers of the h-rho solve, reused from group to group (no allocation per group).
 #[derive(Default)]
-struct Scratch {
+pub(super) struct Scratch {
     ranges: Vec<Range<usize>>,
     group: Group,
     /// Squared distances from the current particle to every group candidate.
     d2: Vec<f64>,
+    /// The candidates in reach of the current particle and their squared distances.
     sel: Vec<u32>,
+    sel_r2: Vec<f64>,
     list: List,
     pending: Vec<usize>,
     still: Vec<usize>,
@@ -189,11 +192,15 @@ struct Group {
     m: Vec<f64>,
     idx: Vec<u32>,
     min_image: bool,
+    /// The candidates are the first `len` entries (the vectors only grow, so that no
+    /// group re-zeroes them).
+    len: usize,
 }
 
 impl Group {
     /// Fills the group from the leaf `ranges` of [`ranges_within`], keeping only particles
     /// within `radius` of the box `lo..hi` (about half of what the leaves hold), branch-free.
+    #[inline(always)]
     fn gather(
         &mut self,
         boundary: &Boundary,
@@ -216,12 +223,14 @@ impl Group {
         };
         self.min_image = shift && (0..3).any(|k| radius + 0.5 * (hi[k] - lo[k]) >= 0.5 * l[k]);
         let total: usize = ranges.iter().map(|r| r.len()).sum();
-        for k in 0..3 {
-            self.x[k].resize(total, 0.0);
-            self.v[k].resize(total, 0.0);
+        if self.idx.len() < total {
+            for k in 0..3 {
+                self.x[k].resize(total, 0.0);
+                self.v[k].resize(total, 0.0);
+            }
+            self.m.resize(total, 0.0);
+            self.idx.resize(total, 0);
         }
-        self.m.resize(total, 0.0);
-        self.idx.resize(total, 0);
         let r2 = radius * radius;
         let mut n = 0;
         for b in ranges.iter().flat_map(|r| r.clone()) {
@@ -247,12 +256,7 @@ impl Group {
             self.idx[n] = b as u32;
             n += (self.min_image || g2 < r2) as usize;
         }
-        for k in 0..3 {
-            self.x[k].truncate(n);
-            self.v[k].truncate(n);
-        }
-        self.m.truncate(n);
-        self.idx.truncate(n);
+        self.len = n;
     }
 }
 
@@ -271,18 +275,26 @@ struct List {
     qdf: Vec<f64>,
 }
 
-/// Block width of the candidate sums (independent partial sums, combined in a fixed order).
-const LANES: usize = 4;
+/// Block width of the candidate sums (independent partial sums, combined in a fixed order):
+/// one AVX-512 vector, two SSE2 ones.
+const LANES: usize = 8;
+
+/// The lanes' partial sums combined pairwise, in a fixed order.
+#[inline(always)]
+fn lane_sum(a: [f64; LANES]) -> f64 {
+    ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
+}
 
 impl List {
     /// Fills the list with the group candidates `sel` of particle `xa, va`, whose squared
-    /// distances are `d2`.
+    /// distances are `sel_r2`.
+    #[inline(always)]
     fn fill(
         &mut self,
         group: &Group,
         boundary: &Boundary,
         sel: &[u32],
-        d2: &[f64],
+        sel_r2: &[f64],
         xa: [f64; 3],
         va: [f64; 3],
         r_search: f64,
@@ -301,18 +313,34 @@ impl List {
         let (r, m) = (&mut self.r[..np], &mut self.m[..np]);
         let (dx, dy, dz) = (&mut dx[..np], &mut dy[..np], &mut dz[..np]);
         let (vx, vy, vz) = (&mut vx[..np], &mut vy[..np], &mut vz[..np]);
-        let [gx, gy, gz] = &group.x;
-        let [gvx, gvy, gvz] = &group.v;
-        for (i, &j) in sel.iter().enumerate() {
-            let j = j as usize;
-            let mut d = [xa[0] - gx[j], xa[1] - gy[j], xa[2] - gz[j]];
-            if group.min_image {
-                d = boundary.separation(d, [0.0; 3]);
+        r[..k].copy_from_slice(&sel_r2[..k]);
+        let ng = group.len;
+        if ng > 0 && !group.min_image {
+            // Indices clamped to the group (a no-op: sel indexes it), so that the compiler
+            // drops the bounds checks and gathers.
+            let [gx, gy, gz] = &group.x;
+            let [gvx, gvy, gvz] = &group.v;
+            let (gx, gy, gz, gm) = (&gx[..ng], &gy[..ng], &gz[..ng], &group.m[..ng]);
+            let (gvx, gvy, gvz) = (&gvx[..ng], &gvy[..ng], &gvz[..ng]);
+            let (m, dx, dy, dz) = (&mut m[..k], &mut dx[..k], &mut dy[..k], &mut dz[..k]);
+            let (vx, vy, vz) = (&mut vx[..k], &mut vy[..k], &mut vz[..k]);
+            for i in 0..k {
+                let j = (sel[i] as usize).min(ng - 1);
+                m[i] = gm[j];
+                (dx[i], dy[i], dz[i]) = (xa[0] - gx[j], xa[1] - gy[j], xa[2] - gz[j]);
+                (vx[i], vy[i], vz[i]) = (va[0] - gvx[j], va[1] - gvy[j], va[2] - gvz[j]);
             }
-            r[i] = d2[j];
-            m[i] = group.m[j];
-            (dx[i], dy[i], dz[i]) = (d[0], d[1], d[2]);
-            (vx[i], vy[i], vz[i]) = (va[0] - gvx[j], va[1] - gvy[j], va[2] - gvz[j]);
+        } else {
+            let [gx, gy, gz] = &group.x;
+            let [gvx, gvy, gvz] = &group.v;
+            for (i, &j) in sel.iter().enumerate() {
+                let j = j as usize;
+                let d = [xa[0] - gx[j], xa[1] - gy[j], xa[2] - gz[j]];
+                let d = boundary.separation(d, [0.0; 3]);
+                m[i] = group.m[j];
+                (dx[i], dy[i], dz[i]) = (d[0], d[1], d[2]);
+                (vx[i], vy[i], vz[i]) = (va[0] - gvx[j], va[1] - gvy[j], va[2] - gvz[j]);
+            }
         }
         for i in k..np {
             r[i] = r_search * r_search;
@@ -337,7 +365,10 @@ impl List {
     }
 }
 
-fn solve_group<K: Kernel>(
+/// The h-rho solve of the particles of leaf `leaf` (one group); inlined into the
+/// instruction-set variants of [`super::simd::solve_group_dispatch`].
+#[inline(always)]
+pub(super) fn solve_group<K: Kernel>(
     tree: &Tree,
     p: &Particles,
     leaf: usize,
@@ -353,6 +384,7 @@ fn solve_group<K: Kernel>(
         group,
         d2,
         sel,
+        sel_r2,
         list,
         pending,
         still,
@@ -370,7 +402,8 @@ fn solve_group<K: Kernel>(
         ranges.clear();
         ranges_within(tree, &node.lo, &node.hi, r_search, ranges);
         group.gather(&tree.boundary, p, ranges, &node.lo, &node.hi, r_search);
-        let ng = group.idx.len();
+        let ng = group.len;
+        let gidx = &group.idx[..ng];
         still.clear();
         let mut grow_to: f64 = 0.0;
         for &a in pending.iter() {
@@ -378,6 +411,7 @@ fn solve_group<K: Kernel>(
             // Squared distances to every group candidate (plain subtractions: vectorised),
             // then the indices of those inside the search sphere, branch-free.
             let [gx, gy, gz] = &group.x;
+            let (gx, gy, gz) = (&gx[..ng], &gy[..ng], &gz[..ng]);
             d2.clear();
             if group.min_image {
                 d2.extend((0..ng).map(|j| {
@@ -401,16 +435,16 @@ fn solve_group<K: Kernel>(
             let mut r_list = (SUPPORT * h0 * LIST_MARGIN).min(r_search);
             let (mut h0, mut trials) = (h0, 0);
             loop {
-                let r2_list = r_list * r_list;
-                sel.clear();
-                sel.resize(ng, 0);
-                let mut k = 0;
-                for (j, (&r2, &b)) in d2.iter().zip(&group.idx).enumerate() {
-                    sel[k] = j as u32;
-                    k += (r2 < r2_list && b as usize != a) as usize;
-                }
-                sel.truncate(k);
-                list.fill(group, &tree.boundary, sel, d2, xa, va, r_list);
+                let k = select_within(d2, gidx, a as u32, r_list * r_list, sel, sel_r2);
+                list.fill(
+                    group,
+                    &tree.boundary,
+                    &sel[..k],
+                    &sel_r2[..k],
+                    xa,
+                    va,
+                    r_list,
+                );
                 match newton::<K>(p.mass[a], h0, list, r_list, params, eps) {
                     Ok(mut s) => {
                         s.researches = researches;
@@ -457,6 +491,7 @@ fn solve_group<K: Kernel>(
 /// so a bracket always exists. Returns `Err((h, sums done))` if the support `2h` leaves the
 /// candidate sphere of radius `r_search` (the caller searches again from `h`). Each trial sums rho and
 /// `d rho/d h` only; the velocity divergence and curl are summed once, at the accepted h.
+#[inline(always)]
 fn newton<K: Kernel>(
     m_a: f64,
     h0: f64,
@@ -530,7 +565,7 @@ fn newton<K: Kernel>(
 /// `d rho/d h = sum_b m_b dW/dh` (Price 2012 eq. 29's sum), in [`LANES`] partial sums.
 /// `W = C/H^3 f(q)` and `dW/dh = -SUPPORT C/H^4 (3 f + q f')` with `H = SUPPORT h`, so the
 /// common factors leave the loop.
-#[inline]
+#[inline(always)]
 fn rho_sums<K: Kernel>(m_a: f64, h: f64, list: &mut List, self_w: f64) -> (f64, f64) {
     let hinv = 1.0 / (SUPPORT * h);
     list.kernel::<K>(hinv);
@@ -547,8 +582,8 @@ fn rho_sums<K: Kernel>(m_a: f64, h: f64, list: &mut List, self_w: f64) -> (f64, 
         }
     }
     let f0 = self_w * m_a * K::f(0.0);
-    let sum_w = f0 + ((sw[0] + sw[1]) + (sw[2] + sw[3]));
-    let sum_d = 3.0 * f0 + ((sd[0] + sd[1]) + (sd[2] + sd[3]));
+    let sum_w = f0 + lane_sum(sw);
+    let sum_d = 3.0 * f0 + lane_sum(sd);
     let c = K::NORM * hinv * hinv * hinv;
     (c * sum_w, -SUPPORT * c * hinv * sum_d)
 }
@@ -556,7 +591,7 @@ fn rho_sums<K: Kernel>(m_a: f64, h: f64, list: &mut List, self_w: f64) -> (f64, 
 /// Neighbours inside the support and the raw velocity divergence and curl sums at h:
 /// `sum_b m_b v_ab . grad_a W_ab` and `sum_b m_b v_ab x grad_a W_ab` (Price 2012
 /// eqs. 62–63), normalised by the caller.
-#[inline]
+#[inline(always)]
 fn velocity_sums<K: Kernel>(h: f64, list: &mut List) -> (u32, f64, [f64; 3]) {
     let rmax = SUPPORT * h;
     let hinv = 1.0 / rmax;
@@ -587,7 +622,7 @@ fn velocity_sums<K: Kernel>(h: f64, list: &mut List) -> (u32, f64, [f64; 3]) {
     // grad_a W = (x_a - x_b) C/H^5 f'(q)/q.
     let h2 = hinv * hinv;
     let c = K::NORM * h2 * h2 * hinv;
-    let sum = |a: [f64; LANES]| c * ((a[0] + a[1]) + (a[2] + a[3]));
+    let sum = |a: [f64; LANES]| c * lane_sum(a);
     (
         n.iter().sum(),
         sum(div),

@@ -43,7 +43,9 @@ pub fn apply_eos(p: &mut Particles, eos: &EquationOfState) {
 /// Each interacting pair (`r < 2 max(h_a, h_b)`) is evaluated once by the symmetric
 /// dual-tree walk ([`Tree::mutual_walk`]) and applied to both particles with opposite signs;
 /// the pairs are found as [`crate::neighbours::SymmetricSearch`] finds them, on positions and
-/// supports held as struct of arrays so that the distance tests are branch-free.
+/// supports held as struct of arrays so that the distance tests are branch-free, and the
+/// pairs that pass are evaluated in batches (a map the compiler vectorises, on AVX-512
+/// where the CPU has it: [`super::simd`]) before they are added up in the order found.
 pub fn compute_hydro_forces<K: Kernel>(
     tree: &Tree,
     p: &mut Particles,
@@ -55,28 +57,27 @@ pub fn compute_hydro_forces<K: Kernel>(
     let pterm = |p: &Particles, i: usize| p.pressure[i] / (p.omega[i] * p.rho[i] * p.rho[i]);
     let visitor = {
         let p = &*p;
-        // Everything the pair loop reads about a partner, in one record; positions and
-        // supports, which the tests read, by coordinate.
-        let gas: Vec<Gas> = (0..n)
-            .into_par_iter()
-            .map(|i| Gas {
-                v: p.vel[i],
-                m: p.mass[i],
-                hinv: 1.0 / (SUPPORT * p.h[i]),
-                fterm: pterm(p, i) + extra.map_or(0.0, |e| e[i] / p.omega[i]),
-                c: p.sound_speed[i],
-                rho: p.rho[i],
-                fswitch: if balsara_on {
-                    balsara(p.div_v[i], p.curl_v[i], p.sound_speed[i], p.h[i])
-                } else {
-                    1.0
-                },
-            })
-            .collect();
+        let fswitch = |i: usize| {
+            if balsara_on {
+                balsara(p.div_v[i], p.curl_v[i], p.sound_speed[i], p.h[i])
+            } else {
+                1.0
+            }
+        };
+        let col = |f: &(dyn Fn(usize) -> f64 + Sync)| (0..n).into_par_iter().map(f).collect();
         HydroPairs::<K> {
             x: [0, 1, 2].map(|k| p.pos.par_iter().map(|x| x[k]).collect()),
             support2: p.h.par_iter().map(|&h| (SUPPORT * h).powi(2)).collect(),
-            gas,
+            gas: Gas {
+                v: [0, 1, 2].map(|k| p.vel.par_iter().map(|v| v[k]).collect()),
+                m: p.mass.clone(),
+                hinv: col(&|i| 1.0 / (SUPPORT * p.h[i])),
+                hsup: col(&|i| SUPPORT * p.h[i]),
+                fterm: col(&|i| pterm(p, i) + extra.map_or(0.0, |e| e[i] / p.omega[i])),
+                c: p.sound_speed.clone(),
+                rho: p.rho.clone(),
+                fswitch: col(&fswitch),
+            },
             visc: viscosity.copied(),
             kernel: std::marker::PhantomData,
         }
@@ -100,22 +101,24 @@ pub fn compute_hydro_forces<K: Kernel>(
     }
 }
 
-/// What the pair loop reads about a particle besides position and support (72 bytes).
-#[derive(Clone, Copy, Debug)]
+/// What the pair evaluation reads about a particle besides position and support, by field
+/// (tree order), so that the batched pair loop gathers them by index.
 struct Gas {
-    v: [f64; 3],
-    m: f64,
-    hinv: f64,
+    v: [Vec<f64>; 3],
+    m: Vec<f64>,
+    /// `1/(SUPPORT h)` and `SUPPORT h`.
+    hinv: Vec<f64>,
+    hsup: Vec<f64>,
     /// The momentum equation's factor: `P/(Omega rho^2)`, plus `extra / Omega` with adaptive
     /// softening.
-    fterm: f64,
-    c: f64,
-    rho: f64,
-    fswitch: f64,
+    fterm: Vec<f64>,
+    c: Vec<f64>,
+    rho: Vec<f64>,
+    fswitch: Vec<f64>,
 }
 
 #[derive(Clone, Copy, Debug, Default)]
-struct Acc {
+pub(super) struct Acc {
     acc: [f64; 3],
     /// `sum_b m_b v_ab . grad_a W_ab(h_a)`, multiplied by `P_a/(Omega_a rho_a^2)` at the end.
     du_p: f64,
@@ -123,160 +126,343 @@ struct Acc {
     vsig: f64,
 }
 
-struct HydroPairs<K> {
+pub(super) struct HydroPairs<K> {
     /// Positions and `(SUPPORT h)^2` by coordinate, tree order: the pair tests' data.
     x: [Vec<f64>; 3],
     support2: Vec<f64>,
-    gas: Vec<Gas>,
+    gas: Gas,
     visc: Option<ViscosityParams>,
     kernel: std::marker::PhantomData<K>,
 }
 
-/// Partners of one particle tested per block in the leaf loops (a stack buffer).
+/// Partners of one particle tested per block in the leaf loops.
 const BLOCK: usize = 16;
 
-impl<K: Kernel> HydroPairs<K> {
-    /// One pair: `d = x_a - x_b`, both sides updated. Branch-free: for a receding pair
-    /// `w = 0`, so the viscous terms add exact zeros.
-    #[inline(always)]
-    fn interact(&self, ga: &Gas, gb: &Gas, d: [f64; 3], r2: f64, oa: &mut Acc, ob: &mut Acc) {
-        let rr = r2.sqrt();
-        let wa = K::grad_over_r_hinv(rr, ga.hinv);
-        let wb = K::grad_over_r_hinv(rr, gb.hinv);
-        let v = [ga.v[0] - gb.v[0], ga.v[1] - gb.v[1], ga.v[2] - gb.v[2]];
-        let vdotr = v[0] * d[0] + v[1] * d[1] + v[2] * d[2];
-        // Pressure part; the bracket is symmetric in a <-> b.
-        let mut scal = ga.fterm * wa + gb.fterm * wb;
-        oa.du_p += gb.m * vdotr * wa;
-        ob.du_p += ga.m * vdotr * wb;
-        let w = if vdotr < 0.0 { vdotr / rr } else { 0.0 };
-        let beta = self.visc.map_or(3.0, |vp| vp.beta);
-        let vsig = ga.c + gb.c - beta * w;
-        oa.vsig = if vsig > oa.vsig { vsig } else { oa.vsig };
-        ob.vsig = if vsig > ob.vsig { vsig } else { ob.vsig };
-        if let Some(vp) = self.visc {
-            // Monaghan 1997 eq. 4.8 form: Pi_ab = -(alpha/2) v_sig w_ab / rho_ab, zero unless
-            // approaching (w < 0).
-            let alpha = vp.alpha * 0.5 * (ga.fswitch + gb.fswitch);
-            let pi = -alpha * vsig * w / (ga.rho + gb.rho);
-            let gbar = 0.5 * (wa + wb);
-            scal += pi * gbar;
-            // Viscous heating, shared equally: du_a = du_b = 1/2 m Pi v_ab . grad W.
-            let heat = 0.5 * pi * gbar * vdotr;
-            oa.du_visc += gb.m * heat;
-            ob.du_visc += ga.m * heat;
+/// Pairs that passed the tests, evaluated together once this many may have gathered.
+pub(super) const BATCH: usize = 128;
+
+/// Pairs found by the tests of one leaf (pair) and waiting for evaluation: the particles
+/// (tree order), `d = x_i - x_j` and `r^2`; then each pair's contributions to the two
+/// sides. One per walk task (the visitor's scratch), reused from leaf call to leaf call.
+pub(super) struct Batch {
+    pub(super) i: [u32; BATCH],
+    pub(super) j: [u32; BATCH],
+    pub(super) d: [[f64; BATCH]; 3],
+    pub(super) r2: [f64; BATCH],
+    pub(super) n: usize,
+    /// `m_j scal` and `m_i scal` (the acceleration is `-/+ that times d`), the `du_p` terms,
+    /// the viscous heating terms and the signal velocity.
+    sa: [f64; BATCH],
+    sb: [f64; BATCH],
+    pa: [f64; BATCH],
+    pb: [f64; BATCH],
+    ha: [f64; BATCH],
+    hb: [f64; BATCH],
+    vsig: [f64; BATCH],
+}
+
+impl Batch {
+    fn new() -> Self {
+        Batch {
+            i: [0; BATCH],
+            j: [0; BATCH],
+            d: [[0.0; BATCH]; 3],
+            r2: [0.0; BATCH],
+            n: 0,
+            sa: [0.0; BATCH],
+            sb: [0.0; BATCH],
+            pa: [0.0; BATCH],
+            pb: [0.0; BATCH],
+            ha: [0.0; BATCH],
+            hb: [0.0; BATCH],
+            vsig: [0.0; BATCH],
         }
-        let sa = gb.m * scal;
-        let sb = ga.m * scal;
-        for k in 0..3 {
-            oa.acc[k] -= sa * d[k];
-            ob.acc[k] += sb * d[k];
+    }
+}
+
+impl<K: Kernel> HydroPairs<K> {
+    /// The contributions of every pair of the batch (a map over the pairs, which the
+    /// compiler vectorises with gathers where it can): the grad-h pressure term and, with
+    /// `VISC`, the viscosity. Branch-free: for a receding pair `w = 0`, so the viscous terms
+    /// are exact zeros.
+    #[inline(always)]
+    fn evaluate<const VISC: bool>(&self, bt: &mut Batch, vp: ViscosityParams) {
+        let g = &self.gas;
+        let n = g.m.len();
+        if n == 0 {
+            return;
+        }
+        let (vx, vy, vz) = (&g.v[0][..n], &g.v[1][..n], &g.v[2][..n]);
+        let (m, hinv, hsup, fterm) = (&g.m[..n], &g.hinv[..n], &g.hsup[..n], &g.fterm[..n]);
+        let (c, rho, fsw) = (&g.c[..n], &g.rho[..n], &g.fswitch[..n]);
+        let beta = if VISC { vp.beta } else { 3.0 };
+        // Up to a whole number of 8-lane vectors: the entries past `n` hold stale (finite or
+        // not) pairs whose results are never applied, cheaper than a scalar remainder.
+        for k in 0..(bt.n.div_ceil(8) * 8).min(BATCH) {
+            // Clamped indices (a no-op: they index the particles) drop the bounds checks.
+            let a = (bt.i[k] as usize).min(n - 1);
+            let b = (bt.j[k] as usize).min(n - 1);
+            let d = [bt.d[0][k], bt.d[1][k], bt.d[2][k]];
+            let rr = bt.r2[k].sqrt();
+            // One division for 1/r instead of one per kernel gradient and one in w.
+            let rinv = 1.0 / rr;
+            let wa = K::grad_over_r_rinv(rr, rinv, hinv[a], hsup[a]);
+            let wb = K::grad_over_r_rinv(rr, rinv, hinv[b], hsup[b]);
+            let v = [vx[a] - vx[b], vy[a] - vy[b], vz[a] - vz[b]];
+            let vdotr = v[0] * d[0] + v[1] * d[1] + v[2] * d[2];
+            // Pressure part; the bracket is symmetric in a <-> b.
+            let mut scal = fterm[a] * wa + fterm[b] * wb;
+            bt.pa[k] = m[b] * vdotr * wa;
+            bt.pb[k] = m[a] * vdotr * wb;
+            let w = if vdotr < 0.0 { vdotr * rinv } else { 0.0 };
+            let vsig = c[a] + c[b] - beta * w;
+            bt.vsig[k] = vsig;
+            if VISC {
+                // Monaghan 1997 eq. 4.8 form: Pi_ab = -(alpha/2) v_sig w_ab / rho_ab, zero
+                // unless approaching (w < 0).
+                let alpha = vp.alpha * 0.5 * (fsw[a] + fsw[b]);
+                let pi = -alpha * vsig * w / (rho[a] + rho[b]);
+                let gbar = 0.5 * (wa + wb);
+                scal += pi * gbar;
+                // Viscous heating, shared equally: du_a = du_b = 1/2 m Pi v_ab . grad W.
+                let heat = 0.5 * pi * gbar * vdotr;
+                bt.ha[k] = m[b] * heat;
+                bt.hb[k] = m[a] * heat;
+            }
+            bt.sa[k] = m[b] * scal;
+            bt.sb[k] = m[a] * scal;
         }
     }
 
-    /// Particle `i` (at `xi`, image-shifted) against the particles `js` (ascending, all
-    /// after `i` in the accumulation order), whose accumulators are `out_js`: the squared
-    /// distances and the test `r < SUPPORT max(h_i, h_j)` branch-free per block, then the
-    /// pairs that pass, in order.
+    /// Evaluates the batch (see [`Self::evaluate`]); inlined into the instruction-set
+    /// variants of [`super::simd::evaluate_dispatch`].
+    #[inline(always)]
+    pub(super) fn evaluate_any(&self, bt: &mut Batch) {
+        match self.visc {
+            Some(vp) => self.evaluate::<true>(bt, vp),
+            None => self.evaluate::<false>(bt, ViscosityParams::default()),
+        }
+    }
+
+    /// Evaluates the batch and adds every pair to both sides, in the order the pairs were
+    /// found, so that each particle's sums run in the order of the pair loop whatever the
+    /// batch boundaries; `out` holds both particles of every pair (`i < j`), from `base`.
+    #[inline(always)]
+    fn flush_self(&self, bt: &mut Batch, out: &mut [Acc], base: usize) {
+        super::simd::evaluate_dispatch(self, bt);
+        let visc = self.visc.is_some();
+        for k in 0..bt.n {
+            let (i, j) = (bt.i[k] as usize - base, bt.j[k] as usize - base);
+            let (lo, hi) = out.split_at_mut(j);
+            apply(bt, k, visc, &mut lo[i], &mut hi[0]);
+        }
+        bt.n = 0;
+    }
+
+    /// As [`Self::flush_self`], the pairs' `i` in `out_a` (from `base_a`) and `j` in
+    /// `out_b` (from `base_b`).
+    #[inline(always)]
+    fn flush_pair(
+        &self,
+        bt: &mut Batch,
+        out_a: &mut [Acc],
+        base_a: usize,
+        out_b: &mut [Acc],
+        base_b: usize,
+    ) {
+        super::simd::evaluate_dispatch(self, bt);
+        let visc = self.visc.is_some();
+        for k in 0..bt.n {
+            let (i, j) = (bt.i[k] as usize - base_a, bt.j[k] as usize - base_b);
+            apply(bt, k, visc, &mut out_a[i], &mut out_b[j]);
+        }
+        bt.n = 0;
+    }
+
+    /// Particle `i` (at `xi`, image-shifted) against the particles `js` (ascending, after
+    /// `i` in the accumulation order, at most [`BLOCK`] of them, which `bt` has room for):
+    /// the test `r < SUPPORT max(h_i, h_j)` branch-free, the pairs that pass into `bt`.
     #[inline(always)]
     fn one_against(
         &self,
         i: usize,
         xi: [f64; 3],
         js: std::ops::Range<usize>,
-        oi: &mut Acc,
-        out_js: &mut [Acc],
+        bt: &mut Batch,
         min_image: Option<&crate::boundary::Boundary>,
     ) {
         let [x, y, z] = &self.x;
-        let s2i = self.support2[i];
-        let gi = &self.gas[i];
-        let mut start = js.start;
-        while start < js.end {
-            let end = (start + BLOCK).min(js.end);
-            let mut hits = [0u32; BLOCK];
-            let mut nh = 0;
-            for j in start..end {
-                let mut d = [xi[0] - x[j], xi[1] - y[j], xi[2] - z[j]];
-                if let Some(b) = min_image {
-                    d = b.separation(d, [0.0; 3]);
-                }
-                let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                let s2j = self.support2[j];
-                let lim = if s2j > s2i { s2j } else { s2i };
-                hits[nh] = j as u32;
-                nh += (r2 < lim) as usize;
-            }
-            for &j in &hits[..nh] {
-                let j = j as usize;
-                let mut d = [xi[0] - x[j], xi[1] - y[j], xi[2] - z[j]];
-                if let Some(b) = min_image {
-                    d = b.separation(d, [0.0; 3]);
-                }
-                let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                self.interact(gi, &self.gas[j], d, r2, oi, &mut out_js[j - js.start]);
-            }
-            start = end;
+        if min_image.is_none()
+            && super::simd::hits(i, xi, [x, y, z], &self.support2, js.clone(), bt)
+        {
+            return;
         }
+        let s2i = self.support2[i];
+        let mut nh = bt.n;
+        for j in js {
+            let mut d = [xi[0] - x[j], xi[1] - y[j], xi[2] - z[j]];
+            if let Some(b) = min_image {
+                d = b.separation(d, [0.0; 3]);
+            }
+            let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+            let s2j = self.support2[j];
+            let lim = if s2j > s2i { s2j } else { s2i };
+            let h = nh.min(BATCH - 1);
+            bt.i[h] = i as u32;
+            bt.j[h] = j as u32;
+            (bt.d[0][h], bt.d[1][h], bt.d[2][h]) = (d[0], d[1], d[2]);
+            bt.r2[h] = r2;
+            nh += (r2 < lim) as usize;
+        }
+        bt.n = nh;
     }
 }
 
-impl<K: Kernel> PairVisitor for HydroPairs<K> {
-    type Acc = Acc;
-
-    #[inline(always)]
-    fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool {
-        nodes_within(tree, a, b)
+/// Adds pair `k` of an evaluated batch to both sides (Newton's third law: `-/+ s d`).
+#[inline(always)]
+fn apply(bt: &Batch, k: usize, visc: bool, oa: &mut Acc, ob: &mut Acc) {
+    oa.du_p += bt.pa[k];
+    ob.du_p += bt.pb[k];
+    let vsig = bt.vsig[k];
+    oa.vsig = if vsig > oa.vsig { vsig } else { oa.vsig };
+    ob.vsig = if vsig > ob.vsig { vsig } else { ob.vsig };
+    if visc {
+        oa.du_visc += bt.ha[k];
+        ob.du_visc += bt.hb[k];
     }
+    let (sa, sb) = (bt.sa[k], bt.sb[k]);
+    for c in 0..3 {
+        oa.acc[c] -= sa * bt.d[c][k];
+        ob.acc[c] += sb * bt.d[c][k];
+    }
+}
 
-    fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [Acc]) {
+/// The force pass's per-task scratch: the pair batch (on the heap, made once per task).
+pub(super) struct ForceScratch(Box<Batch>);
+
+impl Default for ForceScratch {
+    fn default() -> Self {
+        ForceScratch(Box::new(Batch::new()))
+    }
+}
+
+impl<K: Kernel> HydroPairs<K> {
+    /// All pairs inside leaf `a`.
+    #[inline(always)]
+    fn leaf_self_impl(&self, tree: &Tree, a: usize, out: &mut [Acc], bt: &mut Batch) {
         let na = &tree.nodes[a];
         let rg = na.range();
         // Shift zero when the leaf and its reach fit in half the box; else minimum images.
         let min_image = image_shift(tree, na, na)
             .is_none()
             .then_some(&tree.boundary);
+        bt.n = 0;
         for i in rg.clone() {
             let xi = [self.x[0][i], self.x[1][i], self.x[2][i]];
-            let (lo, hi) = out.split_at_mut(i + 1 - rg.start);
-            let oi = &mut lo[i - rg.start];
-            self.one_against(i, xi, i + 1..rg.end, oi, hi, min_image);
+            let mut start = i + 1;
+            while start < rg.end {
+                if bt.n + BLOCK > BATCH {
+                    self.flush_self(bt, out, rg.start);
+                }
+                let end = (start + BLOCK).min(rg.end);
+                self.one_against(i, xi, start..end, bt, min_image);
+                start = end;
+            }
         }
+        self.flush_self(bt, out, rg.start);
     }
 
-    fn leaf_pair(&self, tree: &Tree, a: usize, b: usize, out_a: &mut [Acc], out_b: &mut [Acc]) {
+    /// All pairs between leaves `a` and `b`.
+    #[inline(always)]
+    fn leaf_pair_impl(
+        &self,
+        tree: &Tree,
+        a: usize,
+        b: usize,
+        out_a: &mut [Acc],
+        out_b: &mut [Acc],
+        bt: &mut Batch,
+    ) {
         let (na, nb) = (&tree.nodes[a], &tree.nodes[b]);
         let (s, min_image) = match image_shift(tree, na, nb) {
             Some(s) => (s, None),
             None => ([0.0; 3], Some(&tree.boundary)),
         };
         let reach2 = (SUPPORT * nb.h_max).powi(2);
-        for (i, oi) in na.range().zip(out_a.iter_mut()) {
-            // d = x_i - (x_j + s)
-            let xi = [
-                self.x[0][i] - s[0],
-                self.x[1][i] - s[1],
-                self.x[2][i] - s[2],
-            ];
-            // Skip b's particles at once when i is out of reach of b's box (most i of a leaf
-            // pair that touches only at a corner); with minimum images test them all.
-            if min_image.is_none() {
+        let (ra, rb) = (na.range(), nb.range());
+        bt.n = 0;
+        // a's particles in chunks: first, branch-free, those within reach of b's box (most
+        // of a leaf pair that touches only at a corner are not; with minimum images, all),
+        // then those against b's particles, in order.
+        const CHUNK: usize = 32;
+        let mut near = [0u32; CHUNK];
+        let mut c0 = ra.start;
+        while c0 < ra.end {
+            let c1 = (c0 + CHUNK).min(ra.end);
+            let mut nn = 0;
+            for i in c0..c1 {
                 let mut g2 = 0.0;
                 for k in 0..3 {
-                    let g = nb.lo[k] - xi[k];
-                    let g = if xi[k] - nb.hi[k] > g {
-                        xi[k] - nb.hi[k]
+                    // d = x_i - (x_j + s)
+                    let xik = self.x[k][i] - s[k];
+                    let g = nb.lo[k] - xik;
+                    let g = if xik - nb.hi[k] > g {
+                        xik - nb.hi[k]
                     } else {
                         g
                     };
                     g2 += if g > 0.0 { g * g } else { 0.0 };
                 }
                 let s2i = self.support2[i];
-                if !(g2 < if s2i > reach2 { s2i } else { reach2 }) {
-                    continue;
+                near[nn] = i as u32;
+                nn +=
+                    (min_image.is_some() || g2 < if s2i > reach2 { s2i } else { reach2 }) as usize;
+            }
+            for &i in &near[..nn] {
+                let i = i as usize;
+                let xi = [
+                    self.x[0][i] - s[0],
+                    self.x[1][i] - s[1],
+                    self.x[2][i] - s[2],
+                ];
+                let mut start = rb.start;
+                while start < rb.end {
+                    if bt.n + BLOCK > BATCH {
+                        self.flush_pair(bt, out_a, ra.start, out_b, rb.start);
+                    }
+                    let end = (start + BLOCK).min(rb.end);
+                    self.one_against(i, xi, start..end, bt, min_image);
+                    start = end;
                 }
             }
-            self.one_against(i, xi, nb.range(), oi, out_b, min_image);
+            c0 = c1;
         }
+        self.flush_pair(bt, out_a, ra.start, out_b, rb.start);
+    }
+}
+
+impl<K: Kernel> PairVisitor for HydroPairs<K> {
+    type Acc = Acc;
+    type Scratch = ForceScratch;
+
+    #[inline(always)]
+    fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool {
+        nodes_within(tree, a, b)
+    }
+
+    fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [Acc], s: &mut ForceScratch) {
+        self.leaf_self_impl(tree, a, out, &mut s.0)
+    }
+
+    fn leaf_pair(
+        &self,
+        tree: &Tree,
+        a: usize,
+        b: usize,
+        out_a: &mut [Acc],
+        out_b: &mut [Acc],
+        s: &mut ForceScratch,
+    ) {
+        self.leaf_pair_impl(tree, a, b, out_a, out_b, &mut s.0)
     }
 }

@@ -5,6 +5,7 @@ pub mod density;
 pub mod eos;
 pub mod force;
 pub mod operators;
+mod simd;
 pub mod viscosity;
 
 pub use density::{compute_density, DensityParams, DensityReport};

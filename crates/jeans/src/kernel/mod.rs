@@ -47,6 +47,15 @@ pub trait Kernel: Copy + Send + Sync + Default + std::fmt::Debug + 'static {
         Self::NORM * h2 * h2 * hinv * Self::df_over_q(r * hinv)
     }
 
+    /// [`Self::grad_over_r_hinv`] given also `rinv = 1/r` and `hsup = 1/hinv = SUPPORT h`,
+    /// for pair loops that have them: kernels whose `f'(q)/q` divides by `q` (the cubic
+    /// spline) multiply instead, which may differ from it by rounding.
+    #[inline(always)]
+    fn grad_over_r_rinv(r: f64, rinv: f64, hinv: f64, hsup: f64) -> f64 {
+        let _ = (rinv, hsup);
+        Self::grad_over_r_hinv(r, hinv)
+    }
+
     /// `dW/dr`.
     #[inline(always)]
     fn dw_dr(r: f64, h: f64) -> f64 {
@@ -136,6 +145,17 @@ impl Kernel for CubicSpline {
         } else {
             outer
         }
+    }
+    /// `1/u = hsup rinv / 2` replaces the division of the outer piece.
+    #[inline(always)]
+    fn grad_over_r_rinv(r: f64, rinv: f64, hinv: f64, hsup: f64) -> f64 {
+        let h2 = hinv * hinv;
+        let u = 2.0 * (r * hinv);
+        let t = plus(2.0 - u);
+        let inner = 4.0 * (-3.0 + 2.25 * u);
+        let outer = 0.0 - 4.0 * (0.75 * t * t) * (0.5 * hsup * rinv);
+        let dfq = if u < 1.0 { inner } else { outer };
+        Self::NORM * h2 * h2 * hinv * dfq
     }
     /// `f'(q) = 2 f_u'(u)` directly, without the division of `q * df_over_q`.
     #[inline(always)]
@@ -345,6 +365,20 @@ mod tests {
             assert!(
                 close(w, K::w(r, h)) && close(dh, K::dw_dh(r, h)) && close(g, K::grad_over_r(r, h)),
                 "{} fused evaluation at r={r}",
+                K::NAME
+            );
+        }
+        // The pair loops' form with 1/r and H given agrees to rounding.
+        for i in 1..100 {
+            let r = 1.7 * i as f64 / 100.0;
+            let (hinv, hsup) = (1.0 / (SUPPORT * h), SUPPORT * h);
+            let (a, b) = (
+                K::grad_over_r_rinv(r, 1.0 / r, hinv, hsup),
+                K::grad_over_r_hinv(r, hinv),
+            );
+            assert!(
+                (a - b).abs() <= 1e-14 * b.abs(),
+                "{} grad_over_r_rinv at r={r}: {a} vs {b}",
                 K::NAME
             );
         }

@@ -262,12 +262,13 @@ pub struct SymmetricSearch<'a, P>(pub &'a P);
 
 impl<P: SphPairs> PairVisitor for SymmetricSearch<'_, P> {
     type Acc = P::Acc;
+    type Scratch = ();
 
     fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool {
         nodes_within(tree, a, b)
     }
 
-    fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [P::Acc]) {
+    fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [P::Acc], _: &mut ()) {
         let rg = tree.nodes[a].range();
         for i in rg.clone() {
             for j in i + 1..rg.end {
@@ -290,6 +291,7 @@ impl<P: SphPairs> PairVisitor for SymmetricSearch<'_, P> {
         b: usize,
         out_a: &mut [P::Acc],
         out_b: &mut [P::Acc],
+        _: &mut (),
     ) {
         let (na, nb) = (&tree.nodes[a], &tree.nodes[b]);
         let shift = image_shift(tree, na, nb);

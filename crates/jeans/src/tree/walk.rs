@@ -5,6 +5,7 @@
 //! `mutual(A1, B1) || mutual(A2, B2)` followed by `mutual(A1, B2) || mutual(A2, B1)`; the
 //! tasks that run at once never write the same particle, and every particle receives its
 //! contributions in an order fixed by the tree alone, whatever the number of threads.
+//! Each task carries a visitor scratch buffer, made fresh where a task is split off.
 
 use super::Tree;
 
@@ -12,10 +13,13 @@ use super::Tree;
 pub trait PairVisitor: Sync {
     /// Per-particle accumulator (tree order).
     type Acc: Send;
+    /// Working space of the leaf calls, one per task (made once per parallel task, not per
+    /// leaf).
+    type Scratch: Default + Send;
     /// Whether any particle of node `a` may interact with any of node `b`.
     fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool;
     /// All pairs inside leaf `a`; `out` is the leaf's part of the accumulators.
-    fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [Self::Acc]);
+    fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [Self::Acc], s: &mut Self::Scratch);
     /// All pairs between leaves `a` and `b`.
     fn leaf_pair(
         &self,
@@ -24,6 +28,7 @@ pub trait PairVisitor: Sync {
         b: usize,
         out_a: &mut [Self::Acc],
         out_b: &mut [Self::Acc],
+        s: &mut Self::Scratch,
     );
 }
 
@@ -35,28 +40,28 @@ impl Tree {
     pub fn mutual_walk<V: PairVisitor>(&self, v: &V, out: &mut [V::Acc]) {
         assert_eq!(out.len(), self.root().count as usize);
         if !out.is_empty() {
-            self.walk_self(v, 0, out);
+            self.walk_self(v, 0, out, &mut V::Scratch::default());
         }
     }
 
-    fn walk_self<V: PairVisitor>(&self, v: &V, i: usize, out: &mut [V::Acc]) {
+    fn walk_self<V: PairVisitor>(&self, v: &V, i: usize, out: &mut [V::Acc], s: &mut V::Scratch) {
         let n = &self.nodes[i];
         if n.is_leaf() {
-            v.leaf_self(self, i, out);
+            v.leaf_self(self, i, out, s);
             return;
         }
         let (l, r) = (i + 1, n.right as usize);
         let (out_l, out_r) = out.split_at_mut(self.nodes[l].count as usize);
         if n.count as usize > TASK_CUTOFF {
             rayon::join(
-                || self.walk_self(v, l, out_l),
-                || self.walk_self(v, r, out_r),
+                || self.walk_self(v, l, out_l, s),
+                || self.walk_self(v, r, out_r, &mut V::Scratch::default()),
             );
         } else {
-            self.walk_self(v, l, out_l);
-            self.walk_self(v, r, out_r);
+            self.walk_self(v, l, out_l, s);
+            self.walk_self(v, r, out_r, s);
         }
-        self.walk_mutual(v, l, r, out_l, out_r);
+        self.walk_mutual(v, l, r, out_l, out_r, s);
     }
 
     fn walk_mutual<V: PairVisitor>(
@@ -66,23 +71,24 @@ impl Tree {
         b: usize,
         out_a: &mut [V::Acc],
         out_b: &mut [V::Acc],
+        s: &mut V::Scratch,
     ) {
         if !v.interacts(self, a, b) {
             return;
         }
         let (na, nb) = (&self.nodes[a], &self.nodes[b]);
         match (na.is_leaf(), nb.is_leaf()) {
-            (true, true) => v.leaf_pair(self, a, b, out_a, out_b),
-            (false, true) => self.split_one(v, a, b, out_a, out_b, false),
-            (true, false) => self.split_one(v, b, a, out_b, out_a, true),
+            (true, true) => v.leaf_pair(self, a, b, out_a, out_b, s),
+            (false, true) => self.split_one(v, a, b, out_a, out_b, false, s),
+            (true, false) => self.split_one(v, b, a, out_b, out_a, true, s),
             (false, false) => {
                 // Split the larger node alone while the two differ much in size; this keeps
                 // the walk close to pairs of similar cells.
                 if na.count > 2 * nb.count {
-                    return self.split_one(v, a, b, out_a, out_b, false);
+                    return self.split_one(v, a, b, out_a, out_b, false, s);
                 }
                 if nb.count > 2 * na.count {
-                    return self.split_one(v, b, a, out_b, out_a, true);
+                    return self.split_one(v, b, a, out_b, out_a, true, s);
                 }
                 let (a1, a2) = (a + 1, na.right as usize);
                 let (b1, b2) = (b + 1, nb.right as usize);
@@ -90,43 +96,44 @@ impl Tree {
                 let (ob1, ob2) = out_b.split_at_mut(self.nodes[b1].count as usize);
                 if (na.count + nb.count) as usize > TASK_CUTOFF {
                     rayon::join(
-                        || self.walk_mutual(v, a1, b1, oa1, ob1),
-                        || self.walk_mutual(v, a2, b2, oa2, ob2),
+                        || self.walk_mutual(v, a1, b1, oa1, ob1, s),
+                        || self.walk_mutual(v, a2, b2, oa2, ob2, &mut V::Scratch::default()),
                     );
                     rayon::join(
-                        || self.walk_mutual(v, a1, b2, oa1, ob2),
-                        || self.walk_mutual(v, a2, b1, oa2, ob1),
+                        || self.walk_mutual(v, a1, b2, oa1, ob2, s),
+                        || self.walk_mutual(v, a2, b1, oa2, ob1, &mut V::Scratch::default()),
                     );
                 } else {
-                    self.walk_mutual(v, a1, b1, oa1, ob1);
-                    self.walk_mutual(v, a2, b2, oa2, ob2);
-                    self.walk_mutual(v, a1, b2, oa1, ob2);
-                    self.walk_mutual(v, a2, b1, oa2, ob1);
+                    self.walk_mutual(v, a1, b1, oa1, ob1, s);
+                    self.walk_mutual(v, a2, b2, oa2, ob2, s);
+                    self.walk_mutual(v, a1, b2, oa1, ob2, s);
+                    self.walk_mutual(v, a2, b1, oa2, ob1, s);
                 }
             }
         }
     }
 
-    /// Splits node `s` (internal) against `o`; `swapped` says that `s` stands for the walk's
+    /// Splits node `sn` (internal) against `o`; `swapped` says that `sn` stands for the walk's
     /// second argument, so that visitors always see the pair in the same orientation.
     fn split_one<V: PairVisitor>(
         &self,
         v: &V,
-        s: usize,
+        sn: usize,
         o: usize,
         out_s: &mut [V::Acc],
         out_o: &mut [V::Acc],
         swapped: bool,
+        s: &mut V::Scratch,
     ) {
-        let ns = &self.nodes[s];
-        let (s1, s2) = (s + 1, ns.right as usize);
+        let ns = &self.nodes[sn];
+        let (s1, s2) = (sn + 1, ns.right as usize);
         let (os1, os2) = out_s.split_at_mut(self.nodes[s1].count as usize);
         if swapped {
-            self.walk_mutual(v, o, s1, out_o, os1);
-            self.walk_mutual(v, o, s2, out_o, os2);
+            self.walk_mutual(v, o, s1, out_o, os1, s);
+            self.walk_mutual(v, o, s2, out_o, os2, s);
         } else {
-            self.walk_mutual(v, s1, o, os1, out_o);
-            self.walk_mutual(v, s2, o, os2, out_o);
+            self.walk_mutual(v, s1, o, os1, out_o, s);
+            self.walk_mutual(v, s2, o, os2, out_o, s);
         }
     }
 }
@@ -147,11 +154,12 @@ mod tests {
 
     impl PairVisitor for CountWithin {
         type Acc = u32;
+        type Scratch = ();
         fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool {
             let (na, nb) = (&tree.nodes[a], &tree.nodes[b]);
             tree.boundary.box_distance2(&na.lo, &na.hi, &nb.lo, &nb.hi) < self.r * self.r
         }
-        fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [u32]) {
+        fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [u32], _: &mut ()) {
             let rg = tree.nodes[a].range();
             for i in rg.clone() {
                 for j in i + 1..rg.end {
@@ -162,7 +170,15 @@ mod tests {
                 }
             }
         }
-        fn leaf_pair(&self, tree: &Tree, a: usize, b: usize, out_a: &mut [u32], out_b: &mut [u32]) {
+        fn leaf_pair(
+            &self,
+            tree: &Tree,
+            a: usize,
+            b: usize,
+            out_a: &mut [u32],
+            out_b: &mut [u32],
+            _: &mut (),
+        ) {
             let (ra, rb) = (tree.nodes[a].range(), tree.nodes[b].range());
             for i in ra.clone() {
                 for j in rb.clone() {

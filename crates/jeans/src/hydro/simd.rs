@@ -1,0 +1,328 @@
+//! Run-time instruction-set dispatch of the SPH hot loops: the h–rho solve of a group and
+//! the force pass's batched pair evaluation are the same generic Rust, compiled a second time with
+//! AVX-512 enabled, where the compiler vectorises their maps 8 wide and gathers by index;
+//! and the candidate selection of the h–rho solve, written with AVX-512 compress.
+//!
+//! The paths give identical bits: the vectorised code performs the same IEEE operations in
+//! the same order (Rust never contracts `a * b + c` into an FMA, and the sums run in the
+//! same explicit lanes), and the selection writes what the scalar loop writes.
+//!
+//! With `gravity/simd.rs`, the only modules allowed `unsafe`: here, calling the
+//! `#[target_feature]` functions after detecting the features, and vector loads and stores
+//! within the slices' bounds.
+#![allow(unsafe_code)]
+
+use super::density::{solve_group, DensityParams, Scratch, Solved};
+use super::force::{Batch, HydroPairs, BATCH};
+use crate::kernel::Kernel;
+use crate::tree::Tree;
+use crate::Particles;
+
+#[cfg(test)]
+thread_local! {
+    /// Set by the tests to run this thread on the portable path.
+    static PORTABLE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Whether the AVX-512 paths run: where `gravity::simd::isa` chose AVX-512 (so that
+/// `JEANS_ISA` caps both) and the CPU also has the VL and DQ subsets they use.
+pub(super) fn avx512() -> bool {
+    #[cfg(test)]
+    if PORTABLE.with(|p| p.get()) {
+        return false;
+    }
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        {
+            crate::gravity::simd::isa() == crate::gravity::simd::Isa::Avx512
+                && is_x86_feature_detected!("avx512vl")
+                && is_x86_feature_detected!("avx512dq")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        false
+    })
+}
+
+/// [`solve_group`] on the best instruction set.
+pub(super) fn solve_group_dispatch<K: Kernel>(
+    tree: &Tree,
+    p: &Particles,
+    leaf: usize,
+    params: &DensityParams,
+    eps: f64,
+    scratch: &mut Scratch,
+    out: &mut [Solved],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        // SAFETY: avx512() is true only where the CPU has AVX-512 F, VL and DQ.
+        return unsafe { solve_group_avx512::<K>(tree, p, leaf, params, eps, scratch, out) };
+    }
+    solve_group::<K>(tree, p, leaf, params, eps, scratch, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma,popcnt")]
+fn solve_group_avx512<K: Kernel>(
+    tree: &Tree,
+    p: &Particles,
+    leaf: usize,
+    params: &DensityParams,
+    eps: f64,
+    scratch: &mut Scratch,
+    out: &mut [Solved],
+) {
+    solve_group::<K>(tree, p, leaf, params, eps, scratch, out)
+}
+
+/// [`HydroPairs::evaluate_any`] on the best instruction set.
+pub(super) fn evaluate_dispatch<K: Kernel>(v: &HydroPairs<K>, bt: &mut Batch) {
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        // SAFETY: as in solve_group_dispatch.
+        return unsafe { evaluate_avx512(v, bt) };
+    }
+    v.evaluate_any(bt)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma,popcnt")]
+fn evaluate_avx512<K: Kernel>(v: &HydroPairs<K>, bt: &mut Batch) {
+    v.evaluate_any(bt)
+}
+
+/// Writes to `sel[..k]` the indices `j` (ascending) with `d2[j] < r2` and `idx[j] != a`,
+/// and to `sel_r2[..k]` their `d2[j]`; returns `k`. The buffers only grow (no clearing).
+#[inline(always)]
+pub(super) fn select_within(
+    d2: &[f64],
+    idx: &[u32],
+    a: u32,
+    r2: f64,
+    sel: &mut Vec<u32>,
+    sel_r2: &mut Vec<f64>,
+) -> usize {
+    let n = d2.len().min(idx.len());
+    if sel.len() < n {
+        sel.resize(n, 0);
+    }
+    if sel_r2.len() < n {
+        sel_r2.resize(n, 0.0);
+    }
+    let (d2, idx, sel, sel_r2) = (&d2[..n], &idx[..n], &mut sel[..n], &mut sel_r2[..n]);
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        // SAFETY: as in solve_group_dispatch.
+        return unsafe { select_avx512(d2, idx, a, r2, sel, sel_r2) };
+    }
+    select_scalar(d2, idx, a, r2, sel, sel_r2, 0, 0)
+}
+
+/// Branch-free selection of the entries from `from` on, written from `k` on; returns the
+/// new count.
+#[inline(always)]
+fn select_scalar(
+    d2: &[f64],
+    idx: &[u32],
+    a: u32,
+    r2: f64,
+    sel: &mut [u32],
+    sel_r2: &mut [f64],
+    from: usize,
+    mut k: usize,
+) -> usize {
+    for j in from..d2.len() {
+        sel[k] = j as u32;
+        sel_r2[k] = d2[j];
+        k += (d2[j] < r2 && idx[j] != a) as usize;
+    }
+    k
+}
+
+/// Eight candidates at a time: compare, compress the passing lanes to the front, store all
+/// eight at the write position (never past the input's length, as it trails the read one).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl")]
+fn select_avx512(
+    d2: &[f64],
+    idx: &[u32],
+    a: u32,
+    r2: f64,
+    sel: &mut [u32],
+    sel_r2: &mut [f64],
+) -> usize {
+    use std::arch::x86_64::*;
+    let n = d2.len();
+    assert!(idx.len() == n && sel.len() == n && sel_r2.len() == n);
+    let r2v = _mm512_set1_pd(r2);
+    let av = _mm256_set1_epi32(a as i32);
+    let mut jv = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let eight = _mm256_set1_epi32(8);
+    let (mut j, mut k) = (0, 0);
+    while j + 8 <= n {
+        // SAFETY: j + 8 <= n and k <= j, so every access lies within the slices.
+        unsafe {
+            let d = _mm512_loadu_pd(d2.as_ptr().add(j));
+            let iv = _mm256_loadu_si256(idx.as_ptr().add(j) as *const __m256i);
+            let m = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(d, r2v) & _mm256_cmpneq_epi32_mask(iv, av);
+            _mm256_storeu_si256(
+                sel.as_mut_ptr().add(k) as *mut __m256i,
+                _mm256_maskz_compress_epi32(m, jv),
+            );
+            _mm512_storeu_pd(sel_r2.as_mut_ptr().add(k), _mm512_maskz_compress_pd(m, d));
+            k += m.count_ones() as usize;
+        }
+        jv = _mm256_add_epi32(jv, eight);
+        j += 8;
+    }
+    select_scalar(d2, idx, a, r2, sel, sel_r2, j, k)
+}
+
+/// The pair test of the force pass's leaf loops, `r < SUPPORT max(h_i, h_j)` without
+/// minimum images, for particle `i` at `xi` against the particles `js` (positions `x`,
+/// `(SUPPORT h)^2` in `s2`): the pairs that pass are appended to `bt` as the scalar loop
+/// appends them. `bt` needs room for `js.len()` rounded up to a multiple of 8. Returns
+/// false, doing nothing, off the AVX-512 path.
+#[inline(always)]
+pub(super) fn hits(
+    i: usize,
+    xi: [f64; 3],
+    x: [&[f64]; 3],
+    s2: &[f64],
+    js: std::ops::Range<usize>,
+    bt: &mut Batch,
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        // SAFETY: as in solve_group_dispatch.
+        unsafe { hits_avx512(i, xi, x, s2, js, bt) };
+        return true;
+    }
+    let _ = (i, xi, x, s2, js, bt);
+    false
+}
+
+/// Eight partners at a time: masked loads past the end of `js`, the passing lanes
+/// compressed to the front and stored eight wide at the write position.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl")]
+fn hits_avx512(
+    i: usize,
+    xi: [f64; 3],
+    x: [&[f64]; 3],
+    s2: &[f64],
+    js: std::ops::Range<usize>,
+    bt: &mut Batch,
+) {
+    use std::arch::x86_64::*;
+    let [x, y, z] = x;
+    assert!(js.end <= x.len().min(y.len()).min(z.len()).min(s2.len()));
+    assert!(bt.n + js.len().div_ceil(8) * 8 <= BATCH);
+    let (xv, yv, zv) = (
+        _mm512_set1_pd(xi[0]),
+        _mm512_set1_pd(xi[1]),
+        _mm512_set1_pd(xi[2]),
+    );
+    let s2iv = _mm512_set1_pd(s2[i]);
+    let iv = _mm256_set1_epi32(i as i32);
+    let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let mut n = bt.n;
+    let mut j = js.start;
+    while j < js.end {
+        let left = js.end - j;
+        let valid: __mmask8 = if left >= 8 { 0xff } else { (1u8 << left) - 1 };
+        // SAFETY: j < js.end <= every input's length, and the masked-off lanes past it are
+        // not read; n + 8 <= BATCH by the assertion (n grows by at most 8 per pass).
+        unsafe {
+            let d0 = _mm512_sub_pd(xv, _mm512_maskz_loadu_pd(valid, x.as_ptr().add(j)));
+            let d1 = _mm512_sub_pd(yv, _mm512_maskz_loadu_pd(valid, y.as_ptr().add(j)));
+            let d2 = _mm512_sub_pd(zv, _mm512_maskz_loadu_pd(valid, z.as_ptr().add(j)));
+            let s2j = _mm512_maskz_loadu_pd(valid, s2.as_ptr().add(j));
+            // The scalar loop's operations in its order: (d0 d0 + d1 d1) + d2 d2, and
+            // lim = s2j if s2j > s2i else s2i.
+            let r2 = _mm512_add_pd(
+                _mm512_add_pd(_mm512_mul_pd(d0, d0), _mm512_mul_pd(d1, d1)),
+                _mm512_mul_pd(d2, d2),
+            );
+            let gt = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(s2j, s2iv);
+            let lim = _mm512_mask_blend_pd(gt, s2iv, s2j);
+            let m = _mm512_mask_cmp_pd_mask::<_CMP_LT_OQ>(valid, r2, lim);
+            let jv = _mm256_add_epi32(_mm256_set1_epi32(j as i32), lane);
+            _mm256_storeu_si256(bt.i.as_mut_ptr().add(n) as *mut __m256i, iv);
+            _mm256_storeu_si256(
+                bt.j.as_mut_ptr().add(n) as *mut __m256i,
+                _mm256_maskz_compress_epi32(m, jv),
+            );
+            _mm512_storeu_pd(bt.d[0].as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d0));
+            _mm512_storeu_pd(bt.d[1].as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d1));
+            _mm512_storeu_pd(bt.d[2].as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d2));
+            _mm512_storeu_pd(bt.r2.as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, r2));
+            n += m.count_ones() as usize;
+        }
+        j += 8;
+    }
+    bt.n = n;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hydro::EquationOfState;
+    use crate::ics::lattice::uniform_box;
+    use crate::ics::random::SplitMix64;
+    use crate::integrate::timestep::TimestepParams;
+    use crate::kernel::KernelKind;
+    use crate::sim::{Simulation, SphConfig};
+
+    /// A few steps of a stirred periodic box on one thread, on the portable path or not.
+    fn run(kernel: KernelKind, portable: bool) -> Particles {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            PORTABLE.with(|p| p.set(portable));
+            let (mut p, boundary) = uniform_box(10, 1.0, 1.0, 0.3, 2, 1.3);
+            let mut rng = SplitMix64::new(4);
+            for v in p.vel.iter_mut() {
+                let g = rng.gaussian3();
+                *v = [0.3 * g[0], 0.3 * g[1], 0.3 * g[2]];
+            }
+            p.u = vec![1.0; p.len()];
+            let config = SphConfig::with_kernel(kernel, EquationOfState::Adiabatic { gamma: 1.4 });
+            let mut sim =
+                Simulation::new(p, boundary, config, TimestepParams::default(), 0.0).unwrap();
+            for _ in 0..5 {
+                sim.step(f64::INFINITY).unwrap();
+            }
+            PORTABLE.with(|p| p.set(false));
+            sim.particles
+        })
+    }
+
+    /// The AVX-512 and portable paths give the same bits (where the CPU has AVX-512).
+    #[test]
+    fn paths_agree_bit_for_bit() {
+        for kernel in [KernelKind::CubicSpline, KernelKind::WendlandC2] {
+            assert_eq!(run(kernel, false), run(kernel, true), "{}", kernel.name());
+        }
+    }
+
+    #[test]
+    fn selection_matches_scalar() {
+        let mut rng = SplitMix64::new(9);
+        for n in [0, 1, 7, 8, 9, 31, 200] {
+            let d2: Vec<f64> = (0..n).map(|_| rng.next_f64()).collect();
+            let idx: Vec<u32> = (0..n as u32).map(|j| j % 5).collect();
+            let (mut sel, mut sel_r2) = (vec![7; 3], vec![2.0; 300]);
+            let k = select_within(&d2, &idx, 3, 0.5, &mut sel, &mut sel_r2);
+            let want: Vec<u32> = (0..n as u32)
+                .filter(|&j| d2[j as usize] < 0.5 && idx[j as usize] != 3)
+                .collect();
+            assert_eq!(sel[..k], want);
+            let want_r2: Vec<f64> = want.iter().map(|&j| d2[j as usize]).collect();
+            assert_eq!(sel_r2[..k], want_r2);
+        }
+    }
+}
