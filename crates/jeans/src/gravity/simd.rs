@@ -296,7 +296,7 @@ pub(super) fn p2p_row_near(
     b: &mut LeafBuf,
     h2: &[f64],
 ) -> ([f64; 4], u64) {
-    debug_assert!(nb <= 64 && b.x.len() % PAD == 0 && h2.len() == b.x.len());
+    debug_assert!(nb <= 64 && b.x.len().is_multiple_of(PAD) && h2.len() == b.x.len());
     if j0 >= nb {
         return ([0.0; 4], 0);
     }
