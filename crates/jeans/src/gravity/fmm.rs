@@ -913,16 +913,7 @@ impl Walk<'_> {
         let padded = nb.div_ceil(simd::PAD) * simd::PAD;
         P2P_SCRATCH.with_borrow_mut(|w| {
             fill_sink(w, s, rb.clone(), padded);
-            let mut buf = simd::LeafBuf {
-                x: &w.x[..padded],
-                y: &w.y[..padded],
-                z: &w.z[..padded],
-                gm: &w.gm[..padded],
-                ax: &mut w.ax[..padded],
-                ay: &mut w.ay[..padded],
-                az: &mut w.az[..padded],
-                pot: &mut w.pot[..padded],
-            };
+            let (mut buf, _) = w.buffers(padded);
             for (i, oi) in ra.zip(pa.iter_mut()) {
                 let a = simd::p2p_row(self.isa, s.x[i], s.y[i], s.z[i], s.gm[i], &mut buf);
                 oi.acc[0] += a[0];
@@ -930,12 +921,7 @@ impl Walk<'_> {
                 oi.acc[2] += a[2];
                 oi.pot += a[3];
             }
-            for (j, oj) in pb.iter_mut().enumerate().take(nb) {
-                oj.acc[0] += w.ax[j];
-                oj.acc[1] += w.ay[j];
-                oj.acc[2] += w.az[j];
-                oj.pot += w.pot[j];
-            }
+            w.add_to(pb, nb);
         });
     }
 }
@@ -961,28 +947,12 @@ impl Walk<'_> {
             for j in 0..padded {
                 w.h2[j] = support2(rb.start + if j < nb { j } else { 0 });
             }
-            let mut buf = simd::LeafBuf {
-                x: &w.x[..padded],
-                y: &w.y[..padded],
-                z: &w.z[..padded],
-                gm: &w.gm[..padded],
-                ax: &mut w.ax[..padded],
-                ay: &mut w.ay[..padded],
-                az: &mut w.az[..padded],
-                pot: &mut w.pot[..padded],
-            };
+            let (mut buf, h2) = w.buffers(padded);
             for (k, i) in ra.clone().enumerate() {
                 let xi = [s.x[i], s.y[i], s.z[i], s.gm[i]];
                 let j0 = if other.is_none() { k + 1 } else { 0 };
-                let (a, mut left) = simd::p2p_row_near(
-                    self.isa,
-                    xi,
-                    support2(i),
-                    j0,
-                    nb,
-                    &mut buf,
-                    &w.h2[..padded],
-                );
+                let (a, mut left) =
+                    simd::p2p_row_near(self.isa, xi, support2(i), j0, nb, &mut buf, h2);
                 for (d, v) in pa[k].acc.iter_mut().zip(a) {
                     *d += v;
                 }
@@ -1004,12 +974,7 @@ impl Walk<'_> {
                 Some((_, pb)) => pb,
                 None => pa,
             };
-            for (j, oj) in pb.iter_mut().enumerate().take(nb) {
-                oj.acc[0] += w.ax[j];
-                oj.acc[1] += w.ay[j];
-                oj.acc[2] += w.az[j];
-                oj.pot += w.pot[j];
-            }
+            w.add_to(pb, nb);
         });
     }
 }
@@ -1028,6 +993,36 @@ fn fill_sink(w: &mut P2pScratch, s: &Soa, rb: std::ops::Range<usize>, padded: us
     }
     for acc in [&mut w.ax, &mut w.ay, &mut w.az, &mut w.pot] {
         acc[..padded].fill(0.0);
+    }
+}
+
+impl P2pScratch {
+    /// The first `padded` entries as the vector kernels' sink buffer, and the squared
+    /// softening supports.
+    fn buffers(&mut self, padded: usize) -> (simd::LeafBuf<'_>, &[f64]) {
+        (
+            simd::LeafBuf {
+                x: &self.x[..padded],
+                y: &self.y[..padded],
+                z: &self.z[..padded],
+                gm: &self.gm[..padded],
+                ax: &mut self.ax[..padded],
+                ay: &mut self.ay[..padded],
+                az: &mut self.az[..padded],
+                pot: &mut self.pot[..padded],
+            },
+            &self.h2[..padded],
+        )
+    }
+
+    /// Adds the sink buffer's accumulated field to the leaf's first `nb` particles.
+    fn add_to(&self, pb: &mut [ParticleAcc], nb: usize) {
+        for (j, oj) in pb.iter_mut().enumerate().take(nb) {
+            oj.acc[0] += self.ax[j];
+            oj.acc[1] += self.ay[j];
+            oj.acc[2] += self.az[j];
+            oj.pot += self.pot[j];
+        }
     }
 }
 
