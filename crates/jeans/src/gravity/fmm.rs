@@ -596,21 +596,7 @@ impl Walk<'_> {
             let (ma, rest) = buf.split_at_mut(nc);
             let (mb, rest) = rest.split_at_mut(nc);
             let (la, lb) = rest.split_at_mut(nc);
-            let fetch = |sa: &Sub, sb: &Sub, chunk: &[M2lPair]| {
-                for e in chunk {
-                    let (ia, ib) = (e.a as usize * nc, e.b as usize * nc);
-                    let (oa, ob) = ((e.a as usize - sa0) * nc, (e.b as usize - sb0) * nc);
-                    simd::prefetch(&reduced[ia..ia + nc]);
-                    simd::prefetch(&reduced[ib..ib + nc]);
-                    simd::prefetch(&sa.local[oa..oa + nc]);
-                    simd::prefetch(&sb.local[ob..ob + nc]);
-                }
-            };
-            fetch(sa, sb, &q[..q.len().min(B)]);
-            for (c, chunk) in q.chunks(B).enumerate() {
-                if let Some(next) = q.get((c + 1) * B..((c + 2) * B).min(q.len())) {
-                    fetch(sa, sb, next);
-                }
+            for chunk in q.chunks(B) {
                 // Unused lanes compute a harmless pair at unit distance; they are not added.
                 let mut r = [[1.0; B], [0.0; B], [0.0; B]];
                 for (l, e) in chunk.iter().enumerate() {

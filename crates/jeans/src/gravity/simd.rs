@@ -59,32 +59,6 @@ pub(crate) fn isa() -> Isa {
     })
 }
 
-/// Asks the CPU to fetch the cache lines of `data` (a hint: no effect on results). The
-/// walk's queued M2Ls read and write node data scattered over ~100 MB at N = 1e6; fetching
-/// the next batch's while the current one computes hides part of the misses.
-#[inline(always)]
-pub(super) fn prefetch(data: &[f64]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-        let p = data.as_ptr() as *const i8;
-        let bytes = std::mem::size_of_val(data);
-        let mut off = 0;
-        while off < bytes {
-            // SAFETY: SSE is part of the x86_64 baseline; a prefetch of an address inside
-            // the slice never faults.
-            unsafe { _mm_prefetch::<_MM_HINT_T0>(p.add(off)) };
-            off += 64;
-        }
-        // The last line, when the slice does not start on a line boundary.
-        if bytes > 0 {
-            unsafe { _mm_prefetch::<_MM_HINT_T0>(p.add(bytes - 1)) };
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = data;
-}
-
 /// Adds to `b`'s accumulators the acceleration and potential due to particle
 /// `(xi, yi, zi)` of `G m_i = gmi`, and returns those due to `b` at the particle,
 /// `[a_x, a_y, a_z, phi]`. `b.x.len()` is a multiple of [`PAD`].
