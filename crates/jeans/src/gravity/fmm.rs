@@ -596,30 +596,28 @@ impl Walk<'_> {
             let (ma, rest) = buf.split_at_mut(nc);
             let (mb, rest) = rest.split_at_mut(nc);
             let (la, lb) = rest.split_at_mut(nc);
+            let (ma, mb, la, lb) = (&mut ma[..nc], &mut mb[..nc], &mut la[..nc], &mut lb[..nc]);
             for chunk in q.chunks(B) {
-                // Unused lanes compute a harmless pair at unit distance; they are not added.
+                // Unused lanes compute a harmless pair at unit distance with the first
+                // pair's multipoles; they are not added.
                 let mut r = [[1.0; B], [0.0; B], [0.0; B]];
+                let (mut ia, mut ib) =
+                    ([chunk[0].a as usize * nc; B], [chunk[0].b as usize * nc; B]);
+                let (mut oa, mut ob) = ([0; B], [0; B]);
                 for (l, e) in chunk.iter().enumerate() {
-                    let (ia, ib) = (e.a as usize * nc, e.b as usize * nc);
                     for k in 0..3 {
                         r[k][l] = e.r[k];
                     }
-                    let (ra, rb) = (&reduced[ia..ia + nc], &reduced[ib..ib + nc]);
-                    for n in 0..nc {
-                        ma[n][l] = ra[n];
-                        mb[n][l] = rb[n];
-                    }
+                    (ia[l], ib[l]) = (e.a as usize * nc, e.b as usize * nc);
+                    (oa[l], ob[l]) = ((e.a as usize - sa0) * nc, (e.b as usize - sb0) * nc);
                 }
+                simd::rows_to_lanes(self.isa, reduced, &ia, ma);
+                simd::rows_to_lanes(self.isa, reduced, &ib, mb);
                 simd::m2l_batch(self.isa, self.t.order, r, self.g, ma, mb, la, lb);
-                for (l, e) in chunk.iter().enumerate() {
-                    let (oa, ob) = ((e.a as usize - sa0) * nc, (e.b as usize - sb0) * nc);
-                    let da = &mut sa.local[oa..oa + nc];
-                    let db = &mut sb.local[ob..ob + nc];
-                    for k in 0..nc {
-                        da[k] += la[k][l];
-                        db[k] += lb[k][l];
-                    }
-                }
+                // sa and sb are disjoint, so adding all of a's lanes first keeps each
+                // coefficient's order of terms.
+                simd::add_lanes_to_rows(self.isa, la, &oa, chunk.len(), sa.local);
+                simd::add_lanes_to_rows(self.isa, lb, &ob, chunk.len(), sb.local);
             }
         });
     }
@@ -904,12 +902,24 @@ impl Walk<'_> {
         P2P_SCRATCH.with_borrow_mut(|w| {
             fill_sink(w, s, rb.clone(), padded);
             let (mut buf, _) = w.buffers(padded);
-            for (i, oi) in ra.zip(pa.iter_mut()) {
-                let a = simd::p2p_row(self.isa, s.x[i], s.y[i], s.z[i], s.gm[i], &mut buf);
+            let add = |oi: &mut ParticleAcc, a: [f64; 4]| {
                 oi.acc[0] += a[0];
                 oi.acc[1] += a[1];
                 oi.acc[2] += a[2];
                 oi.pot += a[3];
+            };
+            // Two source rows per pass over B (the same sums as one at a time).
+            let row = |i: usize| [s.x[i], s.y[i], s.z[i], s.gm[i]];
+            let mut pairs = pa[..ra.len()].chunks_exact_mut(2);
+            for (c, o) in (&mut pairs).enumerate() {
+                let i = ra.start + 2 * c;
+                let [a0, a1] = simd::p2p_rows2(self.isa, [row(i), row(i + 1)], &mut buf);
+                add(&mut o[0], a0);
+                add(&mut o[1], a1);
+            }
+            if let [oi] = pairs.into_remainder() {
+                let [x, y, z, g] = row(ra.end - 1);
+                add(oi, simd::p2p_row(self.isa, x, y, z, g, &mut buf));
             }
             w.add_to(pb, nb);
         });

@@ -191,19 +191,21 @@ unsafe fn row_avx2(xi: f64, yi: f64, zi: f64, gmi: f64, b: &mut LeafBuf) -> [f64
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn row_avx512(xi: f64, yi: f64, zi: f64, gmi: f64, b: &mut LeafBuf) -> [f64; 4] {
+    rows_avx512::<1>([[xi, yi, zi, gmi]], b)[0]
+}
+
+/// `R` particles `[x, y, z, G m]` against `b` in one pass: `b`'s coordinates are loaded and
+/// its accumulators read and written once per `R` rows. Each accumulator takes the rows'
+/// terms in row order, so the result equals `R` calls of the one-row kernel bit for bit.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn rows_avx512<const R: usize>(xs: [[f64; 4]; R], b: &mut LeafBuf) -> [[f64; 4]; R] {
     use std::arch::x86_64::*;
     let n = b.x.len();
-    let (vx, vy, vz, vg) = (
-        _mm512_set1_pd(xi),
-        _mm512_set1_pd(yi),
-        _mm512_set1_pd(zi),
-        _mm512_set1_pd(gmi),
-    );
+    let v: [[__m512d; 4]; R] = xs.map(|x| x.map(|c| _mm512_set1_pd(c)));
     let (half, three_halves) = (_mm512_set1_pd(0.5), _mm512_set1_pd(1.5));
-    let mut ax = _mm512_setzero_pd();
-    let mut ay = _mm512_setzero_pd();
-    let mut az = _mm512_setzero_pd();
-    let mut pot = _mm512_setzero_pd();
+    let mut acc = [[_mm512_setzero_pd(); 4]; R];
     let mut c = 0;
     while c < n {
         // SAFETY: c + 8 <= n for every slice (all have the padded length n).
@@ -213,45 +215,67 @@ unsafe fn row_avx512(xi: f64, yi: f64, zi: f64, gmi: f64, b: &mut LeafBuf) -> [f
             _mm512_loadu_pd(b.z.as_ptr().add(c)),
             _mm512_loadu_pd(b.gm.as_ptr().add(c)),
         );
-        let (dx, dy, dz) = (
-            _mm512_sub_pd(vx, bx),
-            _mm512_sub_pd(vy, by),
-            _mm512_sub_pd(vz, bz),
-        );
-        let r2 = _mm512_fmadd_pd(dx, dx, _mm512_fmadd_pd(dy, dy, _mm512_mul_pd(dz, dz)));
-        // 1/sqrt(r2): 14-bit estimate, two Newton steps y <- y (3/2 - r2/2 y^2) to ~1 ulp.
-        let hr2 = _mm512_mul_pd(half, r2);
-        let mut y = _mm512_rsqrt14_pd(r2);
-        y = _mm512_mul_pd(y, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves));
-        y = _mm512_mul_pd(y, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves));
-        let f = _mm512_mul_pd(_mm512_mul_pd(y, y), y);
-        let (fx, fy, fz) = (
-            _mm512_mul_pd(f, dx),
-            _mm512_mul_pd(f, dy),
-            _mm512_mul_pd(f, dz),
-        );
-        ax = _mm512_fnmadd_pd(bg, fx, ax);
-        ay = _mm512_fnmadd_pd(bg, fy, ay);
-        az = _mm512_fnmadd_pd(bg, fz, az);
-        pot = _mm512_fnmadd_pd(bg, y, pot);
         let (pax, pay, paz, pp) = (
             b.ax.as_mut_ptr().add(c),
             b.ay.as_mut_ptr().add(c),
             b.az.as_mut_ptr().add(c),
             b.pot.as_mut_ptr().add(c),
         );
-        _mm512_storeu_pd(pax, _mm512_fmadd_pd(vg, fx, _mm512_loadu_pd(pax)));
-        _mm512_storeu_pd(pay, _mm512_fmadd_pd(vg, fy, _mm512_loadu_pd(pay)));
-        _mm512_storeu_pd(paz, _mm512_fmadd_pd(vg, fz, _mm512_loadu_pd(paz)));
-        _mm512_storeu_pd(pp, _mm512_fnmadd_pd(vg, y, _mm512_loadu_pd(pp)));
+        let mut sink = [
+            _mm512_loadu_pd(pax),
+            _mm512_loadu_pd(pay),
+            _mm512_loadu_pd(paz),
+            _mm512_loadu_pd(pp),
+        ];
+        for r in 0..R {
+            let [vx, vy, vz, vg] = v[r];
+            let (dx, dy, dz) = (
+                _mm512_sub_pd(vx, bx),
+                _mm512_sub_pd(vy, by),
+                _mm512_sub_pd(vz, bz),
+            );
+            let r2 = _mm512_fmadd_pd(dx, dx, _mm512_fmadd_pd(dy, dy, _mm512_mul_pd(dz, dz)));
+            // 1/sqrt(r2): 14-bit estimate, two Newton steps y <- y (3/2 - r2/2 y^2) to ~1 ulp.
+            let hr2 = _mm512_mul_pd(half, r2);
+            let mut y = _mm512_rsqrt14_pd(r2);
+            y = _mm512_mul_pd(y, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves));
+            y = _mm512_mul_pd(y, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves));
+            let f = _mm512_mul_pd(_mm512_mul_pd(y, y), y);
+            let (fx, fy, fz) = (
+                _mm512_mul_pd(f, dx),
+                _mm512_mul_pd(f, dy),
+                _mm512_mul_pd(f, dz),
+            );
+            let a = &mut acc[r];
+            a[0] = _mm512_fnmadd_pd(bg, fx, a[0]);
+            a[1] = _mm512_fnmadd_pd(bg, fy, a[1]);
+            a[2] = _mm512_fnmadd_pd(bg, fz, a[2]);
+            a[3] = _mm512_fnmadd_pd(bg, y, a[3]);
+            sink[0] = _mm512_fmadd_pd(vg, fx, sink[0]);
+            sink[1] = _mm512_fmadd_pd(vg, fy, sink[1]);
+            sink[2] = _mm512_fmadd_pd(vg, fz, sink[2]);
+            sink[3] = _mm512_fnmadd_pd(vg, y, sink[3]);
+        }
+        _mm512_storeu_pd(pax, sink[0]);
+        _mm512_storeu_pd(pay, sink[1]);
+        _mm512_storeu_pd(paz, sink[2]);
+        _mm512_storeu_pd(pp, sink[3]);
         c += 8;
     }
-    [
-        _mm512_reduce_add_pd(ax),
-        _mm512_reduce_add_pd(ay),
-        _mm512_reduce_add_pd(az),
-        _mm512_reduce_add_pd(pot),
-    ]
+    acc.map(|a| a.map(|v| _mm512_reduce_add_pd(v)))
+}
+
+/// Two rows of [`p2p_row`] at once (`[x, y, z, G m]` each), equal to two calls bit for bit;
+/// fused on AVX-512, where it halves the sink buffer's loads and stores.
+#[inline]
+pub(super) fn p2p_rows2(isa: Isa, xs: [[f64; 4]; 2], b: &mut LeafBuf) -> [[f64; 4]; 2] {
+    debug_assert_eq!(b.x.len() % PAD, 0);
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: `isa()` returned Avx512 only where the CPU has AVX-512F.
+        return unsafe { rows_avx512::<2>(xs, b) };
+    }
+    xs.map(|[x, y, z, g]| p2p_row(isa, x, y, z, g, b))
 }
 
 /// As [`p2p_row`] for a particle near (or inside) leaf `b`: only the pairs `j0 <= j < nb`
@@ -596,6 +620,140 @@ fn m2p_batch_generic<const B: bool>(
     .map(|v| v.0)
 }
 
+/// Gathers `BATCH` coefficient rows into lanes for the batched kernels:
+/// `out[n][l] = src[at[l] + n]` for `n < out.len()`. Every `at[l] + out.len()` must lie
+/// within `src` (checked). On AVX-512, eight rows at a time by an 8x8 register transpose
+/// instead of 64 scalar loads and stores; the values moved are the same on every path.
+pub(super) fn rows_to_lanes(isa: Isa, src: &[f64], at: &[usize; BATCH], out: &mut [Lane8]) {
+    let nc = out.len();
+    assert!(at.iter().all(|&a| a + nc <= src.len()), "row out of bounds");
+    let mut n0 = 0;
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: the CPU has AVX-512F (`isa`); every load reads src[at[l] + n0..+8] with
+        // n0 + 8 <= nc, within src by the assertion, and every store writes out[n0..n0 + 8].
+        unsafe { rows_to_lanes_avx512(src, at, out) };
+        n0 = nc / 8 * 8;
+    }
+    let _ = isa;
+    for (n, o) in out.iter_mut().enumerate().skip(n0) {
+        for l in 0..BATCH {
+            o[l] = src[at[l] + n];
+        }
+    }
+}
+
+/// Adds the first `len` lanes back to their rows: `dst[at[l] + n] += lanes[n][l]`, lane by
+/// lane in increasing `l` for each coefficient, so that rows repeated in `at` receive their
+/// terms in the same order (the same sums, bit for bit) on every path.
+pub(super) fn add_lanes_to_rows(
+    isa: Isa,
+    lanes: &[Lane8],
+    at: &[usize; BATCH],
+    len: usize,
+    dst: &mut [f64],
+) {
+    let nc = lanes.len();
+    let len = len.min(BATCH);
+    assert!(
+        at[..len].iter().all(|&a| a + nc <= dst.len()),
+        "row out of bounds"
+    );
+    let mut n0 = 0;
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: AVX-512F as above; every access is dst[at[l] + n0..+8] for l < len with
+        // n0 + 8 <= nc, within dst by the assertion.
+        unsafe { add_lanes_to_rows_avx512(lanes, at, len, dst) };
+        n0 = nc / 8 * 8;
+    }
+    let _ = isa;
+    for l in 0..len {
+        for (n, v) in lanes.iter().enumerate().skip(n0) {
+            dst[at[l] + n] += v[l];
+        }
+    }
+}
+
+/// Transposes eight rows of eight f64 (`r[i][j]` to `[j][i]`): unpacks within 128-bit lanes,
+/// then two rounds of 128-bit lane shuffles, 24 shuffles in all.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn transpose8(r: [std::arch::x86_64::__m512d; 8]) -> [std::arch::x86_64::__m512d; 8] {
+    use std::arch::x86_64::*;
+    let t = [
+        _mm512_unpacklo_pd(r[0], r[1]),
+        _mm512_unpackhi_pd(r[0], r[1]),
+        _mm512_unpacklo_pd(r[2], r[3]),
+        _mm512_unpackhi_pd(r[2], r[3]),
+        _mm512_unpacklo_pd(r[4], r[5]),
+        _mm512_unpackhi_pd(r[4], r[5]),
+        _mm512_unpacklo_pd(r[6], r[7]),
+        _mm512_unpackhi_pd(r[6], r[7]),
+    ];
+    // u[0]: columns 0 and 4 of rows 0-3 (as pairs), u[1]: 2 and 6, u[2]: 1 and 5, u[3]: 3
+    // and 7; u[4..8] the same for rows 4-7.
+    let u = [
+        _mm512_shuffle_f64x2::<0x88>(t[0], t[2]),
+        _mm512_shuffle_f64x2::<0xDD>(t[0], t[2]),
+        _mm512_shuffle_f64x2::<0x88>(t[1], t[3]),
+        _mm512_shuffle_f64x2::<0xDD>(t[1], t[3]),
+        _mm512_shuffle_f64x2::<0x88>(t[4], t[6]),
+        _mm512_shuffle_f64x2::<0xDD>(t[4], t[6]),
+        _mm512_shuffle_f64x2::<0x88>(t[5], t[7]),
+        _mm512_shuffle_f64x2::<0xDD>(t[5], t[7]),
+    ];
+    [
+        _mm512_shuffle_f64x2::<0x88>(u[0], u[4]),
+        _mm512_shuffle_f64x2::<0x88>(u[2], u[6]),
+        _mm512_shuffle_f64x2::<0x88>(u[1], u[5]),
+        _mm512_shuffle_f64x2::<0x88>(u[3], u[7]),
+        _mm512_shuffle_f64x2::<0xDD>(u[0], u[4]),
+        _mm512_shuffle_f64x2::<0xDD>(u[2], u[6]),
+        _mm512_shuffle_f64x2::<0xDD>(u[1], u[5]),
+        _mm512_shuffle_f64x2::<0xDD>(u[3], u[7]),
+    ]
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn rows_to_lanes_avx512(src: &[f64], at: &[usize; BATCH], out: &mut [Lane8]) {
+    use std::arch::x86_64::*;
+    let p = src.as_ptr();
+    let mut n0 = 0;
+    while n0 + 8 <= out.len() {
+        let rows = std::array::from_fn(|l| _mm512_loadu_pd(p.add(at[l] + n0)));
+        let cols = transpose8(rows);
+        for (j, c) in cols.into_iter().enumerate() {
+            _mm512_storeu_pd(out[n0 + j].as_mut_ptr(), c);
+        }
+        n0 += 8;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn add_lanes_to_rows_avx512(
+    lanes: &[Lane8],
+    at: &[usize; BATCH],
+    len: usize,
+    dst: &mut [f64],
+) {
+    use std::arch::x86_64::*;
+    let p = dst.as_mut_ptr();
+    let mut n0 = 0;
+    while n0 + 8 <= lanes.len() {
+        let rows = std::array::from_fn(|j| _mm512_loadu_pd(lanes[n0 + j].as_ptr()));
+        let cols = transpose8(rows);
+        for (l, c) in cols.into_iter().enumerate().take(len) {
+            let d = p.add(at[l] + n0);
+            _mm512_storeu_pd(d, _mm512_add_pd(_mm512_loadu_pd(d), c));
+        }
+        n0 += 8;
+    }
+}
+
 /// Every instruction set this CPU can run, for tests that compare the paths.
 #[cfg(test)]
 pub(super) fn available_isas() -> Vec<Isa> {
@@ -612,6 +770,89 @@ pub(super) fn available_isas() -> Vec<Isa> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The fused two-row kernel gives what two one-row calls give, bit for bit: the sums on
+    /// both sides take the same terms in the same order.
+    #[test]
+    fn two_rows_equal_two_single_rows() {
+        let n = 24;
+        let mut rng = crate::ics::random::SplitMix64::new(5);
+        let src: Vec<Vec<f64>> = (0..4)
+            .map(|k| (0..n).map(|_| rng.next_f64() + k as f64 * 0.5).collect())
+            .collect();
+        let xs = [[2.5, -1.0, 0.3, 0.7], [-0.4, 1.9, 0.8, 1.3]];
+        for isa in available_isas() {
+            let run = |fused: bool| {
+                let mut acc = vec![vec![0.1; n]; 4];
+                let [ax, ay, az, pot] = &mut acc[..] else { unreachable!() };
+                let mut b = LeafBuf {
+                    x: &src[0],
+                    y: &src[1],
+                    z: &src[2],
+                    gm: &src[3],
+                    ax,
+                    ay,
+                    az,
+                    pot,
+                };
+                let rows = if fused {
+                    p2p_rows2(isa, xs, &mut b)
+                } else {
+                    xs.map(|[x, y, z, g]| p2p_row(isa, x, y, z, g, &mut b))
+                };
+                (rows, acc)
+            };
+            let (fused, single) = (run(true), run(false));
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(fused.0.as_flattened()), bits(single.0.as_flattened()), "{isa:?}");
+            assert_eq!(bits(&fused.1.concat()), bits(&single.1.concat()), "{isa:?}");
+        }
+    }
+
+    /// The lane transposes move exactly the values the scalar loops move, repeated rows
+    /// adding in lane order, for a coefficient count with a remainder (49 = 6 x 8 + 1) and
+    /// a partial batch: compared bit for bit (a wrong shuffle moves a whole value).
+    #[test]
+    fn lane_transposes_match_the_scalar_loops() {
+        let mut rng = crate::ics::random::SplitMix64::new(11);
+        let nc = 49;
+        let src: Vec<f64> = (0..21 * nc).map(|_| rng.next_f64() - 0.5).collect();
+        let at = [3, 0, 7, 7, 19, 2, 11, 5].map(|i: usize| i * nc + (i % 3));
+        let lanes: Vec<Lane8> = (0..nc)
+            .map(|_| std::array::from_fn(|_| rng.next_f64()))
+            .collect();
+        let mut want_rows = vec![[0.0; BATCH]; nc];
+        let mut want_dst = src.clone();
+        for n in 0..nc {
+            for l in 0..BATCH {
+                want_rows[n][l] = src[at[l] + n];
+            }
+        }
+        for l in 0..6 {
+            for n in 0..nc {
+                want_dst[at[l] + n] += lanes[n][l];
+            }
+        }
+        for isa in available_isas() {
+            let mut rows = vec![[0.0; BATCH]; nc];
+            rows_to_lanes(isa, &src, &at, &mut rows);
+            assert!(
+                rows.iter()
+                    .flatten()
+                    .zip(want_rows.iter().flatten())
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{isa:?}"
+            );
+            let mut dst = src.clone();
+            add_lanes_to_rows(isa, &lanes, &at, 6, &mut dst);
+            assert!(
+                dst.iter()
+                    .zip(&want_dst)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{isa:?}"
+            );
+        }
+    }
 
     /// Every path this CPU has gives the exact Newtonian sums to a few ulp (the 1e-14 bound
     /// allows ~50 ulp of rounding in 16-term sums; a wrong lane or a missing Newton step
