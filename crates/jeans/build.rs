@@ -74,6 +74,25 @@ fn cidx(e: &[[usize; 3]], n: [usize; 3]) -> usize {
         .unwrap()
 }
 
+/// `terms` summed as four interleaved partial sums (term i into sum i mod 4), combined
+/// pairwise in a fixed order.
+fn split_sum(terms: &[String]) -> String {
+    let part = |k: usize| {
+        let t: Vec<&str> = terms
+            .iter()
+            .skip(k)
+            .step_by(4)
+            .map(|s| s.as_str())
+            .collect();
+        if t.is_empty() {
+            "0.0".to_string()
+        } else {
+            format!("({})", t.join(" + "))
+        }
+    };
+    format!("({} + {}) + ({} + {})", part(0), part(1), part(2), part(3))
+}
+
 fn deg(n: [usize; 3]) -> usize {
     n[0] + n[1] + n[2]
 }
@@ -408,7 +427,9 @@ fn main() {
                 }
             }
         }
-        let s: Vec<String> = sums.iter().map(|v| v.join(" + ")).collect();
+        // Four interleaved partial sums per output: one chain of ~p^3/6 dependent adds was
+        // the L2P's latency; four chains run in parallel.
+        let s: Vec<String> = sums.iter().map(|v| split_sum(v)).collect();
         writeln!(
             out,
             "    [{}, -({}), -({}), -({})]\n}}\n",

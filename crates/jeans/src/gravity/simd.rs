@@ -784,7 +784,9 @@ mod tests {
         for isa in available_isas() {
             let run = |fused: bool| {
                 let mut acc = vec![vec![0.1; n]; 4];
-                let [ax, ay, az, pot] = &mut acc[..] else { unreachable!() };
+                let [ax, ay, az, pot] = &mut acc[..] else {
+                    unreachable!()
+                };
                 let mut b = LeafBuf {
                     x: &src[0],
                     y: &src[1],
@@ -804,7 +806,11 @@ mod tests {
             };
             let (fused, single) = (run(true), run(false));
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(fused.0.as_flattened()), bits(single.0.as_flattened()), "{isa:?}");
+            assert_eq!(
+                bits(fused.0.as_flattened()),
+                bits(single.0.as_flattened()),
+                "{isa:?}"
+            );
             assert_eq!(bits(&fused.1.concat()), bits(&single.1.concat()), "{isa:?}");
         }
     }
