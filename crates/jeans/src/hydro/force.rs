@@ -64,19 +64,22 @@ pub fn compute_hydro_forces<K: Kernel>(
                 1.0
             }
         };
-        let col = |f: &(dyn Fn(usize) -> f64 + Sync)| (0..n).into_par_iter().map(f).collect();
+        let col2 = |f: &(dyn Fn(usize) -> [f64; 2] + Sync)| (0..n).into_par_iter().map(f).collect();
         HydroPairs::<K> {
             x: [0, 1, 2].map(|k| p.pos.par_iter().map(|x| x[k]).collect()),
             support2: p.h.par_iter().map(|&h| (SUPPORT * h).powi(2)).collect(),
             gas: Gas {
-                v: [0, 1, 2].map(|k| p.vel.par_iter().map(|v| v[k]).collect()),
-                m: p.mass.clone(),
-                hinv: col(&|i| 1.0 / (SUPPORT * p.h[i])),
-                hsup: col(&|i| SUPPORT * p.h[i]),
-                fterm: col(&|i| pterm(p, i) + extra.map_or(0.0, |e| e[i] / p.omega[i])),
-                c: p.sound_speed.clone(),
-                rho: p.rho.clone(),
-                fswitch: col(&fswitch),
+                rec: (0..n)
+                    .into_par_iter()
+                    .map(|i| {
+                        let v = p.vel[i];
+                        let hsup = SUPPORT * p.h[i];
+                        let fterm = pterm(p, i) + extra.map_or(0.0, |e| e[i] / p.omega[i]);
+                        let c = p.sound_speed[i];
+                        GasRecord([v[0], v[1], v[2], p.mass[i], 1.0 / hsup, hsup, fterm, c])
+                    })
+                    .collect(),
+                rho_fswitch: col2(&|i| [p.rho[i], fswitch(i)]),
             },
             visc: viscosity.copied(),
             kernel: std::marker::PhantomData,
@@ -101,21 +104,31 @@ pub fn compute_hydro_forces<K: Kernel>(
     }
 }
 
-/// What the pair evaluation reads about a particle besides position and support, by field
-/// (tree order), so that the batched pair loop gathers them by index.
+/// What the pair evaluation reads about a particle besides position and support (tree
+/// order): one 64-byte record per particle, so that a block of 8 pairs loads 8 cache lines
+/// per side and transposes them in registers (AVX-512) instead of gathering each field from
+/// its own array (ten gathers per side and block, which took most of this pass's time).
 struct Gas {
-    v: [Vec<f64>; 3],
-    m: Vec<f64>,
-    /// `1/(SUPPORT h)` and `SUPPORT h`.
-    hinv: Vec<f64>,
-    hsup: Vec<f64>,
-    /// The momentum equation's factor: `P/(Omega rho^2)`, plus `extra / Omega` with adaptive
-    /// softening.
-    fterm: Vec<f64>,
-    c: Vec<f64>,
-    rho: Vec<f64>,
-    fswitch: Vec<f64>,
+    rec: Vec<GasRecord>,
+    /// `rho` and the Balsara factor, read only with viscosity.
+    rho_fswitch: Vec<[f64; 2]>,
 }
+
+/// A particle's fields for the pair evaluation, at the indices [`VX`]..[`C`]: velocity,
+/// mass, `1/(SUPPORT h)`, `SUPPORT h`, the momentum equation's factor `P/(Omega rho^2)`
+/// (plus `extra / Omega` with adaptive softening) and the sound speed.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
+pub(super) struct GasRecord(pub(super) [f64; 8]);
+
+const VX: usize = 0;
+const VY: usize = 1;
+const VZ: usize = 2;
+const M: usize = 3;
+const HINV: usize = 4;
+const HSUP: usize = 5;
+const FTERM: usize = 6;
+const C: usize = 7;
 
 #[derive(Clone, Copy, Debug, Default)]
 pub(super) struct Acc {
@@ -186,61 +199,98 @@ impl<K: Kernel> HydroPairs<K> {
     /// `VISC`, the viscosity. Branch-free: for a receding pair `w = 0`, so the viscous terms
     /// are exact zeros.
     #[inline(always)]
-    fn evaluate<const VISC: bool>(&self, bt: &mut Batch, vp: ViscosityParams) {
+    fn evaluate<const VISC: bool, const WIDE: bool>(&self, bt: &mut Batch, vp: ViscosityParams) {
         let g = &self.gas;
-        let n = g.m.len();
-        if n == 0 {
+        let n = g.rec.len();
+        if n == 0 || g.rho_fswitch.len() != n {
             return;
         }
-        let (vx, vy, vz) = (&g.v[0][..n], &g.v[1][..n], &g.v[2][..n]);
-        let (m, hinv, hsup, fterm) = (&g.m[..n], &g.hinv[..n], &g.hsup[..n], &g.fterm[..n]);
-        let (c, rho, fsw) = (&g.c[..n], &g.rho[..n], &g.fswitch[..n]);
         let beta = if VISC { vp.beta } else { 3.0 };
-        // Up to a whole number of 8-lane vectors: the entries past `n` hold stale (finite or
-        // not) pairs whose results are never applied, cheaper than a scalar remainder.
-        for k in 0..(bt.n.div_ceil(8) * 8).min(BATCH) {
-            // Clamped indices (a no-op: they index the particles) drop the bounds checks.
-            let a = (bt.i[k] as usize).min(n - 1);
-            let b = (bt.j[k] as usize).min(n - 1);
-            let d = [bt.d[0][k], bt.d[1][k], bt.d[2][k]];
-            let rr = bt.r2[k].sqrt();
-            // One division for 1/r instead of one per kernel gradient and one in w.
-            let rinv = 1.0 / rr;
-            let wa = K::grad_over_r_rinv(rr, rinv, hinv[a], hsup[a]);
-            let wb = K::grad_over_r_rinv(rr, rinv, hinv[b], hsup[b]);
-            let v = [vx[a] - vx[b], vy[a] - vy[b], vz[a] - vz[b]];
-            let vdotr = v[0] * d[0] + v[1] * d[1] + v[2] * d[2];
-            // Pressure part; the bracket is symmetric in a <-> b.
-            let mut scal = fterm[a] * wa + fterm[b] * wb;
-            bt.pa[k] = m[b] * vdotr * wa;
-            bt.pb[k] = m[a] * vdotr * wb;
-            let w = if vdotr < 0.0 { vdotr * rinv } else { 0.0 };
-            let vsig = c[a] + c[b] - beta * w;
-            bt.vsig[k] = vsig;
-            if VISC {
-                // Monaghan 1997 eq. 4.8 form: Pi_ab = -(alpha/2) v_sig w_ab / rho_ab, zero
-                // unless approaching (w < 0).
-                let alpha = vp.alpha * 0.5 * (fsw[a] + fsw[b]);
-                let pi = -alpha * vsig * w / (rho[a] + rho[b]);
-                let gbar = 0.5 * (wa + wb);
-                scal += pi * gbar;
-                // Viscous heating, shared equally: du_a = du_b = 1/2 m Pi v_ab . grad W.
-                let heat = 0.5 * pi * gbar * vdotr;
-                bt.ha[k] = m[b] * heat;
-                bt.hb[k] = m[a] * heat;
+        // Whole 8-pair blocks up to the last pair: the entries past `n` hold stale (finite
+        // or not) pairs whose results are never applied. Each block loads both sides'
+        // fields into local arrays, computes into local arrays and then stores them, so
+        // that the compiler vectorises every block 8 wide with no gathers, no scalar
+        // remainder and no run-time alias checks.
+        for k0 in (0..bt.n.div_ceil(8).min(BATCH / 8)).map(|c| 8 * c) {
+            let blk = k0..k0 + 8;
+            // Clamped indices (a no-op: they index the particles) keep the loads in bounds.
+            let ia: &[u32; 8] = bt.i[blk.clone()].try_into().unwrap();
+            let ja: &[u32; 8] = bt.j[blk.clone()].try_into().unwrap();
+            let ia = ia.map(|i| (i as usize).min(n - 1));
+            let ja = ja.map(|j| (j as usize).min(n - 1));
+            let (fa, fb) = (
+                super::simd::load_records::<WIDE>(&g.rec, &ia),
+                super::simd::load_records::<WIDE>(&g.rec, &ja),
+            );
+            let (va, vb) = if VISC {
+                (
+                    super::simd::load_pairs::<WIDE>(&g.rho_fswitch, &ia),
+                    super::simd::load_pairs::<WIDE>(&g.rho_fswitch, &ja),
+                )
+            } else {
+                ([[0.0; 8]; 2], [[0.0; 8]; 2])
+            };
+            let dx: &[f64; 8] = bt.d[0][blk.clone()].try_into().unwrap();
+            let dy: &[f64; 8] = bt.d[1][blk.clone()].try_into().unwrap();
+            let dz: &[f64; 8] = bt.d[2][blk.clone()].try_into().unwrap();
+            let r2: &[f64; 8] = bt.r2[blk.clone()].try_into().unwrap();
+            let mut o = [[0.0f64; 8]; 7];
+            for l in 0..8 {
+                let d = [dx[l], dy[l], dz[l]];
+                let rr = r2[l].sqrt();
+                // One division for 1/r instead of one per kernel gradient and one in w.
+                let rinv = 1.0 / rr;
+                let wa = K::grad_over_r_rinv(rr, rinv, fa[HINV][l], fa[HSUP][l]);
+                let wb = K::grad_over_r_rinv(rr, rinv, fb[HINV][l], fb[HSUP][l]);
+                let v = [
+                    fa[VX][l] - fb[VX][l],
+                    fa[VY][l] - fb[VY][l],
+                    fa[VZ][l] - fb[VZ][l],
+                ];
+                let vdotr = v[0] * d[0] + v[1] * d[1] + v[2] * d[2];
+                let (ma, mb) = (fa[M][l], fb[M][l]);
+                // Pressure part; the bracket is symmetric in a <-> b.
+                let mut scal = fa[FTERM][l] * wa + fb[FTERM][l] * wb;
+                o[0][l] = mb * vdotr * wa;
+                o[1][l] = ma * vdotr * wb;
+                let w = if vdotr < 0.0 { vdotr * rinv } else { 0.0 };
+                let vsig = fa[C][l] + fb[C][l] - beta * w;
+                o[2][l] = vsig;
+                if VISC {
+                    // Monaghan 1997 eq. 4.8 form: Pi_ab = -(alpha/2) v_sig w_ab / rho_ab,
+                    // zero unless approaching (w < 0).
+                    let alpha = vp.alpha * 0.5 * (va[1][l] + vb[1][l]);
+                    let pi = -alpha * vsig * w / (va[0][l] + vb[0][l]);
+                    let gbar = 0.5 * (wa + wb);
+                    scal += pi * gbar;
+                    // Viscous heating, shared equally: du_a = du_b = 1/2 m Pi v_ab . grad W.
+                    let heat = 0.5 * pi * gbar * vdotr;
+                    o[3][l] = mb * heat;
+                    o[4][l] = ma * heat;
+                }
+                o[5][l] = mb * scal;
+                o[6][l] = ma * scal;
             }
-            bt.sa[k] = m[b] * scal;
-            bt.sb[k] = m[a] * scal;
+            bt.pa[blk.clone()].copy_from_slice(&o[0]);
+            bt.pb[blk.clone()].copy_from_slice(&o[1]);
+            bt.vsig[blk.clone()].copy_from_slice(&o[2]);
+            if VISC {
+                bt.ha[blk.clone()].copy_from_slice(&o[3]);
+                bt.hb[blk.clone()].copy_from_slice(&o[4]);
+            }
+            bt.sa[blk.clone()].copy_from_slice(&o[5]);
+            bt.sb[blk].copy_from_slice(&o[6]);
         }
     }
 
     /// Evaluates the batch (see [`Self::evaluate`]); inlined into the instruction-set
-    /// variants of [`super::simd::evaluate_dispatch`].
+    /// variants of [`super::simd::evaluate_dispatch`], which alone passes `WIDE` (the
+    /// AVX-512 field loads) where the CPU has AVX-512.
     #[inline(always)]
-    pub(super) fn evaluate_any(&self, bt: &mut Batch) {
+    pub(super) fn evaluate_any<const WIDE: bool>(&self, bt: &mut Batch) {
         match self.visc {
-            Some(vp) => self.evaluate::<true>(bt, vp),
-            None => self.evaluate::<false>(bt, ViscosityParams::default()),
+            Some(vp) => self.evaluate::<true, WIDE>(bt, vp),
+            None => self.evaluate::<false, WIDE>(bt, ViscosityParams::default()),
         }
     }
 

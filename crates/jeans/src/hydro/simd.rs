@@ -13,7 +13,7 @@
 #![allow(unsafe_code)]
 
 use super::density::{solve_group, DensityParams, Scratch, Solved};
-use super::force::{Batch, HydroPairs, BATCH};
+use super::force::{Batch, GasRecord, HydroPairs, BATCH};
 use crate::kernel::Kernel;
 use crate::tree::Tree;
 use crate::Particles;
@@ -83,13 +83,115 @@ pub(super) fn evaluate_dispatch<K: Kernel>(v: &HydroPairs<K>, bt: &mut Batch) {
         // SAFETY: as in solve_group_dispatch.
         return unsafe { evaluate_avx512(v, bt) };
     }
-    v.evaluate_any(bt)
+    v.evaluate_any::<false>(bt)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma,popcnt")]
 fn evaluate_avx512<K: Kernel>(v: &HydroPairs<K>, bt: &mut Batch) {
-    v.evaluate_any(bt)
+    v.evaluate_any::<true>(bt)
+}
+
+/// The records `rec[idx[l]]` of a block of 8 pairs' side, by field: `out[f][l] =
+/// rec[idx[l]].0[f]`. With `WIDE` (passed by the AVX-512 variant of [`evaluate_dispatch`],
+/// into which it inlines), eight 64-byte loads and an 8x8 register transpose.
+#[inline(always)]
+pub(super) fn load_records<const WIDE: bool>(
+    rec: &[GasRecord],
+    idx: &[usize; 8],
+) -> [[f64; 8]; 8] {
+    assert!(idx.iter().all(|&i| i < rec.len()));
+    #[cfg(target_arch = "x86_64")]
+    if WIDE && avx512() {
+        // SAFETY: the indices are in bounds (asserted); the CPU has AVX-512 (checked).
+        return unsafe { records_avx512(rec, idx) };
+    }
+    let mut out = [[0.0; 8]; 8];
+    for (l, &i) in idx.iter().enumerate() {
+        for (f, o) in out.iter_mut().enumerate() {
+            o[l] = rec[i].0[f];
+        }
+    }
+    out
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn records_avx512(rec: &[GasRecord], idx: &[usize; 8]) -> [[f64; 8]; 8] {
+    use std::arch::x86_64::*;
+    let p = rec.as_ptr() as *const f64;
+    // SAFETY: idx[l] < rec.len() (the caller's assertion); records are 64-byte aligned.
+    let rows = unsafe {
+        [
+            _mm512_load_pd(p.add(8 * idx[0])),
+            _mm512_load_pd(p.add(8 * idx[1])),
+            _mm512_load_pd(p.add(8 * idx[2])),
+            _mm512_load_pd(p.add(8 * idx[3])),
+            _mm512_load_pd(p.add(8 * idx[4])),
+            _mm512_load_pd(p.add(8 * idx[5])),
+            _mm512_load_pd(p.add(8 * idx[6])),
+            _mm512_load_pd(p.add(8 * idx[7])),
+        ]
+    };
+    // SAFETY: this function's target features.
+    let cols = unsafe { crate::gravity::simd::transpose8(rows) };
+    let mut out = [[0.0; 8]; 8];
+    for f in 0..8 {
+        // SAFETY: out[f] holds 8 f64.
+        unsafe { _mm512_storeu_pd(out[f].as_mut_ptr(), cols[f]) };
+    }
+    out
+}
+
+/// As [`load_records`] for two-field records: `out[f][l] = v[idx[l]][f]`.
+#[inline(always)]
+pub(super) fn load_pairs<const WIDE: bool>(
+    v: &[[f64; 2]],
+    idx: &[usize; 8],
+) -> [[f64; 8]; 2] {
+    assert!(idx.iter().all(|&i| i < v.len()));
+    #[cfg(target_arch = "x86_64")]
+    if WIDE && avx512() {
+        // SAFETY: as in load_records.
+        return unsafe { pairs_avx512(v, idx) };
+    }
+    let mut out = [[0.0; 8]; 2];
+    for (l, &i) in idx.iter().enumerate() {
+        out[0][l] = v[i][0];
+        out[1][l] = v[i][1];
+    }
+    out
+}
+
+/// Four 16-byte records per register, then the even and the odd words picked out.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq")]
+#[inline]
+unsafe fn pairs_avx512(v: &[[f64; 2]], idx: &[usize; 8]) -> [[f64; 8]; 2] {
+    use std::arch::x86_64::*;
+    let p = v.as_ptr() as *const f64;
+    let mut q = [_mm512_setzero_pd(); 2];
+    for (h, q) in q.iter_mut().enumerate() {
+        let at = |l: usize| 2 * idx[4 * h + l];
+        // SAFETY: idx[l] < v.len() (the caller's assertion), so each 16-byte load is inside.
+        unsafe {
+            let z = _mm512_castpd128_pd512(_mm_loadu_pd(p.add(at(0))));
+            let z = _mm512_insertf64x2::<1>(z, _mm_loadu_pd(p.add(at(1))));
+            let z = _mm512_insertf64x2::<2>(z, _mm_loadu_pd(p.add(at(2))));
+            *q = _mm512_insertf64x2::<3>(z, _mm_loadu_pd(p.add(at(3))));
+        }
+    }
+    let (lo, hi) = (q[0], q[1]);
+    let even = _mm512_setr_epi64(0, 2, 4, 6, 8, 10, 12, 14);
+    let odd = _mm512_setr_epi64(1, 3, 5, 7, 9, 11, 13, 15);
+    let mut out = [[0.0; 8]; 2];
+    // SAFETY: out[f] holds 8 f64.
+    unsafe {
+        _mm512_storeu_pd(out[0].as_mut_ptr(), _mm512_permutex2var_pd(lo, even, hi));
+        _mm512_storeu_pd(out[1].as_mut_ptr(), _mm512_permutex2var_pd(lo, odd, hi));
+    }
+    out
 }
 
 /// Writes to `sel[..k]` the indices `j` (ascending) with `d2[j] < r2` and `idx[j] != a`,
