@@ -683,7 +683,9 @@ pub(super) fn add_lanes_to_rows(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-pub(crate) unsafe fn transpose8(r: [std::arch::x86_64::__m512d; 8]) -> [std::arch::x86_64::__m512d; 8] {
+pub(crate) unsafe fn transpose8(
+    r: [std::arch::x86_64::__m512d; 8],
+) -> [std::arch::x86_64::__m512d; 8] {
     use std::arch::x86_64::*;
     let t = [
         _mm512_unpacklo_pd(r[0], r[1]),

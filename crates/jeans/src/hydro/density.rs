@@ -4,7 +4,7 @@
 //! fallback, then the grad-h term `Omega_a = 1 + h_a/(3 rho_a) d rho_a/d h_a` (Price 2012
 //! eq. 29; Springel & Hernquist 2002) and the velocity divergence and curl at the new h.
 
-use super::simd::select_within;
+use super::simd::{gather_near, load_records, select_within, Record};
 use crate::boundary::Boundary;
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::ranges_within;
@@ -187,9 +187,11 @@ pub(super) struct Scratch {
 /// the pair loops) unless `min_image` says that one image is not right for every pair.
 #[derive(Default)]
 struct Group {
+    /// Positions by coordinate, for the distance pass over every candidate.
     x: [Vec<f64>; 3],
-    v: [Vec<f64>; 3],
-    m: Vec<f64>,
+    /// Each candidate's position (as in `x`), velocity and mass: [`REC_X`], [`REC_V`],
+    /// [`REC_M`]; what the list fill reads for the few candidates it selects.
+    rec: Vec<Record>,
     idx: Vec<u32>,
     min_image: bool,
     /// The candidates are the first `len` entries (the vectors only grow, so that no
@@ -223,15 +225,34 @@ impl Group {
         };
         self.min_image = shift && (0..3).any(|k| radius + 0.5 * (hi[k] - lo[k]) >= 0.5 * l[k]);
         let total: usize = ranges.iter().map(|r| r.len()).sum();
-        if self.idx.len() < total {
+        // Room for the vector path's eight-wide stores past the last candidate.
+        let room = total + 8;
+        if self.idx.len() < room {
             for k in 0..3 {
-                self.x[k].resize(total, 0.0);
-                self.v[k].resize(total, 0.0);
+                self.x[k].resize(room, 0.0);
             }
-            self.m.resize(total, 0.0);
-            self.idx.resize(total, 0);
+            self.rec.resize(room, Record::default());
+            self.idx.resize(room, 0);
         }
         let r2 = radius * radius;
+        if !self.min_image {
+            let [x0, x1, x2] = &mut self.x;
+            if let Some(n) = gather_near(
+                p,
+                ranges,
+                c,
+                shift.then_some(l),
+                lo,
+                hi,
+                r2,
+                [x0, x1, x2],
+                &mut self.rec,
+                &mut self.idx,
+            ) {
+                self.len = n;
+                return;
+            }
+        }
         let mut n = 0;
         for b in ranges.iter().flat_map(|r| r.clone()) {
             let mut x = p.pos[b];
@@ -250,15 +271,20 @@ impl Group {
             }
             for k in 0..3 {
                 self.x[k][n] = x[k];
-                self.v[k][n] = p.vel[b][k];
             }
-            self.m[n] = p.mass[b];
+            let v = p.vel[b];
+            self.rec[n] = Record([x[0], x[1], x[2], v[0], v[1], v[2], p.mass[b], 0.0]);
             self.idx[n] = b as u32;
             n += (self.min_image || g2 < r2) as usize;
         }
         self.len = n;
     }
 }
+
+/// Where a group record holds the position, velocity and mass.
+const REC_X: usize = 0;
+const REC_V: usize = 3;
+const REC_M: usize = 6;
 
 /// One particle's candidates within the search radius, struct of arrays padded to a
 /// multiple of [`LANES`] with massless entries at `r_search` (outside every trial support),
@@ -286,20 +312,23 @@ fn lane_sum(a: [f64; LANES]) -> f64 {
 }
 
 impl List {
-    /// Fills the list with the group candidates `sel` of particle `xa, va`, whose squared
-    /// distances are `sel_r2`.
+    /// Fills the list with the `k` group candidates `sel[..k]` of particle `xa, va`, whose
+    /// squared distances are `sel_r2[..k]`; `sel` past `k` may be overwritten. With `WIDE`
+    /// (the AVX-512 variant of the solve), the records are loaded 8 at a time and
+    /// transposed in registers.
     #[inline(always)]
-    fn fill(
+    #[allow(clippy::too_many_arguments)]
+    fn fill<const WIDE: bool>(
         &mut self,
         group: &Group,
         boundary: &Boundary,
-        sel: &[u32],
+        sel: &mut Vec<u32>,
+        k: usize,
         sel_r2: &[f64],
         xa: [f64; 3],
         va: [f64; 3],
         r_search: f64,
     ) {
-        let k = sel.len();
         let np = k.div_ceil(LANES) * LANES;
         for a in [&mut self.r, &mut self.m, &mut self.f, &mut self.qdf]
             .into_iter()
@@ -315,31 +344,46 @@ impl List {
         let (vx, vy, vz) = (&mut vx[..np], &mut vy[..np], &mut vz[..np]);
         r[..k].copy_from_slice(&sel_r2[..k]);
         let ng = group.len;
+        let rec = &group.rec[..ng.min(group.rec.len())];
         if ng > 0 && !group.min_image {
-            // Indices clamped to the group (a no-op: sel indexes it), so that the compiler
-            // drops the bounds checks and gathers.
-            let [gx, gy, gz] = &group.x;
-            let [gvx, gvy, gvz] = &group.v;
-            let (gx, gy, gz, gm) = (&gx[..ng], &gy[..ng], &gz[..ng], &group.m[..ng]);
-            let (gvx, gvy, gvz) = (&gvx[..ng], &gvy[..ng], &gvz[..ng]);
-            let (m, dx, dy, dz) = (&mut m[..k], &mut dx[..k], &mut dy[..k], &mut dz[..k]);
-            let (vx, vy, vz) = (&mut vx[..k], &mut vy[..k], &mut vz[..k]);
-            for i in 0..k {
-                let j = (sel[i] as usize).min(ng - 1);
-                m[i] = gm[j];
-                (dx[i], dy[i], dz[i]) = (xa[0] - gx[j], xa[1] - gy[j], xa[2] - gz[j]);
-                (vx[i], vy[i], vz[i]) = (va[0] - gvx[j], va[1] - gvy[j], va[2] - gvz[j]);
+            // Whole blocks of 8: the padding entries read candidate 0 and are overwritten
+            // below. Each block is computed into local arrays, then stored (vectorised, no
+            // scalar remainder).
+            if sel.len() < np {
+                sel.resize(np, 0);
+            }
+            sel[k..np].fill(0);
+            for b0 in (0..np).step_by(LANES) {
+                let blk = b0..b0 + LANES;
+                let s8: &[u32; LANES] = sel[blk.clone()].try_into().unwrap();
+                // Clamped to the group (a no-op: sel indexes it).
+                let idx = s8.map(|j| (j as usize).min(rec.len() - 1));
+                let g = load_records::<WIDE>(rec, &idx);
+                let mut o = [[0.0; LANES]; 7];
+                for l in 0..LANES {
+                    o[0][l] = g[REC_M][l];
+                    for c in 0..3 {
+                        o[1 + c][l] = xa[c] - g[REC_X + c][l];
+                        o[4 + c][l] = va[c] - g[REC_V + c][l];
+                    }
+                }
+                m[blk.clone()].copy_from_slice(&o[0]);
+                dx[blk.clone()].copy_from_slice(&o[1]);
+                dy[blk.clone()].copy_from_slice(&o[2]);
+                dz[blk.clone()].copy_from_slice(&o[3]);
+                vx[blk.clone()].copy_from_slice(&o[4]);
+                vy[blk.clone()].copy_from_slice(&o[5]);
+                vz[blk].copy_from_slice(&o[6]);
             }
         } else {
-            let [gx, gy, gz] = &group.x;
-            let [gvx, gvy, gvz] = &group.v;
-            for (i, &j) in sel.iter().enumerate() {
-                let j = j as usize;
-                let d = [xa[0] - gx[j], xa[1] - gy[j], xa[2] - gz[j]];
+            for (i, &j) in sel[..k].iter().enumerate() {
+                let g = &rec[j as usize].0;
+                let d = [xa[0] - g[REC_X], xa[1] - g[REC_X + 1], xa[2] - g[REC_X + 2]];
                 let d = boundary.separation(d, [0.0; 3]);
-                m[i] = group.m[j];
+                m[i] = g[REC_M];
                 (dx[i], dy[i], dz[i]) = (d[0], d[1], d[2]);
-                (vx[i], vy[i], vz[i]) = (va[0] - gvx[j], va[1] - gvy[j], va[2] - gvz[j]);
+                (vx[i], vy[i], vz[i]) =
+                    (va[0] - g[REC_V], va[1] - g[REC_V + 1], va[2] - g[REC_V + 2]);
             }
         }
         for i in k..np {
@@ -368,7 +412,7 @@ impl List {
 /// The h-rho solve of the particles of leaf `leaf` (one group); inlined into the
 /// instruction-set variants of [`super::simd::solve_group_dispatch`].
 #[inline(always)]
-pub(super) fn solve_group<K: Kernel>(
+pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
     tree: &Tree,
     p: &Particles,
     leaf: usize,
@@ -436,15 +480,7 @@ pub(super) fn solve_group<K: Kernel>(
             let (mut h0, mut trials) = (h0, 0);
             loop {
                 let k = select_within(d2, gidx, a as u32, r_list * r_list, sel, sel_r2);
-                list.fill(
-                    group,
-                    &tree.boundary,
-                    &sel[..k],
-                    &sel_r2[..k],
-                    xa,
-                    va,
-                    r_list,
-                );
+                list.fill::<WIDE>(group, &tree.boundary, sel, k, sel_r2, xa, va, r_list);
                 match newton::<K>(p.mass[a], h0, list, r_list, params, eps) {
                     Ok(mut s) => {
                         s.researches = researches;

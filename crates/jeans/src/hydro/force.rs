@@ -7,6 +7,7 @@
 //! (Price 2012 eq. 44). Shocks: the viscosity of [`super::viscosity`].
 
 use super::eos::EquationOfState;
+use super::simd::Record;
 use super::viscosity::{balsara, ViscosityParams};
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::{image_shift, nodes_within};
@@ -76,7 +77,7 @@ pub fn compute_hydro_forces<K: Kernel>(
                         let hsup = SUPPORT * p.h[i];
                         let fterm = pterm(p, i) + extra.map_or(0.0, |e| e[i] / p.omega[i]);
                         let c = p.sound_speed[i];
-                        GasRecord([v[0], v[1], v[2], p.mass[i], 1.0 / hsup, hsup, fterm, c])
+                        Record([v[0], v[1], v[2], p.mass[i], 1.0 / hsup, hsup, fterm, c])
                     })
                     .collect(),
                 rho_fswitch: col2(&|i| [p.rho[i], fswitch(i)]),
@@ -109,18 +110,14 @@ pub fn compute_hydro_forces<K: Kernel>(
 /// per side and transposes them in registers (AVX-512) instead of gathering each field from
 /// its own array (ten gathers per side and block, which took most of this pass's time).
 struct Gas {
-    rec: Vec<GasRecord>,
+    rec: Vec<Record>,
     /// `rho` and the Balsara factor, read only with viscosity.
     rho_fswitch: Vec<[f64; 2]>,
 }
 
-/// A particle's fields for the pair evaluation, at the indices [`VX`]..[`C`]: velocity,
-/// mass, `1/(SUPPORT h)`, `SUPPORT h`, the momentum equation's factor `P/(Omega rho^2)`
-/// (plus `extra / Omega` with adaptive softening) and the sound speed.
-#[derive(Clone, Copy, Debug, Default)]
-#[repr(C, align(64))]
-pub(super) struct GasRecord(pub(super) [f64; 8]);
-
+// A particle's fields for the pair evaluation, at the indices VX..C of its record:
+// velocity, mass, `1/(SUPPORT h)`, `SUPPORT h`, the momentum equation's factor
+// `P/(Omega rho^2)` (plus `extra / Omega` with adaptive softening) and the sound speed.
 const VX: usize = 0;
 const VY: usize = 1;
 const VZ: usize = 2;

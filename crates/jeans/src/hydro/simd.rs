@@ -1,11 +1,12 @@
 //! Run-time instruction-set dispatch of the SPH hot loops: the h–rho solve of a group and
 //! the force pass's batched pair evaluation are the same generic Rust, compiled a second time with
 //! AVX-512 enabled, where the compiler vectorises their maps 8 wide and gathers by index;
-//! and the candidate selection of the h–rho solve, written with AVX-512 compress.
+//! and the group's candidate gather and selection of the h–rho solve, written with AVX-512
+//! permutes and compress.
 //!
 //! The paths give identical bits: the vectorised code performs the same IEEE operations in
 //! the same order (Rust never contracts `a * b + c` into an FMA, and the sums run in the
-//! same explicit lanes), and the selection writes what the scalar loop writes.
+//! same explicit lanes), and the gather and selection write what the scalar loops write.
 //!
 //! With `gravity/simd.rs`, the only modules allowed `unsafe`: here, calling the
 //! `#[target_feature]` functions after detecting the features, and vector loads and stores
@@ -13,7 +14,9 @@
 #![allow(unsafe_code)]
 
 use super::density::{solve_group, DensityParams, Scratch, Solved};
-use super::force::{Batch, GasRecord, HydroPairs, BATCH};
+use super::force::{Batch, HydroPairs, BATCH};
+#[cfg(target_arch = "x86_64")]
+use crate::gravity::simd::transpose8;
 use crate::kernel::Kernel;
 use crate::tree::Tree;
 use crate::Particles;
@@ -23,6 +26,13 @@ thread_local! {
     /// Set by the tests to run this thread on the portable path.
     static PORTABLE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
+
+/// Eight f64 fields of a particle in one 64-byte record (one cache line), so that a block
+/// of 8 particles is loaded by 8 vector loads and an 8x8 register transpose
+/// ([`load_records`]) rather than by one gather per field.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[repr(C, align(64))]
+pub(super) struct Record(pub(super) [f64; 8]);
 
 /// Whether the AVX-512 paths run: where `gravity::simd::isa` chose AVX-512 (so that
 /// `JEANS_ISA` caps both) and the CPU also has the VL and DQ subsets they use.
@@ -59,7 +69,7 @@ pub(super) fn solve_group_dispatch<K: Kernel>(
         // SAFETY: avx512() is true only where the CPU has AVX-512 F, VL and DQ.
         return unsafe { solve_group_avx512::<K>(tree, p, leaf, params, eps, scratch, out) };
     }
-    solve_group::<K>(tree, p, leaf, params, eps, scratch, out)
+    solve_group::<K, false>(tree, p, leaf, params, eps, scratch, out)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -73,7 +83,7 @@ fn solve_group_avx512<K: Kernel>(
     scratch: &mut Scratch,
     out: &mut [Solved],
 ) {
-    solve_group::<K>(tree, p, leaf, params, eps, scratch, out)
+    solve_group::<K, true>(tree, p, leaf, params, eps, scratch, out)
 }
 
 /// [`HydroPairs::evaluate_any`] on the best instruction set.
@@ -96,10 +106,7 @@ fn evaluate_avx512<K: Kernel>(v: &HydroPairs<K>, bt: &mut Batch) {
 /// rec[idx[l]].0[f]`. With `WIDE` (passed by the AVX-512 variant of [`evaluate_dispatch`],
 /// into which it inlines), eight 64-byte loads and an 8x8 register transpose.
 #[inline(always)]
-pub(super) fn load_records<const WIDE: bool>(
-    rec: &[GasRecord],
-    idx: &[usize; 8],
-) -> [[f64; 8]; 8] {
+pub(super) fn load_records<const WIDE: bool>(rec: &[Record], idx: &[usize; 8]) -> [[f64; 8]; 8] {
     assert!(idx.iter().all(|&i| i < rec.len()));
     #[cfg(target_arch = "x86_64")]
     if WIDE && avx512() {
@@ -118,7 +125,7 @@ pub(super) fn load_records<const WIDE: bool>(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn records_avx512(rec: &[GasRecord], idx: &[usize; 8]) -> [[f64; 8]; 8] {
+unsafe fn records_avx512(rec: &[Record], idx: &[usize; 8]) -> [[f64; 8]; 8] {
     use std::arch::x86_64::*;
     let p = rec.as_ptr() as *const f64;
     // SAFETY: idx[l] < rec.len() (the caller's assertion); records are 64-byte aligned.
@@ -135,7 +142,7 @@ unsafe fn records_avx512(rec: &[GasRecord], idx: &[usize; 8]) -> [[f64; 8]; 8] {
         ]
     };
     // SAFETY: this function's target features.
-    let cols = unsafe { crate::gravity::simd::transpose8(rows) };
+    let cols = unsafe { transpose8(rows) };
     let mut out = [[0.0; 8]; 8];
     for f in 0..8 {
         // SAFETY: out[f] holds 8 f64.
@@ -146,10 +153,7 @@ unsafe fn records_avx512(rec: &[GasRecord], idx: &[usize; 8]) -> [[f64; 8]; 8] {
 
 /// As [`load_records`] for two-field records: `out[f][l] = v[idx[l]][f]`.
 #[inline(always)]
-pub(super) fn load_pairs<const WIDE: bool>(
-    v: &[[f64; 2]],
-    idx: &[usize; 8],
-) -> [[f64; 8]; 2] {
+pub(super) fn load_pairs<const WIDE: bool>(v: &[[f64; 2]], idx: &[usize; 8]) -> [[f64; 8]; 2] {
     assert!(idx.iter().all(|&i| i < v.len()));
     #[cfg(target_arch = "x86_64")]
     if WIDE && avx512() {
@@ -219,6 +223,165 @@ pub(super) fn select_within(
         return unsafe { select_avx512(d2, idx, a, r2, sel, sel_r2) };
     }
     select_scalar(d2, idx, a, r2, sel, sel_r2, 0, 0)
+}
+
+/// The group gather's inner loop for a group that uses one image per candidate: every
+/// particle of `ranges`, moved (if `shift`) to its periodic image nearest `c` (box `l`),
+/// kept if its box gap to `lo..hi` squared is below `r2`; positions, velocities, masses and
+/// indices of those kept written from 0 on, as `Group::gather` writes them. Returns the
+/// count, or None, doing nothing, off the AVX-512 path. The outputs need room for the
+/// ranges' total plus 8.
+#[inline(always)]
+pub(super) fn gather_near(
+    p: &Particles,
+    ranges: &[std::ops::Range<usize>],
+    c: [f64; 3],
+    shift: Option<[f64; 3]>,
+    lo: &[f64; 3],
+    hi: &[f64; 3],
+    r2: f64,
+    x: [&mut [f64]; 3],
+    rec: &mut [Record],
+    idx: &mut [u32],
+) -> Option<usize> {
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        // SAFETY: as in solve_group_dispatch.
+        return Some(unsafe { gather_near_avx512(p, ranges, c, shift, lo, hi, r2, x, rec, idx) });
+    }
+    let _ = (p, ranges, c, shift, lo, hi, r2, x, rec, idx);
+    None
+}
+
+/// Eight particles at a time: their positions and velocities loaded as three vectors each and
+/// transposed to coordinates, the scalar loop's wrap (`d > L/2`: `x - L`; `d < -L/2`:
+/// `x + L`) and gap test lane by lane, the kept lanes compressed and stored eight wide at
+/// the write position.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl")]
+fn gather_near_avx512(
+    p: &Particles,
+    ranges: &[std::ops::Range<usize>],
+    c: [f64; 3],
+    shift: Option<[f64; 3]>,
+    lo: &[f64; 3],
+    hi: &[f64; 3],
+    r2: f64,
+    x: [&mut [f64]; 3],
+    rec: &mut [Record],
+    idx: &mut [u32],
+) -> usize {
+    use std::arch::x86_64::*;
+    let total: usize = ranges.iter().map(|r| r.len()).sum();
+    let np = p.pos.len();
+    assert!(p.vel.len() == np && p.mass.len() == np);
+    assert!(ranges.iter().all(|r| r.start <= r.end && r.end <= np));
+    let room = total + 8;
+    assert!(x.iter().all(|a| a.len() >= room) && rec.len() >= room && idx.len() >= room);
+    let [x0, x1, x2] = x;
+    // Source lanes of coordinate k of eight packed triples a|b|c: first from a|b, then the
+    // rest from c (indices 8.. of the second table).
+    let first = [
+        _mm512_setr_epi64(0, 3, 6, 9, 12, 15, 0, 0),
+        _mm512_setr_epi64(1, 4, 7, 10, 13, 0, 0, 0),
+        _mm512_setr_epi64(2, 5, 8, 11, 14, 0, 0, 0),
+    ];
+    let second = [
+        _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 10, 13),
+        _mm512_setr_epi64(0, 1, 2, 3, 4, 8, 11, 14),
+        _mm512_setr_epi64(0, 1, 2, 3, 4, 9, 12, 15),
+    ];
+    let transpose = |a: __m512d, b: __m512d, cc: __m512d| {
+        [0, 1, 2]
+            .map(|k| _mm512_permutex2var_pd(_mm512_permutex2var_pd(a, first[k], b), second[k], cc))
+    };
+    let cv = c.map(|c| _mm512_set1_pd(c));
+    let (lv, hv) = (lo.map(|c| _mm512_set1_pd(c)), hi.map(|c| _mm512_set1_pd(c)));
+    let (lbox, half) = match shift {
+        Some(l) => (l, l.map(|l| 0.5 * l)),
+        None => ([0.0; 3], [0.0; 3]),
+    };
+    let lboxv = lbox.map(|c| _mm512_set1_pd(c));
+    let halfv = half.map(|c| _mm512_set1_pd(c));
+    let nhalfv = half.map(|c| _mm512_set1_pd(-c));
+    let zero = _mm512_setzero_pd();
+    let r2v = _mm512_set1_pd(r2);
+    let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let mut n = 0;
+    for r in ranges {
+        let mut j = r.start;
+        while j < r.end {
+            let left = r.end - j;
+            let cnt = left.min(8);
+            let valid: __mmask8 = ((1u32 << cnt) - 1) as u8;
+            let words = 3 * cnt;
+            let wm = |w: usize| -> __mmask8 {
+                let k = words.saturating_sub(8 * w).min(8);
+                ((1u32 << k) - 1) as u8
+            };
+            // SAFETY: the masked loads read the 3 cnt words of particles j..j + cnt and the
+            // cnt masses, within the slices (j + cnt <= r.end <= np); the stores reach
+            // n + 8 <= total + 8 <= every output's length, as n <= the particles read.
+            unsafe {
+                let pp = p.pos.as_ptr().add(j) as *const f64;
+                let vp = p.vel.as_ptr().add(j) as *const f64;
+                let xs = transpose(
+                    _mm512_maskz_loadu_pd(wm(0), pp),
+                    _mm512_maskz_loadu_pd(wm(1), pp.add(8)),
+                    _mm512_maskz_loadu_pd(wm(2), pp.add(16)),
+                );
+                let vs = transpose(
+                    _mm512_maskz_loadu_pd(wm(0), vp),
+                    _mm512_maskz_loadu_pd(wm(1), vp.add(8)),
+                    _mm512_maskz_loadu_pd(wm(2), vp.add(16)),
+                );
+                let mut g2 = zero;
+                let mut xo = xs;
+                for k in 0..3 {
+                    if shift.is_some() {
+                        let d = _mm512_sub_pd(xs[k], cv[k]);
+                        let up = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(d, halfv[k]);
+                        let down = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(d, nhalfv[k]) & !up;
+                        xo[k] = _mm512_mask_sub_pd(xo[k], up, xo[k], lboxv[k]);
+                        xo[k] = _mm512_mask_add_pd(xo[k], down, xo[k], lboxv[k]);
+                    }
+                    let g = _mm512_max_pd(_mm512_sub_pd(lv[k], xo[k]), _mm512_sub_pd(xo[k], hv[k]));
+                    let g = _mm512_max_pd(g, zero);
+                    g2 = _mm512_add_pd(g2, _mm512_mul_pd(g, g));
+                }
+                let keep = _mm512_mask_cmp_pd_mask::<_CMP_LT_OQ>(valid, g2, r2v);
+                let mv = _mm512_maskz_loadu_pd(valid, p.mass.as_ptr().add(j));
+                let jv = _mm256_add_epi32(_mm256_set1_epi32(j as i32), lane);
+                let pick = |v: __m512d| _mm512_maskz_compress_pd(keep, v);
+                for (o, val) in [&mut *x0, &mut *x1, &mut *x2].into_iter().zip(xo) {
+                    _mm512_storeu_pd(o.as_mut_ptr().add(n), pick(val));
+                }
+                // The kept particles' records: their fields compressed, then transposed
+                // from fields to records.
+                let rows = transpose8([
+                    pick(xo[0]),
+                    pick(xo[1]),
+                    pick(xo[2]),
+                    pick(vs[0]),
+                    pick(vs[1]),
+                    pick(vs[2]),
+                    pick(mv),
+                    zero,
+                ]);
+                let rp = rec.as_mut_ptr().add(n) as *mut f64;
+                for (l, row) in rows.into_iter().enumerate() {
+                    _mm512_store_pd(rp.add(8 * l), row);
+                }
+                _mm256_storeu_si256(
+                    idx.as_mut_ptr().add(n) as *mut __m256i,
+                    _mm256_maskz_compress_epi32(keep, jv),
+                );
+                n += keep.count_ones() as usize;
+            }
+            j += cnt;
+        }
+    }
+    n
 }
 
 /// Branch-free selection of the entries from `from` on, written from `k` on; returns the
