@@ -396,7 +396,7 @@ impl Default for ForceScratch {
 impl<K: Kernel> HydroPairs<K> {
     /// All pairs inside leaf `a`.
     #[inline(always)]
-    fn leaf_self_impl(&self, tree: &Tree, a: usize, out: &mut [Acc], bt: &mut Batch) {
+    pub(super) fn leaf_self_impl(&self, tree: &Tree, a: usize, out: &mut [Acc], bt: &mut Batch) {
         let na = &tree.nodes[a];
         let rg = na.range();
         // Shift zero when the leaf and its reach fit in half the box; else minimum images.
@@ -421,7 +421,7 @@ impl<K: Kernel> HydroPairs<K> {
 
     /// All pairs between leaves `a` and `b`.
     #[inline(always)]
-    fn leaf_pair_impl(
+    pub(super) fn leaf_pair_impl(
         &self,
         tree: &Tree,
         a: usize,
@@ -498,7 +498,7 @@ impl<K: Kernel> PairVisitor for HydroPairs<K> {
     }
 
     fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [Acc], s: &mut ForceScratch) {
-        self.leaf_self_impl(tree, a, out, &mut s.0)
+        super::simd::leaf_self_dispatch(self, tree, a, out, &mut s.0)
     }
 
     fn leaf_pair(
@@ -510,6 +510,6 @@ impl<K: Kernel> PairVisitor for HydroPairs<K> {
         out_b: &mut [Acc],
         s: &mut ForceScratch,
     ) {
-        self.leaf_pair_impl(tree, a, b, out_a, out_b, &mut s.0)
+        super::simd::leaf_pair_dispatch(self, tree, a, b, out_a, out_b, &mut s.0)
     }
 }

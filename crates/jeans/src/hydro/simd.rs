@@ -14,7 +14,7 @@
 #![allow(unsafe_code)]
 
 use super::density::{solve_group, DensityParams, Scratch, Solved};
-use super::force::{Batch, HydroPairs, BATCH};
+use super::force::{Acc, Batch, HydroPairs, BATCH};
 #[cfg(target_arch = "x86_64")]
 use crate::gravity::simd::transpose8;
 use crate::kernel::Kernel;
@@ -100,6 +100,68 @@ pub(super) fn evaluate_dispatch<K: Kernel>(v: &HydroPairs<K>, bt: &mut Batch) {
 #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma,popcnt")]
 fn evaluate_avx512<K: Kernel>(v: &HydroPairs<K>, bt: &mut Batch) {
     v.evaluate_any::<true>(bt)
+}
+
+/// The force pass's leaf loops (pair tests, batching, accumulation) on the best instruction
+/// set: with AVX-512 the box tests of a leaf pair vectorise and the batch evaluation and
+/// pair test inline into them.
+pub(super) fn leaf_self_dispatch<K: Kernel>(
+    v: &HydroPairs<K>,
+    tree: &Tree,
+    a: usize,
+    out: &mut [Acc],
+    bt: &mut Batch,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        // SAFETY: as in solve_group_dispatch.
+        return unsafe { leaf_self_avx512(v, tree, a, out, bt) };
+    }
+    v.leaf_self_impl(tree, a, out, bt)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma,popcnt")]
+fn leaf_self_avx512<K: Kernel>(
+    v: &HydroPairs<K>,
+    tree: &Tree,
+    a: usize,
+    out: &mut [Acc],
+    bt: &mut Batch,
+) {
+    v.leaf_self_impl(tree, a, out, bt)
+}
+
+/// As [`leaf_self_dispatch`] for the pairs between leaves `a` and `b`.
+pub(super) fn leaf_pair_dispatch<K: Kernel>(
+    v: &HydroPairs<K>,
+    tree: &Tree,
+    a: usize,
+    b: usize,
+    out_a: &mut [Acc],
+    out_b: &mut [Acc],
+    bt: &mut Batch,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        // SAFETY: as in solve_group_dispatch.
+        return unsafe { leaf_pair_avx512(v, tree, a, b, out_a, out_b, bt) };
+    }
+    v.leaf_pair_impl(tree, a, b, out_a, out_b, bt)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma,popcnt")]
+fn leaf_pair_avx512<K: Kernel>(
+    v: &HydroPairs<K>,
+    tree: &Tree,
+    a: usize,
+    b: usize,
+    out_a: &mut [Acc],
+    out_b: &mut [Acc],
+    bt: &mut Batch,
+) {
+    v.leaf_pair_impl(tree, a, b, out_a, out_b, bt)
 }
 
 /// The records `rec[idx[l]]` of a block of 8 pairs' side, by field: `out[f][l] =
@@ -533,28 +595,46 @@ fn hits_avx512(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::boundary::Boundary;
     use crate::hydro::EquationOfState;
     use crate::ics::lattice::uniform_box;
     use crate::ics::random::SplitMix64;
+    use crate::ics::sphere::plummer;
     use crate::integrate::timestep::TimestepParams;
     use crate::kernel::KernelKind;
     use crate::sim::{Simulation, SphConfig};
 
-    /// A few steps of a stirred periodic box on one thread, on the portable path or not.
-    fn run(kernel: KernelKind, portable: bool) -> Particles {
+    /// A stirred periodic box: groups of one image per candidate (the wrap) and of
+    /// minimum images.
+    fn stirred_box() -> (Particles, Boundary) {
+        let (mut p, boundary) = uniform_box(10, 1.0, 1.0, 0.3, 2, 1.3);
+        let mut rng = SplitMix64::new(4);
+        for v in p.vel.iter_mut() {
+            let g = rng.gaussian3();
+            *v = [0.3 * g[0], 0.3 * g[1], 0.3 * g[2]];
+        }
+        p.u = vec![1.0; p.len()];
+        (p, boundary)
+    }
+
+    /// A centrally concentrated Plummer ball with open boundaries: h varies by ~10x, the
+    /// group gather runs unshifted, and many lists are refilled wider.
+    fn plummer_ball() -> (Particles, Boundary) {
+        let (pos, vel, mass) = plummer(1500, 1.0, 0.2, 2.0, 5);
+        let mut p = Particles::from_state(pos, vel, mass);
+        p.u = vec![1.0; p.len()];
+        (p, Boundary::Open)
+    }
+
+    /// A few steps on one thread, on the portable path or not.
+    fn run(kernel: KernelKind, portable: bool, ic: fn() -> (Particles, Boundary)) -> Particles {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
             .build()
             .unwrap();
         pool.install(|| {
             PORTABLE.with(|p| p.set(portable));
-            let (mut p, boundary) = uniform_box(10, 1.0, 1.0, 0.3, 2, 1.3);
-            let mut rng = SplitMix64::new(4);
-            for v in p.vel.iter_mut() {
-                let g = rng.gaussian3();
-                *v = [0.3 * g[0], 0.3 * g[1], 0.3 * g[2]];
-            }
-            p.u = vec![1.0; p.len()];
+            let (p, boundary) = ic();
             let config = SphConfig::with_kernel(kernel, EquationOfState::Adiabatic { gamma: 1.4 });
             let mut sim =
                 Simulation::new(p, boundary, config, TimestepParams::default(), 0.0).unwrap();
@@ -566,12 +646,40 @@ mod tests {
         })
     }
 
-    /// The AVX-512 and portable paths give the same bits (where the CPU has AVX-512).
+    /// The AVX-512 and portable paths give the same bits (where the CPU has AVX-512; a test
+    /// that cannot fail elsewhere, as both sides then run the portable code).
     #[test]
     fn paths_agree_bit_for_bit() {
         for kernel in [KernelKind::CubicSpline, KernelKind::WendlandC2] {
-            assert_eq!(run(kernel, false), run(kernel, true), "{}", kernel.name());
+            for (name, ic) in [
+                ("periodic box", stirred_box as fn() -> _),
+                ("Plummer ball", plummer_ball),
+            ] {
+                let (wide, portable) = (run(kernel, false, ic), run(kernel, true, ic));
+                assert!(wide.rho.iter().all(|r| r.is_finite()), "{name}");
+                assert_eq!(wide, portable, "{} {name}", kernel.name());
+            }
         }
+    }
+
+    /// The record loads give what indexing gives, for indices repeated and in any order.
+    #[test]
+    fn record_loads_match_indexing() {
+        let rec: Vec<Record> = (0..20)
+            .map(|i| Record(std::array::from_fn(|f| (10 * i + f) as f64)))
+            .collect();
+        let pairs: Vec<[f64; 2]> = (0..20).map(|i| [i as f64, -(i as f64)]).collect();
+        let idx = [19, 0, 3, 3, 7, 12, 0, 5];
+        let r = load_records::<true>(&rec, &idx);
+        let q = load_pairs::<true>(&pairs, &idx);
+        for (l, &i) in idx.iter().enumerate() {
+            for f in 0..8 {
+                assert_eq!(r[f][l], rec[i].0[f]);
+            }
+            assert_eq!([q[0][l], q[1][l]], pairs[i]);
+        }
+        assert_eq!(r, load_records::<false>(&rec, &idx));
+        assert_eq!(q, load_pairs::<false>(&pairs, &idx));
     }
 
     #[test]
