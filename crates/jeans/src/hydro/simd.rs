@@ -289,8 +289,9 @@ pub(super) fn select_within(
 
 /// The group gather's inner loop for a group that uses one image per candidate: every
 /// particle of `ranges`, moved (if `shift`) to its periodic image nearest `c` (box `l`),
-/// kept if its box gap to `lo..hi` squared is below `r2`; positions, velocities, masses and
-/// indices of those kept written from 0 on, as `Group::gather` writes them. Returns the
+/// kept if its box gap to `lo..hi` squared is below `r2`; the positions (by coordinate), the
+/// records (position, velocity, mass) and the indices of those kept written from 0 on, as
+/// `Group::gather` writes them. Returns the
 /// count, or None, doing nothing, off the AVX-512 path. The outputs need room for the
 /// ranges' total plus 8.
 #[inline(always)]
