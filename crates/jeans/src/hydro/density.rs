@@ -356,8 +356,8 @@ impl List {
             for b0 in (0..np).step_by(LANES) {
                 let blk = b0..b0 + LANES;
                 let s8: &[u32; LANES] = sel[blk.clone()].try_into().unwrap();
-                // Clamped to the group (a no-op: sel indexes it).
-                let idx = s8.map(|j| (j as usize).min(rec.len() - 1));
+                // sel indexes the group (the load asserts it).
+                let idx = s8.map(|j| j as usize);
                 let g = load_records::<WIDE>(rec, &idx);
                 let mut o = [[0.0; LANES]; 7];
                 for l in 0..LANES {

@@ -65,7 +65,6 @@ pub fn compute_hydro_forces<K: Kernel>(
                 1.0
             }
         };
-        let col2 = |f: &(dyn Fn(usize) -> [f64; 2] + Sync)| (0..n).into_par_iter().map(f).collect();
         HydroPairs::<K> {
             x: [0, 1, 2].map(|k| p.pos.par_iter().map(|x| x[k]).collect()),
             support2: p.h.par_iter().map(|&h| (SUPPORT * h).powi(2)).collect(),
@@ -80,7 +79,13 @@ pub fn compute_hydro_forces<K: Kernel>(
                         Record([v[0], v[1], v[2], p.mass[i], 1.0 / hsup, hsup, fterm, c])
                     })
                     .collect(),
-                rho_fswitch: col2(&|i| [p.rho[i], fswitch(i)]),
+                rho_fswitch: match viscosity {
+                    Some(_) => (0..n)
+                        .into_par_iter()
+                        .map(|i| [p.rho[i], fswitch(i)])
+                        .collect(),
+                    None => Vec::new(),
+                },
             },
             visc: viscosity.copied(),
             kernel: std::marker::PhantomData,
@@ -111,7 +116,7 @@ pub fn compute_hydro_forces<K: Kernel>(
 /// its own array (ten gathers per side and block, which took most of this pass's time).
 struct Gas {
     rec: Vec<Record>,
-    /// `rho` and the Balsara factor, read only with viscosity.
+    /// `rho` and the Balsara factor, read (and filled) only with viscosity.
     rho_fswitch: Vec<[f64; 2]>,
 }
 
@@ -199,7 +204,7 @@ impl<K: Kernel> HydroPairs<K> {
     fn evaluate<const VISC: bool, const WIDE: bool>(&self, bt: &mut Batch, vp: ViscosityParams) {
         let g = &self.gas;
         let n = g.rec.len();
-        if n == 0 || g.rho_fswitch.len() != n {
+        if n == 0 {
             return;
         }
         let beta = if VISC { vp.beta } else { 3.0 };
@@ -210,11 +215,10 @@ impl<K: Kernel> HydroPairs<K> {
         // remainder and no run-time alias checks.
         for k0 in (0..bt.n.div_ceil(8).min(BATCH / 8)).map(|c| 8 * c) {
             let blk = k0..k0 + 8;
-            // Clamped indices (a no-op: they index the particles) keep the loads in bounds.
+            // The loads assert that the indices are in bounds.
             let ia: &[u32; 8] = bt.i[blk.clone()].try_into().unwrap();
             let ja: &[u32; 8] = bt.j[blk.clone()].try_into().unwrap();
-            let ia = ia.map(|i| (i as usize).min(n - 1));
-            let ja = ja.map(|j| (j as usize).min(n - 1));
+            let (ia, ja) = (ia.map(|i| i as usize), ja.map(|j| j as usize));
             let (fa, fb) = (
                 super::simd::load_records::<WIDE>(&g.rec, &ia),
                 super::simd::load_records::<WIDE>(&g.rec, &ja),
