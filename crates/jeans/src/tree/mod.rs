@@ -8,6 +8,7 @@
 use crate::boundary::Boundary;
 
 pub mod cluster;
+mod simd;
 pub mod walk;
 pub use cluster::Dissimilarity;
 pub use walk::PairVisitor;
@@ -134,12 +135,7 @@ impl Tree {
             let (tree, order, _) = cluster::build(pos, mass, leaf_size, kind, boundary);
             return (tree, order);
         }
-        let mut items: Vec<Item> = pos
-            .iter()
-            .enumerate()
-            .map(|(i, &x)| Item { x, idx: i as u32 })
-            .collect();
-        let nodes = if items.is_empty() {
+        let empty = || {
             vec![Node {
                 lo: [0.0; 3],
                 hi: [0.0; 3],
@@ -148,17 +144,30 @@ impl Tree {
                 right: 0,
                 h_max: 0.0,
             }]
-        } else {
-            let (lo, hi) = bounds(&items);
-            build_subtree(&mut items, 0, lo, hi, leaf_size, split)
         };
+        let (nodes, order) = if split == SplitRule::Midpoint {
+            build_midpoint(pos, leaf_size, simd::avx512())
+        } else {
+            let mut items: Vec<Item> = pos
+                .iter()
+                .enumerate()
+                .map(|(i, &x)| Item { x, idx: i as u32 })
+                .collect();
+            let nodes = if items.is_empty() {
+                empty()
+            } else {
+                let (lo, hi) = bounds(&items);
+                build_subtree(&mut items[..], 0, lo, hi, leaf_size, split)
+            };
+            (nodes, items.iter().map(|it| it.idx as usize).collect())
+        };
+        let nodes = if nodes.is_empty() { empty() } else { nodes };
         let leaves = nodes
             .iter()
             .enumerate()
             .filter(|(_, n)| n.is_leaf())
             .map(|(i, _)| i as u32)
             .collect();
-        let order = items.iter().map(|it| it.idx as usize).collect();
         (
             Tree {
                 nodes,
@@ -310,10 +319,206 @@ fn bounds(items: &[Item]) -> ([f64; 3], [f64; 3]) {
     (lo, hi)
 }
 
+/// The particles of one node during a top-down build: split in place (`&mut [Item]`) or
+/// from one buffer into the other ([`Columns`]).
+trait Bisect: Sized + Send {
+    fn len(&self) -> usize;
+    /// Splits the particles (tight bounds `lo..hi`) in two along the longest side; returns
+    /// both parts, in order, with their tight bounds, or gives them back if all coincide.
+    fn bisect(
+        self,
+        lo: [f64; 3],
+        hi: [f64; 3],
+        split: SplitRule,
+    ) -> Result<(Self, Bounds, Self, Bounds), Self>;
+    /// Called once for every leaf.
+    fn leaf(self);
+}
+
+impl Bisect for &mut [Item] {
+    fn len(&self) -> usize {
+        <[Item]>::len(self)
+    }
+    fn bisect(
+        self,
+        lo: [f64; 3],
+        hi: [f64; 3],
+        _: SplitRule,
+    ) -> Result<(Self, Bounds, Self, Bounds), Self> {
+        let Some(axis) = longest_axis(lo, hi) else {
+            return Err(self);
+        };
+        let mid = median_partition(self, axis);
+        let (l, r) = self.split_at_mut(mid);
+        let (lb, rb) = (bounds(l), bounds(r));
+        Ok((l, lb, r, rb))
+    }
+    fn leaf(self) {}
+}
+
+/// A node's particles by coordinate and input index in `src`, and as much room in `dst`: a
+/// midpoint split copies them into `dst`, left part first, and the parts' roles swap for
+/// the children. A leaf writes its indices into its range of the tree order.
+struct Columns<'a> {
+    src: [&'a mut [f64]; 3],
+    src_idx: &'a mut [u32],
+    dst: [&'a mut [f64]; 3],
+    dst_idx: &'a mut [u32],
+    order: &'a mut [usize],
+    simd: bool,
+}
+
+impl<'a> Columns<'a> {
+    /// The two parts, from `dst` if the split `moved` the particles there, else from `src`.
+    fn split_at(self, mid: usize, moved: bool) -> (Columns<'a>, Columns<'a>) {
+        let halves = |c: [&'a mut [f64]; 3]| {
+            let [a, b, c] = c.map(|c| c.split_at_mut(mid));
+            ([a.0, b.0, c.0], [a.1, b.1, c.1])
+        };
+        let (sl, sr) = halves(self.src);
+        let (dl, dr) = halves(self.dst);
+        let (il, ir) = self.src_idx.split_at_mut(mid);
+        let (jl, jr) = self.dst_idx.split_at_mut(mid);
+        let (ol, or) = self.order.split_at_mut(mid);
+        let simd = self.simd;
+        if moved {
+            (
+                Columns {
+                    src: dl,
+                    src_idx: jl,
+                    dst: sl,
+                    dst_idx: il,
+                    order: ol,
+                    simd,
+                },
+                Columns {
+                    src: dr,
+                    src_idx: jr,
+                    dst: sr,
+                    dst_idx: ir,
+                    order: or,
+                    simd,
+                },
+            )
+        } else {
+            (
+                Columns {
+                    src: sl,
+                    src_idx: il,
+                    dst: dl,
+                    dst_idx: jl,
+                    order: ol,
+                    simd,
+                },
+                Columns {
+                    src: sr,
+                    src_idx: ir,
+                    dst: dr,
+                    dst_idx: jr,
+                    order: or,
+                    simd,
+                },
+            )
+        }
+    }
+}
+
+impl Bisect for Columns<'_> {
+    fn len(&self) -> usize {
+        self.src_idx.len()
+    }
+    fn bisect(
+        self,
+        lo: [f64; 3],
+        hi: [f64; 3],
+        _: SplitRule,
+    ) -> Result<(Self, Bounds, Self, Bounds), Self> {
+        let Some(axis) = longest_axis(lo, hi) else {
+            return Err(self);
+        };
+        let n = self.len();
+        let cut = 0.5 * (lo[axis] + hi[axis]);
+        let mut me = self;
+        let src = [&*me.src[0], &*me.src[1], &*me.src[2]];
+        let sides = simd::side_bounds(src, axis, cut, me.simd);
+        let nl = sides.nl;
+        let (mid, lb, rb, moved) = if nl > 0 && nl < n {
+            // Particles already in tree order (every rebuild during a run) are not moved.
+            if !sides.in_order {
+                let [d0, d1, d2] = &mut me.dst;
+                simd::partition(
+                    src,
+                    me.src_idx,
+                    [d0, d1, d2],
+                    me.dst_idx,
+                    axis,
+                    cut,
+                    nl,
+                    me.simd,
+                );
+            }
+            (nl, sides.left, sides.right, !sides.in_order)
+        } else {
+            // Rounding put the cut on an extreme (both sides are non-empty otherwise, as
+            // the bounds are tight and the extent > 0): split by count.
+            let mut items: Vec<Item> = (0..n)
+                .map(|i| Item {
+                    x: [src[0][i], src[1][i], src[2][i]],
+                    idx: me.src_idx[i],
+                })
+                .collect();
+            let mid = median_partition(&mut items, axis);
+            for (i, it) in items.iter().enumerate() {
+                for k in 0..3 {
+                    me.dst[k][i] = it.x[k];
+                }
+                me.dst_idx[i] = it.idx;
+            }
+            (mid, bounds(&items[..mid]), bounds(&items[mid..]), true)
+        };
+        let (l, r) = me.split_at(mid, moved);
+        Ok((l, lb, r, rb))
+    }
+    fn leaf(self) {
+        for (o, &i) in self.order.iter_mut().zip(self.src_idx.iter()) {
+            *o = i as usize;
+        }
+    }
+}
+
+/// The midpoint tree over `pos` by [`Columns`]: its nodes and the tree order.
+fn build_midpoint(pos: &[[f64; 3]], leaf_size: usize, simd: bool) -> (Vec<Node>, Vec<usize>) {
+    let n = pos.len();
+    let mut order = vec![0usize; n];
+    if n == 0 {
+        return (Vec::new(), order);
+    }
+    let mut src: [Vec<f64>; 3] = std::array::from_fn(|k| pos.iter().map(|p| p[k]).collect());
+    let mut src_idx: Vec<u32> = (0..n as u32).collect();
+    let mut dst: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
+    let mut dst_idx = vec![0u32; n];
+    let (lo, hi) = {
+        let x = [&src[0][..], &src[1][..], &src[2][..]];
+        simd::side_bounds(x, 0, f64::INFINITY, simd).left
+    };
+    let [s0, s1, s2] = &mut src;
+    let [d0, d1, d2] = &mut dst;
+    let root = Columns {
+        src: [s0, s1, s2],
+        src_idx: &mut src_idx,
+        dst: [d0, d1, d2],
+        dst_idx: &mut dst_idx,
+        order: &mut order,
+        simd,
+    };
+    let nodes = build_subtree(root, 0, lo, hi, leaf_size, SplitRule::Midpoint);
+    (nodes, order)
+}
+
 /// Builds the subtree over `items` (tight bounds `lo..hi`), whose first particle has global
 /// index `offset`; returns its nodes in pre-order with child indices relative to the subtree.
-fn build_subtree(
-    items: &mut [Item],
+fn build_subtree<B: Bisect>(
+    items: B,
     offset: usize,
     lo: [f64; 3],
     hi: [f64; 3],
@@ -336,16 +541,17 @@ fn build_subtree(
 /// The subtree's nodes in pre-order as consecutive pieces (one per serial subtree and one
 /// per node above them), with `right` relative to the node itself, so that pieces join
 /// without renumbering.
-fn build_pieces(
-    items: &mut [Item],
+fn build_pieces<B: Bisect>(
+    items: B,
     offset: usize,
     lo: [f64; 3],
     hi: [f64; 3],
     leaf_size: usize,
     split: SplitRule,
 ) -> (Vec<Vec<Node>>, usize) {
-    if items.len() <= PARALLEL_CUTOFF {
-        let mut nodes = Vec::with_capacity(2 * items.len() / leaf_size.max(1) + 1);
+    let len = items.len();
+    if len <= PARALLEL_CUTOFF {
+        let mut nodes = Vec::with_capacity(2 * len / leaf_size.max(1) + 1);
         build_serial(items, offset, lo, hi, leaf_size, split, &mut nodes);
         let len = nodes.len();
         return (vec![nodes], len);
@@ -354,14 +560,18 @@ fn build_pieces(
         lo,
         hi,
         start: offset as u32,
-        count: items.len() as u32,
+        count: len as u32,
         right: 0,
         h_max: 0.0,
     };
-    let Some((mid, left_box, right_box)) = split_items(items, lo, hi, split) else {
-        return (vec![vec![node]], 1);
+    let (left_items, left_box, right_items, right_box) = match items.bisect(lo, hi, split) {
+        Ok(parts) => parts,
+        Err(items) => {
+            items.leaf();
+            return (vec![vec![node]], 1);
+        }
     };
-    let (left_items, right_items) = items.split_at_mut(mid);
+    let mid = left_items.len();
     let ((left, nl), (right, nr)) = rayon::join(
         || build_pieces(left_items, offset, left_box.0, left_box.1, leaf_size, split),
         || {
@@ -385,8 +595,8 @@ fn build_pieces(
     (pieces, 1 + nl + nr)
 }
 
-fn build_serial(
-    items: &mut [Item],
+fn build_serial<B: Bisect>(
+    items: B,
     offset: usize,
     lo: [f64; 3],
     hi: [f64; 3],
@@ -395,21 +605,27 @@ fn build_serial(
     nodes: &mut Vec<Node>,
 ) {
     let me = nodes.len();
+    let len = items.len();
     nodes.push(Node {
         lo,
         hi,
         start: offset as u32,
-        count: items.len() as u32,
+        count: len as u32,
         right: 0,
         h_max: 0.0,
     });
-    if items.len() <= leaf_size {
+    if len <= leaf_size {
+        items.leaf();
         return;
     }
-    let Some((mid, left_box, right_box)) = split_items(items, lo, hi, split) else {
-        return;
+    let (left_items, left_box, right_items, right_box) = match items.bisect(lo, hi, split) {
+        Ok(parts) => parts,
+        Err(items) => {
+            items.leaf();
+            return;
+        }
     };
-    let (left_items, right_items) = items.split_at_mut(mid);
+    let mid = left_items.len();
     build_serial(
         left_items, offset, left_box.0, left_box.1, leaf_size, split, nodes,
     );
@@ -427,14 +643,8 @@ fn build_serial(
 
 type Bounds = ([f64; 3], [f64; 3]);
 
-/// Splits `items` in place along the longest side of `lo..hi`; returns the size of the left
-/// part and the tight bounds of both parts, or `None` if all particles coincide.
-fn split_items(
-    items: &mut [Item],
-    lo: [f64; 3],
-    hi: [f64; 3],
-    split: SplitRule,
-) -> Option<(usize, Bounds, Bounds)> {
+/// The longest side of `lo..hi`, or `None` if the box is a point (all particles coincide).
+fn longest_axis(lo: [f64; 3], hi: [f64; 3]) -> Option<usize> {
     let ext = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
     let axis = if ext[0] >= ext[1] && ext[0] >= ext[2] {
         0
@@ -443,42 +653,7 @@ fn split_items(
     } else {
         2
     };
-    if !(ext[axis] > 0.0) {
-        return None;
-    }
-    if let SplitRule::Midpoint = split {
-        let cut = 0.5 * (lo[axis] + hi[axis]);
-        // Hoare partition (x < cut goes left) that gathers both parts' tight bounds in the
-        // same pass and moves only misplaced particles: the Plummer-like outskirts give
-        // many splits with nearly all particles on one side, which then cost one read.
-        // Both sides are non-empty because the bounds are tight and ext > 0 (the minimum
-        // is < cut <= the maximum).
-        let (mut l, mut r) = (EMPTY, EMPTY);
-        let mut i = 0;
-        let mut j = items.len();
-        loop {
-            while i < j && items[i].x[axis] < cut {
-                grow(&mut l, items[i].x);
-                i += 1;
-            }
-            while i < j && !(items[j - 1].x[axis] < cut) {
-                grow(&mut r, items[j - 1].x);
-                j -= 1;
-            }
-            if i >= j {
-                break;
-            }
-            items.swap(i, j - 1);
-        }
-        if i > 0 && i < items.len() {
-            return Some((i, l, r));
-        }
-        // Only possible when rounding puts cut on an extreme: split by count below.
-    }
-    let mid = median_partition(items, axis);
-    let l = bounds(&items[..mid]);
-    let r = bounds(&items[mid..]);
-    Some((mid, l, r))
+    (ext[axis] > 0.0).then_some(axis)
 }
 
 const EMPTY: Bounds = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
@@ -530,6 +705,176 @@ mod tests {
                 let mut sorted = order.clone();
                 sorted.sort();
                 assert_eq!(sorted, (0..n).collect::<Vec<_>>());
+            }
+        }
+    }
+
+    /// The midpoint tree built the obvious way, as the builders' reference: each node's
+    /// particles filtered into `x < cut` and the rest, both in their order. Returns the
+    /// nodes in pre-order (with absolute `right`) and the tree order.
+    fn reference_midpoint(pos: &[[f64; 3]], leaf_size: usize) -> (Vec<Node>, Vec<usize>) {
+        fn rec(
+            pos: &[[f64; 3]],
+            ids: Vec<usize>,
+            start: usize,
+            leaf: usize,
+            nodes: &mut Vec<Node>,
+            order: &mut Vec<usize>,
+        ) {
+            let mut b = EMPTY;
+            for &i in &ids {
+                grow(&mut b, pos[i]);
+            }
+            let me = nodes.len();
+            nodes.push(Node {
+                lo: b.0,
+                hi: b.1,
+                start: start as u32,
+                count: ids.len() as u32,
+                right: 0,
+                h_max: 0.0,
+            });
+            let axis = match longest_axis(b.0, b.1) {
+                Some(a) if ids.len() > leaf => a,
+                _ => {
+                    order.extend(&ids);
+                    return;
+                }
+            };
+            let cut = 0.5 * (b.0[axis] + b.1[axis]);
+            let (l, r): (Vec<usize>, Vec<usize>) = ids.iter().partition(|&&i| pos[i][axis] < cut);
+            assert!(
+                !l.is_empty() && !r.is_empty(),
+                "test data hit the split-by-count fallback"
+            );
+            let nl = l.len();
+            rec(pos, l, start, leaf, nodes, order);
+            nodes[me].right = nodes.len() as u32;
+            rec(pos, r, start + nl, leaf, nodes, order);
+        }
+        let (mut nodes, mut order) = (Vec::new(), Vec::new());
+        rec(
+            pos,
+            (0..pos.len()).collect(),
+            0,
+            leaf_size,
+            &mut nodes,
+            &mut order,
+        );
+        (nodes, order)
+    }
+
+    /// Both partition paths (portable and, where the CPU has it, AVX-512) build exactly the
+    /// reference tree: the same nodes, bounds bit for bit, and the same stable tree order,
+    /// on one and two threads, above and below the parallel cut-off, with lengths that
+    /// leave every remainder of 8.
+    #[test]
+    fn midpoint_build_matches_the_reference_on_every_path() {
+        let paths: &[bool] = if simd::avx512() {
+            &[false, true]
+        } else {
+            &[false]
+        };
+        for (n, leaf) in [
+            (1usize, 8usize),
+            (9, 1),
+            (13, 4),
+            (1000, 12),
+            (30_001, 12),
+            (70_000, 7),
+        ] {
+            let mut pos = clustered(n, 5 + n as u64);
+            // A signed zero and a repeated position.
+            if n > 3 {
+                pos[1] = [-0.0, 0.0, -0.0];
+                pos[2] = pos[0];
+            }
+            let (ref_nodes, ref_order) = reference_midpoint(&pos, leaf);
+            for &simd in paths {
+                for threads in [1, 2] {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .unwrap();
+                    let (nodes, order) = pool.install(|| build_midpoint(&pos, leaf, simd));
+                    assert_eq!(order, ref_order, "n {n}, simd {simd}, {threads} threads");
+                    assert_eq!(nodes.len(), ref_nodes.len());
+                    for (a, b) in nodes.iter().zip(&ref_nodes) {
+                        assert_eq!((a.start, a.count, a.right), (b.start, b.count, b.right));
+                        let bits = |v: [f64; 3]| v.map(f64::to_bits);
+                        // +0 in the built bounds where the reference may hold -0.
+                        assert_eq!(bits(a.lo), bits(b.lo.map(|v| v + 0.0)));
+                        assert_eq!(bits(a.hi), bits(b.hi.map(|v| v + 0.0)));
+                    }
+                    // A rebuild over the particles in tree order (where nothing moves)
+                    // keeps that order and the nodes.
+                    let tpos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
+                    let (renodes, reorder) = pool.install(|| build_midpoint(&tpos, leaf, simd));
+                    assert!(reorder.iter().enumerate().all(|(k, &i)| k == i));
+                    assert_eq!(renodes, nodes);
+                }
+            }
+        }
+    }
+
+    /// The two passes on their own: counts, bounds and the stable order against scalar
+    /// filtering, for every length up to 40 and cuts that put 0..=n particles left,
+    /// NaN coordinates included (they go right and stay out of the bounds).
+    #[test]
+    fn partition_passes_match_filtering() {
+        let paths: &[bool] = if simd::avx512() {
+            &[false, true]
+        } else {
+            &[false]
+        };
+        let mut rng = SplitMix64::new(99);
+        for n in 0..40usize {
+            let mut x: [Vec<f64>; 3] =
+                std::array::from_fn(|_| (0..n).map(|_| rng.next_f64()).collect());
+            if n % 3 == 0 {
+                // Sorted along the cut axis: already partitioned for every cut.
+                x[0].sort_by(f64::total_cmp);
+            } else if n > 5 {
+                x[0][3] = f64::NAN;
+                x[2][5] = f64::NAN;
+            }
+            let idx: Vec<u32> = (0..n as u32).map(|i| 1000 + 3 * i).collect();
+            for cut in [-1.0, 0.25, 0.5, 0.9, 2.0] {
+                let left: Vec<usize> = (0..n).filter(|&i| x[0][i] < cut).collect();
+                let right: Vec<usize> = (0..n).filter(|&i| !(x[0][i] < cut)).collect();
+                let bound = |ids: &[usize]| {
+                    let mut b = EMPTY;
+                    for &i in ids {
+                        grow(&mut b, [x[0][i], x[1][i], x[2][i]]);
+                    }
+                    b
+                };
+                for &simd in paths {
+                    let cols = [&x[0][..], &x[1][..], &x[2][..]];
+                    let sides = simd::side_bounds(cols, 0, cut, simd);
+                    let nl = sides.nl;
+                    assert_eq!(nl, left.len());
+                    assert_eq!(
+                        sides.in_order,
+                        left.iter().enumerate().all(|(k, &i)| k == i)
+                    );
+                    assert_eq!(
+                        (sides.left, sides.right),
+                        (bound(&left), bound(&right)),
+                        "n {n} cut {cut} simd {simd}"
+                    );
+                    let mut d: [Vec<f64>; 3] = std::array::from_fn(|_| vec![7.0; n]);
+                    let mut di = vec![0u32; n];
+                    let [d0, d1, d2] = &mut d;
+                    simd::partition(cols, &idx, [d0, d1, d2], &mut di, 0, cut, nl, simd);
+                    let want: Vec<usize> = left.iter().chain(&right).copied().collect();
+                    assert_eq!(di, want.iter().map(|&i| idx[i]).collect::<Vec<_>>());
+                    for k in 0..3 {
+                        let got: Vec<u64> = d[k].iter().map(|v| v.to_bits()).collect();
+                        let exp: Vec<u64> = want.iter().map(|&i| x[k][i].to_bits()).collect();
+                        assert_eq!(got, exp);
+                    }
+                }
             }
         }
     }
