@@ -481,7 +481,7 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
             loop {
                 let k = select_within(d2, gidx, a as u32, r_list * r_list, sel, sel_r2);
                 list.fill::<WIDE>(group, &tree.boundary, sel, k, sel_r2, xa, va, r_list);
-                match newton::<K>(p.mass[a], h0, list, r_list, params, eps) {
+                match newton::<K, WIDE>(p.mass[a], h0, list, r_list, params, eps) {
                     Ok(mut s) => {
                         s.researches = researches;
                         s.iterations += trials;
@@ -528,7 +528,7 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
 /// candidate sphere of radius `r_search` (the caller searches again from `h`). Each trial sums rho and
 /// `d rho/d h` only; the velocity divergence and curl are summed once, at the accepted h.
 #[inline(always)]
-fn newton<K: Kernel>(
+fn newton<K: Kernel, const WIDE: bool>(
     m_a: f64,
     h0: f64,
     list: &mut List,
@@ -546,7 +546,7 @@ fn newton<K: Kernel>(
         if SUPPORT * h > r_search {
             return Err((h, it - 1));
         }
-        let (rho, drho_dh) = rho_sums::<K>(m_a, h, list, self_w);
+        let (rho, drho_dh) = rho_sums::<K, WIDE>(m_a, h, list, self_w);
         let rho_h = m_a * eta3 / (h * h * h);
         let f = rho - rho_h;
         let fp = drho_dh + 3.0 * rho_h / h;
@@ -579,7 +579,7 @@ fn newton<K: Kernel>(
         if converged || it >= params.max_iterations || (limited && h_new == h) {
             let omega = 1.0 + h / (3.0 * rho) * drho_dh;
             let norm = 1.0 / (omega * rho);
-            let (n, div, c) = velocity_sums::<K>(h, list);
+            let (n, div, c) = velocity_sums::<K, WIDE>(h, list);
             return Ok(Solved {
                 h,
                 rho,
@@ -602,21 +602,16 @@ fn newton<K: Kernel>(
 /// `W = C/H^3 f(q)` and `dW/dh = -SUPPORT C/H^4 (3 f + q f')` with `H = SUPPORT h`, so the
 /// common factors leave the loop.
 #[inline(always)]
-fn rho_sums<K: Kernel>(m_a: f64, h: f64, list: &mut List, self_w: f64) -> (f64, f64) {
+fn rho_sums<K: Kernel, const WIDE: bool>(
+    m_a: f64,
+    h: f64,
+    list: &mut List,
+    self_w: f64,
+) -> (f64, f64) {
     let hinv = 1.0 / (SUPPORT * h);
     list.kernel::<K>(hinv);
-    let mut sw = [0.0; LANES];
-    let mut sd = [0.0; LANES];
-    let blocks = list.r.len() / LANES;
-    for i in 0..blocks {
-        let s = i * LANES..(i + 1) * LANES;
-        let m = &list.m[s.clone()];
-        let (f, qdf) = (&list.f[s.clone()], &list.qdf[s]);
-        for l in 0..LANES {
-            sw[l] += m[l] * f[l];
-            sd[l] += m[l] * (3.0 * f[l] + qdf[l]);
-        }
-    }
+    let n = list.r.len();
+    let (sw, sd) = super::simd::rho_lanes::<WIDE>(&list.m[..n], &list.f[..n], &list.qdf[..n]);
     let f0 = self_w * m_a * K::f(0.0);
     let sum_w = f0 + lane_sum(sw);
     let sum_d = 3.0 * f0 + lane_sum(sd);
@@ -628,33 +623,23 @@ fn rho_sums<K: Kernel>(m_a: f64, h: f64, list: &mut List, self_w: f64) -> (f64, 
 /// `sum_b m_b v_ab . grad_a W_ab` and `sum_b m_b v_ab x grad_a W_ab` (Price 2012
 /// eqs. 62–63), normalised by the caller.
 #[inline(always)]
-fn velocity_sums<K: Kernel>(h: f64, list: &mut List) -> (u32, f64, [f64; 3]) {
+fn velocity_sums<K: Kernel, const WIDE: bool>(h: f64, list: &mut List) -> (u32, f64, [f64; 3]) {
     let rmax = SUPPORT * h;
     let hinv = 1.0 / rmax;
     // f'(q)/q into the q f' buffer (done with), as a map that vectorises.
     for (g, &r) in list.qdf.iter_mut().zip(&list.r) {
         *g = K::df_over_q(r * hinv);
     }
-    let mut n = [0u32; LANES];
-    let mut div = [0.0; LANES];
-    let mut curl = [[0.0; LANES]; 3];
     let [dx, dy, dz] = &list.d;
     let [vx, vy, vz] = &list.v;
-    let blocks = list.r.len() / LANES;
-    for i in 0..blocks {
-        let s = i * LANES..(i + 1) * LANES;
-        let (r, m, dfq) = (&list.r[s.clone()], &list.m[s.clone()], &list.qdf[s.clone()]);
-        let (dx, dy, dz) = (&dx[s.clone()], &dy[s.clone()], &dz[s.clone()]);
-        let (vx, vy, vz) = (&vx[s.clone()], &vy[s.clone()], &vz[s]);
-        for l in 0..LANES {
-            n[l] += (r[l] < rmax) as u32;
-            let g = m[l] * dfq[l];
-            div[l] += g * (vx[l] * dx[l] + vy[l] * dy[l] + vz[l] * dz[l]);
-            curl[0][l] += g * (vy[l] * dz[l] - vz[l] * dy[l]);
-            curl[1][l] += g * (vz[l] * dx[l] - vx[l] * dz[l]);
-            curl[2][l] += g * (vx[l] * dy[l] - vy[l] * dx[l]);
-        }
-    }
+    let (n, div, curl) = super::simd::velocity_lanes::<WIDE>(
+        &list.r,
+        &list.m,
+        &list.qdf,
+        [dx, dy, dz],
+        [vx, vy, vz],
+        rmax,
+    );
     // grad_a W = (x_a - x_b) C/H^5 f'(q)/q.
     let h2 = hinv * hinv;
     let c = K::NORM * h2 * h2 * hinv;

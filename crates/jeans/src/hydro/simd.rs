@@ -213,6 +213,156 @@ unsafe fn records_avx512(rec: &[Record], idx: &[usize; 8]) -> [[f64; 8]; 8] {
     out
 }
 
+/// The density sums' lanes over blocks of 8 list entries (`m.len()` a multiple of 8):
+/// `sw[l] = sum m f` and `sd[l] = sum m (3 f + q f')` over the entries `l, l + 8, ...`.
+/// With `WIDE` (the AVX-512 variant of the solve, into which it inlines), one vector per
+/// sum; the same operations lane by lane, so the same bits as the portable loop.
+#[inline(always)]
+pub(super) fn rho_lanes<const WIDE: bool>(
+    m: &[f64],
+    f: &[f64],
+    qdf: &[f64],
+) -> ([f64; 8], [f64; 8]) {
+    let n = m.len();
+    assert!(n % 8 == 0 && f.len() >= n && qdf.len() >= n);
+    #[cfg(target_arch = "x86_64")]
+    if WIDE && avx512() {
+        // SAFETY: the lengths are asserted; the CPU has AVX-512 (checked).
+        return unsafe { rho_lanes_avx512(m, f, qdf) };
+    }
+    let (mut sw, mut sd) = ([0.0; 8], [0.0; 8]);
+    for i in (0..n).step_by(8) {
+        for l in 0..8 {
+            let k = i + l;
+            sw[l] += m[k] * f[k];
+            sd[l] += m[k] * (3.0 * f[k] + qdf[k]);
+        }
+    }
+    (sw, sd)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn rho_lanes_avx512(m: &[f64], f: &[f64], qdf: &[f64]) -> ([f64; 8], [f64; 8]) {
+    use std::arch::x86_64::*;
+    let three = _mm512_set1_pd(3.0);
+    let (mut sw, mut sd) = (_mm512_setzero_pd(), _mm512_setzero_pd());
+    for i in (0..m.len()).step_by(8) {
+        // SAFETY: i + 8 <= m.len() <= f.len(), qdf.len() (the caller's assertion).
+        let (mv, fv, gv) = unsafe {
+            (
+                _mm512_loadu_pd(m.as_ptr().add(i)),
+                _mm512_loadu_pd(f.as_ptr().add(i)),
+                _mm512_loadu_pd(qdf.as_ptr().add(i)),
+            )
+        };
+        sw = _mm512_add_pd(sw, _mm512_mul_pd(mv, fv));
+        sd = _mm512_add_pd(
+            sd,
+            _mm512_mul_pd(mv, _mm512_add_pd(_mm512_mul_pd(three, fv), gv)),
+        );
+    }
+    let (mut a, mut b) = ([0.0; 8], [0.0; 8]);
+    // SAFETY: a and b hold 8 f64.
+    unsafe {
+        _mm512_storeu_pd(a.as_mut_ptr(), sw);
+        _mm512_storeu_pd(b.as_mut_ptr(), sd);
+    }
+    (a, b)
+}
+
+/// The velocity sums' lanes over blocks of 8 list entries (`r.len()` a multiple of 8), with
+/// `g = m f'(q)/q` and `dv . d`, `dv x d` per entry: `n[l]` entries with `r < rmax`,
+/// `div[l] = sum g (v . d)`, `curl[k][l] = sum g (v x d)_k`. With `WIDE`, AVX-512, the same
+/// bits as the portable loop.
+#[inline(always)]
+pub(super) fn velocity_lanes<const WIDE: bool>(
+    r: &[f64],
+    m: &[f64],
+    dfq: &[f64],
+    d: [&[f64]; 3],
+    v: [&[f64]; 3],
+    rmax: f64,
+) -> ([u32; 8], [f64; 8], [[f64; 8]; 3]) {
+    let n = r.len();
+    assert!(n % 8 == 0 && m.len() >= n && dfq.len() >= n);
+    assert!(d.iter().chain(&v).all(|c| c.len() >= n));
+    #[cfg(target_arch = "x86_64")]
+    if WIDE && avx512() {
+        // SAFETY: the lengths are asserted; the CPU has AVX-512 (checked).
+        return unsafe { velocity_lanes_avx512(r, m, dfq, d, v, rmax) };
+    }
+    let mut cnt = [0u32; 8];
+    let mut div = [0.0; 8];
+    let mut curl = [[0.0; 8]; 3];
+    let ([dx, dy, dz], [vx, vy, vz]) = (d, v);
+    for i in (0..n).step_by(8) {
+        for l in 0..8 {
+            let k = i + l;
+            cnt[l] += (r[k] < rmax) as u32;
+            let g = m[k] * dfq[k];
+            div[l] += g * (vx[k] * dx[k] + vy[k] * dy[k] + vz[k] * dz[k]);
+            curl[0][l] += g * (vy[k] * dz[k] - vz[k] * dy[k]);
+            curl[1][l] += g * (vz[k] * dx[k] - vx[k] * dz[k]);
+            curl[2][l] += g * (vx[k] * dy[k] - vy[k] * dx[k]);
+        }
+    }
+    (cnt, div, curl)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn velocity_lanes_avx512(
+    r: &[f64],
+    m: &[f64],
+    dfq: &[f64],
+    d: [&[f64]; 3],
+    v: [&[f64]; 3],
+    rmax: f64,
+) -> ([u32; 8], [f64; 8], [[f64; 8]; 3]) {
+    use std::arch::x86_64::*;
+    let rmaxv = _mm512_set1_pd(rmax);
+    let one = _mm512_set1_epi64(1);
+    let mut cnt = _mm512_setzero_si512();
+    let mut div = _mm512_setzero_pd();
+    let mut curl = [_mm512_setzero_pd(); 3];
+    for i in (0..r.len()).step_by(8) {
+        // SAFETY: i + 8 <= r.len() <= every other slice's length (the caller's assertions).
+        let ld = |s: &[f64]| unsafe { _mm512_loadu_pd(s.as_ptr().add(i)) };
+        let inside = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(ld(r), rmaxv);
+        cnt = _mm512_mask_add_epi64(cnt, inside, cnt, one);
+        let g = _mm512_mul_pd(ld(m), ld(dfq));
+        let (dx, dy, dz) = (ld(d[0]), ld(d[1]), ld(d[2]));
+        let (vx, vy, vz) = (ld(v[0]), ld(v[1]), ld(v[2]));
+        let dot = _mm512_add_pd(
+            _mm512_add_pd(_mm512_mul_pd(vx, dx), _mm512_mul_pd(vy, dy)),
+            _mm512_mul_pd(vz, dz),
+        );
+        div = _mm512_add_pd(div, _mm512_mul_pd(g, dot));
+        let cross = [
+            _mm512_sub_pd(_mm512_mul_pd(vy, dz), _mm512_mul_pd(vz, dy)),
+            _mm512_sub_pd(_mm512_mul_pd(vz, dx), _mm512_mul_pd(vx, dz)),
+            _mm512_sub_pd(_mm512_mul_pd(vx, dy), _mm512_mul_pd(vy, dx)),
+        ];
+        for k in 0..3 {
+            curl[k] = _mm512_add_pd(curl[k], _mm512_mul_pd(g, cross[k]));
+        }
+    }
+    let mut c64 = [0u64; 8];
+    let (mut dv, mut cv) = ([0.0; 8], [[0.0; 8]; 3]);
+    // SAFETY: the arrays hold 8 lanes each.
+    unsafe {
+        _mm512_storeu_si512(c64.as_mut_ptr() as *mut __m512i, cnt);
+        _mm512_storeu_pd(dv.as_mut_ptr(), div);
+        for k in 0..3 {
+            _mm512_storeu_pd(cv[k].as_mut_ptr(), curl[k]);
+        }
+    }
+    (c64.map(|c| c as u32), dv, cv)
+}
+
 /// As [`load_records`] for two-field records: `out[f][l] = v[idx[l]][f]`.
 #[inline(always)]
 pub(super) fn load_pairs<const WIDE: bool>(v: &[[f64; 2]], idx: &[usize; 8]) -> [[f64; 8]; 2] {
