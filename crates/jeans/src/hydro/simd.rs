@@ -224,7 +224,7 @@ pub(super) fn rho_lanes<const WIDE: bool>(
     qdf: &[f64],
 ) -> ([f64; 8], [f64; 8]) {
     let n = m.len();
-    assert!(n % 8 == 0 && f.len() >= n && qdf.len() >= n);
+    assert!(n.is_multiple_of(8) && f.len() >= n && qdf.len() >= n);
     #[cfg(target_arch = "x86_64")]
     if WIDE && avx512() {
         // SAFETY: the lengths are asserted; the CPU has AVX-512 (checked).
@@ -286,7 +286,7 @@ pub(super) fn velocity_lanes<const WIDE: bool>(
     rmax: f64,
 ) -> ([u32; 8], [f64; 8], [[f64; 8]; 3]) {
     let n = r.len();
-    assert!(n % 8 == 0 && m.len() >= n && dfq.len() >= n);
+    assert!(n.is_multiple_of(8) && m.len() >= n && dfq.len() >= n);
     assert!(d.iter().chain(&v).all(|c| c.len() >= n));
     #[cfg(target_arch = "x86_64")]
     if WIDE && avx512() {
