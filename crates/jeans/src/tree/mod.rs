@@ -356,76 +356,48 @@ impl Bisect for &mut [Item] {
     fn leaf(self) {}
 }
 
-/// A node's particles by coordinate and input index in `src`, and as much room in `dst`: a
-/// midpoint split copies them into `dst`, left part first, and the parts' roles swap for
-/// the children. A leaf writes its indices into its range of the tree order.
+/// A node's particles by coordinate and input index, and as much scratch room for the
+/// split's lists of misplaced particles. A midpoint split swaps the particles on the wrong
+/// side of the split position pairwise, in place: a step's rebuild over particles that
+/// moved a little since the last tree moves only the few that crossed a cut. A leaf writes
+/// its indices into its range of the tree order.
 struct Columns<'a> {
-    src: [&'a mut [f64]; 3],
-    src_idx: &'a mut [u32],
-    dst: [&'a mut [f64]; 3],
-    dst_idx: &'a mut [u32],
+    x: [&'a mut [f64]; 3],
+    idx: &'a mut [u32],
+    scratch: &'a mut [u32],
     order: &'a mut [usize],
     simd: bool,
 }
 
 impl<'a> Columns<'a> {
-    /// The two parts, from `dst` if the split `moved` the particles there, else from `src`.
-    fn split_at(self, mid: usize, moved: bool) -> (Columns<'a>, Columns<'a>) {
-        let halves = |c: [&'a mut [f64]; 3]| {
-            let [a, b, c] = c.map(|c| c.split_at_mut(mid));
-            ([a.0, b.0, c.0], [a.1, b.1, c.1])
-        };
-        let (sl, sr) = halves(self.src);
-        let (dl, dr) = halves(self.dst);
-        let (il, ir) = self.src_idx.split_at_mut(mid);
-        let (jl, jr) = self.dst_idx.split_at_mut(mid);
+    fn split_at(self, mid: usize) -> (Columns<'a>, Columns<'a>) {
+        let [a, b, c] = self.x.map(|c| c.split_at_mut(mid));
+        let (il, ir) = self.idx.split_at_mut(mid);
+        let (sl, sr) = self.scratch.split_at_mut(mid);
         let (ol, or) = self.order.split_at_mut(mid);
         let simd = self.simd;
-        if moved {
-            (
-                Columns {
-                    src: dl,
-                    src_idx: jl,
-                    dst: sl,
-                    dst_idx: il,
-                    order: ol,
-                    simd,
-                },
-                Columns {
-                    src: dr,
-                    src_idx: jr,
-                    dst: sr,
-                    dst_idx: ir,
-                    order: or,
-                    simd,
-                },
-            )
-        } else {
-            (
-                Columns {
-                    src: sl,
-                    src_idx: il,
-                    dst: dl,
-                    dst_idx: jl,
-                    order: ol,
-                    simd,
-                },
-                Columns {
-                    src: sr,
-                    src_idx: ir,
-                    dst: dr,
-                    dst_idx: jr,
-                    order: or,
-                    simd,
-                },
-            )
-        }
+        (
+            Columns {
+                x: [a.0, b.0, c.0],
+                idx: il,
+                scratch: sl,
+                order: ol,
+                simd,
+            },
+            Columns {
+                x: [a.1, b.1, c.1],
+                idx: ir,
+                scratch: sr,
+                order: or,
+                simd,
+            },
+        )
     }
 }
 
 impl Bisect for Columns<'_> {
     fn len(&self) -> usize {
-        self.src_idx.len()
+        self.idx.len()
     }
     fn bisect(
         self,
@@ -439,48 +411,44 @@ impl Bisect for Columns<'_> {
         let n = self.len();
         let cut = 0.5 * (lo[axis] + hi[axis]);
         let mut me = self;
-        let src = [&*me.src[0], &*me.src[1], &*me.src[2]];
-        let sides = simd::side_bounds(src, axis, cut, me.simd);
+        let x = [&*me.x[0], &*me.x[1], &*me.x[2]];
+        let sides = simd::side_bounds(x, axis, cut, me.simd);
         let nl = sides.nl;
-        let (mid, lb, rb, moved) = if nl > 0 && nl < n {
-            // Particles already in tree order (every rebuild during a run) are not moved.
+        let (mid, lb, rb) = if nl > 0 && nl < n {
             if !sides.in_order {
-                let [d0, d1, d2] = &mut me.dst;
-                simd::partition(
-                    src,
-                    me.src_idx,
-                    [d0, d1, d2],
-                    me.dst_idx,
-                    axis,
-                    cut,
-                    nl,
-                    me.simd,
-                );
+                let k = simd::misplaced(x[axis], cut, nl, me.scratch, me.simd);
+                for t in 0..k {
+                    let (a, b) = (me.scratch[t] as usize, me.scratch[nl + t] as usize);
+                    for c in me.x.iter_mut() {
+                        c.swap(a, b);
+                    }
+                    me.idx.swap(a, b);
+                }
             }
-            (nl, sides.left, sides.right, !sides.in_order)
+            (nl, sides.left, sides.right)
         } else {
             // Rounding put the cut on an extreme (both sides are non-empty otherwise, as
             // the bounds are tight and the extent > 0): split by count.
             let mut items: Vec<Item> = (0..n)
                 .map(|i| Item {
-                    x: [src[0][i], src[1][i], src[2][i]],
-                    idx: me.src_idx[i],
+                    x: [x[0][i], x[1][i], x[2][i]],
+                    idx: me.idx[i],
                 })
                 .collect();
             let mid = median_partition(&mut items, axis);
             for (i, it) in items.iter().enumerate() {
                 for k in 0..3 {
-                    me.dst[k][i] = it.x[k];
+                    me.x[k][i] = it.x[k];
                 }
-                me.dst_idx[i] = it.idx;
+                me.idx[i] = it.idx;
             }
-            (mid, bounds(&items[..mid]), bounds(&items[mid..]), true)
+            (mid, bounds(&items[..mid]), bounds(&items[mid..]))
         };
-        let (l, r) = me.split_at(mid, moved);
+        let (l, r) = me.split_at(mid);
         Ok((l, lb, r, rb))
     }
     fn leaf(self) {
-        for (o, &i) in self.order.iter_mut().zip(self.src_idx.iter()) {
+        for (o, &i) in self.order.iter_mut().zip(self.idx.iter()) {
             *o = i as usize;
         }
     }
@@ -493,21 +461,18 @@ fn build_midpoint(pos: &[[f64; 3]], leaf_size: usize, simd: bool) -> (Vec<Node>,
     if n == 0 {
         return (Vec::new(), order);
     }
-    let mut src: [Vec<f64>; 3] = std::array::from_fn(|k| pos.iter().map(|p| p[k]).collect());
-    let mut src_idx: Vec<u32> = (0..n as u32).collect();
-    let mut dst: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
-    let mut dst_idx = vec![0u32; n];
+    let mut x: [Vec<f64>; 3] = std::array::from_fn(|k| pos.iter().map(|p| p[k]).collect());
+    let mut idx: Vec<u32> = (0..n as u32).collect();
+    let mut scratch = vec![0u32; n];
     let (lo, hi) = {
-        let x = [&src[0][..], &src[1][..], &src[2][..]];
+        let x = [&x[0][..], &x[1][..], &x[2][..]];
         simd::side_bounds(x, 0, f64::INFINITY, simd).left
     };
-    let [s0, s1, s2] = &mut src;
-    let [d0, d1, d2] = &mut dst;
+    let [x0, x1, x2] = &mut x;
     let root = Columns {
-        src: [s0, s1, s2],
-        src_idx: &mut src_idx,
-        dst: [d0, d1, d2],
-        dst_idx: &mut dst_idx,
+        x: [x0, x1, x2],
+        idx: &mut idx,
+        scratch: &mut scratch,
         order: &mut order,
         simd,
     };
@@ -710,8 +675,10 @@ mod tests {
     }
 
     /// The midpoint tree built the obvious way, as the builders' reference: each node's
-    /// particles filtered into `x < cut` and the rest, both in their order. Returns the
-    /// nodes in pre-order (with absolute `right`) and the tree order.
+    /// `nl` particles with `x < cut` go to its first nl places, the k-th misplaced one
+    /// (going right, among the first nl) trading places with the k-th misplaced one among
+    /// the others. Returns the nodes in pre-order (with absolute `right`) and the tree
+    /// order.
     fn reference_midpoint(pos: &[[f64; 3]], leaf_size: usize) -> (Vec<Node>, Vec<usize>) {
         fn rec(
             pos: &[[f64; 3]],
@@ -742,12 +709,15 @@ mod tests {
                 }
             };
             let cut = 0.5 * (b.0[axis] + b.1[axis]);
-            let (l, r): (Vec<usize>, Vec<usize>) = ids.iter().partition(|&&i| pos[i][axis] < cut);
+            let mut ids = ids;
+            swap_misplaced(&mut ids, |i| pos[i][axis] < cut);
+            let nl = ids.iter().filter(|&&i| pos[i][axis] < cut).count();
             assert!(
-                !l.is_empty() && !r.is_empty(),
+                nl > 0 && nl < ids.len(),
                 "test data hit the split-by-count fallback"
             );
-            let nl = l.len();
+            let r = ids.split_off(nl);
+            let l = ids;
             rec(pos, l, start, leaf, nodes, order);
             nodes[me].right = nodes.len() as u32;
             rec(pos, r, start + nl, leaf, nodes, order);
@@ -764,8 +734,20 @@ mod tests {
         (nodes, order)
     }
 
+    /// The reference partition: the k-th particle among the first nl that goes right
+    /// trades places with the k-th among the others that goes left.
+    fn swap_misplaced<T: Copy>(ids: &mut [T], left: impl Fn(T) -> bool) {
+        let nl = ids.iter().filter(|&&i| left(i)).count();
+        let wrong_l: Vec<usize> = (0..nl).filter(|&p| !left(ids[p])).collect();
+        let wrong_r: Vec<usize> = (nl..ids.len()).filter(|&p| left(ids[p])).collect();
+        assert_eq!(wrong_l.len(), wrong_r.len());
+        for (&a, &b) in wrong_l.iter().zip(&wrong_r) {
+            ids.swap(a, b);
+        }
+    }
+
     /// Both partition paths (portable and, where the CPU has it, AVX-512) build exactly the
-    /// reference tree: the same nodes, bounds bit for bit, and the same stable tree order,
+    /// reference tree: the same nodes, bounds bit for bit, and the same tree order,
     /// on one and two threads, above and below the parallel cut-off, with lengths that
     /// leave every remainder of 8.
     #[test]
@@ -817,7 +799,7 @@ mod tests {
         }
     }
 
-    /// The two passes on their own: counts, bounds and the stable order against scalar
+    /// The two passes on their own: counts, bounds and the misplaced lists against scalar
     /// filtering, for every length up to 40 and cuts that put 0..=n particles left,
     /// NaN coordinates included (they go right and stay out of the bounds).
     #[test]
@@ -838,7 +820,6 @@ mod tests {
                 x[0][3] = f64::NAN;
                 x[2][5] = f64::NAN;
             }
-            let idx: Vec<u32> = (0..n as u32).map(|i| 1000 + 3 * i).collect();
             for cut in [-1.0, 0.25, 0.5, 0.9, 2.0] {
                 let left: Vec<usize> = (0..n).filter(|&i| x[0][i] < cut).collect();
                 let right: Vec<usize> = (0..n).filter(|&i| !(x[0][i] < cut)).collect();
@@ -863,17 +844,25 @@ mod tests {
                         (bound(&left), bound(&right)),
                         "n {n} cut {cut} simd {simd}"
                     );
-                    let mut d: [Vec<f64>; 3] = std::array::from_fn(|_| vec![7.0; n]);
-                    let mut di = vec![0u32; n];
-                    let [d0, d1, d2] = &mut d;
-                    simd::partition(cols, &idx, [d0, d1, d2], &mut di, 0, cut, nl, simd);
-                    let want: Vec<usize> = left.iter().chain(&right).copied().collect();
-                    assert_eq!(di, want.iter().map(|&i| idx[i]).collect::<Vec<_>>());
-                    for k in 0..3 {
-                        let got: Vec<u64> = d[k].iter().map(|v| v.to_bits()).collect();
-                        let exp: Vec<u64> = want.iter().map(|&i| x[k][i].to_bits()).collect();
-                        assert_eq!(got, exp);
+                    let mut out = vec![u32::MAX; n];
+                    let k = simd::misplaced(&x[0], cut, nl, &mut out, simd);
+                    let wrong_l: Vec<u32> = (0..nl as u32)
+                        .filter(|&p| !(x[0][p as usize] < cut))
+                        .collect();
+                    let wrong_r: Vec<u32> = (nl as u32..n as u32)
+                        .filter(|&p| x[0][p as usize] < cut)
+                        .collect();
+                    assert_eq!(&out[..k], &wrong_l[..], "n {n} cut {cut} simd {simd}");
+                    assert_eq!(&out[nl..nl + k], &wrong_r[..]);
+                    // Swapping them partitions.
+                    let mut ids: Vec<usize> = (0..n).collect();
+                    for t in 0..k {
+                        ids.swap(out[t] as usize, out[nl + t] as usize);
                     }
+                    assert!(ids
+                        .iter()
+                        .enumerate()
+                        .all(|(p, &i)| (x[0][i] < cut) == (p < nl)));
                 }
             }
         }

@@ -1,11 +1,12 @@
 //! The two passes of a midpoint bisection over a node's particles held by coordinate
-//! (columns): [`side_bounds`] counts the particles left of the cut and takes both sides'
-//! tight bounds; [`partition`] copies them, stably, into the other buffer, left side first.
-//! Each has a portable loop and an AVX-512 one (a compare gives the side mask of 8
-//! particles; masked min/max grow the bounds; compress and masked stores move them), and
-//! both give the same bits: the partition is stable, so its output is fully determined, and
-//! min/max are exact (the bounds' zeros are made +0 so that their sign does not depend on
-//! the order the lanes were reduced in).
+//! (columns): [`side_bounds`] counts the particles left of the cut, takes both sides' tight
+//! bounds and says whether they are already in order; [`misplaced`] lists the particles on
+//! the wrong side of the split position, which the caller swaps pairwise. Each has a
+//! portable loop and an AVX-512 one (a compare gives the side mask of 8 particles; masked
+//! min/max grow the bounds; compress writes the positions), and both give the same bits:
+//! the lists are in increasing order on both paths, and min/max are exact (the bounds'
+//! zeros are made +0 so that their sign does not depend on the order the lanes were reduced
+//! in).
 //!
 //! With `gravity/simd.rs` and `hydro/simd.rs`, a module allowed `unsafe`: calling the
 //! `#[target_feature]` functions after detecting the features, and vector loads and
@@ -78,46 +79,48 @@ fn positive_zeros(b: Bounds) -> Bounds {
     (b.0.map(|v| v + 0.0), b.1.map(|v| v + 0.0))
 }
 
-/// Copies the particles `src` (coordinates, input indices) into `dst`: the `nl` with
-/// `x[axis] < cut` to the front, then the others, each side in its order in `src`.
-/// `nl` must be that count ([`side_bounds`]).
-pub(super) fn partition(
-    src: [&[f64]; 3],
-    src_idx: &[u32],
-    dst: [&mut [f64]; 3],
-    dst_idx: &mut [u32],
-    axis: usize,
-    cut: f64,
-    nl: usize,
-    simd: bool,
-) {
-    let n = src_idx.len();
-    assert!(src.iter().all(|c| c.len() == n) && dst.iter().all(|c| c.len() == n));
-    assert!(dst_idx.len() == n && nl <= n && axis < 3);
-    #[cfg(target_arch = "x86_64")]
-    if simd {
-        // SAFETY: `simd` is true only where `avx512()` is (AVX-512F and VL).
-        unsafe { partition_avx512(src, src_idx, dst, dst_idx, axis, cut, nl) };
-        return;
-    }
-    let _ = simd;
-    let [d0, d1, d2] = dst;
-    let (mut l, mut r) = (0, nl);
-    for i in 0..n {
-        // Branch-free: the write position is selected, not the code path.
-        let left = src[axis][i] < cut;
-        let at = if left { l } else { r };
-        d0[at] = src[0][i];
-        d1[at] = src[1][i];
-        d2[at] = src[2][i];
-        dst_idx[at] = src_idx[i];
-        l += left as usize;
-        r += !left as usize;
-    }
+/// The misplaced particles of a split with `nl` particles left of the cut (`x < cut` for
+/// the split axis' coordinates `x`): writes the positions in `0..nl` of those that go right
+/// to `out[..k]` and the positions in `nl..` of those that go left to `out[nl..nl + k]`,
+/// both in increasing order, and returns k (the two counts are equal when nl is the left
+/// count, which is asserted). Swapping `out[t]` with `out[nl + t]` then partitions.
+pub(super) fn misplaced(x: &[f64], cut: f64, nl: usize, out: &mut [u32], simd: bool) -> usize {
+    let n = x.len();
+    assert!(out.len() == n && nl <= n);
+    let (k, k2) = {
+        #[cfg(target_arch = "x86_64")]
+        if simd {
+            // SAFETY: `simd` is true only where `avx512()` is (AVX-512F and VL).
+            unsafe { misplaced_avx512(x, cut, nl, out) }
+        } else {
+            misplaced_portable(x, cut, nl, out)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = simd;
+            misplaced_portable(x, cut, nl, out)
+        }
+    };
     assert_eq!(
-        l, nl,
-        "partition: nl is not the number of particles left of the cut"
+        k, k2,
+        "misplaced: nl is not the number of particles left of the cut"
     );
+    k
+}
+
+/// Branch-free: every position is written, and the count advances past the selected ones.
+fn misplaced_portable(x: &[f64], cut: f64, nl: usize, out: &mut [u32]) -> (usize, usize) {
+    let (mut k, mut k2) = (0, nl);
+    for (i, &v) in x[..nl].iter().enumerate() {
+        out[k] = i as u32;
+        k += !(v < cut) as usize;
+    }
+    for (i, &v) in x.iter().enumerate().skip(nl) {
+        // k2 <= i < n: it advances at most once per position.
+        out[k2] = i as u32;
+        k2 += (v < cut) as usize;
+    }
+    (k, k2 - nl)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -173,60 +176,44 @@ fn side_bounds_avx512(x: [&[f64]; 3], axis: usize, cut: f64) -> Sides {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,popcnt")]
-fn partition_avx512(
-    src: [&[f64]; 3],
-    src_idx: &[u32],
-    dst: [&mut [f64]; 3],
-    dst_idx: &mut [u32],
-    axis: usize,
-    cut: f64,
-    nl: usize,
-) {
+fn misplaced_avx512(x: &[f64], cut: f64, nl: usize, out: &mut [u32]) -> (usize, usize) {
     use std::arch::x86_64::*;
-    let n = src_idx.len();
+    let n = x.len();
     let cutv = _mm512_set1_pd(cut);
-    let dp = dst.map(|c| c.as_mut_ptr());
-    let ip = dst_idx.as_mut_ptr() as *mut i32;
-    let (mut l, mut r) = (0usize, nl);
-    let mut i = 0;
-    while i < n {
-        let valid: __mmask8 = if n - i >= 8 {
-            0xff
-        } else {
-            (1u8 << (n - i)) - 1
-        };
-        // SAFETY: loads are masked to lanes i..min(i + 8, n) of the sources; the stores
-        // write `left.count_ones()` lanes from l and `right.count_ones()` from r, and the
-        // asserts below check l <= nl and r <= n after each block, so every store lies
-        // within the destinations whenever nl is the true count (checked at the end).
-        unsafe {
-            let v = [
-                _mm512_maskz_loadu_pd(valid, src[0].as_ptr().add(i)),
-                _mm512_maskz_loadu_pd(valid, src[1].as_ptr().add(i)),
-                _mm512_maskz_loadu_pd(valid, src[2].as_ptr().add(i)),
-            ];
-            let iv = _mm256_maskz_loadu_epi32(valid, src_idx.as_ptr().add(i) as *const i32);
-            let left = _mm512_mask_cmp_pd_mask::<_CMP_LT_OQ>(valid, v[axis], cutv);
-            let right = valid & !left;
-            let (cl, cr) = (left.count_ones() as usize, right.count_ones() as usize);
-            assert!(
-                l + cl <= nl && r + cr <= n,
-                "partition: nl is not the left count"
-            );
-            let (ml, mr) = (((1u16 << cl) - 1) as u8, ((1u16 << cr) - 1) as u8);
-            for (p, v) in dp.into_iter().zip(v) {
-                _mm512_mask_storeu_pd(p.add(l), ml, _mm512_maskz_compress_pd(left, v));
-                _mm512_mask_storeu_pd(p.add(r), mr, _mm512_maskz_compress_pd(right, v));
+    let op = out.as_mut_ptr() as *mut i32;
+    let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    // Positions from..to whose side (`x < cut`) is `left`, written from out[at] on.
+    let scan = |from: usize, to: usize, left: bool, at: usize| {
+        let mut k = at;
+        let mut i = from;
+        while i < to {
+            let valid: __mmask8 = if to - i >= 8 {
+                0xff
+            } else {
+                (1u8 << (to - i)) - 1
+            };
+            // SAFETY: the load is masked to i..to, within x; the store writes the
+            // `m.count_ones()` selected lanes from k on, and at most to - from positions
+            // are selected from `at` on, where out has room for them (at + (to - from) is
+            // nl or n).
+            unsafe {
+                let v = _mm512_maskz_loadu_pd(valid, x.as_ptr().add(i));
+                let lt = _mm512_mask_cmp_pd_mask::<_CMP_LT_OQ>(valid, v, cutv);
+                let m = if left { lt } else { valid & !lt };
+                let c = m.count_ones() as usize;
+                let pos = _mm256_add_epi32(_mm256_set1_epi32(i as i32), lane);
+                _mm256_mask_storeu_epi32(
+                    op.add(k),
+                    ((1u16 << c) - 1) as u8,
+                    _mm256_maskz_compress_epi32(m, pos),
+                );
+                k += c;
             }
-            _mm256_mask_storeu_epi32(ip.add(l), ml, _mm256_maskz_compress_epi32(left, iv));
-            _mm256_mask_storeu_epi32(ip.add(r), mr, _mm256_maskz_compress_epi32(right, iv));
-            l += cl;
-            r += cr;
+            i += 8;
         }
-        i += 8;
-    }
-    assert_eq!(
-        l, nl,
-        "partition: nl is not the number of particles left of the cut"
-    );
+        k - at
+    };
+    let k = scan(0, nl, false, 0);
+    let k2 = scan(nl, n, true, nl);
+    (k, k2)
 }
