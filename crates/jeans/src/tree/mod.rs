@@ -154,10 +154,10 @@ impl Tree {
                 .map(|(i, &x)| Item { x, idx: i as u32 })
                 .collect();
             let nodes = if items.is_empty() {
-                empty()
+                Vec::new()
             } else {
                 let (lo, hi) = bounds(&items);
-                build_subtree(&mut items[..], 0, lo, hi, leaf_size, split)
+                build_subtree(&mut items[..], 0, lo, hi, leaf_size)
             };
             (nodes, items.iter().map(|it| it.idx as usize).collect())
         };
@@ -325,12 +325,7 @@ trait Bisect: Sized + Send {
     fn len(&self) -> usize;
     /// Splits the particles (tight bounds `lo..hi`) in two along the longest side; returns
     /// both parts, in order, with their tight bounds, or gives them back if all coincide.
-    fn bisect(
-        self,
-        lo: [f64; 3],
-        hi: [f64; 3],
-        split: SplitRule,
-    ) -> Result<(Self, Bounds, Self, Bounds), Self>;
+    fn bisect(self, lo: [f64; 3], hi: [f64; 3]) -> Result<(Self, Bounds, Self, Bounds), Self>;
     /// Called once for every leaf.
     fn leaf(self);
 }
@@ -339,12 +334,7 @@ impl Bisect for &mut [Item] {
     fn len(&self) -> usize {
         <[Item]>::len(self)
     }
-    fn bisect(
-        self,
-        lo: [f64; 3],
-        hi: [f64; 3],
-        _: SplitRule,
-    ) -> Result<(Self, Bounds, Self, Bounds), Self> {
+    fn bisect(self, lo: [f64; 3], hi: [f64; 3]) -> Result<(Self, Bounds, Self, Bounds), Self> {
         let Some(axis) = longest_axis(lo, hi) else {
             return Err(self);
         };
@@ -399,12 +389,7 @@ impl Bisect for Columns<'_> {
     fn len(&self) -> usize {
         self.idx.len()
     }
-    fn bisect(
-        self,
-        lo: [f64; 3],
-        hi: [f64; 3],
-        _: SplitRule,
-    ) -> Result<(Self, Bounds, Self, Bounds), Self> {
+    fn bisect(self, lo: [f64; 3], hi: [f64; 3]) -> Result<(Self, Bounds, Self, Bounds), Self> {
         let Some(axis) = longest_axis(lo, hi) else {
             return Err(self);
         };
@@ -476,7 +461,7 @@ fn build_midpoint(pos: &[[f64; 3]], leaf_size: usize, simd: bool) -> (Vec<Node>,
         order: &mut order,
         simd,
     };
-    let nodes = build_subtree(root, 0, lo, hi, leaf_size, SplitRule::Midpoint);
+    let nodes = build_subtree(root, 0, lo, hi, leaf_size);
     (nodes, order)
 }
 
@@ -488,9 +473,8 @@ fn build_subtree<B: Bisect>(
     lo: [f64; 3],
     hi: [f64; 3],
     leaf_size: usize,
-    split: SplitRule,
 ) -> Vec<Node> {
-    let (pieces, total) = build_pieces(items, offset, lo, hi, leaf_size, split);
+    let (pieces, total) = build_pieces(items, offset, lo, hi, leaf_size);
     let mut nodes = Vec::with_capacity(total);
     for p in pieces {
         nodes.extend_from_slice(&p);
@@ -512,12 +496,11 @@ fn build_pieces<B: Bisect>(
     lo: [f64; 3],
     hi: [f64; 3],
     leaf_size: usize,
-    split: SplitRule,
 ) -> (Vec<Vec<Node>>, usize) {
     let len = items.len();
     if len <= PARALLEL_CUTOFF {
         let mut nodes = Vec::with_capacity(2 * len / leaf_size.max(1) + 1);
-        build_serial(items, offset, lo, hi, leaf_size, split, &mut nodes);
+        build_serial(items, offset, lo, hi, leaf_size, &mut nodes);
         let len = nodes.len();
         return (vec![nodes], len);
     }
@@ -529,7 +512,7 @@ fn build_pieces<B: Bisect>(
         right: 0,
         h_max: 0.0,
     };
-    let (left_items, left_box, right_items, right_box) = match items.bisect(lo, hi, split) {
+    let (left_items, left_box, right_items, right_box) = match items.bisect(lo, hi) {
         Ok(parts) => parts,
         Err(items) => {
             items.leaf();
@@ -538,7 +521,7 @@ fn build_pieces<B: Bisect>(
     };
     let mid = left_items.len();
     let ((left, nl), (right, nr)) = rayon::join(
-        || build_pieces(left_items, offset, left_box.0, left_box.1, leaf_size, split),
+        || build_pieces(left_items, offset, left_box.0, left_box.1, leaf_size),
         || {
             build_pieces(
                 right_items,
@@ -546,7 +529,6 @@ fn build_pieces<B: Bisect>(
                 right_box.0,
                 right_box.1,
                 leaf_size,
-                split,
             )
         },
     );
@@ -566,7 +548,6 @@ fn build_serial<B: Bisect>(
     lo: [f64; 3],
     hi: [f64; 3],
     leaf_size: usize,
-    split: SplitRule,
     nodes: &mut Vec<Node>,
 ) {
     let me = nodes.len();
@@ -583,7 +564,7 @@ fn build_serial<B: Bisect>(
         items.leaf();
         return;
     }
-    let (left_items, left_box, right_items, right_box) = match items.bisect(lo, hi, split) {
+    let (left_items, left_box, right_items, right_box) = match items.bisect(lo, hi) {
         Ok(parts) => parts,
         Err(items) => {
             items.leaf();
@@ -591,9 +572,7 @@ fn build_serial<B: Bisect>(
         }
     };
     let mid = left_items.len();
-    build_serial(
-        left_items, offset, left_box.0, left_box.1, leaf_size, split, nodes,
-    );
+    build_serial(left_items, offset, left_box.0, left_box.1, leaf_size, nodes);
     nodes[me].right = (nodes.len() - me) as u32;
     build_serial(
         right_items,
@@ -601,7 +580,6 @@ fn build_serial<B: Bisect>(
         right_box.0,
         right_box.1,
         leaf_size,
-        split,
         nodes,
     );
 }
