@@ -6,34 +6,63 @@ use jeans::gravity::fmm::{fmm_gravity, GravityParams};
 use jeans::ics::sphere::plummer;
 use jeans::tree::{SplitRule, Tree, DEFAULT_LEAF_SIZE};
 
-/// Relative force errors |a_fmm - a_direct| / |a_direct|, sorted.
+/// A model in tree order with its direct O(N^2) sum, computed once and compared with the FMM
+/// at every setting (the direct sums were most of this file's run time).
+struct Model {
+    tree: Tree,
+    pos: Vec<[f64; 3]>,
+    mass: Vec<f64>,
+    eps: Vec<f64>,
+    direct: jeans::gravity::direct::DirectGravity,
+}
+
+impl Model {
+    fn new(pos: &[[f64; 3]], mass: &[f64], eps: f64) -> Model {
+        let (tree, order) =
+            Tree::build(pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, Boundary::Open);
+        let pos: Vec<_> = order.iter().map(|&i| pos[i]).collect();
+        let mass: Vec<_> = order.iter().map(|&i| mass[i]).collect();
+        let eps = vec![eps; pos.len()];
+        let direct = direct_gravity(&pos, &mass, &eps, GravityParams::default().g);
+        Model {
+            tree,
+            pos,
+            mass,
+            eps,
+            direct,
+        }
+    }
+
+    /// Relative force errors |a_fmm - a_direct| / |a_direct|, sorted; the FMM
+    /// accelerations; the largest relative potential error.
+    fn errors(&self, params: &GravityParams) -> (Vec<f64>, Vec<[f64; 3]>, f64) {
+        assert_eq!(params.g, GravityParams::default().g);
+        let f = fmm_gravity(&self.tree, &self.pos, &self.mass, &self.eps, params).unwrap();
+        let d = &self.direct;
+        let mut e: Vec<f64> = (0..self.pos.len())
+            .map(|i| {
+                let (a, b) = (f.acc[i], d.acc[i]);
+                let num =
+                    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+                num / (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt()
+            })
+            .collect();
+        e.sort_by(f64::total_cmp);
+        let pot_err = (0..self.pos.len())
+            .map(|i| ((f.pot[i] - d.pot[i]) / d.pot[i]).abs())
+            .fold(0.0, f64::max);
+        (e, f.acc, pot_err)
+    }
+}
+
+/// [`Model::errors`] of one setting.
 fn errors(
     pos: &[[f64; 3]],
     mass: &[f64],
     eps: f64,
     params: &GravityParams,
 ) -> (Vec<f64>, Vec<[f64; 3]>, f64) {
-    let (tree, order) = Tree::build(pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, Boundary::Open);
-    let tpos: Vec<_> = order.iter().map(|&i| pos[i]).collect();
-    let tmass: Vec<_> = order.iter().map(|&i| mass[i]).collect();
-    let teps = vec![eps; pos.len()];
-    let f = fmm_gravity(&tree, &tpos, &tmass, &teps, params).unwrap();
-    let d = direct_gravity(&tpos, &tmass, &teps, params.g);
-    let mut e: Vec<f64> = (0..pos.len())
-        .map(|i| {
-            let (a, b) = (f.acc[i], d.acc[i]);
-            let num =
-                ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-            num / (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt()
-        })
-        .collect();
-    e.sort_by(f64::total_cmp);
-    let pot_err = (0..pos.len())
-        .map(|i| ((f.pot[i] - d.pot[i]) / d.pot[i]).abs())
-        .fold(0.0, f64::max);
-    let per_particle = (f.m2l as f64, f.p2p_pairs as f64);
-    let _ = per_particle;
-    (e, f.acc, pot_err)
+    Model::new(pos, mass, eps).errors(params)
 }
 
 fn pct(e: &[f64], q: f64) -> f64 {
@@ -67,6 +96,7 @@ fn fmm_matches_direct_sum() {
     let cl = clumps(n, 2);
     let cl_mass = vec![1.0 / n as f64; n];
     for (name, pos, mass) in [("plummer", &pos, &mass), ("clumps", &cl, &cl_mass)] {
+        let model = Model::new(pos, mass, 1e-3);
         let mut prev = f64::INFINITY;
         for order in 1..=6 {
             let params = GravityParams {
@@ -74,7 +104,7 @@ fn fmm_matches_direct_sum() {
                 ..GravityParams::default()
             };
             let is_default = params == GravityParams::default();
-            let (e, _, pot) = errors(pos, mass, 1e-3, &params);
+            let (e, _, pot) = model.errors(&params);
             let p99 = pct(&e, 0.99);
             println!("{name} p = {order}: median {:.2e} 99% {:.2e} 99.9% {:.2e} max {:.2e}; potential max {:.2e}", pct(&e, 0.5), p99, pct(&e, 0.999), e[e.len() - 1], pot);
             if is_default {

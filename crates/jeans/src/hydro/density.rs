@@ -4,7 +4,7 @@
 //! fallback, then the grad-h term `Omega_a = 1 + h_a/(3 rho_a) d rho_a/d h_a` (Price 2012
 //! eq. 29; Springel & Hernquist 2002) and the velocity divergence and curl at the new h.
 
-use super::simd::{gather_near, load_records, select_within, Record};
+use super::simd::{filter_near, gather_near, load_records, select_within, Record};
 use crate::boundary::Boundary;
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::ranges_within;
@@ -118,11 +118,11 @@ pub fn compute_density<K: Kernel>(
     {
         let p = &*p;
         tree.for_each_group(
-            GROUP_SIZE,
+            outer_group_size(),
             &mut solved,
             &Scratch::default,
-            &|scratch: &mut Scratch, leaf, out: &mut [Solved]| {
-                super::simd::solve_group_dispatch::<K>(tree, p, leaf, params, eps, scratch, out)
+            &|scratch: &mut Scratch, outer, out: &mut [Solved]| {
+                super::simd::solve_group_dispatch::<K>(tree, p, outer, params, eps, scratch, out)
             },
         );
     }
@@ -167,10 +167,33 @@ const LIST_MARGIN: f64 = 1.05;
 /// 3.45 and 3.55 us CPU per particle.
 const GROUP_SIZE: usize = 32;
 
+/// Groups are solved in blocks of up to this many particles (a node of the tree): one tree
+/// walk and gather per block, which its groups filter (a walk from the root per group took
+/// 8% of the step). `jeans bench sph --n 1000000 --threads 1`, two runs side by side, density
+/// stage: 0.89-0.91x of a walk per group in one pair, 0.99x (with blocks of 256) in another;
+/// 64, 128 and 256 within this box's noise of each other.
+const OUTER_GROUP_SIZE: usize = 128;
+
+#[cfg(test)]
+thread_local! {
+    /// Set by the tests to give every group its own walk and gather (no outer blocks).
+    pub(super) static UNBLOCKED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn outer_group_size() -> usize {
+    #[cfg(test)]
+    if UNBLOCKED.with(|u| u.get()) {
+        return GROUP_SIZE;
+    }
+    OUTER_GROUP_SIZE
+}
+
 /// Per-task buffers of the h-rho solve, reused from group to group (no allocation per group).
 #[derive(Default)]
 pub(super) struct Scratch {
     ranges: Vec<Range<usize>>,
+    /// The candidates of the block of groups (see [`OUTER_GROUP_SIZE`]).
+    outer: Group,
     group: Group,
     /// Squared distances from the current particle to every group candidate.
     d2: Vec<f64>,
@@ -276,6 +299,51 @@ impl Group {
             self.rec[n] = Record([x[0], x[1], x[2], v[0], v[1], v[2], p.mass[b], 0.0]);
             self.idx[n] = b as u32;
             n += (self.min_image || g2 < r2) as usize;
+        }
+        self.len = n;
+    }
+
+    /// Fills the group of box `lo..hi` and search `radius` from `outer`, gathered (without
+    /// minimum images) for a box that contains this one, to a radius at least `radius`: the
+    /// same candidates as [`Self::gather`] keeps, in the same (tree) order, at the same
+    /// images (the one within `radius` of this box is the one nearest either centre), with
+    /// the same gap arithmetic, so the solve gives the same bits either way. The records are
+    /// copied, so that the list fills read the group's compact set (it stays in L1).
+    #[inline(always)]
+    fn filter(&mut self, outer: &Group, lo: &[f64; 3], hi: &[f64; 3], radius: f64) {
+        let no = outer.len;
+        let room = no + 8;
+        if self.idx.len() < room {
+            for k in 0..3 {
+                self.x[k].resize(room, 0.0);
+            }
+            self.rec.resize(room, Record::default());
+            self.idx.resize(room, 0);
+        }
+        self.min_image = false;
+        let r2 = radius * radius;
+        let [ox, oy, oz] = &outer.x;
+        let (ox, oy, oz) = (&ox[..no], &oy[..no], &oz[..no]);
+        let (orec, oidx) = (&outer.rec[..no], &outer.idx[..no]);
+        let [x0, x1, x2] = &mut self.x;
+        let (rec, idx) = (&mut self.rec, &mut self.idx);
+        let xs = [ox, oy, oz];
+        if let Some(n) = filter_near(xs, orec, oidx, no, lo, hi, r2, [x0, x1, x2], rec, idx) {
+            self.len = n;
+            return;
+        }
+        let mut n = 0;
+        for j in 0..no {
+            let x = [ox[j], oy[j], oz[j]];
+            let mut g2 = 0.0;
+            for k in 0..3 {
+                let g = (lo[k] - x[k]).max(x[k] - hi[k]).max(0.0);
+                g2 += g * g;
+            }
+            (x0[n], x1[n], x2[n]) = (x[0], x[1], x[2]);
+            rec[n] = orec[j];
+            idx[n] = oidx[j];
+            n += (g2 < r2) as usize;
         }
         self.len = n;
     }
@@ -409,13 +477,78 @@ impl List {
     }
 }
 
-/// The h-rho solve of the particles of leaf `leaf` (one group); inlined into the
-/// instruction-set variants of [`super::simd::solve_group_dispatch`].
+/// The h-rho solve of the particles of node `outer`: one tree walk and gather for the whole
+/// node (see [`OUTER_GROUP_SIZE`]), then its groups of up to [`GROUP_SIZE`], each filtered
+/// from that gather; inlined into the instruction-set variants of
+/// [`super::simd::solve_group_dispatch`].
 #[inline(always)]
 pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
     tree: &Tree,
     p: &Particles,
+    outer: usize,
+    params: &DensityParams,
+    eps: f64,
+    scratch: &mut Scratch,
+    out: &mut [Solved],
+) {
+    let node = &tree.nodes[outer];
+    let range = node.range();
+    // A node that is one group is searched directly (the filter would copy it whole).
+    let blocked = !(node.is_leaf() || node.count as usize <= GROUP_SIZE);
+    let mut from_outer = false;
+    if blocked {
+        let r_outer = SUPPORT * search_h(p, params, range.clone());
+        scratch.ranges.clear();
+        ranges_within(tree, &node.lo, &node.hi, r_outer, &mut scratch.ranges);
+        let o = &mut scratch.outer;
+        o.gather(
+            &tree.boundary,
+            p,
+            &scratch.ranges,
+            &node.lo,
+            &node.hi,
+            r_outer,
+        );
+        from_outer = !o.min_image;
+    }
+    let mut stack = vec![outer];
+    while let Some(i) = stack.pop() {
+        let n = &tree.nodes[i];
+        if n.is_leaf() || n.count as usize <= GROUP_SIZE {
+            let r = n.range();
+            let out = &mut out[r.start - range.start..r.end - range.start];
+            solve_one_group::<K, WIDE>(tree, p, i, from_outer, params, eps, scratch, out);
+        } else {
+            stack.push(n.right as usize);
+            stack.push(i + 1);
+        }
+    }
+}
+
+/// The first guess of h: the particle's h (predicted by the drift), within the bounds.
+#[inline(always)]
+fn first_guess(p: &Particles, params: &DensityParams, a: usize) -> f64 {
+    p.h[a].clamp(params.h_min.max(f64::MIN_POSITIVE), params.h_max)
+}
+
+/// The h whose support a set of particles is first searched to: a little beyond the largest
+/// guess, so that the usual small change of h between steps needs no second search (8%: 2%
+/// less CPU per step than 15% on the bench, whose h changes by ~1e-3 a step; a larger change
+/// costs one more gather, not accuracy). Monotone in the set, so an outer block's search
+/// covers each of its groups'.
+#[inline(always)]
+fn search_h(p: &Particles, params: &DensityParams, set: Range<usize>) -> f64 {
+    set.map(|a| first_guess(p, params, a)).fold(0.0, f64::max) * 1.08
+}
+
+/// The h-rho solve of the particles of group `leaf`; its first candidates are filtered from
+/// the outer gather if `from_outer`, else (and on every widened search) gathered afresh.
+#[inline(always)]
+fn solve_one_group<K: Kernel, const WIDE: bool>(
+    tree: &Tree,
+    p: &Particles,
     leaf: usize,
+    from_outer: bool,
     params: &DensityParams,
     eps: f64,
     scratch: &mut Scratch,
@@ -425,6 +558,7 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
     let range = node.range();
     let Scratch {
         ranges,
+        outer,
         group,
         d2,
         sel,
@@ -435,17 +569,17 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
     } = scratch;
     pending.clear();
     pending.extend(range.clone());
-    let guess = |a: usize| p.h[a].clamp(params.h_min.max(f64::MIN_POSITIVE), params.h_max);
-    // Search a little beyond the predicted h so that the usual small change of h between
-    // steps needs no second search (8%: 2% less CPU per step than 15% on the bench, whose
-    // h changes by ~1e-3 a step; a larger change costs one more gather, not accuracy).
-    let mut h_search = pending.iter().map(|&a| guess(a)).fold(0.0, f64::max) * 1.08;
+    let mut h_search = search_h(p, params, range.clone());
     let mut researches = 0;
     while !pending.is_empty() {
         let r_search = SUPPORT * h_search;
-        ranges.clear();
-        ranges_within(tree, &node.lo, &node.hi, r_search, ranges);
-        group.gather(&tree.boundary, p, ranges, &node.lo, &node.hi, r_search);
+        if from_outer && researches == 0 {
+            group.filter(outer, &node.lo, &node.hi, r_search);
+        } else {
+            ranges.clear();
+            ranges_within(tree, &node.lo, &node.hi, r_search, ranges);
+            group.gather(&tree.boundary, p, ranges, &node.lo, &node.hi, r_search);
+        }
         let ng = group.len;
         let gidx = &group.idx[..ng];
         still.clear();
@@ -471,7 +605,7 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
             let h0 = if out[a - range.start].h > 0.0 {
                 out[a - range.start].h
             } else {
-                guess(a)
+                first_guess(p, params, a)
             };
             // The list holds the candidates within LIST_MARGIN of this particle's own support
             // (every trial sum runs over it), not the group's whole search sphere; when h

@@ -150,6 +150,13 @@ pub(super) struct HydroPairs<K> {
     kernel: std::marker::PhantomData<K>,
 }
 
+/// Nodes of up to this many particles are the force walk's leaves: fewer, larger leaf pairs
+/// cost less walk and per-pair-of-leaves set-up than the tree's leaves of ~8, while the
+/// branch-free tests stay cheap. `jeans bench sph --n 1000000 --threads 1`, force stage
+/// against the density stage of the same run (the same code, as a control for this box's
+/// drift): 1.31-1.38 with the tree's leaves, 0.94-1.02 from 24 to 96 (flat), 48 in the middle.
+const WALK_LEAF: u32 = 48;
+
 /// Partners of one particle tested per block in the leaf loops.
 const BLOCK: usize = 16;
 
@@ -499,6 +506,10 @@ impl<K: Kernel> PairVisitor for HydroPairs<K> {
     #[inline(always)]
     fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool {
         nodes_within(tree, a, b)
+    }
+
+    fn walk_leaf_size(&self) -> u32 {
+        WALK_LEAF
     }
 
     fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [Acc], s: &mut ForceScratch) {

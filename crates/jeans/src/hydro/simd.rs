@@ -597,6 +597,96 @@ fn gather_near_avx512(
     n
 }
 
+/// [`super::density`]'s `Group::filter` inner loop: the candidates `0..n` of an outer group
+/// (positions by coordinate, records, tree indices) whose box gap to `lo..hi` squared is
+/// below `r2`, copied (positions, records, indices) from 0 on; the same gap arithmetic as
+/// [`gather_near`]. Returns the count, or None, doing nothing, off the AVX-512 path. The
+/// inputs hold at least `n` entries; the outputs need room for `n + 8`.
+#[inline(always)]
+pub(super) fn filter_near(
+    x: [&[f64]; 3],
+    rec: &[Record],
+    idx: &[u32],
+    n: usize,
+    lo: &[f64; 3],
+    hi: &[f64; 3],
+    r2: f64,
+    out_x: [&mut [f64]; 3],
+    out_rec: &mut [Record],
+    out_idx: &mut [u32],
+) -> Option<usize> {
+    #[cfg(target_arch = "x86_64")]
+    if avx512() {
+        // SAFETY: as in solve_group_dispatch.
+        return Some(unsafe {
+            filter_near_avx512(x, rec, idx, n, lo, hi, r2, out_x, out_rec, out_idx)
+        });
+    }
+    let _ = (x, rec, idx, n, lo, hi, r2, out_x, out_rec, out_idx);
+    None
+}
+
+/// Eight candidates at a time: masked loads past the last, the gap test, the kept lanes'
+/// positions and indices compressed and stored eight wide at the write position, their
+/// records copied one by one.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl")]
+fn filter_near_avx512(
+    x: [&[f64]; 3],
+    rec: &[Record],
+    idx: &[u32],
+    n: usize,
+    lo: &[f64; 3],
+    hi: &[f64; 3],
+    r2: f64,
+    out_x: [&mut [f64]; 3],
+    out_rec: &mut [Record],
+    out_idx: &mut [u32],
+) -> usize {
+    use std::arch::x86_64::*;
+    assert!(x.iter().all(|a| a.len() >= n) && idx.len() >= n && rec.len() >= n);
+    assert!(out_x.iter().all(|a| a.len() >= n + 8));
+    assert!(out_idx.len() >= n + 8 && out_rec.len() >= n);
+    let (lv, hv) = (lo.map(|c| _mm512_set1_pd(c)), hi.map(|c| _mm512_set1_pd(c)));
+    let zero = _mm512_setzero_pd();
+    let r2v = _mm512_set1_pd(r2);
+    let [o0, o1, o2] = out_x;
+    let mut k = 0;
+    let mut j = 0;
+    while j < n {
+        let valid: __mmask8 = ((1u32 << (n - j).min(8)) - 1) as u8;
+        // SAFETY: the masked loads read entries j..min(j + 8, n), within the inputs; the
+        // stores reach k + 8 <= j + 8 <= n + 8, within the outputs (k <= j).
+        let keep = unsafe {
+            let xs = [x[0], x[1], x[2]].map(|a| _mm512_maskz_loadu_pd(valid, a.as_ptr().add(j)));
+            let mut g2 = zero;
+            for c in 0..3 {
+                let g = _mm512_max_pd(_mm512_sub_pd(lv[c], xs[c]), _mm512_sub_pd(xs[c], hv[c]));
+                let g = _mm512_max_pd(g, zero);
+                g2 = _mm512_add_pd(g2, _mm512_mul_pd(g, g));
+            }
+            let keep = _mm512_mask_cmp_pd_mask::<_CMP_LT_OQ>(valid, g2, r2v);
+            for (o, v) in [&mut *o0, &mut *o1, &mut *o2].into_iter().zip(xs) {
+                _mm512_storeu_pd(o.as_mut_ptr().add(k), _mm512_maskz_compress_pd(keep, v));
+            }
+            let iv = _mm256_maskz_loadu_epi32(valid, idx.as_ptr().add(j) as *const i32);
+            _mm256_storeu_si256(
+                out_idx.as_mut_ptr().add(k) as *mut __m256i,
+                _mm256_maskz_compress_epi32(keep, iv),
+            );
+            keep
+        };
+        let mut m = keep;
+        while m != 0 {
+            out_rec[k] = rec[j + m.trailing_zeros() as usize];
+            k += 1;
+            m &= m - 1;
+        }
+        j += 8;
+    }
+    k
+}
+
 /// Branch-free selection of the entries from `from` on, written from `k` on; returns the
 /// new count.
 #[inline(always)]
@@ -768,6 +858,19 @@ mod tests {
         (p, boundary)
     }
 
+    /// A larger stirred box, whose blocks of groups are gathered at one image each (the
+    /// small box's blocks need minimum images and are solved group by group).
+    fn stirred_large_box() -> (Particles, Boundary) {
+        let (mut p, boundary) = uniform_box(16, 1.0, 1.0, 0.3, 3, 1.3);
+        let mut rng = SplitMix64::new(5);
+        for v in p.vel.iter_mut() {
+            let g = rng.gaussian3();
+            *v = [0.3 * g[0], 0.3 * g[1], 0.3 * g[2]];
+        }
+        p.u = vec![1.0; p.len()];
+        (p, boundary)
+    }
+
     /// A centrally concentrated Plummer ball with open boundaries: h varies by ~10x, the
     /// group gather runs unshifted, and many lists are refilled wider.
     fn plummer_ball() -> (Particles, Boundary) {
@@ -777,14 +880,21 @@ mod tests {
         (p, Boundary::Open)
     }
 
-    /// A few steps on one thread, on the portable path or not.
-    fn run(kernel: KernelKind, portable: bool, ic: fn() -> (Particles, Boundary)) -> Particles {
+    /// A few steps on one thread, on the portable path or not, with the density's groups
+    /// in outer blocks or not.
+    fn run_with(
+        kernel: KernelKind,
+        portable: bool,
+        unblocked: bool,
+        ic: fn() -> (Particles, Boundary),
+    ) -> Particles {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
             .build()
             .unwrap();
         pool.install(|| {
             PORTABLE.with(|p| p.set(portable));
+            crate::hydro::density::UNBLOCKED.with(|u| u.set(unblocked));
             let (p, boundary) = ic();
             let config = SphConfig::with_kernel(kernel, EquationOfState::Adiabatic { gamma: 1.4 });
             let mut sim =
@@ -793,8 +903,33 @@ mod tests {
                 sim.step(f64::INFINITY).unwrap();
             }
             PORTABLE.with(|p| p.set(false));
+            crate::hydro::density::UNBLOCKED.with(|u| u.set(false));
             sim.particles
         })
+    }
+
+    fn run(kernel: KernelKind, portable: bool, ic: fn() -> (Particles, Boundary)) -> Particles {
+        run_with(kernel, portable, false, ic)
+    }
+
+    /// Filtering each group's candidates from its block's gather gives the same bits as a
+    /// walk and gather per group: the same candidates, order and images (open, periodic at
+    /// one image per block, periodic with minimum images), on both paths.
+    #[test]
+    fn outer_blocks_agree_bit_for_bit() {
+        for portable in [false, true] {
+            for (name, ic) in [
+                ("periodic box", stirred_box as fn() -> _),
+                ("large periodic box", stirred_large_box),
+                ("Plummer ball", plummer_ball),
+            ] {
+                let kernel = KernelKind::CubicSpline;
+                let blocked = run_with(kernel, portable, false, ic);
+                let unblocked = run_with(kernel, portable, true, ic);
+                assert!(blocked.rho.iter().all(|r| r.is_finite()), "{name}");
+                assert_eq!(blocked, unblocked, "{name}, portable {portable}");
+            }
+        }
     }
 
     /// The AVX-512 and portable paths give the same bits (where the CPU has AVX-512; a test

@@ -777,6 +777,54 @@ mod tests {
         }
     }
 
+    /// Two positions one ulp apart along x: the midpoint 1 + ulp/2 rounds (to even) onto the
+    /// lower one, so no particle lies left of the cut and the split falls back to the
+    /// median by count. The tree must still split them, the lower positions first, into
+    /// two coincident halves (leaves over the leaf size are allowed only when coincident),
+    /// the same on every path and thread count.
+    #[test]
+    fn midpoint_cut_on_an_extreme_splits_by_count() {
+        let (a, b) = (1.0f64, f64::from_bits(1.0f64.to_bits() + 1));
+        assert_eq!(
+            0.5 * (a + b),
+            a,
+            "the cut must round onto the lower position"
+        );
+        let n = 50;
+        let pos: Vec<[f64; 3]> = (0..n)
+            .map(|i| [if i % 2 == 0 { b } else { a }, 0.5, 0.5])
+            .collect();
+        let paths: &[bool] = if simd::avx512() {
+            &[false, true]
+        } else {
+            &[false]
+        };
+        let mut first = None;
+        for &simd in paths {
+            for threads in [1, 2] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                let (nodes, order) = pool.install(|| build_midpoint(&pos, 8, simd));
+                assert_eq!(nodes.len(), 3, "one split into two coincident leaves");
+                assert_eq!((nodes[1].count, nodes[2].count), (25, 25));
+                assert_eq!((nodes[1].hi[0], nodes[2].lo[0]), (a, b));
+                let tpos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
+                assert!(tpos[..25].iter().all(|x| x[0] == a));
+                let mut sorted = order.clone();
+                sorted.sort();
+                assert_eq!(sorted, (0..n).collect::<Vec<_>>());
+                let tree = Tree::build(&pos, 8, SplitRule::Midpoint, Boundary::Open).0;
+                tree.validate(&tpos).unwrap();
+                match &first {
+                    None => first = Some((nodes, order)),
+                    Some(f) => assert_eq!(f, &(nodes, order), "simd {simd}, {threads} threads"),
+                }
+            }
+        }
+    }
+
     /// The two passes on their own: counts, bounds and the misplaced lists against scalar
     /// filtering, for every length up to 40 and cuts that put 0..=n particles left,
     /// NaN coordinates included (they go right and stay out of the bounds).

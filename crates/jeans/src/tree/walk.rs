@@ -18,6 +18,11 @@ pub trait PairVisitor: Sync {
     type Scratch: Default + Send;
     /// Whether any particle of node `a` may interact with any of node `b`.
     fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool;
+    /// Nodes of at most this many particles are visited as leaves (their whole range at
+    /// once); the tree's own leaves always are.
+    fn walk_leaf_size(&self) -> u32 {
+        0
+    }
     /// All pairs inside leaf `a`; `out` is the leaf's part of the accumulators.
     fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [Self::Acc], s: &mut Self::Scratch);
     /// All pairs between leaves `a` and `b`.
@@ -46,7 +51,7 @@ impl Tree {
 
     fn walk_self<V: PairVisitor>(&self, v: &V, i: usize, out: &mut [V::Acc], s: &mut V::Scratch) {
         let n = &self.nodes[i];
-        if n.is_leaf() {
+        if n.is_leaf() || n.count <= v.walk_leaf_size() {
             v.leaf_self(self, i, out, s);
             return;
         }
@@ -77,7 +82,8 @@ impl Tree {
             return;
         }
         let (na, nb) = (&self.nodes[a], &self.nodes[b]);
-        match (na.is_leaf(), nb.is_leaf()) {
+        let w = v.walk_leaf_size();
+        match (na.is_leaf() || na.count <= w, nb.is_leaf() || nb.count <= w) {
             (true, true) => v.leaf_pair(self, a, b, out_a, out_b, s),
             (false, true) => self.split_one(v, a, b, out_a, out_b, false, s),
             (true, false) => self.split_one(v, b, a, out_b, out_a, true, s),
