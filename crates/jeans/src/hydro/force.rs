@@ -528,3 +528,120 @@ impl<K: Kernel> PairVisitor for HydroPairs<K> {
         super::simd::leaf_pair_dispatch(self, tree, a, b, out_a, out_b, &mut s.0)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::boundary::Boundary;
+    use crate::ics::random::SplitMix64;
+    use crate::kernel::{CubicSpline, WendlandC2};
+    use crate::tree::{SplitRule, DEFAULT_LEAF_SIZE};
+
+    /// Clumpy gas with h varying ~30x, in tree order, with every field the force reads set.
+    fn gas(n: usize, seed: u64) -> (Tree, Particles) {
+        let mut rng = SplitMix64::new(seed);
+        let pos: Vec<[f64; 3]> = (0..n)
+            .map(|i| {
+                let c = [(i % 3) as f64 * 0.4, 0.3 * (i % 2) as f64, 0.0];
+                let s = 0.02 + 0.2 * rng.next_f64().powi(3);
+                let g = rng.gaussian3();
+                [c[0] + s * g[0], c[1] + s * g[1], c[2] + s * g[2]]
+            })
+            .collect();
+        let vel: Vec<[f64; 3]> = (0..n).map(|_| rng.gaussian3()).collect();
+        let mass: Vec<f64> = (0..n).map(|_| 0.5 + rng.next_f64()).collect();
+        let (mut tree, order) =
+            Tree::build(&pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, Boundary::Open);
+        let mut p = Particles::from_state(pos, vel, mass);
+        p.permute(&order);
+        for i in 0..n {
+            let r = p.pos[i][0].abs() + p.pos[i][1].abs() + p.pos[i][2].abs();
+            p.h[i] = 0.01 + 0.05 * r + 0.01 * rng.next_f64();
+            p.rho[i] = 1.0 + rng.next_f64();
+            p.omega[i] = 0.8 + 0.4 * rng.next_f64();
+            p.pressure[i] = 0.5 + rng.next_f64();
+            p.sound_speed[i] = 0.5 + rng.next_f64();
+            p.div_v[i] = rng.next_f64() - 0.5;
+            p.curl_v[i] = rng.next_f64();
+        }
+        tree.update_h_max(&p.h);
+        (tree, p)
+    }
+
+    /// The walk's accelerations, heating and signal velocities against the O(N^2) sum of the
+    /// same pair terms (Price 2012 eqs. 43-44, Monaghan 1997 eq. 4.8, every pair with
+    /// `r < SUPPORT max(h_a, h_b)`), with and without viscosity. The walk visits nodes of up
+    /// to [`WALK_LEAF`] as leaves and splits the rest; a pair missed or counted twice changes a
+    /// particle's sums by one of its terms (~230 per particle here), while summing in another
+    /// order changes them by round-off: the tolerance is 1e-10 of the sum of the terms'
+    /// magnitudes.
+    fn check<K: Kernel>(visc: Option<ViscosityParams>) {
+        let (tree, mut p) = gas(4000, 3);
+        compute_hydro_forces::<K>(&tree, &mut p, visc.as_ref(), None);
+        let n = p.len();
+        let pterm = |i: usize| p.pressure[i] / (p.omega[i] * p.rho[i] * p.rho[i]);
+        let mut pairs = 0usize;
+        for a in 0..n {
+            let (mut acc, mut mag, mut du, mut du_mag) = ([0.0; 3], 0.0, 0.0, 0.0);
+            let mut vsig_max = 2.0 * p.sound_speed[a];
+            for b in (0..n).filter(|&b| b != a) {
+                let d: [f64; 3] = std::array::from_fn(|k| p.pos[a][k] - p.pos[b][k]);
+                let r = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                if r >= SUPPORT * p.h[a].max(p.h[b]) {
+                    continue;
+                }
+                pairs += 1;
+                let (wa, wb) = (K::grad_over_r(r, p.h[a]), K::grad_over_r(r, p.h[b]));
+                let v: [f64; 3] = std::array::from_fn(|k| p.vel[a][k] - p.vel[b][k]);
+                let vdotr = v[0] * d[0] + v[1] * d[1] + v[2] * d[2];
+                let mut scal = pterm(a) * wa + pterm(b) * wb;
+                let w = if vdotr < 0.0 { vdotr / r } else { 0.0 };
+                let beta = visc.map_or(3.0, |v| v.beta);
+                let vsig = p.sound_speed[a] + p.sound_speed[b] - beta * w;
+                vsig_max = vsig_max.max(vsig);
+                let mut heat = 0.0;
+                if let Some(vp) = visc {
+                    let pi = -vp.alpha * vsig * w / (p.rho[a] + p.rho[b]);
+                    let gbar = 0.5 * (wa + wb);
+                    scal += pi * gbar;
+                    heat = 0.5 * pi * gbar * vdotr;
+                }
+                for k in 0..3 {
+                    acc[k] -= p.mass[b] * scal * d[k];
+                }
+                mag += (p.mass[b] * scal).abs() * r;
+                let dterm = pterm(a) * p.mass[b] * vdotr * wa + p.mass[b] * heat;
+                du += dterm;
+                du_mag += dterm.abs();
+            }
+            for k in 0..3 {
+                assert!(
+                    (p.acc[a][k] - acc[k]).abs() <= 1e-10 * mag,
+                    "particle {a}: acc {:?} against {acc:?}",
+                    p.acc[a]
+                );
+            }
+            assert!(
+                (p.du_dt[a] - du).abs() <= 1e-10 * du_mag,
+                "particle {a}: du/dt"
+            );
+            // The walk's w is v.d times 1/r, here v.d / r: they differ by rounding.
+            let dv = (p.v_sig[a] - vsig_max).abs();
+            assert!(dv <= 1e-12 * vsig_max, "particle {a}: v_sig");
+        }
+        // Enough pairs that leaf pairs, split nodes and whole walk leaves all occur.
+        println!("{} pairs per particle", pairs as f64 / n as f64);
+        assert!(pairs > 20 * n, "{pairs} pairs");
+    }
+
+    #[test]
+    fn walk_forces_match_the_pair_sum() {
+        let visc = ViscosityParams {
+            balsara: false,
+            ..ViscosityParams::default()
+        };
+        check::<CubicSpline>(None);
+        check::<CubicSpline>(Some(visc));
+        check::<WendlandC2>(Some(visc));
+    }
+}
