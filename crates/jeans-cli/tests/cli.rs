@@ -678,6 +678,7 @@ fn tree_study_writes_rows_and_figures() {
         "1",
     ]);
     assert!(String::from_utf8_lossy(&o.stdout).contains("cluster-ward tree"));
+    std::fs::remove_dir_all(&d).ok();
     let o = jeans(&["bench", "gravity", "--n", "500", "--tree", "octree"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("cluster-centroid"), "{}", stderr(&o));

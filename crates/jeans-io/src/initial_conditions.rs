@@ -698,9 +698,10 @@ mod tests {
     use crate::snapshot::{gas_snapshot, SnapshotMeta};
     use std::path::PathBuf;
 
-    /// A scratch file path of its own for each test.
+    /// A scratch file path of its own for each test, in one folder that each run reuses (so
+    /// that runs do not pile up folders in the temporary directory).
     fn scratch(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("jeans-ic-test-{}", std::process::id()));
+        let d = std::env::temp_dir().join("jeans-io-ic-tests");
         std::fs::create_dir_all(&d).unwrap();
         d.join(format!("{name}.hdf5"))
     }

@@ -128,8 +128,7 @@ fn fmm_conserves_momentum() {
     let (pos, _, mass) = plummer(n, 1.0, 1.0, 50.0, 3);
     let params = GravityParams::default();
     let (_, acc, _) = errors(&pos, &mass, 1e-2, &params);
-    let (tree, order) = Tree::build(&pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, Boundary::Open);
-    let _ = tree;
+    let (_, order) = Tree::build(&pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, Boundary::Open);
     let m: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
     let mut p = [0.0; 3];
     let mut scale = 0.0;

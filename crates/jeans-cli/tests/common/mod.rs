@@ -31,13 +31,12 @@ pub fn run_ok(params: &Path, out: &Path) -> Output {
     o
 }
 
-/// An empty scratch folder, one per test file, process and `name`.
+/// An empty scratch folder, one per test file and `name`, under cargo's scratch folder for
+/// tests (target/tmp): a rerun empties and reuses it, so that runs leave at most one folder
+/// per test behind (most tests remove theirs), and none outside the target folder.
 pub fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!(
-        "jeans-{}-{}-{name}",
-        env!("CARGO_CRATE_NAME"),
-        std::process::id()
-    ));
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("jeans-{}-{name}", env!("CARGO_CRATE_NAME")));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d

@@ -203,6 +203,8 @@ pub(super) struct Scratch {
     list: List,
     pending: Vec<usize>,
     still: Vec<usize>,
+    /// The nodes of a block still to be split into groups (kept to reuse its allocation).
+    nodes: Vec<usize>,
 }
 
 /// The candidates of a group: the particles within the search radius of its box, struct of
@@ -279,7 +281,6 @@ impl Group {
         let mut n = 0;
         for b in ranges.iter().flat_map(|r| r.clone()) {
             let mut x = p.pos[b];
-            let mut g2 = 0.0;
             for k in 0..3 {
                 if shift && !self.min_image {
                     let d = x[k] - c[k];
@@ -289,9 +290,8 @@ impl Group {
                         x[k] += l[k];
                     }
                 }
-                let g = (lo[k] - x[k]).max(x[k] - hi[k]).max(0.0);
-                g2 += g * g;
             }
+            let g2 = box_gap2(lo, hi, x);
             for k in 0..3 {
                 self.x[k][n] = x[k];
             }
@@ -335,11 +335,7 @@ impl Group {
         let mut n = 0;
         for j in 0..no {
             let x = [ox[j], oy[j], oz[j]];
-            let mut g2 = 0.0;
-            for k in 0..3 {
-                let g = (lo[k] - x[k]).max(x[k] - hi[k]).max(0.0);
-                g2 += g * g;
-            }
+            let g2 = box_gap2(lo, hi, x);
             (x0[n], x1[n], x2[n]) = (x[0], x[1], x[2]);
             rec[n] = orec[j];
             idx[n] = oidx[j];
@@ -347,6 +343,19 @@ impl Group {
         }
         self.len = n;
     }
+}
+
+/// Squared distance from `x` to the box `lo..hi` (zero inside), summed over the axes in
+/// order: the arithmetic that the gather and the filter, and their vector paths lane by lane
+/// ([`gather_near`], [`filter_near`]), must share so that each keeps the same candidates.
+#[inline(always)]
+fn box_gap2(lo: &[f64; 3], hi: &[f64; 3], x: [f64; 3]) -> f64 {
+    let mut g2 = 0.0;
+    for k in 0..3 {
+        let g = (lo[k] - x[k]).max(x[k] - hi[k]).max(0.0);
+        g2 += g * g;
+    }
+    g2
 }
 
 /// Where a group record holds the position, velocity and mass.
@@ -511,7 +520,9 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
         );
         from_outer = !o.min_image;
     }
-    let mut stack = vec![outer];
+    let mut stack = std::mem::take(&mut scratch.nodes);
+    stack.clear();
+    stack.push(outer);
     while let Some(i) = stack.pop() {
         let n = &tree.nodes[i];
         if n.is_leaf() || n.count as usize <= GROUP_SIZE {
@@ -523,6 +534,7 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
             stack.push(i + 1);
         }
     }
+    scratch.nodes = stack;
 }
 
 /// The first guess of h: the particle's h (predicted by the drift), within the bounds.
@@ -566,6 +578,7 @@ fn solve_one_group<K: Kernel, const WIDE: bool>(
         list,
         pending,
         still,
+        nodes: _,
     } = scratch;
     pending.clear();
     pending.extend(range.clone());
