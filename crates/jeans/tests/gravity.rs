@@ -127,9 +127,10 @@ fn fmm_conserves_momentum() {
     let n = 20_000;
     let (pos, _, mass) = plummer(n, 1.0, 1.0, 50.0, 3);
     let params = GravityParams::default();
-    let (_, acc, _) = errors(&pos, &mass, 1e-2, &params);
-    let (_, order) = Tree::build(&pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, Boundary::Open);
-    let m: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
+    // The model's masses are in tree order, as the accelerations are.
+    let model = Model::new(&pos, &mass, 1e-2);
+    let (_, acc, _) = model.errors(&params);
+    let m = &model.mass;
     let mut p = [0.0; 3];
     let mut scale = 0.0;
     for i in 0..n {

@@ -8,7 +8,7 @@ use super::simd::{filter_near, gather_near, load_records, select_within, Record}
 use crate::boundary::Boundary;
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::ranges_within;
-use crate::tree::Tree;
+use crate::tree::{Node, Tree};
 use crate::Particles;
 use std::ops::Range;
 
@@ -225,6 +225,18 @@ struct Group {
 }
 
 impl Group {
+    /// Room for `n` candidates and the vector paths' eight-wide stores past the last.
+    fn reserve(&mut self, n: usize) {
+        let room = n + 8;
+        if self.idx.len() < room {
+            for k in 0..3 {
+                self.x[k].resize(room, 0.0);
+            }
+            self.rec.resize(room, Record::default());
+            self.idx.resize(room, 0);
+        }
+    }
+
     /// Fills the group from the leaf `ranges` of [`ranges_within`], keeping only particles
     /// within `radius` of the box `lo..hi` (about half of what the leaves hold), branch-free.
     #[inline(always)]
@@ -250,15 +262,7 @@ impl Group {
         };
         self.min_image = shift && (0..3).any(|k| radius + 0.5 * (hi[k] - lo[k]) >= 0.5 * l[k]);
         let total: usize = ranges.iter().map(|r| r.len()).sum();
-        // Room for the vector path's eight-wide stores past the last candidate.
-        let room = total + 8;
-        if self.idx.len() < room {
-            for k in 0..3 {
-                self.x[k].resize(room, 0.0);
-            }
-            self.rec.resize(room, Record::default());
-            self.idx.resize(room, 0);
-        }
+        self.reserve(total);
         let r2 = radius * radius;
         if !self.min_image {
             let [x0, x1, x2] = &mut self.x;
@@ -312,14 +316,7 @@ impl Group {
     #[inline(always)]
     fn filter(&mut self, outer: &Group, lo: &[f64; 3], hi: &[f64; 3], radius: f64) {
         let no = outer.len;
-        let room = no + 8;
-        if self.idx.len() < room {
-            for k in 0..3 {
-                self.x[k].resize(room, 0.0);
-            }
-            self.rec.resize(room, Record::default());
-            self.idx.resize(room, 0);
-        }
+        self.reserve(no);
         self.min_image = false;
         let r2 = radius * radius;
         let [ox, oy, oz] = &outer.x;
@@ -503,7 +500,7 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
     let node = &tree.nodes[outer];
     let range = node.range();
     // A node that is one group is searched directly (the filter would copy it whole).
-    let blocked = !(node.is_leaf() || node.count as usize <= GROUP_SIZE);
+    let blocked = !is_group(node);
     let mut from_outer = false;
     if blocked {
         let r_outer = SUPPORT * search_h(p, params, range.clone());
@@ -525,7 +522,7 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
     stack.push(outer);
     while let Some(i) = stack.pop() {
         let n = &tree.nodes[i];
-        if n.is_leaf() || n.count as usize <= GROUP_SIZE {
+        if is_group(n) {
             let r = n.range();
             let out = &mut out[r.start - range.start..r.end - range.start];
             solve_one_group::<K, WIDE>(tree, p, i, from_outer, params, eps, scratch, out);
@@ -535,6 +532,12 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
         }
     }
     scratch.nodes = stack;
+}
+
+/// Whether node `n` is solved as one group: a leaf, or a node of at most [`GROUP_SIZE`].
+#[inline(always)]
+fn is_group(n: &Node) -> bool {
+    n.is_leaf() || n.count as usize <= GROUP_SIZE
 }
 
 /// The first guess of h: the particle's h (predicted by the drift), within the bounds.

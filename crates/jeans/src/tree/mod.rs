@@ -799,6 +799,7 @@ mod tests {
         } else {
             &[false]
         };
+        let tree = Tree::build(&pos, 8, SplitRule::Midpoint, Boundary::Open).0;
         let mut first = None;
         for &simd in paths {
             for threads in [1, 2] {
@@ -815,7 +816,6 @@ mod tests {
                 let mut sorted = order.clone();
                 sorted.sort();
                 assert_eq!(sorted, (0..n).collect::<Vec<_>>());
-                let tree = Tree::build(&pos, 8, SplitRule::Midpoint, Boundary::Open).0;
                 tree.validate(&tpos).unwrap();
                 match &first {
                     None => first = Some((nodes, order)),
