@@ -592,14 +592,22 @@ mod tests {
 
     /// The reduced mutual M2L (folded multipoles without dipole, completed locals) equals
     /// the full one to round-off for every order: it only uses that D is harmonic.
-    /// The batched M2L and M2P (each lane a different pair, every instruction set this CPU
-    /// has) equal the scalar reduced kernels lane by lane: the same products summed in
-    /// another order (two chains, fused multiply-adds), so to 1e-12 of the largest term.
+    /// The batched M2L and M2P (each lane a different pair; built for AVX-512 only, the one
+    /// instruction set the FMM batches on) equal the scalar reduced kernels lane by lane: the
+    /// same products summed in another order (two chains, fused multiply-adds), so to 1e-12
+    /// of the largest term.
     #[test]
     fn batched_kernels_equal_the_scalar_ones() {
-        use super::super::simd::{self, BATCH};
+        use super::super::simd::{self, Isa, BATCH};
         let mut rng = SplitMix64::new(23);
-        let isas = simd::available_isas();
+        let isas: Vec<Isa> = simd::available_isas()
+            .into_iter()
+            .filter(|&i| i == Isa::Avx512)
+            .collect();
+        if isas.is_empty() {
+            eprintln!("no AVX-512 on this CPU: the batched kernels are not built for it");
+            return;
+        }
         for p in 1..=MAX_ORDER {
             let t = Tables::new(p);
             let nt = t.len();
