@@ -75,8 +75,8 @@ fn cidx(e: &[[usize; 3]], n: [usize; 3]) -> usize {
 }
 
 /// `terms` summed as four interleaved partial sums (term i into sum i mod 4), combined
-/// pairwise in a fixed order.
-fn split_sum(terms: &[String]) -> String {
+/// pairwise in a fixed order; `zero` stands for an empty partial sum.
+fn split_sum(terms: &[String], zero: &str) -> String {
     let part = |k: usize| {
         let t: Vec<&str> = terms
             .iter()
@@ -85,7 +85,7 @@ fn split_sum(terms: &[String]) -> String {
             .map(|s| s.as_str())
             .collect();
         if t.is_empty() {
-            "0.0".to_string()
+            zero.to_string()
         } else {
             format!("({})", t.join(" + "))
         }
@@ -390,7 +390,9 @@ fn main() {
     for p in 1..=MAX_ORDER {
         let e = exps(p);
         let len = e.len();
-        let mono = |out: &mut String, x: &str, first: &str| {
+        // The monomials, each constant written as `{open}c{close}` (a lane splat in the
+        // batched L2P, nothing in the scalar kernels).
+        let mono_lanes = |out: &mut String, x: &str, first: &str, open: &str, close: &str| {
             writeln!(out, "    let t0 = {first};").unwrap();
             for idx in 1..len {
                 let n = e[idx];
@@ -401,41 +403,57 @@ fn main() {
                 let f = if ni == 1 {
                     format!("{x}[{i}]")
                 } else {
-                    format!("({x}[{i}] * {:?})", 1.0 / ni as f64)
+                    format!("({x}[{i}] * {open}{:?}{close})", 1.0 / ni as f64)
                 };
                 writeln!(out, "    let t{idx} = t{} * {f};", index(&e, less)).unwrap();
             }
         };
+        let mono = |out: &mut String, x: &str, first: &str| mono_lanes(out, x, first, "", "");
         writeln!(out, "#[inline(always)]\n#[allow(clippy::all)]\npub(super) fn p2m_{p}(m: f64, x: [f64; 3], mult: &mut [f64]) {{\n    let mult: &mut [f64; {len}] = (&mut mult[..{len}]).try_into().unwrap();").unwrap();
         mono(&mut out, "x", "m");
         for idx in 0..len {
             writeln!(out, "    mult[{idx}] += t{idx};").unwrap();
         }
         out.push_str("}\n\n");
-        // L2P: phi = sum_n L_n t^n/n!, a_i = -sum_n L_{n+e_i} t^n/n!.
-        writeln!(out, "#[inline(always)]\n#[allow(clippy::all)]\npub(super) fn l2p_{p}(l: &[f64], x: [f64; 3]) -> [f64; 4] {{\n    let l: &[f64; {len}] = (&l[..{len}]).try_into().unwrap();").unwrap();
-        mono(&mut out, "x", "1.0");
-        let mut sums = vec![Vec::new(); 4];
-        for idx in 0..len {
-            let n = e[idx];
-            sums[0].push(format!("t{idx} * l[{idx}]"));
-            if deg(n) < p {
-                for i in 0..3 {
-                    let mut f = n;
-                    f[i] += 1;
-                    sums[1 + i].push(format!("t{idx} * l[{}]", index(&e, f)));
+        // L2P: phi = sum_n L_n t^n/n!, a_i = -sum_n L_{n+e_i} t^n/n!; once for one particle
+        // and once for `V` lanes of particles sharing the expansion (the same operations in
+        // the same order on each lane, so the same bits as the scalar kernel).
+        for batched in [false, true] {
+            let (open, close) = if batched {
+                ("V::splat(", ")")
+            } else {
+                ("", "")
+            };
+            if batched {
+                writeln!(out, "#[inline(always)]\n#[allow(clippy::all)]\npub(super) fn l2p_batch_{p}<V: Lanes>(l: &[f64], x: [V; 3]) -> [V; 4] {{\n    let l: &[f64; {len}] = (&l[..{len}]).try_into().unwrap();").unwrap();
+                mono_lanes(&mut out, "x", "V::splat(1.0)", open, close);
+            } else {
+                writeln!(out, "#[inline(always)]\n#[allow(clippy::all)]\npub(super) fn l2p_{p}(l: &[f64], x: [f64; 3]) -> [f64; 4] {{\n    let l: &[f64; {len}] = (&l[..{len}]).try_into().unwrap();").unwrap();
+                mono(&mut out, "x", "1.0");
+            }
+            let mut sums = vec![Vec::new(); 4];
+            for idx in 0..len {
+                let n = e[idx];
+                sums[0].push(format!("t{idx} * {open}l[{idx}]{close}"));
+                if deg(n) < p {
+                    for i in 0..3 {
+                        let mut f = n;
+                        f[i] += 1;
+                        sums[1 + i].push(format!("t{idx} * {open}l[{}]{close}", index(&e, f)));
+                    }
                 }
             }
+            // Four interleaved partial sums per output: one chain of ~p^3/6 dependent adds
+            // was the L2P's latency; four chains run in parallel.
+            let zero = format!("{open}0.0{close}");
+            let s: Vec<String> = sums.iter().map(|v| split_sum(v, &zero)).collect();
+            writeln!(
+                out,
+                "    [{}, -({}), -({}), -({})]\n}}\n",
+                s[0], s[1], s[2], s[3]
+            )
+            .unwrap();
         }
-        // Four interleaved partial sums per output: one chain of ~p^3/6 dependent adds was
-        // the L2P's latency; four chains run in parallel.
-        let s: Vec<String> = sums.iter().map(|v| split_sum(v)).collect();
-        writeln!(
-            out,
-            "    [{}, -({}), -({}), -({})]\n}}\n",
-            s[0], s[1], s[2], s[3]
-        )
-        .unwrap();
         // M2M: M'_n += sum_{k<=n} M_k d^(n-k)/(n-k)!; L2L: L'_j += sum_{k>=j} L_k d^(k-j)/(k-j)!.
         for (name, up) in [("m2m", true), ("l2l", false)] {
             writeln!(out, "#[inline(always)]\n#[allow(clippy::all)]\npub(super) fn {name}_{p}(src: &[f64], d: [f64; 3], dst: &mut [f64]) {{\n    let src: &[f64; {len}] = (&src[..{len}]).try_into().unwrap();\n    let dst: &mut [f64; {len}] = (&mut dst[..{len}]).try_into().unwrap();").unwrap();
@@ -513,6 +531,19 @@ fn main() {
         )
         .unwrap();
     }
+    writeln!(
+        out,
+        "#[inline(always)]\npub(super) fn l2p_batch_of_order<V: Lanes>(p: usize, l: &[f64], x: [V; 3]) -> [V; 4] {{\n    match p {{"
+    )
+    .unwrap();
+    for p in 1..=MAX_ORDER {
+        writeln!(out, "        {p} => l2p_batch_{p}(l, x),").unwrap();
+    }
+    writeln!(
+        out,
+        "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
+    )
+    .unwrap();
     let dir = std::env::var("OUT_DIR").unwrap();
     std::fs::write(std::path::Path::new(&dir).join("fmm_kernels.rs"), out).unwrap();
 }

@@ -1088,6 +1088,29 @@ impl Walk<'_> {
         t.local_from_compact(&sub.local[..nc], &mut s.local);
         if self.leaf[i] {
             let z = self.up.geom[i].z;
+            if self.isa == simd::Isa::Avx512 {
+                // Eight particles per L2P, one per lane (the same bits as one at a time);
+                // unused lanes evaluate at the centre and are dropped.
+                const B: usize = simd::BATCH;
+                let start = node.start as usize;
+                for (c, chunk) in sub.parts[..node.count as usize].chunks_mut(B).enumerate() {
+                    let mut r = [[0.0; B]; 3];
+                    for l in 0..chunk.len() {
+                        let x = self.pos[start + c * B + l];
+                        for k in 0..3 {
+                            r[k][l] = x[k] - z[k];
+                        }
+                    }
+                    let f = simd::l2p_batch(self.isa, t.order, &s.local, r);
+                    for (l, pa) in chunk.iter_mut().enumerate() {
+                        pa.pot += f[0][l];
+                        for k in 0..3 {
+                            pa.acc[k] += f[1 + k][l];
+                        }
+                    }
+                }
+                return;
+            }
             for (a, pa) in node.range().zip(sub.parts.iter_mut()) {
                 let x = self.pos[a];
                 let (phi, acc) = t.l2p(&s.local, [x[0] - z[0], x[1] - z[1], x[2] - z[2]]);

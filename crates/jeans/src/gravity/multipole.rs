@@ -592,6 +592,42 @@ mod tests {
 
     /// The reduced mutual M2L (folded multipoles without dipole, completed locals) equals
     /// the full one to round-off for every order: it only uses that D is harmonic.
+    /// The batched L2P (AVX-512 only) gives each lane the bits of the scalar L2P of that
+    /// particle: the same operations in the same order, so exact equality is the right test.
+    #[test]
+    fn batched_l2p_equals_the_scalar_one_bit_for_bit() {
+        use super::super::simd::{self, Isa, BATCH};
+        if !simd::available_isas().contains(&Isa::Avx512) {
+            eprintln!("no AVX-512 on this CPU: the batched L2P is not built for it");
+            return;
+        }
+        let mut rng = SplitMix64::new(29);
+        for p in 1..=MAX_ORDER {
+            let t = Tables::new(p);
+            let l: Vec<f64> = (0..t.len()).map(|_| rng.next_f64() - 0.5).collect();
+            let x: Vec<[f64; 3]> = (0..BATCH)
+                .map(|_| [0.0; 3].map(|_: f64| rng.next_f64() - 0.5))
+                .collect();
+            let mut lanes = [[0.0; BATCH]; 3];
+            for (i, xi) in x.iter().enumerate() {
+                for k in 0..3 {
+                    lanes[k][i] = xi[k];
+                }
+            }
+            let f = simd::l2p_batch(Isa::Avx512, p, &l, lanes);
+            for (i, &xi) in x.iter().enumerate() {
+                let (phi, acc) = t.l2p(&l, xi);
+                let got = [f[0][i], f[1][i], f[2][i], f[3][i]];
+                let want = [phi, acc[0], acc[1], acc[2]];
+                assert_eq!(
+                    got.map(f64::to_bits),
+                    want.map(f64::to_bits),
+                    "order {p}, lane {i}"
+                );
+            }
+        }
+    }
+
     /// The batched M2L and M2P (each lane a different pair; built for AVX-512 only, the one
     /// instruction set the FMM batches on) equal the scalar reduced kernels lane by lane: the
     /// same products summed in another order (two chains, fused multiply-adds), so to 1e-12

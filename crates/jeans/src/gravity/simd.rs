@@ -602,6 +602,19 @@ lane_dispatch! {
     ) -> [Lane8; 4]
 }
 
+lane_dispatch! {
+    /// The local expansion `l` (full layout) at `BATCH` particles (lane l at offset
+    /// `x[.][l]` from its centre): each particle's `[phi, a_x, a_y, a_z]`, the same bits as
+    /// one `l2p` per particle.
+    l2p_batch = l2p_batch_generic(p: usize, l: &[f64], x: [Lane8; 3]) -> [Lane8; 4]
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn l2p_batch_generic(p: usize, l: &[f64], x: [Lane8; 3]) -> [Lane8; 4] {
+    super::multipole::l2p_batch_of_order::<F8>(p, l, x.map(F8)).map(|v| v.0)
+}
+
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn m2l_batch_generic(
