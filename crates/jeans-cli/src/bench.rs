@@ -87,6 +87,7 @@ pub fn gravity(
     params: jeans::gravity::fmm::GravityParams,
     sample: usize,
     threads: &[usize],
+    repeat: usize,
 ) -> Result<(), String> {
     use jeans::boundary::Boundary;
     use jeans::gravity::direct::direct_gravity_at;
@@ -114,29 +115,49 @@ pub fn gravity(
             .build()
             .map_err(|e| e.to_string())?;
         pool.install(|| -> Result<(), String> {
-            let t0 = Instant::now();
-            let (tree, order_) = Tree::build_with_masses(&pos, &mass, leaf_size, split, Boundary::Open);
-            let tpos: Vec<[f64; 3]> = order_.iter().map(|&i| pos[i]).collect();
-            let tmass: Vec<f64> = order_.iter().map(|&i| mass[i]).collect();
-            let t_tree = t0.elapsed().as_secs_f64();
-            // What each step of a run pays: a rebuild over particles already in the last
-            // tree's order.
-            let t0 = Instant::now();
-            let (retree, reorder) = Tree::build_with_masses(&tpos, &tmass, leaf_size, split, Boundary::Open);
-            let _repos: Vec<[f64; 3]> = reorder.iter().map(|&i| tpos[i]).collect();
-            let _remass: Vec<f64> = reorder.iter().map(|&i| tmass[i]).collect();
-            let t_retree = t0.elapsed().as_secs_f64();
-            drop(retree);
-            let t1 = Instant::now();
-            let c1 = process_cpu_seconds();
-            let f = fmm_gravity(&tree, &tpos, &tmass, &eps, &params)?;
-            let t_force = t1.elapsed().as_secs_f64();
-            // CPU time of every thread (other load on a shared machine inflates it less
-            // than the wall clock); wall time x threads where /proc is not there.
-            let c_force = match (c1, process_cpu_seconds()) {
-                (Some(a), Some(b)) => b - a,
-                _ => t_force * t as f64,
+            // Each measurement `repeat` times in turn; the minimum is the figure least
+            // inflated by other load on a shared machine.
+            let (mut t_tree, mut t_retree, mut t_force, mut c_force) =
+                (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            let mut last = None;
+            for _ in 0..repeat.max(1) {
+                let t0 = Instant::now();
+                let (tree, order_) =
+                    Tree::build_with_masses(&pos, &mass, leaf_size, split, Boundary::Open);
+                let tpos: Vec<[f64; 3]> = order_.iter().map(|&i| pos[i]).collect();
+                let tmass: Vec<f64> = order_.iter().map(|&i| mass[i]).collect();
+                t_tree.push(t0.elapsed().as_secs_f64());
+                // What each step of a run pays: a rebuild over particles already in the
+                // last tree's order.
+                let t0 = Instant::now();
+                let (retree, reorder) =
+                    Tree::build_with_masses(&tpos, &tmass, leaf_size, split, Boundary::Open);
+                let _repos: Vec<[f64; 3]> = reorder.iter().map(|&i| tpos[i]).collect();
+                let _remass: Vec<f64> = reorder.iter().map(|&i| tmass[i]).collect();
+                t_retree.push(t0.elapsed().as_secs_f64());
+                drop(retree);
+                let t1 = Instant::now();
+                let c1 = process_cpu_seconds();
+                let f = fmm_gravity(&tree, &tpos, &tmass, &eps, &params)?;
+                let tf = t1.elapsed().as_secs_f64();
+                t_force.push(tf);
+                // CPU time of every thread (other load on a shared machine inflates it
+                // less than the wall clock); wall time x threads where /proc is not there.
+                c_force.push(match (c1, process_cpu_seconds()) {
+                    (Some(a), Some(b)) => b - a,
+                    _ => tf * t as f64,
+                });
+                last = Some((f, tpos, tmass));
+            }
+            let (f, tpos, tmass) = last.expect("at least one repeat");
+            let spread = |v: &mut Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                (v[0], v[v.len() / 2])
             };
+            let (t_tree, t_tree_med) = spread(&mut t_tree);
+            let (t_retree, t_retree_med) = spread(&mut t_retree);
+            let (t_force, t_force_med) = spread(&mut t_force);
+            let (c_force, c_force_med) = spread(&mut c_force);
             let speedup = first.map(|f1| f1 / t_force).unwrap_or(1.0);
             first.get_or_insert(t_force);
             println!(
@@ -149,6 +170,16 @@ pub fn gravity(
                 f.m2p as f64 / n as f64,
                 f.p2p_pairs as f64 / n as f64
             );
+            if repeat > 1 {
+                let us = |x: f64| x * 1e6 / n as f64;
+                println!(
+                    "threads {t}: minimum of {repeat} above; medians: tree {:.3} (rebuild {:.3}), forces {:.3} us wall, {:.3} us CPU per particle",
+                    us(t_tree_med),
+                    us(t_retree_med),
+                    us(t_force_med),
+                    us(c_force_med)
+                );
+            }
             if !checked {
                 checked = true;
                 let step = (n / sample.max(1)).max(1);

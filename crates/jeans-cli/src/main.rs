@@ -186,6 +186,10 @@ enum BenchKind {
         /// Thread counts to compare, e.g. --threads 1,2.
         #[arg(long, value_delimiter = ',', default_value = "1,2")]
         threads: Vec<usize>,
+        /// Time the tree builds and the force this many times per thread count and report
+        /// the minimum (and the median): on a shared machine the minimum is least inflated.
+        #[arg(long, default_value_t = 1)]
+        repeat: usize,
     },
     /// The tree builders compared (docs/tree-study.md): build time, interactions per particle
     /// and 99th percentile force error at each theta, per model and N; appends to a CSV and
@@ -336,6 +340,7 @@ fn main() -> ExitCode {
                     leaf_size,
                     fmm_leaf,
                     tree,
+                    repeat,
                     ..
                 },
         } => bench::gravity(
@@ -352,6 +357,7 @@ fn main() -> ExitCode {
             },
             sample,
             &threads,
+            repeat,
         ),
         Command::Bench {
             what:
