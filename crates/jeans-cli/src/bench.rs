@@ -26,7 +26,7 @@ pub fn sph(
             .num_threads(t)
             .build()
             .map_err(|e| e.to_string())?;
-        let (wall, cpu, stages, ngb) = pool.install(|| -> Result<_, String> {
+        let (wall, cpu, stages, ngb, fastest) = pool.install(|| -> Result<_, String> {
             let (mut p, boundary) = uniform_box(n_side, 1.0, 1.0, 0.1, 7, eta);
             let mut rng = SplitMix64::new(8);
             for v in p.vel.iter_mut() {
@@ -47,8 +47,23 @@ pub fn sph(
             sim.step(f64::INFINITY).map_err(|e| e.to_string())?;
             sim.timers = StageTimes::default();
             let (t0, c0) = (Instant::now(), process_cpu_seconds());
+            // The fastest step and its stages: on a shared machine the figure least
+            // inflated by other load.
+            let mut fastest: Option<(f64, StageTimes)> = None;
             for _ in 0..steps {
+                let (ts, before) = (Instant::now(), sim.timers);
                 sim.step(f64::INFINITY).map_err(|e| e.to_string())?;
+                let (dt, after) = (ts.elapsed().as_secs_f64(), sim.timers);
+                if fastest.is_none_or(|(f, _)| dt < f) {
+                    let d = StageTimes {
+                        tree: after.tree - before.tree,
+                        density: after.density - before.density,
+                        force: after.force - before.force,
+                        gravity: after.gravity - before.gravity,
+                        integrate: after.integrate - before.integrate,
+                    };
+                    fastest = Some((dt, d));
+                }
             }
             let cpu = process_cpu_seconds().zip(c0).map(|(c1, c0)| c1 - c0);
             Ok((
@@ -56,6 +71,7 @@ pub fn sph(
                 cpu,
                 sim.timers,
                 sim.last_density,
+                fastest,
             ))
         })?;
         let per = |d: std::time::Duration| d.as_secs_f64() * 1e6 / (n * steps) as f64;
@@ -76,6 +92,17 @@ pub fn sph(
             ngb.mean_neighbours,
             ngb.mean_iterations
         );
+        if let (Some((dt, d)), true) = (fastest, steps > 1) {
+            let one = |d: std::time::Duration| d.as_secs_f64() * 1e6 / n as f64;
+            println!(
+                "threads {t}: fastest of {steps} steps {:.3} us wall/particle (tree {:.3}, density {:.3}, force {:.3}, leapfrog {:.3})",
+                dt * 1e6 / n as f64,
+                one(d.tree),
+                one(d.density),
+                one(d.force),
+                one(d.integrate)
+            );
+        }
     }
     Ok(())
 }

@@ -101,12 +101,19 @@ impl Particles {
         self.pos.is_empty()
     }
 
-    /// Reorders every field so that new index `i` holds old particle `order[i]`.
+    /// Reorders every field so that new index `i` holds old particle `order[i]`. A gather
+    /// in parallel (rayon): each output element is written once from its own source, so
+    /// the result does not depend on the thread count.
     pub fn permute(&mut self, order: &[usize]) {
+        use rayon::prelude::*;
         assert_eq!(order.len(), self.len());
         macro_rules! apply {
             ($v:expr) => {
-                $v = order.iter().map(|&i| $v[i]).collect();
+                $v = order
+                    .par_iter()
+                    .with_min_len(4096)
+                    .map(|&i| $v[i])
+                    .collect();
             };
         }
         for_each_field!(self, apply);

@@ -11,7 +11,11 @@ use crate::integrate::timestep::{global_timestep, TimestepParams};
 use crate::kernel::{with_kernel, KernelKind};
 use crate::tree::{SplitRule, Tree};
 use crate::Particles;
+use rayon::prelude::*;
 use std::time::{Duration, Instant};
+
+/// Particles per rayon task in the leapfrog's per-particle loops.
+const PAR_MIN_LEN: usize = 4096;
 
 /// The SPH method's choices (each a parameter of the run).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -476,38 +480,55 @@ impl Simulation {
             self.internal_energy_and_rate()
         };
         let p = &mut self.particles;
-        let n = p.len();
         let half = 0.5 * dt;
-        let mut v_half = Vec::with_capacity(n);
-        let mut u_half = Vec::with_capacity(n);
-        for i in 0..n {
-            let vh = [
-                p.vel[i][0] + half * p.acc[i][0],
-                p.vel[i][1] + half * p.acc[i][1],
-                p.vel[i][2] + half * p.acc[i][2],
-            ];
-            v_half.push(vh);
-            let x = [
-                p.pos[i][0] + dt * vh[0],
-                p.pos[i][1] + dt * vh[1],
-                p.pos[i][2] + dt * vh[2],
-            ];
-            p.pos[i] = self.boundary.wrap(x);
-            // First guess of the new h from continuity, dh/dt = (h/3) div v: most particles
-            // then converge at the first trial of the h-rho solve.
-            p.h[i] *= (dt * p.div_v[i] / 3.0).clamp(-0.7, 0.7).exp();
-            // Predicted velocity and energy at the end of the step, for the viscosity and EOS.
-            p.vel[i] = [
-                vh[0] + half * p.acc[i][0],
-                vh[1] + half * p.acc[i][1],
-                vh[2] + half * p.acc[i][2],
-            ];
-            if evolve_u {
-                let uh = positive_energy(p.u[i], p.u[i] + half * p.du_dt[i]);
-                u_half.push(uh);
-                p.u[i] = positive_energy(uh, uh + half * p.du_dt[i]);
-            }
-        }
+        let boundary = self.boundary;
+        // Each particle's kick and drift reads and writes only its own entries, so they run
+        // in parallel with the same bits for any thread count.
+        let v_half: Vec<[f64; 3]> = p
+            .vel
+            .par_iter()
+            .zip(&p.acc)
+            .with_min_len(PAR_MIN_LEN)
+            .map(|(v, a)| [v[0] + half * a[0], v[1] + half * a[1], v[2] + half * a[2]])
+            .collect();
+        p.pos
+            .par_iter_mut()
+            .zip(&mut p.h)
+            .zip(&mut p.vel)
+            .zip(&v_half)
+            .zip(&p.div_v)
+            .zip(&p.acc)
+            .with_min_len(PAR_MIN_LEN)
+            .for_each(|(((((x, h), v), vh), &div_v), a)| {
+                let xn = [x[0] + dt * vh[0], x[1] + dt * vh[1], x[2] + dt * vh[2]];
+                *x = boundary.wrap(xn);
+                // First guess of the new h from continuity, dh/dt = (h/3) div v: most
+                // particles then converge at the first trial of the h-rho solve.
+                *h *= (dt * div_v / 3.0).clamp(-0.7, 0.7).exp();
+                // Predicted velocity at the end of the step, for the viscosity.
+                *v = [
+                    vh[0] + half * a[0],
+                    vh[1] + half * a[1],
+                    vh[2] + half * a[2],
+                ];
+            });
+        // Half-step and predicted end-of-step energy, for the EOS.
+        let u_half: Vec<f64> = if evolve_u {
+            let uh: Vec<f64> =
+                p.u.par_iter()
+                    .zip(&p.du_dt)
+                    .with_min_len(PAR_MIN_LEN)
+                    .map(|(&u, &du)| positive_energy(u, u + half * du))
+                    .collect();
+            p.u.par_iter_mut()
+                .zip(&uh)
+                .zip(&p.du_dt)
+                .with_min_len(PAR_MIN_LEN)
+                .for_each(|((u, &uh), &du)| *u = positive_energy(uh, uh + half * du));
+            uh
+        } else {
+            Vec::new()
+        };
         let c = &mut self.collisionless;
         let c_half: Vec<[f64; 3]> = c
             .vel
@@ -530,16 +551,27 @@ impl Simulation {
         }
         let t1 = Instant::now();
         let p = &mut self.particles;
-        for (i, &o) in order.iter().enumerate() {
-            let vh = v_half[o];
-            p.vel[i] = [
-                vh[0] + half * p.acc[i][0],
-                vh[1] + half * p.acc[i][1],
-                vh[2] + half * p.acc[i][2],
-            ];
-            if evolve_u {
-                p.u[i] = positive_energy(u_half[o], u_half[o] + half * p.du_dt[i]);
-            }
+        // The closing kick, per particle in tree order (`order` maps back to the half-step
+        // values), in parallel as above.
+        p.vel
+            .par_iter_mut()
+            .zip(&order)
+            .zip(&p.acc)
+            .with_min_len(PAR_MIN_LEN)
+            .for_each(|((v, &o), a)| {
+                let vh = v_half[o];
+                *v = [
+                    vh[0] + half * a[0],
+                    vh[1] + half * a[1],
+                    vh[2] + half * a[2],
+                ];
+            });
+        if evolve_u {
+            p.u.par_iter_mut()
+                .zip(&order)
+                .zip(&p.du_dt)
+                .with_min_len(PAR_MIN_LEN)
+                .for_each(|((u, &o), &du)| *u = positive_energy(u_half[o], u_half[o] + half * du));
         }
         if !evolve_u {
             // The trapezoid, as the leapfrog integrates u of an adiabatic gas.

@@ -114,7 +114,9 @@ fn run_box(threads: usize) -> Particles {
         .build()
         .unwrap();
     pool.install(|| {
-        let (mut p, boundary) = uniform_box(10, 1.0, 1.0, 0.3, 2, 1.3);
+        // 21^3 particles: more than twice the 4096 per task of the parallel per-particle
+        // loops (leapfrog, permutation), so that 2 threads do split them.
+        let (mut p, boundary) = uniform_box(21, 1.0, 1.0, 0.3, 2, 1.3);
         let mut rng = SplitMix64::new(4);
         for v in p.vel.iter_mut() {
             let g = rng.gaussian3();
