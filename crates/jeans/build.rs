@@ -93,6 +93,20 @@ fn split_sum(terms: &[String], zero: &str) -> String {
     format!("({} + {}) + ({} + {})", part(0), part(1), part(2), part(3))
 }
 
+/// The `match p` over orders 1..=MAX_ORDER that calls `{pre}{p}{post}`, as the body of the
+/// function whose signature (with attributes) is `head`.
+fn order_dispatch(out: &mut String, head: &str, pre: &str, post: &str) {
+    writeln!(out, "{head} {{\n    match p {{").unwrap();
+    for p in 1..=MAX_ORDER {
+        writeln!(out, "        {p} => {pre}{p}{post},").unwrap();
+    }
+    writeln!(
+        out,
+        "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
+    )
+    .unwrap();
+}
+
 fn deg(n: [usize; 3]) -> usize {
     n[0] + n[1] + n[2]
 }
@@ -235,19 +249,12 @@ fn main() {
         }
         out.push_str("}\n\n");
     }
-    writeln!(
-        out,
-        "#[inline(always)]\npub(super) fn m2l_batch_of_order<V: Lanes>(p: usize, r: [V; 3], g: V, ma: &[V], mb: &[V], la: &mut [V], lb: &mut [V]) {{\n    match p {{"
-    )
-    .unwrap();
-    for p in 1..=MAX_ORDER {
-        writeln!(out, "        {p} => m2l_batch_{p}(r, g, ma, mb, la, lb),").unwrap();
-    }
-    writeln!(
-        out,
-        "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
-    )
-    .unwrap();
+    order_dispatch(
+        &mut out,
+        "#[inline(always)]\npub(super) fn m2l_batch_of_order<V: Lanes>(p: usize, r: [V; 3], g: V, ma: &[V], mb: &[V], la: &mut [V], lb: &mut [V])",
+        "m2l_batch_",
+        "(r, g, ma, mb, la, lb)",
+    );
     // M2P + P2L of `LANES` particles (lane l at `z_B + r[.][l]`, G m = `gm`) with one cell B:
     // returns each particle's [phi, a_x, a_y, a_z] and adds each lane's P2L to `lb`.
     for p in 1..=MAX_ORDER {
@@ -310,19 +317,12 @@ fn main() {
         )
         .unwrap();
     }
-    writeln!(
-        out,
-        "#[inline(always)]\npub(super) fn m2p_batch_of_order<V: Lanes>(p: usize, r: [V; 3], g: V, gm: V, mb: &[f64], lb: &mut [V]) -> [V; 4] {{\n    match p {{"
-    )
-    .unwrap();
-    for p in 1..=MAX_ORDER {
-        writeln!(out, "        {p} => m2p_batch_{p}(r, g, gm, mb, lb),").unwrap();
-    }
-    writeln!(
-        out,
-        "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
-    )
-    .unwrap();
+    order_dispatch(
+        &mut out,
+        "#[inline(always)]\npub(super) fn m2p_batch_of_order<V: Lanes>(p: usize, r: [V; 3], g: V, gm: V, mb: &[f64], lb: &mut [V]) -> [V; 4]",
+        "m2p_batch_",
+        "(r, g, gm, mb, lb)",
+    );
     // M2P + P2L between a particle (a cell of one point, at A) and a cell B: the mutual M2L
     // with A's multipoles a monopole, keeping of A's local expansion only what its one
     // particle needs (phi = L_0, a = -grad L at t = 0).
@@ -371,19 +371,12 @@ fn main() {
         }
         out.push_str("    [phi, -lx, -ly, -lz]\n}\n\n");
     }
-    writeln!(
-        out,
-        "#[inline]\npub(super) fn m2p_p2l_reduced_of_order(p: usize, d: &[f64], g: f64, mi: f64, mb: &[f64], lb: &mut [f64]) -> [f64; 4] {{\n    match p {{"
-    )
-    .unwrap();
-    for p in 1..=MAX_ORDER {
-        writeln!(out, "        {p} => m2p_p2l_reduced_{p}(d, g, mi, mb, lb),").unwrap();
-    }
-    writeln!(
-        out,
-        "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
-    )
-    .unwrap();
+    order_dispatch(
+        &mut out,
+        "#[inline]\npub(super) fn m2p_p2l_reduced_of_order(p: usize, d: &[f64], g: f64, mi: f64, mb: &[f64], lb: &mut [f64]) -> [f64; 4]",
+        "m2p_p2l_reduced_",
+        "(d, g, mi, mb, lb)",
+    );
     // Monomials x^n/n!, P2M, L2P and the M2M/L2L shifts as straight-line code (the table
     // loops cost an index lookup and a division per term). Recursion as in
     // `Tables::monomials`: x^n/n! = x^(n-e_i)/(n-e_i)! * x_i/n_i, i the first non-zero axis.
@@ -493,19 +486,12 @@ fn main() {
             "",
         ),
     ] {
-        writeln!(
-            out,
-            "#[inline]\npub(super) fn {name}_of_order(p: usize, {args}){ret} {{\n    match p {{"
-        )
-        .unwrap();
-        for p in 1..=MAX_ORDER {
-            writeln!(out, "        {p} => {name}_{p}({call}),").unwrap();
-        }
-        writeln!(
-            out,
-            "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
-        )
-        .unwrap();
+        order_dispatch(
+            &mut out,
+            &format!("#[inline]\npub(super) fn {name}_of_order(p: usize, {args}){ret}"),
+            &format!("{name}_"),
+            &format!("({call})"),
+        );
     }
     // Dispatch by order.
     for (name, args, call) in [
@@ -517,33 +503,19 @@ fn main() {
             "d, g, ma, mb, la, lb",
         ),
     ] {
-        writeln!(
-            out,
-            "#[inline]\npub(super) fn {name}_of_order(p: usize, {args}) {{\n    match p {{"
-        )
-        .unwrap();
-        for p in 1..=MAX_ORDER {
-            writeln!(out, "        {p} => {name}_{p}({call}),").unwrap();
-        }
-        writeln!(
-            out,
-            "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
-        )
-        .unwrap();
+        order_dispatch(
+            &mut out,
+            &format!("#[inline]\npub(super) fn {name}_of_order(p: usize, {args})"),
+            &format!("{name}_"),
+            &format!("({call})"),
+        );
     }
-    writeln!(
-        out,
-        "#[inline(always)]\npub(super) fn l2p_batch_of_order<V: Lanes>(p: usize, l: &[f64], x: [V; 3]) -> [V; 4] {{\n    match p {{"
-    )
-    .unwrap();
-    for p in 1..=MAX_ORDER {
-        writeln!(out, "        {p} => l2p_batch_{p}(l, x),").unwrap();
-    }
-    writeln!(
-        out,
-        "        _ => unreachable!(\"expansion order checked by Tables::new\"),\n    }}\n}}\n"
-    )
-    .unwrap();
+    order_dispatch(
+        &mut out,
+        "#[inline(always)]\npub(super) fn l2p_batch_of_order<V: Lanes>(p: usize, l: &[f64], x: [V; 3]) -> [V; 4]",
+        "l2p_batch_",
+        "(l, x)",
+    );
     let dir = std::env::var("OUT_DIR").unwrap();
     std::fs::write(std::path::Path::new(&dir).join("fmm_kernels.rs"), out).unwrap();
 }

@@ -147,22 +147,21 @@ pub fn gravity(
             let (mut t_tree, mut t_retree, mut t_force, mut c_force) =
                 (Vec::new(), Vec::new(), Vec::new(), Vec::new());
             let mut last = None;
-            for _ in 0..repeat.max(1) {
+            // A tree over (pos, mass), the particles permuted into its order, and the time.
+            let build = |pos: &[[f64; 3]], mass: &[f64]| {
                 let t0 = Instant::now();
-                let (tree, order_) =
-                    Tree::build_with_masses(&pos, &mass, leaf_size, split, Boundary::Open);
-                let tpos: Vec<[f64; 3]> = order_.iter().map(|&i| pos[i]).collect();
-                let tmass: Vec<f64> = order_.iter().map(|&i| mass[i]).collect();
-                t_tree.push(t0.elapsed().as_secs_f64());
+                let (tree, order) =
+                    Tree::build_with_masses(pos, mass, leaf_size, split, Boundary::Open);
+                let tpos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
+                let tmass: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
+                (tree, tpos, tmass, t0.elapsed().as_secs_f64())
+            };
+            for _ in 0..repeat.max(1) {
+                let (tree, tpos, tmass, t) = build(&pos, &mass);
+                t_tree.push(t);
                 // What each step of a run pays: a rebuild over particles already in the
                 // last tree's order.
-                let t0 = Instant::now();
-                let (retree, reorder) =
-                    Tree::build_with_masses(&tpos, &tmass, leaf_size, split, Boundary::Open);
-                let _repos: Vec<[f64; 3]> = reorder.iter().map(|&i| tpos[i]).collect();
-                let _remass: Vec<f64> = reorder.iter().map(|&i| tmass[i]).collect();
-                t_retree.push(t0.elapsed().as_secs_f64());
-                drop(retree);
+                t_retree.push(build(&tpos, &tmass).3);
                 let t1 = Instant::now();
                 let c1 = process_cpu_seconds();
                 let f = fmm_gravity(&tree, &tpos, &tmass, &eps, &params)?;
