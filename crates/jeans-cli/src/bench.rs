@@ -157,8 +157,8 @@ pub fn gravity(
                 (tree, tpos, tmass, t0.elapsed().as_secs_f64())
             };
             for _ in 0..repeat.max(1) {
-                let (tree, tpos, tmass, t) = build(&pos, &mass);
-                t_tree.push(t);
+                let (tree, tpos, tmass, t_build) = build(&pos, &mass);
+                t_tree.push(t_build);
                 // What each step of a run pays: a rebuild over particles already in the
                 // last tree's order.
                 t_retree.push(build(&tpos, &tmass).3);
