@@ -55,14 +55,7 @@ pub fn sph(
                 sim.step(f64::INFINITY).map_err(|e| e.to_string())?;
                 let (dt, after) = (ts.elapsed().as_secs_f64(), sim.timers);
                 if fastest.is_none_or(|(f, _)| dt < f) {
-                    let d = StageTimes {
-                        tree: after.tree - before.tree,
-                        density: after.density - before.density,
-                        force: after.force - before.force,
-                        gravity: after.gravity - before.gravity,
-                        integrate: after.integrate - before.integrate,
-                    };
-                    fastest = Some((dt, d));
+                    fastest = Some((dt, after - before));
                 }
             }
             let cpu = process_cpu_seconds().zip(c0).map(|(c1, c0)| c1 - c0);

@@ -1,6 +1,10 @@
 //! Struct-of-arrays particle set (DESIGN.md §2). Every per-particle quantity is one `Vec`, so
 //! the hot loops stream through exactly the fields they need.
 
+/// Particles per rayon task in the per-particle loops (the permutation, the leapfrog):
+/// a few microseconds of work each, far more than a task costs.
+pub(crate) const PAR_MIN_LEN: usize = 4096;
+
 /// Gas particles. Positions and velocities are f64; `h` follows the kernel convention of
 /// [`crate::kernel`] (support radius `H = 2h`).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -111,7 +115,7 @@ impl Particles {
             ($v:expr) => {
                 $v = order
                     .par_iter()
-                    .with_min_len(4096)
+                    .with_min_len(PAR_MIN_LEN)
                     .map(|&i| $v[i])
                     .collect();
             };

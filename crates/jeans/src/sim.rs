@@ -14,8 +14,7 @@ use crate::Particles;
 use rayon::prelude::*;
 use std::time::{Duration, Instant};
 
-/// Particles per rayon task in the leapfrog's per-particle loops.
-const PAR_MIN_LEN: usize = 4096;
+use crate::particles::PAR_MIN_LEN;
 
 /// The SPH method's choices (each a parameter of the run).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -124,6 +123,20 @@ pub struct StageTimes {
     pub force: Duration,
     pub gravity: Duration,
     pub integrate: Duration,
+}
+
+/// The time each stage took between two readings of the timers (`later - earlier`).
+impl std::ops::Sub for StageTimes {
+    type Output = StageTimes;
+    fn sub(self, earlier: StageTimes) -> StageTimes {
+        StageTimes {
+            tree: self.tree - earlier.tree,
+            density: self.density - earlier.density,
+            force: self.force - earlier.force,
+            gravity: self.gravity - earlier.gravity,
+            integrate: self.integrate - earlier.integrate,
+        }
+    }
 }
 
 /// What one step did.
@@ -489,7 +502,7 @@ impl Simulation {
             .par_iter()
             .zip(&p.acc)
             .with_min_len(PAR_MIN_LEN)
-            .map(|(v, a)| [v[0] + half * a[0], v[1] + half * a[1], v[2] + half * a[2]])
+            .map(|(v, a)| advance(*v, *a, half))
             .collect();
         p.pos
             .par_iter_mut()
@@ -500,17 +513,12 @@ impl Simulation {
             .zip(&p.acc)
             .with_min_len(PAR_MIN_LEN)
             .for_each(|(((((x, h), v), vh), &div_v), a)| {
-                let xn = [x[0] + dt * vh[0], x[1] + dt * vh[1], x[2] + dt * vh[2]];
-                *x = boundary.wrap(xn);
+                *x = boundary.wrap(advance(*x, *vh, dt));
                 // First guess of the new h from continuity, dh/dt = (h/3) div v: most
                 // particles then converge at the first trial of the h-rho solve.
                 *h *= (dt * div_v / 3.0).clamp(-0.7, 0.7).exp();
                 // Predicted velocity at the end of the step, for the viscosity.
-                *v = [
-                    vh[0] + half * a[0],
-                    vh[1] + half * a[1],
-                    vh[2] + half * a[2],
-                ];
+                *v = advance(*vh, *a, half);
             });
         // Half-step and predicted end-of-step energy, for the EOS.
         let u_half: Vec<f64> = if evolve_u {
@@ -534,20 +542,16 @@ impl Simulation {
             .vel
             .iter()
             .zip(&c.acc)
-            .map(|(v, a)| [v[0] + half * a[0], v[1] + half * a[1], v[2] + half * a[2]])
+            .map(|(v, a)| advance(*v, *a, half))
             .collect();
         for (x, vh) in c.pos.iter_mut().zip(&c_half) {
-            *x = [x[0] + dt * vh[0], x[1] + dt * vh[1], x[2] + dt * vh[2]];
+            *x = advance(*x, *vh, dt);
         }
         self.timers.integrate += t0.elapsed();
         let order = self.compute_forces();
         let c = &mut self.collisionless;
         for ((v, vh), a) in c.vel.iter_mut().zip(&c_half).zip(&c.acc) {
-            *v = [
-                vh[0] + half * a[0],
-                vh[1] + half * a[1],
-                vh[2] + half * a[2],
-            ];
+            *v = advance(*vh, *a, half);
         }
         let t1 = Instant::now();
         let p = &mut self.particles;
@@ -560,11 +564,7 @@ impl Simulation {
             .with_min_len(PAR_MIN_LEN)
             .for_each(|((v, &o), a)| {
                 let vh = v_half[o];
-                *v = [
-                    vh[0] + half * a[0],
-                    vh[1] + half * a[1],
-                    vh[2] + half * a[2],
-                ];
+                *v = advance(vh, *a, half);
             });
         if evolve_u {
             p.u.par_iter_mut()
@@ -653,6 +653,12 @@ impl Simulation {
         }
         Ok(())
     }
+}
+
+/// `x + s r` per component: a kick (`v + dt/2 a`) or a drift (`x + dt v`).
+#[inline(always)]
+fn advance(x: [f64; 3], r: [f64; 3], s: f64) -> [f64; 3] {
+    [x[0] + s * r[0], x[1] + s * r[1], x[2] + s * r[2]]
 }
 
 /// Keeps the leapfrog from driving `u` negative in strong expansion: at most a tenfold drop

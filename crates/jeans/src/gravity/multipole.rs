@@ -636,14 +636,11 @@ mod tests {
     fn batched_kernels_equal_the_scalar_ones() {
         use super::super::simd::{self, Isa, BATCH};
         let mut rng = SplitMix64::new(23);
-        let isas: Vec<Isa> = simd::available_isas()
-            .into_iter()
-            .filter(|&i| i == Isa::Avx512)
-            .collect();
-        if isas.is_empty() {
+        if !simd::available_isas().contains(&Isa::Avx512) {
             eprintln!("no AVX-512 on this CPU: the batched kernels are not built for it");
             return;
         }
+        let isa = Isa::Avx512;
         for p in 1..=MAX_ORDER {
             let t = Tables::new(p);
             let nt = t.len();
@@ -669,65 +666,63 @@ mod tests {
                 .collect();
             let gm: Vec<f64> = (0..BATCH).map(|l| 0.5 + 0.1 * l as f64).collect();
             let g = 1.3;
-            for &isa in &isas {
-                let mut rl = [[0.0; BATCH]; 3];
-                let (mut mal, mut mbl) = (vec![[0.0; BATCH]; nc], vec![[0.0; BATCH]; nc]);
-                for l in 0..BATCH {
-                    for k in 0..3 {
-                        rl[k][l] = r[l][k];
-                    }
-                    for n in 0..nc {
-                        mal[n][l] = ma[l][n];
-                        mbl[n][l] = mb[l][n];
-                    }
+            let mut rl = [[0.0; BATCH]; 3];
+            let (mut mal, mut mbl) = (vec![[0.0; BATCH]; nc], vec![[0.0; BATCH]; nc]);
+            for l in 0..BATCH {
+                for k in 0..3 {
+                    rl[k][l] = r[l][k];
                 }
-                let (mut la, mut lb) = (vec![[0.0; BATCH]; nc], vec![[0.0; BATCH]; nc]);
-                simd::m2l_batch(isa, p, rl, g, &mal, &mbl, &mut la, &mut lb);
-                let mut pl = vec![[0.0; BATCH]; nc];
-                let f = simd::m2p_batch(
-                    isa,
-                    p,
-                    rl,
-                    g,
-                    gm.clone().try_into().unwrap(),
-                    &mb[0],
-                    &mut pl,
-                );
-                let mut p2l = vec![0.0; nc];
-                for l in 0..BATCH {
-                    let mut d = vec![0.0; nt];
-                    t.derivatives_reduced(r[l], &mut d);
-                    let (mut sa, mut sb) = (vec![0.0; nc], vec![0.0; nc]);
-                    t.m2l_mutual_reduced(&d, g, &ma[l], &mb[l], &mut sa, &mut sb);
-                    let scale = sa.iter().chain(&sb).fold(0.0f64, |a, v| a.max(v.abs()));
-                    for k in 0..nc {
-                        assert!(
-                            (la[k][l] - sa[k]).abs() <= 1e-12 * scale,
-                            "{isa:?} p {p} la[{k}] lane {l}"
-                        );
-                        assert!(
-                            (lb[k][l] - sb[k]).abs() <= 1e-12 * scale,
-                            "{isa:?} p {p} lb[{k}] lane {l}"
-                        );
-                    }
-                    let (phi, acc) = t.m2p_p2l_reduced(&d, g, gm[l] / g, &mb[0], &mut p2l);
-                    let want = [phi, acc[0], acc[1], acc[2]];
-                    let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-                    for k in 0..4 {
-                        assert!(
-                            (f[k][l] - want[k]).abs() <= 1e-12 * scale,
-                            "{isa:?} p {p} m2p {k} lane {l}"
-                        );
-                    }
+                for n in 0..nc {
+                    mal[n][l] = ma[l][n];
+                    mbl[n][l] = mb[l][n];
                 }
-                let scale = p2l.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            }
+            let (mut la, mut lb) = (vec![[0.0; BATCH]; nc], vec![[0.0; BATCH]; nc]);
+            simd::m2l_batch(isa, p, rl, g, &mal, &mbl, &mut la, &mut lb);
+            let mut pl = vec![[0.0; BATCH]; nc];
+            let f = simd::m2p_batch(
+                isa,
+                p,
+                rl,
+                g,
+                gm.clone().try_into().unwrap(),
+                &mb[0],
+                &mut pl,
+            );
+            let mut p2l = vec![0.0; nc];
+            for l in 0..BATCH {
+                let mut d = vec![0.0; nt];
+                t.derivatives_reduced(r[l], &mut d);
+                let (mut sa, mut sb) = (vec![0.0; nc], vec![0.0; nc]);
+                t.m2l_mutual_reduced(&d, g, &ma[l], &mb[l], &mut sa, &mut sb);
+                let scale = sa.iter().chain(&sb).fold(0.0f64, |a, v| a.max(v.abs()));
                 for k in 0..nc {
-                    let got: f64 = pl[k].iter().sum();
                     assert!(
-                        (got - p2l[k]).abs() <= 1e-12 * scale,
-                        "{isa:?} p {p} p2l[{k}]"
+                        (la[k][l] - sa[k]).abs() <= 1e-12 * scale,
+                        "{isa:?} p {p} la[{k}] lane {l}"
+                    );
+                    assert!(
+                        (lb[k][l] - sb[k]).abs() <= 1e-12 * scale,
+                        "{isa:?} p {p} lb[{k}] lane {l}"
                     );
                 }
+                let (phi, acc) = t.m2p_p2l_reduced(&d, g, gm[l] / g, &mb[0], &mut p2l);
+                let want = [phi, acc[0], acc[1], acc[2]];
+                let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                for k in 0..4 {
+                    assert!(
+                        (f[k][l] - want[k]).abs() <= 1e-12 * scale,
+                        "{isa:?} p {p} m2p {k} lane {l}"
+                    );
+                }
+            }
+            let scale = p2l.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            for k in 0..nc {
+                let got: f64 = pl[k].iter().sum();
+                assert!(
+                    (got - p2l[k]).abs() <= 1e-12 * scale,
+                    "{isa:?} p {p} p2l[{k}]"
+                );
             }
         }
     }
