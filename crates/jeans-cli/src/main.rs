@@ -7,6 +7,7 @@ mod render;
 mod restart;
 mod run;
 mod treestudy;
+mod validate;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -139,6 +140,26 @@ enum Command {
     Info {
         /// Snapshot (HDF5).
         snapshot: PathBuf,
+    },
+    /// Run the standard test problems of self-gravitating gas against their references
+    /// (docs/validation.md): figures and a table of checks; exit status 1 if any check is
+    /// out of its tolerance.
+    Validate {
+        /// Problem: free_fall, or all.
+        #[arg(default_value = "all")]
+        problem: String,
+        /// Particles (about; each problem has its own default).
+        #[arg(long)]
+        n: Option<usize>,
+        /// Folder for the figures (and the table, unless --table).
+        #[arg(long, short, default_value = "output/validation")]
+        output: PathBuf,
+        /// Where to write the markdown table [default: OUTPUT/validation.md].
+        #[arg(long)]
+        table: Option<PathBuf>,
+        /// Worker threads (0 = all cores).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
     },
     /// Speed and accuracy benchmarks.
     Bench {
@@ -324,6 +345,20 @@ fn main() -> ExitCode {
             );
             Ok(())
         }
+        Command::Validate {
+            problem,
+            n,
+            output,
+            table,
+            threads,
+        } => match validate::validate(&problem, n, &output, table.as_deref(), threads) {
+            Ok(true) => Ok(()),
+            Ok(false) => {
+                eprintln!("jeans: validate: a check is out of its tolerance (see above)");
+                return ExitCode::FAILURE;
+            }
+            Err(e) => Err(e),
+        },
         Command::Bench {
             what: BenchKind::Gravity { n, table: true, .. },
         } => bench::gravity_table(n),

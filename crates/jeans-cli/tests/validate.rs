@@ -1,0 +1,47 @@
+//! `jeans validate` end to end: the small-N validation problems run and pass their checks
+//! (the CI's validation runs: issue 5), the table and figures are written, and bad
+//! arguments give one clear error.
+
+#[allow(dead_code)]
+mod common;
+use common::{jeans, s, scratch, stderr};
+
+/// The free fall at its default N (and its N/8 companion), as `.ci/run` runs it through
+/// the test command: every check within its tolerance, the table lists each check, and the
+/// figure is a PNG.
+#[test]
+fn free_fall_passes_its_checks() {
+    let dir = scratch("validate-free-fall");
+    let table = dir.join("table.md");
+    let o = jeans(&["validate", "free_fall", "-o", s(&dir), "--table", s(&table)]);
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{out}\n{}", stderr(&o));
+    assert!(out.contains("3 checks, 0 failed"), "{out}");
+    let md = std::fs::read_to_string(&table).unwrap();
+    assert_eq!(md.matches("| free_fall |").count(), 3, "{md}");
+    // The figure link is relative to the table (both in `dir`).
+    assert!(md.contains("](free_fall.png)"), "{md}");
+    let png = std::fs::read(dir.join("free_fall.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+}
+
+#[test]
+fn unknown_problem_and_zero_particles_are_clear_errors() {
+    let dir = scratch("validate-bad");
+    for (args, needle) in [
+        (
+            vec!["validate", "evrad", "-o", s(&dir)],
+            "unknown problem \"evrad\"",
+        ),
+        (
+            vec!["validate", "free_fall", "--n", "0", "-o", s(&dir)],
+            "--n 0",
+        ),
+    ] {
+        let o = jeans(&args);
+        let err = stderr(&o);
+        assert!(!o.status.success(), "{args:?}");
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+}
