@@ -6,6 +6,7 @@
 
 use indicatif::{ProgressBar, ProgressStyle};
 use jeans::boundary::Boundary;
+use jeans::exact::spherical::{interpolate, SphericalGas, Zone};
 use jeans::gravity::fmm::GravityParams;
 use jeans::hydro::EquationOfState;
 use jeans::integrate::timestep::TimestepParams;
@@ -18,7 +19,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The problems `jeans validate` knows, in the order `all` runs them.
-pub const PROBLEMS: [&str; 1] = ["free_fall"];
+pub const PROBLEMS: [&str; 2] = ["free_fall", "evrard"];
 
 /// One measured figure of a problem against its tolerance.
 pub struct Check {
@@ -78,6 +79,7 @@ pub fn validate(
     for p in chosen {
         let o = pool.install(|| match p {
             "free_fall" => free_fall(n.unwrap_or(FREE_FALL_N), out_dir),
+            "evrard" => evrard(n.unwrap_or(EVRARD_N), out_dir),
             _ => unreachable!("every name of PROBLEMS has a run"),
         })?;
         for c in &o.checks {
@@ -193,9 +195,8 @@ fn tick(bar: &ProgressBar, what: &str, sim: &Simulation, t_end: f64, start: Inst
     ));
 }
 
-/// Default particle number of the free-fall problem (a 2 x 2 x 2 glass tiling cut to the
-/// sphere gives 17,167).
-const FREE_FALL_N: usize = 17_000;
+/// Default particle number of the free-fall problem.
+const FREE_FALL_N: usize = 16_000;
 
 /// Mass fractions whose Lagrangian radii the free-fall problem follows; the first
 /// `INTERIOR` are the interior shells.
@@ -290,15 +291,10 @@ impl FreeFallRun {
 /// 1e-4 (isothermal, c_s = 0.00632): its pressure gradient is ~1e-4 of gravity at the
 /// start and falls relative to it as the sphere contracts (rho against rho^(4/3)).
 fn free_fall_run(n: usize, label: &str) -> Result<FreeFallRun, String> {
-    // rotating_cloud cuts a glass tiling of 4096 particles per tile of [-1, 1]^3 to the
-    // unit sphere: 4096 k^3 pi/6 particles.
-    let per_tile = 4096.0 * std::f64::consts::PI / 6.0;
-    let k = ((n as f64 / per_tile).cbrt().round() as usize).max(1);
-    let mut p = jeans::ics::sphere::rotating_cloud(k, 0.0, 0.0, 1);
     let t_ff = std::f64::consts::PI / 8f64.sqrt();
     // |W| = 3/5 G M^2 / R; E_th = 3/2 M c_s^2 for an isothermal gas.
     let c_s = (1e-4 * 0.6 / 1.5f64).sqrt();
-    p.u = vec![1.5 * c_s * c_s; p.len()];
+    let p = jeans::ics::sphere::uniform_gas_sphere(n, 1.5 * c_s * c_s, 1);
     let config = SphConfig::with_kernel(
         KernelKind::WendlandC2,
         EquationOfState::Isothermal { sound_speed: c_s },
@@ -488,6 +484,275 @@ fn free_fall(n: usize, out_dir: &Path) -> Result<Outcome, String> {
             fine.n,
             100.0 * edge(&coarse),
             coarse.n
+        ),
+    })
+}
+
+/// Default particle number of the Evrard collapse: the issue's comparison with SWIFT is at
+/// N = 1e4.
+const EVRARD_N: usize = 10_000;
+
+/// Shells of the 1D reference (the inner one 0.0005 thick at t = 0): at 2000 the shock sits
+/// at r = 0.137 with infall -1.60 at t = 0.8, the converged figures (0.136, -1.6).
+const EVRARD_ZONES: usize = 2000;
+
+/// The profile comparison's bins: 40 in log r from 0.01 to 1 (the issue's).
+const EVRARD_BINS: usize = 40;
+
+/// L1 errors of the binned log10 rho, v_r and log10 P that SWIFT (SPHENIX) reaches at N =
+/// 1e4 at t = 0.8 (the issue's figures): Jeans must do better at the same N.
+const SWIFT_L1: [f64; 3] = [0.28, 0.17, 0.51];
+
+/// Binned radial profiles of the gas about its centre of mass, against `reference`: per
+/// bin of log r that holds particles, the mean over its particles of log10 rho, v_r and
+/// log10 P, and the mean of the reference's at the same radii. Returns (bin centre
+/// log10 r, simulated [3], reference [3]) per bin.
+type Binned = Vec<(f64, [f64; 3], [f64; 3])>;
+
+fn binned_profiles(sim: &Simulation, reference: &[Zone]) -> Binned {
+    let p = &sim.particles;
+    let m: f64 = p.mass.iter().sum();
+    let mut c = [0.0; 3];
+    let mut v = [0.0; 3];
+    for i in 0..p.len() {
+        for k in 0..3 {
+            c[k] += p.mass[i] * p.pos[i][k] / m;
+            v[k] += p.mass[i] * p.vel[i][k] / m;
+        }
+    }
+    let (lo, hi) = (-2.0f64, 0.0f64);
+    let mut sums = vec![([0.0; 3], [0.0; 3], 0usize); EVRARD_BINS];
+    for i in 0..p.len() {
+        let d = [p.pos[i][0] - c[0], p.pos[i][1] - c[1], p.pos[i][2] - c[2]];
+        let r = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let b = ((r.log10() - lo) / (hi - lo) * EVRARD_BINS as f64).floor();
+        if !(b >= 0.0 && b < EVRARD_BINS as f64) {
+            continue;
+        }
+        let vr = (0..3).map(|k| (p.vel[i][k] - v[k]) * d[k]).sum::<f64>() / r;
+        let sim_vals = [p.rho[i].log10(), vr, p.pressure[i].log10()];
+        let ref_vals = [
+            interpolate(reference, r, |z| z.rho.log10()),
+            interpolate(reference, r, |z| z.v),
+            interpolate(reference, r, |z| z.pressure.log10()),
+        ];
+        let s = &mut sums[b as usize];
+        for q in 0..3 {
+            s.0[q] += sim_vals[q];
+            s.1[q] += ref_vals[q];
+        }
+        s.2 += 1;
+    }
+    sums.iter()
+        .enumerate()
+        .filter(|(_, s)| s.2 > 0)
+        .map(|(b, s)| {
+            let n = s.2 as f64;
+            (
+                lo + (b as f64 + 0.5) * (hi - lo) / EVRARD_BINS as f64,
+                s.0.map(|x| x / n),
+                s.1.map(|x| x / n),
+            )
+        })
+        .collect()
+}
+
+/// The Evrard (1988) collapse: gamma = 5/3, u = 0.05, rho ~ 1/r, at rest (M = R = G = 1),
+/// run to t = 3. At t = 0.8 the binned profiles are compared with the 1D reference
+/// ([`SphericalGas`], run here at [`EVRARD_ZONES`] shells), whose shock position and
+/// infall are checked against the literature's first; the total energy is followed to
+/// t = 3.
+fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
+    const PROBLEM: &str = "evrard";
+    let start = Instant::now();
+    let gamma = 5.0 / 3.0;
+    let mut reference = SphericalGas::evrard(EVRARD_ZONES, gamma, 0.05);
+    reference.advance_to(0.8);
+    let (r_shock, v_ahead) = reference.shock();
+    let ref_profile = reference.profile();
+    let p = jeans::ics::sphere::evrard_sphere(n, 0.05, 1);
+    let n = p.len();
+    let config =
+        SphConfig::with_kernel(KernelKind::WendlandC2, EquationOfState::Adiabatic { gamma });
+    let gravity = GravityConfig {
+        params: GravityParams::default(),
+        softening: 0.0,
+        collisionless_softening: 0.0,
+        adaptive_softening: true,
+    };
+    let mut sim = Simulation::with_gravity(
+        p,
+        jeans::Particles::default(),
+        Boundary::Open,
+        config,
+        TimestepParams::default(),
+        0.0,
+        gravity,
+    )
+    .map_err(|e| format!("{PROBLEM}: {e}"))?;
+    let e0 = sim.budget();
+    let t_compare = 0.8;
+    let t_end = 3.0;
+    let bar = progress(t_end, PROBLEM);
+    let mut budget: Vec<(f64, [f64; 4])> = Vec::new();
+    let record = |sim: &Simulation, budget: &mut Vec<(f64, [f64; 4])>| {
+        let b = sim.budget();
+        budget.push((
+            sim.time,
+            [b.kinetic, b.thermal, b.potential, b.total_energy()],
+        ));
+    };
+    record(&sim, &mut budget);
+    let mut binned: Option<Binned> = None;
+    let mut energy_error: f64 = 0.0;
+    while sim.time < t_end * (1.0 - 1e-12) {
+        let stop = if binned.is_none() { t_compare } else { t_end };
+        sim.step(stop - sim.time)
+            .map_err(|e| format!("{PROBLEM}: step {}: {e}", sim.step))?;
+        if binned.is_none() && sim.time >= t_compare * (1.0 - 1e-12) {
+            binned = Some(binned_profiles(&sim, &ref_profile));
+        }
+        record(&sim, &mut budget);
+        let e = budget[budget.len() - 1].1[3];
+        energy_error = energy_error.max((e - e0.total_energy()).abs() / e0.total_energy().abs());
+        tick(&bar, PROBLEM, &sim, t_end, start);
+    }
+    bar.finish_and_clear();
+    let binned = binned.unwrap_or_default();
+    let l1 = |q: usize| {
+        binned.iter().map(|b| (b.1[q] - b.2[q]).abs()).sum::<f64>() / binned.len().max(1) as f64
+    };
+    let names = ["log10 rho", "v_r", "log10 P"];
+    let mut checks = vec![
+        Check {
+            problem: PROBLEM,
+            name: format!("1D reference ({EVRARD_ZONES} shells): shock radius at t = 0.8 against 0.136"),
+            value: (r_shock / 0.136 - 1.0).abs(),
+            tolerance: 0.03,
+            why: "the converged 1D solution's shock (Steinmetz & Müller 1993, as the issue \
+                  quotes it); the reference's shock is ~3 shells wide, a few thousandths of \
+                  its radius"
+                .into(),
+        },
+        Check {
+            problem: PROBLEM,
+            name: format!("1D reference: infall just outside the shock at t = 0.8 against -1.6 (measured {v_ahead:.3})"),
+            value: (v_ahead / -1.6 - 1.0).abs(),
+            tolerance: 0.03,
+            why: "as for the shock radius".into(),
+        },
+    ];
+    for q in 0..3 {
+        checks.push(Check {
+            problem: PROBLEM,
+            name: format!(
+                "L1 error of binned {} at t = 0.8 against the 1D reference, N = {n} ({} bins)",
+                names[q],
+                binned.len()
+            ),
+            value: l1(q),
+            tolerance: SWIFT_L1[q] * (n as f64 / 1e4).min(1.0).powf(-1.0 / 3.0),
+            why: "SWIFT (SPHENIX) reaches this at N = 1e4 (the issue's figures): Jeans must do \
+                  better at the same N; below 1e4 the bound is scaled by (N/1e4)^(-1/3), as \
+                  a smoothing length (the smallest, CI runs)"
+                .into(),
+        });
+    }
+    checks.push(Check {
+        problem: PROBLEM,
+        name: format!("largest energy error abs(E(t) - E(0)) / abs(E(0)) up to t = 3, N = {n}"),
+        value: energy_error,
+        tolerance: 1e-2,
+        why: "the issue's bound: total energy conserved to better than 1% up to t = 3".into(),
+    });
+    let figure = out_dir.join("evrard_profiles.png");
+    let ylabels = ["log10 rho", "v_r", "log10 P"];
+    let panels: Vec<XyPanel> = (0..3)
+        .map(|q| XyPanel {
+            xlabel: "log10 r",
+            ylabel: ylabels[q],
+            curves: vec![
+                Curve {
+                    name: "Jeans (SPH), binned",
+                    colour: COLOURS[0],
+                    points: binned.iter().map(|b| (b.0, b.1[q])).collect(),
+                },
+                Curve {
+                    name: "1D reference",
+                    colour: [0, 0, 0],
+                    points: ref_profile
+                        .iter()
+                        .filter(|z| z.r >= 0.01 && z.r <= 1.0)
+                        .map(|z| {
+                            let v = [z.rho.log10(), z.v, z.pressure.log10()];
+                            (z.r.log10(), v[q])
+                        })
+                        .collect(),
+                },
+            ],
+        })
+        .collect();
+    xy_figure(
+        &format!(
+            "Evrard collapse at t = 0.8, N = {n}, against the 1D reference ({EVRARD_ZONES} shells)"
+        ),
+        &panels,
+    )
+    .write_png(&figure)?;
+    let energy_figure = out_dir.join("evrard_energy.png");
+    let stride = (budget.len() / 200).max(1);
+    let series = |i: usize| -> Vec<(f64, f64)> {
+        budget
+            .iter()
+            .step_by(stride)
+            .map(|(t, e)| (*t, e[i]))
+            .collect()
+    };
+    xy_figure(
+        &format!("Evrard collapse, N = {n}: energy budget to t = 3"),
+        &[XyPanel {
+            xlabel: "t",
+            ylabel: "energy",
+            curves: vec![
+                Curve {
+                    name: "kinetic",
+                    colour: COLOURS[0],
+                    points: series(0),
+                },
+                Curve {
+                    name: "thermal",
+                    colour: COLOURS[1],
+                    points: series(1),
+                },
+                Curve {
+                    name: "potential",
+                    colour: COLOURS[2],
+                    points: series(2),
+                },
+                Curve {
+                    name: "total",
+                    colour: [0, 0, 0],
+                    points: series(3),
+                },
+            ],
+        }],
+    )
+    .write_png(&energy_figure)?;
+    let wall = start.elapsed().as_secs_f64();
+    Ok(Outcome {
+        checks,
+        figures: vec![figure, energy_figure],
+        summary: format!(
+            "Evrard (1988): M = R = G = 1, rho ~ 1/r, gamma = 5/3, u = 0.05, at rest; {n} \
+             particles (a glass sphere stretched r -> r^1.5), Wendland C2, viscosity alpha \
+             = 1 with the Balsara switch, adaptive softening, FMM p = 5, theta = 0.55; {} \
+             steps to t = 3 in {wall:.0} s wall. Reference: 1D Lagrangian hydrodynamics \
+             with shell gravity (crates/jeans/src/exact/spherical.rs) at {EVRARD_ZONES} \
+             shells, shock at r = {r_shock:.4} with infall {v_ahead:.3} at t = 0.8. Profiles: \
+             the mean over the particles of each of 40 bins in log r (0.01 to 1) that holds \
+             any, against the reference's mean at the same radii; L1 = the mean over those \
+             bins of the absolute difference.",
+            sim.step
         ),
     })
 }

@@ -25,13 +25,28 @@ fn free_fall_passes_its_checks() {
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
 }
 
+/// The Evrard collapse at N = 2000 (the CI's small-N run, ~40 s on 2 cores): the 1D
+/// reference's shock where the literature puts it, the binned profiles within the (N-scaled)
+/// SWIFT figures, the energy to 1% up to t = 3; both figures written.
+#[test]
+fn evrard_small_n_passes_its_checks() {
+    let dir = scratch("validate-evrard");
+    let o = jeans(&["validate", "evrard", "--n", "2000", "-o", s(&dir)]);
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{out}\n{}", stderr(&o));
+    assert!(out.contains("6 checks, 0 failed"), "{out}");
+    for f in ["evrard_profiles.png", "evrard_energy.png", "validation.md"] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+}
+
 #[test]
 fn unknown_problem_and_zero_particles_are_clear_errors() {
     let dir = scratch("validate-bad");
     for (args, needle) in [
         (
             vec!["validate", "evrad", "-o", s(&dir)],
-            "unknown problem \"evrad\"",
+            "unknown problem \"evrad\" (one of free_fall, evrard, or all)",
         ),
         (
             vec!["validate", "free_fall", "--n", "0", "-o", s(&dir)],

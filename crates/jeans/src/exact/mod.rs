@@ -1,14 +1,18 @@
-//! Exact one-dimensional reference solutions for the shock-tube tests.
+//! One-dimensional reference solutions: exact ones for the shock-tube tests, and a
+//! converged numerical one for spherical collapse.
 //!
 //! * [`riemann`]: the Riemann problem of the Euler equations for an ideal gas (Toro 2009, ch. 4).
 //! * [`isothermal`]: the Riemann problem of an isothermal gas, `P = c^2 rho`.
+//! * [`spherical`]: not exact: 1D Lagrangian hydrodynamics of self-gravitating spheres, the
+//!   reference of the Evrard collapse.
 //!
-//! Both solutions are self-similar: they depend on `x` and `t` only through
+//! The two Riemann solutions are self-similar: they depend on `x` and `t` only through
 //! `xi = (x - x0) / t`, and are sampled by `sample(xi)`. The helpers below compare
 //! particle data against such a reference.
 
 pub mod isothermal;
 pub mod riemann;
+pub mod spherical;
 
 pub use isothermal::{IsothermalRiemann, IsothermalState};
 pub use riemann::{IdealRiemann, PrimitiveState};

@@ -112,6 +112,61 @@ pub fn rotating_cloud(
     crate::Particles::from_state(pos, vel, mass)
 }
 
+/// About `n` positions filling the unit sphere uniformly, with no lattice axes: a relaxed
+/// periodic glass tile of 4096 particles ([`super::glass::glass_box`]) scaled so that the
+/// sphere holds `n` on average, repeated over [-1, 1]^3 (seamlessly: the glass is
+/// periodic) and cut to the sphere.
+pub fn glass_sphere(n: usize, seed: u64) -> Vec<[f64; 3]> {
+    const TILE: usize = 4096;
+    let side = (TILE as f64 * 4.0 / 3.0 * std::f64::consts::PI / n.max(1) as f64).cbrt();
+    let (tile, _) =
+        super::glass::glass_box(TILE, side, seed, 150, crate::kernel::KernelKind::WendlandC2);
+    let k = (2.0 / side).ceil() as usize;
+    let mut pos = Vec::new();
+    for i in 0..k {
+        for j in 0..k {
+            for l in 0..k {
+                for x in &tile {
+                    let y = [
+                        -1.0 + i as f64 * side + x[0],
+                        -1.0 + j as f64 * side + x[1],
+                        -1.0 + l as f64 * side + x[2],
+                    ];
+                    if y[0] * y[0] + y[1] * y[1] + y[2] * y[2] < 1.0 {
+                        pos.push(y);
+                    }
+                }
+            }
+        }
+    }
+    pos
+}
+
+/// A uniform sphere of gas at rest, M = R = 1, about `n` particles of equal mass on
+/// [`glass_sphere`], specific internal energy `u0`.
+pub fn uniform_gas_sphere(n: usize, u0: f64, seed: u64) -> crate::Particles {
+    let pos = glass_sphere(n, seed);
+    let m = 1.0 / pos.len().max(1) as f64;
+    let mut p =
+        crate::Particles::from_state(pos.clone(), vec![[0.0; 3]; pos.len()], vec![m; pos.len()]);
+    p.u = vec![u0; p.len()];
+    p
+}
+
+/// The Evrard (1988) sphere, M = R = G = 1: `rho = 1 / (2 pi r)` inside r = 1, at rest,
+/// specific internal energy `u0` (Evrard's 0.05), about `n` particles. The uniform glass
+/// sphere of [`uniform_gas_sphere`] stretched radially, `r -> r^(3/2)`: the mass inside
+/// `r^3` becomes the mass inside `r^2`, as `rho ~ 1/r` needs.
+pub fn evrard_sphere(n: usize, u0: f64, seed: u64) -> crate::Particles {
+    let mut p = uniform_gas_sphere(n, u0, seed);
+    for x in p.pos.iter_mut() {
+        let r = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
+        let s = r.sqrt();
+        *x = [x[0] * s, x[1] * s, x[2] * s];
+    }
+    p
+}
+
 fn recentre(pos: &mut [[f64; 3]], vel: &mut [[f64; 3]]) {
     let n = pos.len().max(1) as f64;
     for v in [pos, vel] {

@@ -1,0 +1,325 @@
+//! A reference for spherically symmetric, self-gravitating ideal gas: one-dimensional
+//! Lagrangian hydrodynamics on mass shells, the staggered scheme of von Neumann & Richtmyer
+//! (1950) with their quadratic artificial viscosity plus a linear term (e.g. Bowers &
+//! Wilson 1991, *Numerical Modeling in Applied Physics and Astrophysics*, §4.2), and the
+//! exact gravity of shells, `g(r) = -G M(r) / r^2`. It is not an exact solution: run at
+//! thousands of shells, its converged profiles are the reference of the Evrard (1988)
+//! collapse, as the 1D PPM solution of Steinmetz & Müller (1993) is in the literature.
+//!
+//! Interfaces `j = 0..=J` at radii `r[j]` (the centre `r[0] = 0` stays fixed) carry the
+//! velocities `u[j]`; zone `k = 0..J` lies between interfaces `k` and `k + 1` and carries
+//! its mass `dm[k]`, specific internal energy `e[k]` and density. Equations, per unit mass:
+//! `du/dt = -4 pi r^2 d(P + q)/dm - G M(r)/r^2`, `de/dt = -(P + q) dV/dm`, `V = 4/3 pi r^3`,
+//! with `P = (gamma - 1) rho e` and nothing outside the last zone (a free surface).
+
+/// The state of the shells.
+#[derive(Clone, Debug)]
+pub struct SphericalGas {
+    /// Interface radii and velocities (`J + 1` each).
+    pub r: Vec<f64>,
+    pub u: Vec<f64>,
+    /// Zone masses, specific internal energies and densities (`J` each).
+    pub dm: Vec<f64>,
+    pub e: Vec<f64>,
+    pub rho: Vec<f64>,
+    pub gamma: f64,
+    pub g: f64,
+    pub time: f64,
+    pub steps: u64,
+}
+
+/// One zone of a profile.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Zone {
+    /// The radius that halves the zone's volume.
+    pub r: f64,
+    pub rho: f64,
+    /// The mean of the two interface velocities.
+    pub v: f64,
+    pub pressure: f64,
+    /// `P / rho^gamma`.
+    pub entropy: f64,
+}
+
+/// Courant factor of the time step.
+const COURANT: f64 = 0.25;
+/// Coefficients of the quadratic (von Neumann-Richtmyer) and linear viscosities: a shock
+/// spreads over ~3 zones.
+const Q_QUADRATIC: f64 = 2.0;
+const Q_LINEAR: f64 = 0.25;
+
+impl SphericalGas {
+    /// The Evrard (1988) sphere: `rho = M / (2 pi R^2 r)` inside `R`, at rest, `e = u0`,
+    /// on `zones` shells of equal initial thickness (the light inner shells resolve the
+    /// core that forms). M = R = G = 1.
+    pub fn evrard(zones: usize, gamma: f64, u0: f64) -> Self {
+        let zones = zones.max(2);
+        let r: Vec<f64> = (0..=zones).map(|j| j as f64 / zones as f64).collect();
+        // M(r) = r^2.
+        let dm: Vec<f64> = (0..zones)
+            .map(|k| r[k + 1].powi(2) - r[k].powi(2))
+            .collect();
+        let mut s = SphericalGas {
+            u: vec![0.0; zones + 1],
+            e: vec![u0; zones],
+            rho: vec![0.0; zones],
+            r,
+            dm,
+            gamma,
+            g: 1.0,
+            time: 0.0,
+            steps: 0,
+        };
+        s.update_density();
+        s
+    }
+
+    pub fn zones(&self) -> usize {
+        self.dm.len()
+    }
+
+    fn update_density(&mut self) {
+        let c = 4.0 / 3.0 * std::f64::consts::PI;
+        for k in 0..self.zones() {
+            let v = c * (self.r[k + 1].powi(3) - self.r[k].powi(3));
+            self.rho[k] = self.dm[k] / v;
+        }
+    }
+
+    fn pressure(&self, k: usize) -> f64 {
+        (self.gamma - 1.0) * self.rho[k] * self.e[k]
+    }
+
+    /// The artificial viscosity of zone `k` (zero unless it is being compressed).
+    fn viscosity(&self, k: usize) -> f64 {
+        let du = self.u[k + 1] - self.u[k];
+        if du >= 0.0 {
+            return 0.0;
+        }
+        let c = (self.gamma * self.pressure(k) / self.rho[k])
+            .max(0.0)
+            .sqrt();
+        self.rho[k] * (Q_QUADRATIC * du * du + Q_LINEAR * c * du.abs())
+    }
+
+    /// Accelerations of the interfaces (the centre's is zero), with `pq[k] = P + q`.
+    fn accelerations(&self, pq: &[f64], acc: &mut [f64]) {
+        let four_pi = 4.0 * std::f64::consts::PI;
+        let j_last = self.zones();
+        acc[0] = 0.0;
+        let mut m_inside = 0.0;
+        for j in 1..=j_last {
+            m_inside += self.dm[j - 1];
+            let outer = if j < j_last { pq[j] } else { 0.0 };
+            let dm_j = 0.5 * (self.dm[j - 1] + if j < j_last { self.dm[j] } else { 0.0 });
+            let rj = self.r[j];
+            acc[j] =
+                -four_pi * rj * rj * (outer - pq[j - 1]) / dm_j - self.g * m_inside / (rj * rj);
+        }
+    }
+
+    /// The step that the Courant condition (sound and compression speed across each zone)
+    /// and the free-fall time of the innermost interface allow.
+    fn timestep(&self) -> f64 {
+        let mut dt = f64::INFINITY;
+        for k in 0..self.zones() {
+            let dr = self.r[k + 1] - self.r[k];
+            let c = (self.gamma * self.pressure(k) / self.rho[k])
+                .max(0.0)
+                .sqrt();
+            let du = (self.u[k + 1] - self.u[k]).min(0.0).abs();
+            dt = dt.min(COURANT * dr / (c + 4.0 * Q_QUADRATIC.sqrt() * du + 1e-300));
+        }
+        let r1 = self.r[1];
+        dt.min(0.05 * (r1.powi(3) / (self.g * self.dm[0])).sqrt())
+    }
+
+    /// Advances to `t_end` by kick-drift-kick steps; the viscosity is taken at the
+    /// half-step velocities and the energy equation is solved with the pressure averaged
+    /// over the step (one predictor pass), so that the total energy is conserved to second
+    /// order.
+    pub fn advance_to(&mut self, t_end: f64) {
+        let n = self.zones();
+        let mut acc = vec![0.0; n + 1];
+        let mut pq = vec![0.0; n];
+        while self.time < t_end {
+            let dt = self.timestep().min(t_end - self.time);
+            let q: Vec<f64> = (0..n).map(|k| self.viscosity(k)).collect();
+            for (k, v) in pq.iter_mut().enumerate() {
+                *v = self.pressure(k) + q[k];
+            }
+            self.accelerations(&pq, &mut acc);
+            for j in 1..=n {
+                self.u[j] += 0.5 * dt * acc[j];
+            }
+            let q_half: Vec<f64> = (0..n).map(|k| self.viscosity(k)).collect();
+            let c = 4.0 / 3.0 * std::f64::consts::PI;
+            let v_old: Vec<f64> = (0..n)
+                .map(|k| c * (self.r[k + 1].powi(3) - self.r[k].powi(3)))
+                .collect();
+            let p_old: Vec<f64> = (0..n).map(|k| self.pressure(k)).collect();
+            for j in 1..=n {
+                self.r[j] += dt * self.u[j];
+            }
+            self.update_density();
+            for k in 0..n {
+                let dv = c * (self.r[k + 1].powi(3) - self.r[k].powi(3)) - v_old[k];
+                // Predictor with the old pressure, then the mean of old and new.
+                let e_pred = self.e[k] - (p_old[k] + q_half[k]) * dv / self.dm[k];
+                let p_new = (self.gamma - 1.0) * self.rho[k] * e_pred.max(0.0);
+                self.e[k] -= (0.5 * (p_old[k] + p_new) + q_half[k]) * dv / self.dm[k];
+                self.e[k] = self.e[k].max(0.0);
+            }
+            let q: Vec<f64> = (0..n).map(|k| self.viscosity(k)).collect();
+            for (k, v) in pq.iter_mut().enumerate() {
+                *v = self.pressure(k) + q[k];
+            }
+            self.accelerations(&pq, &mut acc);
+            for j in 1..=n {
+                self.u[j] += 0.5 * dt * acc[j];
+            }
+            self.time += dt;
+            self.steps += 1;
+        }
+    }
+
+    /// Every zone's state.
+    pub fn profile(&self) -> Vec<Zone> {
+        (0..self.zones())
+            .map(|k| {
+                let p = self.pressure(k);
+                Zone {
+                    r: (0.5 * (self.r[k].powi(3) + self.r[k + 1].powi(3))).cbrt(),
+                    rho: self.rho[k],
+                    v: 0.5 * (self.u[k] + self.u[k + 1]),
+                    pressure: p,
+                    entropy: p / self.rho[k].powf(self.gamma),
+                }
+            })
+            .collect()
+    }
+
+    /// Kinetic, thermal and potential energy (`-G M(r) dm / r` over the zones, with the mass
+    /// inside the zone's middle).
+    pub fn energies(&self) -> (f64, f64, f64) {
+        let (mut kin, mut th, mut pot, mut m) = (0.0, 0.0, 0.0, 0.0);
+        for (k, z) in self.profile().iter().enumerate() {
+            let dm = self.dm[k];
+            let u2 = 0.5 * (self.u[k].powi(2) + self.u[k + 1].powi(2));
+            kin += 0.5 * dm * u2;
+            th += dm * self.e[k];
+            pot -= self.g * (m + 0.5 * dm) * dm / z.r;
+            m += dm;
+        }
+        (kin, th, pot)
+    }
+
+    /// The accretion shock: the zone of the steepest rise of the entropy `P / rho^gamma`
+    /// going inwards, outside the innermost tenth of the zones; its radius and the velocity
+    /// a few zones outside it (the infall just ahead of the shock).
+    pub fn shock(&self) -> (f64, f64) {
+        let z = self.profile();
+        let n = z.len();
+        let mut best = (0.0, n / 10);
+        for k in n / 10..n - 1 {
+            let rise = (z[k].entropy / z[k + 1].entropy).ln();
+            if rise > best.0 {
+                best = (rise, k);
+            }
+        }
+        let k = best.1;
+        let ahead = (k + 4).min(n - 1);
+        (0.5 * (z[k].r + z[k + 1].r), z[ahead].v)
+    }
+}
+
+/// Profile values at radius `r` by linear interpolation between zone radii (the nearest
+/// end value outside them); `f` picks the quantity.
+pub fn interpolate(profile: &[Zone], r: f64, f: impl Fn(&Zone) -> f64) -> f64 {
+    let i = profile.partition_point(|z| z.r < r);
+    if i == 0 {
+        return f(&profile[0]);
+    }
+    if i == profile.len() {
+        return f(&profile[profile.len() - 1]);
+    }
+    let (a, b) = (&profile[i - 1], &profile[i]);
+    let w = (r - a.r) / (b.r - a.r);
+    f(a) * (1.0 - w) + f(b) * w
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Evrard's collapse at t = 0.8 (gamma = 5/3, u = 0.05): the converged 1D solution has
+    /// its accretion shock at r ~ 0.136 with infall ~ -1.6 just outside it (the issue's
+    /// reference facts from the PPM solution of Steinmetz & Müller 1993). At 1000 shells
+    /// (0.001 thick at t = 0) the shock is ~3 zones wide, a few thousandths of its radius,
+    /// so it must lie within 3% of that, the infall likewise; the total energy within 1% of
+    /// its start (the scheme conserves it to second order in the step; the bound).
+    #[test]
+    fn evrard_shock_where_the_literature_puts_it() {
+        let mut s = SphericalGas::evrard(1000, 5.0 / 3.0, 0.05);
+        let e0 = s.energies();
+        let e0 = e0.0 + e0.1 + e0.2;
+        s.advance_to(0.8);
+        let (r_shock, v_ahead) = s.shock();
+        let e1 = s.energies();
+        let e1 = e1.0 + e1.1 + e1.2;
+        eprintln!(
+            "shock r = {r_shock}, infall {v_ahead}, E {e0} -> {e1}, {} steps",
+            s.steps
+        );
+        assert!((r_shock / 0.136 - 1.0).abs() < 0.03, "shock at {r_shock}");
+        assert!((v_ahead / -1.6 - 1.0).abs() < 0.03, "infall {v_ahead}");
+        assert!(((e1 - e0) / e0).abs() < 1e-2, "energy {e0} -> {e1}");
+    }
+
+    /// The gravity and the integrator against a closed form: a cold (e = 0) uniform sphere
+    /// falls freely, every shell to r = r0 cos^2(beta) with beta + sin(beta) cos(beta) =
+    /// (pi/2) t / t_ff; within 0.5% at 0.8 t_ff (the leapfrog's error at these steps is far
+    /// smaller; 0.5% would catch a 1% error in G).
+    #[test]
+    fn cold_uniform_sphere_falls_freely() {
+        let zones = 200;
+        let r: Vec<f64> = (0..=zones).map(|j| j as f64 / zones as f64).collect();
+        // Uniform: M(r) = r^3.
+        let dm: Vec<f64> = (0..zones)
+            .map(|k| r[k + 1].powi(3) - r[k].powi(3))
+            .collect();
+        let mut s = SphericalGas {
+            u: vec![0.0; zones + 1],
+            e: vec![0.0; zones],
+            rho: vec![0.0; zones],
+            r,
+            dm,
+            gamma: 5.0 / 3.0,
+            g: 1.0,
+            time: 0.0,
+            steps: 0,
+        };
+        s.update_density();
+        let t_ff = std::f64::consts::PI / 8f64.sqrt();
+        s.advance_to(0.8 * t_ff);
+        // beta + sin(beta) cos(beta) = 0.8 pi/2 at beta = 0.7567...: r/r0 = cos^2 beta.
+        let target = 0.8 * std::f64::consts::FRAC_PI_2;
+        let (mut lo, mut hi) = (0.0f64, std::f64::consts::FRAC_PI_2);
+        for _ in 0..60 {
+            let m = 0.5 * (lo + hi);
+            if m + m.sin() * m.cos() < target {
+                lo = m;
+            } else {
+                hi = m;
+            }
+        }
+        let want = lo.cos().powi(2);
+        for j in [50, 100, 200] {
+            let got = s.r[j] / (j as f64 / zones as f64);
+            assert!(
+                (got / want - 1.0).abs() < 5e-3,
+                "shell {j}: {got} against {want}"
+            );
+        }
+    }
+}
