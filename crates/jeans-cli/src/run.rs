@@ -578,7 +578,9 @@ fn report_against_reference(sim: &Simulation, reference: &Reference) {
     println!("L1 error against the exact Riemann solution at t = {t} (0.5 <= x <= 1.5, {} particles): density {e_rho:.4}, velocity {e_v:.4}, pressure {e_p:.4}", sel.len());
 }
 
-fn progress_bar(t_end: f64, t: f64) -> ProgressBar {
+/// A bar of 1000 ticks over simulated time, with a message, on a terminal (hidden
+/// otherwise).
+pub(crate) fn time_bar() -> ProgressBar {
     let bar = if std::io::stderr().is_terminal() {
         ProgressBar::new(1000)
     } else {
@@ -590,6 +592,11 @@ fn progress_bar(t_end: f64, t: f64) -> ProgressBar {
         ProgressStyle::with_template("{bar:40.cyan/blue} {percent:>3}% {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
+    bar
+}
+
+fn progress_bar(t_end: f64, t: f64) -> ProgressBar {
+    let bar = time_bar();
     bar.set_message(format!("t = {t} / {t_end}"));
     // A resumed run starts part-way.
     bar.set_position(bar_position(t, t_end));

@@ -4,9 +4,9 @@
 //! tolerance); the checks go to a markdown table and the exit status is non-zero if any
 //! fails.
 
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use jeans::boundary::Boundary;
-use jeans::exact::spherical::{interpolate, SphericalGas, Zone};
+use jeans::exact::spherical::{free_fall_radius, interpolate, SphericalGas, Zone};
 use jeans::gravity::fmm::GravityParams;
 use jeans::hydro::EquationOfState;
 use jeans::integrate::timestep::TimestepParams;
@@ -14,7 +14,6 @@ use jeans::kernel::KernelKind;
 use jeans::sim::{GravityConfig, Simulation, SphConfig};
 use jeans_io::plot::{xy_figure, Curve, XyPanel, COLOURS, MORE_COLOURS};
 use std::fmt::Write as _;
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -169,15 +168,7 @@ fn relative_to(path: &Path, from: &Path) -> String {
 
 /// A progress bar over simulated time (hidden when stderr is not a terminal).
 fn progress(t_end: f64, what: &str) -> ProgressBar {
-    let bar = if std::io::stderr().is_terminal() {
-        ProgressBar::new(1000)
-    } else {
-        ProgressBar::hidden()
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40.cyan/blue} {percent:>3}% {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = crate::run::time_bar();
     bar.set_message(format!("{what}: t = 0 / {t_end:.4}"));
     bar
 }
@@ -207,38 +198,86 @@ const INTERIOR: usize = 3;
 /// shrunk to 0.35 of its radius and its density risen 23-fold.
 const FREE_FALL_END: f64 = 0.9;
 
-/// `r(t) / r(0)` of a pressure-free uniform sphere, for every shell alike: `r = r0 cos^2
-/// beta` with `beta + sin(beta) cos(beta) = (pi/2) t / t_ff` (e.g. Binney & Tremaine 2008,
-/// eq. 2.264, the radial Kepler orbit of zero energy at apocentre `r0`), solved by
-/// bisection (the left side rises monotonically from 0 to pi/2). Zero at and after t_ff.
-pub fn free_fall_radius(t_over_tff: f64) -> f64 {
-    if t_over_tff >= 1.0 {
-        return 0.0;
-    }
-    let target = std::f64::consts::FRAC_PI_2 * t_over_tff.max(0.0);
-    let (mut lo, mut hi) = (0.0f64, std::f64::consts::FRAC_PI_2);
-    for _ in 0..80 {
-        let mid = 0.5 * (lo + hi);
-        if mid + mid.sin() * mid.cos() < target {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    let beta = 0.5 * (lo + hi);
-    beta.cos().powi(2)
+/// The validation problems' gas: isolated, self-gravitating, Wendland C2 with the default
+/// viscosity, adaptive softening (eps = 2h/3), FMM at its defaults, default time steps.
+fn isolated_gas(
+    p: jeans::Particles,
+    eos: EquationOfState,
+    label: &str,
+) -> Result<Simulation, String> {
+    let gravity = GravityConfig {
+        params: GravityParams::default(),
+        softening: 0.0,
+        collisionless_softening: 0.0,
+        adaptive_softening: true,
+    };
+    Simulation::with_gravity(
+        p,
+        jeans::Particles::default(),
+        Boundary::Open,
+        SphConfig::with_kernel(KernelKind::WendlandC2, eos),
+        TimestepParams::default(),
+        0.0,
+        gravity,
+    )
+    .map_err(|e| format!("{label}: {e}"))
+}
+
+/// A column-density render of the gas along z, `width` across, centred on its centre of
+/// mass, to `path`.
+fn render_column_density(
+    sim: &Simulation,
+    width: f64,
+    path: &Path,
+    name: &str,
+) -> Result<(), String> {
+    use jeans_io::render::{figure, picture, Frame, Gas, Quantity, RenderOptions};
+    let p = &sim.particles;
+    let (_, c, _) = centre_of_mass(p);
+    let frame = Frame {
+        gas: Gas {
+            pos: p.pos.clone(),
+            mass: p.mass.clone(),
+            h: p.h.clone(),
+            u: p.u.clone(),
+        },
+        time: sim.time,
+        periodic: None,
+        kernel: sim.config.kernel,
+        units: jeans_io::snapshot::CODE_UNITS,
+        gamma: 5.0 / 3.0,
+        run_name: name.into(),
+        eos: None,
+    };
+    let opts = RenderOptions {
+        quantity: Quantity::ColumnDensity,
+        axis: 2,
+        centre: Some(c),
+        width: Some(width),
+        resolution: 400,
+        mu: 2.33,
+        range: None,
+    };
+    figure(&picture(&frame, &opts), None).write_png(path)
 }
 
 /// Radii about the centre of mass enclosing the mass fractions `shells`.
-fn lagrangian_radii(sim: &Simulation, shells: &[f64]) -> Vec<f64> {
-    let p = &sim.particles;
+/// The total mass and the mass-weighted mean position and velocity of the gas.
+fn centre_of_mass(p: &jeans::Particles) -> (f64, [f64; 3], [f64; 3]) {
     let m: f64 = p.mass.iter().sum();
-    let mut c = [0.0; 3];
-    for (x, &mi) in p.pos.iter().zip(&p.mass) {
+    let (mut c, mut v) = ([0.0; 3], [0.0; 3]);
+    for i in 0..p.len() {
         for k in 0..3 {
-            c[k] += mi * x[k] / m;
+            c[k] += p.mass[i] * p.pos[i][k] / m;
+            v[k] += p.mass[i] * p.vel[i][k] / m;
         }
     }
+    (m, c, v)
+}
+
+fn lagrangian_radii(sim: &Simulation, shells: &[f64]) -> Vec<f64> {
+    let p = &sim.particles;
+    let (m, c, _) = centre_of_mass(p);
     let mut r: Vec<(f64, f64)> = p
         .pos
         .iter()
@@ -289,34 +328,16 @@ impl FreeFallRun {
 /// Pressure-free collapse of a uniform sphere (M = R = G = 1, at rest) from a glass of
 /// about `n` particles, to [`FREE_FALL_END`] t_ff. "Pressure-free" is gas at E_th/|W| =
 /// 1e-4 (isothermal, c_s = 0.00632): its pressure gradient is ~1e-4 of gravity at the
-/// start and falls relative to it as the sphere contracts (rho against rho^(4/3)).
-fn free_fall_run(n: usize, label: &str) -> Result<FreeFallRun, String> {
+/// start and falls relative to it as the sphere contracts (rho against rho^(4/3)). The
+/// last state is rendered (column density) to `render` if given.
+fn free_fall_run(n: usize, label: &str, render: Option<&Path>) -> Result<FreeFallRun, String> {
     let t_ff = std::f64::consts::PI / 8f64.sqrt();
     // |W| = 3/5 G M^2 / R; E_th = 3/2 M c_s^2 for an isothermal gas.
     let c_s = (1e-4 * 0.6 / 1.5f64).sqrt();
     let p = jeans::ics::sphere::uniform_gas_sphere(n, 1.5 * c_s * c_s, 1);
-    let config = SphConfig::with_kernel(
-        KernelKind::WendlandC2,
-        EquationOfState::Isothermal { sound_speed: c_s },
-    );
-    let gravity = GravityConfig {
-        params: GravityParams::default(),
-        softening: 0.0,
-        collisionless_softening: 0.0,
-        adaptive_softening: true,
-    };
     let n = p.len();
     let start = Instant::now();
-    let mut sim = Simulation::with_gravity(
-        p,
-        jeans::Particles::default(),
-        Boundary::Open,
-        config,
-        TimestepParams::default(),
-        0.0,
-        gravity,
-    )
-    .map_err(|e| format!("{label}: {e}"))?;
+    let mut sim = isolated_gas(p, EquationOfState::Isothermal { sound_speed: c_s }, label)?;
     let r0 = lagrangian_radii(&sim, &SHELLS);
     let e0 = sim.budget();
     let t_end = FREE_FALL_END * t_ff;
@@ -337,6 +358,9 @@ fn free_fall_run(n: usize, label: &str) -> Result<FreeFallRun, String> {
         tick(&bar, label, &sim, t_end, start);
     }
     bar.finish_and_clear();
+    if let Some(path) = render {
+        render_column_density(&sim, 1.0, path, "Free fall")?;
+    }
     Ok(FreeFallRun {
         track,
         energy_error,
@@ -350,8 +374,9 @@ fn free_fall_run(n: usize, label: &str) -> Result<FreeFallRun, String> {
 fn free_fall(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     const PROBLEM: &str = "free_fall";
     let start = Instant::now();
-    let fine = free_fall_run(n, PROBLEM)?;
-    let coarse = free_fall_run((n / 8).max(1), "free_fall (n/8)")?;
+    let render = out_dir.join("free_fall_end.png");
+    let fine = free_fall_run(n, PROBLEM, Some(&render))?;
+    let coarse = free_fall_run((n / 8).max(1), "free_fall (n/8)", None)?;
     let wall = start.elapsed().as_secs_f64();
     let all = 0..SHELLS.len();
     let outer = SHELLS.len() - 1;
@@ -467,7 +492,7 @@ fn free_fall(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     .write_png(&figure)?;
     Ok(Outcome {
         checks,
-        figures: vec![figure],
+        figures: vec![figure, render],
         summary: format!(
             "Uniform sphere, M = R = G = 1, at rest, E_th/|W| = 1e-4 (isothermal), from a \
              glass; Wendland C2, artificial viscosity (alpha = 1, Balsara), adaptive \
@@ -511,15 +536,7 @@ type Binned = Vec<(f64, [f64; 3], [f64; 3])>;
 
 fn binned_profiles(sim: &Simulation, reference: &[Zone]) -> Binned {
     let p = &sim.particles;
-    let m: f64 = p.mass.iter().sum();
-    let mut c = [0.0; 3];
-    let mut v = [0.0; 3];
-    for i in 0..p.len() {
-        for k in 0..3 {
-            c[k] += p.mass[i] * p.pos[i][k] / m;
-            v[k] += p.mass[i] * p.vel[i][k] / m;
-        }
-    }
+    let (_, c, v) = centre_of_mass(p);
     let (lo, hi) = (-2.0f64, 0.0f64);
     let mut sums = vec![([0.0; 3], [0.0; 3], 0usize); EVRARD_BINS];
     for i in 0..p.len() {
@@ -572,24 +589,7 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     let ref_profile = reference.profile();
     let p = jeans::ics::sphere::evrard_sphere(n, 0.05, 1);
     let n = p.len();
-    let config =
-        SphConfig::with_kernel(KernelKind::WendlandC2, EquationOfState::Adiabatic { gamma });
-    let gravity = GravityConfig {
-        params: GravityParams::default(),
-        softening: 0.0,
-        collisionless_softening: 0.0,
-        adaptive_softening: true,
-    };
-    let mut sim = Simulation::with_gravity(
-        p,
-        jeans::Particles::default(),
-        Boundary::Open,
-        config,
-        TimestepParams::default(),
-        0.0,
-        gravity,
-    )
-    .map_err(|e| format!("{PROBLEM}: {e}"))?;
+    let mut sim = isolated_gas(p, EquationOfState::Adiabatic { gamma }, PROBLEM)?;
     let e0 = sim.budget();
     let t_compare = 0.8;
     let t_end = 3.0;
@@ -611,6 +611,12 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
             .map_err(|e| format!("{PROBLEM}: step {}: {e}", sim.step))?;
         if binned.is_none() && sim.time >= t_compare * (1.0 - 1e-12) {
             binned = Some(binned_profiles(&sim, &ref_profile));
+            render_column_density(
+                &sim,
+                1.0,
+                &out_dir.join("evrard_t0.8.png"),
+                "Evrard collapse",
+            )?;
         }
         record(&sim, &mut budget);
         let e = budget[budget.len() - 1].1[3];
@@ -618,6 +624,7 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
         tick(&bar, PROBLEM, &sim, t_end, start);
     }
     bar.finish_and_clear();
+    render_column_density(&sim, 2.0, &out_dir.join("evrard_t3.png"), "Evrard collapse")?;
     let binned = binned.unwrap_or_default();
     let l1 = |q: usize| {
         binned.iter().map(|b| (b.1[q] - b.2[q]).abs()).sum::<f64>() / binned.len().max(1) as f64
@@ -741,7 +748,12 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     let wall = start.elapsed().as_secs_f64();
     Ok(Outcome {
         checks,
-        figures: vec![figure, energy_figure],
+        figures: vec![
+            figure,
+            energy_figure,
+            out_dir.join("evrard_t0.8.png"),
+            out_dir.join("evrard_t3.png"),
+        ],
         summary: format!(
             "Evrard (1988): M = R = G = 1, rho ~ 1/r, gamma = 5/3, u = 0.05, at rest; {n} \
              particles (a glass sphere stretched r -> r^1.5), Wendland C2, viscosity alpha \
@@ -755,24 +767,4 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
             sim.step
         ),
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The analytic free fall against its own closed forms: r(0) = 1, t(r = 1/2) =
-    /// (pi/4 + 1/2) / (pi/2) t_ff (beta = pi/4), and r -> 0 at t_ff.
-    #[test]
-    fn free_fall_radius_matches_the_cycloid() {
-        assert!((free_fall_radius(0.0) - 1.0).abs() < 1e-15);
-        let t_half = (std::f64::consts::FRAC_PI_4 + 0.5) / std::f64::consts::FRAC_PI_2;
-        assert!((free_fall_radius(t_half) - 0.5).abs() < 1e-12);
-        assert!(free_fall_radius(0.999_999) < 1e-2);
-        assert_eq!(free_fall_radius(1.0), 0.0);
-        // Early on r = 1 - (t/t_ff)^2 pi^2/8 + ... (constant deceleration GM/R^2 = 1).
-        let t = 1e-3;
-        let expect = 1.0 - 0.5 * (t * std::f64::consts::PI / 8f64.sqrt()).powi(2);
-        assert!((free_fall_radius(t) - expect).abs() < 1e-9);
-    }
 }

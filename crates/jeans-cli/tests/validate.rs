@@ -8,7 +8,7 @@ use common::{jeans, s, scratch, stderr};
 
 /// The free fall at its default N (and its N/8 companion), as `.ci/run` runs it through
 /// the test command: every check within its tolerance, the table lists each check, and the
-/// figure is a PNG.
+/// figures are PNGs.
 #[test]
 fn free_fall_passes_its_checks() {
     let dir = scratch("validate-free-fall");
@@ -21,8 +21,10 @@ fn free_fall_passes_its_checks() {
     assert_eq!(md.matches("| free_fall |").count(), 3, "{md}");
     // The figure link is relative to the table (both in `dir`).
     assert!(md.contains("](free_fall.png)"), "{md}");
-    let png = std::fs::read(dir.join("free_fall.png")).unwrap();
-    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    for f in ["free_fall.png", "free_fall_end.png"] {
+        let png = std::fs::read(dir.join(f)).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{f}");
+    }
 }
 
 /// The Evrard collapse at N = 2000 (the CI's small-N run, ~40 s on 2 cores): the 1D
@@ -35,7 +37,13 @@ fn evrard_small_n_passes_its_checks() {
     let out = String::from_utf8_lossy(&o.stdout).into_owned();
     assert!(o.status.success(), "{out}\n{}", stderr(&o));
     assert!(out.contains("6 checks, 0 failed"), "{out}");
-    for f in ["evrard_profiles.png", "evrard_energy.png", "validation.md"] {
+    for f in [
+        "evrard_profiles.png",
+        "evrard_energy.png",
+        "evrard_t0.8.png",
+        "evrard_t3.png",
+        "validation.md",
+    ] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
 }

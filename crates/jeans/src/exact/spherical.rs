@@ -53,15 +53,21 @@ impl SphericalGas {
     /// on `zones` shells of equal initial thickness (the light inner shells resolve the
     /// core that forms). M = R = G = 1.
     pub fn evrard(zones: usize, gamma: f64, u0: f64) -> Self {
+        // M(r) = r^2.
+        Self::at_rest(zones, gamma, u0, |r| r * r)
+    }
+
+    /// A sphere of radius 1 at rest on `zones` shells of equal thickness, whose mass inside
+    /// radius r is `mass_inside(r)` (G = 1), with specific internal energy `e0`.
+    pub fn at_rest(zones: usize, gamma: f64, e0: f64, mass_inside: impl Fn(f64) -> f64) -> Self {
         let zones = zones.max(2);
         let r: Vec<f64> = (0..=zones).map(|j| j as f64 / zones as f64).collect();
-        // M(r) = r^2.
         let dm: Vec<f64> = (0..zones)
-            .map(|k| r[k + 1].powi(2) - r[k].powi(2))
+            .map(|k| mass_inside(r[k + 1]) - mass_inside(r[k]))
             .collect();
         let mut s = SphericalGas {
             u: vec![0.0; zones + 1],
-            e: vec![u0; zones],
+            e: vec![e0; zones],
             rho: vec![0.0; zones],
             r,
             dm,
@@ -233,6 +239,28 @@ impl SphericalGas {
     }
 }
 
+/// `r(t) / r(0)` of a pressure-free uniform sphere, for every shell alike: `r = r0 cos^2
+/// beta` with `beta + sin(beta) cos(beta) = (pi/2) t / t_ff` (e.g. Binney & Tremaine 2008,
+/// eq. 2.264, the radial Kepler orbit of zero energy at apocentre `r0`), solved by
+/// bisection (the left side rises monotonically from 0 to pi/2). Zero at and after t_ff.
+pub fn free_fall_radius(t_over_tff: f64) -> f64 {
+    if t_over_tff >= 1.0 {
+        return 0.0;
+    }
+    let target = std::f64::consts::FRAC_PI_2 * t_over_tff.max(0.0);
+    let (mut lo, mut hi) = (0.0f64, std::f64::consts::FRAC_PI_2);
+    for _ in 0..80 {
+        let mid = 0.5 * (lo + hi);
+        if mid + mid.sin() * mid.cos() < target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let beta = 0.5 * (lo + hi);
+    beta.cos().powi(2)
+}
+
 /// Profile values at radius `r` by linear interpolation between zone radii (the nearest
 /// end value outside them); `f` picks the quantity.
 pub fn interpolate(profile: &[Zone], r: f64, f: impl Fn(&Zone) -> f64) -> f64 {
@@ -280,40 +308,29 @@ mod tests {
     /// falls freely, every shell to r = r0 cos^2(beta) with beta + sin(beta) cos(beta) =
     /// (pi/2) t / t_ff; within 0.5% at 0.8 t_ff (the leapfrog's error at these steps is far
     /// smaller; 0.5% would catch a 1% error in G).
+    /// The analytic free fall against its own closed forms: r(0) = 1, t(r = 1/2) =
+    /// (pi/4 + 1/2) / (pi/2) t_ff (beta = pi/4), r -> 0 at t_ff, and early on r = 1 - g t^2/2
+    /// with g = GM/R^2 = 1.
+    #[test]
+    fn free_fall_radius_matches_the_cycloid() {
+        assert!((free_fall_radius(0.0) - 1.0).abs() < 1e-15);
+        let t_half = (std::f64::consts::FRAC_PI_4 + 0.5) / std::f64::consts::FRAC_PI_2;
+        assert!((free_fall_radius(t_half) - 0.5).abs() < 1e-12);
+        assert!(free_fall_radius(0.999_999) < 1e-2);
+        assert_eq!(free_fall_radius(1.0), 0.0);
+        let t = 1e-3;
+        let expect = 1.0 - 0.5 * (t * std::f64::consts::PI / 8f64.sqrt()).powi(2);
+        assert!((free_fall_radius(t) - expect).abs() < 1e-9);
+    }
+
     #[test]
     fn cold_uniform_sphere_falls_freely() {
         let zones = 200;
-        let r: Vec<f64> = (0..=zones).map(|j| j as f64 / zones as f64).collect();
         // Uniform: M(r) = r^3.
-        let dm: Vec<f64> = (0..zones)
-            .map(|k| r[k + 1].powi(3) - r[k].powi(3))
-            .collect();
-        let mut s = SphericalGas {
-            u: vec![0.0; zones + 1],
-            e: vec![0.0; zones],
-            rho: vec![0.0; zones],
-            r,
-            dm,
-            gamma: 5.0 / 3.0,
-            g: 1.0,
-            time: 0.0,
-            steps: 0,
-        };
-        s.update_density();
+        let mut s = SphericalGas::at_rest(zones, 5.0 / 3.0, 0.0, |r| r.powi(3));
         let t_ff = std::f64::consts::PI / 8f64.sqrt();
         s.advance_to(0.8 * t_ff);
-        // beta + sin(beta) cos(beta) = 0.8 pi/2 at beta = 0.7567...: r/r0 = cos^2 beta.
-        let target = 0.8 * std::f64::consts::FRAC_PI_2;
-        let (mut lo, mut hi) = (0.0f64, std::f64::consts::FRAC_PI_2);
-        for _ in 0..60 {
-            let m = 0.5 * (lo + hi);
-            if m + m.sin() * m.cos() < target {
-                lo = m;
-            } else {
-                hi = m;
-            }
-        }
-        let want = lo.cos().powi(2);
+        let want = free_fall_radius(0.8);
         for j in [50, 100, 200] {
             let got = s.r[j] / (j as f64 / zones as f64);
             assert!(

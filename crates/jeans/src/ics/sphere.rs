@@ -82,23 +82,7 @@ pub fn rotating_cloud(
     let side = 2.0 / k as f64;
     let (tile, _) =
         super::glass::glass_box(4096, side, seed, 150, crate::kernel::KernelKind::WendlandC2);
-    let mut pos = Vec::new();
-    for i in 0..k {
-        for j in 0..k {
-            for l in 0..k {
-                for x in &tile {
-                    let y = [
-                        -1.0 + i as f64 * side + x[0],
-                        -1.0 + j as f64 * side + x[1],
-                        -1.0 + l as f64 * side + x[2],
-                    ];
-                    if y[0] * y[0] + y[1] * y[1] + y[2] * y[2] < 1.0 {
-                        pos.push(y);
-                    }
-                }
-            }
-        }
-    }
+    let pos = tiled_unit_sphere(&tile, side, k);
     let weights: Vec<f64> = pos
         .iter()
         .map(|x| 1.0 + amplitude * (2.0 * x[1].atan2(x[0])).cos())
@@ -122,24 +106,7 @@ pub fn glass_sphere(n: usize, seed: u64) -> Vec<[f64; 3]> {
     let (tile, _) =
         super::glass::glass_box(TILE, side, seed, 150, crate::kernel::KernelKind::WendlandC2);
     let k = (2.0 / side).ceil() as usize;
-    let mut pos = Vec::new();
-    for i in 0..k {
-        for j in 0..k {
-            for l in 0..k {
-                for x in &tile {
-                    let y = [
-                        -1.0 + i as f64 * side + x[0],
-                        -1.0 + j as f64 * side + x[1],
-                        -1.0 + l as f64 * side + x[2],
-                    ];
-                    if y[0] * y[0] + y[1] * y[1] + y[2] * y[2] < 1.0 {
-                        pos.push(y);
-                    }
-                }
-            }
-        }
-    }
-    pos
+    tiled_unit_sphere(&tile, side, k)
 }
 
 /// A uniform sphere of gas at rest, M = R = 1, about `n` particles of equal mass on
@@ -165,6 +132,29 @@ pub fn evrard_sphere(n: usize, u0: f64, seed: u64) -> crate::Particles {
         *x = [x[0] * s, x[1] * s, x[2] * s];
     }
     p
+}
+
+/// The periodic `tile` (side `side`) repeated `k` times per axis from (-1, -1, -1) and cut
+/// to the unit sphere.
+fn tiled_unit_sphere(tile: &[[f64; 3]], side: f64, k: usize) -> Vec<[f64; 3]> {
+    let mut pos = Vec::new();
+    for i in 0..k {
+        for j in 0..k {
+            for l in 0..k {
+                for x in tile {
+                    let y = [
+                        -1.0 + i as f64 * side + x[0],
+                        -1.0 + j as f64 * side + x[1],
+                        -1.0 + l as f64 * side + x[2],
+                    ];
+                    if y[0] * y[0] + y[1] * y[1] + y[2] * y[2] < 1.0 {
+                        pos.push(y);
+                    }
+                }
+            }
+        }
+    }
+    pos
 }
 
 fn recentre(pos: &mut [[f64; 3]], vel: &mut [[f64; 3]]) {
