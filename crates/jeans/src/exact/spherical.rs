@@ -146,24 +146,21 @@ impl SphericalGas {
     /// order.
     pub fn advance_to(&mut self, t_end: f64) {
         let n = self.zones();
-        let mut acc = vec![0.0; n + 1];
-        let mut pq = vec![0.0; n];
+        let c = 4.0 / 3.0 * std::f64::consts::PI;
+        let (mut acc, mut pq) = (vec![0.0; n + 1], vec![0.0; n]);
+        let (mut q_half, mut v_old, mut p_old) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
         while self.time < t_end {
             let dt = self.timestep().min(t_end - self.time);
-            let q: Vec<f64> = (0..n).map(|k| self.viscosity(k)).collect();
-            for (k, v) in pq.iter_mut().enumerate() {
-                *v = self.pressure(k) + q[k];
-            }
+            self.pressure_plus_viscosity(&mut pq);
             self.accelerations(&pq, &mut acc);
             for j in 1..=n {
                 self.u[j] += 0.5 * dt * acc[j];
             }
-            let q_half: Vec<f64> = (0..n).map(|k| self.viscosity(k)).collect();
-            let c = 4.0 / 3.0 * std::f64::consts::PI;
-            let v_old: Vec<f64> = (0..n)
-                .map(|k| c * (self.r[k + 1].powi(3) - self.r[k].powi(3)))
-                .collect();
-            let p_old: Vec<f64> = (0..n).map(|k| self.pressure(k)).collect();
+            for k in 0..n {
+                q_half[k] = self.viscosity(k);
+                v_old[k] = c * (self.r[k + 1].powi(3) - self.r[k].powi(3));
+                p_old[k] = self.pressure(k);
+            }
             for j in 1..=n {
                 self.r[j] += dt * self.u[j];
             }
@@ -176,16 +173,20 @@ impl SphericalGas {
                 self.e[k] -= (0.5 * (p_old[k] + p_new) + q_half[k]) * dv / self.dm[k];
                 self.e[k] = self.e[k].max(0.0);
             }
-            let q: Vec<f64> = (0..n).map(|k| self.viscosity(k)).collect();
-            for (k, v) in pq.iter_mut().enumerate() {
-                *v = self.pressure(k) + q[k];
-            }
+            self.pressure_plus_viscosity(&mut pq);
             self.accelerations(&pq, &mut acc);
             for j in 1..=n {
                 self.u[j] += 0.5 * dt * acc[j];
             }
             self.time += dt;
             self.steps += 1;
+        }
+    }
+
+    /// `P + q` of every zone at the current state.
+    fn pressure_plus_viscosity(&self, pq: &mut [f64]) {
+        for (k, v) in pq.iter_mut().enumerate() {
+            *v = self.pressure(k) + self.viscosity(k);
         }
     }
 
