@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The problems `jeans validate` knows, in the order `all` runs them.
-pub const PROBLEMS: [&str; 2] = ["free_fall", "evrard"];
+pub const PROBLEMS: [&str; 3] = ["free_fall", "evrard", "polytrope"];
 
 /// One measured figure of a problem against its tolerance.
 pub struct Check {
@@ -79,6 +79,7 @@ pub fn validate(
         let o = pool.install(|| match p {
             "free_fall" => free_fall(n.unwrap_or(FREE_FALL_N), out_dir),
             "evrard" => evrard(n.unwrap_or(EVRARD_N), out_dir),
+            "polytrope" => polytrope(n.unwrap_or(POLYTROPE_N), out_dir),
             _ => unreachable!("every name of PROBLEMS has a run"),
         })?;
         for c in &o.checks {
@@ -764,6 +765,169 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
              the mean over the particles of each of 40 bins in log r (0.01 to 1) that holds \
              any, against the reference's mean at the same radii; L1 = the mean over those \
              bins of the absolute difference.",
+            sim.step
+        ),
+    })
+}
+
+/// Default particle number of the polytrope.
+const POLYTROPE_N: usize = 4_000;
+
+/// The n = 1 polytrope of M = R = G = 1: `rho = (pi/4) sin(pi r) / (pi r)` (the Lane-Emden
+/// solution `theta = sin(xi)/xi`, `xi = pi r`), `P = K rho^2` with `K = 2/pi`.
+fn lane_emden_density(r: f64) -> f64 {
+    let x = std::f64::consts::PI * r;
+    let sinc = if x < 1e-8 { 1.0 } else { x.sin() / x };
+    std::f64::consts::FRAC_PI_4 * sinc.max(0.0)
+}
+
+/// The sound-crossing time of that polytrope, `int_0^R dr / c_s` with `c_s^2 = 2 K rho =
+/// sin(pi r)/(pi r)`, by the midpoint rule in `x` where `r = 1 - x^2` (the integrand is then
+/// finite at the surface).
+fn polytrope_crossing_time() -> f64 {
+    let n = 100_000;
+    (0..n)
+        .map(|i| {
+            let x = (i as f64 + 0.5) / n as f64;
+            let r = 1.0 - x * x;
+            let c2 = 2.0 * 2.0 / std::f64::consts::PI * lane_emden_density(r);
+            2.0 * x / c2.sqrt() / n as f64
+        })
+        .sum()
+}
+
+/// The hydrostatic n = 1 polytrope (gamma = 2, adiabatic) set up from the Lane-Emden
+/// solution and run for 10 sound-crossing times: the kinetic energy must stay below 1e-3
+/// of |W| and the density profile within 5% (L1, 20 bins inside 0.8 R) of Lane-Emden.
+fn polytrope(n: usize, out_dir: &Path) -> Result<Outcome, String> {
+    const PROBLEM: &str = "polytrope";
+    let start = Instant::now();
+    let k_poly = 2.0 / std::f64::consts::PI;
+    // Uniform glass radii r_u -> r with M(r) = (sin(pi r) - pi r cos(pi r)) / pi = r_u^3.
+    let mass_inside = |r: f64| {
+        let x = std::f64::consts::PI * r;
+        (x.sin() - x * x.cos()) / std::f64::consts::PI
+    };
+    let mut p = jeans::ics::sphere::uniform_gas_sphere(n, 0.0, 1);
+    for x in p.pos.iter_mut() {
+        let ru = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
+        let want = ru.powi(3);
+        let (mut lo, mut hi) = (0.0f64, 1.0f64);
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if mass_inside(mid) < want {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let s = if ru > 0.0 { 0.5 * (lo + hi) / ru } else { 0.0 };
+        *x = [x[0] * s, x[1] * s, x[2] * s];
+    }
+    for (u, x) in p.u.iter_mut().zip(&p.pos) {
+        let r = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
+        *u = k_poly * lane_emden_density(r).max(1e-6);
+    }
+    let n = p.len();
+    let mut sim = isolated_gas(p, EquationOfState::Adiabatic { gamma: 2.0 }, PROBLEM)?;
+    // P = K rho^2 at the SPH density: u = K rho (gamma = 2).
+    for i in 0..sim.particles.len() {
+        sim.particles.u[i] = k_poly * sim.particles.rho[i];
+    }
+    sim.compute_forces();
+    let t_sc = polytrope_crossing_time();
+    let t_end = 10.0 * t_sc;
+    let bar = progress(t_end, PROBLEM);
+    let mut kinetic: Vec<(f64, f64)> = vec![(0.0, 0.0)];
+    let mut worst_kinetic: f64 = 0.0;
+    while sim.time < t_end * (1.0 - 1e-12) {
+        sim.step(t_end - sim.time)
+            .map_err(|e| format!("{PROBLEM}: step {}: {e}", sim.step))?;
+        let b = sim.budget();
+        let ratio = b.kinetic / b.potential.abs();
+        worst_kinetic = worst_kinetic.max(ratio);
+        kinetic.push((sim.time / t_sc, ratio));
+        tick(&bar, PROBLEM, &sim, t_end, start);
+    }
+    bar.finish_and_clear();
+    // Binned density against Lane-Emden (mean over each bin's particles of rho / rho_LE).
+    let (_, c, _) = centre_of_mass(&sim.particles);
+    const BINS: usize = 20;
+    let mut sums = vec![(0.0, 0usize); BINS];
+    for i in 0..sim.particles.len() {
+        let x = sim.particles.pos[i];
+        let d = [x[0] - c[0], x[1] - c[1], x[2] - c[2]];
+        let r = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let b = (r / 0.8 * BINS as f64) as usize;
+        if b < BINS {
+            sums[b].0 += sim.particles.rho[i] / lane_emden_density(r) - 1.0;
+            sums[b].1 += 1;
+        }
+    }
+    let used: Vec<(f64, f64)> = sums
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.1 > 0)
+        .map(|(b, s)| ((b as f64 + 0.5) * 0.8 / BINS as f64, s.0 / s.1 as f64))
+        .collect();
+    let l1 = used.iter().map(|u| u.1.abs()).sum::<f64>() / used.len().max(1) as f64;
+    let checks = vec![
+        Check {
+            problem: PROBLEM,
+            name: format!("largest kinetic energy / abs(W) over 10 sound-crossing times, N = {n}"),
+            value: worst_kinetic,
+            tolerance: 1e-3,
+            why: "the issue's bound for a star in equilibrium".into(),
+        },
+        Check {
+            problem: PROBLEM,
+            name: format!("L1 relative density error against Lane-Emden inside 0.8 R after 10 sound-crossing times, N = {n}"),
+            value: l1,
+            tolerance: 0.05,
+            why: "SPH's smoothing over ~2h (0.2 R at this N) flattens the peak and the \
+                  profile's curvature by a few percent; the surface is left out, where the \
+                  kernel deficit is larger"
+                .into(),
+        },
+    ];
+    let figure = out_dir.join("polytrope.png");
+    xy_figure(
+        &format!("n = 1 polytrope, N = {n}: after 10 sound-crossing times"),
+        &[
+            XyPanel {
+                xlabel: "r",
+                ylabel: "rho / rho_Lane-Emden - 1",
+                curves: vec![Curve {
+                    name: "SPH density, binned",
+                    colour: COLOURS[0],
+                    points: used.clone(),
+                }],
+            },
+            XyPanel {
+                xlabel: "t / t_sound-crossing",
+                ylabel: "kinetic / |W|",
+                curves: vec![Curve {
+                    name: "kinetic / |W|",
+                    colour: COLOURS[1],
+                    points: kinetic
+                        .iter()
+                        .step_by((kinetic.len() / 200).max(1))
+                        .copied()
+                        .collect(),
+                }],
+            },
+        ],
+    )
+    .write_png(&figure)?;
+    let wall = start.elapsed().as_secs_f64();
+    Ok(Outcome {
+        checks,
+        figures: vec![figure],
+        summary: format!(
+            "n = 1 polytrope, M = R = G = 1, gamma = 2, P = (2/pi) rho^2, from the \
+             Lane-Emden solution on a stretched glass of {n} particles, u set to K rho at \
+             the SPH density; {} steps to 10 sound-crossing times (t = {t_end:.2}) in \
+             {wall:.0} s.",
             sim.step
         ),
     })

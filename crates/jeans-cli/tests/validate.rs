@@ -48,13 +48,26 @@ fn evrard_small_n_passes_its_checks() {
     }
 }
 
+/// The n = 1 polytrope at its default N = 4000 (~90 s on 2 cores; at N = 2000 the kinetic
+/// energy peaks at 8.2e-4 of |W|, too near the 1e-3 for a CI check): in equilibrium
+/// for 10 sound-crossing times, the density within 5% of Lane-Emden.
+#[test]
+fn polytrope_stays_in_equilibrium() {
+    let dir = scratch("validate-polytrope");
+    let o = jeans(&["validate", "polytrope", "-o", s(&dir)]);
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{out}\n{}", stderr(&o));
+    assert!(out.contains("2 checks, 0 failed"), "{out}");
+    assert!(dir.join("polytrope.png").is_file());
+}
+
 #[test]
 fn unknown_problem_and_zero_particles_are_clear_errors() {
     let dir = scratch("validate-bad");
     for (args, needle) in [
         (
             vec!["validate", "evrad", "-o", s(&dir)],
-            "unknown problem \"evrad\" (one of free_fall, evrard, or all)",
+            "unknown problem \"evrad\" (one of free_fall, evrard, polytrope, or all)",
         ),
         (
             vec!["validate", "free_fall", "--n", "0", "-o", s(&dir)],
