@@ -467,15 +467,11 @@ fn drive(
             snapshots.write(&sim)?;
             next_output = (next_output + interval).min(t_end);
         }
-        let eta = eta_seconds(
+        let eta = eta_text(
             sim.time - time0,
             t_end - sim.time,
             loop_start.elapsed().as_secs_f64(),
         );
-        let eta = eta
-            .and_then(|s| Duration::try_from_secs_f64(s).ok())
-            .map(|d| HumanDuration(d).to_string())
-            .unwrap_or_else(|| "unknown".into());
         bar.set_position(bar_position(sim.time, t_end));
         bar.set_message(format!(
             "t = {:.4} / {t_end}  step {}  dt = {:.2e}  ETA {eta}",
@@ -537,7 +533,15 @@ fn eta_seconds(simulated: f64, left: f64, wall: f64) -> Option<f64> {
     (simulated > 0.0 && eta.is_finite()).then_some(eta)
 }
 
-fn bar_position(t: f64, t_end: f64) -> u64 {
+/// [`eta_seconds`] as a person reads it ("unknown" before any time has passed).
+pub(crate) fn eta_text(simulated: f64, left: f64, wall: f64) -> String {
+    eta_seconds(simulated, left, wall)
+        .and_then(|s| Duration::try_from_secs_f64(s).ok())
+        .map(|d| HumanDuration(d).to_string())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+pub(crate) fn bar_position(t: f64, t_end: f64) -> u64 {
     (t / t_end.max(1e-300) * 1000.0).clamp(0.0, 1000.0) as u64
 }
 

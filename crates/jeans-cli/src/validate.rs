@@ -176,14 +176,11 @@ fn progress(t_end: f64, what: &str) -> ProgressBar {
 
 /// Updates the bar: simulated time, step and the ETA from simulated time per wall second.
 fn tick(bar: &ProgressBar, what: &str, sim: &Simulation, t_end: f64, start: Instant) {
-    let wall = start.elapsed().as_secs_f64();
-    let eta = (sim.time > 0.0).then(|| (t_end - sim.time).max(0.0) * wall / sim.time);
-    bar.set_position((sim.time / t_end * 1000.0).clamp(0.0, 1000.0) as u64);
+    let eta = crate::run::eta_text(sim.time, t_end - sim.time, start.elapsed().as_secs_f64());
+    bar.set_position(crate::run::bar_position(sim.time, t_end));
     bar.set_message(format!(
-        "{what}: t = {:.4} / {t_end:.4}, step {}, ETA {}",
-        sim.time,
-        sim.step,
-        eta.map_or("?".into(), |e| format!("{e:.0} s"))
+        "{what}: t = {:.4} / {t_end:.4}, step {}, ETA {eta}",
+        sim.time, sim.step
     ));
 }
 
@@ -198,6 +195,16 @@ const INTERIOR: usize = 3;
 /// The free fall is followed to this fraction of t_ff ("until near t_ff"): the sphere has
 /// shrunk to 0.35 of its radius and its density risen 23-fold.
 const FREE_FALL_END: f64 = 0.9;
+
+/// The mean of `values`; NaN if there are none (so that a check over nothing fails).
+fn mean(values: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    if n == 0 {
+        f64::NAN
+    } else {
+        sum / n as f64
+    }
+}
 
 /// The validation problems' gas: isolated, self-gravitating, Wendland C2 with the default
 /// viscosity, adaptive softening (eps = 2h/3), FMM at its defaults, default time steps.
@@ -262,7 +269,6 @@ fn render_column_density(
     figure(&picture(&frame, &opts), None).write_png(path)
 }
 
-/// Radii about the centre of mass enclosing the mass fractions `shells`.
 /// The total mass and the mass-weighted mean position and velocity of the gas.
 fn centre_of_mass(p: &jeans::Particles) -> (f64, [f64; 3], [f64; 3]) {
     let m: f64 = p.mass.iter().sum();
@@ -276,6 +282,7 @@ fn centre_of_mass(p: &jeans::Particles) -> (f64, [f64; 3], [f64; 3]) {
     (m, c, v)
 }
 
+/// Radii about the centre of mass enclosing the mass fractions `shells`.
 fn lagrangian_radii(sim: &Simulation, shells: &[f64]) -> Vec<f64> {
     let p = &sim.particles;
     let (m, c, _) = centre_of_mass(p);
@@ -393,8 +400,8 @@ fn free_fall(n: usize, out_dir: &Path) -> Result<Outcome, String> {
             tolerance: 0.02,
             why: "by the shell theorem an interior shell feels only the mass inside it, so \
                   the edge's errors do not reach it; what is left is the glass's density \
-                  noise and the softening near the centre (0.3% measured at N = 1.7e4, 0.8% \
-                  at 2e3)"
+                  noise and the softening near the centre (measured 0.13% at N = 16,000 and \
+                  0.07% at N = 1.4e5)"
                 .into(),
         },
         Check {
@@ -529,6 +536,9 @@ const EVRARD_BINS: usize = 40;
 /// 1e4 at t = 0.8 (the issue's figures): Jeans must do better at the same N.
 const SWIFT_L1: [f64; 3] = [0.28, 0.17, 0.51];
 
+/// The profiles compared, in the order of [`SWIFT_L1`] and of [`Binned`]'s arrays.
+const QUANTITIES: [&str; 3] = ["log10 rho", "v_r", "log10 P"];
+
 /// Binned radial profiles of the gas about its centre of mass, against `reference`: per
 /// bin of log r that holds particles, the mean over its particles of log10 rho, v_r and
 /// log10 P, and the mean of the reference's at the same radii. Returns (bin centre
@@ -626,11 +636,10 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     }
     bar.finish_and_clear();
     render_column_density(&sim, 2.0, &out_dir.join("evrard_t3.png"), "Evrard collapse")?;
-    let binned = binned.unwrap_or_default();
-    let l1 = |q: usize| {
-        binned.iter().map(|b| (b.1[q] - b.2[q]).abs()).sum::<f64>() / binned.len().max(1) as f64
-    };
-    let names = ["log10 rho", "v_r", "log10 P"];
+    let binned =
+        binned.ok_or_else(|| format!("{PROBLEM}: the run never reached t = {t_compare}"))?;
+    // No bin, no comparison: NaN fails the check rather than a mean over nothing passing it.
+    let l1 = |q: usize| mean(binned.iter().map(|b| (b.1[q] - b.2[q]).abs()));
     let mut checks = vec![
         Check {
             problem: PROBLEM,
@@ -638,8 +647,8 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
             value: (r_shock / 0.136 - 1.0).abs(),
             tolerance: 0.03,
             why: "the converged 1D solution's shock (Steinmetz & Müller 1993, as the issue \
-                  quotes it); the reference's shock is ~3 shells wide, a few thousandths of \
-                  its radius"
+                  quotes it); the reference moves its shock by 0.4% from 1000 to 2000 \
+                  shells, and the literature's figures have two digits"
                 .into(),
         },
         Check {
@@ -655,7 +664,7 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
             problem: PROBLEM,
             name: format!(
                 "L1 error of binned {} at t = 0.8 against the 1D reference, N = {n} ({} bins)",
-                names[q],
+                QUANTITIES[q],
                 binned.len()
             ),
             value: l1(q),
@@ -674,11 +683,10 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
         why: "the issue's bound: total energy conserved to better than 1% up to t = 3".into(),
     });
     let figure = out_dir.join("evrard_profiles.png");
-    let ylabels = ["log10 rho", "v_r", "log10 P"];
     let panels: Vec<XyPanel> = (0..3)
         .map(|q| XyPanel {
             xlabel: "log10 r",
-            ylabel: ylabels[q],
+            ylabel: QUANTITIES[q],
             curves: vec![
                 Curve {
                     name: "Jeans (SPH), binned",
@@ -773,14 +781,6 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
 /// Default particle number of the polytrope.
 const POLYTROPE_N: usize = 4_000;
 
-/// The n = 1 polytrope of M = R = G = 1: `rho = (pi/4) sin(pi r) / (pi r)` (the Lane-Emden
-/// solution `theta = sin(xi)/xi`, `xi = pi r`), `P = K rho^2` with `K = 2/pi`.
-fn lane_emden_density(r: f64) -> f64 {
-    let x = std::f64::consts::PI * r;
-    let sinc = if x < 1e-8 { 1.0 } else { x.sin() / x };
-    std::f64::consts::FRAC_PI_4 * sinc.max(0.0)
-}
-
 /// The sound-crossing time of that polytrope, `int_0^R dr / c_s` with `c_s^2 = 2 K rho =
 /// sin(pi r)/(pi r)`, by the midpoint rule in `x` where `r = 1 - x^2` (the integrand is then
 /// finite at the surface).
@@ -790,7 +790,8 @@ fn polytrope_crossing_time() -> f64 {
         .map(|i| {
             let x = (i as f64 + 0.5) / n as f64;
             let r = 1.0 - x * x;
-            let c2 = 2.0 * 2.0 / std::f64::consts::PI * lane_emden_density(r);
+            let c2 =
+                2.0 * jeans::ics::sphere::POLYTROPE_K * jeans::ics::sphere::lane_emden_density(r);
             2.0 * x / c2.sqrt() / n as f64
         })
         .sum()
@@ -802,35 +803,12 @@ fn polytrope_crossing_time() -> f64 {
 fn polytrope(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     const PROBLEM: &str = "polytrope";
     let start = Instant::now();
-    let k_poly = 2.0 / std::f64::consts::PI;
-    // Uniform glass radii r_u -> r with M(r) = (sin(pi r) - pi r cos(pi r)) / pi = r_u^3.
-    let mass_inside = |r: f64| {
-        let x = std::f64::consts::PI * r;
-        (x.sin() - x * x.cos()) / std::f64::consts::PI
-    };
-    let mut p = jeans::ics::sphere::uniform_gas_sphere(n, 0.0, 1);
-    for x in p.pos.iter_mut() {
-        let ru = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
-        let want = ru.powi(3);
-        let (mut lo, mut hi) = (0.0f64, 1.0f64);
-        for _ in 0..60 {
-            let mid = 0.5 * (lo + hi);
-            if mass_inside(mid) < want {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        let s = if ru > 0.0 { 0.5 * (lo + hi) / ru } else { 0.0 };
-        *x = [x[0] * s, x[1] * s, x[2] * s];
-    }
-    for (u, x) in p.u.iter_mut().zip(&p.pos) {
-        let r = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
-        *u = k_poly * lane_emden_density(r).max(1e-6);
-    }
+    let k_poly = jeans::ics::sphere::POLYTROPE_K;
+    let p = jeans::ics::sphere::polytrope_sphere(n, 1);
     let n = p.len();
     let mut sim = isolated_gas(p, EquationOfState::Adiabatic { gamma: 2.0 }, PROBLEM)?;
-    // P = K rho^2 at the SPH density: u = K rho (gamma = 2).
+    // P = K rho^2 at the SPH density, not at the Lane-Emden one the set-up used (the two
+    // differ most at the smoothed surface): u = K rho (gamma = 2), and the forces again.
     for i in 0..sim.particles.len() {
         sim.particles.u[i] = k_poly * sim.particles.rho[i];
     }
@@ -860,7 +838,7 @@ fn polytrope(n: usize, out_dir: &Path) -> Result<Outcome, String> {
         let r = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
         let b = (r / 0.8 * BINS as f64) as usize;
         if b < BINS {
-            sums[b].0 += sim.particles.rho[i] / lane_emden_density(r) - 1.0;
+            sums[b].0 += sim.particles.rho[i] / jeans::ics::sphere::lane_emden_density(r) - 1.0;
             sums[b].1 += 1;
         }
     }
@@ -870,7 +848,7 @@ fn polytrope(n: usize, out_dir: &Path) -> Result<Outcome, String> {
         .filter(|(_, s)| s.1 > 0)
         .map(|(b, s)| ((b as f64 + 0.5) * 0.8 / BINS as f64, s.0 / s.1 as f64))
         .collect();
-    let l1 = used.iter().map(|u| u.1.abs()).sum::<f64>() / used.len().max(1) as f64;
+    let l1 = mean(used.iter().map(|u| u.1.abs()));
     let checks = vec![
         Check {
             problem: PROBLEM,
@@ -884,9 +862,10 @@ fn polytrope(n: usize, out_dir: &Path) -> Result<Outcome, String> {
             name: format!("L1 relative density error against Lane-Emden inside 0.8 R after 10 sound-crossing times, N = {n}"),
             value: l1,
             tolerance: 0.05,
-            why: "SPH's smoothing over ~2h (0.2 R at this N) flattens the peak and the \
-                  profile's curvature by a few percent; the surface is left out, where the \
-                  kernel deficit is larger"
+            why: "measured: the whole profile settles ~1.7% below Lane-Emden at N = 4000 \
+                  (2.4% at 2000), as the star expands a little at its smoothed surface; 5% \
+                  bounds that with room; the surface itself, where the kernel's deficit is \
+                  larger, is left out"
                 .into(),
         },
     ];

@@ -27,7 +27,7 @@ fn free_fall_passes_its_checks() {
     }
 }
 
-/// The Evrard collapse at N = 2000 (the CI's small-N run, ~40 s on 2 cores): the 1D
+/// The Evrard collapse at N = 2000 (the CI's small-N run, ~60 s on 2 cores): the 1D
 /// reference's shock where the literature puts it, the binned profiles within the (N-scaled)
 /// SWIFT figures, the energy to 1% up to t = 3; both figures written.
 #[test]

@@ -1,8 +1,7 @@
 //! A reference for spherically symmetric, self-gravitating ideal gas: one-dimensional
 //! Lagrangian hydrodynamics on mass shells, the staggered scheme of von Neumann & Richtmyer
-//! (1950) with their quadratic artificial viscosity plus a linear term (e.g. Bowers &
-//! Wilson 1991, *Numerical Modeling in Applied Physics and Astrophysics*, §4.2), and the
-//! exact gravity of shells, `g(r) = -G M(r) / r^2`. It is not an exact solution: run at
+//! (1950, J. Appl. Phys. 21, 232) with their quadratic artificial viscosity plus a linear
+//! term, and the exact gravity of shells, `g(r) = -G M(r) / r^2`. It is not an exact solution: run at
 //! thousands of shells, its converged profiles are the reference of the Evrard (1988)
 //! collapse, as the 1D PPM solution of Steinmetz & Müller (1993) is in the literature.
 //!
@@ -96,15 +95,19 @@ impl SphericalGas {
         (self.gamma - 1.0) * self.rho[k] * self.e[k]
     }
 
+    fn sound_speed(&self, k: usize) -> f64 {
+        (self.gamma * self.pressure(k) / self.rho[k])
+            .max(0.0)
+            .sqrt()
+    }
+
     /// The artificial viscosity of zone `k` (zero unless it is being compressed).
     fn viscosity(&self, k: usize) -> f64 {
         let du = self.u[k + 1] - self.u[k];
         if du >= 0.0 {
             return 0.0;
         }
-        let c = (self.gamma * self.pressure(k) / self.rho[k])
-            .max(0.0)
-            .sqrt();
+        let c = self.sound_speed(k);
         self.rho[k] * (Q_QUADRATIC * du * du + Q_LINEAR * c * du.abs())
     }
 
@@ -130,9 +133,7 @@ impl SphericalGas {
         let mut dt = f64::INFINITY;
         for k in 0..self.zones() {
             let dr = self.r[k + 1] - self.r[k];
-            let c = (self.gamma * self.pressure(k) / self.rho[k])
-                .max(0.0)
-                .sqrt();
+            let c = self.sound_speed(k);
             let du = (self.u[k + 1] - self.u[k]).min(0.0).abs();
             dt = dt.min(COURANT * dr / (c + 4.0 * Q_QUADRATIC.sqrt() * du + 1e-300));
         }
@@ -241,9 +242,9 @@ impl SphericalGas {
 }
 
 /// `r(t) / r(0)` of a pressure-free uniform sphere, for every shell alike: `r = r0 cos^2
-/// beta` with `beta + sin(beta) cos(beta) = (pi/2) t / t_ff` (e.g. Binney & Tremaine 2008,
-/// eq. 2.264, the radial Kepler orbit of zero energy at apocentre `r0`), solved by
-/// bisection (the left side rises monotonically from 0 to pi/2). Zero at and after t_ff.
+/// beta` with `beta + sin(beta) cos(beta) = (pi/2) t / t_ff`, the parametric solution of
+/// `d^2 r/dt^2 = -G M / r^2` from rest at `r0` (the radial orbit of a shell whose enclosed
+/// mass stays `M`), solved by bisection (the left side rises monotonically from 0 to pi/2). Zero at and after t_ff.
 pub fn free_fall_radius(t_over_tff: f64) -> f64 {
     if t_over_tff >= 1.0 {
         return 0.0;
@@ -283,10 +284,11 @@ mod tests {
 
     /// Evrard's collapse at t = 0.8 (gamma = 5/3, u = 0.05): the converged 1D solution has
     /// its accretion shock at r ~ 0.136 with infall ~ -1.6 just outside it (the issue's
-    /// reference facts from the PPM solution of Steinmetz & Müller 1993). At 1000 shells
-    /// (0.001 thick at t = 0) the shock is ~3 zones wide, a few thousandths of its radius,
-    /// so it must lie within 3% of that, the infall likewise; the total energy within 1% of
-    /// its start (the scheme conserves it to second order in the step; the bound).
+    /// reference facts from the PPM solution of Steinmetz & Müller 1993). Measured: 0.1372
+    /// and -1.602 at 1000 shells, 0.1367 and -1.613 at 2000 (the validation's), so the
+    /// shock moves by 0.4% on doubling the shells; 3% leaves room for that and for the
+    /// two-figure reading of the literature's values. The total energy within 1% of its
+    /// start (measured 1.6e-3; the bound).
     #[test]
     fn evrard_shock_where_the_literature_puts_it() {
         let mut s = SphericalGas::evrard(1000, 5.0 / 3.0, 0.05);

@@ -114,8 +114,8 @@ pub fn glass_sphere(n: usize, seed: u64) -> Vec<[f64; 3]> {
 pub fn uniform_gas_sphere(n: usize, u0: f64, seed: u64) -> crate::Particles {
     let pos = glass_sphere(n, seed);
     let m = 1.0 / pos.len().max(1) as f64;
-    let mut p =
-        crate::Particles::from_state(pos.clone(), vec![[0.0; 3]; pos.len()], vec![m; pos.len()]);
+    let n = pos.len();
+    let mut p = crate::Particles::from_state(pos, vec![[0.0; 3]; n], vec![m; n]);
     p.u = vec![u0; p.len()];
     p
 }
@@ -130,6 +130,49 @@ pub fn evrard_sphere(n: usize, u0: f64, seed: u64) -> crate::Particles {
         let r = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
         let s = r.sqrt();
         *x = [x[0] * s, x[1] * s, x[2] * s];
+    }
+    p
+}
+
+/// `K` of the n = 1 polytrope of M = R = G = 1, `P = K rho^2`: the Lane-Emden radius
+/// `R = pi sqrt(K / (2 pi G))` is 1 for `K = 2/pi`.
+pub const POLYTROPE_K: f64 = 2.0 / std::f64::consts::PI;
+
+/// The density of that polytrope, `rho = (pi/4) sin(pi r) / (pi r)` (the Lane-Emden
+/// solution `theta = sin(xi)/xi` with `xi = pi r`, and `rho_c = pi/4` for M = 1); zero
+/// outside r = 1.
+pub fn lane_emden_density(r: f64) -> f64 {
+    let x = std::f64::consts::PI * r;
+    let sinc = if x < 1e-8 { 1.0 } else { x.sin() / x };
+    std::f64::consts::FRAC_PI_4 * sinc.max(0.0)
+}
+
+/// The n = 1 polytrope (M = R = G = 1) at rest, about `n` particles: the uniform glass
+/// sphere of [`uniform_gas_sphere`] stretched radially so that the mass inside r_u^3 lies
+/// inside r, `M(r) = (sin(pi r) - pi r cos(pi r)) / pi` (by bisection), and
+/// `u = K rho_LE(r)` (floored at 1e-6 K so that the surface particles have u > 0), which
+/// is `P = K rho^2` for gamma = 2.
+pub fn polytrope_sphere(n: usize, seed: u64) -> crate::Particles {
+    let mass_inside = |r: f64| {
+        let x = std::f64::consts::PI * r;
+        (x.sin() - x * x.cos()) / std::f64::consts::PI
+    };
+    let mut p = uniform_gas_sphere(n, 0.0, seed);
+    for (x, u) in p.pos.iter_mut().zip(p.u.iter_mut()) {
+        let ru = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
+        let (mut lo, mut hi) = (0.0f64, 1.0f64);
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if mass_inside(mid) < ru.powi(3) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let r = 0.5 * (lo + hi);
+        let s = if ru > 0.0 { r / ru } else { 0.0 };
+        *x = [x[0] * s, x[1] * s, x[2] * s];
+        *u = POLYTROPE_K * lane_emden_density(r).max(1e-6);
     }
     p
 }
