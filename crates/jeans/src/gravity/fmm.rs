@@ -8,6 +8,12 @@
 //! The walk is split across threads as in [`crate::tree::walk`]: tasks that run at once own
 //! disjoint subtrees, hence disjoint nodes and particles, and each receives its
 //! contributions in an order fixed by the tree alone.
+//!
+//! With a subset of sinks (the active particles of individual time steps,
+//! [`fmm_gravity_active`]) the walk leaves out every interaction whose two sides hold no
+//! sink, and of the others the half that no sink receives; the downward pass visits only
+//! nodes with sinks. Each sink thus takes the same terms in the same order as in
+//! [`fmm_gravity`], hence the same bits.
 
 use super::multipole::Tables;
 use super::simd;
@@ -150,6 +156,55 @@ pub fn fmm_gravity(
     eps: &[f64],
     params: &GravityParams,
 ) -> Result<GravityResult, String> {
+    solve(tree, pos, mass, eps, params, None)
+}
+
+/// As [`fmm_gravity`], but accelerations and potentials are computed only for the particles
+/// with `active[i]` (tree order); the others' entries are zero. Every particle is a source,
+/// at its given position (the sinks of individual time steps, with all particles drifted to
+/// the current time).
+///
+/// An active particle's acceleration and potential equal [`fmm_gravity`]'s bit for bit: the
+/// walk takes the same interactions in the same order and only leaves out those no sink
+/// receives, and of a mutual one the side without sinks: the P2P rows or sink-buffer
+/// entries of its particles, its M2P, its L2L and L2P. (The vector kernels' lanes are
+/// independent, so a sink's sums do not depend on which particles share its lanes; only
+/// AVX2's P2P takes the exact division for a group of four lanes when one has `r^2` outside
+/// `[1e-30, 1e30]`, where equality may fail.) An M2L or P2L with a sink on one side still
+/// runs the mutual kernel, there being no one-sided one, and adds only that side.
+/// The counts are of the work done (one per M2L, M2P particle and P2P pair computed).
+/// Cost: the upward pass is over all nodes, as are the tolerance criterion's first solve
+/// and O(N) bookkeeping; the walk and the downward pass scale with the cells and leaves
+/// that hold sinks, so clustered sinks are cheap and scattered ones less so (Plummer
+/// N = 2e5, one thread: the innermost 1% in 0.05 of `fmm_gravity`'s time, a random 1% in
+/// 0.3-0.4, a random 10% in 0.7-0.8, where nearly every cell pair has a sink side).
+pub fn fmm_gravity_active(
+    tree: &Tree,
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    eps: &[f64],
+    params: &GravityParams,
+    active: &[bool],
+) -> Result<GravityResult, String> {
+    if active.len() != pos.len() {
+        return Err(format!(
+            "gravity: {} activity flags for {} particles",
+            active.len(),
+            pos.len()
+        ));
+    }
+    solve(tree, pos, mass, eps, params, Some(active))
+}
+
+/// [`fmm_gravity_active`], every particle a sink where `active` is `None`.
+fn solve(
+    tree: &Tree,
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    eps: &[f64],
+    params: &GravityParams,
+    active: Option<&[bool]>,
+) -> Result<GravityResult, String> {
     if let Boundary::Periodic(_) = tree.boundary {
         return Err("gravity: periodic boxes need Ewald summation, which is not implemented; use an open boundary".into());
     }
@@ -170,13 +225,29 @@ pub fn fmm_gravity(
     if n == 0 {
         return Ok(GravityResult::default());
     }
+    if let Some(tol) = params.tolerance {
+        if !(tol > 0.0 && tol.is_finite()) {
+            return Err(format!("gravity: tolerance = {tol} must be finite and > 0"));
+        }
+    }
+    if active.is_some_and(|a| !a.contains(&true)) {
+        return Ok(GravityResult {
+            acc: vec![[0.0; 3]; n],
+            pot: vec![0.0; n],
+            ..GravityResult::default()
+        });
+    }
     let leaves = GravityLeaves::new(tree, params.leaf_size);
     let amin = match params.tolerance {
         None => None,
-        Some(tol) if tol > 0.0 && tol.is_finite() => {
+        Some(tol) => {
             // A cheap first solve (order 2, theta 0.7: 99th percentile error ~1e-1) estimates
             // |a| well enough for the criterion, whose error estimate is itself good to a
-            // factor of a few.
+            // factor of a few. It is done for every particle, also with few sinks: the
+            // criterion is mutual (`acceptable` bounds the error on both sides), so the
+            // smallest |a| of a cell without sinks still decides whether a cell with sinks
+            // takes it by M2L; leaving it out would change the interaction list, and the
+            // sinks' results would no longer equal those of `fmm_gravity`.
             let rough = GravityParams {
                 order: 2,
                 theta: 0.7,
@@ -185,7 +256,7 @@ pub fn fmm_gravity(
                 g: params.g,
                 leaf_size: params.leaf_size,
             };
-            let first = fmm_gravity(tree, pos, mass, eps, &rough)?;
+            let first = solve(tree, pos, mass, eps, &rough, None)?;
             let mut amin = vec![f64::INFINITY; tree.nodes.len()];
             for i in (0..tree.nodes.len()).rev() {
                 let node = tree.nodes[i];
@@ -207,7 +278,6 @@ pub fn fmm_gravity(
             }
             Some((tol, amin))
         }
-        Some(tol) => return Err(format!("gravity: tolerance = {tol} must be finite and > 0")),
     };
     let t = Tables::new(params.order);
     let mut up = upward(tree, &leaves, &t, pos, mass, eps);
@@ -215,6 +285,7 @@ pub fn fmm_gravity(
     if let Some((tol, amin)) = amin {
         up.tolerance = Some((tol, amin, params.order as i32, params.g));
     }
+    let sinks = Sinks::new(tree, &leaves, &up.slot, up.nsub[0] as usize, n, active);
     let walk = Walk {
         tree,
         t: &t,
@@ -231,6 +302,7 @@ pub fn fmm_gravity(
         },
         isa: simd::isa(),
         leaf: &leaves.leaf,
+        sinks: &sinks,
     };
     // Local expansions only where the walk goes (not below gravity leaves).
     let n_active = up.nsub[0] as usize;
@@ -250,13 +322,87 @@ pub fn fmm_gravity(
     // Downward pass: each parent's expansion is complete before its children's.
     let mut scratch = DownScratch::new(t.len());
     walk.downward(0, &mut root, &mut scratch);
+    // The walk may leave partial sums at particles that are not sinks (of mutual kernels
+    // it ran whole): zero them.
+    let sink = |i: usize| active.is_none_or(|a| a[i]);
     Ok(GravityResult {
-        acc: parts.iter().map(|p| p.acc).collect(),
-        pot: parts.iter().map(|p| p.pot).collect(),
+        acc: (parts.iter().enumerate())
+            .map(|(i, p)| if sink(i) { p.acc } else { [0.0; 3] })
+            .collect(),
+        pot: (parts.iter().enumerate())
+            .map(|(i, p)| if sink(i) { p.pot } else { 0.0 })
+            .collect(),
         m2l: counts.iter().map(|n| n.m2l).sum(),
         m2p: counts.iter().map(|n| n.m2p).sum(),
         p2p_pairs: counts.iter().map(|n| n.p2p).sum(),
     })
+}
+
+/// A node holds no sinks, some, or only sinks ([`Sinks::node`]).
+const NO_SINKS: u8 = 0;
+const SOME_SINKS: u8 = 1;
+const ALL_SINKS: u8 = 2;
+
+/// The particles whose field is wanted (the sinks), per node: the walk skips what no sink
+/// receives.
+struct Sinks {
+    /// Per tree node (visited ones only): [`NO_SINKS`], [`SOME_SINKS`] or [`ALL_SINKS`].
+    node: Vec<u8>,
+    /// The same by slot, for the M2L queue (which holds slots).
+    slot: Vec<u8>,
+    /// Sinks before each tree-order particle (`n + 1` entries): those of node i are
+    /// `list[before[start]..before[end]]`.
+    before: Vec<u32>,
+    /// The sinks' tree-order indices, increasing.
+    list: Vec<u32>,
+}
+
+impl Sinks {
+    fn new(
+        tree: &Tree,
+        leaves: &GravityLeaves,
+        slot: &[u32],
+        n_slots: usize,
+        n: usize,
+        active: Option<&[bool]>,
+    ) -> Sinks {
+        let mut before = Vec::with_capacity(n + 1);
+        let mut list = Vec::with_capacity(active.map_or(n, |_| 0));
+        before.push(0);
+        for i in 0..n {
+            if active.is_none_or(|a| a[i]) {
+                list.push(i as u32);
+            }
+            before.push(list.len() as u32);
+        }
+        let mut node = vec![NO_SINKS; tree.nodes.len()];
+        let mut by_slot = vec![NO_SINKS; n_slots];
+        for (i, nd) in tree.nodes.iter().enumerate() {
+            if !leaves.active[i] {
+                continue;
+            }
+            let r = nd.range();
+            let k = (before[r.end] - before[r.start]) as usize;
+            node[i] = match k {
+                0 => NO_SINKS,
+                k if k == r.len() => ALL_SINKS,
+                _ => SOME_SINKS,
+            };
+            by_slot[slot[i] as usize] = node[i];
+        }
+        Sinks {
+            node,
+            slot: by_slot,
+            before,
+            list,
+        }
+    }
+
+    /// The sinks of node i (tree-order indices).
+    fn of(&self, tree: &Tree, i: usize) -> &[u32] {
+        let r = tree.nodes[i].range();
+        &self.list[self.before[r.start] as usize..self.before[r.end] as usize]
+    }
 }
 
 /// Which nodes the FMM treats as leaves (`leaf`: a tree leaf, or at most `leaf_size`
@@ -462,6 +608,7 @@ struct Walk<'a> {
     isa: simd::Isa,
     /// Gravity leaves ([`GravityLeaves`]).
     leaf: &'a [bool],
+    sinks: &'a Sinks,
 }
 
 /// An accepted cell pair whose M2L waits for a full batch: the slots of a, in the first
@@ -497,6 +644,33 @@ struct Side {
 /// Largest leaf the vectorised P2P takes (larger ones use the scalar loop).
 const P2P_MAX: usize = 64;
 
+/// Coefficients of the compact layout at the highest order, `(p + 1)^2`.
+const MAX_COMPACT: usize = (super::multipole::MAX_ORDER + 1) * (super::multipole::MAX_ORDER + 1);
+
+/// [`simd::add_lanes_to_rows`] of the first `len` lanes for the lanes with their bit set in
+/// `want` only. Each coefficient takes its lanes' terms in increasing lane order, as there,
+/// so the sums are the same bit for bit.
+fn add_wanted_lanes(
+    isa: simd::Isa,
+    lanes: &[simd::Lane8],
+    at: &[usize; simd::BATCH],
+    len: usize,
+    want: u32,
+    dst: &mut [f64],
+) {
+    if want == (1u32 << len) - 1 {
+        simd::add_lanes_to_rows(isa, lanes, at, len, dst);
+        return;
+    }
+    for (l, &a) in at.iter().enumerate().take(len) {
+        if want >> l & 1 == 1 {
+            for (d, v) in dst[a..a + lanes.len()].iter_mut().zip(lanes) {
+                *d += v[l];
+            }
+        }
+    }
+}
+
 impl Walk<'_> {
     /// Splits the outputs of subtree `i` (whose first entries are node i's) into those of
     /// its children's subtrees.
@@ -529,6 +703,10 @@ impl Walk<'_> {
 
     fn self_interaction(&self, i: usize, sub: &mut Sub) {
         let node = &self.tree.nodes[i];
+        if self.sinks.node[i] == NO_SINKS {
+            // Every pair within has no sink on either side.
+            return;
+        }
         if self.leaf[i] {
             self.p2p_self(i, &mut sub.counts[0], sub.parts);
             return;
@@ -567,23 +745,36 @@ impl Walk<'_> {
         sa.counts[0].m2l += q.len() as u64;
         let (sa0, sb0) = (self.up.slot[a0] as usize, self.up.slot[b0] as usize);
         let reduced = &self.up.reduced;
+        // A side without sinks takes no local expansion: its half of the mutual kernel
+        // goes to a spare (there is no one-sided kernel; the walk queued only pairs with
+        // sinks on at least one side).
+        let wanted = |slot: u32| self.sinks.slot[slot as usize] != NO_SINKS;
         if self.isa != simd::Isa::Avx512 {
             // Eight lanes of f64 fill 16 AVX2 registers twice over: the batched kernel
             // spills and is slower there than one pair at a time (measured, N = 1e6,
             // p = 5, theta 0.65, one thread, CPU time of the whole force: AVX2 3.25
             // against 3.13 us per particle, portable code 6.87 against 5.36).
             let mut d = [0.0; 165];
+            let (mut spare_a, mut spare_b) = ([0.0; MAX_COMPACT], [0.0; MAX_COMPACT]);
             for e in q {
                 let (ia, ib) = (e.a as usize * nc, e.b as usize * nc);
                 let (oa, ob) = ((e.a as usize - sa0) * nc, (e.b as usize - sb0) * nc);
                 self.t.derivatives_reduced(e.r, &mut d[..nt]);
+                let la = match wanted(e.a) {
+                    true => &mut sa.local[oa..oa + nc],
+                    false => &mut spare_a[..nc],
+                };
+                let lb = match wanted(e.b) {
+                    true => &mut sb.local[ob..ob + nc],
+                    false => &mut spare_b[..nc],
+                };
                 self.t.m2l_mutual_reduced(
                     &d[..nt],
                     self.g,
                     &reduced[ia..ia + nc],
                     &reduced[ib..ib + nc],
-                    &mut sa.local[oa..oa + nc],
-                    &mut sb.local[ob..ob + nc],
+                    la,
+                    lb,
                 );
             }
             return;
@@ -604,20 +795,24 @@ impl Walk<'_> {
                 let (mut ia, mut ib) =
                     ([chunk[0].a as usize * nc; B], [chunk[0].b as usize * nc; B]);
                 let (mut oa, mut ob) = ([0; B], [0; B]);
+                // The lanes whose side a (b) has sinks.
+                let (mut want_a, mut want_b) = (0u32, 0u32);
                 for (l, e) in chunk.iter().enumerate() {
                     for k in 0..3 {
                         r[k][l] = e.r[k];
                     }
                     (ia[l], ib[l]) = (e.a as usize * nc, e.b as usize * nc);
                     (oa[l], ob[l]) = ((e.a as usize - sa0) * nc, (e.b as usize - sb0) * nc);
+                    want_a |= (wanted(e.a) as u32) << l;
+                    want_b |= (wanted(e.b) as u32) << l;
                 }
                 simd::rows_to_lanes(self.isa, reduced, &ia, ma);
                 simd::rows_to_lanes(self.isa, reduced, &ib, mb);
                 simd::m2l_batch(self.isa, self.t.order, r, self.g, ma, mb, la, lb);
                 // sa and sb are disjoint, so adding all of a's lanes first keeps each
                 // coefficient's order of terms.
-                simd::add_lanes_to_rows(self.isa, la, &oa, chunk.len(), sa.local);
-                simd::add_lanes_to_rows(self.isa, lb, &ob, chunk.len(), sb.local);
+                add_wanted_lanes(self.isa, la, &oa, chunk.len(), want_a, sa.local);
+                add_wanted_lanes(self.isa, lb, &ob, chunk.len(), want_b, sb.local);
             }
         });
     }
@@ -666,6 +861,9 @@ impl Walk<'_> {
     }
 
     fn mutual(&self, a: usize, sa: &mut Sub, b: usize, sb: &mut Sub, q: &mut Vec<M2lPair>) {
+        if self.sinks.node[a] == NO_SINKS && self.sinks.node[b] == NO_SINKS {
+            return;
+        }
         if let Some(r) = self.accept(a, b) {
             q.push(M2lPair {
                 a: self.up.slot[a],
@@ -759,6 +957,10 @@ impl Walk<'_> {
         let (nt, nc) = (self.t.len(), self.t.compact_len());
         let ib = self.up.slot[b] as usize * nc;
         let mb = &self.up.reduced[ib..ib + nc];
+        if self.sinks.node[b] == NO_SINKS {
+            self.m2p_sinks(a, pa, zb, mb, &mut sb.counts[0]);
+            return true;
+        }
         sb.counts[0].m2p += range.len() as u64;
         let lb_node = &mut sb.local[..nc];
         if self.isa != simd::Isa::Avx512 {
@@ -816,6 +1018,74 @@ impl Walk<'_> {
         true
     }
 
+    /// The M2P of [`Self::leaf_cell`] at leaf A's sinks alone, for a cell B without sinks
+    /// (whose P2L no one wants): the same arithmetic per lane or particle, so the same bits.
+    fn m2p_sinks(
+        &self,
+        a: usize,
+        pa: &mut [ParticleAcc],
+        zb: [f64; 3],
+        mb: &[f64],
+        nb: &mut Counts,
+    ) {
+        let list = self.sinks.of(self.tree, a);
+        let start = self.tree.nodes[a].start as usize;
+        nb.m2p += list.len() as u64;
+        let (nt, nc) = (self.t.len(), self.t.compact_len());
+        let rel = |i: usize| {
+            [
+                self.pos[i][0] - zb[0],
+                self.pos[i][1] - zb[1],
+                self.pos[i][2] - zb[2],
+            ]
+        };
+        if self.isa != simd::Isa::Avx512 {
+            let mut d = [0.0; 165];
+            let mut spare = [0.0; MAX_COMPACT];
+            for &i in list {
+                let i = i as usize;
+                self.t.derivatives_reduced(rel(i), &mut d[..nt]);
+                let (phi, acc) =
+                    self.t
+                        .m2p_p2l_reduced(&d[..nt], self.g, self.mass[i], mb, &mut spare[..nc]);
+                let oi = &mut pa[i - start];
+                oi.pot += phi;
+                for k in 0..3 {
+                    oi.acc[k] += acc[k];
+                }
+            }
+            return;
+        }
+        const B: usize = simd::BATCH;
+        LANE_SCRATCH.with_borrow_mut(|buf| {
+            if buf.len() < nc {
+                buf.resize(nc, [0.0; B]);
+            }
+            // The P2L lanes are dropped; zeroed only so that they stay finite.
+            let lb = &mut buf[..nc];
+            lb.fill([0.0; B]);
+            for chunk in list.chunks(B) {
+                let mut r = [[1.0; B], [0.0; B], [0.0; B]];
+                let mut gm = [0.0; B];
+                for (l, &i) in chunk.iter().enumerate() {
+                    let x = rel(i as usize);
+                    for k in 0..3 {
+                        r[k][l] = x[k];
+                    }
+                    gm[l] = self.g * self.mass[i as usize];
+                }
+                let f = simd::m2p_batch(self.isa, self.t.order, r, self.g, gm, mb, lb);
+                for (l, &i) in chunk.iter().enumerate() {
+                    let oi = &mut pa[i as usize - start];
+                    oi.pot += f[0][l];
+                    for k in 0..3 {
+                        oi.acc[k] += f[1 + k][l];
+                    }
+                }
+            }
+        });
+    }
+
     #[inline(always)]
     fn pair(&self, i: usize, j: usize, oi: &mut ParticleAcc, oj: &mut ParticleAcc) {
         let (xi, xj) = (self.pos[i], self.pos[j]);
@@ -855,6 +1125,15 @@ impl Walk<'_> {
         pb: &mut [ParticleAcc],
     ) {
         let (ra, rb) = (self.tree.nodes[a].range(), self.tree.nodes[b].range());
+        let (ka, kb) = (self.sinks.of(self.tree, a), self.sinks.of(self.tree, b));
+        // A's sinks against all of B and all of A against B's sinks, when that is fewer
+        // pairs than the whole mutual kernel (whose sums at non-sinks are dropped).
+        let one_sided = ka.len() * rb.len() + ra.len() * kb.len();
+        if one_sided < ra.len() * rb.len() {
+            na.p2p += one_sided as u64;
+            self.p2p_sinks(ra, ka, pa, a, rb, kb, pb, b);
+            return;
+        }
         na.p2p += (ra.len() * rb.len()) as u64;
         if rb.len() <= P2P_MAX {
             if self.beyond_softening(a, b) {
@@ -900,7 +1179,7 @@ impl Walk<'_> {
         let nb = rb.len();
         let padded = nb.div_ceil(simd::PAD) * simd::PAD;
         P2P_SCRATCH.with_borrow_mut(|w| {
-            fill_sink(w, s, rb.clone(), padded);
+            fill_sink(w, s, nb, padded, |j| rb.start + j);
             let (mut buf, _) = w.buffers(padded);
             let add = |oi: &mut ParticleAcc, a: [f64; 4]| {
                 oi.acc[0] += a[0];
@@ -927,6 +1206,159 @@ impl Walk<'_> {
 }
 
 impl Walk<'_> {
+    /// The one-sided halves of [`Self::p2p_mutual`] for leaves with few sinks: the rows of
+    /// A's sinks `ka` against all of B, then every row of A against B's sinks `kb` alone in
+    /// the sink buffer. The kernels' lanes are independent and every sum takes its terms in
+    /// the mutual kernel's order, so each sink gets the same bits.
+    #[allow(clippy::too_many_arguments)]
+    fn p2p_sinks(
+        &self,
+        ra: std::ops::Range<usize>,
+        ka: &[u32],
+        pa: &mut [ParticleAcc],
+        a: usize,
+        rb: std::ops::Range<usize>,
+        kb: &[u32],
+        pb: &mut [ParticleAcc],
+        b: usize,
+    ) {
+        if rb.len() <= P2P_MAX {
+            let newtonian = self.beyond_softening(a, b);
+            if !ka.is_empty() {
+                self.p2p_rows(ka, ra.start, pa, rb.clone(), newtonian);
+            }
+            if !kb.is_empty() {
+                self.p2p_to_sinks(ra, kb, rb.start, pb, newtonian);
+            }
+            return;
+        }
+        let mut spare = ParticleAcc::default();
+        for &i in ka {
+            let i = i as usize;
+            for j in rb.clone() {
+                self.pair(i, j, &mut pa[i - ra.start], &mut spare);
+            }
+        }
+        for i in ra {
+            for &j in kb {
+                let j = j as usize;
+                self.pair(i, j, &mut spare, &mut pb[j - rb.start]);
+            }
+        }
+    }
+
+    /// The rows of particles `rows` (of leaf A, whose outputs `pa` start at particle `a0`)
+    /// against all of leaf B, as in [`Self::p2p_newtonian`] (`newtonian`) or
+    /// [`Self::p2p_near`]; B's sums are dropped.
+    fn p2p_rows(
+        &self,
+        rows: &[u32],
+        a0: usize,
+        pa: &mut [ParticleAcc],
+        rb: std::ops::Range<usize>,
+        newtonian: bool,
+    ) {
+        let s = &self.soa;
+        let nb = rb.len();
+        let padded = nb.div_ceil(simd::PAD) * simd::PAD;
+        let support2 = |i: usize| (super::softening::SUPPORT_PER_EPS * self.eps[i]).powi(2);
+        let row = |i: usize| [s.x[i], s.y[i], s.z[i], s.gm[i]];
+        P2P_SCRATCH.with_borrow_mut(|w| {
+            fill_sink(w, s, nb, padded, |j| rb.start + j);
+            if newtonian {
+                let (mut buf, _) = w.buffers(padded);
+                let mut two = rows.chunks_exact(2);
+                for c in &mut two {
+                    let (i, k) = (c[0] as usize, c[1] as usize);
+                    let [f0, f1] = simd::p2p_rows2(self.isa, [row(i), row(k)], &mut buf);
+                    add_field(&mut pa[i - a0], f0);
+                    add_field(&mut pa[k - a0], f1);
+                }
+                if let [i] = two.remainder() {
+                    let i = *i as usize;
+                    let [x, y, z, g] = row(i);
+                    add_field(
+                        &mut pa[i - a0],
+                        simd::p2p_row(self.isa, x, y, z, g, &mut buf),
+                    );
+                }
+                return;
+            }
+            for j in 0..padded {
+                w.h2[j] = support2(rb.start + if j < nb { j } else { 0 });
+            }
+            let (mut buf, h2) = w.buffers(padded);
+            let mut spare = ParticleAcc::default();
+            for &i in rows {
+                let i = i as usize;
+                let oi = &mut pa[i - a0];
+                let (f, mut left) =
+                    simd::p2p_row_near(self.isa, row(i), support2(i), 0, nb, &mut buf, h2);
+                add_field(oi, f);
+                while left != 0 {
+                    let j = left.trailing_zeros() as usize;
+                    left &= left - 1;
+                    self.pair(i, rb.start + j, oi, &mut spare);
+                }
+            }
+        });
+    }
+
+    /// Every row of leaf A against B's particles `sinks` alone (outputs `pb` start at
+    /// particle `b0`), in the row order of [`Self::p2p_newtonian`] (`newtonian`) or
+    /// [`Self::p2p_near`]; A's sums are dropped.
+    fn p2p_to_sinks(
+        &self,
+        ra: std::ops::Range<usize>,
+        sinks: &[u32],
+        b0: usize,
+        pb: &mut [ParticleAcc],
+        newtonian: bool,
+    ) {
+        let s = &self.soa;
+        let nb = sinks.len();
+        let padded = nb.div_ceil(simd::PAD) * simd::PAD;
+        let support2 = |i: usize| (super::softening::SUPPORT_PER_EPS * self.eps[i]).powi(2);
+        let row = |i: usize| [s.x[i], s.y[i], s.z[i], s.gm[i]];
+        P2P_SCRATCH.with_borrow_mut(|w| {
+            fill_sink(w, s, nb, padded, |j| sinks[j] as usize);
+            if newtonian {
+                let (mut buf, _) = w.buffers(padded);
+                let mut i = ra.start;
+                while i + 1 < ra.end {
+                    simd::p2p_rows2(self.isa, [row(i), row(i + 1)], &mut buf);
+                    i += 2;
+                }
+                if i < ra.end {
+                    let [x, y, z, g] = row(i);
+                    simd::p2p_row(self.isa, x, y, z, g, &mut buf);
+                }
+            } else {
+                for j in 0..padded {
+                    w.h2[j] = support2(sinks[if j < nb { j } else { 0 }] as usize);
+                }
+                let (mut buf, h2) = w.buffers(padded);
+                let mut spare = ParticleAcc::default();
+                for i in ra {
+                    let (_, mut left) =
+                        simd::p2p_row_near(self.isa, row(i), support2(i), 0, nb, &mut buf, h2);
+                    while left != 0 {
+                        let j = sinks[left.trailing_zeros() as usize] as usize;
+                        left &= left - 1;
+                        self.pair(i, j, &mut spare, &mut pb[j - b0]);
+                    }
+                }
+            }
+            for (k, &j) in sinks.iter().enumerate() {
+                let oj = &mut pb[j as usize - b0];
+                oj.acc[0] += w.ax[k];
+                oj.acc[1] += w.ay[k];
+                oj.acc[2] += w.az[k];
+                oj.pot += w.pot[k];
+            }
+        });
+    }
+
     /// Mutual P2P of leaf A with leaf B (`Some`), or of leaf A with itself (`None`: each
     /// pair once), when some pairs may lie within the softening: the vector kernel takes the
     /// Newtonian pairs ([`simd::p2p_row_near`]) and the exact softened kernel the rest.
@@ -943,7 +1375,7 @@ impl Walk<'_> {
         let padded = nb.div_ceil(simd::PAD) * simd::PAD;
         let support2 = |i: usize| (super::softening::SUPPORT_PER_EPS * self.eps[i]).powi(2);
         P2P_SCRATCH.with_borrow_mut(|w| {
-            fill_sink(w, s, rb.clone(), padded);
+            fill_sink(w, s, nb, padded, |j| rb.start + j);
             for j in 0..padded {
                 w.h2[j] = support2(rb.start + if j < nb { j } else { 0 });
             }
@@ -979,13 +1411,21 @@ impl Walk<'_> {
     }
 }
 
-/// Copies the sink leaf `rb` into the scratch, padded to `padded` entries with zero-mass
-/// copies of its first particle, and zeroes its accumulators (every entry below `padded`
-/// is written: no zeroing of the whole buffer).
-fn fill_sink(w: &mut P2pScratch, s: &Soa, rb: std::ops::Range<usize>, padded: usize) {
-    let nb = rb.len();
+/// Adds a kernel's `[a_x, a_y, a_z, phi]` to a particle.
+#[inline(always)]
+fn add_field(o: &mut ParticleAcc, f: [f64; 4]) {
+    o.acc[0] += f[0];
+    o.acc[1] += f[1];
+    o.acc[2] += f[2];
+    o.pot += f[3];
+}
+
+/// Copies the sink leaf's `nb` particles (entry j is particle `src(j)`) into the scratch,
+/// padded to `padded` entries with zero-mass copies of its first particle, and zeroes its
+/// accumulators (every entry below `padded` is written: no zeroing of the whole buffer).
+fn fill_sink(w: &mut P2pScratch, s: &Soa, nb: usize, padded: usize, src: impl Fn(usize) -> usize) {
     for j in 0..padded {
-        let src = rb.start + if j < nb { j } else { 0 };
+        let src = src(if j < nb { j } else { 0 });
         w.x[j] = s.x[src];
         w.y[j] = s.y[src];
         w.z[j] = s.z[src];
@@ -1079,13 +1519,18 @@ impl DownScratch {
 
 impl Walk<'_> {
     /// L2L and L2P over subtree `i` (whose node slice starts with node i), parallel over
-    /// subtrees like the walk. Each node's arithmetic is the same for any thread count.
+    /// subtrees like the walk, into the nodes and particles that are sinks only. Each
+    /// node's arithmetic is the same for any thread count.
     fn downward(&self, i: usize, sub: &mut Sub, s: &mut DownScratch) {
         let (t, up) = (self.t, self.up);
         let node = self.tree.nodes[i];
         // The walk filled only the coefficients with k_z <= 1; the rest follow from them.
         let nc = t.compact_len();
         t.local_from_compact(&sub.local[..nc], &mut s.local);
+        if self.leaf[i] && self.sinks.node[i] != ALL_SINKS {
+            self.l2p_sinks(i, sub.parts, &s.local);
+            return;
+        }
         if self.leaf[i] {
             let z = self.up.geom[i].z;
             if self.isa == simd::Isa::Avx512 {
@@ -1126,6 +1571,9 @@ impl Walk<'_> {
             let tail = &mut sub.local[nc..];
             // The shifted expansion is harmonic too: its compact part carries it all.
             for (c, slot) in [(l, 0), (r, up.nsub[l] as usize)] {
+                if self.sinks.node[c] == NO_SINKS {
+                    continue;
+                }
                 let d = [
                     self.up.geom[c].z[0] - self.up.geom[i].z[0],
                     self.up.geom[c].z[1] - self.up.geom[i].z[1],
@@ -1140,14 +1588,60 @@ impl Walk<'_> {
         }
         let sp = self.split(i, sub);
         let ((l, mut sl), (r, mut sr)) = (sp.left, sp.right);
-        if node.count as usize > TASK_CUTOFF {
+        let (go_l, go_r) = (
+            self.sinks.node[l] != NO_SINKS,
+            self.sinks.node[r] != NO_SINKS,
+        );
+        if node.count as usize > TASK_CUTOFF && go_l && go_r {
             rayon::join(
                 || self.downward(l, &mut sl, s),
                 || self.downward(r, &mut sr, &mut DownScratch::new(t.len())),
             );
         } else {
-            self.downward(l, &mut sl, s);
-            self.downward(r, &mut sr, s);
+            if go_l {
+                self.downward(l, &mut sl, s);
+            }
+            if go_r {
+                self.downward(r, &mut sr, s);
+            }
+        }
+    }
+
+    /// The L2P of [`Self::downward`] at the sinks of leaf `i` alone (eight to a batch on
+    /// AVX-512, whose lanes are independent: the same bits as at every particle).
+    fn l2p_sinks(&self, i: usize, parts: &mut [ParticleAcc], local: &[f64]) {
+        let z = self.up.geom[i].z;
+        let start = self.tree.nodes[i].start as usize;
+        let list = self.sinks.of(self.tree, i);
+        if self.isa == simd::Isa::Avx512 {
+            const B: usize = simd::BATCH;
+            for chunk in list.chunks(B) {
+                let mut r = [[0.0; B]; 3];
+                for (l, &a) in chunk.iter().enumerate() {
+                    let x = self.pos[a as usize];
+                    for k in 0..3 {
+                        r[k][l] = x[k] - z[k];
+                    }
+                }
+                let f = simd::l2p_batch(self.isa, self.t.order, local, r);
+                for (l, &a) in chunk.iter().enumerate() {
+                    let pa = &mut parts[a as usize - start];
+                    pa.pot += f[0][l];
+                    for k in 0..3 {
+                        pa.acc[k] += f[1 + k][l];
+                    }
+                }
+            }
+            return;
+        }
+        for &a in list {
+            let x = self.pos[a as usize];
+            let (phi, acc) = self.t.l2p(local, [x[0] - z[0], x[1] - z[1], x[2] - z[2]]);
+            let pa = &mut parts[a as usize - start];
+            pa.pot += phi;
+            for k in 0..3 {
+                pa.acc[k] += acc[k];
+            }
         }
     }
 }
