@@ -160,6 +160,10 @@ enum Command {
         /// Worker threads (0 = all cores).
         #[arg(long, default_value_t = 0)]
         threads: usize,
+        /// Individual time steps: levels of power-of-two bins for every problem (0 = one
+        /// global step) [default: each problem's own: 10 for rotating_collapse, else 0].
+        #[arg(long)]
+        bins: Option<u32>,
     },
     /// Speed and accuracy benchmarks.
     Bench {
@@ -351,7 +355,8 @@ fn main() -> ExitCode {
             output,
             table,
             threads,
-        } => match validate::validate(&problem, n, &output, table.as_deref(), threads) {
+            bins,
+        } => match validate::validate(&problem, n, &output, table.as_deref(), threads, bins) {
             Ok(true) => Ok(()),
             Ok(false) => {
                 eprintln!("jeans: validate: a check is out of its tolerance (see above)");

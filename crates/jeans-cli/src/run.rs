@@ -248,6 +248,7 @@ fn timestep_params(params: &RunParams) -> TimestepParams {
         energy: params.time.energy,
         dt_max: params.time.dt_max,
         dt_min: params.time.dt_min,
+        bins: params.time.bins as u32,
     }
 }
 
@@ -432,9 +433,10 @@ fn drive(
     let max_steps = params.time.max_steps;
     let bar = progress_bar(t_end, sim.time);
     let mut last_line = Instant::now();
+    let mut logged_time = sim.time;
     let done = |t: f64, target: f64| t >= target - 1e-12 * target.abs().max(1e-300);
     while !done(sim.time, t_end) {
-        if max_steps > 0 && sim.step >= max_steps {
+        if max_steps > 0 && sim.step >= max_steps && sim.synchronised() {
             eprintln!("jeans: stopping at [time] max_steps = {max_steps}");
             break;
         }
@@ -454,7 +456,13 @@ fn drive(
                 ));
             }
         };
-        log.write(&sim, info.dt, step_start.elapsed().as_secs_f64())?;
+        // With individual time steps the budget is that of one time only at the end of a
+        // cycle: the log has a row per cycle, its dt the cycle's.
+        if sim.synchronised() {
+            let dt = sim.time - logged_time;
+            log.write(&sim, dt, step_start.elapsed().as_secs_f64())?;
+            logged_time = sim.time;
+        }
         if info.density.unconverged > 0 {
             bar.suspend(|| {
                 eprintln!(
@@ -487,8 +495,10 @@ fn drive(
             );
             last_line = Instant::now();
         }
-        let signal = signals.received();
-        if signal.is_some() || schedule.due(sim.step) {
+        // A checkpoint holds a synchronised state (individual time steps: a cycle's end),
+        // so a signal mid-cycle stops the run at the cycle's end.
+        let signal = signals.received().filter(|_| sim.synchronised());
+        if sim.synchronised() && (signal.is_some() || schedule.due(sim.step)) {
             save_checkpoint(params, &sim, &snapshots, &mut log, next_output, wall())?;
             schedule.written();
         }

@@ -8,17 +8,39 @@ use common::{jeans, s, scratch, stderr};
 
 /// The free fall at its default N (and its N/8 companion), as `.ci/run` runs it through
 /// the test command: every check within its tolerance, the table lists each check, and the
-/// figures are PNGs.
+/// figures are PNGs. The table already holds another problem (from an older table, made
+/// by one command): its row and section stay, the section now naming that command.
 #[test]
 fn free_fall_passes_its_checks() {
     let dir = scratch("validate-free-fall");
     let table = dir.join("table.md");
+    std::fs::write(
+        &table,
+        "# Validation\n\nMade by `jeans validate all --n 7`. Each check...\n\n\
+         | problem | check | measured | tolerance | result | why this tolerance |\n\
+         |---|---|---|---|---|---|\n\
+         | polytrope | kept row | 1.000e-3 | 1.0e-2 | ok | why |\n\
+         | free_fall | stale row | 9.000e0 | 1.0e-2 | **failed** | why |\n\n\
+         ## free_fall\n\nstale summary\n\n\
+         ## polytrope\n\nkept summary\n\n![polytrope](polytrope.png)\n",
+    )
+    .unwrap();
     let o = jeans(&["validate", "free_fall", "-o", s(&dir), "--table", s(&table)]);
     let out = String::from_utf8_lossy(&o.stdout).into_owned();
     assert!(o.status.success(), "{out}\n{}", stderr(&o));
     assert!(out.contains("3 checks, 0 failed"), "{out}");
     let md = std::fs::read_to_string(&table).unwrap();
     assert_eq!(md.matches("| free_fall |").count(), 3, "{md}");
+    assert!(!md.contains("stale"), "{md}");
+    assert!(md.contains("| polytrope | kept row |"), "{md}");
+    assert!(
+        md.contains("## polytrope\n\nMade by `jeans validate all --n 7`.\n\nkept summary\n\n![polytrope](polytrope.png)\n"),
+        "{md}"
+    );
+    assert!(
+        md.contains("## free_fall\n\nMade by `jeans validate free_fall -o "),
+        "{md}"
+    );
     // The figure link is relative to the table (both in `dir`).
     assert!(md.contains("](free_fall.png)"), "{md}");
     for f in ["free_fall.png", "free_fall_end.png"] {
@@ -80,10 +102,11 @@ fn jeans_stability_small_n_passes_its_checks() {
     }
 }
 
-/// The rotating collapse at N = 20,000 (190 s on 2 cores; at 4000 it costs as much, as
-/// it fragments only late, at 1.47 t_ff, and its smallest fragment is 5 Jeans masses): the
-/// bar forms fragments, angular momentum and energy hold to 1%; the convergence in N is not
-/// checked below 1e5 (and the summary says so).
+/// The rotating collapse at N = 20,000 with its individual time steps (~90 s on 2 cores,
+/// against 190-245 s with one global step; at 4000 it fragments only late, at 1.47 t_ff,
+/// and its smallest fragment is 5 Jeans masses): the bar forms fragments, angular momentum
+/// and energy hold to 1%; the convergence in N is not checked below 1e5 (and the summary
+/// says so).
 #[test]
 fn rotating_collapse_small_n_passes_its_checks() {
     let dir = scratch("validate-rotating");
@@ -91,7 +114,7 @@ fn rotating_collapse_small_n_passes_its_checks() {
         "validate",
         "rotating_collapse",
         "--n",
-        "4000",
+        "20000",
         "-o",
         s(&dir),
     ]);
@@ -100,6 +123,10 @@ fn rotating_collapse_small_n_passes_its_checks() {
     assert!(out.contains("3 checks, 0 failed"), "{out}");
     let md = std::fs::read_to_string(dir.join("validation.md")).unwrap();
     assert!(md.contains("not checked at N < 100000"), "{md}");
+    assert!(
+        md.contains("individual time steps in 10 levels of bins"),
+        "{md}"
+    );
     for f in ["rotating_collapse.png", "rotating_collapse_end.png"] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }

@@ -216,6 +216,9 @@ pub struct TimeSection {
     pub dt_max: f64,
     /// Step limit; 0 (default) = unlimited.
     pub max_steps: u64,
+    /// Individual time steps: levels of power-of-two bins below the longest step, in
+    /// [0, 40]; 0 = one global step. Default 0.
+    pub bins: usize,
 }
 
 impl Default for TimeSection {
@@ -228,6 +231,7 @@ impl Default for TimeSection {
             dt_min: 1e-12,
             dt_max: f64::INFINITY,
             max_steps: 0,
+            bins: 0,
         }
     }
 }
@@ -718,6 +722,12 @@ impl RunParams {
                 "step limit; 0 = unlimited",
             ),
             e(
+                "time",
+                "bins",
+                usize_val(t.bins),
+                "individual time steps: levels of power-of-two bins below the longest step (each particle steps by its own criteria, with the neighbour limiter), in [0, 40]; 0 = one global step",
+            ),
+            e(
                 "output",
                 "directory",
                 Val::Str(&o.directory),
@@ -869,6 +879,7 @@ impl RunParams {
                 ),
             ),
             ("tree", "leaf_size", int_in(tr.leaf_size, 1, 1024)),
+            ("time", "bins", int_in(t.bins, 0, 40)),
             ("tree", "split", one_of(&tr.split, TREE_SPLITS)),
             (
                 "time",

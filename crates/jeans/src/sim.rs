@@ -4,12 +4,15 @@
 use crate::boundary::Boundary;
 use crate::diagnostics::{Budget, Neumaier};
 use crate::hydro::{
-    apply_eos, compute_density, compute_hydro_forces, DensityParams, DensityReport,
-    EquationOfState, ViscosityParams,
+    apply_eos, compute_density_active, compute_hydro_forces_active, ActiveForces, DensityParams,
+    DensityReport, EquationOfState, ViscosityParams,
 };
-use crate::integrate::timestep::{global_timestep, TimestepParams};
+use crate::integrate::blocks::{
+    bin_for, neighbour_max_rate, next_bin, BlockState, LIMITER, MAX_BINS,
+};
+use crate::integrate::timestep::{global_timestep, particle_timestep, TimestepParams};
 use crate::kernel::{with_kernel, KernelKind};
-use crate::tree::{SplitRule, Tree};
+use crate::tree::{ActiveSet, SplitRule, Tree};
 use crate::Particles;
 use rayon::prelude::*;
 use std::time::{Duration, Instant};
@@ -171,6 +174,8 @@ pub struct Simulation {
     /// Collisionless particles (PartType1: stars, dark matter), moved by gravity alone;
     /// only `id, pos, vel, mass, acc, pot` are used.
     pub collisionless: Particles,
+    /// Individual time steps' state (`timestep.bins > 0`), between cycles empty.
+    pub blocks: BlockState,
 }
 
 impl Simulation {
@@ -243,6 +248,7 @@ impl Simulation {
             last_density: DensityReport::default(),
             gravity: None,
             collisionless: Particles::default(),
+            blocks: BlockState::default(),
         })
     }
 
@@ -274,6 +280,9 @@ impl Simulation {
                 "gravity: theta = {} must be in (0, 1) and order = {} in 1..=8",
                 gravity.params.theta, gravity.params.order
             )));
+        }
+        if timestep.bins > 0 && !collisionless.is_empty() {
+            return Err(SimError::InvalidConfig("individual time steps (timestep bins > 0) with collisionless particles are not implemented: use bins = 0".into()));
         }
         let mut sim = Simulation::prepare(particles, boundary, config, timestep, time)?;
         sim.gravity = Some(gravity);
@@ -312,6 +321,7 @@ impl Simulation {
             last_density,
             gravity,
             collisionless,
+            blocks: BlockState::default(),
         };
         sim.check_finite()?;
         Ok(sim)
@@ -329,6 +339,7 @@ impl Simulation {
             self.boundary,
         );
         self.particles.permute(&order);
+        self.blocks.permute(&order);
         self.tree = tree;
         self.timers.tree += t0.elapsed();
         order
@@ -337,47 +348,89 @@ impl Simulation {
     /// Density, smoothing lengths, EOS and hydrodynamic forces at the current positions and
     /// velocities, on the current tree.
     pub fn compute_forces_on_tree(&mut self) {
+        self.compute_forces_active(None);
+    }
+
+    /// [`Self::compute_forces_on_tree`] for the particles of `active` only (all if None):
+    /// the others keep `acc`, `du_dt`, `v_sig`, `pot` and their density fields, and only
+    /// enter the active ones' sums. With an active set, the block state's `zeta` and
+    /// `rate_neighbours` of the active particles are updated too.
+    fn compute_forces_active(&mut self, active: Option<&ActiveSet>) {
         let t0 = Instant::now();
         let cfg = self.config;
+        let mask = active.map(|a| &a.mask[..]);
         self.last_density = with_kernel!(
             cfg.kernel,
             K,
-            compute_density::<K>(&self.tree, &mut self.particles, &cfg.density)
+            compute_density_active::<K>(&self.tree, &mut self.particles, &cfg.density, mask)
         );
         self.tree.update_h_max(&self.particles.h);
         apply_eos(&mut self.particles, &cfg.eos);
         let extra = match self.gravity {
-            Some(g) if g.adaptive_softening => Some(crate::gravity::adaptive::correction_terms(
-                &self.tree,
-                &self.particles,
-                g.params.g,
-            )),
+            Some(g) if g.adaptive_softening => {
+                let z = crate::gravity::adaptive::correction_terms_active(
+                    &self.tree,
+                    &self.particles,
+                    g.params.g,
+                    active,
+                );
+                Some(match active {
+                    None => z,
+                    Some(set) => {
+                        // Inactive particles keep the term of their last pass.
+                        let b = &mut self.blocks;
+                        for (i, zi) in z.into_iter().enumerate() {
+                            if set.mask[i] {
+                                b.zeta[i] = zi;
+                            }
+                        }
+                        b.zeta.clone()
+                    }
+                })
+            }
             _ => None,
         };
         let t1 = Instant::now();
         self.timers.density += t1 - t0;
-        with_kernel!(
+        let rate: Vec<f64> = match active {
+            Some(_) => {
+                let b = &self.blocks;
+                b.bin.iter().map(|&k| 1.0 / b.step_dt(k)).collect()
+            }
+            None => Vec::new(),
+        };
+        let forces = active.map(|set| ActiveForces { set, rate: &rate });
+        let rate_nb = with_kernel!(
             cfg.kernel,
             K,
-            compute_hydro_forces::<K>(
+            compute_hydro_forces_active::<K>(
                 &self.tree,
                 &mut self.particles,
                 cfg.viscosity.as_ref(),
-                extra.as_deref()
+                extra.as_deref(),
+                forces.as_ref(),
             )
         );
+        if let Some(set) = active {
+            for (i, r) in rate_nb.into_iter().enumerate() {
+                if set.mask[i] {
+                    self.blocks.rate_neighbours[i] = r;
+                }
+            }
+        }
         let t2 = Instant::now();
         self.timers.force += t2 - t1;
         if let Some(g) = self.gravity {
-            self.compute_gravity(&g);
+            self.compute_gravity(&g, active);
             self.timers.gravity += t2.elapsed();
         }
     }
 
-    /// Gravity on gas and collisionless particles. Gas alone uses the SPH tree; with
+    /// Gravity on gas and collisionless particles (on the `active` gas only, if given: block
+    /// time steps, which have no collisionless particles). Gas alone uses the SPH tree; with
     /// collisionless particles a tree over all of them is built for the FMM.
-    fn compute_gravity(&mut self, g: &GravityConfig) {
-        use crate::gravity::fmm::fmm_gravity;
+    fn compute_gravity(&mut self, g: &GravityConfig, active: Option<&ActiveSet>) {
+        use crate::gravity::fmm::{fmm_gravity, fmm_gravity_active};
         let (p, c) = (&mut self.particles, &mut self.collisionless);
         let add = |q: &mut Particles, acc: &[[f64; 3]], pot: &[f64]| {
             for (a, ga) in q.acc.iter_mut().zip(acc) {
@@ -395,6 +448,21 @@ impl Simulation {
             }
         };
         // with_gravity checked boundary, theta and order, the only reasons to refuse.
+        if let Some(set) = active {
+            let eps: Vec<f64> = (0..p.len()).map(gas_eps).collect();
+            let (tree, params) = (&self.tree, &g.params);
+            if let Ok(res) = fmm_gravity_active(tree, &p.pos, &p.mass, &eps, params, &set.mask) {
+                for (i, &on) in set.mask.iter().enumerate() {
+                    if on {
+                        for k in 0..3 {
+                            p.acc[i][k] += res.acc[i][k];
+                        }
+                        p.pot[i] = res.pot[i];
+                    }
+                }
+            }
+            return;
+        }
         if c.is_empty() {
             let eps: Vec<f64> = (0..p.len()).map(gas_eps).collect();
             if let Ok(res) = fmm_gravity(&self.tree, &p.pos, &p.mass, &eps, &g.params) {
@@ -469,9 +537,21 @@ impl Simulation {
         (dt.min(self.timestep.dt_max), i)
     }
 
+    /// Whether every particle is at the same point of its leapfrog (always, with one global
+    /// step; at the end of each cycle with individual steps): only then are `vel`, `pot` and
+    /// the budget those of one time for all.
+    pub fn synchronised(&self) -> bool {
+        self.timestep.bins == 0 || self.blocks.synchronised()
+    }
+
     /// One kick–drift–kick leapfrog step (Springel 2005 eqs. 26–28 in KDK order), no longer
-    /// than `dt_limit` (e.g. the time left to the next output).
+    /// than `dt_limit` (e.g. the time left to the next output). With individual time steps
+    /// (`timestep.bins > 0`) one tick of the block scheme ([`crate::integrate::blocks`]):
+    /// `dt_limit` bounds the cycle begun at a synchronised state, which then ends no later.
     pub fn step(&mut self, dt_limit: f64) -> Result<StepInfo, SimError> {
+        if self.timestep.bins > 0 {
+            return self.block_step(dt_limit);
+        }
         let (dt_free, limiting) = self.next_timestep();
         let dt = dt_free.min(dt_limit);
         if !(dt >= self.timestep.dt_min) && dt_free < dt_limit {
@@ -581,6 +661,218 @@ impl Simulation {
         self.time += dt;
         self.step += 1;
         self.timers.integrate += t1.elapsed();
+        self.check_finite()?;
+        Ok(StepInfo {
+            step: self.step,
+            time: self.time,
+            dt,
+            density: self.last_density,
+        })
+    }
+
+    /// Starts a cycle of the block scheme from a synchronised state: its length (at most
+    /// `dt_limit`, `dt_max` and the longest step any particle allows, and short enough that
+    /// the finest bin holds the shortest), every particle's bin and opening half kick.
+    fn start_cycle(&mut self, dt_limit: f64) -> Result<(), SimError> {
+        let evolve_u = self.config.eos.evolves_internal_energy();
+        let ts = self.timestep;
+        let bins = ts.bins.min(MAX_BINS);
+        // A fresh tree over the synchronised state (also after a restart, whose tree is
+        // empty): a cycle then starts the same way whether or not the run was resumed.
+        self.rebuild_tree();
+        self.tree.update_h_max(&self.particles.h);
+        let p = &self.particles;
+        let n = p.len();
+        let b = &mut self.blocks;
+        b.rate_neighbours = vec![0.0; n];
+        b.zeta = match self.gravity {
+            Some(g) if g.adaptive_softening => {
+                crate::gravity::adaptive::correction_terms(&self.tree, p, g.params.g)
+            }
+            _ => vec![0.0; n],
+        };
+        // The particles' own steps, then the neighbour limiter on them (one pass; it spreads
+        // further as the particles choose their next steps within the cycle).
+        let own: Vec<f64> = (0..n)
+            .into_par_iter()
+            .with_min_len(PAR_MIN_LEN)
+            .map(|i| particle_timestep(p, i, &ts, evolve_u))
+            .collect();
+        let own_rate: Vec<f64> = own.iter().map(|&dt| 1.0 / dt).collect();
+        let nb = neighbour_max_rate(&self.tree, &p.pos, &p.h, &own_rate);
+        let wanted: Vec<f64> = own
+            .iter()
+            .zip(&nb)
+            .map(|(&dt, &r)| if r > 0.0 { dt.min(LIMITER / r) } else { dt })
+            .collect();
+        let (mut dt_min, mut limiting) = (f64::INFINITY, 0);
+        let mut dt_longest: f64 = 0.0;
+        for (i, &dt) in wanted.iter().enumerate() {
+            if dt < dt_min {
+                (dt_min, limiting) = (dt, i);
+            }
+            dt_longest = dt_longest.max(dt);
+        }
+        // The cycle is the shortest step times the largest power of two that the longest
+        // allows, so that the finest bin is the global scheme's step: the bins never step
+        // a particle more often than one global step would.
+        let mut cycle = dt_min;
+        for _ in 0..bins {
+            if 2.0 * cycle > dt_longest {
+                break;
+            }
+            cycle *= 2.0;
+        }
+        let cycle = dt_limit.min(ts.dt_max).min(cycle);
+        if !(dt_min >= ts.dt_min) && dt_min < dt_limit {
+            return Err(SimError::TimestepCollapse {
+                dt: dt_min,
+                dt_min: ts.dt_min,
+                time: self.time,
+                step: self.step,
+                limiting_id: p.id.get(limiting).copied().unwrap_or(0),
+                h: p.h.get(limiting).copied().unwrap_or(0.0),
+            });
+        }
+        b.cycle_start = self.time;
+        b.cycle_dt = cycle;
+        b.ticks = 1u64 << bins;
+        b.tick = 0;
+        b.bin = wanted.iter().map(|&dt| bin_for(dt, cycle, bins)).collect();
+        b.tick_begin = vec![0; n];
+        b.u_begin = p.u.clone();
+        b.du_begin = p.du_dt.clone();
+        let half: Vec<f64> = b.bin.iter().map(|&k| 0.5 * b.step_dt(k)).collect();
+        b.v_kick = (0..n)
+            .map(|i| advance(p.vel[i], p.acc[i], half[i]))
+            .collect();
+        b.u_kick = if evolve_u {
+            (0..n)
+                .map(|i| positive_energy(p.u[i], p.u[i] + half[i] * p.du_dt[i]))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Ok(())
+    }
+
+    /// One tick of the block scheme: drift everyone to the next tick at which some step
+    /// ends, predict the others, new forces for the active ones, their closing half kicks,
+    /// new bins and opening half kicks (see [`crate::integrate::blocks`]).
+    fn block_step(&mut self, dt_limit: f64) -> Result<StepInfo, SimError> {
+        if self.blocks.synchronised() || self.blocks.bin.len() != self.particles.len() {
+            self.start_cycle(dt_limit)?;
+        }
+        let t0 = Instant::now();
+        let evolve_u = self.config.eos.evolves_internal_energy();
+        let b = &self.blocks;
+        let next = (0..b.bin.len())
+            .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]))
+            .min()
+            .unwrap_or(b.ticks);
+        let t_next = b.time_of(next);
+        let dt = t_next - self.time;
+        let boundary = self.boundary;
+        {
+            let p = &mut self.particles;
+            let b = &self.blocks;
+            // Drift with the half-step velocities; predict what the force pass reads of
+            // every particle (the active ones' density is solved afresh; h is its guess).
+            p.pos
+                .par_iter_mut()
+                .zip(&mut p.vel)
+                .zip(&mut p.h)
+                .zip(&mut p.rho)
+                .zip(&mut p.u)
+                .enumerate()
+                .with_min_len(PAR_MIN_LEN)
+                .for_each(|(i, ((((x, v), h), rho), u))| {
+                    let vk = b.v_kick[i];
+                    *x = boundary.wrap(advance(*x, vk, dt));
+                    let g = (dt * p.div_v[i]).clamp(-2.1, 2.1);
+                    *h *= (g / 3.0).exp();
+                    *rho *= (-g).exp();
+                    let t_begin = b.time_of(b.tick_begin[i]);
+                    let since_mid = t_next - (t_begin + 0.5 * b.step_dt(b.bin[i]));
+                    *v = advance(vk, p.acc[i], since_mid);
+                    if evolve_u {
+                        let uk = b.u_kick[i];
+                        *u = positive_energy(uk, uk + since_mid * p.du_dt[i]);
+                    }
+                });
+        }
+        self.time = t_next;
+        self.blocks.tick = next;
+        self.timers.integrate += t0.elapsed();
+        self.rebuild_tree();
+        let b = &self.blocks;
+        let set = ActiveSet::new(
+            (0..b.bin.len())
+                .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]) == next)
+                .collect(),
+        );
+        self.compute_forces_active(Some(&set));
+        self.blocks.updates += set.count() as u64;
+        let t1 = Instant::now();
+        let ts = self.timestep;
+        let bins = ts.bins.min(MAX_BINS);
+        let p = &mut self.particles;
+        let b = &mut self.blocks;
+        let end = b.synchronised();
+        let mut radiated = 0.0;
+        let mut collapse: Option<(f64, usize)> = None;
+        for i in 0..p.len() {
+            if !set.mask[i] {
+                continue;
+            }
+            let half_old = 0.5 * b.step_dt(b.bin[i]);
+            // Closing half kick of the step that ends now.
+            p.vel[i] = advance(b.v_kick[i], p.acc[i], half_old);
+            if evolve_u {
+                let uk = b.u_kick[i];
+                p.u[i] = positive_energy(uk, uk + half_old * p.du_dt[i]);
+            } else {
+                // The trapezoid of the global scheme, for this particle's step.
+                radiated +=
+                    p.mass[i] * (half_old * (b.du_begin[i] + p.du_dt[i]) - (p.u[i] - b.u_begin[i]));
+            }
+            if end {
+                continue;
+            }
+            // The next step: criteria, neighbour limiter, alignment.
+            let mut want = particle_timestep(p, i, &ts, evolve_u);
+            let nb = b.rate_neighbours[i];
+            if nb > 0.0 {
+                want = want.min(LIMITER / nb);
+            }
+            if !(want >= ts.dt_min) && collapse.is_none() {
+                collapse = Some((want, i));
+            }
+            let k = next_bin(b.bin[i], bin_for(want, b.cycle_dt, bins), next, b);
+            b.bin[i] = k;
+            b.tick_begin[i] = next;
+            let half = 0.5 * b.step_dt(k);
+            b.v_kick[i] = advance(p.vel[i], p.acc[i], half);
+            if evolve_u {
+                b.u_kick[i] = positive_energy(p.u[i], p.u[i] + half * p.du_dt[i]);
+            }
+            b.u_begin[i] = p.u[i];
+            b.du_begin[i] = p.du_dt[i];
+        }
+        self.radiated += radiated;
+        self.step += 1;
+        self.timers.integrate += t1.elapsed();
+        if let Some((dt_bad, i)) = collapse {
+            let p = &self.particles;
+            return Err(SimError::TimestepCollapse {
+                dt: dt_bad,
+                dt_min: ts.dt_min,
+                time: self.time,
+                step: self.step,
+                limiting_id: p.id[i],
+                h: p.h[i],
+            });
+        }
         self.check_finite()?;
         Ok(StepInfo {
             step: self.step,

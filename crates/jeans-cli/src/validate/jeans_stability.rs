@@ -118,7 +118,12 @@ fn sph_run(
     let p = jeans::ics::sphere::uniform_gas_sphere(n, 1.5 * c_s * c_s, 1);
     let n = p.len();
     let start = Instant::now();
-    let mut sim = isolated_gas(p, EquationOfState::Isothermal { sound_speed: c_s }, &label)?;
+    let mut sim = isolated_gas(
+        p,
+        EquationOfState::Isothermal { sound_speed: c_s },
+        &label,
+        0,
+    )?;
     let r0 = lagrangian_radii(&sim, &SHELLS);
     let t_stop = t_end * t_ff();
     let bar = progress(t_stop, &label);

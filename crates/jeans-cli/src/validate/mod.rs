@@ -57,14 +57,20 @@ struct Outcome {
 
 /// Runs `problem` (a name of [`PROBLEMS`] or `all`) with about `n` particles (each problem's
 /// own default if None), writes the figures into `out_dir` and the table of checks to
-/// `table` (default `out_dir/validation.md`). Returns whether every check passed.
+/// `table` (default `out_dir/validation.md`), with `bins` levels of individual time steps
+/// for every problem (each problem's own if None). Returns whether every check passed.
 pub fn validate(
     problem: &str,
     n: Option<usize>,
     out_dir: &Path,
     table: Option<&Path>,
     threads: usize,
+    bins: Option<u32>,
 ) -> Result<bool, String> {
+    TIME_BINS.store(
+        bins.unwrap_or(PROBLEM_BINS),
+        std::sync::atomic::Ordering::Relaxed,
+    );
     let name = problem.replace('-', "_");
     let chosen: Vec<&str> = if name == "all" {
         PROBLEMS.to_vec()
@@ -118,7 +124,9 @@ pub fn validate(
     // The command as a user types it (not the binary's path).
     let args: Vec<String> = std::env::args().skip(1).collect();
     let command = format!("jeans {}", args.join(" "));
-    let md = table_markdown(&outcomes, &table_path, &command);
+    // Problems not run now keep their rows and sections from an existing table.
+    let previous = std::fs::read_to_string(&table_path).unwrap_or_default();
+    let md = table_markdown(&outcomes, &table_path, &command, &previous);
     if let Some(dir) = table_path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("cannot create folder {}: {e}", dir.display()))?;
@@ -140,40 +148,101 @@ pub fn validate(
 }
 
 /// The markdown table of every check, with links to the figures relative to the table.
-fn table_markdown(outcomes: &[(&str, Outcome)], table: &Path, command: &str) -> String {
+/// The problems of `outcomes` replace their rows and sections in `previous` (an earlier
+/// table at the same place, or empty); the others' are kept as they were, each section
+/// naming the command that made it, so that one problem can be validated again alone.
+fn table_markdown(
+    outcomes: &[(&str, Outcome)],
+    table: &Path,
+    command: &str,
+    previous: &str,
+) -> String {
+    let old = PreviousTable::parse(previous);
+    let mut rows = String::new();
+    let mut sections = String::new();
+    for p in PROBLEMS {
+        if let Some((_, o)) = outcomes.iter().find(|(q, _)| *q == p) {
+            for c in &o.checks {
+                let _ = writeln!(
+                    rows,
+                    "| {} | {} | {:.3e} | {:.1e} | {} | {} |",
+                    c.problem,
+                    c.name,
+                    c.value,
+                    c.tolerance,
+                    if c.passed() { "ok" } else { "**failed**" },
+                    c.why
+                );
+            }
+            let _ = writeln!(
+                sections,
+                "\n## {p}\n\nMade by `{command}`.\n\n{}\n",
+                o.summary
+            );
+            for f in &o.figures {
+                let _ = writeln!(sections, "![{p}]({})", relative_to(f, table));
+            }
+        } else if let Some((r, sec)) = old.problem(p) {
+            rows.push_str(&r);
+            sections.push_str(&sec);
+        }
+    }
     let mut s = String::new();
     let _ = writeln!(s, "# Validation\n");
     let _ = writeln!(
         s,
-        "Made by `{command}`. Each check is a measured figure against its tolerance; the run \
-         fails if any is out of it.\n"
+        "Each section below names the command that made it. Each check is a measured figure \
+         against its tolerance; the run fails if any is out of it.\n"
     );
     let _ = writeln!(
         s,
         "| problem | check | measured | tolerance | result | why this tolerance |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|");
-    for (_, o) in outcomes {
-        for c in &o.checks {
-            let _ = writeln!(
-                s,
-                "| {} | {} | {:.3e} | {:.1e} | {} | {} |",
-                c.problem,
-                c.name,
-                c.value,
-                c.tolerance,
-                if c.passed() { "ok" } else { "**failed**" },
-                c.why
-            );
-        }
-    }
-    for (p, o) in outcomes {
-        let _ = writeln!(s, "\n## {p}\n\n{}\n", o.summary);
-        for f in &o.figures {
-            let _ = writeln!(s, "![{p}]({})", relative_to(f, table));
-        }
-    }
+    s.push_str(&rows);
+    s.push_str(&sections);
     s
+}
+
+/// An earlier docs table, read back by problem.
+struct PreviousTable<'a> {
+    text: &'a str,
+    /// The one command of a table from before the sections named theirs.
+    command: Option<&'a str>,
+}
+
+impl<'a> PreviousTable<'a> {
+    fn parse(text: &'a str) -> Self {
+        let command = text
+            .lines()
+            .find_map(|l| l.strip_prefix("Made by `"))
+            .and_then(|l| l.split('`').next());
+        PreviousTable { text, command }
+    }
+
+    /// Problem `p`'s table rows and its section (from its heading to the next), with the
+    /// command line added where the section lacks one.
+    fn problem(&self, p: &str) -> Option<(String, String)> {
+        let prefix = format!("| {p} |");
+        let rows: String = self
+            .text
+            .lines()
+            .filter(|l| l.starts_with(&prefix))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let heading = format!("\n## {p}\n");
+        let start = self.text.find(&heading)?;
+        let rest = &self.text[start + heading.len()..];
+        let body = &rest[..rest.find("\n## ").map_or(rest.len(), |e| e + 1)];
+        let body = body.trim_start_matches('\n');
+        let named = body.starts_with("Made by `");
+        let section = match (named, self.command) {
+            (false, Some(c)) => format!("{heading}\nMade by `{c}`.\n\n{body}"),
+            _ => format!("{heading}\n{body}"),
+        };
+        let section = format!("{}\n", section.trim_end_matches('\n'));
+        Some((rows, section))
+    }
 }
 
 /// `path` as a link from the folder of `from` where it lies below it, else as given.
@@ -239,13 +308,29 @@ fn mean(values: impl Iterator<Item = f64>) -> f64 {
     }
 }
 
+/// `jeans validate --bins`: the levels of individual time steps every problem runs with
+/// (0: one global step), or [`PROBLEM_BINS`]: each problem's own.
+static TIME_BINS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(PROBLEM_BINS);
+
+/// [`TIME_BINS`] when no `--bins` is given.
+const PROBLEM_BINS: u32 = u32::MAX;
+
 /// The validation problems' gas: isolated, self-gravitating, Wendland C2 with the default
-/// viscosity, adaptive softening (eps = 2h/3), FMM at its defaults, default time steps.
+/// viscosity, adaptive softening (eps = 2h/3), FMM at its defaults, default time-step
+/// criteria, with `bins` levels of individual time steps unless `--bins` says otherwise.
 fn isolated_gas(
     p: jeans::Particles,
     eos: EquationOfState,
     label: &str,
+    bins: u32,
 ) -> Result<Simulation, String> {
+    let timestep = TimestepParams {
+        bins: match TIME_BINS.load(std::sync::atomic::Ordering::Relaxed) {
+            PROBLEM_BINS => bins,
+            b => b,
+        },
+        ..TimestepParams::default()
+    };
     let gravity = GravityConfig {
         params: GravityParams::default(),
         softening: 0.0,
@@ -257,7 +342,7 @@ fn isolated_gas(
         jeans::Particles::default(),
         Boundary::Open,
         SphConfig::with_kernel(KernelKind::WendlandC2, eos),
-        TimestepParams::default(),
+        timestep,
         0.0,
         gravity,
     )
@@ -379,7 +464,12 @@ fn free_fall_run(n: usize, label: &str, render: Option<&Path>) -> Result<FreeFal
     let p = jeans::ics::sphere::uniform_gas_sphere(n, 1.5 * c_s * c_s, 1);
     let n = p.len();
     let start = Instant::now();
-    let mut sim = isolated_gas(p, EquationOfState::Isothermal { sound_speed: c_s }, label)?;
+    let mut sim = isolated_gas(
+        p,
+        EquationOfState::Isothermal { sound_speed: c_s },
+        label,
+        0,
+    )?;
     let r0 = lagrangian_radii(&sim, &SHELLS);
     let e0 = sim.budget();
     let t_end = FREE_FALL_END * t_ff;
@@ -394,11 +484,13 @@ fn free_fall_run(n: usize, label: &str, render: Option<&Path>) -> Result<FreeFal
             sim.time / t_ff,
             r.iter().zip(&r0).map(|(r, r0)| r / r0).collect(),
         ));
-        let b = sim.budget();
-        energy_error = nan_max(
-            energy_error,
-            (b.total_energy() - e0.total_energy()).abs() / e0.potential.abs(),
-        );
+        if sim.synchronised() {
+            let b = sim.budget();
+            energy_error = nan_max(
+                energy_error,
+                (b.total_energy() - e0.total_energy()).abs() / e0.potential.abs(),
+            );
+        }
         tick(&bar, label, &sim, t_end, start);
     }
     bar.finish_and_clear();
@@ -636,7 +728,7 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     let ref_profile = reference.profile();
     let p = jeans::ics::sphere::evrard_sphere(n, 0.05, 1);
     let n = p.len();
-    let mut sim = isolated_gas(p, EquationOfState::Adiabatic { gamma }, PROBLEM)?;
+    let mut sim = isolated_gas(p, EquationOfState::Adiabatic { gamma }, PROBLEM, 0)?;
     let e0 = sim.budget();
     let t_compare = 0.8;
     let t_end = 3.0;
@@ -665,9 +757,12 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
                 "Evrard collapse",
             )?;
         }
-        record(&sim, &mut budget);
-        let e = budget[budget.len() - 1].1[3];
-        energy_error = energy_error.max((e - e0.total_energy()).abs() / e0.total_energy().abs());
+        if sim.synchronised() {
+            record(&sim, &mut budget);
+            let e = budget[budget.len() - 1].1[3];
+            energy_error =
+                energy_error.max((e - e0.total_energy()).abs() / e0.total_energy().abs());
+        }
         tick(&bar, PROBLEM, &sim, t_end, start);
     }
     bar.finish_and_clear();
@@ -842,7 +937,7 @@ fn polytrope(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     let k_poly = jeans::ics::sphere::POLYTROPE_K;
     let p = jeans::ics::sphere::polytrope_sphere(n, 1);
     let n = p.len();
-    let mut sim = isolated_gas(p, EquationOfState::Adiabatic { gamma: 2.0 }, PROBLEM)?;
+    let mut sim = isolated_gas(p, EquationOfState::Adiabatic { gamma: 2.0 }, PROBLEM, 0)?;
     // P = K rho^2 at the SPH density, not at the Lane-Emden one the set-up used (the two
     // differ most at the smoothed surface): u = K rho (gamma = 2), and the forces again.
     for i in 0..sim.particles.len() {
@@ -857,10 +952,12 @@ fn polytrope(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     while sim.time < t_end * (1.0 - 1e-12) {
         sim.step(t_end - sim.time)
             .map_err(|e| format!("{PROBLEM}: step {}: {e}", sim.step))?;
-        let b = sim.budget();
-        let ratio = b.kinetic / b.potential.abs();
-        worst_kinetic = nan_max(worst_kinetic, ratio);
-        kinetic.push((sim.time / t_sc, ratio));
+        if sim.synchronised() {
+            let b = sim.budget();
+            let ratio = b.kinetic / b.potential.abs();
+            worst_kinetic = nan_max(worst_kinetic, ratio);
+            kinetic.push((sim.time / t_sc, ratio));
+        }
         tick(&bar, PROBLEM, &sim, t_end, start);
     }
     bar.finish_and_clear();

@@ -3,7 +3,10 @@
 //! barotropic stiffening above rho_c = 1e-14 g/cm^3 that lets it pass the first free-fall
 //! time: the cloud collapses to a bar whose ends become a binary. Checked: the fragments
 //! form, angular momentum and energy are conserved, and the time of first fragmentation
-//! converges with N (a run at N against one at N/5).
+//! converges with N (a run at N against one at N/5, and that against N/25 where N/25 is
+//! 2e4 or more: the issue's series 2e4, 1e5, 5e5). Individual time steps
+//! ([`ROTATING_BINS`] levels): the dense bar and fragments step up to ~100 times as often
+//! as the envelope.
 
 use super::{isolated_gas, max_or_nan, progress, render_column_density, tick, Check, Outcome};
 use jeans::clumps::{dense_clumps, Clump};
@@ -16,8 +19,14 @@ use std::time::Instant;
 
 const PROBLEM: &str = "rotating_collapse";
 
-/// Default particle number (the companion run has a fifth of it).
-pub const ROTATING_N: usize = 100_000;
+/// Default particle number (the companion runs have a fifth and a twenty-fifth of it).
+pub const ROTATING_N: usize = 500_000;
+
+/// Levels of individual time steps (unless `jeans validate --bins` says otherwise).
+pub const ROTATING_BINS: u32 = 10;
+
+/// The smallest companion run of the series.
+const SERIES_MIN_N: usize = 20_000;
 
 /// The convergence of the fragmentation time is checked from this N on (its companion at
 /// N/5 = 2e4, the smallest N of the issue's series): below it the companion's smallest
@@ -69,6 +78,9 @@ struct Run {
     min_mass: f64,
     /// The renders written.
     renders: Vec<std::path::PathBuf>,
+    /// Particle force evaluations (`N * steps` with one global step).
+    updates: u64,
+    bins: u32,
 }
 
 /// The Jeans mass at the critical density: the smallest mass that can fragment in the
@@ -112,7 +124,7 @@ fn run(n: usize, label: &str, renders: Option<&Path>) -> Result<Run, String> {
         rho_crit: rho_crit(),
     };
     let start = Instant::now();
-    let mut sim = isolated_gas(p, eos, label)?;
+    let mut sim = isolated_gas(p, eos, label, ROTATING_BINS)?;
     let b0 = sim.budget();
     let (l0, e0, w0) = (
         b0.angular_momentum[2],
@@ -130,15 +142,19 @@ fn run(n: usize, label: &str, renders: Option<&Path>) -> Result<Run, String> {
     while sim.time < t_end * (1.0 - 1e-12) {
         sim.step(t_end - sim.time)
             .map_err(|e| format!("{label}: step {}: {e}", sim.step))?;
-        let b = sim.budget();
         let rho_max = sim.particles.rho.iter().copied().fold(0.0, f64::max);
         let t = sim.time / t_ff();
-        track.push([
-            t,
-            (b.angular_momentum[2] - l0).abs() / l0.abs(),
-            (b.total_energy() - e0).abs() / w0,
-            (rho_max / rho_crit()).log10(),
-        ]);
+        // Budgets at synchronised states only (individual time steps: cycle ends); the
+        // fragments at every step, from the predicted densities of inactive particles.
+        if sim.synchronised() {
+            let b = sim.budget();
+            track.push([
+                t,
+                (b.angular_momentum[2] - l0).abs() / l0.abs(),
+                (b.total_energy() - e0).abs() / w0,
+                (rho_max / rho_crit()).log10(),
+            ]);
+        }
         if rho_max > rho_crit() {
             let (f, m) = fragments(&sim);
             min_mass = m;
@@ -172,6 +188,12 @@ fn run(n: usize, label: &str, renders: Option<&Path>) -> Result<Run, String> {
     }
     Ok(Run {
         n,
+        updates: if sim.timestep.bins > 0 {
+            sim.blocks.updates
+        } else {
+            n as u64 * sim.step
+        },
+        bins: sim.timestep.bins,
         steps: sim.step,
         t_frag,
         fragments: last,
@@ -189,11 +211,14 @@ fn render_frame(sim: &Simulation, path: &Path, n: usize) -> Result<(), String> {
 pub fn rotating_collapse(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     let start = Instant::now();
     let fine = run(n, PROBLEM, Some(out_dir))?;
-    let coarse = if n >= CONVERGENCE_MIN_N {
-        Some(run(n / 5, "rotating_collapse (N/5)", None)?)
-    } else {
-        None
-    };
+    // The series: N/5 from CONVERGENCE_MIN_N on, N/25 too where it is 2e4 or more.
+    let mut coarse = Vec::new();
+    if n >= CONVERGENCE_MIN_N {
+        coarse.push(run(n / 5, "rotating_collapse (N/5)", None)?);
+        if n / 25 >= SERIES_MIN_N {
+            coarse.push(run(n / 25, "rotating_collapse (N/25)", None)?);
+        }
+    }
     let wall = start.elapsed().as_secs_f64();
     let worst = |r: &Run, k: usize| max_or_nan(r.track.iter().map(|s| s[k]));
     let frag_text = |r: &Run| {
@@ -243,35 +268,42 @@ pub fn rotating_collapse(n: usize, out_dir: &Path) -> Result<Outcome, String> {
                 .into(),
         },
     ];
-    let convergence = match &coarse {
-        Some(coarse) => {
-            checks.push(Check {
-                problem: PROBLEM,
-                name: format!(
-                    "time of first fragmentation, N = {} against N = {}: abs(difference) / t_frag(N)",
-                    fine.n, coarse.n
-                ),
-                value: (fine.t_frag - coarse.t_frag).abs() / fine.t_frag,
-                tolerance: 0.05,
-                why: "converged fragmentation (Bate & Burkert 1997, MNRAS 288, 1060: the \
-                      minimum resolvable mass below the Jeans mass); NaN (failure) if \
-                      either run does not fragment"
-                    .into(),
-            });
-            format!(
-                " The N/5 run: first fragmentation at {:.4} t_ff ({} steps), fragment \
-                 masses at the end {}.",
-                coarse.t_frag,
-                coarse.steps,
-                frag_text(coarse)
-            )
-        }
-        None => format!(
+    let mut convergence = String::new();
+    let mut finer = &fine;
+    for c in &coarse {
+        checks.push(Check {
+            problem: PROBLEM,
+            name: format!(
+                "time of first fragmentation, N = {} against N = {}: abs(difference) / t_frag(N)",
+                finer.n, c.n
+            ),
+            value: (finer.t_frag - c.t_frag).abs() / finer.t_frag,
+            tolerance: 0.05,
+            why: "converged fragmentation (Bate & Burkert 1997, MNRAS 288, 1060: the \
+                  minimum resolvable mass below the Jeans mass); NaN (failure) if \
+                  either run does not fragment"
+                .into(),
+        });
+        finer = c;
+    }
+    for c in &coarse {
+        convergence += &format!(
+            " N = {}: first fragmentation at {:.4} t_ff ({} steps, {:.2e} force \
+             evaluations), fragment masses at the end {}.",
+            c.n,
+            c.t_frag,
+            c.steps,
+            c.updates as f64,
+            frag_text(c)
+        );
+    }
+    if coarse.is_empty() {
+        convergence = format!(
             " The convergence of the fragmentation time with N is not checked at N < \
              {CONVERGENCE_MIN_N} (its N/5 companion would not resolve the Jeans mass at \
              rho_c)."
-        ),
-    };
+        );
+    }
     let figure = out_dir.join("rotating_collapse.png");
     let series = |r: &Run, k: usize| -> Vec<(f64, f64)> {
         let stride = (r.track.len() / 300).max(1);
@@ -282,7 +314,7 @@ pub fn rotating_collapse(n: usize, out_dir: &Path) -> Result<Outcome, String> {
             .collect()
     };
     let runs: Vec<(String, &Run)> = std::iter::once(&fine)
-        .chain(coarse.as_ref())
+        .chain(&coarse)
         .map(|r| (format!("N = {}", r.n), r))
         .collect();
     let panel = |ylabel: &'static str, k: usize| XyPanel {
@@ -318,8 +350,8 @@ pub fn rotating_collapse(n: usize, out_dir: &Path) -> Result<Outcome, String> {
              perturbation of the masses; barotropic P = c_s^2 rho sqrt(1 + (rho / \
              rho_c)^(4/3)), rho_c = 1e-14 g/cm^3 (code {:.1}); t_ff = {:.3e} s. First \
              fragmentation (two fragments of at least {:.2e} M each) at {:.4} t_ff \
-             (N = {}, {} steps); fragment masses at the end {}.{convergence} {wall:.0} s \
-             wall.",
+             (N = {}, {} steps, {}; {:.2e} force evaluations, {:.2} of N times the \
+             steps); fragment masses at the end {}.{convergence} {wall:.0} s wall.",
             OMEGA_CGS * time_unit(),
             sound_speed(),
             2.5 * sound_speed().powi(2),
@@ -329,6 +361,12 @@ pub fn rotating_collapse(n: usize, out_dir: &Path) -> Result<Outcome, String> {
             fine.t_frag,
             fine.n,
             fine.steps,
+            match fine.bins {
+                0 => "one global step".to_string(),
+                b => format!("individual time steps in {b} levels of bins"),
+            },
+            fine.updates as f64,
+            fine.updates as f64 / (fine.n as f64 * fine.steps.max(1) as f64),
             frag_text(&fine),
         ),
     })

@@ -17,8 +17,8 @@
 
 use super::softening::{potential_dh, SUPPORT_PER_EPS};
 use crate::kernel::SUPPORT;
-use crate::neighbours::{SphPairs, SymmetricSearch};
-use crate::tree::Tree;
+use crate::neighbours::{ActiveSearch, SphPairs, SymmetricSearch};
+use crate::tree::{ActiveSet, Tree};
 use crate::Particles;
 
 /// Plummer-equivalent softening per unit h: softening support `3 eps` = SPH support `2h`.
@@ -32,6 +32,16 @@ pub fn softening_from_h(h: &[f64]) -> Vec<f64> {
 /// `G zeta_a / 2` for every gas particle (tree order), the term the SPH force loop adds to
 /// `P_a / rho_a^2`. Needs `h`, `rho` and the tree's `h_max` of the current step.
 pub fn correction_terms(tree: &Tree, p: &Particles, g: f64) -> Vec<f64> {
+    correction_terms_active(tree, p, g, None)
+}
+
+/// As [`correction_terms`], right for the particles of `active` only (all if None).
+pub fn correction_terms_active(
+    tree: &Tree,
+    p: &Particles,
+    g: f64,
+    active: Option<&ActiveSet>,
+) -> Vec<f64> {
     let n = p.len();
     let visitor = DphiDh {
         pos: &p.pos,
@@ -39,7 +49,10 @@ pub fn correction_terms(tree: &Tree, p: &Particles, g: f64) -> Vec<f64> {
         support: p.h.iter().map(|&h| SUPPORT * h).collect(),
     };
     let mut sum = vec![0.0; n];
-    tree.mutual_walk(&SymmetricSearch(&visitor), &mut sum);
+    match active {
+        None => tree.mutual_walk(&SymmetricSearch(&visitor), &mut sum),
+        Some(set) => tree.mutual_walk(&ActiveSearch(&visitor, set), &mut sum),
+    }
     (0..n)
         .map(|a| {
             // dphi/dh = 2 dphi/dH (H = 2h); dh/drho = -h/(3 rho).

@@ -93,6 +93,19 @@ pub fn compute_density<K: Kernel>(
     p: &mut Particles,
     params: &DensityParams,
 ) -> DensityReport {
+    compute_density_active::<K>(tree, p, params, None)
+}
+
+/// As [`compute_density`], for the particles with `active[i]` only (all if `None`): the
+/// active particles of a block time step. The others keep their fields; their positions and
+/// velocities (drifted and predicted to the current time) are what the active ones sum over.
+/// The report counts the active particles only.
+pub fn compute_density_active<K: Kernel>(
+    tree: &Tree,
+    p: &mut Particles,
+    params: &DensityParams,
+    active: Option<&[bool]>,
+) -> DensityReport {
     // h may not grow without bound: an isolated particle would search forever. Cap it where
     // the support covers the whole system (open) or half the box (periodic images).
     let root = tree.root();
@@ -122,7 +135,9 @@ pub fn compute_density<K: Kernel>(
             &mut solved,
             &Scratch::default,
             &|scratch: &mut Scratch, outer, out: &mut [Solved]| {
-                super::simd::solve_group_dispatch::<K>(tree, p, outer, params, eps, scratch, out)
+                super::simd::solve_group_dispatch::<K>(
+                    tree, p, outer, params, eps, active, scratch, out,
+                )
             },
         );
     }
@@ -132,7 +147,12 @@ pub fn compute_density<K: Kernel>(
     };
     let mut total_n = 0u64;
     let mut total_it = 0usize;
+    let mut n_solved = 0usize;
     for (i, s) in solved.iter().enumerate() {
+        if active.is_some_and(|m| !m[i]) {
+            continue;
+        }
+        n_solved += 1;
         p.h[i] = s.h;
         p.rho[i] = s.rho;
         p.omega[i] = s.omega;
@@ -148,11 +168,11 @@ pub fn compute_density<K: Kernel>(
         report.max_neighbours = report.max_neighbours.max(s.n);
         total_n += s.n as u64;
     }
-    if solved.is_empty() {
+    if n_solved == 0 {
         report.min_neighbours = 0;
     }
-    report.mean_neighbours = total_n as f64 / solved.len().max(1) as f64;
-    report.mean_iterations = total_it as f64 / solved.len().max(1) as f64;
+    report.mean_neighbours = total_n as f64 / n_solved.max(1) as f64;
+    report.mean_iterations = total_it as f64 / n_solved.max(1) as f64;
     report
 }
 
@@ -494,16 +514,20 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
     outer: usize,
     params: &DensityParams,
     eps: f64,
+    active: Option<&[bool]>,
     scratch: &mut Scratch,
     out: &mut [Solved],
 ) {
     let node = &tree.nodes[outer];
     let range = node.range();
+    if active.is_some_and(|m| !m[range.clone()].contains(&true)) {
+        return;
+    }
     // A node that is one group is searched directly (the filter would copy it whole).
     let blocked = !is_group(node);
     let mut from_outer = false;
     if blocked {
-        let r_outer = SUPPORT * search_h(p, params, range.clone());
+        let r_outer = SUPPORT * search_h(p, params, range.clone(), active);
         scratch.ranges.clear();
         ranges_within(tree, &node.lo, &node.hi, r_outer, &mut scratch.ranges);
         let o = &mut scratch.outer;
@@ -525,7 +549,7 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
         if is_group(n) {
             let r = n.range();
             let out = &mut out[r.start - range.start..r.end - range.start];
-            solve_one_group::<K, WIDE>(tree, p, i, from_outer, params, eps, scratch, out);
+            solve_one_group::<K, WIDE>(tree, p, i, from_outer, params, eps, active, scratch, out);
         } else {
             stack.push(n.right as usize);
             stack.push(i + 1);
@@ -550,10 +574,19 @@ fn first_guess(p: &Particles, params: &DensityParams, a: usize) -> f64 {
 /// guess, so that the usual small change of h between steps needs no second search (8%: 2%
 /// less CPU per step than 15% on the bench, whose h changes by ~1e-3 a step; a larger change
 /// costs one more gather, not accuracy). Monotone in the set, so an outer block's search
-/// covers each of its groups'.
+/// covers each of its groups'. Only the active particles of the set are solved, so only
+/// they count.
 #[inline(always)]
-fn search_h(p: &Particles, params: &DensityParams, set: Range<usize>) -> f64 {
-    set.map(|a| first_guess(p, params, a)).fold(0.0, f64::max) * 1.08
+fn search_h(
+    p: &Particles,
+    params: &DensityParams,
+    set: Range<usize>,
+    active: Option<&[bool]>,
+) -> f64 {
+    set.filter(|&a| active.is_none_or(|m| m[a]))
+        .map(|a| first_guess(p, params, a))
+        .fold(0.0, f64::max)
+        * 1.08
 }
 
 /// The h-rho solve of the particles of group `leaf`; its first candidates are filtered from
@@ -566,6 +599,7 @@ fn solve_one_group<K: Kernel, const WIDE: bool>(
     from_outer: bool,
     params: &DensityParams,
     eps: f64,
+    active: Option<&[bool]>,
     scratch: &mut Scratch,
     out: &mut [Solved],
 ) {
@@ -584,8 +618,8 @@ fn solve_one_group<K: Kernel, const WIDE: bool>(
         nodes: _,
     } = scratch;
     pending.clear();
-    pending.extend(range.clone());
-    let mut h_search = search_h(p, params, range.clone());
+    pending.extend(range.clone().filter(|&a| active.is_none_or(|m| m[a])));
+    let mut h_search = search_h(p, params, range.clone(), active);
     let mut researches = 0;
     while !pending.is_empty() {
         let r_search = SUPPORT * h_search;

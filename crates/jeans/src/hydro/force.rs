@@ -11,7 +11,7 @@ use super::simd::Record;
 use super::viscosity::{balsara, ViscosityParams};
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::{image_shift, nodes_within};
-use crate::tree::{PairVisitor, Tree};
+use crate::tree::{ActiveSet, PairVisitor, Tree};
 use crate::Particles;
 use rayon::prelude::*;
 
@@ -53,6 +53,28 @@ pub fn compute_hydro_forces<K: Kernel>(
     viscosity: Option<&ViscosityParams>,
     extra: Option<&[f64]>,
 ) {
+    compute_hydro_forces_active::<K>(tree, p, viscosity, extra, None);
+}
+
+/// The particles a block time step's force pass is for, and each particle's current step
+/// rate `1/dt` (tree order).
+pub struct ActiveForces<'a> {
+    pub set: &'a ActiveSet,
+    pub rate: &'a [f64],
+}
+
+/// As [`compute_hydro_forces`], for the active particles only (all if `active` is None):
+/// only pairs with an active side are evaluated and only active particles' `acc`, `du_dt`
+/// and `v_sig` are written. With an active set it returns, per particle, the largest step
+/// rate `1/dt` among its neighbours (zero for inactive particles): the input of the
+/// neighbour time-step limiter (Saitoh & Makino 2009).
+pub fn compute_hydro_forces_active<K: Kernel>(
+    tree: &Tree,
+    p: &mut Particles,
+    viscosity: Option<&ViscosityParams>,
+    extra: Option<&[f64]>,
+    active: Option<&ActiveForces>,
+) -> Vec<f64> {
     let n = p.len();
     let balsara_on = matches!(viscosity, Some(v) if v.balsara);
     let pterm = |p: &Particles, i: usize| p.pressure[i] / (p.omega[i] * p.rho[i] * p.rho[i]);
@@ -88,11 +110,14 @@ pub fn compute_hydro_forces<K: Kernel>(
                 },
             },
             visc: viscosity.copied(),
+            active: active.map(|a| a.set),
+            rate: active.map_or(&[], |a| a.rate),
             kernel: std::marker::PhantomData,
         }
     };
     let mut out = vec![Acc::default(); n];
     tree.mutual_walk(&visitor, &mut out);
+    let is_active = |i: usize| active.is_none_or(|a| a.set.mask[i]);
     let du: Vec<(f64, f64)> = (0..n)
         .into_par_iter()
         .map(|i| {
@@ -104,9 +129,19 @@ pub fn compute_hydro_forces<K: Kernel>(
         })
         .collect();
     for (i, (o, (du_dt, v_sig))) in out.iter().zip(du).enumerate() {
-        p.acc[i] = o.acc;
-        p.du_dt[i] = du_dt;
-        p.v_sig[i] = v_sig;
+        if is_active(i) {
+            p.acc[i] = o.acc;
+            p.du_dt[i] = du_dt;
+            p.v_sig[i] = v_sig;
+        }
+    }
+    match active {
+        Some(_) => out
+            .iter()
+            .enumerate()
+            .map(|(i, o)| if is_active(i) { o.rate_max } else { 0.0 })
+            .collect(),
+        None => Vec::new(),
     }
 }
 
@@ -139,14 +174,20 @@ pub(super) struct Acc {
     du_p: f64,
     du_visc: f64,
     vsig: f64,
+    /// Largest neighbour step rate `1/dt` (block time steps only).
+    rate_max: f64,
 }
 
-pub(super) struct HydroPairs<K> {
+pub(super) struct HydroPairs<'a, K> {
     /// Positions and `(SUPPORT h)^2` by coordinate, tree order: the pair tests' data.
     x: [Vec<f64>; 3],
     support2: Vec<f64>,
     gas: Gas,
     visc: Option<ViscosityParams>,
+    /// Block time steps: the pass is for these particles only...
+    active: Option<&'a ActiveSet>,
+    /// ...and records each one's largest neighbour step rate (empty: not recorded).
+    rate: &'a [f64],
     kernel: std::marker::PhantomData<K>,
 }
 
@@ -202,7 +243,7 @@ impl Batch {
     }
 }
 
-impl<K: Kernel> HydroPairs<K> {
+impl<K: Kernel> HydroPairs<'_, K> {
     /// The contributions of every pair of the batch (a map over the pairs, which the
     /// compiler vectorises with gathers where it can): the grad-h pressure term and, with
     /// `VISC`, the viscosity. Branch-free: for a receding pair `w = 0`, so the viscous terms
@@ -313,6 +354,11 @@ impl<K: Kernel> HydroPairs<K> {
             let (i, j) = (bt.i[k] as usize - base, bt.j[k] as usize - base);
             let (lo, hi) = out.split_at_mut(j);
             apply(bt, k, visc, &mut lo[i], &mut hi[0]);
+            if !self.rate.is_empty() {
+                let (pi, pj) = (bt.i[k] as usize, bt.j[k] as usize);
+                lo[i].rate_max = lo[i].rate_max.max(self.rate[pj]);
+                hi[0].rate_max = hi[0].rate_max.max(self.rate[pi]);
+            }
         }
         bt.n = 0;
     }
@@ -333,6 +379,11 @@ impl<K: Kernel> HydroPairs<K> {
         for k in 0..bt.n {
             let (i, j) = (bt.i[k] as usize - base_a, bt.j[k] as usize - base_b);
             apply(bt, k, visc, &mut out_a[i], &mut out_b[j]);
+            if !self.rate.is_empty() {
+                let (pi, pj) = (bt.i[k] as usize, bt.j[k] as usize);
+                out_a[i].rate_max = out_a[i].rate_max.max(self.rate[pj]);
+                out_b[j].rate_max = out_b[j].rate_max.max(self.rate[pi]);
+            }
         }
         bt.n = 0;
     }
@@ -404,7 +455,7 @@ impl Default for ForceScratch {
     }
 }
 
-impl<K: Kernel> HydroPairs<K> {
+impl<K: Kernel> HydroPairs<'_, K> {
     /// All pairs inside leaf `a`.
     #[inline(always)]
     pub(super) fn leaf_self_impl(&self, tree: &Tree, a: usize, out: &mut [Acc], bt: &mut Batch) {
@@ -499,13 +550,20 @@ impl<K: Kernel> HydroPairs<K> {
     }
 }
 
-impl<K: Kernel> PairVisitor for HydroPairs<K> {
+impl<K: Kernel> PairVisitor for HydroPairs<'_, K> {
     type Acc = Acc;
     type Scratch = ForceScratch;
 
     #[inline(always)]
     fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool {
-        nodes_within(tree, a, b)
+        let wanted = self
+            .active
+            .is_none_or(|s| s.any_in(tree, a) || s.any_in(tree, b));
+        wanted && nodes_within(tree, a, b)
+    }
+
+    fn wants_self(&self, tree: &Tree, a: usize) -> bool {
+        self.active.is_none_or(|s| s.any_in(tree, a))
     }
 
     fn walk_leaf_size(&self) -> u32 {

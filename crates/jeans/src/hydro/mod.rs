@@ -8,7 +8,7 @@ pub mod operators;
 mod simd;
 pub mod viscosity;
 
-pub use density::{compute_density, DensityParams, DensityReport};
+pub use density::{compute_density, compute_density_active, DensityParams, DensityReport};
 pub use eos::EquationOfState;
-pub use force::{apply_eos, compute_hydro_forces};
+pub use force::{apply_eos, compute_hydro_forces, compute_hydro_forces_active, ActiveForces};
 pub use viscosity::ViscosityParams;

@@ -61,15 +61,18 @@ pub(super) fn solve_group_dispatch<K: Kernel>(
     leaf: usize,
     params: &DensityParams,
     eps: f64,
+    active: Option<&[bool]>,
     scratch: &mut Scratch,
     out: &mut [Solved],
 ) {
     #[cfg(target_arch = "x86_64")]
     if avx512() {
         // SAFETY: avx512() is true only where the CPU has AVX-512 F, VL and DQ.
-        return unsafe { solve_group_avx512::<K>(tree, p, leaf, params, eps, scratch, out) };
+        return unsafe {
+            solve_group_avx512::<K>(tree, p, leaf, params, eps, active, scratch, out)
+        };
     }
-    solve_group::<K, false>(tree, p, leaf, params, eps, scratch, out)
+    solve_group::<K, false>(tree, p, leaf, params, eps, active, scratch, out)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -80,10 +83,11 @@ fn solve_group_avx512<K: Kernel>(
     leaf: usize,
     params: &DensityParams,
     eps: f64,
+    active: Option<&[bool]>,
     scratch: &mut Scratch,
     out: &mut [Solved],
 ) {
-    solve_group::<K, true>(tree, p, leaf, params, eps, scratch, out)
+    solve_group::<K, true>(tree, p, leaf, params, eps, active, scratch, out)
 }
 
 /// [`HydroPairs::evaluate_any`] on the best instruction set.

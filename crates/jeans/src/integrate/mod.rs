@@ -1,3 +1,5 @@
-//! Time integration: kick–drift–kick leapfrog (in [`crate::sim`]) and the timestep criteria.
+//! Time integration: kick–drift–kick leapfrog (in [`crate::sim`]), the timestep criteria and
+//! the individual time steps' bins.
 
+pub mod blocks;
 pub mod timestep;

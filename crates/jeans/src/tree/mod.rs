@@ -90,6 +90,40 @@ pub struct Tree {
     pub leaf_size: usize,
 }
 
+/// A subset of the particles (tree order), the active ones of a block time step, with the
+/// prefix counts that answer "does node i hold any?" in O(1).
+#[derive(Clone, Debug, Default)]
+pub struct ActiveSet {
+    pub mask: Vec<bool>,
+    /// `prefix[k]`: active particles among the first k.
+    prefix: Vec<u32>,
+}
+
+impl ActiveSet {
+    pub fn new(mask: Vec<bool>) -> Self {
+        let mut prefix = Vec::with_capacity(mask.len() + 1);
+        let mut c = 0u32;
+        prefix.push(0);
+        for &m in &mask {
+            c += m as u32;
+            prefix.push(c);
+        }
+        ActiveSet { mask, prefix }
+    }
+
+    /// Active particles in all.
+    pub fn count(&self) -> usize {
+        self.prefix.last().copied().unwrap_or(0) as usize
+    }
+
+    /// Whether node `node` of `tree` (built over these particles) holds an active particle.
+    #[inline(always)]
+    pub fn any_in(&self, tree: &Tree, node: usize) -> bool {
+        let n = &tree.nodes[node];
+        self.prefix[(n.start + n.count) as usize] > self.prefix[n.start as usize]
+    }
+}
+
 /// Default maximum particles per leaf (the SPH search's groups build on it; the FMM takes
 /// nodes of up to `gravity::fmm::DEFAULT_FMM_LEAF` particles as its leaves): 12 keeps the
 /// SPH gather lists short.

@@ -18,6 +18,11 @@ pub trait PairVisitor: Sync {
     type Scratch: Default + Send;
     /// Whether any particle of node `a` may interact with any of node `b`.
     fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool;
+    /// Whether the pairs inside node `a` are wanted at all (false skips its subtree's self
+    /// interactions; its pairs with other nodes are still offered to [`Self::interacts`]).
+    fn wants_self(&self, _tree: &Tree, _a: usize) -> bool {
+        true
+    }
     /// Nodes of at most this many particles are visited as leaves (their whole range at
     /// once); the tree's own leaves always are.
     fn walk_leaf_size(&self) -> u32 {
@@ -50,6 +55,9 @@ impl Tree {
     }
 
     fn walk_self<V: PairVisitor>(&self, v: &V, i: usize, out: &mut [V::Acc], s: &mut V::Scratch) {
+        if !v.wants_self(self, i) {
+            return;
+        }
         let n = &self.nodes[i];
         if n.is_leaf() || n.count <= v.walk_leaf_size() {
             v.leaf_self(self, i, out, s);
