@@ -1423,6 +1423,7 @@ energy = 0.2
 dt_min = 1e-10
 dt_max = 0.01
 max_steps = 100000
+bins = 8
 
 [output]
 directory = "out/sod"
@@ -1516,6 +1517,7 @@ checkpoint_every_minutes = 10.0
         assert_eq!(p.tree.split, "median");
         assert_eq!(p.time.dt_max, 0.01);
         assert_eq!(p.time.max_steps, 100_000);
+        assert_eq!(p.time.bins, 8);
         assert_eq!(p.output.directory, "out/sod");
         assert_eq!(p.output.snapshot_prefix, "sod");
         // Every field differs from its default, so the round trip checks all.
@@ -1543,7 +1545,7 @@ checkpoint_every_minutes = 10.0
     #[test]
     fn flatten_lists_every_parameter() {
         let flat = RunParams::default().flatten();
-        assert_eq!(flat.len(), 45);
+        assert_eq!(flat.len(), 46);
         let get = |k: &str| flat.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
         assert_eq!(get("simulation:name"), Some("jeans"));
         assert_eq!(get("hydro:eta"), Some("default"));
@@ -1850,6 +1852,7 @@ checkpoint_every_minutes = 10.0
             ("time", "dt_min", "0"),
             ("time", "dt_max", "0"),
             ("time", "dt_max", "1e-13"),
+            ("time", "bins", "41"),
             ("output", "snapshot_interval", "0"),
             ("output", "checkpoint_every_minutes", "-1"),
         ];
@@ -1872,6 +1875,8 @@ checkpoint_every_minutes = 10.0
             ("time", "t_end", "0"),
             ("time", "courant", "1"),
             ("time", "dt_max", "1e-12"),
+            ("time", "bins", "0"),
+            ("time", "bins", "40"),
         ];
         for (section, key, value) in good {
             let text = format!("[{section}]\n{key} = {value}\n");

@@ -91,14 +91,15 @@ fn run_to(sim: &mut Simulation, t_end: f64) -> (f64, u64) {
 
 /// The Evrard collapse to t = 0.8 (past the bounce: the accretion shock is at r ~ 0.14)
 /// with 10 levels of bins and with one global step, ~4,000 particles:
-/// - total energy conserved to 1% with bins (measured 3.1e-3; the global step's 1.4e-3):
+/// - total energy conserved to 1% with bins (measured 9.2e-4; the global step's 1.2e-4):
 ///   the individual steps break the symmetry of the pair forces only between a particle's
 ///   kick and its neighbours', and the error stays of the integrator's order;
 /// - the bins do their work: fewer force evaluations than particles times ticks, by more
-///   than 2x (measured 4.4x; the dense centre steps ~30 times more often than the edge);
+///   than 2x (measured 4.1x: 1.87e5 evaluations against 4,224 x 184 ticks; the global
+///   step made 4,224 x 109 = 4.6e5);
 /// - the radial profile of the two runs agrees: mass-weighted mean radius within 2%
-///   and the central density (the 32 densest particles' mean) within 15% (measured 0.3%
-///   and 4%): the bins change the time discretisation, not the solution.
+///   and the central density (the 32 densest particles' mean) within 15% (measured 0.05%
+///   and 0.1%): the bins change the time discretisation, not the solution.
 #[test]
 fn evrard_collapse_with_bins_conserves_energy_and_agrees_with_global_steps() {
     let t_end = 0.8;
@@ -138,7 +139,8 @@ fn evrard_collapse_with_bins_conserves_energy_and_agrees_with_global_steps() {
 /// Sod's tube (gamma = 1.4) with bins against the exact solution at t = 0.2: the post-shock
 /// gas steps finer than the rest, and the neighbour limiter keeps the pre-shock gas from
 /// being overrun. L1 errors within 10% of the global-step run's (which the shock-tube tests
-/// bound against the exact solution), measured within 1%.
+/// bound against the exact solution), measured within 1% (0.0183 and 0.0201 against 0.0183
+/// and 0.0202), with 4.7e5 force evaluations against the global step's 4.9e5.
 #[test]
 fn sod_tube_with_bins_matches_the_global_step_run() {
     let t_end = 0.2;
