@@ -661,6 +661,11 @@ impl Simulation {
         self.time += dt;
         self.step += 1;
         self.timers.integrate += t1.elapsed();
+        self.step_done(dt)
+    }
+
+    /// What a finished step of `dt` reports, once every value is checked finite.
+    fn step_done(&self, dt: f64) -> Result<StepInfo, SimError> {
         self.check_finite()?;
         Ok(StepInfo {
             step: self.step,
@@ -873,13 +878,7 @@ impl Simulation {
                 h: p.h[i],
             });
         }
-        self.check_finite()?;
-        Ok(StepInfo {
-            step: self.step,
-            time: self.time,
-            dt,
-            density: self.last_density,
-        })
+        self.step_done(dt)
     }
 
     /// Energy, momentum and angular-momentum budget of the current state.
