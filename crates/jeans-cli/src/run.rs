@@ -433,7 +433,8 @@ fn drive(
     let max_steps = params.time.max_steps;
     let bar = progress_bar(t_end, sim.time);
     let mut last_line = Instant::now();
-    let mut logged_time = sim.time;
+    // The log's last row's time, and the wall time of the steps since.
+    let (mut logged_time, mut steps_wall) = (sim.time, 0.0);
     let done = |t: f64, target: f64| t >= target - 1e-12 * target.abs().max(1e-300);
     while !done(sim.time, t_end) {
         if max_steps > 0 && sim.step >= max_steps && sim.synchronised() {
@@ -457,11 +458,11 @@ fn drive(
             }
         };
         // With individual time steps the budget is that of one time only at the end of a
-        // cycle: the log has a row per cycle, its dt the cycle's.
+        // cycle: the log has a row per cycle, its dt and wall time the cycle's.
+        steps_wall += step_start.elapsed().as_secs_f64();
         if sim.synchronised() {
-            let dt = sim.time - logged_time;
-            log.write(&sim, dt, step_start.elapsed().as_secs_f64())?;
-            logged_time = sim.time;
+            log.write(&sim, sim.time - logged_time, steps_wall)?;
+            (logged_time, steps_wall) = (sim.time, 0.0);
         }
         if info.density.unconverged > 0 {
             bar.suspend(|| {

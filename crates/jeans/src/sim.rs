@@ -174,7 +174,7 @@ pub struct Simulation {
     /// Collisionless particles (PartType1: stars, dark matter), moved by gravity alone;
     /// only `id, pos, vel, mass, acc, pot` are used.
     pub collisionless: Particles,
-    /// Individual time steps' state (`timestep.bins > 0`), between cycles empty.
+    /// Individual time steps' state (`timestep.bins > 0`; unused otherwise).
     pub blocks: BlockState,
 }
 
@@ -358,37 +358,36 @@ impl Simulation {
     fn compute_forces_active(&mut self, active: Option<&ActiveSet>) {
         let t0 = Instant::now();
         let cfg = self.config;
-        let mask = active.map(|a| &a.mask[..]);
         self.last_density = with_kernel!(
             cfg.kernel,
             K,
-            compute_density_active::<K>(&self.tree, &mut self.particles, &cfg.density, mask)
+            compute_density_active::<K>(&self.tree, &mut self.particles, &cfg.density, active)
         );
         self.tree.update_h_max(&self.particles.h);
         apply_eos(&mut self.particles, &cfg.eos);
-        let extra = match self.gravity {
+        let mut fresh = match self.gravity {
             Some(g) if g.adaptive_softening => {
-                let z = crate::gravity::adaptive::correction_terms_active(
+                Some(crate::gravity::adaptive::correction_terms_active(
                     &self.tree,
                     &self.particles,
                     g.params.g,
                     active,
-                );
-                Some(match active {
-                    None => z,
-                    Some(set) => {
-                        // Inactive particles keep the term of their last pass.
-                        let b = &mut self.blocks;
-                        for (i, zi) in z.into_iter().enumerate() {
-                            if set.mask[i] {
-                                b.zeta[i] = zi;
-                            }
-                        }
-                        b.zeta.clone()
-                    }
-                })
+                ))
             }
             _ => None,
+        };
+        if let Some(set) = active {
+            // Inactive particles keep the term of their last pass.
+            let b = &mut self.blocks;
+            for (i, zi) in fresh.take().into_iter().flatten().enumerate() {
+                if set.mask[i] {
+                    b.zeta[i] = zi;
+                }
+            }
+        }
+        let extra: Option<&[f64]> = match (active, self.gravity) {
+            (Some(_), Some(g)) if g.adaptive_softening => Some(&self.blocks.zeta),
+            _ => fresh.as_deref(),
         };
         let t1 = Instant::now();
         self.timers.density += t1 - t0;
@@ -407,7 +406,7 @@ impl Simulation {
                 &self.tree,
                 &mut self.particles,
                 cfg.viscosity.as_ref(),
-                extra.as_deref(),
+                extra,
                 forces.as_ref(),
             )
         );
@@ -765,7 +764,7 @@ impl Simulation {
     /// ends, predict the others, new forces for the active ones, their closing half kicks,
     /// new bins and opening half kicks (see [`crate::integrate::blocks`]).
     fn block_step(&mut self, dt_limit: f64) -> Result<StepInfo, SimError> {
-        if self.blocks.synchronised() || self.blocks.bin.len() != self.particles.len() {
+        if self.blocks.synchronised() {
             self.start_cycle(dt_limit)?;
         }
         let t0 = Instant::now();

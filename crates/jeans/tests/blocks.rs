@@ -136,11 +136,12 @@ fn evrard_collapse_with_bins_conserves_energy_and_agrees_with_global_steps() {
     assert!((cb / cg - 1.0).abs() < 0.15, "central density {cb} vs {cg}");
 }
 
-/// Sod's tube (gamma = 1.4) with bins against the exact solution at t = 0.2: the post-shock
-/// gas steps finer than the rest, and the neighbour limiter keeps the pre-shock gas from
-/// being overrun. L1 errors within 10% of the global-step run's (which the shock-tube tests
-/// bound against the exact solution), measured within 1% (0.0183 and 0.0201 against 0.0183
-/// and 0.0202), with 4.7e5 force evaluations against the global step's 4.9e5.
+/// Sod's tube (gamma = 1.4) with bins against the exact solution at t = 0.2, a test of the
+/// bins where a shock runs into gas on coarser steps (the neighbour limiter's case): L1
+/// errors of density and pressure within 10% of the global-step run's (which the
+/// shock-tube tests bound against the exact solution), measured within 1% (0.0183 and
+/// 0.0201 against 0.0183 and 0.0202), with 4.7e5 force evaluations against the global
+/// step's 4.9e5 (the tube's steps spread little).
 #[test]
 fn sod_tube_with_bins_matches_the_global_step_run() {
     let t_end = 0.2;

@@ -5,8 +5,8 @@
 //! form, angular momentum and energy are conserved, and the time of first fragmentation
 //! converges with N (a run at N against one at N/5, and that against N/25 where N/25 is
 //! 2e4 or more: the series 2e4, 1e5, 5e5). Individual time steps
-//! ([`ROTATING_BINS`] levels): the dense bar and fragments step up to ~100 times as often
-//! as the envelope.
+//! ([`ROTATING_BINS`] levels): at N = 5e5 they make 0.28 of the force evaluations of
+//! stepping every particle at every step (docs/validation.md).
 
 use super::{isolated_gas, max_or_nan, progress, render_column_density, tick, Check, Outcome};
 use jeans::clumps::{dense_clumps, Clump};

@@ -984,13 +984,8 @@ impl Walk<'_> {
             return true;
         }
         const B: usize = simd::BATCH;
-        LANE_SCRATCH.with_borrow_mut(|buf| {
-            if buf.len() < nc {
-                buf.resize(nc, [0.0; B]);
-            }
-            let lb = &mut buf[..nc];
-            // The kernel accumulates into its lanes.
-            lb.fill([0.0; B]);
+        // The kernel accumulates into its lanes.
+        zeroed_lanes(nc, |lb| {
             let start = range.start;
             for (c, chunk) in pa.chunks_mut(B).enumerate() {
                 // Unused lanes: a massless particle at unit distance (no P2L, result not used).
@@ -1057,13 +1052,8 @@ impl Walk<'_> {
             return;
         }
         const B: usize = simd::BATCH;
-        LANE_SCRATCH.with_borrow_mut(|buf| {
-            if buf.len() < nc {
-                buf.resize(nc, [0.0; B]);
-            }
-            // The P2L lanes are dropped; zeroed only so that they stay finite.
-            let lb = &mut buf[..nc];
-            lb.fill([0.0; B]);
+        // The P2L lanes are dropped; zeroed only so that they stay finite.
+        zeroed_lanes(nc, |lb| {
             for chunk in list.chunks(B) {
                 let mut r = [[1.0; B], [0.0; B], [0.0; B]];
                 let mut gm = [0.0; B];
@@ -1500,6 +1490,18 @@ thread_local! {
     static LANE_SCRATCH: std::cell::RefCell<Vec<simd::Lane8>> = const {
         std::cell::RefCell::new(Vec::new())
     };
+}
+
+/// `f` on `n` zeroed lane buffers of this thread's [`LANE_SCRATCH`] (grown as needed).
+fn zeroed_lanes<R>(n: usize, f: impl FnOnce(&mut [simd::Lane8]) -> R) -> R {
+    LANE_SCRATCH.with_borrow_mut(|buf| {
+        if buf.len() < n {
+            buf.resize(n, [0.0; simd::BATCH]);
+        }
+        let lanes = &mut buf[..n];
+        lanes.fill([0.0; simd::BATCH]);
+        f(lanes)
+    })
 }
 
 /// Buffers of the downward pass: a node's full local expansion and a child's share of it.

@@ -8,7 +8,7 @@ use super::simd::{filter_near, gather_near, load_records, select_within, Record}
 use crate::boundary::Boundary;
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::ranges_within;
-use crate::tree::{Node, Tree};
+use crate::tree::{ActiveSet, Node, Tree};
 use crate::Particles;
 use std::ops::Range;
 
@@ -96,7 +96,7 @@ pub fn compute_density<K: Kernel>(
     compute_density_active::<K>(tree, p, params, None)
 }
 
-/// As [`compute_density`], for the particles with `active[i]` only (all if `None`): the
+/// As [`compute_density`], for the particles of `active` only (all if `None`): the
 /// active particles of a block time step. The others keep their fields; their positions and
 /// velocities (drifted and predicted to the current time) are what the active ones sum over.
 /// The report counts the active particles only.
@@ -104,7 +104,7 @@ pub fn compute_density_active<K: Kernel>(
     tree: &Tree,
     p: &mut Particles,
     params: &DensityParams,
-    active: Option<&[bool]>,
+    active: Option<&ActiveSet>,
 ) -> DensityReport {
     // h may not grow without bound: an isolated particle would search forever. Cap it where
     // the support covers the whole system (open) or half the box (periodic images).
@@ -149,7 +149,7 @@ pub fn compute_density_active<K: Kernel>(
     let mut total_it = 0usize;
     let mut n_solved = 0usize;
     for (i, s) in solved.iter().enumerate() {
-        if active.is_some_and(|m| !m[i]) {
+        if active.is_some_and(|m| !m.mask[i]) {
             continue;
         }
         n_solved += 1;
@@ -514,13 +514,13 @@ pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
     outer: usize,
     params: &DensityParams,
     eps: f64,
-    active: Option<&[bool]>,
+    active: Option<&ActiveSet>,
     scratch: &mut Scratch,
     out: &mut [Solved],
 ) {
     let node = &tree.nodes[outer];
     let range = node.range();
-    if active.is_some_and(|m| !m[range.clone()].contains(&true)) {
+    if active.is_some_and(|m| !m.any_in(tree, outer)) {
         return;
     }
     // A node that is one group is searched directly (the filter would copy it whole).
@@ -581,9 +581,9 @@ fn search_h(
     p: &Particles,
     params: &DensityParams,
     set: Range<usize>,
-    active: Option<&[bool]>,
+    active: Option<&ActiveSet>,
 ) -> f64 {
-    set.filter(|&a| active.is_none_or(|m| m[a]))
+    set.filter(|&a| active.is_none_or(|m| m.mask[a]))
         .map(|a| first_guess(p, params, a))
         .fold(0.0, f64::max)
         * 1.08
@@ -599,7 +599,7 @@ fn solve_one_group<K: Kernel, const WIDE: bool>(
     from_outer: bool,
     params: &DensityParams,
     eps: f64,
-    active: Option<&[bool]>,
+    active: Option<&ActiveSet>,
     scratch: &mut Scratch,
     out: &mut [Solved],
 ) {
@@ -618,7 +618,7 @@ fn solve_one_group<K: Kernel, const WIDE: bool>(
         nodes: _,
     } = scratch;
     pending.clear();
-    pending.extend(range.clone().filter(|&a| active.is_none_or(|m| m[a])));
+    pending.extend(range.clone().filter(|&a| active.is_none_or(|m| m.mask[a])));
     let mut h_search = search_h(p, params, range.clone(), active);
     let mut researches = 0;
     while !pending.is_empty() {

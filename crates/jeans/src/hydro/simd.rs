@@ -18,7 +18,7 @@ use super::force::{Acc, Batch, HydroPairs, BATCH};
 #[cfg(target_arch = "x86_64")]
 use crate::gravity::simd::transpose8;
 use crate::kernel::Kernel;
-use crate::tree::Tree;
+use crate::tree::{ActiveSet, Tree};
 use crate::Particles;
 
 #[cfg(test)]
@@ -61,7 +61,7 @@ pub(super) fn solve_group_dispatch<K: Kernel>(
     leaf: usize,
     params: &DensityParams,
     eps: f64,
-    active: Option<&[bool]>,
+    active: Option<&ActiveSet>,
     scratch: &mut Scratch,
     out: &mut [Solved],
 ) {
@@ -83,7 +83,7 @@ fn solve_group_avx512<K: Kernel>(
     leaf: usize,
     params: &DensityParams,
     eps: f64,
-    active: Option<&[bool]>,
+    active: Option<&ActiveSet>,
     scratch: &mut Scratch,
     out: &mut [Solved],
 ) {
