@@ -5,15 +5,11 @@
 //! the file read back gives the same t = 0 state as the run generating them itself.
 
 use jeans::boundary::Boundary;
+use jeans::problems::IcKind;
 use jeans_io::hdf5_snapshot::write_snapshot;
 use jeans_io::params::RunParams;
 use jeans_io::snapshot::{gas_snapshot, SnapshotMeta, CODE_UNITS};
 use std::path::Path;
-
-/// Kinds that are collisionless (written as PartType1) rather than gas.
-const COLLISIONLESS: [&str; 2] = ["plummer", "uniform-sphere"];
-/// Gas problems, as `jeans run` sets them up.
-const GAS: [&str; 4] = ["isothermal-shock", "sod", "uniform-box", "collapse"];
 
 pub fn ic(
     name: &str,
@@ -23,9 +19,13 @@ pub fn ic(
     seed: Option<u64>,
     output: &Path,
 ) -> Result<(), String> {
-    // `jeans run` spells the problems with underscores; both spellings are accepted.
-    let kind = name.replace('_', "-");
-    let kind = kind.as_str();
+    // `jeans run` spells the problems with underscores; `-` is accepted too.
+    let kind = IcKind::from_name(name).ok_or_else(|| {
+        format!(
+            "jeans ic {name}: unknown problem; expected one of {}",
+            IcKind::names()
+        )
+    })?;
     let mut params = match params_file {
         Some(p) => RunParams::from_file(p).map_err(|e| e.to_string())?,
         None => RunParams::default(),
@@ -37,20 +37,21 @@ pub fn ic(
     if let Some(r) = resolution {
         params.initial_conditions.resolution = r;
     }
-    if !COLLISIONLESS.contains(&kind) && !GAS.contains(&kind) {
-        return Err(format!(
-            "jeans ic {name}: unknown problem; expected one of {}, {}",
-            GAS.join(", "),
-            COLLISIONLESS.join(", ")
-        ));
-    }
     // The kernel names the file's SmoothingLengths convention; gamma is the run's.
     let (mut kernel, mut gamma) = (jeans::kernel::KernelKind::WendlandC2, 5.0 / 3.0);
-    let (particles, boundary, part_type) = if COLLISIONLESS.contains(&kind) {
+    let (particles, boundary, part_type) = if let IcKind::Gas(gas) = kind {
+        params.initial_conditions.kind = gas.name().into();
+        params.validate("", "jeans ic").map_err(|e| e.to_string())?;
+        let config = crate::run::sph_config(&params)?;
+        let (p, _, b, _) = crate::run::initial_conditions(&params, &config, Path::new("."))?;
+        kernel = config.kernel;
+        gamma = config.eos.gamma();
+        (p, b, 0)
+    } else {
         if n == 0 {
             return Err("--n must be at least 1".into());
         }
-        let (pos, vel, mass) = if kind == "plummer" {
+        let (pos, vel, mass) = if kind == IcKind::Plummer {
             // Truncated at 100 scale radii (0.99985 of the mass inside).
             jeans::ics::sphere::plummer(n, 1.0, 1.0, 100.0, seed)
         } else {
@@ -63,21 +64,14 @@ pub fn ic(
             Boundary::Open,
             1,
         )
-    } else {
-        params.initial_conditions.kind = kind.replace('-', "_");
-        params.validate("", "jeans ic").map_err(|e| e.to_string())?;
-        let config = crate::run::sph_config(&params)?;
-        let (p, _, b, _) = crate::run::initial_conditions(&params, &config, Path::new("."))?;
-        kernel = config.kernel;
-        gamma = config.eos.gamma();
-        (p, b, 0)
     };
     let meta = SnapshotMeta {
         time: 0.0,
         boundary,
         kernel,
         gamma,
-        run_name: kind,
+        // The name as `jeans ic` has always written it (with dashes): the same bytes.
+        run_name: &kind.name().replace('_', "-"),
         units: CODE_UNITS,
         parameters: params.flatten(),
     };
@@ -94,7 +88,8 @@ pub fn ic(
     }
     write_snapshot(output, &snap).map_err(|e| format!("cannot write initial conditions: {e}"))?;
     eprintln!(
-        "jeans ic: {kind}, {} particles, written to {}",
+        "jeans ic: {}, {} particles, written to {}",
+        kind.name().replace('_', "-"),
         particles.len(),
         output.display()
     );

@@ -1,4 +1,4 @@
-//! The `jeans` program: `run`, `bench`, `render`, `plot`, `info` (DESIGN.md §4b).
+//! The `jeans` program: `run`, `bench`, `render`, `plot`, `info`.
 
 mod bench;
 mod forces;

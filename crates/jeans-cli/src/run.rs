@@ -3,15 +3,11 @@
 use crate::restart::Signals;
 use indicatif::{HumanDuration, ProgressBar, ProgressStyle};
 use jeans::boundary::Boundary;
-use jeans::exact::isothermal::{IsothermalRiemann, IsothermalState};
 use jeans::exact::l1_error;
-use jeans::exact::riemann::{IdealRiemann, PrimitiveState};
 use jeans::hydro::{DensityParams, EquationOfState, ViscosityParams};
-use jeans::ics::lattice::uniform_box;
-use jeans::ics::random::SplitMix64;
-use jeans::ics::shock_tube::{Arrangement, ShockTube};
 use jeans::integrate::timestep::TimestepParams;
 use jeans::kernel::KernelKind;
+use jeans::problems::{Kind, Reference, SetupParams};
 use jeans::sim::{GravityConfig, Simulation, SphConfig};
 use jeans::tree::SplitRule;
 use jeans::Particles;
@@ -126,11 +122,40 @@ pub fn sph_config(params: &RunParams) -> Result<SphConfig, String> {
     })
 }
 
-/// The exact solution a built-in problem is compared with at the end, if it has one.
-pub enum Reference {
-    None,
-    Ideal(IdealRiemann),
-    Isothermal(IsothermalRiemann),
+/// The `[initial_conditions]` a built-in set-up reads, with the method's choices.
+fn setup_params(params: &RunParams, config: &SphConfig) -> Result<SetupParams, String> {
+    let ic = &params.initial_conditions;
+    let glass = match ic.lattice.as_str() {
+        "glass" => true,
+        "cubic" => false,
+        other => {
+            return Err(format!(
+                "[initial_conditions] lattice = {other:?}: expected \"glass\" or \"cubic\""
+            ))
+        }
+    };
+    Ok(SetupParams {
+        resolution: ic.resolution,
+        seed: ic.seed,
+        glass,
+        density: ic.density,
+        jitter: ic.jitter,
+        velocity_dispersion: ic.velocity_dispersion,
+        eta: config.density.eta,
+        eos: config.eos,
+        sound_speed: params.hydro.sound_speed,
+    })
+}
+
+/// The problem of `[initial_conditions] kind`.
+fn problem_kind(params: &RunParams) -> Result<Kind, String> {
+    let name = &params.initial_conditions.kind;
+    Kind::from_name(name).ok_or_else(|| {
+        format!(
+            "[initial_conditions] kind = {name:?}: unknown problem (one of {})",
+            Kind::NAMES.join(", ")
+        )
+    })
 }
 
 pub fn initial_conditions(
@@ -139,107 +164,71 @@ pub fn initial_conditions(
     base: &Path,
 ) -> Result<(Particles, Particles, Boundary, Reference), String> {
     let ic = &params.initial_conditions;
-    let arrangement = match ic.lattice.as_str() {
-        "glass" => Arrangement::Glass,
-        "cubic" => Arrangement::Cubic,
-        other => {
-            return Err(format!(
-                "[initial_conditions] lattice = {other:?}: expected \"glass\" or \"cubic\""
-            ))
-        }
-    };
-    let eta = config.density.eta;
-    match ic.kind.as_str() {
-        "sod" | "isothermal_shock" => {
-            let mut tube = if ic.kind == "sod" { ShockTube::sod(ic.resolution) } else { ShockTube::isothermal(ic.resolution) };
-            tube.arrangement = arrangement;
-            tube.eta = eta;
-            tube.seed = ic.seed;
-            tube.gamma = config.eos.gamma();
-            let (p, b) = tube.build();
-            Ok((p, Particles::default(), b, tube_reference(&tube, config)))
-        }
-        "uniform_box" => {
-            let (mut p, b) = uniform_box(ic.resolution, 1.0, ic.density, ic.jitter, ic.seed, eta);
-            let mut rng = SplitMix64::new(ic.seed.wrapping_add(1));
-            let sigma = ic.velocity_dispersion;
-            for v in p.vel.iter_mut() {
-                let g = rng.gaussian3();
-                *v = [sigma * g[0], sigma * g[1], sigma * g[2]];
-            }
-            let u0 = match config.eos {
-                EquationOfState::Adiabatic { gamma } => params.hydro.sound_speed.powi(2) / (gamma * (gamma - 1.0)),
-                _ => 0.0,
-            };
-            p.u = vec![u0; p.len()];
-            Ok((p, Particles::default(), b, Reference::None))
-        }
-        "collapse" => {
-            // The rotation rate of Boss & Bodenheimer (1979), beta = E_rot/|W| = 0.16.
-            let tiles = ic.resolution.div_ceil(16).max(1);
-            let p = jeans::ics::sphere::rotating_cloud(tiles, 0.6928, 0.1, ic.seed);
-            Ok((p, Particles::default(), Boundary::Open, Reference::None))
-        }
-        "file" => {
-            use jeans_io::initial_conditions::{read_initial_conditions, BoundaryChoice, IcOptions};
-            let path = base.join(&ic.file);
-            let boundary = BoundaryChoice::from_name(&ic.boundary).ok_or_else(|| format!("[initial_conditions] boundary = {:?}: expected \"auto\", \"periodic\" or \"open\"", ic.boundary))?;
-            let adiabatic = match config.eos {
-                EquationOfState::Adiabatic { gamma } => Some(gamma),
-                _ => None,
-            };
-            let opts = IcOptions { kernel: config.kernel, boundary, gamma: adiabatic };
-            let read = read_initial_conditions(&path, &opts)?;
-            let mut p = read.gas;
-            eprintln!("jeans: initial conditions {} ({} layout): {} gas, {} collisionless particles, {}", path.display(), read.format.name(), p.len(), read.collisionless.len(), match read.boundary { Boundary::Open => "isolated".to_string(), Boundary::Periodic(b) => format!("periodic box {b:?}") });
-            for note in &read.notes {
-                eprintln!("jeans: initial conditions: {note}");
-            }
-            let u_name = if read.format == jeans_io::initial_conditions::IcFormat::Jeans { "InternalEnergies" } else { "InternalEnergy" };
-            if adiabatic.is_some() {
-                if let Some(i) = p.u.iter().position(|&u| !(u > 0.0)) {
-                    return Err(format!("{}: /PartType0/{u_name} of particle {} = {}: an adiabatic run needs u > 0", path.display(), p.id[i], p.u[i]));
-                }
-            } else {
-                p.u.iter_mut().for_each(|u| *u = 0.0);
-            }
-            Ok((p, read.collisionless, read.boundary, Reference::None)) } other => Err(format!("[initial_conditions] kind = {other:?}: unknown problem (sod, isothermal_shock, uniform_box, file)")),
+    let setup = setup_params(params, config)?;
+    let kind = problem_kind(params)?;
+    if let Some(s) = jeans::problems::set_up(kind, &setup) {
+        return Ok((s.gas, Particles::default(), s.boundary, s.reference));
     }
-}
-
-/// The exact solution of a shock tube's initial states.
-fn tube_reference(tube: &ShockTube, config: &SphConfig) -> Reference {
-    match config.eos {
-        EquationOfState::Adiabatic { gamma } => {
-            let st = |s: &jeans::ics::shock_tube::TubeState| PrimitiveState {
-                rho: s.rho,
-                u: s.vx,
-                p: s.pressure,
-            };
-            IdealRiemann::new(st(&tube.left), st(&tube.right), gamma)
-                .map(Reference::Ideal)
-                .unwrap_or(Reference::None)
-        }
-        EquationOfState::Isothermal { sound_speed } => IsothermalRiemann::new(
-            IsothermalState::new(tube.left.rho, tube.left.vx),
-            IsothermalState::new(tube.right.rho, tube.right.vx),
-            sound_speed,
+    use jeans_io::initial_conditions::{read_initial_conditions, BoundaryChoice, IcOptions};
+    let path = base.join(&ic.file);
+    let boundary = BoundaryChoice::from_name(&ic.boundary).ok_or_else(|| {
+        format!(
+            "[initial_conditions] boundary = {:?}: expected \"auto\", \"periodic\" or \"open\"",
+            ic.boundary
         )
-        .map(Reference::Isothermal)
-        .unwrap_or(Reference::None),
-        _ => Reference::None,
+    })?;
+    let adiabatic = match config.eos {
+        EquationOfState::Adiabatic { gamma } => Some(gamma),
+        _ => None,
+    };
+    let opts = IcOptions {
+        kernel: config.kernel,
+        boundary,
+        gamma: adiabatic,
+    };
+    let read = read_initial_conditions(&path, &opts)?;
+    let mut p = read.gas;
+    let place = match read.boundary {
+        Boundary::Open => "isolated".to_string(),
+        Boundary::Periodic(b) => format!("periodic box {b:?}"),
+    };
+    eprintln!(
+        "jeans: initial conditions {} ({} layout): {} gas, {} collisionless particles, {place}",
+        path.display(),
+        read.format.name(),
+        p.len(),
+        read.collisionless.len(),
+    );
+    for note in &read.notes {
+        eprintln!("jeans: initial conditions: {note}");
     }
+    let u_name = if read.format == jeans_io::initial_conditions::IcFormat::Jeans {
+        "InternalEnergies"
+    } else {
+        "InternalEnergy"
+    };
+    if adiabatic.is_some() {
+        if let Some(i) = p.u.iter().position(|&u| !(u > 0.0)) {
+            return Err(format!(
+                "{}: /PartType0/{u_name} of particle {} = {}: an adiabatic run needs u > 0",
+                path.display(),
+                p.id[i],
+                p.u[i]
+            ));
+        }
+    } else {
+        p.u.iter_mut().for_each(|u| *u = 0.0);
+    }
+    Ok((p, read.collisionless, read.boundary, Reference::None))
 }
 
 /// The reference of a resumed run, without building its initial conditions again.
-fn reference_of(params: &RunParams, config: &SphConfig) -> Reference {
-    let ic = &params.initial_conditions;
-    let tube = match ic.kind.as_str() {
-        "sod" => ShockTube::sod(ic.resolution),
-        "isothermal_shock" => ShockTube::isothermal(ic.resolution),
-        _ => return Reference::None,
-    };
-    tube_reference(&tube, config)
+fn reference_of(params: &RunParams, config: &SphConfig) -> Result<Reference, String> {
+    let kind = problem_kind(params)?;
+    Ok(jeans::problems::reference(
+        kind,
+        &setup_params(params, config)?,
+    ))
 }
 
 fn timestep_params(params: &RunParams) -> TimestepParams {
@@ -351,7 +340,7 @@ fn start_resumed(
         snapshots,
         log,
         next_output,
-        reference_of(params, &config),
+        reference_of(params, &config)?,
     ))
 }
 

@@ -80,23 +80,13 @@ fn ic_file_runs_give_the_built_in_initial_snapshot() {
         ),
     ];
     // Every problem `jeans run` generates (all but "file") is covered.
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../jeans-io/src/params.rs"
-    ))
-    .unwrap();
-    let kinds = text
-        .lines()
-        .find(|l| l.starts_with("const IC_KINDS"))
-        .expect("IC_KINDS in params.rs");
-    assert_eq!(
-        kinds.matches('"').count() / 2,
-        cases.len() + 1,
-        "a problem is not tested: {kinds}"
-    );
-    for (kind, _, _) in &cases {
-        assert!(kinds.contains(&format!("\"{kind}\"")), "{kind}");
-    }
+    let built_in: Vec<&str> = jeans::problems::Kind::ALL
+        .into_iter()
+        .filter(|k| k.is_built_in())
+        .map(|k| k.name())
+        .collect();
+    let tested: Vec<&str> = cases.iter().map(|c| c.0).collect();
+    assert_eq!(tested, built_in, "a problem is not tested");
 
     for (kind, ic_keys, sections) in cases {
         // Tiny resolution (the collapse's tiles are 16 layers) and one step.

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use toml::de::{DeTable, DeValue};
 use toml::Spanned;
 
-const IC_KINDS: &[&str] = &["isothermal_shock", "sod", "uniform_box", "collapse", "file"];
+const IC_KINDS: &[&str] = &jeans::problems::Kind::NAMES;
 const LATTICES: &[&str] = &["glass", "cubic"];
 const IC_BOUNDARIES: &[&str] = &["auto", "periodic", "open"];
 const KERNELS: &[&str] = &["wendland_c2", "cubic_spline", "wendland_c4", "wendland_c6"];

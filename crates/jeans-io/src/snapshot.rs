@@ -1,5 +1,5 @@
 //! Jeans particles <-> the SWIFT/GADGET snapshot layout of [`crate::hdf5_snapshot`]
-//! (DESIGN.md §4; docs/snapshots.md says what is written and why).
+//! (docs/snapshots.md says what is written and why).
 
 use crate::hdf5_snapshot::{
     Dataset, DatasetValues, Header, ParticleGroup, Snapshot, UnitExponents, UnitSystem,

@@ -1,6 +1,6 @@
 //! Jeans: smoothed-particle hydrodynamics of self-gravitating gas.
 //!
-//! The crate follows the pipeline of DESIGN.md §1 (see ARCHITECTURE.md): initial conditions
+//! The crate follows the pipeline of ARCHITECTURE.md: initial conditions
 //! -> tree -> neighbours, smoothing lengths and density -> forces -> integrator -> outputs.
 
 pub mod kernel;
@@ -12,10 +12,12 @@ pub mod boundary;
 pub mod clumps;
 pub mod diagnostics;
 pub mod exact;
+pub mod forces;
 pub mod gravity;
 pub mod hydro;
 pub mod ics;
 pub mod integrate;
 pub mod neighbours;
+pub mod problems;
 pub mod sim;
 pub mod tree;

@@ -1,4 +1,4 @@
-//! Struct-of-arrays particle set (DESIGN.md §2). Every per-particle quantity is one `Vec`, so
+//! Struct-of-arrays particle set. Every per-particle quantity is one `Vec`, so
 //! the hot loops stream through exactly the fields they need.
 
 /// Particles per rayon task in the per-particle loops (the permutation, the leapfrog):

@@ -1,23 +1,18 @@
-//! `Simulation::step()`: the stages of DESIGN.md §1 in order — tree, density and smoothing
-//! lengths, equation of state, forces, kick–drift–kick leapfrog — with a timer per stage.
+//! The driver: a [`Simulation`] holds the particles, the tree and the clock, and
+//! [`Simulation::step`] runs the pipeline of ARCHITECTURE.md — tree, the force stage
+//! ([`crate::forces`]: density, EOS, hydrodynamic forces, gravity), the leapfrog of the
+//! global scheme ([`crate::integrate::global`]) or of individual time steps
+//! ([`crate::integrate::blocks`]) — with a timer per stage.
 
 use crate::boundary::Boundary;
 use crate::diagnostics::{Budget, Neumaier};
-use crate::hydro::{
-    apply_eos, compute_density_active, compute_hydro_forces_active, ActiveForces, DensityParams,
-    DensityReport, EquationOfState, ViscosityParams,
-};
-use crate::integrate::blocks::{
-    bin_for, neighbour_max_rate, next_bin, BlockState, LIMITER, MAX_BINS,
-};
-use crate::integrate::timestep::{global_timestep, particle_timestep, TimestepParams};
+use crate::hydro::{DensityParams, DensityReport, EquationOfState, ViscosityParams};
+use crate::integrate::blocks::BlockState;
+use crate::integrate::timestep::TimestepParams;
 use crate::kernel::{with_kernel, KernelKind};
-use crate::tree::{ActiveSet, SplitRule, Tree};
+use crate::tree::{SplitRule, Tree};
 use crate::Particles;
-use rayon::prelude::*;
 use std::time::{Duration, Instant};
-
-use crate::particles::PAR_MIN_LEN;
 
 /// The SPH method's choices (each a parameter of the run).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -108,6 +103,8 @@ pub enum SimError {
     },
     /// The combination of settings cannot run.
     InvalidConfig(String),
+    /// The gravity solve refused or failed: the step cannot go on without it.
+    Gravity { why: String, time: f64, step: u64 },
 }
 
 impl std::fmt::Display for SimError {
@@ -120,6 +117,7 @@ impl std::fmt::Display for SimError {
             ),
             SimError::NonFinite { field, id, time, step } => write!(f, "non-finite {field} of particle {id} at t = {time}, step {step}"),
             SimError::InvalidConfig(why) => write!(f, "{why}"),
+            SimError::Gravity { why, time, step } => write!(f, "gravity solve failed at t = {time}, step {step}: {why}"),
         }
     }
 }
@@ -196,7 +194,7 @@ impl Simulation {
         time: f64,
     ) -> Result<Self, SimError> {
         let mut sim = Simulation::prepare(particles, boundary, config, timestep, time)?;
-        sim.compute_forces();
+        sim.compute_forces()?;
         sim.check_finite()?;
         Ok(sim)
     }
@@ -290,13 +288,20 @@ impl Simulation {
                 gravity.params.theta, gravity.params.order
             )));
         }
+        if let Some(tol) = gravity.params.tolerance {
+            if !(tol > 0.0 && tol.is_finite()) {
+                return Err(SimError::InvalidConfig(format!(
+                    "gravity: tolerance = {tol} must be finite and > 0"
+                )));
+            }
+        }
         if timestep.bins > 0 && !collisionless.is_empty() {
             return Err(SimError::InvalidConfig("individual time steps (timestep bins > 0) with collisionless particles are not implemented: use bins = 0".into()));
         }
         let mut sim = Simulation::prepare(particles, boundary, config, timestep, time)?;
         sim.gravity = Some(gravity);
         sim.collisionless = collisionless;
-        sim.compute_forces();
+        sim.compute_forces()?;
         sim.check_finite()?;
         Ok(sim)
     }
@@ -355,206 +360,6 @@ impl Simulation {
         order
     }
 
-    /// Density, smoothing lengths, EOS and hydrodynamic forces at the current positions and
-    /// velocities, on the current tree.
-    pub fn compute_forces_on_tree(&mut self) {
-        self.compute_forces_active(None);
-    }
-
-    /// [`Self::compute_forces_on_tree`] for the particles of `active` only (all if None):
-    /// the others keep `acc`, `du_dt`, `v_sig`, `pot` and their density fields, and only
-    /// enter the active ones' sums. With an active set, the block state's `zeta` and
-    /// `rate_neighbours` of the active particles are updated too.
-    fn compute_forces_active(&mut self, active: Option<&ActiveSet>) {
-        let t0 = Instant::now();
-        let cfg = self.config;
-        self.last_density = with_kernel!(
-            cfg.kernel,
-            K,
-            compute_density_active::<K>(&self.tree, &mut self.particles, &cfg.density, active)
-        );
-        self.tree.update_h_max(&self.particles.h);
-        apply_eos(&mut self.particles, &cfg.eos);
-        let mut fresh = match self.gravity {
-            Some(g) if g.adaptive_softening => {
-                Some(crate::gravity::adaptive::correction_terms_active(
-                    &self.tree,
-                    &self.particles,
-                    g.params.g,
-                    active,
-                ))
-            }
-            _ => None,
-        };
-        if let Some(set) = active {
-            // Inactive particles keep the term of their last pass.
-            let b = &mut self.blocks;
-            for (i, zi) in fresh.take().into_iter().flatten().enumerate() {
-                if set.mask[i] {
-                    b.zeta[i] = zi;
-                }
-            }
-        }
-        let zeta: Option<&[f64]> = match (active, self.gravity) {
-            (Some(_), Some(g)) if g.adaptive_softening => Some(&self.blocks.zeta),
-            _ => fresh.as_deref(),
-        };
-        // P - P_ext in the momentum equation: -P_ext / rho^2 beside P / rho^2.
-        let bounded: Option<Vec<f64>> = (cfg.external_pressure != 0.0).then(|| {
-            let (p, p_ext) = (&self.particles, cfg.external_pressure);
-            (0..p.len())
-                .into_par_iter()
-                .map(|i| zeta.map_or(0.0, |z| z[i]) - p_ext / (p.rho[i] * p.rho[i]))
-                .collect()
-        });
-        let extra = bounded.as_deref().or(zeta);
-        let t1 = Instant::now();
-        self.timers.density += t1 - t0;
-        let rate: Vec<f64> = match active {
-            Some(_) => {
-                let b = &self.blocks;
-                b.bin.iter().map(|&k| 1.0 / b.step_dt(k)).collect()
-            }
-            None => Vec::new(),
-        };
-        let forces = active.map(|set| ActiveForces { set, rate: &rate });
-        let rate_nb = with_kernel!(
-            cfg.kernel,
-            K,
-            compute_hydro_forces_active::<K>(
-                &self.tree,
-                &mut self.particles,
-                cfg.viscosity.as_ref(),
-                extra,
-                forces.as_ref(),
-            )
-        );
-        if let Some(set) = active {
-            for (i, r) in rate_nb.into_iter().enumerate() {
-                if set.mask[i] {
-                    self.blocks.rate_neighbours[i] = r;
-                }
-            }
-        }
-        let t2 = Instant::now();
-        self.timers.force += t2 - t1;
-        if let Some(g) = self.gravity {
-            self.compute_gravity(&g, active);
-            self.timers.gravity += t2.elapsed();
-        }
-    }
-
-    /// Gravity on gas and collisionless particles (on the `active` gas only, if given: block
-    /// time steps, which have no collisionless particles). Gas alone uses the SPH tree; with
-    /// collisionless particles a tree over all of them is built for the FMM.
-    fn compute_gravity(&mut self, g: &GravityConfig, active: Option<&ActiveSet>) {
-        use crate::gravity::fmm::{fmm_gravity, fmm_gravity_active};
-        let (p, c) = (&mut self.particles, &mut self.collisionless);
-        let add = |q: &mut Particles, acc: &[[f64; 3]], pot: &[f64]| {
-            for (a, ga) in q.acc.iter_mut().zip(acc) {
-                for k in 0..3 {
-                    a[k] += ga[k];
-                }
-            }
-            q.pot = pot.to_vec();
-        };
-        let gas_eps = |i: usize| {
-            if g.adaptive_softening {
-                crate::gravity::adaptive::EPS_PER_H * p.h[i]
-            } else {
-                g.softening
-            }
-        };
-        // with_gravity checked boundary, theta and order, the only reasons to refuse.
-        if let Some(set) = active {
-            let eps: Vec<f64> = (0..p.len()).map(gas_eps).collect();
-            let (tree, params) = (&self.tree, &g.params);
-            if let Ok(res) = fmm_gravity_active(tree, &p.pos, &p.mass, &eps, params, &set.mask) {
-                for (i, &on) in set.mask.iter().enumerate() {
-                    if on {
-                        for k in 0..3 {
-                            p.acc[i][k] += res.acc[i][k];
-                        }
-                        p.pot[i] = res.pot[i];
-                    }
-                }
-            }
-            return;
-        }
-        if c.is_empty() {
-            let eps: Vec<f64> = (0..p.len()).map(gas_eps).collect();
-            if let Ok(res) = fmm_gravity(&self.tree, &p.pos, &p.mass, &eps, &g.params) {
-                add(p, &res.acc, &res.pot);
-            }
-            return;
-        }
-        let (ng, nc) = (p.len(), c.len());
-        let pos: Vec<[f64; 3]> = p.pos.iter().chain(&c.pos).copied().collect();
-        let mass: Vec<f64> = p.mass.iter().chain(&c.mass).copied().collect();
-        let (tree, order) = Tree::build_with_masses(
-            &pos,
-            &mass,
-            self.config.leaf_size,
-            self.config.split,
-            self.boundary,
-        );
-        let tpos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
-        let tmass: Vec<f64> = order
-            .iter()
-            .map(|&i| if i < ng { p.mass[i] } else { c.mass[i - ng] })
-            .collect();
-        let teps: Vec<f64> = order
-            .iter()
-            .map(|&i| {
-                if i < ng {
-                    gas_eps(i)
-                } else {
-                    g.collisionless_softening
-                }
-            })
-            .collect();
-        if let Ok(res) = fmm_gravity(&tree, &tpos, &tmass, &teps, &g.params) {
-            let mut acc = vec![[0.0; 3]; ng + nc];
-            let mut pot = vec![0.0; ng + nc];
-            for (k, &i) in order.iter().enumerate() {
-                acc[i] = res.acc[k];
-                pot[i] = res.pot[k];
-            }
-            add(p, &acc[..ng], &pot[..ng]);
-            c.acc = vec![[0.0; 3]; nc];
-            add(c, &acc[ng..], &pot[ng..]);
-        }
-    }
-
-    /// Tree build plus [`Self::compute_forces_on_tree`].
-    pub fn compute_forces(&mut self) -> Vec<usize> {
-        let order = self.rebuild_tree();
-        self.compute_forces_on_tree();
-        order
-    }
-
-    /// The next global timestep from the current forces.
-    pub fn next_timestep(&self) -> (f64, usize) {
-        let (mut dt, i) = global_timestep(
-            &self.particles,
-            &self.timestep,
-            self.config.eos.evolves_internal_energy(),
-        );
-        if let Some(g) = self.gravity {
-            // Collisionless particles: dt = C_a sqrt(eps / |a|), the acceleration criterion
-            // with the softening as the length (GADGET-2 eq. 34 form).
-            for a in &self.collisionless.acc {
-                let amag = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-                if amag > 0.0 {
-                    dt = dt.min(
-                        self.timestep.acceleration * (g.collisionless_softening / amag).sqrt(),
-                    );
-                }
-            }
-        }
-        (dt.min(self.timestep.dt_max), i)
-    }
-
     /// Whether every particle is at the same point of its leapfrog (always, with one global
     /// step; at the end of each cycle with individual steps): only then are `vel`, `pot` and
     /// the budget those of one time for all.
@@ -570,120 +375,11 @@ impl Simulation {
         if self.timestep.bins > 0 {
             return self.block_step(dt_limit);
         }
-        let (dt_free, limiting) = self.next_timestep();
-        let dt = dt_free.min(dt_limit);
-        if !(dt >= self.timestep.dt_min) && dt_free < dt_limit {
-            let p = &self.particles;
-            return Err(SimError::TimestepCollapse {
-                dt,
-                dt_min: self.timestep.dt_min,
-                time: self.time,
-                step: self.step,
-                limiting_id: p.id.get(limiting).copied().unwrap_or(0),
-                h: p.h.get(limiting).copied().unwrap_or(0.0),
-            });
-        }
-        let t0 = Instant::now();
-        let evolve_u = self.config.eos.evolves_internal_energy();
-        let (u_start, du_start) = if evolve_u {
-            (0.0, 0.0)
-        } else {
-            self.internal_energy_and_rate()
-        };
-        let p = &mut self.particles;
-        let half = 0.5 * dt;
-        let boundary = self.boundary;
-        // Each particle's kick and drift reads and writes only its own entries, so they run
-        // in parallel with the same bits for any thread count.
-        let v_half: Vec<[f64; 3]> = p
-            .vel
-            .par_iter()
-            .zip(&p.acc)
-            .with_min_len(PAR_MIN_LEN)
-            .map(|(v, a)| advance(*v, *a, half))
-            .collect();
-        p.pos
-            .par_iter_mut()
-            .zip(&mut p.h)
-            .zip(&mut p.vel)
-            .zip(&v_half)
-            .zip(&p.div_v)
-            .zip(&p.acc)
-            .with_min_len(PAR_MIN_LEN)
-            .for_each(|(((((x, h), v), vh), &div_v), a)| {
-                *x = boundary.wrap(advance(*x, *vh, dt));
-                // First guess of the new h from continuity, dh/dt = (h/3) div v: most
-                // particles then converge at the first trial of the h-rho solve.
-                *h *= (dt * div_v / 3.0).clamp(-0.7, 0.7).exp();
-                // Predicted velocity at the end of the step, for the viscosity.
-                *v = advance(*vh, *a, half);
-            });
-        // Half-step and predicted end-of-step energy, for the EOS.
-        let u_half: Vec<f64> = if evolve_u {
-            let uh: Vec<f64> =
-                p.u.par_iter()
-                    .zip(&p.du_dt)
-                    .with_min_len(PAR_MIN_LEN)
-                    .map(|(&u, &du)| positive_energy(u, u + half * du))
-                    .collect();
-            p.u.par_iter_mut()
-                .zip(&uh)
-                .zip(&p.du_dt)
-                .with_min_len(PAR_MIN_LEN)
-                .for_each(|((u, &uh), &du)| *u = positive_energy(uh, uh + half * du));
-            uh
-        } else {
-            Vec::new()
-        };
-        let c = &mut self.collisionless;
-        let c_half: Vec<[f64; 3]> = c
-            .vel
-            .iter()
-            .zip(&c.acc)
-            .map(|(v, a)| advance(*v, *a, half))
-            .collect();
-        for (x, vh) in c.pos.iter_mut().zip(&c_half) {
-            *x = advance(*x, *vh, dt);
-        }
-        self.timers.integrate += t0.elapsed();
-        let order = self.compute_forces();
-        let c = &mut self.collisionless;
-        for ((v, vh), a) in c.vel.iter_mut().zip(&c_half).zip(&c.acc) {
-            *v = advance(*vh, *a, half);
-        }
-        let t1 = Instant::now();
-        let p = &mut self.particles;
-        // The closing kick, per particle in tree order (`order` maps back to the half-step
-        // values), in parallel as above.
-        p.vel
-            .par_iter_mut()
-            .zip(&order)
-            .zip(&p.acc)
-            .with_min_len(PAR_MIN_LEN)
-            .for_each(|((v, &o), a)| {
-                let vh = v_half[o];
-                *v = advance(vh, *a, half);
-            });
-        if evolve_u {
-            p.u.par_iter_mut()
-                .zip(&order)
-                .zip(&p.du_dt)
-                .with_min_len(PAR_MIN_LEN)
-                .for_each(|((u, &o), &du)| *u = positive_energy(u_half[o], u_half[o] + half * du));
-        }
-        if !evolve_u {
-            // The trapezoid, as the leapfrog integrates u of an adiabatic gas.
-            let (u_end, du_end) = self.internal_energy_and_rate();
-            self.radiated += 0.5 * dt * (du_start + du_end) - (u_end - u_start);
-        }
-        self.time += dt;
-        self.step += 1;
-        self.timers.integrate += t1.elapsed();
-        self.step_done(dt)
+        self.global_step(dt_limit)
     }
 
     /// What a finished step of `dt` reports, once every value is checked finite.
-    fn step_done(&self, dt: f64) -> Result<StepInfo, SimError> {
+    pub(crate) fn step_done(&self, dt: f64) -> Result<StepInfo, SimError> {
         self.check_finite()?;
         Ok(StepInfo {
             step: self.step,
@@ -691,212 +387,6 @@ impl Simulation {
             dt,
             density: self.last_density,
         })
-    }
-
-    /// Starts a cycle of the block scheme from a synchronised state: its length (at most
-    /// `dt_limit`, `dt_max` and the longest step any particle allows, and short enough that
-    /// the finest bin holds the shortest), every particle's bin and opening half kick.
-    fn start_cycle(&mut self, dt_limit: f64) -> Result<(), SimError> {
-        let evolve_u = self.config.eos.evolves_internal_energy();
-        let ts = self.timestep;
-        let bins = ts.bins.min(MAX_BINS);
-        // A fresh tree over the synchronised state (also after a restart, whose tree is
-        // empty): a cycle then starts the same way whether or not the run was resumed.
-        self.rebuild_tree();
-        self.tree.update_h_max(&self.particles.h);
-        let p = &self.particles;
-        let n = p.len();
-        let b = &mut self.blocks;
-        b.rate_neighbours = vec![0.0; n];
-        b.zeta = match self.gravity {
-            Some(g) if g.adaptive_softening => {
-                crate::gravity::adaptive::correction_terms(&self.tree, p, g.params.g)
-            }
-            _ => vec![0.0; n],
-        };
-        // The particles' own steps, then the neighbour limiter on them (one pass; it spreads
-        // further as the particles choose their next steps within the cycle).
-        let own: Vec<f64> = (0..n)
-            .into_par_iter()
-            .with_min_len(PAR_MIN_LEN)
-            .map(|i| particle_timestep(p, i, &ts, evolve_u))
-            .collect();
-        let own_rate: Vec<f64> = own.iter().map(|&dt| 1.0 / dt).collect();
-        let nb = neighbour_max_rate(&self.tree, &p.pos, &p.h, &own_rate);
-        let wanted: Vec<f64> = own
-            .iter()
-            .zip(&nb)
-            .map(|(&dt, &r)| if r > 0.0 { dt.min(LIMITER / r) } else { dt })
-            .collect();
-        let (mut dt_min, mut limiting) = (f64::INFINITY, 0);
-        let mut dt_longest: f64 = 0.0;
-        for (i, &dt) in wanted.iter().enumerate() {
-            if dt < dt_min {
-                (dt_min, limiting) = (dt, i);
-            }
-            dt_longest = dt_longest.max(dt);
-        }
-        // The cycle is the shortest step times the largest power of two that the longest
-        // allows, so that the finest bin is the global scheme's step: the bins never step
-        // a particle more often than one global step would.
-        let mut cycle = dt_min;
-        for _ in 0..bins {
-            if 2.0 * cycle > dt_longest {
-                break;
-            }
-            cycle *= 2.0;
-        }
-        let cycle = dt_limit.min(ts.dt_max).min(cycle);
-        if !(dt_min >= ts.dt_min) && dt_min < dt_limit {
-            return Err(SimError::TimestepCollapse {
-                dt: dt_min,
-                dt_min: ts.dt_min,
-                time: self.time,
-                step: self.step,
-                limiting_id: p.id.get(limiting).copied().unwrap_or(0),
-                h: p.h.get(limiting).copied().unwrap_or(0.0),
-            });
-        }
-        b.cycle_start = self.time;
-        b.cycle_dt = cycle;
-        b.ticks = 1u64 << bins;
-        b.tick = 0;
-        b.bin = wanted.iter().map(|&dt| bin_for(dt, cycle, bins)).collect();
-        b.tick_begin = vec![0; n];
-        b.u_begin = p.u.clone();
-        b.du_begin = p.du_dt.clone();
-        let half: Vec<f64> = b.bin.iter().map(|&k| 0.5 * b.step_dt(k)).collect();
-        b.v_kick = (0..n)
-            .map(|i| advance(p.vel[i], p.acc[i], half[i]))
-            .collect();
-        b.u_kick = if evolve_u {
-            (0..n)
-                .map(|i| positive_energy(p.u[i], p.u[i] + half[i] * p.du_dt[i]))
-                .collect()
-        } else {
-            Vec::new()
-        };
-        Ok(())
-    }
-
-    /// One tick of the block scheme: drift everyone to the next tick at which some step
-    /// ends, predict the others, new forces for the active ones, their closing half kicks,
-    /// new bins and opening half kicks (see [`crate::integrate::blocks`]).
-    fn block_step(&mut self, dt_limit: f64) -> Result<StepInfo, SimError> {
-        if self.blocks.synchronised() {
-            self.start_cycle(dt_limit)?;
-        }
-        let t0 = Instant::now();
-        let evolve_u = self.config.eos.evolves_internal_energy();
-        let b = &self.blocks;
-        let next = (0..b.bin.len())
-            .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]))
-            .min()
-            .unwrap_or(b.ticks);
-        let t_next = b.time_of(next);
-        let dt = t_next - self.time;
-        let boundary = self.boundary;
-        {
-            let p = &mut self.particles;
-            let b = &self.blocks;
-            // Drift with the half-step velocities; predict what the force pass reads of
-            // every particle (the active ones' density is solved afresh; h is its guess).
-            p.pos
-                .par_iter_mut()
-                .zip(&mut p.vel)
-                .zip(&mut p.h)
-                .zip(&mut p.rho)
-                .zip(&mut p.u)
-                .enumerate()
-                .with_min_len(PAR_MIN_LEN)
-                .for_each(|(i, ((((x, v), h), rho), u))| {
-                    let vk = b.v_kick[i];
-                    *x = boundary.wrap(advance(*x, vk, dt));
-                    let g = (dt * p.div_v[i]).clamp(-2.1, 2.1);
-                    *h *= (g / 3.0).exp();
-                    *rho *= (-g).exp();
-                    let t_begin = b.time_of(b.tick_begin[i]);
-                    let since_mid = t_next - (t_begin + 0.5 * b.step_dt(b.bin[i]));
-                    *v = advance(vk, p.acc[i], since_mid);
-                    if evolve_u {
-                        let uk = b.u_kick[i];
-                        *u = positive_energy(uk, uk + since_mid * p.du_dt[i]);
-                    }
-                });
-        }
-        self.time = t_next;
-        self.blocks.tick = next;
-        self.timers.integrate += t0.elapsed();
-        self.rebuild_tree();
-        let b = &self.blocks;
-        let set = ActiveSet::new(
-            (0..b.bin.len())
-                .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]) == next)
-                .collect(),
-        );
-        self.compute_forces_active(Some(&set));
-        self.blocks.updates += set.count() as u64;
-        let t1 = Instant::now();
-        let ts = self.timestep;
-        let bins = ts.bins.min(MAX_BINS);
-        let p = &mut self.particles;
-        let b = &mut self.blocks;
-        let end = b.synchronised();
-        let mut radiated = 0.0;
-        let mut collapse: Option<(f64, usize)> = None;
-        for i in 0..p.len() {
-            if !set.mask[i] {
-                continue;
-            }
-            let half_old = 0.5 * b.step_dt(b.bin[i]);
-            // Closing half kick of the step that ends now.
-            p.vel[i] = advance(b.v_kick[i], p.acc[i], half_old);
-            if evolve_u {
-                let uk = b.u_kick[i];
-                p.u[i] = positive_energy(uk, uk + half_old * p.du_dt[i]);
-            } else {
-                // The trapezoid of the global scheme, for this particle's step.
-                radiated +=
-                    p.mass[i] * (half_old * (b.du_begin[i] + p.du_dt[i]) - (p.u[i] - b.u_begin[i]));
-            }
-            if end {
-                continue;
-            }
-            // The next step: criteria, neighbour limiter, alignment.
-            let mut want = particle_timestep(p, i, &ts, evolve_u);
-            let nb = b.rate_neighbours[i];
-            if nb > 0.0 {
-                want = want.min(LIMITER / nb);
-            }
-            if !(want >= ts.dt_min) && collapse.is_none() {
-                collapse = Some((want, i));
-            }
-            let k = next_bin(b.bin[i], bin_for(want, b.cycle_dt, bins), next, b);
-            b.bin[i] = k;
-            b.tick_begin[i] = next;
-            let half = 0.5 * b.step_dt(k);
-            b.v_kick[i] = advance(p.vel[i], p.acc[i], half);
-            if evolve_u {
-                b.u_kick[i] = positive_energy(p.u[i], p.u[i] + half * p.du_dt[i]);
-            }
-            b.u_begin[i] = p.u[i];
-            b.du_begin[i] = p.du_dt[i];
-        }
-        self.radiated += radiated;
-        self.step += 1;
-        self.timers.integrate += t1.elapsed();
-        if let Some((dt_bad, i)) = collapse {
-            let p = &self.particles;
-            return Err(SimError::TimestepCollapse {
-                dt: dt_bad,
-                dt_min: ts.dt_min,
-                time: self.time,
-                step: self.step,
-                limiting_id: p.id[i],
-                h: p.h[i],
-            });
-        }
-        self.step_done(dt)
     }
 
     /// Energy, momentum and angular-momentum budget of the current state.
@@ -912,17 +402,6 @@ impl Simulation {
             b.external = self.config.external_pressure * volume.total();
         }
         b
-    }
-
-    /// `sum m u` and `sum m du/dt` of the gas (compensated sums).
-    fn internal_energy_and_rate(&self) -> (f64, f64) {
-        let p = &self.particles;
-        let (mut u, mut du) = (Neumaier::default(), Neumaier::default());
-        for i in 0..p.len() {
-            u.add(p.mass[i] * p.u[i]);
-            du.add(p.mass[i] * p.du_dt[i]);
-        }
-        (u.total(), du.total())
     }
 
     fn check_finite(&self) -> Result<(), SimError> {
@@ -970,19 +449,6 @@ impl Simulation {
         }
         Ok(())
     }
-}
-
-/// `x + s r` per component: a kick (`v + dt/2 a`) or a drift (`x + dt v`).
-#[inline(always)]
-fn advance(x: [f64; 3], r: [f64; 3], s: f64) -> [f64; 3] {
-    [x[0] + s * r[0], x[1] + s * r[1], x[2] + s * r[2]]
-}
-
-/// Keeps the leapfrog from driving `u` negative in strong expansion: at most a tenfold drop
-/// per half step (then the energy timestep criterion takes over).
-#[inline]
-fn positive_energy(before: f64, after: f64) -> f64 {
-    after.max(0.1 * before)
 }
 
 /// Collisionless particles need finite positions and velocities and positive masses.

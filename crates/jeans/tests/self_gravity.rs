@@ -331,3 +331,53 @@ fn isothermal_energy_budget_closes_with_the_radiated_energy() {
         "the radiated energy was negligible"
     );
 }
+
+/// A gravity solve that refuses mid-run stops the step with an error naming the cause,
+/// with one global step and with individual steps, instead of a step without gravity.
+/// (The settings are checked at the start, so the failure is made by changing them after.)
+#[test]
+fn failing_gravity_solve_stops_the_run() {
+    for bins in [0, 3] {
+        let ts = TimestepParams {
+            bins,
+            ..TimestepParams::default()
+        };
+        let eos = EquationOfState::Isothermal { sound_speed: 0.3 };
+        let mut sim = Simulation::with_gravity(
+            ball(0.0),
+            Particles::default(),
+            Boundary::Open,
+            config(eos),
+            ts,
+            0.0,
+            GRAVITY,
+        )
+        .unwrap();
+        sim.step(f64::INFINITY).unwrap();
+        sim.gravity.as_mut().unwrap().params.tolerance = Some(f64::NAN);
+        let e = sim.step(f64::INFINITY).unwrap_err();
+        assert!(matches!(e, SimError::Gravity { .. }), "bins {bins}: {e}");
+        let text = e.to_string();
+        assert!(
+            text.starts_with("gravity solve failed at t = ") && text.contains("tolerance = NaN"),
+            "bins {bins}: {text}"
+        );
+    }
+    // The same setting is refused before the first step.
+    let mut g = GRAVITY;
+    g.params.tolerance = Some(-1.0);
+    let e = Simulation::with_gravity(
+        ball(0.0),
+        Particles::default(),
+        Boundary::Open,
+        config(EquationOfState::Isothermal { sound_speed: 0.3 }),
+        TimestepParams::default(),
+        0.0,
+        g,
+    )
+    .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "gravity: tolerance = -1 must be finite and > 0"
+    );
+}

@@ -17,9 +17,6 @@ use std::time::Instant;
 
 const PROBLEM: &str = "bonnor_ebert";
 
-/// Default particle number (~17 min on 2 cores; the CI runs 4000).
-pub const BONNOR_EBERT_N: usize = 20_000;
-
 /// The dimensionless radius of the sphere: stable (< 6.451), with a centre-to-edge
 /// density contrast of 7.7, so that the profile is far from uniform.
 const XI0: f64 = 5.0;
@@ -34,7 +31,8 @@ const DAMPING: f64 = 0.25;
 /// in the polytrope.
 const R_COMPARED: f64 = 0.8;
 
-pub fn bonnor_ebert(n: usize, out_dir: &Path) -> Result<Outcome, String> {
+/// At the default N of 2e4: ~17 min on 2 cores (the CI runs 4000).
+pub fn bonnor_ebert(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
     let start = Instant::now();
     let sphere = BonnorEbert::new(XI0);
     let p = jeans::ics::sphere::bonnor_ebert_sphere(n, &sphere, 1);
@@ -46,7 +44,7 @@ pub fn bonnor_ebert(n: usize, out_dir: &Path) -> Result<Outcome, String> {
         external_pressure: sphere.external_pressure,
         ..SphConfig::with_kernel(KernelKind::WendlandC2, eos)
     };
-    let mut sim = isolated_gas_with(p, config, PROBLEM, 0)?;
+    let mut sim = isolated_gas_with(p, config, PROBLEM, bins)?;
     let t_sc = sphere.sound_crossing_time();
     // Relaxation: the glass stretched to the Lane-Emden profile is not the SPH
     // equilibrium at the free surface, where the kernel's missing neighbours leave the

@@ -13,21 +13,12 @@ use jeans::gravity::fmm::GravityParams;
 use jeans::hydro::EquationOfState;
 use jeans::integrate::timestep::TimestepParams;
 use jeans::kernel::KernelKind;
+use jeans::problems::Validation;
 use jeans::sim::{GravityConfig, Simulation, SphConfig};
 use jeans_io::plot::{xy_figure, Curve, XyPanel, COLOURS, MORE_COLOURS};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// The problems `jeans validate` knows, in the order `all` runs them.
-pub const PROBLEMS: [&str; 6] = [
-    "free_fall",
-    "evrard",
-    "polytrope",
-    "bonnor_ebert",
-    "jeans_stability",
-    "rotating_collapse",
-];
 
 mod bonnor_ebert;
 mod jeans_stability;
@@ -57,7 +48,7 @@ struct Outcome {
     summary: String,
 }
 
-/// Runs `problem` (a name of [`PROBLEMS`] or `all`) with about `n` particles (each problem's
+/// Runs `problem` (a name of [`Validation`] or `all`) with about `n` particles (each problem's
 /// own default if None), writes the figures into `out_dir` and the table of checks to
 /// `table` (default `out_dir/validation.md`), with `bins` levels of individual time steps
 /// for every problem (each problem's own if None). Returns whether every check passed.
@@ -69,19 +60,15 @@ pub fn validate(
     threads: usize,
     bins: Option<u32>,
 ) -> Result<bool, String> {
-    TIME_BINS.store(
-        bins.unwrap_or(PROBLEM_BINS),
-        std::sync::atomic::Ordering::Relaxed,
-    );
-    let name = problem.replace('-', "_");
-    let chosen: Vec<&str> = if name == "all" {
-        PROBLEMS.to_vec()
-    } else if let Some(p) = PROBLEMS.iter().find(|p| **p == name) {
-        vec![*p]
+    let chosen: Vec<Validation> = if problem == "all" {
+        Validation::ALL.to_vec()
+    } else if let Some(p) = Validation::from_name(problem) {
+        vec![p]
     } else {
+        let names: Vec<&str> = Validation::ALL.iter().map(|p| p.name()).collect();
         return Err(format!(
             "validate: unknown problem {problem:?} (one of {}, or all)",
-            PROBLEMS.join(", ")
+            names.join(", ")
         ));
     };
     if n == Some(0) {
@@ -95,21 +82,15 @@ pub fn validate(
         .map_err(|e| format!("cannot start {threads} threads: {e}"))?;
     let mut outcomes = Vec::new();
     for p in chosen {
+        // The options reach each problem as arguments: N, and the levels of time steps.
+        let (n, bins) = (n.unwrap_or(p.default_n()), bins.unwrap_or(p.default_bins()));
         let o = pool.install(|| match p {
-            "free_fall" => free_fall(n.unwrap_or(FREE_FALL_N), out_dir),
-            "evrard" => evrard(n.unwrap_or(EVRARD_N), out_dir),
-            "polytrope" => polytrope(n.unwrap_or(POLYTROPE_N), out_dir),
-            "bonnor_ebert" => {
-                bonnor_ebert::bonnor_ebert(n.unwrap_or(bonnor_ebert::BONNOR_EBERT_N), out_dir)
-            }
-            "jeans_stability" => {
-                jeans_stability::jeans_stability(n.unwrap_or(jeans_stability::JEANS_N), out_dir)
-            }
-            "rotating_collapse" => rotating_collapse::rotating_collapse(
-                n.unwrap_or(rotating_collapse::ROTATING_N),
-                out_dir,
-            ),
-            _ => unreachable!("every name of PROBLEMS has a run"),
+            Validation::FreeFall => free_fall(n, out_dir, bins),
+            Validation::Evrard => evrard(n, out_dir, bins),
+            Validation::Polytrope => polytrope(n, out_dir, bins),
+            Validation::BonnorEbert => bonnor_ebert::bonnor_ebert(n, out_dir, bins),
+            Validation::JeansStability => jeans_stability::jeans_stability(n, out_dir, bins),
+            Validation::RotatingCollapse => rotating_collapse::rotating_collapse(n, out_dir, bins),
         })?;
         for c in &o.checks {
             println!(
@@ -121,7 +102,7 @@ pub fn validate(
                 if c.passed() { "ok" } else { "FAILED" }
             );
         }
-        outcomes.push((p, o));
+        outcomes.push((p.name(), o));
     }
     let table_path = table
         .map(Path::to_path_buf)
@@ -165,7 +146,7 @@ fn table_markdown(
     let old = PreviousTable::parse(previous);
     let mut rows = String::new();
     let mut sections = String::new();
-    for p in PROBLEMS {
+    for p in Validation::ALL.map(Validation::name) {
         if let Some((_, o)) = outcomes.iter().find(|(q, _)| *q == p) {
             for c in &o.checks {
                 let _ = writeln!(
@@ -276,9 +257,6 @@ fn tick(bar: &ProgressBar, what: &str, sim: &Simulation, t_end: f64, start: Inst
     ));
 }
 
-/// Default particle number of the free-fall problem.
-const FREE_FALL_N: usize = 16_000;
-
 /// Mass fractions whose Lagrangian radii the free-fall problem follows; the first
 /// `INTERIOR` are the interior shells.
 const SHELLS: [f64; 5] = [0.1, 0.25, 0.5, 0.75, 0.9];
@@ -313,16 +291,10 @@ fn mean(values: impl Iterator<Item = f64>) -> f64 {
     }
 }
 
-/// `jeans validate --bins`: the levels of individual time steps every problem runs with
-/// (0: one global step), or [`PROBLEM_BINS`]: each problem's own.
-static TIME_BINS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(PROBLEM_BINS);
-
-/// [`TIME_BINS`] when no `--bins` is given.
-const PROBLEM_BINS: u32 = u32::MAX;
-
 /// The validation problems' gas: isolated, self-gravitating, Wendland C2 with the default
 /// viscosity, adaptive softening (eps = 2h/3), FMM at its defaults, default time-step
-/// criteria, with `bins` levels of individual time steps unless `--bins` says otherwise.
+/// criteria, with `bins` levels of individual time steps (0: one global step; a problem
+/// passes its own unless `jeans validate --bins` gave one).
 fn isolated_gas(
     p: jeans::Particles,
     eos: EquationOfState,
@@ -341,10 +313,7 @@ fn isolated_gas_with(
     bins: u32,
 ) -> Result<Simulation, String> {
     let timestep = TimestepParams {
-        bins: match TIME_BINS.load(std::sync::atomic::Ordering::Relaxed) {
-            PROBLEM_BINS => bins,
-            b => b,
-        },
+        bins,
         ..TimestepParams::default()
     };
     let gravity = GravityConfig {
@@ -537,7 +506,12 @@ impl FreeFallRun {
 /// 1e-4 (isothermal, c_s = 0.00632): its pressure gradient is ~1e-4 of gravity at the
 /// start and falls relative to it as the sphere contracts (rho against rho^(4/3)). The
 /// last state is rendered (column density) to `render` if given.
-fn free_fall_run(n: usize, label: &str, render: Option<&Path>) -> Result<FreeFallRun, String> {
+fn free_fall_run(
+    n: usize,
+    label: &str,
+    render: Option<&Path>,
+    bins: u32,
+) -> Result<FreeFallRun, String> {
     let t_ff = unit_sphere_free_fall_time();
     // |W| = 3/5 G M^2 / R; E_th = 3/2 M c_s^2 for an isothermal gas.
     let c_s = (1e-4 * 0.6 / 1.5f64).sqrt();
@@ -548,7 +522,7 @@ fn free_fall_run(n: usize, label: &str, render: Option<&Path>) -> Result<FreeFal
         p,
         EquationOfState::Isothermal { sound_speed: c_s },
         label,
-        0,
+        bins,
     )?;
     let r0 = lagrangian_radii(&sim, &SHELLS);
     let e0 = sim.budget();
@@ -587,12 +561,12 @@ fn free_fall_run(n: usize, label: &str, render: Option<&Path>) -> Result<FreeFal
 
 /// The free-fall problem: a run at about `n` particles and one at n/8 (the edge's
 /// convergence), checked against the analytic free fall; the figure `free_fall.png`.
-fn free_fall(n: usize, out_dir: &Path) -> Result<Outcome, String> {
+fn free_fall(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
     const PROBLEM: &str = "free_fall";
     let start = Instant::now();
     let render = out_dir.join("free_fall_end.png");
-    let fine = free_fall_run(n, PROBLEM, Some(&render))?;
-    let coarse = free_fall_run((n / 8).max(1), "free_fall (n/8)", None)?;
+    let fine = free_fall_run(n, PROBLEM, Some(&render), bins)?;
+    let coarse = free_fall_run((n / 8).max(1), "free_fall (n/8)", None, bins)?;
     let wall = start.elapsed().as_secs_f64();
     let all = 0..SHELLS.len();
     let outer = SHELLS.len() - 1;
@@ -729,10 +703,6 @@ fn free_fall(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     })
 }
 
-/// Default particle number of the Evrard collapse: the comparison with SWIFT is at
-/// N = 1e4.
-const EVRARD_N: usize = 10_000;
-
 /// Shells of the 1D reference (the inner one 0.0005 thick at t = 0): at 2000 the shock sits
 /// at r = 0.137 with infall -1.60 at t = 0.8, the converged figures (0.136, -1.6).
 const EVRARD_ZONES: usize = 2000;
@@ -844,7 +814,7 @@ fn shock_width(sim: &Simulation, reference: &[Zone], r_shock: f64) -> ShockWidth
 /// ([`SphericalGas`], run here at [`EVRARD_ZONES`] shells), whose shock position and
 /// infall are checked against the literature's first; the total energy is followed to
 /// t = 3.
-fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
+fn evrard(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
     const PROBLEM: &str = "evrard";
     let start = Instant::now();
     let gamma = 5.0 / 3.0;
@@ -854,7 +824,8 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     let ref_profile = reference.profile();
     let p = jeans::ics::sphere::evrard_sphere(n, 0.05, 1);
     let n = p.len();
-    let mut sim = isolated_gas(p, EquationOfState::Adiabatic { gamma }, PROBLEM, 0)?;
+    let eos = EquationOfState::Adiabatic { gamma };
+    let mut sim = isolated_gas(p, eos, PROBLEM, bins)?;
     let e0 = sim.budget();
     let t_compare = 0.8;
     let t_end = 3.0;
@@ -1049,9 +1020,6 @@ fn evrard(n: usize, out_dir: &Path) -> Result<Outcome, String> {
     })
 }
 
-/// Default particle number of the polytrope.
-const POLYTROPE_N: usize = 4_000;
-
 /// The sound-crossing time of that polytrope, `int_0^R dr / c_s` with `c_s^2 = 2 K rho =
 /// sin(pi r)/(pi r)`, by the midpoint rule in `x` where `r = 1 - x^2` (the integrand is then
 /// finite at the surface).
@@ -1071,19 +1039,21 @@ fn polytrope_crossing_time() -> f64 {
 /// The hydrostatic n = 1 polytrope (gamma = 2, adiabatic) set up from the Lane-Emden
 /// solution and run for 10 sound-crossing times: the kinetic energy must stay below 1e-3
 /// of |W| and the density profile within 5% (L1, 20 bins inside 0.8 R) of Lane-Emden.
-fn polytrope(n: usize, out_dir: &Path) -> Result<Outcome, String> {
+fn polytrope(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
     const PROBLEM: &str = "polytrope";
     let start = Instant::now();
     let k_poly = jeans::ics::sphere::POLYTROPE_K;
     let p = jeans::ics::sphere::polytrope_sphere(n, 1);
     let n = p.len();
-    let mut sim = isolated_gas(p, EquationOfState::Adiabatic { gamma: 2.0 }, PROBLEM, 0)?;
+    let eos = EquationOfState::Adiabatic { gamma: 2.0 };
+    let mut sim = isolated_gas(p, eos, PROBLEM, bins)?;
     // P = K rho^2 at the SPH density, not at the Lane-Emden one the set-up used (the two
     // differ most at the smoothed surface): u = K rho (gamma = 2), and the forces again.
     for i in 0..sim.particles.len() {
         sim.particles.u[i] = k_poly * sim.particles.rho[i];
     }
-    sim.compute_forces();
+    sim.compute_forces()
+        .map_err(|e| format!("{PROBLEM}: {e}"))?;
     let t_sc = polytrope_crossing_time();
     let t_end = 10.0 * t_sc;
     let bar = progress(t_end, PROBLEM);

@@ -5,25 +5,20 @@
 //! form, angular momentum and energy are conserved, and the time of first fragmentation
 //! converges with N (a run at N against one at N/5, and that against N/25 where N/25 is
 //! 2e4 or more: the issue's series 2e4, 1e5, 5e5). Individual time steps
-//! ([`ROTATING_BINS`] levels): at N = 5e5 they make 0.28 of the force evaluations of
+//! ([`cloud::BINS`] levels): at N = 5e5 they make 0.28 of the force evaluations of
 //! stepping every particle at every step (docs/validation.md).
 
 use super::{isolated_gas, max_or_nan, progress, render_column_density, tick, Check, Outcome};
 use jeans::clumps::{dense_clumps, Clump};
 use jeans::exact::spherical::{jeans_mass, unit_sphere_free_fall_time};
 use jeans::hydro::EquationOfState;
+use jeans::problems::rotating_collapse::{self as cloud, rho_crit, sound_speed, time_unit};
 use jeans::sim::Simulation;
 use jeans_io::plot::{xy_figure, Curve, XyPanel, COLOURS};
 use std::path::Path;
 use std::time::Instant;
 
 const PROBLEM: &str = "rotating_collapse";
-
-/// Default particle number (the companion runs have a fifth and a twenty-fifth of it).
-pub const ROTATING_N: usize = 500_000;
-
-/// Levels of individual time steps (unless `jeans validate --bins` says otherwise).
-pub const ROTATING_BINS: u32 = 10;
 
 /// The smallest companion run of the series.
 const SERIES_MIN_N: usize = 20_000;
@@ -34,29 +29,9 @@ const SERIES_MIN_N: usize = 20_000;
 /// masses at rho_c and its fragmentation is the resolution's, not the physics'.
 pub const CONVERGENCE_MIN_N: usize = 100_000;
 
-/// The cloud in cgs (the issue's figures; BB79): 1 Msun inside 5e16 cm, in solid-body
-/// rotation at 7.2e-13 rad/s, isothermal at 1.66e4 cm/s, stiffening above 1e-14 g/cm^3.
-const G_CGS: f64 = 6.674e-8;
-const MASS_CGS: f64 = 1.989e33;
-const RADIUS_CGS: f64 = 5e16;
-const OMEGA_CGS: f64 = 7.2e-13;
-const SOUND_SPEED_CGS: f64 = 1.66e4;
-const RHO_CRIT_CGS: f64 = 1e-14;
-/// The m = 2 perturbation's amplitude.
-const AMPLITUDE: f64 = 0.1;
-
-/// Code units: M = R = G = 1, so the time unit is sqrt(R^3 / (G M)).
-fn time_unit() -> f64 {
-    (RADIUS_CGS.powi(3) / (G_CGS * MASS_CGS)).sqrt()
-}
+/// The cloud ([`jeans::problems::rotating_collapse`]) in code units, G = M = R = 1.
 fn t_ff() -> f64 {
     unit_sphere_free_fall_time()
-}
-fn rho_crit() -> f64 {
-    RHO_CRIT_CGS * RADIUS_CGS.powi(3) / MASS_CGS
-}
-fn sound_speed() -> f64 {
-    SOUND_SPEED_CGS * time_unit() / RADIUS_CGS
 }
 
 /// A run is stopped this long after its first fragmentation (the binary's members have
@@ -113,18 +88,16 @@ fn fragments(sim: &Simulation) -> (Vec<Clump>, f64) {
     (clumps, min_mass)
 }
 
-fn run(n: usize, label: &str, renders: Option<&Path>) -> Result<Run, String> {
-    let omega = OMEGA_CGS * time_unit();
-    let mut p = jeans::ics::sphere::rotating_glass_cloud(n, omega, AMPLITUDE, 1);
+fn run(n: usize, label: &str, renders: Option<&Path>, bins: u32) -> Result<Run, String> {
+    let p = cloud::cloud_on_glass(n, 1);
     let n = p.len();
     let c_s = sound_speed();
-    p.u = vec![1.5 * c_s * c_s; n];
     let eos = EquationOfState::Barotropic {
         sound_speed: c_s,
         rho_crit: rho_crit(),
     };
     let start = Instant::now();
-    let mut sim = isolated_gas(p, eos, label, ROTATING_BINS)?;
+    let mut sim = isolated_gas(p, eos, label, bins)?;
     let b0 = sim.budget();
     let (l0, e0, w0) = (
         b0.angular_momentum[2],
@@ -208,15 +181,15 @@ fn render_frame(sim: &Simulation, path: &Path, n: usize) -> Result<(), String> {
     render_column_density(sim, 0.6, path, &name)
 }
 
-pub fn rotating_collapse(n: usize, out_dir: &Path) -> Result<Outcome, String> {
+pub fn rotating_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
     let start = Instant::now();
-    let fine = run(n, PROBLEM, Some(out_dir))?;
+    let fine = run(n, PROBLEM, Some(out_dir), bins)?;
     // The series: N/5 from CONVERGENCE_MIN_N on, N/25 too where it is 2e4 or more.
     let mut coarse = Vec::new();
     if n >= CONVERGENCE_MIN_N {
-        coarse.push(run(n / 5, "rotating_collapse (N/5)", None)?);
+        coarse.push(run(n / 5, "rotating_collapse (N/5)", None, bins)?);
         if n / 25 >= SERIES_MIN_N {
-            coarse.push(run(n / 25, "rotating_collapse (N/25)", None)?);
+            coarse.push(run(n / 25, "rotating_collapse (N/25)", None, bins)?);
         }
     }
     let wall = start.elapsed().as_secs_f64();
@@ -352,7 +325,7 @@ pub fn rotating_collapse(n: usize, out_dir: &Path) -> Result<Outcome, String> {
              fragmentation (two fragments of at least {:.2e} M each) at {:.4} t_ff \
              (N = {}, {} steps, {}; {:.2e} force evaluations, {:.2} of N times the \
              steps); fragment masses at the end {}.{convergence} {wall:.0} s wall.",
-            OMEGA_CGS * time_unit(),
+            cloud::omega(),
             sound_speed(),
             2.5 * sound_speed().powi(2),
             rho_crit(),

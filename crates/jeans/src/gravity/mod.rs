@@ -1,7 +1,8 @@
-//! Self-gravity: Cartesian fast multipole method on the binary tree (DESIGN.md §3), with
-//! compact-kernel softening and the direct-summation reference.
+//! Self-gravity: Cartesian fast multipole method on the binary tree shared with the
+//! neighbour search, with compact-kernel softening and the direct-summation reference.
 
 pub mod adaptive;
+pub mod combined;
 pub mod direct;
 pub mod fmm;
 pub mod multipole;

@@ -1,4 +1,4 @@
-//! Equations of state (DESIGN.md §3).
+//! Equations of state: isothermal, adiabatic (ideal gas) and barotropic.
 
 /// The gas equation of state.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -77,7 +77,9 @@ fn glass_box_with(
             }
             p.pos[i] = boundary.wrap([p.pos[i][0] + d[0], p.pos[i][1] + d[1], p.pos[i][2] + d[2]]);
         }
-        sim.compute_forces();
+        // Hydrodynamics only: gravity, the one stage that can refuse, is off.
+        sim.compute_forces()
+            .expect("a glass without gravity has no failing stage");
     }
     let rms = (sim
         .particles

@@ -70,8 +70,8 @@ pub fn uniform_sphere(n: usize, m: f64, r: f64, seed: u64) -> (Vec<[f64; 3]>, Ve
 /// and an m = 2 perturbation of the particle masses, `m_i ~ 1 + amplitude cos(2 phi_i)`.
 /// Particles come from a relaxed glass tile (4096 particles) repeated `tiles_per_side`^3
 /// times over [-1, 1]^3 and cut to the sphere, so that the cloud has no lattice axes.
-/// BB79's ratios alpha = E_th/|W| = 0.26 and beta = E_rot/|W| = 0.16 correspond to an
-/// isothermal sound speed 0.3225 and omega = 0.6928.
+/// The published cloud's omega and sound speed in these units are in
+/// [`crate::problems::rotating_collapse`].
 pub fn rotating_cloud(
     tiles_per_side: usize,
     omega: f64,

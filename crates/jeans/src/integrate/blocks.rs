@@ -17,9 +17,15 @@
 //! only where the timeline is aligned to it (one level at a time), so that every step ends
 //! on a tick.
 
+use super::timestep::particle_timestep;
+use super::{advance, positive_energy};
 use crate::kernel::SUPPORT;
 use crate::neighbours::{SphPairs, SymmetricSearch};
-use crate::tree::Tree;
+use crate::particles::PAR_MIN_LEN;
+use crate::sim::{SimError, Simulation, StepInfo};
+use crate::tree::{ActiveSet, Tree};
+use rayon::prelude::*;
+use std::time::Instant;
 
 /// A particle's step is at most this many times its fastest neighbour's (Saitoh & Makino
 /// 2009 found 4 keeps strong shocks right).
@@ -164,6 +170,215 @@ pub fn next_bin(old: u8, wanted: u8, tick: u64, state: &BlockState) -> u8 {
         coarser
     } else {
         old
+    }
+}
+
+/// The block scheme's steps of a [`Simulation`].
+impl Simulation {
+    /// Starts a cycle of the block scheme from a synchronised state: its length (at most
+    /// `dt_limit`, `dt_max` and the longest step any particle allows, and short enough that
+    /// the finest bin holds the shortest), every particle's bin and opening half kick.
+    fn start_cycle(&mut self, dt_limit: f64) -> Result<(), SimError> {
+        let evolve_u = self.config.eos.evolves_internal_energy();
+        let ts = self.timestep;
+        let bins = ts.bins.min(MAX_BINS);
+        // A fresh tree over the synchronised state (also after a restart, whose tree is
+        // empty): a cycle then starts the same way whether or not the run was resumed.
+        self.rebuild_tree();
+        self.tree.update_h_max(&self.particles.h);
+        let p = &self.particles;
+        let n = p.len();
+        let b = &mut self.blocks;
+        b.rate_neighbours = vec![0.0; n];
+        b.zeta = match self.gravity {
+            Some(g) if g.adaptive_softening => {
+                crate::gravity::adaptive::correction_terms(&self.tree, p, g.params.g)
+            }
+            _ => vec![0.0; n],
+        };
+        // The particles' own steps, then the neighbour limiter on them (one pass; it spreads
+        // further as the particles choose their next steps within the cycle).
+        let own: Vec<f64> = (0..n)
+            .into_par_iter()
+            .with_min_len(PAR_MIN_LEN)
+            .map(|i| particle_timestep(p, i, &ts, evolve_u))
+            .collect();
+        let own_rate: Vec<f64> = own.iter().map(|&dt| 1.0 / dt).collect();
+        let nb = neighbour_max_rate(&self.tree, &p.pos, &p.h, &own_rate);
+        let wanted: Vec<f64> = own
+            .iter()
+            .zip(&nb)
+            .map(|(&dt, &r)| if r > 0.0 { dt.min(LIMITER / r) } else { dt })
+            .collect();
+        let (mut dt_min, mut limiting) = (f64::INFINITY, 0);
+        let mut dt_longest: f64 = 0.0;
+        for (i, &dt) in wanted.iter().enumerate() {
+            if dt < dt_min {
+                (dt_min, limiting) = (dt, i);
+            }
+            dt_longest = dt_longest.max(dt);
+        }
+        // The cycle is the shortest step times the largest power of two that the longest
+        // allows, so that the finest bin is the global scheme's step: the bins never step
+        // a particle more often than one global step would.
+        let mut cycle = dt_min;
+        for _ in 0..bins {
+            if 2.0 * cycle > dt_longest {
+                break;
+            }
+            cycle *= 2.0;
+        }
+        let cycle = dt_limit.min(ts.dt_max).min(cycle);
+        if !(dt_min >= ts.dt_min) && dt_min < dt_limit {
+            return Err(SimError::TimestepCollapse {
+                dt: dt_min,
+                dt_min: ts.dt_min,
+                time: self.time,
+                step: self.step,
+                limiting_id: p.id.get(limiting).copied().unwrap_or(0),
+                h: p.h.get(limiting).copied().unwrap_or(0.0),
+            });
+        }
+        b.cycle_start = self.time;
+        b.cycle_dt = cycle;
+        b.ticks = 1u64 << bins;
+        b.tick = 0;
+        b.bin = wanted.iter().map(|&dt| bin_for(dt, cycle, bins)).collect();
+        b.tick_begin = vec![0; n];
+        b.u_begin = p.u.clone();
+        b.du_begin = p.du_dt.clone();
+        let half: Vec<f64> = b.bin.iter().map(|&k| 0.5 * b.step_dt(k)).collect();
+        b.v_kick = (0..n)
+            .map(|i| advance(p.vel[i], p.acc[i], half[i]))
+            .collect();
+        b.u_kick = if evolve_u {
+            (0..n)
+                .map(|i| positive_energy(p.u[i], p.u[i] + half[i] * p.du_dt[i]))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Ok(())
+    }
+
+    /// One tick of the block scheme: drift everyone to the next tick at which some step
+    /// ends, predict the others, new forces for the active ones, their closing half kicks,
+    /// new bins and opening half kicks (see [`crate::integrate::blocks`]).
+    pub(crate) fn block_step(&mut self, dt_limit: f64) -> Result<StepInfo, SimError> {
+        if self.blocks.synchronised() {
+            self.start_cycle(dt_limit)?;
+        }
+        let t0 = Instant::now();
+        let evolve_u = self.config.eos.evolves_internal_energy();
+        let b = &self.blocks;
+        let next = (0..b.bin.len())
+            .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]))
+            .min()
+            .unwrap_or(b.ticks);
+        let t_next = b.time_of(next);
+        let dt = t_next - self.time;
+        let boundary = self.boundary;
+        {
+            let p = &mut self.particles;
+            let b = &self.blocks;
+            // Drift with the half-step velocities; predict what the force pass reads of
+            // every particle (the active ones' density is solved afresh; h is its guess).
+            p.pos
+                .par_iter_mut()
+                .zip(&mut p.vel)
+                .zip(&mut p.h)
+                .zip(&mut p.rho)
+                .zip(&mut p.u)
+                .enumerate()
+                .with_min_len(PAR_MIN_LEN)
+                .for_each(|(i, ((((x, v), h), rho), u))| {
+                    let vk = b.v_kick[i];
+                    *x = boundary.wrap(advance(*x, vk, dt));
+                    let g = (dt * p.div_v[i]).clamp(-2.1, 2.1);
+                    *h *= (g / 3.0).exp();
+                    *rho *= (-g).exp();
+                    let t_begin = b.time_of(b.tick_begin[i]);
+                    let since_mid = t_next - (t_begin + 0.5 * b.step_dt(b.bin[i]));
+                    *v = advance(vk, p.acc[i], since_mid);
+                    if evolve_u {
+                        let uk = b.u_kick[i];
+                        *u = positive_energy(uk, uk + since_mid * p.du_dt[i]);
+                    }
+                });
+        }
+        self.time = t_next;
+        self.blocks.tick = next;
+        self.timers.integrate += t0.elapsed();
+        self.rebuild_tree();
+        let b = &self.blocks;
+        let set = ActiveSet::new(
+            (0..b.bin.len())
+                .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]) == next)
+                .collect(),
+        );
+        self.compute_forces_active(Some(&set))?;
+        self.blocks.updates += set.count() as u64;
+        let t1 = Instant::now();
+        let ts = self.timestep;
+        let bins = ts.bins.min(MAX_BINS);
+        let p = &mut self.particles;
+        let b = &mut self.blocks;
+        let end = b.synchronised();
+        let mut radiated = 0.0;
+        let mut collapse: Option<(f64, usize)> = None;
+        for i in 0..p.len() {
+            if !set.mask[i] {
+                continue;
+            }
+            let half_old = 0.5 * b.step_dt(b.bin[i]);
+            // Closing half kick of the step that ends now.
+            p.vel[i] = advance(b.v_kick[i], p.acc[i], half_old);
+            if evolve_u {
+                let uk = b.u_kick[i];
+                p.u[i] = positive_energy(uk, uk + half_old * p.du_dt[i]);
+            } else {
+                // The trapezoid of the global scheme, for this particle's step.
+                radiated +=
+                    p.mass[i] * (half_old * (b.du_begin[i] + p.du_dt[i]) - (p.u[i] - b.u_begin[i]));
+            }
+            if end {
+                continue;
+            }
+            // The next step: criteria, neighbour limiter, alignment.
+            let mut want = particle_timestep(p, i, &ts, evolve_u);
+            let nb = b.rate_neighbours[i];
+            if nb > 0.0 {
+                want = want.min(LIMITER / nb);
+            }
+            if !(want >= ts.dt_min) && collapse.is_none() {
+                collapse = Some((want, i));
+            }
+            let k = next_bin(b.bin[i], bin_for(want, b.cycle_dt, bins), next, b);
+            b.bin[i] = k;
+            b.tick_begin[i] = next;
+            let half = 0.5 * b.step_dt(k);
+            b.v_kick[i] = advance(p.vel[i], p.acc[i], half);
+            if evolve_u {
+                b.u_kick[i] = positive_energy(p.u[i], p.u[i] + half * p.du_dt[i]);
+            }
+            b.u_begin[i] = p.u[i];
+            b.du_begin[i] = p.du_dt[i];
+        }
+        self.radiated += radiated;
+        self.step += 1;
+        self.timers.integrate += t1.elapsed();
+        if let Some((dt_bad, i)) = collapse {
+            let p = &self.particles;
+            return Err(SimError::TimestepCollapse {
+                dt: dt_bad,
+                dt_min: ts.dt_min,
+                time: self.time,
+                step: self.step,
+                limiting_id: p.id[i],
+                h: p.h[i],
+            });
+        }
+        self.step_done(dt)
     }
 }
 

@@ -1,4 +1,4 @@
-//! Neighbour search on the tree (DESIGN.md §3): range queries grouped by leaf, the symmetric
+//! Neighbour search on the tree: range queries grouped by leaf, the symmetric
 //! query that SPH forces need, all-k-nearest neighbours for a first guess of h, and the
 //! brute-force references the tests compare against.
 

@@ -1,4 +1,4 @@
-//! Binary space-partitioning tree (DESIGN.md §3): each node splits its particles in two along
+//! Binary space-partitioning tree: each node splits its particles in two along
 //! the longest side of their tight bounding box, at the midpoint (default) or at the median;
 //! or, built bottom-up, the dendrogram of agglomerative clustering ([`cluster`]).
 //! Cells follow the particles, not a global mesh. Nodes are stored in pre-order (left child

@@ -1,0 +1,185 @@
+//! The force stage of a step: density and smoothing lengths, the equation of state, the
+//! hydrodynamic forces and self-gravity, for all particles or the active ones of individual
+//! time steps, on the tree of the current positions.
+
+use crate::hydro::{apply_eos, compute_density_active, compute_hydro_forces_active, ActiveForces};
+use crate::kernel::with_kernel;
+use crate::sim::{GravityConfig, SimError, Simulation};
+use crate::tree::ActiveSet;
+use crate::Particles;
+use rayon::prelude::*;
+use std::time::Instant;
+
+impl Simulation {
+    /// Density, smoothing lengths, EOS and hydrodynamic forces at the current positions and
+    /// velocities, on the current tree.
+    pub fn compute_forces_on_tree(&mut self) -> Result<(), SimError> {
+        self.compute_forces_active(None)
+    }
+
+    /// [`Self::compute_forces_on_tree`] for the particles of `active` only (all if None):
+    /// the others keep `acc`, `du_dt`, `v_sig`, `pot` and their density fields, and only
+    /// enter the active ones' sums. With an active set, the block state's `zeta` and
+    /// `rate_neighbours` of the active particles are updated too.
+    pub(crate) fn compute_forces_active(
+        &mut self,
+        active: Option<&ActiveSet>,
+    ) -> Result<(), SimError> {
+        let t0 = Instant::now();
+        let cfg = self.config;
+        self.last_density = with_kernel!(
+            cfg.kernel,
+            K,
+            compute_density_active::<K>(&self.tree, &mut self.particles, &cfg.density, active)
+        );
+        self.tree.update_h_max(&self.particles.h);
+        apply_eos(&mut self.particles, &cfg.eos);
+        let mut fresh = match self.gravity {
+            Some(g) if g.adaptive_softening => {
+                Some(crate::gravity::adaptive::correction_terms_active(
+                    &self.tree,
+                    &self.particles,
+                    g.params.g,
+                    active,
+                ))
+            }
+            _ => None,
+        };
+        if let Some(set) = active {
+            // Inactive particles keep the term of their last pass.
+            let b = &mut self.blocks;
+            for (i, zi) in fresh.take().into_iter().flatten().enumerate() {
+                if set.mask[i] {
+                    b.zeta[i] = zi;
+                }
+            }
+        }
+        let zeta: Option<&[f64]> = match (active, self.gravity) {
+            (Some(_), Some(g)) if g.adaptive_softening => Some(&self.blocks.zeta),
+            _ => fresh.as_deref(),
+        };
+        // P - P_ext in the momentum equation: -P_ext / rho^2 beside P / rho^2.
+        let bounded: Option<Vec<f64>> = (cfg.external_pressure != 0.0).then(|| {
+            let (p, p_ext) = (&self.particles, cfg.external_pressure);
+            (0..p.len())
+                .into_par_iter()
+                .map(|i| zeta.map_or(0.0, |z| z[i]) - p_ext / (p.rho[i] * p.rho[i]))
+                .collect()
+        });
+        let extra = bounded.as_deref().or(zeta);
+        let t1 = Instant::now();
+        self.timers.density += t1 - t0;
+        let rate: Vec<f64> = match active {
+            Some(_) => {
+                let b = &self.blocks;
+                b.bin.iter().map(|&k| 1.0 / b.step_dt(k)).collect()
+            }
+            None => Vec::new(),
+        };
+        let forces = active.map(|set| ActiveForces { set, rate: &rate });
+        let rate_nb = with_kernel!(
+            cfg.kernel,
+            K,
+            compute_hydro_forces_active::<K>(
+                &self.tree,
+                &mut self.particles,
+                cfg.viscosity.as_ref(),
+                extra,
+                forces.as_ref(),
+            )
+        );
+        if let Some(set) = active {
+            for (i, r) in rate_nb.into_iter().enumerate() {
+                if set.mask[i] {
+                    self.blocks.rate_neighbours[i] = r;
+                }
+            }
+        }
+        let t2 = Instant::now();
+        self.timers.force += t2 - t1;
+        if let Some(g) = self.gravity {
+            let solved = self.compute_gravity(&g, active);
+            self.timers.gravity += t2.elapsed();
+            solved.map_err(|why| SimError::Gravity {
+                why,
+                time: self.time,
+                step: self.step,
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Gravity on gas and collisionless particles (on the `active` gas only, if given: block
+    /// time steps, which have no collisionless particles). Gas alone uses the SPH tree; with
+    /// collisionless particles a tree over all of them is built for the FMM.
+    /// A refusal of the FMM is returned, never skipped: a step without gravity is wrong.
+    fn compute_gravity(
+        &mut self,
+        g: &GravityConfig,
+        active: Option<&ActiveSet>,
+    ) -> Result<(), String> {
+        use crate::gravity::fmm::{fmm_gravity, fmm_gravity_active};
+        let (p, c) = (&mut self.particles, &mut self.collisionless);
+        let add = |q: &mut Particles, acc: &[[f64; 3]], pot: &[f64]| {
+            for (a, ga) in q.acc.iter_mut().zip(acc) {
+                for k in 0..3 {
+                    a[k] += ga[k];
+                }
+            }
+            q.pot = pot.to_vec();
+        };
+        let gas_eps = |i: usize| {
+            if g.adaptive_softening {
+                crate::gravity::adaptive::EPS_PER_H * p.h[i]
+            } else {
+                g.softening
+            }
+        };
+        if let Some(set) = active {
+            let eps: Vec<f64> = (0..p.len()).map(gas_eps).collect();
+            let (tree, params) = (&self.tree, &g.params);
+            let res = fmm_gravity_active(tree, &p.pos, &p.mass, &eps, params, &set.mask)?;
+            for (i, &on) in set.mask.iter().enumerate() {
+                if on {
+                    for k in 0..3 {
+                        p.acc[i][k] += res.acc[i][k];
+                    }
+                    p.pot[i] = res.pot[i];
+                }
+            }
+            return Ok(());
+        }
+        if c.is_empty() {
+            let eps: Vec<f64> = (0..p.len()).map(gas_eps).collect();
+            let res = fmm_gravity(&self.tree, &p.pos, &p.mass, &eps, &g.params)?;
+            add(p, &res.acc, &res.pot);
+            return Ok(());
+        }
+        use crate::gravity::combined::{fmm_gravity_of_union, Bodies};
+        let kinds = [
+            Bodies {
+                pos: &p.pos,
+                mass: &p.mass,
+                eps: (0..p.len()).map(gas_eps).collect(),
+            },
+            Bodies {
+                pos: &c.pos,
+                mass: &c.mass,
+                eps: vec![g.collisionless_softening; c.len()],
+            },
+        ];
+        let (cfg, boundary) = (&self.config, self.boundary);
+        let fields = fmm_gravity_of_union(&kinds, cfg.leaf_size, cfg.split, boundary, &g.params)?;
+        add(p, &fields[0].acc, &fields[0].pot);
+        c.acc = vec![[0.0; 3]; c.len()];
+        add(c, &fields[1].acc, &fields[1].pot);
+        Ok(())
+    }
+
+    /// Tree build plus [`Self::compute_forces_on_tree`].
+    pub fn compute_forces(&mut self) -> Result<Vec<usize>, SimError> {
+        let order = self.rebuild_tree();
+        self.compute_forces_on_tree()?;
+        Ok(order)
+    }
+}

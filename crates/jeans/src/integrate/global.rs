@@ -1,0 +1,160 @@
+//! The global scheme: one kick–drift–kick leapfrog step for every particle (Springel 2005,
+//! MNRAS 364, 1105, eqs. 26–28 in KDK order) with the adaptive step of
+//! [`super::timestep::global_timestep`].
+
+use super::timestep::global_timestep;
+use super::{advance, positive_energy};
+use crate::diagnostics::Neumaier;
+use crate::particles::PAR_MIN_LEN;
+use crate::sim::{SimError, Simulation, StepInfo};
+use rayon::prelude::*;
+use std::time::Instant;
+
+impl Simulation {
+    /// The next global timestep from the current forces.
+    pub fn next_timestep(&self) -> (f64, usize) {
+        let (mut dt, i) = global_timestep(
+            &self.particles,
+            &self.timestep,
+            self.config.eos.evolves_internal_energy(),
+        );
+        if let Some(g) = self.gravity {
+            // Collisionless particles: dt = C_a sqrt(eps / |a|), the acceleration criterion
+            // with the softening as the length (GADGET-2 eq. 34 form).
+            for a in &self.collisionless.acc {
+                let amag = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+                if amag > 0.0 {
+                    dt = dt.min(
+                        self.timestep.acceleration * (g.collisionless_softening / amag).sqrt(),
+                    );
+                }
+            }
+        }
+        (dt.min(self.timestep.dt_max), i)
+    }
+
+    /// One step of the global scheme ([`Self::step`] with `bins = 0`).
+    pub(crate) fn global_step(&mut self, dt_limit: f64) -> Result<StepInfo, SimError> {
+        let (dt_free, limiting) = self.next_timestep();
+        let dt = dt_free.min(dt_limit);
+        if !(dt >= self.timestep.dt_min) && dt_free < dt_limit {
+            let p = &self.particles;
+            return Err(SimError::TimestepCollapse {
+                dt,
+                dt_min: self.timestep.dt_min,
+                time: self.time,
+                step: self.step,
+                limiting_id: p.id.get(limiting).copied().unwrap_or(0),
+                h: p.h.get(limiting).copied().unwrap_or(0.0),
+            });
+        }
+        let t0 = Instant::now();
+        let evolve_u = self.config.eos.evolves_internal_energy();
+        let (u_start, du_start) = if evolve_u {
+            (0.0, 0.0)
+        } else {
+            self.internal_energy_and_rate()
+        };
+        let p = &mut self.particles;
+        let half = 0.5 * dt;
+        let boundary = self.boundary;
+        // Each particle's kick and drift reads and writes only its own entries, so they run
+        // in parallel with the same bits for any thread count.
+        let v_half: Vec<[f64; 3]> = p
+            .vel
+            .par_iter()
+            .zip(&p.acc)
+            .with_min_len(PAR_MIN_LEN)
+            .map(|(v, a)| advance(*v, *a, half))
+            .collect();
+        p.pos
+            .par_iter_mut()
+            .zip(&mut p.h)
+            .zip(&mut p.vel)
+            .zip(&v_half)
+            .zip(&p.div_v)
+            .zip(&p.acc)
+            .with_min_len(PAR_MIN_LEN)
+            .for_each(|(((((x, h), v), vh), &div_v), a)| {
+                *x = boundary.wrap(advance(*x, *vh, dt));
+                // First guess of the new h from continuity, dh/dt = (h/3) div v: most
+                // particles then converge at the first trial of the h-rho solve.
+                *h *= (dt * div_v / 3.0).clamp(-0.7, 0.7).exp();
+                // Predicted velocity at the end of the step, for the viscosity.
+                *v = advance(*vh, *a, half);
+            });
+        // Half-step and predicted end-of-step energy, for the EOS.
+        let u_half: Vec<f64> = if evolve_u {
+            let uh: Vec<f64> =
+                p.u.par_iter()
+                    .zip(&p.du_dt)
+                    .with_min_len(PAR_MIN_LEN)
+                    .map(|(&u, &du)| positive_energy(u, u + half * du))
+                    .collect();
+            p.u.par_iter_mut()
+                .zip(&uh)
+                .zip(&p.du_dt)
+                .with_min_len(PAR_MIN_LEN)
+                .for_each(|((u, &uh), &du)| *u = positive_energy(uh, uh + half * du));
+            uh
+        } else {
+            Vec::new()
+        };
+        let c = &mut self.collisionless;
+        let c_half: Vec<[f64; 3]> = c
+            .vel
+            .iter()
+            .zip(&c.acc)
+            .map(|(v, a)| advance(*v, *a, half))
+            .collect();
+        for (x, vh) in c.pos.iter_mut().zip(&c_half) {
+            *x = advance(*x, *vh, dt);
+        }
+        self.timers.integrate += t0.elapsed();
+        let order = self.compute_forces()?;
+        let c = &mut self.collisionless;
+        for ((v, vh), a) in c.vel.iter_mut().zip(&c_half).zip(&c.acc) {
+            *v = advance(*vh, *a, half);
+        }
+        let t1 = Instant::now();
+        let p = &mut self.particles;
+        // The closing kick, per particle in tree order (`order` maps back to the half-step
+        // values), in parallel as above.
+        p.vel
+            .par_iter_mut()
+            .zip(&order)
+            .zip(&p.acc)
+            .with_min_len(PAR_MIN_LEN)
+            .for_each(|((v, &o), a)| {
+                let vh = v_half[o];
+                *v = advance(vh, *a, half);
+            });
+        if evolve_u {
+            p.u.par_iter_mut()
+                .zip(&order)
+                .zip(&p.du_dt)
+                .with_min_len(PAR_MIN_LEN)
+                .for_each(|((u, &o), &du)| *u = positive_energy(u_half[o], u_half[o] + half * du));
+        }
+        if !evolve_u {
+            // The trapezoid, as the leapfrog integrates u of an adiabatic gas.
+            let (u_end, du_end) = self.internal_energy_and_rate();
+            self.radiated += 0.5 * dt * (du_start + du_end) - (u_end - u_start);
+        }
+        self.time += dt;
+        self.step += 1;
+        self.timers.integrate += t1.elapsed();
+        self.step_done(dt)
+    }
+
+    /// `sum m u` and `sum m du/dt` of the gas (compensated sums).
+    pub(crate) fn internal_energy_and_rate(&self) -> (f64, f64) {
+        let p = &self.particles;
+        let (mut u, mut du) = (Neumaier::default(), Neumaier::default());
+        for i in 0..p.len() {
+            u.add(p.mass[i] * p.u[i]);
+            du.add(p.mass[i] * p.du_dt[i]);
+        }
+        (u.total(), du.total())
+    }
+}
