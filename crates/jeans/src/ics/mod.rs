@@ -5,3 +5,4 @@ pub mod lattice;
 pub mod random;
 pub mod shock_tube;
 pub mod sphere;
+pub mod turbulence;
