@@ -18,4 +18,5 @@ pub mod ics;
 pub mod integrate;
 pub mod neighbours;
 pub mod sim;
+pub mod sinks;
 pub mod tree;

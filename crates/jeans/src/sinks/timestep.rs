@@ -1,0 +1,114 @@
+//! The sinks' time step: the shortest of
+//!
+//! * encounters, `dt = C_enc min_{a<b} sqrt(r_ab^3 / (G (M_a + M_b)))`: `C_enc / Omega` for
+//!   a circular binary and, for an eccentric one, `C_enc` times the dynamical time at the
+//!   current separation, so that periastron passages get as many steps per radian of
+//!   orbit as the rest (PHANTOM's sink-sink criterion `dtfacphi sqrt(|phi|)/|a|` equals
+//!   this for an isolated pair; its leapfrog factor is 0.05);
+//! * the acceleration with the softening as the length, `dt = C_a sqrt(eps / |a|)`, as for
+//!   collisionless particles in `Simulation::next_timestep` (GADGET-2 eq. 34 form), with
+//!   the sink-gas softening: it resolves a sink's passage through softened gas. Skipped for
+//!   `eps = 0`, where it would give 0.
+//!
+//! The criterion depends on the state, so a step chosen at its start alone is not
+//! time-symmetric and the leapfrog loses its bounded energy error: for an e = 0.5 binary at
+//! `C_enc = 0.05` (~130 steps per orbit) the energy error grows linearly, ~5e-5 per period,
+//! to 6e-3 after 100 periods (tests/sinks.rs). Taking the mean of the criterion at the start
+//! and at the end of a trial step, twice (Hut, Makino & McMillan 1995, ApJ 443, L93), keeps
+//! it bounded at 1.1e-3 for the same cost in forces per accepted step plus the trials
+//! (cheap for sinks alone). An integrator with power-of-two bins drifts too where a sink
+//! changes bin; the driver should symmetrise the sinks' step or keep a binary's bin fixed.
+
+use super::Sinks;
+
+/// The constants of the sinks' step criteria.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SinkTimestepParams {
+    /// `C_enc` of the encounter criterion.
+    pub encounter: f64,
+    /// `C_a` of the acceleration criterion (the gas's `TimestepParams::acceleration`).
+    pub acceleration: f64,
+}
+
+impl Default for SinkTimestepParams {
+    fn default() -> Self {
+        SinkTimestepParams {
+            encounter: 0.05,
+            acceleration: 0.25,
+        }
+    }
+}
+
+/// The step of the encounter criterion alone (infinite for fewer than two massive sinks,
+/// NaN if a separation or mass is).
+pub fn encounter_timestep(s: &Sinks, c_enc: f64, g: f64) -> f64 {
+    let mut t2_min = f64::INFINITY;
+    for a in 0..s.len() {
+        for b in a + 1..s.len() {
+            let d = super::sub(s.pos[a], s.pos[b]);
+            let r2 = super::dot(d, d);
+            let gm = g * (s.mass[a] + s.mass[b]);
+            if gm > 0.0 {
+                let t2 = r2 * r2.sqrt() / gm;
+                // f64::min would drop a NaN: pass it on instead.
+                if t2.is_nan() {
+                    return f64::NAN;
+                }
+                t2_min = t2_min.min(t2);
+            }
+        }
+    }
+    c_enc * t2_min.sqrt()
+}
+
+/// The sinks' step: the shorter of the encounter and the acceleration criteria, with `eps`
+/// the sink-gas softening ([`super::SinkParams::softening`]). Infinite when nothing limits
+/// it (one sink, no force, or `eps = 0` and no pair); 0 if a value is NaN, so that the
+/// caller's `dt_min` check stops the run.
+pub fn sink_timestep(s: &Sinks, params: &SinkTimestepParams, eps: f64, g: f64) -> f64 {
+    let mut dt = encounter_timestep(s, params.encounter, g);
+    if eps > 0.0 {
+        for a in &s.acc {
+            let amag = super::dot(*a, *a).sqrt();
+            if amag.is_nan() {
+                return 0.0;
+            }
+            if amag > 0.0 {
+                dt = dt.min(params.acceleration * (eps / amag).sqrt());
+            }
+        }
+    }
+    if dt.is_nan() {
+        0.0
+    } else {
+        dt
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pair 4 apart, G (M_a + M_b) = 1: sqrt(64) = 8 exactly, times C_enc. With |a| = 4
+    /// and eps = 1: C_a sqrt(1/4) = C_a / 2 wins when smaller.
+    #[test]
+    fn criteria_values() {
+        let mut s = Sinks::with_len(2);
+        s.pos = vec![[0.0; 3], [4.0, 0.0, 0.0]];
+        s.mass = vec![0.25, 0.75];
+        let p = SinkTimestepParams {
+            encounter: 0.1,
+            acceleration: 0.2,
+        };
+        assert_eq!(encounter_timestep(&s, 0.1, 1.0), 0.8);
+        assert_eq!(sink_timestep(&s, &p, 0.0, 1.0), 0.8);
+        s.acc[1] = [0.0, 4.0, 0.0];
+        assert_eq!(sink_timestep(&s, &p, 1.0, 1.0), 0.1);
+        assert_eq!(sink_timestep(&s, &p, 0.0, 1.0), 0.8);
+        // One sink and no force: nothing limits the step.
+        let one = Sinks::with_len(1);
+        assert_eq!(sink_timestep(&one, &p, 1.0, 1.0), f64::INFINITY);
+        s.pos[1][0] = f64::NAN;
+        assert_eq!(sink_timestep(&s, &p, 0.0, 1.0), 0.0);
+    }
+}
