@@ -20,4 +20,5 @@ pub mod integrate;
 pub mod neighbours;
 pub mod problems;
 pub mod sim;
+pub mod sinks;
 pub mod tree;
