@@ -17,6 +17,10 @@ pub struct Budget {
     /// `P_ext V` with the SPH volume `V = sum m / rho`: the energy of the bounding medium's
     /// work ([`crate::sim::SphConfig::external_pressure`]). Part of the conserved total.
     pub external: f64,
+    /// Energy taken into sinks: the kinetic energy of the merged gas relative to the sink,
+    /// its thermal energy and its binding energy to the sink and to itself
+    /// ([`crate::sim::Simulation::accreted`]). Part of the conserved total.
+    pub accreted: f64,
     pub momentum: [f64; 3],
     /// About the origin.
     pub angular_momentum: [f64; 3],
@@ -27,7 +31,7 @@ pub struct Budget {
 
 impl Budget {
     pub fn total_energy(&self) -> f64 {
-        self.kinetic + self.thermal + self.potential + self.radiated + self.external
+        self.kinetic + self.thermal + self.potential + self.radiated + self.external + self.accreted
     }
 
     /// The budget of two sets together (e.g. gas and collisionless particles).
@@ -40,6 +44,7 @@ impl Budget {
             potential: self.potential + o.potential,
             radiated: self.radiated + o.radiated,
             external: self.external + o.external,
+            accreted: self.accreted + o.accreted,
             momentum: add3(self.momentum, o.momentum),
             angular_momentum: add3(self.angular_momentum, o.angular_momentum),
             momentum_scale: self.momentum_scale + o.momentum_scale,
@@ -86,6 +91,7 @@ impl Budget {
             angular_momentum_scale: t[10],
             radiated: 0.0,
             external: 0.0,
+            accreted: 0.0,
             potential: t[11],
         }
     }

@@ -10,6 +10,7 @@ use crate::hydro::{DensityParams, DensityReport, EquationOfState, ViscosityParam
 use crate::integrate::blocks::BlockState;
 use crate::integrate::timestep::TimestepParams;
 use crate::kernel::{with_kernel, KernelKind};
+use crate::sinks::{SinkParams, Sinks};
 use crate::tree::{SplitRule, Tree};
 use crate::Particles;
 use std::time::{Duration, Instant};
@@ -182,6 +183,12 @@ pub struct Simulation {
     pub collisionless: Particles,
     /// Individual time steps' state (`timestep.bins > 0`; unused otherwise).
     pub blocks: BlockState,
+    /// Sink particles ([`crate::sinks`]); empty without them.
+    pub sinks: Sinks,
+    /// Creation and accretion rules (None: no sinks form or accrete).
+    pub sink_params: Option<SinkParams>,
+    /// Energy taken into sinks so far ([`Budget::accreted`]): part of the conserved total.
+    pub accreted: f64,
 }
 
 impl Simulation {
@@ -256,6 +263,9 @@ impl Simulation {
             gravity: None,
             collisionless: Particles::default(),
             blocks: BlockState::default(),
+            sinks: Sinks::default(),
+            sink_params: None,
+            accreted: 0.0,
         })
     }
 
@@ -337,6 +347,9 @@ impl Simulation {
             gravity,
             collisionless,
             blocks: BlockState::default(),
+            sinks: Sinks::default(),
+            sink_params: None,
+            accreted: 0.0,
         };
         sim.check_finite()?;
         Ok(sim)
@@ -392,7 +405,11 @@ impl Simulation {
     /// Energy, momentum and angular-momentum budget of the current state.
     pub fn budget(&self) -> Budget {
         let mut b = Budget::of(&self.particles).plus(&Budget::of(&self.collisionless));
+        if !self.sinks.is_empty() {
+            b = b.plus(&crate::sinks::sinks_budget(&self.sinks));
+        }
         b.radiated = self.radiated;
+        b.accreted = self.accreted;
         if self.config.external_pressure != 0.0 {
             let p = &self.particles;
             let mut volume = Neumaier::default();

@@ -346,6 +346,7 @@ pub fn sinks_budget(s: &Sinks) -> Budget {
         potential: t[10],
         radiated: 0.0,
         external: 0.0,
+        accreted: 0.0,
         momentum: [t[2], t[3], t[4]],
         angular_momentum: [t[5], t[6], t[7]],
         momentum_scale: t[8],
