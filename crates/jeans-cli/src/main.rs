@@ -6,6 +6,7 @@ mod ic;
 mod render;
 mod restart;
 mod run;
+mod sinklog;
 mod treestudy;
 mod validate;
 

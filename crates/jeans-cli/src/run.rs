@@ -1,6 +1,7 @@
 //! `jeans run`: parameters -> initial conditions -> evolution -> snapshots and logs.
 
 use crate::restart::Signals;
+use crate::sinklog::{SinkCsv, SINKS_CSV};
 use indicatif::{HumanDuration, ProgressBar, ProgressStyle};
 use jeans::boundary::Boundary;
 use jeans::exact::l1_error;
@@ -9,6 +10,7 @@ use jeans::integrate::timestep::TimestepParams;
 use jeans::kernel::KernelKind;
 use jeans::problems::{Kind, Reference, SetupParams};
 use jeans::sim::{GravityConfig, Simulation, SphConfig};
+use jeans::sinks::{SinkParams, Sinks};
 use jeans::tree::SplitRule;
 use jeans::Particles;
 use jeans_io::checkpoint::{write_checkpoint, Checkpoint, CHECKPOINT_FILE};
@@ -242,6 +244,19 @@ fn timestep_params(params: &RunParams) -> TimestepParams {
     }
 }
 
+/// The sink rules of `[sinks]` (None when off).
+pub fn sink_params(params: &RunParams) -> Option<SinkParams> {
+    let s = &params.sinks;
+    s.enabled.then_some(SinkParams {
+        rho_create: s.rho_create,
+        r_acc: s.r_acc,
+        r_crit: (s.r_crit > 0.0).then_some(s.r_crit),
+        f_acc: s.f_acc,
+        softening: s.softening,
+        sink_sink_softening: s.sink_sink_softening,
+    })
+}
+
 fn gravity_config(params: &RunParams) -> Option<GravityConfig> {
     let g = &params.gravity;
     g.enabled.then(|| GravityConfig {
@@ -284,11 +299,15 @@ fn start_fresh(
         out_dir.display()
     );
     let ts = timestep_params(params);
-    let sim = match gravity_config(params) {
+    let mut sim = match gravity_config(params) {
         Some(g) => Simulation::with_gravity(particles, collisionless, boundary, config, ts, 0.0, g),
         None => Simulation::new(particles, boundary, config, ts, 0.0),
     }
     .map_err(|e| e.to_string())?;
+    if let Some(sp) = sink_params(params) {
+        sim.enable_sinks(Sinks::default(), sp)
+            .map_err(|e| format!("[sinks]: {e}"))?;
+    }
     let mut snapshots = Snapshots::new(params, out_dir);
     snapshots.write(&sim)?;
     let mut log = Log::create(out_dir)?;
@@ -305,7 +324,7 @@ fn start_resumed(
     ck: Checkpoint<'static>,
 ) -> Result<(Simulation, Snapshots, Log, f64, Reference), String> {
     let config = sph_config(params)?;
-    let sim = Simulation::from_saved_state(
+    let mut sim = Simulation::from_saved_state(
         ck.gas.into_owned(),
         ck.collisionless.into_owned(),
         ck.boundary,
@@ -317,6 +336,7 @@ fn start_resumed(
         ck.last_density,
     )
     .map_err(|e| format!("{source}: {e}"))?;
+    sim.sink_params = sink_params(params);
     let log = Log::resume(out_dir, &ck.logs, ck.step)?;
     write_used_parameters(params, out_dir)?;
     eprintln!(
@@ -656,11 +676,13 @@ impl Snapshots {
     }
 }
 
-/// `log.csv` (one row per step) and `log.txt` (one human-readable line per step).
+/// `log.csv` (one row per step), `log.txt` (one human-readable line per step) and, with
+/// sinks, `sinks.csv` ([`crate::sinklog`]).
 struct Log {
     csv: BufWriter<File>,
     txt: BufWriter<File>,
     path: PathBuf,
+    sinks: Option<SinkCsv>,
 }
 
 impl Log {
@@ -674,6 +696,7 @@ impl Log {
             csv: open("log.csv")?,
             txt: open("log.txt")?,
             path: dir.join("log.csv"),
+            sinks: None,
         };
         writeln!(log.csv, "step,time,dt,kinetic,thermal,potential,radiated,total,px,py,pz,lx,ly,lz,wall_step,wall_tree,wall_density,wall_force,wall_gravity,wall_integrate,h_iterations_max,h_unconverged,neighbours_mean").map_err(|e| log.err(e))?;
         Ok(log)
@@ -707,10 +730,16 @@ impl Log {
             f.seek(SeekFrom::End(0)).map_err(io)?;
             Ok(BufWriter::new(f))
         };
+        // sinks.csv exists once a run with sinks wrote a row (an older checkpoint has none).
+        let sinks = match lengths.iter().any(|(n, _)| n == SINKS_CSV) {
+            true => Some(SinkCsv::resume(open(SINKS_CSV)?, dir.join(SINKS_CSV))?),
+            false => None,
+        };
         Ok(Log {
             csv: open("log.csv")?,
             txt: open("log.txt")?,
             path: dir.join("log.csv"),
+            sinks,
         })
     }
 
@@ -718,8 +747,14 @@ impl Log {
     fn sync(&mut self) -> Result<Vec<(String, u64)>, String> {
         self.flush()?;
         let mut lengths = Vec::new();
-        for (name, w) in [("log.csv", &self.csv), ("log.txt", &self.txt)] {
-            let f = w.get_ref();
+        let mut files = vec![
+            ("log.csv", self.csv.get_ref()),
+            ("log.txt", self.txt.get_ref()),
+        ];
+        if let Some(s) = &self.sinks {
+            files.push((SINKS_CSV, s.file()));
+        }
+        for (name, f) in files {
             let len = f
                 .sync_data()
                 .and_then(|_| f.metadata())
@@ -774,6 +809,15 @@ impl Log {
         writeln!(self.csv, "{row}").map_err(|e| self.err(e))?;
         writeln!(self.txt, "step {:6}  t = {:.6e}  dt = {:.3e}  E = {:.8e}  (kin {:.4e}, th {:.4e})  h-iter {}  ngb {:.1}  wall {:.3} s", sim.step, sim.time, dt, total, b.kinetic, b.thermal, d.max_iterations, d.mean_neighbours, wall_step)
             .map_err(|e| self.err(e))?;
+        if !sim.sinks.is_empty() {
+            if self.sinks.is_none() {
+                let dir = self.path.parent().unwrap_or(Path::new("."));
+                self.sinks = Some(SinkCsv::create(dir)?);
+            }
+            if let Some(s) = self.sinks.as_mut() {
+                s.write(sim.time, &sim.sinks)?;
+            }
+        }
         // Every row reaches the file at once: `tail -f` follows the run, and a killed run
         // loses no row (a resumed one cuts them back to its checkpoint).
         self.flush()
@@ -781,6 +825,10 @@ impl Log {
 
     fn flush(&mut self) -> Result<(), String> {
         self.csv.flush().map_err(|e| self.err(e))?;
-        self.txt.flush().map_err(|e| self.err(e))
+        self.txt.flush().map_err(|e| self.err(e))?;
+        match self.sinks.as_mut() {
+            Some(s) => s.flush(),
+            None => Ok(()),
+        }
     }
 }

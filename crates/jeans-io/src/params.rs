@@ -41,6 +41,7 @@ const SECTIONS: &[&str] = &[
     "initial_conditions",
     "hydro",
     "gravity",
+    "sinks",
     "tree",
     "time",
     "output",
@@ -57,6 +58,7 @@ pub struct RunParams {
     pub initial_conditions: InitialConditionsSection,
     pub hydro: HydroSection,
     pub gravity: GravitySection,
+    pub sinks: SinksSection,
     pub tree: TreeSection,
     pub time: TimeSection,
     pub output: OutputSection,
@@ -272,6 +274,42 @@ impl Default for GravitySection {
             order: jeans::gravity::fmm::GravityParams::default().order,
             theta: jeans::gravity::fmm::GravityParams::default().theta,
             tolerance: 0.0,
+        }
+    }
+}
+
+/// `[sinks]`: sink particles (Bate, Bonnell & Price 1995): gas denser than `rho_create`
+/// that passes the creation checks becomes a sink, and sinks accrete the bound gas within
+/// `r_acc`. Lengths and densities in code units.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SinksSection {
+    /// Sinks form and accrete. Default false.
+    pub enabled: bool,
+    /// Creation threshold density, > the initial maximum density. Required when enabled.
+    pub rho_create: f64,
+    /// Accretion radius of new sinks, > 0. Required when enabled.
+    pub r_acc: f64,
+    /// No new sink within this distance of an existing one, >= 0; 0 (default) = r_acc.
+    pub r_crit: f64,
+    /// Gas inside `f_acc r_acc` is accreted without checks, in (0, 1]. Default 0.8.
+    pub f_acc: f64,
+    /// Plummer-equivalent softening of sink-gas gravity, >= 0. Default 0.
+    pub softening: f64,
+    /// Plummer-equivalent softening of sink-sink gravity, >= 0. Default 0.
+    pub sink_sink_softening: f64,
+}
+
+impl Default for SinksSection {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            rho_create: 0.0,
+            r_acc: 0.0,
+            r_crit: 0.0,
+            f_acc: 0.8,
+            softening: 0.0,
+            sink_sink_softening: 0.0,
         }
     }
 }
@@ -538,6 +576,7 @@ impl RunParams {
         let t = &self.time;
         let o = &self.output;
         let gr = &self.gravity;
+        let sk = &self.sinks;
         let e = |section, key, val, doc: &str| Entry {
             section,
             key,
@@ -682,6 +721,13 @@ impl RunParams {
             e("gravity", "order", usize_val(gr.order), "multipole expansion order, in [1, 8]"),
             e("gravity", "theta", Val::Real(gr.theta), "opening angle of the multipole acceptance criterion, in (0, 1)"),
             e("gravity", "tolerance", Val::Real(gr.tolerance), "relative force tolerance of the accuracy-driven acceptance (99th percentile error ~ tolerance), in [0, 1); 0 = theta alone"),
+            e("sinks", "enabled", Val::Bool(sk.enabled), "sink particles form and accrete (needs [gravity] enabled and [time] bins = 0)"),
+            e("sinks", "rho_create", Val::Real(sk.rho_create), "creation threshold density, above the initial maximum; required when enabled"),
+            e("sinks", "r_acc", Val::Real(sk.r_acc), "accretion radius of new sinks (the creation group's radius), > 0; required when enabled"),
+            e("sinks", "r_crit", Val::Real(sk.r_crit), "no new sink within this distance of an existing one, >= 0; 0 = r_acc"),
+            e("sinks", "f_acc", Val::Real(sk.f_acc), "gas inside f_acc r_acc is accreted without checks, in (0, 1]"),
+            e("sinks", "softening", Val::Real(sk.softening), "Plummer-equivalent softening of sink-gas gravity, >= 0"),
+            e("sinks", "sink_sink_softening", Val::Real(sk.sink_sink_softening), "Plummer-equivalent softening of sink-sink gravity, >= 0"),
             e(
                 "tree",
                 "leaf_size",
@@ -778,6 +824,7 @@ impl RunParams {
         let t = &self.time;
         let o = &self.output;
         let gr = &self.gravity;
+        let sk = &self.sinks;
         let checks: Vec<(&'static str, &'static str, Option<String>)> = vec![
             ("initial_conditions", "kind", one_of(&ic.kind, IC_KINDS)),
             (
@@ -895,6 +942,56 @@ impl RunParams {
                     gr.tolerance,
                     gr.tolerance >= 0.0 && gr.tolerance < 1.0,
                     "in [0, 1)",
+                ),
+            ),
+            ("sinks", "enabled", {
+                if sk.enabled && !gr.enabled {
+                    Some("needs [gravity] enabled = true".to_owned())
+                } else if sk.enabled && t.bins > 0 {
+                    Some(format!(
+                        "with [time] bins = {} is not implemented yet: use bins = 0",
+                        t.bins
+                    ))
+                } else {
+                    None
+                }
+            }),
+            (
+                "sinks",
+                "rho_create",
+                (sk.enabled || sk.rho_create != 0.0)
+                    .then(|| real(sk.rho_create, sk.rho_create > 0.0, "finite and > 0"))
+                    .flatten(),
+            ),
+            (
+                "sinks",
+                "r_acc",
+                (sk.enabled || sk.r_acc != 0.0)
+                    .then(|| real(sk.r_acc, sk.r_acc > 0.0, "finite and > 0"))
+                    .flatten(),
+            ),
+            (
+                "sinks",
+                "r_crit",
+                real(sk.r_crit, sk.r_crit >= 0.0, "finite and >= 0"),
+            ),
+            (
+                "sinks",
+                "f_acc",
+                real(sk.f_acc, sk.f_acc > 0.0 && sk.f_acc <= 1.0, "in (0, 1]"),
+            ),
+            (
+                "sinks",
+                "softening",
+                real(sk.softening, sk.softening >= 0.0, "finite and >= 0"),
+            ),
+            (
+                "sinks",
+                "sink_sink_softening",
+                real(
+                    sk.sink_sink_softening,
+                    sk.sink_sink_softening >= 0.0,
+                    "finite and >= 0",
                 ),
             ),
             ("tree", "leaf_size", int_in(tr.leaf_size, 1, 1024)),
@@ -1566,7 +1663,7 @@ checkpoint_every_minutes = 10.0
     #[test]
     fn flatten_lists_every_parameter() {
         let flat = RunParams::default().flatten();
-        assert_eq!(flat.len(), 47);
+        assert_eq!(flat.len(), 54);
         let get = |k: &str| flat.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
         assert_eq!(get("simulation:name"), Some("jeans"));
         assert_eq!(get("hydro:eta"), Some("default"));
@@ -2065,18 +2162,19 @@ mod docs_tests {
         assert_eq!(example, RunParams::builtin_default());
     }
 
-    /// docs/parameters.md lists every parameter, so the documentation cannot fall behind.
+    /// docs/parameters.md holds `jeans params`'s output (every key with its doc and default,
+    /// from the same table), so the documentation cannot fall behind.
     #[test]
-    fn parameters_doc_lists_every_key() {
+    fn parameters_doc_is_the_generated_list() {
         let path =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/parameters.md");
         let doc = std::fs::read_to_string(&path).expect("docs/parameters.md exists");
-        for (key, value) in RunParams::default().flatten() {
-            let (_, name) = key.split_once(':').unwrap();
-            assert!(
-                doc.contains(&format!("{name} = ")) || doc.contains(&format!("# {name} = ")),
-                "docs/parameters.md lacks {key} (default {value})"
-            );
-        }
+        let start = doc.find("```toml\n").expect("a toml block") + "```toml\n".len();
+        let end = start + doc[start..].find("```").expect("the block's end");
+        assert_eq!(
+            &doc[start..end],
+            RunParams::default().to_toml_string(),
+            "docs/parameters.md: regenerate its toml block with `jeans params`"
+        );
     }
 }

@@ -99,6 +99,9 @@ impl Simulation {
         self.timers.force += t2 - t1;
         if let Some(g) = self.gravity {
             let solved = self.compute_gravity(&g, active);
+            if solved.is_ok() {
+                self.compute_sink_gravity(&g);
+            }
             self.timers.gravity += t2.elapsed();
             solved.map_err(|why| SimError::Gravity {
                 why,
@@ -107,6 +110,50 @@ impl Simulation {
             })?;
         }
         Ok(())
+    }
+
+    /// The Plummer-equivalent gravitational softening of each gas particle: `2h/3` with
+    /// adaptive softening, else the fixed one.
+    pub fn gas_softening(&self, g: &GravityConfig) -> Vec<f64> {
+        let p = &self.particles;
+        (0..p.len())
+            .map(|i| {
+                if g.adaptive_softening {
+                    crate::gravity::adaptive::EPS_PER_H * p.h[i]
+                } else {
+                    g.softening
+                }
+            })
+            .collect()
+    }
+
+    /// The sinks' gravity, added after the FMM's gas gravity: between sinks by direct
+    /// summation with their own softening, between sinks and gas by direct summation both
+    /// ways (`O(N_gas N_sinks)`, as PHANTOM does; exact, and cheaper than a tree over gas and
+    /// sinks while the sinks are few). Each pair's two forces come from one pair function,
+    /// so they are equal and opposite to rounding.
+    fn compute_sink_gravity(&mut self, g: &GravityConfig) {
+        let Some(sp) = self.sink_params else {
+            return;
+        };
+        if self.sinks.is_empty() {
+            return;
+        }
+        // Sink-gas pairs take the sinks' softening alone: a gas softening from h (adaptive)
+        // would make the pair potential depend on h, whose change no force term pays for
+        // (a steady energy drift in the collapse of tests/sink_runs.rs); PHANTOM softens
+        // these pairs by its sink-gas length alone too.
+        let eps = vec![sp.softening; self.particles.len()];
+        let s = &mut self.sinks;
+        s.clear_forces();
+        crate::sinks::gravity::sink_sink_gravity(s, sp.sink_sink_softening, g.params.g);
+        crate::sinks::gravity::add_sink_gas_direct(
+            &mut self.particles,
+            &eps,
+            s,
+            sp.softening,
+            g.params.g,
+        );
     }
 
     /// Gravity on gas and collisionless particles (on the `active` gas only, if given: block
@@ -129,6 +176,7 @@ impl Simulation {
             q.pot = pot.to_vec();
         };
         let gas_eps = |i: usize| {
+            // As gas_softening, per particle.
             if g.adaptive_softening {
                 crate::gravity::adaptive::EPS_PER_H * p.h[i]
             } else {

@@ -385,6 +385,9 @@ impl Simulation {
     /// (`timestep.bins > 0`) one tick of the block scheme ([`crate::integrate::blocks`]):
     /// `dt_limit` bounds the cycle begun at a synchronised state, which then ends no later.
     pub fn step(&mut self, dt_limit: f64) -> Result<StepInfo, SimError> {
+        if self.synchronised() {
+            self.sink_events()?;
+        }
         if self.timestep.bins > 0 {
             return self.block_step(dt_limit);
         }
@@ -421,7 +424,7 @@ impl Simulation {
         b
     }
 
-    fn check_finite(&self) -> Result<(), SimError> {
+    pub(crate) fn check_finite(&self) -> Result<(), SimError> {
         let p = &self.particles;
         let bad = |field: &'static str, i: usize| {
             Err(SimError::NonFinite {
@@ -459,6 +462,18 @@ impl Simulation {
                 return Err(SimError::NonFinite {
                     field: "collisionless position, velocity or acceleration",
                     id: c.id[i],
+                    time: self.time,
+                    step: self.step,
+                });
+            }
+        }
+        let s = &self.sinks;
+        for i in 0..s.len() {
+            let vals = s.pos[i].iter().chain(&s.vel[i]).chain(&s.acc[i]);
+            if !(vals.copied().chain([s.mass[i]]).all(f64::is_finite)) {
+                return Err(SimError::NonFinite {
+                    field: "sink position, velocity, acceleration or mass",
+                    id: s.id[i],
                     time: self.time,
                     step: self.step,
                 });

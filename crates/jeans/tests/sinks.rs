@@ -251,7 +251,7 @@ fn creation_all_checks_pass() {
         c.candidates.len()
     );
     assert_eq!(rep.failed, vec![]);
-    assert_eq!(rep.outcome, Outcome::Created { sink_id: 0 });
+    assert_eq!(rep.outcome, Outcome::Created { sink_id: rep.id });
     assert_eq!(c.sinks.len(), 1, "exactly one sink");
     // Every other candidate is refused, none dropped: they are not group minima.
     for r in &c.candidates {
@@ -567,7 +567,9 @@ fn competing_candidates_fixed_rule() {
     assert_eq!(bits(&c1), bits(&c2), "thread count changed the result");
     assert_eq!(
         c1.report_of(ca).unwrap().outcome,
-        Outcome::Created { sink_id: 0 }
+        Outcome::Created {
+            sink_id: g.p.id[ca]
+        }
     );
     assert_eq!(c1.report_of(cb).unwrap().failed, vec![]);
     assert_eq!(
@@ -584,7 +586,9 @@ fn competing_candidates_fixed_rule() {
     assert_eq!(c.sinks.len(), 2);
     assert_eq!(
         c.report_of(cb).unwrap().outcome,
-        Outcome::Created { sink_id: 1 }
+        Outcome::Created {
+            sink_id: g.p.id[cb]
+        }
     );
 
     // (b) Equal clumps 0.42 apart: each group (r_acc = 0.25) reaches 0.03 into the other
@@ -607,7 +611,9 @@ fn competing_candidates_fixed_rule() {
     assert_eq!(c1.report_of(hi).unwrap().failed, vec![]);
     assert_eq!(
         c1.report_of(lo).unwrap().outcome,
-        Outcome::Created { sink_id: 0 }
+        Outcome::Created {
+            sink_id: g.p.id[lo]
+        }
     );
     assert_eq!(
         c1.report_of(hi).unwrap().outcome,

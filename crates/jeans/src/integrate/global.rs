@@ -29,6 +29,33 @@ impl Simulation {
                     );
                 }
             }
+            if let (Some(sp), false) = (self.sink_params, self.sinks.is_empty()) {
+                let c = crate::sinks::timestep::SinkTimestepParams {
+                    acceleration: self.timestep.acceleration,
+                    ..Default::default()
+                };
+                let big_g = g.params.g;
+                let p = &self.particles;
+                use crate::sinks::timestep as st;
+                // A non-finite sink stops the step at its end (check_finite).
+                let dt_sinks = st::acceleration_timestep(&self.sinks, c.acceleration, sp.softening)
+                    .min(st::encounter_timestep_midpoint(
+                        &self.sinks,
+                        c.encounter,
+                        big_g,
+                    ))
+                    .min(st::gas_encounter_timestep(
+                        &p.pos,
+                        &p.mass,
+                        &self.sinks,
+                        c.encounter,
+                        sp.f_acc * sp.r_acc,
+                        big_g,
+                    ));
+                if dt_sinks < dt {
+                    return (dt_sinks.min(self.timestep.dt_max), usize::MAX);
+                }
+            }
         }
         (dt.min(self.timestep.dt_max), i)
     }
@@ -100,6 +127,9 @@ impl Simulation {
         } else {
             Vec::new()
         };
+        // Sinks: the same kick and drift (Sinks::kick, Sinks::drift; no periodic box).
+        self.sinks.kick(half);
+        self.sinks.drift(dt);
         let c = &mut self.collisionless;
         let c_half: Vec<[f64; 3]> = c
             .vel
@@ -112,6 +142,7 @@ impl Simulation {
         }
         self.timers.integrate += t0.elapsed();
         let order = self.compute_forces()?;
+        self.sinks.kick(half);
         let c = &mut self.collisionless;
         for ((v, vh), a) in c.vel.iter_mut().zip(&c_half).zip(&c.acc) {
             *v = advance(*vh, *a, half);

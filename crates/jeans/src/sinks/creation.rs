@@ -157,7 +157,7 @@ pub struct CandidateReport {
 /// The result of [`create_sinks`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct Creation {
-    /// New sinks in order of acceptance, ids from [`Sinks::next_id`] on.
+    /// New sinks in order of acceptance, each with the ID of the gas particle it formed on.
     pub sinks: Vec<Sink>,
     /// Gas indices that went into them, increasing (for [`super::remove_gas`]).
     pub remove: Vec<usize>,
@@ -470,7 +470,6 @@ pub fn create_sinks(
     let mut owner: Vec<Option<u64>> = vec![None; gas.len()];
     let mut new_sinks: Vec<Sink> = Vec::new();
     let mut accepted_ids: Vec<u64> = Vec::new();
-    let mut next_id = sinks.next_id();
     let mut remove = Vec::new();
     for k in passing {
         let (report, group) = &evals[k];
@@ -487,15 +486,16 @@ pub fn create_sinks(
             continue;
         }
         let e = report.energies.expect("a passing candidate has energies");
-        let sink = sink_of_group(group, gas, &e, params.r_acc, next_id, time);
+        // The sink takes the candidate's ID: it leaves the gas, so IDs stay unique across
+        // the particle types of a snapshot, as GADGET and SWIFT expect.
+        let sink = sink_of_group(group, gas, &e, params.r_acc, report.id, time);
         for &j in group {
             owner[j] = Some(report.id);
         }
         remove.extend_from_slice(group);
         accepted_ids.push(report.id);
         new_sinks.push(sink);
-        evals[k].0.outcome = Outcome::Created { sink_id: next_id };
-        next_id += 1;
+        evals[k].0.outcome = Outcome::Created { sink_id: report.id };
     }
     remove.sort_unstable();
     Creation {

@@ -32,6 +32,7 @@ use crate::Particles;
 pub mod accretion;
 pub mod creation;
 pub mod gravity;
+pub mod step;
 pub mod timestep;
 
 /// One sink's values, to [`Sinks::push`] or from [`Sinks::get`].

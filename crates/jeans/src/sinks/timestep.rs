@@ -66,23 +66,93 @@ pub fn encounter_timestep(s: &Sinks, c_enc: f64, g: f64) -> f64 {
 /// it (one sink, no force, or `eps = 0` and no pair); 0 if a value is NaN, so that the
 /// caller's `dt_min` check stops the run.
 pub fn sink_timestep(s: &Sinks, params: &SinkTimestepParams, eps: f64, g: f64) -> f64 {
-    let mut dt = encounter_timestep(s, params.encounter, g);
-    if eps > 0.0 {
-        for a in &s.acc {
-            let amag = super::dot(*a, *a).sqrt();
-            if amag.is_nan() {
-                return 0.0;
-            }
-            if amag > 0.0 {
-                dt = dt.min(params.acceleration * (eps / amag).sqrt());
-            }
-        }
-    }
+    let dt = encounter_timestep(s, params.encounter, g).min(acceleration_timestep(
+        s,
+        params.acceleration,
+        eps,
+    ));
     if dt.is_nan() {
         0.0
     } else {
         dt
     }
+}
+
+/// The acceleration criterion alone, `C_a sqrt(eps / |a|)` (infinite for `eps = 0` or no
+/// force; NaN if an acceleration is).
+pub fn acceleration_timestep(s: &Sinks, c_a: f64, eps: f64) -> f64 {
+    let mut dt = f64::INFINITY;
+    if eps > 0.0 {
+        for a in &s.acc {
+            let amag = super::dot(*a, *a).sqrt();
+            if amag.is_nan() {
+                return f64::NAN;
+            }
+            if amag > 0.0 {
+                dt = dt.min(c_a * (eps / amag).sqrt());
+            }
+        }
+    }
+    dt
+}
+
+/// [`encounter_timestep`] at the middle of the step it gives, the sinks' positions
+/// predicted there (`x + v dt/2 + a dt^2/8`) and the step taken again, twice: a step that
+/// depends on the middle of the interval, not on its start, is close to time-symmetric,
+/// so the leapfrog's energy error stays bounded instead of drifting (the start-of-step
+/// choice drifts by ~5e-5 per orbit of an e = 0.5 binary at C_enc = 0.05). Costs two more
+/// pair sweeps of the sinks, no force.
+pub fn encounter_timestep_midpoint(s: &Sinks, c_enc: f64, g: f64) -> f64 {
+    let mut dt = encounter_timestep(s, c_enc, g);
+    let mut mid = s.clone();
+    for _ in 0..2 {
+        if !dt.is_finite() {
+            break;
+        }
+        for i in 0..s.len() {
+            for k in 0..3 {
+                mid.pos[i][k] =
+                    s.pos[i][k] + 0.5 * dt * s.vel[i][k] + 0.125 * dt * dt * s.acc[i][k];
+            }
+        }
+        dt = encounter_timestep(&mid, c_enc, g);
+    }
+    dt
+}
+
+/// The gas particles' encounters with sinks, `dt = C_enc min_{a, s} sqrt(r^3 / (G (M_s +
+/// m_a)))` with `r` at least `r_min`: gas falling onto a sink gets as many steps per
+/// dynamical time at its distance as a sink pair does (PHANTOM limits gas near sinks the
+/// same way). Gas closer than `r_min` (the unconditional accretion radius) is accreted at
+/// the next step's start, so it need not set this one. `O(N_gas N_sinks)`, in parallel; a
+/// minimum, so the same for any thread count.
+pub fn gas_encounter_timestep(
+    gas_pos: &[[f64; 3]],
+    gas_mass: &[f64],
+    s: &Sinks,
+    c_enc: f64,
+    r_min: f64,
+    g: f64,
+) -> f64 {
+    use rayon::prelude::*;
+    if s.is_empty() {
+        return f64::INFINITY;
+    }
+    let r2_min = r_min * r_min;
+    let t2 = (0..gas_pos.len())
+        .into_par_iter()
+        .with_min_len(1024)
+        .map(|i| {
+            let mut t2 = f64::INFINITY;
+            for k in 0..s.len() {
+                let d = super::sub(gas_pos[i], s.pos[k]);
+                let r2 = super::dot(d, d).max(r2_min);
+                t2 = t2.min(r2 * r2.sqrt() / (g * (s.mass[k] + gas_mass[i])));
+            }
+            t2
+        })
+        .reduce(|| f64::INFINITY, f64::min);
+    c_enc * t2.sqrt()
 }
 
 #[cfg(test)]

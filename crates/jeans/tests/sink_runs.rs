@@ -1,0 +1,222 @@
+//! Sink particles in a running [`Simulation`]: a binary of two sinks on an eccentric Kepler
+//! orbit against the closed form, and a cold gas sphere collapsing onto sinks, whose mass,
+//! momentum, angular momentum (orbits and spins) and energy (with what the sinks took in)
+//! are conserved, bit-identically on 1 and 2 threads.
+
+use jeans::boundary::Boundary;
+use jeans::gravity::fmm::GravityParams;
+use jeans::hydro::EquationOfState;
+use jeans::integrate::timestep::TimestepParams;
+use jeans::kernel::KernelKind;
+use jeans::sim::{GravityConfig, Simulation, SphConfig};
+use jeans::sinks::{Sink, SinkParams, Sinks};
+use jeans::Particles;
+
+fn gravity() -> GravityConfig {
+    GravityConfig {
+        params: GravityParams::default(),
+        softening: 0.0,
+        collisionless_softening: 0.0,
+        adaptive_softening: true,
+    }
+}
+
+fn config(c_s: f64) -> SphConfig {
+    SphConfig::with_kernel(
+        KernelKind::WendlandC2,
+        EquationOfState::Isothermal { sound_speed: c_s },
+    )
+}
+
+fn on_threads<T: Send>(k: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(k)
+        .build()
+        .unwrap()
+        .install(f)
+}
+
+fn sink(id: u64, pos: [f64; 3], vel: [f64; 3], mass: f64) -> Sink {
+    Sink {
+        id,
+        pos,
+        vel,
+        mass,
+        r_acc: 0.01,
+        spin: [0.0; 3],
+        accreted_mass: 0.0,
+        formation_time: 0.0,
+        acc: [0.0; 3],
+        pot: 0.0,
+    }
+}
+
+/// Two sinks of mass 1/2 (G = 1) on an e = 0.5 orbit of semi-major axis 1, started at
+/// apocentre, no gas, one global step (the sinks' encounter criterion at the step's
+/// predicted middle, C_enc = 0.05, ~130 steps per orbit), for 100 periods of 2 pi.
+/// Measured: the mean period from the pericentre passages 3.7e-4 off the closed form,
+/// energy error 1.08e-3 after one period and no larger after 100 (bounded: the step is
+/// nearly time-symmetric; chosen at the step's start it drifted to 6.1e-3), angular
+/// momentum 3e-16. Bounds: the period 1e-3 (a wrong mass or G gives percents), energy 2e-3
+/// (a drift of the start-of-step kind fails it), L 1e-12 (central pair forces).
+#[test]
+fn eccentric_binary_keeps_its_orbit() {
+    let (a, e, m) = (1.0f64, 0.5f64, 0.5f64);
+    let r_apo = a * (1.0 + e);
+    let v_rel = ((2.0 * m) * (1.0 - e) / (a * (1.0 + e))).sqrt();
+    let mut sinks = Sinks::default();
+    sinks.push(sink(1, [0.5 * r_apo, 0.0, 0.0], [0.0, 0.5 * v_rel, 0.0], m));
+    sinks.push(sink(
+        2,
+        [-0.5 * r_apo, 0.0, 0.0],
+        [0.0, -0.5 * v_rel, 0.0],
+        m,
+    ));
+    let mut sim = Simulation::with_gravity(
+        Particles::default(),
+        Particles::default(),
+        Boundary::Open,
+        config(1.0),
+        TimestepParams {
+            dt_max: 1.0,
+            ..TimestepParams::default()
+        },
+        0.0,
+        gravity(),
+    )
+    .unwrap();
+    sim.enable_sinks(sinks, SinkParams::new(1e10, 0.01))
+        .unwrap();
+    let b0 = sim.budget();
+    let period = 2.0 * std::f64::consts::PI * (a.powi(3) / (2.0 * m)).sqrt();
+    let t_end = 100.0 * period;
+    let sep = |s: &Simulation| {
+        let d = [
+            s.sinks.pos[0][0] - s.sinks.pos[1][0],
+            s.sinks.pos[0][1] - s.sinks.pos[1][1],
+            s.sinks.pos[0][2] - s.sinks.pos[1][2],
+        ];
+        (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+    };
+    // Pericentre passages: the separation's local minima, timed by a parabola through
+    // the three steps around each.
+    let mut hist: Vec<(f64, f64)> = vec![(0.0, sep(&sim))];
+    let mut passages = Vec::new();
+    let (mut de_first, mut de_worst) = (f64::NAN, 0.0f64);
+    while sim.time < t_end * (1.0 - 1e-12) {
+        sim.step(t_end - sim.time).unwrap();
+        hist.push((sim.time, sep(&sim)));
+        let k = hist.len();
+        if k >= 3 && hist[k - 2].1 < hist[k - 3].1 && hist[k - 2].1 <= hist[k - 1].1 {
+            let ((t0, r0), (t1, r1), (t2, r2)) = (hist[k - 3], hist[k - 2], hist[k - 1]);
+            // Vertex of the parabola through the three points.
+            let num = (t1 - t0).powi(2) * (r1 - r2) - (t1 - t2).powi(2) * (r1 - r0);
+            let den = (t1 - t0) * (r1 - r2) - (t1 - t2) * (r1 - r0);
+            passages.push(t1 - 0.5 * num / den);
+        }
+        let de = ((sim.budget().total_energy() - b0.total_energy()) / b0.total_energy()).abs();
+        de_worst = de_worst.max(de);
+        if de_first.is_nan() && sim.time >= period {
+            de_first = de_worst;
+        }
+    }
+    let b1 = sim.budget();
+    let n = passages.len();
+    assert_eq!(n, 100, "pericentre passages: {passages:?}");
+    let measured = (passages[n - 1] - passages[0]) / (n - 1) as f64;
+    let dp = (measured / period - 1.0).abs();
+    let dl = (b1.angular_momentum[2] - b0.angular_momentum[2]).abs() / b0.angular_momentum[2];
+    println!(
+        "binary: {} steps, period {measured:.6} against {period:.6} ({dp:.2e}), energy error {de_first:.2e} after one period, {de_worst:.2e} at worst, L_z {dl:.2e}",
+        sim.step
+    );
+    assert!(dp < 1e-3, "period {measured} against {period}");
+    assert!(de_worst < 2e-3, "energy error {de_worst}");
+    assert!(dl < 1e-12, "angular momentum error {dl}");
+}
+
+/// A uniform isothermal sphere, M = R = G = 1, ~2000 particles on a glass, E_th/|W| = 0.05,
+/// in slow solid-body rotation (omega = 0.3, E_rot/|W| = 0.03), collapsing for 1.15
+/// free-fall times with sinks (rho_create = 1000 rho_0, r_acc = 0.05, sink softening 0.01):
+/// a sink forms at the centre and takes most of the gas.
+fn collapsing_sphere() -> (jeans::diagnostics::Budget, Simulation) {
+    let c_s = (0.05f64 * 0.6 / 1.5).sqrt();
+    let mut p = jeans::ics::sphere::uniform_gas_sphere(2000, 1.5 * c_s * c_s, 3);
+    for (v, x) in p.vel.iter_mut().zip(&p.pos) {
+        *v = [-0.3 * x[1], 0.3 * x[0], 0.0];
+    }
+    let mut sim = Simulation::with_gravity(
+        p,
+        Particles::default(),
+        Boundary::Open,
+        config(c_s),
+        TimestepParams::default(),
+        0.0,
+        gravity(),
+    )
+    .unwrap();
+    let rho0 = 3.0 / (4.0 * std::f64::consts::PI);
+    let params = SinkParams {
+        softening: 0.01,
+        sink_sink_softening: 0.01,
+        ..SinkParams::new(1000.0 * rho0, 0.05)
+    };
+    sim.enable_sinks(Sinks::default(), params).unwrap();
+    let b0 = sim.budget();
+    let t_end = 1.15 * jeans::exact::spherical::unit_sphere_free_fall_time();
+    while sim.time < t_end * (1.0 - 1e-12) {
+        sim.step(t_end - sim.time).unwrap();
+    }
+    (b0, sim)
+}
+
+/// Measured (one sink of 0.78 forms at t = 1.10 and takes 1562 of the 2000 particles by
+/// t = 1.28): mass 4e-15 (exact up to the sums' rounding; bound 1e-14), momentum 9e-17 of
+/// sum m|v| (pair forces equal and opposite to rounding; bound 1e-10), L_z 2e-6 of L_z(0)
+/// with the spin (the FMM's forces are not central; bound 1e-4), energy 4.6e-3 of |W(0)|
+/// with what the sink took in booked (the sink-free first free-fall time alone drifts
+/// 5e-3 at these steps; bound 1e-2). The same bits on 1 and 2 threads.
+#[test]
+fn collapse_onto_sinks_conserves_mass_momentum_and_energy() {
+    let (b0, one) = on_threads(1, collapsing_sphere);
+    let (_, two) = on_threads(2, collapsing_sphere);
+    assert_eq!(one.sinks, two.sinks, "sinks differ between 1 and 2 threads");
+    assert_eq!(
+        one.particles, two.particles,
+        "gas differs between 1 and 2 threads"
+    );
+    let sim = one;
+    let b = sim.budget();
+    let n_gas = sim.particles.len();
+    let dm = (b.mass - b0.mass).abs() / b0.mass;
+    let dp = (0..3)
+        .map(|k| (b.momentum[k] - b0.momentum[k]).abs())
+        .fold(0.0, f64::max)
+        / b.momentum_scale;
+    let dl = (0..3)
+        .map(|k| (b.angular_momentum[k] - b0.angular_momentum[k]).abs())
+        .fold(0.0, f64::max)
+        / b0.angular_momentum[2];
+    let de = (b.total_energy() - b0.total_energy()).abs() / b0.potential.abs();
+    println!(
+        "collapse: t = {:.3}, {} steps, {} sinks (masses {:?}), {} gas left; dM/M {dm:.2e}, dP {dp:.2e}, dL {dl:.2e}, dE/|W0| {de:.2e}; accreted energy {:.3e}, W {:.3} -> {:.3}",
+        sim.time,
+        sim.step,
+        sim.sinks.len(),
+        sim.sinks.mass,
+        n_gas,
+        b.accreted,
+        b0.potential,
+        b.potential
+    );
+    assert!(!sim.sinks.is_empty(), "no sink formed");
+    assert!(
+        n_gas < 1990,
+        "the sinks took only {} particles",
+        2000 - n_gas
+    );
+    assert!(dm < 1e-14, "mass {dm}");
+    assert!(dp < 1e-10, "momentum {dp}");
+    assert!(dl < 1e-4, "angular momentum {dl}");
+    assert!(de < 1e-2, "energy {de}");
+}
