@@ -305,7 +305,7 @@ fn start_resumed(
     ck: Checkpoint<'static>,
 ) -> Result<(Simulation, Snapshots, Log, f64, Reference), String> {
     let config = sph_config(params)?;
-    let sim = Simulation::from_saved_state(
+    let mut sim = Simulation::from_saved_state(
         ck.gas.into_owned(),
         ck.collisionless.into_owned(),
         ck.boundary,
@@ -317,6 +317,8 @@ fn start_resumed(
         ck.last_density,
     )
     .map_err(|e| format!("{source}: {e}"))?;
+    sim.sinks = ck.sinks.into_owned();
+    sim.accreted = ck.accreted;
     let log = Log::resume(out_dir, &ck.logs, ck.step)?;
     write_used_parameters(params, out_dir)?;
     eprintln!(
@@ -371,6 +373,8 @@ fn save_checkpoint(
         boundary: sim.boundary,
         gas: Cow::Borrowed(&sim.particles),
         collisionless: Cow::Borrowed(&sim.collisionless),
+        sinks: Cow::Borrowed(&sim.sinks),
+        accreted: sim.accreted,
         timers: sim.timers,
         last_density: sim.last_density,
         snapshot_count: snapshots.count as u64,
@@ -646,7 +650,12 @@ impl Snapshots {
         };
         write_snapshot(
             &path,
-            &jeans_io::snapshot::snapshot(&sim.particles, &sim.collisionless, &meta),
+            &jeans_io::snapshot::snapshot_with_sinks(
+                &sim.particles,
+                &sim.collisionless,
+                &sim.sinks,
+                &meta,
+            ),
         )
         .map_err(|e| format!("cannot write snapshot: {e}"))?;
         self.count += 1;

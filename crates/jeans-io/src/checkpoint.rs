@@ -19,6 +19,7 @@
 use jeans::boundary::Boundary;
 use jeans::hydro::DensityReport;
 use jeans::sim::StageTimes;
+use jeans::sinks::Sinks;
 use jeans::Particles;
 use std::borrow::Cow;
 use std::collections::HashMap;
@@ -29,8 +30,11 @@ use std::time::Duration;
 
 /// The checkpoint's name inside a run's output folder.
 pub const CHECKPOINT_FILE: &str = "checkpoint.jeans";
-/// Version of the layout of records this module writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// Version of the layout of records this module writes. 2 added the sinks and `accreted`;
+/// version 1 files still read (no sinks, `accreted` = 0).
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest version [`decode`] reads.
+pub const OLDEST_READABLE_VERSION: u32 = 1;
 
 const MAGIC: &[u8; 8] = b"JEANSCKP";
 const END: &[u8; 8] = b"JEANSEND";
@@ -53,6 +57,10 @@ pub struct Checkpoint<'a> {
     /// writing, so that a checkpoint costs no copy of the particles).
     pub gas: Cow<'a, Particles>,
     pub collisionless: Cow<'a, Particles>,
+    /// Sink particles, every field, in the simulation's order.
+    pub sinks: Cow<'a, Sinks>,
+    /// Energy taken into sinks so far ([`jeans::sim::Simulation::accreted`]).
+    pub accreted: f64,
     pub timers: StageTimes,
     pub last_density: DensityReport,
     /// Snapshots written so far (the next one gets this number).
@@ -149,6 +157,37 @@ fn particle_records<'a>(prefix: &str, p: &'a Particles) -> Vec<(String, Data<'a>
         .collect()
 }
 
+fn sink_records(s: &Sinks) -> Vec<(String, Data<'_>)> {
+    // No `..`, as for the particles: a new sink field must be saved too.
+    let Sinks {
+        id,
+        pos,
+        vel,
+        mass,
+        r_acc,
+        spin,
+        accreted_mass,
+        formation_time,
+        acc,
+        pot,
+    } = s;
+    let list = [
+        ("id", Data::U64(id)),
+        ("pos", Data::Vec3(pos)),
+        ("vel", Data::Vec3(vel)),
+        ("mass", Data::F64(mass)),
+        ("r_acc", Data::F64(r_acc)),
+        ("spin", Data::Vec3(spin)),
+        ("accreted_mass", Data::F64(accreted_mass)),
+        ("formation_time", Data::F64(formation_time)),
+        ("acc", Data::Vec3(acc)),
+        ("pot", Data::F64(pot)),
+    ];
+    list.into_iter()
+        .map(|(name, d)| (format!("sinks/{name}"), d))
+        .collect()
+}
+
 fn durations_nanos(t: &StageTimes) -> Vec<u64> {
     let StageTimes {
         tree,
@@ -197,6 +236,7 @@ fn records<'c>(ck: &'c Checkpoint<'_>) -> Vec<(String, Data<'c>)> {
         ("time".into(), Data::OwnedF64(vec![ck.time])),
         ("step".into(), Data::OwnedU64(vec![ck.step])),
         ("radiated".into(), Data::OwnedF64(vec![ck.radiated])),
+        ("accreted".into(), Data::OwnedF64(vec![ck.accreted])),
         (
             "boundary".into(),
             Data::OwnedF64(match ck.boundary {
@@ -235,6 +275,7 @@ fn records<'c>(ck: &'c Checkpoint<'_>) -> Vec<(String, Data<'c>)> {
     ));
     r.extend(particle_records("gas", &ck.gas));
     r.extend(particle_records("collisionless", &ck.collisionless));
+    r.extend(sink_records(&ck.sinks));
     r
 }
 
@@ -404,9 +445,9 @@ pub fn decode(b: &[u8]) -> Result<Checkpoint<'static>, String> {
         return Err(format!("truncated: {n} bytes"));
     }
     let version = u32::from_le_bytes(le(&b[8..12]));
-    if version != FORMAT_VERSION {
+    if !(OLDEST_READABLE_VERSION..=FORMAT_VERSION).contains(&version) {
         return Err(format!(
-            "format version {version}; this jeans reads version {FORMAT_VERSION}"
+            "format version {version}; this jeans reads versions {OLDEST_READABLE_VERSION} to {FORMAT_VERSION}"
         ));
     }
     let stored_len = u64::from_le_bytes(le(&b[n - 12..n - 4]));
@@ -423,7 +464,7 @@ pub fn decode(b: &[u8]) -> Result<Checkpoint<'static>, String> {
         ));
     }
     let fields = Fields::parse(&b[12..n - 20])?;
-    fields.checkpoint()
+    fields.checkpoint(version)
 }
 
 struct Fields<'a> {
@@ -574,7 +615,32 @@ impl<'a> Fields<'a> {
         })
     }
 
-    fn checkpoint(&self) -> Result<Checkpoint<'static>, String> {
+    fn sinks(&self) -> Result<Sinks, String> {
+        let id = self.u64s("sinks/id", None)?;
+        let n = id.len();
+        let f = |name: &str| self.f64s(&format!("sinks/{name}"), Some(n));
+        let v = |name: &str| self.vec3s(&format!("sinks/{name}"), n);
+        Ok(Sinks {
+            id,
+            pos: v("pos")?,
+            vel: v("vel")?,
+            mass: f("mass")?,
+            r_acc: f("r_acc")?,
+            spin: v("spin")?,
+            accreted_mass: f("accreted_mass")?,
+            formation_time: f("formation_time")?,
+            acc: v("acc")?,
+            pot: f("pot")?,
+        })
+    }
+
+    /// Version 1 predates sinks: none, and nothing accreted.
+    fn checkpoint(&self, version: u32) -> Result<Checkpoint<'static>, String> {
+        let (sinks, accreted) = if version >= 2 {
+            (self.sinks()?, self.f64_one("accreted")?)
+        } else {
+            (Sinks::default(), 0.0)
+        };
         let boundary = match self.f64s("boundary", None)?.as_slice() {
             [] => Boundary::Open,
             &[x, y, z] => Boundary::Periodic([x, y, z]),
@@ -629,6 +695,8 @@ impl<'a> Fields<'a> {
             boundary,
             gas: Cow::Owned(self.particles("gas")?),
             collisionless: Cow::Owned(self.particles("collisionless")?),
+            sinks: Cow::Owned(sinks),
+            accreted,
             timers,
             last_density,
             snapshot_count: self.u64_one("snapshots/count")?,
@@ -698,6 +766,32 @@ mod tests {
         p
     }
 
+    /// Every field of every sink distinct.
+    fn sinks(n: usize, seed: f64) -> Sinks {
+        let mut s = Sinks::with_len(n);
+        let mut x = seed;
+        let mut next = || {
+            x = (x * 1.618_033_988_749_895 + 0.1).fract() - 0.3;
+            x
+        };
+        for i in 0..n {
+            s.id[i] = 5000 + 3 * i as u64;
+            for v in [&mut s.pos, &mut s.vel, &mut s.spin, &mut s.acc] {
+                v[i] = [next(), next(), next()];
+            }
+            for f in [
+                &mut s.mass,
+                &mut s.r_acc,
+                &mut s.accreted_mass,
+                &mut s.formation_time,
+                &mut s.pot,
+            ] {
+                f[i] = next();
+            }
+        }
+        s
+    }
+
     fn sample() -> Checkpoint<'static> {
         Checkpoint {
             parameters: "[time]\nt_end = 1.0\n# é\n".into(),
@@ -708,6 +802,8 @@ mod tests {
             boundary: Boundary::Periodic([2.0, 0.25, 0.25]),
             gas: Cow::Owned(particles(9, 0.3)),
             collisionless: Cow::Owned(particles(4, 0.7)),
+            sinks: Cow::Owned(sinks(3, 0.45)),
+            accreted: -0.0625,
             timers: StageTimes {
                 tree: Duration::from_nanos(1),
                 density: Duration::from_nanos(22),
@@ -746,6 +842,7 @@ mod tests {
         let mut open = ck.clone();
         open.boundary = Boundary::Open;
         open.collisionless = Cow::Owned(Particles::default());
+        open.sinks = Cow::Owned(Sinks::default());
         open.last_snapshot = None;
         open.logs.clear();
         assert_eq!(decode(&bytes_of(&open)).unwrap(), open);
@@ -756,6 +853,62 @@ mod tests {
         assert_eq!(read_checkpoint(&path).unwrap(), ck);
         assert_eq!(fs::read(&path).unwrap(), b);
         assert!(!temp_path(&path).exists());
+    }
+
+    /// The sinks come back bit for bit (`PartialEq` on f64 would let -0.0 == 0.0 pass).
+    #[test]
+    fn sinks_round_trip_bit_for_bit() {
+        let mut ck = sample();
+        let mut s = sinks(5, 0.9);
+        s.pos[0][1] = -0.0;
+        s.vel[1][2] = f64::MIN_POSITIVE / 4.0; // subnormal
+        s.pot[2] = f64::MAX;
+        ck.sinks = Cow::Owned(s);
+        let back = decode(&bytes_of(&ck)).unwrap();
+        let bits = |s: &Sinks| -> Vec<u64> {
+            let mut b: Vec<u64> = s.id.clone();
+            for v in [&s.pos, &s.vel, &s.spin, &s.acc] {
+                b.extend(v.iter().flatten().map(|x| x.to_bits()));
+            }
+            for f in [
+                &s.mass,
+                &s.r_acc,
+                &s.accreted_mass,
+                &s.formation_time,
+                &s.pot,
+            ] {
+                b.extend(f.iter().map(|x| x.to_bits()));
+            }
+            b
+        };
+        assert_eq!(bits(&back.sinks), bits(&ck.sinks));
+        assert_eq!(back.sinks.len(), 5);
+        assert_eq!(back.accreted.to_bits(), ck.accreted.to_bits());
+        assert_eq!(back, ck);
+    }
+
+    /// `tests/data/checkpoint_v1.jeans` is `sample()` without sinks as the format-1 writer
+    /// (4fb4ef6) wrote it: it still reads, with no sinks and nothing accreted.
+    #[test]
+    fn version_1_checkpoint_still_reads() {
+        let v1 = include_bytes!("../tests/data/checkpoint_v1.jeans");
+        assert_eq!(u32::from_le_bytes(le(&v1[8..12])), 1);
+        let ck = decode(v1).unwrap();
+        let mut want = sample();
+        want.sinks = Cow::Owned(Sinks::default());
+        want.accreted = 0.0;
+        assert_eq!(ck, want);
+        // A later version is refused by name.
+        let mut future = bytes_of(&sample());
+        future[8..12].copy_from_slice(&(FORMAT_VERSION + 1).to_le_bytes());
+        let n = future.len();
+        let crc = crc32fast::hash(&future[..n - 4]);
+        future[n - 4..].copy_from_slice(&crc.to_le_bytes());
+        let e = decode(&future).unwrap_err();
+        assert!(
+            e.contains("format version 3") && e.contains("versions 1 to 2"),
+            "{e}"
+        );
     }
 
     /// Every prefix of the file is refused with a message; none panics or parses.

@@ -808,6 +808,8 @@ fn build_file(path: &Path, snap: &Snapshot) -> Result<FileBuilder, SnapshotError
     b.add_group(cosmo.finish());
 
     let mut policy = b.create_group("Policy");
+    // Sinks are SWIFT's PartType3 (src/part_type.h).
+    let sinks = i32::from(snap.groups.iter().any(|g| g.part_type == 3));
     for (name, on) in [
         ("hydro", 1),
         ("self gravity", 0),
@@ -817,7 +819,7 @@ fn build_file(path: &Path, snap: &Snapshot) -> Result<FileBuilder, SnapshotError
         ("star formation", 0),
         ("feedback", 0),
         ("black holes", 0),
-        ("sinks", 0),
+        ("sinks", sinks),
         ("rt", 0),
     ] {
         policy.set_attr(name, i32_1(on));

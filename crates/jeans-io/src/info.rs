@@ -4,6 +4,7 @@ use crate::hdf5_snapshot::{read_snapshot, DatasetValues};
 use crate::snapshot::{particles_from_snapshot, CODE_UNITS};
 use jeans::diagnostics::Budget;
 use jeans::kernel::{KernelKind, SUPPORT};
+use jeans::sinks::Sinks;
 use jeans::Particles;
 use std::fmt::Write;
 use std::path::Path;
@@ -14,7 +15,8 @@ pub fn summary(path: &Path) -> Result<String, String> {
     let h = &snap.header;
     // An unknown kernel name only changes the h conversion, and says so.
     let kernel = KernelKind::from_name(&h.kernel_name);
-    let (gas, coll, _, _) = particles_from_snapshot(&snap, path, kernel.unwrap_or_default())?;
+    let read = particles_from_snapshot(&snap, path, kernel.unwrap_or_default())?;
+    let (gas, coll) = (&read.gas, &read.collisionless);
     let mut s = String::new();
     let u = &snap.units;
     let _ = writeln!(s, "file: {}", path.display());
@@ -84,9 +86,76 @@ pub fn summary(path: &Path) -> Result<String, String> {
             DatasetValues::F64(v) => Some(v.clone()),
             _ => None,
         });
-    describe(&mut s, "gas (PartType0)", &gas, rho.as_deref(), true);
-    describe(&mut s, "collisionless (PartType1)", &coll, None, false);
+    describe(&mut s, "gas (PartType0)", gas, rho.as_deref(), true);
+    describe(&mut s, "collisionless (PartType1)", coll, None, false);
+    describe_sinks(&mut s, &read.sinks);
     Ok(s)
+}
+
+/// Rows of the sink table before "... and K more".
+const SINK_ROWS: usize = 20;
+
+/// Count, total mass and one row per sink (at most [`SINK_ROWS`], in file order, which is
+/// ID order for Jeans's snapshots).
+fn describe_sinks(s: &mut String, sinks: &Sinks) {
+    if sinks.is_empty() {
+        return;
+    }
+    let _ = writeln!(s, "sinks (PartType3):");
+    let _ = writeln!(s, "  number: {}", sinks.len());
+    let _ = writeln!(s, "  total mass: {}", num(sinks.mass.iter().sum()));
+    let _ = writeln!(
+        s,
+        "  total accreted mass: {}",
+        num(sinks.accreted_mass.iter().sum())
+    );
+    let _ = writeln!(
+        s,
+        "  {:>8}  {:>12}  {:>34}  {:>12}  {:>12}",
+        "id", "mass", "position", "accreted", "formed at"
+    );
+    for i in 0..sinks.len().min(SINK_ROWS) {
+        let _ = writeln!(
+            s,
+            "  {:>8}  {:>12}  {:>34}  {:>12}  {:>12}",
+            sinks.id[i],
+            short(sinks.mass[i]),
+            format!(
+                "[{}, {}, {}]",
+                short(sinks.pos[i][0]),
+                short(sinks.pos[i][1]),
+                short(sinks.pos[i][2])
+            ),
+            short(sinks.accreted_mass[i]),
+            short(sinks.formation_time[i])
+        );
+    }
+    if sinks.len() > SINK_ROWS {
+        let _ = writeln!(s, "  ... and {} more", sinks.len() - SINK_ROWS);
+    }
+}
+
+/// Six significant digits, for the table's columns.
+fn short(v: f64) -> String {
+    if v == 0.0 {
+        "0".into()
+    } else if (1e-3..1e6).contains(&v.abs()) {
+        let digits = (5 - v.abs().log10().floor() as i32).clamp(0, 8) as usize;
+        let t = format!("{v:.digits$}");
+        if t.contains('.') {
+            t.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            t
+        }
+    } else {
+        let t = format!("{v:.5e}");
+        match t.split_once('e') {
+            Some((m, e)) if m.contains('.') => {
+                format!("{}e{e}", m.trim_end_matches('0').trim_end_matches('.'))
+            }
+            _ => t,
+        }
+    }
 }
 
 /// Plain digits for moderate magnitudes, exponent notation for the rest (no 1e-18 written
@@ -192,6 +261,67 @@ mod tests {
             assert!(s.contains(needle), "{needle:?} missing from\n{s}");
         }
         assert!(matches!(b, Boundary::Periodic(_)));
+        assert!(!s.contains("sinks"), "{s}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn summary_lists_the_sinks() {
+        use crate::snapshot::snapshot_with_sinks;
+        use jeans::sinks::Sink;
+        let (p, b) = jeans::ics::lattice::uniform_box(3, 1.0, 1.0, 0.0, 1, 1.2);
+        let mut sinks = Sinks::default();
+        for i in 0..25 {
+            sinks.push(Sink {
+                id: 100 + i,
+                pos: [0.5, 0.25, 0.125 * (i % 8) as f64],
+                vel: [0.0; 3],
+                mass: 0.5,
+                r_acc: 0.01,
+                spin: [0.0; 3],
+                accreted_mass: 0.25,
+                formation_time: 1e-9 * i as f64,
+                acc: [0.0; 3],
+                pot: 0.0,
+            });
+        }
+        let meta = SnapshotMeta {
+            time: 1.0,
+            boundary: b,
+            kernel: KernelKind::WendlandC2,
+            gamma: 5.0 / 3.0,
+            run_name: "sinks",
+            units: CODE_UNITS,
+            parameters: vec![],
+        };
+        let dir = std::env::temp_dir().join(format!("jeans-info-sinks-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("s.hdf5");
+        let snap = snapshot_with_sinks(&p, &Particles::default(), &sinks, &meta);
+        write_snapshot(&path, &snap).unwrap();
+        let s = summary(&path).unwrap();
+        for needle in [
+            "particles: PartType0 27, PartType3 25",
+            "sinks (PartType3):",
+            "number: 25",
+            "total mass: 12.5",
+            "total accreted mass: 6.25",
+            "id mass position accreted formed at",
+            "100 0.5 [0.5, 0.25, 0] 0.25 0",
+            "103 0.5 [0.5, 0.25, 0.375] 0.25 3e-9",
+            "119 0.5 [0.5, 0.25, 0.375] 0.25 1.9e-8",
+            "... and 5 more",
+        ] {
+            let squeezed: Vec<String> = s
+                .lines()
+                .map(|l| l.split_whitespace().collect::<Vec<_>>().join(" "))
+                .collect();
+            assert!(
+                squeezed.iter().any(|l| l == needle),
+                "{needle:?} missing from\n{s}"
+            );
+        }
+        assert!(!s.contains(" 120 "), "{s}");
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -4,9 +4,13 @@
 //! of `SmoothingLength` and where the units are.
 
 use crate::hdf5_snapshot::{read_raw, AttrValue, DatasetValues, RawGroup};
-use crate::snapshot::{check_values, particles_from_file, swift_kernel_gamma, CODE_UNITS};
+use crate::snapshot::{
+    check_sinks, check_values, particles_from_file, swift_kernel_gamma, CODE_UNITS, SINK_DATASETS,
+    SINK_PART_TYPE,
+};
 use jeans::boundary::Boundary;
 use jeans::kernel::{KernelKind, SUPPORT};
+use jeans::sinks::Sinks;
 use jeans::Particles;
 use std::path::Path;
 
@@ -66,8 +70,10 @@ pub struct IcOptions {
 #[derive(Clone, Debug)]
 pub struct InitialConditions {
     pub gas: Particles,
-    /// PartType1 and, from other codes, every further collisionless type (2..6).
+    /// PartType1 and, from other codes, every further collisionless type (2, 4, 5, 6).
     pub collisionless: Particles,
+    /// PartType3, SWIFT's sink type, in whichever layout (docs/snapshots.md).
+    pub sinks: Sinks,
     pub boundary: Boundary,
     pub time: f64,
     pub format: IcFormat,
@@ -88,6 +94,12 @@ const WANTED: &[&str] = &[
     "InternalEnergies",
     "Density",
     "Densities",
+    // Sinks (PartType3): SWIFT's names, then Jeans's own.
+    "BirthTime",
+    "BirthTimes",
+    "SwallowedAngularMomentum",
+    "AccretionRadii",
+    "AccretedMasses",
 ];
 
 /// SWIFT's `HydroScheme` "Kernel function" names and gamma_K = H / h (kernel_hydro.h);
@@ -139,8 +151,8 @@ pub fn read_initial_conditions(path: &Path, opts: &IcOptions) -> Result<InitialC
 /// A Jeans snapshot: read losslessly by the snapshot reader; `boundary` may only drop
 /// periodicity, since an isolated run's box is only the cube it was written into.
 fn jeans_file(path: &Path, file: &str, opts: &IcOptions) -> Result<InitialConditions, String> {
-    let (gas, collisionless, boundary, time) = particles_from_file(path, opts.kernel)?;
-    let boundary = match (opts.boundary, boundary) {
+    let read = particles_from_file(path, opts.kernel)?;
+    let boundary = match (opts.boundary, read.boundary) {
         (BoundaryChoice::Open, _) => Boundary::Open,
         (BoundaryChoice::Periodic, Boundary::Open) => {
             return Err(format!(
@@ -150,10 +162,11 @@ fn jeans_file(path: &Path, file: &str, opts: &IcOptions) -> Result<InitialCondit
         (_, b) => b,
     };
     Ok(InitialConditions {
-        gas,
-        collisionless,
+        gas: read.gas,
+        collisionless: read.collisionless,
+        sinks: read.sinks,
         boundary,
-        time,
+        time: read.time,
         format: IcFormat::Jeans,
         notes: Vec::new(),
     })
@@ -249,16 +262,19 @@ impl<'a> Foreign<'a> {
 
         let mut gas = Particles::default();
         let mut collisionless = Particles::default();
+        let mut sinks = Sinks::default();
         let mut others = Vec::new();
         for (pt, &n) in counts.iter().enumerate() {
             if n == 0 {
                 continue;
             }
             let table_mass = mass_table.get(pt).copied().unwrap_or(0.0);
-            let first_id = (gas.len() + collisionless.len()) as u64;
+            let first_id = (gas.len() + collisionless.len() + sinks.len()) as u64;
             let p = self.particles(pt, n, table_mass, first_id, &units)?;
             if pt == 0 {
                 gas = p;
+            } else if pt == SINK_PART_TYPE {
+                sinks = self.sinks(p, &units)?;
             } else {
                 if pt > 1 {
                     others.push(format!("{n} of PartType{pt}"));
@@ -272,13 +288,14 @@ impl<'a> Foreign<'a> {
                 others.join(", ")
             ));
         }
-        if gas.is_empty() && collisionless.is_empty() {
+        if gas.is_empty() && collisionless.is_empty() && sinks.is_empty() {
             return Err(format!("{file}: the Header counts no particles"));
         }
-        let boundary = self.boundary(box_size, &gas, &collisionless)?;
+        let boundary = self.boundary(box_size, &gas, &collisionless, &sinks)?;
         Ok(InitialConditions {
             gas,
             collisionless,
+            sinks,
             boundary,
             time,
             format: self.format,
@@ -557,6 +574,100 @@ impl<'a> Foreign<'a> {
         Ok(p)
     }
 
+    /// PartType3 as sinks: `p` holds what every type has (positions, velocities, masses,
+    /// IDs, already checked); the accretion radius is Jeans's `AccretionRadii`, else SWIFT's
+    /// `SmoothingLength(s)` times gamma_K (SWIFT's h of a sink with a fixed cut-off radius),
+    /// else 0 (noted); `SwallowedAngularMomentum`, `BirthTime(s)` and `AccretedMasses` are
+    /// read where present, else 0.
+    fn sinks(&mut self, p: Particles, units: &Units) -> Result<Sinks, String> {
+        let file = self.file;
+        let gname = format!("PartType{SINK_PART_TYPE}");
+        let g = self
+            .group(&gname)
+            .ok_or_else(|| format!("{file}: missing group /{gname}"))?;
+        let n = p.len();
+        let [um, ul, ut] = *units;
+        let length = ul / CODE_UNITS.length_cgs;
+        let time = ut / CODE_UNITS.time_cgs;
+        let mass = um / CODE_UNITS.mass_cgs;
+        let velocity = length / time;
+        let values = |name: &str| -> Result<Option<&DatasetValues>, String> {
+            match g.dataset(name) {
+                None => Ok(None),
+                Some(d) if d.values.len() == n => Ok(Some(&d.values)),
+                Some(d) => Err(format!(
+                    "{file}: /{gname}/{name} has {} entries where the Header counts {n} particles",
+                    d.values.len()
+                )),
+            }
+        };
+        let scalar = |name: &str, scale: f64| -> Result<Option<Vec<f64>>, String> {
+            match values(name)? {
+                None => Ok(None),
+                Some(DatasetValues::F64(v)) => Ok(Some(v.iter().map(|x| x * scale).collect())),
+                Some(_) => Err(format!(
+                    "{file}: /{gname}/{name} must be a 1-D float dataset"
+                )),
+            }
+        };
+        let mut names = SINK_DATASETS;
+        let r_acc = if let Some(r) = scalar("AccretionRadii", length)? {
+            r
+        } else if let Some(name) = ["SmoothingLength", "SmoothingLengths"]
+            .into_iter()
+            .find(|name| g.dataset(name).is_some())
+        {
+            names[4] = name;
+            let gamma_k = if self.format == IcFormat::Gadget {
+                1.0
+            } else {
+                self.support_per_smoothing_length()?
+            };
+            scalar(name, length * gamma_k)?.unwrap_or_default()
+        } else {
+            self.notes.push(format!(
+                "{n} sinks (PartType{SINK_PART_TYPE}) without an accretion radius: r_acc = 0"
+            ));
+            vec![0.0; n]
+        };
+        let spin = match values("SwallowedAngularMomentum")? {
+            None => vec![[0.0; 3]; n],
+            Some(DatasetValues::F64x3(v)) => {
+                let l = mass * length * velocity;
+                v.iter().map(|x| x.map(|c| c * l)).collect()
+            }
+            Some(_) => {
+                return Err(format!(
+                    "{file}: /{gname}/SwallowedAngularMomentum must be an N x 3 float dataset"
+                ))
+            }
+        };
+        let birth = ["BirthTime", "BirthTimes"]
+            .into_iter()
+            .find(|name| g.dataset(name).is_some());
+        if let Some(name) = birth {
+            names[7] = name;
+        }
+        let formation_time = match birth {
+            Some(name) => scalar(name, time)?.unwrap_or_default(),
+            None => vec![0.0; n],
+        };
+        let sinks = Sinks {
+            id: p.id,
+            pos: p.pos,
+            vel: p.vel,
+            mass: p.mass,
+            r_acc,
+            spin,
+            accreted_mass: scalar("AccretedMasses", mass)?.unwrap_or_else(|| vec![0.0; n]),
+            formation_time,
+            acc: vec![[0.0; 3]; n],
+            pot: vec![0.0; n],
+        };
+        check_sinks(file, SINK_PART_TYPE, &sinks, names)?;
+        Ok(sinks)
+    }
+
     /// H / value of the file's smoothing length: 1 for GADGET (its SmoothingLength is the
     /// support radius), gamma_K of the file's kernel (else the run's) for SWIFT.
     fn support_per_smoothing_length(&mut self) -> Result<f64, String> {
@@ -628,6 +739,7 @@ impl<'a> Foreign<'a> {
         box_size: Option<[f64; 3]>,
         gas: &Particles,
         c: &Particles,
+        sinks: &Sinks,
     ) -> Result<Boundary, String> {
         let file = self.file;
         let periodic_box = |why: &str| -> Result<Boundary, String> {
@@ -658,6 +770,7 @@ impl<'a> Foreign<'a> {
                     gas.pos
                         .iter()
                         .chain(&c.pos)
+                        .chain(&sinks.pos)
                         .all(|x| (0..3).all(|k| (0.0..=b[k]).contains(&x[k])))
                 };
                 let boundary = match box_size {
@@ -937,6 +1050,144 @@ mod tests {
             ic.notes.iter().any(|n| n.contains("no units")),
             "{:?}",
             ic.notes
+        );
+    }
+
+    /// Two sinks as SWIFT's GEAR model writes them (SmoothingLengths = r_cut / gamma_K,
+    /// SwallowedAngularMomentum, BirthTimes; f32), with 2 as the counts' entry 3.
+    fn with_swift_sinks(mut groups: Vec<RawGroup>) -> Vec<RawGroup> {
+        for name in ["NumPart_Total", "NumPart_ThisFile"] {
+            let v = match groups[0].attr(name) {
+                Some(AttrValue::U32Array(v)) => {
+                    let mut v = v.clone();
+                    v[3] = 2;
+                    AttrValue::U32Array(v)
+                }
+                Some(AttrValue::I64Array(v)) => {
+                    let mut v = v.clone();
+                    v[3] = 2;
+                    AttrValue::I64Array(v)
+                }
+                other => panic!("{other:?}"),
+            };
+            set_attr(&mut groups, "Header", name, v);
+        }
+        groups.push(group(
+            "PartType3",
+            vec![],
+            vec![
+                ds(
+                    "Coordinates",
+                    DatasetValues::F64x3(vec![[0.5; 3], [0.25, 0.5, 0.75]]),
+                    true,
+                ),
+                ds(
+                    "Velocities",
+                    DatasetValues::F64x3(vec![[0.0; 3], [1.0, 0.0, -1.0]]),
+                    true,
+                ),
+                ds("Masses", DatasetValues::F64(vec![2.0, 4.0]), true),
+                ds("ParticleIDs", DatasetValues::U64(vec![90, 91]), true),
+                ds(
+                    "SmoothingLengths",
+                    DatasetValues::F64(vec![0.125, 0.25]),
+                    true,
+                ),
+                ds(
+                    "SwallowedAngularMomentum",
+                    DatasetValues::F64x3(vec![[0.0, 0.0, 1.0], [0.5, 0.0, 0.0]]),
+                    true,
+                ),
+                ds("BirthTimes", DatasetValues::F64(vec![0.25, 0.5]), true),
+            ],
+        ));
+        groups
+    }
+
+    #[test]
+    fn swift_sinks_are_read_with_their_units() {
+        let (um, ul, ut) = (3.0, 2.0, 4.0);
+        let groups = with_swift_sinks(swift_groups([um, ul, ut]));
+        let ic = write_read("swift-sinks", &groups, &opts(KernelKind::CubicSpline)).unwrap();
+        let s = &ic.sinks;
+        assert_eq!(s.id, vec![90, 91]);
+        assert_eq!(s.pos[1], [0.25 * ul, 0.5 * ul, 0.75 * ul]);
+        assert_eq!(s.vel[1], [ul / ut, 0.0, -ul / ut]);
+        assert_eq!(s.mass, vec![2.0 * um, 4.0 * um]);
+        // r_acc = gamma_K h_swift with the run's kernel (the file names none).
+        let gamma = swift_kernel_gamma(KernelKind::CubicSpline);
+        assert_eq!(s.r_acc, vec![0.125 * ul * gamma, 0.25 * ul * gamma]);
+        assert_eq!(s.spin[0], [0.0, 0.0, um * ul * ul / ut]);
+        assert_eq!(s.formation_time, vec![0.25 * ut, 0.5 * ut]);
+        assert_eq!(s.accreted_mass, vec![0.0; 2]);
+        assert!(ic.collisionless.is_empty());
+        assert_eq!(ic.gas.len(), 4);
+    }
+
+    /// GADGET has no sink type; PartType3 is read as sinks all the same, without an
+    /// accretion radius (noted), no longer as collisionless particles.
+    #[test]
+    fn gadget_part_type_3_is_read_as_sinks() {
+        let mut groups = with_swift_sinks(gadget_groups());
+        dataset_mut(&mut groups, "PartType3")
+            .retain(|d| d.name != "SmoothingLengths" && d.name != "ParticleIDs");
+        let ic = write_read("gadget-sinks", &groups, &opts(KernelKind::WendlandC2)).unwrap();
+        assert_eq!(ic.sinks.len(), 2);
+        assert_eq!(ic.collisionless.len(), 3);
+        assert_eq!(ic.sinks.r_acc, vec![0.0; 2]);
+        // IDs continue after the gas and dark matter, as for every type without them.
+        assert_eq!(ic.sinks.id, vec![7, 8]);
+        assert!(
+            ic.notes
+                .iter()
+                .any(|n| n.contains("without an accretion radius")),
+            "{:?}",
+            ic.notes
+        );
+        assert!(
+            ic.notes
+                .iter()
+                .all(|n| !n.contains("evolved as collisionless")),
+            "{:?}",
+            ic.notes
+        );
+    }
+
+    #[test]
+    fn bad_foreign_sinks_are_one_clear_line() {
+        let base = with_swift_sinks(swift_groups([1.0; 3]));
+        let cases: [(&str, DatasetValues, &[&str]); 3] = [
+            (
+                "Masses",
+                DatasetValues::F64(vec![2.0, -4.0]),
+                &["/PartType3/Masses of particle 91", "-4"],
+            ),
+            (
+                "SmoothingLengths",
+                DatasetValues::F64(vec![f64::NAN, 0.25]),
+                &["/PartType3/SmoothingLengths of sink 90", "NaN"],
+            ),
+            (
+                "BirthTimes",
+                DatasetValues::F64(vec![0.0, f64::INFINITY]),
+                &["/PartType3/BirthTimes of sink 91", "inf"],
+            ),
+        ];
+        for (name, values, needles) in cases {
+            let mut groups = base.clone();
+            let d = dataset_mut(&mut groups, "PartType3");
+            d.iter_mut().find(|d| d.name == name).unwrap().values = values;
+            let r = write_read("swift-bad-sinks", &groups, &opts(KernelKind::WendlandC2));
+            let e = r.as_ref().expect_err("refused");
+            assert!(!e.contains('\n'), "{e}");
+            assert!(e.contains("swift-bad-sinks.hdf5"), "{e}");
+            assert_err(r, needles);
+        }
+        let mut groups = base;
+        dataset_mut(&mut groups, "PartType3").retain(|d| d.name != "Coordinates");
+        assert_err(
+            write_read("swift-bad-sinks", &groups, &opts(KernelKind::WendlandC2)),
+            &["missing dataset /PartType3/Coordinates"],
         );
     }
 

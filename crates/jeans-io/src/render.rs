@@ -62,10 +62,19 @@ pub struct Gas {
     pub u: Vec<f64>,
 }
 
+/// A sink particle as the picture marks it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SinkMark {
+    pub pos: [f64; 3],
+    pub r_acc: f64,
+}
+
 /// A snapshot's gas with what the picture's labels need.
 #[derive(Clone, Debug)]
 pub struct Frame {
     pub gas: Gas,
+    /// Sinks (PartType3), marked on the map.
+    pub sinks: Vec<SinkMark>,
     pub time: f64,
     /// Box side lengths if the box is periodic (coordinates in [0, L)).
     pub periodic: Option<[f64; 3]>,
@@ -77,7 +86,8 @@ pub struct Frame {
     pub eos: Option<String>,
 }
 
-/// Reads the gas (PartType0) of a Jeans snapshot. The kernel is the one the file names.
+/// Reads the gas (PartType0) and sinks (PartType3) of a Jeans snapshot. The kernel is the
+/// one the file names.
 pub fn load_frame(path: &Path) -> Result<Frame, String> {
     let snap = read_snapshot(path).map_err(|e| e.to_string())?;
     let kernel = KernelKind::from_name(&snap.header.kernel_name).ok_or_else(|| {
@@ -87,7 +97,8 @@ pub fn load_frame(path: &Path) -> Result<Frame, String> {
             snap.header.kernel_name
         )
     })?;
-    let (p, _, _, time) = particles_from_snapshot(&snap, path, kernel)?;
+    let read = particles_from_snapshot(&snap, path, kernel)?;
+    let (p, time) = (read.gas, read.time);
     if p.is_empty() {
         return Err(format!(
             "{}: no gas particles (/PartType0) to render",
@@ -106,6 +117,12 @@ pub fn load_frame(path: &Path) -> Result<Frame, String> {
             h: p.h,
             u: p.u,
         },
+        sinks: (0..read.sinks.len())
+            .map(|i| SinkMark {
+                pos: read.sinks.pos[i],
+                r_acc: read.sinks.r_acc[i],
+            })
+            .collect(),
         time,
         periodic: snap.header.periodic.then_some(snap.header.box_size),
         kernel,
@@ -573,6 +590,8 @@ pub struct RenderOptions {
 pub struct Picture {
     pub map: Map,
     pub view: View,
+    /// Sinks to mark, at their image nearest the window's centre in a periodic box.
+    pub sinks: Vec<SinkMark>,
     pub label: String,
     pub title: String,
     pub length_unit: String,
@@ -626,8 +645,67 @@ pub fn picture(frame: &Frame, opts: &RenderOptions) -> Picture {
         ),
         label: format!("log10 {symbol} [{unit}]"),
         map,
+        sinks: frame
+            .sinks
+            .iter()
+            .map(|s| SinkMark {
+                pos: match frame.periodic {
+                    Some(l) => [0, 1, 2]
+                        .map(|k| s.pos[k] - l[k] * ((s.pos[k] - view.centre[k]) / l[k]).round()),
+                    None => s.pos,
+                },
+                r_acc: s.r_acc,
+            })
+            .collect(),
         view,
         length_unit: length_unit_name(&frame.units),
+    }
+}
+
+/// Colour of the sink markers: red, which viridis (purple to yellow) never shows.
+pub const SINK_COLOUR: Rgb = [255, 32, 32];
+/// Half-length in pixels of the cross drawn at each sink.
+pub const SINK_ARM: i64 = 5;
+
+/// Pixel (column, row) of the map that holds the point `x`, if inside the window.
+pub fn map_pixel(view: &View, x: [f64; 3]) -> Option<(i64, i64)> {
+    let (ix, iy) = view.image_axes();
+    let u = (x[ix] - (view.centre[ix] - 0.5 * view.width)) / view.pixel();
+    let v = ((view.centre[iy] + 0.5 * view.height) - x[iy]) / view.pixel();
+    let (i, j) = (u.floor(), v.floor());
+    (i >= 0.0 && j >= 0.0 && i < view.nx as f64 && j < view.ny as f64)
+        .then_some((i as i64, j as i64))
+}
+
+/// A cross at each sink inside the window, and a circle of radius `r_acc` where that is
+/// wider than the cross; clipped to the map (`ox`, `oy`: its top-left corner on `c`).
+fn mark_sinks(c: &mut Canvas, p: &Picture, ox: i64, oy: i64) {
+    let (nx, ny) = (p.map.nx as i64, p.map.ny as i64);
+    let mut dot = |i: i64, j: i64| {
+        if (0..nx).contains(&i) && (0..ny).contains(&j) {
+            c.set(ox + i, oy + j, SINK_COLOUR);
+        }
+    };
+    for s in &p.sinks {
+        let Some((i, j)) = map_pixel(&p.view, s.pos) else {
+            continue;
+        };
+        for d in -SINK_ARM..=SINK_ARM {
+            dot(i + d, j);
+            dot(i, j + d);
+        }
+        let r = s.r_acc / p.view.pixel();
+        if r > SINK_ARM as f64 && r < 1e5 {
+            // Enough steps that neighbouring dots touch.
+            let steps = (8.0 * r).ceil() as usize;
+            for k in 0..steps {
+                let a = std::f64::consts::TAU * k as f64 / steps as f64;
+                dot(
+                    i + (r * a.cos()).round() as i64,
+                    j - (r * a.sin()).round() as i64,
+                );
+            }
+        }
     }
 }
 
@@ -669,9 +747,9 @@ pub fn log_range(values: &[f64], range: Option<(f64, f64)>) -> Option<(f64, f64)
     }
 }
 
-/// Draws the figure: the log-scaled map in viridis, axes in `length_unit` with ticks and
-/// numbers, a colour bar with numbered ticks, and the title. Empty pixels and values
-/// below the range take the lowest colour.
+/// Draws the figure: the log-scaled map in viridis with the sinks marked, axes in
+/// `length_unit` with ticks and numbers, a colour bar with numbered ticks, and the title.
+/// Empty pixels and values below the range take the lowest colour.
 pub fn figure(p: &Picture, range: Option<(f64, f64)>) -> Canvas {
     let (nx, ny) = (p.map.nx, p.map.ny);
     let (w, h) = figure_size(nx, ny);
@@ -690,6 +768,7 @@ pub fn figure(p: &Picture, range: Option<(f64, f64)>) -> Canvas {
             c.set(ox + i as i64, oy + j as i64, colour(p.map.at(i, j)));
         }
     }
+    mark_sinks(&mut c, p, ox, oy);
     c.rect(ox - 1, oy - 1, nx as i64 + 2, ny as i64 + 2, BLACK);
     // A title wider than the figure is broken into lines in the margin above the map
     // (two fit; the map starts TOP pixels down).
@@ -1119,6 +1198,88 @@ mod tests {
         }
     }
 
+    /// A snapshot with one sink renders a cross of the sink colour centred on the sink's
+    /// pixel, and a circle of radius r_acc; without the sink those pixels are map colours.
+    #[test]
+    fn sinks_are_marked_where_they_are() {
+        use crate::hdf5_snapshot::write_snapshot;
+        use crate::snapshot::{snapshot_with_sinks, SnapshotMeta};
+        use jeans::sinks::{Sink, Sinks};
+        let (gas, b) = jeans::ics::lattice::uniform_box(6, 1.0, 1.0, 0.0, 1, 1.2);
+        let mut sinks = Sinks::default();
+        let sink = Sink {
+            id: 7,
+            pos: [0.3, 0.7, 0.5],
+            vel: [0.0; 3],
+            mass: 1.0,
+            r_acc: 0.1,
+            spin: [0.0; 3],
+            accreted_mass: 0.0,
+            formation_time: 0.0,
+            acc: [0.0; 3],
+            pot: 0.0,
+        };
+        sinks.push(sink);
+        let meta = SnapshotMeta {
+            time: 0.0,
+            boundary: b,
+            kernel: KernelKind::WendlandC2,
+            gamma: 5.0 / 3.0,
+            run_name: "",
+            units: CODE_UNITS,
+            parameters: vec![],
+        };
+        let dir = std::env::temp_dir().join(format!("jeans-render-sink-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let opts = RenderOptions {
+            quantity: Quantity::ColumnDensity,
+            axis: 2,
+            centre: None,
+            width: None,
+            resolution: 100,
+            mu: 2.33,
+            range: None,
+        };
+        let draw = |s: &Sinks, name: &str| {
+            let path = dir.join(name);
+            let snap = snapshot_with_sinks(&gas, &Default::default(), s, &meta);
+            write_snapshot(&path, &snap).unwrap();
+            let frame = load_frame(&path).unwrap();
+            let pic = picture(&frame, &opts);
+            (figure(&pic, None), pic.view)
+        };
+        let (with, view) = draw(&sinks, "with.hdf5");
+        let (without, _) = draw(&Sinks::default(), "without.hdf5");
+        // The periodic unit box in 100 pixels: x = 0.3 is column 30, y = 0.7 row 30 from
+        // the top.
+        assert_eq!(map_pixel(&view, sink.pos), Some((30, 30)));
+        let at = |c: &Canvas, i: i64, j: i64| {
+            c.get((LEFT as i64 + i) as usize, (TOP as i64 + j) as usize)
+        };
+        let r = 10; // r_acc / pixel
+        for (i, j) in [
+            (30, 30),
+            (30 - SINK_ARM, 30),
+            (30 + SINK_ARM, 30),
+            (30, 30 - SINK_ARM),
+            (30, 30 + SINK_ARM),
+            (30 + r, 30),
+            (30, 30 - r),
+            (30 - r, 30),
+        ] {
+            assert_eq!(at(&with, i, j), SINK_COLOUR, "({i}, {j})");
+            assert_ne!(at(&without, i, j), SINK_COLOUR, "({i}, {j})");
+        }
+        // Only the marker changed.
+        let changed = (0..with.pixels.len())
+            .filter(|&k| with.pixels[k] != without.pixels[k])
+            .count();
+        let marker = with.pixels.iter().filter(|&&p| p == SINK_COLOUR).count();
+        assert_eq!(changed, marker);
+        assert!(marker > 4 * SINK_ARM as usize && marker < 200, "{marker}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
     /// Molecular gas at 10 K (mu = 2.33) has the isothermal sound speed
     /// c_s = sqrt(k T / (mu m_H)) = 0.1882 km/s; a monatomic (gamma = 5/3) gas with
     /// u = 3/2 c_s^2 in km/s units must read back as 10 K (1e-3: the four digits of c_s).
@@ -1127,6 +1288,7 @@ mod tests {
     fn temperature_in_physical_units() {
         let mut frame = Frame {
             gas: one_particle(0.1, [0.0; 3]),
+            sinks: vec![],
             time: 0.0,
             periodic: None,
             kernel: KernelKind::WendlandC2,

@@ -6,6 +6,7 @@ use crate::hdf5_snapshot::{
 };
 use jeans::boundary::Boundary;
 use jeans::kernel::{KernelKind, SUPPORT};
+use jeans::sinks::Sinks;
 use jeans::Particles;
 
 /// SWIFT's ratio `gamma_K = H / h_swift` of support radius to its smoothing length
@@ -59,6 +60,18 @@ pub fn gas_snapshot(p: &Particles, meta: &SnapshotMeta) -> Snapshot {
 /// Gas (PartType0) and collisionless particles (PartType1, if any) in one snapshot, each in
 /// ID order, coordinates shifted into one positive box for an open boundary.
 pub fn snapshot(p: &Particles, c: &Particles, meta: &SnapshotMeta) -> Snapshot {
+    snapshot_with_sinks(p, c, &Sinks::default(), meta)
+}
+
+/// [`snapshot`] with sink particles as SWIFT's PartType3 (no group when there are none, so
+/// a sink-free snapshot is byte for byte what [`snapshot`] always wrote). Sinks are in ID
+/// order and count in the open-boundary shift.
+pub fn snapshot_with_sinks(
+    p: &Particles,
+    c: &Particles,
+    sinks: &Sinks,
+    meta: &SnapshotMeta,
+) -> Snapshot {
     let mut order: Vec<usize> = (0..p.len()).collect();
     order.sort_by_key(|&i| p.id[i]);
     let (box_size, shift) = match meta.boundary {
@@ -66,13 +79,13 @@ pub fn snapshot(p: &Particles, c: &Particles, meta: &SnapshotMeta) -> Snapshot {
         Boundary::Open => {
             let mut lo = [f64::INFINITY; 3];
             let mut hi = [f64::NEG_INFINITY; 3];
-            for x in p.pos.iter().chain(&c.pos) {
+            for x in p.pos.iter().chain(&c.pos).chain(&sinks.pos) {
                 for k in 0..3 {
                     lo[k] = lo[k].min(x[k]);
                     hi[k] = hi[k].max(x[k]);
                 }
             }
-            if p.is_empty() && c.is_empty() {
+            if p.is_empty() && c.is_empty() && sinks.is_empty() {
                 ([1.0; 3], [0.0; 3])
             } else {
                 // A margin of 5% of the extent (at least 1 code unit of round-off room).
@@ -189,6 +202,9 @@ pub fn snapshot(p: &Particles, c: &Particles, meta: &SnapshotMeta) -> Snapshot {
             ],
         });
     }
+    if !sinks.is_empty() {
+        groups.push(sink_group(sinks, shift, meta.kernel));
+    }
     Snapshot {
         header: Header {
             time: meta.time,
@@ -208,8 +224,113 @@ pub fn snapshot(p: &Particles, c: &Particles, meta: &SnapshotMeta) -> Snapshot {
     }
 }
 
+/// The PartType3 group: SWIFT's sink datasets (src/sink/*/sink_io.h) where SWIFT has one,
+/// and Jeans's own for what it lacks (docs/snapshots.md).
+fn sink_group(s: &Sinks, shift: [f64; 3], kernel: KernelKind) -> ParticleGroup {
+    let order = s.id_order();
+    let f = |v: &[f64]| DatasetValues::F64(order.iter().map(|&i| v[i]).collect());
+    let f3 = |v: &[[f64; 3]]| DatasetValues::F64x3(order.iter().map(|&i| v[i]).collect());
+    let coords = order
+        .iter()
+        .map(|&i| [0, 1, 2].map(|k| s.pos[i][k] + shift[k]))
+        .collect();
+    let gamma_k = swift_kernel_gamma(kernel);
+    let ds = |name: &str, values, units, description: &str| Dataset {
+        name: name.into(),
+        values,
+        units,
+        description: description.into(),
+    };
+    ParticleGroup {
+        part_type: SINK_PART_TYPE,
+        datasets: vec![
+            ds(
+                "Coordinates",
+                DatasetValues::F64x3(coords),
+                ue(0.0, 1.0, 0.0),
+                "Co-moving positions of the sinks (shifted by Header/Shift for isolated runs)",
+            ),
+            ds(
+                "Velocities",
+                f3(&s.vel),
+                ue(0.0, 1.0, -1.0),
+                "Peculiar velocities of the sinks",
+            ),
+            ds(
+                "Masses",
+                f(&s.mass),
+                ue(1.0, 0.0, 0.0),
+                "Dynamical masses of the sinks",
+            ),
+            ds(
+                "ParticleIDs",
+                DatasetValues::U64(order.iter().map(|&i| s.id[i]).collect()),
+                ue(0.0, 0.0, 0.0),
+                "Unique IDs of the sinks",
+            ),
+            ds(
+                "SmoothingLengths",
+                DatasetValues::F64(order.iter().map(|&i| s.r_acc[i] / gamma_k).collect()),
+                ue(0.0, 1.0, 0.0),
+                "Accretion radius / gamma_K (SWIFT's h of a sink with a fixed cut-off radius)",
+            ),
+            ds(
+                "AccretionRadii",
+                f(&s.r_acc),
+                ue(0.0, 1.0, 0.0),
+                "Accretion radii r_acc of the sinks (Jeans)",
+            ),
+            ds(
+                "SwallowedAngularMomentum",
+                f3(&s.spin),
+                ue(1.0, 2.0, -1.0),
+                "Angular momentum about the sink of the gas it swallowed",
+            ),
+            ds(
+                "BirthTimes",
+                f(&s.formation_time),
+                ue(0.0, 0.0, 1.0),
+                "Times at which the sinks were born",
+            ),
+            ds(
+                "AccretedMasses",
+                f(&s.accreted_mass),
+                ue(1.0, 0.0, 0.0),
+                "Gas mass taken in, the group the sink formed from included (Jeans)",
+            ),
+            ds(
+                "Accelerations",
+                f3(&s.acc),
+                ue(0.0, 1.0, -2.0),
+                "Accelerations of the sinks",
+            ),
+            ds(
+                "Potentials",
+                f(&s.pot),
+                ue(0.0, 2.0, -2.0),
+                "Gravitational potentials at the sinks",
+            ),
+        ],
+    }
+}
+
+/// SWIFT's particle type of sinks (`swift_type_sink`, src/part_type.h).
+pub const SINK_PART_TYPE: usize = 3;
+
+/// What a snapshot file holds, in Jeans's variables.
+#[derive(Clone, Debug)]
+pub struct SnapshotParticles {
+    pub gas: Particles,
+    pub collisionless: Particles,
+    /// PartType3, in file (ID) order; empty when the file has none.
+    pub sinks: Sinks,
+    pub boundary: Boundary,
+    pub time: f64,
+}
+
 /// Gas (PartType0) and collisionless (PartType1) particles from one file; either group may
-/// be absent, not both. Coordinates of an isolated run are shifted back by `Header/Shift`.
+/// be absent, not both (a file of sinks alone is read too), and sinks (PartType3, see
+/// [`sinks_from_group`]). Coordinates of an isolated run are shifted back by `Header/Shift`.
 /// In each group `Coordinates` and `Masses` are required; `Velocities`, `ParticleIDs`,
 /// `SmoothingLengths` (SWIFT convention, converted with the file's kernel) and
 /// `InternalEnergies` are optional (zero, 0..N, from k nearest neighbours, zero). Every bad
@@ -217,7 +338,7 @@ pub fn snapshot(p: &Particles, c: &Particles, meta: &SnapshotMeta) -> Snapshot {
 pub fn particles_from_file(
     path: &std::path::Path,
     kernel: KernelKind,
-) -> Result<(Particles, Particles, Boundary, f64), String> {
+) -> Result<SnapshotParticles, String> {
     let snap = crate::hdf5_snapshot::read_snapshot(path).map_err(|e| e.to_string())?;
     particles_from_snapshot(&snap, path, kernel)
 }
@@ -227,7 +348,7 @@ pub fn particles_from_snapshot(
     snap: &Snapshot,
     path: &std::path::Path,
     kernel: KernelKind,
-) -> Result<(Particles, Particles, Boundary, f64), String> {
+) -> Result<SnapshotParticles, String> {
     let group = |pt: usize| -> Result<Particles, String> {
         match snap.groups.iter().find(|g| g.part_type == pt) {
             Some(g) => group_particles(snap, g, path, kernel),
@@ -235,9 +356,13 @@ pub fn particles_from_snapshot(
         }
     };
     let (gas, collisionless) = (group(0)?, group(1)?);
-    if gas.is_empty() && collisionless.is_empty() {
+    let sinks = match snap.groups.iter().find(|g| g.part_type == SINK_PART_TYPE) {
+        Some(g) => sinks_from_group(snap, g, path, kernel)?,
+        None => Sinks::default(),
+    };
+    if gas.is_empty() && collisionless.is_empty() && sinks.is_empty() {
         return Err(format!(
-            "{}: no gas (/PartType0) or collisionless (/PartType1) particles",
+            "{}: no gas (/PartType0), collisionless (/PartType1) or sink (/PartType3) particles",
             path.display()
         ));
     }
@@ -246,7 +371,173 @@ pub fn particles_from_snapshot(
     } else {
         Boundary::Open
     };
-    Ok((gas, collisionless, boundary, snap.header.time))
+    Ok(SnapshotParticles {
+        gas,
+        collisionless,
+        sinks,
+        boundary,
+        time: snap.header.time,
+    })
+}
+
+/// The sinks of a Jeans (or SWIFT) snapshot's PartType3. `Coordinates` and `Masses` are
+/// required, as for gas; `Velocities` and `ParticleIDs` default as for gas; the accretion
+/// radius is `AccretionRadii`, else SWIFT's `SmoothingLengths` times gamma_K of the file's
+/// kernel (else `kernel`'s), else 0; `SwallowedAngularMomentum`, `BirthTimes`, `AccretedMasses`,
+/// `Accelerations` and `Potentials` default to 0. Bad values: [`check_sinks`].
+pub fn sinks_from_group(
+    snap: &Snapshot,
+    g: &ParticleGroup,
+    path: &std::path::Path,
+    kernel: KernelKind,
+) -> Result<Sinks, String> {
+    let where_ = path.display();
+    let pt = g.part_type;
+    let find = |name: &str| g.datasets.iter().find(|d| d.name == name);
+    let vec3 = |name: &str| -> Result<Option<Vec<[f64; 3]>>, String> {
+        match find(name).map(|d| &d.values) {
+            None => Ok(None),
+            Some(DatasetValues::F64x3(v)) => Ok(Some(v.clone())),
+            Some(_) => Err(format!(
+                "{where_}: /PartType{pt}/{name} must be an N x 3 float dataset"
+            )),
+        }
+    };
+    let scalar = |name: &str| -> Result<Option<Vec<f64>>, String> {
+        match find(name).map(|d| &d.values) {
+            None => Ok(None),
+            Some(DatasetValues::F64(v)) => Ok(Some(v.clone())),
+            Some(_) => Err(format!(
+                "{where_}: /PartType{pt}/{name} must be a 1-D float dataset"
+            )),
+        }
+    };
+    let mut pos = vec3("Coordinates")?
+        .ok_or_else(|| format!("{where_}: missing dataset /PartType{pt}/Coordinates"))?;
+    let n = pos.len();
+    let mass = scalar("Masses")?
+        .ok_or_else(|| format!("{where_}: missing dataset /PartType{pt}/Masses"))?;
+    let id = match find("ParticleIDs").map(|d| &d.values) {
+        Some(DatasetValues::U64(v)) => v.clone(),
+        Some(_) => {
+            return Err(format!(
+                "{where_}: /PartType{pt}/ParticleIDs must be integers"
+            ))
+        }
+        None => (0..n as u64).collect(),
+    };
+    let mut names = SINK_DATASETS;
+    let r_acc = match scalar("AccretionRadii")? {
+        Some(r) => r,
+        None => {
+            names[4] = "SmoothingLengths";
+            let file_kernel = KernelKind::from_name(&snap.header.kernel_name).unwrap_or(kernel);
+            let gamma_k = swift_kernel_gamma(file_kernel);
+            scalar("SmoothingLengths")?
+                .map(|h| h.into_iter().map(|h| h * gamma_k).collect())
+                .unwrap_or_else(|| vec![0.0; n])
+        }
+    };
+    if !snap.header.periodic {
+        let s = snap.header.coordinate_offset;
+        for x in pos.iter_mut() {
+            *x = [x[0] - s[0], x[1] - s[1], x[2] - s[2]];
+        }
+    }
+    let zero3 = || vec![[0.0; 3]; n];
+    let zero = || vec![0.0; n];
+    let sinks = Sinks {
+        id,
+        pos,
+        vel: vec3("Velocities")?.unwrap_or_else(zero3),
+        mass,
+        r_acc,
+        spin: vec3("SwallowedAngularMomentum")?.unwrap_or_else(zero3),
+        accreted_mass: scalar("AccretedMasses")?.unwrap_or_else(zero),
+        formation_time: scalar("BirthTimes")?.unwrap_or_else(zero),
+        acc: vec3("Accelerations")?.unwrap_or_else(zero3),
+        pot: scalar("Potentials")?.unwrap_or_else(zero),
+    };
+    check_sinks(&where_.to_string(), pt, &sinks, names)?;
+    Ok(sinks)
+}
+
+/// Dataset names of the [`Sinks`] fields, in the order [`check_sinks`] takes them: id,
+/// position, velocity, mass, r_acc, spin, accreted mass, formation time, acc, pot.
+pub(crate) const SINK_DATASETS: [&str; 10] = [
+    "ParticleIDs",
+    "Coordinates",
+    "Velocities",
+    "Masses",
+    "AccretionRadii",
+    "SwallowedAngularMomentum",
+    "AccretedMasses",
+    "BirthTimes",
+    "Accelerations",
+    "Potentials",
+];
+
+/// Refuses sinks whose fields do not all have one entry per sink, non-finite values, a mass
+/// <= 0 or a negative accretion radius or accreted mass, naming the file, the dataset
+/// (`names`, in [`SINK_DATASETS`] order), the sink and the value.
+pub(crate) fn check_sinks(
+    file: &str,
+    pt: usize,
+    s: &Sinks,
+    names: [&str; 10],
+) -> Result<(), String> {
+    let n = s.pos.len();
+    let lens = [
+        s.id.len(),
+        n,
+        s.vel.len(),
+        s.mass.len(),
+        s.r_acc.len(),
+        s.spin.len(),
+        s.accreted_mass.len(),
+        s.formation_time.len(),
+        s.acc.len(),
+        s.pot.len(),
+    ];
+    if let Some(k) = (0..10).find(|&k| lens[k] != n) {
+        return Err(format!(
+            "{file}: /PartType{pt}/{} has {} entries for {n} coordinates",
+            names[k], lens[k]
+        ));
+    }
+    let bad = |k: usize, i: usize, value: String, why: &str| {
+        Err(format!(
+            "{file}: /PartType{pt}/{} of sink {} (index {i}) = {value}: {why}",
+            names[k], s.id[i]
+        ))
+    };
+    let finite3 = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
+    for i in 0..n {
+        for (k, v) in [
+            (1, &s.pos[i]),
+            (2, &s.vel[i]),
+            (5, &s.spin[i]),
+            (8, &s.acc[i]),
+        ] {
+            if !finite3(v) {
+                return bad(k, i, format!("{v:?}"), "must be finite");
+            }
+        }
+        if !(s.mass[i].is_finite() && s.mass[i] > 0.0) {
+            return bad(3, i, format!("{}", s.mass[i]), "must be finite and > 0");
+        }
+        for (k, v) in [(4, s.r_acc[i]), (6, s.accreted_mass[i])] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(k, i, format!("{v}"), "must be finite and >= 0");
+            }
+        }
+        for (k, v) in [(7, s.formation_time[i]), (9, s.pot[i])] {
+            if !v.is_finite() {
+                return bad(k, i, format!("{v}"), "must be finite");
+            }
+        }
+    }
+    Ok(())
 }
 
 fn group_particles(

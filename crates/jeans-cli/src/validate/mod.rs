@@ -352,6 +352,7 @@ fn render_column_density(
             h: p.h.clone(),
             u: p.u.clone(),
         },
+        sinks: vec![],
         time: sim.time,
         periodic: None,
         kernel: sim.config.kernel,
