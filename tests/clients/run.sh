@@ -2,7 +2,8 @@
 # Three-client test: small real `jeans run`s (a periodic Sod tube; the isolated, self-
 # gravitating collapse; initial conditions in GADGET and SWIFT layout written with h5py),
 # then yt, swiftsimio and pynbody must each read the particle count, total mass, maximum
-# density and time that h5py reads from the datasets and the run logged.
+# density and time that h5py reads from the datasets and the run logged; and a snapshot
+# with sinks (PartType3), whose sinks each must read (sinks.py).
 #
 # Python: $JEANS_CLIENTS_VENV (default target/clients-venv, created by setup_venv.sh when
 # absent). Output: $JEANS_CLIENTS_OUT (default target/clients-test), kept for inspection.
@@ -16,7 +17,7 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 py="$venv/bin/python"
 (cd "$root" && cargo build --release --quiet --bin jeans)
-jeans="$root/target/release/jeans"
+jeans="${CARGO_TARGET_DIR:-$root/target}/release/jeans"
 rm -rf "$out"
 mkdir -p "$out"
 passed=0
@@ -60,6 +61,18 @@ for kind in gadget swift; do
             "$out/ic_$kind/ic.hdf5" "$out/ic_$kind/run/snapshot_0000.hdf5"
     fi
 done
+# Sinks (PartType3): no jeans command makes them yet, so a test of jeans-io writes the file
+# (gas, collisionless particles and 3 sinks); jeans info must list them.
+mkdir -p "$out/sinks"
+if (cd "$root" && JEANS_SINK_SNAPSHOT="$out/sinks/sinks.hdf5" cargo test --release --quiet \
+    -p jeans-io --test sink_snapshot -- --ignored write_client_snapshot > "$out/sinks/write.log" 2>&1); then
+    check "sinks: jeans info lists them" grep -q "^  number: 3$" <("$jeans" info "$out/sinks/sinks.hdf5")
+    check "sinks: clients" "$py" "$here/sinks.py" "$out/sinks/sinks.hdf5"
+else
+    cat "$out/sinks/write.log"
+    echo "FAILED: sinks: writing the snapshot"
+    failed=$((failed + 1))
+fi
 echo "client test: $(($(date +%s) - start)) s, output in $out"
 echo "clients: $passed passed, $failed failed"
 [ "$failed" -eq 0 ]

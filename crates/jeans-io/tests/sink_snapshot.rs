@@ -324,6 +324,9 @@ fn assert_one_line(e: &str, path: &Path, needles: &[&str]) {
     }
 }
 
+/// Changes a dataset's values.
+type Spoiler = dyn Fn(&mut DatasetValues);
+
 #[test]
 fn bad_sink_data_is_one_clear_line() {
     let gas = particles(20, 0.3, 0);
@@ -333,7 +336,7 @@ fn bad_sink_data_is_one_clear_line() {
         &sinks(3, 0.8),
         &meta(Boundary::Periodic([1.0; 3])),
     );
-    let spoil = |name: &str, f: &dyn Fn(&mut DatasetValues)| -> (PathBuf, String, String) {
+    let spoil = |name: &str, f: &Spoiler| -> (PathBuf, String, String) {
         let mut s = good.clone();
         let g = s.groups.iter_mut().find(|g| g.part_type == 3).unwrap();
         match g.datasets.iter_mut().find(|d| d.name == name) {
@@ -347,7 +350,7 @@ fn bad_sink_data_is_one_clear_line() {
         (path, a, b)
     };
     // Sinks are stored in ID order: 8980, 8990, 9000.
-    let cases: [(&str, &dyn Fn(&mut DatasetValues), &[&str]); 4] = [
+    let cases: [(&str, &Spoiler, &[&str]); 4] = [
         (
             "Masses",
             &|v| {
