@@ -12,7 +12,7 @@ use jeans::kernel::KernelKind;
 use jeans_io::hdf5_snapshot::{read_raw, read_snapshot, write_snapshot, SnapshotError};
 use jeans_io::initial_conditions::{read_initial_conditions, BoundaryChoice, IcOptions};
 use jeans_io::params::RunParams;
-use jeans_io::snapshot::{particles_from_file, snapshot, SnapshotMeta, CODE_UNITS};
+use jeans_io::snapshot::{particles_from_file, snapshot_with_sinks, SnapshotMeta, CODE_UNITS};
 use std::cell::RefCell;
 use std::panic::{self, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
@@ -122,7 +122,8 @@ impl Drop for Scratch {
     }
 }
 
-/// A small valid snapshot with gas and collisionless particles, as `jeans run` writes it.
+/// A small valid snapshot with gas, collisionless particles and two sinks, as `jeans run`
+/// writes it.
 fn valid_snapshot(path: &Path) {
     let (mut gas, boundary) = jeans::ics::lattice::uniform_box(3, 1.0, 1.0, 0.2, 5, 1.3);
     gas.u = vec![1.0; gas.len()];
@@ -139,7 +140,13 @@ fn valid_snapshot(path: &Path) {
         units: CODE_UNITS,
         parameters: vec![("time:t_end".into(), "1.0".into())],
     };
-    write_snapshot(path, &snapshot(&gas, &dm, &meta)).unwrap();
+    let mut sinks = jeans::sinks::Sinks::with_len(2);
+    sinks.id = vec![2000, 2001];
+    sinks.pos = vec![[0.25, 0.5, 0.75], [0.5, 0.5, 0.5]];
+    sinks.mass = vec![0.5, 0.25];
+    sinks.r_acc = vec![0.05, 0.1];
+    sinks.formation_time = vec![0.1, 0.2];
+    write_snapshot(path, &snapshot_with_sinks(&gas, &dm, &sinks, &meta)).unwrap();
 }
 
 /// Every reader of an HDF5 file on the same bytes; returns how many succeeded and how many
