@@ -43,7 +43,8 @@ pub fn ic(
         params.initial_conditions.kind = gas.name().into();
         params.validate("", "jeans ic").map_err(|e| e.to_string())?;
         let config = crate::run::sph_config(&params)?;
-        let (p, _, b, _) = crate::run::initial_conditions(&params, &config, Path::new("."))?;
+        let state = crate::run::initial_conditions(&params, &config, Path::new("."))?;
+        let (p, b) = (state.gas, state.boundary);
         kernel = config.kernel;
         gamma = config.eos.gamma();
         (p, b, 0)

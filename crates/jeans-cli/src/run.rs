@@ -160,16 +160,32 @@ fn problem_kind(params: &RunParams) -> Result<Kind, String> {
     })
 }
 
+/// The t = 0 state of a run: gas, collisionless particles, sinks (from a file only), the
+/// boundary and the exact reference.
+pub struct InitialState {
+    pub gas: Particles,
+    pub collisionless: Particles,
+    pub sinks: Sinks,
+    pub boundary: Boundary,
+    pub reference: Reference,
+}
+
 pub fn initial_conditions(
     params: &RunParams,
     config: &SphConfig,
     base: &Path,
-) -> Result<(Particles, Particles, Boundary, Reference), String> {
+) -> Result<InitialState, String> {
     let ic = &params.initial_conditions;
     let setup = setup_params(params, config)?;
     let kind = problem_kind(params)?;
     if let Some(s) = jeans::problems::set_up(kind, &setup) {
-        return Ok((s.gas, Particles::default(), s.boundary, s.reference));
+        return Ok(InitialState {
+            gas: s.gas,
+            collisionless: Particles::default(),
+            sinks: Sinks::default(),
+            boundary: s.boundary,
+            reference: s.reference,
+        });
     }
     use jeans_io::initial_conditions::{read_initial_conditions, BoundaryChoice, IcOptions};
     let path = base.join(&ic.file);
@@ -195,11 +211,12 @@ pub fn initial_conditions(
         Boundary::Periodic(b) => format!("periodic box {b:?}"),
     };
     eprintln!(
-        "jeans: initial conditions {} ({} layout): {} gas, {} collisionless particles, {place}",
+        "jeans: initial conditions {} ({} layout): {} gas, {} collisionless particles, {} sinks, {place}",
         path.display(),
         read.format.name(),
         p.len(),
         read.collisionless.len(),
+        read.sinks.len(),
     );
     for note in &read.notes {
         eprintln!("jeans: initial conditions: {note}");
@@ -221,7 +238,34 @@ pub fn initial_conditions(
     } else {
         p.u.iter_mut().for_each(|u| *u = 0.0);
     }
-    Ok((p, read.collisionless, read.boundary, Reference::None))
+    let mut sinks = read.sinks;
+    if !sinks.is_empty() {
+        if !params.sinks.enabled {
+            return Err(format!(
+                "{}: the initial conditions hold {} sinks (PartType3): set [sinks] enabled = true",
+                path.display(),
+                sinks.len()
+            ));
+        }
+        // Files without an accretion radius (GADGET layout) take [sinks] r_acc.
+        let unset = sinks.r_acc.iter().filter(|&&r| !(r > 0.0)).count();
+        if unset > 0 {
+            eprintln!(
+                "jeans: initial conditions: {unset} sinks without an accretion radius take [sinks] r_acc = {}",
+                params.sinks.r_acc
+            );
+            for r in sinks.r_acc.iter_mut().filter(|r| !(**r > 0.0)) {
+                *r = params.sinks.r_acc;
+            }
+        }
+    }
+    Ok(InitialState {
+        gas: p,
+        collisionless: read.collisionless,
+        sinks,
+        boundary: read.boundary,
+        reference: Reference::None,
+    })
 }
 
 /// The reference of a resumed run, without building its initial conditions again.
@@ -281,8 +325,13 @@ fn start_fresh(
     base: &Path,
 ) -> Result<(Simulation, Snapshots, Log, f64, Reference), String> {
     let config = sph_config(params)?;
-    let (particles, collisionless, boundary, reference) =
-        initial_conditions(params, &config, base)?;
+    let InitialState {
+        gas: particles,
+        collisionless,
+        sinks,
+        boundary,
+        reference,
+    } = initial_conditions(params, &config, base)?;
     if !collisionless.is_empty() && !params.gravity.enabled {
         return Err(format!("the initial conditions hold {} collisionless particles (PartType1), which move by gravity alone: set [gravity] enabled = true", collisionless.len()));
     }
@@ -305,7 +354,7 @@ fn start_fresh(
     }
     .map_err(|e| e.to_string())?;
     if let Some(sp) = sink_params(params) {
-        sim.enable_sinks(Sinks::default(), sp)
+        sim.enable_sinks(sinks, sp)
             .map_err(|e| format!("[sinks]: {e}"))?;
     }
     let mut snapshots = Snapshots::new(params, out_dir);
@@ -337,6 +386,8 @@ fn start_resumed(
     )
     .map_err(|e| format!("{source}: {e}"))?;
     sim.sink_params = sink_params(params);
+    sim.sinks = ck.sinks.into_owned();
+    sim.accreted = ck.accreted;
     let log = Log::resume(out_dir, &ck.logs, ck.step)?;
     write_used_parameters(params, out_dir)?;
     eprintln!(
@@ -391,6 +442,8 @@ fn save_checkpoint(
         boundary: sim.boundary,
         gas: Cow::Borrowed(&sim.particles),
         collisionless: Cow::Borrowed(&sim.collisionless),
+        sinks: Cow::Borrowed(&sim.sinks),
+        accreted: sim.accreted,
         timers: sim.timers,
         last_density: sim.last_density,
         snapshot_count: snapshots.count as u64,
@@ -666,7 +719,12 @@ impl Snapshots {
         };
         write_snapshot(
             &path,
-            &jeans_io::snapshot::snapshot(&sim.particles, &sim.collisionless, &meta),
+            &jeans_io::snapshot::snapshot_with_sinks(
+                &sim.particles,
+                &sim.collisionless,
+                &sim.sinks,
+                &meta,
+            ),
         )
         .map_err(|e| format!("cannot write snapshot: {e}"))?;
         self.count += 1;
