@@ -411,3 +411,54 @@ fn more_bad_parameter_files() {
     assert!(!dir.join("never").exists(), "a refused run made its folder");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Nonsense `[sinks]` settings: one line each naming the key and the value.
+#[test]
+fn bad_sink_parameters_are_refused() {
+    let dir = scratch("bad-sinks");
+    let base = "[initial_conditions]\nkind = \"collapse\"\nresolution = 16\n[gravity]\nenabled = true\n[sinks]\nenabled = true\n";
+    let cases: [(&str, &[&str]); 6] = [
+        (
+            "r_acc = 0.05\n",
+            &["[sinks] rho_create", "must be finite and > 0"],
+        ),
+        (
+            "rho_create = 100.0\nr_acc = -0.1\n",
+            &["[sinks] r_acc = -0.1"],
+        ),
+        (
+            "rho_create = 100.0\nr_acc = 0.05\nf_acc = 1.5\n",
+            &["[sinks] f_acc = 1.5", "(0, 1]"],
+        ),
+        (
+            "rho_create = 100.0\nr_acc = 0.05\n[time]\nbins = 4\n",
+            &["[sinks] enabled", "bins = 4"],
+        ),
+        (
+            "rho_create = 0.01\nr_acc = 0.05\n",
+            &["rho_create = 0.01", "initial maximum gas density"],
+        ),
+        (
+            "rho_create = 100.0\nr_acc = 0.05\nsoftening = nan\n",
+            &["[sinks] softening"],
+        ),
+    ];
+    for (k, (extra, needles)) in cases.iter().enumerate() {
+        let params = write_file(&dir, &format!("p{k}.toml"), format!("{base}{extra}"));
+        let out = dir.join(format!("out{k}"));
+        let line = fails(&["run", s(&params), "--output", s(&out)], needles);
+        assert_eq!(line.lines().count(), 1, "{line}");
+    }
+    // Sinks without gravity.
+    let params = write_file(
+        &dir,
+        "nograv.toml",
+        base.replace("enabled = true\n[sinks]", "enabled = false\n[sinks]")
+            + "rho_create = 100.0\nr_acc = 0.05\n",
+    );
+    fails(
+        &["run", s(&params), "--output", s(&dir.join("o"))],
+        &["[sinks] enabled", "[gravity] enabled = true"],
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -364,3 +364,51 @@ fn extended_collisionless_run_matches_the_uninterrupted_one() {
     assert_eq!(csv_without_wall(&full), csv_without_wall(&ext));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The BB79 cloud, cold (c_s = 0.1), with sinks: it collapses to a binary of two sinks by
+/// t = 1.25 (80 steps at 2135 particles). Stopped by max_steps before the sinks form and
+/// after, and resumed to the end: the last snapshot (sinks in PartType3), log.csv and
+/// sinks.csv are those of the uninterrupted run, bit for bit (the stopped run writes one
+/// snapshot more, where it stopped).
+#[test]
+fn run_with_sinks_resumes_bit_identically() {
+    let dir = scratch("sinks");
+    let text = "[simulation]\nthreads = 2\n[initial_conditions]\nkind = \"collapse\"\nresolution = 16\n[hydro]\neos = \"isothermal\"\nsound_speed = 0.1\n[gravity]\nenabled = true\nadaptive_softening = true\n[sinks]\nenabled = true\nrho_create = 100.0\nr_acc = 0.05\nsoftening = 0.01\nsink_sink_softening = 0.01\n[time]\nt_end = 1.25\n[output]\nsnapshot_interval = 0.25\n";
+    let params = write_file(&dir, "run.toml", text);
+    let full = dir.join("full");
+    run_ok(&params, &full);
+    let ck = read_checkpoint(&full.join(CHECKPOINT_FILE)).unwrap();
+    assert!(ck.sinks.len() >= 2, "{} sinks at the end", ck.sinks.len());
+    let sinks_csv = |d: &Path| std::fs::read_to_string(d.join("sinks.csv")).unwrap();
+    for stop in [40, ck.step - 3] {
+        let short = write_file(
+            &dir,
+            "short.toml",
+            text.replace("t_end = 1.25", &format!("t_end = 1.25\nmax_steps = {stop}")),
+        );
+        let ext = dir.join(format!("ext{stop}"));
+        run_ok(&short, &ext);
+        jeans_ok(&["run", s(&params), "--resume", s(&ext)]);
+        let last = |d: &Path| {
+            jeans_io::hdf5_snapshot::read_snapshot(&d.join(snapshot_names(d).last().unwrap()))
+                .unwrap()
+        };
+        let (a, b) = (last(&full), last(&ext));
+        assert_eq!(b.header.time, a.header.time);
+        assert!(
+            a.groups.iter().any(|g| g.part_type == 3),
+            "no sinks written"
+        );
+        assert!(
+            a.groups == b.groups,
+            "the particles differ at the end, stopped at {stop}"
+        );
+        assert_eq!(csv_without_wall(&full), csv_without_wall(&ext));
+        assert_eq!(
+            sinks_csv(&full),
+            sinks_csv(&ext),
+            "sinks.csv, stopped at {stop}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
