@@ -1,6 +1,7 @@
 //! The `jeans` program: `run`, `bench`, `render`, `plot`, `info`.
 
 mod bench;
+mod eta;
 mod forces;
 mod ic;
 mod render;

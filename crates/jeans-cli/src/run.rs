@@ -487,8 +487,9 @@ fn drive(
         }
     };
     let wall = || wall_before + wall0.elapsed().as_secs_f64();
-    let (step0, time0) = (sim.step, sim.time);
+    let step0 = sim.step;
     let loop_start = Instant::now();
+    let mut eta_clock = crate::eta::EtaClock::new(0.0, sim.time);
     let mut schedule = crate::restart::Schedule::new(params);
 
     let t_end = params.time.t_end;
@@ -539,11 +540,8 @@ fn drive(
             snapshots.write(&sim)?;
             next_output = (next_output + interval).min(t_end);
         }
-        let eta = eta_text(
-            sim.time - time0,
-            t_end - sim.time,
-            loop_start.elapsed().as_secs_f64(),
-        );
+        eta_clock.record(loop_start.elapsed().as_secs_f64(), sim.time);
+        let eta = duration_text(eta_clock.seconds_left(t_end));
         bar.set_position(bar_position(sim.time, t_end));
         bar.set_message(format!(
             "t = {:.4} / {t_end}  step {}  dt = {:.2e}  ETA {eta}",
@@ -609,7 +607,12 @@ fn eta_seconds(simulated: f64, left: f64, wall: f64) -> Option<f64> {
 
 /// [`eta_seconds`] as a person reads it ("unknown" before any time has passed).
 pub(crate) fn eta_text(simulated: f64, left: f64, wall: f64) -> String {
-    eta_seconds(simulated, left, wall)
+    duration_text(eta_seconds(simulated, left, wall))
+}
+
+/// Seconds as a person reads them, "unknown" for None.
+fn duration_text(seconds: Option<f64>) -> String {
+    seconds
         .and_then(|s| Duration::try_from_secs_f64(s).ok())
         .map(|d| HumanDuration(d).to_string())
         .unwrap_or_else(|| "unknown".into())
