@@ -162,7 +162,7 @@ fn main() {
         // Mutual M2L on reduced coefficients: source multipoles with n_z <= 1 (the others
         // folded in by the trace identity of D) and no dipole (zero about the centre of
         // mass); local coefficients with k_z <= 1 only (the rest follow from harmonicity).
-        // The one-sided kernels (`m2l_into_a/b_reduced`, for a pair with sinks on one side
+        // The one-sided kernels (`m2l_into_a/b_reduced`, for a pair with targets on one side
         // only) are the mutual kernel's statements for their side, so the same bits.
         let (mut lines_a, mut lines_b) = (Vec::new(), Vec::new());
         for &ek in &e {
@@ -339,7 +339,7 @@ fn main() {
     }
     // M2P + P2L of `LANES` particles (lane l at `z_B + r[.][l]`, G m = `gm`) with one cell B:
     // returns each particle's [phi, a_x, a_y, a_z] and adds each lane's P2L to `lb`. Its
-    // halves alone, for a side without sinks: `m2p_only_batch` (no P2L) and `p2l_batch`
+    // halves alone, for a side without targets: `m2p_only_batch` (no P2L) and `p2l_batch`
     // (no M2P), the same statements, so the same bits.
     for p in 1..=MAX_ORDER {
         let e = exps(p);

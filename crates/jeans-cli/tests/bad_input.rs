@@ -432,7 +432,7 @@ fn bad_sink_parameters_are_refused() {
         ),
         (
             "rho_create = 100.0\nr_acc = 0.05\n[time]\nbins = 4\n",
-            &["[sinks] enabled", "bins = 4"],
+            &["[sinks]", "individual time steps", "bins = 4"],
         ),
         (
             "rho_create = 0.01\nr_acc = 0.05\n",

@@ -944,18 +944,12 @@ impl RunParams {
                     "in [0, 1)",
                 ),
             ),
-            ("sinks", "enabled", {
-                if sk.enabled && !gr.enabled {
-                    Some("needs [gravity] enabled = true".to_owned())
-                } else if sk.enabled && t.bins > 0 {
-                    Some(format!(
-                        "with [time] bins = {} is not implemented yet: use bins = 0",
-                        t.bins
-                    ))
-                } else {
-                    None
-                }
-            }),
+            // (Sinks with [time] bins > 0 are refused when the run starts.)
+            (
+                "sinks",
+                "enabled",
+                (sk.enabled && !gr.enabled).then(|| "needs [gravity] enabled = true".to_owned()),
+            ),
             (
                 "sinks",
                 "rho_create",
@@ -1527,6 +1521,15 @@ adaptive_softening = true
 order = 3
 theta = 0.6
 tolerance = 0.001
+
+[sinks]
+enabled = true
+rho_create = 1e6
+r_acc = 0.02
+r_crit = 0.04
+f_acc = 0.5
+softening = 0.01
+sink_sink_softening = 0.005
 
 [tree]
 leaf_size = 16

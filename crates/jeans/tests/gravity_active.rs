@@ -1,4 +1,4 @@
-//! FMM gravity at a subset of sink particles (`fmm_gravity_active`, the active particles of
+//! FMM gravity at a subset of target particles (`fmm_gravity_active`, the active particles of
 //! individual time steps) against the solve for every particle (`fmm_gravity`).
 
 use jeans::boundary::Boundary;
@@ -84,9 +84,9 @@ impl Model {
     }
 }
 
-/// The sinks' accelerations and potentials equal the full solve's bit for bit; the other
+/// The targets' accelerations and potentials equal the full solve's bit for bit; the other
 /// particles' are zero.
-fn assert_same_at_sinks(full: &GravityResult, part: &GravityResult, mask: &[bool], what: &str) {
+fn assert_same_at_targets(full: &GravityResult, part: &GravityResult, mask: &[bool], what: &str) {
     assert_eq!(part.acc.len(), mask.len());
     assert_eq!(part.pot.len(), mask.len());
     for (i, &m) in mask.iter().enumerate() {
@@ -108,8 +108,8 @@ fn assert_same_at_sinks(full: &GravityResult, part: &GravityResult, mask: &[bool
                 full.pot[i]
             );
         } else {
-            assert_eq!(part.acc[i], [0.0; 3], "{what}: particle {i} is no sink");
-            assert_eq!(part.pot[i], 0.0, "{what}: particle {i} is no sink");
+            assert_eq!(part.acc[i], [0.0; 3], "{what}: particle {i} is no target");
+            assert_eq!(part.pot[i], 0.0, "{what}: particle {i} is no target");
         }
     }
 }
@@ -122,61 +122,61 @@ fn ratios(part: &GravityResult, full: &GravityResult) -> (f64, f64, f64) {
     )
 }
 
-/// Random 1% and 30% of a Plummer sphere of 2e4 as sinks: the same bits as the full solve
-/// at the sinks, zero elsewhere, and less work at 1%. Measured (p = 5, theta 0.55, FMM
+/// Random 1% and 30% of a Plummer sphere of 2e4 as targets: the same bits as the full solve
+/// at the targets, zero elsewhere, and less work at 1%. Measured (p = 5, theta 0.55, FMM
 /// leaves of 32): M2L, M2P and P2P at 0.54, 0.52 and 0.021 of the full solve's counts for
-/// 1%, 1.00, 1.00 and 0.60 for 30%. The cell-cell counts stay high for scattered sinks:
+/// 1%, 1.00, 1.00 and 0.60 for 30%. The cell-cell counts stay high for scattered targets:
 /// about a fifth of the leaves hold one at 1%, and a cell pair is needed when either cell
-/// does (clustered sinks, below, are cheap). ~1 s.
+/// does (clustered targets, below, are cheap). ~1 s.
 #[test]
-fn random_sinks_equal_the_full_solve() {
+fn random_targets_equal_the_full_solve() {
     let m = Model::plummer(20_000, 3);
     let params = GravityParams::default();
     let full = m.full(&params);
     for (f, seed) in [(0.01, 11), (0.3, 12)] {
         let mask = m.random_mask(f, seed);
         let part = m.active(&params, &mask);
-        assert_same_at_sinks(&full, &part, &mask, &format!("random {f}"));
+        assert_same_at_targets(&full, &part, &mask, &format!("random {f}"));
         let (m2l, m2p, p2p) = ratios(&part, &full);
         println!("random {f}: M2L {m2l:.3}, M2P {m2p:.3}, P2P {p2p:.3} of the full solve's");
         assert!(m2l <= 1.0 && m2p <= 1.0 && p2p <= 1.0);
         if f == 0.01 {
             assert!(
                 p2p < 0.2,
-                "P2P pairs at 1% sinks: {p2p} of the full solve's"
+                "P2P pairs at 1% targets: {p2p} of the full solve's"
             );
-            assert!(m2p < 0.7, "M2P at 1% sinks: {m2p} of the full solve's");
-            assert!(m2l < 0.7, "M2L at 1% sinks: {m2l} of the full solve's");
+            assert!(m2p < 0.7, "M2P at 1% targets: {m2p} of the full solve's");
+            assert!(m2l < 0.7, "M2L at 1% targets: {m2l} of the full solve's");
         }
     }
 }
 
-/// One whole subtree of ~1% of the particles as sinks (clustered, as the short time steps of
+/// One whole subtree of ~1% of the particles as targets (clustered, as the short time steps of
 /// a dense region are): the same bits, and little work. Measured: M2L, M2P and P2P at
 /// 0.026, 0.020 and 0.025 of the full solve's counts (a subtree of 227 particles). ~0.5 s.
 #[test]
-fn a_subtree_of_sinks_equals_the_full_solve() {
+fn a_subtree_of_targets_equals_the_full_solve() {
     let m = Model::plummer(20_000, 5);
     let params = GravityParams::default();
     let full = m.full(&params);
     let mask = m.subtree_mask(200);
     let k = mask.iter().filter(|&&a| a).count();
-    assert!((200..400).contains(&k), "{k} sinks");
+    assert!((200..400).contains(&k), "{k} targets");
     let part = m.active(&params, &mask);
-    assert_same_at_sinks(&full, &part, &mask, "subtree");
+    assert_same_at_targets(&full, &part, &mask, "subtree");
     let (m2l, m2p, p2p) = ratios(&part, &full);
     println!("subtree of {k}: M2L {m2l:.3}, M2P {m2p:.3}, P2P {p2p:.3} of the full solve's");
     assert!(m2l < 0.2 && m2p < 0.2 && p2p < 0.2);
 }
 
-/// Every particle a sink: the full solve exactly, counts included; none: zeros and no work.
+/// Every particle a target: the full solve exactly, counts included; none: zeros and no work.
 #[test]
-fn all_sinks_and_none() {
+fn all_targets_and_none() {
     let m = Model::plummer(20_000, 7);
     let params = GravityParams::default();
     let full = m.full(&params);
     let all = m.active(&params, &vec![true; m.pos.len()]);
-    assert_same_at_sinks(&full, &all, &vec![true; m.pos.len()], "all");
+    assert_same_at_targets(&full, &all, &vec![true; m.pos.len()], "all");
     assert_eq!(all, full);
     let none = m.active(&params, &vec![false; m.pos.len()]);
     assert_eq!(none.acc, vec![[0.0; 3]; m.pos.len()]);
@@ -188,7 +188,7 @@ fn all_sinks_and_none() {
 /// Other settings take the same paths: the accuracy-driven acceptance (whose first solve is
 /// of every particle), mass-dependent theta, another order and leaf size.
 #[test]
-fn sinks_equal_the_full_solve_at_other_settings() {
+fn targets_equal_the_full_solve_at_other_settings() {
     let m = Model::plummer(20_000, 9);
     let settings = [
         GravityParams {
@@ -213,14 +213,14 @@ fn sinks_equal_the_full_solve_at_other_settings() {
         for (f, seed) in [(0.01, 21), (0.3, 22)] {
             let mask = m.random_mask(f, seed);
             let part = m.active(&params, &mask);
-            assert_same_at_sinks(&full, &part, &mask, &format!("{params:?}, {f}"));
+            assert_same_at_targets(&full, &part, &mask, &format!("{params:?}, {f}"));
         }
     }
 }
 
 /// The same bits on one thread as on the pool's (several tasks: N > 4096 per subtree).
 #[test]
-fn sinks_do_not_depend_on_the_thread_count() {
+fn targets_do_not_depend_on_the_thread_count() {
     let m = Model::plummer(20_000, 13);
     let params = GravityParams::default();
     let mask = m.random_mask(0.05, 31);
@@ -233,7 +233,7 @@ fn sinks_do_not_depend_on_the_thread_count() {
     assert_eq!(one, many);
 }
 
-/// The sink sets of the benchmarks: 0.1%, 1%, 10% and 100% random (seed 99), and the
+/// The target sets of the benchmarks: 0.1%, 1%, 10% and 100% random (seed 99), and the
 /// innermost 1% and 10%, clustered as the short steps of a dense core are.
 fn bench_masks(pos: &[[f64; 3]]) -> Vec<(&'static str, Vec<bool>)> {
     let n = pos.len();
@@ -261,14 +261,14 @@ fn bench_masks(pos: &[[f64; 3]]) -> Vec<(&'static str, Vec<bool>)> {
     masks
 }
 
-/// Wall time of `fmm_gravity_active` at 0.1%, 1%, 10% and 100% random sinks and the
+/// Wall time of `fmm_gravity_active` at 0.1%, 1%, 10% and 100% random targets and the
 /// innermost 1% and 10% against
 /// `fmm_gravity`, Plummer N = 2e5 (eps 1e-3, default parameters), the minimum of rounds
 /// that take each in turn. `cargo test --release -p jeans --test gravity_active --
 /// --ignored --nocapture`.
 #[test]
 #[ignore]
-fn bench_sinks() {
+fn bench_targets() {
     let n = 200_000;
     let (tree, pos, mass) = plummer_in_tree_order(n, 100.0, 1);
     let eps = vec![1e-3; n];
@@ -339,8 +339,8 @@ fn bits_hash(acc: &[[f64; 3]], pot: &[f64]) -> u64 {
     h
 }
 
-/// The bit hashes of `fmm_gravity` and `fmm_gravity_active` at Plummer N = 2e5 (the sink
-/// sets of `bench_sinks`), at two settings, to compare two builds: `cargo test --release
+/// The bit hashes of `fmm_gravity` and `fmm_gravity_active` at Plummer N = 2e5 (the target
+/// sets of `bench_targets`), at two settings, to compare two builds: `cargo test --release
 /// -p jeans --test gravity_active hashes -- --ignored --nocapture`.
 #[test]
 #[ignore]
@@ -371,11 +371,11 @@ fn hashes_of_the_bits() {
     }
 }
 
-/// `fmm_gravity_active` at a random fraction `FRACTION` (default 0.01) of sinks, `REPS`
+/// `fmm_gravity_active` at a random fraction `FRACTION` (default 0.01) of targets, `REPS`
 /// times (default 10), for a profiler: `perf record` on this test alone.
 #[test]
 #[ignore]
-fn profile_random_sinks() {
+fn profile_random_targets() {
     let env = |k: &str, d: f64| {
         std::env::var(k)
             .ok()

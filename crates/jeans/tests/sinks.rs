@@ -329,9 +329,10 @@ fn creation_all_checks_pass() {
     assert!(
         sink.spin[2] > 0.0 && sink.spin[2] > 100.0 * sink.spin[0].abs().max(sink.spin[1].abs())
     );
+    // The sink takes its candidate's gas ID.
     assert_eq!(
         (sink.r_acc, sink.accreted_mass, sink.formation_time, sink.id),
-        (R_ACC, sink.mass, 1.5, 0)
+        (R_ACC, sink.mass, 1.5, rep.id)
     );
     // Removing the group leaves the rest in order.
     let mut q = gas.p.clone();
@@ -487,7 +488,10 @@ fn creation_each_check_refuses() {
     sinks.pos[0] = [0.0, 0.9, 0.0];
     let c = run(&g, &sinks, &p);
     assert_eq!(c.sinks.len(), 1);
-    assert_eq!(c.sinks[0].id, 1, "ids continue after the existing sinks");
+    assert_eq!(
+        c.sinks[0].id, g.p.id[s.centre],
+        "the sink takes its candidate's gas ID"
+    );
 
     // (extra) Not resolved: r_acc below the centre's kernel support 2h, i.e. the group is
     // smaller than a kernel: alpha_th rises as 1/r_acc^2 (0.15 -> ~0.29), still passing.

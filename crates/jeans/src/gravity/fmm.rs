@@ -9,10 +9,10 @@
 //! disjoint subtrees, hence disjoint nodes and particles, and each receives its
 //! contributions in an order fixed by the tree alone.
 //!
-//! With a subset of sinks (the active particles of individual time steps,
+//! With a subset of targets (the active particles of individual time steps,
 //! [`fmm_gravity_active`]) the walk leaves out every interaction whose two sides hold no
-//! sink, and of the others the half that no sink receives; the downward pass visits only
-//! nodes with sinks. Each sink thus takes the same terms in the same order as in
+//! target, and of the others the half that no target receives; the downward pass visits only
+//! nodes with targets. Each target thus takes the same terms in the same order as in
 //! [`fmm_gravity`], hence the same bits.
 
 use super::multipole::Tables;
@@ -161,26 +161,26 @@ pub fn fmm_gravity(
 
 /// As [`fmm_gravity`], but accelerations and potentials are computed only for the particles
 /// with `active[i]` (tree order); the others' entries are zero. Every particle is a source,
-/// at its given position (the sinks of individual time steps, with all particles drifted to
+/// at its given position (the targets of individual time steps, with all particles drifted to
 /// the current time).
 ///
 /// An active particle's acceleration and potential equal [`fmm_gravity`]'s bit for bit: the
-/// walk takes the same interactions in the same order and only leaves out those no sink
-/// receives, and of a mutual one the side without sinks: the P2P rows or sink-buffer
+/// walk takes the same interactions in the same order and only leaves out those no target
+/// receives, and of a mutual one the side without targets: the P2P rows or target-buffer
 /// entries of its particles, its M2P, its L2L and L2P. (The vector kernels' lanes are
-/// independent, so a sink's sums do not depend on which particles share its lanes; only
+/// independent, so a target's sums do not depend on which particles share its lanes; only
 /// AVX2's P2P takes the exact division for a group of four lanes when one has `r^2` outside
-/// `[1e-30, 1e30]`, where equality may fail.) An M2L with sinks on one side only runs the
-/// one-sided kernel of that side, an M2P with a cell without sinks the M2P alone and one
-/// with a leaf (or a batch of its particles) without sinks the P2L alone: each the mutual
+/// `[1e-30, 1e30]`, where equality may fail.) An M2L with targets on one side only runs the
+/// one-sided kernel of that side, an M2P with a cell without targets the M2P alone and one
+/// with a leaf (or a batch of its particles) without targets the P2L alone: each the mutual
 /// kernel's own statements for that side, so the same bits.
 /// The counts are of the work done (one per M2L, M2P particle and P2P pair computed).
 /// Cost: the upward pass is over all nodes, as are the tolerance criterion's first solve
 /// and O(N) bookkeeping; the walk and the downward pass scale with the cells and leaves
-/// that hold sinks, so clustered sinks are cheap and scattered ones less so (Plummer
-/// N = 2e5, one thread, `bench_sinks` in `tests/gravity_active.rs`, on an AVX2 machine
+/// that hold targets, so clustered targets are cheap and scattered ones less so (Plummer
+/// N = 2e5, one thread, `bench_targets` in `tests/gravity_active.rs`, on an AVX2 machine
 /// (one M2L at a time): the innermost 1% in 0.03 of `fmm_gravity`'s time, a random 1% in
-/// 0.17-0.18, a random 10% in 0.43-0.45, where nearly every cell pair has a sink side;
+/// 0.17-0.18, a random 10% in 0.43-0.45, where nearly every cell pair has a target side;
 /// 0.23-0.25 and 0.56-0.59 with mutual kernels only; the batched AVX-512 path is
 /// unmeasured).
 pub fn fmm_gravity_active(
@@ -201,7 +201,7 @@ pub fn fmm_gravity_active(
     solve(tree, pos, mass, eps, params, Some(active))
 }
 
-/// [`fmm_gravity_active`], every particle a sink where `active` is `None`.
+/// [`fmm_gravity_active`], every particle a target where `active` is `None`.
 fn solve(
     tree: &Tree,
     pos: &[[f64; 3]],
@@ -263,11 +263,11 @@ fn solve_with(
         Some(tol) => {
             // A cheap first solve (order 2, theta 0.7: 99th percentile error ~1e-1) estimates
             // |a| well enough for the criterion, whose error estimate is itself good to a
-            // factor of a few. It is done for every particle, also with few sinks: the
+            // factor of a few. It is done for every particle, also with few targets: the
             // criterion is mutual (`acceptable` bounds the error on both sides), so the
-            // smallest |a| of a cell without sinks still decides whether a cell with sinks
+            // smallest |a| of a cell without targets still decides whether a cell with targets
             // takes it by M2L; leaving it out would change the interaction list, and the
-            // sinks' results would no longer equal those of `fmm_gravity`.
+            // targets' results would no longer equal those of `fmm_gravity`.
             let rough = GravityParams {
                 order: 2,
                 theta: 0.7,
@@ -305,7 +305,7 @@ fn solve_with(
     if let Some((tol, amin)) = amin {
         up.tolerance = Some((tol, amin, params.order as i32, params.g));
     }
-    let sinks = Sinks::new(tree, &leaves, &up.slot, up.nsub[0] as usize, n, active);
+    let targets = Targets::new(tree, &leaves, &up.slot, up.nsub[0] as usize, n, active);
     let walk = Walk {
         tree,
         t: &t,
@@ -323,7 +323,7 @@ fn solve_with(
         isa: simd::isa(),
         batched,
         leaf: &leaves.leaf,
-        sinks: &sinks,
+        targets: &targets,
     };
     // Local expansions only where the walk goes (not below gravity leaves).
     let n_active = up.nsub[0] as usize;
@@ -343,15 +343,15 @@ fn solve_with(
     // Downward pass: each parent's expansion is complete before its children's.
     let mut scratch = DownScratch::new(t.len());
     walk.downward(0, &mut root, &mut scratch);
-    // The walk may leave partial sums at particles that are not sinks (of mutual kernels
+    // The walk may leave partial sums at particles that are not targets (of mutual kernels
     // it ran whole): zero them.
-    let sink = |i: usize| active.is_none_or(|a| a[i]);
+    let target = |i: usize| active.is_none_or(|a| a[i]);
     Ok(GravityResult {
         acc: (parts.iter().enumerate())
-            .map(|(i, p)| if sink(i) { p.acc } else { [0.0; 3] })
+            .map(|(i, p)| if target(i) { p.acc } else { [0.0; 3] })
             .collect(),
         pot: (parts.iter().enumerate())
-            .map(|(i, p)| if sink(i) { p.pot } else { 0.0 })
+            .map(|(i, p)| if target(i) { p.pot } else { 0.0 })
             .collect(),
         m2l: counts.iter().map(|n| n.m2l).sum(),
         m2p: counts.iter().map(|n| n.m2p).sum(),
@@ -359,26 +359,26 @@ fn solve_with(
     })
 }
 
-/// A node holds no sinks, some, or only sinks ([`Sinks::node`]).
+/// A node holds no targets, some, or only targets ([`Targets::node`]).
 const NO_SINKS: u8 = 0;
 const SOME_SINKS: u8 = 1;
 const ALL_SINKS: u8 = 2;
 
-/// The particles whose field is wanted (the sinks), per node: the walk skips what no sink
+/// The particles whose field is wanted (the targets), per node: the walk skips what no target
 /// receives.
-struct Sinks {
+struct Targets {
     /// Per tree node (visited ones only): [`NO_SINKS`], [`SOME_SINKS`] or [`ALL_SINKS`].
     node: Vec<u8>,
     /// The same by slot, for the M2L queue (which holds slots).
     slot: Vec<u8>,
-    /// Sinks before each tree-order particle (`n + 1` entries): those of node i are
+    /// Targets before each tree-order particle (`n + 1` entries): those of node i are
     /// `list[before[start]..before[end]]`.
     before: Vec<u32>,
-    /// The sinks' tree-order indices, increasing.
+    /// The targets' tree-order indices, increasing.
     list: Vec<u32>,
 }
 
-impl Sinks {
+impl Targets {
     fn new(
         tree: &Tree,
         leaves: &GravityLeaves,
@@ -386,7 +386,7 @@ impl Sinks {
         n_slots: usize,
         n: usize,
         active: Option<&[bool]>,
-    ) -> Sinks {
+    ) -> Targets {
         let mut before = Vec::with_capacity(n + 1);
         let mut list = Vec::with_capacity(active.map_or(n, |_| 0));
         before.push(0);
@@ -411,7 +411,7 @@ impl Sinks {
             };
             by_slot[slot[i] as usize] = node[i];
         }
-        Sinks {
+        Targets {
             node,
             slot: by_slot,
             before,
@@ -419,7 +419,7 @@ impl Sinks {
         }
     }
 
-    /// The sinks of node i (tree-order indices).
+    /// The targets of node i (tree-order indices).
     fn of(&self, tree: &Tree, i: usize) -> &[u32] {
         let r = tree.nodes[i].range();
         &self.list[self.before[r.start] as usize..self.before[r.end] as usize]
@@ -631,7 +631,7 @@ struct Walk<'a> {
     batched: bool,
     /// Gravity leaves ([`GravityLeaves`]).
     leaf: &'a [bool],
-    sinks: &'a Sinks,
+    targets: &'a Targets,
 }
 
 /// An accepted cell pair whose M2L waits for a full batch: the slots of a, in the first
@@ -735,8 +735,8 @@ impl Walk<'_> {
 
     fn self_interaction(&self, i: usize, sub: &mut Sub) {
         let node = &self.tree.nodes[i];
-        if self.sinks.node[i] == NO_SINKS {
-            // Every pair within has no sink on either side.
+        if self.targets.node[i] == NO_SINKS {
+            // Every pair within has no target on either side.
             return;
         }
         if self.leaf[i] {
@@ -769,8 +769,8 @@ impl Walk<'_> {
 
     /// The queued M2Ls, [`simd::BATCH`] pairs per call of the generated kernel: gather the
     /// pairs' reduced multipoles into lanes, then add each lane's result to its cells.
-    /// A pair with sinks on one side only takes the one-sided kernel of that side (the
-    /// walk queued only pairs with sinks on at least one side).
+    /// A pair with targets on one side only takes the one-sided kernel of that side (the
+    /// walk queued only pairs with targets on at least one side).
     fn flush_m2l(&self, q: &[M2lPair], a0: usize, sa: &mut Sub, b0: usize, sb: &mut Sub) {
         if q.is_empty() {
             return;
@@ -779,7 +779,7 @@ impl Walk<'_> {
         sa.counts[0].m2l += q.len() as u64;
         let (sa0, sb0) = (self.up.slot[a0] as usize, self.up.slot[b0] as usize);
         let reduced = &self.up.reduced;
-        let wanted = |slot: u32| self.sinks.slot[slot as usize] != NO_SINKS;
+        let wanted = |slot: u32| self.targets.slot[slot as usize] != NO_SINKS;
         if !self.batched {
             // Eight lanes of f64 fill 16 AVX2 registers twice over: the batched kernel
             // spills and is slower there than one pair at a time (measured, N = 1e6,
@@ -834,7 +834,7 @@ impl Walk<'_> {
     }
 
     /// Batched mutual M2Ls of a window of pairs, each lane added to its cells where they
-    /// hold sinks.
+    /// hold targets.
     fn m2l_window_mutual(
         &self,
         w: &[M2lPair],
@@ -847,14 +847,14 @@ impl Walk<'_> {
         const B: usize = simd::BATCH;
         let nc = self.t.compact_len();
         let reduced = &self.up.reduced;
-        let wanted = |slot: u32| self.sinks.slot[slot as usize] != NO_SINKS;
+        let wanted = |slot: u32| self.targets.slot[slot as usize] != NO_SINKS;
         for chunk in w.chunks(B) {
             // Unused lanes compute a harmless pair at unit distance with the first pair's
             // multipoles; they are not added.
             let mut r = [[1.0; B], [0.0; B], [0.0; B]];
             let (mut ia, mut ib) = ([chunk[0].a as usize * nc; B], [chunk[0].b as usize * nc; B]);
             let (mut oa, mut ob) = ([0; B], [0; B]);
-            // The lanes whose side a (b) has sinks.
+            // The lanes whose side a (b) has targets.
             let (mut want_a, mut want_b) = (0u32, 0u32);
             for (l, e) in chunk.iter().enumerate() {
                 for k in 0..3 {
@@ -875,7 +875,7 @@ impl Walk<'_> {
         }
     }
 
-    /// Batched M2Ls of a window of pairs of which some have sinks on one side only: the
+    /// Batched M2Ls of a window of pairs of which some have targets on one side only: the
     /// two-sided pairs, those for a alone and those for b alone each fill their own lanes
     /// (the one-sided kernels compute only the wanted side), the results are stored as rows
     /// by the pair's place in the window and then added to the cells in window order, so
@@ -895,7 +895,7 @@ impl Walk<'_> {
         const B: usize = simd::BATCH;
         let nc = self.t.compact_len();
         let reduced = &self.up.reduced;
-        let wanted = |slot: u32| self.sinks.slot[slot as usize] != NO_SINKS;
+        let wanted = |slot: u32| self.targets.slot[slot as usize] != NO_SINKS;
         if rows.len() < 2 * M2L_WINDOW * nc {
             rows.resize(2 * M2L_WINDOW * nc, 0.0);
         }
@@ -1008,7 +1008,7 @@ impl Walk<'_> {
     }
 
     fn mutual(&self, a: usize, sa: &mut Sub, b: usize, sb: &mut Sub, q: &mut Vec<M2lPair>) {
-        if self.sinks.node[a] == NO_SINKS && self.sinks.node[b] == NO_SINKS {
+        if self.targets.node[a] == NO_SINKS && self.targets.node[b] == NO_SINKS {
             return;
         }
         if let Some(r) = self.accept(a, b) {
@@ -1104,15 +1104,15 @@ impl Walk<'_> {
         let (nt, nc) = (self.t.len(), self.t.compact_len());
         let ib = self.up.slot[b] as usize * nc;
         let mb = &self.up.reduced[ib..ib + nc];
-        if self.sinks.node[b] == NO_SINKS {
-            self.m2p_sinks(a, pa, zb, mb, &mut sb.counts[0]);
+        if self.targets.node[b] == NO_SINKS {
+            self.m2p_targets(a, pa, zb, mb, &mut sb.counts[0]);
             return true;
         }
         sb.counts[0].m2p += range.len() as u64;
         let lb_node = &mut sb.local[..nc];
-        // Particles (or batches of them) without a sink take the P2L alone.
-        let before = &self.sinks.before;
-        let has_sink = |r: std::ops::Range<usize>| before[r.end] > before[r.start];
+        // Particles (or batches of them) without a target take the P2L alone.
+        let before = &self.targets.before;
+        let has_target = |r: std::ops::Range<usize>| before[r.end] > before[r.start];
         if !self.batched {
             // One particle at a time, as for the M2L (see `flush_m2l`).
             let mut d = [0.0; 165];
@@ -1123,7 +1123,7 @@ impl Walk<'_> {
                     self.pos[i][2] - zb[2],
                 ];
                 self.t.derivatives_reduced(r, &mut d[..nt]);
-                if !has_sink(i..i + 1) {
+                if !has_target(i..i + 1) {
                     self.t.p2l_reduced(&d[..nt], self.g, self.mass[i], lb_node);
                     continue;
                 }
@@ -1155,7 +1155,7 @@ impl Walk<'_> {
                 // The same lanes take the same particles either way: the P2L's sums keep
                 // their order.
                 let i0 = start + c * B;
-                if !has_sink(i0..i0 + chunk.len()) {
+                if !has_target(i0..i0 + chunk.len()) {
                     simd::p2l_batch(self.isa, self.t.order, r, gm, lb);
                     continue;
                 }
@@ -1174,10 +1174,10 @@ impl Walk<'_> {
         true
     }
 
-    /// The M2P of [`Self::leaf_cell`] at leaf A's sinks alone, for a cell B without sinks
+    /// The M2P of [`Self::leaf_cell`] at leaf A's targets alone, for a cell B without targets
     /// (whose P2L no one wants): the M2P kernel without its P2L, the same arithmetic per
     /// lane or particle, so the same bits.
-    fn m2p_sinks(
+    fn m2p_targets(
         &self,
         a: usize,
         pa: &mut [ParticleAcc],
@@ -1185,7 +1185,7 @@ impl Walk<'_> {
         mb: &[f64],
         nb: &mut Counts,
     ) {
-        let list = self.sinks.of(self.tree, a);
+        let list = self.targets.of(self.tree, a);
         let start = self.tree.nodes[a].start as usize;
         nb.m2p += list.len() as u64;
         let nt = self.t.len();
@@ -1269,14 +1269,14 @@ impl Walk<'_> {
         pb: &mut [ParticleAcc],
     ) {
         let (ra, rb) = (self.tree.nodes[a].range(), self.tree.nodes[b].range());
-        let (ka, kb) = (self.sinks.of(self.tree, a), self.sinks.of(self.tree, b));
-        // A's sinks against all of B and all of A against B's sinks, when that is no more
-        // pairs than the whole mutual kernel (whose sums at non-sinks are dropped): the
+        let (ka, kb) = (self.targets.of(self.tree, a), self.targets.of(self.tree, b));
+        // A's targets against all of B and all of A against B's targets, when that is no more
+        // pairs than the whole mutual kernel (whose sums at non-targets are dropped): the
         // one-sided row kernels do less per pair.
         let one_sided = ka.len() * rb.len() + ra.len() * kb.len();
         if one_sided <= ra.len() * rb.len() {
             na.p2p += one_sided as u64;
-            self.p2p_sinks(ra, ka, pa, a, rb, kb, pb, b);
+            self.p2p_targets(ra, ka, pa, a, rb, kb, pb, b);
             return;
         }
         na.p2p += (ra.len() * rb.len()) as u64;
@@ -1324,7 +1324,7 @@ impl Walk<'_> {
         let nb = rb.len();
         let padded = nb.div_ceil(simd::PAD) * simd::PAD;
         P2P_SCRATCH.with_borrow_mut(|w| {
-            fill_sink(w, s, nb, padded, |j| rb.start + j);
+            fill_target(w, s, nb, padded, |j| rb.start + j);
             let (mut buf, _) = w.buffers(padded);
             let add = |oi: &mut ParticleAcc, a: [f64; 4]| {
                 oi.acc[0] += a[0];
@@ -1351,12 +1351,12 @@ impl Walk<'_> {
 }
 
 impl Walk<'_> {
-    /// The one-sided halves of [`Self::p2p_mutual`] for leaves with few sinks: the rows of
-    /// A's sinks `ka` against all of B, then every row of A against B's sinks `kb` alone in
-    /// the sink buffer. The kernels' lanes are independent and every sum takes its terms in
-    /// the mutual kernel's order, so each sink gets the same bits.
+    /// The one-sided halves of [`Self::p2p_mutual`] for leaves with few targets: the rows of
+    /// A's targets `ka` against all of B, then every row of A against B's targets `kb` alone in
+    /// the target buffer. The kernels' lanes are independent and every sum takes its terms in
+    /// the mutual kernel's order, so each target gets the same bits.
     #[allow(clippy::too_many_arguments)]
-    fn p2p_sinks(
+    fn p2p_targets(
         &self,
         ra: std::ops::Range<usize>,
         ka: &[u32],
@@ -1373,7 +1373,7 @@ impl Walk<'_> {
                 self.p2p_rows(ka, ra.start, pa, rb.clone(), newtonian);
             }
             if !kb.is_empty() {
-                self.p2p_to_sinks(ra, kb, rb.start, pb, newtonian);
+                self.p2p_to_targets(ra, kb, rb.start, pb, newtonian);
             }
             return;
         }
@@ -1409,7 +1409,7 @@ impl Walk<'_> {
         let support2 = |i: usize| (super::softening::SUPPORT_PER_EPS * self.eps[i]).powi(2);
         let row = |i: usize| [s.x[i], s.y[i], s.z[i], s.gm[i]];
         P2P_SCRATCH.with_borrow_mut(|w| {
-            fill_sink(w, s, nb, padded, |j| rb.start + j);
+            fill_target(w, s, nb, padded, |j| rb.start + j);
             if newtonian {
                 let (mut buf, _) = w.buffers(padded);
                 // The rows' sums alone: B's are not wanted.
@@ -1448,29 +1448,29 @@ impl Walk<'_> {
         });
     }
 
-    /// Every row of leaf A against B's particles `sinks` alone (outputs `pb` start at
+    /// Every row of leaf A against B's particles `targets` alone (outputs `pb` start at
     /// particle `b0`), in the row order of [`Self::p2p_newtonian`] (`newtonian`) or
     /// [`Self::p2p_near`]; A's sums are dropped.
-    fn p2p_to_sinks(
+    fn p2p_to_targets(
         &self,
         ra: std::ops::Range<usize>,
-        sinks: &[u32],
+        targets: &[u32],
         b0: usize,
         pb: &mut [ParticleAcc],
         newtonian: bool,
     ) {
         let s = &self.soa;
-        let nb = sinks.len();
-        // Few sinks: the buffer padded to the kernels' own lane count (the rows' sums,
+        let nb = targets.len();
+        // Few targets: the buffer padded to the kernels' own lane count (the rows' sums,
         // which the padding would touch, are dropped here).
         let pad = simd::pad_for(self.isa);
         let padded = nb.div_ceil(pad) * pad;
         let support2 = |i: usize| (super::softening::SUPPORT_PER_EPS * self.eps[i]).powi(2);
         let row = |i: usize| [s.x[i], s.y[i], s.z[i], s.gm[i]];
         P2P_SCRATCH.with_borrow_mut(|w| {
-            fill_sink(w, s, nb, padded, |j| sinks[j] as usize);
+            fill_target(w, s, nb, padded, |j| targets[j] as usize);
             if newtonian {
-                // The sink buffer's sums alone: the rows' are not wanted.
+                // The target buffer's sums alone: the rows' are not wanted.
                 let (mut buf, _) = w.buffers(padded);
                 let mut i = ra.start;
                 while i + 1 < ra.end {
@@ -1482,7 +1482,7 @@ impl Walk<'_> {
                 }
             } else {
                 for j in 0..padded {
-                    w.h2[j] = support2(sinks[if j < nb { j } else { 0 }] as usize);
+                    w.h2[j] = support2(targets[if j < nb { j } else { 0 }] as usize);
                 }
                 let (mut buf, h2) = w.buffers(padded);
                 let mut spare = ParticleAcc::default();
@@ -1490,13 +1490,13 @@ impl Walk<'_> {
                     let (_, mut left) =
                         simd::p2p_row_near(self.isa, row(i), support2(i), 0, nb, &mut buf, h2);
                     while left != 0 {
-                        let j = sinks[left.trailing_zeros() as usize] as usize;
+                        let j = targets[left.trailing_zeros() as usize] as usize;
                         left &= left - 1;
                         self.pair(i, j, &mut spare, &mut pb[j - b0]);
                     }
                 }
             }
-            for (k, &j) in sinks.iter().enumerate() {
+            for (k, &j) in targets.iter().enumerate() {
                 let oj = &mut pb[j as usize - b0];
                 oj.acc[0] += w.ax[k];
                 oj.acc[1] += w.ay[k];
@@ -1522,7 +1522,7 @@ impl Walk<'_> {
         let padded = nb.div_ceil(simd::PAD) * simd::PAD;
         let support2 = |i: usize| (super::softening::SUPPORT_PER_EPS * self.eps[i]).powi(2);
         P2P_SCRATCH.with_borrow_mut(|w| {
-            fill_sink(w, s, nb, padded, |j| rb.start + j);
+            fill_target(w, s, nb, padded, |j| rb.start + j);
             for j in 0..padded {
                 w.h2[j] = support2(rb.start + if j < nb { j } else { 0 });
             }
@@ -1567,10 +1567,16 @@ fn add_field(o: &mut ParticleAcc, f: [f64; 4]) {
     o.pot += f[3];
 }
 
-/// Copies the sink leaf's `nb` particles (entry j is particle `src(j)`) into the scratch,
+/// Copies the target leaf's `nb` particles (entry j is particle `src(j)`) into the scratch,
 /// padded to `padded` entries with zero-mass copies of its first particle, and zeroes its
 /// accumulators (every entry below `padded` is written: no zeroing of the whole buffer).
-fn fill_sink(w: &mut P2pScratch, s: &Soa, nb: usize, padded: usize, src: impl Fn(usize) -> usize) {
+fn fill_target(
+    w: &mut P2pScratch,
+    s: &Soa,
+    nb: usize,
+    padded: usize,
+    src: impl Fn(usize) -> usize,
+) {
     for j in 0..padded {
         let src = src(if j < nb { j } else { 0 });
         w.x[j] = s.x[src];
@@ -1584,7 +1590,7 @@ fn fill_sink(w: &mut P2pScratch, s: &Soa, nb: usize, padded: usize, src: impl Fn
 }
 
 impl P2pScratch {
-    /// The first `padded` entries as the vector kernels' sink buffer, and the squared
+    /// The first `padded` entries as the vector kernels' target buffer, and the squared
     /// softening supports.
     fn buffers(&mut self, padded: usize) -> (simd::LeafBuf<'_>, &[f64]) {
         (
@@ -1602,7 +1608,7 @@ impl P2pScratch {
         )
     }
 
-    /// Adds the sink buffer's accumulated field to the leaf's first `nb` particles.
+    /// Adds the target buffer's accumulated field to the leaf's first `nb` particles.
     fn add_to(&self, pb: &mut [ParticleAcc], nb: usize) {
         for (j, oj) in pb.iter_mut().enumerate().take(nb) {
             oj.acc[0] += self.ax[j];
@@ -1613,7 +1619,7 @@ impl P2pScratch {
     }
 }
 
-/// The sink leaf's padded positions, masses, squared softening supports and accumulators of
+/// The target leaf's padded positions, masses, squared softening supports and accumulators of
 /// [`Walk::p2p_newtonian`] and [`Walk::p2p_near`], one per thread (a fresh 4 KB of zeroed
 /// arrays per leaf pair showed as 2% memset in perf).
 struct P2pScratch {
@@ -1682,7 +1688,7 @@ impl DownScratch {
 
 impl Walk<'_> {
     /// L2L and L2P over subtree `i` (whose node slice starts with node i), parallel over
-    /// subtrees like the walk, into the nodes and particles that are sinks only. Each
+    /// subtrees like the walk, into the nodes and particles that are targets only. Each
     /// node's arithmetic is the same for any thread count.
     fn downward(&self, i: usize, sub: &mut Sub, s: &mut DownScratch) {
         let (t, up) = (self.t, self.up);
@@ -1690,8 +1696,8 @@ impl Walk<'_> {
         // The walk filled only the coefficients with k_z <= 1; the rest follow from them.
         let nc = t.compact_len();
         t.local_from_compact(&sub.local[..nc], &mut s.local);
-        if self.leaf[i] && self.sinks.node[i] != ALL_SINKS {
-            self.l2p_sinks(i, sub.parts, &s.local);
+        if self.leaf[i] && self.targets.node[i] != ALL_SINKS {
+            self.l2p_targets(i, sub.parts, &s.local);
             return;
         }
         if self.leaf[i] {
@@ -1734,7 +1740,7 @@ impl Walk<'_> {
             let tail = &mut sub.local[nc..];
             // The shifted expansion is harmonic too: its compact part carries it all.
             for (c, slot) in [(l, 0), (r, up.nsub[l] as usize)] {
-                if self.sinks.node[c] == NO_SINKS {
+                if self.targets.node[c] == NO_SINKS {
                     continue;
                 }
                 let d = [
@@ -1752,8 +1758,8 @@ impl Walk<'_> {
         let sp = self.split(i, sub);
         let ((l, mut sl), (r, mut sr)) = (sp.left, sp.right);
         let (go_l, go_r) = (
-            self.sinks.node[l] != NO_SINKS,
-            self.sinks.node[r] != NO_SINKS,
+            self.targets.node[l] != NO_SINKS,
+            self.targets.node[r] != NO_SINKS,
         );
         if node.count as usize > TASK_CUTOFF && go_l && go_r {
             rayon::join(
@@ -1770,12 +1776,12 @@ impl Walk<'_> {
         }
     }
 
-    /// The L2P of [`Self::downward`] at the sinks of leaf `i` alone (eight to a batch on
+    /// The L2P of [`Self::downward`] at the targets of leaf `i` alone (eight to a batch on
     /// AVX-512, whose lanes are independent: the same bits as at every particle).
-    fn l2p_sinks(&self, i: usize, parts: &mut [ParticleAcc], local: &[f64]) {
+    fn l2p_targets(&self, i: usize, parts: &mut [ParticleAcc], local: &[f64]) {
         let z = self.up.geom[i].z;
         let start = self.tree.nodes[i].start as usize;
-        let list = self.sinks.of(self.tree, i);
+        let list = self.targets.of(self.tree, i);
         if self.batched {
             const B: usize = simd::BATCH;
             for chunk in list.chunks(B) {
@@ -1824,10 +1830,10 @@ mod tests {
     use crate::tree::{SplitRule, DEFAULT_LEAF_SIZE};
 
     /// The one-sided kernels in the walk, on both paths (the batched one emulated lane by
-    /// lane where this CPU has no AVX-512): the sinks take the full solve's bits, for
-    /// scattered sinks (windows of mixed M2L kinds), a clustered run of them and all.
+    /// lane where this CPU has no AVX-512): the targets take the full solve's bits, for
+    /// scattered targets (windows of mixed M2L kinds), a clustered run of them and all.
     #[test]
-    fn one_sided_walk_gives_the_sinks_the_full_solve_s_bits() {
+    fn one_sided_walk_gives_the_targets_the_full_solve_s_bits() {
         let n = 12_000;
         let (pos, _, mass) = plummer(n, 1.0, 1.0, 20.0, 3);
         let (tree, order) = Tree::build_with_masses(

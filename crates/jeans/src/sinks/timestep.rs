@@ -66,15 +66,13 @@ pub fn encounter_timestep(s: &Sinks, c_enc: f64, g: f64) -> f64 {
 /// it (one sink, no force, or `eps = 0` and no pair); 0 if a value is NaN, so that the
 /// caller's `dt_min` check stops the run.
 pub fn sink_timestep(s: &Sinks, params: &SinkTimestepParams, eps: f64, g: f64) -> f64 {
-    let dt = encounter_timestep(s, params.encounter, g).min(acceleration_timestep(
-        s,
-        params.acceleration,
-        eps,
-    ));
-    if dt.is_nan() {
+    let enc = encounter_timestep(s, params.encounter, g);
+    let acc = acceleration_timestep(s, params.acceleration, eps);
+    // f64::min would drop a NaN: a NaN sink gives 0, which stops the run.
+    if enc.is_nan() || acc.is_nan() {
         0.0
     } else {
-        dt
+        enc.min(acc)
     }
 }
 
