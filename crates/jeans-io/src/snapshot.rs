@@ -102,80 +102,49 @@ pub fn snapshot_with_sinks(
     let f = |v: &[f64]| DatasetValues::F64(order.iter().map(|&i| v[i]).collect());
     let f3 = |v: &[[f64; 3]]| DatasetValues::F64x3(order.iter().map(|&i| v[i]).collect());
     let h_swift = SUPPORT / swift_kernel_gamma(meta.kernel);
-    let coords: Vec<[f64; 3]> = order
-        .iter()
-        .map(|&i| [0, 1, 2].map(|k| p.pos[i][k] + shift[k]))
-        .collect();
-    let ds = |name: &str, values, units, description: &str| Dataset {
-        name: name.into(),
-        values,
-        units,
-        description: description.into(),
-    };
+    let ds = dataset;
+    let mut datasets = body_datasets(&order, (&p.pos, &p.vel, &p.mass, &p.id), shift, "particles");
+    datasets.extend([
+        ds(
+            "SmoothingLengths",
+            DatasetValues::F64(order.iter().map(|&i| p.h[i] * h_swift).collect()),
+            ue(0.0, 1.0, 0.0),
+            "SWIFT smoothing lengths h_swift = H / gamma_K (H the kernel support radius)",
+        ),
+        ds(
+            "Densities",
+            f(&p.rho),
+            ue(1.0, -3.0, 0.0),
+            "SPH densities of the particles",
+        ),
+        ds(
+            "InternalEnergies",
+            f(&p.u),
+            ue(0.0, 2.0, -2.0),
+            "Specific internal energies of the particles",
+        ),
+        ds(
+            "Pressures",
+            f(&p.pressure),
+            ue(1.0, -1.0, -2.0),
+            "Pressures of the particles",
+        ),
+        ds(
+            "Accelerations",
+            f3(&p.acc),
+            ue(0.0, 1.0, -2.0),
+            "Accelerations of the particles",
+        ),
+        ds(
+            "Potentials",
+            f(&p.pot),
+            ue(0.0, 2.0, -2.0),
+            "Gravitational potentials of the particles (zero without self-gravity)",
+        ),
+    ]);
     let gas = ParticleGroup {
         part_type: 0,
-        datasets: vec![
-            ds(
-                "Coordinates",
-                DatasetValues::F64x3(coords),
-                ue(0.0, 1.0, 0.0),
-                "Co-moving positions of the particles (shifted by Header/Shift for isolated runs)",
-            ),
-            ds(
-                "Velocities",
-                f3(&p.vel),
-                ue(0.0, 1.0, -1.0),
-                "Peculiar velocities of the particles",
-            ),
-            ds(
-                "Masses",
-                f(&p.mass),
-                ue(1.0, 0.0, 0.0),
-                "Masses of the particles",
-            ),
-            ds(
-                "ParticleIDs",
-                DatasetValues::U64(order.iter().map(|&i| p.id[i]).collect()),
-                ue(0.0, 0.0, 0.0),
-                "Unique IDs of the particles",
-            ),
-            ds(
-                "SmoothingLengths",
-                DatasetValues::F64(order.iter().map(|&i| p.h[i] * h_swift).collect()),
-                ue(0.0, 1.0, 0.0),
-                "SWIFT smoothing lengths h_swift = H / gamma_K (H the kernel support radius)",
-            ),
-            ds(
-                "Densities",
-                f(&p.rho),
-                ue(1.0, -3.0, 0.0),
-                "SPH densities of the particles",
-            ),
-            ds(
-                "InternalEnergies",
-                f(&p.u),
-                ue(0.0, 2.0, -2.0),
-                "Specific internal energies of the particles",
-            ),
-            ds(
-                "Pressures",
-                f(&p.pressure),
-                ue(1.0, -1.0, -2.0),
-                "Pressures of the particles",
-            ),
-            ds(
-                "Accelerations",
-                f3(&p.acc),
-                ue(0.0, 1.0, -2.0),
-                "Accelerations of the particles",
-            ),
-            ds(
-                "Potentials",
-                f(&p.pot),
-                ue(0.0, 2.0, -2.0),
-                "Gravitational potentials of the particles (zero without self-gravity)",
-            ),
-        ],
+        datasets,
     };
     let mut groups = Vec::new();
     if !p.is_empty() || c.is_empty() {
@@ -186,20 +155,29 @@ pub fn snapshot_with_sinks(
         corder.sort_by_key(|&i| c.id[i]);
         let cf = |v: &[f64]| DatasetValues::F64(corder.iter().map(|&i| v[i]).collect());
         let cf3 = |v: &[[f64; 3]]| DatasetValues::F64x3(corder.iter().map(|&i| v[i]).collect());
-        let coords = corder
-            .iter()
-            .map(|&i| [0, 1, 2].map(|k| c.pos[i][k] + shift[k]))
-            .collect();
+        let mut datasets = body_datasets(
+            &corder,
+            (&c.pos, &c.vel, &c.mass, &c.id),
+            shift,
+            "particles",
+        );
+        datasets.extend([
+            ds(
+                "Accelerations",
+                cf3(&c.acc),
+                ue(0.0, 1.0, -2.0),
+                "Accelerations of the particles",
+            ),
+            ds(
+                "Potentials",
+                cf(&c.pot),
+                ue(0.0, 2.0, -2.0),
+                "Gravitational potentials of the particles",
+            ),
+        ]);
         groups.push(ParticleGroup {
             part_type: 1,
-            datasets: vec![
-                ds("Coordinates", DatasetValues::F64x3(coords), ue(0.0, 1.0, 0.0), "Co-moving positions of the particles (shifted by Header/Shift for isolated runs)"),
-                ds("Velocities", cf3(&c.vel), ue(0.0, 1.0, -1.0), "Peculiar velocities of the particles"),
-                ds("Masses", cf(&c.mass), ue(1.0, 0.0, 0.0), "Masses of the particles"),
-                ds("ParticleIDs", DatasetValues::U64(corder.iter().map(|&i| c.id[i]).collect()), ue(0.0, 0.0, 0.0), "Unique IDs of the particles"),
-                ds("Accelerations", cf3(&c.acc), ue(0.0, 1.0, -2.0), "Accelerations of the particles"),
-                ds("Potentials", cf(&c.pot), ue(0.0, 2.0, -2.0), "Gravitational potentials of the particles"),
-            ],
+            datasets,
         });
     }
     if !sinks.is_empty() {
@@ -230,87 +208,107 @@ fn sink_group(s: &Sinks, shift: [f64; 3], kernel: KernelKind) -> ParticleGroup {
     let order = s.id_order();
     let f = |v: &[f64]| DatasetValues::F64(order.iter().map(|&i| v[i]).collect());
     let f3 = |v: &[[f64; 3]]| DatasetValues::F64x3(order.iter().map(|&i| v[i]).collect());
+    let gamma_k = swift_kernel_gamma(kernel);
+    let ds = dataset;
+    let mut datasets = body_datasets(&order, (&s.pos, &s.vel, &s.mass, &s.id), shift, "sinks");
+    datasets.extend([
+        ds(
+            "SmoothingLengths",
+            DatasetValues::F64(order.iter().map(|&i| s.r_acc[i] / gamma_k).collect()),
+            ue(0.0, 1.0, 0.0),
+            "Accretion radius / gamma_K (SWIFT's h of a sink with a fixed cut-off radius)",
+        ),
+        ds(
+            "AccretionRadii",
+            f(&s.r_acc),
+            ue(0.0, 1.0, 0.0),
+            "Accretion radii r_acc of the sinks (Jeans)",
+        ),
+        ds(
+            "SwallowedAngularMomentum",
+            f3(&s.spin),
+            ue(1.0, 2.0, -1.0),
+            "Angular momentum about the sink of the gas it swallowed",
+        ),
+        ds(
+            "BirthTimes",
+            f(&s.formation_time),
+            ue(0.0, 0.0, 1.0),
+            "Times at which the sinks were born",
+        ),
+        ds(
+            "AccretedMasses",
+            f(&s.accreted_mass),
+            ue(1.0, 0.0, 0.0),
+            "Gas mass taken in, the group the sink formed from included (Jeans)",
+        ),
+        ds(
+            "Accelerations",
+            f3(&s.acc),
+            ue(0.0, 1.0, -2.0),
+            "Accelerations of the sinks",
+        ),
+        ds(
+            "Potentials",
+            f(&s.pot),
+            ue(0.0, 2.0, -2.0),
+            "Gravitational potentials at the sinks",
+        ),
+    ]);
+    ParticleGroup {
+        part_type: SINK_PART_TYPE,
+        datasets,
+    }
+}
+
+/// The datasets every particle type has, in ID order (`order`): coordinates shifted into
+/// the box, velocities, masses and IDs; `noun` names the bodies ("particles", "sinks").
+fn body_datasets(
+    order: &[usize],
+    (pos, vel, mass, id): (&[[f64; 3]], &[[f64; 3]], &[f64], &[u64]),
+    shift: [f64; 3],
+    noun: &str,
+) -> Vec<Dataset> {
     let coords = order
         .iter()
-        .map(|&i| [0, 1, 2].map(|k| s.pos[i][k] + shift[k]))
+        .map(|&i| [0, 1, 2].map(|k| pos[i][k] + shift[k]))
         .collect();
-    let gamma_k = swift_kernel_gamma(kernel);
-    let ds = |name: &str, values, units, description: &str| Dataset {
+    vec![
+        dataset(
+            "Coordinates",
+            DatasetValues::F64x3(coords),
+            ue(0.0, 1.0, 0.0),
+            &format!(
+                "Co-moving positions of the {noun} (shifted by Header/Shift for isolated runs)"
+            ),
+        ),
+        dataset(
+            "Velocities",
+            DatasetValues::F64x3(order.iter().map(|&i| vel[i]).collect()),
+            ue(0.0, 1.0, -1.0),
+            &format!("Peculiar velocities of the {noun}"),
+        ),
+        dataset(
+            "Masses",
+            DatasetValues::F64(order.iter().map(|&i| mass[i]).collect()),
+            ue(1.0, 0.0, 0.0),
+            &format!("Masses of the {noun}"),
+        ),
+        dataset(
+            "ParticleIDs",
+            DatasetValues::U64(order.iter().map(|&i| id[i]).collect()),
+            ue(0.0, 0.0, 0.0),
+            &format!("Unique IDs of the {noun}"),
+        ),
+    ]
+}
+
+fn dataset(name: &str, values: DatasetValues, units: UnitExponents, description: &str) -> Dataset {
+    Dataset {
         name: name.into(),
         values,
         units,
         description: description.into(),
-    };
-    ParticleGroup {
-        part_type: SINK_PART_TYPE,
-        datasets: vec![
-            ds(
-                "Coordinates",
-                DatasetValues::F64x3(coords),
-                ue(0.0, 1.0, 0.0),
-                "Co-moving positions of the sinks (shifted by Header/Shift for isolated runs)",
-            ),
-            ds(
-                "Velocities",
-                f3(&s.vel),
-                ue(0.0, 1.0, -1.0),
-                "Peculiar velocities of the sinks",
-            ),
-            ds(
-                "Masses",
-                f(&s.mass),
-                ue(1.0, 0.0, 0.0),
-                "Dynamical masses of the sinks",
-            ),
-            ds(
-                "ParticleIDs",
-                DatasetValues::U64(order.iter().map(|&i| s.id[i]).collect()),
-                ue(0.0, 0.0, 0.0),
-                "Unique IDs of the sinks",
-            ),
-            ds(
-                "SmoothingLengths",
-                DatasetValues::F64(order.iter().map(|&i| s.r_acc[i] / gamma_k).collect()),
-                ue(0.0, 1.0, 0.0),
-                "Accretion radius / gamma_K (SWIFT's h of a sink with a fixed cut-off radius)",
-            ),
-            ds(
-                "AccretionRadii",
-                f(&s.r_acc),
-                ue(0.0, 1.0, 0.0),
-                "Accretion radii r_acc of the sinks (Jeans)",
-            ),
-            ds(
-                "SwallowedAngularMomentum",
-                f3(&s.spin),
-                ue(1.0, 2.0, -1.0),
-                "Angular momentum about the sink of the gas it swallowed",
-            ),
-            ds(
-                "BirthTimes",
-                f(&s.formation_time),
-                ue(0.0, 0.0, 1.0),
-                "Times at which the sinks were born",
-            ),
-            ds(
-                "AccretedMasses",
-                f(&s.accreted_mass),
-                ue(1.0, 0.0, 0.0),
-                "Gas mass taken in, the group the sink formed from included (Jeans)",
-            ),
-            ds(
-                "Accelerations",
-                f3(&s.acc),
-                ue(0.0, 1.0, -2.0),
-                "Accelerations of the sinks",
-            ),
-            ds(
-                "Potentials",
-                f(&s.pot),
-                ue(0.0, 2.0, -2.0),
-                "Gravitational potentials at the sinks",
-            ),
-        ],
     }
 }
 
