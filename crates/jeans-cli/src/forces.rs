@@ -1,16 +1,51 @@
 //! `jeans forces`: gravity of every particle of a snapshot or initial-conditions file, once,
 //! by the FMM or the direct sum, written back as the same file with `Accelerations` and
-//! `Potentials` added to each particle group.
+//! `Potentials` added to each particle group (a SWIFT or GADGET file: as the Jeans snapshot
+//! of its particles).
 
 use jeans::boundary::Boundary;
 use jeans::gravity::direct::direct_gravity;
 use jeans::gravity::fmm::{fmm_gravity, GravityParams};
 use jeans::tree::{SplitRule, Tree};
 use jeans_io::hdf5_snapshot::{
-    read_snapshot, write_snapshot, Dataset, DatasetValues, UnitExponents,
+    read_snapshot, write_snapshot, Dataset, DatasetValues, Snapshot, UnitExponents,
 };
 use std::path::Path;
 use std::time::Instant;
+
+/// A Jeans snapshot as it is; a SWIFT or GADGET file (snapshot or initial conditions)
+/// through the initial-conditions reader, as the Jeans snapshot of its particles (gas,
+/// collisionless, sinks; in the file's units), so that a peer's file can be timed directly.
+fn read_any(input: &Path) -> Result<Snapshot, String> {
+    use jeans_io::initial_conditions::{read_initial_conditions, BoundaryChoice, IcFormat};
+    let opts = jeans_io::initial_conditions::IcOptions {
+        kernel: jeans::kernel::KernelKind::WendlandC2,
+        boundary: BoundaryChoice::Auto,
+        gamma: None,
+    };
+    let ic = read_initial_conditions(input, &opts)?;
+    if ic.format == IcFormat::Jeans {
+        return read_snapshot(input).map_err(|e| e.to_string());
+    }
+    for note in &ic.notes {
+        eprintln!("jeans forces: {}: {note}", input.display());
+    }
+    let meta = jeans_io::snapshot::SnapshotMeta {
+        time: ic.time,
+        boundary: ic.boundary,
+        kernel: opts.kernel,
+        gamma: 5.0 / 3.0,
+        run_name: "jeans forces",
+        units: jeans_io::snapshot::CODE_UNITS,
+        parameters: Vec::new(),
+    };
+    Ok(jeans_io::snapshot::snapshot_with_sinks(
+        &ic.gas,
+        &ic.collisionless,
+        &ic.sinks,
+        &meta,
+    ))
+}
 
 pub fn forces(
     input: &Path,
@@ -22,7 +57,7 @@ pub fn forces(
     if !(softening.is_finite() && softening >= 0.0) {
         return Err(format!("--softening {softening}: must be finite and >= 0"));
     }
-    let mut snap = read_snapshot(input).map_err(|e| e.to_string())?;
+    let mut snap = read_any(input)?;
     if snap.header.periodic {
         return Err(format!(
             "{}: periodic box: gravity needs Ewald summation, which is not implemented",

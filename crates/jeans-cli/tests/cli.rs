@@ -683,3 +683,84 @@ fn tree_study_writes_rows_and_figures() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("cluster-centroid"), "{}", stderr(&o));
 }
+
+/// `jeans forces` reads a GADGET-layout file (a Plummer sphere as PartType1, f32, masses
+/// from MassTable, open since it overflows BoxSize) as `jeans run` does, so a peer's file
+/// can be timed directly: the FMM's potentials are within 1e-3 of the direct sum's
+/// (measured 3.0e-5 at order 5, theta 0.5; a wrong mass or particle set is off by percents).
+#[test]
+fn forces_read_gadget_files() {
+    use jeans_io::hdf5_snapshot::{write_raw, AttrValue, RawDataset, RawGroup};
+    let dir = scratch("forces-gadget");
+    let (pos, _, _) = jeans::ics::sphere::plummer(1000, 1.0, 1.0, 100.0, 5);
+    let n = pos.len();
+    let counts = AttrValue::U32Array(vec![0, n as u32, 0, 0, 0, 0]);
+    let groups = vec![
+        RawGroup {
+            name: "Header".into(),
+            attrs: vec![
+                ("NumPart_ThisFile".into(), counts.clone()),
+                ("NumPart_Total".into(), counts),
+                (
+                    "MassTable".into(),
+                    AttrValue::F64Array(vec![0.0, 1.0 / n as f64, 0.0, 0.0, 0.0, 0.0]),
+                ),
+                ("BoxSize".into(), AttrValue::F64(1.0)),
+                ("Time".into(), AttrValue::F64(0.0)),
+            ],
+            datasets: vec![],
+        },
+        RawGroup {
+            name: "PartType1".into(),
+            attrs: vec![],
+            datasets: vec![
+                RawDataset {
+                    name: "Coordinates".into(),
+                    values: DatasetValues::F64x3(pos),
+                    single_precision: true,
+                },
+                RawDataset {
+                    name: "ParticleIDs".into(),
+                    values: DatasetValues::U64((1..=n as u64).collect()),
+                    single_precision: false,
+                },
+            ],
+        },
+    ];
+    let file = dir.join("plummer_gadget.hdf5");
+    write_raw(&file, &groups).unwrap();
+    let pots = |extra: &[&str], out: &str| {
+        let out = dir.join(out);
+        let mut args = vec![
+            "forces",
+            common::s(&file),
+            "-o",
+            common::s(&out),
+            "--softening",
+            "0.01",
+        ];
+        args.extend_from_slice(extra);
+        jeans_ok(&args);
+        let snap = read_snapshot(&out).unwrap();
+        let g = snap.groups.iter().find(|g| g.part_type == 1).unwrap();
+        let Some(DatasetValues::F64(p)) = g
+            .datasets
+            .iter()
+            .find(|d| d.name == "Potentials")
+            .map(|d| d.values.clone())
+        else {
+            panic!("no potentials")
+        };
+        p
+    };
+    let (fmm, direct) = (pots(&[], "fmm.hdf5"), pots(&["--direct"], "direct.hdf5"));
+    assert_eq!(fmm.len(), n);
+    let worst = fmm
+        .iter()
+        .zip(&direct)
+        .map(|(a, b)| ((a - b) / b).abs())
+        .fold(0.0, f64::max);
+    println!("forces on a GADGET file: worst potential error {worst:.2e}");
+    assert!(worst < 1e-3, "{worst}");
+    std::fs::remove_dir_all(&dir).ok();
+}
