@@ -103,7 +103,7 @@ pub fn snapshot_with_sinks(
     let f3 = |v: &[[f64; 3]]| DatasetValues::F64x3(order.iter().map(|&i| v[i]).collect());
     let h_swift = SUPPORT / swift_kernel_gamma(meta.kernel);
     let ds = dataset;
-    let mut datasets = body_datasets(&order, (&p.pos, &p.vel, &p.mass, &p.id), shift, "particles");
+    let mut datasets = body_datasets(&order, &p.pos, &p.vel, &p.mass, &p.id, shift, "particles");
     datasets.extend([
         ds(
             "SmoothingLengths",
@@ -155,12 +155,8 @@ pub fn snapshot_with_sinks(
         corder.sort_by_key(|&i| c.id[i]);
         let cf = |v: &[f64]| DatasetValues::F64(corder.iter().map(|&i| v[i]).collect());
         let cf3 = |v: &[[f64; 3]]| DatasetValues::F64x3(corder.iter().map(|&i| v[i]).collect());
-        let mut datasets = body_datasets(
-            &corder,
-            (&c.pos, &c.vel, &c.mass, &c.id),
-            shift,
-            "particles",
-        );
+        let mut datasets =
+            body_datasets(&corder, &c.pos, &c.vel, &c.mass, &c.id, shift, "particles");
         datasets.extend([
             ds(
                 "Accelerations",
@@ -210,7 +206,7 @@ fn sink_group(s: &Sinks, shift: [f64; 3], kernel: KernelKind) -> ParticleGroup {
     let f3 = |v: &[[f64; 3]]| DatasetValues::F64x3(order.iter().map(|&i| v[i]).collect());
     let gamma_k = swift_kernel_gamma(kernel);
     let ds = dataset;
-    let mut datasets = body_datasets(&order, (&s.pos, &s.vel, &s.mass, &s.id), shift, "sinks");
+    let mut datasets = body_datasets(&order, &s.pos, &s.vel, &s.mass, &s.id, shift, "sinks");
     datasets.extend([
         ds(
             "SmoothingLengths",
@@ -265,7 +261,10 @@ fn sink_group(s: &Sinks, shift: [f64; 3], kernel: KernelKind) -> ParticleGroup {
 /// the box, velocities, masses and IDs; `noun` names the bodies ("particles", "sinks").
 fn body_datasets(
     order: &[usize],
-    (pos, vel, mass, id): (&[[f64; 3]], &[[f64; 3]], &[f64], &[u64]),
+    pos: &[[f64; 3]],
+    vel: &[[f64; 3]],
+    mass: &[f64],
+    id: &[u64],
     shift: [f64; 3],
     noun: &str,
 ) -> Vec<Dataset> {
