@@ -147,7 +147,7 @@ fn unknown_problem_and_zero_particles_are_clear_errors() {
     for (args, needle) in [
         (
             vec!["validate", "evrad", "-o", s(&dir)],
-            "unknown problem \"evrad\" (one of free_fall, evrard, polytrope, bonnor_ebert, jeans_stability, rotating_collapse, or all)",
+            "unknown problem \"evrad\" (one of free_fall, evrard, polytrope, bonnor_ebert, jeans_stability, rotating_collapse, sink_binary, or all)",
         ),
         (
             vec!["validate", "free_fall", "--n", "0", "-o", s(&dir)],
@@ -160,4 +160,16 @@ fn unknown_problem_and_zero_particles_are_clear_errors() {
         assert!(!err.contains("panicked"), "{err}");
         assert!(err.contains(needle), "{args:?}: {err}");
     }
+}
+
+/// The binary of two sinks at its default (2 s): every check within its tolerance.
+#[test]
+fn sink_binary_passes_its_checks() {
+    let dir = scratch("validate-sink-binary");
+    let o = jeans(&["validate", "sink_binary", "-o", s(&dir)]);
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{out}\n{}", stderr(&o));
+    assert!(out.contains("7 checks, 0 failed"), "{out}");
+    assert!(dir.join("sink_binary.png").exists());
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -23,6 +23,7 @@ use std::time::Instant;
 mod bonnor_ebert;
 mod jeans_stability;
 mod rotating_collapse;
+mod sink_binary;
 
 /// One measured figure of a problem against its tolerance.
 pub struct Check {
@@ -91,6 +92,7 @@ pub fn validate(
             Validation::BonnorEbert => bonnor_ebert::bonnor_ebert(n, out_dir, bins),
             Validation::JeansStability => jeans_stability::jeans_stability(n, out_dir, bins),
             Validation::RotatingCollapse => rotating_collapse::rotating_collapse(n, out_dir, bins),
+            Validation::SinkBinary => sink_binary::sink_binary(n, out_dir, bins),
         })?;
         for c in &o.checks {
             println!(

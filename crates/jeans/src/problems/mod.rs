@@ -184,17 +184,19 @@ pub enum Validation {
     BonnorEbert,
     JeansStability,
     RotatingCollapse,
+    SinkBinary,
 }
 
 impl Validation {
     /// In the order `jeans validate all` runs them.
-    pub const ALL: [Validation; 6] = [
+    pub const ALL: [Validation; 7] = [
         Validation::FreeFall,
         Validation::Evrard,
         Validation::Polytrope,
         Validation::BonnorEbert,
         Validation::JeansStability,
         Validation::RotatingCollapse,
+        Validation::SinkBinary,
     ];
 
     pub const fn name(self) -> &'static str {
@@ -205,6 +207,7 @@ impl Validation {
             Validation::BonnorEbert => "bonnor_ebert",
             Validation::JeansStability => "jeans_stability",
             Validation::RotatingCollapse => "rotating_collapse",
+            Validation::SinkBinary => "sink_binary",
         }
     }
 
@@ -223,6 +226,8 @@ impl Validation {
             Validation::BonnorEbert => 20_000,
             Validation::JeansStability => 16_000,
             Validation::RotatingCollapse => rotating_collapse::DEFAULT_N,
+            // The two sinks; the problem has no gas.
+            Validation::SinkBinary => 2,
         }
     }
 
