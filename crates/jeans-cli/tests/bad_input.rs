@@ -431,8 +431,8 @@ fn bad_sink_parameters_are_refused() {
             &["[sinks] f_acc = 1.5", "(0, 1]"],
         ),
         (
-            "rho_create = 100.0\nr_acc = 0.05\n[time]\nbins = 4\n",
-            &["[sinks]", "individual time steps", "bins = 4"],
+            "rho_create = 100.0\nr_acc = 0.05\nsink_sink_softening = -0.01\n",
+            &["[sinks] sink_sink_softening", "-0.01"],
         ),
         (
             "rho_create = 0.01\nr_acc = 0.05\n",

@@ -372,8 +372,20 @@ fn extended_collisionless_run_matches_the_uninterrupted_one() {
 /// snapshot more, where it stopped).
 #[test]
 fn run_with_sinks_resumes_bit_identically() {
-    let dir = scratch("sinks");
-    let text = "[simulation]\nthreads = 2\n[initial_conditions]\nkind = \"collapse\"\nresolution = 16\n[hydro]\neos = \"isothermal\"\nsound_speed = 0.1\n[gravity]\nenabled = true\nadaptive_softening = true\n[sinks]\nenabled = true\nrho_create = 100.0\nr_acc = 0.05\nsoftening = 0.01\nsink_sink_softening = 0.01\n[time]\nt_end = 1.25\n[output]\nsnapshot_interval = 0.25\n";
+    resumes_with_sinks("sinks", "");
+}
+
+/// The same with individual time steps (`bins = 4`): stopped and resumed at cycle ends,
+/// with sinks forming and accreting at the ticks within the cycles.
+#[test]
+fn run_with_sinks_and_bins_resumes_bit_identically() {
+    resumes_with_sinks("sinks-bins", "bins = 4\n");
+}
+
+fn resumes_with_sinks(name: &str, time_extra: &str) {
+    let dir = scratch(name);
+    let text = format!("[simulation]\nthreads = 2\n[initial_conditions]\nkind = \"collapse\"\nresolution = 16\n[hydro]\neos = \"isothermal\"\nsound_speed = 0.1\n[gravity]\nenabled = true\nadaptive_softening = true\n[sinks]\nenabled = true\nrho_create = 100.0\nr_acc = 0.05\nsoftening = 0.01\nsink_sink_softening = 0.01\n[time]\n{time_extra}t_end = 1.25\n[output]\nsnapshot_interval = 0.25\n");
+    let text = text.as_str();
     let params = write_file(&dir, "run.toml", text);
     let full = dir.join("full");
     run_ok(&params, &full);

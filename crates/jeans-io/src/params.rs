@@ -721,7 +721,7 @@ impl RunParams {
             e("gravity", "order", usize_val(gr.order), "multipole expansion order, in [1, 8]"),
             e("gravity", "theta", Val::Real(gr.theta), "opening angle of the multipole acceptance criterion, in (0, 1)"),
             e("gravity", "tolerance", Val::Real(gr.tolerance), "relative force tolerance of the accuracy-driven acceptance (99th percentile error ~ tolerance), in [0, 1); 0 = theta alone"),
-            e("sinks", "enabled", Val::Bool(sk.enabled), "sink particles form and accrete (needs [gravity] enabled and [time] bins = 0)"),
+            e("sinks", "enabled", Val::Bool(sk.enabled), "sink particles form and accrete (needs [gravity] enabled)"),
             e("sinks", "rho_create", Val::Real(sk.rho_create), "creation threshold density, above the initial maximum; required when enabled"),
             e("sinks", "r_acc", Val::Real(sk.r_acc), "accretion radius of new sinks (the creation group's radius), > 0; required when enabled"),
             e("sinks", "r_crit", Val::Real(sk.r_crit), "no new sink within this distance of an existing one, >= 0; 0 = r_acc"),
@@ -944,7 +944,6 @@ impl RunParams {
                     "in [0, 1)",
                 ),
             ),
-            // (Sinks with [time] bins > 0 are refused when the run starts.)
             (
                 "sinks",
                 "enabled",

@@ -100,7 +100,7 @@ impl Simulation {
         if let Some(g) = self.gravity {
             let solved = self.compute_gravity(&g, active);
             if solved.is_ok() {
-                self.compute_sink_gravity(&g);
+                self.compute_sink_gravity(&g, active);
             }
             self.timers.gravity += t2.elapsed();
             solved.map_err(|why| SimError::Gravity {
@@ -131,8 +131,10 @@ impl Simulation {
     /// summation with their own softening, between sinks and gas by direct summation both
     /// ways (`O(N_gas N_sinks)`, as PHANTOM does; exact, and cheaper than a tree over gas and
     /// sinks while the sinks are few). Each pair's two forces come from one pair function,
-    /// so they are equal and opposite to rounding.
-    fn compute_sink_gravity(&mut self, g: &GravityConfig) {
+    /// so they are equal and opposite to rounding. With an `active` set (individual time
+    /// steps) only its gas gets the sinks' pull; the sinks, on the finest step, feel all gas
+    /// at its current position.
+    fn compute_sink_gravity(&mut self, g: &GravityConfig, active: Option<&ActiveSet>) {
         let Some(sp) = self.sink_params else {
             return;
         };
@@ -147,12 +149,13 @@ impl Simulation {
         let s = &mut self.sinks;
         s.clear_forces();
         crate::sinks::gravity::sink_sink_gravity(s, sp.sink_sink_softening, g.params.g);
-        crate::sinks::gravity::add_sink_gas_direct(
+        crate::sinks::gravity::add_sink_gas_direct_on(
             &mut self.particles,
             &eps,
             s,
             sp.softening,
             g.params.g,
+            active.map(|a| a.mask.as_slice()),
         );
     }
 

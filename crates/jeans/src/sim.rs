@@ -385,12 +385,11 @@ impl Simulation {
     /// (`timestep.bins > 0`) one tick of the block scheme ([`crate::integrate::blocks`]):
     /// `dt_limit` bounds the cycle begun at a synchronised state, which then ends no later.
     pub fn step(&mut self, dt_limit: f64) -> Result<StepInfo, SimError> {
-        if self.synchronised() {
-            self.sink_events()?;
-        }
         if self.timestep.bins > 0 {
+            // Sink events happen within the block scheme, at every tick.
             return self.block_step(dt_limit);
         }
+        self.sink_events()?;
         self.global_step(dt_limit)
     }
 

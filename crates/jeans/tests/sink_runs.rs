@@ -140,6 +140,11 @@ fn eccentric_binary_keeps_its_orbit() {
 /// free-fall times with sinks (rho_create = 1000 rho_0, r_acc = 0.05, sink softening 0.01):
 /// a sink forms at the centre and takes most of the gas.
 fn collapsing_sphere() -> (jeans::diagnostics::Budget, Simulation) {
+    collapsing_sphere_with_bins(0)
+}
+
+/// [`collapsing_sphere`] with `bins` levels of individual time steps (0: one global step).
+fn collapsing_sphere_with_bins(bins: u32) -> (jeans::diagnostics::Budget, Simulation) {
     let c_s = (0.05f64 * 0.6 / 1.5).sqrt();
     let mut p = jeans::ics::sphere::uniform_gas_sphere(2000, 1.5 * c_s * c_s, 3);
     for (v, x) in p.vel.iter_mut().zip(&p.pos) {
@@ -150,7 +155,10 @@ fn collapsing_sphere() -> (jeans::diagnostics::Budget, Simulation) {
         Particles::default(),
         Boundary::Open,
         config(c_s),
-        TimestepParams::default(),
+        TimestepParams {
+            bins,
+            ..TimestepParams::default()
+        },
         0.0,
         gravity(),
     )
@@ -219,4 +227,64 @@ fn collapse_onto_sinks_conserves_mass_momentum_and_energy() {
     assert!(dp < 1e-10, "momentum {dp}");
     assert!(dl < 1e-4, "angular momentum {dl}");
     assert!(de < 1e-2, "energy {de}");
+}
+
+/// The same collapse with individual time steps (6 levels): the sinks on the finest bin,
+/// accretion and creation at every tick among the gas whose step ends there, the energy
+/// the events take booked from the bodies they change and from the new softenings of the
+/// active gas. Measured: the same sink, 0.781 (1562 particles, as with the global step),
+/// in 0.26 of the global step's particle updates; mass 5e-15 (bound 1e-14, rounding);
+/// momentum 3.3e-5 of sum m|v| and L_z 3.6e-5, which the block scheme does not conserve to
+/// rounding (a particle's kicks use the forces at its own steps' ends; bounds 1e-4 and
+/// 1e-3); energy 9.6e-3 of |W(0)|, of which 3.6e-3 is the scheme's before the sink forms
+/// and most of the rest the softening change of gas that is mid-step when its neighbours
+/// leave (not booked; 3.8e-2 when the active gas's was not booked either): bound 2e-2.
+/// The same bits on 1 and 2 threads; the sinks' mass within 10% of the global step's.
+#[test]
+fn collapse_onto_sinks_with_individual_time_steps() {
+    let (b0, one) = on_threads(1, || collapsing_sphere_with_bins(6));
+    let (_, two) = on_threads(2, || collapsing_sphere_with_bins(6));
+    assert_eq!(one.sinks, two.sinks, "sinks differ between 1 and 2 threads");
+    assert_eq!(
+        one.particles, two.particles,
+        "gas differs between 1 and 2 threads"
+    );
+    let sim = one;
+    let b = sim.budget();
+    let n_gas = sim.particles.len();
+    let dm = (b.mass - b0.mass).abs() / b0.mass;
+    let dp = (0..3)
+        .map(|k| (b.momentum[k] - b0.momentum[k]).abs())
+        .fold(0.0, f64::max)
+        / b.momentum_scale;
+    let dl = (0..3)
+        .map(|k| (b.angular_momentum[k] - b0.angular_momentum[k]).abs())
+        .fold(0.0, f64::max)
+        / b0.angular_momentum[2];
+    let de = (b.total_energy() - b0.total_energy()).abs() / b0.potential.abs();
+    let (_, global) = collapsing_sphere();
+    let m_sinks: f64 = sim.sinks.mass.iter().sum();
+    let m_global: f64 = global.sinks.mass.iter().sum();
+    println!(
+        "collapse with bins: t = {:.3}, {} ticks, {} particle updates ({:.2} of the global step's {} x 2000), {} sinks (masses {:?}; global step {:?}), {} gas left; dM/M {dm:.2e}, dP {dp:.2e}, dL {dl:.2e}, dE/|W0| {de:.2e}; accreted energy {:.3e}",
+        sim.time,
+        sim.step,
+        sim.blocks.updates,
+        sim.blocks.updates as f64 / (global.step as f64 * 2000.0),
+        global.step,
+        sim.sinks.len(),
+        sim.sinks.mass,
+        global.sinks.mass,
+        n_gas,
+        b.accreted,
+    );
+    assert!(!sim.sinks.is_empty(), "no sink formed");
+    assert!(dm < 1e-14, "mass {dm}");
+    assert!(dp < 1e-4, "momentum {dp}");
+    assert!(dl < 1e-3, "angular momentum {dl}");
+    assert!(de < 2e-2, "energy {de}");
+    assert!(
+        (m_sinks / m_global - 1.0).abs() < 0.1,
+        "sink mass {m_sinks} against {m_global} with one global step"
+    );
 }

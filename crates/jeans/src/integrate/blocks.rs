@@ -16,13 +16,22 @@
 //! particles are not woken early, which that paper adds for blast waves), and a coarser bin
 //! only where the timeline is aligned to it (one level at a time), so that every step ends
 //! on a tick.
+//!
+//! Sinks take the finest bin in use: their own criteria's bin, or the finest gas bin if
+//! that is finer (as PHANTOM steps its sinks on the smallest step, Price et al. 2018, PASA
+//! 35, e031, sec. 2.8.5), so every tick ends a sink step and the sinks' KDK runs from tick
+//! to tick with forces from all the gas at its drifted positions. Gas near a sink takes the
+//! gas-sink encounter step too ([`crate::sinks::timestep::gas_encounter_timestep_of`]).
+//! Accretion and creation run at every tick among the gas whose step ends there
+//! ([`Simulation::sink_events_at_tick`]).
 
-use super::timestep::particle_timestep;
+use super::timestep::{particle_timestep, TimestepParams};
 use super::{advance, positive_energy};
 use crate::kernel::SUPPORT;
 use crate::neighbours::{SphPairs, SymmetricSearch};
 use crate::particles::PAR_MIN_LEN;
 use crate::sim::{SimError, Simulation, StepInfo};
+use crate::sinks::timestep::{gas_encounter_timestep_of, SinkTimestepParams};
 use crate::tree::{ActiveSet, Tree};
 use rayon::prelude::*;
 use std::time::Instant;
@@ -62,6 +71,9 @@ pub struct BlockState {
     pub rate_neighbours: Vec<f64>,
     /// Particle force evaluations so far (the work, against particles times ticks).
     pub updates: u64,
+    /// The sinks' bin (all sinks share it: the finest in use) and the tick their step began.
+    pub sink_bin: u8,
+    pub sink_tick_begin: u64,
 }
 
 impl BlockState {
@@ -175,6 +187,24 @@ pub fn next_bin(old: u8, wanted: u8, tick: u64, state: &BlockState) -> u8 {
 
 /// The block scheme's steps of a [`Simulation`].
 impl Simulation {
+    /// Gas particle `i`'s own step: its criteria ([`particle_timestep`]) and, with sinks,
+    /// the gas-sink encounter step.
+    fn gas_timestep(&self, i: usize, ts: &TimestepParams, evolve_u: bool) -> f64 {
+        let p = &self.particles;
+        let dt = particle_timestep(p, i, ts, evolve_u);
+        match (self.sink_params, self.gravity, self.sinks.is_empty()) {
+            (Some(sp), Some(g), false) => dt.min(gas_encounter_timestep_of(
+                p.pos[i],
+                p.mass[i],
+                &self.sinks,
+                SinkTimestepParams::default().encounter,
+                sp.f_acc * sp.r_acc,
+                g.params.g,
+            )),
+            _ => dt,
+        }
+    }
+
     /// Starts a cycle of the block scheme from a synchronised state: its length (at most
     /// `dt_limit`, `dt_max` and the longest step any particle allows, and short enough that
     /// the finest bin holds the shortest), every particle's bin and opening half kick.
@@ -188,9 +218,7 @@ impl Simulation {
         self.tree.update_h_max(&self.particles.h);
         let p = &self.particles;
         let n = p.len();
-        let b = &mut self.blocks;
-        b.rate_neighbours = vec![0.0; n];
-        b.zeta = match self.gravity {
+        let zeta = match self.gravity {
             Some(g) if g.adaptive_softening => {
                 crate::gravity::adaptive::correction_terms(&self.tree, p, g.params.g)
             }
@@ -198,10 +226,11 @@ impl Simulation {
         };
         // The particles' own steps, then the neighbour limiter on them (one pass; it spreads
         // further as the particles choose their next steps within the cycle).
+        let sinks_on = !self.sinks.is_empty();
         let own: Vec<f64> = (0..n)
             .into_par_iter()
             .with_min_len(PAR_MIN_LEN)
-            .map(|i| particle_timestep(p, i, &ts, evolve_u))
+            .map(|i| self.gas_timestep(i, &ts, evolve_u))
             .collect();
         let own_rate: Vec<f64> = own.iter().map(|&dt| 1.0 / dt).collect();
         let nb = neighbour_max_rate(&self.tree, &p.pos, &p.h, &own_rate);
@@ -218,6 +247,21 @@ impl Simulation {
             }
             dt_longest = dt_longest.max(dt);
         }
+        let dt_sinks = if sinks_on {
+            self.sinks_own_timestep()
+        } else {
+            f64::INFINITY
+        };
+        if dt_sinks < dt_min || (sinks_on && dt_sinks.is_nan()) {
+            // A sink limits (usize::MAX: no gas particle to name).
+            (dt_min, limiting) = (dt_sinks, usize::MAX);
+        }
+        if n == 0 && dt_sinks.is_finite() {
+            dt_longest = dt_sinks;
+        }
+        let b = &mut self.blocks;
+        b.rate_neighbours = vec![0.0; n];
+        b.zeta = zeta;
         // The cycle is the shortest step times the largest power of two that the longest
         // allows, so that the finest bin is the global scheme's step: the bins never step
         // a particle more often than one global step would.
@@ -245,6 +289,9 @@ impl Simulation {
         b.tick = 0;
         b.bin = wanted.iter().map(|&dt| bin_for(dt, cycle, bins)).collect();
         b.tick_begin = vec![0; n];
+        let finest_gas = b.bin.iter().copied().max().unwrap_or(0);
+        b.sink_bin = bin_for(dt_sinks, cycle, bins).max(finest_gas);
+        b.sink_tick_begin = 0;
         b.u_begin = p.u.clone();
         b.du_begin = p.du_dt.clone();
         let half: Vec<f64> = b.bin.iter().map(|&k| 0.5 * b.step_dt(k)).collect();
@@ -271,13 +318,20 @@ impl Simulation {
         let t0 = Instant::now();
         let evolve_u = self.config.eos.evolves_internal_energy();
         let b = &self.blocks;
-        let next = (0..b.bin.len())
+        let sinks_on = !self.sinks.is_empty();
+        let mut next = (0..b.bin.len())
             .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]))
             .min()
             .unwrap_or(b.ticks);
+        if sinks_on {
+            next = next.min(b.sink_tick_begin + b.step_ticks(b.sink_bin));
+        }
         let t_next = b.time_of(next);
         let dt = t_next - self.time;
         let boundary = self.boundary;
+        // The sinks' opening half kick and drift (every tick ends a sink step).
+        self.sinks.kick(0.5 * dt);
+        self.sinks.drift(dt);
         {
             let p = &mut self.particles;
             let b = &self.blocks;
@@ -318,6 +372,7 @@ impl Simulation {
         );
         self.compute_forces_active(Some(&set))?;
         self.blocks.updates += set.count() as u64;
+        self.sinks.kick(0.5 * dt);
         let t1 = Instant::now();
         let ts = self.timestep;
         let bins = ts.bins.min(MAX_BINS);
@@ -325,7 +380,6 @@ impl Simulation {
         let b = &mut self.blocks;
         let end = b.synchronised();
         let mut radiated = 0.0;
-        let mut collapse: Option<(f64, usize)> = None;
         for i in 0..p.len() {
             if !set.mask[i] {
                 continue;
@@ -341,11 +395,46 @@ impl Simulation {
                 radiated +=
                     p.mass[i] * (half_old * (b.du_begin[i] + p.du_dt[i]) - (p.u[i] - b.u_begin[i]));
             }
-            if end {
+        }
+        self.radiated += radiated;
+        self.timers.integrate += t1.elapsed();
+        // Accretion and creation among the gas synchronised now (forces computed again for
+        // what remains, if gas left).
+        let set = if self.sink_params.is_some() {
+            self.sink_events_at_tick(set)?.1
+        } else {
+            set
+        };
+        let t1 = Instant::now();
+        let dt_sinks = if sinks_on || !self.sinks.is_empty() {
+            self.sinks_own_timestep()
+        } else {
+            f64::INFINITY
+        };
+        let gas_dt: Vec<f64> = if end {
+            Vec::new()
+        } else {
+            (0..self.particles.len())
+                .into_par_iter()
+                .with_min_len(PAR_MIN_LEN)
+                .map(|i| {
+                    if set.mask[i] {
+                        self.gas_timestep(i, &ts, evolve_u)
+                    } else {
+                        f64::INFINITY
+                    }
+                })
+                .collect()
+        };
+        let p = &mut self.particles;
+        let b = &mut self.blocks;
+        let mut collapse: Option<(f64, usize)> = None;
+        for i in 0..p.len() {
+            if !set.mask[i] || end {
                 continue;
             }
             // The next step: criteria, neighbour limiter, alignment.
-            let mut want = particle_timestep(p, i, &ts, evolve_u);
+            let mut want = gas_dt[i];
             let nb = b.rate_neighbours[i];
             if nb > 0.0 {
                 want = want.min(LIMITER / nb);
@@ -364,7 +453,17 @@ impl Simulation {
             b.u_begin[i] = p.u[i];
             b.du_begin[i] = p.du_dt[i];
         }
-        self.radiated += radiated;
+        if !end && !self.sinks.is_empty() {
+            // The sinks' next bin: their own, coarser only where aligned, and never coarser
+            // than the finest gas bin, so that every tick stays a sink step's end.
+            let finest_gas = b.bin.iter().copied().max().unwrap_or(0);
+            let own = next_bin(b.sink_bin, bin_for(dt_sinks, b.cycle_dt, bins), next, b);
+            b.sink_bin = own.max(finest_gas);
+            b.sink_tick_begin = next;
+            if !(dt_sinks >= ts.dt_min) && collapse.is_none() {
+                collapse = Some((dt_sinks, usize::MAX));
+            }
+        }
         self.step += 1;
         self.timers.integrate += t1.elapsed();
         if let Some((dt_bad, i)) = collapse {
@@ -374,8 +473,8 @@ impl Simulation {
                 dt_min: ts.dt_min,
                 time: self.time,
                 step: self.step,
-                limiting_id: p.id[i],
-                h: p.h[i],
+                limiting_id: p.id.get(i).copied().unwrap_or(0),
+                h: p.h.get(i).copied().unwrap_or(0.0),
             });
         }
         self.step_done(dt)

@@ -121,6 +121,20 @@ pub fn accretion_decisions(
     f_acc: f64,
     g: f64,
 ) -> Vec<AccretionDecision> {
+    accretion_decisions_among(gas, tree, sinks, f_acc, g, None)
+}
+
+/// [`accretion_decisions`] for the gas marked in `eligible` only (all if None): with
+/// individual time steps, the gas at the end of its step, whose velocity is of this time
+/// (PHANTOM tests only active particles too).
+pub fn accretion_decisions_among(
+    gas: &Particles,
+    tree: &Tree,
+    sinks: &Sinks,
+    f_acc: f64,
+    g: f64,
+    eligible: Option<&[bool]>,
+) -> Vec<AccretionDecision> {
     let order = sinks.id_order();
     let boundary = tree.boundary;
     // (gas, rank of the sink in id order, check, e) per sink.
@@ -137,6 +151,9 @@ pub fn accretion_decisions(
             ranges_within(tree, &xs, &xs, r_acc, &mut ranges);
             for r in ranges {
                 for i in r {
+                    if eligible.is_some_and(|e| !e[i]) {
+                        continue;
+                    }
                     let d = boundary.separation(gas.pos[i], xs);
                     let w = sub(gas.vel[i], vs);
                     if let Some((c, e)) = accretion_check(d, w, sinks.mass[s], r_acc, f_acc, g) {
@@ -213,7 +230,20 @@ pub struct Accretion {
 /// until the next force pass replaces them). Returns the gas to remove (not removed here:
 /// the caller compacts the gas and its own arrays, then rebuilds the tree).
 pub fn accrete(gas: &Particles, tree: &Tree, sinks: &mut Sinks, f_acc: f64, g: f64) -> Accretion {
-    let decisions = accretion_decisions(gas, tree, sinks, f_acc, g);
+    accrete_among(gas, tree, sinks, f_acc, g, None)
+}
+
+/// [`accrete`] of the gas marked in `eligible` only (all if None; see
+/// [`accretion_decisions_among`]).
+pub fn accrete_among(
+    gas: &Particles,
+    tree: &Tree,
+    sinks: &mut Sinks,
+    f_acc: f64,
+    g: f64,
+    eligible: Option<&[bool]>,
+) -> Accretion {
+    let decisions = accretion_decisions_among(gas, tree, sinks, f_acc, g, eligible);
     let mut taken: Vec<Vec<usize>> = vec![Vec::new(); sinks.len()];
     for d in &decisions {
         if d.check.accreted() {

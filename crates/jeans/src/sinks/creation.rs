@@ -13,6 +13,10 @@
 //!   holds at least a kernel's worth of neighbours.
 //! * [`Converging`](CreationCheck::Converging): `div v_a < 0` (BBP95; Federrath et al.).
 //!   On the candidate only, as PHANTOM; the group's flow enters through the energies.
+//! * [`Synchronised`](CreationCheck::Synchronised): with individual time steps, every
+//!   member of the group is at the end of its step, so that the sink takes velocities of
+//!   one time (the candidate itself must be; a group with a member mid-step waits for a
+//!   tick where all are, which comes: the neighbour limiter keeps their bins close).
 //! * [`PotentialMinimum`](CreationCheck::PotentialMinimum): `pot_a <= pot_b` for every `b`
 //!   of the group, a tie lost to the lower id (Federrath et al. 2010; PHANTOM).
 //! * [`Thermal`](CreationCheck::Thermal): `alpha_th = E_th / |E_grav| <= 1/2` (BBP95
@@ -71,6 +75,7 @@ pub enum CreationCheck {
     NearSink,
     Resolved,
     Converging,
+    Synchronised,
     PotentialMinimum,
     Thermal,
     ThermalRotational,
@@ -83,6 +88,7 @@ impl CreationCheck {
             CreationCheck::NearSink => "an existing sink within r_crit (or its r_acc)",
             CreationCheck::Resolved => "kernel support 2h larger than r_acc",
             CreationCheck::Converging => "not converging (div v >= 0)",
+            CreationCheck::Synchronised => "a group member is mid-step (individual time steps)",
             CreationCheck::PotentialMinimum => "not the potential minimum of its group",
             CreationCheck::Thermal => "too hot: alpha_th > 1/2",
             CreationCheck::ThermalRotational => "alpha_th + alpha_rot > 1",
@@ -395,6 +401,7 @@ fn evaluate(
     sinks: &Sinks,
     params: &SinkParams,
     g: f64,
+    eligible: Option<&[bool]>,
 ) -> (CandidateReport, Vec<usize>) {
     let mut report = CandidateReport {
         index: a,
@@ -417,6 +424,9 @@ fn evaluate(
     fail(resolved(gas.h[a], params.r_acc), CreationCheck::Resolved);
     fail(converging(gas.div_v[a]), CreationCheck::Converging);
     let group = group_within(tree, &gas.pos, x, params.r_acc);
+    if let Some(e) = eligible {
+        fail(group.iter().all(|&j| e[j]), CreationCheck::Synchronised);
+    }
     fail(
         potential_minimum(a, &group, &gas.pot, &gas.id),
         CreationCheck::PotentialMinimum,
@@ -450,13 +460,30 @@ pub fn create_sinks(
     g: f64,
     time: f64,
 ) -> Creation {
+    create_sinks_among(gas, tree, gas_eps, eos, sinks, params, g, time, None)
+}
+
+/// [`create_sinks`] with individual time steps: only gas marked in `eligible` (at the end
+/// of its step) is a candidate, and a group with an unmarked member fails
+/// [`CreationCheck::Synchronised`]. None: all gas, no such check.
+pub fn create_sinks_among(
+    gas: &Particles,
+    tree: &Tree,
+    gas_eps: &[f64],
+    eos: &EquationOfState,
+    sinks: &Sinks,
+    params: &SinkParams,
+    g: f64,
+    time: f64,
+    eligible: Option<&[bool]>,
+) -> Creation {
     assert_eq!(gas_eps.len(), gas.len(), "gas_eps and gas lengths differ");
     let cand: Vec<usize> = (0..gas.len())
-        .filter(|&i| gas.rho[i] > params.rho_create)
+        .filter(|&i| gas.rho[i] > params.rho_create && eligible.is_none_or(|e| e[i]))
         .collect();
     let mut evals: Vec<(CandidateReport, Vec<usize>)> = cand
         .par_iter()
-        .map(|&a| evaluate(a, gas, tree, gas_eps, eos, sinks, params, g))
+        .map(|&a| evaluate(a, gas, tree, gas_eps, eos, sinks, params, g, eligible))
         .collect();
     // Serial acceptance in the fixed order: density down, id up.
     let mut passing: Vec<usize> = (0..evals.len())

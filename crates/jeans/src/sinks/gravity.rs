@@ -100,6 +100,21 @@ pub fn sink_gas_direct(
     sink_eps: f64,
     g: f64,
 ) -> SinkGasForces {
+    sink_gas_direct_on(gas_pos, gas_mass, gas_eps, sinks, sink_eps, g, None)
+}
+
+/// [`sink_gas_direct`] with the gas's side only for the gas of `active` (zero for the
+/// rest; all if None): the targets of one tick of individual time steps. The sinks feel
+/// all the gas.
+fn sink_gas_direct_on(
+    gas_pos: &[[f64; 3]],
+    gas_mass: &[f64],
+    gas_eps: &[f64],
+    sinks: &Sinks,
+    sink_eps: f64,
+    g: f64,
+    active: Option<&[bool]>,
+) -> SinkGasForces {
     assert_eq!(
         gas_mass.len(),
         gas_pos.len(),
@@ -115,6 +130,9 @@ pub fn sink_gas_direct(
         .into_par_iter()
         .with_min_len(256)
         .map(|i| {
+            if active.is_some_and(|m| !m[i]) {
+                return ([0.0; 3], 0.0);
+            }
             scale(sum_at(
                 gas_pos[i],
                 gas_eps[i],
@@ -148,7 +166,20 @@ pub fn add_sink_gas_direct(
     sink_eps: f64,
     g: f64,
 ) {
-    let r = sink_gas_direct(&gas.pos, &gas.mass, gas_eps, sinks, sink_eps, g);
+    add_sink_gas_direct_on(gas, gas_eps, sinks, sink_eps, g, None)
+}
+
+/// [`add_sink_gas_direct`] for the gas of `active` only (all if None): the rest of the gas
+/// keeps its `acc` and `pot` (individual time steps), the sinks feel all of it.
+pub fn add_sink_gas_direct_on(
+    gas: &mut Particles,
+    gas_eps: &[f64],
+    sinks: &mut Sinks,
+    sink_eps: f64,
+    g: f64,
+    active: Option<&[bool]>,
+) {
+    let r = sink_gas_direct_on(&gas.pos, &gas.mass, gas_eps, sinks, sink_eps, g, active);
     let add = |acc: &mut [[f64; 3]], pot: &mut [f64], da: &[[f64; 3]], dp: &[f64]| {
         for i in 0..acc.len() {
             for k in 0..3 {

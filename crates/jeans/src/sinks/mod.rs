@@ -15,12 +15,14 @@
 //! * [`gravity`]: sink-sink gravity by direct summation, and a direct-sum sink-gas
 //!   interaction (the reference for tests, and the driver's method for a few sinks).
 //! * [`timestep`]: the sinks' step from encounters and from their acceleration.
+//! * [`energy`]: the energy that events take out, from the bodies they change (the
+//!   booking of individual time steps).
 //! * [`sinks_budget`]: mass, energy, momentum and angular momentum (orbital plus spin).
 //!
 //! **Left to the driver** (`Simulation`): calling creation and accretion after a force pass
 //! at a synchronised state (every criterion reads `rho`, `div_v`, `pot` and velocities of one
-//! time; with block steps the group of a candidate must be synchronised, as PHANTOM's
-//! "all neighbours active" check demands); adding the sinks to the FMM's tree as softened
+//! time; with block steps only gas at the end of its step takes part, and a candidate's
+//! whole group must be, [`creation::CreationCheck::Synchronised`]); adding the sinks to the FMM's tree as softened
 //! point masses (softening [`SinkParams::softening`]) or calling
 //! [`gravity::add_sink_gas_direct`]; kicking and drifting the sinks in the KDK leapfrog
 //! ([`Sinks::kick`], [`Sinks::drift`]) with the step of [`timestep::sink_timestep`]; and
@@ -31,6 +33,7 @@ use crate::Particles;
 
 pub mod accretion;
 pub mod creation;
+pub mod energy;
 pub mod gravity;
 pub mod step;
 pub mod timestep;

@@ -16,13 +16,18 @@
 //! softening the sum of the first four terms, computed from the pairs and the potentials,
 //! matched the measured change to 1e-6 per event).
 //!
-//! Simplifications, stated: events happen only at synchronised states, and the individual
-//! time steps of `[time] bins` are refused with sinks for now.
+//! With the individual time steps of `[time] bins` the events happen at every tick of the
+//! block scheme instead ([`Simulation::sink_events_at_tick`]), among the gas at the end of
+//! its step (accreting gas, which the gas-sink encounter step keeps on fine bins, is never
+//! skipped for long), and the energy is booked from the bodies the events change
+//! ([`super::energy`]).
 
-use super::accretion::accrete;
-use super::creation::create_sinks;
+use super::accretion::{accrete, accrete_among};
+use super::creation::{create_sinks, create_sinks_among};
+use super::energy::{event_energy, softening_change_energy};
 use super::{remove_gas, SinkParams, Sinks};
 use crate::sim::{SimError, Simulation};
+use crate::tree::ActiveSet;
 
 /// What the sinks did at one synchronised state.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -38,17 +43,14 @@ pub struct SinkEvents {
 impl Simulation {
     /// Turns sink particles on with `params`, starting from `sinks` (possibly empty, or
     /// those of the initial conditions), and computes the forces again with their gravity.
-    /// Needs self-gravity (hence an open box) and, for now, one global time step.
+    /// Needs self-gravity (hence an open box) and a synchronised state.
     pub fn enable_sinks(&mut self, sinks: Sinks, params: SinkParams) -> Result<(), SimError> {
         let bad = |why: String| Err(SimError::InvalidConfig(why));
         if self.gravity.is_none() {
             return bad("sinks need self-gravity ([gravity] enabled = true)".into());
         }
-        if self.timestep.bins > 0 {
-            return bad(format!(
-                "sinks with individual time steps ([time] bins = {}) are not implemented yet: use bins = 0",
-                self.timestep.bins
-            ));
+        if !self.synchronised() {
+            return bad("sinks can be turned on only at the end of a cycle of time steps".into());
         }
         let rho_max = self.particles.rho.iter().copied().fold(0.0, f64::max);
         params.validate(rho_max).map_err(SimError::InvalidConfig)?;
@@ -144,5 +146,145 @@ impl Simulation {
             self.accreted += e_before - self.budget().total_energy();
         }
         Ok(())
+    }
+
+    /// The sinks' own step with individual time steps: the acceleration criterion and the
+    /// encounters at the step's middle ([`super::timestep`]); infinite without sinks.
+    pub(crate) fn sinks_own_timestep(&self) -> f64 {
+        let (Some(sp), Some(g)) = (self.sink_params, self.gravity) else {
+            return f64::INFINITY;
+        };
+        if self.sinks.is_empty() {
+            return f64::INFINITY;
+        }
+        use super::timestep as st;
+        let c = st::SinkTimestepParams {
+            acceleration: self.timestep.acceleration,
+            ..Default::default()
+        };
+        st::acceleration_timestep(&self.sinks, c.acceleration, sp.softening).min(
+            st::encounter_timestep_midpoint(&self.sinks, c.encounter, g.params.g),
+        )
+    }
+
+    /// Accretion, then creation, at a tick of individual time steps, among the gas of
+    /// `active` (at the end of its step, closing kick done; the sinks, on the finest bin, are
+    /// always there too), on the tree of the tick's force pass. Taken gas leaves the
+    /// particles, the block state and `active` alike; then the forces of the remaining
+    /// active gas and of the sinks are computed again, and the energy the events took is
+    /// booked in [`Simulation::accreted`] from the bodies they changed
+    /// ([`super::energy`]). Returns what happened and the active set after it.
+    pub(crate) fn sink_events_at_tick(
+        &mut self,
+        active: ActiveSet,
+    ) -> Result<(SinkEvents, ActiveSet), SimError> {
+        let mut ev = SinkEvents::default();
+        let (Some(sp), Some(g)) = (self.sink_params, self.gravity) else {
+            return Ok((ev, active));
+        };
+        let big_g = g.params.g;
+        let p_ext = self.config.external_pressure;
+        let candidates = |sim: &Simulation, mask: &[bool]| {
+            (0..sim.particles.len()).any(|i| mask[i] && sim.particles.rho[i] > sp.rho_create)
+        };
+        if self.sinks.is_empty() && !candidates(self, &active.mask) {
+            return Ok((ev, active));
+        }
+        let mut mask = active.mask;
+        let mut removed_any = false;
+        if !self.sinks.is_empty() {
+            let before = self.sinks.clone();
+            let acc = accrete_among(
+                &self.particles,
+                &self.tree,
+                &mut self.sinks,
+                sp.f_acc,
+                big_g,
+                Some(&mask),
+            );
+            if !acc.remove.is_empty() {
+                ev.accreted_particles = acc.report.particles;
+                ev.accreted_mass = acc.report.mass;
+                let eps = self.gas_softening(&g);
+                self.accreted += event_energy(
+                    &self.particles,
+                    &eps,
+                    &acc.remove,
+                    &before,
+                    &self.sinks,
+                    &sp,
+                    p_ext,
+                    big_g,
+                );
+                mask = self.take_gas(&acc.remove, mask);
+                removed_any = true;
+            }
+        }
+        if candidates(self, &mask) {
+            let eps = self.gas_softening(&g);
+            let c = create_sinks_among(
+                &self.particles,
+                &self.tree,
+                &eps,
+                &self.config.eos,
+                &self.sinks,
+                &sp,
+                big_g,
+                self.time,
+                Some(&mask),
+            );
+            if !c.sinks.is_empty() {
+                ev.created = c.sinks.len();
+                ev.creation_particles = c.remove.len();
+                let before = self.sinks.clone();
+                for s in c.sinks {
+                    self.sinks.push(s);
+                }
+                self.accreted += event_energy(
+                    &self.particles,
+                    &eps,
+                    &c.remove,
+                    &before,
+                    &self.sinks,
+                    &sp,
+                    p_ext,
+                    big_g,
+                );
+                mask = self.take_gas(&c.remove, mask);
+                removed_any = true;
+            }
+        }
+        let set = ActiveSet::new(mask);
+        if removed_any {
+            let eps_before = self.gas_softening(&g);
+            self.compute_forces_active(Some(&set))?;
+            if g.adaptive_softening {
+                // The active gas's new smoothing lengths change its softened potential
+                // energy: booked too (the inactive gas's change, at its next step, is not).
+                let eps_after = self.gas_softening(&g);
+                let changed: Vec<usize> = (0..eps_after.len())
+                    .filter(|&i| set.mask[i] && eps_after[i] != eps_before[i])
+                    .collect();
+                self.accreted -= softening_change_energy(
+                    &self.tree,
+                    &self.particles,
+                    &changed,
+                    &eps_before,
+                    &eps_after,
+                    big_g,
+                );
+            }
+        }
+        Ok((ev, set))
+    }
+
+    /// Takes the gas of `remove` out of the particles and the block state, rebuilds the tree
+    /// over the rest, and returns `mask` for the particles left, in their new order.
+    fn take_gas(&mut self, remove: &[usize], mask: Vec<bool>) -> Vec<bool> {
+        let kept = remove_gas(&mut self.particles, remove);
+        self.blocks.permute(&kept);
+        let mask: Vec<bool> = kept.iter().map(|&i| mask[i]).collect();
+        let order = self.rebuild_tree();
+        order.iter().map(|&i| mask[i]).collect()
     }
 }

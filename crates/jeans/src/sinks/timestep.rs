@@ -16,8 +16,9 @@
 //! to 6e-3 after 100 periods (tests/sinks.rs). Taking the mean of the criterion at the start
 //! and at the end of a trial step, twice (Hut, Makino & McMillan 1995, ApJ 443, L93), keeps
 //! it bounded at 1.1e-3 for the same cost in forces per accepted step plus the trials
-//! (cheap for sinks alone). An integrator with power-of-two bins drifts too where a sink
-//! changes bin; the driver should symmetrise the sinks' step or keep a binary's bin fixed.
+//! (cheap for sinks alone). With the power-of-two bins of individual time steps the sinks
+//! take the finest bin in use (`crate::integrate::blocks`), so their step changes with the
+//! gas's too and is not symmetrised: a binary's energy error there is not bounded.
 
 use super::Sinks;
 
@@ -140,17 +141,34 @@ pub fn gas_encounter_timestep(
     let t2 = (0..gas_pos.len())
         .into_par_iter()
         .with_min_len(1024)
-        .map(|i| {
-            let mut t2 = f64::INFINITY;
-            for k in 0..s.len() {
-                let d = super::sub(gas_pos[i], s.pos[k]);
-                let r2 = super::dot(d, d).max(r2_min);
-                t2 = t2.min(r2 * r2.sqrt() / (g * (s.mass[k] + gas_mass[i])));
-            }
-            t2
-        })
+        .map(|i| encounter_t2(gas_pos[i], gas_mass[i], s, r2_min, g))
         .reduce(|| f64::INFINITY, f64::min);
     c_enc * t2.sqrt()
+}
+
+/// One gas particle's step of [`gas_encounter_timestep`] (individual time steps: each
+/// particle near a sink takes its own).
+pub fn gas_encounter_timestep_of(
+    x: [f64; 3],
+    m: f64,
+    s: &Sinks,
+    c_enc: f64,
+    r_min: f64,
+    g: f64,
+) -> f64 {
+    c_enc * encounter_t2(x, m, s, r_min * r_min, g).sqrt()
+}
+
+/// `min_s r^3 / (G (M_s + m))`, `r^2` at least `r2_min`.
+#[inline]
+fn encounter_t2(x: [f64; 3], m: f64, s: &Sinks, r2_min: f64, g: f64) -> f64 {
+    let mut t2 = f64::INFINITY;
+    for k in 0..s.len() {
+        let d = super::sub(x, s.pos[k]);
+        let r2 = super::dot(d, d).max(r2_min);
+        t2 = t2.min(r2 * r2.sqrt() / (g * (s.mass[k] + m)));
+    }
+    t2
 }
 
 #[cfg(test)]
