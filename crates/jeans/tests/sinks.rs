@@ -511,6 +511,63 @@ fn creation_each_check_refuses() {
     assert!(c.sinks.is_empty());
 }
 
+/// With individual time steps the passing set-up fails only `Synchronised` when one member
+/// of the group (not the candidate) is mid-step, and a candidate that is itself mid-step is
+/// not examined; with every member at the end of its step it forms the same sink.
+#[test]
+fn creation_waits_for_a_synchronised_group() {
+    let s = setup();
+    let gas = s
+        .cold
+        .with_velocities(flow(CONTRACTION, s.omega_base), s.c_base);
+    let run_among = |mask: &[bool]| {
+        jeans::sinks::creation::create_sinks_among(
+            &gas.p,
+            &gas.tree,
+            &gas.eps(),
+            &gas.eos,
+            &Sinks::default(),
+            &s.params,
+            G,
+            1.5,
+            Some(mask),
+        )
+    };
+    let n = gas.p.len();
+    let all = vec![true; n];
+    let c = run_among(&all);
+    assert_eq!(c, run(&gas, &Sinks::default(), &s.params));
+    assert_eq!(c.sinks.len(), 1);
+    // A group member mid-step: the nearest other particle.
+    let x = gas.p.pos[s.centre];
+    let member = (0..n)
+        .filter(|&j| j != s.centre)
+        .min_by(|&a, &b| {
+            let d = |j: usize| {
+                norm([
+                    gas.p.pos[j][0] - x[0],
+                    gas.p.pos[j][1] - x[1],
+                    gas.p.pos[j][2] - x[2],
+                ])
+            };
+            d(a).total_cmp(&d(b))
+        })
+        .unwrap();
+    let mut mask = all.clone();
+    mask[member] = false;
+    let c = run_among(&mask);
+    assert_eq!(failed_of(&c, s.centre), vec![CreationCheck::Synchronised]);
+    assert!(c.sinks.is_empty());
+    let mut mask = all;
+    mask[s.centre] = false;
+    let c = run_among(&mask);
+    assert!(
+        c.report_of(s.centre).is_none(),
+        "a mid-step candidate was examined"
+    );
+    assert!(c.sinks.is_empty());
+}
+
 fn two_clumps(d: f64, mass_a: f64) -> Gas {
     let dx = 0.05;
     let a = lattice_ball([0.0; 3], 0.2, dx);
@@ -712,6 +769,22 @@ fn accretion_rules() {
         }
     }
     assert_eq!(acc.report.particles, 3);
+    // With individual time steps only gas at the end of its step is tested: the
+    // unconditional case mid-step is left alone, the others decided as before.
+    let uncond = (0..n).find(|&i| gas.id[i] == 1).unwrap();
+    let mut eligible = vec![true; n];
+    eligible[uncond] = false;
+    let acc_among = jeans::sinks::accretion::accrete_among(
+        &gas,
+        &tree,
+        &mut sinks.clone(),
+        0.8,
+        G,
+        Some(&eligible),
+    );
+    assert!(acc_among.decisions.iter().all(|d| d.gas != uncond));
+    assert_eq!(acc_among.report.particles, 2);
+    assert_eq!(acc_among.decisions.len(), acc.decisions.len() - 1);
 
     // Two overlapping sinks: A (id 5, M = 1) at the origin, B (id 2, M = 1) at (0.12, 0, 0)
     // moving at 5 along x, r_acc = 0.1 each. A particle at x = 0.07 at rest is inside
