@@ -148,7 +148,7 @@ enum Command {
     /// out of its tolerance.
     Validate {
         /// Problem: free_fall, evrard, polytrope, bonnor_ebert, jeans_stability,
-        /// rotating_collapse, sink_binary, or all.
+        /// rotating_collapse, sink_binary, rotating_collapse_sinks, or all.
         #[arg(default_value = "all")]
         problem: String,
         /// Particles (about; each problem has its own default).
@@ -164,7 +164,7 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         threads: usize,
         /// Individual time steps: levels of power-of-two bins for every problem (0 = one
-        /// global step) [default: each problem's own: 10 for rotating_collapse, else 0].
+        /// global step) [default: each problem's own: 10 for rotating_collapse(_sinks), else 0].
         #[arg(long)]
         bins: Option<u32>,
     },

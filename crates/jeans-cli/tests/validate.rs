@@ -147,7 +147,7 @@ fn unknown_problem_and_zero_particles_are_clear_errors() {
     for (args, needle) in [
         (
             vec!["validate", "evrad", "-o", s(&dir)],
-            "unknown problem \"evrad\" (one of free_fall, evrard, polytrope, bonnor_ebert, jeans_stability, rotating_collapse, sink_binary, or all)",
+            "unknown problem \"evrad\" (one of free_fall, evrard, polytrope, bonnor_ebert, jeans_stability, rotating_collapse, sink_binary, rotating_collapse_sinks, or all)",
         ),
         (
             vec!["validate", "free_fall", "--n", "0", "-o", s(&dir)],

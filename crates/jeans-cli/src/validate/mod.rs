@@ -23,6 +23,7 @@ use std::time::Instant;
 mod bonnor_ebert;
 mod jeans_stability;
 mod rotating_collapse;
+mod rotating_collapse_sinks;
 mod sink_binary;
 
 /// One measured figure of a problem against its tolerance.
@@ -93,6 +94,9 @@ pub fn validate(
             Validation::JeansStability => jeans_stability::jeans_stability(n, out_dir, bins),
             Validation::RotatingCollapse => rotating_collapse::rotating_collapse(n, out_dir, bins),
             Validation::SinkBinary => sink_binary::sink_binary(n, out_dir, bins),
+            Validation::RotatingCollapseSinks => {
+                rotating_collapse_sinks::rotating_collapse_sinks(n, out_dir, bins)
+            }
         })?;
         for c in &o.checks {
             println!(
@@ -354,7 +358,12 @@ fn render_column_density(
             h: p.h.clone(),
             u: p.u.clone(),
         },
-        sinks: vec![],
+        sinks: (0..sim.sinks.len())
+            .map(|k| jeans_io::render::SinkMark {
+                pos: sim.sinks.pos[k],
+                r_acc: sim.sinks.r_acc[k],
+            })
+            .collect(),
         time: sim.time,
         periodic: None,
         kernel: sim.config.kernel,

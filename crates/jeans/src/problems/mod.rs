@@ -185,11 +185,12 @@ pub enum Validation {
     JeansStability,
     RotatingCollapse,
     SinkBinary,
+    RotatingCollapseSinks,
 }
 
 impl Validation {
     /// In the order `jeans validate all` runs them.
-    pub const ALL: [Validation; 7] = [
+    pub const ALL: [Validation; 8] = [
         Validation::FreeFall,
         Validation::Evrard,
         Validation::Polytrope,
@@ -197,6 +198,7 @@ impl Validation {
         Validation::JeansStability,
         Validation::RotatingCollapse,
         Validation::SinkBinary,
+        Validation::RotatingCollapseSinks,
     ];
 
     pub const fn name(self) -> &'static str {
@@ -208,6 +210,7 @@ impl Validation {
             Validation::JeansStability => "jeans_stability",
             Validation::RotatingCollapse => "rotating_collapse",
             Validation::SinkBinary => "sink_binary",
+            Validation::RotatingCollapseSinks => "rotating_collapse_sinks",
         }
     }
 
@@ -228,13 +231,16 @@ impl Validation {
             Validation::RotatingCollapse => rotating_collapse::DEFAULT_N,
             // The two sinks; the problem has no gas.
             Validation::SinkBinary => 2,
+            Validation::RotatingCollapseSinks => rotating_collapse::SINKS_DEFAULT_N,
         }
     }
 
     /// Levels of individual time steps the problem runs with unless told otherwise.
     pub const fn default_bins(self) -> u32 {
         match self {
-            Validation::RotatingCollapse => rotating_collapse::BINS,
+            Validation::RotatingCollapse | Validation::RotatingCollapseSinks => {
+                rotating_collapse::BINS
+            }
             _ => 0,
         }
     }

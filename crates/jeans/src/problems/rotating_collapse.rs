@@ -24,6 +24,14 @@ pub const DEFAULT_N: usize = 500_000;
 /// Levels of individual time steps the validation runs with.
 pub const BINS: u32 = 10;
 
+/// `jeans validate rotating_collapse_sinks`'s particle number (its companion has a fifth).
+pub const SINKS_DEFAULT_N: usize = 100_000;
+/// Sinks in that run: created above 1e-12 g/cm^3 (a hundred times rho_c, in the stiff
+/// barotropic gas of the fragments' cores), accretion radius 2.5e14 cm (17 au, 0.005 R), the
+/// sinks' softening half of it.
+pub const SINK_RHO_CREATE_CGS: f64 = 1e-12;
+pub const SINK_R_ACC_CGS: f64 = 2.5e14;
+
 /// The time unit `sqrt(R^3 / (G M))` in seconds (9.70e11 s).
 pub fn time_unit() -> f64 {
     (RADIUS_CGS.powi(3) / (G_CGS * MASS_CGS)).sqrt()
