@@ -5,6 +5,7 @@ use crate::sinklog::{SinkCsv, SINKS_CSV};
 use indicatif::{HumanDuration, ProgressBar, ProgressStyle};
 use jeans::boundary::Boundary;
 use jeans::exact::l1_error;
+use jeans::hydro::viscosity::CullenDehnen;
 use jeans::hydro::{DensityParams, EquationOfState, ViscosityParams};
 use jeans::integrate::timestep::TimestepParams;
 use jeans::kernel::KernelKind;
@@ -117,6 +118,19 @@ pub fn sph_config(params: &RunParams) -> Result<SphConfig, String> {
             alpha: h.alpha,
             beta: h.beta,
             balsara: h.balsara,
+            switch: match h.viscosity_switch.as_str() {
+                "constant" => None,
+                "cullen_dehnen" => Some(CullenDehnen {
+                    alpha_min: h.alpha_min,
+                    alpha_max: h.alpha_max,
+                    decay: h.alpha_decay,
+                }),
+                other => {
+                    return Err(format!(
+                        "[hydro] viscosity_switch = {other:?}: unknown viscosity switch"
+                    ))
+                }
+            },
         }),
         leaf_size: params.tree.leaf_size,
         split,

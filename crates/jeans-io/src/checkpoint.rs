@@ -31,8 +31,10 @@ use std::time::Duration;
 /// The checkpoint's name inside a run's output folder.
 pub const CHECKPOINT_FILE: &str = "checkpoint.jeans";
 /// Version of the layout of records this module writes. 2 added the sinks and `accreted`;
-/// version 1 files still read (no sinks, `accreted` = 0).
-pub const FORMAT_VERSION: u32 = 2;
+/// 3 the particles' `alpha` (the time-dependent viscosity switch). Version 1 files still
+/// read (no sinks, `accreted` = 0), and 1 and 2 with `alpha` = 0 (the constant alpha's,
+/// the only viscosity they knew).
+pub const FORMAT_VERSION: u32 = 3;
 /// The oldest version [`decode`] reads.
 pub const OLDEST_READABLE_VERSION: u32 = 1;
 
@@ -132,6 +134,7 @@ fn particle_records<'a>(prefix: &str, p: &'a Particles) -> Vec<(String, Data<'a>
         v_sig,
         n_neighbours,
         pot,
+        alpha,
     } = p;
     let list = [
         ("id", Data::U64(id)),
@@ -151,6 +154,7 @@ fn particle_records<'a>(prefix: &str, p: &'a Particles) -> Vec<(String, Data<'a>
         ("v_sig", Data::F64(v_sig)),
         ("n_neighbours", Data::U32(n_neighbours)),
         ("pot", Data::F64(pot)),
+        ("alpha", Data::F64(alpha)),
     ];
     list.into_iter()
         .map(|(name, d)| (format!("{prefix}/{name}"), d))
@@ -589,7 +593,7 @@ impl<'a> Fields<'a> {
         Ok(self.u64s(name, Some(1))?[0])
     }
 
-    fn particles(&self, prefix: &str) -> Result<Particles, String> {
+    fn particles(&self, prefix: &str, version: u32) -> Result<Particles, String> {
         let id = self.u64s(&format!("{prefix}/id"), None)?;
         let n = id.len();
         let f = |name: &str| self.f64s(&format!("{prefix}/{name}"), Some(n));
@@ -612,6 +616,11 @@ impl<'a> Fields<'a> {
             v_sig: f("v_sig")?,
             n_neighbours: self.u32s(&format!("{prefix}/n_neighbours"), Some(n))?,
             pot: f("pot")?,
+            alpha: if version >= 3 {
+                f("alpha")?
+            } else {
+                vec![0.0; n]
+            },
         })
     }
 
@@ -693,8 +702,8 @@ impl<'a> Fields<'a> {
             step: self.u64_one("step")?,
             radiated: self.f64_one("radiated")?,
             boundary,
-            gas: Cow::Owned(self.particles("gas")?),
-            collisionless: Cow::Owned(self.particles("collisionless")?),
+            gas: Cow::Owned(self.particles("gas", version)?),
+            collisionless: Cow::Owned(self.particles("collisionless", version)?),
             sinks: Cow::Owned(sinks),
             accreted,
             timers,
@@ -758,6 +767,7 @@ mod tests {
                 &mut p.curl_v,
                 &mut p.v_sig,
                 &mut p.pot,
+                &mut p.alpha,
             ] {
                 f[i] = next();
             }
@@ -897,6 +907,11 @@ mod tests {
         let mut want = sample();
         want.sinks = Cow::Owned(Sinks::default());
         want.accreted = 0.0;
+        // Before version 3, no alpha: the constant alpha's zeros.
+        for p in [&mut want.gas, &mut want.collisionless] {
+            let n = p.len();
+            p.to_mut().alpha = vec![0.0; n];
+        }
         assert_eq!(ck, want);
         // A later version is refused by name.
         let mut future = bytes_of(&sample());
@@ -906,7 +921,7 @@ mod tests {
         future[n - 4..].copy_from_slice(&crc.to_le_bytes());
         let e = decode(&future).unwrap_err();
         assert!(
-            e.contains("format version 3") && e.contains("versions 1 to 2"),
+            e.contains("format version 4") && e.contains("versions 1 to 3"),
             "{e}"
         );
     }

@@ -33,6 +33,7 @@ const LATTICES: &[&str] = &["glass", "cubic"];
 const IC_BOUNDARIES: &[&str] = &["auto", "periodic", "open"];
 const KERNELS: &[&str] = &["wendland_c2", "cubic_spline", "wendland_c4", "wendland_c6"];
 const EOS_NAMES: &[&str] = &["isothermal", "adiabatic", "barotropic"];
+const VISCOSITY_SWITCHES: &[&str] = &["constant", "cullen_dehnen"];
 const TREE_SPLITS: &[&str] = &jeans::tree::SplitRule::NAMES;
 
 /// The section names, in file order.
@@ -150,8 +151,17 @@ pub struct HydroSection {
     pub alpha: f64,
     /// Viscosity beta, >= 0. Default 2.0.
     pub beta: f64,
-    /// Balsara switch on/off. Default true.
+    /// Balsara switch on/off (constant alpha only). Default true.
     pub balsara: bool,
+    /// `"constant"` (default: `alpha` with Balsara) or `"cullen_dehnen"`: each particle's
+    /// own alpha from the time-dependent switch of Cullen & Dehnen 2010 (docs/viscosity.md).
+    pub viscosity_switch: String,
+    /// cullen_dehnen: the floor of alpha, in [0, alpha_max]. Default 0.
+    pub alpha_min: f64,
+    /// cullen_dehnen: the ceiling of alpha, > 0. Default 1.
+    pub alpha_max: f64,
+    /// cullen_dehnen: sigma of the decay time h / (sigma c), > 0. Default 0.1.
+    pub alpha_decay: f64,
     /// Relative tolerance of the h iteration, in (0, 0.1). Default 1e-4.
     pub h_tolerance: f64,
     /// Maximum Newton iterations for h, >= 1. Default 60.
@@ -176,6 +186,10 @@ impl Default for HydroSection {
             alpha: 1.0,
             beta: 2.0,
             balsara: true,
+            viscosity_switch: "constant".to_owned(),
+            alpha_min: 0.0,
+            alpha_max: 1.0,
+            alpha_decay: 0.1,
             h_tolerance: 1e-4,
             max_h_iterations: 60,
             wendland_bias_correction: true,
@@ -694,7 +708,31 @@ impl RunParams {
                 "hydro",
                 "balsara",
                 Val::Bool(h.balsara),
-                "Balsara switch on/off",
+                "Balsara switch on/off (constant alpha only)",
+            ),
+            e(
+                "hydro",
+                "viscosity_switch",
+                Val::Str(&h.viscosity_switch),
+                &names(VISCOSITY_SWITCHES),
+            ),
+            e(
+                "hydro",
+                "alpha_min",
+                Val::Real(h.alpha_min),
+                "cullen_dehnen: floor of alpha, in [0, alpha_max]",
+            ),
+            e(
+                "hydro",
+                "alpha_max",
+                Val::Real(h.alpha_max),
+                "cullen_dehnen: ceiling of alpha, > 0",
+            ),
+            e(
+                "hydro",
+                "alpha_decay",
+                Val::Real(h.alpha_decay),
+                "cullen_dehnen: decay time h / (alpha_decay c), > 0",
             ),
             e(
                 "hydro",
@@ -908,6 +946,30 @@ impl RunParams {
                 "hydro",
                 "beta",
                 real(h.beta, h.beta >= 0.0, "finite and >= 0"),
+            ),
+            (
+                "hydro",
+                "viscosity_switch",
+                one_of(&h.viscosity_switch, VISCOSITY_SWITCHES),
+            ),
+            (
+                "hydro",
+                "alpha_max",
+                real(h.alpha_max, h.alpha_max > 0.0, "finite and > 0"),
+            ),
+            (
+                "hydro",
+                "alpha_min",
+                real(
+                    h.alpha_min,
+                    h.alpha_min >= 0.0 && h.alpha_min <= h.alpha_max,
+                    "finite, >= 0 and <= alpha_max",
+                ),
+            ),
+            (
+                "hydro",
+                "alpha_decay",
+                real(h.alpha_decay, h.alpha_decay > 0.0, "finite and > 0"),
             ),
             (
                 "hydro",

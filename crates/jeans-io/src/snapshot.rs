@@ -142,6 +142,16 @@ pub fn snapshot_with_sinks(
             "Gravitational potentials of the particles (zero without self-gravity)",
         ),
     ]);
+    // The switch's per-particle alpha, under SWIFT's name; the constant alpha leaves the
+    // field zero and the snapshot as it always was.
+    if p.alpha.iter().any(|&a| a != 0.0) {
+        datasets.push(ds(
+            "ViscosityParameters",
+            f(&p.alpha),
+            ue(0.0, 0.0, 0.0),
+            "Viscosity alpha of the particles (the Cullen & Dehnen 2010 switch)",
+        ));
+    }
     let gas = ParticleGroup {
         part_type: 0,
         datasets,

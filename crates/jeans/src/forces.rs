@@ -14,19 +14,26 @@ impl Simulation {
     /// Density, smoothing lengths, EOS and hydrodynamic forces at the current positions and
     /// velocities, on the current tree.
     pub fn compute_forces_on_tree(&mut self) -> Result<(), SimError> {
-        self.compute_forces_active(None)
+        self.compute_forces_active(None, 0.0)
     }
 
     /// [`Self::compute_forces_on_tree`] for the particles of `active` only (all if None):
     /// the others keep `acc`, `du_dt`, `v_sig`, `pot` and their density fields, and only
     /// enter the active ones' sums. With an active set, the block state's `zeta` and
-    /// `rate_neighbours` of the active particles are updated too.
+    /// `rate_neighbours` of the active particles are updated too. With the time-dependent
+    /// viscosity switch, the active particles' alpha is advanced over the step that ends
+    /// here: `dt` for all (0: no step, as at the start), or each one's own step with an
+    /// active set.
     pub(crate) fn compute_forces_active(
         &mut self,
         active: Option<&ActiveSet>,
+        dt: f64,
     ) -> Result<(), SimError> {
         let t0 = Instant::now();
         let cfg = self.config;
+        let switch = cfg.viscosity.and_then(|v| v.switch);
+        // div v before the density pass: the previous step's, for d(div v)/dt.
+        let div_old = switch.map(|_| self.particles.div_v.clone());
         self.last_density = with_kernel!(
             cfg.kernel,
             K,
@@ -34,6 +41,23 @@ impl Simulation {
         );
         self.tree.update_h_max(&self.particles.h);
         apply_eos(&mut self.particles, &cfg.eos);
+        if let (Some(sw), Some(div_old)) = (switch, div_old) {
+            let (p, b) = (&mut self.particles, &self.blocks);
+            // Each particle from its own fields only: the same bits for any thread count.
+            p.alpha
+                .par_iter_mut()
+                .enumerate()
+                .with_min_len(crate::particles::PAR_MIN_LEN)
+                .for_each(|(i, a)| {
+                    let dt_i = match active {
+                        Some(set) if !set.mask[i] => return,
+                        Some(_) => b.step_dt(b.bin[i]),
+                        None => dt,
+                    };
+                    let (c, h) = (p.sound_speed[i], p.h[i]);
+                    *a = sw.update(*a, div_old[i], p.div_v[i], p.curl_v[i], c, h, dt_i);
+                });
+        }
         let mut fresh = match self.gravity {
             Some(g) if g.adaptive_softening => {
                 Some(crate::gravity::adaptive::correction_terms_active(

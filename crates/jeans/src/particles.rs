@@ -37,6 +37,10 @@ pub struct Particles {
     pub n_neighbours: Vec<u32>,
     /// Gravitational potential (zero without self-gravity).
     pub pot: Vec<f64>,
+    /// Each particle's viscosity alpha under the time-dependent switch
+    /// ([`crate::hydro::viscosity::CullenDehnen`]); state, carried by checkpoints. Zero and
+    /// unused with the constant alpha.
+    pub alpha: Vec<f64>,
 }
 
 macro_rules! for_each_field {
@@ -58,6 +62,7 @@ macro_rules! for_each_field {
         $f!($self.v_sig);
         $f!($self.n_neighbours);
         $f!($self.pot);
+        $f!($self.alpha);
     };
 }
 
@@ -82,6 +87,7 @@ impl Particles {
             v_sig: vec![0.0; n],
             n_neighbours: vec![0; n],
             pot: vec![0.0; n],
+            alpha: vec![0.0; n],
         }
     }
 

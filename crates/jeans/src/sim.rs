@@ -248,6 +248,11 @@ impl Simulation {
                 }
             }
         }
+        // The switch has no history yet: start at alpha_max, on the safe side of a shock
+        // in the initial conditions; where there is none it decays in a few h / c.
+        if let Some(sw) = config.viscosity.and_then(|v| v.switch) {
+            particles.alpha = vec![sw.alpha_max; n];
+        }
         let tree = Tree::build(&[], 1, config.split, boundary).0;
         Ok(Simulation {
             particles,

@@ -77,11 +77,16 @@ pub fn compute_hydro_forces_active<K: Kernel>(
 ) -> Vec<f64> {
     let n = p.len();
     let balsara_on = matches!(viscosity, Some(v) if v.balsara);
+    let switch_on = matches!(viscosity, Some(v) if v.switch.is_some());
     let pterm = |p: &Particles, i: usize| p.pressure[i] / (p.omega[i] * p.rho[i] * p.rho[i]);
     let visitor = {
         let p = &*p;
+        // The pair's alpha is `alpha` times the mean of the two factors: with the switch,
+        // each particle's own alpha times 1 (exact), so the pair takes their mean.
         let fswitch = |i: usize| {
-            if balsara_on {
+            if switch_on {
+                p.alpha[i]
+            } else if balsara_on {
                 balsara(p.div_v[i], p.curl_v[i], p.sound_speed[i], p.h[i])
             } else {
                 1.0
@@ -109,7 +114,10 @@ pub fn compute_hydro_forces_active<K: Kernel>(
                     None => Vec::new(),
                 },
             },
-            visc: viscosity.copied(),
+            visc: viscosity.map(|v| match v.switch {
+                Some(_) => ViscosityParams { alpha: 1.0, ..*v },
+                None => *v,
+            }),
             active: active.map(|a| a.set),
             rate: active.map_or(&[], |a| a.rate),
             kernel: std::marker::PhantomData,

@@ -316,7 +316,7 @@ impl Simulation {
                 .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]) == next)
                 .collect(),
         );
-        self.compute_forces_active(Some(&set))?;
+        self.compute_forces_active(Some(&set), 0.0)?;
         self.blocks.updates += set.count() as u64;
         let t1 = Instant::now();
         let ts = self.timestep;

@@ -141,7 +141,8 @@ impl Simulation {
             *x = advance(*x, *vh, dt);
         }
         self.timers.integrate += t0.elapsed();
-        let order = self.compute_forces()?;
+        let order = self.rebuild_tree();
+        self.compute_forces_active(None, dt)?;
         self.sinks.kick(half);
         let c = &mut self.collisionless;
         for ((v, vh), a) in c.vel.iter_mut().zip(&c_half).zip(&c.acc) {

@@ -284,6 +284,7 @@ pub fn remove_gas(p: &mut Particles, indices: &[usize]) -> Vec<usize> {
         v_sig,
         n_neighbours,
         pot,
+        alpha,
     } = p;
     compact(id, &keep);
     compact(pos, &keep);
@@ -302,6 +303,7 @@ pub fn remove_gas(p: &mut Particles, indices: &[usize]) -> Vec<usize> {
     compact(v_sig, &keep);
     compact(n_neighbours, &keep);
     compact(pot, &keep);
+    compact(alpha, &keep);
     kept
 }
 
