@@ -167,6 +167,10 @@ enum Command {
         /// global step) [default: each problem's own: 10 for rotating_collapse, else 0].
         #[arg(long)]
         bins: Option<u32>,
+        /// Viscosity of every problem: "constant" (alpha = 1 with Balsara) or
+        /// "cullen_dehnen" (the time-dependent switch, docs/viscosity.md).
+        #[arg(long, default_value = "constant")]
+        viscosity_switch: String,
     },
     /// Speed and accuracy benchmarks.
     Bench {
@@ -359,7 +363,15 @@ fn main() -> ExitCode {
             table,
             threads,
             bins,
-        } => match validate::validate(&problem, n, &output, table.as_deref(), threads, bins) {
+            viscosity_switch,
+        } => match validate::validate(
+            &problem,
+            n,
+            &output,
+            table.as_deref(),
+            threads,
+            (bins, &viscosity_switch),
+        ) {
             Ok(true) => Ok(()),
             Ok(false) => {
                 eprintln!("jeans: validate: a check is out of its tolerance (see above)");

@@ -412,3 +412,47 @@ fn run_with_sinks_resumes_bit_identically() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The Sod tube with the time-dependent viscosity switch (each particle's alpha is state),
+/// with one global step and with individual time steps: stopped by max_steps and resumed,
+/// the last snapshot (with its ViscosityParameters) and log.csv are those of the run that
+/// was never stopped, bit for bit.
+#[test]
+fn run_with_the_viscosity_switch_resumes_bit_identically() {
+    let dir = scratch("visc_switch");
+    for bins in [0, 3] {
+        let text = SOD
+            .replace(
+                "eos = \"adiabatic\"",
+                "eos = \"adiabatic\"\nviscosity_switch = \"cullen_dehnen\"",
+            )
+            .replace("t_end = 0.15", &format!("t_end = 0.15\nbins = {bins}"));
+        let params = write_file(&dir, &format!("run{bins}.toml"), &text);
+        let short = write_file(
+            &dir,
+            &format!("short{bins}.toml"),
+            text.replace("t_end = 0.15", "t_end = 0.15\nmax_steps = 7"),
+        );
+        let (full, ext) = (
+            dir.join(format!("full{bins}")),
+            dir.join(format!("ext{bins}")),
+        );
+        run_ok(&params, &full);
+        run_ok(&short, &ext);
+        jeans_ok(&["run", s(&params), "--resume", s(&ext)]);
+        let last = |d: &Path| {
+            jeans_io::hdf5_snapshot::read_snapshot(&d.join(snapshot_names(d).last().unwrap()))
+                .unwrap()
+        };
+        let (a, b) = (last(&full), last(&ext));
+        assert_eq!(b.header.time, a.header.time);
+        let gas = a.groups.iter().find(|g| g.part_type == 0).unwrap();
+        assert!(
+            gas.datasets.iter().any(|d| d.name == "ViscosityParameters"),
+            "bins {bins}: no ViscosityParameters written"
+        );
+        assert!(a.groups == b.groups, "bins {bins}: the particles differ");
+        assert_eq!(csv_without_wall(&full), csv_without_wall(&ext));
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -248,10 +248,12 @@ impl Simulation {
                 }
             }
         }
-        // The switch has no history yet: start at alpha_max, on the safe side of a shock
-        // in the initial conditions; where there is none it decays in a few h / c.
+        // The switch starts at alpha_min, as the flow it spares: alpha_max would damp a
+        // subsonic box for the decay time 10 h / c (measured: more than the constant alpha
+        // with Balsara, docs/viscosity.md). A shock in the initial conditions is caught
+        // at the first step, when div v has a history.
         if let Some(sw) = config.viscosity.and_then(|v| v.switch) {
-            particles.alpha = vec![sw.alpha_max; n];
+            particles.alpha = vec![sw.alpha_min; n];
         }
         let tree = Tree::build(&[], 1, config.split, boundary).0;
         Ok(Simulation {

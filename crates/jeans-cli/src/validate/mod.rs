@@ -59,8 +59,18 @@ pub fn validate(
     out_dir: &Path,
     table: Option<&Path>,
     threads: usize,
-    bins: Option<u32>,
+    (bins, viscosity_switch): (Option<u32>, &str),
 ) -> Result<bool, String> {
+    let switch = match viscosity_switch {
+        "constant" => false,
+        "cullen_dehnen" => true,
+        other => {
+            return Err(format!(
+                "validate: --viscosity-switch {other:?}: must be \"constant\" or \"cullen_dehnen\""
+            ))
+        }
+    };
+    CULLEN_DEHNEN.store(switch, std::sync::atomic::Ordering::Relaxed);
     let chosen: Vec<Validation> = if problem == "all" {
         Validation::ALL.to_vec()
     } else if let Some(p) = Validation::from_name(problem) {
@@ -307,13 +317,23 @@ fn isolated_gas(
     isolated_gas_with(p, config, label, bins)
 }
 
+/// `validate --viscosity-switch cullen_dehnen`: every problem's viscosity takes the
+/// time-dependent switch (set once by [`validate`] before the problems run).
+static CULLEN_DEHNEN: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 /// [`isolated_gas`] with SPH settings of its own (e.g. an external pressure).
 fn isolated_gas_with(
     p: jeans::Particles,
-    config: SphConfig,
+    mut config: SphConfig,
     label: &str,
     bins: u32,
 ) -> Result<Simulation, String> {
+    if let (Some(v), true) = (
+        config.viscosity.as_mut(),
+        CULLEN_DEHNEN.load(std::sync::atomic::Ordering::Relaxed),
+    ) {
+        v.switch = Some(jeans::hydro::viscosity::CullenDehnen::default());
+    }
     let timestep = TimestepParams {
         bins,
         ..TimestepParams::default()

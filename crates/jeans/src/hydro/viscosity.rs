@@ -157,7 +157,10 @@ mod tests {
                 a = SW.update(a, 0.2, 0.2, 0.0, c, h, dt);
             }
             let want = (-3.0f64).exp();
-            assert!((a - want).abs() < 1e-12, "{steps} steps: {a} against {want}");
+            assert!(
+                (a - want).abs() < 1e-12,
+                "{steps} steps: {a} against {want}"
+            );
         }
         let floor = CullenDehnen {
             alpha_min: 0.1,
