@@ -767,11 +767,12 @@ mod tests {
                 &mut p.curl_v,
                 &mut p.v_sig,
                 &mut p.pot,
-                &mut p.alpha,
             ] {
                 f[i] = next();
             }
             p.n_neighbours[i] = 40 + i as u32;
+            // Apart from the sequence above, which the version-1 file was written from.
+            p.alpha[i] = seed + 0.01 * i as f64;
         }
         p
     }

@@ -1570,6 +1570,10 @@ viscosity = false
 alpha = 0.8
 beta = 1.6
 balsara = false
+viscosity_switch = "cullen_dehnen"
+alpha_min = 0.05
+alpha_max = 1.5
+alpha_decay = 0.2
 h_tolerance = 1e-6
 max_h_iterations = 100
 wendland_bias_correction = false
@@ -1728,7 +1732,7 @@ checkpoint_every_minutes = 10.0
     #[test]
     fn flatten_lists_every_parameter() {
         let flat = RunParams::default().flatten();
-        assert_eq!(flat.len(), 54);
+        assert_eq!(flat.len(), 58);
         let get = |k: &str| flat.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
         assert_eq!(get("simulation:name"), Some("jeans"));
         assert_eq!(get("hydro:eta"), Some("default"));
@@ -1958,6 +1962,9 @@ checkpoint_every_minutes = 10.0
             ("hydro", "external_pressure"),
             ("hydro", "alpha"),
             ("hydro", "beta"),
+            ("hydro", "alpha_min"),
+            ("hydro", "alpha_max"),
+            ("hydro", "alpha_decay"),
             ("hydro", "h_tolerance"),
             ("time", "t_end"),
             ("time", "courant"),
@@ -1998,6 +2005,7 @@ checkpoint_every_minutes = 10.0
             ("initial_conditions", "lattice"),
             ("initial_conditions", "boundary"),
             ("hydro", "eos"),
+            ("hydro", "viscosity_switch"),
             ("tree", "split"),
         ] {
             let (line, k, v, shown) = invalid_err(&format!("[{section}]\n{key} = \"nope\"\n"));
@@ -2024,6 +2032,10 @@ checkpoint_every_minutes = 10.0
             ("hydro", "external_pressure", "-1"),
             ("hydro", "alpha", "-0.1"),
             ("hydro", "beta", "-1"),
+            ("hydro", "alpha_min", "-0.1"),
+            ("hydro", "alpha_min", "1.5"),
+            ("hydro", "alpha_max", "0"),
+            ("hydro", "alpha_decay", "0"),
             ("hydro", "h_tolerance", "0"),
             ("hydro", "h_tolerance", "0.1"),
             ("hydro", "max_h_iterations", "0"),
@@ -2055,6 +2067,7 @@ checkpoint_every_minutes = 10.0
             ("hydro", "eta", "3.0"),
             ("hydro", "alpha", "0"),
             ("hydro", "beta", "0"),
+            ("hydro", "alpha_min", "1"),
             ("tree", "leaf_size", "1"),
             ("tree", "leaf_size", "1024"),
             ("time", "t_end", "0"),
