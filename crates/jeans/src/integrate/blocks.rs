@@ -370,7 +370,7 @@ impl Simulation {
                 .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]) == next)
                 .collect(),
         );
-        self.compute_forces_active(Some(&set))?;
+        self.compute_forces_active(Some(&set), 0.0)?;
         self.blocks.updates += set.count() as u64;
         self.sinks.kick(0.5 * dt);
         let t1 = Instant::now();
