@@ -10,11 +10,22 @@ use crate::Particles;
 use rayon::prelude::*;
 use std::time::Instant;
 
+/// The step that a force pass ends, for what evolves over it (the viscosity switch's alpha).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum StepSpan {
+    /// No step: the first pass, or a pass again at the same time (after sink events).
+    None,
+    /// One global step of this length.
+    All(f64),
+    /// Each active particle's own step of the block scheme.
+    Own,
+}
+
 impl Simulation {
     /// Density, smoothing lengths, EOS and hydrodynamic forces at the current positions and
     /// velocities, on the current tree.
     pub fn compute_forces_on_tree(&mut self) -> Result<(), SimError> {
-        self.compute_forces_active(None, 0.0)
+        self.compute_forces_active(None, StepSpan::None)
     }
 
     /// [`Self::compute_forces_on_tree`] for the particles of `active` only (all if None):
@@ -22,18 +33,19 @@ impl Simulation {
     /// enter the active ones' sums. With an active set, the block state's `zeta` and
     /// `rate_neighbours` of the active particles are updated too. With the time-dependent
     /// viscosity switch, the active particles' alpha is advanced over the step that ends
-    /// here: `dt` for all (0: no step, as at the start), or each one's own step with an
-    /// active set.
+    /// here (`span`).
     pub(crate) fn compute_forces_active(
         &mut self,
         active: Option<&ActiveSet>,
-        dt: f64,
+        span: StepSpan,
     ) -> Result<(), SimError> {
         let t0 = Instant::now();
         let cfg = self.config;
         let switch = cfg.viscosity.and_then(|v| v.switch);
         // div v before the density pass: the previous step's, for d(div v)/dt.
-        let div_old = switch.map(|_| self.particles.div_v.clone());
+        let div_old = switch
+            .filter(|_| span != StepSpan::None)
+            .map(|_| self.particles.div_v.clone());
         self.last_density = with_kernel!(
             cfg.kernel,
             K,
@@ -49,10 +61,13 @@ impl Simulation {
                 .enumerate()
                 .with_min_len(crate::particles::PAR_MIN_LEN)
                 .for_each(|(i, a)| {
-                    let dt_i = match active {
-                        Some(set) if !set.mask[i] => return,
-                        Some(_) => b.step_dt(b.bin[i]),
-                        None => dt,
+                    if active.is_some_and(|set| !set.mask[i]) {
+                        return;
+                    }
+                    let dt_i = match span {
+                        StepSpan::All(dt) => dt,
+                        StepSpan::Own => b.step_dt(b.bin[i]),
+                        StepSpan::None => return,
                     };
                     let (c, h) = (p.sound_speed[i], p.h[i]);
                     *a = sw.update(*a, div_old[i], p.div_v[i], p.curl_v[i], c, h, dt_i);

@@ -30,6 +30,7 @@ use super::{advance, positive_energy};
 use crate::kernel::SUPPORT;
 use crate::neighbours::{SphPairs, SymmetricSearch};
 use crate::particles::PAR_MIN_LEN;
+use crate::forces::StepSpan;
 use crate::sim::{SimError, Simulation, StepInfo};
 use crate::sinks::timestep::{gas_encounter_timestep_of, SinkTimestepParams};
 use crate::tree::{ActiveSet, Tree};
@@ -370,7 +371,7 @@ impl Simulation {
                 .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]) == next)
                 .collect(),
         );
-        self.compute_forces_active(Some(&set), 0.0)?;
+        self.compute_forces_active(Some(&set), StepSpan::Own)?;
         self.blocks.updates += set.count() as u64;
         self.sinks.kick(0.5 * dt);
         let t1 = Instant::now();

@@ -6,6 +6,7 @@ use super::timestep::global_timestep;
 use super::{advance, positive_energy};
 use crate::diagnostics::Neumaier;
 use crate::particles::PAR_MIN_LEN;
+use crate::forces::StepSpan;
 use crate::sim::{SimError, Simulation, StepInfo};
 use rayon::prelude::*;
 use std::time::Instant;
@@ -142,7 +143,7 @@ impl Simulation {
         }
         self.timers.integrate += t0.elapsed();
         let order = self.rebuild_tree();
-        self.compute_forces_active(None, dt)?;
+        self.compute_forces_active(None, StepSpan::All(dt))?;
         self.sinks.kick(half);
         let c = &mut self.collisionless;
         for ((v, vh), a) in c.vel.iter_mut().zip(&c_half).zip(&c.acc) {

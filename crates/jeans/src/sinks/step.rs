@@ -26,6 +26,7 @@ use super::accretion::{accrete, accrete_among};
 use super::creation::{create_sinks, create_sinks_among};
 use super::energy::{event_energy, softening_change_energy};
 use super::{remove_gas, SinkParams, Sinks};
+use crate::forces::StepSpan;
 use crate::sim::{SimError, Simulation};
 use crate::tree::ActiveSet;
 
@@ -257,7 +258,7 @@ impl Simulation {
         let set = ActiveSet::new(mask);
         if removed_any {
             let eps_before = self.gas_softening(&g);
-            self.compute_forces_active(Some(&set))?;
+            self.compute_forces_active(Some(&set), StepSpan::None)?;
             if g.adaptive_softening {
                 // The active gas's new smoothing lengths change its softened potential
                 // energy: booked too (the inactive gas's change, at its next step, is not).
