@@ -148,7 +148,7 @@ enum Command {
     /// out of its tolerance.
     Validate {
         /// Problem: free_fall, evrard, polytrope, bonnor_ebert, jeans_stability,
-        /// rotating_collapse, sink_binary, or all.
+        /// rotating_collapse, sink_binary, shu_collapse, or all.
         #[arg(default_value = "all")]
         problem: String,
         /// Particles (about; each problem has its own default).

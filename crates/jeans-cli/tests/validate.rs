@@ -141,13 +141,29 @@ fn rotating_collapse_small_n_passes_its_checks() {
     );
 }
 
+/// The Shu collapse at N = 4000 and its N/4 companion (~2 min on 2 cores): the sink's
+/// accretion rate within the N-scaled tolerance of 0.975 c_s^3/G and converging with N,
+/// mass exact, the envelope ahead of the wave at rest; the extrapolation to infinite N is
+/// not checked at this N (and the summary says so).
+#[test]
+fn shu_collapse_small_n_passes_its_checks() {
+    let dir = validate_passes(
+        "shu_collapse",
+        Some("4000"),
+        4,
+        &["shu_collapse.png", "shu_collapse_profiles.png"],
+    );
+    let md = std::fs::read_to_string(dir.join("validation.md")).unwrap();
+    assert!(md.contains("is not checked at N < 20000"), "{md}");
+}
+
 #[test]
 fn unknown_problem_and_zero_particles_are_clear_errors() {
     let dir = scratch("validate-bad");
     for (args, needle) in [
         (
             vec!["validate", "evrad", "-o", s(&dir)],
-            "unknown problem \"evrad\" (one of free_fall, evrard, polytrope, bonnor_ebert, jeans_stability, rotating_collapse, sink_binary, or all)",
+            "unknown problem \"evrad\" (one of free_fall, evrard, polytrope, bonnor_ebert, jeans_stability, rotating_collapse, sink_binary, shu_collapse, or all)",
         ),
         (
             vec!["validate", "free_fall", "--n", "0", "-o", s(&dir)],

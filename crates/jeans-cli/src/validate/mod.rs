@@ -23,6 +23,7 @@ use std::time::Instant;
 mod bonnor_ebert;
 mod jeans_stability;
 mod rotating_collapse;
+mod shu_collapse;
 mod sink_binary;
 
 /// One measured figure of a problem against its tolerance.
@@ -93,6 +94,7 @@ pub fn validate(
             Validation::JeansStability => jeans_stability::jeans_stability(n, out_dir, bins),
             Validation::RotatingCollapse => rotating_collapse::rotating_collapse(n, out_dir, bins),
             Validation::SinkBinary => sink_binary::sink_binary(n, out_dir, bins),
+            Validation::ShuCollapse => shu_collapse::shu_collapse(n, out_dir, bins),
         })?;
         for c in &o.checks {
             println!(

@@ -4,6 +4,7 @@
 //! * [`riemann`]: the Riemann problem of the Euler equations for an ideal gas (Toro 2009, ch. 4).
 //! * [`isothermal`]: the Riemann problem of an isothermal gas, `P = c^2 rho`.
 //! * [`lane_emden`]: the isothermal Lane-Emden solution and the Bonnor-Ebert sphere.
+//! * [`shu`]: the expansion-wave collapse of the singular isothermal sphere (Shu 1977).
 //! * [`spherical`]: not exact: 1D Lagrangian hydrodynamics of self-gravitating spheres, the
 //!   reference of the Evrard collapse.
 //!
@@ -14,6 +15,7 @@
 pub mod isothermal;
 pub mod lane_emden;
 pub mod riemann;
+pub mod shu;
 pub mod spherical;
 
 pub use isothermal::{IsothermalRiemann, IsothermalState};

@@ -236,6 +236,99 @@ fn tiled_unit_sphere(tile: &[[f64; 3]], side: f64, k: usize) -> Vec<[f64; 3]> {
     pos
 }
 
+/// The singular isothermal sphere (SIS) of `c_s = G = R = 1`, `rho = 1 / (2 pi r^2)`, so
+/// `M(r) = 2 r` (total 2), at rest, from r = 1 in to about `r_in` (the innermost shell's
+/// inner edge; the SIS mass inside it, 2 minus the gas mass, is the caller's, e.g. a
+/// sink's): particles of mass `2 / n` (the whole sphere would hold `n`), `u = 3/2`.
+///
+/// Concentric shells one local spacing `s = (4 pi r^2 / n)^(1/3)` apart (the SIS's number
+/// density is `n / (4 pi r^2)`), each holding `n` times its thickness (`M ∝ r`) as a
+/// spherical Fibonacci lattice (spacing `s` on the sphere) turned by a random rotation, at
+/// the shell's mass-midpoint radius. Locally isotropic: radial and tangential spacings are
+/// both `s`. A uniform glass stretched radially `r_u -> r_u^3` (as [`evrard_sphere`] for
+/// `rho ∝ 1/r`) has the right M(r) too, but is stretched 3x more radially than
+/// tangentially: its radial spacing is 2.1 mean spacings, so a kernel (2.6 mean spacings
+/// at eta = 1.3) spans little more than one radial layer; in the Shu collapse of
+/// `jeans validate shu_collapse` it gave an accretion rate 9.6% low at 2e4 particles
+/// against 6.4% for these shells (20% against 13.4% at 5000).
+pub fn singular_isothermal_sphere(n: usize, r_in: f64, seed: u64) -> crate::Particles {
+    use std::f64::consts::PI;
+    let nf = n.max(1) as f64;
+    let r_in = r_in.clamp(0.0, 1.0);
+    let mut rng = SplitMix64::new(seed);
+    let golden = PI * (3.0 - 5f64.sqrt());
+    let mut pos: Vec<[f64; 3]> = Vec::new();
+    let mut top = 1.0f64;
+    while top > r_in {
+        // The spacing at the shell's middle (one fixed-point pass from its top).
+        let s = (4.0 * PI * top * top / nf).cbrt();
+        let s = (4.0 * PI * (top - 0.5 * s).max(0.0).powi(2) / nf).cbrt();
+        let mut k = (nf * s).round().max(1.0);
+        // The innermost shell ends at r_in (or the spacing's nearest multiple of 1/n).
+        if top - k / nf < r_in + 0.5 * s {
+            k = (nf * (top - r_in)).round();
+        }
+        if k < 1.0 {
+            break;
+        }
+        let bottom = top - k / nf;
+        let r = 0.5 * (top + bottom);
+        let rot = random_rotation(&mut rng);
+        let k = k as usize;
+        for i in 0..k {
+            let z = 1.0 - (2.0 * i as f64 + 1.0) / k as f64;
+            let rho = (1.0 - z * z).max(0.0).sqrt();
+            let phi = golden * i as f64;
+            let e = mat_vec(&rot, [rho * phi.cos(), rho * phi.sin(), z]);
+            pos.push([r * e[0], r * e[1], r * e[2]]);
+        }
+        top = bottom;
+    }
+    let m = pos.len();
+    let mut p = crate::Particles::from_state(pos, vec![[0.0; 3]; m], vec![2.0 / nf; m]);
+    p.u = vec![1.5; m];
+    p
+}
+
+/// A uniformly random rotation matrix (a random unit quaternion, Shoemake 1992).
+fn random_rotation(rng: &mut SplitMix64) -> [[f64; 3]; 3] {
+    use std::f64::consts::PI;
+    let (u1, u2, u3) = (rng.next_f64(), rng.next_f64(), rng.next_f64());
+    let (x, y) = (
+        (1.0 - u1).sqrt() * (2.0 * PI * u2).sin(),
+        (1.0 - u1).sqrt() * (2.0 * PI * u2).cos(),
+    );
+    let (z, w) = (
+        u1.sqrt() * (2.0 * PI * u3).sin(),
+        u1.sqrt() * (2.0 * PI * u3).cos(),
+    );
+    [
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - z * w),
+            2.0 * (x * z + y * w),
+        ],
+        [
+            2.0 * (x * y + z * w),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - x * w),
+        ],
+        [
+            2.0 * (x * z - y * w),
+            2.0 * (y * z + x * w),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
+    ]
+}
+
+fn mat_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+    [
+        m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
+        m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
+        m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2],
+    ]
+}
+
 fn recentre(pos: &mut [[f64; 3]], vel: &mut [[f64; 3]]) {
     let n = pos.len().max(1) as f64;
     for v in [pos, vel] {
@@ -310,5 +403,34 @@ mod tests {
         assert!((lz / lz_exact - 1.0).abs() < 0.02, "L_z {lz} vs {lz_exact}");
         assert!((c2 - a / 2.0).abs() < 0.01, "cos moment {c2}");
         assert!(s2.abs() < 0.01, "sin moment {s2}");
+    }
+
+    /// The SIS shells: the gas mass outside r is 2 (1 - r) to within the mass of the shell r
+    /// falls in (one spacing s thick, mass 2 s), and the innermost edge is at r_in to within
+    /// a spacing.
+    #[test]
+    fn singular_isothermal_sphere_has_m_proportional_to_r() {
+        let (n, r_in) = (20_000, 0.03);
+        let p = singular_isothermal_sphere(n, r_in, 1);
+        let mut r: Vec<f64> = p
+            .pos
+            .iter()
+            .map(|x| (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt())
+            .collect();
+        r.sort_by(f64::total_cmp);
+        let gas: f64 = p.mass.iter().sum();
+        let inner = 1.0 - 0.5 * gas;
+        let s_in = (4.0 * std::f64::consts::PI * r_in * r_in / n as f64).cbrt();
+        assert!((inner - r_in).abs() < s_in, "inner edge {inner}");
+        // Mass outside each of a few radii, against 2 (1 - r), to one shell's mass.
+        for q in [0.1, 0.3, 0.5, 0.8] {
+            let outside = r.iter().filter(|&&x| x > q).count() as f64 * 2.0 / n as f64;
+            let s = (4.0 * std::f64::consts::PI * q * q / n as f64).cbrt();
+            assert!(
+                (outside - 2.0 * (1.0 - q)).abs() <= 2.0 * s + 1e-12,
+                "M outside {q}: {outside}"
+            );
+        }
+        assert!(p.u.iter().all(|&u| u == 1.5));
     }
 }

@@ -185,11 +185,12 @@ pub enum Validation {
     JeansStability,
     RotatingCollapse,
     SinkBinary,
+    ShuCollapse,
 }
 
 impl Validation {
     /// In the order `jeans validate all` runs them.
-    pub const ALL: [Validation; 7] = [
+    pub const ALL: [Validation; 8] = [
         Validation::FreeFall,
         Validation::Evrard,
         Validation::Polytrope,
@@ -197,6 +198,7 @@ impl Validation {
         Validation::JeansStability,
         Validation::RotatingCollapse,
         Validation::SinkBinary,
+        Validation::ShuCollapse,
     ];
 
     pub const fn name(self) -> &'static str {
@@ -208,6 +210,7 @@ impl Validation {
             Validation::JeansStability => "jeans_stability",
             Validation::RotatingCollapse => "rotating_collapse",
             Validation::SinkBinary => "sink_binary",
+            Validation::ShuCollapse => "shu_collapse",
         }
     }
 
@@ -228,6 +231,7 @@ impl Validation {
             Validation::RotatingCollapse => rotating_collapse::DEFAULT_N,
             // The two sinks; the problem has no gas.
             Validation::SinkBinary => 2,
+            Validation::ShuCollapse => 30_000,
         }
     }
 
