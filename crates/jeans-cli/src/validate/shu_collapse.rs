@@ -47,14 +47,23 @@ const WINDOW: (f64, f64) = (0.2, 0.6);
 /// The run ends a little after the window (the figure shows the rate past it).
 const T_END: f64 = 0.62;
 
-/// Times of the profiles and of the envelope check.
+/// Times of the profiles (the steps stop there).
 const PROFILE_TIMES: [f64; 3] = [0.2, 0.4, 0.6];
 
+/// Times of the envelope check (at the first step ending at or after each; no stop).
+const ENVELOPE_TIMES: [f64; 3] = [0.1, 0.2, 0.3];
+
 /// The envelope is checked from this far ahead of the wave (the SPH wave front is spread
-/// over ~2h, 0.07-0.1 there at the default N) out to [`ENVELOPE_OUTER`] (inside the
-/// surface layer).
+/// over ~2h, 0.07-0.1 there at N = 8000).
 const ENVELOPE_MARGIN: f64 = 0.15;
-const ENVELOPE_OUTER: f64 = 0.8;
+
+/// ... and inside `1 - ENVELOPE_SURFACE - c_s t`: the kernel's deficit at the surface
+/// disturbs a layer ~2h thick (0.2 at N = 8000), and that disturbance runs in at c_s (the
+/// SIS is static there in Shu's solution: the shells' surface is not exactly at P_ext).
+const ENVELOPE_SURFACE: f64 = 0.2;
+
+/// Width in initial radius of the envelope's bins.
+const ENVELOPE_BIN: f64 = 0.05;
 
 /// The coarse companion run has N / COARSE.
 const COARSE: usize = 4;
@@ -77,8 +86,8 @@ struct ShuRun {
     /// At t = 0 and each profile time: log10 r, log10 rho and v_r of the gas binned about
     /// the sink.
     profiles: Vec<(f64, Profile)>,
-    /// At each profile time: the envelope's mean radial displacement per bin of initial
-    /// radius (see [`envelope_displacement`]).
+    /// At each of [`ENVELOPE_TIMES`]: the envelope's mean radial displacement per bin of
+    /// initial radius (see [`envelope_displacement`]).
     envelope: Vec<(f64, Vec<(f64, f64)>)>,
     wall: f64,
 }
@@ -94,7 +103,11 @@ impl ShuRun {
         (self.rate() / M0 - 1.0).abs()
     }
 
+    /// NaN (a failed check) if no bin held gas.
     fn worst_envelope(&self) -> f64 {
+        if self.envelope.iter().all(|(_, bins)| bins.is_empty()) {
+            return f64::NAN;
+        }
         super::max_or_nan(
             self.envelope
                 .iter()
@@ -109,11 +122,13 @@ fn dist(x: [f64; 3], c: [f64; 3]) -> f64 {
 }
 
 /// The envelope's radial displacement at time t: for the gas whose initial radius r0 lies
-/// ahead of the wave, in 8 bins from `t + ENVELOPE_MARGIN` to [`ENVELOPE_OUTER`], the mean
-/// of `r / r0 - 1` (r about the sink); (bin centre, mean) for bins holding particles.
+/// ahead of the wave and inside the surface's signal, from `t + ENVELOPE_MARGIN` to
+/// `1 - ENVELOPE_SURFACE - t`, in bins [`ENVELOPE_BIN`] wide, the mean of `r / r0 - 1`
+/// (r about the sink); (bin centre, mean) for bins holding particles.
 fn envelope_displacement(sim: &Simulation, r0: &HashMap<u64, f64>, t: f64) -> Vec<(f64, f64)> {
-    let (lo, hi, bins) = (t + ENVELOPE_MARGIN, ENVELOPE_OUTER, 8);
-    if lo >= hi {
+    let (lo, hi) = (t + ENVELOPE_MARGIN, 1.0 - ENVELOPE_SURFACE - t);
+    let bins = ((hi - lo) / ENVELOPE_BIN).round().max(0.0) as usize;
+    if bins == 0 {
         return Vec::new();
     }
     let c = sim.sinks.pos[0];
@@ -203,6 +218,7 @@ fn run(n: usize, bins: u32, label: &str) -> Result<ShuRun, String> {
         wall: 0.0,
     };
     let mut next = 0;
+    let mut next_envelope = 0;
     while sim.time < T_END * (1.0 - 1e-12) {
         let stop = PROFILE_TIMES.get(next).copied().unwrap_or(T_END);
         sim.step(stop - sim.time)
@@ -218,9 +234,12 @@ fn run(n: usize, bins: u32, label: &str) -> Result<ShuRun, String> {
         out.track.push((sim.time, sim.sinks.mass[0]));
         if next < PROFILE_TIMES.len() && sim.time >= PROFILE_TIMES[next] * (1.0 - 1e-12) {
             out.profiles.push((sim.time, profile(&sim)));
+            next += 1;
+        }
+        if next_envelope < ENVELOPE_TIMES.len() && sim.time >= ENVELOPE_TIMES[next_envelope] {
             out.envelope
                 .push((sim.time, envelope_displacement(&sim, &r0, sim.time)));
-            next += 1;
+            next_envelope += 1;
         }
         tick(&bar, label, &sim, T_END, start);
     }
@@ -268,9 +287,9 @@ fn rate_tolerance(n: usize) -> f64 {
     0.10 * (2e4 / n.max(1) as f64).sqrt()
 }
 
-/// The envelope check's tolerance: 1% at n = 3e4, as n^(-1/2) elsewhere (see the check).
+/// The envelope check's tolerance: 2% at n = 8000, as n^(-1/2) elsewhere (see the check).
 fn envelope_tolerance(n: usize) -> f64 {
-    0.01 * (3e4 / n.max(1) as f64).sqrt()
+    0.02 * (8e3 / n.max(1) as f64).sqrt()
 }
 
 /// Order in N of the rate's error assumed by the extrapolation (measured 0.53, see the
@@ -304,10 +323,10 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
             tolerance: rate_tolerance(n),
             why: "SPH resolves the infall inside the wave with a few smoothing lengths, and \
                   the rate falls short of Shu's by an error that shrinks with N: measured \
-                  16.6% at N = 4000, 9.5% at 7500, 6.4% at 2e4 and 5.0% at 3e4 (about as \
-                  N^(-1/2)); 10% at N = 2e4, scaled as N^(-1/2), holds those with a margin \
-                  of 1.3-1.6; the gas softening, the viscosity and r_acc move it by 1-2% \
-                  each (summary)"
+                  27.0% at N = 2000, 16.6% at 4000, 9.96% at 8000, 6.4% at 2e4 and 5.0% at \
+                  3e4 (order 0.72 in N from 2000 to 8000, 0.52 from 8000 to 3e4); 10% at \
+                  N = 2e4 scaled as N^(-1/2) lies above each of them (by 1.17x at 2000, \
+                  1.6x at 8000 and above)"
                 .into(),
         },
         Check {
@@ -317,31 +336,47 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
             ),
             value: fine.rate_error() / coarse.rate_error(),
             tolerance: 0.75,
-            why: "the error must shrink at least like the smoothing length h ~ N^(-1/3), \
-                  0.63 for 4x the particles; 0.75 leaves room for noise (measured 0.53 at N = \
-                  3e4, an order of 0.46 in N)"
+            why: "converging with N: an error falling only as the smoothing length, h ~ \
+                  N^(-1/3), gives 0.63 for 4x the particles, none 1; 0.75 leaves room for \
+                  the rate's noise (measured 0.37 for 8000 over 2000, 0.34 for 2000 over \
+                  500)"
+                .into(),
+        },
+        Check {
+            problem: PROBLEM,
+            name: format!(
+                "rate over t = {}-{mid} against t = {mid}-{}, N = {n}: abs(late / early - 1) ({:.4} and {:.4})",
+                WINDOW.0, WINDOW.1, halves[1], halves[0]
+            ),
+            value: (halves[1] / halves[0] - 1.0).abs(),
+            tolerance: 0.1,
+            why: "Shu's rate is constant while the wave runs through the static envelope; \
+                  measured 4.2% faster in the later half at N = 2000 and 8000 (the infall \
+                  inside the wave holds more particles as it grows); 10% is over twice \
+                  that"
                 .into(),
         },
         Check {
             problem: PROBLEM,
             name: format!("largest abs(M - M0) / M0 of gas and sink to t = {T_END}, N = {n}"),
             value: fine.mass_error,
-            tolerance: 1e-14,
-            why: "accretion moves mass from gas to sink exactly: what is left is the sums' \
-                  rounding"
+            tolerance: n as f64 * f64::EPSILON,
+            why: "accretion moves mass from gas to sink: each accreted particle rounds the \
+                  sink's mass once (half an ulp, eps/2 of the total at most), and fewer than \
+                  N are accreted, so N eps bounds it; one particle lost or doubled is 1/N, \
+                  over 1e7 times that at N = 1e4"
                 .into(),
         },
         Check {
             problem: PROBLEM,
             name: format!(
-                "envelope ahead of the wave (initial radius from c_s t + {ENVELOPE_MARGIN} to {ENVELOPE_OUTER} R) at t = 0.2, 0.4, 0.6: largest abs(mean r / r0 - 1) over 8 bins, N = {n}"
+                "envelope ahead of the wave and inside the surface's inward signal (initial radius from c_s t + {ENVELOPE_MARGIN} to 1 - {ENVELOPE_SURFACE} - c_s t) at t = 0.1, 0.2, 0.3: largest abs(mean r / r0 - 1) in bins {ENVELOPE_BIN} wide, N = {n}"
             ),
             value: fine.worst_envelope(),
             tolerance: envelope_tolerance(n),
-            why: "the SIS is static ahead of the wave (Shu's solution is exact there), but \
-                  the SPH pressure of the shells is not exactly the SIS's and the wave front \
-                  is spread over ~2h: measured 2.1% at N = 4000 and 0.61% at 3e4 (as \
-                  N^-0.6); 1% at N = 3e4, scaled as N^(-1/2)"
+            why: "Shu's SIS is static there; the SPH pressure of the shells is not exactly \
+                  the SIS's: measured 1.9% at N = 2000 and 1.5% at 8000 out to 0.8 R, the \
+                  surface's signal included; 2% at N = 8000, scaled as N^(-1/2)"
                 .into(),
         },
     ];
@@ -352,12 +387,12 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
                 "rate extrapolated to infinite N from N = {n} and N/{COARSE} with an error ~ N^-{ORDER}: abs(rate_inf / 0.975 - 1) (rate_inf {extrapolated:.4})"
             ),
             value: (extrapolated / M0 - 1.0).abs(),
-            tolerance: 0.05,
+            tolerance: 0.03,
             why: format!(
                 "the converged rate must be Shu's: the finite r_acc alone moves it to \
-                 {shu_sink:.4} (Shu's own mass inside r_acc), and orders of 0.46-0.6 (the \
-                 measured range) instead of 1/2 move the extrapolation by +0.6% to -1%; \
-                 measured 0.5% off at N = 3e4; 5% bounds it with room"
+                 {shu_sink:.4} (Shu's own mass inside r_acc, -0.7%), and orders of 0.46-0.6 \
+                 (the range measured from 5000 up) instead of 1/2 move the extrapolation by \
+                 +0.6% to -1%; 3% holds both with room"
             ),
         });
     }
