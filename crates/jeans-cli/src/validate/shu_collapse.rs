@@ -33,14 +33,15 @@ const M0: f64 = 0.975;
 
 /// The sink's accretion radius: 6.7x inside the wave when the fit starts (Shu's own mass
 /// inside it then grows at 0.968, not 0.975: the envelope inside r_acc, computed from the
-/// similarity solution and reported), and 3 smoothing lengths at the default N.
+/// similarity solution and reported), and 2 smoothing lengths of the SIS there at the default
+/// N = 8000 (3 at 3e4).
 const R_ACC: f64 = 0.03;
 
 /// The rate is fitted while the wave is between these radii (times, here): from where it
 /// is 6.7 r_acc out, so that the start (the gas at the sink's edge falling in at once, a
 /// burst that Shu's solution does not have) is behind (the rates over the window's two
-/// halves are reported), to before the wave reaches the outer layer that the kernel's
-/// deficit at the surface disturbs (~2h thick, 0.2 at the default N). The gas accreted by
+/// halves are checked), to before the wave reaches the outer layer that the kernel's
+/// deficit at the surface disturbs (~2h thick: 0.3 at N = 8000, 0.2 at 3e4). The gas accreted by
 /// t = 0.6 started inside r = 0.29 (Shu: M = 0.975 t is the SIS's mass inside 0.49 t).
 const WINDOW: (f64, f64) = (0.2, 0.6);
 
@@ -51,16 +52,16 @@ const T_END: f64 = 0.62;
 const PROFILE_TIMES: [f64; 3] = [0.2, 0.4, 0.6];
 
 /// Times of the envelope check (at the first step ending at or after each; no stop).
-const ENVELOPE_TIMES: [f64; 3] = [0.1, 0.2, 0.3];
+const ENVELOPE_TIMES: [f64; 3] = [0.1, 0.15, 0.2];
 
 /// The envelope is checked from this far ahead of the wave (the SPH wave front is spread
 /// over ~2h, 0.07-0.1 there at N = 8000).
 const ENVELOPE_MARGIN: f64 = 0.15;
 
 /// ... and inside `1 - ENVELOPE_SURFACE - c_s t`: the kernel's deficit at the surface
-/// disturbs a layer ~2h thick (0.2 at N = 8000), and that disturbance runs in at c_s (the
-/// SIS is static there in Shu's solution: the shells' surface is not exactly at P_ext).
-const ENVELOPE_SURFACE: f64 = 0.2;
+/// disturbs a layer ~2h thick (0.3 at N = 8000, 0.2 at 3e4), and that disturbance runs in
+/// at c_s (in Shu's solution the SIS is static there: P = P_ext at its edge).
+const ENVELOPE_SURFACE: f64 = 0.3;
 
 /// Width in initial radius of the envelope's bins.
 const ENVELOPE_BIN: f64 = 0.05;
@@ -69,8 +70,8 @@ const ENVELOPE_BIN: f64 = 0.05;
 const COARSE: usize = 4;
 
 /// The extrapolation to infinite N is checked from this N on (its companion then has 5000
-/// or more, where the error is measured to fall as N^-0.53; at 1000 the rate is already
-/// far below that law's).
+/// or more, where the error is measured to fall as N^-0.53; at 2000 it is already above
+/// that law's, 27.0% against 21.7%, and the extrapolation from 8000 and 2000 overshoots).
 const EXTRAPOLATION_MIN_N: usize = 20_000;
 
 /// Binned log10 r against (log10 rho, v_r).
@@ -345,8 +346,8 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
         Check {
             problem: PROBLEM,
             name: format!(
-                "rate over t = {}-{mid} against t = {mid}-{}, N = {n}: abs(late / early - 1) ({:.4} and {:.4})",
-                WINDOW.0, WINDOW.1, halves[1], halves[0]
+                "rate over t = {mid}-{} against t = {}-{mid}, N = {n}: abs(late / early - 1) ({:.4} and {:.4})",
+                WINDOW.1, WINDOW.0, halves[1], halves[0]
             ),
             value: (halves[1] / halves[0] - 1.0).abs(),
             tolerance: 0.1,
@@ -370,7 +371,7 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
         Check {
             problem: PROBLEM,
             name: format!(
-                "envelope ahead of the wave and inside the surface's inward signal (initial radius from c_s t + {ENVELOPE_MARGIN} to 1 - {ENVELOPE_SURFACE} - c_s t) at t = 0.1, 0.2, 0.3: largest abs(mean r / r0 - 1) in bins {ENVELOPE_BIN} wide, N = {n}"
+                "envelope ahead of the wave and inside the surface's inward signal (initial radius from c_s t + {ENVELOPE_MARGIN} to 1 - {ENVELOPE_SURFACE} - c_s t) at t = 0.1, 0.15, 0.2: largest abs(mean r / r0 - 1) in bins {ENVELOPE_BIN} wide, N = {n}"
             ),
             value: fine.worst_envelope(),
             tolerance: envelope_tolerance(n),

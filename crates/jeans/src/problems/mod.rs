@@ -231,7 +231,8 @@ impl Validation {
             Validation::RotatingCollapse => rotating_collapse::DEFAULT_N,
             // The two sinks; the problem has no gas.
             Validation::SinkBinary => 2,
-            Validation::ShuCollapse => 30_000,
+            // About 4 CPU minutes with its N/4 companion (docs/validation.md: larger N).
+            Validation::ShuCollapse => 8_000,
         }
     }
 
