@@ -376,8 +376,9 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
             value: fine.worst_envelope(),
             tolerance: envelope_tolerance(n),
             why: "Shu's SIS is static there; the SPH pressure of the shells is not exactly \
-                  the SIS's: measured 1.9% at N = 2000 and 1.5% at 8000 out to 0.8 R, the \
-                  surface's signal included; 2% at N = 8000, scaled as N^(-1/2)"
+                  the SIS's and the wave front is spread over ~2h: measured 1.33% at N = \
+                  2000 (out to 0.8 R at t = 0.2-0.6, the surface's signal included: 1.9% at \
+                  2000, 1.5% at 8000); 2% at N = 8000, scaled as N^(-1/2)"
                 .into(),
         },
     ];
@@ -411,7 +412,7 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
         .iter()
         .map(|(t, bins)| {
             let worst = super::max_or_nan(bins.iter().map(|b| b.1.abs()));
-            format!("{:.2e} at t = {t:.1}", worst)
+            format!("{:.2e} at t = {t:.2}", worst)
         })
         .collect::<Vec<_>>()
         .join(", ");
