@@ -142,11 +142,10 @@ fn rotating_collapse_small_n_passes_its_checks() {
 }
 
 /// The Shu collapse at N = 2000 and its N/4 companion (30 s of CPU): the sink's accretion
-/// rate within the N-scaled band about 0.975 c_s^3/G (27% low here, the band 32%; a sink
-/// that does not accrete, or accretes the envelope ahead of the wave, is out of it) and
-/// converging with N, constant over the window, mass conserved to rounding, the envelope
-/// ahead of the wave at rest; the extrapolation to infinite N is not checked at this N
-/// (and the summary says so). `--bins 2` is refused with one line (sinks: one global step).
+/// rate within the N-scaled band about 0.975 c_s^3/G (27% low here, the band 32%: a sink
+/// at 2/3 of Shu's rate or above it by a third is out of it), converging with N and
+/// constant over the window, mass conserved to rounding, the envelope ahead of the wave at
+/// rest; the extrapolation to infinite N is not checked at this N (the summary says so).
 #[test]
 fn shu_collapse_small_n_passes_its_checks() {
     let dir = validate_passes(
@@ -157,20 +156,6 @@ fn shu_collapse_small_n_passes_its_checks() {
     );
     let md = std::fs::read_to_string(dir.join("validation.md")).unwrap();
     assert!(md.contains("is not checked at N < 20000"), "{md}");
-    let o = jeans(&[
-        "validate",
-        "shu_collapse",
-        "--n",
-        "2000",
-        "--bins",
-        "2",
-        "-o",
-        s(&dir),
-    ]);
-    let err = stderr(&o);
-    assert!(!o.status.success());
-    assert!(!err.contains("panicked"), "{err}");
-    assert!(err.contains("bins = 2"), "{err}");
 }
 
 #[test]

@@ -297,7 +297,8 @@ fn envelope_tolerance(n: usize) -> f64 {
 /// check).
 const ORDER: f64 = 0.5;
 
-/// `bins > 0` is refused by the sinks (one global step for now), with one line.
+/// `bins` levels of individual time steps go to the simulation as in the other problems
+/// (on this base the sinks refuse `bins > 0` with one line).
 pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
     let start = Instant::now();
     let wave = ExpansionWave::new();
@@ -416,6 +417,10 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
         })
         .collect::<Vec<_>>()
         .join(", ");
+    let steps_text = match bins {
+        0 => "one global step".to_string(),
+        b => format!("individual time steps in {b} levels of bins"),
+    };
     Ok(Outcome {
         checks,
         figures,
@@ -428,7 +433,7 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
              sphere: {} gas particles outside r_acc = {R_ACC}, and inside it a sink of the \
              SIS's own mass there ({:.4}) placed at t = 0 (see crates/jeans-cli/src/validate/\
              shu_collapse.rs for why not formed); no new sinks; Wendland C2, viscosity \
-             alpha = 1 with the Balsara switch, adaptive softening, one global step. To t = \
+             alpha = 1 with the Balsara switch, adaptive softening, {steps_text}. To t = \
              {T_END}: {} steps in {:.0} s; N = {n_coarse}: {} steps in {:.0} s; {wall:.0} s \
              in all. Rates fitted over t = {}-{}: {rate:.4} (N = {n}; {:.4} and {:.4} over \
              the two halves) and {rate_coarse:.4} (N = {n_coarse}) against 0.975; Shu's own mass inside r_acc grows at \

@@ -209,6 +209,18 @@ mod tests {
                 "[{lo}, {hi}]: m grows by {dm}, the integral is {simpson}"
             );
         }
+        // Outside the wave front r = c_s t the sphere is the static SIS in physical units,
+        // rho = c_s^2 / (2 pi G r^2), M = 2 c_s^2 r / G, whatever t (c_s = 0.5, G = 2).
+        let (c, g) = (0.5, 2.0);
+        for (r, t) in [(1.0, 0.5), (3.0, 1.0), (0.2, 0.1)] {
+            let sis = c * c / (2.0 * std::f64::consts::PI * g * r * r);
+            assert!(
+                (w.density(r, t, c, g) / sis - 1.0).abs() < 1e-12,
+                "rho({r}, {t})"
+            );
+            assert_eq!(w.velocity(r, t, c), 0.0);
+            assert!((w.mass_inside(r, t, c, g) / (2.0 * c * c * r / g) - 1.0).abs() < 1e-12);
+        }
         // Inside the wave the gas falls in and the mass grows outward.
         for x in [0.05, 0.2, 0.5, 0.8] {
             assert!(w.at(x).0 < 0.0);
