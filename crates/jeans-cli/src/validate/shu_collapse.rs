@@ -55,7 +55,7 @@ const PROFILE_TIMES: [f64; 3] = [0.2, 0.4, 0.6];
 const ENVELOPE_TIMES: [f64; 3] = [0.1, 0.15, 0.2];
 
 /// The envelope is checked from this far ahead of the wave (the SPH wave front is spread
-/// over ~2h, 0.07-0.1 there at N = 8000).
+/// over ~2h: 0.14 at r = 0.3 at N = 8000).
 const ENVELOPE_MARGIN: f64 = 0.15;
 
 /// ... and inside `1 - ENVELOPE_SURFACE - c_s t`: the kernel's deficit at the surface
