@@ -174,6 +174,11 @@ fn run(n: usize, bins: u32, label: &str) -> Result<ShuRun, String> {
     // The SIS's mass inside the innermost shell (2 minus the gas's) is the sink's, at the
     // centre and at rest like the gas.
     let m_sink = 2.0 - p.mass.iter().sum::<f64>();
+    if !(m_sink > 0.0) {
+        return Err(format!(
+            "{label}: N = {n} is too few particles: the shells leave no SIS mass inside r_acc = {R_ACC} for the sink"
+        ));
+    }
     let eos = EquationOfState::Isothermal { sound_speed: 1.0 };
     let config = SphConfig {
         external_pressure: 1.0 / (2.0 * PI),
