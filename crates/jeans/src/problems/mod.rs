@@ -185,12 +185,13 @@ pub enum Validation {
     JeansStability,
     RotatingCollapse,
     SinkBinary,
+    ShuCollapse,
     RotatingCollapseSinks,
 }
 
 impl Validation {
     /// In the order `jeans validate all` runs them.
-    pub const ALL: [Validation; 8] = [
+    pub const ALL: [Validation; 9] = [
         Validation::FreeFall,
         Validation::Evrard,
         Validation::Polytrope,
@@ -198,6 +199,7 @@ impl Validation {
         Validation::JeansStability,
         Validation::RotatingCollapse,
         Validation::SinkBinary,
+        Validation::ShuCollapse,
         Validation::RotatingCollapseSinks,
     ];
 
@@ -210,6 +212,7 @@ impl Validation {
             Validation::JeansStability => "jeans_stability",
             Validation::RotatingCollapse => "rotating_collapse",
             Validation::SinkBinary => "sink_binary",
+            Validation::ShuCollapse => "shu_collapse",
             Validation::RotatingCollapseSinks => "rotating_collapse_sinks",
         }
     }
@@ -231,6 +234,8 @@ impl Validation {
             Validation::RotatingCollapse => rotating_collapse::DEFAULT_N,
             // The two sinks; the problem has no gas.
             Validation::SinkBinary => 2,
+            // About 4 CPU minutes with its N/4 companion (docs/validation.md: larger N).
+            Validation::ShuCollapse => 8_000,
             Validation::RotatingCollapseSinks => rotating_collapse::SINKS_DEFAULT_N,
         }
     }
