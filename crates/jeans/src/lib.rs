@@ -22,3 +22,4 @@ pub mod problems;
 pub mod sim;
 pub mod sinks;
 pub mod tree;
+pub mod units;
