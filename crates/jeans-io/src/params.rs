@@ -24,6 +24,7 @@
 use std::ops::Range;
 use std::path::Path;
 
+use jeans::units::{parse_quantity, Dim, Units};
 use serde::{Deserialize, Serialize};
 use toml::de::{DeTable, DeValue};
 use toml::Spanned;
@@ -38,6 +39,7 @@ const TREE_SPLITS: &[&str] = &jeans::tree::SplitRule::NAMES;
 /// The section names, in file order.
 const SECTIONS: &[&str] = &[
     "simulation",
+    "units",
     "initial_conditions",
     "hydro",
     "gravity",
@@ -55,6 +57,7 @@ const MAX_VALUE_CHARS: usize = 60;
 #[serde(deny_unknown_fields, default)]
 pub struct RunParams {
     pub simulation: SimulationSection,
+    pub units: UnitsSection,
     pub initial_conditions: InitialConditionsSection,
     pub hydro: HydroSection,
     pub gravity: GravitySection,
@@ -83,6 +86,245 @@ impl Default for SimulationSection {
     }
 }
 
+/// `[units]`: the physical units of the code's mass, length and time. All empty (the
+/// default) = code units: values are plain numbers and snapshots state 1 g, 1 cm, 1 s.
+/// With `mass` and `length` set, the time unit is `time`, or `length / velocity`, or (both
+/// empty) the one giving G = 1 in code units, as PHANTOM does. `[gravity] g` then follows
+/// from the units (given anyway, it must agree to 0.1%), and the dimensional parameters
+/// accept quantities such as `"0.19 km/s"` besides numbers in code units.
+#[derive(Clone, Debug, PartialEq, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct UnitsSection {
+    /// Mass unit: a name (`"Msun"`) or quantity (`"1e4 Msun"`); a bare number is in grams.
+    #[serde(deserialize_with = "quantity::unit_spec")]
+    pub mass: String,
+    /// Length unit (`"pc"`, `"au"`, `"3.0857e18 cm"`); a bare number is in centimetres.
+    #[serde(deserialize_with = "quantity::unit_spec")]
+    pub length: String,
+    /// Time unit (`"Myr"`); a bare number is in seconds.
+    #[serde(deserialize_with = "quantity::unit_spec")]
+    pub time: String,
+    /// Velocity unit instead of `time` (`"km/s"`); a bare number is in cm/s.
+    #[serde(deserialize_with = "quantity::unit_spec")]
+    pub velocity: String,
+}
+
+impl UnitsSection {
+    /// Whether any unit is given (otherwise the run is in code units).
+    pub fn is_set(&self) -> bool {
+        [&self.mass, &self.length, &self.time, &self.velocity]
+            .iter()
+            .any(|v| !v.trim().is_empty())
+    }
+
+    /// The run's units (`None`: code units), or the `(key, why)` of the first bad key.
+    pub fn resolve(&self) -> Result<Option<Units>, (&'static str, String)> {
+        if !self.is_set() {
+            return Ok(None);
+        }
+        let (mass, mass_name) = unit_value("mass", &self.mass, Dim::MASS, "g")?;
+        let (length, length_name) = unit_value("length", &self.length, Dim::LENGTH, "cm")?;
+        let time = opt_unit("time", &self.time, Dim::TIME, "s")?;
+        let velocity = opt_unit("velocity", &self.velocity, Dim::VELOCITY, "cm/s")?;
+        let mut u = match (time, velocity) {
+            (Some(_), Some(_)) => {
+                return Err((
+                    "velocity",
+                    "give the time unit or the velocity unit, not both".to_owned(),
+                ))
+            }
+            (Some((t, name)), None) => Units {
+                time_name: Some(name),
+                ..Units::from_mass_length_time(mass, length, t)
+            },
+            (None, Some((v, _))) => Units {
+                time_name: None,
+                ..Units::from_mass_length_time(mass, length, length / v)
+            },
+            (None, None) => Units::with_unit_g(mass, length),
+        };
+        u.mass_name = mass_name;
+        u.length_name = length_name;
+        if !(u.g_code.is_finite() && u.g_code > 0.0) {
+            return Err((
+                "mass",
+                format!(
+                    "G in these units is {:e}: outside the floating-point range",
+                    u.g_code
+                ),
+            ));
+        }
+        Ok(Some(u))
+    }
+}
+
+/// A required `[units]` key: its cgs value and its label.
+fn unit_value(
+    key: &'static str,
+    text: &str,
+    dim: Dim,
+    cgs_name: &str,
+) -> Result<(f64, String), (&'static str, String)> {
+    opt_unit(key, text, dim, cgs_name)?.ok_or_else(|| {
+        (
+            key,
+            "a mass and a length unit are both needed in [units] (or leave [units] empty for code units)"
+                .to_owned(),
+        )
+    })
+}
+
+/// An optional `[units]` key (`None` when empty).
+fn opt_unit(
+    key: &'static str,
+    text: &str,
+    dim: Dim,
+    cgs_name: &str,
+) -> Result<Option<(f64, String)>, (&'static str, String)> {
+    let t = text.trim();
+    if t.is_empty() {
+        return Ok(None);
+    }
+    let q = parse_quantity(t).map_err(|e| (key, e.to_string()))?;
+    if q.has_unit && q.dim != dim {
+        return Err((key, format!("expected {}, got {}", dim.describe(), q.dim)));
+    }
+    if !(q.cgs.is_finite() && q.cgs > 0.0) {
+        return Err((key, "must be finite and > 0".to_owned()));
+    }
+    let name = if !q.has_unit {
+        format!("{t} {cgs_name}")
+    } else {
+        t.to_owned()
+    };
+    Ok(Some((q.cgs, name)))
+}
+
+/// Deserializers of the dimensional parameters: a number in code units, or a quantity
+/// string converted with the units of the file being read ([`PARSE_UNITS`]).
+mod quantity {
+    use super::{toml_string, PARSE_UNITS, QUANTITY_MARK};
+    use jeans::units::{parse_quantity, quantity_to_code, Dim};
+    use serde::de::{self, Deserializer, Visitor};
+    use std::fmt;
+
+    struct Dimensional(Dim);
+
+    impl Visitor<'_> for Dimensional {
+        type Value = f64;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(
+                f,
+                "a number (code units) or a quantity such as \"{}\"",
+                super::example(self.0)
+            )
+        }
+
+        fn visit_f64<E: de::Error>(self, v: f64) -> Result<f64, E> {
+            Ok(v)
+        }
+
+        fn visit_i64<E: de::Error>(self, v: i64) -> Result<f64, E> {
+            Ok(v as f64)
+        }
+
+        fn visit_u64<E: de::Error>(self, v: u64) -> Result<f64, E> {
+            Ok(v as f64)
+        }
+
+        fn visit_str<E: de::Error>(self, v: &str) -> Result<f64, E> {
+            let units = PARSE_UNITS.with(|u| u.borrow().clone());
+            parse_quantity(v)
+                .and_then(|q| quantity_to_code(&q, self.0, units.as_ref()))
+                .map_err(|e| E::custom(format!("{QUANTITY_MARK}{}: {e}", toml_string(v))))
+        }
+    }
+
+    macro_rules! dimensional {
+        ($($name:ident = $dim:expr),* $(,)?) => {$(
+            pub fn $name<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+                d.deserialize_any(Dimensional($dim))
+            }
+        )*};
+    }
+
+    dimensional!(
+        density = Dim::DENSITY,
+        velocity = Dim::VELOCITY,
+        pressure = Dim::PRESSURE,
+        time = Dim::TIME,
+        length = Dim::LENGTH,
+        gravity = Dim::GRAVITY,
+    );
+
+    struct UnitSpec;
+
+    impl Visitor<'_> for UnitSpec {
+        type Value = String;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            f.write_str("a unit name such as \"pc\" or a number in cgs")
+        }
+
+        fn visit_f64<E: de::Error>(self, v: f64) -> Result<String, E> {
+            Ok(super::toml_float(v))
+        }
+
+        fn visit_i64<E: de::Error>(self, v: i64) -> Result<String, E> {
+            Ok(v.to_string())
+        }
+
+        fn visit_u64<E: de::Error>(self, v: u64) -> Result<String, E> {
+            Ok(v.to_string())
+        }
+
+        fn visit_str<E: de::Error>(self, v: &str) -> Result<String, E> {
+            Ok(v.to_owned())
+        }
+    }
+
+    /// A `[units]` value: a string, or a number (cgs) kept as its text.
+    pub fn unit_spec<'de, D: Deserializer<'de>>(d: D) -> Result<String, D::Error> {
+        d.deserialize_any(UnitSpec)
+    }
+}
+
+/// An example quantity of a dimension, for documentation and messages.
+fn example(dim: Dim) -> &'static str {
+    match dim {
+        Dim::DENSITY => "1e-14 g/cm^3",
+        Dim::VELOCITY => "0.19 km/s",
+        Dim::PRESSURE => "1e-12 dyn/cm^2",
+        Dim::TIME => "0.3 Myr",
+        Dim::LENGTH => "5 au",
+        Dim::GRAVITY => "6.674e-8 cm^3/(g s^2)",
+        _ => "1 g",
+    }
+}
+
+/// Marks a quantity's error message (`= "value": why`) for [`data_error`], which then writes
+/// `[section] key = "value": why`.
+const QUANTITY_MARK: &str = "= ";
+
+thread_local! {
+    /// The units of the file being deserialized (serde gives a field no other context).
+    static PARSE_UNITS: std::cell::RefCell<Option<Units>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Runs `f` with `units` as the units quantity strings are converted with.
+fn with_units<T>(units: Option<Units>, f: impl FnOnce() -> T) -> T {
+    struct Reset;
+    impl Drop for Reset {
+        fn drop(&mut self) {
+            PARSE_UNITS.with(|u| *u.borrow_mut() = None);
+        }
+    }
+    PARSE_UNITS.with(|u| *u.borrow_mut() = units);
+    let _reset = Reset;
+    f()
+}
+
 /// `[initial_conditions]`: which problem to set up and how.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
@@ -103,10 +345,12 @@ pub struct InitialConditionsSection {
     /// `"glass"` (default) or `"cubic"`.
     pub lattice: String,
     /// `uniform_box` density, > 0. Default 1.0.
+    #[serde(deserialize_with = "quantity::density")]
     pub density: f64,
     /// `uniform_box` random displacement in lattice spacings, in [0, 0.5]. Default 0.
     pub jitter: f64,
     /// `uniform_box` Gaussian velocity dispersion per component, >= 0. Default 0.
+    #[serde(deserialize_with = "quantity::velocity")]
     pub velocity_dispersion: f64,
 }
 
@@ -139,10 +383,12 @@ pub struct HydroSection {
     /// `"isothermal"` (default), `"adiabatic"` or `"barotropic"`.
     pub eos: String,
     /// Isothermal sound speed, > 0. Default 1.0.
+    #[serde(deserialize_with = "quantity::velocity")]
     pub sound_speed: f64,
     /// Adiabatic index, > 1. Default 5/3.
     pub gamma: f64,
     /// Barotropic critical density, > 0. Default 1e10.
+    #[serde(deserialize_with = "quantity::density")]
     pub rho_crit: f64,
     /// Artificial viscosity on/off. Default true.
     pub viscosity: bool,
@@ -160,6 +406,7 @@ pub struct HydroSection {
     pub wendland_bias_correction: bool,
     /// Pressure of a medium around the gas, >= 0 (0 = vacuum, the default): the momentum
     /// equation uses `P - P_ext`, so a free surface is held by it (a Bonnor-Ebert sphere).
+    #[serde(deserialize_with = "quantity::pressure")]
     pub external_pressure: f64,
 }
 
@@ -209,6 +456,7 @@ impl Default for TreeSection {
 #[serde(deny_unknown_fields, default)]
 pub struct TimeSection {
     /// End time (simulated), >= 0. Default 0.2.
+    #[serde(deserialize_with = "quantity::time")]
     pub t_end: f64,
     /// Courant factor, in (0, 1]. Default 0.3.
     pub courant: f64,
@@ -217,8 +465,10 @@ pub struct TimeSection {
     /// Energy criterion factor, > 0. Default 0.3.
     pub energy: f64,
     /// Smallest allowed step, > 0 and <= dt_max. Default 1e-12.
+    #[serde(deserialize_with = "quantity::time")]
     pub dt_min: f64,
     /// Largest allowed step, > 0; `inf` (default) = no cap.
+    #[serde(deserialize_with = "quantity::time")]
     pub dt_max: f64,
     /// Step limit; 0 (default) = unlimited.
     pub max_steps: u64,
@@ -249,8 +499,10 @@ pub struct GravitySection {
     /// Self-gravity on or off. Default false.
     pub enabled: bool,
     /// Newton's constant in code units, > 0. Default 1.
+    #[serde(deserialize_with = "quantity::gravity")]
     pub g: f64,
     /// Plummer-equivalent softening of the gas (support 3 eps), > 0. Default 0.01.
+    #[serde(deserialize_with = "quantity::length")]
     pub softening: f64,
     /// Gas softening from h (eps = 2h/3, the SPH support) with the energy-conserving
     /// correction of Price & Monaghan 2007, instead of `softening`. Default false.
@@ -287,16 +539,21 @@ pub struct SinksSection {
     /// Sinks form and accrete. Default false.
     pub enabled: bool,
     /// Creation threshold density, > the initial maximum density. Required when enabled.
+    #[serde(deserialize_with = "quantity::density")]
     pub rho_create: f64,
     /// Accretion radius of new sinks, > 0. Required when enabled.
+    #[serde(deserialize_with = "quantity::length")]
     pub r_acc: f64,
     /// No new sink within this distance of an existing one, >= 0; 0 (default) = r_acc.
+    #[serde(deserialize_with = "quantity::length")]
     pub r_crit: f64,
     /// Gas inside `f_acc r_acc` is accreted without checks, in (0, 1]. Default 0.8.
     pub f_acc: f64,
     /// Plummer-equivalent softening of sink-gas gravity, >= 0. Default 0.
+    #[serde(deserialize_with = "quantity::length")]
     pub softening: f64,
     /// Plummer-equivalent softening of sink-sink gravity, >= 0. Default 0.
+    #[serde(deserialize_with = "quantity::length")]
     pub sink_sink_softening: f64,
 }
 
@@ -321,6 +578,7 @@ pub struct OutputSection {
     /// Output directory. Default `"output"`.
     pub directory: String,
     /// Simulated time between snapshots, > 0. Default 0.05.
+    #[serde(deserialize_with = "quantity::time")]
     pub snapshot_interval: f64,
     /// Snapshot file name prefix. Default `"snapshot"`.
     pub snapshot_prefix: String,
@@ -430,6 +688,15 @@ struct Entry<'a> {
     doc: String,
 }
 
+/// The comment of a dimensional key: its doc, its dimension and an example quantity.
+fn dimensional(doc: &str, dim: Dim) -> String {
+    format!(
+        "{doc}; {}: code units, or with [units] e.g. \"{}\"",
+        dim.describe(),
+        example(dim)
+    )
+}
+
 /// `"a" | "b" | "c"`, for the comment above a name-valued key.
 fn names(allowed: &[&str]) -> String {
     allowed
@@ -451,10 +718,29 @@ impl RunParams {
         // A section given as an array (`[[hydro]]`, `hydro = [...]`) would be
         // read by serde as a field-by-position sequence; refuse it up front.
         check_sections_are_tables(&doc, text, path)?;
-        let params = RunParams::deserialize(toml::de::Deserializer::from(doc.clone()))
-            .map_err(|e| data_error(&e, &doc, text, path))?;
+        // [units] first: the other sections' quantities are converted with it.
+        let units = read_units(&doc, text, path)?;
+        let mut params = with_units(units.clone(), || {
+            RunParams::deserialize(toml::de::Deserializer::from(doc.clone()))
+        })
+        .map_err(|e| data_error(&e, &doc, text, path))?;
+        if let Some(u) = &units {
+            if find_key(&doc, "gravity", "g").is_none() {
+                params.gravity.g = u.g_code;
+            }
+        }
         params.validate(text, path)?;
+        if let Some(u) = &units {
+            // A given g agrees (validate): the derived one is used.
+            params.gravity.g = u.g_code;
+        }
         Ok(params)
+    }
+
+    /// The run's physical units; `None` for code units (or a `[units]` that `validate`
+    /// refuses).
+    pub fn physical_units(&self) -> Option<Units> {
+        self.units.resolve().ok().flatten()
     }
 
     /// Reads, parses and validates a parameter file.
@@ -577,6 +863,7 @@ impl RunParams {
         let o = &self.output;
         let gr = &self.gravity;
         let sk = &self.sinks;
+        let u = &self.units;
         let e = |section, key, val, doc: &str| Entry {
             section,
             key,
@@ -596,6 +883,10 @@ impl RunParams {
                 usize_val(s.threads),
                 "worker threads; 0 = all cores",
             ),
+            e("units", "mass", Val::Str(&u.mass), "mass unit: a name (\"Msun\", \"g\", \"kg\") or a quantity (\"1e4 Msun\"), a bare number in grams; all four empty = code units"),
+            e("units", "length", Val::Str(&u.length), "length unit (\"pc\", \"au\", \"km\", \"cm\", ...), a bare number in cm"),
+            e("units", "time", Val::Str(&u.time), "time unit (\"Myr\", \"yr\", \"s\", ...), a bare number in s; time and velocity both empty = the time unit giving G = 1"),
+            e("units", "velocity", Val::Str(&u.velocity), "velocity unit instead of time (\"km/s\"): time unit = length / velocity"),
             e(
                 "initial_conditions",
                 "kind",
@@ -636,7 +927,7 @@ impl RunParams {
                 "initial_conditions",
                 "density",
                 Val::Real(ic.density),
-                "uniform_box: density, > 0",
+                &dimensional("uniform_box: density, > 0", Dim::DENSITY),
             ),
             e(
                 "initial_conditions",
@@ -648,7 +939,7 @@ impl RunParams {
                 "initial_conditions",
                 "velocity_dispersion",
                 Val::Real(ic.velocity_dispersion),
-                "uniform_box: velocity dispersion per component, >= 0",
+                &dimensional("uniform_box: velocity dispersion per component, >= 0", Dim::VELOCITY),
             ),
             e("hydro", "kernel", Val::Str(&h.kernel), &names(KERNELS)),
             e(
@@ -662,20 +953,20 @@ impl RunParams {
                 "hydro",
                 "sound_speed",
                 Val::Real(h.sound_speed),
-                "isothermal sound speed, > 0",
+                &dimensional("isothermal sound speed, > 0", Dim::VELOCITY),
             ),
             e("hydro", "gamma", Val::Real(h.gamma), "adiabatic index, > 1"),
             e(
                 "hydro",
                 "rho_crit",
                 Val::Real(h.rho_crit),
-                "barotropic critical density, > 0",
+                &dimensional("barotropic critical density, > 0", Dim::DENSITY),
             ),
             e(
                 "hydro",
                 "external_pressure",
                 Val::Real(h.external_pressure),
-                "pressure of the medium around the gas (momentum equation uses P - P_ext), >= 0",
+                &dimensional("pressure of the medium around the gas (momentum equation uses P - P_ext), >= 0", Dim::PRESSURE),
             ),
             e(
                 "hydro",
@@ -715,19 +1006,19 @@ impl RunParams {
                 "Wendland self-contribution bias correction on/off",
             ),
             e("gravity", "enabled", Val::Bool(gr.enabled), "self-gravity on/off (open boundaries only)"),
-            e("gravity", "g", Val::Real(gr.g), "Newton's constant in code units, > 0"),
-            e("gravity", "softening", Val::Real(gr.softening), "Plummer-equivalent softening of the gas (kernel support 3 eps), > 0"),
+            e("gravity", "g", Val::Real(gr.g), &dimensional("Newton's constant in code units, > 0; with [units] it follows from them (leave out, or it must agree to 0.1%)", Dim::GRAVITY)),
+            e("gravity", "softening", Val::Real(gr.softening), &dimensional("Plummer-equivalent softening of the gas (kernel support 3 eps), > 0", Dim::LENGTH)),
             e("gravity", "adaptive_softening", Val::Bool(gr.adaptive_softening), "gas softening eps = 2h/3 (support = the SPH kernel's) with the Price & Monaghan (2007) correction, instead of softening"),
             e("gravity", "order", usize_val(gr.order), "multipole expansion order, in [1, 8]"),
             e("gravity", "theta", Val::Real(gr.theta), "opening angle of the multipole acceptance criterion, in (0, 1)"),
             e("gravity", "tolerance", Val::Real(gr.tolerance), "relative force tolerance of the accuracy-driven acceptance (99th percentile error ~ tolerance), in [0, 1); 0 = theta alone"),
             e("sinks", "enabled", Val::Bool(sk.enabled), "sink particles form and accrete (needs [gravity] enabled and [time] bins = 0)"),
-            e("sinks", "rho_create", Val::Real(sk.rho_create), "creation threshold density, above the initial maximum; required when enabled"),
-            e("sinks", "r_acc", Val::Real(sk.r_acc), "accretion radius of new sinks (the creation group's radius), > 0; required when enabled"),
-            e("sinks", "r_crit", Val::Real(sk.r_crit), "no new sink within this distance of an existing one, >= 0; 0 = r_acc"),
+            e("sinks", "rho_create", Val::Real(sk.rho_create), &dimensional("creation threshold density, above the initial maximum; required when enabled", Dim::DENSITY)),
+            e("sinks", "r_acc", Val::Real(sk.r_acc), &dimensional("accretion radius of new sinks (the creation group's radius), > 0; required when enabled", Dim::LENGTH)),
+            e("sinks", "r_crit", Val::Real(sk.r_crit), &dimensional("no new sink within this distance of an existing one, >= 0; 0 = r_acc", Dim::LENGTH)),
             e("sinks", "f_acc", Val::Real(sk.f_acc), "gas inside f_acc r_acc is accreted without checks, in (0, 1]"),
-            e("sinks", "softening", Val::Real(sk.softening), "Plummer-equivalent softening of sink-gas gravity, >= 0"),
-            e("sinks", "sink_sink_softening", Val::Real(sk.sink_sink_softening), "Plummer-equivalent softening of sink-sink gravity, >= 0"),
+            e("sinks", "softening", Val::Real(sk.softening), &dimensional("Plummer-equivalent softening of sink-gas gravity, >= 0", Dim::LENGTH)),
+            e("sinks", "sink_sink_softening", Val::Real(sk.sink_sink_softening), &dimensional("Plummer-equivalent softening of sink-sink gravity, >= 0", Dim::LENGTH)),
             e(
                 "tree",
                 "leaf_size",
@@ -739,7 +1030,7 @@ impl RunParams {
                 "time",
                 "t_end",
                 Val::Real(t.t_end),
-                "end time (simulated), >= 0",
+                &dimensional("end time (simulated), >= 0", Dim::TIME),
             ),
             e(
                 "time",
@@ -763,13 +1054,13 @@ impl RunParams {
                 "time",
                 "dt_min",
                 Val::Real(t.dt_min),
-                "smallest allowed time step, > 0 and <= dt_max",
+                &dimensional("smallest allowed time step, > 0 and <= dt_max", Dim::TIME),
             ),
             e(
                 "time",
                 "dt_max",
                 Val::Real(t.dt_max),
-                "largest allowed time step, > 0; inf = no cap",
+                &dimensional("largest allowed time step, > 0; inf = no cap", Dim::TIME),
             ),
             e(
                 "time",
@@ -793,7 +1084,7 @@ impl RunParams {
                 "output",
                 "snapshot_interval",
                 Val::Real(o.snapshot_interval),
-                "simulated time between snapshots, > 0",
+                &dimensional("simulated time between snapshots, > 0", Dim::TIME),
             ),
             e(
                 "output",
@@ -1047,6 +1338,21 @@ impl RunParams {
                 ),
             ),
         ];
+        let mut checks = checks;
+        match self.units.resolve() {
+            Err((key, why)) => checks.push(("units", key, Some(why))),
+            Ok(Some(u)) => checks.push((
+                "gravity",
+                "g",
+                (!((gr.g - u.g_code).abs() <= 1e-3 * u.g_code)).then(|| {
+                    format!(
+                        "conflicts with [units], by which G = {} in code units (leave g out)",
+                        toml_float(u.g_code)
+                    )
+                }),
+            )),
+            Ok(None) => {}
+        }
         checks
             .into_iter()
             .filter_map(|(s, k, why)| why.map(|w| (s, k, w)))
@@ -1220,6 +1526,33 @@ fn section_of(key: &str) -> Option<&'static str> {
         .map(|e| e.section)
 }
 
+/// The `[units]` section alone, resolved (errors located like every other).
+fn read_units(
+    doc: &Spanned<DeTable<'_>>,
+    text: &str,
+    path: &str,
+) -> Result<Option<Units>, ParamError> {
+    // No deny_unknown_fields: the other sections are checked by the full pass.
+    #[derive(Deserialize, Default)]
+    #[serde(default)]
+    struct UnitsOnly {
+        units: UnitsSection,
+    }
+    let only = UnitsOnly::deserialize(toml::de::Deserializer::from(doc.clone()))
+        .map_err(|e| data_error(&e, doc, text, path))?;
+    match only.units.resolve() {
+        Ok(u) => Ok(u),
+        Err(_) => {
+            let p = RunParams {
+                units: only.units,
+                ..RunParams::default()
+            };
+            p.validate(text, path)?;
+            Ok(None)
+        }
+    }
+}
+
 /// A serde/toml deserialization error (unknown key, wrong type) after the
 /// document itself parsed.
 fn data_error(
@@ -1243,9 +1576,10 @@ fn data_error(
     } else {
         let why = reword(&raw);
         match place {
-            Some(Place::Key { section, key }) => {
-                format!("[{}] {}: {why}", show_key(&section), show_key(&key))
-            }
+            Some(Place::Key { section, key }) => match why.strip_prefix(QUANTITY_MARK) {
+                Some(q) => format!("[{}] {} = {q}", show_key(&section), show_key(&key)),
+                None => format!("[{}] {}: {why}", show_key(&section), show_key(&key)),
+            },
             Some(Place::Top { name, .. }) => format!("[{}]: {why}", show_key(&name)),
             None => why,
         }
@@ -1644,7 +1978,12 @@ checkpoint_every_minutes = 10.0
         // Every field differs from its default, so the round trip checks all.
         let d = RunParams::default();
         let (pf, df) = (p.flatten(), d.flatten());
-        for ((k, v), (_, dv)) in pf.iter().zip(&df) {
+        // [units] (which changes what the numbers mean) has its own round trip test.
+        for ((k, v), (_, dv)) in pf
+            .iter()
+            .zip(&df)
+            .filter(|((k, _), _)| !k.starts_with("units:"))
+        {
             assert_ne!(v, dv, "{k} equals its default in EXAMPLE");
         }
         let again = RunParams::from_toml_str(&p.to_toml_string(), PATH).unwrap();
@@ -1666,7 +2005,7 @@ checkpoint_every_minutes = 10.0
     #[test]
     fn flatten_lists_every_parameter() {
         let flat = RunParams::default().flatten();
-        assert_eq!(flat.len(), 54);
+        assert_eq!(flat.len(), 58);
         let get = |k: &str| flat.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
         assert_eq!(get("simulation:name"), Some("jeans"));
         assert_eq!(get("hydro:eta"), Some("default"));
@@ -1753,11 +2092,11 @@ checkpoint_every_minutes = 10.0
 
     #[test]
     fn wrong_types_name_key_value_and_line() {
-        let text = "[time]\ncourant = 0.3\n\nt_end = \"abc\"\n";
+        let text = "[time]\nt_end = 0.3\n\ncourant = \"abc\"\n";
         let (line, column, message, shown) = parse_err(text);
-        assert_eq!((line, column), (4, 9), "{shown}");
+        assert_eq!((line, column), (4, 11), "{shown}");
         assert_eq!(
-            message, "[time] t_end: invalid type: string \"abc\", expected a float",
+            message, "[time] courant: invalid type: string \"abc\", expected a float",
             "{shown}"
         );
         let cases: &[(&str, &str, &[&str])] = &[
@@ -2071,6 +2410,162 @@ checkpoint_every_minutes = 10.0
         p.time.dt_min = 5e-324;
         let back = RunParams::from_toml_str(&p.to_toml_string(), PATH).unwrap();
         assert_eq!(back, p);
+    }
+
+    const PHYSICAL: &str = r#"[units]
+mass = "Msun"
+length = "pc"
+time = "Myr"
+
+[initial_conditions]
+density = "1e-20 g/cm^3"
+velocity_dispersion = 0.5
+
+[hydro]
+sound_speed = "0.19 km/s"
+rho_crit = "1e-14 g/cm^3"
+external_pressure = "1e-12 dyn/cm^2"
+
+[gravity]
+enabled = true
+softening = "100 au"
+
+[sinks]
+enabled = true
+rho_create = "1e-12 g/cm^3"
+r_acc = "5 au"
+
+[time]
+t_end = "0.3 Myr"
+dt_max = "1 kyr"
+
+[output]
+snapshot_interval = "30 kyr"
+"#;
+
+    #[test]
+    fn quantities_are_converted_to_code_units() {
+        use jeans::units::cgs;
+        let p = RunParams::from_toml_str(PHYSICAL, PATH).unwrap();
+        let rel = |a: f64, b: f64| (a - b).abs() <= 1e-14 * b.abs();
+        let density = cgs::MSUN / cgs::PC.powi(3);
+        let velocity = cgs::PC / cgs::MYR;
+        assert!(rel(p.initial_conditions.density, 1e-20 / density));
+        // A bare number stays in code units.
+        assert_eq!(p.initial_conditions.velocity_dispersion, 0.5);
+        assert!(rel(p.hydro.sound_speed, 0.19e5 / velocity));
+        assert!(
+            (p.hydro.sound_speed - 0.1943).abs() < 1e-4,
+            "{}",
+            p.hydro.sound_speed
+        );
+        assert!(rel(p.hydro.rho_crit, 1e-14 / density));
+        let pressure = cgs::MSUN / cgs::PC / cgs::MYR.powi(2);
+        assert!(rel(p.hydro.external_pressure, 1e-12 / pressure));
+        assert!(rel(p.gravity.softening, 100.0 * cgs::AU / cgs::PC));
+        assert!(rel(p.sinks.r_acc, 5.0 * cgs::AU / cgs::PC));
+        assert!(rel(p.sinks.rho_create, 1e-12 / density));
+        assert_eq!(p.time.t_end, 0.3);
+        assert_eq!(p.time.dt_max, 1e-3);
+        assert!(rel(p.output.snapshot_interval, 0.03));
+        // G follows from the units: 4.50e-3 pc^3 Msun^-1 Myr^-2.
+        assert!((p.gravity.g - 4.4985e-3).abs() < 1e-6, "{}", p.gravity.g);
+        let u = p.physical_units().unwrap();
+        assert_eq!(
+            (u.mass_name.as_str(), u.length_name.as_str()),
+            ("Msun", "pc")
+        );
+        assert_eq!(u.time_name.as_deref(), Some("Myr"));
+        // The written parameters (numbers in code units, with [units]) read back equal.
+        let text = p.to_toml_string();
+        assert!(text.contains("[units]\n"), "{text}");
+        assert_eq!(RunParams::from_toml_str(&text, PATH).unwrap(), p);
+        let via_serde = toml::to_string(&p).unwrap();
+        assert_eq!(RunParams::from_toml_str(&via_serde, PATH).unwrap(), p);
+    }
+
+    #[test]
+    fn time_unit_from_velocity_or_from_g_equal_one() {
+        use jeans::units::cgs;
+        let p = RunParams::from_toml_str(
+            "[units]\nmass = \"Msun\"\nlength = \"pc\"\nvelocity = \"km/s\"\n[hydro]\nsound_speed = \"0.2 km/s\"\n",
+            PATH,
+        )
+        .unwrap();
+        let u = p.physical_units().unwrap();
+        assert_eq!(u.time_cgs, cgs::PC / 1e5);
+        assert!((p.hydro.sound_speed - 0.2).abs() < 1e-15);
+        assert!((p.gravity.g - 4.3009e-3).abs() < 1e-7, "{}", p.gravity.g);
+        // Mass and length only: G = 1 exactly, time unit sqrt(L^3 / (G M)) = 14.9 Myr.
+        let p =
+            RunParams::from_toml_str("[units]\nmass = \"Msun\"\nlength = \"pc\"\n", PATH).unwrap();
+        assert_eq!(p.gravity.g, 1.0);
+        let u = p.physical_units().unwrap();
+        assert!((u.time_cgs / cgs::MYR - 14.91).abs() < 0.01);
+        // A bare number is in cgs; a consistent [gravity] g is accepted.
+        let p = RunParams::from_toml_str(
+            "[units]\nmass = 2\nlength = 4.0\ntime = \"0.5 s\"\n[gravity]\ng = \"6.6743e-8 cm^3/(g s^2)\"\n",
+            PATH,
+        )
+        .unwrap();
+        let u = p.physical_units().unwrap();
+        assert_eq!((u.mass_cgs, u.length_cgs, u.time_cgs), (2.0, 4.0, 0.5));
+        assert_eq!(u.mass_name, "2 g");
+        assert_eq!(p.gravity.g, u.g_code);
+        assert_eq!(p.gravity.g, cgs::G * 2.0 * 0.25 / 64.0);
+    }
+
+    #[test]
+    fn unit_errors_are_one_line_naming_key_and_value() {
+        let cases: &[(&str, &str)] = &[
+            (
+                "[units]\nmass = \"Msun\"\nlength = \"pc\"\n[hydro]\nsound_speed = \"0.19 kg\"\n",
+                "params.toml:5:15: [hydro] sound_speed = \"0.19 kg\": expected a velocity (L T^-1), got M",
+            ),
+            (
+                "[units]\nmass = \"Msun\"\nlength = \"pc\"\n[sinks]\nr_acc = \"5 astro\"\n",
+                "params.toml:5:9: [sinks] r_acc = \"5 astro\": unknown unit 'astro'; known units: g, kg, Msun,",
+            ),
+            (
+                "[time]\nt_end = \"0.3 Myr\"\n",
+                "params.toml:2:9: [time] t_end = \"0.3 Myr\": a value with a unit needs a [units] section",
+            ),
+            (
+                "[units]\nmass = \"Msol\"\nlength = \"pc\"\n",
+                "params.toml:2: [units] mass = \"Msol\": unknown unit 'Msol'",
+            ),
+            (
+                "[units]\nmass = \"Msun\"\nlength = \"km/s\"\n",
+                "params.toml:3: [units] length = \"km/s\": expected a length (L), got L T^-1",
+            ),
+            (
+                "[units]\nmass = \"Msun\"\nlength = \"pc\"\ntime = \"Myr\"\nvelocity = \"km/s\"\n",
+                "params.toml:5: [units] velocity = \"km/s\": give the time unit or the velocity unit, not both",
+            ),
+            (
+                "[units]\nlength = \"pc\"\n",
+                "params.toml: [units] mass = \"\": a mass and a length unit are both needed",
+            ),
+            (
+                "[units]\nmass = \"Msun\"\nlength = \"pc\"\ntime = \"Myr\"\n[gravity]\ng = 1.0\n",
+                "params.toml:6: [gravity] g = 1.0: conflicts with [units], by which G = 0.0044985",
+            ),
+            (
+                "[units]\nmass = -1\nlength = \"pc\"\n",
+                "params.toml:2: [units] mass = -1: must be finite and > 0",
+            ),
+            (
+                "[units]\nmass = \"Msun\"\nlength = \"pc\"\n[hydro]\nsound_speed = \"-0.19 km/s\"\n",
+                "params.toml:5: [hydro] sound_speed = \"-0.19 km/s\": must be finite and > 0",
+            ),
+        ];
+        for (text, want) in cases {
+            let shown = RunParams::from_toml_str(text, PATH)
+                .unwrap_err()
+                .to_string();
+            assert!(shown.starts_with(want), "{shown}\nwanted: {want}");
+            assert!(!shown.contains('\n'), "{shown}");
+        }
     }
 
     /// xorshift64*: a tiny deterministic RNG for the fuzz test.
