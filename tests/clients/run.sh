@@ -37,7 +37,7 @@ run_and_check() {
     fi
     local count time last
     count=$(sed -n 's/^jeans: .*: \([0-9]*\) particles, kernel.*/\1/p' "$dir.log")
-    time=$(sed -n 's/^jeans: done: t = \([^,]*\),.*/\1/p' "$dir.log")
+    time=$(sed -n 's/^jeans: done: t = \([^, ]*\)[ ,].*/\1/p' "$dir.log")
     last=$(ls "$dir"/snapshot_*.hdf5 | sort | tail -n 1)
     # The last row of log.csv must be at the same time.
     local csv_time

@@ -22,6 +22,7 @@ fn read_any(input: &Path) -> Result<Snapshot, String> {
         kernel: jeans::kernel::KernelKind::WendlandC2,
         boundary: BoundaryChoice::Auto,
         gamma: None,
+        units: jeans_io::snapshot::CODE_UNITS,
     };
     let ic = read_initial_conditions(input, &opts)?;
     if ic.format == IcFormat::Jeans {

@@ -15,6 +15,7 @@ use jeans::tree::SplitRule;
 use jeans::Particles;
 use jeans_io::checkpoint::{write_checkpoint, Checkpoint, CHECKPOINT_FILE};
 use jeans_io::hdf5_snapshot::write_snapshot;
+use jeans_io::hdf5_snapshot::UnitSystem;
 use jeans_io::params::RunParams;
 use jeans_io::snapshot::{SnapshotMeta, CODE_UNITS};
 use std::borrow::Cow;
@@ -203,6 +204,7 @@ pub fn initial_conditions(
         kernel: config.kernel,
         boundary,
         gamma: adiabatic,
+        units: unit_system(params),
     };
     let read = read_initial_conditions(&path, &opts)?;
     let mut p = read.gas;
@@ -277,6 +279,26 @@ fn reference_of(params: &RunParams, config: &SphConfig) -> Result<Reference, Str
     ))
 }
 
+/// The code units snapshots state: `[units]`, else 1 g, 1 cm, 1 s.
+pub fn unit_system(params: &RunParams) -> UnitSystem {
+    params.physical_units().map_or(CODE_UNITS, |u| UnitSystem {
+        mass_cgs: u.mass_cgs,
+        length_cgs: u.length_cgs,
+        time_cgs: u.time_cgs,
+    })
+}
+
+/// " (0.3 Myr)" after a code time in the log, with `[units]`; "" without.
+fn physical_time(params: &RunParams, t: f64) -> String {
+    match params.physical_units() {
+        Some(u) => {
+            let (v, name) = u.show_time(t);
+            format!(" ({v:.4} {name})")
+        }
+        None => String::new(),
+    }
+}
+
 fn timestep_params(params: &RunParams) -> TimestepParams {
     TimestepParams {
         courant: params.time.courant,
@@ -339,14 +361,21 @@ fn start_fresh(
         .map_err(|e| format!("cannot create output folder {}: {e}", out_dir.display()))?;
     write_used_parameters(params, out_dir)?;
     eprintln!(
-        "jeans: {} from {source}: {} particles, kernel {}, {:?}, t_end = {}, output in {}",
+        "jeans: {} from {source}: {} particles, kernel {}, {:?}, t_end = {}{}, output in {}",
         params.initial_conditions.kind,
         particles.len(),
         config.kernel.name(),
         config.eos,
         params.time.t_end,
+        physical_time(params, params.time.t_end),
         out_dir.display()
     );
+    if let Some(u) = params.physical_units() {
+        eprintln!(
+            "jeans: units: mass {} ({:e} g), length {} ({:e} cm), time {:e} s, G = {:e} in code units",
+            u.mass_name, u.mass_cgs, u.length_name, u.length_cgs, u.time_cgs, u.g_code
+        );
+    }
     let ts = timestep_params(params);
     let mut sim = match gravity_config(params) {
         Some(g) => Simulation::with_gravity(particles, collisionless, boundary, config, ts, 0.0, g),
@@ -549,8 +578,9 @@ fn drive(
         ));
         if bar.is_hidden() && last_line.elapsed().as_secs_f64() > 2.0 {
             eprintln!(
-                "jeans: t = {:.5} / {t_end}, step {}, dt = {:.3e}, wall {:.1} s, ETA {eta}",
+                "jeans: t = {:.5} / {t_end}{}, step {}, dt = {:.3e}, wall {:.1} s, ETA {eta}",
                 sim.time,
+                physical_time(params, sim.time),
                 sim.step,
                 info.dt,
                 wall(),
@@ -586,8 +616,9 @@ fn drive(
     let steps = sim.step - step0;
     let wall_here = wall0.elapsed().as_secs_f64();
     eprintln!(
-        "jeans: done: t = {}, {} steps, {:.1} s wall ({:.2} us per particle-step), checkpoint {}",
+        "jeans: done: t = {}{}, {} steps, {:.1} s wall ({:.2} us per particle-step), checkpoint {}",
         sim.time,
+        physical_time(params, sim.time),
         sim.step,
         wall(),
         wall_here * 1e6 / (n.max(1) as f64 * steps.max(1) as f64),
@@ -692,6 +723,7 @@ struct Snapshots {
     last_time: Option<f64>,
     run_name: String,
     parameters: Vec<(String, String)>,
+    units: UnitSystem,
 }
 
 impl Snapshots {
@@ -704,6 +736,7 @@ impl Snapshots {
             last_time: None,
             run_name: params.simulation.name.clone(),
             parameters: params.flatten(),
+            units: unit_system(params),
         }
     }
 
@@ -717,7 +750,7 @@ impl Snapshots {
             kernel: sim.config.kernel,
             gamma: sim.config.eos.gamma(),
             run_name: &self.run_name,
-            units: CODE_UNITS,
+            units: self.units,
             parameters: self.parameters.clone(),
         };
         write_snapshot(

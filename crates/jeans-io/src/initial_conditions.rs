@@ -3,9 +3,9 @@
 //! from other codes", states the conventions; the differences that matter are the meaning
 //! of `SmoothingLength` and where the units are.
 
-use crate::hdf5_snapshot::{read_raw, AttrValue, DatasetValues, RawGroup};
+use crate::hdf5_snapshot::{read_raw, AttrValue, DatasetValues, RawGroup, UnitSystem};
 use crate::snapshot::{
-    check_sinks, check_values, particles_from_file, swift_kernel_gamma, CODE_UNITS, SINK_DATASETS,
+    check_sinks, check_values, particles_from_file, swift_kernel_gamma, SINK_DATASETS,
     SINK_PART_TYPE,
 };
 use jeans::boundary::Boundary;
@@ -64,6 +64,8 @@ pub struct IcOptions {
     /// The adiabatic index of an adiabatic run (entropy ICs are converted with it); `None`
     /// when the run does not use the internal energy.
     pub gamma: Option<f64>,
+    /// The run's code units, which values in the file's stated units are converted to.
+    pub units: UnitSystem,
 }
 
 /// Particles and run state read from a file, in Jeans's code units.
@@ -257,8 +259,9 @@ impl<'a> Foreign<'a> {
                 ))
             }
         }
-        .map(|b| b.map(|x| x * units[1] / CODE_UNITS.length_cgs));
-        let time = self.attr(h, "Time")?.map_or(0.0, |t| t[0]) * units[2] / CODE_UNITS.time_cgs;
+        .map(|b| b.map(|x| x * units[1] / self.opts.units.length_cgs));
+        let time =
+            self.attr(h, "Time")?.map_or(0.0, |t| t[0]) * units[2] / self.opts.units.time_cgs;
 
         let mut gas = Particles::default();
         let mut collisionless = Particles::default();
@@ -408,9 +411,9 @@ impl<'a> Foreign<'a> {
             _ => None,
         };
         let code = [
-            CODE_UNITS.mass_cgs,
-            CODE_UNITS.length_cgs,
-            CODE_UNITS.time_cgs,
+            self.opts.units.mass_cgs,
+            self.opts.units.length_cgs,
+            self.opts.units.time_cgs,
         ];
         match units {
             None => {
@@ -497,9 +500,9 @@ impl<'a> Foreign<'a> {
         };
         let [um, ul, ut] = *units;
         let (m0, l0, t0) = (
-            CODE_UNITS.mass_cgs,
-            CODE_UNITS.length_cgs,
-            CODE_UNITS.time_cgs,
+            self.opts.units.mass_cgs,
+            self.opts.units.length_cgs,
+            self.opts.units.time_cgs,
         );
         let length = ul / l0;
         let velocity = (ul / ut) / (l0 / t0);
@@ -587,9 +590,9 @@ impl<'a> Foreign<'a> {
             .ok_or_else(|| format!("{file}: missing group /{gname}"))?;
         let n = p.len();
         let [um, ul, ut] = *units;
-        let length = ul / CODE_UNITS.length_cgs;
-        let time = ut / CODE_UNITS.time_cgs;
-        let mass = um / CODE_UNITS.mass_cgs;
+        let length = ul / self.opts.units.length_cgs;
+        let time = ut / self.opts.units.time_cgs;
+        let mass = um / self.opts.units.mass_cgs;
         let velocity = length / time;
         let values = |name: &str| -> Result<Option<&DatasetValues>, String> {
             match g.dataset(name) {
@@ -808,7 +811,7 @@ fn append(p: &mut Particles, q: Particles) {
 mod tests {
     use super::*;
     use crate::hdf5_snapshot::{write_raw, write_snapshot, RawDataset};
-    use crate::snapshot::{gas_snapshot, SnapshotMeta};
+    use crate::snapshot::{gas_snapshot, SnapshotMeta, CODE_UNITS};
     use std::path::PathBuf;
 
     /// A scratch file path of its own for each test, in one folder that each run reuses (so
@@ -824,6 +827,7 @@ mod tests {
             kernel,
             boundary: BoundaryChoice::Auto,
             gamma: Some(5.0 / 3.0),
+            units: CODE_UNITS,
         }
     }
 
@@ -1329,6 +1333,7 @@ mod tests {
         // An isothermal run does not use u: the entropies are dropped.
         let isothermal = IcOptions {
             gamma: None,
+            units: CODE_UNITS,
             ..opts(KernelKind::WendlandC2)
         };
         let ic = write_read("entropy-iso", &groups, &isothermal).unwrap();

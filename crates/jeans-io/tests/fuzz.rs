@@ -156,6 +156,7 @@ fn read_all(path: &Path) -> (usize, usize) {
         kernel: KernelKind::WendlandC2,
         boundary: BoundaryChoice::Auto,
         gamma: Some(5.0 / 3.0),
+        units: jeans_io::snapshot::CODE_UNITS,
     };
     let shown = path.display().to_string();
     let mut ok = 0;

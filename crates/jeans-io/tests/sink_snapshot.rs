@@ -294,6 +294,7 @@ fn ic_opts() -> IcOptions {
         kernel: KernelKind::WendlandC2,
         boundary: BoundaryChoice::Auto,
         gamma: Some(5.0 / 3.0),
+        units: jeans_io::snapshot::CODE_UNITS,
     }
 }
 
