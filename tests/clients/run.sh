@@ -2,8 +2,9 @@
 # Three-client test: small real `jeans run`s (a periodic Sod tube; the isolated, self-
 # gravitating collapse; initial conditions in GADGET and SWIFT layout written with h5py),
 # then yt, swiftsimio and pynbody must each read the particle count, total mass, maximum
-# density and time that h5py reads from the datasets and the run logged; and a snapshot
-# with sinks (PartType3), whose sinks each must read (sinks.py).
+# density and time that h5py reads from the datasets and the run logged; a cloud set up in
+# physical units, whose mass and radius each must read in Msun and pc (cloud.py); and a
+# snapshot with sinks (PartType3), whose sinks each must read (sinks.py).
 #
 # Python: $JEANS_CLIENTS_VENV (default target/clients-venv, created by setup_venv.sh when
 # absent). Output: $JEANS_CLIENTS_OUT (default target/clients-test), kept for inspection.
@@ -51,6 +52,18 @@ run_and_check() {
 start=$(date +%s)
 run_and_check periodic "$here/periodic.toml"
 run_and_check collapse "$here/collapse.toml"
+# Physical units: cloud_units.toml sets the collapse cloud up as 10 Msun within 0.1 pc, which
+# each client must read in its own Msun and pc (cloud.py), and jeans info state.
+if "$jeans" run "$here/cloud_units.toml" --output "$out/cloud_units" 2> "$out/cloud_units.log"; then
+    check "cloud_units: clients read 10 Msun and 0.1 pc" "$py" "$here/cloud.py" \
+        "$out/cloud_units/snapshot_0000.hdf5" 10 0.1
+    check "cloud_units: jeans info gives 10 Msun" grep -q "in physical units: total mass 10\(\.0*[0-9]*\)\? Msun" \
+        <("$jeans" info "$out/cloud_units/snapshot_0000.hdf5")
+else
+    cat "$out/cloud_units.log"
+    echo "FAILED: cloud_units: jeans run"
+    failed=$((failed + 1))
+fi
 for kind in gadget swift; do
     mkdir -p "$out/ic_$kind"
     cp "$here/ic.toml" "$out/ic_$kind/params.toml"

@@ -50,18 +50,43 @@ pub fn summary(path: &Path) -> Result<String, String> {
         }
     );
     let _ = writeln!(s, "adiabatic index: {}", h.gamma);
-    let _ = writeln!(
-        s,
-        "units: mass {} g, length {} cm, time {} s{}",
-        u.mass_cgs,
-        u.length_cgs,
-        u.time_cgs,
-        if *u == CODE_UNITS {
-            " (code units: dimensionless)"
-        } else {
-            ""
+    let phys = Physical::of(&snap);
+    match &phys {
+        None => {
+            let _ = writeln!(
+                s,
+                "units: mass {} g, length {} cm, time {} s{}",
+                u.mass_cgs,
+                u.length_cgs,
+                u.time_cgs,
+                if *u == CODE_UNITS {
+                    " (code units: dimensionless)"
+                } else {
+                    ""
+                }
+            );
         }
-    );
+        Some(p) => {
+            let _ = writeln!(
+                s,
+                "units: mass {:e} g ({}), length {:e} cm ({}), time {:e} s ({} {}), G = {} in code units",
+                u.mass_cgs,
+                p.mass_label,
+                u.length_cgs,
+                p.length_label,
+                u.time_cgs,
+                short(u.time_cgs / p.time.1),
+                p.time.0,
+                short(jeans::units::cgs::G * u.mass_cgs * u.time_cgs.powi(2) / u.length_cgs.powi(3)),
+            );
+            let _ = writeln!(
+                s,
+                "time in {}: {}",
+                p.time.0,
+                num(h.time * u.time_cgs / p.time.1)
+            );
+        }
+    }
     if let Some((_, eos)) = snap.parameters.iter().find(|(k, _)| k == "hydro:eos") {
         let _ = writeln!(s, "equation of state: {eos}");
     }
@@ -87,9 +112,65 @@ pub fn summary(path: &Path) -> Result<String, String> {
             _ => None,
         });
     describe(&mut s, "gas (PartType0)", gas, rho.as_deref(), true);
+    if let (Some(p), false) = (&phys, gas.is_empty()) {
+        let mass: f64 = gas.mass.iter().sum();
+        let (_, hi, _) = rho
+            .as_deref()
+            .filter(|r| !r.is_empty())
+            .map_or((0.0, 0.0, 0.0), range);
+        let _ = writeln!(
+            s,
+            "  in physical units: total mass {} {}, max density {:e} g/cm^3, max h {} {}",
+            num(mass * u.mass_cgs / p.mass.1),
+            p.mass.0,
+            hi * u.mass_cgs / u.length_cgs.powi(3),
+            num(gas.h.iter().fold(0.0, |a: f64, &b| a.max(b)) * u.length_cgs / p.length.1),
+            p.length.0,
+        );
+    }
     describe(&mut s, "collisionless (PartType1)", coll, None, false);
     describe_sinks(&mut s, &read.sinks);
     Ok(s)
+}
+
+/// How a snapshot in physical units is shown: its `[units]` labels (from `/Parameters`)
+/// and the named units values are given in.
+struct Physical {
+    mass_label: String,
+    length_label: String,
+    mass: (String, f64),
+    length: (String, f64),
+    time: (String, f64),
+}
+
+impl Physical {
+    fn of(snap: &crate::hdf5_snapshot::Snapshot) -> Option<Physical> {
+        let param = |k: &str| {
+            snap.parameters
+                .iter()
+                .find(|(key, _)| key == k)
+                .map(|(_, v)| v.clone())
+                .filter(|v| !v.is_empty())
+        };
+        let (mass_label, length_label) = (param("units:mass")?, param("units:length")?);
+        let u = &snap.units;
+        let mass = jeans::units::label_unit(&mass_label).unwrap_or(("g".into(), 1.0));
+        let length = jeans::units::label_unit(&length_label).unwrap_or(("cm".into(), 1.0));
+        let time = match param("units:time").and_then(|t| jeans::units::label_unit(&t)) {
+            Some(t) => t,
+            None => {
+                jeans::units::Units::from_mass_length_time(u.mass_cgs, u.length_cgs, u.time_cgs)
+                    .time_display_auto()
+            }
+        };
+        Some(Physical {
+            mass_label,
+            length_label,
+            mass,
+            length,
+            time,
+        })
+    }
 }
 
 /// Rows of the sink table before "... and K more".

@@ -455,11 +455,29 @@ impl Units {
         (pick.0.to_owned(), pick.1)
     }
 
+    /// The largest of yr, kyr, Myr, Gyr not above ten code time units (else s), with its
+    /// cgs value, whatever the time unit's name.
+    pub fn time_display_auto(&self) -> (String, f64) {
+        Units {
+            time_name: None,
+            ..self.clone()
+        }
+        .time_display()
+    }
+
     /// A code time in the display unit: (value, unit name).
     pub fn show_time(&self, t_code: f64) -> (f64, String) {
         let (name, cgs) = self.time_display();
         (t_code * self.time_cgs / cgs, name)
     }
+}
+
+/// The unit part of a label ("10 Msun" -> "Msun", "0.1 pc" -> "pc") and its cgs value,
+/// for showing values in a named unit; `None` when the label names no known unit.
+pub fn label_unit(label: &str) -> Option<(String, f64)> {
+    let (_, rest) = split_number(label.trim());
+    let (cgs, _) = parse_unit(rest).ok()?;
+    Some((rest.to_owned(), cgs))
 }
 
 /// Converts a quantity to code units, checking its dimension; `None` units = code units,
@@ -559,6 +577,9 @@ mod tests {
             );
             assert_eq!(q.dim, dim, "{text}");
         }
+        assert_eq!(label_unit("10 Msun"), Some(("Msun".to_owned(), cgs::MSUN)));
+        assert_eq!(label_unit("2e33 g"), Some(("g".to_owned(), 1.0)));
+        assert_eq!(label_unit("2e33"), None);
         let q = parse_quantity(" 0.5 ").unwrap();
         assert_eq!((q.cgs, q.dim, q.has_unit), (0.5, Dim::NONE, false));
     }
