@@ -57,7 +57,7 @@ run_and_check collapse "$here/collapse.toml"
 if "$jeans" run "$here/cloud_units.toml" --output "$out/cloud_units" 2> "$out/cloud_units.log"; then
     check "cloud_units: clients read 10 Msun and 0.1 pc" "$py" "$here/cloud.py" \
         "$out/cloud_units/snapshot_0000.hdf5" 10 0.1
-    check "cloud_units: jeans info gives 10 Msun" grep -q "in physical units: total mass 10\(\.0*[0-9]*\)\? Msun" \
+    check "cloud_units: jeans info gives 10 Msun" grep -q "in physical units: total mass \(10\|10\.0\{10,\}[0-9]*\|9\.9\{10,\}[0-9]*\) Msun" \
         <("$jeans" info "$out/cloud_units/snapshot_0000.hdf5")
 else
     cat "$out/cloud_units.log"

@@ -163,7 +163,8 @@ fn norm(v: &[f64; 3]) -> f64 {
 }
 
 /// The whole figure: energies, relative drift of the total, |p| and |L| against time.
-pub fn figure(b: &Budgets, title: &str) -> Canvas {
+/// `time_unit` labels the time axis ("code units", or the run's physical time unit).
+pub fn figure(b: &Budgets, title: &str, time_unit: &str) -> Canvas {
     let (w, h) = figure_size();
     let mut c = Canvas::new(w, h, WHITE);
     c.text(LEFT as i64, 10, title, 1, BLACK);
@@ -216,8 +217,12 @@ pub fn figure(b: &Budgets, title: &str) -> Canvas {
     ];
     for (k, (ylabel, series)) in panels.iter().enumerate() {
         let y0 = TOP + k * (PANEL_H + GAP);
-        let xlabel = if k == 3 { "time [code units]" } else { "time" };
-        panel(&mut c, LEFT, y0, &b.time, series, xlabel, ylabel);
+        let xlabel = if k == 3 {
+            format!("time [{time_unit}]")
+        } else {
+            "time".to_owned()
+        };
+        panel(&mut c, LEFT, y0, &b.time, series, &xlabel, ylabel);
     }
     c
 }
@@ -481,7 +486,21 @@ pub fn plot_file(log: &Path, output: &Path) -> Result<(), String> {
     let bytes = std::fs::read(log).map_err(|e| format!("cannot read {}: {e}", log.display()))?;
     let text =
         String::from_utf8(bytes).map_err(|e| format!("{}: not UTF-8 text: {e}", log.display()))?;
-    let b = parse_log(&text, &log.display().to_string())?;
+    let mut b = parse_log(&text, &log.display().to_string())?;
+    // A run in physical units: times in its time unit, from the parameters it wrote beside.
+    let units = log
+        .parent()
+        .map(|d| d.join("used_parameters.toml"))
+        .and_then(|p| crate::params::RunParams::from_file(&p).ok())
+        .and_then(|p| p.physical_units());
+    let time_unit = match units {
+        Some(u) => {
+            let (name, cgs) = u.time_display();
+            b.time.iter_mut().for_each(|t| *t *= u.time_cgs / cgs);
+            name
+        }
+        None => "code units".to_owned(),
+    };
     let title = format!(
         "energy budget of {} ({} rows, t = {} .. {})",
         log.display(),
@@ -489,7 +508,7 @@ pub fn plot_file(log: &Path, output: &Path) -> Result<(), String> {
         raster::format_number(b.time[0]),
         raster::format_number(*b.time.last().unwrap_or(&0.0))
     );
-    figure(&b, &title).write_png(output)
+    figure(&b, &title, &time_unit).write_png(output)
 }
 
 #[cfg(test)]
@@ -561,7 +580,7 @@ mod tests {
     #[test]
     fn figure_draws_every_series() {
         let b = parse_log(GOOD, "log.csv").unwrap();
-        let c = figure(&b, "test");
+        let c = figure(&b, "test", "code units");
         assert_eq!((c.width, c.height), figure_size());
         for colour in COLOURS {
             // More pixels than the legend swatch alone (20 x 3): the line is there too.

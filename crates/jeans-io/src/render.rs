@@ -565,10 +565,21 @@ pub fn length_unit_name(units: &UnitSystem) -> String {
         ("m", 1e2),
         ("cm", 1.0),
     ];
-    named
+    let exact = named
         .iter()
         .find(|(_, v)| (units.length_cgs / v - 1.0).abs() < 1e-3)
-        .map(|(n, _)| n.to_string())
+        .map(|(n, _)| n.to_string());
+    // Else a round multiple of one ("0.1 pc", as [units] length = "0.1 pc" gives).
+    let multiple = || {
+        named.iter().find_map(|(n, v)| {
+            let r = units.length_cgs / v;
+            let round: f64 = format!("{r:.2e}").parse().ok()?;
+            ((1e-3..1e4).contains(&r) && (r / round - 1.0).abs() < 1e-9)
+                .then(|| format!("{} {n}", raster::format_number(round)))
+        })
+    };
+    exact
+        .or_else(multiple)
         .unwrap_or_else(|| format!("{} cm", raster::format_number(units.length_cgs)))
 }
 
@@ -1305,6 +1316,11 @@ mod tests {
         let t = u * temperature_factor(&frame, 2.33).unwrap();
         assert!((t / 10.0 - 1.0).abs() < 1e-3, "T = {t} K");
         assert_eq!(length_unit_name(&frame.units), "km");
+        // [units] length = "0.1 pc"; a length that is no round multiple stays in cm.
+        frame.units.length_cgs = 0.1 * jeans::units::cgs::PC;
+        assert_eq!(length_unit_name(&frame.units), "0.1 pc");
+        frame.units.length_cgs = 3.0857e17;
+        assert_eq!(length_unit_name(&frame.units), "3.086e17 cm");
         frame.units = CODE_UNITS;
         assert_eq!(temperature_factor(&frame, 2.33), None);
         assert_eq!(length_unit_name(&frame.units), "code length");
