@@ -1,7 +1,9 @@
 //! The run's TOML parameter file.
 //!
-//! A run is described by one TOML file with up to six sections, `[simulation]`,
-//! `[initial_conditions]`, `[hydro]`, `[tree]`, `[time]` and `[output]`. Every key
+//! A run is described by one TOML file with the sections `[simulation]`, `[units]`,
+//! `[initial_conditions]`, `[hydro]`, `[gravity]`, `[sinks]`, `[tree]`, `[time]` and
+//! `[output]`. Dimensional values are numbers in code units or, with `[units]`, quantity
+//! strings (`"0.19 km/s"`) converted to code units on reading ([`jeans::units`]). Every key
 //! is optional (an empty file is a valid run with all defaults); unknown keys and
 //! sections are rejected so that a typo never silently falls back to a default.
 //!
