@@ -8,7 +8,7 @@ use jeans::boundary::Boundary;
 use jeans::problems::IcKind;
 use jeans_io::hdf5_snapshot::write_snapshot;
 use jeans_io::params::RunParams;
-use jeans_io::snapshot::{gas_snapshot, SnapshotMeta, CODE_UNITS};
+use jeans_io::snapshot::{gas_snapshot, SnapshotMeta};
 use std::path::Path;
 
 pub fn ic(
@@ -73,7 +73,8 @@ pub fn ic(
         gamma,
         // The name as `jeans ic` has always written it (with dashes): the same bytes.
         run_name: &kind.name().replace('_', "-"),
-        units: CODE_UNITS,
+        // The run's [units] with --params (CODE_UNITS without).
+        units: crate::run::unit_system(&params),
         parameters: params.flatten(),
     };
     let mut snap = gas_snapshot(&particles, &meta);
