@@ -26,11 +26,14 @@ pub const BINS: u32 = 10;
 
 /// `jeans validate rotating_collapse_sinks`'s particle number (its companion has a fifth).
 pub const SINKS_DEFAULT_N: usize = 100_000;
-/// Sinks in that run: created above 1e-12 g/cm^3 (a hundred times rho_c, in the stiff
-/// barotropic gas of the fragments' cores), accretion radius 2.5e14 cm (17 au, 0.005 R), the
-/// sinks' softening half of it.
-pub const SINK_RHO_CREATE_CGS: f64 = 1e-12;
-pub const SINK_R_ACC_CGS: f64 = 2.5e14;
+/// Sinks in that run: created above 1e-13 g/cm^3 (ten times rho_c: the fragments' first
+/// cores), accretion radius 1e15 cm (67 au, 0.02 R), the sinks' softening half of it. The
+/// creation checks need a group that holds more than the stiff core: with r_acc = 0.005 R
+/// (17 au) the cores reach 20 rho_c at N = 1.7e4 and none forms a sink by 1.5 t_ff, for
+/// its group within r_acc is pressure-supported (alpha_th ~ 1.5 estimated); 1e-12 g/cm^3 is
+/// not reached at all.
+pub const SINK_RHO_CREATE_CGS: f64 = 1e-13;
+pub const SINK_R_ACC_CGS: f64 = 1e15;
 
 /// The time unit `sqrt(R^3 / (G M))` in seconds (9.70e11 s).
 pub fn time_unit() -> f64 {
