@@ -158,6 +158,25 @@ fn shu_collapse_small_n_passes_its_checks() {
     assert!(md.contains("is not checked at N < 20000"), "{md}");
 }
 
+/// The rotating collapse with sinks at N = 20,000 to 1.5 t_ff: a binary (or more) of sinks,
+/// mass and angular momentum conserved; the sinks' masses against N are not compared below
+/// 1e5 (and the summary says so).
+#[test]
+fn rotating_collapse_with_sinks_small_n_passes_its_checks() {
+    let dir = validate_passes(
+        "rotating_collapse_sinks",
+        Some("20000"),
+        4,
+        &[
+            "rotating_collapse_sinks.png",
+            "rotating_collapse_sinks_binary.png",
+            "rotating_collapse_sinks_end.png",
+        ],
+    );
+    let md = std::fs::read_to_string(dir.join("validation.md")).unwrap();
+    assert!(md.contains("not compared at N < 100000"), "{md}");
+}
+
 #[test]
 fn unknown_problem_and_zero_particles_are_clear_errors() {
     let dir = scratch("validate-bad");
