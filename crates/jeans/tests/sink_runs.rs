@@ -178,24 +178,18 @@ fn collapsing_sphere_with_bins(bins: u32) -> (jeans::diagnostics::Budget, Simula
     (b0, sim)
 }
 
-/// Measured (one sink of 0.78 forms at t = 1.10 and takes 1562 of the 2000 particles by
-/// t = 1.28): mass 4e-15 (exact up to the sums' rounding; bound 1e-14), momentum 9e-17 of
-/// sum m|v| (pair forces equal and opposite to rounding; bound 1e-10), L_z 2e-6 of L_z(0)
-/// with the spin (the FMM's forces are not central; bound 1e-4), energy 4.6e-3 of |W(0)|
-/// with what the sink took in booked (the sink-free first free-fall time alone drifts
-/// 5e-3 at these steps; bound 1e-2). The same bits on 1 and 2 threads.
-#[test]
-fn collapse_onto_sinks_conserves_mass_momentum_and_energy() {
-    let (b0, one) = on_threads(1, collapsing_sphere);
-    let (_, two) = on_threads(2, collapsing_sphere);
+/// The collapse with `bins` on 1 and 2 threads, checked bit-identical: the start's budget,
+/// the run, and its relative changes of mass, momentum (of sum m|v|), angular momentum (of
+/// L_z(0)) and energy (of |W(0)|).
+fn on_one_and_two_threads(bins: u32) -> (jeans::diagnostics::Budget, Simulation, [f64; 4]) {
+    let (b0, one) = on_threads(1, || collapsing_sphere_with_bins(bins));
+    let (_, two) = on_threads(2, || collapsing_sphere_with_bins(bins));
     assert_eq!(one.sinks, two.sinks, "sinks differ between 1 and 2 threads");
     assert_eq!(
         one.particles, two.particles,
         "gas differs between 1 and 2 threads"
     );
-    let sim = one;
-    let b = sim.budget();
-    let n_gas = sim.particles.len();
+    let b = one.budget();
     let dm = (b.mass - b0.mass).abs() / b0.mass;
     let dp = (0..3)
         .map(|k| (b.momentum[k] - b0.momentum[k]).abs())
@@ -206,6 +200,20 @@ fn collapse_onto_sinks_conserves_mass_momentum_and_energy() {
         .fold(0.0, f64::max)
         / b0.angular_momentum[2];
     let de = (b.total_energy() - b0.total_energy()).abs() / b0.potential.abs();
+    (b0, one, [dm, dp, dl, de])
+}
+
+/// Measured (one sink of 0.78 forms at t = 1.10 and takes 1562 of the 2000 particles by
+/// t = 1.28): mass 4e-15 (exact up to the sums' rounding; bound 1e-14), momentum 9e-17 of
+/// sum m|v| (pair forces equal and opposite to rounding; bound 1e-10), L_z 2e-6 of L_z(0)
+/// with the spin (the FMM's forces are not central; bound 1e-4), energy 4.6e-3 of |W(0)|
+/// with what the sink took in booked (the sink-free first free-fall time alone drifts
+/// 5e-3 at these steps; bound 1e-2). The same bits on 1 and 2 threads.
+#[test]
+fn collapse_onto_sinks_conserves_mass_momentum_and_energy() {
+    let (b0, sim, [dm, dp, dl, de]) = on_one_and_two_threads(0);
+    let b = sim.budget();
+    let n_gas = sim.particles.len();
     println!(
         "collapse: t = {:.3}, {} steps, {} sinks (masses {:?}), {} gas left; dM/M {dm:.2e}, dP {dp:.2e}, dL {dl:.2e}, dE/|W0| {de:.2e}; accreted energy {:.3e}, W {:.3} -> {:.3}",
         sim.time,
@@ -242,26 +250,9 @@ fn collapse_onto_sinks_conserves_mass_momentum_and_energy() {
 /// The same bits on 1 and 2 threads; the sinks' mass within 10% of the global step's.
 #[test]
 fn collapse_onto_sinks_with_individual_time_steps() {
-    let (b0, one) = on_threads(1, || collapsing_sphere_with_bins(6));
-    let (_, two) = on_threads(2, || collapsing_sphere_with_bins(6));
-    assert_eq!(one.sinks, two.sinks, "sinks differ between 1 and 2 threads");
-    assert_eq!(
-        one.particles, two.particles,
-        "gas differs between 1 and 2 threads"
-    );
-    let sim = one;
+    let (_, sim, [dm, dp, dl, de]) = on_one_and_two_threads(6);
     let b = sim.budget();
     let n_gas = sim.particles.len();
-    let dm = (b.mass - b0.mass).abs() / b0.mass;
-    let dp = (0..3)
-        .map(|k| (b.momentum[k] - b0.momentum[k]).abs())
-        .fold(0.0, f64::max)
-        / b.momentum_scale;
-    let dl = (0..3)
-        .map(|k| (b.angular_momentum[k] - b0.angular_momentum[k]).abs())
-        .fold(0.0, f64::max)
-        / b0.angular_momentum[2];
-    let de = (b.total_energy() - b0.total_energy()).abs() / b0.potential.abs();
     let (_, global) = collapsing_sphere();
     let m_sinks: f64 = sim.sinks.mass.iter().sum();
     let m_global: f64 = global.sinks.mass.iter().sum();

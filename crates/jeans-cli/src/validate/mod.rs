@@ -23,8 +23,8 @@ use std::time::Instant;
 mod bonnor_ebert;
 mod jeans_stability;
 mod rotating_collapse;
-mod shu_collapse;
 mod rotating_collapse_sinks;
+mod shu_collapse;
 mod sink_binary;
 
 /// One measured figure of a problem against its tolerance.

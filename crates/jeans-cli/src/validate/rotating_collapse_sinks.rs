@@ -206,8 +206,7 @@ pub fn rotating_collapse_sinks(n: usize, out_dir: &Path, bins: u32) -> Result<Ou
             name: format!("{T_END} t_ff over the time reached, N = {}", fine.n),
             value: T_END / fine.end,
             tolerance: 1.0,
-            why: "the run must go on past fragmentation to at least 1.5 t_ff (the issue)"
-                .into(),
+            why: "the run must go on past fragmentation to at least 1.5 t_ff (the issue)".into(),
         },
         Check {
             problem: PROBLEM,
@@ -273,7 +272,11 @@ pub fn rotating_collapse_sinks(n: usize, out_dir: &Path, bins: u32) -> Result<Ou
         .collect();
     let series = |r: &Run, f: fn(&State) -> f64| -> Vec<(f64, f64)> {
         let stride = (r.track.len() / 400).max(1);
-        r.track.iter().step_by(stride).map(|s| (s.t, f(s))).collect()
+        r.track
+            .iter()
+            .step_by(stride)
+            .map(|s| (s.t, f(s)))
+            .collect()
     };
     let mut mass_curves = Vec::new();
     let names: Vec<[String; 2]> = runs

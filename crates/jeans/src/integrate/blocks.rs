@@ -27,10 +27,10 @@
 
 use super::timestep::{particle_timestep, TimestepParams};
 use super::{advance, positive_energy};
+use crate::forces::StepSpan;
 use crate::kernel::SUPPORT;
 use crate::neighbours::{SphPairs, SymmetricSearch};
 use crate::particles::PAR_MIN_LEN;
-use crate::forces::StepSpan;
 use crate::sim::{SimError, Simulation, StepInfo};
 use crate::sinks::timestep::{gas_encounter_timestep_of, SinkTimestepParams};
 use crate::tree::{ActiveSet, Tree};

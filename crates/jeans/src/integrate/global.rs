@@ -5,8 +5,8 @@
 use super::timestep::global_timestep;
 use super::{advance, positive_energy};
 use crate::diagnostics::Neumaier;
-use crate::particles::PAR_MIN_LEN;
 use crate::forces::StepSpan;
+use crate::particles::PAR_MIN_LEN;
 use crate::sim::{SimError, Simulation, StepInfo};
 use rayon::prelude::*;
 use std::time::Instant;
