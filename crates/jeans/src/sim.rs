@@ -400,6 +400,16 @@ impl Simulation {
         self.global_step(dt_limit)
     }
 
+    /// Particle force evaluations so far: those of the block scheme, or every gas particle
+    /// at every step with one global step (the particles now times the steps).
+    pub fn particle_updates(&self) -> u64 {
+        if self.timestep.bins > 0 {
+            self.blocks.updates
+        } else {
+            self.particles.len() as u64 * self.step
+        }
+    }
+
     /// What a finished step of `dt` reports, once every value is checked finite.
     pub(crate) fn step_done(&self, dt: f64) -> Result<StepInfo, SimError> {
         self.check_finite()?;

@@ -242,9 +242,9 @@ fn collapse_onto_sinks_conserves_mass_momentum_and_energy() {
 /// the events take booked from the bodies they change and from the new softenings of the
 /// active gas. Measured: the same sink, 0.781 (1562 particles, as with the global step),
 /// in 0.26 of the global step's particle updates; mass 5e-15 (bound 1e-14, rounding);
-/// momentum 3.3e-5 of sum m|v| and L_z 3.6e-5, which the block scheme does not conserve to
+/// momentum 3.4e-5 of sum m|v| and L_z 3.6e-5, which the block scheme does not conserve to
 /// rounding (a particle's kicks use the forces at its own steps' ends; bounds 1e-4 and
-/// 1e-3); energy 9.6e-3 of |W(0)|, of which 3.6e-3 is the scheme's before the sink forms
+/// 1e-3); energy 9.5e-3 of |W(0)|, of which 3.6e-3 is the scheme's before the sink forms
 /// and most of the rest the softening change of gas that is mid-step when its neighbours
 /// leave (not booked; 3.8e-2 when the active gas's was not booked either): bound 2e-2.
 /// The same bits on 1 and 2 threads; the sinks' mass within 10% of the global step's.

@@ -161,11 +161,7 @@ fn run(n: usize, label: &str, renders: Option<&Path>, bins: u32) -> Result<Run, 
     }
     Ok(Run {
         n,
-        updates: if sim.timestep.bins > 0 {
-            sim.blocks.updates
-        } else {
-            n as u64 * sim.step
-        },
+        updates: sim.particle_updates(),
         bins: sim.timestep.bins,
         steps: sim.step,
         t_frag,

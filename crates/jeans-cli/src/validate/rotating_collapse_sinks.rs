@@ -143,11 +143,7 @@ fn run(n: usize, label: &str, renders: Option<&Path>, bins: u32) -> Result<Run, 
     Ok(Run {
         n,
         steps: sim.step,
-        updates: if sim.timestep.bins > 0 {
-            sim.blocks.updates
-        } else {
-            n as u64 * sim.step
-        },
+        updates: sim.particle_updates(),
         track,
         formed,
         renders: rendered,
@@ -234,7 +230,7 @@ pub fn rotating_collapse_sinks(n: usize, out_dir: &Path, bins: u32) -> Result<Ou
                 .into(),
         },
     ];
-    let mut convergence = String::new();
+    let convergence;
     if let Some(c) = &coarse {
         let (a, b) = (last, c.track.last().copied());
         let pair = |s: Option<State>| s.map_or(f64::NAN, |s| s.m_first + s.m_second);
@@ -262,7 +258,7 @@ pub fn rotating_collapse_sinks(n: usize, out_dir: &Path, bins: u32) -> Result<Ou
     } else {
         convergence = format!(
             " The sinks' masses against N are not compared at N < {CONVERGENCE_MIN_N} \
-             (the N/5 companion would not resolve the fragmentation).{convergence}"
+             (the N/5 companion would not resolve the fragmentation)."
         );
     }
     let figure = out_dir.join("rotating_collapse_sinks.png");

@@ -72,9 +72,9 @@ pub struct BlockState {
     pub rate_neighbours: Vec<f64>,
     /// Particle force evaluations so far (the work, against particles times ticks).
     pub updates: u64,
-    /// The sinks' bin (all sinks share it: the finest in use) and the tick their step began.
+    /// The sinks' bin (all sinks share it: the finest in use, so their step always began at
+    /// `tick`).
     pub sink_bin: u8,
-    pub sink_tick_begin: u64,
 }
 
 impl BlockState {
@@ -227,7 +227,6 @@ impl Simulation {
         };
         // The particles' own steps, then the neighbour limiter on them (one pass; it spreads
         // further as the particles choose their next steps within the cycle).
-        let sinks_on = !self.sinks.is_empty();
         let own: Vec<f64> = (0..n)
             .into_par_iter()
             .with_min_len(PAR_MIN_LEN)
@@ -248,12 +247,8 @@ impl Simulation {
             }
             dt_longest = dt_longest.max(dt);
         }
-        let dt_sinks = if sinks_on {
-            self.sinks_own_timestep()
-        } else {
-            f64::INFINITY
-        };
-        if dt_sinks < dt_min || (sinks_on && dt_sinks.is_nan()) {
+        let dt_sinks = self.sinks_own_timestep();
+        if dt_sinks < dt_min || dt_sinks.is_nan() {
             // A sink limits (usize::MAX: no gas particle to name).
             (dt_min, limiting) = (dt_sinks, usize::MAX);
         }
@@ -292,7 +287,6 @@ impl Simulation {
         b.tick_begin = vec![0; n];
         let finest_gas = b.bin.iter().copied().max().unwrap_or(0);
         b.sink_bin = bin_for(dt_sinks, cycle, bins).max(finest_gas);
-        b.sink_tick_begin = 0;
         b.u_begin = p.u.clone();
         b.du_begin = p.du_dt.clone();
         let half: Vec<f64> = b.bin.iter().map(|&k| 0.5 * b.step_dt(k)).collect();
@@ -325,7 +319,7 @@ impl Simulation {
             .min()
             .unwrap_or(b.ticks);
         if sinks_on {
-            next = next.min(b.sink_tick_begin + b.step_ticks(b.sink_bin));
+            next = next.min(b.tick + b.step_ticks(b.sink_bin));
         }
         let t_next = b.time_of(next);
         let dt = t_next - self.time;
@@ -407,11 +401,7 @@ impl Simulation {
             set
         };
         let t1 = Instant::now();
-        let dt_sinks = if sinks_on || !self.sinks.is_empty() {
-            self.sinks_own_timestep()
-        } else {
-            f64::INFINITY
-        };
+        let dt_sinks = self.sinks_own_timestep();
         let gas_dt: Vec<f64> = if end {
             Vec::new()
         } else {
@@ -460,7 +450,6 @@ impl Simulation {
             let finest_gas = b.bin.iter().copied().max().unwrap_or(0);
             let own = next_bin(b.sink_bin, bin_for(dt_sinks, b.cycle_dt, bins), next, b);
             b.sink_bin = own.max(finest_gas);
-            b.sink_tick_begin = next;
             if !(dt_sinks >= ts.dt_min) && collapse.is_none() {
                 collapse = Some((dt_sinks, usize::MAX));
             }

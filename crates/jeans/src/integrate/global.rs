@@ -31,28 +31,18 @@ impl Simulation {
                 }
             }
             if let (Some(sp), false) = (self.sink_params, self.sinks.is_empty()) {
-                let c = crate::sinks::timestep::SinkTimestepParams {
-                    acceleration: self.timestep.acceleration,
-                    ..Default::default()
-                };
-                let big_g = g.params.g;
                 let p = &self.particles;
-                use crate::sinks::timestep as st;
                 // A non-finite sink stops the step at its end (check_finite).
-                let dt_sinks = st::acceleration_timestep(&self.sinks, c.acceleration, sp.softening)
-                    .min(st::encounter_timestep_midpoint(
-                        &self.sinks,
-                        c.encounter,
-                        big_g,
-                    ))
-                    .min(st::gas_encounter_timestep(
-                        &p.pos,
-                        &p.mass,
-                        &self.sinks,
-                        c.encounter,
-                        sp.f_acc * sp.r_acc,
-                        big_g,
-                    ));
+                let dt_sinks =
+                    self.sinks_own_timestep()
+                        .min(crate::sinks::timestep::gas_encounter_timestep(
+                            &p.pos,
+                            &p.mass,
+                            &self.sinks,
+                            crate::sinks::timestep::SinkTimestepParams::default().encounter,
+                            sp.f_acc * sp.r_acc,
+                            g.params.g,
+                        ));
                 if dt_sinks < dt {
                     return (dt_sinks.min(self.timestep.dt_max), usize::MAX);
                 }

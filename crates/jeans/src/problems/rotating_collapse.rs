@@ -28,10 +28,11 @@ pub const BINS: u32 = 10;
 pub const SINKS_DEFAULT_N: usize = 100_000;
 /// Sinks in that run: created above 1e-13 g/cm^3 (ten times rho_c: the fragments' first
 /// cores), accretion radius 1e15 cm (67 au, 0.02 R), the sinks' softening half of it. The
-/// creation checks need a group that holds more than the stiff core: with r_acc = 0.005 R
-/// (17 au) the cores reach 20 rho_c at N = 1.7e4 and none forms a sink by 1.5 t_ff, for
-/// its group within r_acc is pressure-supported (alpha_th ~ 1.5 estimated); 1e-12 g/cm^3 is
-/// not reached at all.
+/// creation checks need a group that holds more than the stiff core. Measured: with
+/// r_acc = 0.005 R (17 au) and 1e-12 g/cm^3, no sink formed by 1.5 t_ff at N = 2e4; with
+/// 17 au and 1e-13 g/cm^3 the cores had reached 20 rho_c by 1.31 t_ff at N = 1.7e4 without a
+/// sink (the run was stopped there), where with 67 au three sinks had formed by 1.30 t_ff.
+/// Estimated, not measured: the 17 au group is the stiff core itself, alpha_th ~ 1.5.
 pub const SINK_RHO_CREATE_CGS: f64 = 1e-13;
 pub const SINK_R_ACC_CGS: f64 = 1e15;
 
