@@ -3,7 +3,8 @@
 # gravitating collapse; initial conditions in GADGET and SWIFT layout written with h5py),
 # then yt, swiftsimio and pynbody must each read the particle count, total mass, maximum
 # density and time that h5py reads from the datasets and the run logged; a cloud set up in
-# physical units, whose mass and radius each must read in Msun and pc (cloud.py); and a
+# physical units, whose mass and radius each must read in Msun and pc (cloud.py), and the
+# turbulent cloud of examples/turbulent_cloud likewise; and a
 # snapshot with sinks (PartType3), whose sinks each must read (sinks.py).
 #
 # Python: $JEANS_CLIENTS_VENV (default target/clients-venv, created by setup_venv.sh when
@@ -62,6 +63,15 @@ if "$jeans" run "$here/cloud_units.toml" --output "$out/cloud_units" 2> "$out/cl
 else
     cat "$out/cloud_units.log"
     echo "FAILED: cloud_units: jeans run"
+    failed=$((failed + 1))
+fi
+# The turbulent cloud of examples/turbulent_cloud (50 Msun within 0.1875 pc), small.
+if "$jeans" run "$here/turbulent_cloud.toml" --output "$out/turbulent_cloud" 2> "$out/turbulent_cloud.log"; then
+    check "turbulent_cloud: clients read 50 Msun and 0.1875 pc" "$py" "$here/cloud.py" \
+        "$out/turbulent_cloud/snapshot_0000.hdf5" 50 0.1875
+else
+    cat "$out/turbulent_cloud.log"
+    echo "FAILED: turbulent_cloud: jeans run"
     failed=$((failed + 1))
 fi
 for kind in gadget swift; do

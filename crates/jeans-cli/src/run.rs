@@ -13,6 +13,7 @@ use jeans::problems::{Kind, Reference, SetupParams};
 use jeans::sim::{GravityConfig, Simulation, SphConfig};
 use jeans::sinks::{SinkParams, Sinks};
 use jeans::tree::SplitRule;
+use jeans::units::Dim;
 use jeans::Particles;
 use jeans_io::checkpoint::{write_checkpoint, Checkpoint, CHECKPOINT_FILE};
 use jeans_io::hdf5_snapshot::write_snapshot;
@@ -161,6 +162,18 @@ fn setup_params(params: &RunParams, config: &SphConfig) -> Result<SetupParams, S
         eta: config.density.eta,
         eos: config.eos,
         sound_speed: params.hydro.sound_speed,
+        g: params.gravity.g,
+        cloud: jeans::problems::turbulent_cloud::TurbulentCloud {
+            particles: ic.particles,
+            mass: ic.mass,
+            radius: ic.radius,
+            virial_parameter: ic.virial_parameter,
+            spectral_index: ic.spectral_index,
+            solenoidal_fraction: ic.solenoidal_fraction,
+            grid: ic.turbulence_grid,
+            omega: ic.omega,
+            seed: ic.seed,
+        },
     })
 }
 
@@ -193,7 +206,7 @@ pub fn initial_conditions(
     let ic = &params.initial_conditions;
     let setup = setup_params(params, config)?;
     let kind = problem_kind(params)?;
-    if let Some(s) = jeans::problems::set_up(kind, &setup) {
+    if let Some(s) = jeans::problems::set_up(kind, &setup)? {
         return Ok(InitialState {
             gas: s.gas,
             collisionless: Particles::default(),
@@ -303,13 +316,41 @@ pub fn unit_system(params: &RunParams) -> UnitSystem {
 }
 
 /// " (0.3 Myr)" after a code time in the log, with `[units]`; "" without.
-fn physical_time(params: &RunParams, t: f64) -> String {
+/// A time as the run's user reads it: `0.0930 Myr` with `[units]`, else `0.09300`.
+fn time_text(params: &RunParams, t: f64) -> String {
     match params.physical_units() {
         Some(u) => {
             let (v, name) = u.show_time(t);
-            format!(" ({v:.4} {name})")
+            format!("{v:.4} {name}")
         }
-        None => String::new(),
+        None => format!("{t:.5}"),
+    }
+}
+
+/// The equation of state in words, in the run's units.
+fn eos_text(params: &RunParams, eos: &EquationOfState) -> String {
+    let h = &params.hydro;
+    let speed = |c: f64| match params.physical_units() {
+        Some(u) => format!("{:.4} km/s", u.to_cgs(c, Dim::VELOCITY) / 1e5),
+        None => format!("{c}"),
+    };
+    let density = |rho: f64| match params.physical_units() {
+        Some(u) => format!("{:.3e} g/cm^3", u.to_cgs(rho, Dim::DENSITY)),
+        None => format!("{rho:e}"),
+    };
+    match eos {
+        EquationOfState::Isothermal { .. } => {
+            format!("isothermal, c_s = {}", speed(h.sound_speed))
+        }
+        EquationOfState::Adiabatic { gamma } => format!("adiabatic, gamma = {gamma}"),
+        EquationOfState::Barotropic {
+            sound_speed,
+            rho_crit,
+        } => format!(
+            "barotropic, c_s = {} below rho_crit = {}",
+            speed(*sound_speed),
+            density(*rho_crit)
+        ),
     }
 }
 
@@ -367,7 +408,7 @@ fn start_fresh(
         sinks,
         boundary,
         reference,
-    } = initial_conditions(params, &config, base)?;
+    } = initial_conditions(params, &config, base).map_err(|e| format!("{source}: {e}"))?;
     if !collisionless.is_empty() && !params.gravity.enabled {
         return Err(format!("the initial conditions hold {} collisionless particles (PartType1), which move by gravity alone: set [gravity] enabled = true", collisionless.len()));
     }
@@ -375,13 +416,12 @@ fn start_fresh(
         .map_err(|e| format!("cannot create output folder {}: {e}", out_dir.display()))?;
     write_used_parameters(params, out_dir)?;
     eprintln!(
-        "jeans: {} from {source}: {} particles, kernel {}, {:?}, t_end = {}{}, output in {}",
+        "jeans: {} from {source}: {} particles, kernel {}, {}, t_end = {}, output in {}",
         params.initial_conditions.kind,
         particles.len(),
         config.kernel.name(),
-        config.eos,
-        params.time.t_end,
-        physical_time(params, params.time.t_end),
+        eos_text(params, &config.eos),
+        time_text(params, params.time.t_end),
         out_dir.display()
     );
     if let Some(u) = params.physical_units() {
@@ -437,8 +477,8 @@ fn start_resumed(
         "jeans: resuming {} from {source}: step {}, t = {} of t_end = {}, {} particles",
         params.simulation.name,
         sim.step,
-        sim.time,
-        params.time.t_end,
+        time_text(params, sim.time),
+        time_text(params, params.time.t_end),
         sim.particles.len() + sim.collisionless.len(),
     );
     let mut snapshots = Snapshots::new(params, out_dir);
@@ -587,14 +627,17 @@ fn drive(
         let eta = duration_text(eta_clock.seconds_left(t_end));
         bar.set_position(bar_position(sim.time, t_end));
         bar.set_message(format!(
-            "t = {:.4} / {t_end}  step {}  dt = {:.2e}  ETA {eta}",
-            sim.time, sim.step, info.dt
+            "t = {} / {}  step {}  dt = {:.2e}  ETA {eta}",
+            time_text(params, sim.time),
+            time_text(params, t_end),
+            sim.step,
+            info.dt
         ));
         if bar.is_hidden() && last_line.elapsed().as_secs_f64() > 2.0 {
             eprintln!(
-                "jeans: t = {:.5} / {t_end}{}, step {}, dt = {:.3e}, wall {:.1} s, ETA {eta}",
-                sim.time,
-                physical_time(params, sim.time),
+                "jeans: t = {} / {}, step {}, dt = {:.3e}, wall {:.1} s, ETA {eta}",
+                time_text(params, sim.time),
+                time_text(params, t_end),
                 sim.step,
                 info.dt,
                 wall(),
@@ -630,9 +673,8 @@ fn drive(
     let steps = sim.step - step0;
     let wall_here = wall0.elapsed().as_secs_f64();
     eprintln!(
-        "jeans: done: t = {}{}, {} steps, {:.1} s wall ({:.2} us per particle-step), checkpoint {}",
-        sim.time,
-        physical_time(params, sim.time),
+        "jeans: done: t = {}, {} steps, {:.1} s wall ({:.2} us per particle-step), checkpoint {}",
+        time_text(params, sim.time),
         sim.step,
         wall(),
         wall_here * 1e6 / (n.max(1) as f64 * steps.max(1) as f64),

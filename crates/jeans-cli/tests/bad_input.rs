@@ -462,3 +462,66 @@ fn bad_sink_parameters_are_refused() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A turbulent cloud's mistakes (issue: a virial parameter < 0, a grid too coarse for the
+/// particle number, a wrong dimension, an unknown unit): one line each naming the key and
+/// the value, and an output folder already there is left as it was.
+#[test]
+fn bad_turbulent_cloud_parameters_are_refused() {
+    let dir = scratch("bad-turbulence");
+    let base = "[units]\nmass = \"Msun\"\nlength = \"pc\"\nvelocity = \"km/s\"\n[initial_conditions]\nkind = \"turbulent_cloud\"\nmass = \"50 Msun\"\nradius = \"0.1875 pc\"\n[gravity]\nenabled = true\n[time]\nmax_steps = 1\n";
+    let cases: [(&str, &[&str]); 5] = [
+        (
+            "virial_parameter = -0.5\n",
+            &["[initial_conditions] virial_parameter = -0.5", ">= 0"],
+        ),
+        (
+            "particles = 2000000\nturbulence_grid = 16\n",
+            &[
+                "p1.toml",
+                "turbulence_grid = 16",
+                "too coarse",
+                "turbulence_grid >= 79",
+            ],
+        ),
+        (
+            "solenoidal_fraction = 1.5\n",
+            &["solenoidal_fraction = 1.5", "[0, 1]"],
+        ),
+        (
+            "omega = \"3 km/s\"\n",
+            &["[initial_conditions] omega = \"3 km/s\"", "angular speed"],
+        ),
+        (
+            "radius = \"0.2 parsecs\"\n",
+            &["radius = \"0.2 parsecs\"", "unknown unit 'parsecs'"],
+        ),
+    ];
+    let out = dir.join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    let kept = out.join("snapshot_0000.hdf5");
+    std::fs::write(&kept, b"an earlier run's snapshot").unwrap();
+    for (k, (extra, needles)) in cases.iter().enumerate() {
+        // The case's keys replace the base's (TOML refuses a key given twice).
+        let mut text = base.to_owned();
+        for line in extra.lines() {
+            let key = line.split('=').next().unwrap();
+            text = text
+                .lines()
+                .filter(|l| !l.starts_with(key))
+                .map(|l| format!("{l}\n"))
+                .collect();
+            text = text.replace(
+                "kind = \"turbulent_cloud\"\n",
+                &format!("kind = \"turbulent_cloud\"\n{line}\n"),
+            );
+        }
+        let params = write_file(&dir, &format!("p{k}.toml"), text);
+        let line = fails(&["run", s(&params), "--output", s(&out)], needles);
+        assert_eq!(line.trim().lines().count(), 1, "{line}");
+    }
+    let names: Vec<_> = std::fs::read_dir(&out).unwrap().collect();
+    assert_eq!(names.len(), 1, "a refused run wrote into the output folder");
+    assert_eq!(std::fs::read(&kept).unwrap(), b"an earlier run's snapshot");
+    std::fs::remove_dir_all(&dir).ok();
+}

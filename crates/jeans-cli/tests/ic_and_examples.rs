@@ -78,6 +78,11 @@ fn ic_file_runs_give_the_built_in_initial_snapshot() {
             "resolution = 16\n",
             "[gravity]\nenabled = true\nsoftening = 0.01\n",
         ),
+        (
+            "turbulent_cloud",
+            "particles = 500\nturbulence_grid = 16\nomega = 0.5\n",
+            "[gravity]\nenabled = true\n",
+        ),
     ];
     // Every problem `jeans run` generates (all but "file") is covered.
     let built_in: Vec<&str> = jeans::problems::Kind::ALL
@@ -157,6 +162,7 @@ fn every_example_runs() {
         kinds.push(p.initial_conditions.kind.clone());
         let ic = &mut p.initial_conditions;
         ic.resolution = if ic.kind == "collapse" { 16 } else { 8 };
+        ic.particles = 1000;
         if ic.kind == "file" {
             // The copy lives elsewhere: the file is found from the example's folder.
             ic.file = ex.join(&ic.file).to_str().unwrap().into();
@@ -171,7 +177,13 @@ fn every_example_runs() {
         let last = read_snapshot(&out.join("snapshot_0001.hdf5")).unwrap();
         assert!(last.header.time > 0.0, "{name}: no step taken");
     }
-    for kind in ["isothermal_shock", "sod", "uniform_box", "collapse"] {
+    for kind in [
+        "isothermal_shock",
+        "sod",
+        "uniform_box",
+        "collapse",
+        "turbulent_cloud",
+    ] {
         assert!(kinds.iter().any(|k| k == kind), "no example of {kind}");
     }
     std::fs::remove_dir_all(&dir).ok();

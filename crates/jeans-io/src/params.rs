@@ -259,6 +259,8 @@ mod quantity {
         time = Dim::TIME,
         length = Dim::LENGTH,
         gravity = Dim::GRAVITY,
+        mass = Dim::MASS,
+        angular_velocity = Dim::ANGULAR_VELOCITY,
     );
 
     struct UnitSpec;
@@ -302,6 +304,8 @@ fn example(dim: Dim) -> &'static str {
         Dim::TIME => "0.3 Myr",
         Dim::LENGTH => "5 au",
         Dim::GRAVITY => "6.674e-8 cm^3/(g s^2)",
+        Dim::MASS => "50 Msun",
+        Dim::ANGULAR_VELOCITY => "7.2e-13 s^-1",
         _ => "1 g",
     }
 }
@@ -355,6 +359,26 @@ pub struct InitialConditionsSection {
     /// `uniform_box` Gaussian velocity dispersion per component, >= 0. Default 0.
     #[serde(deserialize_with = "quantity::velocity")]
     pub velocity_dispersion: f64,
+    /// `turbulent_cloud`: about this many particles, in [100, 1e9]. Default 30000.
+    pub particles: usize,
+    /// `turbulent_cloud` mass, > 0. Default 1.
+    #[serde(deserialize_with = "quantity::mass")]
+    pub mass: f64,
+    /// `turbulent_cloud` radius, > 0. Default 1.
+    #[serde(deserialize_with = "quantity::length")]
+    pub radius: f64,
+    /// `turbulent_cloud`: `alpha_vir = 2 E_kin / |E_grav|` of the turbulence, >= 0.
+    /// Default 2 (Bate et al. 2003: E_kin = |E_grav|).
+    pub virial_parameter: f64,
+    /// `turbulent_cloud`: `n` of `P(k) ~ k^-n`. Default 4.
+    pub spectral_index: f64,
+    /// `turbulent_cloud`: zeta, 1 solenoidal .. 0 compressive, in [0, 1]. Default 1.
+    pub solenoidal_fraction: f64,
+    /// `turbulent_cloud`: velocity grid cells per side, in [8, 1024]. Default 64.
+    pub turbulence_grid: usize,
+    /// `turbulent_cloud`: solid-body angular speed about z. Default 0.
+    #[serde(deserialize_with = "quantity::angular_velocity")]
+    pub omega: f64,
 }
 
 impl Default for InitialConditionsSection {
@@ -369,6 +393,14 @@ impl Default for InitialConditionsSection {
             density: 1.0,
             jitter: 0.0,
             velocity_dispersion: 0.0,
+            particles: 30_000,
+            mass: 1.0,
+            radius: 1.0,
+            virial_parameter: 2.0,
+            spectral_index: 4.0,
+            solenoidal_fraction: 1.0,
+            turbulence_grid: 64,
+            omega: 0.0,
         }
     }
 }
@@ -957,6 +989,54 @@ impl RunParams {
                 Val::Real(ic.velocity_dispersion),
                 &dimensional("uniform_box: velocity dispersion per component, >= 0", Dim::VELOCITY),
             ),
+            e(
+                "initial_conditions",
+                "particles",
+                usize_val(ic.particles),
+                "turbulent_cloud: about this many particles (on a glass), in [100, 1e9]",
+            ),
+            e(
+                "initial_conditions",
+                "mass",
+                Val::Real(ic.mass),
+                &dimensional("turbulent_cloud: mass, > 0", Dim::MASS),
+            ),
+            e(
+                "initial_conditions",
+                "radius",
+                Val::Real(ic.radius),
+                &dimensional("turbulent_cloud: radius, > 0", Dim::LENGTH),
+            ),
+            e(
+                "initial_conditions",
+                "virial_parameter",
+                Val::Real(ic.virial_parameter),
+                "turbulent_cloud: alpha_vir = 2 E_kin / |E_grav| of the turbulence, >= 0 (2: E_kin = |E_grav|, Bate et al. 2003)",
+            ),
+            e(
+                "initial_conditions",
+                "spectral_index",
+                Val::Real(ic.spectral_index),
+                "turbulent_cloud: n of the velocity power spectrum P(k) ~ k^-n",
+            ),
+            e(
+                "initial_conditions",
+                "solenoidal_fraction",
+                Val::Real(ic.solenoidal_fraction),
+                "turbulent_cloud: zeta of Federrath et al. 2008, 1 = divergence-free .. 0 = curl-free, in [0, 1]",
+            ),
+            e(
+                "initial_conditions",
+                "turbulence_grid",
+                usize_val(ic.turbulence_grid),
+                "turbulent_cloud: velocity grid cells per side over the cloud's cube, in [8, 1024]; cell <= 2 particle spacings",
+            ),
+            e(
+                "initial_conditions",
+                "omega",
+                Val::Real(ic.omega),
+                &dimensional("turbulent_cloud: solid-body angular speed about z", Dim::ANGULAR_VELOCITY),
+            ),
             e("hydro", "kernel", Val::Str(&h.kernel), &names(KERNELS)),
             e(
                 "hydro",
@@ -1198,6 +1278,50 @@ impl RunParams {
                     "finite and >= 0",
                 ),
             ),
+            (
+                "initial_conditions",
+                "particles",
+                int_in(ic.particles, 100, 1_000_000_000),
+            ),
+            (
+                "initial_conditions",
+                "mass",
+                real(ic.mass, ic.mass > 0.0, "finite and > 0"),
+            ),
+            (
+                "initial_conditions",
+                "radius",
+                real(ic.radius, ic.radius > 0.0, "finite and > 0"),
+            ),
+            (
+                "initial_conditions",
+                "virial_parameter",
+                real(
+                    ic.virial_parameter,
+                    ic.virial_parameter >= 0.0,
+                    "finite and >= 0",
+                ),
+            ),
+            (
+                "initial_conditions",
+                "spectral_index",
+                finite(ic.spectral_index),
+            ),
+            (
+                "initial_conditions",
+                "solenoidal_fraction",
+                real(
+                    ic.solenoidal_fraction,
+                    (0.0..=1.0).contains(&ic.solenoidal_fraction),
+                    "in [0, 1]",
+                ),
+            ),
+            (
+                "initial_conditions",
+                "turbulence_grid",
+                int_in(ic.turbulence_grid, 8, 1024),
+            ),
+            ("initial_conditions", "omega", finite(ic.omega)),
             ("hydro", "kernel", one_of(&h.kernel, KERNELS)),
             (
                 "hydro",
@@ -1437,6 +1561,11 @@ fn real(x: f64, ok: bool, rule: &str) -> Option<String> {
     } else {
         None
     }
+}
+
+/// A real with no range but finiteness.
+fn finite(x: f64) -> Option<String> {
+    (!x.is_finite()).then(|| format!("{x} is not allowed; must be finite"))
 }
 
 fn int_in(n: usize, lo: usize, hi: usize) -> Option<String> {
@@ -2072,7 +2201,7 @@ checkpoint_every_minutes = 10.0
     #[test]
     fn flatten_lists_every_parameter() {
         let flat = RunParams::default().flatten();
-        assert_eq!(flat.len(), 62);
+        assert_eq!(flat.len(), 70);
         let get = |k: &str| flat.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
         assert_eq!(get("simulation:name"), Some("jeans"));
         assert_eq!(get("hydro:eta"), Some("default"));

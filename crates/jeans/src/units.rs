@@ -50,6 +50,8 @@ impl Dim {
     pub const SPECIFIC_ENERGY: Dim = Dim::new(0, 2, -2);
     /// Newton's constant.
     pub const GRAVITY: Dim = Dim::new(-1, 3, -2);
+    /// An angular speed (radians are pure numbers).
+    pub const ANGULAR_VELOCITY: Dim = Dim::new(0, 0, -1);
 
     pub const fn new(mass: i32, length: i32, time: i32) -> Dim {
         Dim { mass, length, time }
@@ -81,6 +83,7 @@ impl Dim {
             Dim::ENERGY => "an energy",
             Dim::SPECIFIC_ENERGY => "a specific energy",
             Dim::GRAVITY => "a gravitational constant",
+            Dim::ANGULAR_VELOCITY => "an angular speed",
             _ => return format!("dimension {self}"),
         };
         format!("{name} ({self})")

@@ -4,6 +4,7 @@
 
 pub mod rotating_collapse;
 pub mod shock_tube;
+pub mod turbulent_cloud;
 pub mod uniform_box;
 
 use crate::boundary::Boundary;
@@ -21,26 +22,30 @@ pub enum Kind {
     UniformBox,
     /// The rotating cloud of Boss & Bodenheimer (1979) ([`rotating_collapse`]).
     Collapse,
+    /// A uniform sphere with a turbulent velocity field ([`turbulent_cloud`]).
+    TurbulentCloud,
     /// An HDF5 file (Jeans, GADGET or SWIFT layout).
     File,
 }
 
 impl Kind {
     /// Every kind, in the order the documentation lists them.
-    pub const ALL: [Kind; 5] = [
+    pub const ALL: [Kind; 6] = [
         Kind::IsothermalShock,
         Kind::Sod,
         Kind::UniformBox,
         Kind::Collapse,
+        Kind::TurbulentCloud,
         Kind::File,
     ];
 
     /// The names of [`Self::ALL`] as the parameter file spells them.
-    pub const NAMES: [&'static str; 5] = [
+    pub const NAMES: [&'static str; 6] = [
         Kind::IsothermalShock.name(),
         Kind::Sod.name(),
         Kind::UniformBox.name(),
         Kind::Collapse.name(),
+        Kind::TurbulentCloud.name(),
         Kind::File.name(),
     ];
 
@@ -50,6 +55,7 @@ impl Kind {
             Kind::Sod => "sod",
             Kind::UniformBox => "uniform_box",
             Kind::Collapse => "collapse",
+            Kind::TurbulentCloud => "turbulent_cloud",
             Kind::File => "file",
         }
     }
@@ -84,6 +90,22 @@ pub struct SetupParams {
     pub eos: EquationOfState,
     /// `[hydro] sound_speed`: the adiabatic box starts at this sound speed.
     pub sound_speed: f64,
+    /// Newton's constant (the turbulent cloud's energy scale).
+    pub g: f64,
+    /// The turbulent cloud's own settings.
+    pub cloud: turbulent_cloud::TurbulentCloud,
+}
+
+impl SetupParams {
+    /// The specific internal energy a gas of sound speed `sound_speed` starts with: that
+    /// of the adiabatic EOS, `c^2 / (gamma (gamma - 1))`, else `3/2 c_s^2` (only reported).
+    pub fn sound_speed_energy(&self) -> f64 {
+        let c2 = self.sound_speed * self.sound_speed;
+        match self.eos {
+            EquationOfState::Adiabatic { gamma } => c2 / (gamma * (gamma - 1.0)),
+            _ => 1.5 * c2,
+        }
+    }
 }
 
 /// The state a built-in set-up gives at t = 0, and the exact solution to compare with.
@@ -103,8 +125,8 @@ pub enum Reference {
 }
 
 /// The initial conditions of a built-in `kind`; `None` for [`Kind::File`], which the
-/// caller reads.
-pub fn set_up(kind: Kind, s: &SetupParams) -> Option<Setup> {
+/// caller reads. An error names the `[initial_conditions]` key at fault.
+pub fn set_up(kind: Kind, s: &SetupParams) -> Result<Option<Setup>, String> {
     let (gas, boundary, reference) = match kind {
         Kind::Sod | Kind::IsothermalShock => shock_tube::set_up(kind == Kind::Sod, s),
         Kind::UniformBox => {
@@ -116,13 +138,18 @@ pub fn set_up(kind: Kind, s: &SetupParams) -> Option<Setup> {
             Boundary::Open,
             Reference::None,
         ),
-        Kind::File => return None,
+        Kind::TurbulentCloud => (
+            turbulent_cloud::set_up(&s.cloud, s.g, s.sound_speed_energy())?,
+            Boundary::Open,
+            Reference::None,
+        ),
+        Kind::File => return Ok(None),
     };
-    Some(Setup {
+    Ok(Some(Setup {
         gas,
         boundary,
         reference,
-    })
+    }))
 }
 
 /// The reference of `kind` without building its particles (a resumed run).
