@@ -2022,6 +2022,14 @@ lattice = "cubic"
 density = 2.5
 jitter = 0.1
 velocity_dispersion = 0.01
+particles = 5000
+mass = 50.0
+radius = 0.2
+virial_parameter = 1.0
+spectral_index = 3.0
+solenoidal_fraction = 0.5
+turbulence_grid = 32
+omega = 0.1
 
 [hydro]
 kernel = "cubic_spline"
