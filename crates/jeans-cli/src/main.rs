@@ -95,11 +95,14 @@ enum Command {
         #[arg(long)]
         direct: bool,
     },
-    /// Picture of the gas of a snapshot (SPH kernel interpolation; docs/render.md).
+    /// Picture of the gas of a snapshot (SPH kernel interpolation; docs/render.md); several
+    /// snapshots, or an output folder, make an animation (APNG, one frame per snapshot).
     Render {
-        /// Snapshot (HDF5).
-        snapshot: PathBuf,
-        /// Output PNG file.
+        /// Snapshot (HDF5); several, or a folder (its *.hdf5 files in name order), for an
+        /// animation.
+        #[arg(required = true, num_args = 1..)]
+        snapshots: Vec<PathBuf>,
+        /// Output PNG file (an animated PNG for several snapshots).
         #[arg(long, short)]
         output: PathBuf,
         /// column_density (projected), density_slice (plane through the centre) or
@@ -110,13 +113,22 @@ enum Command {
         #[arg(long, default_value = "z")]
         axis: String,
         /// Side of the (square) window in code length [default: the box if periodic,
-        /// otherwise all the gas].
+        /// otherwise 1.25 times the square around the densest gas that holds
+        /// --mass-fraction of the mass].
         #[arg(long, allow_hyphen_values = true)]
         width: Option<f64>,
+        /// Fraction of the gas mass the automatic window is built around (open boundary);
+        /// 1 = all the gas, every kernel whole.
+        #[arg(long, default_value_t = jeans_io::render::DEFAULT_MASS_FRACTION)]
+        mass_fraction: f64,
+        /// Frames per second of an animation.
+        #[arg(long, default_value_t = 4.0)]
+        fps: f64,
         /// Pixels across.
         #[arg(long, default_value_t = 512)]
         resolution: usize,
-        /// Centre X,Y,Z [default: box centre if periodic, otherwise the centre of mass].
+        /// Centre X,Y,Z [default: box centre if periodic, otherwise the density-weighted
+        /// centre (the centre of mass with --mass-fraction 1)].
         #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         centre: Option<Vec<f64>>,
         /// Mean molecular weight for the temperature (physical units only).
@@ -130,9 +142,10 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         threads: usize,
     },
-    /// Energy, momentum and angular-momentum budget of a run, from its log.csv.
+    /// Energy, momentum and angular-momentum budget of a run, from its log.csv; or its
+    /// sinks from sinks.csv (masses, accretion rates, number, mass function).
     Plot {
-        /// log.csv written by `jeans run`.
+        /// log.csv or sinks.csv written by `jeans run` (told apart by name or header).
         log: PathBuf,
         /// Output PNG file.
         #[arg(long, short)]
@@ -325,26 +338,32 @@ fn main() -> ExitCode {
             output,
         } => ic::ic(&kind, n, params.as_deref(), resolution, seed, &output),
         Command::Render {
-            snapshot,
+            snapshots,
             output,
             quantity,
             axis,
             width,
+            mass_fraction,
+            fps,
             resolution,
             centre,
             mu,
             range,
             threads,
         } => render::render(
-            &snapshot,
+            &snapshots,
             &output,
-            &quantity,
-            &axis,
-            width,
-            resolution,
-            centre.as_deref(),
+            render::Window {
+                quantity: &quantity,
+                axis: &axis,
+                width,
+                mass_fraction,
+                resolution,
+                centre: centre.as_deref(),
+            },
             mu,
             range.as_deref(),
+            fps,
             threads,
         ),
         Command::Plot { log, output } => render::plot(&log, &output),

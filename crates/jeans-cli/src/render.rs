@@ -1,22 +1,66 @@
 //! `jeans render`, `jeans plot`, `jeans info` and the pictures every run leaves behind; the
 //! work is in jeans_io::{render, plot, info}.
 
-use jeans_io::render::{Quantity, RenderOptions};
-use std::path::Path;
+use jeans_io::render::{Quantity, RenderOptions, DEFAULT_MASS_FRACTION};
+use std::path::{Path, PathBuf};
 
-/// Checks the options of `jeans render` and draws the picture.
+/// What `jeans render` shows and where: its options as given.
+pub struct Window<'a> {
+    pub quantity: &'a str,
+    pub axis: &'a str,
+    pub width: Option<f64>,
+    pub mass_fraction: f64,
+    pub resolution: usize,
+    pub centre: Option<&'a [f64]>,
+}
+
+/// The snapshots named on the command line: files as given, a folder as its `*.hdf5` files
+/// in name order (snapshot_0000.hdf5, ...). `None` for a single file: a still picture.
+fn animation_frames(inputs: &[PathBuf]) -> Result<Option<Vec<PathBuf>>, String> {
+    if let [one] = inputs {
+        if !one.is_dir() {
+            return Ok(None);
+        }
+    }
+    let mut out = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            let mut files: Vec<PathBuf> = std::fs::read_dir(p)
+                .map_err(|e| format!("cannot read the folder {}: {e}", p.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| f.extension().is_some_and(|x| x == "hdf5") && f.is_file())
+                .collect();
+            files.sort();
+            if files.is_empty() {
+                return Err(format!("{}: no snapshots (*.hdf5) in this folder", p.display()));
+            }
+            out.extend(files);
+        } else {
+            out.push(p.clone());
+        }
+    }
+    Ok(Some(out))
+}
+
+/// Checks the options of `jeans render` and draws the picture, or the animation of several
+/// snapshots (with a progress bar on a terminal).
 pub fn render(
-    snapshot: &Path,
+    snapshots: &[PathBuf],
     output: &Path,
-    quantity: &str,
-    axis: &str,
-    width: Option<f64>,
-    resolution: usize,
-    centre: Option<&[f64]>,
+    win: Window,
     mu: f64,
     range: Option<&[f64]>,
+    fps: f64,
     threads: usize,
 ) -> Result<(), String> {
+    let Window {
+        quantity,
+        axis,
+        width,
+        mass_fraction,
+        resolution,
+        centre,
+    } = win;
     let quantity = Quantity::from_name(quantity).ok_or_else(|| {
         format!("--quantity {quantity:?}: expected column_density, density_slice or temperature")
     })?;
@@ -41,6 +85,12 @@ pub fn render(
             ))
         }
     };
+    if !(mass_fraction > 0.0 && mass_fraction <= 1.0) {
+        return Err(format!("--mass-fraction {mass_fraction}: must be in (0, 1]"));
+    }
+    if !(fps.is_finite() && fps > 0.0 && fps <= 1000.0) {
+        return Err(format!("--fps {fps}: must be in (0, 1000]"));
+    }
     if !(mu.is_finite() && mu > 0.0) {
         return Err(format!("--mu {mu}: must be finite and > 0"));
     }
@@ -61,12 +111,36 @@ pub fn render(
         resolution,
         mu,
         range,
+        mass_fraction,
     };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .map_err(|e| format!("cannot start {threads} threads: {e}"))?;
-    pool.install(|| jeans_io::render::render_file(snapshot, output, &opts))
+    let Some(frames) = animation_frames(snapshots)? else {
+        return pool.install(|| jeans_io::render::render_file(&snapshots[0], output, &opts));
+    };
+    if output
+        .extension()
+        .is_some_and(|x| !x.eq_ignore_ascii_case("png"))
+    {
+        return Err(format!(
+            "-o {}: an animation is written as an animated PNG: name it .png",
+            output.display()
+        ));
+    }
+    // Two passes (maps, then pictures in the common colour range).
+    let bar = indicatif::ProgressBar::new(2 * frames.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("rendering {bar:40} {pos}/{len} ({eta} left)")
+            .map_err(|e| e.to_string())?,
+    );
+    let n = pool.install(|| {
+        jeans_io::render::render_animation(&frames, output, &opts, fps, &|k| bar.set_position(k))
+    });
+    bar.finish_and_clear();
+    eprintln!("jeans: {}: {} frames", output.display(), n?);
+    Ok(())
 }
 
 pub fn plot(log: &Path, output: &Path) -> Result<(), String> {
@@ -79,8 +153,8 @@ pub fn info(snapshot: &Path) -> Result<(), String> {
 }
 
 /// The pictures every run leaves in its folder: `render_final.png` (column density of the
-/// last snapshot along z) and `energy.png` (the budget from log.csv). A failure to draw
-/// is a warning: the run itself succeeded.
+/// last snapshot along z), `energy.png` (the budget from log.csv) and, for a run with sinks,
+/// `sinks.png` (from sinks.csv). A failure to draw is a warning: the run itself succeeded.
 pub fn after_run(out_dir: &Path, last_snapshot: Option<&Path>) {
     let warn = |what: &str, r: Result<(), String>| {
         if let Err(e) = r {
@@ -96,6 +170,7 @@ pub fn after_run(out_dir: &Path, last_snapshot: Option<&Path>) {
             resolution: 512,
             mu: 2.33,
             range: None,
+            mass_fraction: DEFAULT_MASS_FRACTION,
         };
         warn(
             "render_final.png",
@@ -106,4 +181,12 @@ pub fn after_run(out_dir: &Path, last_snapshot: Option<&Path>) {
         "energy.png",
         jeans_io::plot::plot_file(&out_dir.join("log.csv"), &out_dir.join("energy.png")),
     );
+    // A run with sinks: their masses, rates and mass function, once a row is written.
+    let sinks = out_dir.join(crate::sinklog::SINKS_CSV);
+    if std::fs::read_to_string(&sinks).is_ok_and(|t| t.lines().nth(1).is_some()) {
+        warn(
+            "sinks.png",
+            jeans_io::plot::plot_file(&sinks, &out_dir.join("sinks.png")),
+        );
+    }
 }

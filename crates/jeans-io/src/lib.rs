@@ -1,6 +1,8 @@
 //! Input and output for Jeans: parameter files, HDF5 snapshots, logs.
 
+pub mod chart;
 pub mod checkpoint;
+pub mod font;
 pub mod hdf5_snapshot;
 pub mod info;
 pub mod initial_conditions;
@@ -8,4 +10,5 @@ pub mod params;
 pub mod plot;
 pub mod raster;
 pub mod render;
+pub mod sinkplot;
 pub mod snapshot;

@@ -1,6 +1,7 @@
 //! `jeans plot`: the energy and momentum budget of a run from its `log.csv` (written by
 //! `jeans run`, one row per step), drawn as line plots.
 
+use crate::chart::{self, Line, Panel};
 use crate::raster::{self, Canvas, Rgb, BLACK, GREY, WHITE};
 use std::path::Path;
 
@@ -125,24 +126,16 @@ pub fn parse_log(text: &str, name: &str) -> Result<Budgets, String> {
 /// Distinct colours (matplotlib's "tab10" blue, orange, green, red).
 pub const COLOURS: [Rgb; 4] = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40]];
 
-pub struct Series<'a> {
-    pub name: &'a str,
-    pub colour: Rgb,
-    pub y: Vec<f64>,
-}
-
-const PANEL_W: usize = 640;
-const PANEL_H: usize = 170;
-const LEFT: usize = 100;
-const GAP: usize = 56;
-const TOP: usize = 34;
-/// Room right of the panels for the legends, so that they hide no data.
-const LEGEND_W: usize = 220;
-
 /// Size of the budget figure (four panels stacked).
 pub fn figure_size() -> (usize, usize) {
-    (LEFT + PANEL_W + LEGEND_W, TOP + 4 * (PANEL_H + GAP) + 10)
+    (FIG_W as usize, FIG_H as usize)
 }
+
+const FIG_W: u32 = 1000;
+// Layout of the x-y figures (validate, bench tree-study), in pixels.
+const LEFT: usize = 100;
+const TOP: usize = 34;
+const FIG_H: u32 = 1000;
 
 /// `(E - E0) / |E0|`, or over the largest `|kinetic| + |thermal| + |potential|` when E0 = 0.
 pub fn relative_drift(b: &Budgets) -> Vec<f64> {
@@ -162,16 +155,16 @@ fn norm(v: &[f64; 3]) -> f64 {
     (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 
-/// The whole figure: energies, relative drift of the total, |p| and |L| against time.
-/// `time_unit` labels the time axis ("code units", or the run's physical time unit).
-pub fn figure(b: &Budgets, title: &str, time_unit: &str) -> Canvas {
-    let (w, h) = figure_size();
-    let mut c = Canvas::new(w, h, WHITE);
-    c.text(LEFT as i64, 10, title, 1, BLACK);
-    let s = |name, k: usize, y: &[f64]| Series {
-        name,
-        colour: COLOURS[k],
-        y: y.to_vec(),
+/// The whole figure (plotters, [`crate::chart`]): energies, relative drift of the total,
+/// |p| and |L| against time. `time_unit` labels the time axis ("code units", or the run's
+/// physical time unit).
+pub fn figure(b: &Budgets, title: &str, time_unit: &str) -> Result<Canvas, String> {
+    let line = |name: &str, colour: Rgb, y: &[f64]| Line {
+        name: name.to_owned(),
+        colour,
+        points: b.time.iter().copied().zip(y.iter().copied()).collect(),
+        width: 2.0,
+        dots: false,
     };
     let drift_label = if b.total[0] != 0.0 {
         "(E - E0) / |E0|"
@@ -179,52 +172,46 @@ pub fn figure(b: &Budgets, title: &str, time_unit: &str) -> Canvas {
         "(E - E0) / max(|K|+|U|+|W|)"
     };
     let mut energies = vec![
-        s("kinetic", 0, &b.kinetic),
-        s("thermal", 1, &b.thermal),
-        s("potential", 2, &b.potential),
-        s("total", 3, &b.total),
+        line("kinetic", COLOURS[0], &b.kinetic),
+        line("thermal", COLOURS[1], &b.thermal),
+        line("potential", COLOURS[2], &b.potential),
+        line("total", COLOURS[3], &b.total),
     ];
     if b.radiated.iter().any(|&r| r != 0.0) {
         // Isothermal or barotropic gas: the total includes what the EOS removed.
-        energies.push(Series {
-            name: "radiated (fixed EOS)",
-            colour: [148, 103, 189],
-            y: b.radiated.clone(),
-        });
+        energies.push(line("radiated (fixed EOS)", MORE_COLOURS[0], &b.radiated));
     }
-    let panels: [(&str, Vec<Series>); 4] = [
-        ("energy", energies),
-        (
+    let xlabel = format!("time [{time_unit}]");
+    let panel = |ylabel: &str, lines: Vec<Line>| Panel {
+        xlabel: xlabel.clone(),
+        ylabel: ylabel.to_owned(),
+        lines,
+        ..Default::default()
+    };
+    let panels = [
+        panel("energy", energies),
+        panel(
             drift_label,
-            vec![s("total energy drift", 3, &relative_drift(b))],
+            vec![line("total energy drift", COLOURS[3], &relative_drift(b))],
         ),
-        (
+        panel(
             "|p|",
-            vec![s(
+            vec![line(
                 "momentum |p|",
-                0,
+                COLOURS[0],
                 &b.momentum.iter().map(norm).collect::<Vec<_>>(),
             )],
         ),
-        (
+        panel(
             "|L|",
-            vec![s(
+            vec![line(
                 "angular momentum |L|",
-                2,
+                COLOURS[2],
                 &b.angular_momentum.iter().map(norm).collect::<Vec<_>>(),
             )],
         ),
     ];
-    for (k, (ylabel, series)) in panels.iter().enumerate() {
-        let y0 = TOP + k * (PANEL_H + GAP);
-        let xlabel = if k == 3 {
-            format!("time [{time_unit}]")
-        } else {
-            "time".to_owned()
-        };
-        panel(&mut c, LEFT, y0, &b.time, series, &xlabel, ylabel);
-    }
-    c
+    chart::figure(FIG_W, FIG_H, title, &panels, 1)
 }
 
 /// Data range padded by 5%; a constant series gets +-10% of its value (or +-1 at zero).
@@ -319,61 +306,6 @@ fn axes(c: &mut Canvas, a: &Axes, xlabel: &str, ylabel: &str, ylabel_x: i64) {
     );
 }
 
-/// One panel at (x0, y0): frame, grid, ticks with numbers, the lines and a legend.
-fn panel(
-    c: &mut Canvas,
-    x0: usize,
-    y0: usize,
-    t: &[f64],
-    series: &[Series],
-    xlabel: &str,
-    ylabel: &str,
-) {
-    let (x0, y0, pw, ph) = (x0 as i64, y0 as i64, PANEL_W as i64, PANEL_H as i64);
-    let (tlo, thi) = padded_range(t.iter().copied());
-    let (ylo, yhi) = padded_range(series.iter().flat_map(|s| s.y.iter().copied()));
-    let frame = Axes {
-        x0,
-        y0,
-        w: pw,
-        h: ph,
-        x_range: (tlo, thi),
-        y_range: (ylo, yhi),
-        ticks: (8, 5),
-    };
-    axes(c, &frame, xlabel, ylabel, 8);
-    let (px, py) = (|v: f64| frame.px(v), |v: f64| frame.py(v));
-    for s in series {
-        for i in 1..t.len().min(s.y.len()) {
-            c.line(
-                px(t[i - 1]),
-                py(s.y[i - 1]),
-                px(t[i]),
-                py(s.y[i]),
-                2.0,
-                s.colour,
-            );
-        }
-        if t.len() == 1 {
-            c.fill_rect(px(t[0]) as i64 - 2, py(s.y[0]) as i64 - 2, 5, 5, s.colour);
-        }
-    }
-    // Legend right of the panel.
-    let lw = series
-        .iter()
-        .map(|s| raster::text_width(s.name, 1))
-        .max()
-        .unwrap_or(0) as i64
-        + 36;
-    let (lx, ly) = (x0 + pw + 12, y0);
-    c.rect(lx, ly, lw, 14 * series.len() as i64 + 6, BLACK);
-    for (k, s) in series.iter().enumerate() {
-        let y = ly + 6 + 14 * k as i64;
-        c.fill_rect(lx + 6, y + 3, 20, 3, s.colour);
-        c.text(lx + 30, y, s.name, 1, BLACK);
-    }
-}
-
 /// The tab10 colours after [`COLOURS`]: purple, brown, pink, grey.
 pub const MORE_COLOURS: [Rgb; 4] = [
     [148, 103, 189],
@@ -416,7 +348,13 @@ pub fn xy_figure(title: &str, panels: &[XyPanel]) -> Canvas {
     let w = LEFT + panels.len() * (XY_W + LEFT) + legend_w;
     let h = TOP + XY_H + 50;
     let mut c = Canvas::new(w, h, WHITE);
-    c.text(LEFT as i64, 10, title, 1, BLACK);
+    // Shrunk (then wrapped) to fit the figure's width: never cut off.
+    let (size, lines) = crate::font::fit(title, 14.0, (w - 2 * 8) as f32);
+    let lh = crate::font::line_height(size);
+    let first = if lines.len() > 1 { 2.0 } else { 8.0 };
+    for (k, l) in lines.iter().enumerate() {
+        crate::font::text(&mut c, 8, (first + k as f32 * lh) as i64, l, size, BLACK);
+    }
     for (k, p) in panels.iter().enumerate() {
         let x0 = (LEFT + k * (XY_W + LEFT)) as i64;
         xy_panel(&mut c, x0, TOP as i64, p);
@@ -486,6 +424,9 @@ pub fn plot_file(log: &Path, output: &Path) -> Result<(), String> {
     let bytes = std::fs::read(log).map_err(|e| format!("cannot read {}: {e}", log.display()))?;
     let text =
         String::from_utf8(bytes).map_err(|e| format!("{}: not UTF-8 text: {e}", log.display()))?;
+    if crate::sinkplot::is_sinks_csv(log, &text) {
+        return crate::sinkplot::plot_sinks(log, &text, output);
+    }
     let mut b = parse_log(&text, &log.display().to_string())?;
     // A run in physical units: times in its time unit, from the parameters it wrote beside.
     let units = log
@@ -508,7 +449,7 @@ pub fn plot_file(log: &Path, output: &Path) -> Result<(), String> {
         raster::format_number(b.time[0]),
         raster::format_number(*b.time.last().unwrap_or(&0.0))
     );
-    figure(&b, &title, &time_unit).write_png(output)
+    figure(&b, &title, &time_unit)?.write_png(output)
 }
 
 #[cfg(test)]
@@ -580,12 +521,17 @@ mod tests {
     #[test]
     fn figure_draws_every_series() {
         let b = parse_log(GOOD, "log.csv").unwrap();
-        let c = figure(&b, "test", "code units");
+        let c = figure(&b, "test", "code units").unwrap();
         assert_eq!((c.width, c.height), figure_size());
         for colour in COLOURS {
-            // More pixels than the legend swatch alone (20 x 3): the line is there too.
-            let n = c.pixels.iter().filter(|p| **p == colour).count();
-            assert!(n > 60 + 100, "colour {colour:?}: {n} pixels");
+            // More pixels than the legend swatch alone (22 x 2): the line is there too
+            // (anti-aliased: near the colour rather than exactly it).
+            let n = c
+                .pixels
+                .iter()
+                .filter(|p| chart::colour_distance(**p, colour) < 40)
+                .count();
+            assert!(n > 44 + 300, "colour {colour:?}: {n} pixels");
         }
     }
 }

@@ -38,6 +38,19 @@ impl Canvas {
         }
     }
 
+    /// Mixes `c` into a pixel with weight `alpha` in [0, 1] (anti-aliased text); clipped.
+    #[inline]
+    pub fn blend(&mut self, x: i64, y: i64, c: Rgb, alpha: f32) {
+        if alpha <= 0.0 || x < 0 || y < 0 || x as usize >= self.width || y as usize >= self.height {
+            return;
+        }
+        let a = alpha.min(1.0);
+        let p = &mut self.pixels[y as usize * self.width + x as usize];
+        for k in 0..3 {
+            p[k] = (p[k] as f32 * (1.0 - a) + c[k] as f32 * a).round() as u8;
+        }
+    }
+
     pub fn get(&self, x: usize, y: usize) -> Rgb {
         self.pixels[y * self.width + x]
     }

@@ -15,6 +15,7 @@
 //! on the number of threads.
 
 use crate::hdf5_snapshot::{read_snapshot, DatasetValues, UnitSystem};
+use crate::font;
 use crate::raster::{self, Canvas, Rgb, BLACK, WHITE};
 use crate::snapshot::{particles_from_snapshot, CODE_UNITS};
 use jeans::kernel::{Kernel, KernelKind, SUPPORT};
@@ -170,45 +171,61 @@ impl View {
         self.width / self.nx as f64
     }
 
-    /// Default window: the box (centre and sides) for a periodic run; otherwise centred on
-    /// the centre of mass and wide enough to hold every kernel whole (2% margin). `width`
-    /// given: a square window of that side. `resolution` pixels along the horizontal axis;
-    /// the vertical count keeps pixels square.
+    /// Default window: the box (centre and sides) for a periodic run. Otherwise, with
+    /// `mass_fraction` f < 1, a square around the density-weighted centre (weights
+    /// `m rho`, `rho ~ m / h^3`) [`FRAME_MARGIN`] times as wide as the smallest one centred
+    /// there that holds the fraction f of the gas mass, never wider than the whole gas: the
+    /// dense structure fills the picture rather than a faint envelope. With f >= 1, centred
+    /// on the centre of mass and wide enough to hold every kernel whole (2% margin).
+    /// `centre` and `width` given override these. `resolution` pixels along the horizontal
+    /// axis; the vertical count keeps pixels square.
     pub fn default_for(
         frame: &Frame,
         axis: usize,
         centre: Option<[f64; 3]>,
         width: Option<f64>,
         resolution: usize,
+        mass_fraction: f64,
     ) -> View {
         let (ix, iy) = ((axis + 1) % 3, (axis + 2) % 3);
         let g = &frame.gas;
+        let zoom = mass_fraction < 1.0 && frame.periodic.is_none();
+        let weighted_centre = |w: &dyn Fn(usize) -> f64| {
+            let total: f64 = (0..g.pos.len()).map(w).sum();
+            let mut c = [0.0; 3];
+            for (b, x) in g.pos.iter().enumerate() {
+                for k in 0..3 {
+                    c[k] += w(b) * x[k] / total;
+                }
+            }
+            c
+        };
         let centre = centre.unwrap_or_else(|| match frame.periodic {
             Some(l) => l.map(|s| 0.5 * s),
-            None => {
-                let m: f64 = g.mass.iter().sum();
-                let mut c = [0.0; 3];
-                for (x, &mb) in g.pos.iter().zip(&g.mass) {
-                    for k in 0..3 {
-                        c[k] += mb * x[k] / m;
-                    }
-                }
-                c
-            }
+            None if zoom => weighted_centre(&|b| g.mass[b] * g.mass[b] / g.h[b].powi(3)),
+            None => weighted_centre(&|b| g.mass[b]),
         });
         let (w, h) = match (width, frame.periodic) {
             (Some(w), _) => (w, w),
             (None, Some(l)) => (l[ix], l[iy]),
             (None, None) => {
-                let half = g
-                    .pos
-                    .iter()
-                    .zip(&g.h)
-                    .map(|(x, &h)| {
-                        (x[ix] - centre[ix]).abs().max((x[iy] - centre[iy]).abs()) + SUPPORT * h
-                    })
+                let reach = |b: usize| {
+                    let x = g.pos[b];
+                    (x[ix] - centre[ix]).abs().max((x[iy] - centre[iy]).abs())
+                };
+                let all = (0..g.pos.len())
+                    .map(|b| reach(b) + SUPPORT * g.h[b])
                     .fold(0.0, f64::max);
-                let side = 2.04 * half.max(1e-30);
+                let mut side = 2.04 * all.max(1e-30);
+                if zoom {
+                    let half = mass_quantile(
+                        (0..g.pos.len()).map(|b| (reach(b), g.mass[b])).collect(),
+                        mass_fraction.max(0.0),
+                    );
+                    if half > 0.0 {
+                        side = side.min(2.0 * FRAME_MARGIN * half);
+                    }
+                }
                 (side, side)
             }
         };
@@ -223,6 +240,28 @@ impl View {
             ny,
         }
     }
+}
+
+/// The automatic window is this many times the half-side that holds the chosen fraction of
+/// the mass: a uniform sphere's 90% square (0.81 R) then shows the whole sphere.
+pub const FRAME_MARGIN: f64 = 1.25;
+
+/// Default fraction of the gas mass the automatic window is built around.
+pub const DEFAULT_MASS_FRACTION: f64 = 0.9;
+
+/// The smallest `d` such that the (distance, mass) pairs with distance <= d hold the
+/// fraction `f` of the mass.
+fn mass_quantile(mut pairs: Vec<(f64, f64)>, f: f64) -> f64 {
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let total: f64 = pairs.iter().map(|p| p.1).sum();
+    let mut acc = 0.0;
+    for (d, m) in &pairs {
+        acc += m;
+        if acc >= f * total {
+            return *d;
+        }
+    }
+    pairs.last().map_or(0.0, |p| p.0)
 }
 
 /// The line-of-sight integral and the slice integral of a kernel, tabulated once.
@@ -595,6 +634,8 @@ pub struct RenderOptions {
     pub mu: f64,
     /// Colour range (in the quantity's units, not its log); default from the data.
     pub range: Option<(f64, f64)>,
+    /// Fraction of the gas mass the automatic window is built around ([`View::default_for`]).
+    pub mass_fraction: f64,
 }
 
 /// The map in the quantity's units, its label and the title of the figure.
@@ -609,7 +650,35 @@ pub struct Picture {
 }
 
 pub fn picture(frame: &Frame, opts: &RenderOptions) -> Picture {
-    let view = View::default_for(frame, opts.axis, opts.centre, opts.width, opts.resolution);
+    let view = View::default_for(
+        frame,
+        opts.axis,
+        opts.centre,
+        opts.width,
+        opts.resolution,
+        opts.mass_fraction,
+    );
+    picture_in(frame, opts, view)
+}
+
+/// The time of a snapshot for titles: in yr, kyr, Myr or Gyr when its units are physical,
+/// in code units otherwise.
+pub fn time_label(frame: &Frame) -> String {
+    let u = &frame.units;
+    if physical_units(u) {
+        let units = jeans::units::Units::from_mass_length_time(u.mass_cgs, u.length_cgs, u.time_cgs);
+        let (name, cgs) = units.time_display_auto();
+        format!(
+            "t = {} {name}",
+            raster::format_number(frame.time * u.time_cgs / cgs)
+        )
+    } else {
+        format!("t = {}", raster::format_number(frame.time))
+    }
+}
+
+/// [`picture`] in a given window (an animation keeps one for all its frames).
+pub fn picture_in(frame: &Frame, opts: &RenderOptions, view: View) -> Picture {
     let kernel = ProjectedKernel::new(frame.kernel);
     let mut map = render_map(&frame.gas, &kernel, &view, opts.quantity, frame.periodic);
     let phys = physical_units(&frame.units);
@@ -651,8 +720,13 @@ pub fn picture(frame: &Frame, opts: &RenderOptions) -> Picture {
     };
     Picture {
         title: format!(
-            "{run}{name} {symbol}, t = {}{slice}",
-            raster::format_number(frame.time)
+            "{run}{name} {symbol}, {}{slice}{}",
+            time_label(frame),
+            match frame.sinks.len() {
+                0 => String::new(),
+                1 => ", 1 sink".to_owned(),
+                n => format!(", {n} sinks"),
+            }
         ),
         label: format!("log10 {symbol} [{unit}]"),
         map,
@@ -758,13 +832,37 @@ pub fn log_range(values: &[f64], range: Option<(f64, f64)>) -> Option<(f64, f64)
     }
 }
 
+/// Size of the labels and numbers, and the largest size of the title, in pixels per em.
+const TEXT: f32 = 12.0;
+const TITLE: f32 = 14.0;
+
+/// `s` at `TEXT` size with its line box's vertical middle at `y`; `anchor` 0 puts its left
+/// end at `x`, 0.5 its middle, 1 its right end.
+fn label(c: &mut Canvas, x: i64, y: i64, s: &str, anchor: f32) {
+    let w = font::width(s, TEXT);
+    let h = font::line_height(TEXT);
+    font::text(
+        c,
+        x - (anchor * w).round() as i64,
+        y - (h / 2.0).round() as i64,
+        s,
+        TEXT,
+        BLACK,
+    );
+}
+
 /// Draws the figure: the log-scaled map in viridis with the sinks marked, axes in
-/// `length_unit` with ticks and numbers, a colour bar with numbered ticks, and the title.
-/// Empty pixels and values below the range take the lowest colour.
+/// `length_unit` with ticks and numbers, a colour bar with numbered ticks, and the title
+/// (anti-aliased text; a long title is shrunk, then wrapped, and the figure grows downwards
+/// rather than cut it). Empty pixels and values below the range take the lowest colour.
 pub fn figure(p: &Picture, range: Option<(f64, f64)>) -> Canvas {
     let (nx, ny) = (p.map.nx, p.map.ny);
-    let (w, h) = figure_size(nx, ny);
-    let mut c = Canvas::new(w, h, WHITE);
+    let (w, h0) = figure_size(nx, ny);
+    let (tsize, lines) = font::fit(&p.title, TITLE, (w - 16) as f32);
+    let lh = font::line_height(tsize);
+    let title_h = (6.0 + lines.len() as f32 * lh + 4.0).ceil() as usize;
+    let top = TOP.max(title_h);
+    let mut c = Canvas::new(w, h0 + top - TOP, WHITE);
     let (lo, hi) = log_range(&p.map.values, range).unwrap_or((-1.0, 0.0));
     let colour = |v: f64| -> Rgb {
         if v > 0.0 {
@@ -773,7 +871,7 @@ pub fn figure(p: &Picture, range: Option<(f64, f64)>) -> Canvas {
             raster::viridis(0.0)
         }
     };
-    let (ox, oy) = (LEFT as i64, TOP as i64);
+    let (ox, oy) = (LEFT as i64, top as i64);
     for j in 0..ny {
         for i in 0..nx {
             c.set(ox + i as i64, oy + j as i64, colour(p.map.at(i, j)));
@@ -781,12 +879,17 @@ pub fn figure(p: &Picture, range: Option<(f64, f64)>) -> Canvas {
     }
     mark_sinks(&mut c, p, ox, oy);
     c.rect(ox - 1, oy - 1, nx as i64 + 2, ny as i64 + 2, BLACK);
-    // A title wider than the figure is broken into lines in the margin above the map
-    // (two fit; the map starts TOP pixels down).
-    let lines = raster::wrap_text(&p.title, 1, w - 16);
-    let first = if lines.len() > 1 { 4 } else { 10 };
+    // The title, centred in the room above the map.
+    let first = ((top as f32 - 2.0 - lines.len() as f32 * lh) / 2.0).max(2.0);
     for (k, line) in lines.iter().enumerate() {
-        c.text(8, first + 12 * k as i64, line, 1, BLACK);
+        font::text(
+            &mut c,
+            8,
+            (first + k as f32 * lh) as i64,
+            line,
+            tsize,
+            BLACK,
+        );
     }
     // Axes: horizontal along the bottom, vertical on the left, in code coordinates.
     let v = &p.view;
@@ -797,44 +900,19 @@ pub fn figure(p: &Picture, range: Option<(f64, f64)>) -> Canvas {
     for t in &xt {
         let px = ox + ((t - xlo) / v.width * nx as f64) as i64;
         c.fill_rect(px, oy + ny as i64, 1, 5, BLACK);
-        let s = raster::format_number(*t);
-        c.text(
-            px - (raster::text_width(&s, 1) / 2) as i64,
-            oy + ny as i64 + 8,
-            &s,
-            1,
-            BLACK,
-        );
+        label(&mut c, px, oy + ny as i64 + 14, &raster::format_tick(*t, &xt), 0.5);
     }
     let xl = format!("{} [{}]", names[ix], p.length_unit);
-    c.text(
-        ox + (nx / 2) as i64 - (raster::text_width(&xl, 1) / 2) as i64,
-        oy + ny as i64 + 22,
-        &xl,
-        1,
-        BLACK,
-    );
+    label(&mut c, ox + (nx / 2) as i64, oy + ny as i64 + 31, &xl, 0.5);
     let yt = raster::nice_ticks(ylo, ylo + v.height, (ny / 80).max(2));
     for t in &yt {
         let py = oy + ny as i64 - ((t - ylo) / v.height * ny as f64) as i64;
         c.fill_rect(ox - 6, py, 5, 1, BLACK);
-        let s = raster::format_number(*t);
-        c.text(
-            ox - 8 - raster::text_width(&s, 1) as i64,
-            py - 4,
-            &s,
-            1,
-            BLACK,
-        );
+        label(&mut c, ox - 9, py, &raster::format_tick(*t, &yt), 1.0);
     }
     let yl = format!("{} [{}]", names[iy], p.length_unit);
-    c.text_up(
-        8,
-        oy + (ny / 2) as i64 - (raster::text_width(&yl, 1) / 2) as i64,
-        &yl,
-        1,
-        BLACK,
-    );
+    let yw = font::width(&yl, TEXT) as i64;
+    font::text_up(&mut c, 6, oy + (ny as i64 - yw) / 2, &yl, TEXT, BLACK);
     // Colour bar under the image, as wide as the image (at least 200 pixels).
     let bw = nx.max(200) as i64;
     let by = oy + ny as i64 + BELOW_IMAGE as i64;
@@ -843,19 +921,13 @@ pub fn figure(p: &Picture, range: Option<(f64, f64)>) -> Canvas {
         c.fill_rect(ox + i, by, 1, BAR as i64, raster::viridis(t));
     }
     c.rect(ox - 1, by - 1, bw + 2, BAR as i64 + 2, BLACK);
-    for t in raster::nice_ticks(lo, hi, (bw as usize / 70).max(2)) {
+    let bt = raster::nice_ticks(lo, hi, (bw as usize / 70).max(2));
+    for t in &bt {
         let px = ox + ((t - lo) / (hi - lo) * bw as f64) as i64;
         c.fill_rect(px, by + BAR as i64, 1, 5, BLACK);
-        let s = raster::format_number(t);
-        c.text(
-            px - (raster::text_width(&s, 1) / 2) as i64,
-            by + BAR as i64 + 8,
-            &s,
-            1,
-            BLACK,
-        );
+        label(&mut c, px, by + BAR as i64 + 13, &raster::format_tick(*t, &bt), 0.5);
     }
-    c.text(ox, by + BAR as i64 + 24, &p.label, 1, BLACK);
+    label(&mut c, ox, by + BAR as i64 + 31, &p.label, 0.0);
     c
 }
 
@@ -864,6 +936,94 @@ pub fn render_file(snapshot: &Path, output: &Path, opts: &RenderOptions) -> Resu
     let frame = load_frame(snapshot)?;
     let pic = picture(&frame, opts);
     figure(&pic, opts.range).write_png(output)
+}
+
+/// The colour range (linear) shared by the frames of an animation: the largest value of
+/// any frame and [`log_range`]'s 4 decades below it.
+pub fn common_range(maps: &[&Map]) -> Option<(f64, f64)> {
+    let per: Vec<(f64, f64)> = maps
+        .iter()
+        .filter_map(|m| log_range(&m.values, None))
+        .collect();
+    let hi = per.iter().map(|r| r.1).fold(f64::NEG_INFINITY, f64::max);
+    let lo = per.iter().map(|r| r.0).fold(f64::INFINITY, f64::min);
+    (hi.is_finite() && lo.is_finite()).then(|| (10f64.powf(lo.max(hi - 4.0)), 10f64.powf(hi)))
+}
+
+/// An animation of `snapshots` (in the order given) written to `output` as an APNG, one
+/// frame per snapshot shown for `1 / fps` s, looping. Every frame has the same window (the
+/// automatic one of the last snapshot, where the structure has formed, unless `opts` gives
+/// one) and the same colour range ([`common_range`], unless `opts` gives one), so that
+/// nothing but the gas moves. The maps are kept in memory between the two passes (8 bytes
+/// a pixel a frame). `progress(k)` is called after each of the `2 n` steps.
+pub fn render_animation(
+    snapshots: &[std::path::PathBuf],
+    output: &Path,
+    opts: &RenderOptions,
+    fps: f64,
+    progress: &dyn Fn(u64),
+) -> Result<usize, String> {
+    let Some(last) = snapshots.last() else {
+        return Err("no snapshots to animate".into());
+    };
+    if !(fps.is_finite() && fps > 0.0) {
+        return Err(format!("frame rate {fps}: must be finite and > 0"));
+    }
+    let last = load_frame(last)?;
+    let view = View::default_for(
+        &last,
+        opts.axis,
+        opts.centre,
+        opts.width,
+        opts.resolution,
+        opts.mass_fraction,
+    );
+    let mut pics = Vec::with_capacity(snapshots.len());
+    for (k, path) in snapshots.iter().enumerate() {
+        let frame = if k + 1 == snapshots.len() {
+            last.clone()
+        } else {
+            load_frame(path)?
+        };
+        pics.push(picture_in(&frame, opts, view));
+        progress(k as u64 + 1);
+    }
+    let range = opts
+        .range
+        .or_else(|| common_range(&pics.iter().map(|p| &p.map).collect::<Vec<_>>()));
+    let canvases: Vec<Canvas> = pics
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            progress((snapshots.len() + k) as u64 + 1);
+            figure(p, range)
+        })
+        .collect();
+    // A title that wrapped in one frame only makes that frame taller: pad all to the largest.
+    let (w, h) = canvases.iter().fold((0, 0), |(w, h), c| {
+        (w.max(c.width), h.max(c.height))
+    });
+    let err = |e: png::EncodingError| format!("{}: cannot encode APNG: {e}", output.display());
+    let mut bytes = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut bytes, w as u32, h as u32);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.set_animated(canvases.len() as u32, 0).map_err(err)?;
+        // Delay as a fraction of a second, in milliseconds.
+        let ms = (1000.0 / fps).round().clamp(1.0, 65535.0) as u16;
+        enc.set_frame_delay(ms, 1000).map_err(err)?;
+        let mut wr = enc.write_header().map_err(err)?;
+        for c in &canvases {
+            let mut full = Canvas::new(w, h, WHITE);
+            full.blit(c, 0, 0);
+            let data: Vec<u8> = full.pixels.iter().flatten().copied().collect();
+            wr.write_image_data(&data).map_err(err)?;
+        }
+        wr.finish().map_err(err)?;
+    }
+    std::fs::write(output, bytes).map_err(|e| format!("cannot write {}: {e}", output.display()))?;
+    Ok(canvases.len())
 }
 
 #[cfg(test)]
@@ -1250,6 +1410,7 @@ mod tests {
             resolution: 100,
             mu: 2.33,
             range: None,
+            mass_fraction: DEFAULT_MASS_FRACTION,
         };
         let draw = |s: &Sinks, name: &str| {
             let path = dir.join(name);
@@ -1281,9 +1442,10 @@ mod tests {
             assert_eq!(at(&with, i, j), SINK_COLOUR, "({i}, {j})");
             assert_ne!(at(&without, i, j), SINK_COLOUR, "({i}, {j})");
         }
-        // Only the marker changed.
-        let changed = (0..with.pixels.len())
-            .filter(|&k| with.pixels[k] != without.pixels[k])
+        // Only the marker changed on the map (the title counts the sinks).
+        let changed = (0..100)
+            .flat_map(|j| (0..100).map(move |i| (i, j)))
+            .filter(|&(i, j)| at(&with, i, j) != at(&without, i, j))
             .count();
         let marker = with.pixels.iter().filter(|&&p| p == SINK_COLOUR).count();
         assert_eq!(changed, marker);

@@ -402,6 +402,7 @@ fn render_column_density(
         resolution: 400,
         mu: 2.33,
         range: None,
+        mass_fraction: jeans_io::render::DEFAULT_MASS_FRACTION,
     };
     figure(&picture(&frame, &opts), None).write_png(path)
 }
