@@ -120,8 +120,11 @@ fn range(values: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
     }
     if log {
         let (a, b) = (lo.log10(), hi.log10());
-        let pad = if b - a < 1e-9 { 0.5 } else { 0.1 };
-        return (10f64.powf(a - pad), 10f64.powf(b + pad));
+        // Less than a decade: out to whole decades, so that the axis has labelled ticks.
+        if b - a < 1.0 {
+            return (10f64.powf((a - 0.05).floor()), 10f64.powf((b + 0.05).ceil()));
+        }
+        return (10f64.powf(a - 0.1), 10f64.powf(b + 0.1));
     }
     let span = hi - lo;
     if span <= 1e-12 * hi.abs().max(lo.abs()) {
@@ -335,24 +338,5 @@ mod tests {
             .filter(|p| colour_distance(**p, [97, 184, 97]) < 12)
             .count();
         assert!(green > 1000, "{green}");
-    }
-}
-#[cfg(test)]
-mod scratch {
-    #[test]
-    #[ignore]
-    fn scratch_plot() {
-        crate::plot::plot_file(
-            std::path::Path::new("/tmp/pics/output/log.csv"),
-            std::path::Path::new("/tmp/pics/energy_new.png"),
-        )
-        .unwrap();
-        if let Ok(p) = std::env::var("SINKS") {
-            crate::plot::plot_file(
-                std::path::Path::new(&p),
-                std::path::Path::new("/tmp/pics/sinks_new.png"),
-            )
-            .unwrap();
-        }
     }
 }

@@ -1453,6 +1453,103 @@ mod tests {
         std::fs::remove_dir_all(&dir).ok();
     }
 
+    /// A centrally concentrated cloud (density ~ r^-2 out to r = 1, and a sparse envelope
+    /// out to r = 3): the automatic window is centred on the dense part, holds the densest
+    /// particles and the chosen mass fraction, and is much smaller than the whole-gas window
+    /// that mass fraction 1 gives.
+    #[test]
+    fn automatic_window_frames_the_dense_gas() {
+        let mut rng = jeans::ics::random::SplitMix64::new(3);
+        let mut gas = Gas::default();
+        let centre = [0.3, -0.2, 0.1];
+        for k in 0..4000 {
+            // r uniform in [0, 1] gives rho ~ r^-2 (equal mass per shell); the last 400
+            // particles form a thin envelope from 2 to 3.
+            let r = if k < 3600 {
+                rng.next_f64()
+            } else {
+                2.0 + rng.next_f64()
+            };
+            let (z, phi) = (2.0 * rng.next_f64() - 1.0, std::f64::consts::TAU * rng.next_f64());
+            let s = (1.0 - z * z).sqrt();
+            let x = [r * s * phi.cos(), r * s * phi.sin(), r * z];
+            gas.pos.push([0, 1, 2].map(|i| centre[i] + x[i]));
+            gas.mass.push(1.0 / 4000.0);
+            // h ~ (m / rho)^(1/3) ~ r^(2/3).
+            gas.h.push(0.05 * (r.max(0.02) / 0.1).powf(2.0 / 3.0));
+            gas.u.push(1.0);
+        }
+        let frame = Frame {
+            gas,
+            sinks: vec![],
+            time: 0.0,
+            periodic: None,
+            kernel: KernelKind::WendlandC2,
+            units: CODE_UNITS,
+            gamma: 5.0 / 3.0,
+            run_name: String::new(),
+            eos: None,
+        };
+        let auto = View::default_for(&frame, 2, None, None, 100, DEFAULT_MASS_FRACTION);
+        let all = View::default_for(&frame, 2, None, None, 100, 1.0);
+        assert!(auto.width < 0.5 * all.width, "{} vs {}", auto.width, all.width);
+        for k in 0..2 {
+            assert!((auto.centre[k] - centre[k]).abs() < 0.05, "{:?}", auto.centre);
+        }
+        // The 100 densest (smallest h) particles are all inside, and 90% of the mass.
+        let mut order: Vec<usize> = (0..4000).collect();
+        order.sort_by(|&a, &b| frame.gas.h[a].total_cmp(&frame.gas.h[b]));
+        assert!(order[..100]
+            .iter()
+            .all(|&b| map_pixel(&auto, frame.gas.pos[b]).is_some()));
+        let inside = (0..4000)
+            .filter(|&b| map_pixel(&auto, frame.gas.pos[b]).is_some())
+            .count();
+        assert!(inside >= 3600, "{inside}");
+        // Given by hand, the window is what was asked for.
+        let hand = View::default_for(&frame, 2, Some([0.0; 3]), Some(5.0), 100, 0.9);
+        assert_eq!((hand.centre, hand.width), ([0.0; 3], 5.0));
+    }
+
+    /// A title far longer than the figure is wrapped above the map and nothing of it is
+    /// cut: the figure grows, the title's ink stays inside the margin above the map, and the
+    /// map is drawn whole below it.
+    #[test]
+    fn long_title_is_not_cut_off() {
+        let gas = one_particle(0.3, [0.0; 3]);
+        let view = square_view(64, 1.0, [0.0; 3]);
+        let map = render_map(
+            &gas,
+            &ProjectedKernel::new(KernelKind::WendlandC2),
+            &view,
+            Quantity::ColumnDensity,
+            None,
+        );
+        let mut pic = Picture {
+            map,
+            view,
+            sinks: vec![],
+            label: "log10 Σ [code units]".into(),
+            title: "short".into(),
+            length_unit: "code length".into(),
+        };
+        let short = figure(&pic, None);
+        assert_eq!((short.width, short.height), figure_size(64, 64));
+        pic.title = "a very long title that names the run, the quantity, the time in kyr,                      the line of sight, the number of sinks and more besides, twice over:                      a very long title that names the run, the quantity and the time"
+            .into();
+        assert!(font::width(&pic.title, TITLE) > 2.0 * short.width as f32);
+        let long = figure(&pic, None);
+        assert_eq!(long.width, short.width);
+        assert!(long.height > short.height);
+        let extra = long.height - short.height;
+        // The map (its top-left pixel) moved down by the extra room, unchanged.
+        assert_eq!(long.get(LEFT, TOP + extra), short.get(LEFT, TOP));
+        // Ink in the title rows reaches neither the right edge nor the map's frame.
+        let ink = |x: usize, y: usize| long.get(x, y) != WHITE;
+        assert!((0..TOP + extra - 2).all(|y| !ink(long.width - 1, y) && !ink(0, y)));
+        assert!((0..long.width).any(|x| ink(x, TOP + extra - 8)) || (0..long.width).any(|x| ink(x, 10)));
+    }
+
     /// Molecular gas at 10 K (mu = 2.33) has the isothermal sound speed
     /// c_s = sqrt(k T / (mu m_H)) = 0.1882 km/s; a monatomic (gamma = 5/3) gas with
     /// u = 3/2 c_s^2 in km/s units must read back as 10 K (1e-3: the four digits of c_s).
