@@ -108,6 +108,90 @@ fn render_each_quantity_and_axis() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// The output folder as an animation: one APNG frame per snapshot, each of the figure's
+/// size; two snapshots named one by one give two frames.
+#[test]
+fn render_a_folder_as_an_animation() {
+    let out = collapse_output();
+    let dir = scratch("animation");
+    let png = dir.join("anim.png");
+    jeans_ok(&[
+        "render",
+        out.to_str().unwrap(),
+        "-o",
+        png.to_str().unwrap(),
+        "--resolution",
+        "80",
+    ]);
+    let snapshots = std::fs::read_dir(out)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "hdf5")
+        })
+        .count();
+    assert!(snapshots >= 2, "{snapshots}");
+    let frames = |path: &Path| {
+        let bytes = std::fs::read(path).unwrap();
+        let mut reader = png::Decoder::new(std::io::Cursor::new(bytes))
+            .read_info()
+            .unwrap();
+        let n = reader.info().animation_control().unwrap().num_frames;
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let mut sizes = Vec::new();
+        for _ in 0..n {
+            let f = reader.next_frame(&mut buf).unwrap();
+            sizes.push((f.width as usize, f.height as usize));
+        }
+        (n as usize, sizes)
+    };
+    let (n, sizes) = frames(&png);
+    assert_eq!(n, snapshots);
+    assert!(sizes
+        .iter()
+        .all(|s| *s == jeans_io::render::figure_size(80, 80)));
+    let two = dir.join("two.png");
+    jeans_ok(&[
+        "render",
+        out.join("snapshot_0000.hdf5").to_str().unwrap(),
+        out.join("snapshot_0001.hdf5").to_str().unwrap(),
+        "-o",
+        two.to_str().unwrap(),
+        "--resolution",
+        "40",
+    ]);
+    assert_eq!(frames(&two).0, 2);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// `jeans plot` on a sinks.csv draws the sink figure.
+#[test]
+fn plot_a_sinks_csv() {
+    let dir = scratch("sinkplot");
+    let csv = write_file(
+        &dir,
+        "sinks.csv",
+        "time,id,mass,x,y,z,vx,vy,vz,spin_x,spin_y,spin_z,accreted_mass,formation_time,accretion_rate\n\
+         1e0,5,1e-2,0,0,0,0,0,0,0,0,0,0,1,0\n\
+         2e0,5,3e-2,0,0,0,0,0,0,0,0,0,2e-2,1,2e-2\n\
+         2e0,9,1e-3,0,0,0,0,0,0,0,0,0,0,2,0\n",
+    );
+    let png = dir.join("sinks.png");
+    jeans_ok(&[
+        "plot",
+        csv.to_str().unwrap(),
+        "-o",
+        png.to_str().unwrap(),
+    ]);
+    let (w, h, rgb) = decode(&png);
+    assert_eq!((w, h), jeans_io::sinkplot::figure_size());
+    assert!(colours(&rgb) > 20);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// The same picture bytes with 1 and 2 threads.
 #[test]
 fn render_is_thread_count_independent() {
@@ -250,6 +334,26 @@ fn bad_inputs_give_one_clear_error() {
     fails_with(
         &["plot", missing.to_str().unwrap(), "-o", png],
         &["missing.hdf5"],
+    );
+    // An empty folder, and a sinks.csv without the columns the plot needs.
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    fails_with(
+        &["render", empty.to_str().unwrap(), "-o", png],
+        &["empty", "no snapshots"],
+    );
+    let sinks = write_file(&dir, "sinks.csv", "time,id,x\n0,1,0\n");
+    fails_with(
+        &["plot", sinks.to_str().unwrap(), "-o", png],
+        &["sinks.csv:1: the header has no column \"mass\""],
+    );
+    fails_with(
+        &["render", snap, snap, "-o", dir.join("a.gif").to_str().unwrap()],
+        &["a.gif", ".png"],
+    );
+    fails_with(
+        &["render", snap, "-o", png, "--mass-fraction", "0"],
+        &["--mass-fraction"],
     );
     assert!(!Path::new(png).exists());
     std::fs::remove_dir_all(&dir).ok();
