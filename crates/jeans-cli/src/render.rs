@@ -32,7 +32,10 @@ fn animation_frames(inputs: &[PathBuf]) -> Result<Option<Vec<PathBuf>>, String> 
                 .collect();
             files.sort();
             if files.is_empty() {
-                return Err(format!("{}: no snapshots (*.hdf5) in this folder", p.display()));
+                return Err(format!(
+                    "{}: no snapshots (*.hdf5) in this folder",
+                    p.display()
+                ));
             }
             out.extend(files);
         } else {
@@ -86,7 +89,9 @@ pub fn render(
         }
     };
     if !(mass_fraction > 0.0 && mass_fraction <= 1.0) {
-        return Err(format!("--mass-fraction {mass_fraction}: must be in (0, 1]"));
+        return Err(format!(
+            "--mass-fraction {mass_fraction}: must be in (0, 1]"
+        ));
     }
     if !(fps.is_finite() && fps > 0.0 && fps <= 1000.0) {
         return Err(format!("--fps {fps}: must be in (0, 1000]"));

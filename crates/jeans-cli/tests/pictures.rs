@@ -180,12 +180,7 @@ fn plot_a_sinks_csv() {
          2e0,9,1e-3,0,0,0,0,0,0,0,0,0,0,2,0\n",
     );
     let png = dir.join("sinks.png");
-    jeans_ok(&[
-        "plot",
-        csv.to_str().unwrap(),
-        "-o",
-        png.to_str().unwrap(),
-    ]);
+    jeans_ok(&["plot", csv.to_str().unwrap(), "-o", png.to_str().unwrap()]);
     let (w, h, rgb) = decode(&png);
     assert_eq!((w, h), jeans_io::sinkplot::figure_size());
     assert!(colours(&rgb) > 20);
@@ -348,7 +343,13 @@ fn bad_inputs_give_one_clear_error() {
         &["sinks.csv:1: the header has no column \"mass\""],
     );
     fails_with(
-        &["render", snap, snap, "-o", dir.join("a.gif").to_str().unwrap()],
+        &[
+            "render",
+            snap,
+            snap,
+            "-o",
+            dir.join("a.gif").to_str().unwrap(),
+        ],
         &["a.gif", ".png"],
     );
     fails_with(

@@ -51,7 +51,13 @@ pub struct Panel {
 pub const LEGEND_W: u32 = 190;
 
 /// Draws `panels` on a `cols`-wide grid under `title` into a `w x h` figure.
-pub fn figure(w: u32, h: u32, title: &str, panels: &[Panel], cols: usize) -> Result<Canvas, String> {
+pub fn figure(
+    w: u32,
+    h: u32,
+    title: &str,
+    panels: &[Panel],
+    cols: usize,
+) -> Result<Canvas, String> {
     font::register_with_plotters();
     let (sw, sh) = (w * SS, h * SS);
     let mut buf = vec![255u8; (sw * sh * 3) as usize];
@@ -75,7 +81,14 @@ pub fn figure(w: u32, h: u32, title: &str, panels: &[Panel], cols: usize) -> Res
     let lh = font::line_height(tsize);
     for (k, l) in tlines.iter().enumerate() {
         let x = ((w as f32 - font::width(l, tsize)) / 2.0).max(4.0);
-        font::text(&mut c, x as i64, (6.0 + k as f32 * lh) as i64, l, tsize, BLACK);
+        font::text(
+            &mut c,
+            x as i64,
+            (6.0 + k as f32 * lh) as i64,
+            l,
+            tsize,
+            BLACK,
+        );
     }
     Ok(c)
 }
@@ -122,7 +135,8 @@ fn range(values: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
         let (a, b) = (lo.log10(), hi.log10());
         // Less than a decade: out to whole decades, so that the axis has labelled ticks.
         if b - a < 1.0 {
-            return (10f64.powf((a - 0.05).floor()), 10f64.powf((b + 0.05).ceil()));
+            let (a, b) = ((a - 0.05).floor(), (b + 0.05).ceil());
+            return (0.9 * 10f64.powf(a), 1.1 * 10f64.powf(b));
         }
         return (10f64.powf(a - 0.1), 10f64.powf(b + 0.1));
     }
@@ -200,19 +214,27 @@ fn draw_panel(area: &DrawingArea<BitMapBackend, Shift>, p: &Panel) -> Result<(),
                 let style = rgb(b.colour).mix(0.75).filled();
                 let base = if p.log_y { ylo } else { 0.0 };
                 chart
-                    .draw_series(b.edges.windows(2).zip(&b.heights).filter(|(_, h)| **h > base).map(
-                        |(e, h)| Rectangle::new([(e[0], base), (e[1], *h)], style),
-                    ))
+                    .draw_series(
+                        b.edges
+                            .windows(2)
+                            .zip(&b.heights)
+                            .filter(|(_, h)| **h > base)
+                            .map(|(e, h)| Rectangle::new([(e[0], base), (e[1], *h)], style)),
+                    )
                     .map_err(|e| err(&e))?;
                 chart
-                    .draw_series(b.edges.windows(2).zip(&b.heights).filter(|(_, h)| **h > base).map(
-                        |(e, h)| {
-                            Rectangle::new(
-                                [(e[0], base), (e[1], *h)],
-                                BLACK_RGB.stroke_width(s as u32),
-                            )
-                        },
-                    ))
+                    .draw_series(
+                        b.edges
+                            .windows(2)
+                            .zip(&b.heights)
+                            .filter(|(_, h)| **h > base)
+                            .map(|(e, h)| {
+                                Rectangle::new(
+                                    [(e[0], base), (e[1], *h)],
+                                    BLACK_RGB.stroke_width(s as u32),
+                                )
+                            }),
+                    )
                     .map_err(|e| err(&e))?;
             }
             for l in &p.lines {
@@ -224,7 +246,10 @@ fn draw_panel(area: &DrawingArea<BitMapBackend, Shift>, p: &Panel) -> Result<(),
                 if l.dots || pts.len() == 1 {
                     let r = ((l.width + 1.5) * SS as f64) as i32;
                     chart
-                        .draw_series(pts.iter().map(|&q| Circle::new(q, r, rgb(l.colour).filled())))
+                        .draw_series(
+                            pts.iter()
+                                .map(|&q| Circle::new(q, r, rgb(l.colour).filled())),
+                        )
                         .map_err(|e| err(&e))?;
                 }
             }
@@ -254,16 +279,24 @@ fn draw_legend(area: &DrawingArea<BitMapBackend, Shift>, p: &Panel) -> Result<()
             rgb(b.colour).mix(0.75).filled(),
         ))
         .map_err(|e| err(&e))?;
-        area.draw(&Text::new(b.name.clone(), (34 * s, y - 8 * s), font.clone()))
-            .map_err(|e| err(&e))?;
+        area.draw(&Text::new(
+            b.name.clone(),
+            (34 * s, y - 8 * s),
+            font.clone(),
+        ))
+        .map_err(|e| err(&e))?;
         y += step;
     }
     for l in p.lines.iter().filter(|l| !l.name.is_empty()) {
         let style = rgb(l.colour).stroke_width((l.width.max(1.5) * SS as f64).round() as u32);
         area.draw(&PathElement::new(vec![(6 * s, y), (28 * s, y)], style))
             .map_err(|e| err(&e))?;
-        area.draw(&Text::new(l.name.clone(), (34 * s, y - 8 * s), font.clone()))
-            .map_err(|e| err(&e))?;
+        area.draw(&Text::new(
+            l.name.clone(),
+            (34 * s, y - 8 * s),
+            font.clone(),
+        ))
+        .map_err(|e| err(&e))?;
         y += step;
     }
     if let Some(n) = &p.note {
@@ -302,7 +335,10 @@ mod tests {
                 title: "lines".into(),
                 xlabel: "x".into(),
                 ylabel: "y".into(),
-                lines: vec![line("a", [31, 119, 180], 1.0), line("b", [214, 39, 40], 0.3)],
+                lines: vec![
+                    line("a", [31, 119, 180], 1.0),
+                    line("b", [214, 39, 40], 0.3),
+                ],
                 log_y: true,
                 ..Default::default()
             },
@@ -321,7 +357,11 @@ mod tests {
         let c = figure(900, 360, "test", &panels, 2).unwrap();
         assert_eq!((c.width, c.height), (900, 360));
         for want in [[31, 119, 180], [214, 39, 40]] {
-            let near = c.pixels.iter().filter(|p| colour_distance(**p, want) < 30).count();
+            let near = c
+                .pixels
+                .iter()
+                .filter(|p| colour_distance(**p, want) < 30)
+                .count();
             assert!(near > 200, "{want:?}: {near}");
         }
         // Mid-tones between red and white: the edges are smoothed.

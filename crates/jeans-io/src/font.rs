@@ -20,11 +20,8 @@ pub fn register_with_plotters() {
     static DONE: OnceLock<()> = OnceLock::new();
     DONE.get_or_init(|| {
         // The bytes are ours and parse (tested), so this cannot fail.
-        let _ = plotters::style::register_font(
-            "sans-serif",
-            plotters::style::FontStyle::Normal,
-            SANS,
-        );
+        let _ =
+            plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, SANS);
     });
 }
 
@@ -98,12 +95,7 @@ pub fn text_up(c: &mut Canvas, x: i64, y: i64, s: &str, size: f32, colour: Rgb) 
     for j in 0..h {
         for i in 0..w {
             // Mask pixel (i, j) goes to column j, row w - 1 - i of the turned box.
-            c.blend(
-                x + j as i64,
-                y + (w - 1 - i) as i64,
-                colour,
-                m[j * w + i],
-            );
+            c.blend(x + j as i64, y + (w - 1 - i) as i64, colour, m[j * w + i]);
         }
     }
 }

@@ -14,8 +14,8 @@
 //! Each row band of the image sums its particles in index order, so the bytes do not depend
 //! on the number of threads.
 
-use crate::hdf5_snapshot::{read_snapshot, DatasetValues, UnitSystem};
 use crate::font;
+use crate::hdf5_snapshot::{read_snapshot, DatasetValues, UnitSystem};
 use crate::raster::{self, Canvas, Rgb, BLACK, WHITE};
 use crate::snapshot::{particles_from_snapshot, CODE_UNITS};
 use jeans::kernel::{Kernel, KernelKind, SUPPORT};
@@ -666,7 +666,8 @@ pub fn picture(frame: &Frame, opts: &RenderOptions) -> Picture {
 pub fn time_label(frame: &Frame) -> String {
     let u = &frame.units;
     if physical_units(u) {
-        let units = jeans::units::Units::from_mass_length_time(u.mass_cgs, u.length_cgs, u.time_cgs);
+        let units =
+            jeans::units::Units::from_mass_length_time(u.mass_cgs, u.length_cgs, u.time_cgs);
         let (name, cgs) = units.time_display_auto();
         format!(
             "t = {} {name}",
@@ -900,7 +901,13 @@ pub fn figure(p: &Picture, range: Option<(f64, f64)>) -> Canvas {
     for t in &xt {
         let px = ox + ((t - xlo) / v.width * nx as f64) as i64;
         c.fill_rect(px, oy + ny as i64, 1, 5, BLACK);
-        label(&mut c, px, oy + ny as i64 + 14, &raster::format_tick(*t, &xt), 0.5);
+        label(
+            &mut c,
+            px,
+            oy + ny as i64 + 14,
+            &raster::format_tick(*t, &xt),
+            0.5,
+        );
     }
     let xl = format!("{} [{}]", names[ix], p.length_unit);
     label(&mut c, ox + (nx / 2) as i64, oy + ny as i64 + 31, &xl, 0.5);
@@ -925,7 +932,13 @@ pub fn figure(p: &Picture, range: Option<(f64, f64)>) -> Canvas {
     for t in &bt {
         let px = ox + ((t - lo) / (hi - lo) * bw as f64) as i64;
         c.fill_rect(px, by + BAR as i64, 1, 5, BLACK);
-        label(&mut c, px, by + BAR as i64 + 13, &raster::format_tick(*t, &bt), 0.5);
+        label(
+            &mut c,
+            px,
+            by + BAR as i64 + 13,
+            &raster::format_tick(*t, &bt),
+            0.5,
+        );
     }
     label(&mut c, ox, by + BAR as i64 + 31, &p.label, 0.0);
     c
@@ -1000,9 +1013,9 @@ pub fn render_animation(
         })
         .collect();
     // A title that wrapped in one frame only makes that frame taller: pad all to the largest.
-    let (w, h) = canvases.iter().fold((0, 0), |(w, h), c| {
-        (w.max(c.width), h.max(c.height))
-    });
+    let (w, h) = canvases
+        .iter()
+        .fold((0, 0), |(w, h), c| (w.max(c.width), h.max(c.height)));
     let err = |e: png::EncodingError| format!("{}: cannot encode APNG: {e}", output.display());
     let mut bytes = Vec::new();
     {
@@ -1470,7 +1483,10 @@ mod tests {
             } else {
                 2.0 + rng.next_f64()
             };
-            let (z, phi) = (2.0 * rng.next_f64() - 1.0, std::f64::consts::TAU * rng.next_f64());
+            let (z, phi) = (
+                2.0 * rng.next_f64() - 1.0,
+                std::f64::consts::TAU * rng.next_f64(),
+            );
             let s = (1.0 - z * z).sqrt();
             let x = [r * s * phi.cos(), r * s * phi.sin(), r * z];
             gas.pos.push([0, 1, 2].map(|i| centre[i] + x[i]));
@@ -1492,9 +1508,18 @@ mod tests {
         };
         let auto = View::default_for(&frame, 2, None, None, 100, DEFAULT_MASS_FRACTION);
         let all = View::default_for(&frame, 2, None, None, 100, 1.0);
-        assert!(auto.width < 0.5 * all.width, "{} vs {}", auto.width, all.width);
+        assert!(
+            auto.width < 0.5 * all.width,
+            "{} vs {}",
+            auto.width,
+            all.width
+        );
         for k in 0..2 {
-            assert!((auto.centre[k] - centre[k]).abs() < 0.05, "{:?}", auto.centre);
+            assert!(
+                (auto.centre[k] - centre[k]).abs() < 0.05,
+                "{:?}",
+                auto.centre
+            );
         }
         // The 100 densest (smallest h) particles are all inside, and 90% of the mass.
         let mut order: Vec<usize> = (0..4000).collect();
@@ -1547,7 +1572,9 @@ mod tests {
         // Ink in the title rows reaches neither the right edge nor the map's frame.
         let ink = |x: usize, y: usize| long.get(x, y) != WHITE;
         assert!((0..TOP + extra - 2).all(|y| !ink(long.width - 1, y) && !ink(0, y)));
-        assert!((0..long.width).any(|x| ink(x, TOP + extra - 8)) || (0..long.width).any(|x| ink(x, 10)));
+        assert!(
+            (0..long.width).any(|x| ink(x, TOP + extra - 8)) || (0..long.width).any(|x| ink(x, 10))
+        );
     }
 
     /// Molecular gas at 10 K (mu = 2.33) has the isothermal sound speed

@@ -72,7 +72,10 @@ impl SinkHistory {
 
 /// Parses sinks.csv text; `name` is the file named in errors (line, column number and name).
 pub fn parse_sinks(text: &str, name: &str) -> Result<SinkHistory, String> {
-    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty());
     let Some((h, header)) = lines.next() else {
         return Err(format!(
             "{name}: empty file: expected a header line naming the columns {}",
@@ -197,7 +200,11 @@ fn colour(k: usize) -> Rgb {
 
 /// Log-mass bins of 1/4 decade holding `masses` (positive ones): (edges, counts).
 pub fn mass_function(masses: &[f64]) -> (Vec<f64>, Vec<f64>) {
-    let logs: Vec<f64> = masses.iter().filter(|m| **m > 0.0).map(|m| m.log10()).collect();
+    let logs: Vec<f64> = masses
+        .iter()
+        .filter(|m| **m > 0.0)
+        .map(|m| m.log10())
+        .collect();
     if logs.is_empty() {
         return (vec![], vec![]);
     }
@@ -391,7 +398,10 @@ mod tests {
         assert_eq!(counts.len(), 5);
         assert_eq!((counts[0], counts[4]), (1.0, 1.0));
         assert!(is_sinks_csv(Path::new("x.csv"), CSV));
-        assert!(!is_sinks_csv(Path::new("log.csv"), "step,time,kinetic,id,mass\n"));
+        assert!(!is_sinks_csv(
+            Path::new("log.csv"),
+            "step,time,kinetic,id,mass\n"
+        ));
     }
 
     /// The figure has its size, a line per sink in its colour and the total in red, and the
@@ -431,7 +441,9 @@ mod tests {
         let e = parse_sinks(&bad, "sinks.csv").unwrap_err();
         assert!(e.contains("sinks.csv:7: column 3 (mass)"), "{e}");
         let header = CSV.lines().next().unwrap();
-        assert!(parse_sinks(header, "s.csv").unwrap_err().contains("no data rows"));
+        assert!(parse_sinks(header, "s.csv")
+            .unwrap_err()
+            .contains("no data rows"));
         assert!(parse_sinks("", "s.csv").unwrap_err().contains("empty file"));
     }
 }
