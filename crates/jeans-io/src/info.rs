@@ -129,7 +129,18 @@ pub fn summary(path: &Path) -> Result<String, String> {
         );
     }
     describe(&mut s, "collisionless (PartType1)", coll, None, false);
-    describe_sinks(&mut s, &read.sinks);
+    let scale = phys.as_ref().map(|p| {
+        let u = &snap.units;
+        (
+            p,
+            [
+                u.mass_cgs / p.mass.1,
+                u.length_cgs / p.length.1,
+                u.time_cgs / p.time.1,
+            ],
+        )
+    });
+    describe_sinks(&mut s, &read.sinks, scale);
     Ok(s)
 }
 
@@ -177,38 +188,57 @@ impl Physical {
 const SINK_ROWS: usize = 20;
 
 /// Count, total mass and one row per sink (at most [`SINK_ROWS`], in file order, which is
-/// ID order for Jeans's snapshots).
-fn describe_sinks(s: &mut String, sinks: &Sinks) {
+/// ID order for Jeans's snapshots); with physical units, masses, positions and times in the
+/// run's named units (`scale`: code value to those units, for mass, length and time).
+fn describe_sinks(s: &mut String, sinks: &Sinks, scale: Option<(&Physical, [f64; 3])>) {
     if sinks.is_empty() {
         return;
     }
+    let (m, l, t) = match scale {
+        Some((_, k)) => (k[0], k[1], k[2]),
+        None => (1.0, 1.0, 1.0),
+    };
+    let unit = |i: usize| match scale {
+        Some((p, _)) => format!(" [{}]", [&p.mass.0, &p.length.0, &p.time.0][i]),
+        None => String::new(),
+    };
     let _ = writeln!(s, "sinks (PartType3):");
     let _ = writeln!(s, "  number: {}", sinks.len());
-    let _ = writeln!(s, "  total mass: {}", num(sinks.mass.iter().sum()));
     let _ = writeln!(
         s,
-        "  total accreted mass: {}",
-        num(sinks.accreted_mass.iter().sum())
+        "  total mass{}: {}",
+        unit(0),
+        num(sinks.mass.iter().sum::<f64>() * m)
     );
     let _ = writeln!(
         s,
-        "  {:>8}  {:>12}  {:>34}  {:>12}  {:>12}",
-        "id", "mass", "position", "accreted", "formed at"
+        "  total accreted mass{}: {}",
+        unit(0),
+        num(sinks.accreted_mass.iter().sum::<f64>() * m)
+    );
+    let _ = writeln!(
+        s,
+        "  {:>8}  {:>12}  {:>36}  {:>16}  {:>16}",
+        "id",
+        format!("mass{}", unit(0)),
+        format!("position{}", unit(1)),
+        format!("accreted{}", unit(0)),
+        format!("formed at{}", unit(2))
     );
     for i in 0..sinks.len().min(SINK_ROWS) {
         let _ = writeln!(
             s,
-            "  {:>8}  {:>12}  {:>34}  {:>12}  {:>12}",
+            "  {:>8}  {:>12}  {:>36}  {:>16}  {:>16}",
             sinks.id[i],
-            short(sinks.mass[i]),
+            short(sinks.mass[i] * m),
             format!(
                 "[{}, {}, {}]",
-                short(sinks.pos[i][0]),
-                short(sinks.pos[i][1]),
-                short(sinks.pos[i][2])
+                short(sinks.pos[i][0] * l),
+                short(sinks.pos[i][1] * l),
+                short(sinks.pos[i][2] * l)
             ),
-            short(sinks.accreted_mass[i]),
-            short(sinks.formation_time[i])
+            short(sinks.accreted_mass[i] * m),
+            short(sinks.formation_time[i] * t)
         );
     }
     if sinks.len() > SINK_ROWS {
