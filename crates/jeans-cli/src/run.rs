@@ -610,6 +610,8 @@ fn drive(
         if sim.synchronised() {
             log.write(&sim, sim.time - logged_time, steps_wall)?;
             (logged_time, steps_wall) = (sim.time, 0.0);
+        } else {
+            log.write_sinks_between(&sim, interval / crate::sinklog::ROWS_PER_SNAPSHOT)?;
         }
         if info.density.unconverged > 0 {
             bar.suspend(|| {
@@ -971,6 +973,29 @@ impl Log {
         // Every row reaches the file at once: `tail -f` follows the run, and a killed run
         // loses no row (a resumed one cuts them back to its checkpoint).
         self.flush()
+    }
+
+    /// Sink rows between log rows (a tick inside a cycle, where the sinks are synchronised):
+    /// when the latest row is at least `gap` old.
+    fn write_sinks_between(&mut self, sim: &Simulation, gap: f64) -> Result<(), String> {
+        if sim.sinks.is_empty() {
+            return Ok(());
+        }
+        let due = match self.sinks.as_ref().and_then(SinkCsv::last_time) {
+            Some(t) => sim.time - t >= gap,
+            None => true,
+        };
+        if !due {
+            return Ok(());
+        }
+        if self.sinks.is_none() {
+            let dir = self.path.parent().unwrap_or(Path::new("."));
+            self.sinks = Some(SinkCsv::create(dir)?);
+        }
+        match self.sinks.as_mut() {
+            Some(s) => s.write(sim.time, &sim.sinks),
+            None => Ok(()),
+        }
     }
 
     fn flush(&mut self) -> Result<(), String> {

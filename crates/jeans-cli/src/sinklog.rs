@@ -1,7 +1,10 @@
-//! `sinks.csv`: one row per sink at each row of `log.csv` that has sinks (time, ID, mass,
-//! position, velocity, spin, accreted mass, formation time, and the accretion rate since the
-//! sink's previous row), exact to the last bit (`{:e}`) so that a resumed run, which reads the
-//! last rows back, writes the same file as one that never stopped.
+//! `sinks.csv`: one row per sink at each row of `log.csv` that has sinks, and between them
+//! (individual time steps: the sinks step on the finest bin, so they are synchronised at every
+//! tick) at ticks at least [`ROWS_PER_SNAPSHOT`]th of a snapshot interval apart, so that
+//! the accretion history is resolved when a cycle spans a whole snapshot interval. Columns:
+//! time, ID, mass, position, velocity, spin, accreted mass, formation time, and the accretion
+//! rate since the sink's previous row, exact to the last bit (`{:e}`) so that a resumed run,
+//! which reads the last rows back, writes the same file as one that never stopped.
 
 use jeans::sinks::Sinks;
 use std::collections::BTreeMap;
@@ -10,6 +13,9 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 pub const SINKS_CSV: &str = "sinks.csv";
+
+/// Rows (at most, between `log.csv`'s rows) per snapshot interval.
+pub const ROWS_PER_SNAPSHOT: f64 = 50.0;
 
 const HEADER: &str =
     "time,id,mass,x,y,z,vx,vy,vz,spin_x,spin_y,spin_z,accreted_mass,formation_time,accretion_rate";
@@ -62,6 +68,11 @@ impl SinkCsv {
             last.insert(id, (t, m));
         }
         Ok(SinkCsv { file, path, last })
+    }
+
+    /// The time of the latest row (None before the first).
+    pub fn last_time(&self) -> Option<f64> {
+        self.last.values().map(|&(t, _)| t).reduce(f64::max)
     }
 
     /// A row per sink at `time`, in ID order.

@@ -392,6 +392,21 @@ fn resumes_with_sinks(name: &str, time_extra: &str) {
     let ck = read_checkpoint(&full.join(CHECKPOINT_FILE)).unwrap();
     assert!(ck.sinks.len() >= 2, "{} sinks at the end", ck.sinks.len());
     let sinks_csv = |d: &Path| std::fs::read_to_string(d.join("sinks.csv")).unwrap();
+    if !time_extra.is_empty() {
+        // Individual time steps: rows between log.csv's, at ticks inside the cycles.
+        let first = |t: &str| -> Vec<String> {
+            t.lines()
+                .skip(1)
+                .map(|l| l.split(',').next().unwrap().to_owned())
+                .collect()
+        };
+        let logged = first(&std::fs::read_to_string(full.join("log.csv")).unwrap());
+        let between = first(&sinks_csv(&full))
+            .into_iter()
+            .filter(|t| !logged.iter().any(|l| l == t))
+            .count();
+        assert!(between > 0, "no sinks.csv row between log.csv's rows");
+    }
     for stop in [40, ck.step - 3] {
         let short = write_file(
             &dir,
