@@ -659,7 +659,7 @@ fn drive(
                 "jeans: {} received: stopped after step {} at t = {}, checkpoint written to {}; continue with `jeans run --resume {}`",
                 crate::restart::signal_name(sig),
                 sim.step,
-                sim.time,
+                time_text(params, sim.time),
                 out_dir.join(CHECKPOINT_FILE).display(),
                 out_dir.display()
             );
