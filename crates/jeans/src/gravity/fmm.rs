@@ -88,17 +88,17 @@ pub struct GravityResult {
 }
 
 /// Per-node data of the upward pass (read-only during the walk).
-struct Upward {
+pub(super) struct Upward {
     /// Expansion centre, radii, mass and softening support of each node.
-    geom: Vec<Geom>,
+    pub(super) geom: Vec<Geom>,
     /// Each node's position among the nodes the walk visits (`u32::MAX` below the gravity
     /// leaves): the multipoles are stored densely by it, so that the walk's reads stay in
     /// fewer cache lines and pages.
-    slot: Vec<u32>,
+    pub(super) slot: Vec<u32>,
     /// The multipoles in the reduced form the M2L uses ([`Tables::reduce_multipoles`]), in
     /// the compact layout ([`Tables::compact`]: `(p + 1)^2` per node instead of
     /// `(p + 1)(p + 2)(p + 3)/6`), by slot.
-    reduced: Vec<f64>,
+    pub(super) reduced: Vec<f64>,
     /// Visited nodes in each visited node's subtree (pre-order: the subtree of i holds
     /// slots `slot[i]..slot[i] + nsub[i]`).
     nsub: Vec<u32>,
@@ -110,14 +110,14 @@ struct Upward {
 /// walk reads them together for every pair it tests).
 #[derive(Clone, Copy, Default)]
 #[repr(align(64))]
-struct Geom {
-    z: [f64; 3],
-    rmax: f64,
+pub(super) struct Geom {
+    pub(super) z: [f64; 3],
+    pub(super) rmax: f64,
     /// `r_max / theta(M)`: the MAC radius.
-    rcrit: f64,
-    mass: f64,
+    pub(super) rcrit: f64,
+    pub(super) mass: f64,
     /// Largest softening support `3 eps` in the node.
-    hsoft: f64,
+    pub(super) hsoft: f64,
 }
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -145,7 +145,7 @@ struct Sub<'s> {
 }
 
 /// Below this many particles in a task the walk runs on one thread.
-const TASK_CUTOFF: usize = 4096;
+pub(super) const TASK_CUTOFF: usize = 4096;
 
 /// Softened self-gravity of the particles (tree order) by the FMM. `eps` is each particle's
 /// Plummer-equivalent softening (support `3 eps`). Isolated boundary only.
@@ -225,22 +225,7 @@ fn solve_with(
     active: Option<&[bool]>,
     batched: bool,
 ) -> Result<GravityResult, String> {
-    if let Boundary::Periodic(_) = tree.boundary {
-        return Err("gravity: periodic boxes need Ewald summation, which is not implemented; use an open boundary".into());
-    }
-    if !(params.theta > 0.0 && params.theta < 1.0) {
-        return Err(format!(
-            "gravity: theta = {} must be in (0, 1)",
-            params.theta
-        ));
-    }
-    if !(1..=super::multipole::MAX_ORDER).contains(&params.order) {
-        return Err(format!(
-            "gravity: order = {} must be in 1..={}",
-            params.order,
-            super::multipole::MAX_ORDER
-        ));
-    }
+    check(tree, params)?;
     let n = pos.len();
     if n == 0 {
         return Ok(GravityResult::default());
@@ -359,6 +344,27 @@ fn solve_with(
     })
 }
 
+/// The boundary, theta and order checks every FMM solve makes.
+pub(super) fn check(tree: &Tree, params: &GravityParams) -> Result<(), String> {
+    if let Boundary::Periodic(_) = tree.boundary {
+        return Err("gravity: periodic boxes need Ewald summation, which is not implemented; use an open boundary".into());
+    }
+    if !(params.theta > 0.0 && params.theta < 1.0) {
+        return Err(format!(
+            "gravity: theta = {} must be in (0, 1)",
+            params.theta
+        ));
+    }
+    if !(1..=super::multipole::MAX_ORDER).contains(&params.order) {
+        return Err(format!(
+            "gravity: order = {} must be in 1..={}",
+            params.order,
+            super::multipole::MAX_ORDER
+        ));
+    }
+    Ok(())
+}
+
 /// A node holds no targets, some, or only targets ([`Targets::node`]).
 const NO_SINKS: u8 = 0;
 const SOME_SINKS: u8 = 1;
@@ -429,13 +435,13 @@ impl Targets {
 /// Which nodes the FMM treats as leaves (`leaf`: a tree leaf, or at most `leaf_size`
 /// particles under a parent with more) and which it visits at all (`active`: not below a
 /// gravity leaf).
-struct GravityLeaves {
-    leaf: Vec<bool>,
-    active: Vec<bool>,
+pub(super) struct GravityLeaves {
+    pub(super) leaf: Vec<bool>,
+    pub(super) active: Vec<bool>,
 }
 
 impl GravityLeaves {
-    fn new(tree: &Tree, leaf_size: usize) -> Self {
+    pub(super) fn new(tree: &Tree, leaf_size: usize) -> Self {
         let nn = tree.nodes.len();
         let mut leaf = vec![false; nn];
         let mut active = vec![false; nn];
@@ -456,7 +462,7 @@ impl GravityLeaves {
     }
 }
 
-fn upward(
+pub(super) fn upward(
     tree: &Tree,
     leaves: &GravityLeaves,
     t: &Tables,
@@ -579,7 +585,7 @@ fn upward(
 }
 
 /// theta(M) per cell (Dehnen 2002 eq. 13, written for order p) and the MAC radii.
-fn set_critical_radii(up: &mut Upward, params: &GravityParams) {
+pub(super) fn set_critical_radii(up: &mut Upward, params: &GravityParams) {
     let p = params.order as i32;
     let t0 = params.theta;
     let total = up.geom[0].mass;

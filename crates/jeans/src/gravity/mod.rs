@@ -6,5 +6,6 @@ pub mod combined;
 pub mod direct;
 pub mod fmm;
 pub mod multipole;
+pub mod point_masses;
 pub(crate) mod simd;
 pub mod softening;
