@@ -222,6 +222,100 @@ pub fn gravity(
     Ok(())
 }
 
+/// Sink-gas gravity of `n` Plummer gas particles and each count of `sinks` (placed at
+/// random gas positions, so clustered like the gas) by the direct sum and by the FMM
+/// (`params`), each timed `repeat` times in alternation on `threads` threads; markdown table
+/// of the minima, their ratio and the FMM's relative errors against the direct sum.
+pub fn sinks(
+    n: usize,
+    counts: &[usize],
+    params: jeans::gravity::fmm::GravityParams,
+    eps: f64,
+    threads: usize,
+    repeat: usize,
+) -> Result<(), String> {
+    use jeans::boundary::Boundary;
+    use jeans::sinks::gravity::{sink_gas_direct, sink_gas_fmm_on, SinkGasForces};
+    use jeans::sinks::Sinks;
+    use jeans::tree::{SplitRule, Tree};
+    if n < 2 {
+        return Err(format!("--n {n}: need at least 2 particles"));
+    }
+    let (pos, _, mass) = jeans::ics::sphere::plummer(n, 1.0, 1.0, 100.0, 1);
+    let (tree, order) = Tree::build_with_masses(
+        &pos,
+        &mass,
+        jeans::tree::DEFAULT_LEAF_SIZE,
+        SplitRule::Midpoint,
+        Boundary::Open,
+    );
+    let pos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
+    let mass: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
+    let gas_eps = vec![eps; n];
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| e.to_string())?;
+    println!(
+        "Sink-gas gravity both ways, Plummer gas N = {n}, sinks at random gas positions (masses 1e-3..3e-3), eps = {eps}, p = {}, theta = {}, {threads} thread(s), minimum of {repeat} alternating runs. Made by `jeans bench sinks --n {n} --sinks {}`.\n",
+        params.order,
+        params.theta,
+        counts.iter().map(|c| c.to_string()).collect::<Vec<_>>().join(",")
+    );
+    println!("| sinks | direct (s) | FMM (s) | direct / FMM | gas force error 99% (max) | sink force error max | potential error 99% |");
+    println!("|---|---|---|---|---|---|---|");
+    let mut rng = jeans::ics::random::SplitMix64::new(7);
+    for &ns in counts {
+        let mut s = Sinks::with_len(ns);
+        for k in 0..ns {
+            s.pos[k] = pos[(rng.next_f64() * n as f64) as usize % n];
+            s.mass[k] = 1e-3 * (1.0 + 2.0 * rng.next_f64());
+        }
+        let (mut t_direct, mut t_fmm) = (f64::INFINITY, f64::INFINITY);
+        let (mut direct, mut fmm) = (None, None);
+        pool.install(|| -> Result<(), String> {
+            for _ in 0..repeat.max(1) {
+                let t0 = Instant::now();
+                direct = Some(sink_gas_direct(&pos, &mass, &gas_eps, &s, eps, params.g));
+                t_direct = t_direct.min(t0.elapsed().as_secs_f64());
+                let t0 = Instant::now();
+                fmm = Some(sink_gas_fmm_on(
+                    &tree, &pos, &mass, &gas_eps, &s, eps, &params, None,
+                )?);
+                t_fmm = t_fmm.min(t0.elapsed().as_secs_f64());
+            }
+            Ok(())
+        })?;
+        let (d, f): (SinkGasForces, SinkGasForces) = (direct.unwrap(), fmm.unwrap());
+        let rel3 = |a: [f64; 3], b: [f64; 3]| {
+            let e = (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>();
+            (e / (0..3).map(|k| b[k].powi(2)).sum::<f64>()).sqrt()
+        };
+        let sorted = |mut e: Vec<f64>| {
+            e.sort_by(f64::total_cmp);
+            e
+        };
+        let eg = sorted((0..n).map(|i| rel3(f.gas_acc[i], d.gas_acc[i])).collect());
+        let es = sorted((0..ns).map(|i| rel3(f.sink_acc[i], d.sink_acc[i])).collect());
+        let ep = sorted(
+            (d.gas_pot.iter().zip(&f.gas_pot))
+                .chain(d.sink_pot.iter().zip(&f.sink_pot))
+                .map(|(a, b)| ((a - b) / a).abs())
+                .collect(),
+        );
+        let q99 = |e: &[f64]| e[(e.len() - 1) * 99 / 100];
+        println!(
+            "| {ns} | {t_direct:.4} | {t_fmm:.4} | {:.2} | {:.1e} ({:.1e}) | {:.1e} | {:.1e} |",
+            t_direct / t_fmm,
+            q99(&eg),
+            eg[n - 1],
+            es[ns - 1],
+            q99(&ep)
+        );
+    }
+    Ok(())
+}
+
 /// The error-versus-theta table of the FMM for orders 1..6 on a Plummer sphere of `n`
 /// particles, every error against the full direct sum; markdown on stdout.
 pub fn gravity_table(n: usize) -> Result<(), String> {

@@ -223,6 +223,32 @@ enum BenchKind {
         #[arg(long, default_value_t = 1)]
         repeat: usize,
     },
+    /// Sink-gas gravity (both ways) by the direct sum and by the FMM on a Plummer sphere of
+    /// gas with sinks at gas positions: the minimum time of each over alternating repeats,
+    /// their ratio, and the FMM's error against the direct sum (docs/sinks.md).
+    Sinks {
+        /// Number of gas particles.
+        #[arg(long, default_value_t = 100_000)]
+        n: usize,
+        /// Sink counts, e.g. --sinks 1,10,100,1000.
+        #[arg(long, value_delimiter = ',', default_value = "1,10,100,1000")]
+        sinks: Vec<usize>,
+        /// Expansion order.
+        #[arg(long, default_value_t = 5)]
+        order: usize,
+        /// Opening angle of the gas-gas FMM (the default of [gravity]).
+        #[arg(long, default_value_t = 0.55)]
+        theta: f64,
+        /// Plummer-equivalent softening of gas and sinks.
+        #[arg(long, default_value_t = 1e-3)]
+        eps: f64,
+        /// Thread count.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Times each method is run, alternating; the minimum is reported.
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+    },
     /// The tree builders compared (docs/tree-study.md): build time, interactions per particle
     /// and 99th percentile force error at each theta, per model and N; appends to a CSV and
     /// draws the error-versus-time figures from all of it.
@@ -412,6 +438,29 @@ fn main() -> ExitCode {
             },
             sample,
             &threads,
+            repeat,
+        ),
+        Command::Bench {
+            what:
+                BenchKind::Sinks {
+                    n,
+                    sinks,
+                    order,
+                    theta,
+                    eps,
+                    threads,
+                    repeat,
+                },
+        } => bench::sinks(
+            n,
+            &sinks,
+            jeans::gravity::fmm::GravityParams {
+                order,
+                theta,
+                ..jeans::gravity::fmm::GravityParams::default()
+            },
+            eps,
+            threads,
             repeat,
         ),
         Command::Bench {

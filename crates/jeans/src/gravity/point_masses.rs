@@ -3,33 +3,34 @@
 //! `O(N_points log N)` walk work plus one upward and one downward pass over the tree.
 //!
 //! Each point is a cell of radius zero, as a particle is in the FMM's particle-cell
-//! interactions (Dehnen 2002, JCP 179, 27, §3; the mutual M2L with a one-point cell):
+//! interactions (Dehnen 2002, JCP 179, 27, §3: the mutual M2L with a one-point cell). The
+//! particles' tree is walked top-down once, with the list of points that no ancestor has
+//! accepted:
 //!
-//! * the point walks the tree from the root; a cell B that passes the acceptance test
-//!   (`r_B / theta < d` and `d - r_B > max(H_point, H_B)`, the softening supports, so that
-//!   every pair it stands for is Newtonian) acts by its multipoles at the point (M2P), a
-//!   gravity leaf that fails it pair by pair with the softened kernel (P2P);
-//! * the same pairs (point, cell) act the other way: the point's field enters B's local
-//!   expansion (P2L), which the downward pass shifts to the leaves (L2L) and evaluates at
-//!   the particles (L2P); a failed leaf's particles take the P2P terms.
+//! * a cell B that passes the acceptance test for point s (`r_B / theta < d` and
+//!   `d - r_B > max(H_s, H_B)`, the softening supports, so that every pair it stands for is
+//!   Newtonian) acts on the point by its multipoles (M2P) and takes the point's field into
+//!   its local expansion (P2L), both from one set of derivatives
+//!   ([`super::multipole::Tables::m2p_p2l_reduced`]); the local expansion goes on down the
+//!   tree (L2L) to the particles (L2P);
+//! * a gravity leaf that fails the test takes the point pair by pair with the softened
+//!   kernel (P2P), each pair evaluated once for both sides.
 //!
-//! M2P and P2L together are [`super::multipole::Tables::m2p_p2l_reduced`], mutual, and the
-//! P2P pair is evaluated once for both sides' separation (`x_j - x_s = -(x_s - x_j)`
-//! exactly), so the total force between points and particles vanishes to round-off.
+//! The scheme is mutual, so the total force between points and particles vanishes to
+//! round-off.
 //!
-//! The two directions are two passes, each with one writer per output: the points in
-//! parallel (each walking the tree in pre-order), then the particles' tree top-down in
-//! parallel over disjoint subtrees (each node taking its parent's shifted expansion, then
-//! the P2Ls of its accepted points in point order). Every sum is thus in an order fixed by
-//! the tree and the points alone: the same bits for any thread count. With a subset of
-//! targets only their subtrees are visited; a node's expansion depends on its ancestors
-//! alone, so each target takes the bits of the full solve. The points always feel all
-//! particles.
+//! Subtrees run in parallel over disjoint particles; each returns its field at the points
+//! of its list, and a node adds its children's as left + right. Each node takes its
+//! parent's shifted expansion, then its P2Ls in point order; each particle its L2P, then
+//! its P2P terms in point order. Every sum is thus in an order fixed by the tree and the
+//! points: the same bits for any thread count. With a subset of targets the subtrees
+//! without one compute the points' side alone (M2P without P2L, no L2L or L2P): the points
+//! always feel every particle, and a target's expansion, which depends on its ancestors
+//! alone, has the full solve's bits.
 //!
-//! The acceptance is geometric (theta, or theta(M) with
-//! [`GravityParams::mass_dependent_theta`]); [`GravityParams::tolerance`] is not used here.
-
-use rayon::prelude::*;
+//! The acceptance is geometric, with [`POINT_THETA_FRACTION`] of the gas-gas opening angle
+//! (or of theta(M) with [`GravityParams::mass_dependent_theta`]);
+//! [`GravityParams::tolerance`] is not used here.
 
 use super::fmm::{check, set_critical_radii, upward, GravityLeaves, GravityParams, TASK_CUTOFF};
 use super::multipole::Tables;
@@ -59,6 +60,16 @@ pub struct PointMassField {
     /// Point-particle pairs by the softened kernel.
     pub p2p_pairs: u64,
 }
+
+/// The points' opening angle per unit [`GravityParams::theta`]. A point's field can dominate
+/// the particles near it (a sink outweighs a gas particle by orders of magnitude), where a
+/// single P2L then carries the whole error of that particle's field, up to
+/// `theta^(p+1) / (1 - theta)` (the gas-gas field near a particle is P2P, its expansion
+/// errors many small ones). Half the opening angle brings the 99th percentile of the sinks'
+/// field error at the gas near that of the gas-gas FMM at theta (`jeans bench sinks`, N =
+/// 1e5, 1 to 100 sinks, p = 5, theta 0.55: 7.6e-4 to 1.5e-3; 2.9e-2 to 4.0e-2 with the
+/// full 0.55; the gas-gas FMM: 5.2e-4; docs/sinks.md).
+pub const POINT_THETA_FRACTION: f64 = 0.5;
 
 /// Largest number of coefficients (order 8) and of compact ones.
 const MAX_NT: usize = 165;
@@ -107,7 +118,11 @@ pub fn fmm_point_masses(
     let leaves = GravityLeaves::new(tree, params.leaf_size);
     let t = Tables::new(params.order);
     let mut up = upward(tree, &leaves, &t, pos, mass, eps);
-    set_critical_radii(&mut up, params);
+    let narrow = GravityParams {
+        theta: POINT_THETA_FRACTION * params.theta,
+        ..*params
+    };
+    set_critical_radii(&mut up, &narrow);
     let mut before = Vec::with_capacity(n + 1);
     before.push(0u32);
     for i in 0..n {
@@ -129,21 +144,18 @@ pub fn fmm_point_masses(
         g: params.g,
         before: &before,
     };
-    let on_points: Vec<(Field, u64, u64)> = (0..ns).into_par_iter().map(|s| w.at_point(s)).collect();
-    for (s, (f, m2p, p2p)) in on_points.into_iter().enumerate() {
+    let mut parts = vec![Field::default(); n];
+    let all: Vec<u32> = (0..ns as u32).collect();
+    let mut counts = (0, 0);
+    let on_points = w.down(0, &all, None, &mut parts, &mut counts);
+    (out.m2p, out.p2p_pairs) = counts;
+    for (s, f) in on_points.iter().enumerate() {
         out.point_acc[s] = f.acc;
         out.point_pot[s] = f.pot;
-        out.m2p += m2p;
-        out.p2p_pairs += p2p;
     }
-    if before[n] > 0 {
-        let mut parts = vec![Field::default(); n];
-        let all: Vec<u32> = (0..ns as u32).collect();
-        w.down(0, &all, None, &mut parts);
-        for (i, f) in parts.iter().enumerate() {
-            out.acc[i] = f.acc;
-            out.pot[i] = f.pot;
-        }
+    for (i, f) in parts.iter().enumerate() {
+        out.acc[i] = f.acc;
+        out.pot[i] = f.pot;
     }
     Ok(out)
 }
@@ -193,81 +205,62 @@ impl Walk<'_> {
         (d, self.g * f, self.g * phi)
     }
 
-    /// The field of all particles at point s, the cells in pre-order; with its M2P and P2P
-    /// counts.
-    fn at_point(&self, s: usize) -> (Field, u64, u64) {
-        let (nt, nc) = (self.t.len(), self.t.compact_len());
-        let mut d = [0.0; MAX_NT];
-        let mut o = Field::default();
-        let (mut m2p, mut p2p) = (0, 0);
-        let mut stack = vec![0usize];
-        while let Some(b) = stack.pop() {
-            if let Some(r) = self.accept(s, b) {
-                self.t.derivatives_reduced(r, &mut d[..nt]);
-                let i = self.slot[b] as usize * nc;
-                let (phi, a) = self.t.m2p_reduced(&d[..nt], self.g, &self.reduced[i..i + nc]);
-                o.pot += phi;
-                for k in 0..3 {
-                    o.acc[k] += a[k];
-                }
-                m2p += 1;
-            } else if self.leaf[b] {
-                for j in self.tree.nodes[b].range() {
-                    // d = x_j - x_s: the point is pulled along +d.
-                    let (d, gf, gphi) = self.pair(j, s);
-                    let gm = gf * self.mass[j];
-                    for k in 0..3 {
-                        o.acc[k] += gm * d[k];
-                    }
-                    o.pot += self.mass[j] * gphi;
-                    p2p += 1;
-                }
-            } else {
-                // Left child (b + 1) first.
-                stack.push(self.tree.nodes[b].right as usize);
-                stack.push(b + 1);
-            }
-        }
-        (o, m2p, p2p)
-    }
-
     /// Whether node b holds a target.
     fn has_targets(&self, b: usize) -> bool {
         let r = self.tree.nodes[b].range();
         self.before[r.end] > self.before[r.start]
     }
 
-    /// The points' field at the targets of subtree b: `parent` is the parent's full local
-    /// expansion and centre (None while no point has been accepted above), `list` the points
-    /// not accepted by any ancestor, in increasing order; `parts` the subtree's particles.
-    fn down(&self, b: usize, list: &[u32], parent: Option<(&[f64], [f64; 3])>, parts: &mut [Field]) {
-        if !self.has_targets(b) {
-            return;
-        }
+    /// Subtree b against the points of `list` (those no ancestor accepted, increasing), both
+    /// ways. `parent` is the parent's full local expansion and centre (None while no point
+    /// has been accepted above, or below no target); `parts` the subtree's particles, which
+    /// take the points' field where they are targets. Returns the subtree's field at each
+    /// point of `list` (in its order): its own M2P where b accepts the point, else the sum
+    /// of its children's (left + right, a fixed order) or, at a leaf, the P2P sum.
+    fn down(
+        &self,
+        b: usize,
+        list: &[u32],
+        parent: Option<(&[f64], [f64; 3])>,
+        parts: &mut [Field],
+        counts: &mut (u64, u64),
+    ) -> Vec<Field> {
         let (t, nt, nc) = (self.t, self.t.len(), self.t.compact_len());
         let z = self.geom[b].z;
+        // Below no target only the points' side is computed: M2P without P2L, no L2L.
+        let wanted = self.has_targets(b);
         let mut compact = [0.0; MAX_NC];
         let mut full = [0.0; MAX_NT];
         let mut has = false;
-        if let Some((pl, zp)) = parent {
+        if let (true, Some((pl, zp))) = (wanted, parent) {
             t.l2l(pl, [z[0] - zp[0], z[1] - zp[1], z[2] - zp[2]], &mut full[..nt]);
             // The shifted expansion is harmonic: its compact part carries it all.
             t.to_compact(&full[..nt], &mut compact[..nc]);
             has = true;
         }
-        let mut d = [0.0; MAX_NT];
+        let mut out = vec![Field::default(); list.len()];
+        // Points not accepted here, and their places in `list`.
         let mut rest = Vec::with_capacity(list.len());
-        for &s in list {
-            match self.accept(s as usize, b) {
-                Some(r) => {
-                    // The point at z_B + R, R = x_s - z_B: the D of its M2P.
-                    t.derivatives_reduced(r, &mut d[..nt]);
-                    let ms = self.points.mass[s as usize];
-                    t.p2l_reduced(&d[..nt], self.g, ms, &mut compact[..nc]);
-                    has = true;
-                }
-                None => rest.push(s),
-            }
+        let mut at = Vec::with_capacity(list.len());
+        let mut d = [0.0; MAX_NT];
+        let mb = &self.reduced[self.slot[b] as usize * nc..][..nc];
+        for (k, &s) in list.iter().enumerate() {
+            let Some(r) = self.accept(s as usize, b) else {
+                rest.push(s);
+                at.push(k);
+                continue;
+            };
+            // The point at z_B + R, R = x_s - z_B: M2P and P2L from one D(R).
+            t.derivatives_reduced(r, &mut d[..nt]);
+            let (phi, a) = if wanted {
+                has = true;
+                let ms = self.points.mass[s as usize];
+                t.m2p_p2l_reduced(&d[..nt], self.g, ms, mb, &mut compact[..nc])
+            } else {
+                t.m2p_reduced(&d[..nt], self.g, mb)
+            };
+            out[k] = Field { acc: a, pot: phi };
+            counts.0 += 1;
         }
         if has {
             t.local_from_compact(&compact[..nc], &mut full[..nt]);
@@ -275,42 +268,69 @@ impl Walk<'_> {
         let node = self.tree.nodes[b];
         if self.leaf[b] {
             let start = node.start as usize;
-            for (k, o) in parts.iter_mut().enumerate() {
-                let j = start + k;
-                if self.before[j + 1] == self.before[j] {
-                    continue;
-                }
-                if has {
-                    let x = self.pos[j];
-                    let (phi, a) = t.l2p(&full[..nt], [x[0] - z[0], x[1] - z[1], x[2] - z[2]]);
-                    o.pot += phi;
-                    for c in 0..3 {
-                        o.acc[c] += a[c];
+            let target = |j: usize| self.before[j + 1] > self.before[j];
+            if has {
+                for (k, o) in parts.iter_mut().enumerate() {
+                    let j = start + k;
+                    if target(j) {
+                        let x = self.pos[j];
+                        let (phi, a) = t.l2p(&full[..nt], [x[0] - z[0], x[1] - z[1], x[2] - z[2]]);
+                        o.pot += phi;
+                        for c in 0..3 {
+                            o.acc[c] += a[c];
+                        }
                     }
-                }
-                for &s in &rest {
-                    let s = s as usize;
-                    let (d, gf, gphi) = self.pair(j, s);
-                    let gm = gf * self.points.mass[s];
-                    for c in 0..3 {
-                        o.acc[c] -= gm * d[c];
-                    }
-                    o.pot += self.points.mass[s] * gphi;
                 }
             }
-            return;
+            for (&s, &k) in rest.iter().zip(&at) {
+                let s = s as usize;
+                let ms = self.points.mass[s];
+                let os = &mut out[k];
+                for (i, o) in parts.iter_mut().enumerate() {
+                    let j = start + i;
+                    // d = x_j - x_s: the point is pulled along +d, particle j along -d.
+                    let (d, gf, gphi) = self.pair(j, s);
+                    let gm = gf * self.mass[j];
+                    for c in 0..3 {
+                        os.acc[c] += gm * d[c];
+                    }
+                    os.pot += self.mass[j] * gphi;
+                    if target(j) {
+                        let gm = gf * ms;
+                        for c in 0..3 {
+                            o.acc[c] -= gm * d[c];
+                        }
+                        o.pot += ms * gphi;
+                    }
+                }
+                counts.1 += parts.len() as u64;
+            }
+            return out;
+        }
+        if rest.is_empty() && !has {
+            return out;
         }
         let (l, r) = (b + 1, node.right as usize);
         let (pl, pr) = parts.split_at_mut(self.tree.nodes[l].count as usize);
         let here = has.then_some((&full[..nt], z));
-        if node.count as usize > TASK_CUTOFF {
-            rayon::join(
-                || self.down(l, &rest, here, pl),
-                || self.down(r, &rest, here, pr),
+        let (fl, fr) = if node.count as usize > TASK_CUTOFF {
+            let mut cr = (0, 0);
+            let (fl, fr) = rayon::join(
+                || self.down(l, &rest, here, pl, counts),
+                || self.down(r, &rest, here, pr, &mut cr),
             );
+            (counts.0 += cr.0, counts.1 += cr.1);
+            (fl, fr)
         } else {
-            self.down(l, &rest, here, pl);
-            self.down(r, &rest, here, pr);
+            let fl = self.down(l, &rest, here, pl, counts);
+            (fl, self.down(r, &rest, here, pr, counts))
+        };
+        for ((&k, a), c) in at.iter().zip(&fl).zip(&fr) {
+            out[k] = Field {
+                acc: [0, 1, 2].map(|i| a.acc[i] + c.acc[i]),
+                pot: a.pot + c.pot,
+            };
         }
+        out
     }
 }

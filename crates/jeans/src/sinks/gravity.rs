@@ -278,6 +278,7 @@ pub fn add_sink_gas_on(
 mod tests {
     use super::*;
     use crate::gravity::direct::direct_gravity;
+    use crate::gravity::point_masses::POINT_THETA_FRACTION;
     use crate::ics::random::SplitMix64;
 
     fn rel(a: f64, b: f64) -> f64 {
@@ -485,13 +486,16 @@ mod tests {
         assert!(e.iter().all(|&x| x < 1e-13), "{e:?}");
     }
 
-    /// Against the direct sum at orders 1-8, theta 0.55 (the default): each (sink, cell)
-    /// term has the error of an M2P, `~ (r_B / d)^p < theta^p`, below that of the gas-gas
-    /// M2L at the same theta (`((r_A + r_B) / d)^p`). Measured 99th percentile of the gas
-    /// force error (worst gas force, worst sink force, 99% and worst potential):
-    /// MEASURED_TABLE. Bounds: 3 theta^(p+1) on the 99th percentile of forces and on
-    /// potentials, 30 theta^(p+1) on the worst force (a few gas particles sit where the
-    /// sinks' field nearly cancels).
+    /// Against the direct sum at orders 1-8, theta 0.55 (the default), i.e. the points'
+    /// theta_s = 0.275 ([`POINT_THETA_FRACTION`]): each (sink, cell) term has the error of
+    /// an M2P or a P2L, up to `theta_s^(p+1) / (1 - theta_s)`. Measured (4000 gas, 40
+    /// sinks; 99% and worst gas force, worst sink force, 99% and worst potential):
+    /// p = 1: 1.3e-1, 4.9e-1, 3.2e-3, 5.1e-3, 5.0e-2; p = 3: 6.8e-3, 5.6e-2, 3.4e-4, 1.6e-4,
+    /// 2.2e-3; p = 5: 4.6e-4, 4.3e-3, 2.4e-5, 6.2e-6, 6.4e-5 (the gas-gas FMM's 99th
+    /// percentile at p = 5, theta 0.55: 5.2e-4); p = 8: 8.2e-6, 7.8e-5, 4.8e-7, 9.0e-8,
+    /// 7.2e-7. The 99th percentile follows theta_s^(p+1) within a factor 1.7; bounds
+    /// 3 theta_s^(p+1) on it and on the potential's, 30 theta_s^(p+1) on the worst force (a
+    /// few gas particles sit where the sinks' pulls nearly cancel): margins of 1.7 to 3.
     #[test]
     fn sink_gas_fmm_matches_direct_sum_by_order() {
         let (tree, pos, mass, eps, s) = gas_and_sinks(4000, 40, 3);
@@ -508,7 +512,7 @@ mod tests {
                 "order {order}: 99% gas force, max gas, max sink, 99% pot, max pot: {:?}",
                 e.map(|x| format!("{x:.1e}"))
             );
-            let bound = params.theta.powi(order as i32 + 1);
+            let bound = (POINT_THETA_FRACTION * params.theta).powi(order as i32 + 1);
             assert!(e[0] < 3.0 * bound && e[3] < 3.0 * bound, "order {order}: {e:?}");
             assert!(e[1] < 30.0 * bound && e[2] < 30.0 * bound, "order {order}: {e:?}");
             // Higher orders are more accurate (the 99th percentile falls with p).
@@ -519,7 +523,7 @@ mod tests {
 
     /// The same bits for 1, 2 and 3 threads (20000 gas particles: the downward pass splits
     /// into tasks), and the mutual scheme's momentum: `|sum m a|` over gas and sinks against
-    /// `sum m |a|`, measured MEASURED_MOM; bound 1e-13 (round-off of the sums, the M2P and
+    /// `sum m |a|`, measured 1.4e-17; bound 1e-13 (round-off of the sums, the M2P and
     /// P2L being one mutual interaction).
     #[test]
     fn sink_gas_fmm_thread_count_bits_and_momentum() {
