@@ -296,7 +296,11 @@ pub fn sinks(
             e
         };
         let eg = sorted((0..n).map(|i| rel3(f.gas_acc[i], d.gas_acc[i])).collect());
-        let es = sorted((0..ns).map(|i| rel3(f.sink_acc[i], d.sink_acc[i])).collect());
+        let es = sorted(
+            (0..ns)
+                .map(|i| rel3(f.sink_acc[i], d.sink_acc[i]))
+                .collect(),
+        );
         let ep = sorted(
             (d.gas_pot.iter().zip(&f.gas_pot))
                 .chain(d.sink_pot.iter().zip(&f.sink_pot))

@@ -137,10 +137,9 @@ impl Simulation {
         let t2 = Instant::now();
         self.timers.force += t2 - t1;
         if let Some(g) = self.gravity {
-            let solved = self.compute_gravity(&g, active);
-            if solved.is_ok() {
-                self.compute_sink_gravity(&g, active);
-            }
+            let solved = self
+                .compute_gravity(&g, active)
+                .and_then(|()| self.compute_sink_gravity(&g, active));
             self.timers.gravity += t2.elapsed();
             solved.map_err(|why| SimError::Gravity {
                 why,
@@ -167,18 +166,24 @@ impl Simulation {
     }
 
     /// The sinks' gravity, added after the FMM's gas gravity: between sinks by direct
-    /// summation with their own softening, between sinks and gas by direct summation both
-    /// ways (`O(N_gas N_sinks)`, as PHANTOM does; exact, and cheaper than a tree over gas and
-    /// sinks while the sinks are few). Each pair's two forces come from one pair function,
-    /// so they are equal and opposite to rounding. With an `active` set (individual time
-    /// steps) only its gas gets the sinks' pull; the sinks, on the finest step, feel all gas
-    /// at its current position.
-    fn compute_sink_gravity(&mut self, g: &GravityConfig, active: Option<&ActiveSet>) {
+    /// summation with their own softening; between sinks and gas both ways by direct
+    /// summation for a few sinks (`O(N_gas N_sinks)`, as PHANTOM does; exact, and cheaper
+    /// below [`crate::sinks::gravity::FMM_MIN_SINKS`]), else through the FMM on the gas's
+    /// tree with the gas-gas solve's order and half its opening angle
+    /// ([`crate::sinks::gravity::add_sink_gas_on`]). Both are mutual, so the pair forces
+    /// are equal and opposite to rounding. With an `active` set (individual time steps)
+    /// only its gas gets the sinks' pull; the sinks, on the finest step, feel all gas at
+    /// its current position.
+    fn compute_sink_gravity(
+        &mut self,
+        g: &GravityConfig,
+        active: Option<&ActiveSet>,
+    ) -> Result<(), String> {
         let Some(sp) = self.sink_params else {
-            return;
+            return Ok(());
         };
         if self.sinks.is_empty() {
-            return;
+            return Ok(());
         }
         // Sink-gas pairs take the sinks' softening alone: a gas softening from h (adaptive)
         // would make the pair potential depend on h, whose change no force term pays for
@@ -188,14 +193,15 @@ impl Simulation {
         let s = &mut self.sinks;
         s.clear_forces();
         crate::sinks::gravity::sink_sink_gravity(s, sp.sink_sink_softening, g.params.g);
-        crate::sinks::gravity::add_sink_gas_direct_on(
+        crate::sinks::gravity::add_sink_gas_on(
+            &self.tree,
             &mut self.particles,
             &eps,
             s,
             sp.softening,
-            g.params.g,
+            &g.params,
             active.map(|a| a.mask.as_slice()),
-        );
+        )
     }
 
     /// Gravity on gas and collisionless particles (on the `active` gas only, if given: block

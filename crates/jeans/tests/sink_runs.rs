@@ -279,3 +279,118 @@ fn collapse_onto_sinks_with_individual_time_steps() {
         "sink mass {m_sinks} against {m_global} with one global step"
     );
 }
+
+/// A gas sphere (2000 particles) with 16 sinks of 0.01 scattered in it, no creation: more
+/// than `FMM_MIN_SINKS`, so the sink-gas gravity goes through the FMM. Its forces against
+/// the direct sums (sink-sink plus sink-gas): the sinks' accelerations and potentials, and
+/// the sinks' potential at the gas (the gas's `pot` less the gas-gas FMM's), measured worst
+/// 2.9e-5; bound 3e-4 (the sink-gas FMM's worst errors at p = 5, theta 0.55 reach 1e-4 in
+/// docs/sinks.md); the sinks' forces are those of `add_sink_gas_fmm_on` bit for bit. Then
+/// 20 steps, global and with 3 levels of individual steps, bit-identical on 1 and 2 threads;
+/// with the global step momentum is conserved to rounding (all three interactions
+/// mutual), measured 4.9e-18 of sum m|v|, bound 1e-10.
+#[test]
+fn many_sinks_take_the_fmm_path() {
+    use jeans::gravity::fmm::fmm_gravity;
+    use jeans::sinks::gravity::{
+        add_sink_gas_direct, add_sink_gas_fmm_on, sink_sink_gravity, FMM_MIN_SINKS,
+    };
+    let n_sinks = 16;
+    assert!(n_sinks >= FMM_MIN_SINKS);
+    let start = |bins: u32| {
+        let c_s = 0.2;
+        let p = jeans::ics::sphere::uniform_gas_sphere(2000, 1.5 * c_s * c_s, 5);
+        let mut sim = Simulation::with_gravity(
+            p,
+            Particles::default(),
+            Boundary::Open,
+            config(c_s),
+            TimestepParams {
+                bins,
+                ..TimestepParams::default()
+            },
+            0.0,
+            gravity(),
+        )
+        .unwrap();
+        let mut rng = jeans::ics::random::SplitMix64::new(4);
+        let mut sinks = Sinks::default();
+        for id in 0..n_sinks {
+            let x = [0, 1, 2].map(|_| 1.2 * (rng.next_f64() - 0.5));
+            sinks.push(sink(id as u64, x, [0.0; 3], 0.01));
+        }
+        let params = SinkParams {
+            softening: 0.02,
+            sink_sink_softening: 0.02,
+            ..SinkParams::new(1e12, 0.01)
+        };
+        sim.enable_sinks(sinks, params).unwrap();
+        sim
+    };
+    let sim = start(0);
+    let g = sim.gravity.unwrap();
+    let gg = fmm_gravity(
+        &sim.tree,
+        &sim.particles.pos,
+        &sim.particles.mass,
+        &sim.gas_softening(&g),
+        &g.params,
+    )
+    .unwrap();
+    let (mut gas, mut reference) = (sim.particles.clone(), sim.sinks.clone());
+    gas.pot = vec![0.0; gas.len()];
+    reference.clear_forces();
+    sink_sink_gravity(&mut reference, 0.02, g.params.g);
+    let eps = vec![0.02; gas.len()];
+    let mut by_fmm = reference.clone();
+    let mut gas_fmm = gas.clone();
+    add_sink_gas_fmm_on(
+        &sim.tree,
+        &mut gas_fmm,
+        &eps,
+        &mut by_fmm,
+        0.02,
+        &g.params,
+        None,
+    )
+    .unwrap();
+    assert_eq!(by_fmm.acc, sim.sinks.acc);
+    assert_eq!(by_fmm.pot, sim.sinks.pot);
+    add_sink_gas_direct(&mut gas, &eps, &mut reference, 0.02, g.params.g);
+    let rel = |a: f64, b: f64| (a - b).abs() / b.abs();
+    let mut worst: f64 = 0.0;
+    for s in 0..n_sinks {
+        let (a, b) = (sim.sinks.acc[s], reference.acc[s]);
+        let d = (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt();
+        worst = worst.max(d / b.iter().map(|x| x * x).sum::<f64>().sqrt());
+        worst = worst.max(rel(sim.sinks.pot[s], reference.pot[s]));
+    }
+    for i in 0..gas.len() {
+        worst = worst.max(rel(sim.particles.pot[i] - gg.pot[i], gas.pot[i]));
+    }
+    println!("16 sinks: worst relative error against the direct sums {worst:.2e}");
+    assert!(worst < 3e-4, "{worst}");
+    for bins in [0, 3] {
+        let run = || {
+            let mut sim = start(bins);
+            let b0 = sim.budget();
+            for _ in 0..20 {
+                sim.step(1.0).unwrap();
+            }
+            (b0, sim)
+        };
+        let (b0, one) = on_threads(1, run);
+        let (_, two) = on_threads(2, run);
+        assert_eq!(one.sinks, two.sinks, "bins {bins}: sinks differ");
+        assert_eq!(one.particles, two.particles, "bins {bins}: gas differs");
+        let b = one.budget();
+        let dp = (0..3)
+            .map(|k| (b.momentum[k] - b0.momentum[k]).abs())
+            .fold(0.0, f64::max)
+            / b.momentum_scale;
+        println!("bins {bins}: t = {:.3}, dP {dp:.2e}", one.time);
+        if bins == 0 {
+            assert!(dp < 1e-10, "momentum {dp}");
+        }
+    }
+}

@@ -233,7 +233,11 @@ impl Walk<'_> {
         let mut full = [0.0; MAX_NT];
         let mut has = false;
         if let (true, Some((pl, zp))) = (wanted, parent) {
-            t.l2l(pl, [z[0] - zp[0], z[1] - zp[1], z[2] - zp[2]], &mut full[..nt]);
+            t.l2l(
+                pl,
+                [z[0] - zp[0], z[1] - zp[1], z[2] - zp[2]],
+                &mut full[..nt],
+            );
             // The shifted expansion is harmonic: its compact part carries it all.
             t.to_compact(&full[..nt], &mut compact[..nc]);
             has = true;

@@ -202,10 +202,13 @@ fn add_forces(gas: &mut Particles, sinks: &mut Sinks, r: &SinkGasForces) {
     add(&mut sinks.acc, &mut sinks.pot, &r.sink_acc, &r.sink_pot);
 }
 
-/// From this many sinks [`add_sink_gas_on`] takes the FMM, below it the direct sum.
-/// Measured (`jeans bench sinks --n 100000 --sinks 1,2,5,10,20,100`, Plummer gas, one
-/// thread, p = 5, theta = 0.55): MEASURED.
-pub const FMM_MIN_SINKS: usize = 8;
+/// From this many sinks [`add_sink_gas_on`] takes the FMM, below it the direct sum (exact,
+/// and cheaper there). Both cost about `N_gas` times a constant at a fixed sink count, so
+/// the break-even count hardly depends on N: measured (`jeans bench sinks --sinks
+/// 2,5,10,20,50`, Plummer gas, one thread, p = 5, theta = 0.55) direct / FMM time 0.59,
+/// 0.93, 1.91 at 5, 10, 20 sinks for N = 1e4, 0.75, 1.35, 2.03 for N = 1e5 and 0.41,
+/// 1.06, 1.70 for N = 1e6.
+pub const FMM_MIN_SINKS: usize = 12;
 
 /// [`sink_gas_direct_on`] through the FMM on the gas's `tree` (gas in tree order): the
 /// expansions and opening angle of `params` (its `g` is Newton's constant; its tolerance is
@@ -513,8 +516,14 @@ mod tests {
                 e.map(|x| format!("{x:.1e}"))
             );
             let bound = (POINT_THETA_FRACTION * params.theta).powi(order as i32 + 1);
-            assert!(e[0] < 3.0 * bound && e[3] < 3.0 * bound, "order {order}: {e:?}");
-            assert!(e[1] < 30.0 * bound && e[2] < 30.0 * bound, "order {order}: {e:?}");
+            assert!(
+                e[0] < 3.0 * bound && e[3] < 3.0 * bound,
+                "order {order}: {e:?}"
+            );
+            assert!(
+                e[1] < 30.0 * bound && e[2] < 30.0 * bound,
+                "order {order}: {e:?}"
+            );
             // Higher orders are more accurate (the 99th percentile falls with p).
             assert!(e[0] < last, "order {order}: {e:?}");
             last = e[0];
@@ -541,7 +550,11 @@ mod tests {
         for k in [2, 3] {
             let f = run(k);
             let bits = |f: &SinkGasForces| {
-                let a = f.gas_acc.iter().chain(&f.sink_acc).flat_map(|a| a.map(f64::to_bits));
+                let a = f
+                    .gas_acc
+                    .iter()
+                    .chain(&f.sink_acc)
+                    .flat_map(|a| a.map(f64::to_bits));
                 let p = f.gas_pot.iter().chain(&f.sink_pot).map(|p| p.to_bits());
                 a.chain(p).collect::<Vec<u64>>()
             };
@@ -576,8 +589,8 @@ mod tests {
         let clustered: Vec<bool> = (0..n).map(|i| (n / 2..n / 2 + 300).contains(&i)).collect();
         let scattered: Vec<bool> = (0..n).map(|_| rng.next_f64() < 0.05).collect();
         for mask in [clustered, scattered, vec![false; n]] {
-            let part = sink_gas_fmm_on(&tree, &pos, &mass, &eps, &s, 0.01, &params, Some(&mask))
-                .unwrap();
+            let part =
+                sink_gas_fmm_on(&tree, &pos, &mass, &eps, &s, 0.01, &params, Some(&mask)).unwrap();
             assert_eq!(part.sink_acc, full.sink_acc);
             assert_eq!(part.sink_pot, full.sink_pot);
             for i in 0..n {
