@@ -1,13 +1,14 @@
 //! Gravity between the particles of a tree (the gas) and a few point masses outside it (sink
-//! particles), both ways, through the FMM's expansions on the particles' tree, in
-//! `O(N_points log N)` walk work plus one upward and one downward pass over the tree.
+//! particles), both ways, through the FMM's expansions on the particles' tree: walk work
+//! `O(N_points log N)` plus one upward and one downward pass over the tree, against
+//! `O(N_points N)` for the direct sum.
 //!
 //! Each point is a cell of radius zero, as a particle is in the FMM's particle-cell
-//! interactions (Dehnen 2002, JCP 179, 27, §3: the mutual M2L with a one-point cell). The
+//! interactions (Dehnen 2002, J. Comput. Phys. 179, 27: the mutual M2L with a one-point cell). The
 //! particles' tree is walked top-down once, with the list of points that no ancestor has
 //! accepted:
 //!
-//! * a cell B that passes the acceptance test for point s (`r_B / theta < d` and
+//! * a cell B that passes the acceptance test for point s (`r_B / theta_s < d` and
 //!   `d - r_B > max(H_s, H_B)`, the softening supports, so that every pair it stands for is
 //!   Newtonian) acts on the point by its multipoles (M2P) and takes the point's field into
 //!   its local expansion (P2L), both from one set of derivatives
@@ -28,8 +29,8 @@
 //! always feel every particle, and a target's expansion, which depends on its ancestors
 //! alone, has the full solve's bits.
 //!
-//! The acceptance is geometric, with [`POINT_THETA_FRACTION`] of the gas-gas opening angle
-//! (or of theta(M) with [`GravityParams::mass_dependent_theta`]);
+//! The acceptance is geometric, `theta_s` being [`POINT_THETA_FRACTION`] of the gas-gas
+//! opening angle (theta(M) from it with [`GravityParams::mass_dependent_theta`]);
 //! [`GravityParams::tolerance`] is not used here.
 
 use super::fmm::{check, set_critical_radii, upward, GravityLeaves, GravityParams, TASK_CUTOFF};
@@ -195,7 +196,7 @@ impl Walk<'_> {
         (g.rcrit < dist && dist - g.rmax > g.hsoft.max(self.support[s])).then_some(r)
     }
 
-    /// The softened pair of particle j and point s: `(G f, G phi)` and `d = x_j - x_s`.
+    /// The softened pair of particle j and point s: `d = x_j - x_s`, `G f` and `G phi`.
     #[inline]
     fn pair(&self, j: usize, s: usize) -> ([f64; 3], f64, f64) {
         let (xj, xs) = (self.pos[j], self.points.pos[s]);
@@ -323,7 +324,8 @@ impl Walk<'_> {
                 || self.down(l, &rest, here, pl, counts),
                 || self.down(r, &rest, here, pr, &mut cr),
             );
-            (counts.0 += cr.0, counts.1 += cr.1);
+            counts.0 += cr.0;
+            counts.1 += cr.1;
             (fl, fr)
         } else {
             let fl = self.down(l, &rest, here, pl, counts);

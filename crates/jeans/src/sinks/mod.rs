@@ -12,8 +12,9 @@
 //! * [`accretion`]: gas within `r_acc` of a sink, unconditionally inside `f_acc r_acc`,
 //!   otherwise if bound with less angular momentum than a circular orbit at `r_acc`
 //!   (BBP95 sec. 2.3); mass, momentum and angular momentum (orbital plus spin) conserved.
-//! * [`gravity`]: sink-sink gravity by direct summation, and a direct-sum sink-gas
-//!   interaction (the reference for tests, and the driver's method for a few sinks).
+//! * [`gravity`]: sink-sink gravity by direct summation, and the sink-gas interaction by
+//!   direct summation (the reference, and the cheaper method for a few sinks) or through
+//!   the FMM on the gas's tree ([`gravity::add_sink_gas_on`] picks).
 //! * [`timestep`]: the sinks' step from encounters and from their acceleration.
 //! * [`energy`]: the energy that events take out, from the bodies they change (the
 //!   booking of individual time steps).
@@ -22,9 +23,9 @@
 //! **Left to the driver** (`Simulation`): calling creation and accretion after a force pass
 //! at a synchronised state (every criterion reads `rho`, `div_v`, `pot` and velocities of one
 //! time; with block steps only gas at the end of its step takes part, and a candidate's
-//! whole group must be, [`creation::CreationCheck::Synchronised`]); adding the sinks to the FMM's tree as softened
-//! point masses (softening [`SinkParams::softening`]) or calling
-//! [`gravity::add_sink_gas_direct`]; kicking and drifting the sinks in the KDK leapfrog
+//! whole group must be, [`creation::CreationCheck::Synchronised`]); the sinks' gravity
+//! ([`gravity::sink_sink_gravity`], [`gravity::add_sink_gas_on`], softening
+//! [`SinkParams::softening`]); kicking and drifting the sinks in the KDK leapfrog
 //! ([`Sinks::kick`], [`Sinks::drift`]) with the step of [`timestep::sink_timestep`]; and
 //! booking the [`accretion::AccretionReport`]'s removed energies in the budget.
 
