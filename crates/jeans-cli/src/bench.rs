@@ -241,6 +241,9 @@ pub fn sinks(
     if n < 2 {
         return Err(format!("--n {n}: need at least 2 particles"));
     }
+    if counts.is_empty() || counts.contains(&0) {
+        return Err(format!("--sinks {counts:?}: need counts of at least 1"));
+    }
     let (pos, _, mass) = jeans::ics::sphere::plummer(n, 1.0, 1.0, 100.0, 1);
     let (tree, order) = Tree::build_with_masses(
         &pos,

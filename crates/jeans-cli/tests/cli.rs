@@ -684,6 +684,33 @@ fn tree_study_writes_rows_and_figures() {
     assert!(stderr(&o).contains("cluster-centroid"), "{}", stderr(&o));
 }
 
+/// `jeans bench sinks` prints a row per sink count, with the FMM's sink-gas errors against
+/// the direct sum at the FMM's level (measured for 3 and 30 sinks in 3000 gas: 1.2e-3 and
+/// 3.7e-4 at the 99th percentile of the gas force, 4.2e-6 and 2.0e-5 worst on the sinks;
+/// bound 1e-2, a wrong sign or mass gives order one), and refuses a count of 0.
+#[test]
+fn bench_sinks_prints_times_and_errors() {
+    let o = jeans_ok(&[
+        "bench", "sinks", "--n", "3000", "--sinks", "3,30", "--repeat", "1",
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    let rows: Vec<Vec<&str>> = out
+        .lines()
+        .filter(|l| l.starts_with("| 3"))
+        .map(|l| l.split('|').map(str::trim).collect())
+        .collect();
+    assert_eq!(rows.len(), 2, "{out}");
+    for r in &rows {
+        let ratio: f64 = r[4].parse().unwrap();
+        let e99: f64 = r[5].split(' ').next().unwrap().parse().unwrap();
+        let e_sink: f64 = r[6].parse().unwrap();
+        assert!(ratio > 0.0 && e99 < 1e-2 && e_sink < 1e-2, "{r:?}");
+    }
+    let o = jeans(&["bench", "sinks", "--n", "3000", "--sinks", "0"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--sinks"), "{}", stderr(&o));
+}
+
 /// `jeans forces` reads a GADGET-layout file (a Plummer sphere as PartType1, f32, masses
 /// from MassTable, open since it overflows BoxSize) as `jeans run` does, so a peer's file
 /// can be timed directly: the FMM's potentials are within 1e-3 of the direct sum's
