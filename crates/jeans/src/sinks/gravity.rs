@@ -205,9 +205,9 @@ fn add_forces(gas: &mut Particles, sinks: &mut Sinks, r: &SinkGasForces) {
 /// From this many sinks [`add_sink_gas_on`] takes the FMM, below it the direct sum (exact,
 /// and cheaper there). Both cost about `N_gas` times a constant at a fixed sink count, so
 /// the break-even count hardly depends on N: measured (`jeans bench sinks --sinks
-/// 2,5,10,20,50`, Plummer gas, one thread, p = 5, theta = 0.55) direct / FMM time 0.59,
-/// 0.93, 1.91 at 5, 10, 20 sinks for N = 1e4, 0.75, 1.35, 2.03 for N = 1e5 and 0.41,
-/// 1.06, 1.70 for N = 1e6.
+/// 2,5,10,20,50`, Plummer gas, one thread, p = 5, theta = 0.55, a shared machine) direct /
+/// FMM time 0.59, 0.93, 1.91 at 5, 10, 20 sinks for N = 1e4, 0.75, 1.35, 2.03 for N = 1e5
+/// (0.80 to 0.97 at 10 sinks in other runs) and 0.41, 1.06, 1.70 for N = 1e6.
 pub const FMM_MIN_SINKS: usize = 12;
 
 /// [`sink_gas_direct_on`] through the FMM on the gas's `tree` (gas in tree order): the
