@@ -210,9 +210,10 @@ fn add_forces(gas: &mut Particles, sinks: &mut Sinks, r: &SinkGasForces) {
 /// (0.80 to 0.97 at 10 sinks in other runs) and 0.41, 1.06, 1.70 for N = 1e6.
 pub const FMM_MIN_SINKS: usize = 12;
 
-/// [`sink_gas_direct`] (with an `active` mask) through the FMM on the gas's `tree` (gas in tree order): the
-/// expansions and opening angle of `params` (its `g` is Newton's constant; its tolerance is
-/// not used, the acceptance is geometric), the near pairs by the direct sum's kernel.
+/// [`sink_gas_direct`] (with an `active` mask) through the FMM on the gas's `tree` (gas in
+/// tree order): the expansions and opening angle of `params` (its `g` is Newton's constant;
+/// its tolerance is not used, the acceptance is geometric), the near pairs by the direct
+/// sum's kernel.
 /// The gas's side for the gas of `active` only (all if None), each active particle with the
 /// bits of the full solve; the sinks feel all gas. Same bits for any thread count. Errors
 /// are the FMM's refusals (periodic box, theta or order out of range, lengths).
