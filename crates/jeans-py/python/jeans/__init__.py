@@ -1,0 +1,25 @@
+"""Jeans's solvers for numpy arrays.
+
+- :func:`gravity`: softened self-gravity by the fast multipole method (accelerations and
+  potentials), multi-threaded, the same bits for any thread count;
+- :func:`gravity_direct`: the same by compensated direct summation (the reference);
+- :func:`density`: SPH summation density solved together with the smoothing length;
+- :mod:`jeans.pytreegrav`: ``Accel``/``Potential`` with pytreegrav's signatures.
+
+Every function checks its arguments and raises ``ValueError`` (bad values or shapes) or
+``TypeError`` (bad types or dtypes) with a message naming the argument and the value. See
+docs/python.md in the repository.
+"""
+
+from ._jeans import KERNELS, __version__, density, gravity, gravity_direct
+
+__all__ = ["KERNELS", "__version__", "density", "gravity", "gravity_direct", "pytreegrav"]
+
+
+def __getattr__(name):
+    # `jeans.pytreegrav` without importing it eagerly.
+    if name == "pytreegrav":
+        import importlib
+
+        return importlib.import_module(".pytreegrav", __name__)
+    raise AttributeError(f"module 'jeans' has no attribute {name!r}")

@@ -1,0 +1,43 @@
+"""Type stubs of the compiled module ``jeans._jeans`` (re-exported by ``jeans``)."""
+
+from typing import Optional, Sequence, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+KERNELS: list[str]
+
+_Floats = npt.ArrayLike
+
+def gravity(
+    pos: _Floats,
+    mass: _Floats,
+    softening: Optional[Union[float, _Floats]] = None,
+    order: int = 5,
+    theta: float = 0.55,
+    tolerance: Optional[float] = None,
+    G: float = 1.0,
+    threads: int = 0,
+) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """FMM gravity: (accel (N, 3), potential (N,)); softening is Plummer-equivalent."""
+
+def gravity_direct(
+    pos: _Floats,
+    mass: _Floats,
+    softening: Optional[Union[float, _Floats]] = None,
+    G: float = 1.0,
+    threads: int = 0,
+) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Direct-sum gravity (the reference): (accel (N, 3), potential (N,))."""
+
+def density(
+    pos: _Floats,
+    mass: _Floats,
+    kernel: str = "wendland_c2",
+    eta: Optional[float] = None,
+    box: Optional[Union[float, Sequence[float]]] = None,
+    bias_correction: bool = True,
+    threads: int = 0,
+) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """SPH summation density and smoothing length: (rho (N,), h (N,)), support 2h."""

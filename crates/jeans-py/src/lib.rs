@@ -1,0 +1,521 @@
+//! The `jeans._jeans` extension module: Jeans's FMM gravity, its direct-sum reference and the
+//! SPH summation density (with the h–rho solve) on numpy arrays. The Python package
+//! (`python/jeans`) re-exports these functions and adds the pytreegrav compatibility layer.
+//!
+//! Arrays come in as views: a C-contiguous float64 `(N, 3)` array is read in place (other
+//! layouts and float32 are copied once); the only copy the solvers make is the permutation
+//! into tree order they need anyway. Arguments are checked under the GIL (errors name the
+//! argument, the particle and the value, as the CLI's do); the solve itself runs with the GIL
+//! released, on all cores or on `threads` of them, and gives the same bits for any count.
+
+use std::borrow::Cow;
+use std::ffi::CString;
+
+use jeans::boundary::Boundary;
+use jeans::gravity::direct::direct_gravity;
+use jeans::gravity::fmm::{fmm_gravity, GravityParams};
+use jeans::gravity::multipole::MAX_ORDER;
+use jeans::hydro::{compute_density, DensityParams, DensityReport};
+use jeans::kernel::{Kernel, KernelKind, SUPPORT};
+use jeans::neighbours::knn_distance;
+use jeans::tree::{SplitRule, Tree, DEFAULT_LEAF_SIZE};
+use jeans::{with_kernel, Particles};
+use numpy::ndarray::Array2;
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn};
+use numpy::{PyArrayDescrMethods, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyRuntimeError, PyRuntimeWarning, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+
+/// A float64 array from any argument: float64 arrays as they are (a view), other float
+/// arrays converted, anything not an array through `numpy.asarray(x, float64)`; integer,
+/// bool, complex and object arrays are refused, since silently converting them hides bugs.
+fn float_array<'py>(
+    py: Python<'py>,
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+) -> PyResult<PyReadonlyArrayDyn<'py, f64>> {
+    let readonly = |a: &Bound<'py, PyArrayDyn<f64>>| {
+        a.try_readonly()
+            .map_err(|e| PyValueError::new_err(format!("{name}: {e}")))
+    };
+    if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
+        return readonly(a);
+    }
+    let np = py.import("numpy")?;
+    let converted = if let Ok(a) = obj.cast::<numpy::PyUntypedArray>() {
+        let dtype = a.dtype();
+        if dtype.kind() != b'f' {
+            return Err(PyTypeError::new_err(format!(
+                "{name}: expected an array of floats (float64; float32 is converted), got dtype {}",
+                dtype.str()?
+            )));
+        }
+        obj.call_method1("astype", ("float64",))?
+    } else {
+        np.call_method1("asarray", (obj, "float64")).map_err(|e| {
+            PyTypeError::new_err(format!(
+                "{name}: cannot be read as an array of floats ({})",
+                e.value(py)
+            ))
+        })?
+    };
+    readonly(converted.cast::<PyArrayDyn<f64>>()?)
+}
+
+/// The `(N, 3)` positions of `a` as a slice: borrowed when C-contiguous, else copied.
+fn positions<'a>(a: &'a PyReadonlyArrayDyn<'_, f64>, name: &str) -> PyResult<Cow<'a, [[f64; 3]]>> {
+    let shape = a.shape();
+    if shape.len() != 2 || shape[1] != 3 {
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected an array of shape (N, 3), got shape {}",
+            shape_str(shape)
+        )));
+    }
+    let pos: Cow<'a, [[f64; 3]]> = match a.as_slice() {
+        Ok(s) => Cow::Borrowed(bytemuck::cast_slice(s)),
+        Err(_) => {
+            let flat: Vec<f64> = a.as_array().iter().copied().collect();
+            Cow::Owned(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+        }
+    };
+    if let Some(i) = pos.iter().position(|x| !x.iter().all(|v| v.is_finite())) {
+        return Err(PyValueError::new_err(format!(
+            "{name}: particle {i} has position {:?} (must be finite)",
+            pos[i]
+        )));
+    }
+    Ok(pos)
+}
+
+/// The `(n,)` values of `a` as a slice (borrowed when contiguous).
+fn values<'a>(
+    a: &'a PyReadonlyArrayDyn<'_, f64>,
+    name: &str,
+    n: usize,
+) -> PyResult<Cow<'a, [f64]>> {
+    let shape = a.shape();
+    if shape != [n] {
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected shape ({n},), one value per row of pos, got shape {}",
+            shape_str(shape)
+        )));
+    }
+    Ok(match a.as_slice() {
+        Ok(s) => Cow::Borrowed(s),
+        Err(_) => Cow::Owned(a.as_array().iter().copied().collect()),
+    })
+}
+
+fn shape_str(shape: &[usize]) -> String {
+    match shape {
+        [n] => format!("({n},)"),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(|s| s.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+/// Masses: finite and >= 0 (gravity: massless probes feel but exert nothing) or > 0
+/// (density, where h = eta (m/rho)^(1/3)).
+fn check_masses(mass: &[f64], name: &str, zero_ok: bool) -> PyResult<()> {
+    let ok = |m: f64| m.is_finite() && (m > 0.0 || (zero_ok && m == 0.0));
+    if let Some(i) = mass.iter().position(|&m| !ok(m)) {
+        let why = if zero_ok {
+            "must be finite and >= 0"
+        } else {
+            "must be finite and positive"
+        };
+        return Err(PyValueError::new_err(format!(
+            "{name}: particle {i} has mass = {} ({why})",
+            mass[i]
+        )));
+    }
+    Ok(())
+}
+
+fn threads_arg(threads: i64) -> PyResult<usize> {
+    usize::try_from(threads).map_err(|_| {
+        PyValueError::new_err(format!(
+            "threads = {threads} must be >= 0 (0: all cores, or RAYON_NUM_THREADS)"
+        ))
+    })
+}
+
+/// Runs `f` on `threads` threads (0: rayon's global pool).
+fn with_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result<T, String> {
+    if threads == 0 {
+        return Ok(f());
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| format!("threads = {threads}: {e}"))?;
+    Ok(pool.install(f))
+}
+
+/// Softening: one value for all, or one per particle (Plummer-equivalent, >= 0).
+fn softenings(py: Python<'_>, obj: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<f64>> {
+    let bad = |v: f64| !(v.is_finite() && v >= 0.0);
+    let Some(obj) = obj.filter(|o| !o.is_none()) else {
+        return Ok(vec![0.0; n]);
+    };
+    let is_array = obj
+        .cast::<numpy::PyUntypedArray>()
+        .is_ok_and(|a| a.ndim() > 0);
+    if !is_array && !obj.hasattr("__len__")? {
+        let e: f64 = obj.extract().map_err(|_| {
+            PyTypeError::new_err(format!(
+                "softening: expected a number or an array of shape ({n},), got {}",
+                obj.get_type()
+                    .name()
+                    .map(|s| s.to_string())
+                    .unwrap_or_default()
+            ))
+        })?;
+        if bad(e) {
+            return Err(PyValueError::new_err(format!(
+                "gravity softening = {e} must be finite and >= 0"
+            )));
+        }
+        return Ok(vec![e; n]);
+    }
+    let a = float_array(py, obj, "softening")?;
+    let eps = values(&a, "softening", n)?;
+    if let Some(i) = eps.iter().position(|&e| bad(e)) {
+        return Err(PyValueError::new_err(format!(
+            "softening: particle {i} has softening = {} (must be finite and >= 0)",
+            eps[i]
+        )));
+    }
+    Ok(eps.into_owned())
+}
+
+/// Positions, masses and softenings of a gravity call, checked.
+struct GravityInput<'a> {
+    pos: Cow<'a, [[f64; 3]]>,
+    mass: Cow<'a, [f64]>,
+    eps: Vec<f64>,
+}
+
+fn gravity_input<'a>(
+    py: Python<'_>,
+    pos: &'a PyReadonlyArrayDyn<'_, f64>,
+    mass: &'a PyReadonlyArrayDyn<'_, f64>,
+    softening: Option<&Bound<'_, PyAny>>,
+    g: f64,
+) -> PyResult<GravityInput<'a>> {
+    let pos = positions(pos, "pos")?;
+    let mass = values(mass, "mass", pos.len())?;
+    check_masses(&mass, "mass", true)?;
+    let eps = softenings(py, softening, pos.len())?;
+    if !g.is_finite() {
+        return Err(PyValueError::new_err(format!("G = {g} must be finite")));
+    }
+    Ok(GravityInput { pos, mass, eps })
+}
+
+/// The FMM on particles in any order: tree, permutation, solve, and back to input order.
+/// Returns the accelerations (flat, `3 N`) and potentials.
+fn fmm_input_order(
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    eps: &[f64],
+    params: &GravityParams,
+) -> Result<(Vec<f64>, Vec<f64>), String> {
+    let n = pos.len();
+    if n == 0 {
+        return Ok((Vec::new(), Vec::new()));
+    }
+    let (tree, order) = Tree::build(pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, Boundary::Open);
+    let tpos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
+    let tmass: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
+    let teps: Vec<f64> = order.iter().map(|&i| eps[i]).collect();
+    let r = fmm_gravity(&tree, &tpos, &tmass, &teps, params)?;
+    let mut acc = vec![0.0; 3 * n];
+    let mut pot = vec![0.0; n];
+    for (k, &i) in order.iter().enumerate() {
+        acc[3 * i..3 * i + 3].copy_from_slice(&r.acc[k]);
+        pot[i] = r.pot[k];
+    }
+    Ok((acc, pot))
+}
+
+type AccPot<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>);
+
+fn acc_pot(py: Python<'_>, acc: Vec<f64>, pot: Vec<f64>) -> AccPot<'_> {
+    let n = pot.len();
+    let acc = Array2::from_shape_vec((n, 3), acc).expect("3 N accelerations");
+    (acc.into_pyarray(py), PyArray1::from_vec(py, pot))
+}
+
+/// Softened self-gravity of a particle set by Jeans's fast multipole method (Dehnen 2002,
+/// 2014: Cartesian expansions of order ``order`` about each cell's centre of mass, a
+/// symmetric dual-tree walk; momentum conserved to round-off).
+///
+/// Parameters
+/// ----------
+/// pos : array_like, shape (N, 3)
+///     Positions (float64 is read in place; float32 is converted).
+/// mass : array_like, shape (N,)
+///     Masses, finite and >= 0 (massless particles feel the field and exert none).
+/// softening : float or array_like of shape (N,), optional
+///     Plummer-equivalent softening ``eps`` of each particle (0: none). The mass is smeared
+///     by the Wendland C2 kernel of support ``3 eps``: exactly Newtonian beyond it, potential
+///     ``-G m / eps`` at the centre; a pair uses the mean of its two kernels.
+/// order : int, optional
+///     Expansion order p, 1..8 (default 5).
+/// theta : float, optional
+///     Opening angle in (0, 1) (default 0.55: a 99th-percentile relative force error of about
+///     5e-4 on a Plummer sphere).
+/// tolerance : float, optional
+///     Relative force tolerance of the accuracy-driven acceptance criterion (None: the
+///     geometric criterion alone).
+/// G : float, optional
+///     Newton's constant (default 1).
+/// threads : int, optional
+///     Threads to use (0: all cores, or ``RAYON_NUM_THREADS``). Results are the same bits
+///     for any number.
+///
+/// Returns
+/// -------
+/// accel : ndarray, shape (N, 3)
+/// potential : ndarray, shape (N,)
+///     ``G sum_b m_b phi(r_ab)``, self excluded (negative).
+#[pyfunction]
+#[pyo3(signature = (pos, mass, softening=None, order=5, theta=0.55, tolerance=None, G=1.0, threads=0))]
+#[allow(non_snake_case)]
+fn gravity<'py>(
+    py: Python<'py>,
+    pos: &Bound<'py, PyAny>,
+    mass: &Bound<'py, PyAny>,
+    softening: Option<&Bound<'py, PyAny>>,
+    order: i64,
+    theta: f64,
+    tolerance: Option<f64>,
+    G: f64,
+    threads: i64,
+) -> PyResult<AccPot<'py>> {
+    let (pos_a, mass_a) = (float_array(py, pos, "pos")?, float_array(py, mass, "mass")?);
+    let input = gravity_input(py, &pos_a, &mass_a, softening, G)?;
+    let threads = threads_arg(threads)?;
+    let order_ok = order >= 1 && order as usize <= MAX_ORDER;
+    if !(theta > 0.0 && theta < 1.0 && order_ok) {
+        return Err(PyValueError::new_err(format!(
+            "gravity: theta = {theta} must be in (0, 1) and order = {order} in 1..={MAX_ORDER}"
+        )));
+    }
+    if let Some(tol) = tolerance {
+        if !(tol > 0.0 && tol.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "gravity: tolerance = {tol} must be finite and > 0"
+            )));
+        }
+    }
+    let params = GravityParams {
+        order: order as usize,
+        theta,
+        tolerance,
+        g: G,
+        ..GravityParams::default()
+    };
+    let GravityInput { pos, mass, eps } = input;
+    let (acc, pot) = py
+        .detach(|| with_threads(threads, || fmm_input_order(&pos, &mass, &eps, &params)))
+        .and_then(|r| r)
+        .map_err(PyRuntimeError::new_err)?;
+    Ok(acc_pot(py, acc, pot))
+}
+
+/// The same softened gravity as :func:`gravity` by direct O(N^2) summation, with compensated
+/// (Neumaier) sums: the reference the FMM is checked against. Same arguments and results;
+/// use it for N up to a few 1e4.
+#[pyfunction]
+#[pyo3(signature = (pos, mass, softening=None, G=1.0, threads=0))]
+#[allow(non_snake_case)]
+fn gravity_direct<'py>(
+    py: Python<'py>,
+    pos: &Bound<'py, PyAny>,
+    mass: &Bound<'py, PyAny>,
+    softening: Option<&Bound<'py, PyAny>>,
+    G: f64,
+    threads: i64,
+) -> PyResult<AccPot<'py>> {
+    let (pos_a, mass_a) = (float_array(py, pos, "pos")?, float_array(py, mass, "mass")?);
+    let GravityInput { pos, mass, eps } = gravity_input(py, &pos_a, &mass_a, softening, G)?;
+    let threads = threads_arg(threads)?;
+    let (acc, pot) = py
+        .detach(|| {
+            with_threads(threads, || {
+                let d = direct_gravity(&pos, &mass, &eps, G);
+                (d.acc.into_iter().flatten().collect::<Vec<f64>>(), d.pot)
+            })
+        })
+        .map_err(PyRuntimeError::new_err)?;
+    Ok(acc_pot(py, acc, pot))
+}
+
+/// Boundary from `box`: None (open), one side length or three.
+fn boundary_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Boundary> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else {
+        return Ok(Boundary::Open);
+    };
+    let shown = obj.repr().map(|r| r.to_string()).unwrap_or_default();
+    let sides: [f64; 3] = if let Ok(l) = obj.extract::<f64>() {
+        [l; 3]
+    } else if let Ok(v) = obj.extract::<Vec<f64>>() {
+        v.try_into().map_err(|_| {
+            PyValueError::new_err(format!(
+                "box = {shown} must be one side length or three (Lx, Ly, Lz)"
+            ))
+        })?
+    } else {
+        return Err(PyTypeError::new_err(format!(
+            "box = {shown} must be None, a side length or three side lengths"
+        )));
+    };
+    if !sides.iter().all(|l| l.is_finite() && *l > 0.0) {
+        return Err(PyValueError::new_err(format!(
+            "box = {shown}: side lengths must be finite and > 0"
+        )));
+    }
+    Ok(Boundary::Periodic(sides))
+}
+
+/// Density and h (input order) by Jeans's h–rho solve, from a first guess by the k nearest
+/// neighbours as a run's set-up does.
+fn density_input_order(
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    kind: KernelKind,
+    params: &DensityParams,
+    boundary: Boundary,
+) -> (Vec<f64>, Vec<f64>, DensityReport) {
+    let n = pos.len();
+    if n == 0 {
+        return (Vec::new(), Vec::new(), DensityReport::default());
+    }
+    let wrapped: Vec<[f64; 3]> = pos.iter().map(|&x| boundary.wrap(x)).collect();
+    let mut p = Particles::from_state(wrapped, vec![[0.0; 3]; n], mass.to_vec());
+    let (mut tree, order) = Tree::build(&p.pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, boundary);
+    p.permute(&order);
+    let k = with_kernel!(kind, K, K::neighbours_for_eta(params.eta)).round() as usize;
+    let d = knn_distance(&tree, &p.pos, k.clamp(1, n.saturating_sub(1).max(1)));
+    for i in 0..n {
+        p.h[i] = if d[i].is_finite() {
+            d[i] / SUPPORT
+        } else {
+            1.0
+        };
+    }
+    tree.update_h_max(&p.h);
+    let report = with_kernel!(kind, K, compute_density::<K>(&tree, &mut p, params));
+    let (mut rho, mut h) = (vec![0.0; n], vec![0.0; n]);
+    for (k, &i) in order.iter().enumerate() {
+        rho[i] = p.rho[k];
+        h[i] = p.h[k];
+    }
+    (rho, h, report)
+}
+
+/// SPH density by summation, ``rho_a = sum_b m_b W(r_ab, h_a)`` (self included), solved
+/// together with the smoothing length ``h_a = eta (m_a / rho_a)^(1/3)`` by Newton–Raphson with
+/// a bisection bracket (Price 2012, §2.3–2.4), to a relative tolerance of 1e-4 in h.
+///
+/// Parameters
+/// ----------
+/// pos : array_like, shape (N, 3)
+/// mass : array_like, shape (N,)
+///     Masses, finite and > 0.
+/// kernel : str, optional
+///     ``"cubic_spline"`` (M4), ``"wendland_c2"`` (default), ``"wendland_c4"`` or
+///     ``"wendland_c6"``. Every kernel has compact support ``2h``.
+/// eta : float, optional
+///     ``h = eta (m/rho)^(1/3)``; default per kernel (M4 1.2, about 58 neighbours inside 2h;
+///     C2 1.3, C4 1.4, C6 1.5).
+/// box : float or 3 floats, optional
+///     Periodic box ``[0, L)`` per axis (positions are wrapped into it); None: open.
+/// bias_correction : bool, optional
+///     For the Wendland kernels, remove part of the self-contribution (Dehnen & Aly 2012,
+///     eq. 18), as a Jeans run does (default True).
+/// threads : int, optional
+///     Threads (0: all cores); the same bits for any number.
+///
+/// Returns
+/// -------
+/// rho : ndarray, shape (N,)
+/// h : ndarray, shape (N,)
+///     Smoothing lengths (support radius ``2h``; SWIFT's files store another multiple).
+#[pyfunction]
+#[pyo3(signature = (pos, mass, kernel="wendland_c2", eta=None, r#box=None, bias_correction=true, threads=0))]
+fn density<'py>(
+    py: Python<'py>,
+    pos: &Bound<'py, PyAny>,
+    mass: &Bound<'py, PyAny>,
+    kernel: &str,
+    eta: Option<f64>,
+    r#box: Option<&Bound<'py, PyAny>>,
+    bias_correction: bool,
+    threads: i64,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>)> {
+    let (pos_a, mass_a) = (float_array(py, pos, "pos")?, float_array(py, mass, "mass")?);
+    let pos = positions(&pos_a, "pos")?;
+    let mass = values(&mass_a, "mass", pos.len())?;
+    check_masses(&mass, "mass", false)?;
+    let kind = KernelKind::from_name(kernel).ok_or_else(|| {
+        let names: Vec<String> = KernelKind::ALL
+            .iter()
+            .map(|k| format!("\"{}\"", k.name()))
+            .collect();
+        PyValueError::new_err(format!(
+            "kernel = \"{kernel}\": must be one of {}",
+            names.join(", ")
+        ))
+    })?;
+    let eta = eta.unwrap_or(kind.default_eta());
+    if !(eta.is_finite() && eta > 0.0) {
+        return Err(PyValueError::new_err(format!(
+            "eta = {eta} must be finite and > 0"
+        )));
+    }
+    let boundary = boundary_arg(r#box)?;
+    let threads = threads_arg(threads)?;
+    let params = DensityParams {
+        eta,
+        wendland_bias_correction: bias_correction,
+        ..DensityParams::default()
+    };
+    let (rho, h, report) = py
+        .detach(|| {
+            with_threads(threads, || {
+                density_input_order(&pos, &mass, kind, &params, boundary)
+            })
+        })
+        .map_err(PyRuntimeError::new_err)?;
+    if report.unconverged > 0 || report.h_limited > 0 {
+        let msg = format!(
+            "density: {} particles did not converge and {} were held at the largest h \
+             (half the box, or the system's size): too few particles for eta = {eta}?",
+            report.unconverged, report.h_limited
+        );
+        let msg = CString::new(msg).expect("no NUL in the message");
+        PyErr::warn(py, &py.get_type::<PyRuntimeWarning>(), &msg, 1)?;
+    }
+    Ok((PyArray1::from_vec(py, rho), PyArray1::from_vec(py, h)))
+}
+
+/// Jeans's solvers on numpy arrays; see the package's docstring.
+#[pymodule]
+#[pyo3(name = "_jeans")]
+fn jeans_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(gravity, m)?)?;
+    m.add_function(wrap_pyfunction!(gravity_direct, m)?)?;
+    m.add_function(wrap_pyfunction!(density, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("KERNELS", KernelKind::ALL.map(|k| k.name()).to_vec())?;
+    Ok(())
+}
