@@ -71,9 +71,11 @@ fn positions<'a>(a: &'a PyReadonlyArrayDyn<'_, f64>, name: &str) -> PyResult<Cow
             shape_str(shape)
         )));
     }
+    // (`as_slice` also accepts Fortran order, whose memory is not row by row.)
+    let c_order = a.is_c_contiguous();
     let pos: Cow<'a, [[f64; 3]]> = match a.as_slice() {
-        Ok(s) => Cow::Borrowed(bytemuck::cast_slice(s)),
-        Err(_) => {
+        Ok(s) if c_order => Cow::Borrowed(bytemuck::cast_slice(s)),
+        _ => {
             let flat: Vec<f64> = a.as_array().iter().copied().collect();
             Cow::Owned(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
         }
@@ -138,7 +140,45 @@ fn check_masses(mass: &[f64], name: &str, zero_ok: bool) -> PyResult<()> {
     Ok(())
 }
 
-fn threads_arg(threads: i64) -> PyResult<usize> {
+/// A number argument, with a TypeError naming it when it is not one (pyo3's own message
+/// names the argument only in a note, from Python 3.11 on).
+fn number(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    obj.extract::<f64>().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "{name} = {}: expected a number, got {}",
+            obj.repr().map(|r| r.to_string()).unwrap_or_default(),
+            obj.get_type()
+                .name()
+                .map(|s| s.to_string())
+                .unwrap_or_default()
+        ))
+    })
+}
+
+/// An integer argument (a TypeError naming it otherwise).
+fn integer(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<i64> {
+    obj.extract::<i64>().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "{name} = {}: expected an integer, got {}",
+            obj.repr().map(|r| r.to_string()).unwrap_or_default(),
+            obj.get_type()
+                .name()
+                .map(|s| s.to_string())
+                .unwrap_or_default()
+        ))
+    })
+}
+
+fn opt<'py, T>(
+    obj: Option<&Bound<'py, PyAny>>,
+    name: &str,
+    f: fn(&Bound<'py, PyAny>, &str) -> PyResult<T>,
+) -> PyResult<Option<T>> {
+    obj.filter(|o| !o.is_none()).map(|o| f(o, name)).transpose()
+}
+
+fn threads_arg(threads: Option<&Bound<'_, PyAny>>) -> PyResult<usize> {
+    let threads = opt(threads, "threads", integer)?.unwrap_or(0);
     usize::try_from(threads).map_err(|_| {
         PyValueError::new_err(format!(
             "threads = {threads} must be >= 0 (0: all cores, or RAYON_NUM_THREADS)"
@@ -246,6 +286,7 @@ fn fmm_input_order(
 }
 
 type AccPot<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>);
+type RhoH<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
 
 fn acc_pot(py: Python<'_>, acc: Vec<f64>, pot: Vec<f64>) -> AccPot<'_> {
     let n = pot.len();
@@ -287,22 +328,30 @@ fn acc_pot(py: Python<'_>, acc: Vec<f64>, pot: Vec<f64>) -> AccPot<'_> {
 /// potential : ndarray, shape (N,)
 ///     ``G sum_b m_b phi(r_ab)``, self excluded (negative).
 #[pyfunction]
-#[pyo3(signature = (pos, mass, softening=None, order=5, theta=0.55, tolerance=None, G=1.0, threads=0))]
+#[pyo3(
+    signature = (pos, mass, softening=None, order=None, theta=None, tolerance=None, G=None, threads=None),
+    text_signature = "(pos, mass, softening=0.0, order=5, theta=0.55, tolerance=None, G=1.0, threads=0)"
+)]
 #[allow(non_snake_case)]
 fn gravity<'py>(
     py: Python<'py>,
     pos: &Bound<'py, PyAny>,
     mass: &Bound<'py, PyAny>,
     softening: Option<&Bound<'py, PyAny>>,
-    order: i64,
-    theta: f64,
-    tolerance: Option<f64>,
-    G: f64,
-    threads: i64,
+    order: Option<&Bound<'py, PyAny>>,
+    theta: Option<&Bound<'py, PyAny>>,
+    tolerance: Option<&Bound<'py, PyAny>>,
+    G: Option<&Bound<'py, PyAny>>,
+    threads: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<AccPot<'py>> {
+    let defaults = GravityParams::default();
+    let order = opt(order, "order", integer)?.unwrap_or(defaults.order as i64);
+    let theta = opt(theta, "theta", number)?.unwrap_or(defaults.theta);
+    let tolerance = opt(tolerance, "tolerance", number)?;
+    let G = opt(G, "G", number)?.unwrap_or(1.0);
+    let threads = threads_arg(threads)?;
     let (pos_a, mass_a) = (float_array(py, pos, "pos")?, float_array(py, mass, "mass")?);
     let input = gravity_input(py, &pos_a, &mass_a, softening, G)?;
-    let threads = threads_arg(threads)?;
     let order_ok = order >= 1 && order as usize <= MAX_ORDER;
     if !(theta > 0.0 && theta < 1.0 && order_ok) {
         return Err(PyValueError::new_err(format!(
@@ -335,19 +384,23 @@ fn gravity<'py>(
 /// (Neumaier) sums: the reference the FMM is checked against. Same arguments and results;
 /// use it for N up to a few 1e4.
 #[pyfunction]
-#[pyo3(signature = (pos, mass, softening=None, G=1.0, threads=0))]
+#[pyo3(
+    signature = (pos, mass, softening=None, G=None, threads=None),
+    text_signature = "(pos, mass, softening=0.0, G=1.0, threads=0)"
+)]
 #[allow(non_snake_case)]
 fn gravity_direct<'py>(
     py: Python<'py>,
     pos: &Bound<'py, PyAny>,
     mass: &Bound<'py, PyAny>,
     softening: Option<&Bound<'py, PyAny>>,
-    G: f64,
-    threads: i64,
+    G: Option<&Bound<'py, PyAny>>,
+    threads: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<AccPot<'py>> {
+    let G = opt(G, "G", number)?.unwrap_or(1.0);
+    let threads = threads_arg(threads)?;
     let (pos_a, mass_a) = (float_array(py, pos, "pos")?, float_array(py, mass, "mass")?);
     let GravityInput { pos, mass, eps } = gravity_input(py, &pos_a, &mass_a, softening, G)?;
-    let threads = threads_arg(threads)?;
     let (acc, pot) = py
         .detach(|| {
             with_threads(threads, || {
@@ -451,17 +504,32 @@ fn density_input_order(
 /// h : ndarray, shape (N,)
 ///     Smoothing lengths (support radius ``2h``; SWIFT's files store another multiple).
 #[pyfunction]
-#[pyo3(signature = (pos, mass, kernel="wendland_c2", eta=None, r#box=None, bias_correction=true, threads=0))]
+#[pyo3(
+    signature = (pos, mass, kernel=None, eta=None, r#box=None, bias_correction=true, threads=None),
+    text_signature = "(pos, mass, kernel='wendland_c2', eta=None, box=None, bias_correction=True, threads=0)"
+)]
 fn density<'py>(
     py: Python<'py>,
     pos: &Bound<'py, PyAny>,
     mass: &Bound<'py, PyAny>,
-    kernel: &str,
-    eta: Option<f64>,
+    kernel: Option<&Bound<'py, PyAny>>,
+    eta: Option<&Bound<'py, PyAny>>,
     r#box: Option<&Bound<'py, PyAny>>,
     bias_correction: bool,
-    threads: i64,
-) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>)> {
+    threads: Option<&Bound<'py, PyAny>>,
+) -> PyResult<RhoH<'py>> {
+    let kernel: String = match kernel.filter(|k| !k.is_none()) {
+        None => KernelKind::default().name().to_string(),
+        Some(k) => k.extract().map_err(|_| {
+            PyTypeError::new_err(format!(
+                "kernel = {}: expected a kernel name (str)",
+                k.repr().map(|r| r.to_string()).unwrap_or_default()
+            ))
+        })?,
+    };
+    let kernel = kernel.as_str();
+    let eta = opt(eta, "eta", number)?;
+    let threads = threads_arg(threads)?;
     let (pos_a, mass_a) = (float_array(py, pos, "pos")?, float_array(py, mass, "mass")?);
     let pos = positions(&pos_a, "pos")?;
     let mass = values(&mass_a, "mass", pos.len())?;
@@ -483,7 +551,6 @@ fn density<'py>(
         )));
     }
     let boundary = boundary_arg(r#box)?;
-    let threads = threads_arg(threads)?;
     let params = DensityParams {
         eta,
         wendland_bias_correction: bias_correction,
