@@ -7,7 +7,7 @@ What matches pytreegrav (its frontend's signatures and conventions):
 - the arguments, their order and defaults (``G=1``, ``theta=0.7``, ``method="adaptive"``:
   the tree above 1000 particles, or above 1e6 target-source pairs, brute force below);
 - ``softening`` is the *support radius* ``h`` of each particle's softening kernel (None: 0),
-  the field is exactly Newtonian beyond it (to within 7%, below) and the softened potential
+  the field is exactly Newtonian beyond ``1.07 h`` (below) and the softened potential
   at ``r = 0`` is ``-2.8 G m / h``, as pytreegrav's M4 spline;
 - potentials exclude the particle itself; coincident unsoftened pairs exert nothing;
 - ``method`` is checked as pytreegrav checks it (TypeError, ValueError).
@@ -16,8 +16,8 @@ What differs, honestly:
 
 - the softening kernel: Jeans smears each mass by the Wendland C2 kernel with
   Plummer-equivalent ``eps = h / 2.8`` (same central potential depth), whose support is
-  ``3 eps = 1.07 h``; so for ``r < 1.07 h`` forces differ from the M4 spline's by up to some
-  10%, beyond it both are Newtonian. A pair of different softenings interacts through the
+  ``3 eps = 1.07 h``; so for ``r < 1.07 h`` the pair force differs from the M4 spline's,
+  by at most 7% (as r -> 0; 1.6% at h/2, 0.2% at 0.9 h); beyond it both are Newtonian. A pair of different softenings interacts through the
   mean of its two kernels (pytreegrav: the kernel of ``max(h_a, h_b)``);
 - ``theta`` is the opening angle of Jeans's FMM (order 5 by default, ``order=`` to change;
   it must be in (0, 1)), not of a monopole Barnes-Hut walk: at the same theta the errors are
