@@ -204,10 +204,11 @@ fn softenings(py: Python<'_>, obj: Option<&Bound<'_, PyAny>>, n: usize) -> PyRes
     let Some(obj) = obj.filter(|o| !o.is_none()) else {
         return Ok(vec![0.0; n]);
     };
-    let is_array = obj
-        .cast::<numpy::PyUntypedArray>()
-        .is_ok_and(|a| a.ndim() > 0);
-    if !is_array && !obj.hasattr("__len__")? {
+    let is_array = match obj.cast::<numpy::PyUntypedArray>() {
+        Ok(a) => a.ndim() > 0,
+        Err(_) => obj.hasattr("__len__")?,
+    };
+    if !is_array {
         let e: f64 = obj.extract().map_err(|_| {
             PyTypeError::new_err(format!(
                 "softening: expected a number or an array of shape ({n},), got {}",

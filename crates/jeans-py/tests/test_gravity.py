@@ -103,8 +103,9 @@ def test_two_bodies_and_small_sets():
 def test_softening_scalar_and_array_agree(plummer_3000):
     pos, mass, _, _ = plummer_3000
     a1 = jeans.gravity(pos, mass, 0.02)
-    a2 = jeans.gravity(pos, mass, np.full(len(mass), 0.02))
-    assert np.array_equal(a1[0], a2[0]) and np.array_equal(a1[1], a2[1])
+    for eps in (np.full(len(mass), 0.02), np.float64(0.02), np.array(0.02), [0.02] * len(mass)):
+        a2 = jeans.gravity(pos, mass, eps)
+        assert np.array_equal(a1[0], a2[0]) and np.array_equal(a1[1], a2[1])
 
 
 def test_layouts_and_float32_read_the_same():
