@@ -8,6 +8,8 @@
 //! argument, the particle and the value, as the CLI's do); the solve itself runs with the GIL
 //! released, on all cores or on `threads` of them, and gives the same bits for any count.
 
+mod search;
+
 use std::borrow::Cow;
 use std::ffi::CString;
 
@@ -576,6 +578,138 @@ fn density<'py>(
     Ok((PyArray1::from_vec(py, rho), PyArray1::from_vec(py, h)))
 }
 
+type Csr<'py> = (
+    Bound<'py, PyArray1<i64>>,
+    Bound<'py, PyArray1<i64>>,
+    Bound<'py, PyArray1<f64>>,
+);
+
+/// Neighbours of every particle: the `k` nearest others, or all others within `radius`.
+///
+/// Parameters
+/// ----------
+/// pos : array_like, shape (N, 3)
+/// k : int, optional
+///     Number of nearest other particles (1 <= k < N).
+/// radius : float, optional
+///     All other particles with ``r < radius`` (exactly one of k and radius).
+/// box : float or 3 floats, optional
+///     Periodic box ``[0, L)`` per axis (minimum-image distances; radius below half the
+///     smallest side); None: open.
+/// threads : int, optional
+///     Threads (0: all cores); the same result for any number.
+///
+/// Returns
+/// -------
+/// With ``k``: ``(distances, indices)``, both of shape (N, k), nearest first.
+/// With ``radius``: ``(indptr, indices, distances)`` in CSR form: the neighbours of particle
+/// i are ``indices[indptr[i]:indptr[i+1]]``, in increasing index
+/// (``scipy.sparse.csr_matrix((distances, indices, indptr))`` makes the distance matrix).
+/// Ties in distance go to the smaller index. The particle itself is never included.
+#[pyfunction]
+#[pyo3(
+    signature = (pos, k=None, radius=None, r#box=None, threads=None),
+    text_signature = "(pos, k=None, radius=None, box=None, threads=0)"
+)]
+fn neighbours<'py>(
+    py: Python<'py>,
+    pos: &Bound<'py, PyAny>,
+    k: Option<&Bound<'py, PyAny>>,
+    radius: Option<&Bound<'py, PyAny>>,
+    r#box: Option<&Bound<'py, PyAny>>,
+    threads: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let k = opt(k, "k", integer)?;
+    let radius = opt(radius, "radius", number)?;
+    let threads = threads_arg(threads)?;
+    let boundary = boundary_arg(r#box)?;
+    let pos_a = float_array(py, pos, "pos")?;
+    let pos = positions(&pos_a, "pos")?;
+    let n = pos.len();
+    enum Query {
+        K(usize),
+        Radius(f64),
+    }
+    let query = match (k, radius) {
+        (Some(k), None) => {
+            if !(k >= 1 && (k as usize) < n) {
+                return Err(PyValueError::new_err(format!(
+                    "k = {k} must be in 1..{n} (fewer than the {n} particles)"
+                )));
+            }
+            Query::K(k as usize)
+        }
+        (None, Some(r)) => {
+            if !(r.is_finite() && r > 0.0) {
+                return Err(PyValueError::new_err(format!(
+                    "radius = {r} must be finite and > 0"
+                )));
+            }
+            if let Some(l) = boundary.box_size() {
+                let half = 0.5 * l[0].min(l[1]).min(l[2]);
+                if !(r < half) {
+                    return Err(PyValueError::new_err(format!(
+                        "radius = {r} must be below half the smallest box side ({half})"
+                    )));
+                }
+            }
+            Query::Radius(r)
+        }
+        _ => {
+            return Err(PyValueError::new_err(
+                "neighbours: give exactly one of k and radius",
+            ))
+        }
+    };
+    enum Answer {
+        K(Vec<f64>, Vec<i64>),
+        Radius(Vec<i64>, Vec<i64>, Vec<f64>),
+    }
+    let answer = py
+        .detach(|| {
+            with_threads(threads, || {
+                let wrapped: Vec<[f64; 3]> = pos.iter().map(|&x| boundary.wrap(x)).collect();
+                let (tree, order) =
+                    Tree::build(&wrapped, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, boundary);
+                let tpos: Vec<[f64; 3]> = order.iter().map(|&i| wrapped[i]).collect();
+                match query {
+                    Query::K(k) => {
+                        let (d, i) = search::k_nearest(&tree, &tpos, &order, k);
+                        Answer::K(d, i)
+                    }
+                    Query::Radius(r) => {
+                        let (p, i, d) = search::within_radius(&tree, &tpos, &order, r);
+                        Answer::Radius(p, i, d)
+                    }
+                }
+            })
+        })
+        .map_err(PyRuntimeError::new_err)?;
+    Ok(match answer {
+        Answer::K(d, i) => {
+            let kk = query_k(&d, n);
+            let d = Array2::from_shape_vec((n, kk), d).expect("N k distances");
+            let i = Array2::from_shape_vec((n, kk), i).expect("N k indices");
+            (d.into_pyarray(py), i.into_pyarray(py))
+                .into_pyobject(py)?
+                .into_any()
+        }
+        Answer::Radius(p, i, d) => {
+            let csr: Csr<'py> = (
+                PyArray1::from_vec(py, p),
+                PyArray1::from_vec(py, i),
+                PyArray1::from_vec(py, d),
+            );
+            csr.into_pyobject(py)?.into_any()
+        }
+    })
+}
+
+/// Columns of an (N, k) answer from its length.
+fn query_k(d: &[f64], n: usize) -> usize {
+    d.len().checked_div(n).unwrap_or(0)
+}
+
 /// Jeans's solvers on numpy arrays; see the package's docstring.
 #[pymodule]
 #[pyo3(name = "_jeans")]
@@ -583,6 +717,7 @@ fn jeans_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(gravity, m)?)?;
     m.add_function(wrap_pyfunction!(gravity_direct, m)?)?;
     m.add_function(wrap_pyfunction!(density, m)?)?;
+    m.add_function(wrap_pyfunction!(neighbours, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("KERNELS", KernelKind::ALL.map(|k| k.name()).to_vec())?;
     Ok(())

@@ -4,6 +4,7 @@
   potentials), multi-threaded, the same bits for any thread count;
 - :func:`gravity_direct`: the same by compensated direct summation (the reference);
 - :func:`density`: SPH summation density solved together with the smoothing length;
+- :func:`neighbours`: the k nearest others of every particle, or all within a radius;
 - :mod:`jeans.pytreegrav`: ``Accel``/``Potential`` with pytreegrav's signatures.
 
 Every function checks its arguments and raises ``ValueError`` (bad values or shapes) or
@@ -11,9 +12,11 @@ Every function checks its arguments and raises ``ValueError`` (bad values or sha
 docs/python.md in the repository.
 """
 
-from ._jeans import KERNELS, __version__, density, gravity, gravity_direct
+from ._jeans import KERNELS, __version__, density, gravity, gravity_direct, neighbours
 
-__all__ = ["KERNELS", "__version__", "density", "gravity", "gravity_direct", "pytreegrav"]
+__all__ = [
+    "KERNELS", "__version__", "density", "gravity", "gravity_direct", "neighbours", "pytreegrav",
+]
 
 
 def __getattr__(name):

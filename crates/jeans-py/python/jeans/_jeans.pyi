@@ -1,6 +1,6 @@
 """Type stubs of the compiled module ``jeans._jeans`` (re-exported by ``jeans``)."""
 
-from typing import Optional, Sequence, Tuple, Union
+from typing import Optional, Sequence, Tuple, Union, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -41,3 +41,24 @@ def density(
     threads: int = 0,
 ) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """SPH summation density and smoothing length: (rho (N,), h (N,)), support 2h."""
+
+@overload
+def neighbours(
+    pos: _Floats,
+    k: int,
+    radius: None = None,
+    box: Optional[Union[float, Sequence[float]]] = None,
+    threads: int = 0,
+) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+    """The k nearest others: (distances (N, k), indices (N, k)), nearest first."""
+
+@overload
+def neighbours(
+    pos: _Floats,
+    k: None = None,
+    *,
+    radius: float,
+    box: Optional[Union[float, Sequence[float]]] = None,
+    threads: int = 0,
+) -> Tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """All others with r < radius, CSR: (indptr (N+1,), indices, distances)."""
