@@ -17,6 +17,7 @@ use jeans::boundary::Boundary;
 use jeans::gravity::direct::direct_gravity;
 use jeans::gravity::fmm::{fmm_gravity, GravityParams};
 use jeans::gravity::multipole::MAX_ORDER;
+use jeans::hydro::operators::{self, OperatorForm};
 use jeans::hydro::{compute_density, DensityParams, DensityReport};
 use jeans::kernel::{Kernel, KernelKind, SUPPORT};
 use jeans::neighbours::knn_distance;
@@ -415,6 +416,19 @@ fn gravity_direct<'py>(
     Ok(acc_pot(py, acc, pot))
 }
 
+fn kernel_kind(kernel: &str) -> PyResult<KernelKind> {
+    KernelKind::from_name(kernel).ok_or_else(|| {
+        let names: Vec<String> = KernelKind::ALL
+            .iter()
+            .map(|k| format!("\"{}\"", k.name()))
+            .collect();
+        PyValueError::new_err(format!(
+            "kernel = \"{kernel}\": must be one of {}",
+            names.join(", ")
+        ))
+    })
+}
+
 /// Boundary from `box`: None (open), one side length or three.
 fn boundary_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Boundary> {
     let Some(obj) = obj.filter(|o| !o.is_none()) else {
@@ -537,16 +551,7 @@ fn density<'py>(
     let pos = positions(&pos_a, "pos")?;
     let mass = values(&mass_a, "mass", pos.len())?;
     check_masses(&mass, "mass", false)?;
-    let kind = KernelKind::from_name(kernel).ok_or_else(|| {
-        let names: Vec<String> = KernelKind::ALL
-            .iter()
-            .map(|k| format!("\"{}\"", k.name()))
-            .collect();
-        PyValueError::new_err(format!(
-            "kernel = \"{kernel}\": must be one of {}",
-            names.join(", ")
-        ))
-    })?;
+    let kind = kernel_kind(kernel)?;
     let eta = eta.unwrap_or(kind.default_eta());
     if !(eta.is_finite() && eta > 0.0) {
         return Err(PyValueError::new_err(format!(
@@ -705,6 +710,244 @@ fn neighbours<'py>(
     })
 }
 
+/// What `jeans.smooth` computes.
+#[derive(Clone, Copy, PartialEq)]
+enum Operator {
+    Value,
+    Gradient,
+    Divergence,
+    Curl,
+}
+
+/// `jeans.smooth` on particles in any order: the field's operator at every particle, flat,
+/// input order. `field` is flat with `c` components per particle.
+#[allow(clippy::too_many_arguments)]
+fn smooth_input_order(
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    h: &[f64],
+    rho: &[f64],
+    field: &[f64],
+    c: usize,
+    kind: KernelKind,
+    boundary: Boundary,
+    op: Operator,
+    form: OperatorForm,
+) -> Vec<f64> {
+    let n = pos.len();
+    if n == 0 {
+        return Vec::new();
+    }
+    let wrapped: Vec<[f64; 3]> = pos.iter().map(|&x| boundary.wrap(x)).collect();
+    let (tree, order) = Tree::build(&wrapped, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, boundary);
+    let mut p = Particles::from_state(wrapped, vec![[0.0; 3]; n], mass.to_vec());
+    p.h = h.to_vec();
+    p.rho = rho.to_vec();
+    p.permute(&order);
+    let tfield: Vec<f64> = order
+        .iter()
+        .flat_map(|&i| field[i * c..(i + 1) * c].iter().copied())
+        .collect();
+    let vec3 =
+        |f: &[f64]| -> Vec<[f64; 3]> { f.chunks_exact(3).map(|v| [v[0], v[1], v[2]]).collect() };
+    let (out, oc): (Vec<f64>, usize) = with_kernel!(kind, K, {
+        match op {
+            Operator::Value => (
+                search::interpolate::<K>(&tree, &p.pos, &p.mass, &p.h, &p.rho, &tfield, c),
+                c,
+            ),
+            Operator::Gradient => (
+                operators::gradient::<K>(&tree, &p, &tfield, form).concat(),
+                3,
+            ),
+            Operator::Divergence => (
+                operators::divergence::<K>(&tree, &p, &vec3(&tfield), form),
+                1,
+            ),
+            Operator::Curl => (
+                operators::curl::<K>(&tree, &p, &vec3(&tfield), form).concat(),
+                3,
+            ),
+        }
+    });
+    let mut back = vec![0.0; n * oc];
+    for (k, &i) in order.iter().enumerate() {
+        back[i * oc..(i + 1) * oc].copy_from_slice(&out[k * oc..(k + 1) * oc]);
+    }
+    back
+}
+
+/// SPH estimates of a particle field: its smoothed value, gradient, divergence or curl.
+///
+/// Parameters
+/// ----------
+/// pos : array_like, shape (N, 3)
+/// mass : array_like, shape (N,)
+/// field : array_like, shape (N,) or (N, C)
+///     ``operator="gradient"`` takes a scalar field (N,), ``"divergence"`` and ``"curl"`` a
+///     vector field (N, 3), ``"value"`` any.
+/// operator : str, optional
+///     ``"value"``: ``A_a = sum_b (m_b/rho_b) A_b W(r_ab, h_a)`` (self included);
+///     ``"gradient"``, ``"divergence"``, ``"curl"``: Monaghan's (1992) difference forms,
+///     ``rho_a (grad A)_a = sum_b m_b (A_b - A_a) grad_a W_ab``.
+/// h, rho : array_like, shape (N,), optional
+///     Smoothing lengths (support 2h) and densities; both or neither (then
+///     :func:`density` computes them with this kernel and its default eta).
+/// kernel : str, optional
+///     As in :func:`density` (default ``"wendland_c2"``).
+/// box : float or 3 floats, optional
+///     Periodic box; None: open.
+/// form : str, optional
+///     ``"difference"`` (default) or ``"linear_exact"``: the derivative normalised by the
+///     moment matrix (Price 2012 §2.4), exact for linear fields on any arrangement.
+/// threads : int, optional
+///     Threads (0: all cores); the same bits for any number.
+///
+/// Returns
+/// -------
+/// ndarray: the field's shape for ``"value"``, (N, 3) for gradient and curl, (N,) for
+/// divergence.
+#[pyfunction]
+#[pyo3(
+    signature = (pos, mass, field, operator=None, h=None, rho=None, kernel=None, r#box=None, form=None, threads=None),
+    text_signature = "(pos, mass, field, operator='value', h=None, rho=None, kernel='wendland_c2', box=None, form='difference', threads=0)"
+)]
+#[allow(clippy::too_many_arguments)]
+fn smooth<'py>(
+    py: Python<'py>,
+    pos: &Bound<'py, PyAny>,
+    mass: &Bound<'py, PyAny>,
+    field: &Bound<'py, PyAny>,
+    operator: Option<&Bound<'py, PyAny>>,
+    h: Option<&Bound<'py, PyAny>>,
+    rho: Option<&Bound<'py, PyAny>>,
+    kernel: Option<&Bound<'py, PyAny>>,
+    r#box: Option<&Bound<'py, PyAny>>,
+    form: Option<&Bound<'py, PyAny>>,
+    threads: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let name = |o: Option<&Bound<'py, PyAny>>, arg: &str, default: &str| -> PyResult<String> {
+        match o.filter(|o| !o.is_none()) {
+            None => Ok(default.to_string()),
+            Some(v) => v.extract().map_err(|_| {
+                PyTypeError::new_err(format!(
+                    "{arg} = {}: expected a str",
+                    v.repr().map(|r| r.to_string()).unwrap_or_default()
+                ))
+            }),
+        }
+    };
+    let op_name = name(operator, "operator", "value")?;
+    let op = match op_name.as_str() {
+        "value" => Operator::Value,
+        "gradient" => Operator::Gradient,
+        "divergence" => Operator::Divergence,
+        "curl" => Operator::Curl,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "operator = \"{other}\": must be one of \"value\", \"gradient\", \"divergence\", \"curl\""
+            )))
+        }
+    };
+    let form = match name(form, "form", "difference")?.as_str() {
+        "difference" => OperatorForm::Difference,
+        "linear_exact" => OperatorForm::LinearExact,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "form = \"{other}\": must be \"difference\" or \"linear_exact\""
+            )))
+        }
+    };
+    let kernel = name(kernel, "kernel", KernelKind::default().name())?;
+    let kind = kernel_kind(&kernel)?;
+    let boundary = boundary_arg(r#box)?;
+    let threads = threads_arg(threads)?;
+    let (pos_a, mass_a) = (float_array(py, pos, "pos")?, float_array(py, mass, "mass")?);
+    let pos = positions(&pos_a, "pos")?;
+    let n = pos.len();
+    let mass = values(&mass_a, "mass", n)?;
+    check_masses(&mass, "mass", false)?;
+    let field_a = float_array(py, field, "field")?;
+    let fshape = field_a.shape().to_vec();
+    let c = match (op, fshape.as_slice()) {
+        (Operator::Gradient, [m]) if *m == n => 1,
+        (Operator::Divergence | Operator::Curl, [m, 3]) if *m == n => 3,
+        (Operator::Value, [m]) if *m == n => 1,
+        (Operator::Value, [m, c]) if *m == n => *c,
+        _ => {
+            let want = match op {
+                Operator::Gradient => format!("({n},)"),
+                Operator::Divergence | Operator::Curl => format!("({n}, 3)"),
+                Operator::Value => format!("({n},) or ({n}, C)"),
+            };
+            return Err(PyValueError::new_err(format!(
+                "field: operator \"{op_name}\" takes shape {want}, got shape {}",
+                shape_str(&fshape)
+            )));
+        }
+    };
+    let field: Vec<f64> = field_a.as_array().iter().copied().collect();
+    if let Some(i) = field.iter().position(|v| !v.is_finite()) {
+        return Err(PyValueError::new_err(format!(
+            "field: particle {} has value {} (must be finite)",
+            i / c,
+            field[i]
+        )));
+    }
+    let given = match (h, rho) {
+        (Some(h), Some(rho)) if !h.is_none() && !rho.is_none() => {
+            let (h_a, rho_a) = (float_array(py, h, "h")?, float_array(py, rho, "rho")?);
+            let (h, rho) = (values(&h_a, "h", n)?, values(&rho_a, "rho", n)?);
+            for (arg, v) in [("h", &h), ("rho", &rho)] {
+                if let Some(i) = v.iter().position(|x| !(x.is_finite() && *x > 0.0)) {
+                    return Err(PyValueError::new_err(format!(
+                        "{arg}: particle {i} has {arg} = {} (must be finite and positive)",
+                        v[i]
+                    )));
+                }
+            }
+            Some((h.into_owned(), rho.into_owned()))
+        }
+        (None, None) => None,
+        (Some(h), Some(rho)) if h.is_none() && rho.is_none() => None,
+        _ => {
+            return Err(PyValueError::new_err(
+                "smooth: give both h and rho, or neither (then they are computed)",
+            ))
+        }
+    };
+    let out = py
+        .detach(|| {
+            with_threads(threads, || {
+                let (h, rho) = given.unwrap_or_else(|| {
+                    let params = DensityParams {
+                        eta: kind.default_eta(),
+                        ..DensityParams::default()
+                    };
+                    let (rho, h, _) = density_input_order(&pos, &mass, kind, &params, boundary);
+                    (h, rho)
+                });
+                smooth_input_order(&pos, &mass, &h, &rho, &field, c, kind, boundary, op, form)
+            })
+        })
+        .map_err(PyRuntimeError::new_err)?;
+    let oc = match op {
+        Operator::Value => c,
+        Operator::Divergence => 1,
+        _ => 3,
+    };
+    Ok(
+        if oc == 1 && fshape.len() == 1 || op == Operator::Divergence {
+            PyArray1::from_vec(py, out).into_any()
+        } else {
+            Array2::from_shape_vec((n, oc), out)
+                .expect("N C values")
+                .into_pyarray(py)
+                .into_any()
+        },
+    )
+}
+
 /// Columns of an (N, k) answer from its length.
 fn query_k(d: &[f64], n: usize) -> usize {
     d.len().checked_div(n).unwrap_or(0)
@@ -718,6 +961,7 @@ fn jeans_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(gravity_direct, m)?)?;
     m.add_function(wrap_pyfunction!(density, m)?)?;
     m.add_function(wrap_pyfunction!(neighbours, m)?)?;
+    m.add_function(wrap_pyfunction!(smooth, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("KERNELS", KernelKind::ALL.map(|k| k.name()).to_vec())?;
     Ok(())

@@ -128,3 +128,43 @@ pub fn within_radius(
     }
     (indptr, indices, dist)
 }
+
+/// SPH interpolation of a `c`-component field (tree order, flat): `A_a = sum_b (m_b / rho_b)
+/// A_b W(r_ab, h_a)` over `r_ab < 2 h_a`, the particle itself included (Monaghan 1992,
+/// eq. 2.3 in gather form). Returns tree order, flat.
+pub fn interpolate<K: jeans::kernel::Kernel>(
+    tree: &Tree,
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    h: &[f64],
+    rho: &[f64],
+    field: &[f64],
+    c: usize,
+) -> Vec<f64> {
+    let support = jeans::kernel::SUPPORT;
+    let rows: Vec<Vec<f64>> = (0..pos.len())
+        .into_par_iter()
+        .map_init(Vec::new, |ranges, a| {
+            ranges.clear();
+            let x = pos[a];
+            let r = support * h[a];
+            ranges_within(tree, &x, &x, r, ranges);
+            let mut out = vec![0.0; c];
+            for range in ranges.iter() {
+                for b in range.clone() {
+                    let d = tree.boundary.separation(x, pos[b]);
+                    let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                    if r2 >= r * r {
+                        continue;
+                    }
+                    let w = mass[b] / rho[b] * K::w(r2.sqrt(), h[a]);
+                    for (o, v) in out.iter_mut().zip(&field[b * c..(b + 1) * c]) {
+                        *o += w * v;
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    rows.concat()
+}

@@ -5,6 +5,7 @@
 - :func:`gravity_direct`: the same by compensated direct summation (the reference);
 - :func:`density`: SPH summation density solved together with the smoothing length;
 - :func:`neighbours`: the k nearest others of every particle, or all within a radius;
+- :func:`smooth`: SPH value, gradient, divergence or curl of any particle field;
 - :mod:`jeans.pytreegrav`: ``Accel``/``Potential`` with pytreegrav's signatures.
 
 Every function checks its arguments and raises ``ValueError`` (bad values or shapes) or
@@ -12,10 +13,11 @@ Every function checks its arguments and raises ``ValueError`` (bad values or sha
 docs/python.md in the repository.
 """
 
-from ._jeans import KERNELS, __version__, density, gravity, gravity_direct, neighbours
+from ._jeans import KERNELS, __version__, density, gravity, gravity_direct, neighbours, smooth
 
 __all__ = [
     "KERNELS", "__version__", "density", "gravity", "gravity_direct", "neighbours", "pytreegrav",
+    "smooth",
 ]
 
 

@@ -62,3 +62,17 @@ def neighbours(
     threads: int = 0,
 ) -> Tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float64]]:
     """All others with r < radius, CSR: (indptr (N+1,), indices, distances)."""
+
+def smooth(
+    pos: _Floats,
+    mass: _Floats,
+    field: _Floats,
+    operator: str = "value",
+    h: Optional[_Floats] = None,
+    rho: Optional[_Floats] = None,
+    kernel: str = "wendland_c2",
+    box: Optional[Union[float, Sequence[float]]] = None,
+    form: str = "difference",
+    threads: int = 0,
+) -> npt.NDArray[np.float64]:
+    """SPH value ("value"), "gradient", "divergence" or "curl" of a particle field."""
