@@ -948,6 +948,120 @@ fn smooth<'py>(
     )
 }
 
+/// A set of particles as a dict of numpy arrays (`pos`, `vel`, `mass`, and `u` for gas).
+fn particle_dict<'py>(
+    py: Python<'py>,
+    pos: Vec<[f64; 3]>,
+    vel: Vec<[f64; 3]>,
+    mass: Vec<f64>,
+    u: Option<Vec<f64>>,
+) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+    let d = pyo3::types::PyDict::new(py);
+    let n = pos.len();
+    let rows = |v: Vec<[f64; 3]>| {
+        Array2::from_shape_vec((n, 3), v.into_iter().flatten().collect())
+            .expect("N x 3")
+            .into_pyarray(py)
+    };
+    d.set_item("pos", rows(pos))?;
+    d.set_item("vel", rows(vel))?;
+    d.set_item("mass", PyArray1::from_vec(py, mass))?;
+    if let Some(u) = u {
+        d.set_item("u", PyArray1::from_vec(py, u))?;
+    }
+    Ok(d)
+}
+
+fn count_arg(n: i64) -> PyResult<usize> {
+    usize::try_from(n)
+        .ok()
+        .filter(|&n| n >= 1)
+        .ok_or_else(|| PyValueError::new_err(format!("n = {n} must be >= 1")))
+}
+
+fn positive(v: f64, name: &str) -> PyResult<f64> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(PyValueError::new_err(format!(
+            "{name} = {v} must be finite and > 0"
+        )))
+    }
+}
+
+/// A Plummer sphere in virial equilibrium (G = 1): ``n`` equal masses of total ``mass``,
+/// scale radius ``a``, radii beyond ``r_max`` redrawn; with the defaults, the particles of
+/// ``jeans ic plummer`` (M = a = 1, r_max = 100) for the same seed. Returns a dict of arrays
+/// ``pos`` (n, 3), ``vel`` (n, 3), ``mass`` (n,).
+#[pyfunction]
+#[pyo3(signature = (n, mass=1.0, a=1.0, r_max=100.0, seed=1))]
+fn ics_plummer(
+    py: Python<'_>,
+    n: i64,
+    mass: f64,
+    a: f64,
+    r_max: f64,
+    seed: u64,
+) -> PyResult<Bound<'_, pyo3::types::PyDict>> {
+    let n = count_arg(n)?;
+    let (mass, a, r_max) = (
+        positive(mass, "mass")?,
+        positive(a, "a")?,
+        positive(r_max, "r_max")?,
+    );
+    let (pos, vel, m) = py.detach(|| jeans::ics::sphere::plummer(n, mass, a, r_max, seed));
+    particle_dict(py, pos, vel, m, None)
+}
+
+/// ``n`` equal masses placed at random in a sphere of ``radius`` and total ``mass``, at rest.
+#[pyfunction]
+#[pyo3(signature = (n, mass=1.0, radius=1.0, seed=1))]
+fn ics_uniform_sphere(
+    py: Python<'_>,
+    n: i64,
+    mass: f64,
+    radius: f64,
+    seed: u64,
+) -> PyResult<Bound<'_, pyo3::types::PyDict>> {
+    let n = count_arg(n)?;
+    let (mass, radius) = (positive(mass, "mass")?, positive(radius, "radius")?);
+    let (pos, m) = py.detach(|| jeans::ics::sphere::uniform_sphere(n, mass, radius, seed));
+    particle_dict(py, pos, vec![[0.0; 3]; n], m, None)
+}
+
+/// Gas spheres on a relaxed glass (about ``n`` particles, M = R = 1, at rest), as Jeans's
+/// validation problems set them up: ``kind`` ``"evrard"`` (Evrard 1988, rho = 1/(2 pi r),
+/// ``u = u0``), ``"uniform"`` (``u = u0``) or ``"polytrope"`` (n = 1, ``P = K rho^2``, u from
+/// the Lane-Emden profile; ``u0`` unused). Returns ``pos``, ``vel``, ``mass``, ``u``.
+#[pyfunction]
+#[pyo3(signature = (kind, n, u0=0.05, seed=1))]
+fn ics_gas_sphere<'py>(
+    py: Python<'py>,
+    kind: &str,
+    n: i64,
+    u0: f64,
+    seed: u64,
+) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+    let n = count_arg(n)?;
+    if !(u0.is_finite() && u0 >= 0.0) {
+        return Err(PyValueError::new_err(format!(
+            "u0 = {u0} must be finite and >= 0"
+        )));
+    }
+    let make: fn(usize, f64, u64) -> Particles = match kind {
+        "evrard" => jeans::ics::sphere::evrard_sphere,
+        "uniform" => jeans::ics::sphere::uniform_gas_sphere,
+        "polytrope" => |n, _, seed| jeans::ics::sphere::polytrope_sphere(n, seed),
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "kind = \"{other}\": must be one of \"evrard\", \"uniform\", \"polytrope\""
+            )))
+        }
+    };
+    let p = py.detach(|| make(n, u0, seed));
+    particle_dict(py, p.pos, p.vel, p.mass, Some(p.u))
+}
+
 /// Columns of an (N, k) answer from its length.
 fn query_k(d: &[f64], n: usize) -> usize {
     d.len().checked_div(n).unwrap_or(0)
@@ -962,6 +1076,9 @@ fn jeans_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(density, m)?)?;
     m.add_function(wrap_pyfunction!(neighbours, m)?)?;
     m.add_function(wrap_pyfunction!(smooth, m)?)?;
+    m.add_function(wrap_pyfunction!(ics_plummer, m)?)?;
+    m.add_function(wrap_pyfunction!(ics_uniform_sphere, m)?)?;
+    m.add_function(wrap_pyfunction!(ics_gas_sphere, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("KERNELS", KernelKind::ALL.map(|k| k.name()).to_vec())?;
     Ok(())

@@ -6,6 +6,7 @@
 - :func:`density`: SPH summation density solved together with the smoothing length;
 - :func:`neighbours`: the k nearest others of every particle, or all within a radius;
 - :func:`smooth`: SPH value, gradient, divergence or curl of any particle field;
+- :mod:`jeans.ics`: initial conditions of the built-in problems (Plummer, Evrard, ...);
 - :mod:`jeans.pytreegrav`: ``Accel``/``Potential`` with pytreegrav's signatures.
 
 Every function checks its arguments and raises ``ValueError`` (bad values or shapes) or
@@ -17,14 +18,14 @@ from ._jeans import KERNELS, __version__, density, gravity, gravity_direct, neig
 
 __all__ = [
     "KERNELS", "__version__", "density", "gravity", "gravity_direct", "neighbours", "pytreegrav",
-    "smooth",
+    "smooth", "ics",
 ]
 
 
 def __getattr__(name):
-    # `jeans.pytreegrav` without importing it eagerly.
-    if name == "pytreegrav":
+    # `jeans.pytreegrav` and `jeans.ics` without importing them eagerly.
+    if name in ("pytreegrav", "ics"):
         import importlib
 
-        return importlib.import_module(".pytreegrav", __name__)
+        return importlib.import_module("." + name, __name__)
     raise AttributeError(f"module 'jeans' has no attribute {name!r}")

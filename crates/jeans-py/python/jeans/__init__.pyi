@@ -1,3 +1,4 @@
+from . import ics as ics
 from . import pytreegrav as pytreegrav
 from ._jeans import KERNELS as KERNELS
 from ._jeans import __version__ as __version__
