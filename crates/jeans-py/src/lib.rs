@@ -667,7 +667,7 @@ fn neighbours<'py>(
         }
     };
     enum Answer {
-        K(Vec<f64>, Vec<i64>),
+        K(Vec<f64>, Vec<i64>, usize),
         Radius(Vec<i64>, Vec<i64>, Vec<f64>),
     }
     let answer = py
@@ -680,7 +680,7 @@ fn neighbours<'py>(
                 match query {
                     Query::K(k) => {
                         let (d, i) = search::k_nearest(&tree, &tpos, &order, k);
-                        Answer::K(d, i)
+                        Answer::K(d, i, k)
                     }
                     Query::Radius(r) => {
                         let (p, i, d) = search::within_radius(&tree, &tpos, &order, r);
@@ -691,10 +691,9 @@ fn neighbours<'py>(
         })
         .map_err(PyRuntimeError::new_err)?;
     Ok(match answer {
-        Answer::K(d, i) => {
-            let kk = query_k(&d, n);
-            let d = Array2::from_shape_vec((n, kk), d).expect("N k distances");
-            let i = Array2::from_shape_vec((n, kk), i).expect("N k indices");
+        Answer::K(d, i, k) => {
+            let d = Array2::from_shape_vec((n, k), d).expect("N k distances");
+            let i = Array2::from_shape_vec((n, k), i).expect("N k indices");
             (d.into_pyarray(py), i.into_pyarray(py))
                 .into_pyobject(py)?
                 .into_any()
@@ -1060,11 +1059,6 @@ fn ics_gas_sphere<'py>(
     };
     let p = py.detach(|| make(n, u0, seed));
     particle_dict(py, p.pos, p.vel, p.mass, Some(p.u))
-}
-
-/// Columns of an (N, k) answer from its length.
-fn query_k(d: &[f64], n: usize) -> usize {
-    d.len().checked_div(n).unwrap_or(0)
 }
 
 /// Jeans's solvers on numpy arrays; see the package's docstring.
