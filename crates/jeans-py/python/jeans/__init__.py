@@ -1,0 +1,31 @@
+"""Jeans's solvers for numpy arrays.
+
+- :func:`gravity`: softened self-gravity by the fast multipole method (accelerations and
+  potentials), multi-threaded, the same bits for any thread count;
+- :func:`gravity_direct`: the same by compensated direct summation (the reference);
+- :func:`density`: SPH summation density solved together with the smoothing length;
+- :func:`neighbours`: the k nearest others of every particle, or all within a radius;
+- :func:`smooth`: SPH value, gradient, divergence or curl of any particle field;
+- :mod:`jeans.ics`: initial conditions of the built-in problems (Plummer, Evrard, ...);
+- :mod:`jeans.pytreegrav`: ``Accel``/``Potential`` with pytreegrav's signatures.
+
+Every function checks its arguments and raises ``ValueError`` (bad values or shapes) or
+``TypeError`` (bad types or dtypes) with a message naming the argument and the value. See
+docs/python.md in the repository.
+"""
+
+from ._jeans import KERNELS, __version__, density, gravity, gravity_direct, neighbours, smooth
+
+__all__ = [
+    "KERNELS", "__version__", "density", "gravity", "gravity_direct", "neighbours", "pytreegrav",
+    "smooth", "ics",
+]
+
+
+def __getattr__(name):
+    # `jeans.pytreegrav` and `jeans.ics` without importing them eagerly.
+    if name in ("pytreegrav", "ics"):
+        import importlib
+
+        return importlib.import_module("." + name, __name__)
+    raise AttributeError(f"module 'jeans' has no attribute {name!r}")

@@ -1,0 +1,82 @@
+"""Type stubs of the compiled module ``jeans._jeans`` (re-exported by ``jeans``)."""
+
+from typing import Optional, Sequence, Tuple, Union, overload
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+KERNELS: list[str]
+
+_Floats = npt.ArrayLike
+
+def gravity(
+    pos: _Floats,
+    mass: _Floats,
+    softening: Optional[Union[float, _Floats]] = None,
+    order: int = 5,
+    theta: float = 0.55,
+    tolerance: Optional[float] = None,
+    G: float = 1.0,
+    threads: int = 0,
+) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """FMM gravity: (accel (N, 3), potential (N,)); softening is Plummer-equivalent."""
+
+def gravity_direct(
+    pos: _Floats,
+    mass: _Floats,
+    softening: Optional[Union[float, _Floats]] = None,
+    G: float = 1.0,
+    threads: int = 0,
+) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Direct-sum gravity (the reference): (accel (N, 3), potential (N,))."""
+
+def density(
+    pos: _Floats,
+    mass: _Floats,
+    kernel: str = "wendland_c2",
+    eta: Optional[float] = None,
+    box: Optional[Union[float, Sequence[float]]] = None,
+    bias_correction: bool = True,
+    threads: int = 0,
+) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """SPH summation density and smoothing length: (rho (N,), h (N,)), support 2h."""
+
+@overload
+def neighbours(
+    pos: _Floats,
+    k: int,
+    radius: None = None,
+    box: Optional[Union[float, Sequence[float]]] = None,
+    threads: int = 0,
+) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+    """The k nearest others: (distances (N, k), indices (N, k)), nearest first."""
+
+@overload
+def neighbours(
+    pos: _Floats,
+    k: None = None,
+    *,
+    radius: float,
+    box: Optional[Union[float, Sequence[float]]] = None,
+    threads: int = 0,
+) -> Tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """All others with r < radius, CSR: (indptr (N+1,), indices, distances)."""
+
+def smooth(
+    pos: _Floats,
+    mass: _Floats,
+    field: _Floats,
+    operator: str = "value",
+    h: Optional[_Floats] = None,
+    rho: Optional[_Floats] = None,
+    kernel: str = "wendland_c2",
+    box: Optional[Union[float, Sequence[float]]] = None,
+    form: str = "difference",
+    threads: int = 0,
+) -> npt.NDArray[np.float64]:
+    """SPH value ("value"), "gradient", "divergence" or "curl" of a particle field."""
+
+def ics_plummer(n: int, mass: float = 1.0, a: float = 1.0, r_max: float = 100.0, seed: int = 1) -> dict[str, npt.NDArray[np.float64]]: ...
+def ics_uniform_sphere(n: int, mass: float = 1.0, radius: float = 1.0, seed: int = 1) -> dict[str, npt.NDArray[np.float64]]: ...
+def ics_gas_sphere(kind: str, n: int, u0: float = 0.05, seed: int = 1) -> dict[str, npt.NDArray[np.float64]]: ...
