@@ -327,11 +327,20 @@ fn time_text(params: &RunParams, t: f64) -> String {
     }
 }
 
+/// Four decimals where that shows the value, else four significant digits.
+fn four_digits(v: f64) -> String {
+    if v == 0.0 || (0.01..1e4).contains(&v.abs()) {
+        format!("{v:.4}")
+    } else {
+        format!("{v:.3e}")
+    }
+}
+
 /// The equation of state in words, in the run's units.
 fn eos_text(params: &RunParams, eos: &EquationOfState) -> String {
     let h = &params.hydro;
     let speed = |c: f64| match params.physical_units() {
-        Some(u) => format!("{:.4} km/s", u.to_cgs(c, Dim::VELOCITY) / 1e5),
+        Some(u) => format!("{} km/s", four_digits(u.to_cgs(c, Dim::VELOCITY) / 1e5)),
         None => format!("{c}"),
     };
     let density = |rho: f64| match params.physical_units() {

@@ -31,7 +31,8 @@ fn a_run_in_physical_units_is_the_run_in_code_units() {
     let log = stderr(&run_ok(&write_file(&dir, "physical.toml", &physical), &b));
     // The log states the units and the time in seconds (no named time unit was given).
     assert!(log.contains("jeans: units: mass 4294967296 g"), "{log}");
-    assert!(log.contains("t_end = 0.9 (0.4500 s)"), "{log}");
+    assert!(log.contains("t_end = 0.4500 s"), "{log}");
+    assert!(log.contains("c_s = 2.580e-5 km/s"), "{log}");
     for name in ["snapshot_0000.hdf5", "snapshot_0001.hdf5"] {
         let (sa, sb) = (
             read_snapshot(&a.join(name)).unwrap(),
