@@ -5,6 +5,8 @@
 # the workspace's target/), so after `cargo test --release` the jeans library is reused.
 set -euo pipefail
 venv=${1:?usage: run_tests.sh VENV_DIR}
+# Absolute: the build backend runs from the package's folder and finds maturin on PATH.
+venv=$(python3 -c 'import os, sys; print(os.path.abspath(sys.argv[1]))' "$venv")
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(cd "$here/../.." && pwd)
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$root/target}

@@ -2,7 +2,10 @@
 gas mass in Msun and its radius (the farthest particle from the centre of mass) in pc, and
 these must match the parameters (tests/clients/cloud_units.toml) and the datasets.
 
-    cloud.py SNAPSHOT MASS_MSUN RADIUS_PC
+    cloud.py SNAPSHOT MASS_MSUN RADIUS_PC [MASS_UNIT_MSUN LENGTH_UNIT_PC]
+
+(the code units in Msun and pc; by default MASS_MSUN and RADIUS_PC, a cloud of mass 1 and
+radius 1 in code units)
 
 The expected values are the code values h5py reads times the units the parameters name,
 from the constants here (not from the file's /Units), so a wrong unit in the file fails.
@@ -61,11 +64,14 @@ def read_pynbody(path):
 
 def main():
     path, mass_msun, radius_pc = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
+    # The code units in Msun and pc; by default those of a cloud of code mass and radius 1.
+    mass_unit = float(sys.argv[4]) if len(sys.argv) > 4 else mass_msun
+    length_unit = float(sys.argv[5]) if len(sys.argv) > 5 else radius_pc
     with h5py.File(path, "r") as f:
         m = f["PartType0"]["Masses"][:]
         x = f["PartType0"]["Coordinates"][:]
-    want_mass = float(np.sum(m)) * mass_msun
-    want_radius = radius(x, m) * radius_pc
+    want_mass = float(np.sum(m)) * mass_unit
+    want_radius = radius(x, m) * length_unit
     passed = failed = 0
 
     def check(what, ok, text):
@@ -74,7 +80,7 @@ def main():
         passed += ok
         failed += not ok
 
-    # The set-up itself: mass 1 and radius 1 in code units.
+    # The set-up itself: the parameters' mass and radius.
     check("h5py", abs(want_mass - mass_msun) <= 1e-9 * mass_msun, f"total mass {want_mass} Msun, parameters {mass_msun}")
     check("h5py", abs(want_radius - radius_pc) <= 0.03 * radius_pc, f"radius {want_radius} pc, parameters {radius_pc}")
     for tool, read in {"yt": read_yt, "swiftsimio": read_swiftsimio, "pynbody": read_pynbody}.items():

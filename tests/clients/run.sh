@@ -68,7 +68,7 @@ fi
 # The turbulent cloud of examples/turbulent_cloud (50 Msun within 0.1875 pc), small.
 if "$jeans" run "$here/turbulent_cloud.toml" --output "$out/turbulent_cloud" 2> "$out/turbulent_cloud.log"; then
     check "turbulent_cloud: clients read 50 Msun and 0.1875 pc" "$py" "$here/cloud.py" \
-        "$out/turbulent_cloud/snapshot_0000.hdf5" 50 0.1875
+        "$out/turbulent_cloud/snapshot_0000.hdf5" 50 0.1875 1 1
 else
     cat "$out/turbulent_cloud.log"
     echo "FAILED: turbulent_cloud: jeans run"
