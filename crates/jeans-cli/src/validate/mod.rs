@@ -327,6 +327,15 @@ fn isolated_gas(
 /// time-dependent switch (set once by [`validate`] before the problems run).
 static CULLEN_DEHNEN: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
+/// The viscosity the problems run with, for their summaries.
+pub(crate) fn viscosity_text() -> &'static str {
+    if CULLEN_DEHNEN.load(std::sync::atomic::Ordering::Relaxed) {
+        "viscosity by the Cullen & Dehnen (2010) switch (alpha in [0, 1])"
+    } else {
+        "viscosity alpha = 1 with the Balsara switch"
+    }
+}
+
 /// [`isolated_gas`] with SPH settings of its own (e.g. an external pressure).
 fn isolated_gas_with(
     p: jeans::Particles,
@@ -1031,9 +1040,8 @@ fn evrard(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
         ],
         summary: format!(
             "Evrard (1988): M = R = G = 1, rho ~ 1/r, gamma = 5/3, u = 0.05, at rest; {n} \
-             particles (a glass sphere stretched r -> r^1.5), Wendland C2, viscosity alpha \
-             = 1 with the Balsara switch, adaptive softening, FMM p = 5, theta = 0.55; {} \
-             steps to t = 3 in {wall:.0} s wall. Reference: 1D Lagrangian hydrodynamics \
+             particles (a glass sphere stretched r -> r^1.5), Wendland C2, {}, adaptive \
+             softening, FMM p = 5, theta = 0.55; {} steps to t = 3 in {wall:.0} s wall. Reference: 1D Lagrangian hydrodynamics \
              with shell gravity (crates/jeans/src/exact/spherical.rs) at {EVRARD_ZONES} \
              shells, shock at r = {r_shock:.4} with infall {v_ahead:.3} at t = 0.8. Profiles: \
              the mean over the particles of each of 40 bins in log r (0.01 to 1) that holds \
@@ -1044,6 +1052,7 @@ fn evrard(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
              the same radii (its binning alone); the fastest infall ahead of it is {:.3} in \
              SPH against {:.3}. No SWIFT profile at this N was at hand to measure the same \
              way.",
+            viscosity_text(),
             sim.step,
             shock.sph,
             shock.sph / shock.h,

@@ -437,8 +437,8 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
              (`jeans::ics::sphere::singular_isothermal_sphere`), of N = {n} for the whole \
              sphere: {} gas particles outside r_acc = {R_ACC}, and inside it a sink of the \
              SIS's own mass there ({:.4}) placed at t = 0 (see crates/jeans-cli/src/validate/\
-             shu_collapse.rs for why not formed); no new sinks; Wendland C2, viscosity \
-             alpha = 1 with the Balsara switch, adaptive softening, {steps_text}. To t = \
+             shu_collapse.rs for why not formed); no new sinks; Wendland C2, {viscosity}, \
+             adaptive softening, {steps_text}. To t = \
              {T_END}: {} steps in {:.0} s; N = {n_coarse}: {} steps in {:.0} s; {wall:.0} s \
              in all. Rates fitted over t = {}-{}: {rate:.4} (N = {n}; {:.4} and {:.4} over \
              the two halves) and {rate_coarse:.4} (N = {n_coarse}) against 0.975; Shu's own mass inside r_acc grows at \
@@ -456,6 +456,7 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
             halves[0],
             halves[1],
             wave.m0(),
+            viscosity = super::viscosity_text(),
         ),
     })
 }
