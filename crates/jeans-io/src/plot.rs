@@ -157,8 +157,14 @@ fn norm(v: &[f64; 3]) -> f64 {
 
 /// The whole figure (plotters, [`crate::chart`]): energies, relative drift of the total,
 /// |p| and |L| against time. `time_unit` labels the time axis ("code units", or the run's
-/// physical time unit).
-pub fn figure(b: &Budgets, title: &str, time_unit: &str) -> Result<Canvas, String> {
+/// physical time unit); `units` the energy and momentum axes (`units[2]`, that of angular
+/// momentum, is not shown: its panel is the relative change).
+pub fn figure(
+    b: &Budgets,
+    title: &str,
+    time_unit: &str,
+    units: [&str; 3],
+) -> Result<Canvas, String> {
     let line = |name: &str, colour: Rgb, y: &[f64]| Line {
         name: name.to_owned(),
         colour,
@@ -182,6 +188,8 @@ pub fn figure(b: &Budgets, title: &str, time_unit: &str) -> Result<Canvas, Strin
         energies.push(line("radiated (fixed EOS)", MORE_COLOURS[0], &b.radiated));
     }
     let xlabel = format!("time [{time_unit}]");
+    let l_norm: Vec<f64> = b.angular_momentum.iter().map(norm).collect();
+    let l0 = l_norm.first().copied().unwrap_or(0.0);
     let panel = |ylabel: &str, lines: Vec<Line>| Panel {
         xlabel: xlabel.clone(),
         ylabel: ylabel.to_owned(),
@@ -189,25 +197,29 @@ pub fn figure(b: &Budgets, title: &str, time_unit: &str) -> Result<Canvas, Strin
         ..Default::default()
     };
     let panels = [
-        panel("energy", energies),
+        panel(&format!("energy [{}]", units[0]), energies),
         panel(
             drift_label,
             vec![line("total energy drift", COLOURS[3], &relative_drift(b))],
         ),
         panel(
-            "|p|",
+            &format!("|p| [{}]", units[1]),
             vec![line(
                 "momentum |p|",
                 COLOURS[0],
                 &b.momentum.iter().map(norm).collect::<Vec<_>>(),
             )],
         ),
+        // Relative: |L| changes by parts in 1e5, which axis ticks of |L| itself cannot show.
         panel(
-            "|L|",
+            "(|L| - |L0|) / |L0|",
             vec![line(
-                "angular momentum |L|",
+                "angular momentum",
                 COLOURS[2],
-                &b.angular_momentum.iter().map(norm).collect::<Vec<_>>(),
+                &l_norm
+                    .iter()
+                    .map(|l| (l - l0) / l0.max(f64::MIN_POSITIVE))
+                    .collect::<Vec<_>>(),
             )],
         ),
     ];
@@ -434,13 +446,31 @@ pub fn plot_file(log: &Path, output: &Path) -> Result<(), String> {
         .map(|d| d.join("used_parameters.toml"))
         .and_then(|p| crate::params::RunParams::from_file(&p).ok())
         .and_then(|p| p.physical_units());
-    let time_unit = match units {
+    let (time_unit, units) = match units {
         Some(u) => {
             let (name, cgs) = u.time_display();
             b.time.iter_mut().for_each(|t| *t *= u.time_cgs / cgs);
-            name
+            // Budgets in cgs.
+            use jeans::units::Dim;
+            let e = u.cgs_per_code(Dim::ENERGY);
+            for v in [
+                &mut b.kinetic,
+                &mut b.thermal,
+                &mut b.potential,
+                &mut b.total,
+                &mut b.radiated,
+            ] {
+                v.iter_mut().for_each(|x| *x *= e);
+            }
+            let p = u.cgs_per_code(Dim::new(1, 1, -1));
+            b.momentum.iter_mut().for_each(|x| *x = x.map(|c| c * p));
+            let l = u.cgs_per_code(Dim::new(1, 2, -1));
+            b.angular_momentum
+                .iter_mut()
+                .for_each(|x| *x = x.map(|c| c * l));
+            (name, ["erg", "g cm/s", "g cm^2/s"])
         }
-        None => "code units".to_owned(),
+        None => ("code units".to_owned(), ["code units"; 3]),
     };
     let title = format!(
         "energy budget of {} ({} rows, t = {} .. {})",
@@ -449,7 +479,7 @@ pub fn plot_file(log: &Path, output: &Path) -> Result<(), String> {
         raster::format_number(b.time[0]),
         raster::format_number(*b.time.last().unwrap_or(&0.0))
     );
-    figure(&b, &title, &time_unit)?.write_png(output)
+    figure(&b, &title, &time_unit, units)?.write_png(output)
 }
 
 #[cfg(test)]
@@ -521,7 +551,7 @@ mod tests {
     #[test]
     fn figure_draws_every_series() {
         let b = parse_log(GOOD, "log.csv").unwrap();
-        let c = figure(&b, "test", "code units").unwrap();
+        let c = figure(&b, "test", "code units", ["code units"; 3]).unwrap();
         assert_eq!((c.width, c.height), figure_size());
         for colour in COLOURS {
             // More pixels than the legend swatch alone (22 x 2): the line is there too
