@@ -970,15 +970,7 @@ impl Log {
         writeln!(self.csv, "{row}").map_err(|e| self.err(e))?;
         writeln!(self.txt, "step {:6}  t = {:.6e}  dt = {:.3e}  E = {:.8e}  (kin {:.4e}, th {:.4e})  h-iter {}  ngb {:.1}  wall {:.3} s", sim.step, sim.time, dt, total, b.kinetic, b.thermal, d.max_iterations, d.mean_neighbours, wall_step)
             .map_err(|e| self.err(e))?;
-        if !sim.sinks.is_empty() {
-            if self.sinks.is_none() {
-                let dir = self.path.parent().unwrap_or(Path::new("."));
-                self.sinks = Some(SinkCsv::create(dir)?);
-            }
-            if let Some(s) = self.sinks.as_mut() {
-                s.write(sim.time, &sim.sinks)?;
-            }
-        }
+        self.write_sink_rows(sim)?;
         // Every row reaches the file at once: `tail -f` follows the run, and a killed run
         // loses no row (a resumed one cuts them back to its checkpoint).
         self.flush()
@@ -987,24 +979,25 @@ impl Log {
     /// Sink rows between log rows (a tick inside a cycle, where the sinks are synchronised):
     /// when the latest row is at least `gap` old.
     fn write_sinks_between(&mut self, sim: &Simulation, gap: f64) -> Result<(), String> {
+        match self.sinks.as_ref().and_then(SinkCsv::last_time) {
+            Some(t) if sim.time - t < gap => Ok(()),
+            _ => self.write_sink_rows(sim),
+        }
+    }
+
+    /// A row per sink at the simulation's time (sinks.csv is made with the first sinks).
+    fn write_sink_rows(&mut self, sim: &Simulation) -> Result<(), String> {
         if sim.sinks.is_empty() {
             return Ok(());
         }
-        let due = match self.sinks.as_ref().and_then(SinkCsv::last_time) {
-            Some(t) => sim.time - t >= gap,
-            None => true,
+        let csv = match self.sinks.as_mut() {
+            Some(csv) => csv,
+            None => {
+                let dir = self.path.parent().unwrap_or(Path::new("."));
+                self.sinks.insert(SinkCsv::create(dir)?)
+            }
         };
-        if !due {
-            return Ok(());
-        }
-        if self.sinks.is_none() {
-            let dir = self.path.parent().unwrap_or(Path::new("."));
-            self.sinks = Some(SinkCsv::create(dir)?);
-        }
-        match self.sinks.as_mut() {
-            Some(s) => s.write(sim.time, &sim.sinks),
-            None => Ok(()),
-        }
+        csv.write(sim.time, &sim.sinks)
     }
 
     fn flush(&mut self) -> Result<(), String> {

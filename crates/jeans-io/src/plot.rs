@@ -157,13 +157,13 @@ fn norm(v: &[f64; 3]) -> f64 {
 
 /// The whole figure (plotters, [`crate::chart`]): energies, relative drift of the total,
 /// |p| and |L| against time. `time_unit` labels the time axis ("code units", or the run's
-/// physical time unit); `units` the energy and momentum axes (`units[2]`, that of angular
-/// momentum, is not shown: its panel is the relative change).
+/// physical time unit); `units` the energy and momentum axes (angular momentum is shown as
+/// its relative change, which has none).
 pub fn figure(
     b: &Budgets,
     title: &str,
     time_unit: &str,
-    units: [&str; 3],
+    units: [&str; 2],
 ) -> Result<Canvas, String> {
     let line = |name: &str, colour: Rgb, y: &[f64]| Line {
         name: name.to_owned(),
@@ -464,13 +464,9 @@ pub fn plot_file(log: &Path, output: &Path) -> Result<(), String> {
             }
             let p = u.cgs_per_code(Dim::new(1, 1, -1));
             b.momentum.iter_mut().for_each(|x| *x = x.map(|c| c * p));
-            let l = u.cgs_per_code(Dim::new(1, 2, -1));
-            b.angular_momentum
-                .iter_mut()
-                .for_each(|x| *x = x.map(|c| c * l));
-            (name, ["erg", "g cm/s", "g cm^2/s"])
+            (name, ["erg", "g cm/s"])
         }
-        None => ("code units".to_owned(), ["code units"; 3]),
+        None => ("code units".to_owned(), ["code units"; 2]),
     };
     let title = format!(
         "energy budget of {} ({} rows, t = {} .. {})",
@@ -551,7 +547,7 @@ mod tests {
     #[test]
     fn figure_draws_every_series() {
         let b = parse_log(GOOD, "log.csv").unwrap();
-        let c = figure(&b, "test", "code units", ["code units"; 3]).unwrap();
+        let c = figure(&b, "test", "code units", ["code units"; 2]).unwrap();
         assert_eq!((c.width, c.height), figure_size());
         for colour in COLOURS {
             // More pixels than the legend swatch alone (22 x 2): the line is there too

@@ -343,14 +343,7 @@ mod tests {
         }
         eprintln!("sink-sink vs direct: worst relative difference {worst:e}");
         assert!(worst < 1e-15);
-        let mut p = Sum3::default();
-        let mut scale = 0.0;
-        for i in 0..s.len() {
-            p.add(s.mass[i], s.acc[i]);
-            scale += s.mass[i] * super::super::dot(s.acc[i], s.acc[i]).sqrt();
-        }
-        let p = p.total();
-        let ratio = super::super::dot(p, p).sqrt() / scale;
+        let ratio = momentum_ratio(s.acc.iter().zip(&s.mass));
         eprintln!("|sum M a| / sum M |a| = {ratio:e}");
         assert!(ratio < 1e-15);
     }
@@ -408,6 +401,18 @@ mod tests {
         add_sink_gas_direct(&mut gas, &gas_eps, &mut s2, sink_eps, 0.7);
         assert_eq!(gas.acc, r.gas_acc);
         assert_eq!(s2.pot, r.sink_pot);
+    }
+
+    /// `|sum m a| / sum m |a|` (compensated): how far the forces are from cancelling.
+    fn momentum_ratio<'a>(bodies: impl Iterator<Item = (&'a [f64; 3], &'a f64)>) -> f64 {
+        let mut p = Sum3::default();
+        let mut scale = 0.0;
+        for (a, &m) in bodies {
+            p.add(m, *a);
+            scale += m * super::super::dot(*a, *a).sqrt();
+        }
+        let p = p.total();
+        super::super::dot(p, p).sqrt() / scale
     }
 
     /// Plummer gas (tree order, its tree) with random softenings, and `ns` sinks: half at
@@ -561,15 +566,8 @@ mod tests {
             };
             assert!(bits(&f) == bits(&one), "{k} threads differ from one");
         }
-        let mut p = Sum3::default();
-        let mut scale = 0.0;
         let bodies = (one.gas_acc.iter().zip(&mass)).chain(one.sink_acc.iter().zip(&s.mass));
-        for (a, m) in bodies {
-            p.add(*m, *a);
-            scale += m * super::super::dot(*a, *a).sqrt();
-        }
-        let p = p.total();
-        let ratio = super::super::dot(p, p).sqrt() / scale;
+        let ratio = momentum_ratio(bodies);
         eprintln!("sink-gas FMM: |sum m a| / sum m |a| = {ratio:e}");
         assert!(ratio < 1e-13);
     }
