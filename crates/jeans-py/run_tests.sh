@@ -10,6 +10,12 @@ venv=$(python3 -c 'import os, sys; print(os.path.abspath(sys.argv[1]))' "$venv")
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(cd "$here/../.." && pwd)
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$root/target}
+# The `jeans` binary of this build, for the tests that compare a run from Python with
+# `jeans run` (tests/test_simulation.py).
+export JEANS_BIN=${JEANS_BIN:-$CARGO_TARGET_DIR/release/jeans}
+if [ ! -x "$JEANS_BIN" ]; then
+    (cd "$root" && cargo build --release -p jeans-cli)
+fi
 if ! python3 -m venv --help >/dev/null 2>&1 || ! python3 -c 'import ensurepip' 2>/dev/null; then
     apt-get update -qq && apt-get install -y -qq python3-venv >/dev/null
 fi

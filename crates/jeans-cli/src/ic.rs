@@ -42,8 +42,8 @@ pub fn ic(
     let (particles, boundary, part_type) = if let IcKind::Gas(gas) = kind {
         params.initial_conditions.kind = gas.name().into();
         params.validate("", "jeans ic").map_err(|e| e.to_string())?;
-        let config = crate::run::sph_config(&params)?;
-        let state = crate::run::initial_conditions(&params, &config, Path::new("."))?;
+        let config = jeans_io::setup::sph_config(&params)?;
+        let state = jeans_io::setup::initial_conditions(&params, &config, Path::new("."))?;
         let (p, b) = (state.gas, state.boundary);
         kernel = config.kernel;
         gamma = config.eos.gamma();
@@ -74,7 +74,7 @@ pub fn ic(
         // The name as `jeans ic` has always written it (with dashes): the same bytes.
         run_name: &kind.name().replace('_', "-"),
         // The run's [units] with --params (CODE_UNITS without).
-        units: crate::run::unit_system(&params),
+        units: jeans_io::setup::unit_system(&params),
         parameters: params.flatten(),
     };
     let mut snap = gas_snapshot(&particles, &meta);

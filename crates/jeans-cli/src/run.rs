@@ -3,24 +3,17 @@
 use crate::restart::Signals;
 use crate::sinklog::{SinkCsv, SINKS_CSV};
 use indicatif::{HumanDuration, ProgressBar, ProgressStyle};
-use jeans::boundary::Boundary;
 use jeans::exact::l1_error;
-use jeans::hydro::viscosity::CullenDehnen;
-use jeans::hydro::{DensityParams, EquationOfState, ViscosityParams};
-use jeans::integrate::timestep::TimestepParams;
-use jeans::kernel::KernelKind;
-use jeans::problems::{Kind, Reference, SetupParams};
-use jeans::sim::{GravityConfig, Simulation, SphConfig};
-use jeans::sinks::{SinkParams, Sinks};
-use jeans::tree::SplitRule;
+use jeans::hydro::EquationOfState;
+use jeans::problems::Reference;
+use jeans::sim::Simulation;
 use jeans::units::Dim;
-use jeans::Particles;
 use jeans_io::checkpoint::{write_checkpoint, Checkpoint, CHECKPOINT_FILE};
-use jeans_io::hdf5_snapshot::write_snapshot;
-use jeans_io::hdf5_snapshot::UnitSystem;
 use jeans_io::params::RunParams;
-use jeans_io::snapshot::{SnapshotMeta, CODE_UNITS};
-use std::borrow::Cow;
+use jeans_io::setup::{
+    check_initial_state, checkpoint_of, initial_conditions, reference_of, resume_simulation,
+    sph_config, start_simulation, write_simulation_snapshot, OutputState,
+};
 use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
@@ -84,237 +77,6 @@ pub fn run(
     pool.install(|| drive(&params, &source, &out_dir, &base, start, &signals))
 }
 
-/// The method's choices from the parameters (names were checked when the file was read).
-pub fn sph_config(params: &RunParams) -> Result<SphConfig, String> {
-    let h = &params.hydro;
-    let kernel = KernelKind::from_name(&h.kernel)
-        .ok_or_else(|| format!("[hydro] kernel = {:?}: unknown kernel", h.kernel))?;
-    let eos = match h.eos.as_str() {
-        "isothermal" => EquationOfState::Isothermal {
-            sound_speed: h.sound_speed,
-        },
-        "adiabatic" => EquationOfState::Adiabatic { gamma: h.gamma },
-        "barotropic" => EquationOfState::Barotropic {
-            sound_speed: h.sound_speed,
-            rho_crit: h.rho_crit,
-        },
-        other => {
-            return Err(format!(
-                "[hydro] eos = {other:?}: unknown equation of state"
-            ))
-        }
-    };
-    let split = SplitRule::from_name(&params.tree.split)
-        .ok_or_else(|| format!("[tree] split = {:?}: unknown split rule", params.tree.split))?;
-    Ok(SphConfig {
-        kernel,
-        eos,
-        density: DensityParams {
-            eta: h.eta.unwrap_or_else(|| kernel.default_eta()),
-            tolerance: h.h_tolerance,
-            max_iterations: h.max_h_iterations,
-            wendland_bias_correction: h.wendland_bias_correction,
-            ..DensityParams::default()
-        },
-        viscosity: h.viscosity.then_some(ViscosityParams {
-            alpha: h.alpha,
-            beta: h.beta,
-            balsara: h.balsara,
-            switch: match h.viscosity_switch.as_str() {
-                "constant" => None,
-                "cullen_dehnen" => Some(CullenDehnen {
-                    alpha_min: h.alpha_min,
-                    alpha_max: h.alpha_max,
-                    decay: h.alpha_decay,
-                }),
-                other => {
-                    return Err(format!(
-                        "[hydro] viscosity_switch = {other:?}: unknown viscosity switch"
-                    ))
-                }
-            },
-        }),
-        leaf_size: params.tree.leaf_size,
-        split,
-        external_pressure: h.external_pressure,
-    })
-}
-
-/// The `[initial_conditions]` a built-in set-up reads, with the method's choices.
-fn setup_params(params: &RunParams, config: &SphConfig) -> Result<SetupParams, String> {
-    let ic = &params.initial_conditions;
-    let glass = match ic.lattice.as_str() {
-        "glass" => true,
-        "cubic" => false,
-        other => {
-            return Err(format!(
-                "[initial_conditions] lattice = {other:?}: expected \"glass\" or \"cubic\""
-            ))
-        }
-    };
-    Ok(SetupParams {
-        resolution: ic.resolution,
-        seed: ic.seed,
-        glass,
-        density: ic.density,
-        jitter: ic.jitter,
-        velocity_dispersion: ic.velocity_dispersion,
-        eta: config.density.eta,
-        eos: config.eos,
-        sound_speed: params.hydro.sound_speed,
-        g: params.gravity.g,
-        cloud: jeans::problems::turbulent_cloud::TurbulentCloud {
-            particles: ic.particles,
-            mass: ic.mass,
-            radius: ic.radius,
-            virial_parameter: ic.virial_parameter,
-            spectral_index: ic.spectral_index,
-            solenoidal_fraction: ic.solenoidal_fraction,
-            grid: ic.turbulence_grid,
-            omega: ic.omega,
-            seed: ic.seed,
-        },
-    })
-}
-
-/// The problem of `[initial_conditions] kind`.
-fn problem_kind(params: &RunParams) -> Result<Kind, String> {
-    let name = &params.initial_conditions.kind;
-    Kind::from_name(name).ok_or_else(|| {
-        format!(
-            "[initial_conditions] kind = {name:?}: unknown problem (one of {})",
-            Kind::NAMES.join(", ")
-        )
-    })
-}
-
-/// The t = 0 state of a run: gas, collisionless particles, sinks (from a file only), the
-/// boundary and the exact reference.
-pub struct InitialState {
-    pub gas: Particles,
-    pub collisionless: Particles,
-    pub sinks: Sinks,
-    pub boundary: Boundary,
-    pub reference: Reference,
-}
-
-pub fn initial_conditions(
-    params: &RunParams,
-    config: &SphConfig,
-    base: &Path,
-) -> Result<InitialState, String> {
-    let ic = &params.initial_conditions;
-    let setup = setup_params(params, config)?;
-    let kind = problem_kind(params)?;
-    if let Some(s) = jeans::problems::set_up(kind, &setup)? {
-        return Ok(InitialState {
-            gas: s.gas,
-            collisionless: Particles::default(),
-            sinks: Sinks::default(),
-            boundary: s.boundary,
-            reference: s.reference,
-        });
-    }
-    use jeans_io::initial_conditions::{read_initial_conditions, BoundaryChoice, IcOptions};
-    let path = base.join(&ic.file);
-    let boundary = BoundaryChoice::from_name(&ic.boundary).ok_or_else(|| {
-        format!(
-            "[initial_conditions] boundary = {:?}: expected \"auto\", \"periodic\" or \"open\"",
-            ic.boundary
-        )
-    })?;
-    let adiabatic = match config.eos {
-        EquationOfState::Adiabatic { gamma } => Some(gamma),
-        _ => None,
-    };
-    let opts = IcOptions {
-        kernel: config.kernel,
-        boundary,
-        gamma: adiabatic,
-        units: unit_system(params),
-    };
-    let read = read_initial_conditions(&path, &opts)?;
-    let mut p = read.gas;
-    let place = match read.boundary {
-        Boundary::Open => "isolated".to_string(),
-        Boundary::Periodic(b) => format!("periodic box {b:?}"),
-    };
-    eprintln!(
-        "jeans: initial conditions {} ({} layout): {} gas, {} collisionless particles, {} sinks, {place}",
-        path.display(),
-        read.format.name(),
-        p.len(),
-        read.collisionless.len(),
-        read.sinks.len(),
-    );
-    for note in &read.notes {
-        eprintln!("jeans: initial conditions: {note}");
-    }
-    let u_name = if read.format == jeans_io::initial_conditions::IcFormat::Jeans {
-        "InternalEnergies"
-    } else {
-        "InternalEnergy"
-    };
-    if adiabatic.is_some() {
-        if let Some(i) = p.u.iter().position(|&u| !(u > 0.0)) {
-            return Err(format!(
-                "{}: /PartType0/{u_name} of particle {} = {}: an adiabatic run needs u > 0",
-                path.display(),
-                p.id[i],
-                p.u[i]
-            ));
-        }
-    } else {
-        p.u.iter_mut().for_each(|u| *u = 0.0);
-    }
-    let mut sinks = read.sinks;
-    if !sinks.is_empty() {
-        if !params.sinks.enabled {
-            return Err(format!(
-                "{}: the initial conditions hold {} sinks (PartType3): set [sinks] enabled = true",
-                path.display(),
-                sinks.len()
-            ));
-        }
-        // Files without an accretion radius (GADGET layout) take [sinks] r_acc.
-        let unset = sinks.r_acc.iter().filter(|&&r| !(r > 0.0)).count();
-        if unset > 0 {
-            eprintln!(
-                "jeans: initial conditions: {unset} sinks without an accretion radius take [sinks] r_acc = {}",
-                params.sinks.r_acc
-            );
-            for r in sinks.r_acc.iter_mut().filter(|r| !(**r > 0.0)) {
-                *r = params.sinks.r_acc;
-            }
-        }
-    }
-    Ok(InitialState {
-        gas: p,
-        collisionless: read.collisionless,
-        sinks,
-        boundary: read.boundary,
-        reference: Reference::None,
-    })
-}
-
-/// The reference of a resumed run, without building its initial conditions again.
-fn reference_of(params: &RunParams, config: &SphConfig) -> Result<Reference, String> {
-    let kind = problem_kind(params)?;
-    Ok(jeans::problems::reference(
-        kind,
-        &setup_params(params, config)?,
-    ))
-}
-
-/// The code units snapshots state: `[units]`, else 1 g, 1 cm, 1 s.
-pub fn unit_system(params: &RunParams) -> UnitSystem {
-    params.physical_units().map_or(CODE_UNITS, |u| UnitSystem {
-        mass_cgs: u.mass_cgs,
-        length_cgs: u.length_cgs,
-        time_cgs: u.time_cgs,
-    })
-}
-
 /// " (0.3 Myr)" after a code time in the log, with `[units]`; "" without.
 /// A time as the run's user reads it: `0.0930 Myr` with `[units]`, else `0.09300`.
 fn time_text(params: &RunParams, t: f64) -> String {
@@ -363,46 +125,6 @@ fn eos_text(params: &RunParams, eos: &EquationOfState) -> String {
     }
 }
 
-fn timestep_params(params: &RunParams) -> TimestepParams {
-    TimestepParams {
-        courant: params.time.courant,
-        acceleration: params.time.acceleration,
-        energy: params.time.energy,
-        dt_max: params.time.dt_max,
-        dt_min: params.time.dt_min,
-        bins: params.time.bins as u32,
-    }
-}
-
-/// The sink rules of `[sinks]` (None when off).
-pub fn sink_params(params: &RunParams) -> Option<SinkParams> {
-    let s = &params.sinks;
-    s.enabled.then_some(SinkParams {
-        rho_create: s.rho_create,
-        r_acc: s.r_acc,
-        r_crit: (s.r_crit > 0.0).then_some(s.r_crit),
-        f_acc: s.f_acc,
-        softening: s.softening,
-        sink_sink_softening: s.sink_sink_softening,
-    })
-}
-
-fn gravity_config(params: &RunParams) -> Option<GravityConfig> {
-    let g = &params.gravity;
-    g.enabled.then(|| GravityConfig {
-        params: jeans::gravity::fmm::GravityParams {
-            order: g.order,
-            theta: g.theta,
-            tolerance: (g.tolerance > 0.0).then_some(g.tolerance),
-            g: g.g,
-            ..Default::default()
-        },
-        softening: g.softening,
-        collisionless_softening: g.softening,
-        adaptive_softening: g.adaptive_softening,
-    })
-}
-
 /// A fresh run up to its first step: initial conditions, forces, snapshot 0, log row 0.
 fn start_fresh(
     params: &RunParams,
@@ -411,25 +133,24 @@ fn start_fresh(
     base: &Path,
 ) -> Result<(Simulation, Snapshots, Log, f64, Reference), String> {
     let config = sph_config(params)?;
-    let InitialState {
-        gas: particles,
-        collisionless,
-        sinks,
-        boundary,
-        reference,
-    } = initial_conditions(params, &config, base).map_err(|e| format!("{source}: {e}"))?;
-    if !collisionless.is_empty() && !params.gravity.enabled {
-        return Err(format!("the initial conditions hold {} collisionless particles (PartType1), which move by gravity alone: set [gravity] enabled = true", collisionless.len()));
+    let state = initial_conditions(params, &config, base).map_err(|e| format!("{source}: {e}"))?;
+    let reference = state.reference;
+    for note in &state.notes {
+        eprintln!("jeans: initial conditions: {note}");
     }
+    let n = state.gas.len();
+    let eos = config.eos;
+    let kernel = config.kernel;
+    // Before the output folder is made, so that a refused set-up leaves none.
+    check_initial_state(params, &state)?;
     std::fs::create_dir_all(out_dir)
         .map_err(|e| format!("cannot create output folder {}: {e}", out_dir.display()))?;
     write_used_parameters(params, out_dir)?;
     eprintln!(
-        "jeans: {} from {source}: {} particles, kernel {}, {}, t_end = {}, output in {}",
+        "jeans: {} from {source}: {n} particles, kernel {}, {}, t_end = {}, output in {}",
         params.initial_conditions.kind,
-        particles.len(),
-        config.kernel.name(),
-        eos_text(params, &config.eos),
+        kernel.name(),
+        eos_text(params, &eos),
         time_text(params, params.time.t_end),
         out_dir.display()
     );
@@ -439,18 +160,9 @@ fn start_fresh(
             u.mass_name, u.mass_cgs, u.length_name, u.length_cgs, u.time_cgs, u.g_code
         );
     }
-    let ts = timestep_params(params);
-    let mut sim = match gravity_config(params) {
-        Some(g) => Simulation::with_gravity(particles, collisionless, boundary, config, ts, 0.0, g),
-        None => Simulation::new(particles, boundary, config, ts, 0.0),
-    }
-    .map_err(|e| e.to_string())?;
-    if let Some(sp) = sink_params(params) {
-        sim.enable_sinks(sinks, sp)
-            .map_err(|e| format!("[sinks]: {e}"))?;
-    }
+    let sim = start_simulation(params, config, state)?;
     let mut snapshots = Snapshots::new(params, out_dir);
-    snapshots.write(&sim)?;
+    snapshots.write(&sim, params)?;
     let mut log = Log::create(out_dir)?;
     log.write(&sim, 0.0, 0.0)?;
     let next_output = params.output.snapshot_interval.min(params.time.t_end);
@@ -464,23 +176,10 @@ fn start_resumed(
     out_dir: &Path,
     ck: Checkpoint<'static>,
 ) -> Result<(Simulation, Snapshots, Log, f64, Reference), String> {
-    let config = sph_config(params)?;
-    let mut sim = Simulation::from_saved_state(
-        ck.gas.into_owned(),
-        ck.collisionless.into_owned(),
-        ck.boundary,
-        config,
-        timestep_params(params),
-        gravity_config(params),
-        (ck.time, ck.step, ck.radiated),
-        ck.timers,
-        ck.last_density,
-    )
-    .map_err(|e| format!("{source}: {e}"))?;
-    sim.sink_params = sink_params(params);
-    sim.sinks = ck.sinks.into_owned();
-    sim.accreted = ck.accreted;
     let log = Log::resume(out_dir, &ck.logs, ck.step)?;
+    let (snapshot_count, last_snapshot, next_output) =
+        (ck.snapshot_count, ck.last_snapshot.clone(), ck.next_output);
+    let sim = resume_simulation(params, ck, source)?;
     write_used_parameters(params, out_dir)?;
     eprintln!(
         "jeans: resuming {} from {source}: step {}, t = {} of t_end = {}, {} particles",
@@ -491,20 +190,15 @@ fn start_resumed(
         sim.particles.len() + sim.collisionless.len(),
     );
     let mut snapshots = Snapshots::new(params, out_dir);
-    snapshots.count = usize::try_from(ck.snapshot_count).unwrap_or(usize::MAX);
-    if let Some((name, time)) = ck.last_snapshot {
+    snapshots.count = usize::try_from(snapshot_count).unwrap_or(usize::MAX);
+    if let Some((name, time)) = last_snapshot {
         snapshots.last = Some(out_dir.join(name));
         snapshots.last_time = Some(time);
     }
     // min: the schedule is unchanged unless a new t_end cuts it short.
-    let next_output = ck.next_output.min(params.time.t_end);
-    Ok((
-        sim,
-        snapshots,
-        log,
-        next_output,
-        reference_of(params, &config)?,
-    ))
+    let next_output = next_output.min(params.time.t_end);
+    let reference = reference_of(params, &sph_config(params)?)?;
+    Ok((sim, snapshots, log, next_output, reference))
 }
 
 fn write_used_parameters(params: &RunParams, out_dir: &Path) -> Result<(), String> {
@@ -525,19 +219,7 @@ fn save_checkpoint(
     let path = snapshots.dir.join(CHECKPOINT_FILE);
     // The logs reach the disk first, so the lengths recorded are there after a crash.
     let logs = log.sync()?;
-    let ck = Checkpoint {
-        parameters: params.to_toml_string(),
-        code_version: env!("CARGO_PKG_VERSION").into(),
-        time: sim.time,
-        step: sim.step,
-        radiated: sim.radiated,
-        boundary: sim.boundary,
-        gas: Cow::Borrowed(&sim.particles),
-        collisionless: Cow::Borrowed(&sim.collisionless),
-        sinks: Cow::Borrowed(&sim.sinks),
-        accreted: sim.accreted,
-        timers: sim.timers,
-        last_density: sim.last_density,
+    let out = OutputState {
         snapshot_count: snapshots.count as u64,
         last_snapshot: snapshots
             .last
@@ -548,6 +230,7 @@ fn save_checkpoint(
         logs,
         wall_seconds,
     };
+    let ck = checkpoint_of(params, sim, out);
     write_checkpoint(&path, &ck).map_err(|e| {
         format!(
             "{e}. The run stopped at step {}; the previous checkpoint, if any, is intact: fix the cause and continue with `jeans run --resume {}`",
@@ -631,7 +314,7 @@ fn drive(
             });
         }
         if done(sim.time, next_output) {
-            snapshots.write(&sim)?;
+            snapshots.write(&sim, params)?;
             next_output = (next_output + interval).min(t_end);
         }
         eta_clock.record(loop_start.elapsed().as_secs_f64(), sim.time);
@@ -677,7 +360,7 @@ fn drive(
     }
     bar.finish_and_clear();
     if snapshots.last_time != Some(sim.time) {
-        snapshots.write(&sim)?;
+        snapshots.write(&sim, params)?;
     }
     let ck = save_checkpoint(params, &sim, &snapshots, &mut log, next_output, wall())?;
     let n = sim.particles.len() + sim.collisionless.len();
@@ -788,9 +471,6 @@ struct Snapshots {
     count: usize,
     last: Option<PathBuf>,
     last_time: Option<f64>,
-    run_name: String,
-    parameters: Vec<(String, String)>,
-    units: UnitSystem,
 }
 
 impl Snapshots {
@@ -801,35 +481,14 @@ impl Snapshots {
             count: 0,
             last: None,
             last_time: None,
-            run_name: params.simulation.name.clone(),
-            parameters: params.flatten(),
-            units: unit_system(params),
         }
     }
 
-    fn write(&mut self, sim: &Simulation) -> Result<(), String> {
+    fn write(&mut self, sim: &Simulation, params: &RunParams) -> Result<(), String> {
         let path = self
             .dir
             .join(format!("{}_{:04}.hdf5", self.prefix, self.count));
-        let meta = SnapshotMeta {
-            time: sim.time,
-            boundary: sim.boundary,
-            kernel: sim.config.kernel,
-            gamma: sim.config.eos.gamma(),
-            run_name: &self.run_name,
-            units: self.units,
-            parameters: self.parameters.clone(),
-        };
-        write_snapshot(
-            &path,
-            &jeans_io::snapshot::snapshot_with_sinks(
-                &sim.particles,
-                &sim.collisionless,
-                &sim.sinks,
-                &meta,
-            ),
-        )
-        .map_err(|e| format!("cannot write snapshot: {e}"))?;
+        write_simulation_snapshot(&path, sim, params)?;
         self.count += 1;
         self.last = Some(path);
         self.last_time = Some(sim.time);

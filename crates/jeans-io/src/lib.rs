@@ -10,5 +10,6 @@ pub mod params;
 pub mod plot;
 pub mod raster;
 pub mod render;
+pub mod setup;
 pub mod sinkplot;
 pub mod snapshot;

@@ -9,6 +9,7 @@
 //! released, on all cores or on `threads` of them, and gives the same bits for any count.
 
 mod search;
+mod simulation;
 
 use std::borrow::Cow;
 use std::ffi::CString;
@@ -1073,6 +1074,7 @@ fn jeans_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(ics_plummer, m)?)?;
     m.add_function(wrap_pyfunction!(ics_uniform_sphere, m)?)?;
     m.add_function(wrap_pyfunction!(ics_gas_sphere, m)?)?;
+    m.add_class::<simulation::PySimulation>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("KERNELS", KernelKind::ALL.map(|k| k.name()).to_vec())?;
     Ok(())

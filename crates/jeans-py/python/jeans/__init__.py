@@ -6,6 +6,8 @@
 - :func:`density`: SPH summation density solved together with the smoothing length;
 - :func:`neighbours`: the k nearest others of every particle, or all within a radius;
 - :func:`smooth`: SPH value, gradient, divergence or curl of any particle field;
+- :class:`Simulation`: a run of ``jeans run`` from a parameter file, a dict or arrays,
+  stepped, read, written and checkpointed from Python (the same bits as ``jeans run``);
 - :mod:`jeans.ics`: initial conditions of the built-in problems (Plummer, Evrard, ...);
 - :mod:`jeans.pytreegrav`: ``Accel``/``Potential`` with pytreegrav's signatures.
 
@@ -14,10 +16,12 @@ Every function checks its arguments and raises ``ValueError`` (bad values or sha
 docs/python.md in the repository.
 """
 
-from ._jeans import KERNELS, __version__, density, gravity, gravity_direct, neighbours, smooth
+from ._jeans import (
+    KERNELS, Simulation, __version__, density, gravity, gravity_direct, neighbours, smooth,
+)
 
 __all__ = [
-    "KERNELS", "__version__", "density", "gravity", "gravity_direct", "neighbours", "pytreegrav",
+    "KERNELS", "Simulation", "__version__", "density", "gravity", "gravity_direct", "neighbours", "pytreegrav",
     "smooth", "ics",
 ]
 

@@ -1,6 +1,7 @@
 from . import ics as ics
 from . import pytreegrav as pytreegrav
 from ._jeans import KERNELS as KERNELS
+from ._jeans import Simulation as Simulation
 from ._jeans import __version__ as __version__
 from ._jeans import density as density
 from ._jeans import gravity as gravity

@@ -1,9 +1,11 @@
 """Type stubs of the compiled module ``jeans._jeans`` (re-exported by ``jeans``)."""
 
-from typing import Optional, Sequence, Tuple, Union, overload
+import os
+from typing import Any, Callable, Mapping, Optional, Sequence, Tuple, Union, overload
 
 import numpy as np
 import numpy.typing as npt
+from numpy.typing import ArrayLike
 
 __version__: str
 KERNELS: list[str]
@@ -80,3 +82,47 @@ def smooth(
 def ics_plummer(n: int, mass: float = 1.0, a: float = 1.0, r_max: float = 100.0, seed: int = 1) -> dict[str, npt.NDArray[np.float64]]: ...
 def ics_uniform_sphere(n: int, mass: float = 1.0, radius: float = 1.0, seed: int = 1) -> dict[str, npt.NDArray[np.float64]]: ...
 def ics_gas_sphere(kind: str, n: int, u0: float = 0.05, seed: int = 1) -> dict[str, npt.NDArray[np.float64]]: ...
+
+_Params = Union[str, "os.PathLike[str]", Mapping[str, Mapping[str, Any]], None]
+
+class Simulation:
+    def __init__(self, params: _Params = None, threads: Optional[int] = None) -> None: ...
+    @staticmethod
+    def from_arrays(
+        pos: ArrayLike,
+        vel: ArrayLike,
+        mass: ArrayLike,
+        u: Optional[ArrayLike] = None,
+        h: Optional[ArrayLike] = None,
+        ids: Optional[Sequence[int]] = None,
+        box: Union[float, Sequence[float], None] = None,
+        params: _Params = None,
+        threads: Optional[int] = None,
+    ) -> "Simulation": ...
+    @staticmethod
+    def resume(path: Union[str, "os.PathLike[str]"], threads: Optional[int] = None) -> "Simulation": ...
+    def step(self, until: Optional[float] = None) -> dict[str, Any]: ...
+    def run(
+        self,
+        until: Optional[float] = None,
+        max_steps: Optional[int] = None,
+        callback: Optional[Callable[[dict[str, Any]], Optional[bool]]] = None,
+        every: int = 1,
+    ) -> int: ...
+    @property
+    def time(self) -> float: ...
+    @property
+    def steps(self) -> int: ...
+    @property
+    def synchronised(self) -> bool: ...
+    @property
+    def parameters(self) -> str: ...
+    @property
+    def gas(self) -> dict[str, npt.NDArray[Any]]: ...
+    @property
+    def collisionless(self) -> dict[str, npt.NDArray[Any]]: ...
+    @property
+    def sinks(self) -> dict[str, npt.NDArray[Any]]: ...
+    def budget(self) -> dict[str, Any]: ...
+    def write_snapshot(self, path: Union[str, "os.PathLike[str]"]) -> None: ...
+    def checkpoint(self, path: Union[str, "os.PathLike[str]"]) -> None: ...

@@ -1,0 +1,426 @@
+//! A run's set-up from its parameters, in one place for every front end (`jeans run`,
+//! `jeans ic`, `jeans.Simulation`): the method's configuration, the initial conditions, the
+//! [`Simulation`] at t = 0 or from a checkpoint, and what a snapshot or a checkpoint records
+//! about the run. Errors are the one-line messages the program prints.
+
+use crate::checkpoint::Checkpoint;
+use crate::hdf5_snapshot::{write_snapshot, UnitSystem};
+use crate::initial_conditions::{read_initial_conditions, BoundaryChoice, IcFormat, IcOptions};
+use crate::params::RunParams;
+use crate::snapshot::{snapshot_with_sinks, SnapshotMeta, CODE_UNITS};
+use jeans::boundary::Boundary;
+use jeans::hydro::viscosity::CullenDehnen;
+use jeans::hydro::{DensityParams, EquationOfState, ViscosityParams};
+use jeans::integrate::timestep::TimestepParams;
+use jeans::kernel::KernelKind;
+use jeans::problems::{Kind, Reference, SetupParams};
+use jeans::sim::{GravityConfig, Simulation, SphConfig};
+use jeans::sinks::{SinkParams, Sinks};
+use jeans::tree::SplitRule;
+use jeans::Particles;
+use std::path::Path;
+
+/// The method's choices from the parameters (names were checked when the file was read).
+pub fn sph_config(params: &RunParams) -> Result<SphConfig, String> {
+    let h = &params.hydro;
+    let kernel = KernelKind::from_name(&h.kernel)
+        .ok_or_else(|| format!("[hydro] kernel = {:?}: unknown kernel", h.kernel))?;
+    let eos = match h.eos.as_str() {
+        "isothermal" => EquationOfState::Isothermal {
+            sound_speed: h.sound_speed,
+        },
+        "adiabatic" => EquationOfState::Adiabatic { gamma: h.gamma },
+        "barotropic" => EquationOfState::Barotropic {
+            sound_speed: h.sound_speed,
+            rho_crit: h.rho_crit,
+        },
+        other => {
+            return Err(format!(
+                "[hydro] eos = {other:?}: unknown equation of state"
+            ))
+        }
+    };
+    let split = SplitRule::from_name(&params.tree.split)
+        .ok_or_else(|| format!("[tree] split = {:?}: unknown split rule", params.tree.split))?;
+    Ok(SphConfig {
+        kernel,
+        eos,
+        density: DensityParams {
+            eta: h.eta.unwrap_or_else(|| kernel.default_eta()),
+            tolerance: h.h_tolerance,
+            max_iterations: h.max_h_iterations,
+            wendland_bias_correction: h.wendland_bias_correction,
+            ..DensityParams::default()
+        },
+        viscosity: h.viscosity.then_some(ViscosityParams {
+            alpha: h.alpha,
+            beta: h.beta,
+            balsara: h.balsara,
+            switch: match h.viscosity_switch.as_str() {
+                "constant" => None,
+                "cullen_dehnen" => Some(CullenDehnen {
+                    alpha_min: h.alpha_min,
+                    alpha_max: h.alpha_max,
+                    decay: h.alpha_decay,
+                }),
+                other => {
+                    return Err(format!(
+                        "[hydro] viscosity_switch = {other:?}: unknown viscosity switch"
+                    ))
+                }
+            },
+        }),
+        leaf_size: params.tree.leaf_size,
+        split,
+        external_pressure: h.external_pressure,
+    })
+}
+
+/// The `[initial_conditions]` a built-in set-up reads, with the method's choices.
+pub fn setup_params(params: &RunParams, config: &SphConfig) -> Result<SetupParams, String> {
+    let ic = &params.initial_conditions;
+    let glass = match ic.lattice.as_str() {
+        "glass" => true,
+        "cubic" => false,
+        other => {
+            return Err(format!(
+                "[initial_conditions] lattice = {other:?}: expected \"glass\" or \"cubic\""
+            ))
+        }
+    };
+    Ok(SetupParams {
+        resolution: ic.resolution,
+        seed: ic.seed,
+        glass,
+        density: ic.density,
+        jitter: ic.jitter,
+        velocity_dispersion: ic.velocity_dispersion,
+        eta: config.density.eta,
+        eos: config.eos,
+        sound_speed: params.hydro.sound_speed,
+        g: params.gravity.g,
+        cloud: jeans::problems::turbulent_cloud::TurbulentCloud {
+            particles: ic.particles,
+            mass: ic.mass,
+            radius: ic.radius,
+            virial_parameter: ic.virial_parameter,
+            spectral_index: ic.spectral_index,
+            solenoidal_fraction: ic.solenoidal_fraction,
+            grid: ic.turbulence_grid,
+            omega: ic.omega,
+            seed: ic.seed,
+        },
+    })
+}
+
+/// The problem of `[initial_conditions] kind`.
+pub fn problem_kind(params: &RunParams) -> Result<Kind, String> {
+    let name = &params.initial_conditions.kind;
+    Kind::from_name(name).ok_or_else(|| {
+        format!(
+            "[initial_conditions] kind = {name:?}: unknown problem (one of {})",
+            Kind::NAMES.join(", ")
+        )
+    })
+}
+
+/// The t = 0 state of a run: gas, collisionless particles, sinks (from a file only), the
+/// boundary and the exact reference.
+pub struct InitialState {
+    pub gas: Particles,
+    pub collisionless: Particles,
+    pub sinks: Sinks,
+    pub boundary: Boundary,
+    pub reference: Reference,
+    /// What the reader of a file noticed (layout, boundary, defaults taken), for the log.
+    pub notes: Vec<String>,
+}
+
+/// The gas, collisionless particles and sinks of `[initial_conditions]`: a built-in problem's
+/// set-up, or a file read relative to `base` (the parameter file's folder).
+pub fn initial_conditions(
+    params: &RunParams,
+    config: &SphConfig,
+    base: &Path,
+) -> Result<InitialState, String> {
+    let ic = &params.initial_conditions;
+    let setup = setup_params(params, config)?;
+    let kind = problem_kind(params)?;
+    if let Some(s) = jeans::problems::set_up(kind, &setup)? {
+        return Ok(InitialState {
+            gas: s.gas,
+            collisionless: Particles::default(),
+            sinks: Sinks::default(),
+            boundary: s.boundary,
+            reference: s.reference,
+            notes: Vec::new(),
+        });
+    }
+    let path = base.join(&ic.file);
+    let boundary = BoundaryChoice::from_name(&ic.boundary).ok_or_else(|| {
+        format!(
+            "[initial_conditions] boundary = {:?}: expected \"auto\", \"periodic\" or \"open\"",
+            ic.boundary
+        )
+    })?;
+    let adiabatic = match config.eos {
+        EquationOfState::Adiabatic { gamma } => Some(gamma),
+        _ => None,
+    };
+    let opts = IcOptions {
+        kernel: config.kernel,
+        boundary,
+        gamma: adiabatic,
+        units: unit_system(params),
+    };
+    let read = read_initial_conditions(&path, &opts)?;
+    let mut p = read.gas;
+    let place = match read.boundary {
+        Boundary::Open => "isolated".to_string(),
+        Boundary::Periodic(b) => format!("periodic box {b:?}"),
+    };
+    let mut notes = vec![format!(
+        "{} ({} layout): {} gas, {} collisionless particles, {} sinks, {place}",
+        path.display(),
+        read.format.name(),
+        p.len(),
+        read.collisionless.len(),
+        read.sinks.len(),
+    )];
+    notes.extend(read.notes.iter().cloned());
+    let u_name = if read.format == IcFormat::Jeans {
+        "InternalEnergies"
+    } else {
+        "InternalEnergy"
+    };
+    if adiabatic.is_some() {
+        if let Some(i) = p.u.iter().position(|&u| !(u > 0.0)) {
+            return Err(format!(
+                "{}: /PartType0/{u_name} of particle {} = {}: an adiabatic run needs u > 0",
+                path.display(),
+                p.id[i],
+                p.u[i]
+            ));
+        }
+    } else {
+        p.u.iter_mut().for_each(|u| *u = 0.0);
+    }
+    let mut sinks = read.sinks;
+    if !sinks.is_empty() {
+        if !params.sinks.enabled {
+            return Err(format!(
+                "{}: the initial conditions hold {} sinks (PartType3): set [sinks] enabled = true",
+                path.display(),
+                sinks.len()
+            ));
+        }
+        // Files without an accretion radius (GADGET layout) take [sinks] r_acc.
+        let unset = sinks.r_acc.iter().filter(|&&r| !(r > 0.0)).count();
+        if unset > 0 {
+            notes.push(format!(
+                "{unset} sinks without an accretion radius take [sinks] r_acc = {}",
+                params.sinks.r_acc
+            ));
+            for r in sinks.r_acc.iter_mut().filter(|r| !(**r > 0.0)) {
+                *r = params.sinks.r_acc;
+            }
+        }
+    }
+    Ok(InitialState {
+        gas: p,
+        collisionless: read.collisionless,
+        sinks,
+        boundary: read.boundary,
+        reference: Reference::None,
+        notes,
+    })
+}
+
+/// The reference of a resumed run, without building its initial conditions again.
+pub fn reference_of(params: &RunParams, config: &SphConfig) -> Result<Reference, String> {
+    let kind = problem_kind(params)?;
+    Ok(jeans::problems::reference(
+        kind,
+        &setup_params(params, config)?,
+    ))
+}
+
+/// The code units snapshots state: `[units]`, else 1 g, 1 cm, 1 s.
+pub fn unit_system(params: &RunParams) -> UnitSystem {
+    params.physical_units().map_or(CODE_UNITS, |u| UnitSystem {
+        mass_cgs: u.mass_cgs,
+        length_cgs: u.length_cgs,
+        time_cgs: u.time_cgs,
+    })
+}
+
+/// The time-step criteria of `[time]`.
+pub fn timestep_params(params: &RunParams) -> TimestepParams {
+    TimestepParams {
+        courant: params.time.courant,
+        acceleration: params.time.acceleration,
+        energy: params.time.energy,
+        dt_max: params.time.dt_max,
+        dt_min: params.time.dt_min,
+        bins: params.time.bins as u32,
+    }
+}
+
+/// The sink rules of `[sinks]` (None when off).
+pub fn sink_params(params: &RunParams) -> Option<SinkParams> {
+    let s = &params.sinks;
+    s.enabled.then_some(SinkParams {
+        rho_create: s.rho_create,
+        r_acc: s.r_acc,
+        r_crit: (s.r_crit > 0.0).then_some(s.r_crit),
+        f_acc: s.f_acc,
+        softening: s.softening,
+        sink_sink_softening: s.sink_sink_softening,
+    })
+}
+
+/// The FMM and softening of `[gravity]` (None when off).
+pub fn gravity_config(params: &RunParams) -> Option<GravityConfig> {
+    let g = &params.gravity;
+    g.enabled.then(|| GravityConfig {
+        params: jeans::gravity::fmm::GravityParams {
+            order: g.order,
+            theta: g.theta,
+            tolerance: (g.tolerance > 0.0).then_some(g.tolerance),
+            g: g.g,
+            ..Default::default()
+        },
+        softening: g.softening,
+        collisionless_softening: g.softening,
+        adaptive_softening: g.adaptive_softening,
+    })
+}
+
+/// What the parameters refuse in initial conditions that read well: collisionless particles
+/// without gravity (the simulation's own checks come when it is made).
+pub fn check_initial_state(params: &RunParams, state: &InitialState) -> Result<(), String> {
+    if !state.collisionless.is_empty() && !params.gravity.enabled {
+        return Err(format!("the initial conditions hold {} collisionless particles (PartType1), which move by gravity alone: set [gravity] enabled = true", state.collisionless.len()));
+    }
+    Ok(())
+}
+
+/// The [`Simulation`] at t = 0 of `state` under `params` (`config` from [`sph_config`]):
+/// gravity, sinks and their checks as `jeans run` starts them.
+pub fn start_simulation(
+    params: &RunParams,
+    config: SphConfig,
+    state: InitialState,
+) -> Result<Simulation, String> {
+    check_initial_state(params, &state)?;
+    let InitialState {
+        gas,
+        collisionless,
+        sinks,
+        boundary,
+        ..
+    } = state;
+    let ts = timestep_params(params);
+    let mut sim = match gravity_config(params) {
+        Some(g) => Simulation::with_gravity(gas, collisionless, boundary, config, ts, 0.0, g),
+        None => Simulation::new(gas, boundary, config, ts, 0.0),
+    }
+    .map_err(|e| e.to_string())?;
+    if let Some(sp) = sink_params(params) {
+        sim.enable_sinks(sinks, sp)
+            .map_err(|e| format!("[sinks]: {e}"))?;
+    }
+    Ok(sim)
+}
+
+/// The [`Simulation`] a checkpoint holds, under `params` (the checkpoint's own, or those a
+/// resumed run may change). `source` names the checkpoint in errors.
+pub fn resume_simulation(
+    params: &RunParams,
+    ck: Checkpoint<'static>,
+    source: &str,
+) -> Result<Simulation, String> {
+    let config = sph_config(params)?;
+    let mut sim = Simulation::from_saved_state(
+        ck.gas.into_owned(),
+        ck.collisionless.into_owned(),
+        ck.boundary,
+        config,
+        timestep_params(params),
+        gravity_config(params),
+        (ck.time, ck.step, ck.radiated),
+        ck.timers,
+        ck.last_density,
+    )
+    .map_err(|e| format!("{source}: {e}"))?;
+    sim.sink_params = sink_params(params);
+    sim.sinks = ck.sinks.into_owned();
+    sim.accreted = ck.accreted;
+    Ok(sim)
+}
+
+/// Writes the snapshot of `sim`'s present state to `path` with the run's name, units and
+/// parameters (the bytes depend on nothing else).
+pub fn write_simulation_snapshot(
+    path: &Path,
+    sim: &Simulation,
+    params: &RunParams,
+) -> Result<(), String> {
+    let meta = SnapshotMeta {
+        time: sim.time,
+        boundary: sim.boundary,
+        kernel: sim.config.kernel,
+        gamma: sim.config.eos.gamma(),
+        run_name: &params.simulation.name,
+        units: unit_system(params),
+        parameters: params.flatten(),
+    };
+    write_snapshot(
+        path,
+        &snapshot_with_sinks(&sim.particles, &sim.collisionless, &sim.sinks, &meta),
+    )
+    .map_err(|e| format!("cannot write snapshot: {e}"))
+}
+
+/// What the output schedule adds to a checkpoint besides the state (see [`checkpoint_of`]).
+#[derive(Clone, Debug, Default)]
+pub struct OutputState {
+    /// Snapshots written so far (the next one's number).
+    pub snapshot_count: u64,
+    /// The last snapshot's file name and time.
+    pub last_snapshot: Option<(String, f64)>,
+    /// The time of the next snapshot.
+    pub next_output: f64,
+    /// The logs' names and lengths at this state.
+    pub logs: Vec<(String, u64)>,
+    /// Wall seconds of the run so far, across resumes.
+    pub wall_seconds: f64,
+}
+
+/// The checkpoint of `sim`'s state (borrowed), with its parameters and output schedule.
+pub fn checkpoint_of<'a>(
+    params: &RunParams,
+    sim: &'a Simulation,
+    out: OutputState,
+) -> Checkpoint<'a> {
+    use std::borrow::Cow;
+    Checkpoint {
+        parameters: params.to_toml_string(),
+        code_version: env!("CARGO_PKG_VERSION").into(),
+        time: sim.time,
+        step: sim.step,
+        radiated: sim.radiated,
+        boundary: sim.boundary,
+        gas: Cow::Borrowed(&sim.particles),
+        collisionless: Cow::Borrowed(&sim.collisionless),
+        sinks: Cow::Borrowed(&sim.sinks),
+        accreted: sim.accreted,
+        timers: sim.timers,
+        last_density: sim.last_density,
+        snapshot_count: out.snapshot_count,
+        last_snapshot: out.last_snapshot,
+        next_output: out.next_output,
+        logs: out.logs,
+        wall_seconds: out.wall_seconds,
+    }
+}
