@@ -123,6 +123,66 @@ fn id_order(ids: &[u64]) -> Vec<usize> {
     order
 }
 
+/// Sinks from a dict of arrays (`pos`, `vel`, `mass`, optional `r_acc`), IDs from `first_id`.
+fn sink_arrays(
+    py: Python<'_>,
+    d: &Bound<'_, PyDict>,
+    params: &RunParams,
+    first_id: u64,
+) -> PyResult<jeans::sinks::Sinks> {
+    let get = |key: &str| -> PyResult<Option<Bound<'_, PyAny>>> { d.get_item(key) };
+    for (k, _) in d.iter() {
+        let k: String = k.extract()?;
+        if !["pos", "vel", "mass", "r_acc"].contains(&k.as_str()) {
+            return Err(PyValueError::new_err(format!(
+                "sinks: unknown key {k:?} (expected pos, vel, mass, r_acc)"
+            )));
+        }
+    }
+    let need = |key: &str| -> PyResult<Bound<'_, PyAny>> {
+        get(key)?.ok_or_else(|| PyValueError::new_err(format!("sinks: {key} is missing")))
+    };
+    if !params.sinks.enabled {
+        return Err(PyValueError::new_err(
+            "sinks given but [sinks] enabled = false in params",
+        ));
+    }
+    let pos_a = float_array(py, &need("pos")?, "sinks pos")?;
+    let pos = positions(&pos_a, "sinks pos")?.into_owned();
+    let n = pos.len();
+    let vel_a = float_array(py, &need("vel")?, "sinks vel")?;
+    let vel = positions(&vel_a, "sinks vel")?.into_owned();
+    if vel.len() != n {
+        return Err(PyValueError::new_err(format!(
+            "sinks vel: expected shape ({n}, 3), one row per sink, got ({}, 3)",
+            vel.len()
+        )));
+    }
+    let mass_a = float_array(py, &need("mass")?, "sinks mass")?;
+    let mass = values(&mass_a, "sinks mass", n)?.into_owned();
+    crate::check_masses(&mass, "sinks mass", false)?;
+    let r_acc = match get("r_acc")? {
+        Some(r) => {
+            let a = float_array(py, &r, "sinks r_acc")?;
+            values(&a, "sinks r_acc", n)?.into_owned()
+        }
+        None => vec![params.sinks.r_acc; n],
+    };
+    if let Some(i) = r_acc.iter().position(|r| !(r.is_finite() && *r > 0.0)) {
+        return Err(PyValueError::new_err(format!(
+            "sinks r_acc: sink {i} has r_acc = {} (must be finite and > 0)",
+            r_acc[i]
+        )));
+    }
+    let mut s = jeans::sinks::Sinks::with_len(n);
+    s.id = (first_id..first_id + n as u64).collect();
+    s.pos = pos;
+    s.vel = vel;
+    s.mass = mass;
+    s.r_acc = r_acc;
+    Ok(s)
+}
+
 fn step_dict<'py>(py: Python<'py>, info: &StepInfo) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("step", info.step)?;
@@ -264,9 +324,11 @@ impl PySimulation {
     /// ``mass``, ``u`` (internal energy per mass; needed for an adiabatic gas), ``h``
     /// (0 or absent: from the neighbours), ``ids`` (default 0..N-1)), in an open box or the
     /// periodic ``box`` (a side or three), with the method of ``params`` (its
-    /// ``[initial_conditions]`` unused).
+    /// ``[initial_conditions]`` unused). ``sinks``: a dict of ``pos``, ``vel``, ``mass`` and
+    /// optionally ``r_acc`` (default ``[sinks] r_acc``), which needs ``[sinks] enabled``;
+    /// their IDs follow the gas's.
     #[staticmethod]
-    #[pyo3(signature = (pos, vel, mass, u=None, h=None, ids=None, r#box=None, params=None, threads=None))]
+    #[pyo3(signature = (pos, vel, mass, u=None, h=None, ids=None, r#box=None, sinks=None, params=None, threads=None))]
     #[allow(clippy::too_many_arguments)]
     fn from_arrays(
         py: Python<'_>,
@@ -277,6 +339,7 @@ impl PySimulation {
         h: Option<&Bound<'_, PyAny>>,
         ids: Option<&Bound<'_, PyAny>>,
         r#box: Option<&Bound<'_, PyAny>>,
+        sinks: Option<&Bound<'_, PyDict>>,
         params: Option<&Bound<'_, PyAny>>,
         threads: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
@@ -330,6 +393,10 @@ impl PySimulation {
             }
             p.id = ids;
         }
+        let sinks = match sinks {
+            None => jeans::sinks::Sinks::default(),
+            Some(d) => sink_arrays(py, d, &params, p.id.iter().max().map_or(0, |m| m + 1))?,
+        };
         let boundary = crate::boundary_arg(r#box)?;
         if let jeans::boundary::Boundary::Periodic(l) = boundary {
             for x in p.pos.iter_mut() {
@@ -343,7 +410,7 @@ impl PySimulation {
             let state = InitialState {
                 gas: p,
                 collisionless: Particles::default(),
-                sinks: jeans::sinks::Sinks::default(),
+                sinks,
                 boundary,
                 reference: jeans::problems::Reference::None,
                 notes: Vec::new(),

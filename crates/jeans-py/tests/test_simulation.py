@@ -266,3 +266,44 @@ def test_checkpoint_inside_a_cycle_is_refused(tmp_path):
     assert not sim.synchronised  # the finest bin's first tick
     with pytest.raises(RuntimeError, match="inside a cycle"):
         sim.checkpoint(tmp_path / "ck.jeans")
+
+
+def test_sinks_from_arrays_on_a_kepler_orbit():
+    # Two sinks of 0.5 (G = 1) on a = 1, e = 0.5, no gas: the period is 2 pi. Started at
+    # apocentre (separation 1.5, relative speed sqrt(G M (1 - e) / (a (1 + e)))). After one
+    # period (133 steps at the encounter step) the leapfrog's phase error had moved the
+    # relative vector by 1.2e-3 and the energy by 7.6e-8: tolerances 5e-3 and 1e-6.
+    m, a, e = 0.5, 1.0, 0.5
+    r_apo = a * (1 + e)
+    v_apo = np.sqrt(2 * m * (1 - e) / (a * (1 + e)))
+    pos = np.array([[-r_apo / 2, 0, 0], [r_apo / 2, 0, 0]])
+    vel = np.array([[0, -v_apo / 2, 0], [0, v_apo / 2, 0]])
+    params = {"gravity": {"enabled": True}, "sinks": {"enabled": True, "r_acc": 0.01, "rho_create": 1e10,
+                                                       "softening": 0.0, "sink_sink_softening": 0.0}}
+    sim = jeans.Simulation.from_arrays(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0),
+                                       sinks={"pos": pos, "vel": vel, "mass": np.full(2, m)},
+                                       params=params)
+    e0 = sim.budget()["total"]
+    assert e0 == pytest.approx(-m * m / (2 * a), rel=1e-12)
+    sim.run(until=2 * np.pi)
+    s = sim.sinks
+    rel = s["coordinates"][1] - s["coordinates"][0]
+    assert np.allclose(rel, [r_apo, 0, 0], atol=5e-3)
+    assert abs(sim.budget()["total"] / e0 - 1) < 1e-6
+    assert list(s["particle_ids"]) == [0, 1]
+    np.testing.assert_allclose(s["masses"], m)
+    np.testing.assert_allclose(s["accretion_radii"], 0.01)
+
+
+def test_bad_sinks_are_named():
+    one = {"pos": np.zeros((1, 3)), "vel": np.zeros((1, 3)), "mass": np.ones(1)}
+    on = {"gravity": {"enabled": True}, "sinks": {"enabled": True, "rho_create": 1e10, "r_acc": 0.01}}
+    empty = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+    with pytest.raises(ValueError, match="enabled = false"):
+        jeans.Simulation.from_arrays(*empty, sinks=one)
+    with pytest.raises(ValueError, match='sinks: unknown key "spin"'):
+        jeans.Simulation.from_arrays(*empty, sinks=dict(one, spin=np.zeros((1, 3))), params=on)
+    with pytest.raises(ValueError, match="sinks mass: particle 0 has mass = -1"):
+        jeans.Simulation.from_arrays(*empty, sinks=dict(one, mass=-np.ones(1)), params=on)
+    with pytest.raises(ValueError, match="sinks vel: expected shape"):
+        jeans.Simulation.from_arrays(*empty, sinks=dict(one, vel=np.zeros((2, 3))), params=on)

@@ -96,6 +96,7 @@ class Simulation:
         h: Optional[ArrayLike] = None,
         ids: Optional[Sequence[int]] = None,
         box: Union[float, Sequence[float], None] = None,
+        sinks: Optional[Mapping[str, ArrayLike]] = None,
         params: _Params = None,
         threads: Optional[int] = None,
     ) -> "Simulation": ...
