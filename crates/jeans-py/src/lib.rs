@@ -8,6 +8,8 @@
 //! argument, the particle and the value, as the CLI's do); the solve itself runs with the GIL
 //! released, on all cores or on `threads` of them, and gives the same bits for any count.
 
+mod cloud;
+mod render;
 mod search;
 
 use std::borrow::Cow;
@@ -1073,6 +1075,8 @@ fn jeans_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(ics_plummer, m)?)?;
     m.add_function(wrap_pyfunction!(ics_uniform_sphere, m)?)?;
     m.add_function(wrap_pyfunction!(ics_gas_sphere, m)?)?;
+    render::register(m)?;
+    cloud::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("KERNELS", KernelKind::ALL.map(|k| k.name()).to_vec())?;
     Ok(())
