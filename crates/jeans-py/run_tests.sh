@@ -19,6 +19,11 @@ pip=("$venv/bin/pip" --quiet --disable-pip-version-check)
 "${pip[@]}" install 'maturin>=1.7,<2' numpy pytest
 # maturin from the venv (no build isolation: nothing else to download).
 PATH="$venv/bin:$PATH" "${pip[@]}" install --no-build-isolation "$here"
+# The `jeans` binary, if built (`cargo test --release` builds it): tests/test_render.py
+# compares jeans.render with `jeans render` and skips that comparison without it.
+if [[ -z "${JEANS_BIN:-}" && -x "$CARGO_TARGET_DIR/release/jeans" ]]; then
+    export JEANS_BIN="$CARGO_TARGET_DIR/release/jeans"
+fi
 cd "$here"
 "$venv/bin/python" -c 'import jeans, numpy; print("jeans", jeans.__version__, "numpy", numpy.__version__)'
 "$venv/bin/python" -m pytest -q tests

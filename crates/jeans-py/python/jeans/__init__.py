@@ -6,6 +6,8 @@
 - :func:`density`: SPH summation density solved together with the smoothing length;
 - :func:`neighbours`: the k nearest others of every particle, or all within a radius;
 - :func:`smooth`: SPH value, gradient, divergence or curl of any particle field;
+- :func:`render`: the pictures of ``jeans render`` (column density, slice, mass-weighted
+  field) as arrays; :func:`render_snapshot` and :func:`read_snapshot` for snapshot files;
 - :mod:`jeans.ics`: initial conditions of the built-in problems (Plummer, Evrard, ...);
 - :mod:`jeans.pytreegrav`: ``Accel``/``Potential`` with pytreegrav's signatures.
 
@@ -15,16 +17,18 @@ docs/python.md in the repository.
 """
 
 from ._jeans import KERNELS, __version__, density, gravity, gravity_direct, neighbours, smooth
+from ._jeans import read_snapshot, render, render_snapshot
 
 __all__ = [
     "KERNELS", "__version__", "density", "gravity", "gravity_direct", "neighbours", "pytreegrav",
     "smooth", "ics",
 ]
+__all__ += ["render", "render_snapshot", "read_snapshot", "bench"]
 
 
 def __getattr__(name):
-    # `jeans.pytreegrav` and `jeans.ics` without importing them eagerly.
-    if name in ("pytreegrav", "ics"):
+    # `jeans.pytreegrav`, `jeans.ics` and `jeans.bench` without importing them eagerly.
+    if name in ("pytreegrav", "ics", "bench"):
         import importlib
 
         return importlib.import_module("." + name, __name__)

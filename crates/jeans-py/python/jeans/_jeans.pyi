@@ -1,6 +1,7 @@
 """Type stubs of the compiled module ``jeans._jeans`` (re-exported by ``jeans``)."""
 
-from typing import Optional, Sequence, Tuple, Union, overload
+import os
+from typing import Any, Optional, Sequence, Tuple, Union, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -80,3 +81,58 @@ def smooth(
 def ics_plummer(n: int, mass: float = 1.0, a: float = 1.0, r_max: float = 100.0, seed: int = 1) -> dict[str, npt.NDArray[np.float64]]: ...
 def ics_uniform_sphere(n: int, mass: float = 1.0, radius: float = 1.0, seed: int = 1) -> dict[str, npt.NDArray[np.float64]]: ...
 def ics_gas_sphere(kind: str, n: int, u0: float = 0.05, seed: int = 1) -> dict[str, npt.NDArray[np.float64]]: ...
+
+def render(
+    pos: _Floats,
+    mass: _Floats,
+    h: _Floats,
+    quantity: str = "column_density",
+    field: Optional[_Floats] = None,
+    axis: str = "z",
+    width: Optional[float] = None,
+    resolution: int = 512,
+    center: Optional[Sequence[float]] = None,
+    kernel: str = "wendland_c2",
+    box: Optional[Union[float, Sequence[float]]] = None,
+    mass_fraction: float = 0.9,
+    range: Optional[Tuple[float, float]] = None,
+    save: Optional[Union[str, "os.PathLike[str]"]] = None,
+    title: Optional[str] = None,
+    return_extent: bool = False,
+    threads: int = 0,
+) -> Any:
+    """jeans render's picture of particles: image (ny, nx), row 0 at the top [, extent]."""
+
+def render_snapshot(
+    path: Union[str, "os.PathLike[str]"],
+    quantity: str = "column_density",
+    axis: str = "z",
+    width: Optional[float] = None,
+    resolution: int = 512,
+    center: Optional[Sequence[float]] = None,
+    mass_fraction: float = 0.9,
+    mu: float = 2.33,
+    range: Optional[Tuple[float, float]] = None,
+    save: Optional[Union[str, "os.PathLike[str]"]] = None,
+    return_extent: bool = False,
+    threads: int = 0,
+) -> Any:
+    """The map `jeans render PATH` draws (save: the same PNG bytes) [, extent]."""
+
+def read_snapshot(path: Union[str, "os.PathLike[str]"]) -> dict[str, Any]:
+    """The gas of a snapshot: pos, mass, h (support 2h), u, time, box, kernel."""
+
+def ics_turbulent_cloud(
+    particles: int = 30000,
+    mass: float = 1.0,
+    radius: float = 1.0,
+    virial_parameter: float = 2.0,
+    spectral_index: float = 4.0,
+    solenoidal_fraction: float = 1.0,
+    turbulence_grid: int = 64,
+    omega: float = 0.0,
+    seed: int = 1,
+    G: float = 1.0,
+    u: float = 0.0,
+    threads: int = 0,
+) -> dict[str, npt.NDArray[np.float64]]: ...

@@ -1,7 +1,7 @@
 """Initial conditions of Jeans's built-in problems as dicts of numpy arrays
 (``pos`` (N, 3), ``vel`` (N, 3), ``mass`` (N,), and ``u`` (N,) for gas), made by the same
 Rust generators as the runs and ``jeans ic`` (the same particles for the same seed and
-parameters). ``jeans.ics.turbulent_cloud`` is a later slice.
+parameters).
 """
 
 from typing import Dict
@@ -10,7 +10,7 @@ import numpy as np
 
 from . import _jeans
 
-__all__ = ["plummer", "uniform_sphere", "evrard", "uniform_gas_sphere", "polytrope"]
+__all__ = ["plummer", "uniform_sphere", "evrard", "uniform_gas_sphere", "polytrope", "turbulent_cloud"]
 
 Particles = Dict[str, np.ndarray]
 
@@ -40,3 +40,22 @@ def polytrope(n: int, seed: int = 1) -> Particles:
     """The n = 1 polytrope, M = R = G = 1, P = K rho^2 with K = 2/pi, at rest (u from the
     Lane-Emden profile)."""
     return _jeans.ics_gas_sphere("polytrope", n, 0.0, seed)
+
+
+def turbulent_cloud(particles: int = 30000, mass: float = 1.0, radius: float = 1.0,
+                    virial_parameter: float = 2.0, spectral_index: float = 4.0,
+                    solenoidal_fraction: float = 1.0, turbulence_grid: int = 64,
+                    omega: float = 0.0, seed: int = 1, G: float = 1.0, u: float = 0.0,
+                    threads: int = 0) -> Particles:
+    """The turbulent cloud of ``kind = "turbulent_cloud"`` (Bate, Bonnell & Bromm 2003): about
+    ``particles`` equal masses in a uniform sphere on a glass, a Gaussian random velocity field
+    with ``P(k) ~ k^-spectral_index`` (``solenoidal_fraction`` 1: divergence-free .. 0:
+    compressive) drawn on ``turbulence_grid`` cells per side, without net momentum, scaled to
+    ``2 E_kin / |E_grav| = virial_parameter`` with ``E_grav = -3/5 G mass^2 / radius``; then a
+    solid-body rotation ``omega`` about z. The keywords are the ``[initial_conditions]`` keys
+    (``G`` is ``[gravity] g``; ``u`` the specific internal energy of every particle), in code
+    units. Returns ``pos``, ``vel``, ``mass``, ``u``; the same bits for any ``threads``."""
+    return _jeans.ics_turbulent_cloud(
+        particles, mass, radius, virial_parameter, spectral_index, solenoidal_fraction,
+        turbulence_grid, omega, seed, G, u, threads,
+    )
