@@ -9,7 +9,9 @@ What matches pytreegrav (its frontend's signatures and conventions):
 - ``softening`` is the *support radius* ``h`` of each particle's softening kernel (None: 0),
   the field is exactly Newtonian beyond ``1.07 h`` (below) and the softened potential
   at ``r = 0`` is ``-2.8 G m / h``, as pytreegrav's M4 spline;
-- potentials exclude the particle itself; coincident unsoftened pairs exert nothing;
+- potentials exclude the particle itself; coincident unsoftened pairs exert nothing; in
+  ``PotentialTarget`` a source at exactly a target's position is that target (pytreegrav's
+  contract: ``PotentialTarget(x, x, ...)`` is ``Potential(x, ...)``) and adds nothing;
 - ``method`` is checked as pytreegrav checks it (TypeError, ValueError).
 
 What differs, honestly:
@@ -25,6 +27,8 @@ What differs, honestly:
 - ``tree`` (reusing a pytreegrav ``Octree``) is not supported, and ``return_tree=True``
   returns ``None`` as the tree, as pytreegrav's brute force does; ``quadrupole`` is
   accepted and has no effect (the expansion already goes beyond quadrupoles);
+- ``group_size`` (the grouping of targets in pytreegrav's walk) is accepted and has no
+  effect; ``device`` must be ``"cpu"``;
 - ``parallel=False`` runs on one thread, ``parallel=True`` on all cores; the results are
   the same bits either way. Results are float64.
 """
@@ -109,9 +113,35 @@ def _n(pos, name):
     return shape[0]
 
 
-def _self(pos, m, softening, G, theta, tree, return_tree, parallel, method, order, want):
+def _check_extras(group_size, device):
+    """pytreegrav's ``group_size`` (no effect here, but an int >= 1) and ``device``."""
+    if isinstance(group_size, bool) or not isinstance(group_size, (int, np.integer)) or group_size < 1:
+        raise ValueError(f"group_size = {group_size!r} must be an integer >= 1")
+    if device != "cpu":
+        raise ValueError(f"device = {device!r}: jeans.pytreegrav runs on the CPU (device='cpu')")
+
+
+def _coincident_potential(pos_target, pos_source, m_source, eps_t, eps_s):
+    """Per target, the potential (per unit G) of the sources at exactly its position: a
+    coincident pair's softened value at r = 0, the mean of the two kernels' -1/eps (0 for
+    an unsoftened one), which pytreegrav's Target functions leave out."""
+    pt = np.asarray(pos_target, np.float64).reshape(-1, 3)
+    ps = np.asarray(pos_source, np.float64).reshape(-1, 3)
+    _, label = np.unique(np.concatenate([pt, ps]), axis=0, return_inverse=True)
+    label = label.ravel()
+    lt, ls = label[: len(pt)], label[len(pt) :]
+    inv = lambda e: np.divide(1.0, e, out=np.zeros_like(e), where=e > 0)
+    m = np.asarray(m_source, np.float64)
+    mass_at = np.bincount(ls, weights=m, minlength=label.max() + 1)
+    inv_at = np.bincount(ls, weights=m * inv(eps_s), minlength=label.max() + 1)
+    return -0.5 * (inv(eps_t) * mass_at[lt] + inv_at[lt])
+
+
+def _self(pos, m, softening, G, theta, tree, return_tree, parallel, method, order, want,
+          group_size=8, device="cpu"):
     _check_method(method)
     _no_tree(tree)
+    _check_extras(group_size, device)
     n = _n(pos, "pos")
     eps = _eps(softening, n, "softening")
     acc, pot = _solve(pos, m, eps, G, theta, parallel, method, n > 1000, order, {"mass": "m"})
@@ -121,10 +151,11 @@ def _self(pos, m, softening, G, theta, tree, return_tree, parallel, method, orde
 
 def _target(
     pos_target, pos_source, m_source, softening_target, softening_source, G, theta, tree,
-    return_tree, parallel, method, order, want,
+    return_tree, parallel, method, order, want, group_size=8,
 ):
     _check_method(method)
     _no_tree(tree)
+    _check_extras(group_size, "cpu")
     if pos_source is None or m_source is None:
         raise ValueError("Must pass either pos_source & m_source or source tree.")
     nt, ns = _n(pos_target, "pos_target"), _n(pos_source, "pos_source")
@@ -142,34 +173,42 @@ def _target(
     eps = np.concatenate([eps_t, eps_s])
     acc, pot = _solve(pos, m, eps, G, theta, parallel, method, nt * ns > 10**6, order,
                       {"mass": "m_source", "pos": "pos_target/pos_source"})
-    out = acc[:nt] if want == "accel" else pot[:nt]
+    if want == "accel":
+        out = acc[:nt]  # (a coincident source exerts no force: nothing to take out)
+    else:
+        out = pot[:nt] - G * _coincident_potential(pos_target, pos_source, m_source, eps_t, eps_s)
     return (out, None) if return_tree else out
 
 
 def Accel(pos, m, softening=None, G=1.0, theta=0.7, tree=None, return_tree=False,
-          parallel=False, method="adaptive", quadrupole=False, order=5):
+          parallel=False, method="adaptive", quadrupole=False, group_size=8, device="cpu",
+          order=5):
     """Gravitational accelerations (N, 3) of the particles at ``pos`` with masses ``m``;
     ``softening`` is each particle's kernel support radius (pytreegrav's convention)."""
-    return _self(pos, m, softening, G, theta, tree, return_tree, parallel, method, order, "accel")
+    return _self(pos, m, softening, G, theta, tree, return_tree, parallel, method, order, "accel",
+                 group_size, device)
 
 
 def Potential(pos, m, softening=None, G=1.0, theta=0.7, tree=None, return_tree=False,
-              parallel=False, method="adaptive", quadrupole=False, order=5):
+              parallel=False, method="adaptive", quadrupole=False, group_size=8, device="cpu",
+              order=5):
     """Gravitational potentials (N,) at the particles (self excluded); as :func:`Accel`."""
-    return _self(pos, m, softening, G, theta, tree, return_tree, parallel, method, order, "pot")
+    return _self(pos, m, softening, G, theta, tree, return_tree, parallel, method, order, "pot",
+                 group_size, device)
 
 
 def AccelTarget(pos_target, pos_source, m_source, softening_target=None, softening_source=None,
                 G=1.0, theta=0.7, tree=None, return_tree=False, parallel=False,
-                method="adaptive", quadrupole=False, order=5):
+                method="adaptive", quadrupole=False, group_size=8, order=5):
     """Accelerations (N, 3) at ``pos_target`` due to the sources."""
     return _target(pos_target, pos_source, m_source, softening_target, softening_source, G,
-                   theta, tree, return_tree, parallel, method, order, "accel")
+                   theta, tree, return_tree, parallel, method, order, "accel", group_size)
 
 
 def PotentialTarget(pos_target, pos_source, m_source, softening_target=None,
                     softening_source=None, G=1.0, theta=0.7, tree=None, return_tree=False,
-                    parallel=False, method="adaptive", quadrupole=False, order=5):
-    """Potentials (N,) at ``pos_target`` due to the sources."""
+                    parallel=False, method="adaptive", quadrupole=False, group_size=8, order=5):
+    """Potentials (N,) at ``pos_target`` due to the sources (a source at exactly a target's
+    position is left out, as in pytreegrav)."""
     return _target(pos_target, pos_source, m_source, softening_target, softening_source, G,
-                   theta, tree, return_tree, parallel, method, order, "pot")
+                   theta, tree, return_tree, parallel, method, order, "pot", group_size)
