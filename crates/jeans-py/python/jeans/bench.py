@@ -93,25 +93,31 @@ def ckdtree_density(pos, mass, k, workers, chunk=100_000):
 
 
 def timed(f):
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = f()
-    return time.perf_counter() - t0, out
+    return time.perf_counter() - t0, time.process_time() - c0, out
+
+
+#: CPU seconds (all threads) of the fastest run of each side, filled by best_of.
+CPU = {}
 
 
 def best_of(repeats, sides):
-    """``sides``: name -> callable. Runs them in turn ``repeats`` times; the minimum times
-    and the last results."""
+    """``sides``: name -> callable. Runs them in turn ``repeats`` times; the minimum wall
+    times (and the CPU time of that run, in CPU) and the last results."""
     times = {k: float("inf") for k in sides}
     results = {}
     for _ in range(repeats):
         for k, f in sides.items():
-            t, results[k] = timed(f)
-            times[k] = min(times[k], t)
+            t, c, results[k] = timed(f)
+            if t < times[k]:
+                times[k], CPU[k] = t, c
     return times, results
 
 
 def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, peers=True, log=None):
-    """The benchmark's rows: dicts of N, task, code, settings, time (s), p50, p99, ratio."""
+    """The benchmark's rows: dicts of N, task, code, settings, time and cpu (s), p50, p99,
+    ratio."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     ptg = _peer("pytreegrav") if peers else None
     scipy = _peer("scipy") if peers else None
@@ -130,6 +136,7 @@ def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, pee
         # ---- gravity
         sides = {
             "jeans default": lambda: _jeans.gravity(pos, mass, threads=threads),
+            "jeans p6": lambda: _jeans.gravity(pos, mass, order=6, theta=0.7, threads=threads),
             "jeans 0.7": lambda: _jeans.gravity(pos, mass, theta=0.7, threads=threads),
         }
         if ptg is not None:
@@ -141,20 +148,23 @@ def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, pee
         peer_t = times.get("ptg accel")
         both_t = None if ptg is None else peer_t + times["ptg pot"]
         for key, settings in [("jeans default", "p = 5, theta = 0.55 (defaults), acc + pot"),
+                              ("jeans p6", "p = 6, theta = 0.7, acc + pot"),
                               ("jeans 0.7", "p = 5, theta = 0.7, acc + pot")]:
             p50, p99 = percentiles(res[key][0][idx], ref)
             rows.append(dict(n=n, task="gravity", code="jeans.gravity", settings=settings,
-                             time=times[key], p50=p50, p99=p99,
+                             time=times[key], cpu=CPU[key], p50=p50, p99=p99,
                              ratio=None if peer_t is None else
                              f"{peer_t / times[key]:.1f} ({both_t / times[key]:.1f})"))
         if ptg is not None:
             p50, p99 = percentiles(res["ptg accel"][idx], ref)
             rows.append(dict(n=n, task="gravity", code=f"pytreegrav {_version('pytreegrav')}",
                              settings="Accel, theta = 0.7, parallel=True", time=peer_t,
+                             cpu=CPU["ptg accel"],
                              p50=p50, p99=p99, ratio=1.0))
             rows.append(dict(n=n, task="gravity", code="pytreegrav",
                              settings="Accel + Potential (what jeans.gravity returns)",
-                             time=both_t, p50=None, p99=None, ratio=None))
+                             time=both_t, cpu=CPU["ptg accel"] + CPU["ptg pot"], p50=None,
+                             p99=None, ratio=None))
         # ---- density
         log(f"N = {n}: density")
         rho, h = _jeans.density(pos, mass, threads=threads)
@@ -173,14 +183,14 @@ def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, pee
         peer_t = times.get("ckdtree")
         rows.append(dict(n=n, task="density", code="jeans.density",
                          settings="Wendland C2, eta = 1.3, h-rho solve" + (f" (mean {k} within 2h)" if k else ""),
-                         time=times["jeans"], p50=None, p99=None,
+                         time=times["jeans"], cpu=CPU["jeans"], p50=None, p99=None,
                          ratio=None if peer_t is None else peer_t / times["jeans"]))
         if peer_t is not None:
             rho_c = res["ckdtree"][0]
             dev = np.abs(rho_c / res["jeans"][0] - 1)
             rows.append(dict(n=n, task="density", code=f"scipy {_version('scipy')} cKDTree",
                              settings=f"k = {k} nearest, workers = {workers}, h = r_k / 2, sum m W",
-                             time=peer_t, p50=float(np.percentile(dev, 50)),
+                             time=peer_t, cpu=CPU["ckdtree"], p50=float(np.percentile(dev, 50)),
                              p99=float(np.percentile(dev, 99)), ratio=1.0))
     return rows
 
@@ -189,11 +199,11 @@ def table(rows):
     def f(v, fmt):
         return "" if v is None else v if isinstance(v, str) else format(v, fmt)
 
-    out = ["| N | task | code | settings | time (s) | p50 | p99 | speed-up |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = ["| N | task | code | settings | time (s) | CPU (s) | p50 | p99 | speed-up |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['n']:.0e} | {r['task']} | {r['code']} | {r['settings']} | "
-                   f"{r['time']:.3f} | {f(r['p50'], '.1e')} | {f(r['p99'], '.1e')} | "
+                   f"{r['time']:.3f} | {r['cpu']:.3f} | {f(r['p50'], '.1e')} | {f(r['p99'], '.1e')} | "
                    f"{f(r['ratio'], '.1f')} |")
     return "\n".join(out)
 
@@ -211,7 +221,8 @@ def main(argv=None):
     print(f"python -m jeans.bench {' '.join(argv if argv is not None else sys.argv[1:])}"
           f" ({datetime.date.today()}, {platform.machine()}, {os.cpu_count()} cores, "
           f"jeans {_jeans.__version__}, numpy {np.__version__})\n\n"
-          "speed-up: the peer's time over this row's (gravity: pytreegrav's Accel, and in "
+          "time: the fastest wall-clock time; CPU: the CPU time of that run, all threads "
+          "(below 2 x time when the cores were shared); speed-up: the peer's time over this row's (gravity: pytreegrav's Accel, and in "
           "brackets its Accel + Potential, which is what one jeans.gravity call returns); "
           "p50/p99: relative force error against the direct sum at the subsample, or for "
           "cKDTree the relative difference of its density from jeans.density's.\n")
