@@ -10,3 +10,4 @@ from ._jeans import smooth as smooth
 from ._jeans import read_snapshot as read_snapshot
 from ._jeans import render as render
 from ._jeans import render_snapshot as render_snapshot
+from . import bench as bench
