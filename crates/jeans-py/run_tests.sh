@@ -10,8 +10,9 @@ venv=$(python3 -c 'import os, sys; print(os.path.abspath(sys.argv[1]))' "$venv")
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(cd "$here/../.." && pwd)
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$root/target}
-# The `jeans` binary of this build, for the tests that compare a run from Python with
-# `jeans run` (tests/test_simulation.py).
+# The `jeans` binary of this build, for the tests that compare with the program: a run
+# from Python with `jeans run` (tests/test_simulation.py), jeans.render with `jeans render`
+# (tests/test_render.py).
 export JEANS_BIN=${JEANS_BIN:-$CARGO_TARGET_DIR/release/jeans}
 if [ ! -x "$JEANS_BIN" ]; then
     (cd "$root" && cargo build --release -p jeans-cli)
