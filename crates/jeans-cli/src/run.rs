@@ -375,6 +375,9 @@ fn drive(
         ck.display()
     );
     report_against_reference(&sim, &reference);
+    // The pictures read the last snapshot back: the state is no longer needed, and keeping
+    // it would double the run's peak memory there.
+    drop(sim);
     crate::render::after_run(out_dir, snapshots.last.as_deref());
     Ok(RunEnd::Finished)
 }

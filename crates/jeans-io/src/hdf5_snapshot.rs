@@ -302,12 +302,7 @@ pub fn write_snapshot(path: &Path, snap: &Snapshot) -> Result<(), SnapshotError>
 /// A missing group, dataset or attribute, a truncated or corrupt file, gives an
 /// error naming the file and the object concerned; this never panics.
 pub fn read_snapshot(path: &Path) -> Result<Snapshot, SnapshotError> {
-    let bytes = fs::read(path).map_err(|source| SnapshotError::Io {
-        path: path.to_path_buf(),
-        action: "reading the file".into(),
-        source,
-    })?;
-    guard_parser(path, || parse_snapshot(path, bytes))
+    guard_parser(path, || parse_snapshot(path))
 }
 
 /// One dataset of a [`RawGroup`], stored in single precision (f32 floats, u32 integers)
@@ -414,16 +409,11 @@ pub fn write_raw(path: &Path, groups: &[RawGroup]) -> Result<(), SnapshotError> 
 /// names (others are not read, so datasets of shapes Jeans has no use for do no harm).
 /// Errors name the file and object; this never panics.
 pub fn read_raw(path: &Path, wanted: &[&str]) -> Result<Vec<RawGroup>, SnapshotError> {
-    let bytes = fs::read(path).map_err(|source| SnapshotError::Io {
-        path: path.to_path_buf(),
-        action: "reading the file".into(),
-        source,
-    })?;
-    guard_parser(path, || parse_raw(path, bytes, wanted))
+    guard_parser(path, || parse_raw(path, wanted))
 }
 
-fn parse_raw(path: &Path, bytes: Vec<u8>, wanted: &[&str]) -> Result<Vec<RawGroup>, SnapshotError> {
-    let file = open_checked(path, bytes)?;
+fn parse_raw(path: &Path, wanted: &[&str]) -> Result<Vec<RawGroup>, SnapshotError> {
+    let file = open_checked(path)?;
     let r = Reader { path, file };
     let mut groups = Vec::new();
     for name in r.root_groups()? {
@@ -1041,10 +1031,21 @@ impl Reader<'_> {
     }
 }
 
-/// Opens the bytes as HDF5 and refuses a truncated file.
-fn open_checked(path: &Path, bytes: Vec<u8>) -> Result<hdf5_pure::File, SnapshotError> {
-    let len = bytes.len() as u64;
-    let file = hdf5_pure::File::from_bytes(bytes).map_err(|source| SnapshotError::Hdf5 {
+/// Opens the file as HDF5 and refuses a truncated one. Streaming: datasets are read from
+/// the file when asked for, so reading a snapshot does not hold the whole file in memory
+/// beside the arrays read from it.
+fn open_checked(path: &Path) -> Result<hdf5_pure::File, SnapshotError> {
+    let io = |source| SnapshotError::Io {
+        path: path.to_path_buf(),
+        action: "reading the file".into(),
+        source,
+    };
+    let meta = fs::metadata(path).map_err(io)?;
+    if meta.is_dir() {
+        return Err(io(std::io::ErrorKind::IsADirectory.into()));
+    }
+    let len = meta.len();
+    let file = hdf5_pure::File::open_streaming(path).map_err(|source| SnapshotError::Hdf5 {
         path: path.to_path_buf(),
         object: "file".into(),
         source,
@@ -1062,8 +1063,8 @@ fn open_checked(path: &Path, bytes: Vec<u8>) -> Result<hdf5_pure::File, Snapshot
     Ok(file)
 }
 
-fn parse_snapshot(path: &Path, bytes: Vec<u8>) -> Result<Snapshot, SnapshotError> {
-    let file = open_checked(path, bytes)?;
+fn parse_snapshot(path: &Path) -> Result<Snapshot, SnapshotError> {
+    let file = open_checked(path)?;
     let r = Reader { path, file };
     let roots = r.root_groups()?;
 
