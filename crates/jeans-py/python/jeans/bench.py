@@ -4,7 +4,8 @@ N = 1e5 and 1e6 (``--n``), printed as a Markdown table.
 
 - Gravity: ``jeans.gravity`` (accelerations and potentials in one call) at its defaults
   (p = 5, theta = 0.55) and at theta = 0.7, against pytreegrav's ``Accel`` and ``Potential``
-  (``theta=0.7, parallel=True, method="tree"``: its tree on all numba threads). No
+  (``theta=0.7, parallel=True, method="tree"``: its tree on all numba threads; and
+  ``Accel`` with ``parallel=False``, pytreegrav's default, on one thread). No
   softening, so both codes approximate the same Newtonian sum; each one's force error is
   measured against that sum, computed exactly in float64 by numpy (in chunks) for a random
   subsample of ``--targets`` particles, and reported as the 50th and 99th percentiles of
@@ -127,6 +128,7 @@ def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, pee
         p = _jeans.ics_plummer(2000, 1.0, 1.0, 100.0, 5)
         ptg.Accel(p["pos"], p["mass"], None, theta=0.7, parallel=True, method="tree")
         ptg.Potential(p["pos"], p["mass"], None, theta=0.7, parallel=True, method="tree")
+        ptg.Accel(p["pos"], p["mass"], None, theta=0.7, parallel=False, method="tree")
     for n in ns:
         p = _jeans.ics_plummer(n, 1.0, 1.0, 100.0, seed)
         pos, mass = p["pos"], p["mass"]
@@ -143,10 +145,14 @@ def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, pee
             kw = dict(theta=0.7, parallel=True, method="tree")
             sides["ptg accel"] = lambda: ptg.Accel(pos, mass, None, **kw)
             sides["ptg pot"] = lambda: ptg.Potential(pos, mass, None, **kw)
+            # pytreegrav's default: one thread.
+            sides["ptg serial"] = lambda: ptg.Accel(pos, mass, None, theta=0.7, parallel=False,
+                                                    method="tree")
         log(f"N = {n}: gravity, {repeats} alternating repeats")
         times, res = best_of(repeats, sides)
         peer_t = times.get("ptg accel")
         both_t = None if ptg is None else peer_t + times["ptg pot"]
+        serial_t = times.get("ptg serial")
         for key, settings in [("jeans default", "p = 5, theta = 0.55 (defaults), acc + pot"),
                               ("jeans p6", "p = 6, theta = 0.7, acc + pot"),
                               ("jeans 0.7", "p = 5, theta = 0.7, acc + pot")]:
@@ -154,13 +160,19 @@ def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, pee
             rows.append(dict(n=n, task="gravity", code="jeans.gravity", settings=settings,
                              time=times[key], cpu=CPU[key], p50=p50, p99=p99,
                              ratio=None if peer_t is None else
-                             f"{peer_t / times[key]:.1f} ({both_t / times[key]:.1f})"))
+                             f"{peer_t / times[key]:.1f} ({both_t / times[key]:.1f}); "
+                             f"{serial_t / times[key]:.1f} serial"))
         if ptg is not None:
             p50, p99 = percentiles(res["ptg accel"][idx], ref)
             rows.append(dict(n=n, task="gravity", code=f"pytreegrav {_version('pytreegrav')}",
                              settings="Accel, theta = 0.7, parallel=True", time=peer_t,
                              cpu=CPU["ptg accel"],
                              p50=p50, p99=p99, ratio=1.0))
+            p50s, p99s = percentiles(res["ptg serial"][idx], ref)
+            rows.append(dict(n=n, task="gravity", code="pytreegrav",
+                             settings="Accel, theta = 0.7, parallel=False (its default)",
+                             time=serial_t, cpu=CPU["ptg serial"], p50=p50s, p99=p99s,
+                             ratio=None))
             rows.append(dict(n=n, task="gravity", code="pytreegrav",
                              settings="Accel + Potential (what jeans.gravity returns)",
                              time=both_t, cpu=CPU["ptg accel"] + CPU["ptg pot"], p50=None,
@@ -223,7 +235,7 @@ def main(argv=None):
           f"jeans {_jeans.__version__}, numpy {np.__version__})\n\n"
           "time: the fastest wall-clock time; CPU: the CPU time of that run, all threads "
           "(below 2 x time when the cores were shared); speed-up: the peer's time over this row's (gravity: pytreegrav's Accel, and in "
-          "brackets its Accel + Potential, which is what one jeans.gravity call returns); "
+          "brackets its Accel + Potential, which is what one jeans.gravity call returns; then its Accel with parallel=False, its default); "
           "p50/p99: relative force error against the direct sum at the subsample, or for "
           "cKDTree the relative difference of its density from jeans.density's.\n")
     print(table(rows))
