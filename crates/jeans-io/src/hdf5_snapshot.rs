@@ -152,6 +152,71 @@ pub struct ParticleGroup {
     pub datasets: Vec<Dataset>,
 }
 
+/// Where a dataset's values come from when a file is written: held, or made on demand, so
+/// that a writer of many datasets holds one made at a time (a run's snapshot gathers each
+/// field into ID order only while it is written).
+pub enum Values<'a> {
+    Ready(&'a DatasetValues),
+    Make(Box<dyn Fn() -> DatasetValues + 'a>),
+}
+
+impl Values<'_> {
+    fn get(&self) -> std::borrow::Cow<'_, DatasetValues> {
+        match self {
+            Values::Ready(v) => std::borrow::Cow::Borrowed(*v),
+            Values::Make(f) => std::borrow::Cow::Owned(f()),
+        }
+    }
+}
+
+/// A [`Dataset`] to be written: its values ([`Values`]) and their number.
+pub struct DatasetSource<'a> {
+    pub name: String,
+    pub len: usize,
+    pub values: Values<'a>,
+    pub units: UnitExponents,
+    pub description: String,
+}
+
+/// A [`ParticleGroup`] to be written.
+pub struct GroupSource<'a> {
+    pub part_type: usize,
+    pub datasets: Vec<DatasetSource<'a>>,
+}
+
+impl DatasetSource<'_> {
+    /// The dataset itself (its values made).
+    pub fn to_dataset(&self) -> Dataset {
+        Dataset {
+            name: self.name.clone(),
+            values: self.values.get().into_owned(),
+            units: self.units,
+            description: self.description.clone(),
+        }
+    }
+}
+
+/// The groups of `snap` as sources of their (held) values.
+fn sources(snap: &Snapshot) -> Vec<GroupSource<'_>> {
+    snap.groups
+        .iter()
+        .map(|g| GroupSource {
+            part_type: g.part_type,
+            datasets: g
+                .datasets
+                .iter()
+                .map(|d| DatasetSource {
+                    name: d.name.clone(),
+                    len: d.values.len(),
+                    values: Values::Ready(&d.values),
+                    units: d.units,
+                    description: d.description.clone(),
+                })
+                .collect(),
+        })
+        .collect()
+}
+
 /// cgs values of the code's unit mass, length, time (current and temperature units are 1).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct UnitSystem {
@@ -290,7 +355,18 @@ pub enum SnapshotError {
 /// [`NUM_PART_TYPES`]; dataset names and parameter keys must be unique, and no
 /// string may contain a NUL byte (fixed-length HDF5 strings are NUL-padded).
 pub fn write_snapshot(path: &Path, snap: &Snapshot) -> Result<(), SnapshotError> {
-    let builder = build_file(path, snap)?;
+    write_snapshot_from(path, snap, &sources(snap))
+}
+
+/// [`write_snapshot`] of `snap`'s header, units and parameters with the particle groups of
+/// `groups` (`snap.groups` is not read): the same bytes as the snapshot whose groups hold
+/// those datasets, with one made dataset in memory at a time beside the file's builder.
+pub fn write_snapshot_from(
+    path: &Path,
+    snap: &Snapshot,
+    groups: &[GroupSource<'_>],
+) -> Result<(), SnapshotError> {
+    let builder = build_file(path, snap, groups)?;
     write_atomically(path, |file| builder.finish_to(file))
 }
 
@@ -619,7 +695,11 @@ fn cgs_expression(units: &UnitExponents) -> String {
 }
 
 /// Checks what HDF5 or this layout cannot store faithfully, before any byte is written.
-fn validate(path: &Path, snap: &Snapshot) -> Result<Vec<u64>, SnapshotError> {
+fn validate(
+    path: &Path,
+    snap: &Snapshot,
+    groups: &[GroupSource<'_>],
+) -> Result<Vec<u64>, SnapshotError> {
     let unwritable = |object: String, reason: String| SnapshotError::Unwritable {
         path: path.to_path_buf(),
         object,
@@ -646,7 +726,7 @@ fn validate(path: &Path, snap: &Snapshot) -> Result<Vec<u64>, SnapshotError> {
 
     let mut counts = vec![0u64; NUM_PART_TYPES];
     let mut previous: Option<usize> = None;
-    for group in &snap.groups {
+    for group in groups {
         let gname = format!("/PartType{}", group.part_type);
         if group.part_type >= NUM_PART_TYPES {
             return Err(unwritable(
@@ -676,7 +756,7 @@ fn validate(path: &Path, snap: &Snapshot) -> Result<Vec<u64>, SnapshotError> {
             if !names.insert(ds.name.as_str()) {
                 return Err(unwritable(dname, "duplicate dataset name".into()));
             }
-            let len = ds.values.len();
+            let len = ds.len;
             match n {
                 Some(n) if n != len => {
                     return Err(unwritable(
@@ -706,8 +786,12 @@ fn validate(path: &Path, snap: &Snapshot) -> Result<Vec<u64>, SnapshotError> {
 }
 
 /// Builds the whole file in an hdf5-pure builder (nothing is written yet).
-fn build_file(path: &Path, snap: &Snapshot) -> Result<FileBuilder, SnapshotError> {
-    let counts = validate(path, snap)?;
+fn build_file(
+    path: &Path,
+    snap: &Snapshot,
+    groups: &[GroupSource<'_>],
+) -> Result<FileBuilder, SnapshotError> {
+    let counts = validate(path, snap, groups)?;
     let h = &snap.header;
     let u = &snap.units;
     let dimension = h.dimension as i32; // checked by `validate`
@@ -749,7 +833,7 @@ fn build_file(path: &Path, snap: &Snapshot) -> Result<FileBuilder, SnapshotError
         AttrValue::I32Array(vec![0; NUM_PART_TYPES]),
     );
     let mut can_have = vec![0i32; NUM_PART_TYPES];
-    for g in &snap.groups {
+    for g in groups {
         can_have[g.part_type] = 1;
     }
     header.set_attr("CanHaveTypes", AttrValue::I32Array(can_have));
@@ -799,7 +883,7 @@ fn build_file(path: &Path, snap: &Snapshot) -> Result<FileBuilder, SnapshotError
 
     let mut policy = b.create_group("Policy");
     // Sinks are SWIFT's PartType3 (src/part_type.h).
-    let sinks = i32::from(snap.groups.iter().any(|g| g.part_type == 3));
+    let sinks = i32::from(groups.iter().any(|g| g.part_type == 3));
     for (name, on) in [
         ("hydro", 1),
         ("self gravity", 0),
@@ -848,7 +932,7 @@ fn build_file(path: &Path, snap: &Snapshot) -> Result<FileBuilder, SnapshotError
     );
     b.add_group(code.finish());
 
-    for group in &snap.groups {
+    for group in groups {
         let mut g = b.create_group(&format!("PartType{}", group.part_type));
         add_datasets(&mut g, &group.datasets, u);
         b.add_group(g.finish());
@@ -856,14 +940,16 @@ fn build_file(path: &Path, snap: &Snapshot) -> Result<FileBuilder, SnapshotError
     Ok(b)
 }
 
-fn add_datasets(g: &mut GroupBuilder, datasets: &[Dataset], units: &UnitSystem) {
+fn add_datasets(g: &mut GroupBuilder, datasets: &[DatasetSource<'_>], units: &UnitSystem) {
     g.set_attr(
         DATASET_ORDER_ATTR,
         string_array_attr(datasets.iter().map(|d| d.name.clone()).collect()),
     );
     for ds in datasets {
         let d = g.create_dataset(&ds.name);
-        match &ds.values {
+        // The builder copies the values: a made dataset is dropped once it is in.
+        let values = ds.values.get();
+        match &*values {
             DatasetValues::F64(v) => {
                 d.with_f64_data(v);
             }
@@ -1729,7 +1815,7 @@ mod tests {
         newer.header.time = 9.0;
         for left in [0, 1, 5000, before.len() - 1] {
             let err = write_atomically(&path, |file| {
-                build_file(&path, &newer)
+                build_file(&path, &newer, &sources(&newer))
                     .unwrap()
                     .finish_to(FillsAfter { inner: file, left })
             })
@@ -1755,7 +1841,7 @@ mod tests {
         }
         // With the whole file let through, the same path writes the newer snapshot.
         write_atomically(&path, |file| {
-            build_file(&path, &newer).unwrap().finish_to(FillsAfter {
+            build_file(&path, &newer, &sources(&newer)).unwrap().finish_to(FillsAfter {
                 inner: file,
                 left: usize::MAX,
             })

@@ -4,10 +4,10 @@
 //! about the run. Errors are the one-line messages the program prints.
 
 use crate::checkpoint::Checkpoint;
-use crate::hdf5_snapshot::{write_snapshot, UnitSystem};
+use crate::hdf5_snapshot::UnitSystem;
 use crate::initial_conditions::{read_initial_conditions, BoundaryChoice, IcFormat, IcOptions};
 use crate::params::RunParams;
-use crate::snapshot::{snapshot_with_sinks, SnapshotMeta, CODE_UNITS};
+use crate::snapshot::{write_particles_snapshot, SnapshotMeta, CODE_UNITS};
 use jeans::boundary::Boundary;
 use jeans::hydro::viscosity::CullenDehnen;
 use jeans::hydro::{DensityParams, EquationOfState, ViscosityParams};
@@ -375,11 +375,8 @@ pub fn write_simulation_snapshot(
         units: unit_system(params),
         parameters: params.flatten(),
     };
-    write_snapshot(
-        path,
-        &snapshot_with_sinks(&sim.particles, &sim.collisionless, &sim.sinks, &meta),
-    )
-    .map_err(|e| format!("cannot write snapshot: {e}"))
+    write_particles_snapshot(path, &sim.particles, &sim.collisionless, &sim.sinks, &meta)
+        .map_err(|e| format!("cannot write snapshot: {e}"))
 }
 
 /// What the output schedule adds to a checkpoint besides the state (see [`checkpoint_of`]).

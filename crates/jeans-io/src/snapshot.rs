@@ -2,8 +2,10 @@
 //! (docs/snapshots.md says what is written and why).
 
 use crate::hdf5_snapshot::{
-    Dataset, DatasetValues, Header, ParticleGroup, Snapshot, UnitExponents, UnitSystem,
+    write_snapshot_from, DatasetSource, DatasetValues, GroupSource, Header, ParticleGroup,
+    Snapshot, SnapshotError, UnitExponents, UnitSystem, Values,
 };
+use std::rc::Rc;
 use jeans::boundary::Boundary;
 use jeans::kernel::{KernelKind, SUPPORT};
 use jeans::sinks::Sinks;
@@ -72,8 +74,42 @@ pub fn snapshot_with_sinks(
     sinks: &Sinks,
     meta: &SnapshotMeta,
 ) -> Snapshot {
+    let (mut snap, groups) = snapshot_sources(p, c, sinks, meta);
+    snap.groups = groups
+        .iter()
+        .map(|g| ParticleGroup {
+            part_type: g.part_type,
+            datasets: g.datasets.iter().map(DatasetSource::to_dataset).collect(),
+        })
+        .collect();
+    snap
+}
+
+/// Writes [`snapshot_with_sinks`] to `path` gathering one field into ID order at a time
+/// (the same bytes; a run's peak memory at a snapshot is then the state and the file's
+/// builder, not also a copy of every field).
+pub fn write_particles_snapshot(
+    path: &std::path::Path,
+    p: &Particles,
+    c: &Particles,
+    sinks: &Sinks,
+    meta: &SnapshotMeta,
+) -> Result<(), SnapshotError> {
+    let (snap, groups) = snapshot_sources(p, c, sinks, meta);
+    write_snapshot_from(path, &snap, &groups)
+}
+
+/// The header, units and parameters of [`snapshot_with_sinks`] (no groups) and its particle
+/// groups as sources that gather each field when asked.
+fn snapshot_sources<'a>(
+    p: &'a Particles,
+    c: &'a Particles,
+    sinks: &'a Sinks,
+    meta: &SnapshotMeta,
+) -> (Snapshot, Vec<GroupSource<'a>>) {
     let mut order: Vec<usize> = (0..p.len()).collect();
     order.sort_by_key(|&i| p.id[i]);
+    let order = Rc::new(order);
     let (box_size, shift) = match meta.boundary {
         Boundary::Periodic(l) => (l, [0.0; 3]),
         Boundary::Open => {
@@ -99,45 +135,43 @@ pub fn snapshot_with_sinks(
             }
         }
     };
-    let f = |v: &[f64]| DatasetValues::F64(order.iter().map(|&i| v[i]).collect());
-    let f3 = |v: &[[f64; 3]]| DatasetValues::F64x3(order.iter().map(|&i| v[i]).collect());
     let h_swift = SUPPORT / swift_kernel_gamma(meta.kernel);
     let ds = dataset;
     let mut datasets = body_datasets(&order, &p.pos, &p.vel, &p.mass, &p.id, shift, "particles");
     datasets.extend([
         ds(
             "SmoothingLengths",
-            DatasetValues::F64(order.iter().map(|&i| p.h[i] * h_swift).collect()),
+            map(&order, &p.h, move |h| h * h_swift),
             ue(0.0, 1.0, 0.0),
             "SWIFT smoothing lengths h_swift = H / gamma_K (H the kernel support radius)",
         ),
         ds(
             "Densities",
-            f(&p.rho),
+            gather(&order, &p.rho),
             ue(1.0, -3.0, 0.0),
             "SPH densities of the particles",
         ),
         ds(
             "InternalEnergies",
-            f(&p.u),
+            gather(&order, &p.u),
             ue(0.0, 2.0, -2.0),
             "Specific internal energies of the particles",
         ),
         ds(
             "Pressures",
-            f(&p.pressure),
+            gather(&order, &p.pressure),
             ue(1.0, -1.0, -2.0),
             "Pressures of the particles",
         ),
         ds(
             "Accelerations",
-            f3(&p.acc),
+            gather3(&order, &p.acc),
             ue(0.0, 1.0, -2.0),
             "Accelerations of the particles",
         ),
         ds(
             "Potentials",
-            f(&p.pot),
+            gather(&order, &p.pot),
             ue(0.0, 2.0, -2.0),
             "Gravitational potentials of the particles (zero without self-gravity)",
         ),
@@ -147,41 +181,39 @@ pub fn snapshot_with_sinks(
     if p.alpha.iter().any(|&a| a != 0.0) {
         datasets.push(ds(
             "ViscosityParameters",
-            f(&p.alpha),
+            gather(&order, &p.alpha),
             ue(0.0, 0.0, 0.0),
             "Viscosity alpha of the particles (the Cullen & Dehnen 2010 switch)",
         ));
     }
-    let gas = ParticleGroup {
-        part_type: 0,
-        datasets,
-    };
     let mut groups = Vec::new();
     if !p.is_empty() || c.is_empty() {
-        groups.push(gas);
+        groups.push(GroupSource {
+            part_type: 0,
+            datasets,
+        });
     }
     if !c.is_empty() {
         let mut corder: Vec<usize> = (0..c.len()).collect();
         corder.sort_by_key(|&i| c.id[i]);
-        let cf = |v: &[f64]| DatasetValues::F64(corder.iter().map(|&i| v[i]).collect());
-        let cf3 = |v: &[[f64; 3]]| DatasetValues::F64x3(corder.iter().map(|&i| v[i]).collect());
+        let corder = Rc::new(corder);
         let mut datasets =
             body_datasets(&corder, &c.pos, &c.vel, &c.mass, &c.id, shift, "particles");
         datasets.extend([
             ds(
                 "Accelerations",
-                cf3(&c.acc),
+                gather3(&corder, &c.acc),
                 ue(0.0, 1.0, -2.0),
                 "Accelerations of the particles",
             ),
             ds(
                 "Potentials",
-                cf(&c.pot),
+                gather(&corder, &c.pot),
                 ue(0.0, 2.0, -2.0),
                 "Gravitational potentials of the particles",
             ),
         ]);
-        groups.push(ParticleGroup {
+        groups.push(GroupSource {
             part_type: 1,
             datasets,
         });
@@ -189,7 +221,7 @@ pub fn snapshot_with_sinks(
     if !sinks.is_empty() {
         groups.push(sink_group(sinks, shift, meta.kernel));
     }
-    Snapshot {
+    let snap = Snapshot {
         header: Header {
             time: meta.time,
             box_size,
@@ -203,65 +235,82 @@ pub fn snapshot_with_sinks(
             gamma: meta.gamma,
         },
         units: meta.units,
-        groups,
+        groups: Vec::new(),
         parameters: meta.parameters.clone(),
-    }
+    };
+    (snap, groups)
+}
+
+/// `v` in the order `order`, gathered when the file is written.
+fn gather<'a>(order: &Rc<Vec<usize>>, v: &'a [f64]) -> (usize, Values<'a>) {
+    map(order, v, |x| x)
+}
+
+/// `f` of `v` in the order `order`, gathered when the file is written.
+fn map<'a>(order: &Rc<Vec<usize>>, v: &'a [f64], f: impl Fn(f64) -> f64 + 'a) -> (usize, Values<'a>) {
+    let o = Rc::clone(order);
+    let make = move || DatasetValues::F64(o.iter().map(|&i| f(v[i])).collect());
+    (order.len(), Values::Make(Box::new(make)))
+}
+
+fn gather3<'a>(order: &Rc<Vec<usize>>, v: &'a [[f64; 3]]) -> (usize, Values<'a>) {
+    let o = Rc::clone(order);
+    let make = move || DatasetValues::F64x3(o.iter().map(|&i| v[i]).collect());
+    (order.len(), Values::Make(Box::new(make)))
 }
 
 /// The PartType3 group: SWIFT's sink datasets (src/sink/*/sink_io.h) where SWIFT has one,
 /// and Jeans's own for what it lacks (docs/snapshots.md).
-fn sink_group(s: &Sinks, shift: [f64; 3], kernel: KernelKind) -> ParticleGroup {
-    let order = s.id_order();
-    let f = |v: &[f64]| DatasetValues::F64(order.iter().map(|&i| v[i]).collect());
-    let f3 = |v: &[[f64; 3]]| DatasetValues::F64x3(order.iter().map(|&i| v[i]).collect());
+fn sink_group(s: &Sinks, shift: [f64; 3], kernel: KernelKind) -> GroupSource<'_> {
+    let order = Rc::new(s.id_order());
     let gamma_k = swift_kernel_gamma(kernel);
     let ds = dataset;
     let mut datasets = body_datasets(&order, &s.pos, &s.vel, &s.mass, &s.id, shift, "sinks");
     datasets.extend([
         ds(
             "SmoothingLengths",
-            DatasetValues::F64(order.iter().map(|&i| s.r_acc[i] / gamma_k).collect()),
+            map(&order, &s.r_acc, move |r| r / gamma_k),
             ue(0.0, 1.0, 0.0),
             "Accretion radius / gamma_K (SWIFT's h of a sink with a fixed cut-off radius)",
         ),
         ds(
             "AccretionRadii",
-            f(&s.r_acc),
+            gather(&order, &s.r_acc),
             ue(0.0, 1.0, 0.0),
             "Accretion radii r_acc of the sinks (Jeans)",
         ),
         ds(
             "SwallowedAngularMomentum",
-            f3(&s.spin),
+            gather3(&order, &s.spin),
             ue(1.0, 2.0, -1.0),
             "Angular momentum about the sink of the gas it swallowed",
         ),
         ds(
             "BirthTimes",
-            f(&s.formation_time),
+            gather(&order, &s.formation_time),
             ue(0.0, 0.0, 1.0),
             "Times at which the sinks were born",
         ),
         ds(
             "AccretedMasses",
-            f(&s.accreted_mass),
+            gather(&order, &s.accreted_mass),
             ue(1.0, 0.0, 0.0),
             "Gas mass taken in, the group the sink formed from included (Jeans)",
         ),
         ds(
             "Accelerations",
-            f3(&s.acc),
+            gather3(&order, &s.acc),
             ue(0.0, 1.0, -2.0),
             "Accelerations of the sinks",
         ),
         ds(
             "Potentials",
-            f(&s.pot),
+            gather(&order, &s.pot),
             ue(0.0, 2.0, -2.0),
             "Gravitational potentials at the sinks",
         ),
     ]);
-    ParticleGroup {
+    GroupSource {
         part_type: SINK_PART_TYPE,
         datasets,
     }
@@ -269,23 +318,30 @@ fn sink_group(s: &Sinks, shift: [f64; 3], kernel: KernelKind) -> ParticleGroup {
 
 /// The datasets every particle type has, in ID order (`order`): coordinates shifted into
 /// the box, velocities, masses and IDs; `noun` names the bodies ("particles", "sinks").
-fn body_datasets(
-    order: &[usize],
-    pos: &[[f64; 3]],
-    vel: &[[f64; 3]],
-    mass: &[f64],
-    id: &[u64],
+fn body_datasets<'a>(
+    order: &Rc<Vec<usize>>,
+    pos: &'a [[f64; 3]],
+    vel: &'a [[f64; 3]],
+    mass: &'a [f64],
+    id: &'a [u64],
     shift: [f64; 3],
     noun: &str,
-) -> Vec<Dataset> {
-    let coords = order
-        .iter()
-        .map(|&i| [0, 1, 2].map(|k| pos[i][k] + shift[k]))
-        .collect();
+) -> Vec<DatasetSource<'a>> {
+    let o = Rc::clone(order);
+    let coords = move || {
+        DatasetValues::F64x3(
+            o.iter()
+                .map(|&i| [0, 1, 2].map(|k| pos[i][k] + shift[k]))
+                .collect(),
+        )
+    };
+    let o = Rc::clone(order);
+    let ids = move || DatasetValues::U64(o.iter().map(|&i| id[i]).collect());
+    let n = order.len();
     vec![
         dataset(
             "Coordinates",
-            DatasetValues::F64x3(coords),
+            (n, Values::Make(Box::new(coords))),
             ue(0.0, 1.0, 0.0),
             &format!(
                 "Co-moving positions of the {noun} (shifted by Header/Shift for isolated runs)"
@@ -293,28 +349,34 @@ fn body_datasets(
         ),
         dataset(
             "Velocities",
-            DatasetValues::F64x3(order.iter().map(|&i| vel[i]).collect()),
+            gather3(order, vel),
             ue(0.0, 1.0, -1.0),
             &format!("Peculiar velocities of the {noun}"),
         ),
         dataset(
             "Masses",
-            DatasetValues::F64(order.iter().map(|&i| mass[i]).collect()),
+            gather(order, mass),
             ue(1.0, 0.0, 0.0),
             &format!("Masses of the {noun}"),
         ),
         dataset(
             "ParticleIDs",
-            DatasetValues::U64(order.iter().map(|&i| id[i]).collect()),
+            (n, Values::Make(Box::new(ids))),
             ue(0.0, 0.0, 0.0),
             &format!("Unique IDs of the {noun}"),
         ),
     ]
 }
 
-fn dataset(name: &str, values: DatasetValues, units: UnitExponents, description: &str) -> Dataset {
-    Dataset {
+fn dataset<'a>(
+    name: &str,
+    (len, values): (usize, Values<'a>),
+    units: UnitExponents,
+    description: &str,
+) -> DatasetSource<'a> {
+    DatasetSource {
         name: name.into(),
+        len,
         values,
         units,
         description: description.into(),
@@ -670,4 +732,48 @@ pub(crate) fn check_values(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hdf5_snapshot::write_snapshot;
+
+    /// The streamed writer of a run's snapshots writes the bytes of the snapshot built in
+    /// memory: gas with the switch's alpha, collisionless particles and sinks, isolated
+    /// (shifted coordinates) and periodic.
+    #[test]
+    fn streamed_snapshot_is_the_built_one() {
+        let (mut gas, periodic) = jeans::ics::lattice::uniform_box(3, 1.0, 1.0, 0.2, 5, 1.3);
+        gas.u = vec![1.0; gas.len()];
+        gas.h = vec![0.4; gas.len()];
+        gas.alpha = (0..gas.len()).map(|i| 0.1 + 0.01 * i as f64).collect();
+        gas.id.reverse();
+        let (pos, vel, mass) = jeans::ics::sphere::plummer(5, 1.0, 1.0, 10.0, 9);
+        let mut dm = Particles::from_state(pos, vel, mass);
+        dm.id = vec![1004, 1001, 1003, 1000, 1002];
+        let mut sinks = Sinks::with_len(2);
+        sinks.id = vec![2001, 2000];
+        sinks.pos = vec![[0.25, 0.5, 0.75], [0.5, 0.5, 0.5]];
+        sinks.mass = vec![0.5, 0.25];
+        sinks.r_acc = vec![0.05, 0.1];
+        let dir = std::env::temp_dir().join(format!("jeans-streamed-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for (k, boundary) in [Boundary::Open, periodic].into_iter().enumerate() {
+            let meta = SnapshotMeta {
+                time: 0.25,
+                boundary,
+                kernel: KernelKind::CubicSpline,
+                gamma: 5.0 / 3.0,
+                run_name: "streamed",
+                units: CODE_UNITS,
+                parameters: vec![("time:t_end".into(), "1.0".into())],
+            };
+            let (a, b) = (dir.join(format!("a{k}.hdf5")), dir.join(format!("b{k}.hdf5")));
+            write_snapshot(&a, &snapshot_with_sinks(&gas, &dm, &sinks, &meta)).unwrap();
+            write_particles_snapshot(&b, &gas, &dm, &sinks, &meta).unwrap();
+            assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "{boundary:?}");
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
