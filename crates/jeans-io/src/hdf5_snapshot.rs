@@ -1841,10 +1841,12 @@ mod tests {
         }
         // With the whole file let through, the same path writes the newer snapshot.
         write_atomically(&path, |file| {
-            build_file(&path, &newer, &sources(&newer)).unwrap().finish_to(FillsAfter {
-                inner: file,
-                left: usize::MAX,
-            })
+            build_file(&path, &newer, &sources(&newer))
+                .unwrap()
+                .finish_to(FillsAfter {
+                    inner: file,
+                    left: usize::MAX,
+                })
         })
         .unwrap();
         assert_eq!(read_snapshot(&path).unwrap(), newer);

@@ -5,11 +5,11 @@ use crate::hdf5_snapshot::{
     write_snapshot_from, DatasetSource, DatasetValues, GroupSource, Header, ParticleGroup,
     Snapshot, SnapshotError, UnitExponents, UnitSystem, Values,
 };
-use std::rc::Rc;
 use jeans::boundary::Boundary;
 use jeans::kernel::{KernelKind, SUPPORT};
 use jeans::sinks::Sinks;
 use jeans::Particles;
+use std::rc::Rc;
 
 /// SWIFT's ratio `gamma_K = H / h_swift` of support radius to its smoothing length
 /// (Dehnen & Aly 2012 Table 1, as SWIFT's kernel_hydro.h): SWIFT files store `h_swift`.
@@ -247,7 +247,11 @@ fn gather<'a>(order: &Rc<Vec<usize>>, v: &'a [f64]) -> (usize, Values<'a>) {
 }
 
 /// `f` of `v` in the order `order`, gathered when the file is written.
-fn map<'a>(order: &Rc<Vec<usize>>, v: &'a [f64], f: impl Fn(f64) -> f64 + 'a) -> (usize, Values<'a>) {
+fn map<'a>(
+    order: &Rc<Vec<usize>>,
+    v: &'a [f64],
+    f: impl Fn(f64) -> f64 + 'a,
+) -> (usize, Values<'a>) {
     let o = Rc::clone(order);
     let make = move || DatasetValues::F64(o.iter().map(|&i| f(v[i])).collect());
     (order.len(), Values::Make(Box::new(make)))
@@ -769,10 +773,17 @@ mod tests {
                 units: CODE_UNITS,
                 parameters: vec![("time:t_end".into(), "1.0".into())],
             };
-            let (a, b) = (dir.join(format!("a{k}.hdf5")), dir.join(format!("b{k}.hdf5")));
+            let (a, b) = (
+                dir.join(format!("a{k}.hdf5")),
+                dir.join(format!("b{k}.hdf5")),
+            );
             write_snapshot(&a, &snapshot_with_sinks(&gas, &dm, &sinks, &meta)).unwrap();
             write_particles_snapshot(&b, &gas, &dm, &sinks, &meta).unwrap();
-            assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "{boundary:?}");
+            assert_eq!(
+                std::fs::read(&a).unwrap(),
+                std::fs::read(&b).unwrap(),
+                "{boundary:?}"
+            );
         }
         std::fs::remove_dir_all(&dir).ok();
     }

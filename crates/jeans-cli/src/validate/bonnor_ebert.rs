@@ -32,7 +32,7 @@ const DAMPING: f64 = 0.25;
 const R_COMPARED: f64 = 0.8;
 
 /// At the default N of 2e4: ~17 min on 2 cores (the CI runs 4000).
-pub fn bonnor_ebert(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
+pub fn bonnor_ebert(n: usize, out_dir: &Path, method: super::Method) -> Result<Outcome, String> {
     let start = Instant::now();
     let sphere = BonnorEbert::new(XI0);
     let p = jeans::ics::sphere::bonnor_ebert_sphere(n, &sphere, 1);
@@ -44,7 +44,7 @@ pub fn bonnor_ebert(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
         external_pressure: sphere.external_pressure,
         ..SphConfig::with_kernel(KernelKind::WendlandC2, eos)
     };
-    let mut sim = isolated_gas_with(p, config, PROBLEM, bins)?;
+    let mut sim = isolated_gas_with(p, config, PROBLEM, method)?;
     let t_sc = sphere.sound_crossing_time();
     // Relaxation: the glass stretched to the Lane-Emden profile is not the SPH
     // equilibrium at the free surface, where the kernel's missing neighbours leave the

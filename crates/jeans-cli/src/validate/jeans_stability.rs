@@ -109,7 +109,7 @@ fn sph_run(
     stop_below: f64,
     render: Option<&Path>,
     width: f64,
-    bins: u32,
+    method: super::Method,
 ) -> Result<SphRun, String> {
     let c_s = sound_speed(mass_over_jeans);
     let label = format!("{PROBLEM} (M = {mass_over_jeans} M_J)");
@@ -120,7 +120,7 @@ fn sph_run(
         p,
         EquationOfState::Isothermal { sound_speed: c_s },
         &label,
-        bins,
+        method,
     )?;
     let r0 = lagrangian_radii(&sim, &SHELLS);
     let t_stop = t_end * t_ff();
@@ -211,7 +211,11 @@ struct SphRun {
 /// The Jeans-stability problem: each sphere at about `n` particles and at n/8 (the
 /// convergence), against the 1D reference; the figure `jeans_stability.png` and renders of
 /// the two fine runs' last states.
-pub fn jeans_stability(n: usize, out_dir: &Path, bins: u32) -> Result<super::Outcome, String> {
+pub fn jeans_stability(
+    n: usize,
+    out_dir: &Path,
+    method: super::Method,
+) -> Result<super::Outcome, String> {
     let start = Instant::now();
     let (c_below, c_above) = (sound_speed(BELOW), sound_speed(ABOVE));
     let ref_below = reference(c_below, BELOW_END);
@@ -222,7 +226,7 @@ pub fn jeans_stability(n: usize, out_dir: &Path, bins: u32) -> Result<super::Out
     let render_above = out_dir.join("jeans_stability_above.png");
     let coarse_n = (n / 8).max(1);
     let below_run =
-        |n: usize, render: Option<&Path>| sph_run(n, BELOW, BELOW_END, 0.0, render, 6.0, bins);
+        |n: usize, render: Option<&Path>| sph_run(n, BELOW, BELOW_END, 0.0, render, 6.0, method);
     // Followed a little past the reference's collapse time (or until it is timed).
     let above_run = |n: usize, render: Option<&Path>| {
         sph_run(
@@ -232,7 +236,7 @@ pub fn jeans_stability(n: usize, out_dir: &Path, bins: u32) -> Result<super::Out
             0.8 * COLLAPSED,
             render,
             1.0,
-            bins,
+            method,
         )
     };
     let below = below_run(n, Some(&render_below))?;

@@ -72,7 +72,6 @@ pub fn validate(
             ))
         }
     };
-    CULLEN_DEHNEN.store(switch, std::sync::atomic::Ordering::Relaxed);
     let chosen: Vec<Validation> = if problem == "all" {
         Validation::ALL.to_vec()
     } else if let Some(p) = Validation::from_name(problem) {
@@ -95,19 +94,25 @@ pub fn validate(
         .map_err(|e| format!("cannot start {threads} threads: {e}"))?;
     let mut outcomes = Vec::new();
     for p in chosen {
-        // The options reach each problem as arguments: N, and the levels of time steps.
-        let (n, bins) = (n.unwrap_or(p.default_n()), bins.unwrap_or(p.default_bins()));
+        // The options reach each problem as arguments: N, and the method.
+        let n = n.unwrap_or(p.default_n());
+        let method = Method {
+            bins: bins.unwrap_or(p.default_bins()),
+            cullen_dehnen: switch,
+        };
         let o = pool.install(|| match p {
-            Validation::FreeFall => free_fall(n, out_dir, bins),
-            Validation::Evrard => evrard(n, out_dir, bins),
-            Validation::Polytrope => polytrope(n, out_dir, bins),
-            Validation::BonnorEbert => bonnor_ebert::bonnor_ebert(n, out_dir, bins),
-            Validation::JeansStability => jeans_stability::jeans_stability(n, out_dir, bins),
-            Validation::RotatingCollapse => rotating_collapse::rotating_collapse(n, out_dir, bins),
-            Validation::SinkBinary => sink_binary::sink_binary(n, out_dir, bins),
-            Validation::ShuCollapse => shu_collapse::shu_collapse(n, out_dir, bins),
+            Validation::FreeFall => free_fall(n, out_dir, method),
+            Validation::Evrard => evrard(n, out_dir, method),
+            Validation::Polytrope => polytrope(n, out_dir, method),
+            Validation::BonnorEbert => bonnor_ebert::bonnor_ebert(n, out_dir, method),
+            Validation::JeansStability => jeans_stability::jeans_stability(n, out_dir, method),
+            Validation::RotatingCollapse => {
+                rotating_collapse::rotating_collapse(n, out_dir, method)
+            }
+            Validation::SinkBinary => sink_binary::sink_binary(n, out_dir, method),
+            Validation::ShuCollapse => shu_collapse::shu_collapse(n, out_dir, method),
             Validation::RotatingCollapseSinks => {
-                rotating_collapse_sinks::rotating_collapse_sinks(n, out_dir, bins)
+                rotating_collapse_sinks::rotating_collapse_sinks(n, out_dir, method)
             }
         })?;
         for c in &o.checks {
@@ -317,19 +322,24 @@ fn isolated_gas(
     p: jeans::Particles,
     eos: EquationOfState,
     label: &str,
-    bins: u32,
+    method: Method,
 ) -> Result<Simulation, String> {
     let config = SphConfig::with_kernel(KernelKind::WendlandC2, eos);
-    isolated_gas_with(p, config, label, bins)
+    isolated_gas_with(p, config, label, method)
 }
 
-/// `validate --viscosity-switch cullen_dehnen`: every problem's viscosity takes the
-/// time-dependent switch (set once by [`validate`] before the problems run).
-static CULLEN_DEHNEN: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+/// The choices of `jeans validate` that every problem's gas takes: the levels of individual
+/// time steps (`--bins`, else the problem's own) and the viscosity switch
+/// (`--viscosity-switch cullen_dehnen`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Method {
+    pub bins: u32,
+    pub cullen_dehnen: bool,
+}
 
 /// The viscosity the problems run with, for their summaries.
-pub(crate) fn viscosity_text() -> &'static str {
-    if CULLEN_DEHNEN.load(std::sync::atomic::Ordering::Relaxed) {
+pub(crate) fn viscosity_text(method: Method) -> &'static str {
+    if method.cullen_dehnen {
         "viscosity by the Cullen & Dehnen (2010) switch (alpha in [0, 1])"
     } else {
         "viscosity alpha = 1 with the Balsara switch"
@@ -341,16 +351,13 @@ fn isolated_gas_with(
     p: jeans::Particles,
     mut config: SphConfig,
     label: &str,
-    bins: u32,
+    method: Method,
 ) -> Result<Simulation, String> {
-    if let (Some(v), true) = (
-        config.viscosity.as_mut(),
-        CULLEN_DEHNEN.load(std::sync::atomic::Ordering::Relaxed),
-    ) {
+    if let (Some(v), true) = (config.viscosity.as_mut(), method.cullen_dehnen) {
         v.switch = Some(jeans::hydro::viscosity::CullenDehnen::default());
     }
     let timestep = TimestepParams {
-        bins,
+        bins: method.bins,
         ..TimestepParams::default()
     };
     let gravity = GravityConfig {
@@ -554,7 +561,7 @@ fn free_fall_run(
     n: usize,
     label: &str,
     render: Option<&Path>,
-    bins: u32,
+    method: Method,
 ) -> Result<FreeFallRun, String> {
     let t_ff = unit_sphere_free_fall_time();
     // |W| = 3/5 G M^2 / R; E_th = 3/2 M c_s^2 for an isothermal gas.
@@ -566,7 +573,7 @@ fn free_fall_run(
         p,
         EquationOfState::Isothermal { sound_speed: c_s },
         label,
-        bins,
+        method,
     )?;
     let r0 = lagrangian_radii(&sim, &SHELLS);
     let e0 = sim.budget();
@@ -605,12 +612,12 @@ fn free_fall_run(
 
 /// The free-fall problem: a run at about `n` particles and one at n/8 (the edge's
 /// convergence), checked against the analytic free fall; the figure `free_fall.png`.
-fn free_fall(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
+fn free_fall(n: usize, out_dir: &Path, method: Method) -> Result<Outcome, String> {
     const PROBLEM: &str = "free_fall";
     let start = Instant::now();
     let render = out_dir.join("free_fall_end.png");
-    let fine = free_fall_run(n, PROBLEM, Some(&render), bins)?;
-    let coarse = free_fall_run((n / 8).max(1), "free_fall (n/8)", None, bins)?;
+    let fine = free_fall_run(n, PROBLEM, Some(&render), method)?;
+    let coarse = free_fall_run((n / 8).max(1), "free_fall (n/8)", None, method)?;
     let wall = start.elapsed().as_secs_f64();
     let all = 0..SHELLS.len();
     let outer = SHELLS.len() - 1;
@@ -858,7 +865,7 @@ fn shock_width(sim: &Simulation, reference: &[Zone], r_shock: f64) -> ShockWidth
 /// ([`SphericalGas`], run here at [`EVRARD_ZONES`] shells), whose shock position and
 /// infall are checked against the literature's first; the total energy is followed to
 /// t = 3.
-fn evrard(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
+fn evrard(n: usize, out_dir: &Path, method: Method) -> Result<Outcome, String> {
     const PROBLEM: &str = "evrard";
     let start = Instant::now();
     let gamma = 5.0 / 3.0;
@@ -869,7 +876,7 @@ fn evrard(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
     let p = jeans::ics::sphere::evrard_sphere(n, 0.05, 1);
     let n = p.len();
     let eos = EquationOfState::Adiabatic { gamma };
-    let mut sim = isolated_gas(p, eos, PROBLEM, bins)?;
+    let mut sim = isolated_gas(p, eos, PROBLEM, method)?;
     let e0 = sim.budget();
     let t_compare = 0.8;
     let t_end = 3.0;
@@ -1052,7 +1059,7 @@ fn evrard(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
              the same radii (its binning alone); the fastest infall ahead of it is {:.3} in \
              SPH against {:.3}. No SWIFT profile at this N was at hand to measure the same \
              way.",
-            viscosity_text(),
+            viscosity_text(method),
             sim.step,
             shock.sph,
             shock.sph / shock.h,
@@ -1083,14 +1090,14 @@ fn polytrope_crossing_time() -> f64 {
 /// The hydrostatic n = 1 polytrope (gamma = 2, adiabatic) set up from the Lane-Emden
 /// solution and run for 10 sound-crossing times: the kinetic energy must stay below 1e-3
 /// of |W| and the density profile within 5% (L1, 20 bins inside 0.8 R) of Lane-Emden.
-fn polytrope(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
+fn polytrope(n: usize, out_dir: &Path, method: Method) -> Result<Outcome, String> {
     const PROBLEM: &str = "polytrope";
     let start = Instant::now();
     let k_poly = jeans::ics::sphere::POLYTROPE_K;
     let p = jeans::ics::sphere::polytrope_sphere(n, 1);
     let n = p.len();
     let eos = EquationOfState::Adiabatic { gamma: 2.0 };
-    let mut sim = isolated_gas(p, eos, PROBLEM, bins)?;
+    let mut sim = isolated_gas(p, eos, PROBLEM, method)?;
     // P = K rho^2 at the SPH density, not at the Lane-Emden one the set-up used (the two
     // differ most at the smoothed surface): u = K rho (gamma = 2), and the forces again.
     for i in 0..sim.particles.len() {

@@ -88,7 +88,12 @@ fn fragments(sim: &Simulation) -> (Vec<Clump>, f64) {
     (clumps, min_mass)
 }
 
-fn run(n: usize, label: &str, renders: Option<&Path>, bins: u32) -> Result<Run, String> {
+fn run(
+    n: usize,
+    label: &str,
+    renders: Option<&Path>,
+    method: super::Method,
+) -> Result<Run, String> {
     let p = cloud::cloud_on_glass(n, 1);
     let n = p.len();
     let c_s = sound_speed();
@@ -97,7 +102,7 @@ fn run(n: usize, label: &str, renders: Option<&Path>, bins: u32) -> Result<Run, 
         rho_crit: rho_crit(),
     };
     let start = Instant::now();
-    let mut sim = isolated_gas(p, eos, label, bins)?;
+    let mut sim = isolated_gas(p, eos, label, method)?;
     let b0 = sim.budget();
     let (l0, e0, w0) = (
         b0.angular_momentum[2],
@@ -177,15 +182,19 @@ fn render_frame(sim: &Simulation, path: &Path, n: usize) -> Result<(), String> {
     render_column_density(sim, 0.6, path, &name)
 }
 
-pub fn rotating_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
+pub fn rotating_collapse(
+    n: usize,
+    out_dir: &Path,
+    method: super::Method,
+) -> Result<Outcome, String> {
     let start = Instant::now();
-    let fine = run(n, PROBLEM, Some(out_dir), bins)?;
+    let fine = run(n, PROBLEM, Some(out_dir), method)?;
     // The series: N/5 from CONVERGENCE_MIN_N on, N/25 too where it is 2e4 or more.
     let mut coarse = Vec::new();
     if n >= CONVERGENCE_MIN_N {
-        coarse.push(run(n / 5, "rotating_collapse (N/5)", None, bins)?);
+        coarse.push(run(n / 5, "rotating_collapse (N/5)", None, method)?);
         if n / 25 >= SERIES_MIN_N {
-            coarse.push(run(n / 25, "rotating_collapse (N/25)", None, bins)?);
+            coarse.push(run(n / 25, "rotating_collapse (N/25)", None, method)?);
         }
     }
     let wall = start.elapsed().as_secs_f64();

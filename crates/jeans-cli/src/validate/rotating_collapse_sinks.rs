@@ -79,7 +79,12 @@ fn largest_two(m: &[f64]) -> (f64, f64) {
     )
 }
 
-fn run(n: usize, label: &str, renders: Option<&Path>, bins: u32) -> Result<Run, String> {
+fn run(
+    n: usize,
+    label: &str,
+    renders: Option<&Path>,
+    method: super::Method,
+) -> Result<Run, String> {
     let p = cloud::cloud_on_glass(n, 1);
     let n = p.len();
     let eos = EquationOfState::Barotropic {
@@ -87,7 +92,7 @@ fn run(n: usize, label: &str, renders: Option<&Path>, bins: u32) -> Result<Run, 
         rho_crit: rho_crit(),
     };
     let start = Instant::now();
-    let mut sim = isolated_gas(p, eos, label, bins)?;
+    let mut sim = isolated_gas(p, eos, label, method)?;
     sim.enable_sinks(Sinks::default(), sink_params())
         .map_err(|e| format!("{label}: {e}"))?;
     let b0 = sim.budget();
@@ -172,11 +177,15 @@ fn masses_text(r: &Run) -> String {
     }
 }
 
-pub fn rotating_collapse_sinks(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
+pub fn rotating_collapse_sinks(
+    n: usize,
+    out_dir: &Path,
+    method: super::Method,
+) -> Result<Outcome, String> {
     let start = Instant::now();
-    let fine = run(n, PROBLEM, Some(out_dir), bins)?;
+    let fine = run(n, PROBLEM, Some(out_dir), method)?;
     let coarse = if n >= CONVERGENCE_MIN_N {
-        Some(run(n / 5, "rotating_collapse_sinks (N/5)", None, bins)?)
+        Some(run(n / 5, "rotating_collapse_sinks (N/5)", None, method)?)
     } else {
         None
     };
@@ -334,7 +343,7 @@ pub fn rotating_collapse_sinks(n: usize, out_dir: &Path, bins: u32) -> Result<Ou
             "The BB79 cloud of rotating_collapse with sinks: created above {:.0e} g/cm^3 \
              (code {:.3e}, {:.0} rho_c), r_acc = {:.2e} cm (code {:.4}), sink softening r_acc/2; \
              t_ff = {:.3e} s. N = {}: sinks formed (id at t / t_ff) {formed}; {} ({} steps, \
-             individual time steps in {bins} levels; {:.2e} force evaluations); largest \
+             individual time steps in {} levels; {:.2e} force evaluations); largest \
              energy error {:.2e} of |W(0)| with what the sinks took booked.{convergence} \
              {wall:.0} s wall.",
             cloud::SINK_RHO_CREATE_CGS,
@@ -346,6 +355,7 @@ pub fn rotating_collapse_sinks(n: usize, out_dir: &Path, bins: u32) -> Result<Ou
             fine.n,
             masses_text(&fine),
             fine.steps,
+            method.bins,
             fine.updates as f64,
             worst(|s| s.de),
         ),

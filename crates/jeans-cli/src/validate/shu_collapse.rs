@@ -167,7 +167,7 @@ fn profile(sim: &Simulation) -> Profile {
         .collect()
 }
 
-fn run(n: usize, bins: u32, label: &str) -> Result<ShuRun, String> {
+fn run(n: usize, method: super::Method, label: &str) -> Result<ShuRun, String> {
     let start = Instant::now();
     let p = jeans::ics::sphere::singular_isothermal_sphere(n, R_ACC, 1);
     let gas = p.len();
@@ -184,7 +184,7 @@ fn run(n: usize, bins: u32, label: &str) -> Result<ShuRun, String> {
         external_pressure: 1.0 / (2.0 * PI),
         ..SphConfig::with_kernel(KernelKind::WendlandC2, eos)
     };
-    let mut sim = isolated_gas_with(p, config, label, bins)?;
+    let mut sim = isolated_gas_with(p, config, label, method)?;
     let mut sinks = Sinks::default();
     sinks.push(Sink {
         // Gas ids are 0..gas: the sink's is the next.
@@ -304,12 +304,12 @@ const ORDER: f64 = 0.5;
 
 /// `bins` levels of individual time steps go to the simulation as in the other problems
 /// (on this base the sinks refuse `bins > 0` with one line).
-pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
+pub fn shu_collapse(n: usize, out_dir: &Path, method: super::Method) -> Result<Outcome, String> {
     let start = Instant::now();
     let wave = ExpansionWave::new();
-    let fine = run(n, bins, PROBLEM)?;
+    let fine = run(n, method, PROBLEM)?;
     let n_coarse = (n / COARSE).max(1);
-    let coarse = run(n_coarse, bins, &format!("{PROBLEM} (N/{COARSE})"))?;
+    let coarse = run(n_coarse, method, &format!("{PROBLEM} (N/{COARSE})"))?;
     let wall = start.elapsed().as_secs_f64();
     let (rate, rate_coarse) = (fine.rate(), coarse.rate());
     // What the sink would gain in Shu's solution itself: the mass inside r_acc, central
@@ -422,7 +422,7 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
         })
         .collect::<Vec<_>>()
         .join(", ");
-    let steps_text = match bins {
+    let steps_text = match method.bins {
         0 => "one global step".to_string(),
         b => format!("individual time steps in {b} levels of bins"),
     };
@@ -456,7 +456,7 @@ pub fn shu_collapse(n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, Stri
             halves[0],
             halves[1],
             wave.m0(),
-            viscosity = super::viscosity_text(),
+            viscosity = super::viscosity_text(method),
         ),
     })
 }

@@ -207,13 +207,13 @@ fn kepler_separation(t: f64) -> f64 {
 }
 
 /// `n` (default 2, the sinks) is not used: the problem has no gas.
-pub fn sink_binary(_n: usize, out_dir: &Path, bins: u32) -> Result<Outcome, String> {
+pub fn sink_binary(_n: usize, out_dir: &Path, method: super::Method) -> Result<Outcome, String> {
     let start = Instant::now();
     let p = period();
-    let own = run(f64::INFINITY, bins, PROBLEM)?;
+    let own = run(f64::INFINITY, method.bins, PROBLEM)?;
     let fixed: Vec<BinaryRun> = FIXED_STEPS
         .iter()
-        .map(|&k| run(p / k, bins, &format!("{PROBLEM} (P/{k} steps)")))
+        .map(|&k| run(p / k, method.bins, &format!("{PROBLEM} (P/{k} steps)")))
         .collect::<Result<_, _>>()?;
     let wall = start.elapsed().as_secs_f64();
     let steps_per_orbit = own.steps as f64 / ORBITS as f64;
