@@ -123,6 +123,23 @@ fn id_order(ids: &[u64]) -> Vec<usize> {
     order
 }
 
+/// What every kind of body has, in the order `o`: IDs, positions, velocities, masses.
+fn body_dict<'py>(
+    py: Python<'py>,
+    o: &[usize],
+    id: &[u64],
+    pos: &[[f64; 3]],
+    vel: &[[f64; 3]],
+    mass: &[f64],
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("particle_ids", column(py, id, o))?;
+    d.set_item("coordinates", rows(py, pos, o))?;
+    d.set_item("velocities", rows(py, vel, o))?;
+    d.set_item("masses", column(py, mass, o))?;
+    Ok(d)
+}
+
 /// Sinks from a dict of arrays (`pos`, `vel`, `mass`, optional `r_acc`), IDs from `first_id`.
 fn sink_arrays(
     py: Python<'_>,
@@ -263,11 +280,7 @@ impl PySimulation {
         gas: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let o = id_order(&p.id);
-        let d = PyDict::new(py);
-        d.set_item("particle_ids", column(py, &p.id, &o))?;
-        d.set_item("coordinates", rows(py, &p.pos, &o))?;
-        d.set_item("velocities", rows(py, &p.vel, &o))?;
-        d.set_item("masses", column(py, &p.mass, &o))?;
+        let d = body_dict(py, &o, &p.id, &p.pos, &p.vel, &p.mass)?;
         d.set_item("accelerations", rows(py, &p.acc, &o))?;
         d.set_item("potentials", column(py, &p.pot, &o))?;
         if gas {
@@ -542,11 +555,7 @@ impl PySimulation {
     fn sinks<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = &self.sim.sinks;
         let o = id_order(&s.id);
-        let d = PyDict::new(py);
-        d.set_item("particle_ids", column(py, &s.id, &o))?;
-        d.set_item("coordinates", rows(py, &s.pos, &o))?;
-        d.set_item("velocities", rows(py, &s.vel, &o))?;
-        d.set_item("masses", column(py, &s.mass, &o))?;
+        let d = body_dict(py, &o, &s.id, &s.pos, &s.vel, &s.mass)?;
         d.set_item("accretion_radii", column(py, &s.r_acc, &o))?;
         d.set_item("spins", rows(py, &s.spin, &o))?;
         d.set_item("accreted_masses", column(py, &s.accreted_mass, &o))?;
