@@ -3,6 +3,7 @@
 //! The crate follows the pipeline of ARCHITECTURE.md: initial conditions
 //! -> tree -> neighbours, smoothing lengths and density -> forces -> integrator -> outputs.
 
+mod arch;
 pub mod kernel;
 pub mod particles;
 pub mod quadrature;

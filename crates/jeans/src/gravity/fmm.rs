@@ -18,6 +18,7 @@
 use super::multipole::Tables;
 use super::simd;
 use super::softening::pair_potential_and_force;
+use crate::arch;
 use crate::boundary::Boundary;
 use crate::tree::Tree;
 
@@ -210,7 +211,7 @@ fn solve(
     params: &GravityParams,
     active: Option<&[bool]>,
 ) -> Result<GravityResult, String> {
-    let batched = simd::isa() == simd::Isa::Avx512;
+    let batched = arch::isa() == arch::Isa::Avx512;
     solve_with(tree, pos, mass, eps, params, active, batched)
 }
 
@@ -305,7 +306,7 @@ fn solve_with(
             z: pos.iter().map(|p| p[2]).collect(),
             gm: mass.iter().map(|m| params.g * m).collect(),
         },
-        isa: simd::isa(),
+        isa: arch::isa(),
         batched,
         leaf: &leaves.leaf,
         targets: &targets,
@@ -632,7 +633,7 @@ struct Walk<'a> {
     eps: &'a [f64],
     g: f64,
     soa: Soa,
-    isa: simd::Isa,
+    isa: arch::Isa,
     /// Whether the M2L, M2P and L2P take the batched kernels (AVX-512).
     batched: bool,
     /// Gravity leaves ([`GravityLeaves`]).
@@ -673,19 +674,19 @@ struct Side {
 /// Largest leaf the vectorised P2P takes (larger ones use the scalar loop).
 const P2P_MAX: usize = 64;
 
-/// [`simd::add_lanes_to_rows`] of the first `len` lanes for the lanes with their bit set in
+/// [`arch::add_lanes_to_rows`] of the first `len` lanes for the lanes with their bit set in
 /// `want` only. Each coefficient takes its lanes' terms in increasing lane order, as there,
 /// so the sums are the same bit for bit.
 fn add_wanted_lanes(
-    isa: simd::Isa,
-    lanes: &[simd::Lane8],
-    at: &[usize; simd::BATCH],
+    isa: arch::Isa,
+    lanes: &[arch::Lane8],
+    at: &[usize; arch::BATCH],
     len: usize,
     want: u32,
     dst: &mut [f64],
 ) {
     if want == (1u32 << len) - 1 {
-        simd::add_lanes_to_rows(isa, lanes, at, len, dst);
+        arch::add_lanes_to_rows(isa, lanes, at, len, dst);
         return;
     }
     for (l, &a) in at.iter().enumerate().take(len) {
@@ -699,14 +700,14 @@ fn add_wanted_lanes(
 
 /// Pairs of an M2L window ([`Walk::m2l_window_mixed`]): enough batches that splitting
 /// them by kind leaves few lanes unused, few enough that their results stay in cache.
-const M2L_WINDOW: usize = 16 * simd::BATCH;
+const M2L_WINDOW: usize = 16 * arch::BATCH;
 
 /// The lane buffers of a batched M2L: both sides' multipoles and local expansions.
 struct M2lLanes<'a> {
-    ma: &'a mut [simd::Lane8],
-    mb: &'a mut [simd::Lane8],
-    la: &'a mut [simd::Lane8],
-    lb: &'a mut [simd::Lane8],
+    ma: &'a mut [arch::Lane8],
+    mb: &'a mut [arch::Lane8],
+    la: &'a mut [arch::Lane8],
+    lb: &'a mut [arch::Lane8],
 }
 
 impl Walk<'_> {
@@ -765,7 +766,7 @@ impl Walk<'_> {
     }
 
     /// The mutual interactions of subtrees a and b, the M2Ls of cell pairs queued and done
-    /// in batches of [`simd::BATCH`] at the end (in queue order, so the sums do not depend on
+    /// in batches of [`arch::BATCH`] at the end (in queue order, so the sums do not depend on
     /// the thread count).
     fn mutual_root(&self, a: usize, sa: &mut Sub, b: usize, sb: &mut Sub) {
         let mut q = Vec::new();
@@ -773,7 +774,7 @@ impl Walk<'_> {
         self.flush_m2l(&q, a, sa, b, sb);
     }
 
-    /// The queued M2Ls, [`simd::BATCH`] pairs per call of the generated kernel: gather the
+    /// The queued M2Ls, [`arch::BATCH`] pairs per call of the generated kernel: gather the
     /// pairs' reduced multipoles into lanes, then add each lane's result to its cells.
     /// A pair with targets on one side only takes the one-sided kernel of that side (the
     /// walk queued only pairs with targets on at least one side).
@@ -806,7 +807,7 @@ impl Walk<'_> {
             }
             return;
         }
-        const B: usize = simd::BATCH;
+        const B: usize = arch::BATCH;
         LANE_SCRATCH.with_borrow_mut(|buf| {
             if buf.len() < 4 * nc {
                 buf.resize(4 * nc, [0.0; B]);
@@ -850,7 +851,7 @@ impl Walk<'_> {
         sb: &mut Sub,
         x: &mut M2lLanes,
     ) {
-        const B: usize = simd::BATCH;
+        const B: usize = arch::BATCH;
         let nc = self.t.compact_len();
         let reduced = &self.up.reduced;
         let wanted = |slot: u32| self.targets.slot[slot as usize] != NO_SINKS;
@@ -871,8 +872,8 @@ impl Walk<'_> {
                 want_a |= (wanted(e.a) as u32) << l;
                 want_b |= (wanted(e.b) as u32) << l;
             }
-            simd::rows_to_lanes(self.isa, reduced, &ia, x.ma);
-            simd::rows_to_lanes(self.isa, reduced, &ib, x.mb);
+            arch::rows_to_lanes(self.isa, reduced, &ia, x.ma);
+            arch::rows_to_lanes(self.isa, reduced, &ib, x.mb);
             simd::m2l_batch(self.isa, self.t.order, r, self.g, x.ma, x.mb, x.la, x.lb);
             // sa and sb are disjoint, so adding all of a's lanes first keeps each
             // coefficient's order of terms.
@@ -898,7 +899,7 @@ impl Walk<'_> {
         x: &mut M2lLanes,
         rows: &mut Vec<f64>,
     ) {
-        const B: usize = simd::BATCH;
+        const B: usize = arch::BATCH;
         let nc = self.t.compact_len();
         let reduced = &self.up.reduced;
         let wanted = |slot: u32| self.targets.slot[slot as usize] != NO_SINKS;
@@ -935,10 +936,10 @@ impl Walk<'_> {
                 }
                 let (p, g, n) = (self.t.order, self.g, chunk.len());
                 if k != 2 {
-                    simd::rows_to_lanes(self.isa, reduced, &ib, x.mb);
+                    arch::rows_to_lanes(self.isa, reduced, &ib, x.mb);
                 }
                 if k != 1 {
-                    simd::rows_to_lanes(self.isa, reduced, &ia, x.ma);
+                    arch::rows_to_lanes(self.isa, reduced, &ia, x.ma);
                 }
                 match k {
                     0 => simd::m2l_batch(self.isa, p, r, g, x.ma, x.mb, x.la, x.lb),
@@ -946,10 +947,10 @@ impl Walk<'_> {
                     _ => simd::m2l_batch_b(self.isa, p, r, g, x.ma, x.lb),
                 }
                 if k != 2 {
-                    simd::store_lanes_to_rows(self.isa, x.la, &at, n, rows_a);
+                    arch::store_lanes_to_rows(self.isa, x.la, &at, n, rows_a);
                 }
                 if k != 1 {
-                    simd::store_lanes_to_rows(self.isa, x.lb, &at, n, rows_b);
+                    arch::store_lanes_to_rows(self.isa, x.lb, &at, n, rows_b);
                 }
             }
         }
@@ -1143,7 +1144,7 @@ impl Walk<'_> {
             }
             return true;
         }
-        const B: usize = simd::BATCH;
+        const B: usize = arch::BATCH;
         // The kernel accumulates into its lanes.
         zeroed_lanes(nc, |lb| {
             let start = range.start;
@@ -1216,7 +1217,7 @@ impl Walk<'_> {
             }
             return;
         }
-        const B: usize = simd::BATCH;
+        const B: usize = arch::BATCH;
         for chunk in list.chunks(B) {
             let mut r = [[1.0; B], [0.0; B], [0.0; B]];
             for (l, &i) in chunk.iter().enumerate() {
@@ -1656,7 +1657,7 @@ thread_local! {
     };
     /// Lane buffers of the batched M2L and M2P (`4 nt` lanes-of-8), grown once per thread;
     /// neither kernel reads an entry it has not written in the same call.
-    static LANE_SCRATCH: std::cell::RefCell<Vec<simd::Lane8>> = const {
+    static LANE_SCRATCH: std::cell::RefCell<Vec<arch::Lane8>> = const {
         std::cell::RefCell::new(Vec::new())
     };
     /// Result rows of a mixed M2L window (`2 M2L_WINDOW nc`), grown once per thread.
@@ -1666,13 +1667,13 @@ thread_local! {
 }
 
 /// `f` on `n` zeroed lane buffers of this thread's [`LANE_SCRATCH`] (grown as needed).
-fn zeroed_lanes<R>(n: usize, f: impl FnOnce(&mut [simd::Lane8]) -> R) -> R {
+fn zeroed_lanes<R>(n: usize, f: impl FnOnce(&mut [arch::Lane8]) -> R) -> R {
     LANE_SCRATCH.with_borrow_mut(|buf| {
         if buf.len() < n {
-            buf.resize(n, [0.0; simd::BATCH]);
+            buf.resize(n, [0.0; arch::BATCH]);
         }
         let lanes = &mut buf[..n];
-        lanes.fill([0.0; simd::BATCH]);
+        lanes.fill([0.0; arch::BATCH]);
         f(lanes)
     })
 }
@@ -1711,7 +1712,7 @@ impl Walk<'_> {
             if self.batched {
                 // Eight particles per L2P, one per lane (the same bits as one at a time);
                 // unused lanes evaluate at the centre and are dropped.
-                const B: usize = simd::BATCH;
+                const B: usize = arch::BATCH;
                 let start = node.start as usize;
                 for (c, chunk) in sub.parts[..node.count as usize].chunks_mut(B).enumerate() {
                     let mut r = [[0.0; B]; 3];
@@ -1789,7 +1790,7 @@ impl Walk<'_> {
         let start = self.tree.nodes[i].start as usize;
         let list = self.targets.of(self.tree, i);
         if self.batched {
-            const B: usize = simd::BATCH;
+            const B: usize = arch::BATCH;
             for chunk in list.chunks(B) {
                 let mut r = [[0.0; B]; 3];
                 for (l, &a) in chunk.iter().enumerate() {

@@ -11,7 +11,7 @@
 //!
 //! Coefficients are stored by increasing total order, then lexicographically.
 
-use super::simd::Lanes;
+use crate::arch::Lanes;
 include!(concat!(env!("OUT_DIR"), "/fmm_kernels.rs"));
 
 /// The largest supported expansion order.
@@ -421,13 +421,13 @@ impl Tables {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::ics::random::SplitMix64;
 
     /// Random multipoles in [-0.5, 0.5) with the zero dipole of an expansion about the centre
     /// of mass.
-    fn random_moments(t: &Tables, rng: &mut SplitMix64) -> Vec<f64> {
+    pub(crate) fn random_moments(t: &Tables, rng: &mut SplitMix64) -> Vec<f64> {
         (0..t.len())
             .map(|i| {
                 if t.degree[i] == 1 {
@@ -621,141 +621,6 @@ mod tests {
 
     /// The reduced mutual M2L (folded multipoles without dipole, completed locals) equals
     /// the full one to round-off for every order: it only uses that D is harmonic.
-    /// The batched L2P (AVX-512 only) gives each lane the bits of the scalar L2P of that
-    /// particle: the same operations in the same order, so exact equality is the right test.
-    #[test]
-    fn batched_l2p_equals_the_scalar_one_bit_for_bit() {
-        use super::super::simd::{self, Isa, BATCH};
-        if !simd::available_isas().contains(&Isa::Avx512) {
-            eprintln!("no AVX-512 on this CPU: the batched L2P is not built for it");
-            return;
-        }
-        let mut rng = SplitMix64::new(29);
-        for p in 1..=MAX_ORDER {
-            let t = Tables::new(p);
-            let l: Vec<f64> = (0..t.len()).map(|_| rng.next_f64() - 0.5).collect();
-            let x: Vec<[f64; 3]> = (0..BATCH)
-                .map(|_| [0.0; 3].map(|_: f64| rng.next_f64() - 0.5))
-                .collect();
-            let mut lanes = [[0.0; BATCH]; 3];
-            for (i, xi) in x.iter().enumerate() {
-                for k in 0..3 {
-                    lanes[k][i] = xi[k];
-                }
-            }
-            let f = simd::l2p_batch(Isa::Avx512, p, &l, lanes);
-            for (i, &xi) in x.iter().enumerate() {
-                let (phi, acc) = t.l2p(&l, xi);
-                let got = [f[0][i], f[1][i], f[2][i], f[3][i]];
-                let want = [phi, acc[0], acc[1], acc[2]];
-                assert_eq!(
-                    got.map(f64::to_bits),
-                    want.map(f64::to_bits),
-                    "order {p}, lane {i}"
-                );
-            }
-        }
-    }
-
-    /// The batched M2L and M2P (each lane a different pair; built for AVX-512 only, the one
-    /// instruction set the FMM batches on) equal the scalar reduced kernels lane by lane: the
-    /// same products summed in another order (two chains, fused multiply-adds), so to 1e-12
-    /// of the largest term.
-    #[test]
-    fn batched_kernels_equal_the_scalar_ones() {
-        use super::super::simd::{self, Isa, BATCH};
-        let mut rng = SplitMix64::new(23);
-        if !simd::available_isas().contains(&Isa::Avx512) {
-            eprintln!("no AVX-512 on this CPU: the batched kernels are not built for it");
-            return;
-        }
-        let isa = Isa::Avx512;
-        for p in 1..=MAX_ORDER {
-            let t = Tables::new(p);
-            let nt = t.len();
-            let nc = t.compact_len();
-            let mut reduced = || {
-                let m = random_moments(&t, &mut rng);
-                let mut r = vec![0.0; nt];
-                t.reduce_multipoles(&m, &mut r);
-                let mut c = vec![0.0; nc];
-                t.to_compact(&r, &mut c);
-                c
-            };
-            let ma: Vec<Vec<f64>> = (0..BATCH).map(|_| reduced()).collect();
-            let mb: Vec<Vec<f64>> = (0..BATCH).map(|_| reduced()).collect();
-            let r: Vec<[f64; 3]> = (0..BATCH)
-                .map(|l| {
-                    [
-                        1.0 + 0.1 * l as f64,
-                        -0.4 + 0.05 * l as f64,
-                        0.9 - 0.2 * l as f64,
-                    ]
-                })
-                .collect();
-            let gm: Vec<f64> = (0..BATCH).map(|l| 0.5 + 0.1 * l as f64).collect();
-            let g = 1.3;
-            let mut rl = [[0.0; BATCH]; 3];
-            let (mut mal, mut mbl) = (vec![[0.0; BATCH]; nc], vec![[0.0; BATCH]; nc]);
-            for l in 0..BATCH {
-                for k in 0..3 {
-                    rl[k][l] = r[l][k];
-                }
-                for n in 0..nc {
-                    mal[n][l] = ma[l][n];
-                    mbl[n][l] = mb[l][n];
-                }
-            }
-            let (mut la, mut lb) = (vec![[0.0; BATCH]; nc], vec![[0.0; BATCH]; nc]);
-            simd::m2l_batch(isa, p, rl, g, &mal, &mbl, &mut la, &mut lb);
-            let mut pl = vec![[0.0; BATCH]; nc];
-            let f = simd::m2p_batch(
-                isa,
-                p,
-                rl,
-                g,
-                gm.clone().try_into().unwrap(),
-                &mb[0],
-                &mut pl,
-            );
-            let mut p2l = vec![0.0; nc];
-            for l in 0..BATCH {
-                let mut d = vec![0.0; nt];
-                t.derivatives_reduced(r[l], &mut d);
-                let (mut sa, mut sb) = (vec![0.0; nc], vec![0.0; nc]);
-                t.m2l_mutual_reduced(&d, g, &ma[l], &mb[l], &mut sa, &mut sb);
-                let scale = sa.iter().chain(&sb).fold(0.0f64, |a, v| a.max(v.abs()));
-                for k in 0..nc {
-                    assert!(
-                        (la[k][l] - sa[k]).abs() <= 1e-12 * scale,
-                        "{isa:?} p {p} la[{k}] lane {l}"
-                    );
-                    assert!(
-                        (lb[k][l] - sb[k]).abs() <= 1e-12 * scale,
-                        "{isa:?} p {p} lb[{k}] lane {l}"
-                    );
-                }
-                let (phi, acc) = t.m2p_p2l_reduced(&d, g, gm[l] / g, &mb[0], &mut p2l);
-                let want = [phi, acc[0], acc[1], acc[2]];
-                let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-                for k in 0..4 {
-                    assert!(
-                        (f[k][l] - want[k]).abs() <= 1e-12 * scale,
-                        "{isa:?} p {p} m2p {k} lane {l}"
-                    );
-                }
-            }
-            let scale = p2l.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-            for k in 0..nc {
-                let got: f64 = pl[k].iter().sum();
-                assert!(
-                    (got - p2l[k]).abs() <= 1e-12 * scale,
-                    "{isa:?} p {p} p2l[{k}]"
-                );
-            }
-        }
-    }
-
     #[test]
     fn reduced_m2l_equals_full() {
         let mut rng = SplitMix64::new(17);
@@ -844,7 +709,7 @@ mod tests {
     }
 
     /// Reduced compact multipoles (no dipole) of random moments.
-    fn random_reduced(t: &Tables, rng: &mut SplitMix64) -> Vec<f64> {
+    pub(crate) fn random_reduced(t: &Tables, rng: &mut SplitMix64) -> Vec<f64> {
         let m = random_moments(t, rng);
         let mut r = vec![0.0; t.len()];
         t.reduce_multipoles(&m, &mut r);
@@ -853,7 +718,7 @@ mod tests {
         c
     }
 
-    fn bits(v: &[f64]) -> Vec<u64> {
+    pub(crate) fn bits(v: &[f64]) -> Vec<u64> {
         v.iter().map(|x| x.to_bits()).collect()
     }
 
@@ -886,65 +751,6 @@ mod tests {
                 assert_eq!(bits(&[phi1]), bits(&[phi]), "p {p}: M2P phi");
                 assert_eq!(bits(&acc1), bits(&acc), "p {p}: M2P acc");
                 assert_eq!(bits(&lb3), bits(&lb2), "p {p}: P2L");
-            }
-        }
-    }
-
-    /// The one-sided batched kernels (the M2L for one side, the M2P or the P2L alone) give
-    /// each lane the bits of the mutual batched kernels' side, on AVX-512 where this CPU has
-    /// it and in the unit tests' lane-by-lane emulation (which, with AVX-512, also equals
-    /// the vector kernels bit for bit: the same IEEE operations).
-    #[test]
-    fn one_sided_batched_kernels_equal_their_side_of_the_mutual_ones() {
-        use super::super::simd::{self, Isa, Lane8, BATCH};
-        let mut rng = SplitMix64::new(43);
-        let mut isas = vec![Isa::Portable];
-        if simd::available_isas().contains(&Isa::Avx512) {
-            isas.push(Isa::Avx512);
-        }
-        let lanes = |rows: &[Vec<f64>]| -> Vec<Lane8> {
-            (0..rows[0].len())
-                .map(|n| std::array::from_fn(|l| rows[l][n]))
-                .collect()
-        };
-        let flat = |v: &[Lane8]| bits(v.as_flattened());
-        for p in 1..=MAX_ORDER {
-            let t = Tables::new(p);
-            let nc = t.compact_len();
-            let ma: Vec<Vec<f64>> = (0..BATCH).map(|_| random_reduced(&t, &mut rng)).collect();
-            let mb: Vec<Vec<f64>> = (0..BATCH).map(|_| random_reduced(&t, &mut rng)).collect();
-            let (ma, mb) = (lanes(&ma), lanes(&mb));
-            let mut r = [[0.0; BATCH]; 3];
-            for l in 0..BATCH {
-                r[0][l] = 1.0 + 0.3 * l as f64;
-                r[1][l] = -0.7 + 0.2 * l as f64;
-                r[2][l] = 0.4 - 0.25 * l as f64;
-            }
-            let gm: Lane8 = std::array::from_fn(|l| 0.3 + 0.1 * l as f64);
-            let mc = random_reduced(&t, &mut rng);
-            let lb0: Vec<Lane8> = (0..nc)
-                .map(|_| std::array::from_fn(|_| rng.next_f64() - 0.5))
-                .collect();
-            let mut got = Vec::new();
-            for &isa in &isas {
-                let (mut la, mut lb) = (vec![[0.0; BATCH]; nc], vec![[0.0; BATCH]; nc]);
-                simd::m2l_batch(isa, p, r, 1.3, &ma, &mb, &mut la, &mut lb);
-                let (mut la1, mut lb1) = (vec![[7.0; BATCH]; nc], vec![[7.0; BATCH]; nc]);
-                simd::m2l_batch_a(isa, p, r, 1.3, &mb, &mut la1);
-                simd::m2l_batch_b(isa, p, r, 1.3, &ma, &mut lb1);
-                assert_eq!(flat(&la1), flat(&la), "{isa:?} p {p}: M2L a");
-                assert_eq!(flat(&lb1), flat(&lb), "{isa:?} p {p}: M2L b");
-                let mut pl = lb0.clone();
-                let f = simd::m2p_batch(isa, p, r, 1.3, gm, &mc, &mut pl);
-                let f1 = simd::m2p_only_batch(isa, p, r, 1.3, &mc);
-                let mut pl1 = lb0.clone();
-                simd::p2l_batch(isa, p, r, gm, &mut pl1);
-                assert_eq!(flat(&f1), flat(&f), "{isa:?} p {p}: M2P");
-                assert_eq!(flat(&pl1), flat(&pl), "{isa:?} p {p}: P2L");
-                got.push([flat(&la), flat(&lb), flat(&f), flat(&pl)]);
-            }
-            if let [emulated, avx512] = &got[..] {
-                assert_eq!(emulated, avx512, "p {p}: the emulation against AVX-512");
             }
         }
     }

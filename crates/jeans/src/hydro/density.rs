@@ -4,7 +4,8 @@
 //! fallback, then the grad-h term `Omega_a = 1 + h_a/(3 rho_a) d rho_a/d h_a` (Price 2012
 //! eq. 29; Springel & Hernquist 2002) and the velocity divergence and curl at the new h.
 
-use super::simd::{filter_near, gather_near, load_records, select_within, Record};
+use super::simd::{filter_near, gather_near, select_within};
+use crate::arch::{dispatch, load_records, Record};
 use crate::boundary::Boundary;
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::ranges_within;
@@ -73,7 +74,7 @@ pub fn self_contribution_correction(kernel_name: &str, n_h: f64) -> f64 {
 }
 
 #[derive(Clone, Copy, Debug, Default)]
-pub(super) struct Solved {
+struct Solved {
     h: f64,
     rho: f64,
     omega: f64,
@@ -135,9 +136,7 @@ pub fn compute_density_active<K: Kernel>(
             &mut solved,
             &Scratch::default,
             &|scratch: &mut Scratch, outer, out: &mut [Solved]| {
-                super::simd::solve_group_dispatch::<K>(
-                    tree, p, outer, params, eps, active, scratch, out,
-                )
+                solve_group_dispatch::<K>(tree, p, outer, params, eps, active, scratch, out)
             },
         );
     }
@@ -210,7 +209,7 @@ fn outer_group_size() -> usize {
 
 /// Per-task buffers of the h-rho solve, reused from group to group (no allocation per group).
 #[derive(Default)]
-pub(super) struct Scratch {
+struct Scratch {
     ranges: Vec<Range<usize>>,
     /// The candidates of the block of groups (see [`OUTER_GROUP_SIZE`]).
     outer: Group,
@@ -503,12 +502,27 @@ impl List {
     }
 }
 
+dispatch! {
+    /// [`solve_group`] on the best instruction set.
+    fn solve_group_dispatch[K: Kernel](
+        tree: &Tree,
+        p: &Particles,
+        outer: usize,
+        params: &DensityParams,
+        eps: f64,
+        active: Option<&ActiveSet>,
+        scratch: &mut Scratch,
+        out: &mut [Solved],
+    ) => |WIDE| {
+        solve_group::<K, WIDE>(tree, p, outer, params, eps, active, scratch, out)
+    }
+}
+
 /// The h-rho solve of the particles of node `outer`: one tree walk and gather for the whole
 /// node (see [`OUTER_GROUP_SIZE`]), then its groups of up to [`GROUP_SIZE`], each filtered
-/// from that gather; inlined into the instruction-set variants of
-/// [`super::simd::solve_group_dispatch`].
+/// from that gather; inlined into the two builds of [`solve_group_dispatch`].
 #[inline(always)]
-pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
+fn solve_group<K: Kernel, const WIDE: bool>(
     tree: &Tree,
     p: &Particles,
     outer: usize,
@@ -795,7 +809,7 @@ fn rho_sums<K: Kernel, const WIDE: bool>(
     let hinv = 1.0 / (SUPPORT * h);
     list.kernel::<K>(hinv);
     let n = list.r.len();
-    let (sw, sd) = super::simd::rho_lanes::<WIDE>(&list.m[..n], &list.f[..n], &list.qdf[..n]);
+    let (sw, sd) = rho_lanes(&list.m[..n], &list.f[..n], &list.qdf[..n]);
     let f0 = self_w * m_a * K::f(0.0);
     let sum_w = f0 + lane_sum(sw);
     let sum_d = 3.0 * f0 + lane_sum(sd);
@@ -816,7 +830,7 @@ fn velocity_sums<K: Kernel, const WIDE: bool>(h: f64, list: &mut List) -> (u32, 
     }
     let [dx, dy, dz] = &list.d;
     let [vx, vy, vz] = &list.v;
-    let (n, div, curl) = super::simd::velocity_lanes::<WIDE>(
+    let (n, div, curl) = velocity_lanes(
         &list.r,
         &list.m,
         &list.qdf,
@@ -833,4 +847,55 @@ fn velocity_sums<K: Kernel, const WIDE: bool>(h: f64, list: &mut List) -> (u32, 
         sum(div),
         [sum(curl[0]), sum(curl[1]), sum(curl[2])],
     )
+}
+
+/// The density sums' lanes over blocks of [`LANES`] list entries (`m.len()` a multiple of
+/// it): `sw[l] = sum m f` and `sd[l] = sum m (3 f + q f')` over the entries `l, l + 8, ...`
+/// (one vector per sum in the AVX-512 build of the solve).
+#[inline(always)]
+fn rho_lanes(m: &[f64], f: &[f64], qdf: &[f64]) -> ([f64; LANES], [f64; LANES]) {
+    let n = m.len();
+    assert!(n.is_multiple_of(LANES) && f.len() >= n && qdf.len() >= n);
+    let (mut sw, mut sd) = ([0.0; LANES], [0.0; LANES]);
+    for i in (0..n).step_by(LANES) {
+        for l in 0..LANES {
+            let k = i + l;
+            sw[l] += m[k] * f[k];
+            sd[l] += m[k] * (3.0 * f[k] + qdf[k]);
+        }
+    }
+    (sw, sd)
+}
+
+/// The velocity sums' lanes over blocks of [`LANES`] list entries (`r.len()` a multiple of
+/// it), with `g = m f'(q)/q` and `dv . d`, `dv x d` per entry: `n[l]` entries with
+/// `r < rmax`, `div[l] = sum g (v . d)`, `curl[k][l] = sum g (v x d)_k`.
+#[inline(always)]
+fn velocity_lanes(
+    r: &[f64],
+    m: &[f64],
+    dfq: &[f64],
+    d: [&[f64]; 3],
+    v: [&[f64]; 3],
+    rmax: f64,
+) -> ([u32; LANES], [f64; LANES], [[f64; LANES]; 3]) {
+    let n = r.len();
+    assert!(n.is_multiple_of(LANES) && m.len() >= n && dfq.len() >= n);
+    assert!(d.iter().chain(&v).all(|c| c.len() >= n));
+    let mut cnt = [0u32; LANES];
+    let mut div = [0.0; LANES];
+    let mut curl = [[0.0; LANES]; 3];
+    let ([dx, dy, dz], [vx, vy, vz]) = (d, v);
+    for i in (0..n).step_by(LANES) {
+        for l in 0..LANES {
+            let k = i + l;
+            cnt[l] += (r[k] < rmax) as u32;
+            let g = m[k] * dfq[k];
+            div[l] += g * (vx[k] * dx[k] + vy[k] * dy[k] + vz[k] * dz[k]);
+            curl[0][l] += g * (vy[k] * dz[k] - vz[k] * dy[k]);
+            curl[1][l] += g * (vz[k] * dx[k] - vx[k] * dz[k]);
+            curl[2][l] += g * (vx[k] * dy[k] - vy[k] * dx[k]);
+        }
+    }
+    (cnt, div, curl)
 }

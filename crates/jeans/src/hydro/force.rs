@@ -7,8 +7,9 @@
 //! (Price 2012 eq. 44). Shocks: the viscosity of [`super::viscosity`].
 
 use super::eos::EquationOfState;
-use super::simd::Record;
+use super::simd::{hits, Found};
 use super::viscosity::{balsara, ViscosityParams};
+use crate::arch::{dispatch, load_pairs, load_records, Record};
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::{image_shift, nodes_within};
 use crate::tree::{ActiveSet, PairVisitor, Tree};
@@ -45,8 +46,9 @@ pub fn apply_eos(p: &mut Particles, eos: &EquationOfState) {
 /// dual-tree walk ([`Tree::mutual_walk`]) and applied to both particles with opposite signs;
 /// the pairs are found as [`crate::neighbours::SymmetricSearch`] finds them, on positions and
 /// supports held as struct of arrays so that the distance tests are branch-free, and the
-/// pairs that pass are evaluated in batches (a map the compiler vectorises, on AVX-512
-/// where the CPU has it: [`super::simd`]) before they are added up in the order found.
+/// pairs that pass are evaluated in batches of [`pair_force`] (a map the compiler
+/// vectorises, on AVX-512 where the CPU has it: [`crate::arch::dispatch!`]) before they are
+/// added up in the order found.
 pub fn compute_hydro_forces<K: Kernel>(
     tree: &Tree,
     p: &mut Particles,
@@ -175,8 +177,109 @@ const HSUP: usize = 5;
 const FTERM: usize = 6;
 const C: usize = 7;
 
+/// One particle of a pair as [`pair_force`] sees it: its record's fields, and with
+/// viscosity its density and switch factor.
+#[derive(Clone, Copy)]
+struct Side {
+    v: [f64; 3],
+    m: f64,
+    /// `1/(SUPPORT h)` and `SUPPORT h`.
+    hinv: f64,
+    hsup: f64,
+    /// The momentum equation's `P/(Omega rho^2)` (plus `extra / Omega`).
+    fterm: f64,
+    /// Sound speed.
+    c: f64,
+    rho: f64,
+    /// The factor of the pair's alpha: the Balsara factor, the particle's own alpha of the
+    /// Cullen–Dehnen switch, or 1.
+    fswitch: f64,
+}
+
+/// What one pair adds to its two particles a and b.
+#[derive(Clone, Copy)]
+struct PairForce {
+    /// `m_b v_ab . grad_a W_ab(h_a)` and `m_a v_ab . grad_a W_ab(h_b)`: the energy
+    /// equation's pressure sums, multiplied by `P/(Omega rho^2)` at the end.
+    du_a: f64,
+    du_b: f64,
+    /// The pair's signal velocity.
+    vsig: f64,
+    /// Viscous heating of a and of b (zero without viscosity).
+    heat_a: f64,
+    heat_b: f64,
+    /// `m_b S` and `m_a S` for the pair's scalar `S`: `dv_a/dt -= m_b S d`,
+    /// `dv_b/dt += m_a S d`.
+    acc_a: f64,
+    acc_b: f64,
+}
+
+/// The pair physics of the force pass, for particles a and b at separation `d = x_a - x_b`,
+/// `r^2 = r2 > 0`, with (`VISC`) or without viscosity; `alpha`, `beta` are the viscosity's
+/// parameters (`beta` enters the signal velocity either way). Called lane by lane by the
+/// 8-pair blocks of [`HydroPairs::evaluate`]; every term is branch-free (a receding pair's
+/// `w = 0` makes the viscous terms exact zeros), so that those blocks vectorise.
+///
+/// - Pressure, symmetric grad-h form (Springel & Hernquist 2002 eq. 7; Price 2012 eq. 43):
+///   `S_p = P_a/(Omega_a rho_a^2) F_ab(h_a) + P_b/(Omega_b rho_b^2) F_ab(h_b)` with
+///   `grad_a W_ab(h) = F_ab(h) d`, so that `dv_a/dt = -sum_b m_b S d` is equal and opposite
+///   in each pair and central.
+/// - Energy (Price 2012 eq. 44): `du_a/dt = P_a/(Omega_a rho_a^2) sum_b m_b v_ab .
+///   grad_a W_ab(h_a)`; the pair's two sums here.
+/// - Signal velocity (Monaghan 1997 eq. 4.7): `v_sig = c_a + c_b - beta w_ab`, with
+///   `w_ab = v_ab . d / r` for approaching pairs, else 0.
+/// - Viscosity (Monaghan 1997 eq. 4.8): `Pi_ab = -(alpha_ab/2) v_sig w_ab / rho_ab`,
+///   `rho_ab = (rho_a + rho_b)/2`, `alpha_ab = alpha (f_a + f_b)/2` with the switch factors
+///   `f` (Balsara 1995; Cullen & Dehnen 2010); it adds `S_v = Pi_ab (F_ab(h_a) +
+///   F_ab(h_b))/2` to `S` and heats both particles equally,
+///   `du_a = du_b = m/2 Pi_ab v_ab . grad W`.
+#[inline(always)]
+fn pair_force<K: Kernel, const VISC: bool>(
+    a: &Side,
+    b: &Side,
+    d: [f64; 3],
+    r2: f64,
+    alpha: f64,
+    beta: f64,
+) -> PairForce {
+    let r = r2.sqrt();
+    // One division for 1/r instead of one per kernel gradient and one in w.
+    let rinv = 1.0 / r;
+    // F_ab(h_a), F_ab(h_b).
+    let grad_a = K::grad_over_r_rinv(r, rinv, a.hinv, a.hsup);
+    let grad_b = K::grad_over_r_rinv(r, rinv, b.hinv, b.hsup);
+    let v = [a.v[0] - b.v[0], a.v[1] - b.v[1], a.v[2] - b.v[2]];
+    let vdotr = v[0] * d[0] + v[1] * d[1] + v[2] * d[2];
+    // Pressure; the bracket is symmetric in a <-> b.
+    let s_pressure = a.fterm * grad_a + b.fterm * grad_b;
+    let du_a = b.m * vdotr * grad_a;
+    let du_b = a.m * vdotr * grad_b;
+    let w = if vdotr < 0.0 { vdotr * rinv } else { 0.0 };
+    let vsig = a.c + b.c - beta * w;
+    let (mut s, mut heat_a, mut heat_b) = (s_pressure, 0.0, 0.0);
+    if VISC {
+        let alpha_ab = alpha * 0.5 * (a.fswitch + b.fswitch);
+        let pi_ab = -alpha_ab * vsig * w / (a.rho + b.rho);
+        let grad_mean = 0.5 * (grad_a + grad_b);
+        let s_visc = pi_ab * grad_mean;
+        s = s_pressure + s_visc;
+        let heat = 0.5 * pi_ab * grad_mean * vdotr;
+        heat_a = b.m * heat;
+        heat_b = a.m * heat;
+    }
+    PairForce {
+        du_a,
+        du_b,
+        vsig,
+        heat_a,
+        heat_b,
+        acc_a: b.m * s,
+        acc_b: a.m * s,
+    }
+}
+
 #[derive(Clone, Copy, Debug, Default)]
-pub(super) struct Acc {
+struct Acc {
     acc: [f64; 3],
     /// `sum_b m_b v_ab . grad_a W_ab(h_a)`, multiplied by `P_a/(Omega_a rho_a^2)` at the end.
     du_p: f64,
@@ -186,7 +289,7 @@ pub(super) struct Acc {
     rate_max: f64,
 }
 
-pub(super) struct HydroPairs<'a, K> {
+struct HydroPairs<'a, K> {
     /// Positions and `(SUPPORT h)^2` by coordinate, tree order: the pair tests' data.
     x: [Vec<f64>; 3],
     support2: Vec<f64>,
@@ -210,17 +313,17 @@ const WALK_LEAF: u32 = 48;
 const BLOCK: usize = 16;
 
 /// Pairs that passed the tests, evaluated together once this many may have gathered.
-pub(super) const BATCH: usize = 128;
+const BATCH: usize = 128;
 
 /// Pairs found by the tests of one leaf (pair) and waiting for evaluation: the particles
 /// (tree order), `d = x_i - x_j` and `r^2`; then each pair's contributions to the two
 /// sides. One per walk task (the visitor's scratch), reused from leaf call to leaf call.
-pub(super) struct Batch {
-    pub(super) i: [u32; BATCH],
-    pub(super) j: [u32; BATCH],
-    pub(super) d: [[f64; BATCH]; 3],
-    pub(super) r2: [f64; BATCH],
-    pub(super) n: usize,
+struct Batch {
+    i: [u32; BATCH],
+    j: [u32; BATCH],
+    d: [[f64; BATCH]; 3],
+    r2: [f64; BATCH],
+    n: usize,
     /// `m_j scal` and `m_i scal` (the acceleration is `-/+ that times d`), the `du_p` terms,
     /// the viscous heating terms and the signal velocity.
     sa: [f64; BATCH],
@@ -252,10 +355,8 @@ impl Batch {
 }
 
 impl<K: Kernel> HydroPairs<'_, K> {
-    /// The contributions of every pair of the batch (a map over the pairs, which the
-    /// compiler vectorises with gathers where it can): the grad-h pressure term and, with
-    /// `VISC`, the viscosity. Branch-free: for a receding pair `w = 0`, so the viscous terms
-    /// are exact zeros.
+    /// The contributions of every pair of the batch: [`pair_force`] lane by lane over
+    /// blocks of 8 pairs, which the compiler vectorises.
     #[inline(always)]
     fn evaluate<const VISC: bool, const WIDE: bool>(&self, bt: &mut Batch, vp: ViscosityParams) {
         let g = &self.gas;
@@ -276,13 +377,13 @@ impl<K: Kernel> HydroPairs<'_, K> {
             let ja: &[u32; 8] = bt.j[blk.clone()].try_into().unwrap();
             let (ia, ja) = (ia.map(|i| i as usize), ja.map(|j| j as usize));
             let (fa, fb) = (
-                super::simd::load_records::<WIDE>(&g.rec, &ia),
-                super::simd::load_records::<WIDE>(&g.rec, &ja),
+                load_records::<WIDE>(&g.rec, &ia),
+                load_records::<WIDE>(&g.rec, &ja),
             );
             let (va, vb) = if VISC {
                 (
-                    super::simd::load_pairs::<WIDE>(&g.rho_fswitch, &ia),
-                    super::simd::load_pairs::<WIDE>(&g.rho_fswitch, &ja),
+                    load_pairs::<WIDE>(&g.rho_fswitch, &ia),
+                    load_pairs::<WIDE>(&g.rho_fswitch, &ja),
                 )
             } else {
                 ([[0.0; 8]; 2], [[0.0; 8]; 2])
@@ -293,40 +394,32 @@ impl<K: Kernel> HydroPairs<'_, K> {
             let r2: &[f64; 8] = bt.r2[blk.clone()].try_into().unwrap();
             let mut o = [[0.0f64; 8]; 7];
             for l in 0..8 {
+                let side = |f: &[[f64; 8]; 8], v: &[[f64; 8]; 2]| Side {
+                    v: [f[VX][l], f[VY][l], f[VZ][l]],
+                    m: f[M][l],
+                    hinv: f[HINV][l],
+                    hsup: f[HSUP][l],
+                    fterm: f[FTERM][l],
+                    c: f[C][l],
+                    rho: v[0][l],
+                    fswitch: v[1][l],
+                };
                 let d = [dx[l], dy[l], dz[l]];
-                let rr = r2[l].sqrt();
-                // One division for 1/r instead of one per kernel gradient and one in w.
-                let rinv = 1.0 / rr;
-                let wa = K::grad_over_r_rinv(rr, rinv, fa[HINV][l], fa[HSUP][l]);
-                let wb = K::grad_over_r_rinv(rr, rinv, fb[HINV][l], fb[HSUP][l]);
-                let v = [
-                    fa[VX][l] - fb[VX][l],
-                    fa[VY][l] - fb[VY][l],
-                    fa[VZ][l] - fb[VZ][l],
-                ];
-                let vdotr = v[0] * d[0] + v[1] * d[1] + v[2] * d[2];
-                let (ma, mb) = (fa[M][l], fb[M][l]);
-                // Pressure part; the bracket is symmetric in a <-> b.
-                let mut scal = fa[FTERM][l] * wa + fb[FTERM][l] * wb;
-                o[0][l] = mb * vdotr * wa;
-                o[1][l] = ma * vdotr * wb;
-                let w = if vdotr < 0.0 { vdotr * rinv } else { 0.0 };
-                let vsig = fa[C][l] + fb[C][l] - beta * w;
-                o[2][l] = vsig;
-                if VISC {
-                    // Monaghan 1997 eq. 4.8 form: Pi_ab = -(alpha/2) v_sig w_ab / rho_ab,
-                    // zero unless approaching (w < 0).
-                    let alpha = vp.alpha * 0.5 * (va[1][l] + vb[1][l]);
-                    let pi = -alpha * vsig * w / (va[0][l] + vb[0][l]);
-                    let gbar = 0.5 * (wa + wb);
-                    scal += pi * gbar;
-                    // Viscous heating, shared equally: du_a = du_b = 1/2 m Pi v_ab . grad W.
-                    let heat = 0.5 * pi * gbar * vdotr;
-                    o[3][l] = mb * heat;
-                    o[4][l] = ma * heat;
-                }
-                o[5][l] = mb * scal;
-                o[6][l] = ma * scal;
+                let t = pair_force::<K, VISC>(
+                    &side(&fa, &va),
+                    &side(&fb, &vb),
+                    d,
+                    r2[l],
+                    vp.alpha,
+                    beta,
+                );
+                o[0][l] = t.du_a;
+                o[1][l] = t.du_b;
+                o[2][l] = t.vsig;
+                o[3][l] = t.heat_a;
+                o[4][l] = t.heat_b;
+                o[5][l] = t.acc_a;
+                o[6][l] = t.acc_b;
             }
             bt.pa[blk.clone()].copy_from_slice(&o[0]);
             bt.pb[blk.clone()].copy_from_slice(&o[1]);
@@ -340,11 +433,11 @@ impl<K: Kernel> HydroPairs<'_, K> {
         }
     }
 
-    /// Evaluates the batch (see [`Self::evaluate`]); inlined into the instruction-set
-    /// variants of [`super::simd::evaluate_dispatch`], which alone passes `WIDE` (the
-    /// AVX-512 field loads) where the CPU has AVX-512.
+    /// Evaluates the batch (see [`Self::evaluate`]); inlined into the two builds of
+    /// [`evaluate_dispatch`], whose AVX-512 one alone passes `WIDE` (the AVX-512 field
+    /// loads).
     #[inline(always)]
-    pub(super) fn evaluate_any<const WIDE: bool>(&self, bt: &mut Batch) {
+    fn evaluate_any<const WIDE: bool>(&self, bt: &mut Batch) {
         match self.visc {
             Some(vp) => self.evaluate::<true, WIDE>(bt, vp),
             None => self.evaluate::<false, WIDE>(bt, ViscosityParams::default()),
@@ -356,7 +449,7 @@ impl<K: Kernel> HydroPairs<'_, K> {
     /// batch boundaries; `out` holds both particles of every pair (`i < j`), from `base`.
     #[inline(always)]
     fn flush_self(&self, bt: &mut Batch, out: &mut [Acc], base: usize) {
-        super::simd::evaluate_dispatch(self, bt);
+        evaluate_dispatch(self, bt);
         let visc = self.visc.is_some();
         for k in 0..bt.n {
             let (i, j) = (bt.i[k] as usize - base, bt.j[k] as usize - base);
@@ -382,7 +475,7 @@ impl<K: Kernel> HydroPairs<'_, K> {
         out_b: &mut [Acc],
         base_b: usize,
     ) {
-        super::simd::evaluate_dispatch(self, bt);
+        evaluate_dispatch(self, bt);
         let visc = self.visc.is_some();
         for k in 0..bt.n {
             let (i, j) = (bt.i[k] as usize - base_a, bt.j[k] as usize - base_b);
@@ -409,10 +502,18 @@ impl<K: Kernel> HydroPairs<'_, K> {
         min_image: Option<&crate::boundary::Boundary>,
     ) {
         let [x, y, z] = &self.x;
-        if min_image.is_none()
-            && super::simd::hits(i, xi, [x, y, z], &self.support2, js.clone(), bt)
-        {
-            return;
+        if min_image.is_none() {
+            let [d0, d1, d2] = &mut bt.d;
+            let found = Found {
+                i: &mut bt.i,
+                j: &mut bt.j,
+                d: [d0, d1, d2],
+                r2: &mut bt.r2,
+                n: &mut bt.n,
+            };
+            if hits(i, xi, [x, y, z], &self.support2, js.clone(), found) {
+                return;
+            }
         }
         let s2i = self.support2[i];
         let mut nh = bt.n;
@@ -466,7 +567,7 @@ impl Default for ForceScratch {
 impl<K: Kernel> HydroPairs<'_, K> {
     /// All pairs inside leaf `a`.
     #[inline(always)]
-    pub(super) fn leaf_self_impl(&self, tree: &Tree, a: usize, out: &mut [Acc], bt: &mut Batch) {
+    fn leaf_self_impl(&self, tree: &Tree, a: usize, out: &mut [Acc], bt: &mut Batch) {
         let na = &tree.nodes[a];
         let rg = na.range();
         // Shift zero when the leaf and its reach fit in half the box; else minimum images.
@@ -491,7 +592,7 @@ impl<K: Kernel> HydroPairs<'_, K> {
 
     /// All pairs between leaves `a` and `b`.
     #[inline(always)]
-    pub(super) fn leaf_pair_impl(
+    fn leaf_pair_impl(
         &self,
         tree: &Tree,
         a: usize,
@@ -558,6 +659,43 @@ impl<K: Kernel> HydroPairs<'_, K> {
     }
 }
 
+dispatch! {
+    /// [`HydroPairs::evaluate_any`] on the best instruction set.
+    fn evaluate_dispatch[K: Kernel](v: &HydroPairs<K>, bt: &mut Batch) => |WIDE| {
+        v.evaluate_any::<WIDE>(bt)
+    }
+}
+
+dispatch! {
+    /// The force pass's leaf loops (pair tests, batching, accumulation) on the best
+    /// instruction set: with AVX-512 the box tests of a leaf pair vectorise and the batch
+    /// evaluation and pair test inline into them.
+    fn leaf_self_dispatch[K: Kernel](
+        v: &HydroPairs<K>,
+        tree: &Tree,
+        a: usize,
+        out: &mut [Acc],
+        bt: &mut Batch,
+    ) => |WIDE| {
+        v.leaf_self_impl(tree, a, out, bt)
+    }
+}
+
+dispatch! {
+    /// As [`leaf_self_dispatch`] for the pairs between leaves `a` and `b`.
+    fn leaf_pair_dispatch[K: Kernel](
+        v: &HydroPairs<K>,
+        tree: &Tree,
+        a: usize,
+        b: usize,
+        out_a: &mut [Acc],
+        out_b: &mut [Acc],
+        bt: &mut Batch,
+    ) => |WIDE| {
+        v.leaf_pair_impl(tree, a, b, out_a, out_b, bt)
+    }
+}
+
 impl<K: Kernel> PairVisitor for HydroPairs<'_, K> {
     type Acc = Acc;
     type Scratch = ForceScratch;
@@ -579,7 +717,7 @@ impl<K: Kernel> PairVisitor for HydroPairs<'_, K> {
     }
 
     fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [Acc], s: &mut ForceScratch) {
-        super::simd::leaf_self_dispatch(self, tree, a, out, &mut s.0)
+        leaf_self_dispatch(self, tree, a, out, &mut s.0)
     }
 
     fn leaf_pair(
@@ -591,7 +729,7 @@ impl<K: Kernel> PairVisitor for HydroPairs<'_, K> {
         out_b: &mut [Acc],
         s: &mut ForceScratch,
     ) {
-        super::simd::leaf_pair_dispatch(self, tree, a, b, out_a, out_b, &mut s.0)
+        leaf_pair_dispatch(self, tree, a, b, out_a, out_b, &mut s.0)
     }
 }
 

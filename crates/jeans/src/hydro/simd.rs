@@ -1,418 +1,20 @@
-//! Run-time instruction-set dispatch of the SPH hot loops: the h–rho solve of a group and
-//! the force pass's batched pair evaluation are the same generic Rust, compiled a second time with
-//! AVX-512 enabled, where the compiler vectorises their maps 8 wide and gathers by index;
-//! and the group's candidate gather and selection of the h–rho solve, written with AVX-512
-//! permutes and compress.
+//! The SPH passes' AVX-512 kernels, each with the portable loop it replaces: the h–rho
+//! solve's candidate gather and filter ([`gather_near`], [`filter_near`]) and selection
+//! ([`select_within`]), written with AVX-512 permutes and compress, and the force pass's
+//! pair test ([`hits`]). They run inside the AVX-512 builds of the `dispatch!` functions
+//! of [`super::density`] and [`super::force`] (see [`crate::arch`]).
 //!
-//! The paths give identical bits: the vectorised code performs the same IEEE operations in
-//! the same order (Rust never contracts `a * b + c` into an FMA, and the sums run in the
-//! same explicit lanes), and the gather and selection write what the scalar loops write.
+//! Each writes what its scalar loop writes, so the paths give identical bits.
 //!
-//! With `gravity/simd.rs`, the only modules allowed `unsafe`: here, calling the
-//! `#[target_feature]` functions after detecting the features, and vector loads and stores
-//! within the slices' bounds.
+//! With [`crate::arch`], `gravity/simd.rs` and `tree/simd.rs`, the only modules allowed
+//! `unsafe`: here, calling the `#[target_feature]` functions after detecting the
+//! features, and vector loads and stores within the slices' bounds.
 #![allow(unsafe_code)]
 
-use super::density::{solve_group, DensityParams, Scratch, Solved};
-use super::force::{Acc, Batch, HydroPairs, BATCH};
 #[cfg(target_arch = "x86_64")]
-use crate::gravity::simd::transpose8;
-use crate::kernel::Kernel;
-use crate::tree::{ActiveSet, Tree};
+use crate::arch::transpose8;
+use crate::arch::{avx512, Record};
 use crate::Particles;
-
-#[cfg(test)]
-thread_local! {
-    /// Set by the tests to run this thread on the portable path.
-    static PORTABLE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-/// Eight f64 fields of a particle in one 64-byte record (one cache line), so that a block
-/// of 8 particles is loaded by 8 vector loads and an 8x8 register transpose
-/// ([`load_records`]) rather than by one gather per field.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-#[repr(C, align(64))]
-pub(super) struct Record(pub(super) [f64; 8]);
-
-/// Whether the AVX-512 paths run: where `gravity::simd::isa` chose AVX-512 (so that
-/// `JEANS_ISA` caps both) and the CPU also has the VL and DQ subsets they use.
-pub(super) fn avx512() -> bool {
-    #[cfg(test)]
-    if PORTABLE.with(|p| p.get()) {
-        return false;
-    }
-    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *ON.get_or_init(|| {
-        #[cfg(target_arch = "x86_64")]
-        {
-            crate::gravity::simd::isa() == crate::gravity::simd::Isa::Avx512
-                && is_x86_feature_detected!("avx512vl")
-                && is_x86_feature_detected!("avx512dq")
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        false
-    })
-}
-
-/// [`solve_group`] on the best instruction set.
-pub(super) fn solve_group_dispatch<K: Kernel>(
-    tree: &Tree,
-    p: &Particles,
-    leaf: usize,
-    params: &DensityParams,
-    eps: f64,
-    active: Option<&ActiveSet>,
-    scratch: &mut Scratch,
-    out: &mut [Solved],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if avx512() {
-        // SAFETY: avx512() is true only where the CPU has AVX-512 F, VL and DQ.
-        return unsafe {
-            solve_group_avx512::<K>(tree, p, leaf, params, eps, active, scratch, out)
-        };
-    }
-    solve_group::<K, false>(tree, p, leaf, params, eps, active, scratch, out)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma,popcnt")]
-fn solve_group_avx512<K: Kernel>(
-    tree: &Tree,
-    p: &Particles,
-    leaf: usize,
-    params: &DensityParams,
-    eps: f64,
-    active: Option<&ActiveSet>,
-    scratch: &mut Scratch,
-    out: &mut [Solved],
-) {
-    solve_group::<K, true>(tree, p, leaf, params, eps, active, scratch, out)
-}
-
-/// [`HydroPairs::evaluate_any`] on the best instruction set.
-pub(super) fn evaluate_dispatch<K: Kernel>(v: &HydroPairs<K>, bt: &mut Batch) {
-    #[cfg(target_arch = "x86_64")]
-    if avx512() {
-        // SAFETY: as in solve_group_dispatch.
-        return unsafe { evaluate_avx512(v, bt) };
-    }
-    v.evaluate_any::<false>(bt)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma,popcnt")]
-fn evaluate_avx512<K: Kernel>(v: &HydroPairs<K>, bt: &mut Batch) {
-    v.evaluate_any::<true>(bt)
-}
-
-/// The force pass's leaf loops (pair tests, batching, accumulation) on the best instruction
-/// set: with AVX-512 the box tests of a leaf pair vectorise and the batch evaluation and
-/// pair test inline into them.
-pub(super) fn leaf_self_dispatch<K: Kernel>(
-    v: &HydroPairs<K>,
-    tree: &Tree,
-    a: usize,
-    out: &mut [Acc],
-    bt: &mut Batch,
-) {
-    #[cfg(target_arch = "x86_64")]
-    if avx512() {
-        // SAFETY: as in solve_group_dispatch.
-        return unsafe { leaf_self_avx512(v, tree, a, out, bt) };
-    }
-    v.leaf_self_impl(tree, a, out, bt)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma,popcnt")]
-fn leaf_self_avx512<K: Kernel>(
-    v: &HydroPairs<K>,
-    tree: &Tree,
-    a: usize,
-    out: &mut [Acc],
-    bt: &mut Batch,
-) {
-    v.leaf_self_impl(tree, a, out, bt)
-}
-
-/// As [`leaf_self_dispatch`] for the pairs between leaves `a` and `b`.
-pub(super) fn leaf_pair_dispatch<K: Kernel>(
-    v: &HydroPairs<K>,
-    tree: &Tree,
-    a: usize,
-    b: usize,
-    out_a: &mut [Acc],
-    out_b: &mut [Acc],
-    bt: &mut Batch,
-) {
-    #[cfg(target_arch = "x86_64")]
-    if avx512() {
-        // SAFETY: as in solve_group_dispatch.
-        return unsafe { leaf_pair_avx512(v, tree, a, b, out_a, out_b, bt) };
-    }
-    v.leaf_pair_impl(tree, a, b, out_a, out_b, bt)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma,popcnt")]
-fn leaf_pair_avx512<K: Kernel>(
-    v: &HydroPairs<K>,
-    tree: &Tree,
-    a: usize,
-    b: usize,
-    out_a: &mut [Acc],
-    out_b: &mut [Acc],
-    bt: &mut Batch,
-) {
-    v.leaf_pair_impl(tree, a, b, out_a, out_b, bt)
-}
-
-/// The records `rec[idx[l]]` of a block of 8 pairs' side, by field: `out[f][l] =
-/// rec[idx[l]].0[f]`. With `WIDE` (passed by the AVX-512 variant of [`evaluate_dispatch`],
-/// into which it inlines), eight 64-byte loads and an 8x8 register transpose.
-#[inline(always)]
-pub(super) fn load_records<const WIDE: bool>(rec: &[Record], idx: &[usize; 8]) -> [[f64; 8]; 8] {
-    assert!(idx.iter().all(|&i| i < rec.len()));
-    #[cfg(target_arch = "x86_64")]
-    if WIDE && avx512() {
-        // SAFETY: the indices are in bounds (asserted); the CPU has AVX-512 (checked).
-        return unsafe { records_avx512(rec, idx) };
-    }
-    let mut out = [[0.0; 8]; 8];
-    for (l, &i) in idx.iter().enumerate() {
-        for (f, o) in out.iter_mut().enumerate() {
-            o[l] = rec[i].0[f];
-        }
-    }
-    out
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn records_avx512(rec: &[Record], idx: &[usize; 8]) -> [[f64; 8]; 8] {
-    use std::arch::x86_64::*;
-    let p = rec.as_ptr() as *const f64;
-    // SAFETY: idx[l] < rec.len() (the caller's assertion); records are 64-byte aligned.
-    let rows = unsafe {
-        [
-            _mm512_load_pd(p.add(8 * idx[0])),
-            _mm512_load_pd(p.add(8 * idx[1])),
-            _mm512_load_pd(p.add(8 * idx[2])),
-            _mm512_load_pd(p.add(8 * idx[3])),
-            _mm512_load_pd(p.add(8 * idx[4])),
-            _mm512_load_pd(p.add(8 * idx[5])),
-            _mm512_load_pd(p.add(8 * idx[6])),
-            _mm512_load_pd(p.add(8 * idx[7])),
-        ]
-    };
-    // SAFETY: this function's target features.
-    let cols = unsafe { transpose8(rows) };
-    let mut out = [[0.0; 8]; 8];
-    for f in 0..8 {
-        // SAFETY: out[f] holds 8 f64.
-        unsafe { _mm512_storeu_pd(out[f].as_mut_ptr(), cols[f]) };
-    }
-    out
-}
-
-/// The density sums' lanes over blocks of 8 list entries (`m.len()` a multiple of 8):
-/// `sw[l] = sum m f` and `sd[l] = sum m (3 f + q f')` over the entries `l, l + 8, ...`.
-/// With `WIDE` (the AVX-512 variant of the solve, into which it inlines), one vector per
-/// sum; the same operations lane by lane, so the same bits as the portable loop.
-#[inline(always)]
-pub(super) fn rho_lanes<const WIDE: bool>(
-    m: &[f64],
-    f: &[f64],
-    qdf: &[f64],
-) -> ([f64; 8], [f64; 8]) {
-    let n = m.len();
-    assert!(n.is_multiple_of(8) && f.len() >= n && qdf.len() >= n);
-    #[cfg(target_arch = "x86_64")]
-    if WIDE && avx512() {
-        // SAFETY: the lengths are asserted; the CPU has AVX-512 (checked).
-        return unsafe { rho_lanes_avx512(m, f, qdf) };
-    }
-    let (mut sw, mut sd) = ([0.0; 8], [0.0; 8]);
-    for i in (0..n).step_by(8) {
-        for l in 0..8 {
-            let k = i + l;
-            sw[l] += m[k] * f[k];
-            sd[l] += m[k] * (3.0 * f[k] + qdf[k]);
-        }
-    }
-    (sw, sd)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn rho_lanes_avx512(m: &[f64], f: &[f64], qdf: &[f64]) -> ([f64; 8], [f64; 8]) {
-    use std::arch::x86_64::*;
-    let three = _mm512_set1_pd(3.0);
-    let (mut sw, mut sd) = (_mm512_setzero_pd(), _mm512_setzero_pd());
-    for i in (0..m.len()).step_by(8) {
-        // SAFETY: i + 8 <= m.len() <= f.len(), qdf.len() (the caller's assertion).
-        let (mv, fv, gv) = unsafe {
-            (
-                _mm512_loadu_pd(m.as_ptr().add(i)),
-                _mm512_loadu_pd(f.as_ptr().add(i)),
-                _mm512_loadu_pd(qdf.as_ptr().add(i)),
-            )
-        };
-        sw = _mm512_add_pd(sw, _mm512_mul_pd(mv, fv));
-        sd = _mm512_add_pd(
-            sd,
-            _mm512_mul_pd(mv, _mm512_add_pd(_mm512_mul_pd(three, fv), gv)),
-        );
-    }
-    let (mut a, mut b) = ([0.0; 8], [0.0; 8]);
-    // SAFETY: a and b hold 8 f64.
-    unsafe {
-        _mm512_storeu_pd(a.as_mut_ptr(), sw);
-        _mm512_storeu_pd(b.as_mut_ptr(), sd);
-    }
-    (a, b)
-}
-
-/// The velocity sums' lanes over blocks of 8 list entries (`r.len()` a multiple of 8), with
-/// `g = m f'(q)/q` and `dv . d`, `dv x d` per entry: `n[l]` entries with `r < rmax`,
-/// `div[l] = sum g (v . d)`, `curl[k][l] = sum g (v x d)_k`. With `WIDE`, AVX-512, the same
-/// bits as the portable loop.
-#[inline(always)]
-pub(super) fn velocity_lanes<const WIDE: bool>(
-    r: &[f64],
-    m: &[f64],
-    dfq: &[f64],
-    d: [&[f64]; 3],
-    v: [&[f64]; 3],
-    rmax: f64,
-) -> ([u32; 8], [f64; 8], [[f64; 8]; 3]) {
-    let n = r.len();
-    assert!(n.is_multiple_of(8) && m.len() >= n && dfq.len() >= n);
-    assert!(d.iter().chain(&v).all(|c| c.len() >= n));
-    #[cfg(target_arch = "x86_64")]
-    if WIDE && avx512() {
-        // SAFETY: the lengths are asserted; the CPU has AVX-512 (checked).
-        return unsafe { velocity_lanes_avx512(r, m, dfq, d, v, rmax) };
-    }
-    let mut cnt = [0u32; 8];
-    let mut div = [0.0; 8];
-    let mut curl = [[0.0; 8]; 3];
-    let ([dx, dy, dz], [vx, vy, vz]) = (d, v);
-    for i in (0..n).step_by(8) {
-        for l in 0..8 {
-            let k = i + l;
-            cnt[l] += (r[k] < rmax) as u32;
-            let g = m[k] * dfq[k];
-            div[l] += g * (vx[k] * dx[k] + vy[k] * dy[k] + vz[k] * dz[k]);
-            curl[0][l] += g * (vy[k] * dz[k] - vz[k] * dy[k]);
-            curl[1][l] += g * (vz[k] * dx[k] - vx[k] * dz[k]);
-            curl[2][l] += g * (vx[k] * dy[k] - vy[k] * dx[k]);
-        }
-    }
-    (cnt, div, curl)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn velocity_lanes_avx512(
-    r: &[f64],
-    m: &[f64],
-    dfq: &[f64],
-    d: [&[f64]; 3],
-    v: [&[f64]; 3],
-    rmax: f64,
-) -> ([u32; 8], [f64; 8], [[f64; 8]; 3]) {
-    use std::arch::x86_64::*;
-    let rmaxv = _mm512_set1_pd(rmax);
-    let one = _mm512_set1_epi64(1);
-    let mut cnt = _mm512_setzero_si512();
-    let mut div = _mm512_setzero_pd();
-    let mut curl = [_mm512_setzero_pd(); 3];
-    for i in (0..r.len()).step_by(8) {
-        // SAFETY: i + 8 <= r.len() <= every other slice's length (the caller's assertions).
-        let ld = |s: &[f64]| unsafe { _mm512_loadu_pd(s.as_ptr().add(i)) };
-        let inside = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(ld(r), rmaxv);
-        cnt = _mm512_mask_add_epi64(cnt, inside, cnt, one);
-        let g = _mm512_mul_pd(ld(m), ld(dfq));
-        let (dx, dy, dz) = (ld(d[0]), ld(d[1]), ld(d[2]));
-        let (vx, vy, vz) = (ld(v[0]), ld(v[1]), ld(v[2]));
-        let dot = _mm512_add_pd(
-            _mm512_add_pd(_mm512_mul_pd(vx, dx), _mm512_mul_pd(vy, dy)),
-            _mm512_mul_pd(vz, dz),
-        );
-        div = _mm512_add_pd(div, _mm512_mul_pd(g, dot));
-        let cross = [
-            _mm512_sub_pd(_mm512_mul_pd(vy, dz), _mm512_mul_pd(vz, dy)),
-            _mm512_sub_pd(_mm512_mul_pd(vz, dx), _mm512_mul_pd(vx, dz)),
-            _mm512_sub_pd(_mm512_mul_pd(vx, dy), _mm512_mul_pd(vy, dx)),
-        ];
-        for k in 0..3 {
-            curl[k] = _mm512_add_pd(curl[k], _mm512_mul_pd(g, cross[k]));
-        }
-    }
-    let mut c64 = [0u64; 8];
-    let (mut dv, mut cv) = ([0.0; 8], [[0.0; 8]; 3]);
-    // SAFETY: the arrays hold 8 lanes each.
-    unsafe {
-        _mm512_storeu_si512(c64.as_mut_ptr() as *mut __m512i, cnt);
-        _mm512_storeu_pd(dv.as_mut_ptr(), div);
-        for k in 0..3 {
-            _mm512_storeu_pd(cv[k].as_mut_ptr(), curl[k]);
-        }
-    }
-    (c64.map(|c| c as u32), dv, cv)
-}
-
-/// As [`load_records`] for two-field records: `out[f][l] = v[idx[l]][f]`.
-#[inline(always)]
-pub(super) fn load_pairs<const WIDE: bool>(v: &[[f64; 2]], idx: &[usize; 8]) -> [[f64; 8]; 2] {
-    assert!(idx.iter().all(|&i| i < v.len()));
-    #[cfg(target_arch = "x86_64")]
-    if WIDE && avx512() {
-        // SAFETY: as in load_records.
-        return unsafe { pairs_avx512(v, idx) };
-    }
-    let mut out = [[0.0; 8]; 2];
-    for (l, &i) in idx.iter().enumerate() {
-        out[0][l] = v[i][0];
-        out[1][l] = v[i][1];
-    }
-    out
-}
-
-/// Four 16-byte records per register, then the even and the odd words picked out.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512dq")]
-#[inline]
-unsafe fn pairs_avx512(v: &[[f64; 2]], idx: &[usize; 8]) -> [[f64; 8]; 2] {
-    use std::arch::x86_64::*;
-    let p = v.as_ptr() as *const f64;
-    let mut q = [_mm512_setzero_pd(); 2];
-    for (h, q) in q.iter_mut().enumerate() {
-        let at = |l: usize| 2 * idx[4 * h + l];
-        // SAFETY: idx[l] < v.len() (the caller's assertion), so each 16-byte load is inside.
-        unsafe {
-            let z = _mm512_castpd128_pd512(_mm_loadu_pd(p.add(at(0))));
-            let z = _mm512_insertf64x2::<1>(z, _mm_loadu_pd(p.add(at(1))));
-            let z = _mm512_insertf64x2::<2>(z, _mm_loadu_pd(p.add(at(2))));
-            *q = _mm512_insertf64x2::<3>(z, _mm_loadu_pd(p.add(at(3))));
-        }
-    }
-    let (lo, hi) = (q[0], q[1]);
-    let even = _mm512_setr_epi64(0, 2, 4, 6, 8, 10, 12, 14);
-    let odd = _mm512_setr_epi64(1, 3, 5, 7, 9, 11, 13, 15);
-    let mut out = [[0.0; 8]; 2];
-    // SAFETY: out[f] holds 8 f64.
-    unsafe {
-        _mm512_storeu_pd(out[0].as_mut_ptr(), _mm512_permutex2var_pd(lo, even, hi));
-        _mm512_storeu_pd(out[1].as_mut_ptr(), _mm512_permutex2var_pd(lo, odd, hi));
-    }
-    out
-}
 
 /// Writes to `sel[..k]` the indices `j` (ascending) with `d2[j] < r2` and `idx[j] != a`,
 /// and to `sel_r2[..k]` their `d2[j]`; returns `k`. The buffers only grow (no clearing).
@@ -435,7 +37,7 @@ pub(super) fn select_within(
     let (d2, idx, sel, sel_r2) = (&d2[..n], &idx[..n], &mut sel[..n], &mut sel_r2[..n]);
     #[cfg(target_arch = "x86_64")]
     if avx512() {
-        // SAFETY: as in solve_group_dispatch.
+        // SAFETY: avx512() is true only where the CPU has AVX-512 F and VL.
         return unsafe { select_avx512(d2, idx, a, r2, sel, sel_r2) };
     }
     select_scalar(d2, idx, a, r2, sel, sel_r2, 0, 0)
@@ -463,7 +65,7 @@ pub(super) fn gather_near(
 ) -> Option<usize> {
     #[cfg(target_arch = "x86_64")]
     if avx512() {
-        // SAFETY: as in solve_group_dispatch.
+        // SAFETY: avx512() is true only where the CPU has AVX-512 F and VL.
         return Some(unsafe { gather_near_avx512(p, ranges, c, shift, lo, hi, r2, x, rec, idx) });
     }
     let _ = (p, ranges, c, shift, lo, hi, r2, x, rec, idx);
@@ -621,7 +223,7 @@ pub(super) fn filter_near(
 ) -> Option<usize> {
     #[cfg(target_arch = "x86_64")]
     if avx512() {
-        // SAFETY: as in solve_group_dispatch.
+        // SAFETY: avx512() is true only where the CPU has AVX-512 F and VL.
         return Some(unsafe {
             filter_near_avx512(x, rec, idx, n, lo, hi, r2, out_x, out_rec, out_idx)
         });
@@ -753,8 +355,8 @@ fn select_avx512(
 
 /// The pair test of the force pass's leaf loops, `r < SUPPORT max(h_i, h_j)` without
 /// minimum images, for particle `i` at `xi` against the particles `js` (positions `x`,
-/// `(SUPPORT h)^2` in `s2`): the pairs that pass are appended to `bt` as the scalar loop
-/// appends them. `bt` needs room for `js.len()` rounded up to a multiple of 8. Returns
+/// `(SUPPORT h)^2` in `s2`): the pairs that pass are appended to `out` as the scalar loop
+/// appends them. `out` needs room for `js.len()` rounded up to a multiple of 8. Returns
 /// false, doing nothing, off the AVX-512 path.
 #[inline(always)]
 pub(super) fn hits(
@@ -763,16 +365,26 @@ pub(super) fn hits(
     x: [&[f64]; 3],
     s2: &[f64],
     js: std::ops::Range<usize>,
-    bt: &mut Batch,
+    out: Found,
 ) -> bool {
     #[cfg(target_arch = "x86_64")]
     if avx512() {
-        // SAFETY: as in solve_group_dispatch.
-        unsafe { hits_avx512(i, xi, x, s2, js, bt) };
+        // SAFETY: avx512() is true only where the CPU has AVX-512 F and VL.
+        unsafe { hits_avx512(i, xi, x, s2, js, out) };
         return true;
     }
-    let _ = (i, xi, x, s2, js, bt);
+    let _ = (i, xi, x, s2, js, out);
     false
+}
+
+/// The pairs found so far, appended to from entry `n` on: the particles `i`, `j`, the
+/// separation `d = x_i - x_j` by coordinate and `r^2`.
+pub(super) struct Found<'a> {
+    pub i: &'a mut [u32],
+    pub j: &'a mut [u32],
+    pub d: [&'a mut [f64]; 3],
+    pub r2: &'a mut [f64],
+    pub n: &'a mut usize,
 }
 
 /// Eight partners at a time: masked loads past the end of `js`, the passing lanes
@@ -785,12 +397,21 @@ fn hits_avx512(
     x: [&[f64]; 3],
     s2: &[f64],
     js: std::ops::Range<usize>,
-    bt: &mut Batch,
+    out: Found,
 ) {
     use std::arch::x86_64::*;
     let [x, y, z] = x;
+    let Found {
+        i: oi,
+        j: oj,
+        d: [od0, od1, od2],
+        r2: or2,
+        n: on,
+    } = out;
     assert!(js.end <= x.len().min(y.len()).min(z.len()).min(s2.len()));
-    assert!(bt.n + js.len().div_ceil(8) * 8 <= BATCH);
+    let room = oi.len().min(oj.len()).min(od0.len()).min(od1.len());
+    let room = room.min(od2.len()).min(or2.len());
+    assert!(*on + js.len().div_ceil(8) * 8 <= room);
     let (xv, yv, zv) = (
         _mm512_set1_pd(xi[0]),
         _mm512_set1_pd(xi[1]),
@@ -799,13 +420,13 @@ fn hits_avx512(
     let s2iv = _mm512_set1_pd(s2[i]);
     let iv = _mm256_set1_epi32(i as i32);
     let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-    let mut n = bt.n;
+    let mut n = *on;
     let mut j = js.start;
     while j < js.end {
         let left = js.end - j;
         let valid: __mmask8 = if left >= 8 { 0xff } else { (1u8 << left) - 1 };
         // SAFETY: j < js.end <= every input's length, and the masked-off lanes past it are
-        // not read; n + 8 <= BATCH by the assertion (n grows by at most 8 per pass).
+        // not read; n + 8 <= room by the assertion (n grows by at most 8 per pass).
         unsafe {
             let d0 = _mm512_sub_pd(xv, _mm512_maskz_loadu_pd(valid, x.as_ptr().add(j)));
             let d1 = _mm512_sub_pd(yv, _mm512_maskz_loadu_pd(valid, y.as_ptr().add(j)));
@@ -821,156 +442,26 @@ fn hits_avx512(
             let lim = _mm512_mask_blend_pd(gt, s2iv, s2j);
             let m = _mm512_mask_cmp_pd_mask::<_CMP_LT_OQ>(valid, r2, lim);
             let jv = _mm256_add_epi32(_mm256_set1_epi32(j as i32), lane);
-            _mm256_storeu_si256(bt.i.as_mut_ptr().add(n) as *mut __m256i, iv);
+            _mm256_storeu_si256(oi.as_mut_ptr().add(n) as *mut __m256i, iv);
             _mm256_storeu_si256(
-                bt.j.as_mut_ptr().add(n) as *mut __m256i,
+                oj.as_mut_ptr().add(n) as *mut __m256i,
                 _mm256_maskz_compress_epi32(m, jv),
             );
-            _mm512_storeu_pd(bt.d[0].as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d0));
-            _mm512_storeu_pd(bt.d[1].as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d1));
-            _mm512_storeu_pd(bt.d[2].as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d2));
-            _mm512_storeu_pd(bt.r2.as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, r2));
+            _mm512_storeu_pd(od0.as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d0));
+            _mm512_storeu_pd(od1.as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d1));
+            _mm512_storeu_pd(od2.as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d2));
+            _mm512_storeu_pd(or2.as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, r2));
             n += m.count_ones() as usize;
         }
         j += 8;
     }
-    bt.n = n;
+    *on = n;
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::boundary::Boundary;
-    use crate::hydro::EquationOfState;
-    use crate::ics::lattice::uniform_box;
     use crate::ics::random::SplitMix64;
-    use crate::ics::sphere::plummer;
-    use crate::integrate::timestep::TimestepParams;
-    use crate::kernel::KernelKind;
-    use crate::sim::{Simulation, SphConfig};
-
-    /// A stirred periodic box: groups of one image per candidate (the wrap) and of
-    /// minimum images.
-    fn stirred_box() -> (Particles, Boundary) {
-        let (mut p, boundary) = uniform_box(10, 1.0, 1.0, 0.3, 2, 1.3);
-        let mut rng = SplitMix64::new(4);
-        for v in p.vel.iter_mut() {
-            let g = rng.gaussian3();
-            *v = [0.3 * g[0], 0.3 * g[1], 0.3 * g[2]];
-        }
-        p.u = vec![1.0; p.len()];
-        (p, boundary)
-    }
-
-    /// A larger stirred box, whose blocks of groups are gathered at one image each (the
-    /// small box's blocks need minimum images and are solved group by group).
-    fn stirred_large_box() -> (Particles, Boundary) {
-        let (mut p, boundary) = uniform_box(16, 1.0, 1.0, 0.3, 3, 1.3);
-        let mut rng = SplitMix64::new(5);
-        for v in p.vel.iter_mut() {
-            let g = rng.gaussian3();
-            *v = [0.3 * g[0], 0.3 * g[1], 0.3 * g[2]];
-        }
-        p.u = vec![1.0; p.len()];
-        (p, boundary)
-    }
-
-    /// A centrally concentrated Plummer ball with open boundaries: h varies by ~10x, the
-    /// group gather runs unshifted, and many lists are refilled wider.
-    fn plummer_ball() -> (Particles, Boundary) {
-        let (pos, vel, mass) = plummer(1500, 1.0, 0.2, 2.0, 5);
-        let mut p = Particles::from_state(pos, vel, mass);
-        p.u = vec![1.0; p.len()];
-        (p, Boundary::Open)
-    }
-
-    /// A few steps on one thread, on the portable path or not, with the density's groups
-    /// in outer blocks or not.
-    fn run_with(
-        kernel: KernelKind,
-        portable: bool,
-        unblocked: bool,
-        ic: fn() -> (Particles, Boundary),
-    ) -> Particles {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap();
-        pool.install(|| {
-            PORTABLE.with(|p| p.set(portable));
-            crate::hydro::density::UNBLOCKED.with(|u| u.set(unblocked));
-            let (p, boundary) = ic();
-            let config = SphConfig::with_kernel(kernel, EquationOfState::Adiabatic { gamma: 1.4 });
-            let mut sim =
-                Simulation::new(p, boundary, config, TimestepParams::default(), 0.0).unwrap();
-            for _ in 0..5 {
-                sim.step(f64::INFINITY).unwrap();
-            }
-            PORTABLE.with(|p| p.set(false));
-            crate::hydro::density::UNBLOCKED.with(|u| u.set(false));
-            sim.particles
-        })
-    }
-
-    fn run(kernel: KernelKind, portable: bool, ic: fn() -> (Particles, Boundary)) -> Particles {
-        run_with(kernel, portable, false, ic)
-    }
-
-    /// Filtering each group's candidates from its block's gather gives the same bits as a
-    /// walk and gather per group: the same candidates, order and images (open, periodic at
-    /// one image per block, periodic with minimum images), on both paths.
-    #[test]
-    fn outer_blocks_agree_bit_for_bit() {
-        for portable in [false, true] {
-            for (name, ic) in [
-                ("periodic box", stirred_box as fn() -> _),
-                ("large periodic box", stirred_large_box),
-                ("Plummer ball", plummer_ball),
-            ] {
-                let kernel = KernelKind::CubicSpline;
-                let blocked = run_with(kernel, portable, false, ic);
-                let unblocked = run_with(kernel, portable, true, ic);
-                assert!(blocked.rho.iter().all(|r| r.is_finite()), "{name}");
-                assert_eq!(blocked, unblocked, "{name}, portable {portable}");
-            }
-        }
-    }
-
-    /// The AVX-512 and portable paths give the same bits (where the CPU has AVX-512; a test
-    /// that cannot fail elsewhere, as both sides then run the portable code).
-    #[test]
-    fn paths_agree_bit_for_bit() {
-        for kernel in [KernelKind::CubicSpline, KernelKind::WendlandC2] {
-            for (name, ic) in [
-                ("periodic box", stirred_box as fn() -> _),
-                ("Plummer ball", plummer_ball),
-            ] {
-                let (wide, portable) = (run(kernel, false, ic), run(kernel, true, ic));
-                assert!(wide.rho.iter().all(|r| r.is_finite()), "{name}");
-                assert_eq!(wide, portable, "{} {name}", kernel.name());
-            }
-        }
-    }
-
-    /// The record loads give what indexing gives, for indices repeated and in any order.
-    #[test]
-    fn record_loads_match_indexing() {
-        let rec: Vec<Record> = (0..20)
-            .map(|i| Record(std::array::from_fn(|f| (10 * i + f) as f64)))
-            .collect();
-        let pairs: Vec<[f64; 2]> = (0..20).map(|i| [i as f64, -(i as f64)]).collect();
-        let idx = [19, 0, 3, 3, 7, 12, 0, 5];
-        let r = load_records::<true>(&rec, &idx);
-        let q = load_pairs::<true>(&pairs, &idx);
-        for (l, &i) in idx.iter().enumerate() {
-            for f in 0..8 {
-                assert_eq!(r[f][l], rec[i].0[f]);
-            }
-            assert_eq!([q[0][l], q[1][l]], pairs[i]);
-        }
-        assert_eq!(r, load_records::<false>(&rec, &idx));
-        assert_eq!(q, load_pairs::<false>(&pairs, &idx));
-    }
 
     #[test]
     fn selection_matches_scalar() {

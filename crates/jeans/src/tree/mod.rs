@@ -6,7 +6,9 @@
 //! contiguous range. The same tree serves the SPH neighbour search and (later) gravity.
 
 use crate::boundary::Boundary;
+use bounds::Bounds;
 
+mod bounds;
 pub mod cluster;
 mod simd;
 pub mod walk;
@@ -618,8 +620,6 @@ fn build_serial<B: Bisect>(
     );
 }
 
-type Bounds = ([f64; 3], [f64; 3]);
-
 /// The longest side of `lo..hi`, or `None` if the box is a point (all particles coincide).
 fn longest_axis(lo: [f64; 3], hi: [f64; 3]) -> Option<usize> {
     let ext = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
@@ -633,18 +633,6 @@ fn longest_axis(lo: [f64; 3], hi: [f64; 3]) -> Option<usize> {
     (ext[axis] > 0.0).then_some(axis)
 }
 
-const EMPTY: Bounds = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-
-#[inline(always)]
-fn grow(b: &mut Bounds, x: [f64; 3]) {
-    // Comparisons rather than f64::min/max, whose NaN handling costs more than the rest of
-    // the partition loop; both ignore a NaN coordinate alike.
-    for k in 0..3 {
-        b.0[k] = if x[k] < b.0[k] { x[k] } else { b.0[k] };
-        b.1[k] = if x[k] > b.1[k] { x[k] } else { b.1[k] };
-    }
-}
-
 fn median_partition(items: &mut [Item], axis: usize) -> usize {
     let mid = items.len() / 2;
     // Ties broken by original index so that the result is fully determined.
@@ -656,6 +644,7 @@ fn median_partition(items: &mut [Item], axis: usize) -> usize {
 
 #[cfg(test)]
 mod tests {
+    use super::bounds::{grow, EMPTY};
     use super::*;
     use crate::ics::random::SplitMix64;
 

@@ -8,26 +8,16 @@
 //! zeros are made +0 so that their sign does not depend on the order the lanes were reduced
 //! in).
 //!
-//! With `gravity/simd.rs` and `hydro/simd.rs`, a module allowed `unsafe`: calling the
-//! `#[target_feature]` functions after detecting the features, and vector loads and
-//! stores, masked to the slices' bounds.
+//! With [`crate::arch`], `gravity/simd.rs` and `hydro/simd.rs`, a module allowed
+//! `unsafe`: calling the `#[target_feature]` functions after detecting the features, and
+//! vector loads and stores, masked to the slices' bounds.
 #![allow(unsafe_code)]
 
-use super::Bounds;
+use super::bounds::{grow, Bounds, EMPTY};
 
-/// Whether the AVX-512 loops run: where `gravity::simd::isa` chose AVX-512 (`JEANS_ISA`
-/// caps it) and the CPU also has the VL subset (the 8-lane index compress).
+/// Whether the AVX-512 loops run ([`crate::arch::avx512`]; they use the F and VL subsets).
 pub(super) fn avx512() -> bool {
-    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *ON.get_or_init(|| {
-        #[cfg(target_arch = "x86_64")]
-        {
-            crate::gravity::simd::isa() == crate::gravity::simd::Isa::Avx512
-                && is_x86_feature_detected!("avx512vl")
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        false
-    })
+    crate::arch::avx512()
 }
 
 /// The particles of a node on either side of the cut ([`side_bounds`]).
@@ -54,16 +44,16 @@ pub(super) fn side_bounds(x: [&[f64]; 3], axis: usize, cut: f64, simd: bool) -> 
         return unsafe { side_bounds_avx512(x, axis, cut) };
     }
     let _ = simd;
-    let (mut l, mut r) = (super::EMPTY, super::EMPTY);
+    let (mut l, mut r) = (EMPTY, EMPTY);
     let (mut nl, mut in_order) = (0, true);
     for i in 0..n {
         let p = [x[0][i], x[1][i], x[2][i]];
         if p[axis] < cut {
-            super::grow(&mut l, p);
+            grow(&mut l, p);
             in_order &= nl == i;
             nl += 1;
         } else {
-            super::grow(&mut r, p);
+            grow(&mut r, p);
         }
     }
     Sides {

@@ -1,0 +1,75 @@
+//! Instruction-set detection, once per process.
+
+/// The instruction sets the vector kernels are built for.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub(crate) enum Isa {
+    /// AVX-512 F, VL and DQ with AVX2, FMA and POPCNT: the feature set every AVX-512 path
+    /// is compiled for (every AVX-512 CPU since Skylake-SP has all of them).
+    Avx512,
+    /// AVX2 and FMA (the FMM's four-lane leaf-pair kernel).
+    Avx2,
+    Portable,
+}
+
+/// The best instruction set this CPU has, detected once. The environment variable
+/// `JEANS_ISA=portable|avx2|avx512` caps it (to compare the paths in one build).
+pub(crate) fn isa() -> Isa {
+    static ISA: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
+    *ISA.get_or_init(|| {
+        let cap = std::env::var("JEANS_ISA").unwrap_or_default();
+        #[cfg(target_arch = "x86_64")]
+        {
+            let avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
+            if (cap.is_empty() || cap == "avx512")
+                && avx2
+                && is_x86_feature_detected!("popcnt")
+                && is_x86_feature_detected!("avx512f")
+                && is_x86_feature_detected!("avx512vl")
+                && is_x86_feature_detected!("avx512dq")
+            {
+                return Isa::Avx512;
+            }
+            if cap != "portable" && avx2 {
+                return Isa::Avx2;
+            }
+        }
+        let _ = cap;
+        Isa::Portable
+    })
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Set by the tests to run this thread's [`avx512`] paths portably.
+    static PORTABLE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Puts this thread's [`avx512`] paths on the portable code (`true`) or back.
+#[cfg(test)]
+pub(crate) fn set_portable(on: bool) {
+    PORTABLE.with(|p| p.set(on));
+}
+
+/// Whether the AVX-512 paths of [`super::dispatch!`] run: `isa() == Isa::Avx512`, unless
+/// a test put this thread on the portable path ([`set_portable`]).
+#[inline]
+pub(crate) fn avx512() -> bool {
+    #[cfg(test)]
+    if PORTABLE.with(|p| p.get()) {
+        return false;
+    }
+    isa() == Isa::Avx512
+}
+
+/// Every instruction set this CPU can run, for tests that compare the paths.
+#[cfg(test)]
+pub(crate) fn available_isas() -> Vec<Isa> {
+    let mut isas = vec![Isa::Portable];
+    if isa() != Isa::Portable {
+        isas.push(Isa::Avx2);
+    }
+    if isa() == Isa::Avx512 {
+        isas.push(Isa::Avx512);
+    }
+    isas
+}
