@@ -1,5 +1,7 @@
 //! Instruction-set detection, once per process.
 
+use std::sync::atomic::{AtomicU8, Ordering};
+
 /// The instruction sets the vector kernels are built for.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 pub(crate) enum Isa {
@@ -13,29 +15,57 @@ pub(crate) enum Isa {
 
 /// The best instruction set this CPU has, detected once. The environment variable
 /// `JEANS_ISA=portable|avx2|avx512` caps it (to compare the paths in one build).
+#[inline]
 pub(crate) fn isa() -> Isa {
-    static ISA: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
-    *ISA.get_or_init(|| {
-        let cap = std::env::var("JEANS_ISA").unwrap_or_default();
-        #[cfg(target_arch = "x86_64")]
+    // A plain load on the hot paths (the vector loads check it per call); threads that
+    // race to detect store the same value.
+    match ISA.load(Ordering::Relaxed) {
+        AVX512 => Isa::Avx512,
+        AVX2 => Isa::Avx2,
+        PORTABLE => Isa::Portable,
+        _ => detect(),
+    }
+}
+
+static ISA: AtomicU8 = AtomicU8::new(UNKNOWN);
+const AVX512: u8 = 0;
+const AVX2: u8 = 1;
+const PORTABLE: u8 = 2;
+const UNKNOWN: u8 = 3;
+
+#[cold]
+#[inline(never)]
+fn detect() -> Isa {
+    let isa = best_isa();
+    let code = match isa {
+        Isa::Avx512 => AVX512,
+        Isa::Avx2 => AVX2,
+        Isa::Portable => PORTABLE,
+    };
+    ISA.store(code, Ordering::Relaxed);
+    isa
+}
+
+fn best_isa() -> Isa {
+    let cap = std::env::var("JEANS_ISA").unwrap_or_default();
+    #[cfg(target_arch = "x86_64")]
+    {
+        let avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
+        if (cap.is_empty() || cap == "avx512")
+            && avx2
+            && is_x86_feature_detected!("popcnt")
+            && is_x86_feature_detected!("avx512f")
+            && is_x86_feature_detected!("avx512vl")
+            && is_x86_feature_detected!("avx512dq")
         {
-            let avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
-            if (cap.is_empty() || cap == "avx512")
-                && avx2
-                && is_x86_feature_detected!("popcnt")
-                && is_x86_feature_detected!("avx512f")
-                && is_x86_feature_detected!("avx512vl")
-                && is_x86_feature_detected!("avx512dq")
-            {
-                return Isa::Avx512;
-            }
-            if cap != "portable" && avx2 {
-                return Isa::Avx2;
-            }
+            return Isa::Avx512;
         }
-        let _ = cap;
-        Isa::Portable
-    })
+        if cap != "portable" && avx2 {
+            return Isa::Avx2;
+        }
+    }
+    let _ = cap;
+    Isa::Portable
 }
 
 #[cfg(test)]
@@ -59,6 +89,18 @@ pub(crate) fn avx512() -> bool {
         return false;
     }
     isa() == Isa::Avx512
+}
+
+/// Proof that the AVX-512 paths may run: made only where [`avx512`] holds, so that a
+/// loop can check once and hand the proof to the loads it makes (`load_records`).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Avx512(());
+
+impl Avx512 {
+    #[inline]
+    pub(crate) fn get() -> Option<Avx512> {
+        avx512().then_some(Avx512(()))
+    }
 }
 
 /// Every instruction set this CPU can run, for tests that compare the paths.

@@ -38,6 +38,83 @@ impl Lanes for f64 {
     }
 }
 
+/// Eight lanes that load from and store to an array: [`F8`] in AVX-512 code, [`L8`]
+/// elsewhere, so that lane-generic code is written once for both builds of a
+/// [`super::dispatch!`] function.
+pub(crate) trait Lanes8: Lanes {
+    fn from_array(x: Lane8) -> Self;
+    fn to_array(self) -> Lane8;
+}
+
+/// `BATCH` lanes as a plain array, one lane at a time (which the compiler vectorises for
+/// the baseline as it can).
+#[derive(Clone, Copy)]
+pub(crate) struct L8(pub(crate) Lane8);
+
+macro_rules! l8_op {
+    ($tr:ident, $f:ident, $op:tt) => {
+        impl std::ops::$tr for L8 {
+            type Output = Self;
+            #[inline(always)]
+            fn $f(self, o: Self) -> Self {
+                L8(std::array::from_fn(|l| self.0[l] $op o.0[l]))
+            }
+        }
+    };
+}
+l8_op!(Add, add, +);
+l8_op!(Sub, sub, -);
+l8_op!(Mul, mul, *);
+
+impl std::ops::Neg for L8 {
+    type Output = Self;
+    #[inline(always)]
+    fn neg(self) -> Self {
+        L8(self.0.map(|x| -x))
+    }
+}
+
+impl Lanes for L8 {
+    #[inline(always)]
+    fn splat(x: f64) -> Self {
+        L8([x; BATCH])
+    }
+    #[inline(always)]
+    fn fma(a: Self, b: Self, c: Self) -> Self {
+        L8(std::array::from_fn(|l| a.0[l].mul_add(b.0[l], c.0[l])))
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        L8(self.0.map(f64::sqrt))
+    }
+    #[inline(always)]
+    fn recip(self) -> Self {
+        L8(self.0.map(|x| 1.0 / x))
+    }
+}
+
+impl Lanes8 for L8 {
+    #[inline(always)]
+    fn from_array(x: Lane8) -> Self {
+        L8(x)
+    }
+    #[inline(always)]
+    fn to_array(self) -> Lane8 {
+        self.0
+    }
+}
+
+impl Lanes8 for F8 {
+    #[inline(always)]
+    fn from_array(x: Lane8) -> Self {
+        F8(x)
+    }
+    #[inline(always)]
+    fn to_array(self) -> Lane8 {
+        self.0
+    }
+}
+
 /// `BATCH` lanes, whose arithmetic is written as AVX-512 intrinsics: built only inside
 /// AVX-512 code of [`super::dispatch!`], whose callers checked the CPU. (As plain
 /// `[f64; 8]` maps, LLVM's SLP vectoriser took ~190 s of the crate's release build to find
@@ -127,29 +204,29 @@ mod f8_avx512 {
     }
 }
 
-/// Off x86-64 (no AVX-512 build, so never run but type-checked): the lanes one by one.
+/// Off x86-64 (no AVX-512 build, so never run but type-checked): [`L8`]'s arithmetic.
 #[cfg(not(target_arch = "x86_64"))]
 mod f8_portable {
-    use super::{Lanes, F8};
+    use super::{Lanes, F8, L8};
 
     macro_rules! lane_op {
-        ($tr:ident, $f:ident, $op:tt) => {
+        ($tr:ident, $f:ident) => {
             impl std::ops::$tr for F8 {
                 type Output = Self;
                 fn $f(self, o: Self) -> Self {
-                    F8(std::array::from_fn(|l| self.0[l] $op o.0[l]))
+                    F8(std::ops::$tr::$f(L8(self.0), L8(o.0)).0)
                 }
             }
         };
     }
-    lane_op!(Add, add, +);
-    lane_op!(Sub, sub, -);
-    lane_op!(Mul, mul, *);
+    lane_op!(Add, add);
+    lane_op!(Sub, sub);
+    lane_op!(Mul, mul);
 
     impl std::ops::Neg for F8 {
         type Output = Self;
         fn neg(self) -> Self {
-            F8(self.0.map(|x| -x))
+            F8((-L8(self.0)).0)
         }
     }
 
@@ -158,13 +235,13 @@ mod f8_portable {
             F8([x; 8])
         }
         fn fma(a: Self, b: Self, c: Self) -> Self {
-            F8(std::array::from_fn(|l| a.0[l].mul_add(b.0[l], c.0[l])))
+            F8(L8::fma(L8(a.0), L8(b.0), L8(c.0)).0)
         }
         fn sqrt(self) -> Self {
-            F8(self.0.map(f64::sqrt))
+            F8(L8(self.0).sqrt().0)
         }
         fn recip(self) -> Self {
-            F8(self.0.map(|x| 1.0 / x))
+            F8(L8(self.0).recip().0)
         }
     }
 }

@@ -1,7 +1,7 @@
 //! The vector layer shared by the tree, hydro and gravity: which instruction set this CPU
 //! runs ([`isa`], [`avx512`], detected once), the [`dispatch!`] macro that compiles a
-//! function body twice (baseline and AVX-512) and picks one at run time, the lane type of
-//! the batched FMM kernels ([`Lanes`], [`F8`]) and the 8x8 register transposes and record
+//! function body twice (baseline and AVX-512) and picks one at run time, the lane types of
+//! lane-generic code ([`Lanes`], [`F8`] for AVX-512, [`L8`] portable) and the 8x8 register transposes and record
 //! loads that move data between rows and lanes.
 //!
 //! Nothing here knows any physics: the kernels that use it live with the physics they
@@ -20,9 +20,9 @@ mod transpose;
 
 #[cfg(test)]
 pub(crate) use detect::{available_isas, set_portable};
-pub(crate) use detect::{avx512, isa, Isa};
+pub(crate) use detect::{avx512, isa, Avx512, Isa};
 pub(crate) use dispatch::dispatch;
-pub(crate) use lanes::{Lane8, Lanes, BATCH, F8};
+pub(crate) use lanes::{Lane8, Lanes, Lanes8, BATCH, F8, L8};
 #[cfg(target_arch = "x86_64")]
 pub(crate) use transpose::transpose8;
 pub(crate) use transpose::{

@@ -3,7 +3,7 @@
 //! passes' 64-byte particle records ([`load_records`], [`load_pairs`]). Every path moves
 //! the same values (and adds them in the same order) as the scalar loops.
 
-use super::{avx512, Isa, Lane8, BATCH};
+use super::{Avx512, Isa, Lane8, BATCH};
 
 /// Eight f64 fields of a particle in one 64-byte record (one cache line), so that a block
 /// of 8 particles is loaded by 8 vector loads and an 8x8 register transpose
@@ -13,16 +13,21 @@ use super::{avx512, Isa, Lane8, BATCH};
 pub(crate) struct Record(pub(crate) [f64; 8]);
 
 /// The records `rec[idx[l]]` of 8 particles, by field: `out[f][l] = rec[idx[l]].0[f]`.
-/// With `WIDE` (passed by the AVX-512 build of a [`super::dispatch!`] function, into which
-/// it inlines), eight 64-byte loads and an 8x8 register transpose.
+/// With `wide` (got once per loop in the AVX-512 build of a [`super::dispatch!`] function,
+/// into which this inlines), eight 64-byte loads and an 8x8 register transpose.
 #[inline(always)]
-pub(crate) fn load_records<const WIDE: bool>(rec: &[Record], idx: &[usize; 8]) -> [[f64; 8]; 8] {
+pub(crate) fn load_records(
+    rec: &[Record],
+    idx: &[usize; 8],
+    wide: Option<Avx512>,
+) -> [[f64; 8]; 8] {
     assert!(idx.iter().all(|&i| i < rec.len()));
     #[cfg(target_arch = "x86_64")]
-    if WIDE && avx512() {
-        // SAFETY: the indices are in bounds (asserted); the CPU has AVX-512 (checked).
+    if wide.is_some() {
+        // SAFETY: the indices are in bounds (asserted); the CPU has AVX-512 (`wide`).
         return unsafe { records_avx512(rec, idx) };
     }
+    let _ = wide;
     let mut out = [[0.0; 8]; 8];
     for (l, &i) in idx.iter().enumerate() {
         for (f, o) in out.iter_mut().enumerate() {
@@ -63,13 +68,14 @@ unsafe fn records_avx512(rec: &[Record], idx: &[usize; 8]) -> [[f64; 8]; 8] {
 
 /// As [`load_records`] for two-field records: `out[f][l] = v[idx[l]][f]`.
 #[inline(always)]
-pub(crate) fn load_pairs<const WIDE: bool>(v: &[[f64; 2]], idx: &[usize; 8]) -> [[f64; 8]; 2] {
+pub(crate) fn load_pairs(v: &[[f64; 2]], idx: &[usize; 8], wide: Option<Avx512>) -> [[f64; 8]; 2] {
     assert!(idx.iter().all(|&i| i < v.len()));
     #[cfg(target_arch = "x86_64")]
-    if WIDE && avx512() {
+    if wide.is_some() {
         // SAFETY: as in load_records.
         return unsafe { pairs_avx512(v, idx) };
     }
+    let _ = wide;
     let mut out = [[0.0; 8]; 2];
     for (l, &i) in idx.iter().enumerate() {
         out[0][l] = v[i][0];
@@ -346,15 +352,15 @@ mod tests {
             .collect();
         let pairs: Vec<[f64; 2]> = (0..20).map(|i| [i as f64, -(i as f64)]).collect();
         let idx = [19, 0, 3, 3, 7, 12, 0, 5];
-        let r = load_records::<true>(&rec, &idx);
-        let q = load_pairs::<true>(&pairs, &idx);
+        let r = load_records(&rec, &idx, Avx512::get());
+        let q = load_pairs(&pairs, &idx, Avx512::get());
         for (l, &i) in idx.iter().enumerate() {
             for f in 0..8 {
                 assert_eq!(r[f][l], rec[i].0[f]);
             }
             assert_eq!([q[0][l], q[1][l]], pairs[i]);
         }
-        assert_eq!(r, load_records::<false>(&rec, &idx));
-        assert_eq!(q, load_pairs::<false>(&pairs, &idx));
+        assert_eq!(r, load_records(&rec, &idx, None));
+        assert_eq!(q, load_pairs(&pairs, &idx, None));
     }
 }

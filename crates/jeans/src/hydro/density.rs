@@ -5,7 +5,7 @@
 //! eq. 29; Springel & Hernquist 2002) and the velocity divergence and curl at the new h.
 
 use super::simd::{filter_near, gather_near, select_within};
-use crate::arch::{dispatch, load_records, Record};
+use crate::arch::{dispatch, load_records, Avx512, Lanes8, Record, F8, L8};
 use crate::boundary::Boundary;
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::ranges_within;
@@ -446,12 +446,13 @@ impl List {
                 sel.resize(np, 0);
             }
             sel[k..np].fill(0);
+            let wide = if WIDE { Avx512::get() } else { None };
             for b0 in (0..np).step_by(LANES) {
                 let blk = b0..b0 + LANES;
                 let s8: &[u32; LANES] = sel[blk.clone()].try_into().unwrap();
                 // sel indexes the group (the load asserts it).
                 let idx = s8.map(|j| j as usize);
-                let g = load_records::<WIDE>(rec, &idx);
+                let g = load_records(rec, &idx, wide);
                 let mut o = [[0.0; LANES]; 7];
                 for l in 0..LANES {
                     o[0][l] = g[REC_M][l];
@@ -809,7 +810,12 @@ fn rho_sums<K: Kernel, const WIDE: bool>(
     let hinv = 1.0 / (SUPPORT * h);
     list.kernel::<K>(hinv);
     let n = list.r.len();
-    let (sw, sd) = rho_lanes(&list.m[..n], &list.f[..n], &list.qdf[..n]);
+    let (m, f, qdf) = (&list.m[..n], &list.f[..n], &list.qdf[..n]);
+    let (sw, sd) = if WIDE {
+        rho_lanes::<F8>(m, f, qdf)
+    } else {
+        rho_lanes::<L8>(m, f, qdf)
+    };
     let f0 = self_w * m_a * K::f(0.0);
     let sum_w = f0 + lane_sum(sw);
     let sum_d = 3.0 * f0 + lane_sum(sd);
@@ -830,14 +836,13 @@ fn velocity_sums<K: Kernel, const WIDE: bool>(h: f64, list: &mut List) -> (u32, 
     }
     let [dx, dy, dz] = &list.d;
     let [vx, vy, vz] = &list.v;
-    let (n, div, curl) = velocity_lanes(
-        &list.r,
-        &list.m,
-        &list.qdf,
-        [dx, dy, dz],
-        [vx, vy, vz],
-        rmax,
-    );
+    let (r, m, dfq) = (&list.r[..], &list.m[..], &list.qdf[..]);
+    let (d, v) = ([&dx[..], dy, dz], [&vx[..], vy, vz]);
+    let (n, div, curl) = if WIDE {
+        velocity_lanes::<F8>(r, m, dfq, d, v, rmax)
+    } else {
+        velocity_lanes::<L8>(r, m, dfq, d, v, rmax)
+    };
     // grad_a W = (x_a - x_b) C/H^5 f'(q)/q.
     let h2 = hinv * hinv;
     let c = K::NORM * h2 * h2 * hinv;
@@ -850,28 +855,33 @@ fn velocity_sums<K: Kernel, const WIDE: bool>(h: f64, list: &mut List) -> (u32, 
 }
 
 /// The density sums' lanes over blocks of [`LANES`] list entries (`m.len()` a multiple of
-/// it): `sw[l] = sum m f` and `sd[l] = sum m (3 f + q f')` over the entries `l, l + 8, ...`
-/// (one vector per sum in the AVX-512 build of the solve).
+/// it): `sw[l] = sum m f` and `sd[l] = sum m (3 f + q f')` over the entries `l, l + 8, ...`,
+/// in lanes `V` ([`F8`] in the AVX-512 build of the solve: one vector per sum).
 #[inline(always)]
-fn rho_lanes(m: &[f64], f: &[f64], qdf: &[f64]) -> ([f64; LANES], [f64; LANES]) {
+fn rho_lanes<V: Lanes8>(m: &[f64], f: &[f64], qdf: &[f64]) -> ([f64; LANES], [f64; LANES]) {
     let n = m.len();
     assert!(n.is_multiple_of(LANES) && f.len() >= n && qdf.len() >= n);
-    let (mut sw, mut sd) = ([0.0; LANES], [0.0; LANES]);
-    for i in (0..n).step_by(LANES) {
-        for l in 0..LANES {
-            let k = i + l;
-            sw[l] += m[k] * f[k];
-            sd[l] += m[k] * (3.0 * f[k] + qdf[k]);
-        }
+    let nb = n / LANES;
+    let (m, f, qdf) = (blocks(m, nb), blocks(f, nb), blocks(qdf, nb));
+    let three = V::splat(3.0);
+    let (mut sw, mut sd) = (V::splat(0.0), V::splat(0.0));
+    for c in 0..nb {
+        let (m, f, g) = (
+            V::from_array(m[c]),
+            V::from_array(f[c]),
+            V::from_array(qdf[c]),
+        );
+        sw = sw + m * f;
+        sd = sd + m * (three * f + g);
     }
-    (sw, sd)
+    (sw.to_array(), sd.to_array())
 }
 
 /// The velocity sums' lanes over blocks of [`LANES`] list entries (`r.len()` a multiple of
 /// it), with `g = m f'(q)/q` and `dv . d`, `dv x d` per entry: `n[l]` entries with
-/// `r < rmax`, `div[l] = sum g (v . d)`, `curl[k][l] = sum g (v x d)_k`.
+/// `r < rmax`, `div[l] = sum g (v . d)`, `curl[k][l] = sum g (v x d)_k`, in lanes `V`.
 #[inline(always)]
-fn velocity_lanes(
+fn velocity_lanes<V: Lanes8>(
     r: &[f64],
     m: &[f64],
     dfq: &[f64],
@@ -882,20 +892,29 @@ fn velocity_lanes(
     let n = r.len();
     assert!(n.is_multiple_of(LANES) && m.len() >= n && dfq.len() >= n);
     assert!(d.iter().chain(&v).all(|c| c.len() >= n));
+    let nb = n / LANES;
+    let (r, m, dfq) = (blocks(r, nb), blocks(m, nb), blocks(dfq, nb));
+    let (d, v) = (d.map(|s| blocks(s, nb)), v.map(|s| blocks(s, nb)));
     let mut cnt = [0u32; LANES];
-    let mut div = [0.0; LANES];
-    let mut curl = [[0.0; LANES]; 3];
-    let ([dx, dy, dz], [vx, vy, vz]) = (d, v);
-    for i in (0..n).step_by(LANES) {
+    let mut div = V::splat(0.0);
+    let mut curl = [V::splat(0.0); 3];
+    for c in 0..nb {
         for l in 0..LANES {
-            let k = i + l;
-            cnt[l] += (r[k] < rmax) as u32;
-            let g = m[k] * dfq[k];
-            div[l] += g * (vx[k] * dx[k] + vy[k] * dy[k] + vz[k] * dz[k]);
-            curl[0][l] += g * (vy[k] * dz[k] - vz[k] * dy[k]);
-            curl[1][l] += g * (vz[k] * dx[k] - vx[k] * dz[k]);
-            curl[2][l] += g * (vx[k] * dy[k] - vy[k] * dx[k]);
+            cnt[l] += (r[c][l] < rmax) as u32;
         }
+        let g = V::from_array(m[c]) * V::from_array(dfq[c]);
+        let ld = |s: &[[f64; LANES]]| V::from_array(s[c]);
+        let ([dx, dy, dz], [vx, vy, vz]) = (d.map(ld), v.map(ld));
+        div = div + g * (vx * dx + vy * dy + vz * dz);
+        curl[0] = curl[0] + g * (vy * dz - vz * dy);
+        curl[1] = curl[1] + g * (vz * dx - vx * dz);
+        curl[2] = curl[2] + g * (vx * dy - vy * dx);
     }
-    (cnt, div, curl)
+    (cnt, div.to_array(), curl.map(V::to_array))
+}
+
+/// The first `nb` whole blocks of [`LANES`] entries of `s`.
+#[inline(always)]
+fn blocks(s: &[f64], nb: usize) -> &[[f64; LANES]] {
+    &s.as_chunks::<LANES>().0[..nb]
 }

@@ -9,7 +9,7 @@
 use super::eos::EquationOfState;
 use super::simd::{hits, Found};
 use super::viscosity::{balsara, ViscosityParams};
-use crate::arch::{dispatch, load_pairs, load_records, Record};
+use crate::arch::{dispatch, load_pairs, load_records, Avx512, Record};
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::{image_shift, nodes_within};
 use crate::tree::{ActiveSet, PairVisitor, Tree};
@@ -365,6 +365,7 @@ impl<K: Kernel> HydroPairs<'_, K> {
             return;
         }
         let beta = if VISC { vp.beta } else { 3.0 };
+        let wide = if WIDE { Avx512::get() } else { None };
         // Whole 8-pair blocks up to the last pair: the entries past `n` hold stale (finite
         // or not) pairs whose results are never applied. Each block loads both sides'
         // fields into local arrays, computes into local arrays and then stores them, so
@@ -377,13 +378,13 @@ impl<K: Kernel> HydroPairs<'_, K> {
             let ja: &[u32; 8] = bt.j[blk.clone()].try_into().unwrap();
             let (ia, ja) = (ia.map(|i| i as usize), ja.map(|j| j as usize));
             let (fa, fb) = (
-                load_records::<WIDE>(&g.rec, &ia),
-                load_records::<WIDE>(&g.rec, &ja),
+                load_records(&g.rec, &ia, wide),
+                load_records(&g.rec, &ja, wide),
             );
             let (va, vb) = if VISC {
                 (
-                    load_pairs::<WIDE>(&g.rho_fswitch, &ia),
-                    load_pairs::<WIDE>(&g.rho_fswitch, &ja),
+                    load_pairs(&g.rho_fswitch, &ia, wide),
+                    load_pairs(&g.rho_fswitch, &ja, wide),
                 )
             } else {
                 ([[0.0; 8]; 2], [[0.0; 8]; 2])
@@ -503,11 +504,10 @@ impl<K: Kernel> HydroPairs<'_, K> {
     ) {
         let [x, y, z] = &self.x;
         if min_image.is_none() {
-            let [d0, d1, d2] = &mut bt.d;
             let found = Found {
                 i: &mut bt.i,
                 j: &mut bt.j,
-                d: [d0, d1, d2],
+                d: &mut bt.d,
                 r2: &mut bt.r2,
                 n: &mut bt.n,
             };

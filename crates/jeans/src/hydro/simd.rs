@@ -359,13 +359,13 @@ fn select_avx512(
 /// appends them. `out` needs room for `js.len()` rounded up to a multiple of 8. Returns
 /// false, doing nothing, off the AVX-512 path.
 #[inline(always)]
-pub(super) fn hits(
+pub(super) fn hits<const N: usize>(
     i: usize,
     xi: [f64; 3],
     x: [&[f64]; 3],
     s2: &[f64],
     js: std::ops::Range<usize>,
-    out: Found,
+    out: Found<N>,
 ) -> bool {
     #[cfg(target_arch = "x86_64")]
     if avx512() {
@@ -377,13 +377,13 @@ pub(super) fn hits(
     false
 }
 
-/// The pairs found so far, appended to from entry `n` on: the particles `i`, `j`, the
-/// separation `d = x_i - x_j` by coordinate and `r^2`.
-pub(super) struct Found<'a> {
-    pub i: &'a mut [u32],
-    pub j: &'a mut [u32],
-    pub d: [&'a mut [f64]; 3],
-    pub r2: &'a mut [f64],
+/// Where [`hits`] appends the pairs that pass, from entry `*n` on (which it advances): the
+/// particles (tree order), `d = x_i - x_j` by coordinate and `r^2`.
+pub(super) struct Found<'a, const N: usize> {
+    pub i: &'a mut [u32; N],
+    pub j: &'a mut [u32; N],
+    pub d: &'a mut [[f64; N]; 3],
+    pub r2: &'a mut [f64; N],
     pub n: &'a mut usize,
 }
 
@@ -391,27 +391,19 @@ pub(super) struct Found<'a> {
 /// compressed to the front and stored eight wide at the write position.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl")]
-fn hits_avx512(
+#[inline]
+fn hits_avx512<const N: usize>(
     i: usize,
     xi: [f64; 3],
     x: [&[f64]; 3],
     s2: &[f64],
     js: std::ops::Range<usize>,
-    out: Found,
+    bt: Found<N>,
 ) {
     use std::arch::x86_64::*;
     let [x, y, z] = x;
-    let Found {
-        i: oi,
-        j: oj,
-        d: [od0, od1, od2],
-        r2: or2,
-        n: on,
-    } = out;
     assert!(js.end <= x.len().min(y.len()).min(z.len()).min(s2.len()));
-    let room = oi.len().min(oj.len()).min(od0.len()).min(od1.len());
-    let room = room.min(od2.len()).min(or2.len());
-    assert!(*on + js.len().div_ceil(8) * 8 <= room);
+    assert!(*bt.n + js.len().div_ceil(8) * 8 <= N);
     let (xv, yv, zv) = (
         _mm512_set1_pd(xi[0]),
         _mm512_set1_pd(xi[1]),
@@ -420,13 +412,13 @@ fn hits_avx512(
     let s2iv = _mm512_set1_pd(s2[i]);
     let iv = _mm256_set1_epi32(i as i32);
     let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-    let mut n = *on;
+    let mut n = *bt.n;
     let mut j = js.start;
     while j < js.end {
         let left = js.end - j;
         let valid: __mmask8 = if left >= 8 { 0xff } else { (1u8 << left) - 1 };
         // SAFETY: j < js.end <= every input's length, and the masked-off lanes past it are
-        // not read; n + 8 <= room by the assertion (n grows by at most 8 per pass).
+        // not read; n + 8 <= N by the assertion (n grows by at most 8 per pass).
         unsafe {
             let d0 = _mm512_sub_pd(xv, _mm512_maskz_loadu_pd(valid, x.as_ptr().add(j)));
             let d1 = _mm512_sub_pd(yv, _mm512_maskz_loadu_pd(valid, y.as_ptr().add(j)));
@@ -442,20 +434,20 @@ fn hits_avx512(
             let lim = _mm512_mask_blend_pd(gt, s2iv, s2j);
             let m = _mm512_mask_cmp_pd_mask::<_CMP_LT_OQ>(valid, r2, lim);
             let jv = _mm256_add_epi32(_mm256_set1_epi32(j as i32), lane);
-            _mm256_storeu_si256(oi.as_mut_ptr().add(n) as *mut __m256i, iv);
+            _mm256_storeu_si256(bt.i.as_mut_ptr().add(n) as *mut __m256i, iv);
             _mm256_storeu_si256(
-                oj.as_mut_ptr().add(n) as *mut __m256i,
+                bt.j.as_mut_ptr().add(n) as *mut __m256i,
                 _mm256_maskz_compress_epi32(m, jv),
             );
-            _mm512_storeu_pd(od0.as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d0));
-            _mm512_storeu_pd(od1.as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d1));
-            _mm512_storeu_pd(od2.as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d2));
-            _mm512_storeu_pd(or2.as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, r2));
+            _mm512_storeu_pd(bt.d[0].as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d0));
+            _mm512_storeu_pd(bt.d[1].as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d1));
+            _mm512_storeu_pd(bt.d[2].as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, d2));
+            _mm512_storeu_pd(bt.r2.as_mut_ptr().add(n), _mm512_maskz_compress_pd(m, r2));
             n += m.count_ones() as usize;
         }
         j += 8;
     }
-    *on = n;
+    *bt.n = n;
 }
 
 #[cfg(test)]
