@@ -17,7 +17,7 @@ pub(crate) enum Isa {
 /// `JEANS_ISA=portable|avx2|avx512` caps it (to compare the paths in one build).
 #[inline]
 pub(crate) fn isa() -> Isa {
-    // A plain load on the hot paths (the vector loads check it per call); threads that
+    // A plain load on the hot paths (the vector kernels check it per call); threads that
     // race to detect store the same value.
     match ISA.load(Ordering::Relaxed) {
         AVX512 => Isa::Avx512,
@@ -71,13 +71,13 @@ fn best_isa() -> Isa {
 #[cfg(test)]
 thread_local! {
     /// Set by the tests to run this thread's [`avx512`] paths portably.
-    static PORTABLE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    static FORCE_PORTABLE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
 /// Puts this thread's [`avx512`] paths on the portable code (`true`) or back.
 #[cfg(test)]
 pub(crate) fn set_portable(on: bool) {
-    PORTABLE.with(|p| p.set(on));
+    FORCE_PORTABLE.with(|p| p.set(on));
 }
 
 /// Whether the AVX-512 paths of [`super::dispatch!`] run: `isa() == Isa::Avx512`, unless
@@ -85,7 +85,7 @@ pub(crate) fn set_portable(on: bool) {
 #[inline]
 pub(crate) fn avx512() -> bool {
     #[cfg(test)]
-    if PORTABLE.with(|p| p.get()) {
+    if FORCE_PORTABLE.with(|p| p.get()) {
         return false;
     }
     isa() == Isa::Avx512

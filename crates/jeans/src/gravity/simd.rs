@@ -1,4 +1,4 @@
-//! The FMM's vector kernels, the instruction set chosen once at run time ([`isa`]):
+//! The FMM's vector kernels, the instruction set chosen once at run time ([`crate::arch::isa`]):
 //! - the Newtonian leaf-pair kernel: AVX-512 (8 lanes, `1/sqrt` from `vrsqrt14pd` refined by
 //!   two Newton steps), AVX2 + FMA (4 lanes, the f32 `rsqrtps` refined by three), else
 //!   portable code the compiler vectorises for the baseline; on AVX-512 two source
@@ -19,7 +19,7 @@
 #![allow(unsafe_code)]
 
 #[cfg(test)]
-use crate::arch::{available_isas, isa};
+use crate::arch::available_isas;
 use crate::arch::{dispatch, Isa, Lane8, Lanes, F8};
 
 /// Target-side buffers of one leaf, padded to a multiple of [`PAD`] (or of [`pad_for`] the
