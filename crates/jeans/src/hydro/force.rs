@@ -226,9 +226,9 @@ struct PairForce {
 ///   in each pair and central.
 /// - Energy (Price 2012 eq. 44): `du_a/dt = P_a/(Omega_a rho_a^2) sum_b m_b v_ab .
 ///   grad_a W_ab(h_a)`; the pair's two sums here.
-/// - Signal velocity (Monaghan 1997 eq. 4.7): `v_sig = c_a + c_b - beta w_ab`, with
-///   `w_ab = v_ab . d / r` for approaching pairs, else 0.
-/// - Viscosity (Monaghan 1997 eq. 4.8): `Pi_ab = -(alpha_ab/2) v_sig w_ab / rho_ab`,
+/// - Signal velocity and viscosity (Monaghan 1997 eqs. 4.7–4.8, [`super::viscosity`]):
+///   `v_sig = c_a + c_b - beta w_ab`, with `w_ab = v_ab . d / r` for approaching pairs,
+///   else 0, and `Pi_ab = -(alpha_ab/2) v_sig w_ab / rho_ab`,
 ///   `rho_ab = (rho_a + rho_b)/2`, `alpha_ab = alpha (f_a + f_b)/2` with the switch factors
 ///   `f` (Balsara 1995; Cullen & Dehnen 2010); it adds `S_v = Pi_ab (F_ab(h_a) +
 ///   F_ab(h_b))/2` to `S` and heats both particles equally,
