@@ -4,7 +4,8 @@
 //! fallback, then the grad-h term `Omega_a = 1 + h_a/(3 rho_a) d rho_a/d h_a` (Price 2012
 //! eq. 29; Springel & Hernquist 2002) and the velocity divergence and curl at the new h.
 
-use super::simd::{filter_near, gather_near, load_records, select_within, Record};
+use super::simd::{filter_near, gather_near, select_within};
+use crate::arch::{dispatch, load_records, Avx512, Lanes8, Record, F8, L8};
 use crate::boundary::Boundary;
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::ranges_within;
@@ -73,7 +74,7 @@ pub fn self_contribution_correction(kernel_name: &str, n_h: f64) -> f64 {
 }
 
 #[derive(Clone, Copy, Debug, Default)]
-pub(super) struct Solved {
+struct Solved {
     h: f64,
     rho: f64,
     omega: f64,
@@ -135,9 +136,7 @@ pub fn compute_density_active<K: Kernel>(
             &mut solved,
             &Scratch::default,
             &|scratch: &mut Scratch, outer, out: &mut [Solved]| {
-                super::simd::solve_group_dispatch::<K>(
-                    tree, p, outer, params, eps, active, scratch, out,
-                )
+                solve_group_dispatch::<K>(tree, p, outer, params, eps, active, scratch, out)
             },
         );
     }
@@ -210,7 +209,7 @@ fn outer_group_size() -> usize {
 
 /// Per-task buffers of the h-rho solve, reused from group to group (no allocation per group).
 #[derive(Default)]
-pub(super) struct Scratch {
+struct Scratch {
     ranges: Vec<Range<usize>>,
     /// The candidates of the block of groups (see [`OUTER_GROUP_SIZE`]).
     outer: Group,
@@ -447,12 +446,13 @@ impl List {
                 sel.resize(np, 0);
             }
             sel[k..np].fill(0);
+            let wide = if WIDE { Avx512::get() } else { None };
             for b0 in (0..np).step_by(LANES) {
                 let blk = b0..b0 + LANES;
                 let s8: &[u32; LANES] = sel[blk.clone()].try_into().unwrap();
                 // sel indexes the group (the load asserts it).
                 let idx = s8.map(|j| j as usize);
-                let g = load_records::<WIDE>(rec, &idx);
+                let g = load_records(rec, &idx, wide);
                 let mut o = [[0.0; LANES]; 7];
                 for l in 0..LANES {
                     o[0][l] = g[REC_M][l];
@@ -503,12 +503,27 @@ impl List {
     }
 }
 
+dispatch! {
+    /// [`solve_group`] on the best instruction set.
+    fn solve_group_dispatch[K: Kernel](
+        tree: &Tree,
+        p: &Particles,
+        outer: usize,
+        params: &DensityParams,
+        eps: f64,
+        active: Option<&ActiveSet>,
+        scratch: &mut Scratch,
+        out: &mut [Solved],
+    ) => |WIDE| {
+        solve_group::<K, WIDE>(tree, p, outer, params, eps, active, scratch, out)
+    }
+}
+
 /// The h-rho solve of the particles of node `outer`: one tree walk and gather for the whole
 /// node (see [`OUTER_GROUP_SIZE`]), then its groups of up to [`GROUP_SIZE`], each filtered
-/// from that gather; inlined into the instruction-set variants of
-/// [`super::simd::solve_group_dispatch`].
+/// from that gather; inlined into the two builds of [`solve_group_dispatch`].
 #[inline(always)]
-pub(super) fn solve_group<K: Kernel, const WIDE: bool>(
+fn solve_group<K: Kernel, const WIDE: bool>(
     tree: &Tree,
     p: &Particles,
     outer: usize,
@@ -795,7 +810,12 @@ fn rho_sums<K: Kernel, const WIDE: bool>(
     let hinv = 1.0 / (SUPPORT * h);
     list.kernel::<K>(hinv);
     let n = list.r.len();
-    let (sw, sd) = super::simd::rho_lanes::<WIDE>(&list.m[..n], &list.f[..n], &list.qdf[..n]);
+    let (m, f, qdf) = (&list.m[..n], &list.f[..n], &list.qdf[..n]);
+    let (sw, sd) = if WIDE {
+        rho_lanes::<F8>(m, f, qdf)
+    } else {
+        rho_lanes::<L8>(m, f, qdf)
+    };
     let f0 = self_w * m_a * K::f(0.0);
     let sum_w = f0 + lane_sum(sw);
     let sum_d = 3.0 * f0 + lane_sum(sd);
@@ -816,14 +836,13 @@ fn velocity_sums<K: Kernel, const WIDE: bool>(h: f64, list: &mut List) -> (u32, 
     }
     let [dx, dy, dz] = &list.d;
     let [vx, vy, vz] = &list.v;
-    let (n, div, curl) = super::simd::velocity_lanes::<WIDE>(
-        &list.r,
-        &list.m,
-        &list.qdf,
-        [dx, dy, dz],
-        [vx, vy, vz],
-        rmax,
-    );
+    let (r, m, dfq) = (&list.r[..], &list.m[..], &list.qdf[..]);
+    let (d, v) = ([&dx[..], dy, dz], [&vx[..], vy, vz]);
+    let (n, div, curl) = if WIDE {
+        velocity_lanes::<F8>(r, m, dfq, d, v, rmax)
+    } else {
+        velocity_lanes::<L8>(r, m, dfq, d, v, rmax)
+    };
     // grad_a W = (x_a - x_b) C/H^5 f'(q)/q.
     let h2 = hinv * hinv;
     let c = K::NORM * h2 * h2 * hinv;
@@ -833,4 +852,69 @@ fn velocity_sums<K: Kernel, const WIDE: bool>(h: f64, list: &mut List) -> (u32, 
         sum(div),
         [sum(curl[0]), sum(curl[1]), sum(curl[2])],
     )
+}
+
+/// The density sums' lanes over blocks of [`LANES`] list entries (`m.len()` a multiple of
+/// it): `sw[l] = sum m f` and `sd[l] = sum m (3 f + q f')` over the entries `l, l + 8, ...`,
+/// in lanes `V` ([`F8`] in the AVX-512 build of the solve: one vector per sum).
+#[inline(always)]
+fn rho_lanes<V: Lanes8>(m: &[f64], f: &[f64], qdf: &[f64]) -> ([f64; LANES], [f64; LANES]) {
+    let n = m.len();
+    assert!(n.is_multiple_of(LANES) && f.len() >= n && qdf.len() >= n);
+    let nb = n / LANES;
+    let (m, f, qdf) = (blocks(m, nb), blocks(f, nb), blocks(qdf, nb));
+    let three = V::splat(3.0);
+    let (mut sw, mut sd) = (V::splat(0.0), V::splat(0.0));
+    for c in 0..nb {
+        let (m, f, g) = (
+            V::from_array(m[c]),
+            V::from_array(f[c]),
+            V::from_array(qdf[c]),
+        );
+        sw = sw + m * f;
+        sd = sd + m * (three * f + g);
+    }
+    (sw.to_array(), sd.to_array())
+}
+
+/// The velocity sums' lanes over blocks of [`LANES`] list entries (`r.len()` a multiple of
+/// it), with `g = m f'(q)/q` and `dv . d`, `dv x d` per entry: `n[l]` entries with
+/// `r < rmax`, `div[l] = sum g (v . d)`, `curl[k][l] = sum g (v x d)_k`, in lanes `V`.
+#[inline(always)]
+fn velocity_lanes<V: Lanes8>(
+    r: &[f64],
+    m: &[f64],
+    dfq: &[f64],
+    d: [&[f64]; 3],
+    v: [&[f64]; 3],
+    rmax: f64,
+) -> ([u32; LANES], [f64; LANES], [[f64; LANES]; 3]) {
+    let n = r.len();
+    assert!(n.is_multiple_of(LANES) && m.len() >= n && dfq.len() >= n);
+    assert!(d.iter().chain(&v).all(|c| c.len() >= n));
+    let nb = n / LANES;
+    let (r, m, dfq) = (blocks(r, nb), blocks(m, nb), blocks(dfq, nb));
+    let (d, v) = (d.map(|s| blocks(s, nb)), v.map(|s| blocks(s, nb)));
+    let mut cnt = [0u32; LANES];
+    let mut div = V::splat(0.0);
+    let mut curl = [V::splat(0.0); 3];
+    for c in 0..nb {
+        for l in 0..LANES {
+            cnt[l] += (r[c][l] < rmax) as u32;
+        }
+        let g = V::from_array(m[c]) * V::from_array(dfq[c]);
+        let ld = |s: &[[f64; LANES]]| V::from_array(s[c]);
+        let ([dx, dy, dz], [vx, vy, vz]) = (d.map(ld), v.map(ld));
+        div = div + g * (vx * dx + vy * dy + vz * dz);
+        curl[0] = curl[0] + g * (vy * dz - vz * dy);
+        curl[1] = curl[1] + g * (vz * dx - vx * dz);
+        curl[2] = curl[2] + g * (vx * dy - vy * dx);
+    }
+    (cnt, div.to_array(), curl.map(V::to_array))
+}
+
+/// The first `nb` whole blocks of [`LANES`] entries of `s`.
+#[inline(always)]
+fn blocks(s: &[f64], nb: usize) -> &[[f64; LANES]] {
+    &s.as_chunks::<LANES>().0[..nb]
 }
