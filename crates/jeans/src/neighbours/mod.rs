@@ -492,25 +492,29 @@ fn brute_force(
 /// on the tree, best-first with pruning; O(k N log N) for bounded density contrast). Returns
 /// `f64::INFINITY` where fewer than k others exist.
 pub fn knn_distance(tree: &Tree, pos: &[[f64; 3]], k: usize) -> Vec<f64> {
+    if k == 0 {
+        return vec![0.0; pos.len()];
+    }
     (0..pos.len())
         .into_par_iter()
         .map_init(
-            || (Vec::with_capacity(k + 1), Vec::with_capacity(64)),
+            || (Vec::with_capacity(2 * k), Vec::with_capacity(64)),
             |(best, stack): &mut (Vec<f64>, Vec<(f64, u32)>), a| {
                 best.clear();
                 stack.clear();
                 let x = pos[a];
-                // `best` holds the k smallest squared distances found so far, sorted.
-                let bound = |best: &Vec<f64>| {
-                    if best.len() < k {
-                        f64::INFINITY
-                    } else {
-                        best[k - 1]
-                    }
+                // `best` collects squared distances below `bound`, unsorted; at 2k it is cut
+                // to its k smallest (a selection, O(k)), whose largest is the new bound. This
+                // keeps inserts O(1) amortised (a sorted insert moved up to k values).
+                let mut bound = f64::INFINITY;
+                let cut = |best: &mut Vec<f64>| {
+                    best.select_nth_unstable_by(k - 1, f64::total_cmp);
+                    best.truncate(k);
+                    best[..k].iter().copied().fold(f64::NEG_INFINITY, f64::max)
                 };
                 stack.push((0.0, 0));
                 while let Some((d2, i)) = stack.pop() {
-                    if d2 >= bound(best) {
+                    if d2 >= bound {
                         continue;
                     }
                     let n = &tree.nodes[i as usize];
@@ -521,10 +525,11 @@ pub fn knn_distance(tree: &Tree, pos: &[[f64; 3]], k: usize) -> Vec<f64> {
                             }
                             let d = tree.boundary.separation(x, pos[b]);
                             let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                            if r2 < bound(best) {
-                                let at = best.partition_point(|&v| v <= r2);
-                                best.insert(at, r2);
-                                best.truncate(k);
+                            if r2 < bound {
+                                best.push(r2);
+                                if best.len() == 2 * k {
+                                    bound = cut(best);
+                                }
                             }
                         }
                     } else {
@@ -545,7 +550,7 @@ pub fn knn_distance(tree: &Tree, pos: &[[f64; 3]], k: usize) -> Vec<f64> {
                 if best.len() < k {
                     f64::INFINITY
                 } else {
-                    best[k - 1].sqrt()
+                    cut(best).sqrt()
                 }
             },
         )
