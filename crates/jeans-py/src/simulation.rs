@@ -267,7 +267,7 @@ impl PySimulation {
         let dt_limit = target - self.sim.time;
         self.compute(py, |sim| sim.step(dt_limit)).map_err(|e| {
             PyRuntimeError::new_err(format!(
-                "the run stopped at t = {}, step {}: {e} (the simulation keeps its state before this step)",
+                "the run stopped at t = {}, step {}: {e} (a step refused before it moved keeps the state; one stopped by a non-finite value leaves it as that step made it: resume from a checkpoint)",
                 self.sim.time, self.sim.step
             ))
         })
@@ -316,12 +316,12 @@ impl PySimulation {
         let mut notes = Vec::new();
         let s = Self::make(py, params, threads, |params| {
             let config = setup::sph_config(params)?;
-            let state = setup::initial_conditions(params, &config, &base)?;
-            notes = state.notes.clone();
+            let mut state = setup::initial_conditions(params, &config, &base)?;
+            notes = std::mem::take(&mut state.notes);
             setup::start_simulation(params, config, state)
         })?;
+        let warnings = py.import("warnings")?;
         for note in notes {
-            let warnings = py.import("warnings")?;
             let msg = format!("initial conditions: {note}");
             // Informational: the file's layout, defaults taken; shown once per place.
             warnings.call_method1(
@@ -411,13 +411,6 @@ impl PySimulation {
             Some(d) => sink_arrays(py, d, &params, p.id.iter().max().map_or(0, |m| m + 1))?,
         };
         let boundary = crate::boundary_arg(r#box)?;
-        if let jeans::boundary::Boundary::Periodic(l) = boundary {
-            for x in p.pos.iter_mut() {
-                for k in 0..3 {
-                    x[k] = x[k].rem_euclid(l[k]);
-                }
-            }
-        }
         Self::make(py, params, threads, move |params| {
             let config = setup::sph_config(params)?;
             let state = InitialState {
