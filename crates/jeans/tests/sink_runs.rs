@@ -28,6 +28,20 @@ fn config(c_s: f64) -> SphConfig {
     )
 }
 
+/// Isolated self-gravitating isothermal gas (`c_s`) on the default method with `timestep`.
+fn isolated(p: Particles, c_s: f64, timestep: TimestepParams) -> Simulation {
+    Simulation::with_gravity(
+        p,
+        Particles::default(),
+        Boundary::Open,
+        config(c_s),
+        timestep,
+        0.0,
+        gravity(),
+    )
+    .unwrap()
+}
+
 fn on_threads<T: Send>(k: usize, f: impl FnOnce() -> T + Send) -> T {
     rayon::ThreadPoolBuilder::new()
         .num_threads(k)
@@ -72,19 +86,11 @@ fn eccentric_binary_keeps_its_orbit() {
         [0.0, -0.5 * v_rel, 0.0],
         m,
     ));
-    let mut sim = Simulation::with_gravity(
-        Particles::default(),
-        Particles::default(),
-        Boundary::Open,
-        config(1.0),
-        TimestepParams {
-            dt_max: 1.0,
-            ..TimestepParams::default()
-        },
-        0.0,
-        gravity(),
-    )
-    .unwrap();
+    let ts = TimestepParams {
+        dt_max: 1.0,
+        ..TimestepParams::default()
+    };
+    let mut sim = isolated(Particles::default(), 1.0, ts);
     sim.enable_sinks(sinks, SinkParams::new(1e10, 0.01))
         .unwrap();
     let b0 = sim.budget();
@@ -150,19 +156,11 @@ fn collapsing_sphere_with_bins(bins: u32) -> (jeans::diagnostics::Budget, Simula
     for (v, x) in p.vel.iter_mut().zip(&p.pos) {
         *v = [-0.3 * x[1], 0.3 * x[0], 0.0];
     }
-    let mut sim = Simulation::with_gravity(
-        p,
-        Particles::default(),
-        Boundary::Open,
-        config(c_s),
-        TimestepParams {
-            bins,
-            ..TimestepParams::default()
-        },
-        0.0,
-        gravity(),
-    )
-    .unwrap();
+    let ts = TimestepParams {
+        bins,
+        ..TimestepParams::default()
+    };
+    let mut sim = isolated(p, c_s, ts);
     let rho0 = 3.0 / (4.0 * std::f64::consts::PI);
     let params = SinkParams {
         softening: 0.01,
@@ -300,19 +298,11 @@ fn many_sinks_take_the_fmm_path() {
     let start = |bins: u32| {
         let c_s = 0.2;
         let p = jeans::ics::sphere::uniform_gas_sphere(2000, 1.5 * c_s * c_s, 5);
-        let mut sim = Simulation::with_gravity(
-            p,
-            Particles::default(),
-            Boundary::Open,
-            config(c_s),
-            TimestepParams {
-                bins,
-                ..TimestepParams::default()
-            },
-            0.0,
-            gravity(),
-        )
-        .unwrap();
+        let ts = TimestepParams {
+            bins,
+            ..TimestepParams::default()
+        };
+        let mut sim = isolated(p, c_s, ts);
         let mut rng = jeans::ics::random::SplitMix64::new(4);
         let mut sinks = Sinks::default();
         for id in 0..n_sinks {
