@@ -11,8 +11,8 @@ use jeans::units::Dim;
 use jeans_io::checkpoint::{write_checkpoint, Checkpoint, CHECKPOINT_FILE};
 use jeans_io::params::RunParams;
 use jeans_io::setup::{
-    check_initial_state, checkpoint_of, initial_conditions, reference_of, resume_simulation,
-    sph_config, start_simulation, write_simulation_snapshot, OutputState,
+    check_initial_state, checkpoint_of, initial_conditions, reached, reference_of,
+    resume_simulation, sph_config, start_simulation, write_simulation_snapshot, OutputState,
 };
 use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Seek, SeekFrom, Write};
@@ -274,8 +274,7 @@ fn drive(
     let mut last_line = Instant::now();
     // The log's last row's time, and the wall time of the steps since.
     let (mut logged_time, mut steps_wall) = (sim.time, 0.0);
-    let done = |t: f64, target: f64| t >= target - 1e-12 * target.abs().max(1e-300);
-    while !done(sim.time, t_end) {
+    while !reached(sim.time, t_end) {
         if max_steps > 0 && sim.step >= max_steps && sim.synchronised() {
             eprintln!("jeans: stopping at [time] max_steps = {max_steps}");
             break;
@@ -313,7 +312,7 @@ fn drive(
                 )
             });
         }
-        if done(sim.time, next_output) {
+        if reached(sim.time, next_output) {
             snapshots.write(&sim, params)?;
             next_output = (next_output + interval).min(t_end);
         }

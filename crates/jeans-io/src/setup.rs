@@ -296,6 +296,13 @@ pub fn gravity_config(params: &RunParams) -> Option<GravityConfig> {
     })
 }
 
+/// Whether the clock `t` has reached `target` (an output time, `t_end`), to a relative 1e-12
+/// that absorbs the round-off of summed steps. Every driver of a run uses this one test, so
+/// that they take the same steps.
+pub fn reached(t: f64, target: f64) -> bool {
+    t >= target - 1e-12 * target.abs().max(1e-300)
+}
+
 /// What the parameters refuse in initial conditions that read well: collisionless particles
 /// without gravity (the simulation's own checks come when it is made).
 pub fn check_initial_state(params: &RunParams, state: &InitialState) -> Result<(), String> {

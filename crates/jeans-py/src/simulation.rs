@@ -8,7 +8,7 @@ use jeans::sim::{Simulation, StepInfo};
 use jeans::Particles;
 use jeans_io::checkpoint::{read_checkpoint, write_checkpoint};
 use jeans_io::params::RunParams;
-use jeans_io::setup::{self, InitialState, OutputState};
+use jeans_io::setup::{self, reached, InitialState, OutputState};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1};
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
@@ -16,11 +16,6 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 
 use crate::{float_array, positions, threads_arg, values};
-
-/// `jeans run`'s test of having reached a time (the same tolerance, so the same steps).
-fn reached(t: f64, target: f64) -> bool {
-    t >= target - 1e-12 * target.abs().max(1e-300)
-}
 
 /// A Python value of a parameters dict as TOML.
 fn toml_value(obj: &Bound<'_, PyAny>, key: &str) -> PyResult<toml::Value> {
