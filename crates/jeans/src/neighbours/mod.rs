@@ -510,7 +510,8 @@ pub fn knn_distance(tree: &Tree, pos: &[[f64; 3]], k: usize) -> Vec<f64> {
                 let cut = |best: &mut Vec<f64>| {
                     best.select_nth_unstable_by(k - 1, f64::total_cmp);
                     best.truncate(k);
-                    best[..k].iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                    // The selection leaves the k-th smallest last, the others not above it.
+                    best[k - 1]
                 };
                 stack.push((0.0, 0));
                 while let Some((d2, i)) = stack.pop() {
