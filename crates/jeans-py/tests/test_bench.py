@@ -32,3 +32,13 @@ def test_direct_reference_is_exact():
     ref = jeans.bench.direct_accel(p["pos"], p["mass"], idx, chunk=64)
     acc, _ = jeans.gravity_direct(p["pos"], p["mass"])
     assert np.allclose(ref, acc[idx], rtol=1e-12, atol=0)
+
+
+def test_gravity_settings_are_rows(capsys):
+    rows = jeans.bench.main(["--n", "2000", "--repeats", "1", "--targets", "50", "--no-peers",
+                             "--gravity", "4,0.6", "6,0.8"])
+    capsys.readouterr()
+    labels = [r["settings"] for r in rows if r["code"] == "jeans.gravity"]
+    assert labels == ["p = 4, theta = 0.6, acc + pot", "p = 6, theta = 0.8, acc + pot"]
+    with pytest.raises(SystemExit):
+        jeans.bench.main(["--gravity", "six"])

@@ -2,8 +2,9 @@
 cKDTree density estimate, on a Plummer sphere (M = a = G = 1, jeans.ics.plummer) at
 N = 1e5 and 1e6 (``--n``), printed as a Markdown table.
 
-- Gravity: ``jeans.gravity`` (accelerations and potentials in one call) at its defaults
-  (p = 5, theta = 0.55) and at theta = 0.7, against pytreegrav's ``Accel`` and ``Potential``
+- Gravity: ``jeans.gravity`` (accelerations and potentials in one call) at the
+  ``--gravity ORDER,THETA`` settings (by default its own p = 5, theta = 0.55 and three with
+  theta 0.7 or 0.8), against pytreegrav's ``Accel`` and ``Potential``
   (``theta=0.7, parallel=True, method="tree"``: its tree on all numba threads; and
   ``Accel`` with ``parallel=False``, pytreegrav's default, on one thread). No
   softening, so both codes approximate the same Newtonian sum; each one's force error is
@@ -116,9 +117,18 @@ def best_of(repeats, sides):
     return times, results
 
 
-def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, peers=True, log=None):
+#: jeans.gravity's own (order, theta).
+DEFAULT_SETTING = (5, 0.55)
+
+#: The (order, theta) settings of jeans.gravity timed by default: its defaults, and the
+#: fastest at p99 <= 1e-3 found on the 1e6 Plummer sphere (docs/python.md).
+SETTINGS = (DEFAULT_SETTING, (6, 0.7), (5, 0.7), (7, 0.8))
+
+
+def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, peers=True, log=None,
+        settings=SETTINGS):
     """The benchmark's rows: dicts of N, task, code, settings, time and cpu (s), p50, p99,
-    ratio."""
+    ratio. ``settings``: the (order, theta) pairs of jeans.gravity to time."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     ptg = _peer("pytreegrav") if peers else None
     scipy = _peer("scipy") if peers else None
@@ -136,11 +146,11 @@ def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, pee
         log(f"N = {n}: direct sum at {len(idx)} targets")
         ref = direct_accel(pos, mass, idx)
         # ---- gravity
-        sides = {
-            "jeans default": lambda: _jeans.gravity(pos, mass, threads=threads),
-            "jeans p6": lambda: _jeans.gravity(pos, mass, order=6, theta=0.7, threads=threads),
-            "jeans 0.7": lambda: _jeans.gravity(pos, mass, theta=0.7, threads=threads),
-        }
+        sides = {}
+        for order, theta in settings:
+            sides[("jeans", order, theta)] = (
+                lambda o=order, t=theta: _jeans.gravity(pos, mass, order=o, theta=t,
+                                                        threads=threads))
         if ptg is not None:
             kw = dict(theta=0.7, parallel=True, method="tree")
             sides["ptg accel"] = lambda: ptg.Accel(pos, mass, None, **kw)
@@ -153,11 +163,14 @@ def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, pee
         peer_t = times.get("ptg accel")
         both_t = None if ptg is None else peer_t + times["ptg pot"]
         serial_t = times.get("ptg serial")
-        for key, settings in [("jeans default", "p = 5, theta = 0.55 (defaults), acc + pot"),
-                              ("jeans p6", "p = 6, theta = 0.7, acc + pot"),
-                              ("jeans 0.7", "p = 5, theta = 0.7, acc + pot")]:
+        for order, theta in settings:
+            key = ("jeans", order, theta)
+            label = f"p = {order}, theta = {theta:g}"
+            if (order, theta) == DEFAULT_SETTING:
+                label += " (defaults)"
+            label += ", acc + pot"
             p50, p99 = percentiles(res[key][0][idx], ref)
-            rows.append(dict(n=n, task="gravity", code="jeans.gravity", settings=settings,
+            rows.append(dict(n=n, task="gravity", code="jeans.gravity", settings=label,
                              time=times[key], cpu=CPU[key], p50=p50, p99=p99,
                              ratio=None if peer_t is None else
                              f"{peer_t / times[key]:.1f} ({both_t / times[key]:.1f}); "
@@ -220,6 +233,15 @@ def table(rows):
     return "\n".join(out)
 
 
+def _setting(text):
+    """``ORDER,THETA`` -> (int, float), for --gravity."""
+    try:
+        order, theta = text.split(",")
+        return int(order), float(theta)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected ORDER,THETA (e.g. 6,0.7), got {text!r}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m jeans.bench", description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=float, nargs="+", default=[1e5, 1e6], help="particle numbers")
@@ -228,8 +250,12 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=0, help="jeans and scipy threads (0: all)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--no-peers", action="store_true", help="jeans alone")
+    ap.add_argument("--gravity", nargs="+", metavar="ORDER,THETA", type=_setting,
+                    default=list(SETTINGS), help="jeans.gravity settings to time "
+                    "(default: " + " ".join(f"{o},{t:g}" for o, t in SETTINGS) + ")")
     a = ap.parse_args(argv)
-    rows = run([int(n) for n in a.n], a.repeats, a.targets, a.threads, a.seed, not a.no_peers)
+    rows = run([int(n) for n in a.n], a.repeats, a.targets, a.threads, a.seed, not a.no_peers,
+               settings=a.gravity)
     print(f"python -m jeans.bench {' '.join(argv if argv is not None else sys.argv[1:])}"
           f" ({datetime.date.today()}, {platform.machine()}, {os.cpu_count()} cores, "
           f"jeans {_jeans.__version__}, numpy {np.__version__})\n\n"
