@@ -3,6 +3,7 @@
 //! time steps, on the tree of the current positions.
 
 use crate::hydro::{apply_eos, compute_density_active, compute_hydro_forces_active, ActiveForces};
+use crate::integrate::blocks::BlockState;
 use crate::kernel::with_kernel;
 use crate::sim::{GravityConfig, SimError, Simulation};
 use crate::tree::ActiveSet;
@@ -28,17 +29,21 @@ impl Simulation {
         self.compute_forces_active(None, StepSpan::None)
     }
 
-    /// [`Self::compute_forces_on_tree`] for the particles of `active` only (all if None):
-    /// the others keep `acc`, `du_dt`, `v_sig`, `pot` and their density fields, and only
-    /// enter the active ones' sums. With an active set, the block state's `zeta` and
-    /// `rate_neighbours` of the active particles are updated too. With the time-dependent
-    /// viscosity switch, the active particles' alpha is advanced over the step that ends
-    /// here (`span`).
+    /// [`Self::compute_forces_on_tree`] for the particles of `active` only (all if None),
+    /// a set of the block scheme whose state comes with it: the others keep `acc`, `du_dt`,
+    /// `v_sig`, `pot` and their density fields, and only enter the active ones' sums; the
+    /// block state's `zeta` and `rate_neighbours` of the active particles are updated. With
+    /// the time-dependent viscosity switch, the active particles' alpha is advanced over the
+    /// step that ends here (`span`).
     pub(crate) fn compute_forces_active(
         &mut self,
-        active: Option<&ActiveSet>,
+        blocks: Option<(&ActiveSet, &mut BlockState)>,
         span: StepSpan,
     ) -> Result<(), SimError> {
+        let (active, mut blocks) = match blocks {
+            Some((set, b)) => (Some(set), Some(b)),
+            None => (None, None),
+        };
         let t0 = Instant::now();
         let cfg = self.config;
         let switch = cfg.viscosity.and_then(|v| v.switch);
@@ -54,7 +59,7 @@ impl Simulation {
         self.tree.update_h_max(&self.particles.h);
         apply_eos(&mut self.particles, &cfg.eos);
         if let (Some(sw), Some(div_old)) = (switch, div_old) {
-            let (p, b) = (&mut self.particles, &self.blocks);
+            let (p, b) = (&mut self.particles, blocks.as_deref());
             // Each particle from its own fields only: the same bits for any thread count.
             p.alpha
                 .par_iter_mut()
@@ -64,10 +69,10 @@ impl Simulation {
                     if active.is_some_and(|set| !set.mask[i]) {
                         return;
                     }
-                    let dt_i = match span {
-                        StepSpan::All(dt) => dt,
-                        StepSpan::Own => b.step_dt(b.bin[i]),
-                        StepSpan::None => return,
+                    let dt_i = match (span, b) {
+                        (StepSpan::All(dt), _) => dt,
+                        (StepSpan::Own, Some(b)) => b.step_dt(b.bin[i]),
+                        (StepSpan::Own, None) | (StepSpan::None, _) => return,
                     };
                     let (c, h) = (p.sound_speed[i], p.h[i]);
                     *a = sw.update(*a, div_old[i], p.div_v[i], p.curl_v[i], c, h, dt_i);
@@ -84,17 +89,16 @@ impl Simulation {
             }
             _ => None,
         };
-        if let Some(set) = active {
+        if let (Some(set), Some(b)) = (active, blocks.as_deref_mut()) {
             // Inactive particles keep the term of their last pass.
-            let b = &mut self.blocks;
             for (i, zi) in fresh.take().into_iter().flatten().enumerate() {
                 if set.mask[i] {
                     b.zeta[i] = zi;
                 }
             }
         }
-        let zeta: Option<&[f64]> = match (active, self.gravity) {
-            (Some(_), Some(g)) if g.adaptive_softening => Some(&self.blocks.zeta),
+        let zeta: Option<&[f64]> = match (blocks.as_deref(), self.gravity) {
+            (Some(b), Some(g)) if g.adaptive_softening => Some(&b.zeta),
             _ => fresh.as_deref(),
         };
         // P - P_ext in the momentum equation: -P_ext / rho^2 beside P / rho^2.
@@ -108,11 +112,8 @@ impl Simulation {
         let extra = bounded.as_deref().or(zeta);
         let t1 = Instant::now();
         self.timers.density += t1 - t0;
-        let rate: Vec<f64> = match active {
-            Some(_) => {
-                let b = &self.blocks;
-                b.bin.iter().map(|&k| 1.0 / b.step_dt(k)).collect()
-            }
+        let rate: Vec<f64> = match blocks.as_deref() {
+            Some(b) => b.bin.iter().map(|&k| 1.0 / b.step_dt(k)).collect(),
             None => Vec::new(),
         };
         let forces = active.map(|set| ActiveForces { set, rate: &rate });
@@ -127,10 +128,10 @@ impl Simulation {
                 forces.as_ref(),
             )
         );
-        if let Some(set) = active {
+        if let (Some(set), Some(b)) = (active, blocks) {
             for (i, r) in rate_nb.into_iter().enumerate() {
                 if set.mask[i] {
-                    self.blocks.rate_neighbours[i] = r;
+                    b.rate_neighbours[i] = r;
                 }
             }
         }

@@ -7,8 +7,8 @@
 use crate::boundary::Boundary;
 use crate::diagnostics::{Budget, Neumaier};
 use crate::hydro::{DensityParams, DensityReport, EquationOfState, ViscosityParams};
-use crate::integrate::blocks::BlockState;
 use crate::integrate::timestep::TimestepParams;
+use crate::integrate::Scheme;
 use crate::kernel::{with_kernel, KernelKind};
 use crate::sinks::{SinkParams, Sinks};
 use crate::tree::{SplitRule, Tree};
@@ -181,8 +181,8 @@ pub struct Simulation {
     /// Collisionless particles (PartType1: stars, dark matter), moved by gravity alone;
     /// only `id, pos, vel, mass, acc, pot` are used.
     pub collisionless: Particles,
-    /// Individual time steps' state (`timestep.bins > 0`; unused otherwise).
-    pub blocks: BlockState,
+    /// The global or the block scheme, with the block scheme's state between ticks.
+    pub scheme: Scheme,
     /// Sink particles ([`crate::sinks`]); empty without them.
     pub sinks: Sinks,
     /// Creation and accretion rules (None: no sinks form or accrete).
@@ -269,7 +269,7 @@ impl Simulation {
             last_density: DensityReport::default(),
             gravity: None,
             collisionless: Particles::default(),
-            blocks: BlockState::default(),
+            scheme: Scheme::for_bins(timestep.bins),
             sinks: Sinks::default(),
             sink_params: None,
             accreted: 0.0,
@@ -353,7 +353,7 @@ impl Simulation {
             last_density,
             gravity,
             collisionless,
-            blocks: BlockState::default(),
+            scheme: Scheme::for_bins(timestep.bins),
             sinks: Sinks::default(),
             sink_params: None,
             accreted: 0.0,
@@ -374,7 +374,7 @@ impl Simulation {
             self.boundary,
         );
         self.particles.permute(&order);
-        self.blocks.permute(&order);
+        self.scheme.permute(&order);
         self.tree = tree;
         self.timers.tree += t0.elapsed();
         order
@@ -384,7 +384,7 @@ impl Simulation {
     /// step; at the end of each cycle with individual steps): only then are `vel`, `pot` and
     /// the budget those of one time for all.
     pub fn synchronised(&self) -> bool {
-        self.timestep.bins == 0 || self.blocks.synchronised()
+        self.scheme.synchronised()
     }
 
     /// One kick–drift–kick leapfrog step (Springel 2005 eqs. 26–28 in KDK order), no longer
@@ -392,21 +392,27 @@ impl Simulation {
     /// (`timestep.bins > 0`) one tick of the block scheme ([`crate::integrate::blocks`]):
     /// `dt_limit` bounds the cycle begun at a synchronised state, which then ends no later.
     pub fn step(&mut self, dt_limit: f64) -> Result<StepInfo, SimError> {
-        if self.timestep.bins > 0 {
-            // Sink events happen within the block scheme, at every tick.
-            return self.block_step(dt_limit);
+        if self.scheme.synchronised() && (self.timestep.bins > 0) != self.scheme.blocks().is_some()
+        {
+            // `timestep.bins` was changed since the last step.
+            self.scheme = Scheme::for_bins(self.timestep.bins);
         }
-        self.sink_events()?;
-        self.global_step(dt_limit)
+        match self.scheme {
+            // Sink events happen within the block scheme, at every tick.
+            Scheme::Blocks(_) => self.block_step(dt_limit),
+            Scheme::Global => {
+                self.sink_events()?;
+                self.global_step(dt_limit)
+            }
+        }
     }
 
     /// Particle force evaluations so far: those of the block scheme, or every gas particle
     /// at every step with one global step (the particles now times the steps).
     pub fn particle_updates(&self) -> u64 {
-        if self.timestep.bins > 0 {
-            self.blocks.updates
-        } else {
-            self.particles.len() as u64 * self.step
+        match &self.scheme {
+            Scheme::Blocks(b) => b.updates,
+            Scheme::Global => self.particles.len() as u64 * self.step,
         }
     }
 
@@ -641,5 +647,31 @@ mod tests {
         assert!(e.to_string().contains("dt_min = 1e0"), "{e}");
         // Nothing moved: the last good state is intact.
         assert_eq!(sim.particles, before);
+    }
+
+    /// `timestep.bins` set between steps: the scheme follows it at the next synchronised
+    /// state, and a cycle under way is finished first.
+    #[test]
+    fn the_scheme_follows_bins() {
+        let (p, b) = uniform_box(6, 1.0, 1.0, 0.1, 1, 1.3);
+        let mut sim = Simulation::new(p, b, SphConfig::default(), TimestepParams::default(), 0.0)
+            .unwrap();
+        assert!(matches!(sim.scheme, Scheme::Global));
+        sim.step(f64::INFINITY).unwrap();
+        assert_eq!(sim.particle_updates(), 216);
+        sim.timestep.bins = 3;
+        sim.step(f64::INFINITY).unwrap();
+        assert!(matches!(sim.scheme, Scheme::Blocks(_)));
+        sim.timestep.bins = 0;
+        let mut ticks = 1;
+        while !sim.synchronised() {
+            sim.step(f64::INFINITY).unwrap();
+            assert!(matches!(sim.scheme, Scheme::Blocks(_)), "switched within a cycle");
+            ticks += 1;
+        }
+        assert!(ticks <= 8);
+        let t = sim.time;
+        sim.step(f64::INFINITY).unwrap();
+        assert!(matches!(sim.scheme, Scheme::Global) && sim.time > t);
     }
 }

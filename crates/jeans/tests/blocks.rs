@@ -108,7 +108,7 @@ fn evrard_collapse_with_bins_conserves_energy_and_agrees_with_global_steps() {
     let n = blocks.particles.len();
     let (e_blocks, ticks) = run_to(&mut blocks, t_end);
     let (e_global, steps) = run_to(&mut global, t_end);
-    let updates = blocks.blocks.updates;
+    let updates = blocks.particle_updates();
     let saving = (n as f64 * ticks as f64) / updates as f64;
     println!(
         "N = {n}: energy error bins {e_blocks:.2e}, global {e_global:.2e}; ticks {ticks}, global steps {steps}, updates {updates} ({saving:.1}x fewer than N x ticks)"
@@ -188,7 +188,7 @@ fn sod_tube_with_bins_matches_the_global_step_run() {
         eg[1],
         b.step,
         g.step,
-        b.blocks.updates,
+        b.particle_updates(),
         b.particles.len()
     );
     for k in 0..2 {

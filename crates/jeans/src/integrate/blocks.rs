@@ -26,7 +26,7 @@
 //! ([`Simulation::sink_events_at_tick`]).
 
 use super::timestep::{particle_timestep, TimestepParams};
-use super::{advance, positive_energy};
+use super::{advance, positive_energy, Scheme};
 use crate::forces::StepSpan;
 use crate::kernel::SUPPORT;
 use crate::neighbours::{SphPairs, SymmetricSearch};
@@ -209,13 +209,14 @@ impl Simulation {
     /// Starts a cycle of the block scheme from a synchronised state: its length (at most
     /// `dt_limit`, `dt_max` and the longest step any particle allows, and short enough that
     /// the finest bin holds the shortest), every particle's bin and opening half kick.
-    fn start_cycle(&mut self, dt_limit: f64) -> Result<(), SimError> {
+    fn start_cycle(&mut self, b: &mut BlockState, dt_limit: f64) -> Result<(), SimError> {
         let evolve_u = self.config.eos.evolves_internal_energy();
         let ts = self.timestep;
         let bins = ts.bins.min(MAX_BINS);
         // A fresh tree over the synchronised state (also after a restart, whose tree is
         // empty): a cycle then starts the same way whether or not the run was resumed.
-        self.rebuild_tree();
+        let order = self.rebuild_tree();
+        b.permute(&order);
         self.tree.update_h_max(&self.particles.h);
         let p = &self.particles;
         let n = p.len();
@@ -255,7 +256,6 @@ impl Simulation {
         if n == 0 && dt_sinks.is_finite() {
             dt_longest = dt_sinks;
         }
-        let b = &mut self.blocks;
         b.rate_neighbours = vec![0.0; n];
         b.zeta = zeta;
         // The cycle is the shortest step times the largest power of two that the longest
@@ -307,12 +307,24 @@ impl Simulation {
     /// ends, predict the others, new forces for the active ones, their closing half kicks,
     /// new bins and opening half kicks (see [`crate::integrate::blocks`]).
     pub(crate) fn block_step(&mut self, dt_limit: f64) -> Result<StepInfo, SimError> {
-        if self.blocks.synchronised() {
-            self.start_cycle(dt_limit)?;
+        // The state leaves `scheme` for the tick: the force stage and the sink events take
+        // it as an argument. (Called under `Scheme::Blocks` only; a fresh state would start
+        // a cycle.)
+        let mut b = match std::mem::take(&mut self.scheme) {
+            Scheme::Blocks(b) => b,
+            Scheme::Global => Box::default(),
+        };
+        let done = self.block_tick(&mut b, dt_limit);
+        self.scheme = Scheme::Blocks(b);
+        done
+    }
+
+    fn block_tick(&mut self, b: &mut BlockState, dt_limit: f64) -> Result<StepInfo, SimError> {
+        if b.synchronised() {
+            self.start_cycle(b, dt_limit)?;
         }
         let t0 = Instant::now();
         let evolve_u = self.config.eos.evolves_internal_energy();
-        let b = &self.blocks;
         let sinks_on = !self.sinks.is_empty();
         let mut next = (0..b.bin.len())
             .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]))
@@ -329,7 +341,7 @@ impl Simulation {
         self.sinks.drift(dt);
         {
             let p = &mut self.particles;
-            let b = &self.blocks;
+            let b = &*b;
             // Drift with the half-step velocities; predict what the force pass reads of
             // every particle (the active ones' density is solved afresh; h is its guess).
             p.pos
@@ -356,23 +368,22 @@ impl Simulation {
                 });
         }
         self.time = t_next;
-        self.blocks.tick = next;
+        b.tick = next;
         self.timers.integrate += t0.elapsed();
-        self.rebuild_tree();
-        let b = &self.blocks;
+        let order = self.rebuild_tree();
+        b.permute(&order);
         let set = ActiveSet::new(
             (0..b.bin.len())
                 .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]) == next)
                 .collect(),
         );
-        self.compute_forces_active(Some(&set), StepSpan::Own)?;
-        self.blocks.updates += set.count() as u64;
+        self.compute_forces_active(Some((&set, &mut *b)), StepSpan::Own)?;
+        b.updates += set.count() as u64;
         self.sinks.kick(0.5 * dt);
         let t1 = Instant::now();
         let ts = self.timestep;
         let bins = ts.bins.min(MAX_BINS);
         let p = &mut self.particles;
-        let b = &mut self.blocks;
         let end = b.synchronised();
         let mut radiated = 0.0;
         for i in 0..p.len() {
@@ -396,7 +407,7 @@ impl Simulation {
         // Accretion and creation among the gas synchronised now (forces computed again for
         // what remains, if gas left).
         let set = if self.sink_params.is_some() {
-            self.sink_events_at_tick(set)?.1
+            self.sink_events_at_tick(set, b)?.1
         } else {
             set
         };
@@ -418,7 +429,6 @@ impl Simulation {
                 .collect()
         };
         let p = &mut self.particles;
-        let b = &mut self.blocks;
         let mut collapse: Option<(f64, usize)> = None;
         for i in 0..p.len() {
             if !set.mask[i] || end {

@@ -27,6 +27,7 @@ use super::creation::{create_sinks, create_sinks_among};
 use super::energy::{event_energy, softening_change_energy};
 use super::{remove_gas, SinkParams, Sinks};
 use crate::forces::StepSpan;
+use crate::integrate::blocks::BlockState;
 use crate::sim::{SimError, Simulation};
 use crate::tree::ActiveSet;
 
@@ -178,6 +179,7 @@ impl Simulation {
     pub(crate) fn sink_events_at_tick(
         &mut self,
         active: ActiveSet,
+        blocks: &mut BlockState,
     ) -> Result<(SinkEvents, ActiveSet), SimError> {
         let mut ev = SinkEvents::default();
         let (Some(sp), Some(g)) = (self.sink_params, self.gravity) else {
@@ -217,7 +219,7 @@ impl Simulation {
                     p_ext,
                     big_g,
                 );
-                mask = self.take_gas(&acc.remove, mask);
+                mask = self.take_gas(&acc.remove, mask, blocks);
                 removed_any = true;
             }
         }
@@ -251,14 +253,14 @@ impl Simulation {
                     p_ext,
                     big_g,
                 );
-                mask = self.take_gas(&c.remove, mask);
+                mask = self.take_gas(&c.remove, mask, blocks);
                 removed_any = true;
             }
         }
         let set = ActiveSet::new(mask);
         if removed_any {
             let eps_before = self.gas_softening(&g);
-            self.compute_forces_active(Some(&set), StepSpan::None)?;
+            self.compute_forces_active(Some((&set, &mut *blocks)), StepSpan::None)?;
             if g.adaptive_softening {
                 // The active gas's new smoothing lengths change its softened potential
                 // energy: booked too (the inactive gas's change, at its next step, is not).
@@ -281,11 +283,17 @@ impl Simulation {
 
     /// Takes the gas of `remove` out of the particles and the block state, rebuilds the tree
     /// over the rest, and returns `mask` for the particles left, in their new order.
-    fn take_gas(&mut self, remove: &[usize], mask: Vec<bool>) -> Vec<bool> {
+    fn take_gas(
+        &mut self,
+        remove: &[usize],
+        mask: Vec<bool>,
+        blocks: &mut BlockState,
+    ) -> Vec<bool> {
         let kept = remove_gas(&mut self.particles, remove);
-        self.blocks.permute(&kept);
+        blocks.permute(&kept);
         let mask: Vec<bool> = kept.iter().map(|&i| mask[i]).collect();
         let order = self.rebuild_tree();
+        blocks.permute(&order);
         order.iter().map(|&i| mask[i]).collect()
     }
 }
