@@ -182,8 +182,7 @@ const LIST_MARGIN: f64 = 1.05;
 
 /// Particles per neighbour-search group: larger groups share one tree walk and candidate
 /// gather among more particles, at the price of more candidates for each particle to scan;
-/// measured (`jeans bench sph --n 300000`, 1 thread, whole step) 16, 32 and 64 cost 3.56,
-/// 3.45 and 3.55 us CPU per particle.
+/// 32 was the fastest of 16, 32 and 64 in `jeans bench sph` (docs/design-notes.md).
 const GROUP_SIZE: usize = 32;
 
 /// Groups are solved in blocks of up to this many particles (a node of the tree): one tree

@@ -3,8 +3,8 @@
 /// The gas equation of state.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum EquationOfState {
-    /// `P = c_s^2 rho` with constant sound speed (the founding case; founding document
-    /// eq. 2.15 with constant `tau = c_s^2`).
+    /// `P = c_s^2 rho` with constant sound speed: gas that radiates its compression work at
+    /// once, as molecular clouds do below ~1e-13 g/cm^3 (Larson 1969, MNRAS 145, 271).
     Isothermal { sound_speed: f64 },
     /// Ideal gas `P = (gamma - 1) rho u`, evolved with the energy equation.
     Adiabatic { gamma: f64 },
@@ -44,7 +44,7 @@ impl EquationOfState {
     }
 
     /// The adiabatic index used to report thermal energy: the gas's gamma for an ideal gas,
-    /// 5/3 (monatomic, founding document eq. 2.14) otherwise.
+    /// 5/3 (a monatomic gas) otherwise.
     pub fn gamma(&self) -> f64 {
         match *self {
             EquationOfState::Adiabatic { gamma } => gamma,
@@ -53,8 +53,8 @@ impl EquationOfState {
     }
 
     /// Specific internal energy implied by the EOS where `u` is not evolved: `u = P/((gamma-1) rho)`
-    /// with gamma = 5/3, i.e. `u = 3/2 c_s^2` for the isothermal gas (founding document
-    /// eq. 2.14–2.15). Returns `u` unchanged for the ideal gas.
+    /// with gamma = 5/3, i.e. `u = 3/2 c_s^2` for the isothermal gas (a monatomic gas at the
+    /// temperature `kT / (mu m_H) = c_s^2`). Returns `u` unchanged for the ideal gas.
     pub fn internal_energy(&self, rho: f64, u: f64) -> f64 {
         match self {
             EquationOfState::Adiabatic { .. } => u,

@@ -1,5 +1,5 @@
 //! SPH gradient, divergence and curl of any particle field, in the difference forms of
-//! Monaghan (1992, eqs. 2.9–2.11; founding document eqs. 2.9–2.11):
+//! Monaghan (1992, ARA&A 30, 543, eqs. 2.9–2.11):
 //! `rho_a (grad A)_a = sum_b m_b (A_b - A_a) grad_a W_ab`, and likewise for `div` and `curl`.
 //! [`OperatorForm::LinearExact`] replaces the `rho_a` normalisation by the matrix
 //! `M_a = sum_b m_b (r_b - r_a) (x) grad_a W_ab` (Price 2012 §2.4; Bonet & Lok 1999), which is

@@ -43,7 +43,7 @@
 //!   a large, sparse cluster of the Plummer halo grow by absorbing, one at a time, particles
 //!   of a still unmerged dense core: each of its queries then had to rule out the thousands
 //!   of core particles whose D lies within a factor 2 of the nearest, and the candidates per
-//!   query grew with N (Ward: 1.7 at N = 1e4, 8.9 at 1e5; 109 us per particle at 1e6).
+//!   query grew with N (docs/tree-study.md).
 //! - The tree is bulk-loaded again after as many edits as it has entries.
 //!
 //! The start order does not change a reducible (Ward) hierarchy, which is the greedy one
