@@ -1129,7 +1129,7 @@ mod tests {
     }
 
     /// GADGET has no sink type; PartType3 is read as sinks all the same, without an
-    /// accretion radius (noted), no longer as collisionless particles.
+    /// accretion radius (noted), not as collisionless particles.
     #[test]
     fn gadget_part_type_3_is_read_as_sinks() {
         let mut groups = with_swift_sinks(gadget_groups());
