@@ -51,10 +51,19 @@ impl Simulation {
         let div_old = switch
             .filter(|_| span != StepSpan::None)
             .map(|_| self.particles.div_v.clone());
+        // The adaptive softening's correction sums over the density's own neighbours.
+        let adaptive = matches!(self.gravity, Some(g) if g.adaptive_softening);
+        let mut dphi_dh = adaptive.then(Vec::new);
         self.last_density = with_kernel!(
             cfg.kernel,
             K,
-            compute_density_active::<K>(&self.tree, &mut self.particles, &cfg.density, active)
+            compute_density_active::<K>(
+                &self.tree,
+                &mut self.particles,
+                &cfg.density,
+                active,
+                dphi_dh.as_mut()
+            )
         );
         self.tree.update_h_max(&self.particles.h);
         apply_eos(&mut self.particles, &cfg.eos);
@@ -78,15 +87,12 @@ impl Simulation {
                     *a = sw.update(*a, div_old[i], p.div_v[i], p.curl_v[i], c, h, dt_i);
                 });
         }
-        let mut fresh = match self.gravity {
-            Some(g) if g.adaptive_softening => {
-                Some(crate::gravity::adaptive::correction_terms_active(
-                    &self.tree,
-                    &self.particles,
-                    g.params.g,
-                    active,
-                ))
-            }
+        let mut fresh = match (self.gravity, dphi_dh) {
+            (Some(g), Some(sum)) => Some(crate::gravity::adaptive::correction_from_sums(
+                &self.particles,
+                g.params.g,
+                &sum,
+            )),
             _ => None,
         };
         if let (Some(set), Some(b)) = (active, blocks.as_deref_mut()) {

@@ -654,8 +654,8 @@ mod tests {
     #[test]
     fn the_scheme_follows_bins() {
         let (p, b) = uniform_box(6, 1.0, 1.0, 0.1, 1, 1.3);
-        let mut sim = Simulation::new(p, b, SphConfig::default(), TimestepParams::default(), 0.0)
-            .unwrap();
+        let mut sim =
+            Simulation::new(p, b, SphConfig::default(), TimestepParams::default(), 0.0).unwrap();
         assert!(matches!(sim.scheme, Scheme::Global));
         sim.step(f64::INFINITY).unwrap();
         assert_eq!(sim.particle_updates(), 216);
@@ -666,7 +666,10 @@ mod tests {
         let mut ticks = 1;
         while !sim.synchronised() {
             sim.step(f64::INFINITY).unwrap();
-            assert!(matches!(sim.scheme, Scheme::Blocks(_)), "switched within a cycle");
+            assert!(
+                matches!(sim.scheme, Scheme::Blocks(_)),
+                "switched within a cycle"
+            );
             ticks += 1;
         }
         assert!(ticks <= 8);

@@ -53,7 +53,13 @@ pub fn correction_terms_active(
         None => tree.mutual_walk(&SymmetricSearch(&visitor), &mut sum),
         Some(set) => tree.mutual_walk(&ActiveSearch(&visitor, set), &mut sum),
     }
-    (0..n)
+    correction_from_sums(p, g, &sum)
+}
+
+/// `G zeta_a / 2` from the sums `sum_{b != a} m_b dphi(r_ab, H_a)/dH_a` (the pair walk's
+/// here, or the density solve's: [`crate::hydro::compute_density_active`]).
+pub fn correction_from_sums(p: &Particles, g: f64, sum: &[f64]) -> Vec<f64> {
+    (0..p.len())
         .map(|a| {
             // dphi/dh = 2 dphi/dH (H = 2h); dh/drho = -h/(3 rho).
             let zeta = -p.h[a] / (3.0 * p.rho[a]) * SUPPORT * sum[a];
@@ -146,6 +152,63 @@ mod tests {
                 (got[a] - want).abs() <= 1e-13 * want.abs().max(1e-300),
                 "particle {a}: {} vs {want}",
                 got[a]
+            );
+        }
+    }
+
+    /// The density solve's sums (its neighbour list at the accepted h) give the pair walk's
+    /// correction terms, to rounding (1e-12 relative: the same terms in another order), on a
+    /// centrally condensed cloud, for all particles and for an active subset.
+    #[test]
+    fn density_sums_match_the_pair_walk() {
+        use crate::hydro::{compute_density_active, DensityParams};
+        use crate::kernel::WendlandC2;
+        let mut rng = crate::ics::random::SplitMix64::new(9);
+        let n = 3000;
+        let pos: Vec<[f64; 3]> = (0..n)
+            .map(|_| {
+                let s = 0.05 + rng.next_f64().powi(3);
+                [
+                    s * (rng.next_f64() - 0.5),
+                    s * (rng.next_f64() - 0.5),
+                    s * (rng.next_f64() - 0.5),
+                ]
+            })
+            .collect();
+        let (mut tree, order) =
+            Tree::build(&pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, Boundary::Open);
+        let mut p = Particles::from_state(
+            order.iter().map(|&i| pos[i]).collect(),
+            vec![[0.0; 3]; n],
+            vec![1.0 / n as f64; n],
+        );
+        p.h = vec![0.02; n];
+        tree.update_h_max(&p.h);
+        let params = DensityParams::default();
+        let mut sums = Vec::new();
+        compute_density_active::<WendlandC2>(&tree, &mut p, &params, None, Some(&mut sums));
+        tree.update_h_max(&p.h);
+        let walk = correction_terms(&tree, &p, 1.5);
+        let from_density = correction_from_sums(&p, 1.5, &sums);
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1e-300);
+        for i in 0..n {
+            assert!(
+                close(walk[i], from_density[i]),
+                "{i}: {} vs {}",
+                walk[i],
+                from_density[i]
+            );
+        }
+        let set = ActiveSet::new((0..n).map(|i| i % 7 == 3).collect());
+        let walk = correction_terms_active(&tree, &p, 1.5, Some(&set));
+        compute_density_active::<WendlandC2>(&tree, &mut p, &params, Some(&set), Some(&mut sums));
+        let from_density = correction_from_sums(&p, 1.5, &sums);
+        for i in (0..n).filter(|&i| set.mask[i]) {
+            assert!(
+                close(walk[i], from_density[i]),
+                "{i}: {} vs {}",
+                walk[i],
+                from_density[i]
             );
         }
     }

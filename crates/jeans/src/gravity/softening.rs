@@ -113,10 +113,14 @@ pub fn potential_dh(r: f64, big_h: f64) -> f64 {
         return 0.0;
     }
     let hinv = 1.0 / big_h;
-    let q = r * hinv;
+    potential_dh_polynomial(r * hinv) * hinv * hinv
+}
+
+/// `H^2 dphi/dH` at `q = r/H < 1`: the polynomial of [`potential_dh`].
+#[inline(always)]
+pub fn potential_dh_polynomial(q: f64) -> f64 {
     let q2 = q * q;
-    let poly = 3.0 + q2 * (-21.0 + q2 * (105.0 + q * (-168.0 + q * (105.0 - 24.0 * q))));
-    poly * hinv * hinv
+    3.0 + q2 * (-21.0 + q2 * (105.0 + q * (-168.0 + q * (105.0 - 24.0 * q))))
 }
 
 #[cfg(test)]

@@ -7,6 +7,7 @@
 use super::simd::{filter_near, gather_near, select_within};
 use crate::arch::{dispatch, load_records, Avx512, Lanes8, Record, F8, L8};
 use crate::boundary::Boundary;
+use crate::gravity::softening::potential_dh_polynomial;
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::ranges_within;
 use crate::tree::{ActiveSet, Node, Tree};
@@ -85,6 +86,16 @@ struct Solved {
     converged: bool,
     limited: bool,
     researches: usize,
+    /// `sum_{b != a} m_b dphi(r_ab, H_a)/dH_a` of the adaptive softening, if asked for.
+    dphi_dh: f64,
+}
+
+/// What the solve adds to the density sums: the Wendland self-contribution correction, and
+/// whether to sum the adaptive softening's `dphi/dH` at the accepted h.
+#[derive(Clone, Copy)]
+struct Sums {
+    self_eps: f64,
+    softening_dh: bool,
 }
 
 /// Solves h and rho for every particle (in tree order), using `p.h` as the first guess, and
@@ -94,18 +105,22 @@ pub fn compute_density<K: Kernel>(
     p: &mut Particles,
     params: &DensityParams,
 ) -> DensityReport {
-    compute_density_active::<K>(tree, p, params, None)
+    compute_density_active::<K>(tree, p, params, None, None)
 }
 
 /// As [`compute_density`], for the particles of `active` only (all if `None`): the
 /// active particles of a block time step. The others keep their fields; their positions and
 /// velocities (drifted and predicted to the current time) are what the active ones sum over.
-/// The report counts the active particles only.
+/// The report counts the active particles only. With `dphi_dh`, also the sums
+/// `sum_{b != a} m_b dphi(r_ab, H_a)/dH_a` of the adaptive softening's correction term
+/// ([`crate::gravity::adaptive`]) over the same neighbours at the accepted h, one per
+/// particle (the inactive ones' left 0).
 pub fn compute_density_active<K: Kernel>(
     tree: &Tree,
     p: &mut Particles,
     params: &DensityParams,
     active: Option<&ActiveSet>,
+    dphi_dh: Option<&mut Vec<f64>>,
 ) -> DensityReport {
     // h may not grow without bound: an isolated particle would search forever. Cap it where
     // the support covers the whole system (open) or half the box (periodic images).
@@ -128,6 +143,10 @@ pub fn compute_density_active<K: Kernel>(
     } else {
         0.0
     };
+    let sums = Sums {
+        self_eps: eps,
+        softening_dh: dphi_dh.is_some(),
+    };
     let mut solved = vec![Solved::default(); p.len()];
     {
         let p = &*p;
@@ -136,7 +155,7 @@ pub fn compute_density_active<K: Kernel>(
             &mut solved,
             &Scratch::default,
             &|scratch: &mut Scratch, outer, out: &mut [Solved]| {
-                solve_group_dispatch::<K>(tree, p, outer, params, eps, active, scratch, out)
+                solve_group_dispatch::<K>(tree, p, outer, params, sums, active, scratch, out)
             },
         );
     }
@@ -172,6 +191,10 @@ pub fn compute_density_active<K: Kernel>(
     }
     report.mean_neighbours = total_n as f64 / n_solved.max(1) as f64;
     report.mean_iterations = total_it as f64 / n_solved.max(1) as f64;
+    if let Some(out) = dphi_dh {
+        out.clear();
+        out.extend(solved.iter().map(|s| s.dphi_dh));
+    }
     report
 }
 
@@ -509,12 +532,12 @@ dispatch! {
         p: &Particles,
         outer: usize,
         params: &DensityParams,
-        eps: f64,
+        sums: Sums,
         active: Option<&ActiveSet>,
         scratch: &mut Scratch,
         out: &mut [Solved],
     ) => |WIDE| {
-        solve_group::<K, WIDE>(tree, p, outer, params, eps, active, scratch, out)
+        solve_group::<K, WIDE>(tree, p, outer, params, sums, active, scratch, out)
     }
 }
 
@@ -527,7 +550,7 @@ fn solve_group<K: Kernel, const WIDE: bool>(
     p: &Particles,
     outer: usize,
     params: &DensityParams,
-    eps: f64,
+    sums: Sums,
     active: Option<&ActiveSet>,
     scratch: &mut Scratch,
     out: &mut [Solved],
@@ -563,7 +586,7 @@ fn solve_group<K: Kernel, const WIDE: bool>(
         if is_group(n) {
             let r = n.range();
             let out = &mut out[r.start - range.start..r.end - range.start];
-            solve_one_group::<K, WIDE>(tree, p, i, from_outer, params, eps, active, scratch, out);
+            solve_one_group::<K, WIDE>(tree, p, i, from_outer, params, sums, active, scratch, out);
         } else {
             stack.push(n.right as usize);
             stack.push(i + 1);
@@ -612,7 +635,7 @@ fn solve_one_group<K: Kernel, const WIDE: bool>(
     leaf: usize,
     from_outer: bool,
     params: &DensityParams,
-    eps: f64,
+    sums: Sums,
     active: Option<&ActiveSet>,
     scratch: &mut Scratch,
     out: &mut [Solved],
@@ -679,7 +702,7 @@ fn solve_one_group<K: Kernel, const WIDE: bool>(
             loop {
                 let k = select_within(d2, gidx, a as u32, r_list * r_list, sel, sel_r2);
                 list.fill::<WIDE>(group, &tree.boundary, sel, k, sel_r2, xa, va, r_list);
-                match newton::<K, WIDE>(p.mass[a], h0, list, r_list, params, eps) {
+                match newton::<K, WIDE>(p.mass[a], h0, list, r_list, params, sums) {
                     Ok(mut s) => {
                         s.researches = researches;
                         s.iterations += trials;
@@ -732,10 +755,10 @@ fn newton<K: Kernel, const WIDE: bool>(
     list: &mut List,
     r_search: f64,
     params: &DensityParams,
-    eps: f64,
+    sums: Sums,
 ) -> Result<Solved, (f64, usize)> {
     let eta3 = params.eta.powi(3);
-    let self_w = 1.0 - eps;
+    let self_w = 1.0 - sums.self_eps;
     let (mut lo, mut hi) = (0.0f64, f64::INFINITY);
     let mut h = h0;
     let mut it = 0;
@@ -778,7 +801,13 @@ fn newton<K: Kernel, const WIDE: bool>(
             let omega = 1.0 + h / (3.0 * rho) * drho_dh;
             let norm = 1.0 / (omega * rho);
             let (n, div, c) = velocity_sums::<K, WIDE>(h, list);
+            let dphi_dh = if sums.softening_dh {
+                softening_dh_sum(h, list)
+            } else {
+                0.0
+            };
             return Ok(Solved {
+                dphi_dh,
                 h,
                 rho,
                 omega,
@@ -851,6 +880,24 @@ fn velocity_sums<K: Kernel, const WIDE: bool>(h: f64, list: &mut List) -> (u32, 
         sum(div),
         [sum(curl[0]), sum(curl[1]), sum(curl[2])],
     )
+}
+
+/// `sum_b m_b dphi(r_ab, H)/dH` over the list at `H = SUPPORT h`: the sum of the adaptive
+/// softening's correction term ([`crate::gravity::softening::potential_dh`], whose
+/// support is the SPH kernel's), in [`LANES`] partial sums. Padding entries are massless.
+#[inline(always)]
+fn softening_dh_sum(h: f64, list: &List) -> f64 {
+    let big_h = SUPPORT * h;
+    let hinv = 1.0 / big_h;
+    let mut acc = [0.0; LANES];
+    for (m, r) in list.m.chunks_exact(LANES).zip(list.r.chunks_exact(LANES)) {
+        for l in 0..LANES {
+            let q = r[l] * hinv;
+            let poly = potential_dh_polynomial(q);
+            acc[l] += if q < 1.0 { m[l] * poly } else { 0.0 };
+        }
+    }
+    lane_sum(acc) * hinv * hinv
 }
 
 /// The density sums' lanes over blocks of [`LANES`] list entries (`m.len()` a multiple of
