@@ -35,23 +35,13 @@ impl IcFormat {
     }
 }
 
-/// `[initial_conditions] boundary`: the file's own statement (or, where it has none, what
-/// its BoxSize and coordinates show), or forced.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BoundaryChoice {
-    Auto,
-    Periodic,
-    Open,
-}
-
-impl BoundaryChoice {
-    pub fn from_name(name: &str) -> Option<Self> {
-        match name {
-            "auto" => Some(Self::Auto),
-            "periodic" => Some(Self::Periodic),
-            "open" => Some(Self::Open),
-            _ => None,
-        }
+crate::params::table::named! {
+    /// `[initial_conditions] boundary`: the file's own statement (or, where it has none, what
+    /// its BoxSize and coordinates show), or forced.
+    pub enum BoundaryChoice {
+        Auto = "auto",
+        Periodic = "periodic",
+        Open = "open",
     }
 }
 

@@ -5,123 +5,32 @@
 
 use crate::checkpoint::Checkpoint;
 use crate::hdf5_snapshot::UnitSystem;
-use crate::initial_conditions::{read_initial_conditions, BoundaryChoice, IcFormat, IcOptions};
+use crate::initial_conditions::{read_initial_conditions, IcFormat, IcOptions};
 use crate::params::RunParams;
 use crate::snapshot::{write_particles_snapshot, SnapshotMeta, CODE_UNITS};
 use jeans::boundary::Boundary;
-use jeans::hydro::viscosity::CullenDehnen;
-use jeans::hydro::{DensityParams, EquationOfState, ViscosityParams};
+use jeans::hydro::EquationOfState;
 use jeans::integrate::timestep::TimestepParams;
-use jeans::kernel::KernelKind;
 use jeans::problems::{Kind, Reference, SetupParams};
 use jeans::sim::{GravityConfig, Simulation, SphConfig};
 use jeans::sinks::{SinkParams, Sinks};
-use jeans::tree::SplitRule;
 use jeans::Particles;
 use std::path::Path;
 
-/// The method's choices from the parameters (names were checked when the file was read).
+/// The method's choices from the parameters ([`RunParams::sph_config`]).
 pub fn sph_config(params: &RunParams) -> Result<SphConfig, String> {
-    let h = &params.hydro;
-    let kernel = KernelKind::from_name(&h.kernel)
-        .ok_or_else(|| format!("[hydro] kernel = {:?}: unknown kernel", h.kernel))?;
-    let eos = match h.eos.as_str() {
-        "isothermal" => EquationOfState::Isothermal {
-            sound_speed: h.sound_speed,
-        },
-        "adiabatic" => EquationOfState::Adiabatic { gamma: h.gamma },
-        "barotropic" => EquationOfState::Barotropic {
-            sound_speed: h.sound_speed,
-            rho_crit: h.rho_crit,
-        },
-        other => {
-            return Err(format!(
-                "[hydro] eos = {other:?}: unknown equation of state"
-            ))
-        }
-    };
-    let split = SplitRule::from_name(&params.tree.split)
-        .ok_or_else(|| format!("[tree] split = {:?}: unknown split rule", params.tree.split))?;
-    Ok(SphConfig {
-        kernel,
-        eos,
-        density: DensityParams {
-            eta: h.eta.unwrap_or_else(|| kernel.default_eta()),
-            tolerance: h.h_tolerance,
-            max_iterations: h.max_h_iterations,
-            wendland_bias_correction: h.wendland_bias_correction,
-            ..DensityParams::default()
-        },
-        viscosity: h.viscosity.then_some(ViscosityParams {
-            alpha: h.alpha,
-            beta: h.beta,
-            balsara: h.balsara,
-            switch: match h.viscosity_switch.as_str() {
-                "constant" => None,
-                "cullen_dehnen" => Some(CullenDehnen {
-                    alpha_min: h.alpha_min,
-                    alpha_max: h.alpha_max,
-                    decay: h.alpha_decay,
-                }),
-                other => {
-                    return Err(format!(
-                        "[hydro] viscosity_switch = {other:?}: unknown viscosity switch"
-                    ))
-                }
-            },
-        }),
-        leaf_size: params.tree.leaf_size,
-        split,
-        external_pressure: h.external_pressure,
-    })
+    params.sph_config()
 }
 
-/// The `[initial_conditions]` a built-in set-up reads, with the method's choices.
+/// The `[initial_conditions]` a built-in set-up reads, with the method's choices
+/// ([`RunParams::setup_params`]).
 pub fn setup_params(params: &RunParams, config: &SphConfig) -> Result<SetupParams, String> {
-    let ic = &params.initial_conditions;
-    let glass = match ic.lattice.as_str() {
-        "glass" => true,
-        "cubic" => false,
-        other => {
-            return Err(format!(
-                "[initial_conditions] lattice = {other:?}: expected \"glass\" or \"cubic\""
-            ))
-        }
-    };
-    Ok(SetupParams {
-        resolution: ic.resolution,
-        seed: ic.seed,
-        glass,
-        density: ic.density,
-        jitter: ic.jitter,
-        velocity_dispersion: ic.velocity_dispersion,
-        eta: config.density.eta,
-        eos: config.eos,
-        sound_speed: params.hydro.sound_speed,
-        g: params.gravity.g,
-        cloud: jeans::problems::turbulent_cloud::TurbulentCloud {
-            particles: ic.particles,
-            mass: ic.mass,
-            radius: ic.radius,
-            virial_parameter: ic.virial_parameter,
-            spectral_index: ic.spectral_index,
-            solenoidal_fraction: ic.solenoidal_fraction,
-            grid: ic.turbulence_grid,
-            omega: ic.omega,
-            seed: ic.seed,
-        },
-    })
+    params.setup_params(config)
 }
 
 /// The problem of `[initial_conditions] kind`.
 pub fn problem_kind(params: &RunParams) -> Result<Kind, String> {
-    let name = &params.initial_conditions.kind;
-    Kind::from_name(name).ok_or_else(|| {
-        format!(
-            "[initial_conditions] kind = {name:?}: unknown problem (one of {})",
-            Kind::NAMES.join(", ")
-        )
-    })
+    params.initial_conditions.problem_kind()
 }
 
 /// The t = 0 state of a run: gas, collisionless particles, sinks (from a file only), the
@@ -157,12 +66,7 @@ pub fn initial_conditions(
         });
     }
     let path = base.join(&ic.file);
-    let boundary = BoundaryChoice::from_name(&ic.boundary).ok_or_else(|| {
-        format!(
-            "[initial_conditions] boundary = {:?}: expected \"auto\", \"periodic\" or \"open\"",
-            ic.boundary
-        )
-    })?;
+    let boundary = ic.boundary_choice()?;
     let adiabatic = match config.eos {
         EquationOfState::Adiabatic { gamma } => Some(gamma),
         _ => None,
@@ -254,46 +158,25 @@ pub fn unit_system(params: &RunParams) -> UnitSystem {
     })
 }
 
-/// The time-step criteria of `[time]`.
+/// The time-step criteria of `[time]` ([`TimeSection::timestep_params`]).
+///
+/// [`TimeSection::timestep_params`]: crate::params::TimeSection::timestep_params
 pub fn timestep_params(params: &RunParams) -> TimestepParams {
-    TimestepParams {
-        courant: params.time.courant,
-        acceleration: params.time.acceleration,
-        energy: params.time.energy,
-        dt_max: params.time.dt_max,
-        dt_min: params.time.dt_min,
-        bins: params.time.bins as u32,
-    }
+    params.time.timestep_params()
 }
 
-/// The sink rules of `[sinks]` (None when off).
+/// The sink rules of `[sinks]` (None when off; [`SinksSection::sink_params`]).
+///
+/// [`SinksSection::sink_params`]: crate::params::SinksSection::sink_params
 pub fn sink_params(params: &RunParams) -> Option<SinkParams> {
-    let s = &params.sinks;
-    s.enabled.then_some(SinkParams {
-        rho_create: s.rho_create,
-        r_acc: s.r_acc,
-        r_crit: (s.r_crit > 0.0).then_some(s.r_crit),
-        f_acc: s.f_acc,
-        softening: s.softening,
-        sink_sink_softening: s.sink_sink_softening,
-    })
+    params.sinks.sink_params()
 }
 
-/// The FMM and softening of `[gravity]` (None when off).
+/// The FMM and softening of `[gravity]` (None when off; [`GravitySection::gravity_config`]).
+///
+/// [`GravitySection::gravity_config`]: crate::params::GravitySection::gravity_config
 pub fn gravity_config(params: &RunParams) -> Option<GravityConfig> {
-    let g = &params.gravity;
-    g.enabled.then(|| GravityConfig {
-        params: jeans::gravity::fmm::GravityParams {
-            order: g.order,
-            theta: g.theta,
-            tolerance: (g.tolerance > 0.0).then_some(g.tolerance),
-            g: g.g,
-            ..Default::default()
-        },
-        softening: g.softening,
-        collisionless_softening: g.softening,
-        adaptive_softening: g.adaptive_softening,
-    })
+    params.gravity.gravity_config()
 }
 
 /// Whether the clock `t` has reached `target` (an output time, `t_end`), to a relative 1e-12

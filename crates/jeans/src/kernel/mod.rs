@@ -257,7 +257,7 @@ impl KernelKind {
         KernelKind::WendlandC6,
     ];
 
-    pub fn name(self) -> &'static str {
+    pub const fn name(self) -> &'static str {
         match self {
             KernelKind::CubicSpline => CubicSpline::NAME,
             KernelKind::WendlandC2 => WendlandC2::NAME,
