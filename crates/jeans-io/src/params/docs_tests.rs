@@ -1,4 +1,3 @@
-
 use super::*;
 
 /// The built-in default and examples/collapse/params.toml describe the same run (apart

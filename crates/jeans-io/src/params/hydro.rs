@@ -72,7 +72,7 @@ section! {
         viscosity_switch: String = ViscositySwitch::Constant.name().to_owned(),
             rule OneOf(ViscositySwitch::NAMES),
             "{names}";
-        alpha_min: f64 = 0.0, rule Custom(check_alpha_min),
+        alpha_min: f64 = 0.0, rule Compared(check_alpha_min, "alpha_max"),
             "cullen_dehnen: floor of alpha, in [0, alpha_max]";
         alpha_max: f64 = 1.0, rule Real("> 0"),
             "cullen_dehnen: ceiling of alpha, {range}";

@@ -255,10 +255,11 @@ impl RunParams {
             .unwrap_or_default()
     }
 
-    /// Every out-of-range value as `(section, key, why)`, in file order (the `[units]`
-    /// checks last).
+    /// Every out-of-range value as `(section, key, why)`, in the order of
+    /// [`table::check_order`] (the `[units]` checks last).
     fn problems(&self) -> Vec<(&'static str, &'static str, String)> {
-        let mut problems: Vec<_> = table::keys()
+        let mut problems: Vec<_> = table::check_order()
+            .into_iter()
             .filter_map(|k| k.check(self).map(|why| (k.section, k.name, why)))
             .collect();
         match self.units.resolve() {

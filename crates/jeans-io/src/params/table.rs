@@ -59,6 +59,9 @@ pub enum Rule {
     /// A rule that reads other keys too: why the parameters are refused, if they are (the
     /// doc then states the range itself).
     Custom(fn(&RunParams) -> Option<String>),
+    /// A [`Rule::Custom`] comparing the key with another key of its section, and checked
+    /// right after it (where both are refused on one line, the other is reported).
+    Compared(fn(&RunParams) -> Option<String>, &'static str),
 }
 
 impl Key {
@@ -92,7 +95,7 @@ impl Key {
             (Rule::Real(_), Val::OptReal(None)) => None,
             (Rule::Int(range), Val::Int(n)) => int_in(n, range),
             (Rule::OneOf(allowed), Val::Str(s)) => one_of(s, allowed),
-            (Rule::Custom(f), _) => f(p),
+            (Rule::Custom(f) | Rule::Compared(f, _), _) => f(p),
             _ => unreachable!("[{}] {}: rule and type disagree", self.section, self.name),
         }
     }
@@ -101,6 +104,21 @@ impl Key {
 /// Every key, in file order.
 pub fn keys() -> impl Iterator<Item = &'static Key> {
     super::TABLES.iter().flat_map(|t| t.iter())
+}
+
+/// Every key in the order the checks run (which decides between two keys refused on one
+/// line): file order, but a [`Rule::Compared`] key right after the key it is compared with.
+pub fn check_order() -> Vec<&'static Key> {
+    let compared_with = |k: &Key| match k.rule {
+        Rule::Compared(_, with) => Some(with),
+        _ => None,
+    };
+    let mut order = Vec::new();
+    for k in keys().filter(|k| compared_with(k).is_none()) {
+        order.push(k);
+        order.extend(keys().filter(|c| c.section == k.section && compared_with(c) == Some(k.name)));
+    }
+    order
 }
 
 /// A parameter value, for writing TOML and flat strings.
@@ -422,3 +440,36 @@ macro_rules! named {
 }
 
 pub(crate) use {dim_of, named, raw_type, section};
+
+#[cfg(test)]
+mod table_tests {
+    use super::*;
+
+    /// Every key is checked once; every range and name list reads.
+    #[test]
+    fn every_key_is_checked_once() {
+        let order: Vec<_> = check_order()
+            .iter()
+            .map(|k| format!("{}.{}", k.section, k.name))
+            .collect();
+        let mut all: Vec<_> = keys()
+            .map(|k| format!("{}.{}", k.section, k.name))
+            .collect();
+        assert_eq!(order.len(), all.len(), "{order:?}");
+        let mut sorted = order.clone();
+        sorted.sort();
+        all.sort();
+        assert_eq!(sorted, all);
+        for k in keys() {
+            if let Rule::Real(r) | Rule::Int(r) = k.rule {
+                let _ = Bounds::parse(r);
+                assert!(k.doc.contains("{range}"), "{}: {}", k.name, k.doc);
+            }
+            if let Rule::OneOf(_) = k.rule {
+                assert!(k.doc.contains("{names}"), "{}: {}", k.name, k.doc);
+            }
+            let c = k.comment();
+            assert!(!c.contains("{range}") && !c.contains("{names}"), "{c}");
+        }
+    }
+}

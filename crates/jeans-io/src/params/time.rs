@@ -19,7 +19,7 @@ section! {
             "energy time-step factor, {range}";
         dt_min: f64 = 1e-12, dim Time, rule Real("> 0"),
             "smallest allowed time step, {range} and <= dt_max";
-        dt_max: f64 = f64::INFINITY, dim Time, rule Custom(check_dt_max),
+        dt_max: f64 = f64::INFINITY, dim Time, rule Compared(check_dt_max, "dt_min"),
             "largest allowed time step, > 0; inf = no cap";
         max_steps: u64 = 0, rule Any,
             "step limit; 0 = unlimited";
