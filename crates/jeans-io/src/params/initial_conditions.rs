@@ -4,7 +4,7 @@
 use jeans::problems::{Kind, SetupParams};
 use jeans::sim::SphConfig;
 
-use super::table::{named, section};
+use super::table::{named, or_list, section};
 use super::RunParams;
 use crate::initial_conditions::BoundaryChoice;
 
@@ -80,8 +80,9 @@ impl InitialConditionsSection {
     pub fn boundary_choice(&self) -> Result<BoundaryChoice, String> {
         BoundaryChoice::from_name(&self.boundary).ok_or_else(|| {
             format!(
-                "[initial_conditions] boundary = {:?}: expected \"auto\", \"periodic\" or \"open\"",
-                self.boundary
+                "[initial_conditions] boundary = {:?}: expected {}",
+                self.boundary,
+                or_list(BoundaryChoice::NAMES)
             )
         })
     }
@@ -90,8 +91,9 @@ impl InitialConditionsSection {
     pub fn lattice_kind(&self) -> Result<Lattice, String> {
         Lattice::from_name(&self.lattice).ok_or_else(|| {
             format!(
-                "[initial_conditions] lattice = {:?}: expected \"glass\" or \"cubic\"",
-                self.lattice
+                "[initial_conditions] lattice = {:?}: expected {}",
+                self.lattice,
+                or_list(Lattice::NAMES)
             )
         })
     }

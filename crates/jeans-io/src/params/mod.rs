@@ -26,13 +26,13 @@
 //!
 //! Every key is declared once, in its section's file (`simulation.rs`, `units.rs`,
 //! `initial_conditions.rs`, `hydro.rs`, `gravity.rs`, `sinks.rs`, `tree.rs`, `time.rs`,
-//! `output.rs`), as a row of the key table ([`table`]): name, type, default, range or
+//! `output.rs`), as a row of the key table (`table.rs`): name, type, default, range or
 //! allowed names, doc. The checks, the written TOML, the flat metadata, docs/parameters.md
 //! and the unknown-key suggestions all come from those rows; beside them are the
 //! conversions of each section to the solver's configuration (`RunParams::sph_config`,
 //! `GravitySection::gravity_config`, `TimeSection::timestep_params`,
 //! `SinksSection::sink_params`, `RunParams::setup_params`). The error rendering is
-//! [`errors`]; the reading of quantities [`quantity`].
+//! `errors.rs`; the reading of quantities `quantity.rs`.
 
 use std::path::Path;
 
@@ -73,45 +73,35 @@ use quantity::with_units;
 use table::Key;
 use text::toml_float;
 
-/// The section names, in file order.
-const SECTIONS: &[&str] = &[
-    SimulationSection::NAME,
-    UnitsSection::NAME,
-    InitialConditionsSection::NAME,
-    HydroSection::NAME,
-    GravitySection::NAME,
-    SinksSection::NAME,
-    TreeSection::NAME,
-    TimeSection::NAME,
-    OutputSection::NAME,
-];
+/// [`RunParams`] from its sections, in file order, with the list of their names
+/// (`SECTIONS`) and key tables (`TABLES`).
+macro_rules! run_params {
+    ($($field:ident: $Section:ident,)*) => {
+        /// Every parameter of a run. `Default` is the run an empty file describes.
+        #[derive(Clone, Debug, PartialEq, Default, Deserialize, Serialize)]
+        #[serde(deny_unknown_fields, default)]
+        pub struct RunParams {
+            $(pub $field: $Section,)*
+        }
 
-/// The key table of each section of [`SECTIONS`].
-const TABLES: &[&[Key]] = &[
-    SimulationSection::KEYS,
-    UnitsSection::KEYS,
-    InitialConditionsSection::KEYS,
-    HydroSection::KEYS,
-    GravitySection::KEYS,
-    SinksSection::KEYS,
-    TreeSection::KEYS,
-    TimeSection::KEYS,
-    OutputSection::KEYS,
-];
+        /// The section names, in file order.
+        const SECTIONS: &[&str] = &[$(stringify!($field),)*];
 
-/// Every parameter of a run. `Default` is the run an empty file describes.
-#[derive(Clone, Debug, PartialEq, Default, Deserialize, Serialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RunParams {
-    pub simulation: SimulationSection,
-    pub units: UnitsSection,
-    pub initial_conditions: InitialConditionsSection,
-    pub hydro: HydroSection,
-    pub gravity: GravitySection,
-    pub sinks: SinksSection,
-    pub tree: TreeSection,
-    pub time: TimeSection,
-    pub output: OutputSection,
+        /// The key table of each section of [`SECTIONS`].
+        const TABLES: &[&[Key]] = &[$($Section::KEYS,)*];
+    };
+}
+
+run_params! {
+    simulation: SimulationSection,
+    units: UnitsSection,
+    initial_conditions: InitialConditionsSection,
+    hydro: HydroSection,
+    gravity: GravitySection,
+    sinks: SinksSection,
+    tree: TreeSection,
+    time: TimeSection,
+    output: OutputSection,
 }
 
 impl RunParams {

@@ -215,6 +215,16 @@ pub fn names(allowed: &[&str]) -> String {
         .join(" | ")
 }
 
+/// `"a", "b" or "c"`, for messages.
+pub fn or_list(allowed: &[&str]) -> String {
+    let quoted: Vec<_> = allowed.iter().map(|a| format!("\"{a}\"")).collect();
+    match quoted.split_last() {
+        Some((last, [])) => last.clone(),
+        Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+        None => String::new(),
+    }
+}
+
 /// A range as the docs write it: lower and upper bound, each with whether it is included.
 struct Bounds {
     lo: Option<(f64, bool)>,
@@ -366,9 +376,6 @@ macro_rules! section {
         }
 
         impl $Section {
-            /// The section's name in the file.
-            pub const NAME: &'static str = stringify!($field);
-
             /// The section's keys, in file order.
             pub const KEYS: &'static [$crate::params::table::Key] = {
                 #[allow(unused_imports)]
