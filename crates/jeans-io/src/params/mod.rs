@@ -22,7 +22,6 @@
 //! with a comment describing it) and reads back to the same value;
 //! [`RunParams::flatten`] gives `"section:key" -> value` strings for snapshot
 //! metadata.
-
 //!
 //! Every key is declared once, in its section's file (`simulation.rs`, `units.rs`,
 //! `initial_conditions.rs`, `hydro.rs`, `gravity.rs`, `sinks.rs`, `tree.rs`, `time.rs`,
@@ -46,7 +45,7 @@ mod gravity;
 mod hydro;
 mod initial_conditions;
 mod output;
-pub(crate) mod quantity;
+mod quantity;
 mod simulation;
 mod sinks;
 pub(crate) mod table;

@@ -1,6 +1,6 @@
 //! The key table: every parameter once, as `(section, name, type, default, rule, doc)`.
 //!
-//! Each section file (`simulation.rs`, `hydro.rs`, ...) declares its keys with [`section!`]:
+//! Each section file (`simulation.rs`, `hydro.rs`, ...) declares its keys with `section!`:
 //!
 //! ```text
 //! section! {
@@ -13,7 +13,7 @@
 //! ```
 //!
 //! A row is `name: type = default,` then optionally `dim Marker,` (a dimensional key: a
-//! number in code units or a quantity string, read by [`super::quantity::Quantity`]) or
+//! number in code units or a quantity string, read by `quantity::Quantity`) or
 //! `read Type,` (another reader, converted `Into` the field's type), then `rule ...,` (the
 //! range check, a [`Rule`]) and the doc: the comment `jeans params` writes above the key,
 //! where `{range}` is the rule's range and `{names}` its allowed names, and a dimensional
