@@ -452,9 +452,14 @@ pub(crate) use {dim_of, named, raw_type, section};
 mod table_tests {
     use super::*;
 
-    /// Every key is checked once; every range and name list reads.
+    /// Every key is checked once, by a rule that fits its type (a mismatch panics), and
+    /// every range and name list is written into its comment.
     #[test]
     fn every_key_is_checked_once() {
+        let defaults = RunParams::default();
+        for k in keys() {
+            assert_eq!(k.check(&defaults), None, "[{}] {}", k.section, k.name);
+        }
         let order: Vec<_> = check_order()
             .iter()
             .map(|k| format!("{}.{}", k.section, k.name))
