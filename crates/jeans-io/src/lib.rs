@@ -13,3 +13,4 @@ pub mod render;
 pub mod setup;
 pub mod sinkplot;
 pub mod snapshot;
+pub mod validate;

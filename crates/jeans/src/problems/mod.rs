@@ -6,6 +6,7 @@ pub mod rotating_collapse;
 pub mod shock_tube;
 pub mod turbulent_cloud;
 pub mod uniform_box;
+pub mod validation;
 
 use crate::boundary::Boundary;
 use crate::hydro::EquationOfState;

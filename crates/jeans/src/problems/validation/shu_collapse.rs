@@ -1,7 +1,7 @@
 //! The inside-out collapse of the singular isothermal sphere onto a sink (Shu 1977, ApJ
 //! 214, 488): while the expansion wave `r = c_s t` runs out through the static envelope,
 //! the centre must grow at `m_0 c_s^3 / G`, `m_0 = 0.975` (Shu's table 2;
-//! [`jeans::exact::shu`]).
+//! [`crate::exact::shu`]).
 //!
 //! Units G = c_s = R = 1: the SIS `rho = 1 / (2 pi r^2)` has `M(r) = 2 r`, total mass 2,
 //! and the wave is at r = t. The sphere is held at R by `P_ext = c_s^2 rho(R)`.
@@ -14,16 +14,17 @@
 //! and the gas next to it loses the pressure of the gas inside: the collapse starts at
 //! the centre at t = 0, as Shu's does.
 
-use super::{isolated_gas_with, nan_max, progress, radial_bins, tick, Check, Outcome};
-use jeans::exact::shu::ExpansionWave;
-use jeans::hydro::EquationOfState;
-use jeans::kernel::KernelKind;
-use jeans::sim::{Simulation, SphConfig};
-use jeans::sinks::{Sink, SinkParams, Sinks};
-use jeans_io::plot::{xy_figure, Curve, XyPanel, COLOURS, MORE_COLOURS};
+use super::{
+    isolated_gas_with, nan_max, radial_bins, since, Check, Colour, Curve, Figure, Method, Outcome,
+    Panel, Plot, Progress,
+};
+use crate::exact::shu::ExpansionWave;
+use crate::hydro::EquationOfState;
+use crate::kernel::KernelKind;
+use crate::sim::{Simulation, SphConfig};
+use crate::sinks::{Sink, SinkParams, Sinks};
 use std::collections::HashMap;
 use std::f64::consts::PI;
-use std::path::Path;
 use std::time::Instant;
 
 const PROBLEM: &str = "shu_collapse";
@@ -167,9 +168,14 @@ fn profile(sim: &Simulation) -> Profile {
         .collect()
 }
 
-fn run(n: usize, method: super::Method, label: &str) -> Result<ShuRun, String> {
+fn sis_run(
+    n: usize,
+    method: Method,
+    label: &str,
+    progress: &dyn Progress,
+) -> Result<ShuRun, String> {
     let start = Instant::now();
-    let p = jeans::ics::sphere::singular_isothermal_sphere(n, R_ACC, 1);
+    let p = crate::ics::sphere::singular_isothermal_sphere(n, R_ACC, 1);
     let gas = p.len();
     // The SIS's mass inside the innermost shell (2 minus the gas's) is the sink's, at the
     // centre and at rest like the gas.
@@ -213,7 +219,7 @@ fn run(n: usize, method: super::Method, label: &str) -> Result<ShuRun, String> {
         .zip(&sim.particles.pos)
         .map(|(&id, x)| (id, dist(*x, [0.0; 3])))
         .collect();
-    let bar = progress(T_END, label);
+    progress.begin(label, T_END);
     let mut out = ShuRun {
         gas,
         steps: 0,
@@ -247,9 +253,9 @@ fn run(n: usize, method: super::Method, label: &str) -> Result<ShuRun, String> {
                 .push((sim.time, envelope_displacement(&sim, &r0, sim.time)));
             next_envelope += 1;
         }
-        tick(&bar, label, &sim, T_END, start);
+        progress.step(label, &sim, T_END, since(start));
     }
-    bar.finish_and_clear();
+    progress.end();
     out.steps = sim.step;
     out.wall = start.elapsed().as_secs_f64();
     Ok(out)
@@ -304,12 +310,13 @@ const ORDER: f64 = 0.5;
 
 /// `bins` levels of individual time steps go to the simulation as in the other problems
 /// (on this base the sinks refuse `bins > 0` with one line).
-pub fn shu_collapse(n: usize, out_dir: &Path, method: super::Method) -> Result<Outcome, String> {
+pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome, String> {
     let start = Instant::now();
     let wave = ExpansionWave::new();
-    let fine = run(n, method, PROBLEM)?;
+    let fine = sis_run(n, method, PROBLEM, progress)?;
     let n_coarse = (n / COARSE).max(1);
-    let coarse = run(n_coarse, method, &format!("{PROBLEM} (N/{COARSE})"))?;
+    let label = format!("{PROBLEM} (N/{COARSE})");
+    let coarse = sis_run(n_coarse, method, &label, progress)?;
     let wall = start.elapsed().as_secs_f64();
     let (rate, rate_coarse) = (fine.rate(), coarse.rate());
     // What the sink would gain in Shu's solution itself: the mass inside r_acc, central
@@ -412,7 +419,7 @@ pub fn shu_collapse(n: usize, out_dir: &Path, method: super::Method) -> Result<O
              {EXTRAPOLATION_MIN_N}"
         )
     };
-    let figures = write_figures(&fine, &coarse, &wave, n, n_coarse, out_dir)?;
+    let figures = figures(&fine, &coarse, &wave, n, n_coarse);
     let envelope_text = fine
         .envelope
         .iter()
@@ -434,10 +441,10 @@ pub fn shu_collapse(n: usize, out_dir: &Path, method: super::Method) -> Result<O
              (2 pi G r^2), G = c_s = R = 1 (M = 2), at rest, held by P_ext = c_s^2 rho(R) \
              (`[hydro] external_pressure`), isothermal; on concentric shells one local \
              spacing apart, each a Fibonacci lattice turned at random \
-             (`jeans::ics::sphere::singular_isothermal_sphere`), of N = {n} for the whole \
+             (`crate::ics::sphere::singular_isothermal_sphere`), of N = {n} for the whole \
              sphere: {} gas particles outside r_acc = {R_ACC}, and inside it a sink of the \
-             SIS's own mass there ({:.4}) placed at t = 0 (see crates/jeans-cli/src/validate/\
-             shu_collapse.rs for why not formed); no new sinks; Wendland C2, {viscosity}, \
+             SIS's own mass there ({:.4}) placed at t = 0 (see crates/jeans/src/problems/\
+             validation/shu_collapse.rs for why not formed); no new sinks; Wendland C2, {viscosity}, \
              adaptive softening, {steps_text}. To t = \
              {T_END}: {} steps in {:.0} s; N = {n_coarse}: {} steps in {:.0} s; {wall:.0} s \
              in all. Rates fitted over t = {}-{}: {rate:.4} (N = {n}; {:.4} and {:.4} over \
@@ -463,16 +470,13 @@ pub fn shu_collapse(n: usize, out_dir: &Path, method: super::Method) -> Result<O
 
 /// `shu_collapse.png`: the sink's mass against time; `shu_collapse_profiles.png`: density
 /// and infall speed at the profile times, against Shu's.
-fn write_figures(
+fn figures(
     fine: &ShuRun,
     coarse: &ShuRun,
     wave: &ExpansionWave,
     n: usize,
     n_coarse: usize,
-    out_dir: &Path,
-) -> Result<Vec<std::path::PathBuf>, String> {
-    let figure = out_dir.join("shu_collapse.png");
-    let profiles = out_dir.join("shu_collapse_profiles.png");
+) -> Vec<Figure> {
     let track = |r: &ShuRun| -> Vec<(f64, f64)> {
         let stride = (r.track.len() / 300).max(1);
         r.track.iter().step_by(stride).copied().collect()
@@ -484,15 +488,12 @@ fn write_figures(
         .filter(|&&t| t > 0.0)
         .map(|&t| (t, wave.mass_inside(R_ACC, t, 1.0, 1.0)))
         .collect();
-    let name_fine = format!("sink, N = {n}");
-    let name_coarse = format!("sink, N = {n_coarse}");
     let lr: Vec<f64> = (0..=60).map(|k| -2.0 + 2.0 * k as f64 / 60.0).collect();
-    let colours = [COLOURS[0], COLOURS[1], COLOURS[2], COLOURS[3]];
     let names = ["t = 0", "t = 0.2", "t = 0.4", "t = 0.6"];
     let shu_names = ["Shu, t = 0.2", "Shu, t = 0.4", "Shu, t = 0.6"];
     let mut density = vec![Curve {
-        name: "SIS (t = 0)",
-        colour: [0, 0, 0],
+        name: "SIS (t = 0)".into(),
+        colour: Colour::Black,
         points: lr
             .iter()
             .map(|&l| (l, (1.0 / (2.0 * PI)).log10() - 2.0 * l))
@@ -501,20 +502,20 @@ fn write_figures(
     let mut velocity = Vec::new();
     for (k, (_, prof)) in fine.profiles.iter().enumerate().take(4) {
         density.push(Curve {
-            name: names[k],
-            colour: colours[k],
+            name: names[k].into(),
+            colour: Colour::Series(k),
             points: prof.iter().map(|(l, v)| (*l, v[0])).collect(),
         });
         velocity.push(Curve {
-            name: names[k],
-            colour: colours[k],
+            name: names[k].into(),
+            colour: Colour::Series(k),
             points: prof.iter().map(|(l, v)| (*l, v[1])).collect(),
         });
     }
     for (k, &t) in PROFILE_TIMES.iter().enumerate() {
-        let grey = MORE_COLOURS[3];
+        let grey = Colour::Series(4 + 3);
         density.push(Curve {
-            name: shu_names[k],
+            name: shu_names[k].into(),
             colour: grey,
             points: lr
                 .iter()
@@ -522,7 +523,7 @@ fn write_figures(
                 .collect(),
         });
         velocity.push(Curve {
-            name: shu_names[k],
+            name: shu_names[k].into(),
             colour: grey,
             points: lr
                 .iter()
@@ -531,55 +532,55 @@ fn write_figures(
                 .collect(),
         });
     }
-    xy_figure(
-        &format!(
+    let figure = Plot {
+        file: "shu_collapse.png".into(),
+        title: format!(
             "Shu collapse (G = c_s = R = 1): sink mass against time, r_acc = {R_ACC}, wave r = c_s t"
         ),
-        &[XyPanel {
-            xlabel: "t c_s / R",
-            ylabel: "sink mass",
+        panels: vec![Panel {
+            xlabel: "t c_s / R".into(),
+            ylabel: "sink mass".into(),
             curves: vec![
                 Curve {
-                    name: "0.975 t (Shu's central mass)",
-                    colour: [0, 0, 0],
+                    name: "0.975 t (Shu's central mass)".into(),
+                    colour: Colour::Black,
                     points: central,
                 },
                 Curve {
-                    name: "Shu: mass inside r_acc",
-                    colour: MORE_COLOURS[3],
+                    name: "Shu: mass inside r_acc".into(),
+                    colour: Colour::Series(4 + 3),
                     points: inside,
                 },
                 Curve {
-                    name: &name_fine,
-                    colour: COLOURS[0],
+                    name: format!("sink, N = {n}"),
+                    colour: Colour::Series(0),
                     points: track(fine),
                 },
                 Curve {
-                    name: &name_coarse,
-                    colour: COLOURS[1],
+                    name: format!("sink, N = {n_coarse}"),
+                    colour: Colour::Series(1),
                     points: track(coarse),
                 },
             ],
         }],
-    )
-    .write_png(&figure)?;
-    xy_figure(
-        &format!(
+    };
+    let profiles = Plot {
+        file: "shu_collapse_profiles.png".into(),
+        title: format!(
             "Shu collapse, N = {n}: gas density and radial velocity about the sink, against Shu (1977)"
         ),
-        &[
-            XyPanel {
-                xlabel: "log10 r",
-                ylabel: "log10 rho",
+        panels: vec![
+            Panel {
+                xlabel: "log10 r".into(),
+                ylabel: "log10 rho".into(),
                 curves: density,
             },
-            XyPanel {
-                xlabel: "log10 r",
-                ylabel: "v_r / c_s",
+            Panel {
+                xlabel: "log10 r".into(),
+                ylabel: "v_r / c_s".into(),
                 curves: velocity,
             },
         ],
-    )
-    .write_png(&profiles)?;
-    Ok(vec![figure, profiles])
+    };
+    vec![Figure::Plot(figure), Figure::Plot(profiles)]
 }

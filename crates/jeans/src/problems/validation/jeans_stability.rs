@@ -3,14 +3,12 @@
 //! the 1D Lagrangian solution of the same sphere.
 
 use super::{
-    isolated_gas, lagrangian_radii, max_or_nan, progress, render_column_density, tick, Check,
-    Outcome,
+    column_density, isolated_gas, lagrangian_radii, max_or_nan, since, Check, Colour, Curve,
+    Figure, Map, Method, Outcome, Panel, Plot, Progress,
 };
-use jeans::exact::spherical::{jeans_sound_speed, unit_sphere_free_fall_time, SphericalGas};
-use jeans::hydro::EquationOfState;
-use jeans_io::plot::{xy_figure, Curve, XyPanel, COLOURS};
+use crate::exact::spherical::{jeans_sound_speed, unit_sphere_free_fall_time, SphericalGas};
+use crate::hydro::EquationOfState;
 use std::f64::consts::PI;
-use std::path::Path;
 use std::time::Instant;
 
 const PROBLEM: &str = "jeans_stability";
@@ -101,19 +99,20 @@ fn crossing(track: &Track, k: usize, level: f64) -> f64 {
 
 /// One SPH run of the sphere of `mass_over_jeans` to `t_end` t_ff, or until its inner
 /// shell is at `stop_below` of its initial radius; its track, step count and particle count.
-/// Its last state is rendered to `render`.
+/// Its last state is mapped for the file `render`.
 fn sph_run(
     n: usize,
     mass_over_jeans: f64,
     t_end: f64,
     stop_below: f64,
-    render: Option<&Path>,
+    render: Option<&str>,
     width: f64,
-    method: super::Method,
+    method: Method,
+    progress: &dyn Progress,
 ) -> Result<SphRun, String> {
     let c_s = sound_speed(mass_over_jeans);
     let label = format!("{PROBLEM} (M = {mass_over_jeans} M_J)");
-    let p = jeans::ics::sphere::uniform_gas_sphere(n, 1.5 * c_s * c_s, 1);
+    let p = crate::ics::sphere::uniform_gas_sphere(n, 1.5 * c_s * c_s, 1);
     let n = p.len();
     let start = Instant::now();
     let mut sim = isolated_gas(
@@ -124,7 +123,7 @@ fn sph_run(
     )?;
     let r0 = lagrangian_radii(&sim, &SHELLS);
     let t_stop = t_end * t_ff();
-    let bar = progress(t_stop, &label);
+    progress.begin(&label, t_stop);
     let mut track = vec![(0.0, [1.0; 3])];
     while sim.time < t_stop * (1.0 - 1e-12) {
         sim.step(t_stop - sim.time)
@@ -132,23 +131,21 @@ fn sph_run(
         let r = lagrangian_radii(&sim, &SHELLS);
         let rel = [r[0] / r0[0], r[1] / r0[1], r[2] / r0[2]];
         track.push((sim.time / t_ff(), rel));
-        tick(&bar, &label, &sim, t_stop, start);
+        progress.step(&label, &sim, t_stop, since(start));
         if rel[0] < stop_below {
             break;
         }
     }
-    bar.finish_and_clear();
+    progress.end();
     let name = format!(
         "Uniform isothermal sphere of {mass_over_jeans} Jeans masses, t = {:.2} t_ff",
         sim.time / t_ff()
     );
-    if let Some(path) = render {
-        render_column_density(&sim, width, path, &name)?;
-    }
     Ok(SphRun {
         track,
         steps: sim.step,
         n,
+        map: render.map(|file| column_density(&sim, width, file, &name)),
     })
 }
 
@@ -206,29 +203,25 @@ struct SphRun {
     track: Track,
     steps: u64,
     n: usize,
+    map: Option<Map>,
 }
 
 /// The Jeans-stability problem: each sphere at about `n` particles and at n/8 (the
 /// convergence), against the 1D reference; the figure `jeans_stability.png` and renders of
 /// the two fine runs' last states.
-pub fn jeans_stability(
-    n: usize,
-    out_dir: &Path,
-    method: super::Method,
-) -> Result<super::Outcome, String> {
+pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome, String> {
     let start = Instant::now();
     let (c_below, c_above) = (sound_speed(BELOW), sound_speed(ABOVE));
     let ref_below = reference(c_below, BELOW_END);
     let ref_above = reference(c_above, 1.2);
     let t_ref_collapse = crossing(&ref_above, 0, COLLAPSED);
     let t_radii_above = crossing(&ref_above, 0, 0.5);
-    let render_below = out_dir.join("jeans_stability_below.png");
-    let render_above = out_dir.join("jeans_stability_above.png");
     let coarse_n = (n / 8).max(1);
-    let below_run =
-        |n: usize, render: Option<&Path>| sph_run(n, BELOW, BELOW_END, 0.0, render, 6.0, method);
+    let below_run = |n: usize, render: Option<&str>| {
+        sph_run(n, BELOW, BELOW_END, 0.0, render, 6.0, method, progress)
+    };
     // Followed a little past the reference's collapse time (or until it is timed).
-    let above_run = |n: usize, render: Option<&Path>| {
+    let above_run = |n: usize, render: Option<&str>| {
         sph_run(
             n,
             ABOVE,
@@ -237,11 +230,12 @@ pub fn jeans_stability(
             render,
             1.0,
             method,
+            progress,
         )
     };
-    let below = below_run(n, Some(&render_below))?;
+    let mut below = below_run(n, Some("jeans_stability_below.png"))?;
     let below_coarse = below_run(coarse_n, None)?;
-    let above = above_run(n, Some(&render_above))?;
+    let mut above = above_run(n, Some("jeans_stability_above.png"))?;
     let above_coarse = above_run(coarse_n, None)?;
     let threshold = reference_threshold();
     let collapse_error =
@@ -341,8 +335,8 @@ pub fn jeans_stability(
         "N = {nf} ({} and {} steps) and N = {nc} ({} and {} steps)",
         below.steps, above.steps, below_coarse.steps, above_coarse.steps
     );
+    let maps = [below.map.take(), above.map.take()];
     let (below, above) = (&below.track, &above.track);
-    let figure = out_dir.join("jeans_stability.png");
     let names_sph = SHELLS.map(|q| format!("SPH, {:.0}% of the mass", 100.0 * q));
     let names_ref = SHELLS.map(|q| format!("1D reference, {:.0}%", 100.0 * q));
     let curves = |sph: &Track, reference: &Track| -> Vec<Curve> {
@@ -350,8 +344,8 @@ pub fn jeans_stability(
         for k in 0..3 {
             let stride = (sph.len() / 80).max(1);
             c.push(Curve {
-                name: &names_sph[k],
-                colour: COLOURS[k],
+                name: names_sph[k].clone(),
+                colour: Colour::Series(k),
                 points: sph
                     .iter()
                     .step_by(stride)
@@ -360,10 +354,10 @@ pub fn jeans_stability(
             });
         }
         for k in 0..3 {
-            let dark = COLOURS[k].map(|x| x / 2);
+            let dark = Colour::Dark(k);
             let stride = (reference.len() / 80).max(1);
             c.push(Curve {
-                name: &names_ref[k],
+                name: names_ref[k].clone(),
                 colour: dark,
                 points: reference
                     .iter()
@@ -376,26 +370,28 @@ pub fn jeans_stability(
     };
     let ylabel_below = format!("r / r(0), M = {BELOW} M_J");
     let ylabel_above = format!("r / r(0), M = {ABOVE} M_J");
-    xy_figure(
-        "Uniform isothermal spheres below and above the Jeans mass: Lagrangian radii, SPH against the 1D solution",
-        &[
-            XyPanel {
-                xlabel: "t / t_ff",
-                ylabel: &ylabel_below,
+    let figure = Plot {
+        file: "jeans_stability.png".into(),
+        title: "Uniform isothermal spheres below and above the Jeans mass: Lagrangian radii, SPH against the 1D solution".into(),
+        panels: vec![
+            Panel {
+                xlabel: "t / t_ff".into(),
+                ylabel: ylabel_below,
                 curves: curves(below, &ref_below),
             },
-            XyPanel {
-                xlabel: "t / t_ff",
-                ylabel: &ylabel_above,
+            Panel {
+                xlabel: "t / t_ff".into(),
+                ylabel: ylabel_above,
                 curves: curves(above, &ref_above),
             },
         ],
-    )
-    .write_png(&figure)?;
+    };
     let wall = start.elapsed().as_secs_f64();
     Ok(Outcome {
         checks,
-        figures: vec![figure, render_below, render_above],
+        figures: std::iter::once(Figure::Plot(figure))
+            .chain(maps.into_iter().flatten().map(Figure::Map))
+            .collect(),
         summary: format!(
             "Uniform isothermal spheres, M = R = G = 1, at rest, free surface, from a glass: \
              M = {BELOW} M_J (c_s = {c_below:.4}, E_th/|W| = {:.2}; to {BELOW_END} t_ff) \

@@ -4,15 +4,13 @@
 //! sound-crossing times.
 
 use super::{
-    binned_density_error, isolated_gas_with, mean, nan_max, progress, radial_bins, tick, Check,
-    Outcome,
+    binned_density_error, isolated_gas_with, mean, nan_max, radial_bins, since, Check, Colour,
+    Curve, Figure, Method, Outcome, Panel, Plot, Progress,
 };
-use jeans::exact::lane_emden::BonnorEbert;
-use jeans::hydro::EquationOfState;
-use jeans::kernel::KernelKind;
-use jeans::sim::SphConfig;
-use jeans_io::plot::{xy_figure, Curve, XyPanel, COLOURS, MORE_COLOURS};
-use std::path::Path;
+use crate::exact::lane_emden::BonnorEbert;
+use crate::hydro::EquationOfState;
+use crate::kernel::KernelKind;
+use crate::sim::SphConfig;
 use std::time::Instant;
 
 const PROBLEM: &str = "bonnor_ebert";
@@ -32,10 +30,10 @@ const DAMPING: f64 = 0.25;
 const R_COMPARED: f64 = 0.8;
 
 /// At the default N of 2e4: ~17 min on 2 cores (the CI runs 4000).
-pub fn bonnor_ebert(n: usize, out_dir: &Path, method: super::Method) -> Result<Outcome, String> {
+pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome, String> {
     let start = Instant::now();
     let sphere = BonnorEbert::new(XI0);
-    let p = jeans::ics::sphere::bonnor_ebert_sphere(n, &sphere, 1);
+    let p = crate::ics::sphere::bonnor_ebert_sphere(n, &sphere, 1);
     let n = p.len();
     let eos = EquationOfState::Isothermal {
         sound_speed: sphere.sound_speed,
@@ -50,7 +48,7 @@ pub fn bonnor_ebert(n: usize, out_dir: &Path, method: super::Method) -> Result<O
     // equilibrium at the free surface, where the kernel's missing neighbours leave the
     // outer layer's SPH pressure below P_ext; damped, it settles there instead of ringing.
     let t_relax = RELAX_CROSSINGS * t_sc;
-    let bar = progress(t_relax, "bonnor_ebert relaxation");
+    progress.begin("bonnor_ebert relaxation", t_relax);
     while sim.time < t_relax * (1.0 - 1e-12) {
         let t0 = sim.time;
         sim.step(t_relax - sim.time)
@@ -59,9 +57,9 @@ pub fn bonnor_ebert(n: usize, out_dir: &Path, method: super::Method) -> Result<O
         for v in sim.particles.vel.iter_mut() {
             *v = v.map(|x| x * damping);
         }
-        tick(&bar, PROBLEM, &sim, t_relax, start);
+        progress.step(PROBLEM, &sim, t_relax, since(start));
     }
-    bar.finish_and_clear();
+    progress.end();
     for v in sim.particles.vel.iter_mut() {
         *v = [0.0; 3];
     }
@@ -69,7 +67,7 @@ pub fn bonnor_ebert(n: usize, out_dir: &Path, method: super::Method) -> Result<O
     let relaxed_profile = log_density_profile(&sim.particles, 30, 1.2);
     let relax_steps = sim.step;
     let t_end = t_relax + 10.0 * t_sc;
-    let bar = progress(t_end, PROBLEM);
+    progress.begin(PROBLEM, t_end);
     let b0 = sim.budget();
     let mut kinetic: Vec<(f64, f64)> = vec![(0.0, 0.0)];
     let (mut worst_kinetic, mut worst_energy) = (0.0f64, 0.0f64);
@@ -86,9 +84,9 @@ pub fn bonnor_ebert(n: usize, out_dir: &Path, method: super::Method) -> Result<O
             );
             kinetic.push(((sim.time - t_relax) / t_sc, ratio));
         }
-        tick(&bar, PROBLEM, &sim, t_end, start);
+        progress.step(PROBLEM, &sim, t_end, since(start));
     }
-    bar.finish_and_clear();
+    progress.end();
     let at_end = binned_density_error(&sim.particles, |r| sphere.density(r), R_COMPARED, 20);
     let used: Vec<(f64, f64)> = at_end.iter().flatten().copied().collect();
     let l1 = mean(used.iter().map(|u| u.1.abs()));
@@ -145,59 +143,59 @@ pub fn bonnor_ebert(n: usize, out_dir: &Path, method: super::Method) -> Result<O
                 .into(),
         },
     ];
-    let figure = out_dir.join("bonnor_ebert.png");
     let reference: Vec<(f64, f64)> = (0..=200)
         .map(|k| {
             let r = k as f64 / 200.0;
             (r, sphere.density(r).log10())
         })
         .collect();
-    xy_figure(
-        &format!("Bonnor-Ebert sphere, xi0 = {XI0}, N = {n}: relaxed, and 10 t_sc later"),
-        &[
-            XyPanel {
-                xlabel: "r",
-                ylabel: "log10 rho",
+    let figure = Plot {
+        file: "bonnor_ebert.png".into(),
+        title: format!("Bonnor-Ebert sphere, xi0 = {XI0}, N = {n}: relaxed, and 10 t_sc later"),
+        panels: vec![
+            Panel {
+                xlabel: "r".into(),
+                ylabel: "log10 rho".into(),
                 curves: vec![
                     Curve {
-                        name: "Bonnor-Ebert",
-                        colour: COLOURS[1],
+                        name: "Bonnor-Ebert".into(),
+                        colour: Colour::Series(1),
                         points: reference,
                     },
                     Curve {
-                        name: "SPH relaxed",
-                        colour: COLOURS[0],
+                        name: "SPH relaxed".into(),
+                        colour: Colour::Series(0),
                         points: relaxed_profile,
                     },
                     Curve {
-                        name: "SPH 10 t_sc later",
-                        colour: COLOURS[2],
+                        name: "SPH 10 t_sc later".into(),
+                        colour: Colour::Series(2),
                         points: profile,
                     },
                 ],
             },
-            XyPanel {
-                xlabel: "r",
-                ylabel: "rho / rho_BE - 1",
+            Panel {
+                xlabel: "r".into(),
+                ylabel: "rho / rho_BE - 1".into(),
                 curves: vec![
                     Curve {
-                        name: "SPH relaxed",
-                        colour: COLOURS[0],
+                        name: "SPH relaxed".into(),
+                        colour: Colour::Series(0),
                         points: relaxed.iter().flatten().copied().collect(),
                     },
                     Curve {
-                        name: "SPH 10 t_sc later",
-                        colour: COLOURS[2],
+                        name: "SPH 10 t_sc later".into(),
+                        colour: Colour::Series(2),
                         points: used,
                     },
                 ],
             },
-            XyPanel {
-                xlabel: "t / t_sc after the relaxation",
-                ylabel: "kinetic / |W|",
+            Panel {
+                xlabel: "t / t_sc after the relaxation".into(),
+                ylabel: "kinetic / |W|".into(),
                 curves: vec![Curve {
-                    name: "kinetic / |W|",
-                    colour: MORE_COLOURS[0],
+                    name: "kinetic / |W|".into(),
+                    colour: Colour::Series(4 + 0),
                     points: kinetic
                         .iter()
                         .step_by((kinetic.len() / 200).max(1))
@@ -206,12 +204,11 @@ pub fn bonnor_ebert(n: usize, out_dir: &Path, method: super::Method) -> Result<O
                 }],
             },
         ],
-    )
-    .write_png(&figure)?;
+    };
     let wall = start.elapsed().as_secs_f64();
     Ok(Outcome {
         checks,
-        figures: vec![figure],
+        figures: vec![Figure::Plot(figure)],
         summary: format!(
             "Bonnor-Ebert sphere cut at xi_0 = {XI0} (stable below 6.451; density contrast \
              {:.2}), M = R = G = 1: isothermal, c_s = {:.4}, held by the external pressure \
@@ -231,7 +228,7 @@ pub fn bonnor_ebert(n: usize, out_dir: &Path, method: super::Method) -> Result<O
 
 /// `log10` of the mean density of the particles in each of `bins` equal bins of r (about
 /// the centre of mass) out to `r_max`, at the bins' centres (empty bins left out).
-fn log_density_profile(p: &jeans::Particles, bins: usize, r_max: f64) -> Vec<(f64, f64)> {
+fn log_density_profile(p: &crate::Particles, bins: usize, r_max: f64) -> Vec<(f64, f64)> {
     radial_bins(p, (0.0, r_max, bins), |r| r, |i, _, _| [p.rho[i]])
         .into_iter()
         .flatten()

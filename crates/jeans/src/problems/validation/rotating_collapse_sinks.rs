@@ -9,14 +9,15 @@
 //! fragments' cores are) with accretion radius [`cloud::SINK_R_ACC_CGS`], on the individual
 //! time steps of [`cloud::BINS`] levels.
 
-use super::{isolated_gas, max_or_nan, progress, render_column_density, tick, Check, Outcome};
-use jeans::exact::spherical::unit_sphere_free_fall_time;
-use jeans::hydro::EquationOfState;
-use jeans::problems::rotating_collapse::{self as cloud, rho_crit, sound_speed, time_unit};
-use jeans::sim::Simulation;
-use jeans::sinks::{SinkParams, Sinks};
-use jeans_io::plot::{xy_figure, Curve, XyPanel, COLOURS, MORE_COLOURS};
-use std::path::Path;
+use super::{
+    column_density, isolated_gas, max_or_nan, since, Check, Colour, Curve, Figure, Map, Method,
+    Outcome, Panel, Plot, Progress,
+};
+use crate::exact::spherical::unit_sphere_free_fall_time;
+use crate::hydro::EquationOfState;
+use crate::problems::rotating_collapse::{self as cloud, rho_crit, sound_speed, time_unit};
+use crate::sim::Simulation;
+use crate::sinks::{SinkParams, Sinks};
 use std::time::Instant;
 
 const PROBLEM: &str = "rotating_collapse_sinks";
@@ -66,7 +67,7 @@ struct Run {
     track: Vec<State>,
     /// (t / t_ff, sink id) of each creation, in order.
     formed: Vec<(f64, u64)>,
-    renders: Vec<std::path::PathBuf>,
+    renders: Vec<Map>,
     end: f64,
 }
 
@@ -79,11 +80,14 @@ fn largest_two(m: &[f64]) -> (f64, f64) {
     )
 }
 
-fn run(
+/// One run of the cloud with sinks at about `n` particles, mapped (`renders`) when the
+/// second sink forms and at the end.
+fn cloud_run(
     n: usize,
     label: &str,
-    renders: Option<&Path>,
-    method: super::Method,
+    renders: bool,
+    method: Method,
+    progress: &dyn Progress,
 ) -> Result<Run, String> {
     let p = cloud::cloud_on_glass(n, 1);
     let n = p.len();
@@ -102,7 +106,7 @@ fn run(
         .sqrt();
     let (m0, e0, w0) = (b0.mass, b0.total_energy(), b0.potential.abs());
     let t_end = T_END * t_ff();
-    let bar = progress(t_end, label);
+    progress.begin(label, t_end);
     let mut track = Vec::new();
     let mut formed = Vec::new();
     let mut rendered = Vec::new();
@@ -113,10 +117,8 @@ fn run(
         for k in before..sim.sinks.len() {
             formed.push((sim.time / t_ff(), sim.sinks.id[k]));
         }
-        if let (Some(dir), true) = (renders, before < 2 && sim.sinks.len() >= 2) {
-            let path = dir.join("rotating_collapse_sinks_binary.png");
-            render_frame(&sim, &path, n)?;
-            rendered.push(path);
+        if renders && before < 2 && sim.sinks.len() >= 2 {
+            rendered.push(render_frame(&sim, "rotating_collapse_sinks_binary.png", n));
         }
         // Budgets at synchronised states only (cycle ends of the individual steps).
         if sim.synchronised() {
@@ -137,13 +139,11 @@ fn run(
                 m_second,
             });
         }
-        tick(&bar, label, &sim, t_end, start);
+        progress.step(label, &sim, t_end, since(start));
     }
-    bar.finish_and_clear();
-    if let Some(dir) = renders {
-        let path = dir.join("rotating_collapse_sinks_end.png");
-        render_frame(&sim, &path, n)?;
-        rendered.push(path);
+    progress.end();
+    if renders {
+        rendered.push(render_frame(&sim, "rotating_collapse_sinks_end.png", n));
     }
     Ok(Run {
         n,
@@ -156,13 +156,13 @@ fn run(
     })
 }
 
-fn render_frame(sim: &Simulation, path: &Path, n: usize) -> Result<(), String> {
+fn render_frame(sim: &Simulation, file: &str, n: usize) -> Map {
     let name = format!(
         "BB79 collapse with sinks, N = {n}, t = {:.3} t_ff, {} sinks",
         sim.time / t_ff(),
         sim.sinks.len()
     );
-    render_column_density(sim, 0.3, path, &name)
+    column_density(sim, 0.3, file, &name)
 }
 
 fn masses_text(r: &Run) -> String {
@@ -177,15 +177,12 @@ fn masses_text(r: &Run) -> String {
     }
 }
 
-pub fn rotating_collapse_sinks(
-    n: usize,
-    out_dir: &Path,
-    method: super::Method,
-) -> Result<Outcome, String> {
+pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome, String> {
     let start = Instant::now();
-    let fine = run(n, PROBLEM, Some(out_dir), method)?;
+    let mut fine = cloud_run(n, PROBLEM, true, method, progress)?;
     let coarse = if n >= CONVERGENCE_MIN_N {
-        Some(run(n / 5, "rotating_collapse_sinks (N/5)", None, method)?)
+        let label = "rotating_collapse_sinks (N/5)";
+        Some(cloud_run(n / 5, label, false, method, progress)?)
     } else {
         None
     };
@@ -270,7 +267,6 @@ pub fn rotating_collapse_sinks(
              (the N/5 companion would not resolve the fragmentation)."
         );
     }
-    let figure = out_dir.join("rotating_collapse_sinks.png");
     let runs: Vec<(String, &Run)> = std::iter::once(&fine)
         .chain(coarse.as_ref())
         .map(|r| (format!("N = {}", r.n), r))
@@ -290,45 +286,45 @@ pub fn rotating_collapse_sinks(
         .collect();
     for (i, (_, r)) in runs.iter().enumerate() {
         mass_curves.push(Curve {
-            name: &names[i][0],
-            colour: COLOURS[i],
+            name: names[i][0].clone(),
+            colour: Colour::Series(i),
             points: series(r, |s| s.m_sinks),
         });
         mass_curves.push(Curve {
-            name: &names[i][1],
-            colour: MORE_COLOURS[i],
+            name: names[i][1].clone(),
+            colour: Colour::Series(4 + i),
             points: series(r, |s| s.m_first + s.m_second),
         });
     }
-    let panel = |ylabel: &'static str, f: fn(&State) -> f64| XyPanel {
-        xlabel: "t / t_ff",
-        ylabel,
+    let panel = |ylabel: &'static str, f: fn(&State) -> f64| Panel {
+        xlabel: "t / t_ff".into(),
+        ylabel: ylabel.into(),
         curves: runs
             .iter()
             .enumerate()
             .map(|(i, (name, r))| Curve {
-                name,
-                colour: COLOURS[i],
+                name: name.clone(),
+                colour: Colour::Series(i),
                 points: series(r, f),
             })
             .collect(),
     };
-    xy_figure(
-        "Rotating collapse with sinks (BB79; barotropic above 1e-14 g/cm^3)",
-        &[
-            XyPanel {
-                xlabel: "t / t_ff",
-                ylabel: "sink mass / cloud mass",
+    let figure = Plot {
+        file: "rotating_collapse_sinks.png".into(),
+        title: "Rotating collapse with sinks (BB79; barotropic above 1e-14 g/cm^3)".into(),
+        panels: vec![
+            Panel {
+                xlabel: "t / t_ff".into(),
+                ylabel: "sink mass / cloud mass".into(),
                 curves: mass_curves,
             },
             panel("number of sinks", |s| s.sinks as f64),
             panel("max_k abs(L_k - L_k(0)) / abs(L(0))", |s| s.dl),
             panel("abs(E - E(0)) / abs(W(0))", |s| s.de),
         ],
-    )
-    .write_png(&figure)?;
-    let mut figures = vec![figure];
-    figures.extend(fine.renders.iter().cloned());
+    };
+    let mut figures = vec![Figure::Plot(figure)];
+    figures.extend(std::mem::take(&mut fine.renders).into_iter().map(Figure::Map));
     let sp = sink_params();
     let formed = fine
         .formed

@@ -8,14 +8,15 @@
 //! ([`cloud::BINS`] levels): at N = 5e5 they make 0.28 of the force evaluations of
 //! stepping every particle at every step (docs/validation.md).
 
-use super::{isolated_gas, max_or_nan, progress, render_column_density, tick, Check, Outcome};
-use jeans::clumps::{dense_clumps, Clump};
-use jeans::exact::spherical::{jeans_mass, unit_sphere_free_fall_time};
-use jeans::hydro::EquationOfState;
-use jeans::problems::rotating_collapse::{self as cloud, rho_crit, sound_speed, time_unit};
-use jeans::sim::Simulation;
-use jeans_io::plot::{xy_figure, Curve, XyPanel, COLOURS};
-use std::path::Path;
+use super::{
+    column_density, isolated_gas, max_or_nan, since, Check, Colour, Curve, Figure, Map, Method,
+    Outcome, Panel, Plot, Progress,
+};
+use crate::clumps::{dense_clumps, Clump};
+use crate::exact::spherical::{jeans_mass, unit_sphere_free_fall_time};
+use crate::hydro::EquationOfState;
+use crate::problems::rotating_collapse::{self as cloud, rho_crit, sound_speed, time_unit};
+use crate::sim::Simulation;
 use std::time::Instant;
 
 const PROBLEM: &str = "rotating_collapse";
@@ -29,7 +30,7 @@ const SERIES_MIN_N: usize = 20_000;
 /// masses at rho_c and its fragmentation is the resolution's, not the physics'.
 pub const CONVERGENCE_MIN_N: usize = 100_000;
 
-/// The cloud ([`jeans::problems::rotating_collapse`]) in code units, G = M = R = 1.
+/// The cloud ([`crate::problems::rotating_collapse`]) in code units, G = M = R = 1.
 fn t_ff() -> f64 {
     unit_sphere_free_fall_time()
 }
@@ -51,8 +52,8 @@ struct Run {
     track: Vec<[f64; 4]>,
     /// The minimum fragment mass used (code units).
     min_mass: f64,
-    /// The renders written.
-    renders: Vec<std::path::PathBuf>,
+    /// The maps asked for.
+    renders: Vec<Map>,
     /// Particle force evaluations (`N * steps` with one global step).
     updates: u64,
     bins: u32,
@@ -72,7 +73,7 @@ const CONTRAST: f64 = 2.0;
 /// rho_c and one kernel's worth of particles (the mean neighbour number).
 fn fragments(sim: &Simulation) -> (Vec<Clump>, f64) {
     let p = &sim.particles;
-    let support: Vec<f64> = p.h.iter().map(|h| jeans::kernel::SUPPORT * h).collect();
+    let support: Vec<f64> = p.h.iter().map(|h| crate::kernel::SUPPORT * h).collect();
     let m_mean = p.mass.iter().sum::<f64>() / p.len().max(1) as f64;
     let ngb = sim.last_density.mean_neighbours.max(1.0);
     let min_mass = jeans_mass_at_crit().max(ngb * m_mean);
@@ -88,11 +89,14 @@ fn fragments(sim: &Simulation) -> (Vec<Clump>, f64) {
     (clumps, min_mass)
 }
 
-fn run(
+/// One run of the cloud at about `n` particles, mapped (`renders`) at t_ff, at the first
+/// fragmentation and at the end.
+fn cloud_run(
     n: usize,
     label: &str,
-    renders: Option<&Path>,
-    method: super::Method,
+    renders: bool,
+    method: Method,
+    progress: &dyn Progress,
 ) -> Result<Run, String> {
     let p = cloud::cloud_on_glass(n, 1);
     let n = p.len();
@@ -110,7 +114,7 @@ fn run(
         b0.potential.abs(),
     );
     let mut t_end = LATEST * t_ff();
-    let bar = progress(t_end, label);
+    progress.begin(label, t_end);
     let mut track = Vec::new();
     let mut t_frag = f64::NAN;
     let mut next_render = [1.0, f64::NAN];
@@ -143,7 +147,7 @@ fn run(
             }
             last = f;
         }
-        if let Some(dir) = renders {
+        if renders {
             // Renders at t_ff (the bar) and at the first fragmentation.
             let k = rendered.len();
             if k < 2 && t >= next_render[k] {
@@ -151,18 +155,14 @@ fn run(
                     "rotating_collapse_tff.png",
                     "rotating_collapse_fragmentation.png",
                 ];
-                let path = dir.join(name[k]);
-                render_frame(&sim, &path, n)?;
-                rendered.push(path);
+                rendered.push(render_frame(&sim, name[k], n));
             }
         }
-        tick(&bar, label, &sim, t_end, start);
+        progress.step(label, &sim, t_end, since(start));
     }
-    bar.finish_and_clear();
-    if let Some(dir) = renders {
-        let path = dir.join("rotating_collapse_end.png");
-        render_frame(&sim, &path, n)?;
-        rendered.push(path);
+    progress.end();
+    if renders {
+        rendered.push(render_frame(&sim, "rotating_collapse_end.png", n));
     }
     Ok(Run {
         n,
@@ -177,24 +177,22 @@ fn run(
     })
 }
 
-fn render_frame(sim: &Simulation, path: &Path, n: usize) -> Result<(), String> {
+fn render_frame(sim: &Simulation, file: &str, n: usize) -> Map {
     let name = format!("BB79 collapse, N = {n}, t = {:.3} t_ff", sim.time / t_ff());
-    render_column_density(sim, 0.6, path, &name)
+    column_density(sim, 0.6, file, &name)
 }
 
-pub fn rotating_collapse(
-    n: usize,
-    out_dir: &Path,
-    method: super::Method,
-) -> Result<Outcome, String> {
+pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome, String> {
     let start = Instant::now();
-    let fine = run(n, PROBLEM, Some(out_dir), method)?;
+    let mut fine = cloud_run(n, PROBLEM, true, method, progress)?;
     // The series: N/5 from CONVERGENCE_MIN_N on, N/25 too where it is 2e4 or more.
     let mut coarse = Vec::new();
     if n >= CONVERGENCE_MIN_N {
-        coarse.push(run(n / 5, "rotating_collapse (N/5)", None, method)?);
+        let label = "rotating_collapse (N/5)";
+        coarse.push(cloud_run(n / 5, label, false, method, progress)?);
         if n / 25 >= SERIES_MIN_N {
-            coarse.push(run(n / 25, "rotating_collapse (N/25)", None, method)?);
+            let label = "rotating_collapse (N/25)";
+            coarse.push(cloud_run(n / 25, label, false, method, progress)?);
         }
     }
     let wall = start.elapsed().as_secs_f64();
@@ -282,7 +280,6 @@ pub fn rotating_collapse(
              rho_c)."
         );
     }
-    let figure = out_dir.join("rotating_collapse.png");
     let series = |r: &Run, k: usize| -> Vec<(f64, f64)> {
         let stride = (r.track.len() / 300).max(1);
         r.track
@@ -295,30 +292,30 @@ pub fn rotating_collapse(
         .chain(&coarse)
         .map(|r| (format!("N = {}", r.n), r))
         .collect();
-    let panel = |ylabel: &'static str, k: usize| XyPanel {
-        xlabel: "t / t_ff",
-        ylabel,
+    let panel = |ylabel: &'static str, k: usize| Panel {
+        xlabel: "t / t_ff".into(),
+        ylabel: ylabel.into(),
         curves: runs
             .iter()
             .enumerate()
             .map(|(i, (name, r))| Curve {
-                name,
-                colour: COLOURS[i],
+                name: name.clone(),
+                colour: Colour::Series(i),
                 points: series(r, k),
             })
             .collect(),
     };
-    xy_figure(
-        "Rotating collapse (Boss & Bodenheimer 1979; barotropic above 1e-14 g/cm^3)",
-        &[
+    let figure = Plot {
+        file: "rotating_collapse.png".into(),
+        title: "Rotating collapse (Boss & Bodenheimer 1979; barotropic above 1e-14 g/cm^3)".into(),
+        panels: vec![
             panel("log10 max rho / rho_c", 3),
             panel("abs(L_z - L_z(0)) / L_z(0)", 1),
             panel("abs(E - E(0)) / abs(W(0))", 2),
         ],
-    )
-    .write_png(&figure)?;
-    let mut figures = vec![figure];
-    figures.extend(fine.renders.iter().cloned());
+    };
+    let mut figures = vec![Figure::Plot(figure)];
+    figures.extend(std::mem::take(&mut fine.renders).into_iter().map(Figure::Map));
     Ok(Outcome {
         checks,
         figures,

@@ -4,17 +4,15 @@
 //! the precession of the periapsis, which the leapfrog makes at second order in the step
 //! (checked with two fixed steps a factor 2 apart).
 
-use super::{progress, tick, Check, Outcome};
-use jeans::boundary::Boundary;
-use jeans::gravity::fmm::GravityParams;
-use jeans::hydro::EquationOfState;
-use jeans::integrate::timestep::TimestepParams;
-use jeans::kernel::KernelKind;
-use jeans::sim::{GravityConfig, Simulation, SphConfig};
-use jeans::sinks::{Sink, SinkParams, Sinks};
-use jeans_io::plot::{xy_figure, Curve, XyPanel, COLOURS};
+use super::{since, Check, Colour, Curve, Figure, Method, Outcome, Panel, Plot, Progress};
+use crate::boundary::Boundary;
+use crate::gravity::fmm::GravityParams;
+use crate::hydro::EquationOfState;
+use crate::integrate::timestep::TimestepParams;
+use crate::kernel::KernelKind;
+use crate::sim::{GravityConfig, Simulation, SphConfig};
+use crate::sinks::{Sink, SinkParams, Sinks};
 use std::f64::consts::PI;
-use std::path::Path;
 use std::time::Instant;
 
 const PROBLEM: &str = "sink_binary";
@@ -98,7 +96,12 @@ fn sink(id: u64, pos: [f64; 3], vel: [f64; 3]) -> Sink {
 
 /// The binary from apocentre on the x axis for [`ORBITS`] periods, with steps no longer
 /// than `dt_max` (infinite: the simulation's own).
-fn run(dt_max: f64, bins: u32, label: &str) -> Result<BinaryRun, String> {
+fn binary_run(
+    dt_max: f64,
+    bins: u32,
+    label: &str,
+    progress: &dyn Progress,
+) -> Result<BinaryRun, String> {
     let r_apo = A * (1.0 + E);
     let v_rel = ((2.0 * M) * (1.0 - E) / (A * (1.0 + E))).sqrt();
     let mut sinks = Sinks::default();
@@ -119,10 +122,10 @@ fn run(dt_max: f64, bins: u32, label: &str) -> Result<BinaryRun, String> {
         bins,
         ..TimestepParams::default()
     };
-    let err = |e: jeans::sim::SimError| format!("{label}: {e}");
+    let err = |e: crate::sim::SimError| format!("{label}: {e}");
     let mut sim = Simulation::with_gravity(
-        jeans::Particles::default(),
-        jeans::Particles::default(),
+        crate::Particles::default(),
+        crate::Particles::default(),
         Boundary::Open,
         config,
         timestep,
@@ -150,7 +153,7 @@ fn run(dt_max: f64, bins: u32, label: &str) -> Result<BinaryRun, String> {
         steps: 0,
     };
     let start = Instant::now();
-    let bar = progress(t_end, label);
+    progress.begin(label, t_end);
     while sim.time < t_end * (1.0 - 1e-12) {
         sim.step(t_end - sim.time)
             .map_err(|e| format!("{label}: step {}: {e}", sim.step))?;
@@ -187,9 +190,9 @@ fn run(dt_max: f64, bins: u32, label: &str) -> Result<BinaryRun, String> {
         );
         out.separation.push((sim.time, r));
         out.relative.push((d[0], d[1]));
-        tick(&bar, label, &sim, t_end, start);
+        progress.step(label, &sim, t_end, since(start));
     }
-    bar.finish_and_clear();
+    progress.end();
     out.steps = sim.step;
     Ok(out)
 }
@@ -207,13 +210,16 @@ fn kepler_separation(t: f64) -> f64 {
 }
 
 /// `n` (default 2, the sinks) is not used: the problem has no gas.
-pub fn sink_binary(_n: usize, out_dir: &Path, method: super::Method) -> Result<Outcome, String> {
+pub fn run(_n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome, String> {
     let start = Instant::now();
     let p = period();
-    let own = run(f64::INFINITY, method.bins, PROBLEM)?;
+    let own = binary_run(f64::INFINITY, method.bins, PROBLEM, progress)?;
     let fixed: Vec<BinaryRun> = FIXED_STEPS
         .iter()
-        .map(|&k| run(p / k, method.bins, &format!("{PROBLEM} (P/{k} steps)")))
+        .map(|&k| {
+            let label = format!("{PROBLEM} (P/{k} steps)");
+            binary_run(p / k, method.bins, &label, progress)
+        })
         .collect::<Result<_, _>>()?;
     let wall = start.elapsed().as_secs_f64();
     let steps_per_orbit = own.steps as f64 / ORBITS as f64;
@@ -299,7 +305,6 @@ pub fn sink_binary(_n: usize, out_dir: &Path, method: super::Method) -> Result<O
                 .into(),
         },
     ];
-    let figure = out_dir.join("sink_binary.png");
     let three = 3.0 * p;
     let last_start = (ORBITS as f64 - 3.0) * p;
     let orbit = |from: f64, to: f64| -> Vec<(f64, f64)> {
@@ -344,70 +349,70 @@ pub fn sink_binary(_n: usize, out_dir: &Path, method: super::Method) -> Result<O
             (t / p, kepler_separation(t))
         })
         .collect();
-    xy_figure(
-        &format!(
+    let figure = Plot {
+        file: "sink_binary.png".into(),
+        title: format!(
             "Two sinks, e = {E}, {ORBITS} periods, {steps_per_orbit:.0} steps per orbit: orbit, energy error, separation"
         ),
-        &[
-            XyPanel {
-                xlabel: "x1 - x2",
-                ylabel: "y1 - y2",
+        panels: vec![
+            Panel {
+                xlabel: "x1 - x2".into(),
+                ylabel: "y1 - y2".into(),
                 curves: vec![
                     Curve {
-                        name: "Kepler ellipse",
-                        colour: [0, 0, 0],
+                        name: "Kepler ellipse".into(),
+                        colour: Colour::Black,
                         points: ellipse,
                     },
                     Curve {
-                        name: "orbits 1-3",
-                        colour: COLOURS[0],
+                        name: "orbits 1-3".into(),
+                        colour: Colour::Series(0),
                         points: orbit(0.0, three),
                     },
                     Curve {
-                        name: "orbits 98-100",
-                        colour: COLOURS[1],
+                        name: "orbits 98-100".into(),
+                        colour: Colour::Series(1),
                         points: orbit(last_start, ORBITS as f64 * p),
                     },
                 ],
             },
-            XyPanel {
-                xlabel: "period",
-                ylabel: "(E - E0) / abs(E0): range in each period",
+            Panel {
+                xlabel: "period".into(),
+                ylabel: "(E - E0) / abs(E0): range in each period".into(),
                 curves: vec![
                     Curve {
-                        name: "largest",
-                        colour: COLOURS[2],
+                        name: "largest".into(),
+                        colour: Colour::Series(2),
                         points: per_period(f64::max, f64::NEG_INFINITY),
                     },
                     Curve {
-                        name: "smallest",
-                        colour: COLOURS[3],
+                        name: "smallest".into(),
+                        colour: Colour::Series(3),
                         points: per_period(f64::min, f64::INFINITY),
                     },
                 ],
             },
-            XyPanel {
-                xlabel: "t / P",
-                ylabel: "separation",
+            Panel {
+                xlabel: "t / P".into(),
+                ylabel: "separation".into(),
                 curves: vec![
                     Curve {
-                        name: "Kepler",
-                        colour: [0, 0, 0],
+                        name: "Kepler".into(),
+                        colour: Colour::Black,
                         points: kepler,
                     },
                     Curve {
-                        name: "sinks",
-                        colour: COLOURS[0],
+                        name: "sinks".into(),
+                        colour: Colour::Series(0),
                         points: separation,
                     },
                 ],
             },
         ],
-    )
-    .write_png(&figure)?;
+    };
     Ok(Outcome {
         checks,
-        figures: vec![figure],
+        figures: vec![Figure::Plot(figure)],
         summary: format!(
             "Two sinks of mass {M} (G = 1, no gas, no softening) on an e = {E} orbit of \
              semi-major axis {A} (period 2 pi), from apocentre, for {ORBITS} periods with \
