@@ -19,11 +19,7 @@ pub struct Written {
 }
 
 /// Draws the figures of `outcome` into `dir`, in its order.
-pub fn write_figures(
-    problem: Validation,
-    outcome: Outcome,
-    dir: &Path,
-) -> Result<Written, String> {
+pub fn write_figures(problem: Validation, outcome: Outcome, dir: &Path) -> Result<Written, String> {
     let figures = outcome
         .figures
         .iter()
@@ -128,12 +124,7 @@ fn draw_map(m: &Map, path: &Path) -> Result<(), String> {
 /// table at the same place, or empty); the others' are kept as they were, each section
 /// naming the command that made it (`command`), so that one problem can be validated again
 /// alone.
-pub fn table_markdown(
-    outcomes: &[Written],
-    table: &Path,
-    command: &str,
-    previous: &str,
-) -> String {
+pub fn table_markdown(outcomes: &[Written], table: &Path, command: &str, previous: &str) -> String {
     let old = PreviousTable::parse(previous);
     let mut rows = String::new();
     let mut sections = String::new();

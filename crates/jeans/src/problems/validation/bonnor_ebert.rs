@@ -195,7 +195,7 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
                 ylabel: "kinetic / |W|".into(),
                 curves: vec![Curve {
                     name: "kinetic / |W|".into(),
-                    colour: Colour::Series(4 + 0),
+                    colour: Colour::Series(4),
                     points: kinetic
                         .iter()
                         .step_by((kinetic.len() / 200).max(1))

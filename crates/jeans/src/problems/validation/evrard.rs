@@ -3,8 +3,8 @@
 //! profiles at t = 0.8 and the energy to t = 3.
 
 use super::{
-    column_density, isolated_gas, mean, radial_bins, since, viscosity_text, Check, Colour,
-    Curve, Figure, Method, Outcome, Panel, Plot, Progress,
+    column_density, isolated_gas, mean, radial_bins, since, viscosity_text, Check, Colour, Curve,
+    Figure, Method, Outcome, Panel, Plot, Progress,
 };
 use crate::exact::spherical::{interpolate, SphericalGas, Zone};
 use crate::hydro::EquationOfState;
@@ -324,4 +324,3 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
         ),
     })
 }
-

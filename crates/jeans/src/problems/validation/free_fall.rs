@@ -244,4 +244,3 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
         ),
     })
 }
-

@@ -385,4 +385,3 @@ pub(crate) fn lagrangian_radii(sim: &Simulation, shells: &[f64]) -> Vec<f64> {
     }
     out
 }
-

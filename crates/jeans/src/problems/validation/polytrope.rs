@@ -2,8 +2,8 @@
 //! stay in equilibrium for 10 sound-crossing times.
 
 use super::{
-    binned_density_error, isolated_gas, mean, nan_max, since, Check, Colour, Curve, Figure,
-    Method, Outcome, Panel, Plot, Progress,
+    binned_density_error, isolated_gas, mean, nan_max, since, Check, Colour, Curve, Figure, Method,
+    Outcome, Panel, Plot, Progress,
 };
 use crate::hydro::EquationOfState;
 use std::time::Instant;

@@ -324,7 +324,11 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
         ],
     };
     let mut figures = vec![Figure::Plot(figure)];
-    figures.extend(std::mem::take(&mut fine.renders).into_iter().map(Figure::Map));
+    figures.extend(
+        std::mem::take(&mut fine.renders)
+            .into_iter()
+            .map(Figure::Map),
+    );
     let sp = sink_params();
     let formed = fine
         .formed

@@ -513,7 +513,7 @@ fn figures(
         });
     }
     for (k, &t) in PROFILE_TIMES.iter().enumerate() {
-        let grey = Colour::Series(4 + 3);
+        let grey = Colour::Series(7);
         density.push(Curve {
             name: shu_names[k].into(),
             colour: grey,
@@ -548,7 +548,7 @@ fn figures(
                 },
                 Curve {
                     name: "Shu: mass inside r_acc".into(),
-                    colour: Colour::Series(4 + 3),
+                    colour: Colour::Series(7),
                     points: inside,
                 },
                 Curve {
