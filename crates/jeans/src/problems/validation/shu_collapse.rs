@@ -441,7 +441,7 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
              (2 pi G r^2), G = c_s = R = 1 (M = 2), at rest, held by P_ext = c_s^2 rho(R) \
              (`[hydro] external_pressure`), isothermal; on concentric shells one local \
              spacing apart, each a Fibonacci lattice turned at random \
-             (`crate::ics::sphere::singular_isothermal_sphere`), of N = {n} for the whole \
+             (`jeans::ics::sphere::singular_isothermal_sphere`), of N = {n} for the whole \
              sphere: {} gas particles outside r_acc = {R_ACC}, and inside it a sink of the \
              SIS's own mass there ({:.4}) placed at t = 0 (see crates/jeans/src/problems/\
              validation/shu_collapse.rs for why not formed); no new sinks; Wendland C2, {viscosity}, \
