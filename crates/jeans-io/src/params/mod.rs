@@ -271,8 +271,8 @@ impl RunParams {
         problems
     }
 
-    /// The built-in default problem of `jeans run` without a parameter file: the founding
-    /// document's case, an isothermal cloud collapsing under its own gravity (the rotating
+    /// The built-in default problem of `jeans run` without a parameter file: the method's
+    /// founding case, an isothermal cloud collapsing under its own gravity (the rotating
     /// cloud of Boss & Bodenheimer 1979 in code units, 17 000 particles, to 0.8 free-fall
     /// times). The same run as examples/collapse/params.toml, which a test checks.
     pub fn builtin_default() -> RunParams {
