@@ -251,19 +251,19 @@ impl Validation {
         Validation::ALL.into_iter().find(|k| k.name() == name)
     }
 
-    /// The particle number of the published figures (docs/validation.md).
+    /// The particle number of the published figures (docs/validation.md): each problem's
+    /// `DEFAULT_N`.
     pub const fn default_n(self) -> usize {
+        use validation as v;
         match self {
-            Validation::FreeFall => 16_000,
-            Validation::Evrard => 10_000,
-            Validation::Polytrope => 4_000,
-            Validation::BonnorEbert => 20_000,
-            Validation::JeansStability => 16_000,
+            Validation::FreeFall => v::free_fall::DEFAULT_N,
+            Validation::Evrard => v::evrard::DEFAULT_N,
+            Validation::Polytrope => v::polytrope::DEFAULT_N,
+            Validation::BonnorEbert => v::bonnor_ebert::DEFAULT_N,
+            Validation::JeansStability => v::jeans_stability::DEFAULT_N,
             Validation::RotatingCollapse => rotating_collapse::DEFAULT_N,
-            // The two sinks; the problem has no gas.
-            Validation::SinkBinary => 2,
-            // About 4 CPU minutes with its N/4 companion (docs/validation.md: larger N).
-            Validation::ShuCollapse => 8_000,
+            Validation::SinkBinary => v::sink_binary::DEFAULT_N,
+            Validation::ShuCollapse => v::shu_collapse::DEFAULT_N,
             Validation::RotatingCollapseSinks => rotating_collapse::SINKS_DEFAULT_N,
         }
     }

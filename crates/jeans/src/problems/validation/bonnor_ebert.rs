@@ -3,6 +3,9 @@
 //! held by the external pressure of its edge, must stay in equilibrium for 10
 //! sound-crossing times.
 
+/// The particle number of the published figures (docs/validation.md).
+pub const DEFAULT_N: usize = 20_000;
+
 use super::{
     binned_density_error, isolated_gas_with, mean, nan_max, radial_bins, since, Check, Colour,
     Curve, Figure, Method, Outcome, Panel, Plot, Progress,

@@ -2,6 +2,9 @@
 //! 1D Lagrangian solution of the same sphere ([`SphericalGas`]): the shock, the binned
 //! profiles at t = 0.8 and the energy to t = 3.
 
+/// The particle number of the published figures (docs/validation.md).
+pub const DEFAULT_N: usize = 10_000;
+
 use super::{
     column_density, isolated_gas, mean, radial_bins, since, viscosity_text, Check, Colour, Curve,
     Figure, Method, Outcome, Panel, Plot, Progress,

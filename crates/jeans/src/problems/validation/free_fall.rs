@@ -2,6 +2,9 @@
 //! free fall `r = r0 cos^2(beta)`, `beta + sin(beta) cos(beta) = (pi/2) t / t_ff`: the
 //! interior shells to the shell theorem's accuracy, the edge converging with N.
 
+/// The particle number of the published figures (docs/validation.md).
+pub const DEFAULT_N: usize = 16_000;
+
 use super::{
     column_density, isolated_gas, lagrangian_radii, max_or_nan, nan_max, since, Check, Colour,
     Curve, Figure, Map, Method, Outcome, Panel, Plot, Progress,

@@ -2,6 +2,9 @@
 //! bounded (it rebounds and disperses), one of twice the Jeans mass collapses, each against
 //! the 1D Lagrangian solution of the same sphere.
 
+/// The particle number of the published figures (docs/validation.md).
+pub const DEFAULT_N: usize = 16_000;
+
 use super::{
     column_density, isolated_gas, lagrangian_radii, max_or_nan, since, Check, Colour, Curve,
     Figure, Map, Method, Outcome, Panel, Plot, Progress,

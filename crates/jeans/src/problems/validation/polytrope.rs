@@ -1,6 +1,9 @@
 //! The hydrostatic n = 1 polytrope (gamma = 2) from the Lane-Emden solution, which must
 //! stay in equilibrium for 10 sound-crossing times.
 
+/// The particle number of the published figures (docs/validation.md).
+pub const DEFAULT_N: usize = 4_000;
+
 use super::{
     binned_density_error, isolated_gas, mean, nan_max, since, Check, Colour, Curve, Figure, Method,
     Outcome, Panel, Plot, Progress,

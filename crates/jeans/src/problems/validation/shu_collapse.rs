@@ -14,6 +14,10 @@
 //! and the gas next to it loses the pressure of the gas inside: the collapse starts at
 //! the centre at t = 0, as Shu's does.
 
+/// The particle number of the published figures (docs/validation.md).
+/// About 4 CPU minutes with its N/4 companion (docs/validation.md: larger N).
+pub const DEFAULT_N: usize = 8_000;
+
 use super::{
     isolated_gas_with, nan_max, radial_bins, since, Check, Colour, Curve, Figure, Method, Outcome,
     Panel, Plot, Progress,

@@ -4,6 +4,10 @@
 //! the precession of the periapsis, which the leapfrog makes at second order in the step
 //! (checked with two fixed steps a factor 2 apart).
 
+/// The particle number of the published figures (docs/validation.md).
+/// The two sinks; the problem has no gas.
+pub const DEFAULT_N: usize = 2;
+
 use super::{since, Check, Colour, Curve, Figure, Method, Outcome, Panel, Plot, Progress};
 use crate::boundary::Boundary;
 use crate::gravity::fmm::GravityParams;
