@@ -1,0 +1,450 @@
+//! P2P: leaf pairs and a leaf with itself, by the vector row kernels of [`crate::gravity::simd`]
+//! (Newtonian, or with the pairs inside the softening handed back to the exact kernel), and
+//! their one-sided forms for leaves with few targets.
+
+use super::walk::{Counts, ParticleAcc, Walk};
+use crate::gravity::simd;
+use crate::gravity::softening::{pair_potential_and_force, SUPPORT_PER_EPS};
+
+/// Positions and `G m` as separate arrays, for the vectorised leaf-pair kernel.
+pub(super) struct Soa {
+    pub(super) x: Vec<f64>,
+    pub(super) y: Vec<f64>,
+    pub(super) z: Vec<f64>,
+    pub(super) gm: Vec<f64>,
+}
+
+impl Soa {
+    pub(super) fn new(pos: &[[f64; 3]], mass: &[f64], g: f64) -> Soa {
+        Soa {
+            x: pos.iter().map(|p| p[0]).collect(),
+            y: pos.iter().map(|p| p[1]).collect(),
+            z: pos.iter().map(|p| p[2]).collect(),
+            gm: mass.iter().map(|m| g * m).collect(),
+        }
+    }
+}
+
+/// Largest leaf the vectorised P2P takes (larger ones use the scalar loop).
+pub(super) const P2P_MAX: usize = 64;
+
+impl Walk<'_> {
+    #[inline(always)]
+    pub(super) fn pair(&self, i: usize, j: usize, oi: &mut ParticleAcc, oj: &mut ParticleAcc) {
+        let (xi, xj) = (self.pos[i], self.pos[j]);
+        let d = [xi[0] - xj[0], xi[1] - xj[1], xi[2] - xj[2]];
+        let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+        let (phi, f) = pair_potential_and_force(r2, self.eps[i], self.eps[j]);
+        let (gi, gj) = (self.g * self.mass[j], self.g * self.mass[i]);
+        for k in 0..3 {
+            oi.acc[k] -= gi * f * d[k];
+            oj.acc[k] += gj * f * d[k];
+        }
+        oi.pot += gi * phi;
+        oj.pot += gj * phi;
+    }
+
+    pub(super) fn p2p_self(&self, a: usize, na: &mut Counts, pa: &mut [ParticleAcc]) {
+        let rg = self.tree.nodes[a].range();
+        na.p2p += (rg.len() * rg.len().saturating_sub(1) / 2) as u64;
+        if rg.len() <= P2P_MAX {
+            self.p2p_near(rg, pa, None);
+            return;
+        }
+        for i in 0..rg.len() {
+            for j in i + 1..rg.len() {
+                let (lo, hi) = pa.split_at_mut(j);
+                self.pair(rg.start + i, rg.start + j, &mut lo[i], &mut hi[0]);
+            }
+        }
+    }
+
+    pub(super) fn p2p_mutual(
+        &self,
+        a: usize,
+        na: &mut Counts,
+        pa: &mut [ParticleAcc],
+        b: usize,
+        pb: &mut [ParticleAcc],
+    ) {
+        let (ra, rb) = (self.tree.nodes[a].range(), self.tree.nodes[b].range());
+        let (ka, kb) = (self.targets.of(self.tree, a), self.targets.of(self.tree, b));
+        // A's targets against all of B and all of A against B's targets, when that is no more
+        // pairs than the whole mutual kernel (whose sums at non-targets are dropped): the
+        // one-sided row kernels do less per pair.
+        let one_sided = ka.len() * rb.len() + ra.len() * kb.len();
+        if one_sided <= ra.len() * rb.len() {
+            na.p2p += one_sided as u64;
+            self.p2p_targets(ra, ka, pa, a, rb, kb, pb, b);
+            return;
+        }
+        na.p2p += (ra.len() * rb.len()) as u64;
+        if rb.len() <= P2P_MAX {
+            if self.beyond_softening(a, b) {
+                self.p2p_newtonian(ra, pa, rb, pb);
+            } else {
+                self.p2p_near(ra, pa, Some((rb, pb)));
+            }
+            return;
+        }
+        for (i, oi) in ra.clone().zip(pa.iter_mut()) {
+            for (j, oj) in rb.clone().zip(pb.iter_mut()) {
+                self.pair(i, j, oi, oj);
+            }
+        }
+    }
+}
+
+impl Walk<'_> {
+    /// Whether every particle pair of leaves `a` and `b` is farther apart than the softening
+    /// support (their boxes are), so that the force is exactly Newtonian and `r > 0`.
+    pub(super) fn beyond_softening(&self, a: usize, b: usize) -> bool {
+        let (na, nb) = (&self.tree.nodes[a], &self.tree.nodes[b]);
+        let mut gap2 = 0.0;
+        for k in 0..3 {
+            let g = (nb.lo[k] - na.hi[k]).max(na.lo[k] - nb.hi[k]).max(0.0);
+            gap2 += g * g;
+        }
+        let h = self.up.geom[a].hsoft.max(self.up.geom[b].hsoft);
+        gap2 > h * h && gap2 > 0.0
+    }
+
+    /// Newtonian mutual P2P of two leaves: each particle of A against all of B at once in
+    /// vector registers ([`crate::gravity::simd`]), B padded to a multiple of the lane count with
+    /// zero-mass copies of its first particle (finite `r`, no contribution).
+    pub(super) fn p2p_newtonian(
+        &self,
+        ra: std::ops::Range<usize>,
+        pa: &mut [ParticleAcc],
+        rb: std::ops::Range<usize>,
+        pb: &mut [ParticleAcc],
+    ) {
+        let s = &self.soa;
+        let nb = rb.len();
+        let padded = nb.div_ceil(simd::PAD) * simd::PAD;
+        P2P_SCRATCH.with_borrow_mut(|w| {
+            fill_target(w, s, nb, padded, |j| rb.start + j);
+            let (mut buf, _) = w.buffers(padded);
+            let add = |oi: &mut ParticleAcc, a: [f64; 4]| {
+                oi.acc[0] += a[0];
+                oi.acc[1] += a[1];
+                oi.acc[2] += a[2];
+                oi.pot += a[3];
+            };
+            // Two source rows per pass over B (the same sums as one at a time).
+            let row = |i: usize| [s.x[i], s.y[i], s.z[i], s.gm[i]];
+            let mut pairs = pa[..ra.len()].chunks_exact_mut(2);
+            for (c, o) in (&mut pairs).enumerate() {
+                let i = ra.start + 2 * c;
+                let [a0, a1] = simd::p2p_rows2(self.isa, [row(i), row(i + 1)], &mut buf);
+                add(&mut o[0], a0);
+                add(&mut o[1], a1);
+            }
+            if let [oi] = pairs.into_remainder() {
+                let [x, y, z, g] = row(ra.end - 1);
+                add(oi, simd::p2p_row(self.isa, x, y, z, g, &mut buf));
+            }
+            w.add_to(pb, nb);
+        });
+    }
+}
+
+impl Walk<'_> {
+    /// The one-sided halves of [`Self::p2p_mutual`] for leaves with few targets: the rows of
+    /// A's targets `ka` against all of B, then every row of A against B's targets `kb` alone in
+    /// the target buffer. The kernels' lanes are independent and every sum takes its terms in
+    /// the mutual kernel's order, so each target gets the same bits.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn p2p_targets(
+        &self,
+        ra: std::ops::Range<usize>,
+        ka: &[u32],
+        pa: &mut [ParticleAcc],
+        a: usize,
+        rb: std::ops::Range<usize>,
+        kb: &[u32],
+        pb: &mut [ParticleAcc],
+        b: usize,
+    ) {
+        if rb.len() <= P2P_MAX {
+            let newtonian = self.beyond_softening(a, b);
+            if !ka.is_empty() {
+                self.p2p_rows(ka, ra.start, pa, rb.clone(), newtonian);
+            }
+            if !kb.is_empty() {
+                self.p2p_to_targets(ra, kb, rb.start, pb, newtonian);
+            }
+            return;
+        }
+        let mut spare = ParticleAcc::default();
+        for &i in ka {
+            let i = i as usize;
+            for j in rb.clone() {
+                self.pair(i, j, &mut pa[i - ra.start], &mut spare);
+            }
+        }
+        for i in ra {
+            for &j in kb {
+                let j = j as usize;
+                self.pair(i, j, &mut spare, &mut pb[j - rb.start]);
+            }
+        }
+    }
+
+    /// The rows of particles `rows` (of leaf A, whose outputs `pa` start at particle `a0`)
+    /// against all of leaf B, as in [`Self::p2p_newtonian`] (`newtonian`) or
+    /// [`Self::p2p_near`]; B's sums are dropped.
+    pub(super) fn p2p_rows(
+        &self,
+        rows: &[u32],
+        a0: usize,
+        pa: &mut [ParticleAcc],
+        rb: std::ops::Range<usize>,
+        newtonian: bool,
+    ) {
+        let s = &self.soa;
+        let nb = rb.len();
+        let padded = nb.div_ceil(simd::PAD) * simd::PAD;
+        let support2 = |i: usize| (SUPPORT_PER_EPS * self.eps[i]).powi(2);
+        let row = |i: usize| [s.x[i], s.y[i], s.z[i], s.gm[i]];
+        P2P_SCRATCH.with_borrow_mut(|w| {
+            fill_target(w, s, nb, padded, |j| rb.start + j);
+            if newtonian {
+                let (mut buf, _) = w.buffers(padded);
+                // The rows' sums alone: B's are not wanted.
+                let mut two = rows.chunks_exact(2);
+                for c in &mut two {
+                    let (i, k) = (c[0] as usize, c[1] as usize);
+                    let [f0, f1] =
+                        simd::p2p_rows2_sides::<true, false>(self.isa, [row(i), row(k)], &mut buf);
+                    add_field(&mut pa[i - a0], f0);
+                    add_field(&mut pa[k - a0], f1);
+                }
+                if let [i] = two.remainder() {
+                    let i = *i as usize;
+                    let f = simd::p2p_row_sides::<true, false>(self.isa, row(i), &mut buf);
+                    add_field(&mut pa[i - a0], f);
+                }
+                return;
+            }
+            for j in 0..padded {
+                w.h2[j] = support2(rb.start + if j < nb { j } else { 0 });
+            }
+            let (mut buf, h2) = w.buffers(padded);
+            let mut spare = ParticleAcc::default();
+            for &i in rows {
+                let i = i as usize;
+                let oi = &mut pa[i - a0];
+                let (f, mut left) =
+                    simd::p2p_row_near(self.isa, row(i), support2(i), 0, nb, &mut buf, h2);
+                add_field(oi, f);
+                while left != 0 {
+                    let j = left.trailing_zeros() as usize;
+                    left &= left - 1;
+                    self.pair(i, rb.start + j, oi, &mut spare);
+                }
+            }
+        });
+    }
+
+    /// Every row of leaf A against B's particles `targets` alone (outputs `pb` start at
+    /// particle `b0`), in the row order of [`Self::p2p_newtonian`] (`newtonian`) or
+    /// [`Self::p2p_near`]; A's sums are dropped.
+    pub(super) fn p2p_to_targets(
+        &self,
+        ra: std::ops::Range<usize>,
+        targets: &[u32],
+        b0: usize,
+        pb: &mut [ParticleAcc],
+        newtonian: bool,
+    ) {
+        let s = &self.soa;
+        let nb = targets.len();
+        // Few targets: the buffer padded to the kernels' own lane count (the rows' sums,
+        // which the padding would touch, are dropped here).
+        let pad = simd::pad_for(self.isa);
+        let padded = nb.div_ceil(pad) * pad;
+        let support2 = |i: usize| (SUPPORT_PER_EPS * self.eps[i]).powi(2);
+        let row = |i: usize| [s.x[i], s.y[i], s.z[i], s.gm[i]];
+        P2P_SCRATCH.with_borrow_mut(|w| {
+            fill_target(w, s, nb, padded, |j| targets[j] as usize);
+            if newtonian {
+                // The target buffer's sums alone: the rows' are not wanted.
+                let (mut buf, _) = w.buffers(padded);
+                let mut i = ra.start;
+                while i + 1 < ra.end {
+                    simd::p2p_rows2_sides::<false, true>(self.isa, [row(i), row(i + 1)], &mut buf);
+                    i += 2;
+                }
+                if i < ra.end {
+                    simd::p2p_row_sides::<false, true>(self.isa, row(i), &mut buf);
+                }
+            } else {
+                for j in 0..padded {
+                    w.h2[j] = support2(targets[if j < nb { j } else { 0 }] as usize);
+                }
+                let (mut buf, h2) = w.buffers(padded);
+                let mut spare = ParticleAcc::default();
+                for i in ra {
+                    let (_, mut left) =
+                        simd::p2p_row_near(self.isa, row(i), support2(i), 0, nb, &mut buf, h2);
+                    while left != 0 {
+                        let j = targets[left.trailing_zeros() as usize] as usize;
+                        left &= left - 1;
+                        self.pair(i, j, &mut spare, &mut pb[j - b0]);
+                    }
+                }
+            }
+            for (k, &j) in targets.iter().enumerate() {
+                let oj = &mut pb[j as usize - b0];
+                oj.acc[0] += w.ax[k];
+                oj.acc[1] += w.ay[k];
+                oj.acc[2] += w.az[k];
+                oj.pot += w.pot[k];
+            }
+        });
+    }
+
+    /// Mutual P2P of leaf A with leaf B (`Some`), or of leaf A with itself (`None`: each
+    /// pair once), when some pairs may lie within the softening: the vector kernel takes the
+    /// Newtonian pairs ([`simd::p2p_row_near`]) and the exact softened kernel the rest.
+    /// B has at most [`P2P_MAX`] particles.
+    pub(super) fn p2p_near(
+        &self,
+        ra: std::ops::Range<usize>,
+        pa: &mut [ParticleAcc],
+        mut other: Option<(std::ops::Range<usize>, &mut [ParticleAcc])>,
+    ) {
+        let s = &self.soa;
+        let rb = other.as_ref().map_or(ra.clone(), |o| o.0.clone());
+        let nb = rb.len();
+        let padded = nb.div_ceil(simd::PAD) * simd::PAD;
+        let support2 = |i: usize| (SUPPORT_PER_EPS * self.eps[i]).powi(2);
+        P2P_SCRATCH.with_borrow_mut(|w| {
+            fill_target(w, s, nb, padded, |j| rb.start + j);
+            for j in 0..padded {
+                w.h2[j] = support2(rb.start + if j < nb { j } else { 0 });
+            }
+            let (mut buf, h2) = w.buffers(padded);
+            for (k, i) in ra.clone().enumerate() {
+                let xi = [s.x[i], s.y[i], s.z[i], s.gm[i]];
+                let j0 = if other.is_none() { k + 1 } else { 0 };
+                let (a, mut left) =
+                    simd::p2p_row_near(self.isa, xi, support2(i), j0, nb, &mut buf, h2);
+                for (d, v) in pa[k].acc.iter_mut().zip(a) {
+                    *d += v;
+                }
+                pa[k].pot += a[3];
+                // The pairs within the softening, by the exact kernel.
+                while left != 0 {
+                    let j = left.trailing_zeros() as usize;
+                    left &= left - 1;
+                    match other.as_mut() {
+                        Some((_, pb)) => self.pair(i, rb.start + j, &mut pa[k], &mut pb[j]),
+                        None => {
+                            let (lo, hi) = pa.split_at_mut(j);
+                            self.pair(i, rb.start + j, &mut lo[k], &mut hi[0]);
+                        }
+                    }
+                }
+            }
+            let pb = match other {
+                Some((_, pb)) => pb,
+                None => pa,
+            };
+            w.add_to(pb, nb);
+        });
+    }
+}
+
+/// Adds a kernel's `[a_x, a_y, a_z, phi]` to a particle.
+#[inline(always)]
+pub(super) fn add_field(o: &mut ParticleAcc, f: [f64; 4]) {
+    o.acc[0] += f[0];
+    o.acc[1] += f[1];
+    o.acc[2] += f[2];
+    o.pot += f[3];
+}
+
+/// Copies the target leaf's `nb` particles (entry j is particle `src(j)`) into the scratch,
+/// padded to `padded` entries with zero-mass copies of its first particle, and zeroes its
+/// accumulators (every entry below `padded` is written: no zeroing of the whole buffer).
+pub(super) fn fill_target(
+    w: &mut P2pScratch,
+    s: &Soa,
+    nb: usize,
+    padded: usize,
+    src: impl Fn(usize) -> usize,
+) {
+    for j in 0..padded {
+        let src = src(if j < nb { j } else { 0 });
+        w.x[j] = s.x[src];
+        w.y[j] = s.y[src];
+        w.z[j] = s.z[src];
+        w.gm[j] = if j < nb { s.gm[src] } else { 0.0 };
+    }
+    for acc in [&mut w.ax, &mut w.ay, &mut w.az, &mut w.pot] {
+        acc[..padded].fill(0.0);
+    }
+}
+
+impl P2pScratch {
+    /// The first `padded` entries as the vector kernels' target buffer, and the squared
+    /// softening supports.
+    pub(super) fn buffers(&mut self, padded: usize) -> (simd::LeafBuf<'_>, &[f64]) {
+        (
+            simd::LeafBuf {
+                x: &self.x[..padded],
+                y: &self.y[..padded],
+                z: &self.z[..padded],
+                gm: &self.gm[..padded],
+                ax: &mut self.ax[..padded],
+                ay: &mut self.ay[..padded],
+                az: &mut self.az[..padded],
+                pot: &mut self.pot[..padded],
+            },
+            &self.h2[..padded],
+        )
+    }
+
+    /// Adds the target buffer's accumulated field to the leaf's first `nb` particles.
+    pub(super) fn add_to(&self, pb: &mut [ParticleAcc], nb: usize) {
+        for (j, oj) in pb.iter_mut().enumerate().take(nb) {
+            oj.acc[0] += self.ax[j];
+            oj.acc[1] += self.ay[j];
+            oj.acc[2] += self.az[j];
+            oj.pot += self.pot[j];
+        }
+    }
+}
+
+/// The target leaf's padded positions, masses, squared softening supports and accumulators of
+/// [`Walk::p2p_newtonian`] and [`Walk::p2p_near`], one per thread (a fresh 4 KB of zeroed
+/// arrays per leaf pair showed as 2% memset in perf).
+pub(super) struct P2pScratch {
+    pub(super) x: [f64; P2P_MAX],
+    pub(super) y: [f64; P2P_MAX],
+    pub(super) z: [f64; P2P_MAX],
+    pub(super) gm: [f64; P2P_MAX],
+    pub(super) h2: [f64; P2P_MAX],
+    pub(super) ax: [f64; P2P_MAX],
+    pub(super) ay: [f64; P2P_MAX],
+    pub(super) az: [f64; P2P_MAX],
+    pub(super) pot: [f64; P2P_MAX],
+}
+
+thread_local! {
+    static P2P_SCRATCH: std::cell::RefCell<P2pScratch> = const {
+        std::cell::RefCell::new(P2pScratch {
+            x: [0.0; P2P_MAX],
+            y: [0.0; P2P_MAX],
+            z: [0.0; P2P_MAX],
+            gm: [0.0; P2P_MAX],
+            h2: [0.0; P2P_MAX],
+            ax: [0.0; P2P_MAX],
+            ay: [0.0; P2P_MAX],
+            az: [0.0; P2P_MAX],
+            pot: [0.0; P2P_MAX],
+        })
+    };
+}
