@@ -12,6 +12,7 @@ mod cloud;
 mod render;
 mod search;
 mod simulation;
+mod validate;
 
 use std::borrow::Cow;
 use std::ffi::CString;
@@ -1079,6 +1080,7 @@ fn jeans_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<simulation::PySimulation>()?;
     render::register(m)?;
     cloud::register(m)?;
+    validate::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("KERNELS", KernelKind::ALL.map(|k| k.name()).to_vec())?;
     Ok(())

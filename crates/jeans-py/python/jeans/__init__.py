@@ -10,6 +10,8 @@
   stepped, read, written and checkpointed from Python (the same bits as ``jeans run``);
 - :func:`render`: the pictures of ``jeans render`` (column density, slice, mass-weighted
   field) as arrays; :func:`render_snapshot` and :func:`read_snapshot` for snapshot files;
+- :func:`validate`: a problem of ``jeans validate`` (its checks against the exact
+  reference, and its figures);
 - :mod:`jeans.ics`: initial conditions of the built-in problems (Plummer, Evrard, ...);
 - :mod:`jeans.pytreegrav`: ``Accel``/``Potential`` with pytreegrav's signatures.
 
@@ -21,13 +23,13 @@ docs/python.md in the repository.
 from ._jeans import (
     KERNELS, Simulation, __version__, density, gravity, gravity_direct, neighbours, smooth,
 )
-from ._jeans import read_snapshot, render, render_snapshot
+from ._jeans import read_snapshot, render, render_snapshot, validate
 
 __all__ = [
     "KERNELS", "Simulation", "__version__", "density", "gravity", "gravity_direct", "neighbours", "pytreegrav",
     "smooth", "ics",
 ]
-__all__ += ["render", "render_snapshot", "read_snapshot", "bench"]
+__all__ += ["render", "render_snapshot", "read_snapshot", "bench", "validate"]
 
 
 def __getattr__(name):

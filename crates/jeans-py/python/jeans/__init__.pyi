@@ -8,6 +8,7 @@ from ._jeans import gravity as gravity
 from ._jeans import gravity_direct as gravity_direct
 from ._jeans import neighbours as neighbours
 from ._jeans import smooth as smooth
+from ._jeans import validate as validate
 from ._jeans import read_snapshot as read_snapshot
 from ._jeans import render as render
 from ._jeans import render_snapshot as render_snapshot

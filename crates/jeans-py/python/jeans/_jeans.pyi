@@ -1,7 +1,7 @@
 """Type stubs of the compiled module ``jeans._jeans`` (re-exported by ``jeans``)."""
 
 import os
-from typing import Any, Callable, Mapping, Optional, Sequence, Tuple, Union, overload
+from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple, Union, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -182,3 +182,14 @@ def ics_turbulent_cloud(
     u: float = 0.0,
     threads: int = 0,
 ) -> dict[str, npt.NDArray[np.float64]]: ...
+
+def validate(
+    problem: str,
+    n: Optional[int] = None,
+    bins: Optional[int] = None,
+    viscosity_switch: str = "constant",
+    out_dir: Optional[Union[str, "os.PathLike[str]"]] = None,
+    threads: int = 0,
+) -> Dict[str, Any]:
+    """A problem of jeans validate: {problem, n, checks: [{name, value, tolerance, why,
+    passed}], summary, figures}; figures written to out_dir if given."""
