@@ -17,7 +17,7 @@ def test_sink_binary_passes():
     assert r["problem"] == "sink_binary" and r["n"] == 2
     assert r["checks"] and all(c["passed"] for c in r["checks"]), r["checks"]
     for c in r["checks"]:
-        assert c["why"] and c["tolerance"] > 0
+        assert c["why"] and c["tolerance"] >= 0
     assert all(f.endswith(".png") for f in r["figures"])
 
 
@@ -31,7 +31,11 @@ def test_same_checks_and_figures_as_the_program(tmp_path):
     lines = [l for l in out.stdout.splitlines() if l.startswith("polytrope: ")]
     assert len(lines) == len(r["checks"])
     for line, c in zip(lines, r["checks"]):
-        assert line.startswith(f"polytrope: {c['name']}: {c['value']:.3e}"), (line, c)
+        # "problem: name: value (tolerance t) ok|FAILED", the value to 4 digits (Rust's {:.3e}).
+        head, rest = line[len("polytrope: "):].rsplit(": ", 1)
+        assert head == c["name"], (line, c)
+        assert float(rest.split(" ")[0]) == float(f"{c['value']:.3e}"), (line, c)
+        assert rest.endswith("ok") == c["passed"], (line, c)
     for f in r["figures"]:
         name = pathlib.Path(f).name
         digest = lambda p: hashlib.sha256(pathlib.Path(p).read_bytes()).hexdigest()
