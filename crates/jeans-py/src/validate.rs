@@ -1,8 +1,10 @@
 //! `jeans.validate`: the problems of `jeans validate` (crates/jeans/src/problems/validation/)
 //! run from Python, the same runs, checks and figures as the program's.
 
+use jeans::integrate::blocks::MAX_BINS;
 use jeans::problems::validation::{self, Method};
 use jeans::problems::Validation;
+use jeans_io::params::ViscositySwitch;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -53,15 +55,18 @@ pub fn validate<'py>(
     };
     let bins = match opt(bins, "bins", integer)? {
         None => p.default_bins(),
-        Some(v) if (0..=40).contains(&v) => v as u32,
-        Some(v) => return Err(PyValueError::new_err(format!("bins = {v} must be 0 to 40"))),
-    };
-    let cullen_dehnen = match viscosity_switch {
-        "constant" => false,
-        "cullen_dehnen" => true,
-        other => {
+        Some(v) if (0..=MAX_BINS as i64).contains(&v) => v as u32,
+        Some(v) => {
             return Err(PyValueError::new_err(format!(
-                "viscosity_switch = {other:?}: must be \"constant\" or \"cullen_dehnen\""
+                "bins = {v} must be 0 to {MAX_BINS}"
+            )))
+        }
+    };
+    let cullen_dehnen = match ViscositySwitch::from_name(viscosity_switch) {
+        Some(s) => s == ViscositySwitch::CullenDehnen,
+        None => {
+            return Err(PyValueError::new_err(format!(
+                "viscosity_switch = {viscosity_switch:?}: must be \"constant\" or \"cullen_dehnen\""
             )))
         }
     };

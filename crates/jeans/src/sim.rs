@@ -397,9 +397,15 @@ impl Simulation {
             // `timestep.bins` was changed since the last step.
             self.scheme = Scheme::for_bins(self.timestep.bins);
         }
-        match self.scheme {
-            // Sink events happen within the block scheme, at every tick.
-            Scheme::Blocks(_) => self.block_step(dt_limit),
+        match std::mem::take(&mut self.scheme) {
+            Scheme::Blocks(mut b) => {
+                // The state leaves `scheme` for the tick: the force stage and the sink events
+                // (at every tick, within the block scheme) take it as an argument.
+                let done = self.block_step(&mut b, dt_limit);
+                self.scheme = Scheme::Blocks(b);
+                done
+            }
+            // `take` left `Global` in place.
             Scheme::Global => {
                 self.sink_events()?;
                 self.global_step(dt_limit)

@@ -7,6 +7,7 @@ use indicatif::ProgressBar;
 use jeans::problems::validation::{self, Check, Method};
 use jeans::problems::Validation;
 use jeans::sim::Simulation;
+use jeans_io::params::ViscositySwitch;
 use jeans_io::validate::{table_markdown, write_figures};
 use std::path::Path;
 use std::sync::Mutex;
@@ -23,12 +24,11 @@ pub fn validate(
     threads: usize,
     (bins, viscosity_switch): (Option<u32>, &str),
 ) -> Result<bool, String> {
-    let switch = match viscosity_switch {
-        "constant" => false,
-        "cullen_dehnen" => true,
-        other => {
+    let switch = match ViscositySwitch::from_name(viscosity_switch) {
+        Some(s) => s == ViscositySwitch::CullenDehnen,
+        None => {
             return Err(format!(
-                "validate: --viscosity-switch {other:?}: must be \"constant\" or \"cullen_dehnen\""
+                "validate: --viscosity-switch {viscosity_switch:?}: must be \"constant\" or \"cullen_dehnen\""
             ))
         }
     };

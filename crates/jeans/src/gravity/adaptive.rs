@@ -17,8 +17,8 @@
 
 use super::softening::{potential_dh, SUPPORT_PER_EPS};
 use crate::kernel::SUPPORT;
-use crate::neighbours::{ActiveSearch, SphPairs, SymmetricSearch};
-use crate::tree::{ActiveSet, Tree};
+use crate::neighbours::{SphPairs, SymmetricSearch};
+use crate::tree::Tree;
 use crate::Particles;
 
 /// Plummer-equivalent softening per unit h: softening support `3 eps` = SPH support `2h`.
@@ -30,29 +30,18 @@ pub fn softening_from_h(h: &[f64]) -> Vec<f64> {
 }
 
 /// `G zeta_a / 2` for every gas particle (tree order), the term the SPH force loop adds to
-/// `P_a / rho_a^2`. Needs `h`, `rho` and the tree's `h_max` of the current step.
+/// `P_a / rho_a^2`, by a pair walk of its own. Needs `h`, `rho` and the tree's `h_max` of
+/// the current step. The force stage takes the same sums from the density solve
+/// ([`crate::hydro::compute_density_active`]); this walk serves where no density pass
+/// has just run (the start of a cycle of individual time steps).
 pub fn correction_terms(tree: &Tree, p: &Particles, g: f64) -> Vec<f64> {
-    correction_terms_active(tree, p, g, None)
-}
-
-/// As [`correction_terms`], right for the particles of `active` only (all if None).
-pub fn correction_terms_active(
-    tree: &Tree,
-    p: &Particles,
-    g: f64,
-    active: Option<&ActiveSet>,
-) -> Vec<f64> {
-    let n = p.len();
     let visitor = DphiDh {
         pos: &p.pos,
         mass: &p.mass,
         support: p.h.iter().map(|&h| SUPPORT * h).collect(),
     };
-    let mut sum = vec![0.0; n];
-    match active {
-        None => tree.mutual_walk(&SymmetricSearch(&visitor), &mut sum),
-        Some(set) => tree.mutual_walk(&ActiveSearch(&visitor, set), &mut sum),
-    }
+    let mut sum = vec![0.0; p.len()];
+    tree.mutual_walk(&SymmetricSearch(&visitor), &mut sum);
     correction_from_sums(p, g, &sum)
 }
 
@@ -100,7 +89,7 @@ impl SphPairs for DphiDh<'_> {
 mod tests {
     use super::*;
     use crate::boundary::Boundary;
-    use crate::tree::{SplitRule, DEFAULT_LEAF_SIZE};
+    use crate::tree::{ActiveSet, SplitRule, DEFAULT_LEAF_SIZE};
 
     /// The pair walk's sums equal the brute-force double loop (every pair, 1e-13 relative:
     /// the same terms added in another order), on a cloud whose h varies by 10x.
@@ -199,9 +188,12 @@ mod tests {
                 from_density[i]
             );
         }
+        // An active particle's sum runs over all its neighbours, active or not: the full
+        // walk's value. (The h are the solved ones, so the active pass solves them again.)
         let set = ActiveSet::new((0..n).map(|i| i % 7 == 3).collect());
-        let walk = correction_terms_active(&tree, &p, 1.5, Some(&set));
         compute_density_active::<WendlandC2>(&tree, &mut p, &params, Some(&set), Some(&mut sums));
+        tree.update_h_max(&p.h);
+        let walk = correction_terms(&tree, &p, 1.5);
         let from_density = correction_from_sums(&p, 1.5, &sums);
         for i in (0..n).filter(|&i| set.mask[i]) {
             assert!(

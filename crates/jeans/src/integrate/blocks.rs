@@ -26,7 +26,7 @@
 //! ([`Simulation::sink_events_at_tick`]).
 
 use super::timestep::{particle_timestep, TimestepParams};
-use super::{advance, positive_energy, Scheme};
+use super::{advance, positive_energy};
 use crate::forces::StepSpan;
 use crate::kernel::SUPPORT;
 use crate::neighbours::{SphPairs, SymmetricSearch};
@@ -215,8 +215,7 @@ impl Simulation {
         let bins = ts.bins.min(MAX_BINS);
         // A fresh tree over the synchronised state (also after a restart, whose tree is
         // empty): a cycle then starts the same way whether or not the run was resumed.
-        let order = self.rebuild_tree();
-        b.permute(&order);
+        self.rebuild_tree_with(b);
         self.tree.update_h_max(&self.particles.h);
         let p = &self.particles;
         let n = p.len();
@@ -306,20 +305,20 @@ impl Simulation {
     /// One tick of the block scheme: drift everyone to the next tick at which some step
     /// ends, predict the others, new forces for the active ones, their closing half kicks,
     /// new bins and opening half kicks (see [`crate::integrate::blocks`]).
-    pub(crate) fn block_step(&mut self, dt_limit: f64) -> Result<StepInfo, SimError> {
-        // The state leaves `scheme` for the tick: the force stage and the sink events take
-        // it as an argument. (Called under `Scheme::Blocks` only; a fresh state would start
-        // a cycle.)
-        let mut b = match std::mem::take(&mut self.scheme) {
-            Scheme::Blocks(b) => b,
-            Scheme::Global => Box::default(),
-        };
-        let done = self.block_tick(&mut b, dt_limit);
-        self.scheme = Scheme::Blocks(b);
-        done
+    /// [`Simulation::rebuild_tree`] during a tick, whose block state is out of
+    /// [`Simulation::scheme`]: `b` is renumbered with the particles.
+    pub(crate) fn rebuild_tree_with(&mut self, b: &mut BlockState) -> Vec<usize> {
+        let order = self.rebuild_tree();
+        b.permute(&order);
+        order
     }
 
-    fn block_tick(&mut self, b: &mut BlockState, dt_limit: f64) -> Result<StepInfo, SimError> {
+    /// The state `b` is the scheme's, taken out of [`Simulation::scheme`] for the tick.
+    pub(crate) fn block_step(
+        &mut self,
+        b: &mut BlockState,
+        dt_limit: f64,
+    ) -> Result<StepInfo, SimError> {
         if b.synchronised() {
             self.start_cycle(b, dt_limit)?;
         }
@@ -370,8 +369,7 @@ impl Simulation {
         self.time = t_next;
         b.tick = next;
         self.timers.integrate += t0.elapsed();
-        let order = self.rebuild_tree();
-        b.permute(&order);
+        self.rebuild_tree_with(b);
         let set = ActiveSet::new(
             (0..b.bin.len())
                 .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]) == next)

@@ -4,7 +4,7 @@
 
 use crate::boundary::Boundary;
 use crate::kernel::SUPPORT;
-use crate::tree::{ActiveSet, PairVisitor, Tree};
+use crate::tree::{PairVisitor, Tree};
 use rayon::prelude::*;
 use std::ops::Range;
 
@@ -423,39 +423,6 @@ pub fn symmetric_neighbours(tree: &Tree, pos: &[[f64; 3]], h: &[f64]) -> Vec<Vec
         l.sort_unstable();
     }
     out
-}
-
-/// [`SymmetricSearch`] for the pairs with an active side only (block time steps): the
-/// others' sums are left incomplete, to be ignored.
-pub struct ActiveSearch<'a, P>(pub &'a P, pub &'a ActiveSet);
-
-impl<P: SphPairs> PairVisitor for ActiveSearch<'_, P> {
-    type Acc = P::Acc;
-    type Scratch = ();
-
-    fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool {
-        (self.1.any_in(tree, a) || self.1.any_in(tree, b)) && nodes_within(tree, a, b)
-    }
-
-    fn wants_self(&self, tree: &Tree, a: usize) -> bool {
-        self.1.any_in(tree, a)
-    }
-
-    fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [P::Acc], s: &mut ()) {
-        SymmetricSearch(self.0).leaf_self(tree, a, out, s)
-    }
-
-    fn leaf_pair(
-        &self,
-        tree: &Tree,
-        a: usize,
-        b: usize,
-        out_a: &mut [P::Acc],
-        out_b: &mut [P::Acc],
-        s: &mut (),
-    ) {
-        SymmetricSearch(self.0).leaf_pair(tree, a, b, out_a, out_b, s)
-    }
 }
 
 /// Brute-force reference for [`gather_neighbours`] (O(N^2); tests only).

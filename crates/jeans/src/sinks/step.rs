@@ -292,8 +292,7 @@ impl Simulation {
         let kept = remove_gas(&mut self.particles, remove);
         blocks.permute(&kept);
         let mask: Vec<bool> = kept.iter().map(|&i| mask[i]).collect();
-        let order = self.rebuild_tree();
-        blocks.permute(&order);
+        let order = self.rebuild_tree_with(blocks);
         order.iter().map(|&i| mask[i]).collect()
     }
 }
