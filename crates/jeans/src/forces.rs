@@ -2,14 +2,17 @@
 //! hydrodynamic forces and self-gravity, for all particles or the active ones of individual
 //! time steps, on the tree of the current positions.
 
-use crate::hydro::{apply_eos, compute_density_active, compute_hydro_forces_active, ActiveForces};
+use crate::domain::Domains;
+use crate::hydro::density::{compute_density_counted, DensityCounts};
+use crate::hydro::{apply_eos, compute_hydro_forces_active, ActiveForces, DensityReport};
 use crate::integrate::blocks::BlockState;
 use crate::kernel::with_kernel;
 use crate::sim::{GravityConfig, SimError, Simulation};
 use crate::tree::ActiveSet;
 use crate::Particles;
 use rayon::prelude::*;
-use std::time::Instant;
+use std::ops::Range;
+use std::time::{Duration, Instant};
 
 /// The step that a force pass ends, for what evolves over it (the viscosity switch's alpha).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -40,10 +43,33 @@ impl Simulation {
         blocks: Option<(&ActiveSet, &mut BlockState)>,
         span: StepSpan,
     ) -> Result<(), SimError> {
+        let mut domains = self.domains.take();
+        let done = self.force_stage(blocks, span, domains.as_mut());
+        self.domains = domains;
+        done
+    }
+
+    /// [`Self::compute_forces_active`], with the passes shared among the ranks of `domains`
+    /// ([`crate::domain`]): each rank computes its domain's targets, then the ranks exchange
+    /// the results, so that every rank ends with the state one process computes.
+    fn force_stage(
+        &mut self,
+        blocks: Option<(&ActiveSet, &mut BlockState)>,
+        span: StepSpan,
+        mut domains: Option<&mut Domains>,
+    ) -> Result<(), SimError> {
         let (active, mut blocks) = match blocks {
             Some((set, b)) => (Some(set), Some(b)),
             None => (None, None),
         };
+        let split = domains.as_deref().map(|d| {
+            let ranges = d.split(&self.particles.n_neighbours, active);
+            let mine = d.mine(&ranges, active);
+            (ranges, mine)
+        });
+        // The particles this process computes: its domain's share of the active ones.
+        let targets = split.as_ref().map(|(_, mine)| mine).or(active);
+        let mut compute = Duration::ZERO;
         let t0 = Instant::now();
         let cfg = self.config;
         let switch = cfg.viscosity.and_then(|v| v.switch);
@@ -54,17 +80,25 @@ impl Simulation {
         // The adaptive softening's correction sums over the density's own neighbours.
         let adaptive = matches!(self.gravity, Some(g) if g.adaptive_softening);
         let mut dphi_dh = adaptive.then(Vec::new);
-        self.last_density = with_kernel!(
+        let counted = with_kernel!(
             cfg.kernel,
             K,
-            compute_density_active::<K>(
+            compute_density_counted::<K>(
                 &self.tree,
                 &mut self.particles,
                 &cfg.density,
-                active,
+                targets,
                 dphi_dh.as_mut()
             )
         );
+        compute += t0.elapsed();
+        self.last_density = match (domains.as_deref_mut(), &split) {
+            (Some(d), Some((ranges, _))) => {
+                exchange_density(d, ranges, active, &mut self.particles, dphi_dh.as_mut());
+                combine_reports(d, counted)
+            }
+            _ => counted.0,
+        };
         self.tree.update_h_max(&self.particles.h);
         apply_eos(&mut self.particles, &cfg.eos);
         if let (Some(sw), Some(div_old)) = (switch, div_old) {
@@ -122,8 +156,9 @@ impl Simulation {
             Some(b) => b.bin.iter().map(|&k| 1.0 / b.step_dt(k)).collect(),
             None => Vec::new(),
         };
-        let forces = active.map(|set| ActiveForces { set, rate: &rate });
-        let rate_nb = with_kernel!(
+        let forces = targets.map(|set| ActiveForces { set, rate: &rate });
+        let t_force = Instant::now();
+        let mut rate_nb = with_kernel!(
             cfg.kernel,
             K,
             compute_hydro_forces_active::<K>(
@@ -134,6 +169,31 @@ impl Simulation {
                 forces.as_ref(),
             )
         );
+        compute += t_force.elapsed();
+        let t2 = Instant::now();
+        self.timers.force += t2 - t1;
+        let mut solved = Ok(());
+        if let Some(g) = self.gravity {
+            // With collisionless particles every rank solves the whole union (their tree
+            // is not the gas's, whose domains these are).
+            let gravity_targets = match self.collisionless.is_empty() {
+                true => targets,
+                false => active,
+            };
+            let t_gravity = Instant::now();
+            solved = self.compute_gravity(&g, gravity_targets);
+            compute += t_gravity.elapsed();
+        }
+        if let (Some(d), Some((ranges, _))) = (domains.as_deref_mut(), &split) {
+            if d.any(solved.is_err()) && solved.is_ok() {
+                solved = Err("the gravity solve failed on another rank".into());
+            }
+            if solved.is_ok() {
+                let with_rate = blocks.is_some();
+                exchange_forces(d, ranges, active, &mut self.particles, &mut rate_nb, with_rate);
+            }
+            d.stats.compute += compute;
+        }
         if let (Some(set), Some(b)) = (active, blocks) {
             for (i, r) in rate_nb.into_iter().enumerate() {
                 if set.mask[i] {
@@ -141,12 +201,10 @@ impl Simulation {
                 }
             }
         }
-        let t2 = Instant::now();
-        self.timers.force += t2 - t1;
         if let Some(g) = self.gravity {
-            let solved = self
-                .compute_gravity(&g, active)
-                .and_then(|()| self.compute_sink_gravity(&g, active));
+            // The sinks' gravity on every rank alike, after the exchange: few sinks, and
+            // each sink's pull sums over all the gas.
+            let solved = solved.and_then(|()| self.compute_sink_gravity(&g, active));
             self.timers.gravity += t2.elapsed();
             solved.map_err(|why| SimError::Gravity {
                 why,
@@ -285,4 +343,97 @@ impl Simulation {
         self.compute_forces_on_tree()?;
         Ok(order)
     }
+}
+
+/// The density pass's results of each rank's targets to all ranks: what the EOS, the force
+/// pass and the time steps read of the neighbours.
+fn exchange_density(
+    d: &mut Domains,
+    ranges: &[Range<usize>],
+    active: Option<&ActiveSet>,
+    p: &mut Particles,
+    dphi_dh: Option<&mut Vec<f64>>,
+) {
+    let sums = dphi_dh.as_deref().map(Vec::as_slice);
+    let width = 6 + sums.is_some() as usize;
+    let mine = d.pack(ranges, active, |i, buf| {
+        buf.extend([p.h[i], p.rho[i], p.omega[i], p.div_v[i], p.curl_v[i]]);
+        buf.push(p.n_neighbours[i] as f64);
+        if let Some(s) = sums {
+            buf.push(s[i]);
+        }
+    });
+    let mut sums = dphi_dh;
+    d.exchange(ranges, active, width, mine, |i, v| {
+        (p.h[i], p.rho[i], p.omega[i]) = (v[0], v[1], v[2]);
+        (p.div_v[i], p.curl_v[i]) = (v[3], v[4]);
+        p.n_neighbours[i] = v[5] as u32;
+        if let Some(s) = sums.as_deref_mut() {
+            s[i] = v[6];
+        }
+    });
+}
+
+/// The force passes' results of each rank's targets to all ranks (and the neighbour step
+/// rates of the block scheme's limiter, `with_rate`).
+fn exchange_forces(
+    d: &mut Domains,
+    ranges: &[Range<usize>],
+    active: Option<&ActiveSet>,
+    p: &mut Particles,
+    rate_nb: &mut [f64],
+    with_rate: bool,
+) {
+    let width = 6 + with_rate as usize;
+    let mine = d.pack(ranges, active, |i, buf| {
+        buf.extend(p.acc[i]);
+        buf.extend([p.du_dt[i], p.v_sig[i], p.pot[i]]);
+        if with_rate {
+            buf.push(rate_nb[i]);
+        }
+    });
+    d.exchange(ranges, active, width, mine, |i, v| {
+        p.acc[i] = [v[0], v[1], v[2]];
+        (p.du_dt[i], p.v_sig[i], p.pot[i]) = (v[3], v[4], v[5]);
+        if with_rate {
+            rate_nb[i] = v[6];
+        }
+    });
+}
+
+/// The density report of all ranks' shares together, the same on every rank.
+fn combine_reports(d: &Domains, (r, c): (DensityReport, DensityCounts)) -> DensityReport {
+    let mine = [
+        r.max_iterations as f64,
+        r.unconverged as f64,
+        r.h_limited as f64,
+        r.researches as f64,
+        r.min_neighbours as f64,
+        r.max_neighbours as f64,
+        c.solved as f64,
+        c.neighbours as f64,
+        c.iterations as f64,
+    ];
+    let parts: Vec<(DensityReport, DensityCounts)> = d
+        .gather_small(&mine)
+        .iter()
+        .map(|v| {
+            let report = DensityReport {
+                max_iterations: v[0] as usize,
+                unconverged: v[1] as usize,
+                h_limited: v[2] as usize,
+                researches: v[3] as usize,
+                min_neighbours: v[4] as u32,
+                max_neighbours: v[5] as u32,
+                ..Default::default()
+            };
+            let counts = DensityCounts {
+                solved: v[6] as u64,
+                neighbours: v[7] as u64,
+                iterations: v[8] as u64,
+            };
+            (report, counts)
+        })
+        .collect();
+    DensityReport::combine(&parts)
 }

@@ -189,6 +189,8 @@ pub struct Simulation {
     pub sink_params: Option<SinkParams>,
     /// Energy taken into sinks so far ([`Budget::accreted`]): part of the conserved total.
     pub accreted: f64,
+    /// The ranks sharing the force stage ([`crate::domain`]; None: this process alone).
+    pub domains: Option<crate::domain::Domains>,
 }
 
 impl Simulation {
@@ -273,6 +275,7 @@ impl Simulation {
             sinks: Sinks::default(),
             sink_params: None,
             accreted: 0.0,
+            domains: None,
         })
     }
 
@@ -357,6 +360,7 @@ impl Simulation {
             sinks: Sinks::default(),
             sink_params: None,
             accreted: 0.0,
+            domains: None,
         };
         sim.check_finite()?;
         Ok(sim)

@@ -122,6 +122,57 @@ pub fn compute_density_active<K: Kernel>(
     active: Option<&ActiveSet>,
     dphi_dh: Option<&mut Vec<f64>>,
 ) -> DensityReport {
+    compute_density_counted::<K>(tree, p, params, active, dphi_dh).0
+}
+
+/// The sums behind a [`DensityReport`]'s means, so that the reports of several ranks'
+/// shares combine into the report of the whole ([`DensityReport::combine`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DensityCounts {
+    pub solved: u64,
+    pub neighbours: u64,
+    pub iterations: u64,
+}
+
+impl DensityReport {
+    /// The report of the union of disjoint shares, with the bits one pass over all of
+    /// them gives.
+    pub fn combine(parts: &[(DensityReport, DensityCounts)]) -> DensityReport {
+        let mut r = DensityReport {
+            min_neighbours: u32::MAX,
+            ..Default::default()
+        };
+        let mut c = DensityCounts::default();
+        for (p, n) in parts {
+            r.max_iterations = r.max_iterations.max(p.max_iterations);
+            r.unconverged += p.unconverged;
+            r.h_limited += p.h_limited;
+            r.researches += p.researches;
+            r.max_neighbours = r.max_neighbours.max(p.max_neighbours);
+            if n.solved > 0 {
+                r.min_neighbours = r.min_neighbours.min(p.min_neighbours);
+            }
+            c.solved += n.solved;
+            c.neighbours += n.neighbours;
+            c.iterations += n.iterations;
+        }
+        if c.solved == 0 {
+            r.min_neighbours = 0;
+        }
+        r.mean_neighbours = c.neighbours as f64 / c.solved.max(1) as f64;
+        r.mean_iterations = c.iterations as f64 / c.solved.max(1) as f64;
+        r
+    }
+}
+
+/// [`compute_density_active`] with the counts of its report.
+pub fn compute_density_counted<K: Kernel>(
+    tree: &Tree,
+    p: &mut Particles,
+    params: &DensityParams,
+    active: Option<&ActiveSet>,
+    dphi_dh: Option<&mut Vec<f64>>,
+) -> (DensityReport, DensityCounts) {
     // h may not grow without bound: an isolated particle would search forever. Cap it where
     // the support covers the whole system (open) or half the box (periodic images).
     let root = tree.root();
@@ -195,7 +246,12 @@ pub fn compute_density_active<K: Kernel>(
         out.clear();
         out.extend(solved.iter().map(|s| s.dphi_dh));
     }
-    report
+    let counts = DensityCounts {
+        solved: n_solved as u64,
+        neighbours: total_n,
+        iterations: total_it as u64,
+    };
+    (report, counts)
 }
 
 /// Margin of a particle's candidate list over its support `2h`: the lattice bench's h

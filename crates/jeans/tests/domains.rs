@@ -1,0 +1,148 @@
+//! The force stage shared among ranks ([`jeans::domain`]) gives every rank the bits one
+//! process computes: ranks as threads of this process (the same collective calls as MPI),
+//! on a self-gravitating collapse with one global step and with individual steps, and on
+//! the barotropic rotating collapse with the viscosity switch. Equal bits also mean that
+//! momentum is conserved to round-off on any number of ranks, as on one.
+
+use jeans::boundary::Boundary;
+use jeans::domain::{Domains, ThreadRanks};
+use jeans::gravity::fmm::GravityParams;
+use jeans::hydro::EquationOfState;
+use jeans::integrate::timestep::TimestepParams;
+use jeans::kernel::KernelKind;
+use jeans::sim::{GravityConfig, Simulation, SphConfig};
+use jeans::Particles;
+use std::sync::Arc;
+
+/// A cold gas ball with rho ~ 1/r (a stretched lattice), M = R = G = 1.
+fn evrard_ball(layers: usize) -> Particles {
+    let mut pos = Vec::new();
+    let d = 2.0 / layers as f64;
+    for i in 0..layers {
+        for j in 0..layers {
+            for k in 0..layers {
+                let x = [i, j, k].map(|c| -1.0 + (c as f64 + 0.5) * d);
+                let r = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
+                if r < 1.0 && r > 0.0 {
+                    let s = r.sqrt();
+                    pos.push([x[0] * s, x[1] * s, x[2] * s]);
+                }
+            }
+        }
+    }
+    let n = pos.len();
+    let mut p = Particles::from_state(pos, vec![[0.0; 3]; n], vec![1.0 / n as f64; n]);
+    p.u = vec![0.05; n];
+    p
+}
+
+fn evrard(bins: u32, adaptive_softening: bool) -> Simulation {
+    Simulation::with_gravity(
+        evrard_ball(14),
+        Particles::default(),
+        Boundary::Open,
+        SphConfig::with_kernel(
+            KernelKind::WendlandC2,
+            EquationOfState::Adiabatic { gamma: 5.0 / 3.0 },
+        ),
+        TimestepParams {
+            bins,
+            ..TimestepParams::default()
+        },
+        0.0,
+        GravityConfig {
+            params: GravityParams::default(),
+            softening: 0.02,
+            collisionless_softening: 0.0,
+            adaptive_softening,
+        },
+    )
+    .unwrap()
+}
+
+/// The BB79 cloud (barotropic, rotating, m = 2 perturbation) with the Cullen & Dehnen
+/// switch and individual steps.
+fn rotating_collapse() -> Simulation {
+    use jeans::problems::rotating_collapse as rc;
+    let mut config = SphConfig::with_kernel(
+        KernelKind::WendlandC2,
+        EquationOfState::Barotropic {
+            sound_speed: rc::sound_speed(),
+            rho_crit: rc::rho_crit(),
+        },
+    );
+    if let Some(v) = config.viscosity.as_mut() {
+        v.switch = Some(Default::default());
+    }
+    Simulation::with_gravity(
+        rc::cloud_on_tiles(10, 7),
+        Particles::default(),
+        Boundary::Open,
+        config,
+        TimestepParams {
+            bins: 6,
+            ..TimestepParams::default()
+        },
+        0.0,
+        GravityConfig {
+            params: GravityParams::default(),
+            softening: 0.0,
+            collisionless_softening: 0.0,
+            adaptive_softening: true,
+        },
+    )
+    .unwrap()
+}
+
+/// `steps` steps of the simulation `make` gives, on `ranks` ranks: each rank's final state.
+fn on_ranks(make: &(dyn Fn() -> Simulation + Sync), ranks: usize, steps: usize) -> Vec<Simulation> {
+    std::thread::scope(|s| {
+        let runs: Vec<_> = ThreadRanks::new(ranks)
+            .into_iter()
+            .map(|comm| {
+                s.spawn(move || {
+                    let mut sim = make();
+                    sim.domains = Some(Domains::new(Arc::new(comm)));
+                    for _ in 0..steps {
+                        sim.step(f64::INFINITY).unwrap();
+                    }
+                    sim
+                })
+            })
+            .collect();
+        runs.into_iter().map(|r| r.join().unwrap()).collect()
+    })
+}
+
+fn same_bits(what: &str, make: &(dyn Fn() -> Simulation + Sync), steps: usize) {
+    let mut alone = make();
+    for _ in 0..steps {
+        alone.step(f64::INFINITY).unwrap();
+    }
+    for ranks in [2, 3, 4] {
+        for (r, sim) in on_ranks(make, ranks, steps).iter().enumerate() {
+            let at = format!("{what}: rank {r} of {ranks}");
+            assert_eq!(sim.step, alone.step, "{at}: steps");
+            assert_eq!(sim.time.to_bits(), alone.time.to_bits(), "{at}: time");
+            assert_eq!(sim.particles, alone.particles, "{at}: particles");
+            assert_eq!(sim.last_density, alone.last_density, "{at}: density report");
+            let d = sim.domains.as_ref().unwrap();
+            assert!(d.stats.bytes_sent > 0, "{at}: nothing sent");
+        }
+    }
+}
+
+#[test]
+fn a_global_step_collapse_has_the_same_bits_on_any_number_of_ranks() {
+    same_bits("global steps", &|| evrard(0, false), 8);
+}
+
+#[test]
+fn individual_steps_have_the_same_bits_on_any_number_of_ranks() {
+    same_bits("bins, adaptive softening", &|| evrard(6, true), 24);
+}
+
+#[test]
+fn the_rotating_collapse_has_the_same_bits_on_any_number_of_ranks() {
+    same_bits("rotating collapse", &rotating_collapse, 24);
+}
