@@ -4,6 +4,7 @@ mod bench;
 mod eta;
 mod forces;
 mod ic;
+mod ranks;
 mod render;
 mod restart;
 mod run;
@@ -321,13 +322,20 @@ enum BenchKind {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    let world = match ranks::join() {
+        Ok(w) => w,
+        Err(e) => {
+            eprintln!("jeans: error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     let result = match cli.command {
         Command::Run {
             params,
             output,
             resume,
             threads,
-        } => match run::run(params.as_deref(), output, threads, resume.as_deref()) {
+        } => match run::run(params.as_deref(), output, threads, resume.as_deref(), &world) {
             // 128 + signal, the shell's convention for a run ended by a signal.
             Ok(run::RunEnd::Interrupted(sig)) => {
                 return ExitCode::from(u8::try_from(128 + sig).unwrap_or(1))
@@ -520,7 +528,9 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(msg) => {
-            eprintln!("jeans: error: {msg}");
+            ranks::note!("jeans: error: {msg}");
+            // The other ranks may wait in an exchange that this one will not join.
+            world.abort_others();
             ExitCode::FAILURE
         }
     }

@@ -1,5 +1,6 @@
 //! `jeans run`: parameters -> initial conditions -> evolution -> snapshots and logs.
 
+use crate::ranks::{note, World};
 use crate::restart::Signals;
 use crate::sinklog::{SinkCsv, SINKS_CSV};
 use indicatif::{HumanDuration, ProgressBar, ProgressStyle};
@@ -40,6 +41,7 @@ pub fn run(
     output: Option<PathBuf>,
     threads: Option<usize>,
     resume: Option<&Path>,
+    world: &World,
 ) -> Result<RunEnd, String> {
     let (params, source, out_dir, start) = match resume {
         None => {
@@ -74,7 +76,7 @@ pub fn run(
         .map(Path::to_path_buf)
         .unwrap_or_default();
     let signals = crate::restart::Signals::install()?;
-    pool.install(|| drive(&params, &source, &out_dir, &base, start, &signals))
+    pool.install(|| drive(&params, &source, &out_dir, &base, start, &signals, world))
 }
 
 /// " (0.3 Myr)" after a code time in the log, with `[units]`; "" without.
@@ -131,22 +133,26 @@ fn start_fresh(
     source: &str,
     out_dir: &Path,
     base: &Path,
-) -> Result<(Simulation, Snapshots, Log, f64, Reference), String> {
+    world: &World,
+) -> Result<(Simulation, Snapshots, Option<Log>, f64, Reference), String> {
     let config = sph_config(params)?;
     let state = initial_conditions(params, &config, base).map_err(|e| format!("{source}: {e}"))?;
     let reference = state.reference;
-    for note in &state.notes {
-        eprintln!("jeans: initial conditions: {note}");
+    for line in &state.notes {
+        note!("jeans: initial conditions: {line}");
     }
     let n = state.gas.len();
     let eos = config.eos;
     let kernel = config.kernel;
     // Before the output folder is made, so that a refused set-up leaves none.
     check_initial_state(params, &state)?;
-    std::fs::create_dir_all(out_dir)
-        .map_err(|e| format!("cannot create output folder {}: {e}", out_dir.display()))?;
-    write_used_parameters(params, out_dir)?;
-    eprintln!(
+    check_ranks(n, world)?;
+    if crate::ranks::is_root() {
+        std::fs::create_dir_all(out_dir)
+            .map_err(|e| format!("cannot create output folder {}: {e}", out_dir.display()))?;
+        write_used_parameters(params, out_dir)?;
+    }
+    note!(
         "jeans: {} from {source}: {n} particles, kernel {}, {}, t_end = {}, output in {}",
         params.initial_conditions.kind,
         kernel.name(),
@@ -155,16 +161,23 @@ fn start_fresh(
         out_dir.display()
     );
     if let Some(u) = params.physical_units() {
-        eprintln!(
+        note!(
             "jeans: units: mass {} ({:e} g), length {} ({:e} cm), time {:e} s, G = {:e} in code units",
             u.mass_name, u.mass_cgs, u.length_name, u.length_cgs, u.time_cgs, u.g_code
         );
     }
-    let sim = start_simulation(params, config, state)?;
+    let mut sim = start_simulation(params, config, state)?;
+    sim.domains = world.domains();
     let mut snapshots = Snapshots::new(params, out_dir);
     snapshots.write(&sim, params)?;
-    let mut log = Log::create(out_dir)?;
-    log.write(&sim, 0.0, 0.0)?;
+    let log = match crate::ranks::is_root() {
+        true => {
+            let mut log = Log::create(out_dir)?;
+            log.write(&sim, 0.0, 0.0)?;
+            Some(log)
+        }
+        false => None,
+    };
     let next_output = params.output.snapshot_interval.min(params.time.t_end);
     Ok((sim, snapshots, log, next_output, reference))
 }
@@ -175,13 +188,21 @@ fn start_resumed(
     source: &str,
     out_dir: &Path,
     ck: Checkpoint<'static>,
-) -> Result<(Simulation, Snapshots, Log, f64, Reference), String> {
-    let log = Log::resume(out_dir, &ck.logs, ck.step)?;
+    world: &World,
+) -> Result<(Simulation, Snapshots, Option<Log>, f64, Reference), String> {
+    let log = match crate::ranks::is_root() {
+        true => Some(Log::resume(out_dir, &ck.logs, ck.step)?),
+        false => None,
+    };
     let (snapshot_count, last_snapshot, next_output) =
         (ck.snapshot_count, ck.last_snapshot.clone(), ck.next_output);
-    let sim = resume_simulation(params, ck, source)?;
-    write_used_parameters(params, out_dir)?;
-    eprintln!(
+    let mut sim = resume_simulation(params, ck, source)?;
+    check_ranks(sim.particles.len(), world)?;
+    sim.domains = world.domains();
+    if crate::ranks::is_root() {
+        write_used_parameters(params, out_dir)?;
+    }
+    note!(
         "jeans: resuming {} from {source}: step {}, t = {} of t_end = {}, {} particles",
         params.simulation.name,
         sim.step,
@@ -199,6 +220,16 @@ fn start_resumed(
     let next_output = next_output.min(params.time.t_end);
     let reference = reference_of(params, &sph_config(params)?)?;
     Ok((sim, snapshots, log, next_output, reference))
+}
+
+/// Every rank needs particles to share: fewer particles than ranks is a set-up error.
+fn check_ranks(n: usize, world: &World) -> Result<(), String> {
+    match world.size() {
+        r if r > 1 && n < r => Err(format!(
+            "{n} particles cannot be shared among {r} ranks: run on fewer ranks (mpirun -np), or with more particles"
+        )),
+        _ => Ok(()),
+    }
 }
 
 fn write_used_parameters(params: &RunParams, out_dir: &Path) -> Result<(), String> {
@@ -248,16 +279,17 @@ fn drive(
     base: &Path,
     start: Start,
     signals: &Signals,
+    world: &World,
 ) -> Result<RunEnd, String> {
     let wall0 = Instant::now();
     let (mut sim, mut snapshots, mut log, mut next_output, reference, wall_before) = match start {
         Start::Fresh => {
-            let (sim, s, l, o, r) = start_fresh(params, source, out_dir, base)?;
+            let (sim, s, l, o, r) = start_fresh(params, source, out_dir, base, world)?;
             (sim, s, l, o, r, 0.0)
         }
         Start::Resume(ck) => {
             let wall = ck.wall_seconds;
-            let (sim, s, l, o, r) = start_resumed(params, source, out_dir, *ck)?;
+            let (sim, s, l, o, r) = start_resumed(params, source, out_dir, *ck, world)?;
             (sim, s, l, o, r, wall)
         }
     };
@@ -276,7 +308,7 @@ fn drive(
     let (mut logged_time, mut steps_wall) = (sim.time, 0.0);
     while !reached(sim.time, t_end) {
         if max_steps > 0 && sim.step >= max_steps && sim.synchronised() {
-            eprintln!("jeans: stopping at [time] max_steps = {max_steps}");
+            note!("jeans: stopping at [time] max_steps = {max_steps}");
             break;
         }
         let step_start = Instant::now();
@@ -299,12 +331,14 @@ fn drive(
         // cycle: the log has a row per cycle, its dt and wall time the cycle's.
         steps_wall += step_start.elapsed().as_secs_f64();
         if sim.synchronised() {
-            log.write(&sim, sim.time - logged_time, steps_wall)?;
+            if let Some(log) = log.as_mut() {
+                log.write(&sim, sim.time - logged_time, steps_wall)?;
+            }
             (logged_time, steps_wall) = (sim.time, 0.0);
-        } else {
+        } else if let Some(log) = log.as_mut() {
             log.write_sinks_between(&sim, interval / crate::sinklog::ROWS_PER_SNAPSHOT)?;
         }
-        if info.density.unconverged > 0 {
+        if info.density.unconverged > 0 && crate::ranks::is_root() {
             bar.suspend(|| {
                 eprintln!(
                     "jeans: warning: step {}: {} particles' h did not converge",
@@ -326,7 +360,7 @@ fn drive(
             sim.step,
             info.dt
         ));
-        if bar.is_hidden() && last_line.elapsed().as_secs_f64() > 2.0 {
+        if bar.is_hidden() && last_line.elapsed().as_secs_f64() > 2.0 && crate::ranks::is_root() {
             eprintln!(
                 "jeans: t = {} / {}, step {}, dt = {:.3e}, wall {:.1} s, ETA {eta}",
                 time_text(params, sim.time),
@@ -340,13 +374,16 @@ fn drive(
         // A checkpoint holds a synchronised state (individual time steps: a cycle's end),
         // so a signal mid-cycle stops the run at the cycle's end.
         let signal = signals.received().filter(|_| sim.synchronised());
-        if sim.synchronised() && (signal.is_some() || schedule.due(sim.step)) {
-            save_checkpoint(params, &sim, &snapshots, &mut log, next_output, wall())?;
+        let (signal, due) = agree(&sim, signal, sim.synchronised() && schedule.due(sim.step));
+        if sim.synchronised() && (signal.is_some() || due) {
+            if let Some(log) = log.as_mut() {
+                save_checkpoint(params, &sim, &snapshots, log, next_output, wall())?;
+            }
             schedule.written();
         }
         if let Some(sig) = signal {
             bar.abandon();
-            eprintln!(
+            note!(
                 "jeans: {} received: stopped after step {} at t = {}, checkpoint written to {}; continue with `jeans run --resume {}`",
                 crate::restart::signal_name(sig),
                 sim.step,
@@ -361,7 +398,13 @@ fn drive(
     if snapshots.last_time != Some(sim.time) {
         snapshots.write(&sim, params)?;
     }
-    let ck = save_checkpoint(params, &sim, &snapshots, &mut log, next_output, wall())?;
+    let ck = match log.as_mut() {
+        Some(log) => save_checkpoint(params, &sim, &snapshots, log, next_output, wall())?,
+        None => out_dir.join(CHECKPOINT_FILE),
+    };
+    if !crate::ranks::is_root() {
+        return Ok(RunEnd::Finished);
+    }
     let n = sim.particles.len() + sim.collisionless.len();
     let steps = sim.step - step0;
     let wall_here = wall0.elapsed().as_secs_f64();
@@ -379,6 +422,17 @@ fn drive(
     drop(sim);
     crate::render::after_run(out_dir, snapshots.last.as_deref());
     Ok(RunEnd::Finished)
+}
+
+/// The ranks' common decision on a signal and a checkpoint due (each reads its own
+/// signals and clock): the first signal any rank received, and whether any is due.
+fn agree(sim: &Simulation, signal: Option<i32>, due: bool) -> (Option<i32>, bool) {
+    let Some(d) = sim.domains.as_ref() else {
+        return (signal, due);
+    };
+    let all = d.gather_small(&[signal.unwrap_or(0) as f64, due as u8 as f64]);
+    let signal = all.iter().map(|v| v[0] as i32).find(|&s| s != 0);
+    (signal, all.iter().any(|v| v[1] != 0.0))
 }
 
 /// Seconds left at the rate of simulated time per wall second so far (since the start or
@@ -445,7 +499,7 @@ fn report_against_reference(sim: &Simulation, reference: &Reference) {
 /// A bar of 1000 ticks over simulated time, with a message, on a terminal (hidden
 /// otherwise).
 pub(crate) fn time_bar() -> ProgressBar {
-    let bar = if std::io::stderr().is_terminal() {
+    let bar = if std::io::stderr().is_terminal() && crate::ranks::is_root() {
         ProgressBar::new(1000)
     } else {
         ProgressBar::hidden()
@@ -490,7 +544,9 @@ impl Snapshots {
         let path = self
             .dir
             .join(format!("{}_{:04}.hdf5", self.prefix, self.count));
-        write_simulation_snapshot(&path, sim, params)?;
+        if crate::ranks::is_root() {
+            write_simulation_snapshot(&path, sim, params)?;
+        }
         self.count += 1;
         self.last = Some(path);
         self.last_time = Some(sim.time);

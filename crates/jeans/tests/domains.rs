@@ -114,6 +114,35 @@ fn on_ranks(make: &(dyn Fn() -> Simulation + Sync), ranks: usize, steps: usize) 
     })
 }
 
+/// The first field and particle where two states differ (None: the same bits).
+fn difference(a: &Particles, b: &Particles) -> Option<String> {
+    if a == b {
+        return None;
+    }
+    let fields: [(&str, fn(&Particles, usize) -> Vec<f64>); 9] = [
+        ("pos", |p, i| p.pos[i].to_vec()),
+        ("vel", |p, i| p.vel[i].to_vec()),
+        ("acc", |p, i| p.acc[i].to_vec()),
+        ("h", |p, i| vec![p.h[i]]),
+        ("rho", |p, i| vec![p.rho[i]]),
+        ("u", |p, i| vec![p.u[i]]),
+        ("du_dt", |p, i| vec![p.du_dt[i]]),
+        ("pot", |p, i| vec![p.pot[i]]),
+        ("alpha", |p, i| vec![p.alpha[i]]),
+    ];
+    for i in 0..a.len().min(b.len()) {
+        if a.id[i] != b.id[i] {
+            return Some(format!("particle order differs at {i}"));
+        }
+        for (name, f) in &fields {
+            if f(a, i) != f(b, i) {
+                return Some(format!("{name} of particle {} differs: {:?} vs {:?}", a.id[i], f(a, i), f(b, i)));
+            }
+        }
+    }
+    Some("a field not compared here differs".into())
+}
+
 fn same_bits(what: &str, make: &(dyn Fn() -> Simulation + Sync), steps: usize) {
     let mut alone = make();
     for _ in 0..steps {
@@ -124,7 +153,9 @@ fn same_bits(what: &str, make: &(dyn Fn() -> Simulation + Sync), steps: usize) {
             let at = format!("{what}: rank {r} of {ranks}");
             assert_eq!(sim.step, alone.step, "{at}: steps");
             assert_eq!(sim.time.to_bits(), alone.time.to_bits(), "{at}: time");
-            assert_eq!(sim.particles, alone.particles, "{at}: particles");
+            if let Some(d) = difference(&sim.particles, &alone.particles) {
+                panic!("{at}: {d}");
+            }
             assert_eq!(sim.last_density, alone.last_density, "{at}: density report");
             let d = sim.domains.as_ref().unwrap();
             assert!(d.stats.bytes_sent > 0, "{at}: nothing sent");

@@ -1,0 +1,140 @@
+//! `mpirun -np R jeans ...`: the ranks of one run. Built with `--features mpi`, a process
+//! started by mpirun joins MPI_COMM_WORLD and shares the force stage with the others
+//! ([`jeans::domain`]); rank 0 alone writes files and prints. Without the feature, a
+//! process that finds itself one of several ranks stops with a clear line, rather than
+//! run the same simulation R times into the same folder.
+
+use jeans::domain::{Communicator, Domains};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+static QUIET: AtomicBool = AtomicBool::new(false);
+
+/// Whether this process prints and writes files (rank 0, or the only process).
+pub fn is_root() -> bool {
+    !QUIET.load(Ordering::Relaxed)
+}
+
+/// `eprintln!` on rank 0 only.
+macro_rules! note {
+    ($($arg:tt)*) => {
+        if $crate::ranks::is_root() {
+            eprintln!($($arg)*);
+        }
+    };
+}
+pub(crate) use note;
+
+/// The number of ranks mpirun (OpenMPI, MPICH, Slurm's PMI) says this process is one of.
+fn launched_ranks() -> Option<usize> {
+    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS"]
+        .iter()
+        .find_map(|v| std::env::var(v).ok()?.trim().parse().ok())
+}
+
+/// The world of this process: None when it runs alone.
+pub struct World {
+    pub comm: Option<Arc<dyn Communicator>>,
+    #[cfg(feature = "mpi")]
+    _universe: Option<mpi::environment::Universe>,
+}
+
+impl World {
+    pub fn size(&self) -> usize {
+        self.comm.as_ref().map_or(1, |c| c.size())
+    }
+
+    /// The domains of a simulation on these ranks (None alone).
+    pub fn domains(&self) -> Option<Domains> {
+        self.comm.clone().map(Domains::new)
+    }
+
+    /// Stops every rank after an error of this one (a lone process just returns).
+    pub fn abort_others(&self) {
+        if let Some(c) = self.comm.as_ref().filter(|c| c.size() > 1) {
+            c.abort(1);
+        }
+    }
+}
+
+/// Joins the ranks mpirun started, if it started several.
+pub fn join() -> Result<World, String> {
+    let ranks = launched_ranks().unwrap_or(1);
+    #[cfg(feature = "mpi")]
+    {
+        if ranks <= 1 {
+            return Ok(World {
+                comm: None,
+                _universe: None,
+            });
+        }
+        // Serialized: the run calls MPI from one thread at a time (the one driving the
+        // steps), while rayon's threads compute.
+        let (universe, _) =
+            mpi::initialize_with_threading(mpi::Threading::Serialized).ok_or_else(|| {
+                "MPI could not be initialised (mpirun started this process, but MPI_Init_thread failed)"
+                    .to_string()
+            })?;
+        let comm: Arc<dyn Communicator> = Arc::new(mpi_world::MpiWorld);
+        QUIET.store(comm.rank() != 0, Ordering::Relaxed);
+        Ok(World {
+            comm: Some(comm),
+            _universe: Some(universe),
+        })
+    }
+    #[cfg(not(feature = "mpi"))]
+    {
+        if ranks > 1 {
+            return Err(format!(
+                "this jeans was built without MPI, but mpirun started it as one of {ranks} ranks: build it with `cargo build --release --features mpi` (docs/mpi.md), or run one process"
+            ));
+        }
+        Ok(World { comm: None })
+    }
+}
+
+#[cfg(feature = "mpi")]
+mod mpi_world {
+    use mpi::datatype::PartitionMut;
+    use mpi::topology::SimpleCommunicator;
+    use mpi::traits::*;
+
+    /// MPI_COMM_WORLD, looked up at each call (a handle that is not `Send` is never held).
+    pub struct MpiWorld;
+
+    impl jeans::domain::Communicator for MpiWorld {
+        fn rank(&self) -> usize {
+            SimpleCommunicator::world().rank() as usize
+        }
+
+        fn size(&self) -> usize {
+            SimpleCommunicator::world().size() as usize
+        }
+
+        fn all_gather(&self, mine: &[f64]) -> Vec<f64> {
+            let world = SimpleCommunicator::world();
+            let n = i32::try_from(mine.len()).expect("an exchange of over 2^31 values");
+            let mut counts = vec![0i32; world.size() as usize];
+            world.all_gather_into(&n, &mut counts[..]);
+            let displs: Vec<i32> = counts
+                .iter()
+                .scan(0i32, |at, &c| {
+                    let d = *at;
+                    *at += c;
+                    Some(d)
+                })
+                .collect();
+            let total: usize = counts.iter().map(|&c| c as usize).sum();
+            let mut all = vec![0.0f64; total];
+            {
+                let mut part = PartitionMut::new(&mut all[..], &counts[..], &displs[..]);
+                world.all_gather_varcount_into(mine, &mut part);
+            }
+            all
+        }
+
+        fn abort(&self, code: i32) -> ! {
+            SimpleCommunicator::world().abort(code)
+        }
+    }
+}

@@ -1,0 +1,238 @@
+//! `mpirun -np R jeans run`: the rotating collapse and the Evrard collapse write the
+//! snapshots of one process on 2 and 3 ranks, byte for byte (so momentum is conserved to
+//! round-off as on one); a 2-rank run killed between checkpoints continues on 3 ranks to
+//! the same snapshots; a set-up with fewer particles than ranks is refused in one line.
+//!
+//! Built with `--features mpi` only (`cargo test --release -p jeans-cli --features mpi
+//! --test mpi`; `.ci/run` does). mpirun runs in a network namespace of its own with only
+//! the loopback device (`unshare -n`, which needs root or user namespaces), and OpenMPI
+//! is told to use shared memory and `lo`: it would otherwise listen on every interface.
+#![cfg(feature = "mpi")]
+
+mod common;
+
+use common::{jeans_ok, s, scratch, stderr, write_file};
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// `mpirun -np NP jeans ARGS` with one thread per rank, run from `dir`.
+fn mpirun_command(np: usize, dir: &Path, args: &[&str]) -> Command {
+    let mut c = Command::new("unshare");
+    c.current_dir(dir).args([
+        "-n",
+        "bash",
+        "-c",
+        r#"ip link set lo up && exec mpirun --allow-run-as-root --oversubscribe --mca btl self,vader --mca btl_tcp_if_include lo --mca oob_tcp_if_include lo -np "$@""#,
+        "bash",
+        &np.to_string(),
+        env!("CARGO_BIN_EXE_jeans"),
+    ]);
+    c.args(args).env("OMPI_MCA_rmaps_base_oversubscribe", "1");
+    c
+}
+
+fn mpirun(np: usize, dir: &Path, args: &[&str]) -> Output {
+    mpirun_command(np, dir, args)
+        .output()
+        .expect("unshare and mpirun run")
+}
+
+fn snapshots(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".hdf5"))
+        .map(|n| (n.clone(), std::fs::read(dir.join(&n)).unwrap()))
+        .collect();
+    v.sort();
+    v
+}
+
+/// log.csv without its wall-time columns.
+fn log_rows(dir: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(dir.join("log.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    lines
+        .map(|l| {
+            l.split(',')
+                .zip(&header)
+                .filter(|(_, h)| !h.starts_with("wall_"))
+                .map(|(v, _)| v.to_string())
+                .collect()
+        })
+        .collect()
+}
+
+/// The same snapshots byte for byte, and the same log rows apart from wall times.
+fn assert_same_run(one: &Path, many: &Path) {
+    let (a, b) = (snapshots(one), snapshots(many));
+    assert!(a.len() >= 2, "{} snapshots in {}", a.len(), one.display());
+    assert_eq!(
+        a.iter().map(|x| &x.0).collect::<Vec<_>>(),
+        b.iter().map(|x| &x.0).collect::<Vec<_>>()
+    );
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        assert!(x == y, "{name} differs between {} and {}", one.display(), many.display());
+    }
+    assert_eq!(log_rows(one), log_rows(many));
+}
+
+/// One process, then 2 and 3 ranks, of the parameter file `params` in `dir`.
+fn same_on_ranks(dir: &Path, params: &str) {
+    let file = write_file(dir, "params.toml", params);
+    jeans_ok(&["run", s(&file), "--output", s(&dir.join("one")), "--threads", "1"]);
+    for np in [2, 3] {
+        let out = format!("ranks{np}");
+        let o = mpirun(np, dir, &["run", "params.toml", "--output", &out, "--threads", "1"]);
+        assert!(o.status.success(), "{np} ranks: {}", stderr(&o));
+        // Rank 0 alone prints.
+        assert_eq!(stderr(&o).matches("jeans: done").count(), 1, "{}", stderr(&o));
+        assert_same_run(&dir.join("one"), &dir.join(&out));
+    }
+    // The total momentum (px, py, pz) keeps its initial value to round-off.
+    let rows = log_rows(&dir.join("one"));
+    for row in &rows {
+        for k in 8..11 {
+            let (p, p0): (f64, f64) = (row[k].parse().unwrap(), rows[0][k].parse().unwrap());
+            assert!((p - p0).abs() < 1e-13, "momentum {p} at step {}, {p0} at 0", row[0]);
+        }
+    }
+}
+
+/// The barotropic BB79 cloud with individual time steps (bins) and adaptive softening.
+fn rotating_collapse(resolution: usize, t_end: f64) -> String {
+    std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../examples/rotating_collapse/params.toml"
+    ))
+    .unwrap()
+    .replace("resolution = 32", &format!("resolution = {resolution}"))
+    .replace("t_end = 1.45", &format!("t_end = {t_end}"))
+    .replace("snapshot_interval = 0.05", "snapshot_interval = 0.1")
+}
+
+#[test]
+fn the_rotating_collapse_on_2_and_3_ranks_writes_the_snapshots_of_one() {
+    let dir = scratch("rotating");
+    same_on_ranks(&dir, &rotating_collapse(14, 0.3));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn the_evrard_collapse_on_2_and_3_ranks_writes_the_snapshots_of_one() {
+    use jeans_io::snapshot::{gas_snapshot, SnapshotMeta, CODE_UNITS};
+    let dir = scratch("evrard");
+    let gas = jeans::ics::sphere::evrard_sphere(2000, 0.05, 1);
+    let meta = SnapshotMeta {
+        time: 0.0,
+        boundary: jeans::boundary::Boundary::Open,
+        kernel: jeans::kernel::KernelKind::WendlandC2,
+        gamma: 5.0 / 3.0,
+        run_name: "evrard",
+        units: CODE_UNITS,
+        parameters: Vec::new(),
+    };
+    jeans_io::hdf5_snapshot::write_snapshot(&dir.join("evrard.hdf5"), &gas_snapshot(&gas, &meta))
+        .unwrap();
+    let params = r#"
+[initial_conditions]
+kind = "file"
+file = "evrard.hdf5"
+[hydro]
+eos = "adiabatic"
+gamma = 1.6666666666666667
+[gravity]
+enabled = true
+softening = 0.02
+[time]
+t_end = 0.3
+[output]
+snapshot_interval = 0.1
+"#;
+    same_on_ranks(&dir, params);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The last step in log.csv.
+fn logged_step(dir: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(dir.join("log.csv")).ok()?;
+    text.lines().last()?.split(',').next()?.parse().ok()
+}
+
+/// SIGKILL to every process of a 2-rank run between checkpoints, then `--resume` on 3
+/// ranks: the snapshots and logs of the uninterrupted run on one process.
+#[test]
+fn a_killed_2_rank_run_continues_on_3_ranks() {
+    use std::os::unix::process::CommandExt;
+    let dir = scratch("kill");
+    let params = rotating_collapse(14, 1.2)
+        .replace("[output]", "[output]\ncheckpoint_every_steps = 8");
+    let file = write_file(&dir, "params.toml", &params);
+    let full = dir.join("full");
+    jeans_ok(&["run", s(&file), "--output", s(&full), "--threads", "1"]);
+    let last = logged_step(&full).unwrap();
+    assert!(last >= 24, "only {last} steps");
+
+    let mut child = mpirun_command(2, &dir, &["run", "params.toml", "--output", "killed", "--threads", "1"])
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while logged_step(&dir.join("killed")).is_none_or(|s| s < 17) {
+        assert!(t0.elapsed() < Duration::from_secs(300), "the 2-rank run did not reach step 17");
+        if child.try_wait().unwrap().is_some() {
+            panic!("the 2-rank run ended before it was killed");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // The whole process group: unshare, mpirun and the ranks.
+    let pgid = child.id().to_string();
+    Command::new("kill").args(["-KILL", "--", &format!("-{pgid}")]).status().unwrap();
+    child.wait().unwrap();
+    let at_kill = logged_step(&dir.join("killed")).unwrap();
+    assert!(at_kill < last, "killed at step {at_kill} of {last}");
+
+    let o = mpirun(3, &dir, &["run", "--resume", "killed", "--threads", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("resuming"), "{}", stderr(&o));
+    assert_same_run(&full, &dir.join("killed"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn fewer_particles_than_ranks_is_refused_in_one_line() {
+    use jeans_io::snapshot::{gas_snapshot, SnapshotMeta, CODE_UNITS};
+    let dir = scratch("few");
+    let mut gas = jeans::Particles::from_state(
+        vec![[0.0; 3], [0.5, 0.0, 0.0]],
+        vec![[0.0; 3]; 2],
+        vec![0.5; 2],
+    );
+    gas.u = vec![1.0; 2];
+    gas.h = vec![0.5; 2];
+    let meta = SnapshotMeta {
+        time: 0.0,
+        boundary: jeans::boundary::Boundary::Open,
+        kernel: jeans::kernel::KernelKind::WendlandC2,
+        gamma: 5.0 / 3.0,
+        run_name: "two",
+        units: CODE_UNITS,
+        parameters: Vec::new(),
+    };
+    jeans_io::hdf5_snapshot::write_snapshot(&dir.join("two.hdf5"), &gas_snapshot(&gas, &meta))
+        .unwrap();
+    write_file(&dir, "params.toml", "[initial_conditions]\nkind = \"file\"\nfile = \"two.hdf5\"\n");
+    let o = mpirun(3, &dir, &["run", "params.toml", "--threads", "1"]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(
+        err.contains("jeans: error: 2 particles cannot be shared among 3 ranks"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
