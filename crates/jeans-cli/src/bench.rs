@@ -1,5 +1,9 @@
-//! `jeans bench sph`: wall and CPU time of full SPH steps.
+//! `jeans bench sph`: wall and CPU time of full SPH steps; `jeans bench gravity`, `sinks`
+//! and the FMM error table. Under mpirun (`--features mpi`) `sph` and `gravity` share the
+//! work among the ranks as a run does and report the exchange's bytes and the balance.
 
+use crate::ranks::World;
+use jeans::domain::{DomainStats, Domains};
 use jeans::hydro::{DensityParams, EquationOfState};
 use jeans::ics::lattice::uniform_box;
 use jeans::ics::random::SplitMix64;
@@ -8,25 +12,67 @@ use jeans::kernel::KernelKind;
 use jeans::sim::{Simulation, SphConfig, StageTimes};
 use std::time::Instant;
 
+/// `println!` on rank 0 only.
+macro_rules! say {
+    ($($arg:tt)*) => {
+        if crate::ranks::is_root() {
+            println!($($arg)*);
+        }
+    };
+}
+
+/// What the ranks' exchanges cost over `steps` passes of `n` particles: bytes sent per
+/// particle and pass (all ranks together), and the balance, max over mean, of the ranks'
+/// compute times and of `work` (a count each rank reports). One line; empty alone.
+fn ranks_line(
+    d: Option<&Domains>,
+    stats: DomainStats,
+    n: usize,
+    steps: usize,
+    work: f64,
+) -> String {
+    let Some(d) = d else {
+        return String::new();
+    };
+    let all = d.gather_small(&[
+        stats.bytes_sent as f64,
+        stats.compute.as_secs_f64(),
+        stats.exchange.as_secs_f64(),
+        work,
+    ]);
+    let sum = |k: usize| all.iter().map(|v| v[k]).sum::<f64>();
+    let max = |k: usize| all.iter().map(|v| v[k]).fold(0.0, f64::max);
+    let balance = |k: usize| max(k) / (sum(k) / all.len() as f64).max(1e-300);
+    format!(
+        "; {} ranks: {:.1} bytes sent per particle per step, imbalance (max/mean) of compute time {:.3} and of work {:.3}, exchange {:.3} us/particle/step on the slowest rank",
+        all.len(),
+        sum(0) / (n * steps.max(1)) as f64,
+        balance(1),
+        balance(3),
+        max(2) * 1e6 / (n * steps.max(1)) as f64
+    )
+}
+
 pub fn sph(
     n: usize,
     steps: usize,
     kernel: &str,
     eta: f64,
     threads: &[usize],
+    world: &World,
 ) -> Result<(), String> {
     let kernel = KernelKind::from_name(kernel)
         .ok_or_else(|| format!("--kernel {kernel}: unknown kernel"))?;
     let n_side = ((n as f64).cbrt().round() as usize).max(4);
     let n = n_side.pow(3);
-    println!("bench sph: {n} particles ({n_side}^3 periodic lattice, 0.1-spacing random displacements, isothermal, random velocities 0.1 c_s), kernel {}, eta {eta}, {steps} steps", kernel.name());
+    say!("bench sph: {n} particles ({n_side}^3 periodic lattice, 0.1-spacing random displacements, isothermal, random velocities 0.1 c_s), kernel {}, eta {eta}, {steps} steps", kernel.name());
     let mut first: Option<f64> = None;
     for &t in threads {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(t)
             .build()
             .map_err(|e| e.to_string())?;
-        let (wall, cpu, stages, ngb, fastest) = pool.install(|| -> Result<_, String> {
+        let (wall, cpu, stages, ngb, fastest, ranks) = pool.install(|| -> Result<_, String> {
             let (mut p, boundary) = uniform_box(n_side, 1.0, 1.0, 0.1, 7, eta);
             let mut rng = SplitMix64::new(8);
             for v in p.vel.iter_mut() {
@@ -44,8 +90,12 @@ pub fn sph(
             };
             let mut sim = Simulation::new(p, boundary, config, TimestepParams::default(), 0.0)
                 .map_err(|e| e.to_string())?;
+            sim.domains = world.domains();
             sim.step(f64::INFINITY).map_err(|e| e.to_string())?;
             sim.timers = StageTimes::default();
+            if let Some(d) = sim.domains.as_mut() {
+                d.stats = DomainStats::default();
+            }
             let (t0, c0) = (Instant::now(), process_cpu_seconds());
             // The fastest step and its stages: on a shared machine the figure least
             // inflated by other load.
@@ -59,13 +109,18 @@ pub fn sph(
                 }
             }
             let cpu = process_cpu_seconds().zip(c0).map(|(c1, c0)| c1 - c0);
-            Ok((
-                t0.elapsed().as_secs_f64(),
-                cpu,
-                sim.timers,
-                sim.last_density,
-                fastest,
-            ))
+            let wall = t0.elapsed().as_secs_f64();
+            let d = sim.domains.as_ref();
+            // Work: the neighbour sums of this rank's share, the measure the split uses.
+            let work = d.map_or(0.0, |d| {
+                let ranges = d.split(&sim.particles.n_neighbours, None);
+                ranges[d.rank()]
+                    .clone()
+                    .map(|i| sim.particles.n_neighbours[i] as f64)
+                    .sum()
+            });
+            let ranks = ranks_line(d, d.map(|d| d.stats).unwrap_or_default(), n, steps, work);
+            Ok((wall, cpu, sim.timers, sim.last_density, fastest, ranks))
         })?;
         let per = |d: std::time::Duration| d.as_secs_f64() * 1e6 / (n * steps) as f64;
         let wall_us = wall * 1e6 / (n * steps) as f64;
@@ -76,8 +131,8 @@ pub fn sph(
         if first.is_none() {
             first = Some(wall);
         }
-        println!(
-            "threads {t}: {wall_us:.3} us wall/particle/step, {cpu_us:.3} us CPU/particle/step (stages in us wall: tree {:.3}, density {:.3}, force {:.3}, leapfrog {:.3}); mean neighbours {:.1}, h trials per particle {:.2}; speed-up vs first {speedup:.2}",
+        say!(
+            "threads {t}: {wall_us:.3} us wall/particle/step, {cpu_us:.3} us CPU/particle/step (stages in us wall: tree {:.3}, density {:.3}, force {:.3}, leapfrog {:.3}); mean neighbours {:.1}, h trials per particle {:.2}; speed-up vs first {speedup:.2}{ranks}",
             per(stages.tree),
             per(stages.density),
             per(stages.force),
@@ -87,7 +142,7 @@ pub fn sph(
         );
         if let (Some((dt, d)), true) = (fastest, steps > 1) {
             let one = |d: std::time::Duration| d.as_secs_f64() * 1e6 / n as f64;
-            println!(
+            say!(
                 "threads {t}: fastest of {steps} steps {:.3} us wall/particle (tree {:.3}, density {:.3}, force {:.3}, leapfrog {:.3})",
                 dt * 1e6 / n as f64,
                 one(d.tree),
@@ -108,10 +163,10 @@ pub fn gravity(
     sample: usize,
     threads: &[usize],
     repeat: usize,
+    world: &World,
 ) -> Result<(), String> {
     use jeans::boundary::Boundary;
     use jeans::gravity::direct::direct_gravity_at;
-    use jeans::gravity::fmm::fmm_gravity;
     use jeans::tree::{SplitRule, Tree};
     if n < 2 {
         return Err(format!("--n {n}: need at least 2 particles"));
@@ -124,7 +179,8 @@ pub fn gravity(
     })?;
     let (pos, _, mass) = jeans::ics::sphere::plummer(n, 1.0, 1.0, 100.0, 1);
     let eps = vec![1e-3; n];
-    println!(
+    let mut domains = world.domains();
+    say!(
         "bench gravity: Plummer sphere, N = {n}, eps = 1e-3, {tree_name} tree, leaves of {leaf_size}, {params:?}"
     );
     let mut first: Option<f64> = None;
@@ -140,6 +196,10 @@ pub fn gravity(
             let (mut t_tree, mut t_retree, mut t_force, mut c_force) =
                 (Vec::new(), Vec::new(), Vec::new(), Vec::new());
             let mut last = None;
+            if let Some(d) = domains.as_mut() {
+                d.stats = DomainStats::default();
+            }
+            let mut work = 0.0;
             // A tree over (pos, mass), the particles permuted into its order, and the time.
             let build = |pos: &[[f64; 3]], mass: &[f64]| {
                 let t0 = Instant::now();
@@ -157,7 +217,8 @@ pub fn gravity(
                 t_retree.push(build(&tpos, &tmass).3);
                 let t1 = Instant::now();
                 let c1 = process_cpu_seconds();
-                let f = fmm_gravity(&tree, &tpos, &tmass, &eps, &params)?;
+                let f = gravity_on_ranks(domains.as_mut(), &tree, &tpos, &tmass, &eps, &params)?;
+                work += (f.m2l + f.m2p + f.p2p_pairs) as f64;
                 let tf = t1.elapsed().as_secs_f64();
                 t_force.push(tf);
                 // CPU time of every thread (other load on a shared machine inflates it
@@ -179,8 +240,10 @@ pub fn gravity(
             let (c_force, c_force_med) = spread(&mut c_force);
             let speedup = first.map(|f1| f1 / t_force).unwrap_or(1.0);
             first.get_or_insert(t_force);
-            println!(
-                "threads {t}: tree {:.3} us/particle (rebuild in tree order {:.3}), forces {:.3} us wall/particle, {:.3} us CPU/particle; M2L {:.1}, M2P {:.1} and P2P pairs {:.1} per particle; speed-up vs first {speedup:.2}",
+            let d = domains.as_ref();
+            let ranks = ranks_line(d, d.map(|d| d.stats).unwrap_or_default(), n, repeat.max(1), work);
+            say!(
+                "threads {t}: tree {:.3} us/particle (rebuild in tree order {:.3}), forces {:.3} us wall/particle, {:.3} us CPU/particle; M2L {:.1}, M2P {:.1} and P2P pairs {:.1} per particle (this rank's); speed-up vs first {speedup:.2}{ranks}",
                 t_tree * 1e6 / n as f64,
                 t_retree * 1e6 / n as f64,
                 t_force * 1e6 / n as f64,
@@ -191,7 +254,7 @@ pub fn gravity(
             );
             if repeat > 1 {
                 let us = |x: f64| x * 1e6 / n as f64;
-                println!(
+                say!(
                     "threads {t}: minimum of {repeat} above; medians: tree {:.3} (rebuild {:.3}), forces {:.3} us wall, {:.3} us CPU per particle",
                     us(t_tree_med),
                     us(t_retree_med),
@@ -214,12 +277,43 @@ pub fn gravity(
                     .collect();
                 e.sort_by(f64::total_cmp);
                 let q = |x: f64| e[((e.len() as f64 - 1.0) * x).round() as usize];
-                println!("force error on {} particles: median {:.2e}, 99% {:.2e}, 99.9% {:.2e}, max {:.2e}", e.len(), q(0.5), q(0.99), q(0.999), e[e.len() - 1]);
+                say!("force error on {} particles: median {:.2e}, 99% {:.2e}, 99.9% {:.2e}, max {:.2e}", e.len(), q(0.5), q(0.99), q(0.999), e[e.len() - 1]);
             }
             Ok(())
         })?;
     }
     Ok(())
+}
+
+/// The FMM solve of a benchmark: alone, the whole solve; on ranks, each rank's equal
+/// share of the targets (contiguous in tree order), then the results exchanged, as a run's
+/// force stage does. The interaction counts are this rank's.
+fn gravity_on_ranks(
+    domains: Option<&mut Domains>,
+    tree: &jeans::tree::Tree,
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    eps: &[f64],
+    params: &jeans::gravity::fmm::GravityParams,
+) -> Result<jeans::gravity::fmm::GravityResult, String> {
+    use jeans::gravity::fmm::{fmm_gravity, fmm_gravity_active};
+    let Some(d) = domains else {
+        return fmm_gravity(tree, pos, mass, eps, params);
+    };
+    let ranges = jeans::domain::split_by_work(&vec![0; pos.len()], None, d.size());
+    let mine = d.mine(&ranges, None);
+    let t0 = Instant::now();
+    let mut f = fmm_gravity_active(tree, pos, mass, eps, params, &mine.mask)?;
+    d.stats.compute += t0.elapsed();
+    let packed = d.pack(&ranges, None, |i, buf| {
+        buf.extend(f.acc[i]);
+        buf.push(f.pot[i]);
+    });
+    d.exchange(&ranges, None, 4, packed, |i, v| {
+        f.acc[i] = [v[0], v[1], v[2]];
+        f.pot[i] = v[3];
+    });
+    Ok(f)
 }
 
 /// Sink-gas gravity of `n` Plummer gas particles and each count of `sinks` (placed at

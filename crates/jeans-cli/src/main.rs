@@ -320,6 +320,17 @@ enum BenchKind {
     },
 }
 
+/// The commands that share their work among the ranks of mpirun.
+fn shares_ranks(c: &Command) -> bool {
+    matches!(
+        c,
+        Command::Run { .. }
+            | Command::Bench {
+                what: BenchKind::Sph { .. } | BenchKind::Gravity { table: false, .. }
+            }
+    )
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let world = match ranks::join() {
@@ -329,13 +340,23 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    if world.size() > 1 && !shares_ranks(&cli.command) {
+        ranks::note!("jeans: error: this command runs as one process: start it without mpirun (under mpirun: `jeans run`, `jeans bench sph`, `jeans bench gravity`)");
+        return ExitCode::FAILURE;
+    }
     let result = match cli.command {
         Command::Run {
             params,
             output,
             resume,
             threads,
-        } => match run::run(params.as_deref(), output, threads, resume.as_deref(), &world) {
+        } => match run::run(
+            params.as_deref(),
+            output,
+            threads,
+            resume.as_deref(),
+            &world,
+        ) {
             // 128 + signal, the shell's convention for a run ended by a signal.
             Ok(run::RunEnd::Interrupted(sig)) => {
                 return ExitCode::from(u8::try_from(128 + sig).unwrap_or(1))
@@ -466,6 +487,7 @@ fn main() -> ExitCode {
             sample,
             &threads,
             repeat,
+            &world,
         ),
         Command::Bench {
             what:
@@ -523,14 +545,13 @@ fn main() -> ExitCode {
                     eta,
                     threads,
                 },
-        } => bench::sph(n, steps, &kernel, eta, &threads),
+        } => bench::sph(n, steps, &kernel, eta, &threads, &world),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(msg) => {
+            // Every rank fails together (rank 0's writes are agreed on), so each just returns.
             ranks::note!("jeans: error: {msg}");
-            // The other ranks may wait in an exchange that this one will not join.
-            world.abort_others();
             ExitCode::FAILURE
         }
     }

@@ -27,9 +27,14 @@ pub(crate) use note;
 
 /// The number of ranks mpirun (OpenMPI, MPICH, Slurm's PMI) says this process is one of.
 fn launched_ranks() -> Option<usize> {
-    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS"]
-        .iter()
-        .find_map(|v| std::env::var(v).ok()?.trim().parse().ok())
+    [
+        "OMPI_COMM_WORLD_SIZE",
+        "PMI_SIZE",
+        "PMIX_SIZE",
+        "MPI_LOCALNRANKS",
+    ]
+    .iter()
+    .find_map(|v| std::env::var(v).ok()?.trim().parse().ok())
 }
 
 /// The world of this process: None when it runs alone.
@@ -49,10 +54,22 @@ impl World {
         self.comm.clone().map(Domains::new)
     }
 
-    /// Stops every rank after an error of this one (a lone process just returns).
-    pub fn abort_others(&self) {
-        if let Some(c) = self.comm.as_ref().filter(|c| c.size() > 1) {
-            c.abort(1);
+    /// `write` on rank 0 alone (files, the terminal), with its failure made every rank's:
+    /// the others learn of it in the same call and return an error too, so that no rank is
+    /// left waiting in an exchange that rank 0 will not join.
+    pub fn on_root(&self, write: impl FnOnce() -> Result<(), String>) -> Result<(), String> {
+        let done = match is_root() {
+            true => write(),
+            false => Ok(()),
+        };
+        let Some(c) = self.comm.as_ref() else {
+            return done;
+        };
+        let failed = c.all_gather(&[done.is_err() as u8 as f64])[0] != 0.0;
+        match (done, failed) {
+            (Err(e), _) => Err(e),
+            (Ok(()), true) => Err("rank 0 could not write the run's output".into()),
+            (Ok(()), false) => Ok(()),
         }
     }
 }
@@ -131,10 +148,6 @@ mod mpi_world {
                 world.all_gather_varcount_into(mine, &mut part);
             }
             all
-        }
-
-        fn abort(&self, code: i32) -> ! {
-            SimpleCommunicator::world().abort(code)
         }
     }
 }

@@ -147,11 +147,11 @@ fn start_fresh(
     // Before the output folder is made, so that a refused set-up leaves none.
     check_initial_state(params, &state)?;
     check_ranks(n, world)?;
-    if crate::ranks::is_root() {
+    world.on_root(|| {
         std::fs::create_dir_all(out_dir)
             .map_err(|e| format!("cannot create output folder {}: {e}", out_dir.display()))?;
-        write_used_parameters(params, out_dir)?;
-    }
+        write_used_parameters(params, out_dir)
+    })?;
     note!(
         "jeans: {} from {source}: {n} particles, kernel {}, {}, t_end = {}, output in {}",
         params.initial_conditions.kind,
@@ -169,15 +169,14 @@ fn start_fresh(
     let mut sim = start_simulation(params, config, state)?;
     sim.domains = world.domains();
     let mut snapshots = Snapshots::new(params, out_dir);
-    snapshots.write(&sim, params)?;
-    let log = match crate::ranks::is_root() {
-        true => {
-            let mut log = Log::create(out_dir)?;
-            log.write(&sim, 0.0, 0.0)?;
-            Some(log)
-        }
-        false => None,
-    };
+    snapshots.write(&sim, params, world)?;
+    let mut log = None;
+    world.on_root(|| {
+        let mut l = Log::create(out_dir)?;
+        l.write(&sim, 0.0, 0.0)?;
+        log = Some(l);
+        Ok(())
+    })?;
     let next_output = params.output.snapshot_interval.min(params.time.t_end);
     Ok((sim, snapshots, log, next_output, reference))
 }
@@ -190,18 +189,17 @@ fn start_resumed(
     ck: Checkpoint<'static>,
     world: &World,
 ) -> Result<(Simulation, Snapshots, Option<Log>, f64, Reference), String> {
-    let log = match crate::ranks::is_root() {
-        true => Some(Log::resume(out_dir, &ck.logs, ck.step)?),
-        false => None,
-    };
+    let mut log = None;
+    world.on_root(|| {
+        log = Some(Log::resume(out_dir, &ck.logs, ck.step)?);
+        Ok(())
+    })?;
     let (snapshot_count, last_snapshot, next_output) =
         (ck.snapshot_count, ck.last_snapshot.clone(), ck.next_output);
     let mut sim = resume_simulation(params, ck, source)?;
     check_ranks(sim.particles.len(), world)?;
     sim.domains = world.domains();
-    if crate::ranks::is_root() {
-        write_used_parameters(params, out_dir)?;
-    }
+    world.on_root(|| write_used_parameters(params, out_dir))?;
     note!(
         "jeans: resuming {} from {source}: step {}, t = {} of t_end = {}, {} particles",
         params.simulation.name,
@@ -330,13 +328,16 @@ fn drive(
         // With individual time steps the budget is that of one time only at the end of a
         // cycle: the log has a row per cycle, its dt and wall time the cycle's.
         steps_wall += step_start.elapsed().as_secs_f64();
-        if sim.synchronised() {
-            if let Some(log) = log.as_mut() {
-                log.write(&sim, sim.time - logged_time, steps_wall)?;
+        let synchronised = sim.synchronised();
+        world.on_root(|| match (log.as_mut(), synchronised) {
+            (Some(log), true) => log.write(&sim, sim.time - logged_time, steps_wall),
+            (Some(log), false) => {
+                log.write_sinks_between(&sim, interval / crate::sinklog::ROWS_PER_SNAPSHOT)
             }
+            (None, _) => Ok(()),
+        })?;
+        if synchronised {
             (logged_time, steps_wall) = (sim.time, 0.0);
-        } else if let Some(log) = log.as_mut() {
-            log.write_sinks_between(&sim, interval / crate::sinklog::ROWS_PER_SNAPSHOT)?;
         }
         if info.density.unconverged > 0 && crate::ranks::is_root() {
             bar.suspend(|| {
@@ -347,7 +348,7 @@ fn drive(
             });
         }
         if reached(sim.time, next_output) {
-            snapshots.write(&sim, params)?;
+            snapshots.write(&sim, params, world)?;
             next_output = (next_output + interval).min(t_end);
         }
         eta_clock.record(loop_start.elapsed().as_secs_f64(), sim.time);
@@ -376,9 +377,11 @@ fn drive(
         let signal = signals.received().filter(|_| sim.synchronised());
         let (signal, due) = agree(&sim, signal, sim.synchronised() && schedule.due(sim.step));
         if sim.synchronised() && (signal.is_some() || due) {
-            if let Some(log) = log.as_mut() {
-                save_checkpoint(params, &sim, &snapshots, log, next_output, wall())?;
-            }
+            world.on_root(|| match log.as_mut() {
+                Some(log) => save_checkpoint(params, &sim, &snapshots, log, next_output, wall())
+                    .map(|_| ()),
+                None => Ok(()),
+            })?;
             schedule.written();
         }
         if let Some(sig) = signal {
@@ -396,12 +399,13 @@ fn drive(
     }
     bar.finish_and_clear();
     if snapshots.last_time != Some(sim.time) {
-        snapshots.write(&sim, params)?;
+        snapshots.write(&sim, params, world)?;
     }
-    let ck = match log.as_mut() {
-        Some(log) => save_checkpoint(params, &sim, &snapshots, log, next_output, wall())?,
-        None => out_dir.join(CHECKPOINT_FILE),
-    };
+    let ck = out_dir.join(CHECKPOINT_FILE);
+    world.on_root(|| match log.as_mut() {
+        Some(log) => save_checkpoint(params, &sim, &snapshots, log, next_output, wall()).map(|_| ()),
+        None => Ok(()),
+    })?;
     if !crate::ranks::is_root() {
         return Ok(RunEnd::Finished);
     }
@@ -540,13 +544,11 @@ impl Snapshots {
         }
     }
 
-    fn write(&mut self, sim: &Simulation, params: &RunParams) -> Result<(), String> {
+    fn write(&mut self, sim: &Simulation, params: &RunParams, world: &World) -> Result<(), String> {
         let path = self
             .dir
             .join(format!("{}_{:04}.hdf5", self.prefix, self.count));
-        if crate::ranks::is_root() {
-            write_simulation_snapshot(&path, sim, params)?;
-        }
+        world.on_root(|| write_simulation_snapshot(&path, sim, params))?;
         self.count += 1;
         self.last = Some(path);
         self.last_time = Some(sim.time);

@@ -525,3 +525,24 @@ fn bad_turbulent_cloud_parameters_are_refused() {
     assert_eq!(std::fs::read(&kept).unwrap(), b"an earlier run's snapshot");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A jeans built without MPI that mpirun starts as one of several ranks (mpirun says so in
+/// its environment) refuses in one line, rather than run R copies into one folder.
+#[cfg(not(feature = "mpi"))]
+#[test]
+fn mpirun_without_the_mpi_feature_is_refused() {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_jeans"))
+        .args(["run", "--output", "never"])
+        .env("OMPI_COMM_WORLD_SIZE", "2")
+        .output()
+        .unwrap();
+    let err = stderr(&o);
+    assert!(!o.status.success());
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("built without MPI, but mpirun started it as one of 2 ranks")
+            && err.contains("--features mpi"),
+        "{err}"
+    );
+    assert!(!Path::new("never").exists());
+}

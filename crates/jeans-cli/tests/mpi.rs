@@ -9,6 +9,7 @@
 //! is told to use shared memory and `lo`: it would otherwise listen on every interface.
 #![cfg(feature = "mpi")]
 
+#[allow(dead_code)]
 mod common;
 
 use common::{jeans_ok, s, scratch, stderr, write_file};
@@ -75,7 +76,12 @@ fn assert_same_run(one: &Path, many: &Path) {
         b.iter().map(|x| &x.0).collect::<Vec<_>>()
     );
     for ((name, x), (_, y)) in a.iter().zip(&b) {
-        assert!(x == y, "{name} differs between {} and {}", one.display(), many.display());
+        assert!(
+            x == y,
+            "{name} differs between {} and {}",
+            one.display(),
+            many.display()
+        );
     }
     assert_eq!(log_rows(one), log_rows(many));
 }
@@ -83,13 +89,29 @@ fn assert_same_run(one: &Path, many: &Path) {
 /// One process, then 2 and 3 ranks, of the parameter file `params` in `dir`.
 fn same_on_ranks(dir: &Path, params: &str) {
     let file = write_file(dir, "params.toml", params);
-    jeans_ok(&["run", s(&file), "--output", s(&dir.join("one")), "--threads", "1"]);
+    jeans_ok(&[
+        "run",
+        s(&file),
+        "--output",
+        s(&dir.join("one")),
+        "--threads",
+        "1",
+    ]);
     for np in [2, 3] {
         let out = format!("ranks{np}");
-        let o = mpirun(np, dir, &["run", "params.toml", "--output", &out, "--threads", "1"]);
+        let o = mpirun(
+            np,
+            dir,
+            &["run", "params.toml", "--output", &out, "--threads", "1"],
+        );
         assert!(o.status.success(), "{np} ranks: {}", stderr(&o));
         // Rank 0 alone prints.
-        assert_eq!(stderr(&o).matches("jeans: done").count(), 1, "{}", stderr(&o));
+        assert_eq!(
+            stderr(&o).matches("jeans: done").count(),
+            1,
+            "{}",
+            stderr(&o)
+        );
         assert_same_run(&dir.join("one"), &dir.join(&out));
     }
     // The total momentum (px, py, pz) keeps its initial value to round-off.
@@ -97,7 +119,11 @@ fn same_on_ranks(dir: &Path, params: &str) {
     for row in &rows {
         for k in 8..11 {
             let (p, p0): (f64, f64) = (row[k].parse().unwrap(), rows[0][k].parse().unwrap());
-            assert!((p - p0).abs() < 1e-13, "momentum {p} at step {}, {p0} at 0", row[0]);
+            assert!(
+                (p - p0).abs() < 1e-13,
+                "momentum {p} at step {}, {p0} at 0",
+                row[0]
+            );
         }
     }
 }
@@ -168,23 +194,30 @@ fn logged_step(dir: &Path) -> Option<u64> {
 fn a_killed_2_rank_run_continues_on_3_ranks() {
     use std::os::unix::process::CommandExt;
     let dir = scratch("kill");
-    let params = rotating_collapse(14, 1.2)
-        .replace("[output]", "[output]\ncheckpoint_every_steps = 8");
+    let params =
+        rotating_collapse(14, 1.2).replace("[output]", "[output]\ncheckpoint_every_steps = 8");
     let file = write_file(&dir, "params.toml", &params);
     let full = dir.join("full");
     jeans_ok(&["run", s(&file), "--output", s(&full), "--threads", "1"]);
     let last = logged_step(&full).unwrap();
     assert!(last >= 24, "only {last} steps");
 
-    let mut child = mpirun_command(2, &dir, &["run", "params.toml", "--output", "killed", "--threads", "1"])
-        .process_group(0)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = mpirun_command(
+        2,
+        &dir,
+        &["run", "params.toml", "--output", "killed", "--threads", "1"],
+    )
+    .process_group(0)
+    .stdout(Stdio::null())
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap();
     let t0 = Instant::now();
     while logged_step(&dir.join("killed")).is_none_or(|s| s < 17) {
-        assert!(t0.elapsed() < Duration::from_secs(300), "the 2-rank run did not reach step 17");
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "the 2-rank run did not reach step 17"
+        );
         if child.try_wait().unwrap().is_some() {
             panic!("the 2-rank run ended before it was killed");
         }
@@ -192,7 +225,10 @@ fn a_killed_2_rank_run_continues_on_3_ranks() {
     }
     // The whole process group: unshare, mpirun and the ranks.
     let pgid = child.id().to_string();
-    Command::new("kill").args(["-KILL", "--", &format!("-{pgid}")]).status().unwrap();
+    Command::new("kill")
+        .args(["-KILL", "--", &format!("-{pgid}")])
+        .status()
+        .unwrap();
     child.wait().unwrap();
     let at_kill = logged_step(&dir.join("killed")).unwrap();
     assert!(at_kill < last, "killed at step {at_kill} of {last}");
@@ -226,7 +262,11 @@ fn fewer_particles_than_ranks_is_refused_in_one_line() {
     };
     jeans_io::hdf5_snapshot::write_snapshot(&dir.join("two.hdf5"), &gas_snapshot(&gas, &meta))
         .unwrap();
-    write_file(&dir, "params.toml", "[initial_conditions]\nkind = \"file\"\nfile = \"two.hdf5\"\n");
+    write_file(
+        &dir,
+        "params.toml",
+        "[initial_conditions]\nkind = \"file\"\nfile = \"two.hdf5\"\n",
+    );
     let o = mpirun(3, &dir, &["run", "params.toml", "--threads", "1"]);
     assert!(!o.status.success());
     let err = stderr(&o);
@@ -234,5 +274,31 @@ fn fewer_particles_than_ranks_is_refused_in_one_line() {
         err.contains("jeans: error: 2 particles cannot be shared among 3 ranks"),
         "{err}"
     );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A checkpoint of another format version, and a command that runs as one process, are
+/// refused under mpirun with one line from rank 0 (and no rank left waiting).
+#[test]
+fn bad_set_ups_under_mpirun_are_refused_in_one_line() {
+    let dir = scratch("bad");
+    write_file(&dir, "params.toml", rotating_collapse(10, 0.05));
+    let o = mpirun(2, &dir, &["run", "params.toml", "--output", "out", "--threads", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let ck = dir.join("out").join("checkpoint.jeans");
+    let mut bytes = std::fs::read(&ck).unwrap();
+    bytes[8..12].copy_from_slice(&999u32.to_le_bytes());
+    std::fs::write(&ck, bytes).unwrap();
+    let o = mpirun(2, &dir, &["run", "--resume", "out", "--threads", "1"]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert_eq!(err.matches("jeans: error:").count(), 1, "{err}");
+    assert!(err.contains("format version 999"), "{err}");
+
+    let o = mpirun(2, &dir, &["info", "out/snapshot_0000.hdf5"]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert_eq!(err.matches("jeans: error:").count(), 1, "{err}");
+    assert!(err.contains("this command runs as one process"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }

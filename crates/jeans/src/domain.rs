@@ -25,8 +25,6 @@ pub trait Communicator: Send + Sync {
     fn size(&self) -> usize;
     /// Every rank's `mine`, concatenated in rank order (MPI_Allgatherv).
     fn all_gather(&self, mine: &[f64]) -> Vec<f64>;
-    /// Stops every rank at once after a fatal error on one (MPI_Abort).
-    fn abort(&self, code: i32) -> !;
 }
 
 /// What the domains cost: bytes sent, time waiting, and the balance of the work.
@@ -172,7 +170,11 @@ fn targets<'a>(
 
 /// Contiguous ranges of `0..n` (`n = n_neighbours.len()`), one per rank, of equal shares of
 /// the work of the particles of `mask` (all if None).
-pub fn split_by_work(n_neighbours: &[u32], mask: Option<&[bool]>, ranks: usize) -> Vec<Range<usize>> {
+pub fn split_by_work(
+    n_neighbours: &[u32],
+    mask: Option<&[bool]>,
+    ranks: usize,
+) -> Vec<Range<usize>> {
     let n = n_neighbours.len();
     let work = |i: usize| -> u64 {
         if mask.is_some_and(|m| !m[i]) {
@@ -255,7 +257,11 @@ impl Communicator for ThreadRanks {
         let generation = round.generation;
         round.parts[self.rank] = Some(mine.to_vec());
         if round.parts.iter().all(Option::is_some) {
-            let all: Vec<f64> = round.parts.iter_mut().flat_map(|p| p.take().unwrap_or_default()).collect();
+            let all: Vec<f64> = round
+                .parts
+                .iter_mut()
+                .flat_map(|p| p.take().unwrap_or_default())
+                .collect();
             round.last = Arc::new(all);
             round.generation += 1;
             s.done.notify_all();
@@ -265,10 +271,6 @@ impl Communicator for ThreadRanks {
             }
         }
         round.last.to_vec()
-    }
-
-    fn abort(&self, code: i32) -> ! {
-        panic!("rank {} aborted with code {code}", self.rank)
     }
 }
 
@@ -287,7 +289,11 @@ mod tests {
             for w in d.windows(2) {
                 assert_eq!(w[0].end, w[1].start);
             }
-            let work = |r: &Range<usize>| r.clone().map(|i| nb[i] as u64 + WORK_PER_PARTICLE).sum::<u64>();
+            let work = |r: &Range<usize>| {
+                r.clone()
+                    .map(|i| nb[i] as u64 + WORK_PER_PARTICLE)
+                    .sum::<u64>()
+            };
             let total: u64 = d.iter().map(work).sum();
             // Each share within one particle's largest work (60 + 32) of the mean.
             for r in &d {

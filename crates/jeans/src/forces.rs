@@ -184,13 +184,20 @@ impl Simulation {
             solved = self.compute_gravity(&g, gravity_targets);
             compute += t_gravity.elapsed();
         }
-        if let (Some(d), Some((ranges, _))) = (domains.as_deref_mut(), &split) {
+        if let (Some(d), Some((ranges, _))) = (domains, &split) {
             if d.any(solved.is_err()) && solved.is_ok() {
                 solved = Err("the gravity solve failed on another rank".into());
             }
             if solved.is_ok() {
                 let with_rate = blocks.is_some();
-                exchange_forces(d, ranges, active, &mut self.particles, &mut rate_nb, with_rate);
+                exchange_forces(
+                    d,
+                    ranges,
+                    active,
+                    &mut self.particles,
+                    &mut rate_nb,
+                    with_rate,
+                );
             }
             d.stats.compute += compute;
         }

@@ -119,7 +119,8 @@ fn difference(a: &Particles, b: &Particles) -> Option<String> {
     if a == b {
         return None;
     }
-    let fields: [(&str, fn(&Particles, usize) -> Vec<f64>); 9] = [
+    type Field = fn(&Particles, usize) -> Vec<f64>;
+    let fields: [(&str, Field); 9] = [
         ("pos", |p, i| p.pos[i].to_vec()),
         ("vel", |p, i| p.vel[i].to_vec()),
         ("acc", |p, i| p.acc[i].to_vec()),
@@ -136,7 +137,12 @@ fn difference(a: &Particles, b: &Particles) -> Option<String> {
         }
         for (name, f) in &fields {
             if f(a, i) != f(b, i) {
-                return Some(format!("{name} of particle {} differs: {:?} vs {:?}", a.id[i], f(a, i), f(b, i)));
+                return Some(format!(
+                    "{name} of particle {} differs: {:?} vs {:?}",
+                    a.id[i],
+                    f(a, i),
+                    f(b, i)
+                ));
             }
         }
     }
