@@ -44,11 +44,12 @@ fn ranks_line(
     let max = |k: usize| all.iter().map(|v| v[k]).fold(0.0, f64::max);
     let balance = |k: usize| max(k) / (sum(k) / all.len() as f64).max(1e-300);
     format!(
-        "; {} ranks: {:.1} bytes sent per particle per step, imbalance (max/mean) of compute time {:.3} and of work {:.3}, exchange {:.3} us/particle/step on the slowest rank",
+        "; {} ranks: {:.1} bytes sent per particle per step, imbalance (max/mean) of compute time {:.3} and of work {:.3} (all ranks' work {:.1} per particle per step), exchange {:.3} us/particle/step on the slowest rank",
         all.len(),
         sum(0) / (n * steps.max(1)) as f64,
         balance(1),
         balance(3),
+        sum(3) / (n * steps.max(1)) as f64,
         max(2) * 1e6 / (n * steps.max(1)) as f64
     )
 }
@@ -111,13 +112,14 @@ pub fn sph(
             let cpu = process_cpu_seconds().zip(c0).map(|(c1, c0)| c1 - c0);
             let wall = t0.elapsed().as_secs_f64();
             let d = sim.domains.as_ref();
-            // Work: the neighbour sums of this rank's share, the measure the split uses.
+            // Work: the neighbour sums of this rank's share (the split's measure), per step.
             let work = d.map_or(0.0, |d| {
                 let ranges = d.split(&sim.particles.n_neighbours, None);
-                ranges[d.rank()]
+                let per_step: f64 = ranges[d.rank()]
                     .clone()
                     .map(|i| sim.particles.n_neighbours[i] as f64)
-                    .sum()
+                    .sum();
+                per_step * steps as f64
             });
             let ranks = ranks_line(d, d.map(|d| d.stats).unwrap_or_default(), n, steps, work);
             Ok((wall, cpu, sim.timers, sim.last_density, fastest, ranks))

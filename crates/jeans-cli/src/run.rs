@@ -378,8 +378,9 @@ fn drive(
         let (signal, due) = agree(&sim, signal, sim.synchronised() && schedule.due(sim.step));
         if sim.synchronised() && (signal.is_some() || due) {
             world.on_root(|| match log.as_mut() {
-                Some(log) => save_checkpoint(params, &sim, &snapshots, log, next_output, wall())
-                    .map(|_| ()),
+                Some(log) => {
+                    save_checkpoint(params, &sim, &snapshots, log, next_output, wall()).map(|_| ())
+                }
                 None => Ok(()),
             })?;
             schedule.written();
@@ -403,7 +404,9 @@ fn drive(
     }
     let ck = out_dir.join(CHECKPOINT_FILE);
     world.on_root(|| match log.as_mut() {
-        Some(log) => save_checkpoint(params, &sim, &snapshots, log, next_output, wall()).map(|_| ()),
+        Some(log) => {
+            save_checkpoint(params, &sim, &snapshots, log, next_output, wall()).map(|_| ())
+        }
         None => Ok(()),
     })?;
     if !crate::ranks::is_root() {

@@ -283,7 +283,11 @@ fn fewer_particles_than_ranks_is_refused_in_one_line() {
 fn bad_set_ups_under_mpirun_are_refused_in_one_line() {
     let dir = scratch("bad");
     write_file(&dir, "params.toml", rotating_collapse(10, 0.05));
-    let o = mpirun(2, &dir, &["run", "params.toml", "--output", "out", "--threads", "1"]);
+    let o = mpirun(
+        2,
+        &dir,
+        &["run", "params.toml", "--output", "out", "--threads", "1"],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let ck = dir.join("out").join("checkpoint.jeans");
     let mut bytes = std::fs::read(&ck).unwrap();
