@@ -154,7 +154,18 @@ fn same_bits(what: &str, make: &(dyn Fn() -> Simulation + Sync), steps: usize) {
     for _ in 0..steps {
         alone.step(f64::INFINITY).unwrap();
     }
-    for ranks in [2, 3, 4] {
+    same_bits_as(what, make, &alone, &[2, 3, 4]);
+}
+
+/// Each rank's state after the steps `alone` took, on each count of `ranks`, against it.
+fn same_bits_as(
+    what: &str,
+    make: &(dyn Fn() -> Simulation + Sync),
+    alone: &Simulation,
+    ranks: &[usize],
+) {
+    let steps = alone.step as usize;
+    for &ranks in ranks {
         for (r, sim) in on_ranks(make, ranks, steps).iter().enumerate() {
             let at = format!("{what}: rank {r} of {ranks}");
             assert_eq!(sim.step, alone.step, "{at}: steps");
@@ -163,6 +174,7 @@ fn same_bits(what: &str, make: &(dyn Fn() -> Simulation + Sync), steps: usize) {
                 panic!("{at}: {d}");
             }
             assert_eq!(sim.last_density, alone.last_density, "{at}: density report");
+            assert_eq!(sim.sinks, alone.sinks, "{at}: sinks");
             let d = sim.domains.as_ref().unwrap();
             assert!(d.stats.bytes_sent > 0, "{at}: nothing sent");
         }
@@ -182,4 +194,64 @@ fn individual_steps_have_the_same_bits_on_any_number_of_ranks() {
 #[test]
 fn the_rotating_collapse_has_the_same_bits_on_any_number_of_ranks() {
     same_bits("rotating collapse", &rotating_collapse, 24);
+}
+
+/// Isothermal gas in slow rotation collapsing onto a sink (individual steps, adaptive
+/// softening): creation and accretion, done by every rank alike, and the sinks' gravity
+/// after the exchange.
+fn collapse_onto_a_sink() -> Simulation {
+    use jeans::sinks::{SinkParams, Sinks};
+    let c_s = (0.05f64 * 0.6 / 1.5).sqrt();
+    let mut p = jeans::ics::sphere::uniform_gas_sphere(2000, 1.5 * c_s * c_s, 3);
+    for (v, x) in p.vel.iter_mut().zip(&p.pos) {
+        *v = [-0.3 * x[1], 0.3 * x[0], 0.0];
+    }
+    let mut sim = Simulation::with_gravity(
+        p,
+        Particles::default(),
+        Boundary::Open,
+        SphConfig::with_kernel(
+            KernelKind::WendlandC2,
+            EquationOfState::Isothermal { sound_speed: c_s },
+        ),
+        TimestepParams {
+            bins: 6,
+            ..TimestepParams::default()
+        },
+        0.0,
+        GravityConfig {
+            params: GravityParams::default(),
+            softening: 0.0,
+            collisionless_softening: 0.0,
+            adaptive_softening: true,
+        },
+    )
+    .unwrap();
+    let rho0 = 3.0 / (4.0 * std::f64::consts::PI);
+    let params = SinkParams {
+        softening: 0.01,
+        sink_sink_softening: 0.01,
+        ..SinkParams::new(1000.0 * rho0, 0.05)
+    };
+    sim.enable_sinks(Sinks::default(), params).unwrap();
+    sim
+}
+
+#[test]
+fn sinks_have_the_same_bits_on_any_number_of_ranks() {
+    let mut alone = collapse_onto_a_sink();
+    // Until a sink has formed and accreted for a while.
+    let mut after = None;
+    while after.is_none_or(|s| alone.step < s + 40) {
+        alone.step(f64::INFINITY).unwrap();
+        if after.is_none() && !alone.sinks.is_empty() {
+            after = Some(alone.step);
+        }
+        assert!(alone.time < 2.0, "no sink formed");
+    }
+    assert!(
+        alone.particles.len() < 1990,
+        "the sink took only a few particles"
+    );
+    same_bits_as("sinks", &collapse_onto_a_sink, &alone, &[2, 3]);
 }
