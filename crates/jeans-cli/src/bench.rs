@@ -114,7 +114,7 @@ pub fn sph(
             let d = sim.domains.as_ref();
             // Work: the neighbour sums of this rank's share (the split's measure), per step.
             let work = d.map_or(0.0, |d| {
-                let ranges = d.split(&sim.particles.n_neighbours, None);
+                let ranges = d.split(&sim.tree, &sim.particles.n_neighbours, None);
                 let per_step: f64 = ranges[d.rank()]
                     .clone()
                     .map(|i| sim.particles.n_neighbours[i] as f64)
@@ -302,7 +302,7 @@ fn gravity_on_ranks(
     let Some(d) = domains else {
         return fmm_gravity(tree, pos, mass, eps, params);
     };
-    let ranges = jeans::domain::split_by_work(&vec![0; pos.len()], None, d.size());
+    let ranges = jeans::domain::split_by_work(&vec![0; pos.len()], None, d.size(), None);
     let mine = d.mine(&ranges, None);
     let t0 = Instant::now();
     let mut f = fmm_gravity_active(tree, pos, mass, eps, params, &mine.mask)?;

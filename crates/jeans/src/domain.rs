@@ -13,7 +13,7 @@
 //! in `tests/domains.rs`), the split is a function of the replicated state only, and the
 //! exchange copies values without arithmetic.
 
-use crate::tree::ActiveSet;
+use crate::tree::{ActiveSet, Tree};
 use std::ops::Range;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
@@ -81,10 +81,19 @@ impl Domains {
 
     /// The domains of this pass: contiguous ranges of the tree order with equal shares of
     /// the work of the `active` particles (all if None), each particle's work its neighbour
-    /// count of the last density pass plus [`WORK_PER_PARTICLE`]. The same on every rank,
-    /// since it reads the replicated state only.
-    pub fn split(&self, n_neighbours: &[u32], active: Option<&ActiveSet>) -> Vec<Range<usize>> {
-        split_by_work(n_neighbours, active.map(|a| a.mask.as_slice()), self.size())
+    /// count of the last density pass plus [`WORK_PER_PARTICLE`], cut only between the
+    /// density solve's groups (a group solved in parts would search to another radius,
+    /// which changes its particles' lists and so their sums' bits). The same on every
+    /// rank, since it reads the replicated state only.
+    pub fn split(
+        &self,
+        tree: &Tree,
+        n_neighbours: &[u32],
+        active: Option<&ActiveSet>,
+    ) -> Vec<Range<usize>> {
+        let cuts = tree.group_starts(crate::hydro::density::GROUP_SIZE);
+        let mask = active.map(|a| a.mask.as_slice());
+        split_by_work(n_neighbours, mask, self.size(), Some(&cuts))
     }
 
     /// This rank's targets: the `active` particles (all if None) of its domain.
@@ -169,11 +178,13 @@ fn targets<'a>(
 }
 
 /// Contiguous ranges of `0..n` (`n = n_neighbours.len()`), one per rank, of equal shares of
-/// the work of the particles of `mask` (all if None).
+/// the work of the particles of `mask` (all if None), cut only at the ascending indices
+/// `cuts` (anywhere if None).
 pub fn split_by_work(
     n_neighbours: &[u32],
     mask: Option<&[bool]>,
     ranks: usize,
+    cuts: Option<&[usize]>,
 ) -> Vec<Range<usize>> {
     let n = n_neighbours.len();
     let work = |i: usize| -> u64 {
@@ -185,13 +196,24 @@ pub fn split_by_work(
     };
     let total: u64 = (0..n).map(work).sum();
     let mut out = Vec::with_capacity(ranks);
-    let (mut start, mut sum, mut i) = (0, 0u64, 0);
+    let (mut start, mut sum, mut i, mut c) = (0, 0u64, 0, 0);
     for r in 1..ranks {
-        // Rank r starts at the first particle whose work before it reaches r/R of the total.
+        // Rank r starts at the first allowed cut where the work before it reaches r/R of
+        // the total.
         let goal = (total as u128 * r as u128 / ranks as u128) as u64;
         while i < n && sum + work(i) <= goal {
             sum += work(i);
             i += 1;
+        }
+        if let Some(cuts) = cuts {
+            while c < cuts.len() && cuts[c] < i {
+                c += 1;
+            }
+            let cut = cuts.get(c).copied().unwrap_or(n).min(n);
+            while i < cut {
+                sum += work(i);
+                i += 1;
+            }
         }
         out.push(start..i);
         start = i;
@@ -282,7 +304,7 @@ mod tests {
     fn the_split_covers_every_particle_once_with_equal_work() {
         let nb: Vec<u32> = (0..1000).map(|i| (i % 7 * 10) as u32).collect();
         for ranks in 1..6 {
-            let d = split_by_work(&nb, None, ranks);
+            let d = split_by_work(&nb, None, ranks, None);
             assert_eq!(d.len(), ranks);
             assert_eq!(d[0].start, 0);
             assert_eq!(d[ranks - 1].end, 1000);
@@ -298,6 +320,15 @@ mod tests {
             // Each share within one particle's largest work (60 + 32) of the mean.
             for r in &d {
                 assert!((work(r) as f64 - total as f64 / ranks as f64).abs() <= 92.0);
+            }
+            // Cut only at multiples of 10: each range starts at one.
+            let cuts: Vec<usize> = (0..=100).map(|k| 10 * k).collect();
+            let d = split_by_work(&nb, None, ranks, Some(&cuts));
+            assert_eq!(d.len(), ranks);
+            assert_eq!(d[ranks - 1].end, 1000);
+            for w in d.windows(2) {
+                assert_eq!(w[0].end, w[1].start);
+                assert_eq!(w[1].start % 10, 0);
             }
         }
     }

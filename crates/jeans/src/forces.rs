@@ -63,7 +63,7 @@ impl Simulation {
             None => (None, None),
         };
         let split = domains.as_deref().map(|d| {
-            let ranges = d.split(&self.particles.n_neighbours, active);
+            let ranges = d.split(&self.tree, &self.particles.n_neighbours, active);
             let mine = d.mine(&ranges, active);
             (ranges, mine)
         });
@@ -189,15 +189,8 @@ impl Simulation {
                 solved = Err("the gravity solve failed on another rank".into());
             }
             if solved.is_ok() {
-                let with_rate = blocks.is_some();
-                exchange_forces(
-                    d,
-                    ranges,
-                    active,
-                    &mut self.particles,
-                    &mut rate_nb,
-                    with_rate,
-                );
+                let with = (self.gravity.is_some(), blocks.is_some());
+                exchange_forces(d, ranges, active, &mut self.particles, &mut rate_nb, with);
             }
             d.stats.compute += compute;
         }
@@ -381,29 +374,37 @@ fn exchange_density(
     });
 }
 
-/// The force passes' results of each rank's targets to all ranks (and the neighbour step
-/// rates of the block scheme's limiter, `with_rate`).
+/// The force passes' results of each rank's targets to all ranks: with gravity the
+/// potential, and with the block scheme the neighbour step rates of its limiter.
 fn exchange_forces(
     d: &mut Domains,
     ranges: &[Range<usize>],
     active: Option<&ActiveSet>,
     p: &mut Particles,
     rate_nb: &mut [f64],
-    with_rate: bool,
+    (with_pot, with_rate): (bool, bool),
 ) {
-    let width = 6 + with_rate as usize;
+    let width = 5 + with_pot as usize + with_rate as usize;
     let mine = d.pack(ranges, active, |i, buf| {
         buf.extend(p.acc[i]);
-        buf.extend([p.du_dt[i], p.v_sig[i], p.pot[i]]);
+        buf.extend([p.du_dt[i], p.v_sig[i]]);
+        if with_pot {
+            buf.push(p.pot[i]);
+        }
         if with_rate {
             buf.push(rate_nb[i]);
         }
     });
     d.exchange(ranges, active, width, mine, |i, v| {
         p.acc[i] = [v[0], v[1], v[2]];
-        (p.du_dt[i], p.v_sig[i], p.pot[i]) = (v[3], v[4], v[5]);
+        (p.du_dt[i], p.v_sig[i]) = (v[3], v[4]);
+        let mut k = 5;
+        if with_pot {
+            p.pot[i] = v[k];
+            k += 1;
+        }
         if with_rate {
-            rate_nb[i] = v[6];
+            rate_nb[i] = v[k];
         }
     });
 }

@@ -255,3 +255,23 @@ fn sinks_have_the_same_bits_on_any_number_of_ranks() {
     );
     same_bits_as("sinks", &collapse_onto_a_sink, &alone, &[2, 3]);
 }
+
+/// Hydrodynamics alone in a periodic box (no potential exchanged), with random velocities.
+fn periodic_box() -> Simulation {
+    let (mut p, boundary) = jeans::ics::lattice::uniform_box(10, 1.0, 1.0, 0.1, 7, 1.3);
+    let mut rng = jeans::ics::random::SplitMix64::new(8);
+    for v in p.vel.iter_mut() {
+        let g = rng.gaussian3();
+        *v = [0.3 * g[0], 0.3 * g[1], 0.3 * g[2]];
+    }
+    let config = SphConfig::with_kernel(
+        KernelKind::WendlandC2,
+        EquationOfState::Isothermal { sound_speed: 1.0 },
+    );
+    Simulation::new(p, boundary, config, TimestepParams::default(), 0.0).unwrap()
+}
+
+#[test]
+fn a_periodic_box_without_gravity_has_the_same_bits_on_any_number_of_ranks() {
+    same_bits("periodic box", &periodic_box, 10);
+}

@@ -262,7 +262,7 @@ const LIST_MARGIN: f64 = 1.05;
 /// Particles per neighbour-search group: larger groups share one tree walk and candidate
 /// gather among more particles, at the price of more candidates for each particle to scan;
 /// 32 was the fastest of 16, 32 and 64 in `jeans bench sph` (docs/design-notes.md).
-const GROUP_SIZE: usize = 32;
+pub const GROUP_SIZE: usize = 32;
 
 /// Groups are solved in blocks of up to this many particles (a node of the tree): one tree
 /// walk and gather per block, which its groups filter (a walk from the root per group took

@@ -297,6 +297,26 @@ impl Tree {
         self.groups_serial(n.right as usize, group, hi, scratch, f);
     }
 
+    /// The first particle of every group of [`Self::for_each_group`] (`group_size`), in
+    /// order, and the particle count at the end.
+    pub fn group_starts(&self, group_size: usize) -> Vec<usize> {
+        let mut starts = Vec::new();
+        let mut stack = vec![0usize];
+        while let Some(i) = stack.pop() {
+            let Some(n) = self.nodes.get(i) else {
+                continue;
+            };
+            if n.is_leaf() || n.count as usize <= group_size {
+                starts.push(n.start as usize);
+            } else {
+                stack.push(n.right as usize);
+                stack.push(i + 1);
+            }
+        }
+        starts.push(self.nodes.first().map_or(0, |r| r.count as usize));
+        starts
+    }
+
     /// Checks the structural invariants (used by tests): ranges partition the particles,
     /// boxes contain their particles and their children, leaves are small enough.
     pub fn validate(&self, pos: &[[f64; 3]]) -> Result<(), String> {
