@@ -8,10 +8,10 @@
 //! step. Memory per rank stays that of one process; distributing the particles themselves
 //! (halos, a locally essential tree) is the next step and not done yet.
 //!
-//! The same bits on any number of ranks: each pass on a subset of targets gives those
-//! targets the bits the pass on all of them gives (the passes' active-set forms; tested
-//! in `tests/domains.rs`), the split is a function of the replicated state only, and the
-//! exchange copies values without arithmetic.
+//! The same bits on any number of ranks: each pass on a subset of targets made of whole
+//! groups of the density solve gives those targets the bits the pass on all of them gives
+//! (the passes' active-set forms; tested in `tests/domains.rs`), the split is a function
+//! of the replicated state only, and the exchange copies values without arithmetic.
 
 use crate::tree::{ActiveSet, Tree};
 use std::ops::Range;
