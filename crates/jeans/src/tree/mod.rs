@@ -10,6 +10,7 @@ use bounds::Bounds;
 
 mod bounds;
 pub mod cluster;
+pub mod distributed;
 mod simd;
 pub mod walk;
 pub use cluster::Dissimilarity;
