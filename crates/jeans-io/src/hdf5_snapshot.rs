@@ -378,7 +378,17 @@ pub fn write_snapshot_from(
 /// A missing group, dataset or attribute, a truncated or corrupt file, gives an
 /// error naming the file and the object concerned; this never panics.
 pub fn read_snapshot(path: &Path) -> Result<Snapshot, SnapshotError> {
-    guard_parser(path, || parse_snapshot(path))
+    guard_parser(path, || parse_snapshot(path, &|_, _| true))
+}
+
+/// [`read_snapshot`] with only the datasets for which `keep(part_type, name)` holds (the
+/// others are checked to be present where the group lists them, not read): a reader that
+/// needs a few fields of a large file holds only those.
+pub fn read_snapshot_datasets(
+    path: &Path,
+    keep: &dyn Fn(usize, &str) -> bool,
+) -> Result<Snapshot, SnapshotError> {
+    guard_parser(path, || parse_snapshot(path, keep))
 }
 
 /// One dataset of a [`RawGroup`], stored in single precision (f32 floats, u32 integers)
@@ -1149,7 +1159,10 @@ fn open_checked(path: &Path) -> Result<hdf5_pure::File, SnapshotError> {
     Ok(file)
 }
 
-fn parse_snapshot(path: &Path) -> Result<Snapshot, SnapshotError> {
+fn parse_snapshot(
+    path: &Path,
+    keep: &dyn Fn(usize, &str) -> bool,
+) -> Result<Snapshot, SnapshotError> {
     let file = open_checked(path)?;
     let r = Reader { path, file };
     let roots = r.root_groups()?;
@@ -1257,7 +1270,7 @@ fn parse_snapshot(path: &Path) -> Result<Snapshot, SnapshotError> {
                 format!("has no entry for particle type {t}"),
             )
         })?;
-        groups.push(read_group(&r, t, count)?);
+        groups.push(read_group(&r, t, count, keep)?);
     }
 
     Ok(Snapshot {
@@ -1268,7 +1281,12 @@ fn parse_snapshot(path: &Path) -> Result<Snapshot, SnapshotError> {
     })
 }
 
-fn read_group(r: &Reader, part_type: usize, count: i64) -> Result<ParticleGroup, SnapshotError> {
+fn read_group(
+    r: &Reader,
+    part_type: usize,
+    count: i64,
+    keep: &dyn Fn(usize, &str) -> bool,
+) -> Result<ParticleGroup, SnapshotError> {
     let gname = format!("/PartType{part_type}");
     let group = r.file.group(&gname[1..]).map_err(|e| r.hdf5(&gname, e))?;
     let gattrs = group.attrs().map_err(|e| r.hdf5(&gname, e))?;
@@ -1295,6 +1313,9 @@ fn read_group(r: &Reader, part_type: usize, count: i64) -> Result<ParticleGroup,
         let dname = format!("{gname}/{name}");
         if !present.contains(&name) {
             return Err(r.missing(format!("dataset {dname}")));
+        }
+        if !keep(part_type, &name) {
+            continue;
         }
         let ds = group.dataset(&name).map_err(|e| r.hdf5(&dname, e))?;
         let values = read_values(r, &ds, &dname)?;

@@ -108,7 +108,8 @@ const SWIFT_KERNELS: [(&str, f64); 6] = [
 /// Reads the initial conditions in `path`, recognising the layout (see [`IcFormat`]).
 /// Every error names the file and the group, dataset or attribute concerned.
 pub fn read_initial_conditions(path: &Path, opts: &IcOptions) -> Result<InitialConditions, String> {
-    let groups = read_raw(path, WANTED).map_err(|e| e.to_string())?;
+    // The attributes alone tell the layout; a Jeans file's datasets are read once, below.
+    let groups = read_raw(path, &[]).map_err(|e| e.to_string())?;
     let file = path.display().to_string();
     let find = |name: &str| groups.iter().find(|g| g.name == name);
     let header = find("Header").ok_or_else(|| {
@@ -118,13 +119,16 @@ pub fn read_initial_conditions(path: &Path, opts: &IcOptions) -> Result<InitialC
     let code_name = find("Code")
         .and_then(|g| g.attr("Code"))
         .and_then(|v| v.as_str());
-    if header_code == Some("SWIFT") && code_name == Some("Jeans") {
+    let swift_code = header_code == Some("SWIFT");
+    if swift_code && code_name == Some("Jeans") {
         return jeans_file(path, &file, opts);
     }
-    let format = if header.attr("Dimension").is_some()
-        || header_code == Some("SWIFT")
-        || find("Units").is_some()
-    {
+    let groups = read_raw(path, WANTED).map_err(|e| e.to_string())?;
+    let find = |name: &str| groups.iter().find(|g| g.name == name);
+    let header = find("Header").ok_or_else(|| {
+        format!("{file}: no /Header group: not a Jeans, SWIFT or GADGET HDF5 file")
+    })?;
+    let format = if header.attr("Dimension").is_some() || swift_code || find("Units").is_some() {
         IcFormat::Swift
     } else {
         IcFormat::Gadget

@@ -17,7 +17,7 @@
 use crate::font;
 use crate::hdf5_snapshot::{read_snapshot, DatasetValues, UnitSystem};
 use crate::raster::{self, Canvas, Rgb, BLACK, WHITE};
-use crate::snapshot::{particles_from_snapshot, CODE_UNITS};
+use crate::snapshot::{read_particle_datasets, take_particles, CODE_UNITS};
 use jeans::kernel::{Kernel, KernelKind, SUPPORT};
 use rayon::prelude::*;
 use std::path::Path;
@@ -90,7 +90,7 @@ pub struct Frame {
 /// Reads the gas (PartType0) and sinks (PartType3) of a Jeans snapshot. The kernel is the
 /// one the file names.
 pub fn load_frame(path: &Path) -> Result<Frame, String> {
-    let snap = read_snapshot(path).map_err(|e| e.to_string())?;
+    let mut snap = read_particle_datasets(path)?;
     let kernel = KernelKind::from_name(&snap.header.kernel_name).ok_or_else(|| {
         format!(
             "{}: /HydroScheme kernel {:?} is not one of Jeans' kernels (cubic_spline, wendland_c2, wendland_c4, wendland_c6)",
@@ -98,7 +98,7 @@ pub fn load_frame(path: &Path) -> Result<Frame, String> {
             snap.header.kernel_name
         )
     })?;
-    let read = particles_from_snapshot(&snap, path, kernel)?;
+    let read = take_particles(&mut snap, path, kernel)?;
     let (p, time) = (read.gas, read.time);
     if p.is_empty() {
         return Err(format!(

@@ -412,8 +412,40 @@ pub fn particles_from_file(
     path: &std::path::Path,
     kernel: KernelKind,
 ) -> Result<SnapshotParticles, String> {
-    let snap = crate::hdf5_snapshot::read_snapshot(path).map_err(|e| e.to_string())?;
-    particles_from_snapshot(&snap, path, kernel)
+    take_particles(&mut read_particle_datasets(path)?, path, kernel)
+}
+
+/// The snapshot in `path` with only the datasets that [`particles_from_snapshot`] reads.
+pub fn read_particle_datasets(path: &std::path::Path) -> Result<Snapshot, String> {
+    crate::hdf5_snapshot::read_snapshot_datasets(path, &particle_dataset).map_err(|e| e.to_string())
+}
+
+/// [`particles_from_snapshot`], the datasets moved out of `snap` (its groups are left
+/// empty) rather than copied.
+pub fn take_particles(
+    snap: &mut Snapshot,
+    path: &std::path::Path,
+    kernel: KernelKind,
+) -> Result<SnapshotParticles, String> {
+    let groups = std::mem::take(&mut snap.groups);
+    particles_from_groups(&snap.header, groups, path, kernel)
+}
+
+/// The datasets [`particles_from_snapshot`] reads of a group of type `part_type`.
+fn particle_dataset(part_type: usize, name: &str) -> bool {
+    if part_type == SINK_PART_TYPE {
+        SINK_DATASETS.contains(&name) || name == "SmoothingLengths"
+    } else {
+        matches!(
+            name,
+            "Coordinates"
+                | "Velocities"
+                | "Masses"
+                | "ParticleIDs"
+                | "SmoothingLengths"
+                | "InternalEnergies"
+        )
+    }
 }
 
 /// [`particles_from_file`] on a snapshot already read from `path` (named in the errors).
@@ -422,15 +454,34 @@ pub fn particles_from_snapshot(
     path: &std::path::Path,
     kernel: KernelKind,
 ) -> Result<SnapshotParticles, String> {
-    let group = |pt: usize| -> Result<Particles, String> {
-        match snap.groups.iter().find(|g| g.part_type == pt) {
-            Some(g) => group_particles(snap, g, path, kernel),
+    let groups = (snap.groups.iter())
+        .map(|g| ParticleGroup {
+            part_type: g.part_type,
+            datasets: (g.datasets.iter())
+                .filter(|d| particle_dataset(g.part_type, &d.name))
+                .cloned()
+                .collect(),
+        })
+        .collect();
+    particles_from_groups(&snap.header, groups, path, kernel)
+}
+
+/// [`particles_from_snapshot`] of `groups` (taken apart) under `header`.
+fn particles_from_groups(
+    header: &Header,
+    mut groups: Vec<ParticleGroup>,
+    path: &std::path::Path,
+    kernel: KernelKind,
+) -> Result<SnapshotParticles, String> {
+    let mut group = |pt: usize| -> Result<Particles, String> {
+        match groups.iter_mut().find(|g| g.part_type == pt) {
+            Some(g) => group_particles(header, g, path, kernel),
             None => Ok(Particles::default()),
         }
     };
     let (gas, collisionless) = (group(0)?, group(1)?);
-    let sinks = match snap.groups.iter().find(|g| g.part_type == SINK_PART_TYPE) {
-        Some(g) => sinks_from_group(snap, g, path, kernel)?,
+    let sinks = match groups.iter().find(|g| g.part_type == SINK_PART_TYPE) {
+        Some(g) => sinks_from_group(header, g, path, kernel)?,
         None => Sinks::default(),
     };
     if gas.is_empty() && collisionless.is_empty() && sinks.is_empty() {
@@ -439,8 +490,8 @@ pub fn particles_from_snapshot(
             path.display()
         ));
     }
-    let boundary = if snap.header.periodic {
-        Boundary::Periodic(snap.header.box_size)
+    let boundary = if header.periodic {
+        Boundary::Periodic(header.box_size)
     } else {
         Boundary::Open
     };
@@ -449,7 +500,7 @@ pub fn particles_from_snapshot(
         collisionless,
         sinks,
         boundary,
-        time: snap.header.time,
+        time: header.time,
     })
 }
 
@@ -459,7 +510,7 @@ pub fn particles_from_snapshot(
 /// kernel (else `kernel`'s), else 0; `SwallowedAngularMomentum`, `BirthTimes`, `AccretedMasses`,
 /// `Accelerations` and `Potentials` default to 0. Bad values: [`check_sinks`].
 pub fn sinks_from_group(
-    snap: &Snapshot,
+    header: &Header,
     g: &ParticleGroup,
     path: &std::path::Path,
     kernel: KernelKind,
@@ -504,15 +555,15 @@ pub fn sinks_from_group(
         Some(r) => r,
         None => {
             names[4] = "SmoothingLengths";
-            let file_kernel = KernelKind::from_name(&snap.header.kernel_name).unwrap_or(kernel);
+            let file_kernel = KernelKind::from_name(&header.kernel_name).unwrap_or(kernel);
             let gamma_k = swift_kernel_gamma(file_kernel);
             scalar("SmoothingLengths")?
                 .map(|h| h.into_iter().map(|h| h * gamma_k).collect())
                 .unwrap_or_else(|| vec![0.0; n])
         }
     };
-    if !snap.header.periodic {
-        let s = snap.header.coordinate_offset;
+    if !header.periodic {
+        let s = header.coordinate_offset;
         for x in pos.iter_mut() {
             *x = [x[0] - s[0], x[1] - s[1], x[2] - s[2]];
         }
@@ -614,41 +665,46 @@ pub(crate) fn check_sinks(
 }
 
 fn group_particles(
-    snap: &crate::hdf5_snapshot::Snapshot,
-    gas: &crate::hdf5_snapshot::ParticleGroup,
+    header: &Header,
+    gas: &mut ParticleGroup,
     path: &std::path::Path,
     kernel: KernelKind,
 ) -> Result<Particles, String> {
     let where_ = path.display();
     let pt = gas.part_type;
-    let find = |name: &str| gas.datasets.iter().find(|d| d.name == name);
-    let vec3 = |name: &str| -> Result<Option<Vec<[f64; 3]>>, String> {
-        match find(name).map(|d| &d.values) {
+    // Each dataset's values are moved out, so that they are not held twice.
+    let mut take = |name: &str| {
+        (gas.datasets.iter_mut())
+            .find(|d| d.name == name)
+            .map(|d| std::mem::replace(&mut d.values, DatasetValues::F64(Vec::new())))
+    };
+    let vec3 = |name: &str, v: Option<DatasetValues>| -> Result<Option<Vec<[f64; 3]>>, String> {
+        match v {
             None => Ok(None),
-            Some(DatasetValues::F64x3(v)) => Ok(Some(v.clone())),
+            Some(DatasetValues::F64x3(v)) => Ok(Some(v)),
             Some(_) => Err(format!(
                 "{where_}: /PartType{pt}/{name} must be an N x 3 float dataset"
             )),
         }
     };
-    let scalar = |name: &str| -> Result<Option<Vec<f64>>, String> {
-        match find(name).map(|d| &d.values) {
+    let scalar = |name: &str, v: Option<DatasetValues>| -> Result<Option<Vec<f64>>, String> {
+        match v {
             None => Ok(None),
-            Some(DatasetValues::F64(v)) => Ok(Some(v.clone())),
-            Some(DatasetValues::U64(v)) => Ok(Some(v.iter().map(|&x| x as f64).collect())),
+            Some(DatasetValues::F64(v)) => Ok(Some(v)),
+            Some(DatasetValues::U64(v)) => Ok(Some(v.into_iter().map(|x| x as f64).collect())),
             Some(_) => Err(format!(
                 "{where_}: /PartType{pt}/{name} must be a 1-D dataset"
             )),
         }
     };
-    let mut pos = vec3("Coordinates")?
+    let mut pos = vec3("Coordinates", take("Coordinates"))?
         .ok_or_else(|| format!("{where_}: missing dataset /PartType{pt}/Coordinates"))?;
     let n = pos.len();
-    let mass = scalar("Masses")?
+    let mass = scalar("Masses", take("Masses"))?
         .ok_or_else(|| format!("{where_}: missing dataset /PartType{pt}/Masses"))?;
-    let vel = vec3("Velocities")?.unwrap_or_else(|| vec![[0.0; 3]; n]);
-    let ids: Vec<u64> = match find("ParticleIDs").map(|d| &d.values) {
-        Some(DatasetValues::U64(v)) => v.clone(),
+    let vel = vec3("Velocities", take("Velocities"))?.unwrap_or_else(|| vec![[0.0; 3]; n]);
+    let ids: Vec<u64> = match take("ParticleIDs") {
+        Some(DatasetValues::U64(v)) => v,
         Some(_) => {
             return Err(format!(
                 "{where_}: /PartType{pt}/ParticleIDs must be integers"
@@ -656,15 +712,15 @@ fn group_particles(
         }
         None => (0..n as u64).collect(),
     };
-    let file_kernel = KernelKind::from_name(&snap.header.kernel_name).unwrap_or(kernel);
-    let h = scalar("SmoothingLengths")?
+    let file_kernel = KernelKind::from_name(&header.kernel_name).unwrap_or(kernel);
+    let h = scalar("SmoothingLengths", take("SmoothingLengths"))?
         .map(|h| {
             h.into_iter()
                 .map(|h| h * swift_kernel_gamma(file_kernel) / SUPPORT)
                 .collect()
         })
         .unwrap_or_else(|| vec![0.0; n]);
-    let u = scalar("InternalEnergies")?.unwrap_or_else(|| vec![0.0; n]);
+    let u = scalar("InternalEnergies", take("InternalEnergies"))?.unwrap_or_else(|| vec![0.0; n]);
     for (name, len) in [
         ("Masses", mass.len()),
         ("Velocities", vel.len()),
@@ -678,8 +734,8 @@ fn group_particles(
             ));
         }
     }
-    if !snap.header.periodic {
-        let s = snap.header.coordinate_offset;
+    if !header.periodic {
+        let s = header.coordinate_offset;
         for x in pos.iter_mut() {
             *x = [x[0] - s[0], x[1] - s[1], x[2] - s[2]];
         }
