@@ -12,6 +12,7 @@ use super::viscosity::{balsara, ViscosityParams};
 use crate::arch::{dispatch, load_pairs, load_records, Avx512, Record};
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::{image_shift, nodes_within};
+use crate::particles::PAR_MIN_LEN;
 use crate::tree::{ActiveSet, PairVisitor, Tree};
 use crate::Particles;
 use rayon::prelude::*;
@@ -81,6 +82,12 @@ pub fn compute_hydro_forces_active<K: Kernel>(
     let balsara_on = matches!(viscosity, Some(v) if v.balsara);
     let switch_on = matches!(viscosity, Some(v) if v.switch.is_some());
     let pterm = |p: &Particles, i: usize| p.pressure[i] / (p.omega[i] * p.rho[i] * p.rho[i]);
+    // A pass for every particle overwrites these: they are freed while the walk's copies of
+    // the particle data are held, and made anew from its sums.
+    let all = active.is_none();
+    if all {
+        (p.acc, p.du_dt, p.v_sig) = (Vec::new(), Vec::new(), Vec::new());
+    }
     let visitor = {
         let p = &*p;
         // The pair's alpha is `alpha` times the mean of the two factors: with the switch,
@@ -127,22 +134,31 @@ pub fn compute_hydro_forces_active<K: Kernel>(
     };
     let mut out = vec![Acc::default(); n];
     tree.mutual_walk(&visitor, &mut out);
+    // The walk's copies of the particle data are not needed for the sums below.
+    drop(visitor);
     let is_active = |i: usize| active.is_none_or(|a| a.set.mask[i]);
-    let du: Vec<(f64, f64)> = (0..n)
-        .into_par_iter()
-        .map(|i| {
-            let o = &out[i];
-            (
-                pterm(p, i) * o.du_p + o.du_visc,
-                o.vsig.max(2.0 * p.sound_speed[i]),
-            )
-        })
-        .collect();
-    for (i, (o, (du_dt, v_sig))) in out.iter().zip(du).enumerate() {
-        if is_active(i) {
-            p.acc[i] = o.acc;
-            p.du_dt[i] = du_dt;
-            p.v_sig[i] = v_sig;
+    let du_dt = |p: &Particles, i: usize, o: &Acc| pterm(p, i) * o.du_p + o.du_visc;
+    let v_sig = |p: &Particles, i: usize, o: &Acc| o.vsig.max(2.0 * p.sound_speed[i]);
+    if all {
+        let each = || out.par_iter().enumerate().with_min_len(PAR_MIN_LEN);
+        p.acc = out
+            .par_iter()
+            .with_min_len(PAR_MIN_LEN)
+            .map(|o| o.acc)
+            .collect();
+        p.du_dt = each().map(|(i, o)| du_dt(p, i, o)).collect();
+        p.v_sig = each().map(|(i, o)| v_sig(p, i, o)).collect();
+    } else {
+        let du: Vec<(f64, f64)> = (0..n)
+            .into_par_iter()
+            .map(|i| (du_dt(p, i, &out[i]), v_sig(p, i, &out[i])))
+            .collect();
+        for (i, (o, (du_dt, v_sig))) in out.iter().zip(du).enumerate() {
+            if is_active(i) {
+                p.acc[i] = o.acc;
+                p.du_dt[i] = du_dt;
+                p.v_sig[i] = v_sig;
+            }
         }
     }
     match active {

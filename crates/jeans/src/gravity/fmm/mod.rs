@@ -262,6 +262,14 @@ fn solve_with(
     // The walk may leave partial sums at particles that are not targets (of mutual kernels
     // it ran whole): zero them.
     let target = |i: usize| active.is_none_or(|a| a[i]);
+    let (m2l, m2p, p2p_pairs) = (
+        counts.iter().map(|n| n.m2l).sum(),
+        counts.iter().map(|n| n.m2p).sum(),
+        counts.iter().map(|n| n.p2p).sum(),
+    );
+    // Freed before the results are copied out, which would otherwise sit beside them.
+    drop(walk);
+    drop((up, local, counts, targets));
     Ok(GravityResult {
         acc: (parts.iter().enumerate())
             .map(|(i, p)| if target(i) { p.acc } else { [0.0; 3] })
@@ -269,9 +277,9 @@ fn solve_with(
         pot: (parts.iter().enumerate())
             .map(|(i, p)| if target(i) { p.pot } else { 0.0 })
             .collect(),
-        m2l: counts.iter().map(|n| n.m2l).sum(),
-        m2p: counts.iter().map(|n| n.m2p).sum(),
-        p2p_pairs: counts.iter().map(|n| n.p2p).sum(),
+        m2l,
+        m2p,
+        p2p_pairs,
     })
 }
 

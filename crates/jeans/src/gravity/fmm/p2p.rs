@@ -6,22 +6,25 @@ use super::walk::{Counts, ParticleAcc, Walk};
 use crate::gravity::simd;
 use crate::gravity::softening::{pair_potential_and_force, SUPPORT_PER_EPS};
 
-/// Positions and `G m` as separate arrays, for the vectorised leaf-pair kernel.
-pub(super) struct Soa {
-    pub(super) x: Vec<f64>,
-    pub(super) y: Vec<f64>,
-    pub(super) z: Vec<f64>,
-    pub(super) gm: Vec<f64>,
+/// Each particle's position and `G m` as the vectorised leaf-pair kernels take them, read
+/// from the particle arrays in place (a struct-of-arrays copy cost 32 bytes per particle;
+/// the kernels copy each leaf into their own buffers anyway).
+pub(super) struct Soa<'a> {
+    pos: &'a [[f64; 3]],
+    mass: &'a [f64],
+    g: f64,
 }
 
-impl Soa {
-    pub(super) fn new(pos: &[[f64; 3]], mass: &[f64], g: f64) -> Soa {
-        Soa {
-            x: pos.iter().map(|p| p[0]).collect(),
-            y: pos.iter().map(|p| p[1]).collect(),
-            z: pos.iter().map(|p| p[2]).collect(),
-            gm: mass.iter().map(|m| g * m).collect(),
-        }
+impl<'a> Soa<'a> {
+    pub(super) fn new(pos: &'a [[f64; 3]], mass: &'a [f64], g: f64) -> Soa<'a> {
+        Soa { pos, mass, g }
+    }
+
+    /// `[x, y, z, G m]` of particle `i`.
+    #[inline(always)]
+    pub(super) fn row(&self, i: usize) -> [f64; 4] {
+        let x = self.pos[i];
+        [x[0], x[1], x[2], self.g * self.mass[i]]
     }
 }
 
@@ -132,7 +135,7 @@ impl Walk<'_> {
                 oi.pot += a[3];
             };
             // Two source rows per pass over B (the same sums as one at a time).
-            let row = |i: usize| [s.x[i], s.y[i], s.z[i], s.gm[i]];
+            let row = |i: usize| s.row(i);
             let mut pairs = pa[..ra.len()].chunks_exact_mut(2);
             for (c, o) in (&mut pairs).enumerate() {
                 let i = ra.start + 2 * c;
@@ -206,7 +209,7 @@ impl Walk<'_> {
         let nb = rb.len();
         let padded = nb.div_ceil(simd::PAD) * simd::PAD;
         let support2 = |i: usize| (SUPPORT_PER_EPS * self.eps[i]).powi(2);
-        let row = |i: usize| [s.x[i], s.y[i], s.z[i], s.gm[i]];
+        let row = |i: usize| s.row(i);
         P2P_SCRATCH.with_borrow_mut(|w| {
             fill_target(w, s, nb, padded, |j| rb.start + j);
             if newtonian {
@@ -265,7 +268,7 @@ impl Walk<'_> {
         let pad = simd::pad_for(self.isa);
         let padded = nb.div_ceil(pad) * pad;
         let support2 = |i: usize| (SUPPORT_PER_EPS * self.eps[i]).powi(2);
-        let row = |i: usize| [s.x[i], s.y[i], s.z[i], s.gm[i]];
+        let row = |i: usize| s.row(i);
         P2P_SCRATCH.with_borrow_mut(|w| {
             fill_target(w, s, nb, padded, |j| targets[j] as usize);
             if newtonian {
@@ -327,7 +330,7 @@ impl Walk<'_> {
             }
             let (mut buf, h2) = w.buffers(padded);
             for (k, i) in ra.clone().enumerate() {
-                let xi = [s.x[i], s.y[i], s.z[i], s.gm[i]];
+                let xi = s.row(i);
                 let j0 = if other.is_none() { k + 1 } else { 0 };
                 let (a, mut left) =
                     simd::p2p_row_near(self.isa, xi, support2(i), j0, nb, &mut buf, h2);
@@ -371,17 +374,16 @@ pub(super) fn add_field(o: &mut ParticleAcc, f: [f64; 4]) {
 /// accumulators (every entry below `padded` is written: no zeroing of the whole buffer).
 pub(super) fn fill_target(
     w: &mut P2pScratch,
-    s: &Soa,
+    s: &Soa<'_>,
     nb: usize,
     padded: usize,
     src: impl Fn(usize) -> usize,
 ) {
     for j in 0..padded {
         let src = src(if j < nb { j } else { 0 });
-        w.x[j] = s.x[src];
-        w.y[j] = s.y[src];
-        w.z[j] = s.z[src];
-        w.gm[j] = if j < nb { s.gm[src] } else { 0.0 };
+        let r = s.row(src);
+        (w.x[j], w.y[j], w.z[j]) = (r[0], r[1], r[2]);
+        w.gm[j] = if j < nb { r[3] } else { 0.0 };
     }
     for acc in [&mut w.ax, &mut w.ay, &mut w.az, &mut w.pot] {
         acc[..padded].fill(0.0);

@@ -46,7 +46,7 @@ pub(super) struct Walk<'a> {
     pub(super) mass: &'a [f64],
     pub(super) eps: &'a [f64],
     pub(super) g: f64,
-    pub(super) soa: Soa,
+    pub(super) soa: Soa<'a>,
     pub(super) isa: arch::Isa,
     /// Whether the M2L, M2P and L2P take the batched kernels (AVX-512).
     pub(super) batched: bool,
