@@ -268,7 +268,6 @@ fn solve_with(
         counts.iter().map(|n| n.p2p).sum(),
     );
     // Freed before the results are copied out, which would otherwise sit beside them.
-    drop(walk);
     drop((up, local, counts, targets));
     Ok(GravityResult {
         acc: (parts.iter().enumerate())
