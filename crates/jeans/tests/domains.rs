@@ -36,15 +36,19 @@ fn evrard_ball(layers: usize) -> Particles {
     p
 }
 
-fn evrard(bins: u32, adaptive_softening: bool) -> Simulation {
+/// Self-gravity of the gas on `config`'s method at `bins` levels of individual steps (0:
+/// one global step), adaptive softening or the fixed `softening`.
+fn self_gravitating(
+    p: Particles,
+    config: SphConfig,
+    bins: u32,
+    softening: Option<f64>,
+) -> Simulation {
     Simulation::with_gravity(
-        evrard_ball(14),
+        p,
         Particles::default(),
         Boundary::Open,
-        SphConfig::with_kernel(
-            KernelKind::WendlandC2,
-            EquationOfState::Adiabatic { gamma: 5.0 / 3.0 },
-        ),
+        config,
         TimestepParams {
             bins,
             ..TimestepParams::default()
@@ -52,12 +56,21 @@ fn evrard(bins: u32, adaptive_softening: bool) -> Simulation {
         0.0,
         GravityConfig {
             params: GravityParams::default(),
-            softening: 0.02,
+            softening: softening.unwrap_or(0.0),
             collisionless_softening: 0.0,
-            adaptive_softening,
+            adaptive_softening: softening.is_none(),
         },
     )
     .unwrap()
+}
+
+fn evrard(bins: u32, adaptive_softening: bool) -> Simulation {
+    let config = SphConfig::with_kernel(
+        KernelKind::WendlandC2,
+        EquationOfState::Adiabatic { gamma: 5.0 / 3.0 },
+    );
+    let softening = (!adaptive_softening).then_some(0.02);
+    self_gravitating(evrard_ball(14), config, bins, softening)
 }
 
 /// The BB79 cloud (barotropic, rotating, m = 2 perturbation) with the Cullen & Dehnen
@@ -74,24 +87,7 @@ fn rotating_collapse() -> Simulation {
     if let Some(v) = config.viscosity.as_mut() {
         v.switch = Some(Default::default());
     }
-    Simulation::with_gravity(
-        rc::cloud_on_tiles(10, 7),
-        Particles::default(),
-        Boundary::Open,
-        config,
-        TimestepParams {
-            bins: 6,
-            ..TimestepParams::default()
-        },
-        0.0,
-        GravityConfig {
-            params: GravityParams::default(),
-            softening: 0.0,
-            collisionless_softening: 0.0,
-            adaptive_softening: true,
-        },
-    )
-    .unwrap()
+    self_gravitating(rc::cloud_on_tiles(10, 7), config, 6, None)
 }
 
 /// `steps` steps of the simulation `make` gives, on `ranks` ranks: each rank's final state.
@@ -206,27 +202,11 @@ fn collapse_onto_a_sink() -> Simulation {
     for (v, x) in p.vel.iter_mut().zip(&p.pos) {
         *v = [-0.3 * x[1], 0.3 * x[0], 0.0];
     }
-    let mut sim = Simulation::with_gravity(
-        p,
-        Particles::default(),
-        Boundary::Open,
-        SphConfig::with_kernel(
-            KernelKind::WendlandC2,
-            EquationOfState::Isothermal { sound_speed: c_s },
-        ),
-        TimestepParams {
-            bins: 6,
-            ..TimestepParams::default()
-        },
-        0.0,
-        GravityConfig {
-            params: GravityParams::default(),
-            softening: 0.0,
-            collisionless_softening: 0.0,
-            adaptive_softening: true,
-        },
-    )
-    .unwrap();
+    let config = SphConfig::with_kernel(
+        KernelKind::WendlandC2,
+        EquationOfState::Isothermal { sound_speed: c_s },
+    );
+    let mut sim = self_gravitating(p, config, 6, None);
     let rho0 = 3.0 / (4.0 * std::f64::consts::PI);
     let params = SinkParams {
         softening: 0.01,
