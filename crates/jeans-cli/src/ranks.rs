@@ -25,16 +25,12 @@ macro_rules! note {
 }
 pub(crate) use note;
 
-/// The number of ranks mpirun (OpenMPI, MPICH, Slurm's PMI) says this process is one of.
+/// The number of ranks mpirun says this process is one of (OpenMPI; MPICH's Hydra and
+/// Slurm's PMI; MVAPICH).
 fn launched_ranks() -> Option<usize> {
-    [
-        "OMPI_COMM_WORLD_SIZE",
-        "PMI_SIZE",
-        "PMIX_SIZE",
-        "MPI_LOCALNRANKS",
-    ]
-    .iter()
-    .find_map(|v| std::env::var(v).ok()?.trim().parse().ok())
+    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "MV2_COMM_WORLD_SIZE"]
+        .iter()
+        .find_map(|v| std::env::var(v).ok()?.trim().parse().ok())
 }
 
 /// The world of this process: None when it runs alone.
