@@ -31,6 +31,8 @@ struct Cli {
 enum Command {
     /// Run a simulation from a TOML parameter file, or the built-in default problem.
     /// SIGINT/SIGTERM stop it after the current step with a checkpoint (exit status 130/143).
+    /// Under mpirun (built with `--features mpi`) the ranks share each step with the same
+    /// results as one process (docs/mpi.md).
     Run {
         /// Parameter file (TOML). Without it, the built-in default runs; with --resume, it
         /// may change only t_end, max_steps, threads and the checkpoint keys.
