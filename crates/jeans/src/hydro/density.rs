@@ -237,11 +237,6 @@ pub fn compute_density_counted<K: Kernel>(
         report.max_neighbours = report.max_neighbours.max(s.n);
         total_n += s.n as u64;
     }
-    if n_solved == 0 {
-        report.min_neighbours = 0;
-    }
-    report.mean_neighbours = total_n as f64 / n_solved.max(1) as f64;
-    report.mean_iterations = total_it as f64 / n_solved.max(1) as f64;
     if let Some(out) = dphi_dh {
         out.clear();
         out.extend(solved.iter().map(|s| s.dphi_dh));
@@ -251,7 +246,8 @@ pub fn compute_density_counted<K: Kernel>(
         neighbours: total_n,
         iterations: total_it as u64,
     };
-    (report, counts)
+    // The means (and the minimum of no particle) as for the union of ranks' shares.
+    (DensityReport::combine(&[(report, counts)]), counts)
 }
 
 /// Margin of a particle's candidate list over its support `2h`: the lattice bench's h
@@ -654,7 +650,7 @@ fn solve_group<K: Kernel, const WIDE: bool>(
 /// Whether node `n` is solved as one group: a leaf, or a node of at most [`GROUP_SIZE`].
 #[inline(always)]
 fn is_group(n: &Node) -> bool {
-    n.is_leaf() || n.count as usize <= GROUP_SIZE
+    n.is_group(GROUP_SIZE)
 }
 
 /// The first guess of h: the particle's h (predicted by the drift), within the bounds.

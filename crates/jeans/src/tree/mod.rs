@@ -77,6 +77,13 @@ impl Node {
     pub fn is_leaf(&self) -> bool {
         self.right == 0
     }
+    /// Whether this node is one group of [`Tree::for_each_group`]: a leaf, or a node of at
+    /// most `group_size` particles (the largest such nodes tile the particles).
+    #[inline(always)]
+    pub fn is_group(&self, group_size: usize) -> bool {
+        self.is_leaf() || self.count as usize <= group_size
+    }
+
     #[inline(always)]
     pub fn range(&self) -> std::ops::Range<usize> {
         self.start as usize..(self.start + self.count) as usize
@@ -288,7 +295,7 @@ impl Tree {
         f: &impl Fn(&mut S, usize, &mut [T]),
     ) {
         let n = &self.nodes[i];
-        if n.is_leaf() || n.count as usize <= group {
+        if n.is_group(group) {
             f(scratch, i, out);
             return;
         }
@@ -307,7 +314,7 @@ impl Tree {
             let Some(n) = self.nodes.get(i) else {
                 continue;
             };
-            if n.is_leaf() || n.count as usize <= group_size {
+            if n.is_group(group_size) {
                 starts.push(n.start as usize);
             } else {
                 stack.push(n.right as usize);
