@@ -37,8 +37,6 @@ pub struct DomainStats {
     pub exchange: Duration,
     /// Wall time of this rank's share of the passes, without the exchanges.
     pub compute: Duration,
-    /// Exchanges so far.
-    pub exchanges: u64,
 }
 
 /// The ranks' shares of the force stage; see the module documentation.
@@ -147,7 +145,6 @@ impl Domains {
         assert_eq!(at, all.len(), "ranks disagree on the domains");
         self.stats.bytes_sent += (mine.len() * 8 * (self.size() - 1)) as u64;
         self.stats.exchange += t0.elapsed();
-        self.stats.exchanges += 1;
     }
 
     /// Every rank's `mine` (a few numbers each: counts, timings), in rank order.

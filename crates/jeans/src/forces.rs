@@ -185,7 +185,8 @@ impl Simulation {
             compute += t_gravity.elapsed();
         }
         if let (Some(d), Some((ranges, _))) = (domains, &split) {
-            if d.any(solved.is_err()) && solved.is_ok() {
+            // A refusal on one rank is every rank's (without gravity there is none to tell).
+            if self.gravity.is_some() && d.any(solved.is_err()) && solved.is_ok() {
                 solved = Err("the gravity solve failed on another rank".into());
             }
             if solved.is_ok() {
