@@ -29,7 +29,7 @@ fn mpirun_command(np: usize, dir: &Path, args: &[&str]) -> Command {
         &np.to_string(),
         env!("CARGO_BIN_EXE_jeans"),
     ]);
-    c.args(args).env("OMPI_MCA_rmaps_base_oversubscribe", "1");
+    c.args(args);
     c
 }
 

@@ -14,27 +14,8 @@ use jeans::sim::{GravityConfig, Simulation, SphConfig};
 use jeans::Particles;
 use std::sync::Arc;
 
-/// A cold gas ball with rho ~ 1/r (a stretched lattice), M = R = G = 1.
-fn evrard_ball(layers: usize) -> Particles {
-    let mut pos = Vec::new();
-    let d = 2.0 / layers as f64;
-    for i in 0..layers {
-        for j in 0..layers {
-            for k in 0..layers {
-                let x = [i, j, k].map(|c| -1.0 + (c as f64 + 0.5) * d);
-                let r = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
-                if r < 1.0 && r > 0.0 {
-                    let s = r.sqrt();
-                    pos.push([x[0] * s, x[1] * s, x[2] * s]);
-                }
-            }
-        }
-    }
-    let n = pos.len();
-    let mut p = Particles::from_state(pos, vec![[0.0; 3]; n], vec![1.0 / n as f64; n]);
-    p.u = vec![0.05; n];
-    p
-}
+mod common;
+use common::evrard_ball;
 
 /// Self-gravity of the gas on `config`'s method at `bins` levels of individual steps (0:
 /// one global step), adaptive softening or the fixed `softening`.
