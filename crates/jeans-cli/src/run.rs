@@ -241,10 +241,14 @@ fn save_checkpoint(
     params: &RunParams,
     sim: &Simulation,
     snapshots: &Snapshots,
-    log: &mut Log,
+    log: &mut Option<Log>,
     next_output: f64,
     wall_seconds: f64,
-) -> Result<PathBuf, String> {
+) -> Result<(), String> {
+    // Only rank 0 holds the logs and writes the checkpoint.
+    let Some(log) = log.as_mut() else {
+        return Ok(());
+    };
     let path = snapshots.dir.join(CHECKPOINT_FILE);
     // The logs reach the disk first, so the lengths recorded are there after a crash.
     let logs = log.sync()?;
@@ -266,8 +270,7 @@ fn save_checkpoint(
             sim.step,
             snapshots.dir.display()
         )
-    })?;
-    Ok(path)
+    })
 }
 
 fn drive(
@@ -374,14 +377,13 @@ fn drive(
         }
         // A checkpoint holds a synchronised state (individual time steps: a cycle's end),
         // so a signal mid-cycle stops the run at the cycle's end.
-        let signal = signals.received().filter(|_| sim.synchronised());
-        let (signal, due) = agree(&sim, signal, sim.synchronised() && schedule.due(sim.step));
-        if sim.synchronised() && (signal.is_some() || due) {
-            world.on_root(|| match log.as_mut() {
-                Some(log) => {
-                    save_checkpoint(params, &sim, &snapshots, log, next_output, wall()).map(|_| ())
-                }
-                None => Ok(()),
+        let (signal, due) = match sim.synchronised() {
+            true => agree(&sim, signals.received(), schedule.due(sim.step)),
+            false => (None, false),
+        };
+        if signal.is_some() || due {
+            world.on_root(|| {
+                save_checkpoint(params, &sim, &snapshots, &mut log, next_output, wall())
             })?;
             schedule.written();
         }
@@ -403,12 +405,7 @@ fn drive(
         snapshots.write(&sim, params, world)?;
     }
     let ck = out_dir.join(CHECKPOINT_FILE);
-    world.on_root(|| match log.as_mut() {
-        Some(log) => {
-            save_checkpoint(params, &sim, &snapshots, log, next_output, wall()).map(|_| ())
-        }
-        None => Ok(()),
-    })?;
+    world.on_root(|| save_checkpoint(params, &sim, &snapshots, &mut log, next_output, wall()))?;
     if !crate::ranks::is_root() {
         return Ok(RunEnd::Finished);
     }
