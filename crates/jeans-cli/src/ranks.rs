@@ -50,6 +50,17 @@ impl World {
         self.comm.clone().map(Domains::new)
     }
 
+    /// The ranks' common decision on a signal and a checkpoint due (each reads its own
+    /// signals and clock): the first signal any rank received, and whether any is due.
+    pub fn agree(&self, signal: Option<i32>, due: bool) -> (Option<i32>, bool) {
+        let Some(c) = self.comm.as_ref() else {
+            return (signal, due);
+        };
+        let all = c.all_gather(&[signal.unwrap_or(0) as f64, due as u8 as f64]);
+        let signal = all.chunks(2).map(|v| v[0] as i32).find(|&s| s != 0);
+        (signal, all.chunks(2).any(|v| v[1] != 0.0))
+    }
+
     /// `write` on rank 0 alone (files, the terminal), with its failure made every rank's:
     /// the others learn of it in the same call and return an error too, so that no rank is
     /// left waiting in an exchange that rank 0 will not join.

@@ -378,7 +378,7 @@ fn drive(
         // A checkpoint holds a synchronised state (individual time steps: a cycle's end),
         // so a signal mid-cycle stops the run at the cycle's end.
         let (signal, due) = match sim.synchronised() {
-            true => agree(&sim, signals.received(), schedule.due(sim.step)),
+            true => world.agree(signals.received(), schedule.due(sim.step)),
             false => (None, false),
         };
         if signal.is_some() || due {
@@ -426,17 +426,6 @@ fn drive(
     drop(sim);
     crate::render::after_run(out_dir, snapshots.last.as_deref());
     Ok(RunEnd::Finished)
-}
-
-/// The ranks' common decision on a signal and a checkpoint due (each reads its own
-/// signals and clock): the first signal any rank received, and whether any is due.
-fn agree(sim: &Simulation, signal: Option<i32>, due: bool) -> (Option<i32>, bool) {
-    let Some(d) = sim.domains.as_ref() else {
-        return (signal, due);
-    };
-    let all = d.gather_small(&[signal.unwrap_or(0) as f64, due as u8 as f64]);
-    let signal = all.iter().map(|v| v[0] as i32).find(|&s| s != 0);
-    (signal, all.iter().any(|v| v[1] != 0.0))
 }
 
 /// Seconds left at the rate of simulated time per wall second so far (since the start or
