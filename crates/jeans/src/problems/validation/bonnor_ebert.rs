@@ -7,8 +7,8 @@
 pub const DEFAULT_N: usize = 20_000;
 
 use super::{
-    binned_density_error, isolated_gas_with, mean, nan_max, radial_bins, since, Check, Colour,
-    Curve, Figure, Method, Outcome, Panel, Plot, Progress,
+    binned_density_error, isolated_gas_with, mean, nan_max, radial_bins, since, thinned, Check,
+    Colour, Curve, Figure, Method, Outcome, Panel, Plot, Progress,
 };
 use crate::exact::lane_emden::BonnorEbert;
 use crate::hydro::EquationOfState;
@@ -199,11 +199,7 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
                 curves: vec![Curve {
                     name: "kinetic / |W|".into(),
                     colour: Colour::Series(4),
-                    points: kinetic
-                        .iter()
-                        .step_by((kinetic.len() / 200).max(1))
-                        .copied()
-                        .collect(),
+                    points: thinned(&kinetic, 200).copied().collect(),
                 }],
             },
         ],

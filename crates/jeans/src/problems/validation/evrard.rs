@@ -6,8 +6,8 @@
 pub const DEFAULT_N: usize = 10_000;
 
 use super::{
-    column_density, isolated_gas, mean, radial_bins, since, viscosity_text, Check, Colour, Curve,
-    Figure, Method, Outcome, Panel, Plot, Progress,
+    column_density, isolated_gas, mean, radial_bins, since, thinned, viscosity_text, Check, Colour,
+    Curve, Figure, Method, Outcome, Panel, Plot, Progress,
 };
 use crate::exact::spherical::{interpolate, SphericalGas, Zone};
 use crate::hydro::EquationOfState;
@@ -257,14 +257,8 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
         ),
         panels,
     };
-    let stride = (budget.len() / 200).max(1);
-    let series = |i: usize| -> Vec<(f64, f64)> {
-        budget
-            .iter()
-            .step_by(stride)
-            .map(|(t, e)| (*t, e[i]))
-            .collect()
-    };
+    let series =
+        |i: usize| -> Vec<(f64, f64)> { thinned(&budget, 200).map(|(t, e)| (*t, e[i])).collect() };
     let energy = Plot {
         file: "evrard_energy.png".into(),
         title: format!("Evrard collapse, N = {n}: energy budget to t = 3"),

@@ -6,8 +6,8 @@
 pub const DEFAULT_N: usize = 16_000;
 
 use super::{
-    column_density, isolated_gas, lagrangian_radii, max_or_nan, nan_max, since, Check, Colour,
-    Curve, Figure, Map, Method, Outcome, Panel, Plot, Progress,
+    column_density, isolated_gas, lagrangian_radii, max_or_nan, nan_max, since, thinned, Check,
+    Colour, Curve, Figure, Map, Method, Outcome, Panel, Plot, Progress,
 };
 use crate::exact::spherical::{free_fall_radius, unit_sphere_free_fall_time};
 use crate::hydro::EquationOfState;
@@ -165,15 +165,11 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
         .map(|q| format!("{:.0}% of the mass", 100.0 * q))
         .collect();
     let curves_of = |run: &FreeFallRun, error: bool| -> Vec<Curve> {
-        let stride = (run.track.len() / 60).max(1);
         all.clone()
             .map(|s| Curve {
                 name: names[s].clone(),
                 colour: Colour::Series(s),
-                points: run
-                    .track
-                    .iter()
-                    .step_by(stride)
+                points: thinned(&run.track, 60)
                     .map(|(t, r)| {
                         let y = if error {
                             100.0 * (r[s] / free_fall_radius(*t) - 1.0)

@@ -6,8 +6,8 @@
 pub const DEFAULT_N: usize = 16_000;
 
 use super::{
-    column_density, isolated_gas, lagrangian_radii, max_or_nan, since, Check, Colour, Curve,
-    Figure, Map, Method, Outcome, Panel, Plot, Progress,
+    column_density, isolated_gas, lagrangian_radii, max_or_nan, since, thinned, Check, Colour,
+    Curve, Figure, Map, Method, Outcome, Panel, Plot, Progress,
 };
 use crate::exact::spherical::{jeans_sound_speed, unit_sphere_free_fall_time, SphericalGas};
 use crate::hydro::EquationOfState;
@@ -345,28 +345,18 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
     let curves = |sph: &Track, reference: &Track| -> Vec<Curve> {
         let mut c = Vec::new();
         for k in 0..3 {
-            let stride = (sph.len() / 80).max(1);
             c.push(Curve {
                 name: names_sph[k].clone(),
                 colour: Colour::Series(k),
-                points: sph
-                    .iter()
-                    .step_by(stride)
-                    .map(|(t, r)| (*t, r[k]))
-                    .collect(),
+                points: thinned(sph, 80).map(|(t, r)| (*t, r[k])).collect(),
             });
         }
         for k in 0..3 {
             let dark = Colour::Dark(k);
-            let stride = (reference.len() / 80).max(1);
             c.push(Curve {
                 name: names_ref[k].clone(),
                 colour: dark,
-                points: reference
-                    .iter()
-                    .step_by(stride)
-                    .map(|(t, r)| (*t, r[k]))
-                    .collect(),
+                points: thinned(reference, 80).map(|(t, r)| (*t, r[k])).collect(),
             });
         }
         c

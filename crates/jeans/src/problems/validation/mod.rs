@@ -197,6 +197,12 @@ pub(crate) fn max_or_nan(values: impl Iterator<Item = f64>) -> f64 {
 }
 
 /// The mean of `values`; NaN if there are none (so that a check over nothing fails).
+/// Every k-th entry of `v`, k chosen so that about `n` remain (all of a shorter `v`): the
+/// points of a curve that a figure draws.
+pub(crate) fn thinned<T>(v: &[T], n: usize) -> std::iter::StepBy<std::slice::Iter<'_, T>> {
+    v.iter().step_by((v.len() / n.max(1)).max(1))
+}
+
 pub(crate) fn mean(values: impl Iterator<Item = f64>) -> f64 {
     let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
     if n == 0 {

@@ -5,8 +5,8 @@
 pub const DEFAULT_N: usize = 4_000;
 
 use super::{
-    binned_density_error, isolated_gas, mean, nan_max, since, Check, Colour, Curve, Figure, Method,
-    Outcome, Panel, Plot, Progress,
+    binned_density_error, isolated_gas, mean, nan_max, since, thinned, Check, Colour, Curve,
+    Figure, Method, Outcome, Panel, Plot, Progress,
 };
 use crate::hydro::EquationOfState;
 use std::time::Instant;
@@ -111,11 +111,7 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
                 curves: vec![Curve {
                     name: "kinetic / |W|".into(),
                     colour: Colour::Series(1),
-                    points: kinetic
-                        .iter()
-                        .step_by((kinetic.len() / 200).max(1))
-                        .copied()
-                        .collect(),
+                    points: thinned(&kinetic, 200).copied().collect(),
                 }],
             },
         ],

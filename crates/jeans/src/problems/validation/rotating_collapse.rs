@@ -9,8 +9,8 @@
 //! stepping every particle at every step (docs/validation.md).
 
 use super::{
-    column_density, isolated_gas, max_or_nan, since, Check, Colour, Curve, Figure, Map, Method,
-    Outcome, Panel, Plot, Progress,
+    column_density, isolated_gas, max_or_nan, since, thinned, Check, Colour, Curve, Figure, Map,
+    Method, Outcome, Panel, Plot, Progress,
 };
 use crate::clumps::{dense_clumps, Clump};
 use crate::exact::spherical::{jeans_mass, unit_sphere_free_fall_time};
@@ -281,12 +281,7 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
         );
     }
     let series = |r: &Run, k: usize| -> Vec<(f64, f64)> {
-        let stride = (r.track.len() / 300).max(1);
-        r.track
-            .iter()
-            .step_by(stride)
-            .map(|s| (s[0], s[k]))
-            .collect()
+        thinned(&r.track, 300).map(|s| (s[0], s[k])).collect()
     };
     let runs: Vec<(String, &Run)> = std::iter::once(&fine)
         .chain(&coarse)

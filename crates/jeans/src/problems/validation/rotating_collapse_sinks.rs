@@ -10,8 +10,8 @@
 //! time steps of [`cloud::BINS`] levels.
 
 use super::{
-    column_density, isolated_gas, max_or_nan, since, Check, Colour, Curve, Figure, Map, Method,
-    Outcome, Panel, Plot, Progress,
+    column_density, isolated_gas, max_or_nan, since, thinned, Check, Colour, Curve, Figure, Map,
+    Method, Outcome, Panel, Plot, Progress,
 };
 use crate::exact::spherical::unit_sphere_free_fall_time;
 use crate::hydro::EquationOfState;
@@ -272,12 +272,7 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
         .map(|r| (format!("N = {}", r.n), r))
         .collect();
     let series = |r: &Run, f: fn(&State) -> f64| -> Vec<(f64, f64)> {
-        let stride = (r.track.len() / 400).max(1);
-        r.track
-            .iter()
-            .step_by(stride)
-            .map(|s| (s.t, f(s)))
-            .collect()
+        thinned(&r.track, 400).map(|s| (s.t, f(s))).collect()
     };
     let mut mass_curves = Vec::new();
     let names: Vec<[String; 2]> = runs

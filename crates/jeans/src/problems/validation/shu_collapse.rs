@@ -19,8 +19,8 @@
 pub const DEFAULT_N: usize = 8_000;
 
 use super::{
-    isolated_gas_with, nan_max, radial_bins, since, Check, Colour, Curve, Figure, Method, Outcome,
-    Panel, Plot, Progress,
+    isolated_gas_with, nan_max, radial_bins, since, thinned, Check, Colour, Curve, Figure, Method,
+    Outcome, Panel, Plot, Progress,
 };
 use crate::exact::shu::ExpansionWave;
 use crate::hydro::EquationOfState;
@@ -481,10 +481,7 @@ fn figures(
     n: usize,
     n_coarse: usize,
 ) -> Vec<Figure> {
-    let track = |r: &ShuRun| -> Vec<(f64, f64)> {
-        let stride = (r.track.len() / 300).max(1);
-        r.track.iter().step_by(stride).copied().collect()
-    };
+    let track = |r: &ShuRun| -> Vec<(f64, f64)> { thinned(&r.track, 300).copied().collect() };
     let times: Vec<f64> = (0..=130).map(|k| T_END * k as f64 / 130.0).collect();
     let central: Vec<(f64, f64)> = times.iter().map(|&t| (t, M0 * t)).collect();
     let inside: Vec<(f64, f64)> = times
