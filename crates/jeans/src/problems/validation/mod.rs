@@ -78,6 +78,30 @@ pub struct Panel {
     pub curves: Vec<Curve>,
 }
 
+impl Panel {
+    /// One curve per named run, coloured by its place in `runs`, its points from `points`.
+    pub(crate) fn per_run<R>(
+        xlabel: &str,
+        ylabel: &str,
+        runs: &[(String, &R)],
+        points: impl Fn(&R) -> Vec<(f64, f64)>,
+    ) -> Panel {
+        Panel {
+            xlabel: xlabel.into(),
+            ylabel: ylabel.into(),
+            curves: runs
+                .iter()
+                .enumerate()
+                .map(|(i, (name, r))| Curve {
+                    name: name.clone(),
+                    colour: Colour::Series(i),
+                    points: points(r),
+                })
+                .collect(),
+        }
+    }
+}
+
 /// Points joined in the order given.
 pub struct Curve {
     pub name: String,

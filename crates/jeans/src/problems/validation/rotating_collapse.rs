@@ -9,8 +9,8 @@
 //! stepping every particle at every step (docs/validation.md).
 
 use super::{
-    column_density, isolated_gas, max_or_nan, since, thinned, Check, Colour, Curve, Figure, Map,
-    Method, Outcome, Panel, Plot, Progress,
+    column_density, isolated_gas, max_or_nan, since, thinned, Check, Figure, Map, Method, Outcome,
+    Panel, Plot, Progress,
 };
 use crate::clumps::{dense_clumps, Clump};
 use crate::exact::spherical::{jeans_mass, unit_sphere_free_fall_time};
@@ -287,19 +287,8 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
         .chain(&coarse)
         .map(|r| (format!("N = {}", r.n), r))
         .collect();
-    let panel = |ylabel: &'static str, k: usize| Panel {
-        xlabel: "t / t_ff".into(),
-        ylabel: ylabel.into(),
-        curves: runs
-            .iter()
-            .enumerate()
-            .map(|(i, (name, r))| Curve {
-                name: name.clone(),
-                colour: Colour::Series(i),
-                points: series(r, k),
-            })
-            .collect(),
-    };
+    let panel =
+        |ylabel: &str, k: usize| Panel::per_run("t / t_ff", ylabel, &runs, |r| series(r, k));
     let figure = Plot {
         file: "rotating_collapse.png".into(),
         title: "Rotating collapse (Boss & Bodenheimer 1979; barotropic above 1e-14 g/cm^3)".into(),

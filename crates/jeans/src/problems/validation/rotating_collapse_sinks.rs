@@ -291,18 +291,8 @@ pub fn run(n: usize, method: Method, progress: &dyn Progress) -> Result<Outcome,
             points: series(r, |s| s.m_first + s.m_second),
         });
     }
-    let panel = |ylabel: &'static str, f: fn(&State) -> f64| Panel {
-        xlabel: "t / t_ff".into(),
-        ylabel: ylabel.into(),
-        curves: runs
-            .iter()
-            .enumerate()
-            .map(|(i, (name, r))| Curve {
-                name: name.clone(),
-                colour: Colour::Series(i),
-                points: series(r, f),
-            })
-            .collect(),
+    let panel = |ylabel: &str, f: fn(&State) -> f64| {
+        Panel::per_run("t / t_ff", ylabel, &runs, |r| series(r, f))
     };
     let figure = Plot {
         file: "rotating_collapse_sinks.png".into(),
