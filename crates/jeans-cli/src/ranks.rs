@@ -156,5 +156,39 @@ mod mpi_world {
             }
             all
         }
+
+        fn all_to_all(&self, send: &[Vec<f64>]) -> Vec<Vec<f64>> {
+            let world = SimpleCommunicator::world();
+            let size = world.size() as usize;
+            assert_eq!(send.len(), size, "one message per rank");
+            let counts: Vec<i32> = send
+                .iter()
+                .map(|m| i32::try_from(m.len()).expect("an exchange of over 2^31 values"))
+                .collect();
+            let mut recv_counts = vec![0i32; size];
+            world.all_to_all_into(&counts[..], &mut recv_counts[..]);
+            let displs = |c: &[i32]| -> Vec<i32> {
+                c.iter()
+                    .scan(0i32, |at, &n| {
+                        let d = *at;
+                        *at += n;
+                        Some(d)
+                    })
+                    .collect()
+            };
+            let flat: Vec<f64> = send.concat();
+            let (sd, rd) = (displs(&counts), displs(&recv_counts));
+            let total: usize = recv_counts.iter().map(|&c| c as usize).sum();
+            let mut all = vec![0.0f64; total];
+            {
+                let sp = mpi::datatype::Partition::new(&flat[..], &counts[..], &sd[..]);
+                let mut rp = PartitionMut::new(&mut all[..], &recv_counts[..], &rd[..]);
+                world.all_to_all_varcount_into(&sp, &mut rp);
+            }
+            rd.iter()
+                .zip(&recv_counts)
+                .map(|(&d, &c)| all[d as usize..(d + c) as usize].to_vec())
+                .collect()
+        }
     }
 }

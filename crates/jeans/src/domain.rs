@@ -25,6 +25,30 @@ pub trait Communicator: Send + Sync {
     fn size(&self) -> usize;
     /// Every rank's `mine`, concatenated in rank order (MPI_Allgatherv).
     fn all_gather(&self, mine: &[f64]) -> Vec<f64>;
+    /// `send[q]` to rank `q`, for every `q`; returns what each rank sent this one, in rank
+    /// order (MPI_Alltoallv). This default moves everything through [`Self::all_gather`]
+    /// (every rank receives every message: right, but only for tests and few ranks).
+    fn all_to_all(&self, send: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let size = self.size();
+        assert_eq!(send.len(), size, "one message per rank");
+        // [length to each rank] then the messages, per rank.
+        let mut buf: Vec<f64> = send.iter().map(|m| m.len() as f64).collect();
+        for m in send {
+            buf.extend_from_slice(m);
+        }
+        let all = self.all_gather(&buf);
+        let me = self.rank();
+        let mut out = Vec::with_capacity(size);
+        let mut at = 0;
+        for _ in 0..size {
+            let lens: Vec<usize> = all[at..at + size].iter().map(|&l| l as usize).collect();
+            let skip: usize = lens[..me].iter().sum();
+            let body = at + size;
+            out.push(all[body + skip..body + skip + lens[me]].to_vec());
+            at = body + lens.iter().sum::<usize>();
+        }
+        out
+    }
 }
 
 /// What the domains cost: bytes sent, time waiting, and the balance of the work.
@@ -353,5 +377,34 @@ mod tests {
             hs.into_iter().map(|h| h.join().unwrap()).collect()
         });
         assert!(out.iter().all(|o| o == &out[0]));
+    }
+
+    #[test]
+    fn thread_ranks_send_each_rank_its_own_message() {
+        let comms = ThreadRanks::new(4);
+        std::thread::scope(|s| {
+            for c in &comms {
+                s.spawn(move || {
+                    for round in 0..20 {
+                        let me = c.rank();
+                        // To rank q: q + 1 copies of (100 me + q + round); none to itself.
+                        let send: Vec<Vec<f64>> = (0..4)
+                            .map(|q| match q == me {
+                                true => Vec::new(),
+                                false => vec![(100 * me + q + round) as f64; q + 1],
+                            })
+                            .collect();
+                        let got = c.all_to_all(&send);
+                        for (r, m) in got.iter().enumerate() {
+                            let want = match r == me {
+                                true => Vec::new(),
+                                false => vec![(100 * r + me + round) as f64; me + 1],
+                            };
+                            assert_eq!(m, &want, "rank {me} from {r}");
+                        }
+                    }
+                });
+            }
+        });
     }
 }

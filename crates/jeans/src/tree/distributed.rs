@@ -39,6 +39,9 @@ pub struct TreeInParts {
     /// The particles now in this rank's slots, in tree order (`idx` is the global build's
     /// `order` over these slots).
     pub part: Part,
+    /// Every rank's slots after the build: those given, unless a group was moved whole to
+    /// one rank (see [`build_midpoint_in_parts`]'s `group_size`).
+    pub slots: Vec<Range<usize>>,
 }
 
 /// A node of the top tree while it is built.
@@ -64,19 +67,25 @@ enum Kind {
 
 /// The global midpoint tree over the particles that the ranks of `comm` hold: rank r holds
 /// `part` in the global slots `slots[r]` (contiguous, in rank order, covering `0..n`). Every
-/// rank must call it with the same `slots` and `leaf_size`.
+/// rank must call it with the same `slots`, `leaf_size` and `group_size`.
+///
+/// With `group_size`, no group of the density solve ([`Node::is_group`]) is left spanning
+/// ranks: such a node's particles all move to the rank holding its first slot, which
+/// shifts the slot boundaries inside it (by fewer than `group_size` particles unless the
+/// node is a leaf of coincident particles). A group solved in parts would search to
+/// another radius, and so change its particles' sums' bits.
 pub fn build_midpoint_in_parts(
     comm: &dyn Communicator,
     slots: &[Range<usize>],
     mut part: Part,
     leaf_size: usize,
+    group_size: Option<usize>,
 ) -> TreeInParts {
     let leaf_size = leaf_size.max(1);
     let me = comm.rank();
-    let mine = slots[me].clone();
-    assert_eq!(part.idx.len(), mine.len(), "a part fills its slots");
+    let mut slots = slots.to_vec();
+    assert_eq!(part.idx.len(), slots[me].len(), "a part fills its slots");
     let n = slots.last().map_or(0, |s| s.end);
-    let owner = |a: usize, b: usize| slots.iter().position(|s| s.start <= a && b <= s.end);
     // The root's tight bounds: a reduction of the parts' bounds.
     let (b, _, _) = local_bounds(&part, 0..part.idx.len(), None);
     let all = comm.all_gather(&[b.0, b.1].concat());
@@ -91,14 +100,17 @@ pub fn build_midpoint_in_parts(
         return TreeInParts {
             nodes: Vec::new(),
             part,
+            slots,
         };
     }
-    classify(&mut top, 0, leaf_size, &owner);
+    classify(&mut top, 0, leaf_size, &slots);
+    align(comm, &mut slots, &mut part, &mut top, 0, group_size);
     let mut level: Vec<usize> = (top[0].kind == Kind::Open)
         .then_some(0)
         .into_iter()
         .collect();
     while !level.is_empty() {
+        let mine = slots[me].clone();
         let mut next = Vec::new();
         // Counts and bounds of both sides of each node's cut, reduced over the ranks.
         let cuts: Vec<(usize, f64)> = level
@@ -137,16 +149,17 @@ pub fn build_midpoint_in_parts(
                 by_count.push((t, cuts[j].0));
             }
         }
-        exchange_misplaced(comm, slots, &mut part, &top, &swaps);
+        exchange_misplaced(comm, &slots, &mut part, &top, &swaps);
         for (t, axis) in by_count {
-            let (l, r) = split_by_count(comm, slots, &mut part, &top[t], axis);
+            let (l, r) = split_by_count(comm, &slots, &mut part, &top[t], axis);
             let s = top[t].start;
             push_children(&mut top, t, l_child(s, l), l_child(s + l.0, r));
         }
         for &t in &level {
             if let Kind::Split(a, b) = top[t].kind {
                 for c in [a, b] {
-                    classify(&mut top, c, leaf_size, &owner);
+                    classify(&mut top, c, leaf_size, &slots);
+                    align(comm, &mut slots, &mut part, &mut top, c, group_size);
                     if top[c].kind == Kind::Open {
                         next.push(c);
                     }
@@ -156,6 +169,75 @@ pub fn build_midpoint_in_parts(
         level = next;
     }
     finish(comm, slots, part, &top, leaf_size)
+}
+
+/// The rank whose slots hold all of `a..b`, if one does.
+fn owner(slots: &[Range<usize>], a: usize, b: usize) -> Option<usize> {
+    slots.iter().position(|s| s.start <= a && b <= s.end)
+}
+
+/// With `group_size`: if top node `t` spans ranks and is a group, its particles move to
+/// the rank of its first slot, which then builds it. Every rank takes the same decision
+/// from the shared top nodes; the particles moved travel by one all-gather.
+fn align(
+    comm: &dyn Communicator,
+    slots: &mut [Range<usize>],
+    part: &mut Part,
+    top: &mut [Top],
+    t: usize,
+    group_size: Option<usize>,
+) {
+    let Some(group) = group_size else {
+        return;
+    };
+    let node = top[t];
+    let (s, e) = (node.start, node.start + node.count);
+    let is_group = match node.kind {
+        Kind::Leaf => true,
+        Kind::Open => node.count <= group,
+        _ => false,
+    };
+    if !is_group {
+        return;
+    }
+    let first = slots
+        .iter()
+        .position(|r| r.start <= s && s < r.end)
+        .expect("a node's first slot has a rank");
+    let me = comm.rank();
+    // Rank q > first gives up the slots it holds of s..e: a prefix of its part.
+    let give =
+        |slots: &[Range<usize>], q: usize| slots[q].end.min(e).max(slots[q].start) - slots[q].start;
+    let mut buf = Vec::new();
+    if me > first {
+        let k = give(slots, me);
+        for i in 0..k {
+            buf.extend([part.x[0][i], part.x[1][i], part.x[2][i], part.idx[i] as f64]);
+        }
+        for k_ in 0..3 {
+            part.x[k_].drain(..k);
+        }
+        part.idx.drain(..k);
+    }
+    let all = comm.all_gather(&buf);
+    if me == first {
+        for c in all.chunks(4) {
+            put_end(part, [c[0], c[1], c[2], c[3]]);
+        }
+    }
+    for q in first + 1..slots.len() {
+        let k = give(slots, q);
+        slots[q].start += k;
+    }
+    slots[first].end = slots[first].end.max(e);
+    top[t].kind = Kind::Local(first);
+}
+
+fn put_end(part: &mut Part, v: [f64; 4]) {
+    for k in 0..3 {
+        part.x[k].push(v[k]);
+    }
+    part.idx.push(v[3] as u32);
 }
 
 fn l_child(start: usize, (count, bounds): (usize, Bounds)) -> (usize, usize, Bounds) {
@@ -181,14 +263,9 @@ fn push_children(
 
 /// A new node's kind: built by its rank if its slots are one rank's, a leaf if one process
 /// would stop there, else open.
-fn classify(
-    top: &mut [Top],
-    t: usize,
-    leaf_size: usize,
-    owner: &impl Fn(usize, usize) -> Option<usize>,
-) {
+fn classify(top: &mut [Top], t: usize, leaf_size: usize, slots: &[Range<usize>]) {
     let node = top[t];
-    top[t].kind = match owner(node.start, node.start + node.count) {
+    top[t].kind = match owner(slots, node.start, node.start + node.count) {
         Some(r) => Kind::Local(r),
         None if node.count <= leaf_size => Kind::Leaf,
         None if longest_axis(node.bounds.0, node.bounds.1).is_none() => Kind::Leaf,
@@ -371,7 +448,7 @@ fn split_by_count(
 /// The local subtrees built, the top nodes numbered in pre-order from the subtrees' sizes.
 fn finish(
     comm: &dyn Communicator,
-    slots: &[Range<usize>],
+    slots: Vec<Range<usize>>,
     mut part: Part,
     top: &[Top],
     leaf_size: usize,
@@ -459,7 +536,7 @@ fn finish(
         }
     }
     nodes.sort_by_key(|(i, _)| *i);
-    TreeInParts { nodes, part }
+    TreeInParts { nodes, part, slots }
 }
 
 #[cfg(test)]
@@ -471,7 +548,7 @@ mod tests {
 
     /// Every rank's nodes and tree order against the one-process build, for parts of
     /// several sizes, on a clustered set with duplicates (the by-count fallback).
-    fn check(pos: &[[f64; 3]], ranks: usize, leaf_size: usize) {
+    fn check(pos: &[[f64; 3]], ranks: usize, leaf_size: usize, group: Option<usize>) {
         let (tree, order) = Tree::build(pos, leaf_size, SplitRule::Midpoint, Boundary::Open);
         let n = pos.len();
         let slots: Vec<Range<usize>> = (0..ranks)
@@ -490,13 +567,38 @@ mod tests {
                             }),
                             idx: r.clone().map(|i| i as u32).collect(),
                         };
-                        build_midpoint_in_parts(&comm, slots, part, leaf_size)
+                        build_midpoint_in_parts(&comm, slots, part, leaf_size, group)
                     })
                 })
                 .collect();
             hs.into_iter().map(|h| h.join().unwrap()).collect()
         });
         let mut seen = vec![false; tree.nodes.len()];
+        // Every rank ends with the same slots, which cover 0..n in rank order; with groups
+        // aligned, each nonempty rank's slots start at a group of the one-process tree.
+        let slots = results[0].slots.clone();
+        assert!(results.iter().all(|r| r.slots == slots));
+        assert_eq!((slots[0].start, slots[ranks - 1].end), (0, n));
+        assert!(slots.windows(2).all(|w| w[0].end == w[1].start));
+        if let Some(g) = group {
+            let starts = tree.group_starts(g);
+            for s in slots.iter().filter(|s| !s.is_empty()) {
+                assert!(
+                    starts.binary_search(&s.start).is_ok(),
+                    "{ranks} ranks: slots {s:?} cut a group"
+                );
+            }
+            // A group is moved whole only where it spans a boundary: fewer than g slots.
+            for (s, given) in slots.iter().zip(0..ranks) {
+                let given = given * n / ranks;
+                assert!(
+                    s.start.abs_diff(given) < g.max(40),
+                    "{ranks} ranks: {s:?} from {given}"
+                );
+            }
+        } else {
+            assert!((0..ranks).all(|r| slots[r].start == r * n / ranks));
+        }
         for (r, res) in results.iter().enumerate() {
             let want: Vec<u32> = order[slots[r].clone()].iter().map(|&i| i as u32).collect();
             let bad: Vec<usize> = (0..want.len())
@@ -522,7 +624,8 @@ mod tests {
         }
         for ranks in [1, 2, 3, 5, 8] {
             for leaf in [1, 8, 12] {
-                check(&pos, ranks, leaf);
+                check(&pos, ranks, leaf, None);
+                check(&pos, ranks, leaf, Some(32));
             }
         }
     }
