@@ -10,7 +10,8 @@ use crate::boundary::Boundary;
 use crate::gravity::softening::potential_dh_polynomial;
 use crate::kernel::{Kernel, SUPPORT};
 use crate::neighbours::ranges_within;
-use crate::tree::{ActiveSet, Node, Tree};
+use crate::tree::essential::Reach;
+use crate::tree::{ActiveSet, Tree};
 use crate::Particles;
 use std::ops::Range;
 
@@ -173,22 +174,7 @@ pub fn compute_density_counted<K: Kernel>(
     active: Option<&ActiveSet>,
     dphi_dh: Option<&mut Vec<f64>>,
 ) -> (DensityReport, DensityCounts) {
-    // h may not grow without bound: an isolated particle would search forever. Cap it where
-    // the support covers the whole system (open) or half the box (periodic images).
-    let root = tree.root();
-    let diag = ((root.hi[0] - root.lo[0]).powi(2)
-        + (root.hi[1] - root.lo[1]).powi(2)
-        + (root.hi[2] - root.lo[2]).powi(2))
-    .sqrt();
-    let cap = match tree.boundary.box_size() {
-        Some(l) => 0.5 * l[0].min(l[1]).min(l[2]) / SUPPORT,
-        None if diag > 0.0 => diag,
-        None => p.h.iter().cloned().fold(f64::MIN_POSITIVE, f64::max),
-    };
-    let params = &DensityParams {
-        h_max: params.h_max.min(cap),
-        ..*params
-    };
+    let params = &capped(tree, p, params);
     let eps = if params.wendland_bias_correction {
         self_contribution_correction(K::NAME, K::neighbours_for_eta(params.eta))
     } else {
@@ -248,6 +234,81 @@ pub fn compute_density_counted<K: Kernel>(
     };
     // The means (and the minimum of no particle) as for the union of ranks' shares.
     (DensityReport::combine(&[(report, counts)]), counts)
+}
+
+/// The parameters with `h_max` capped: h may not grow without bound, as an isolated particle
+/// would search forever. The cap is where the support covers the whole system (open) or
+/// half the box (periodic images).
+fn capped(tree: &Tree, p: &Particles, params: &DensityParams) -> DensityParams {
+    let root = tree.root();
+    let diag = ((root.hi[0] - root.lo[0]).powi(2)
+        + (root.hi[1] - root.lo[1]).powi(2)
+        + (root.hi[2] - root.lo[2]).powi(2))
+    .sqrt();
+    let cap = match tree.boundary.box_size() {
+        Some(l) => 0.5 * l[0].min(l[1]).min(l[2]) / SUPPORT,
+        None if diag > 0.0 => diag,
+        // All particles at one point (on one rank: of the ones it holds).
+        None => p.h.iter().cloned().fold(f64::MIN_POSITIVE, f64::max),
+    };
+    DensityParams {
+        h_max: params.h_max.min(cap),
+        ..*params
+    }
+}
+
+/// The first searches of the h-rho solve of the `active` particles (all if None): the box
+/// and first search radius of each outer block that is not one group, and of each group,
+/// as [`compute_density_counted`] makes them. A rank's halo must cover these; the wider
+/// searches that follow when h grows past them are flagged by the essential tree
+/// ([`crate::tree::essential`]) if they reach beyond it.
+pub fn first_searches(
+    tree: &Tree,
+    p: &Particles,
+    params: &DensityParams,
+    active: Option<&ActiveSet>,
+) -> Vec<Reach> {
+    let params = &capped(tree, p, params);
+    let mut out = Vec::new();
+    if p.is_empty() {
+        return out;
+    }
+    let reach = |i: usize| {
+        let n = &tree.nodes[i];
+        Reach {
+            lo: n.lo,
+            hi: n.hi,
+            r: SUPPORT * search_h(p, params, n.range(), active),
+        }
+    };
+    let (outer, mut stack) = (outer_group_size(), vec![0usize]);
+    while let Some(i) = stack.pop() {
+        let n = &tree.nodes[i];
+        if active.is_some_and(|m| !m.any_in(tree, i)) || n.count == 0 {
+            continue;
+        }
+        if tree.is_group(i, outer) {
+            if !tree.is_group(i, GROUP_SIZE) {
+                out.push(reach(i));
+            }
+            let mut inner = vec![i];
+            while let Some(j) = inner.pop() {
+                if active.is_some_and(|m| !m.any_in(tree, j)) {
+                    continue;
+                }
+                if tree.is_group(j, GROUP_SIZE) {
+                    out.push(reach(j));
+                } else {
+                    inner.push(tree.nodes[j].right as usize);
+                    inner.push(j + 1);
+                }
+            }
+        } else {
+            stack.push(n.right as usize);
+            stack.push(i + 1);
+        }
+    }
+    out
 }
 
 /// Margin of a particle's candidate list over its support `2h`: the lattice bench's h
@@ -613,7 +674,7 @@ fn solve_group<K: Kernel, const WIDE: bool>(
         return;
     }
     // A node that is one group is searched directly (the filter would copy it whole).
-    let blocked = !is_group(node);
+    let blocked = !tree.is_group(outer, GROUP_SIZE);
     let mut from_outer = false;
     if blocked {
         let r_outer = SUPPORT * search_h(p, params, range.clone(), active);
@@ -635,7 +696,7 @@ fn solve_group<K: Kernel, const WIDE: bool>(
     stack.push(outer);
     while let Some(i) = stack.pop() {
         let n = &tree.nodes[i];
-        if is_group(n) {
+        if tree.is_group(i, GROUP_SIZE) {
             let r = n.range();
             let out = &mut out[r.start - range.start..r.end - range.start];
             solve_one_group::<K, WIDE>(tree, p, i, from_outer, params, sums, active, scratch, out);
@@ -645,12 +706,6 @@ fn solve_group<K: Kernel, const WIDE: bool>(
         }
     }
     scratch.nodes = stack;
-}
-
-/// Whether node `n` is solved as one group: a leaf, or a node of at most [`GROUP_SIZE`].
-#[inline(always)]
-fn is_group(n: &Node) -> bool {
-    n.is_group(GROUP_SIZE)
 }
 
 /// The first guess of h: the particle's h (predicted by the drift), within the bounds.

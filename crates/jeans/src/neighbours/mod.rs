@@ -26,6 +26,7 @@ pub fn ranges_within(
             continue;
         }
         if n.is_leaf() {
+            tree.note_reached(i as usize);
             push_range(out, n.range());
         } else {
             stack.push(n.right);
@@ -333,7 +334,7 @@ pub(crate) fn nodes_within(tree: &Tree, a: usize, b: usize) -> bool {
 /// [`Boundary::box_distance2`] (the same arithmetic, so the same result) written with
 /// selects, inlined into the walks, where it is called once per node pair.
 #[inline(always)]
-fn box_distance2(
+pub(crate) fn box_distance2(
     boundary: &Boundary,
     lo_a: &[f64; 3],
     hi_a: &[f64; 3],

@@ -798,6 +798,7 @@ fn build_impl(
             leaves,
             boundary,
             leaf_size,
+            part_of: None,
         },
         order,
         stats,

@@ -42,6 +42,9 @@ pub struct TreeInParts {
     /// Every rank's slots after the build: those given, unless a group was moved whole to
     /// one rank (see [`build_midpoint_in_parts`]'s `group_size`).
     pub slots: Vec<Range<usize>>,
+    /// This rank's subtrees: the global pre-order index of each root and its number of
+    /// nodes (the subtree's nodes are the indices `root..root + size`).
+    pub roots: Vec<(usize, usize)>,
 }
 
 /// A node of the top tree while it is built.
@@ -101,6 +104,7 @@ pub fn build_midpoint_in_parts(
             nodes: Vec::new(),
             part,
             slots,
+            roots: Vec::new(),
         };
     }
     classify(&mut top, 0, leaf_size, &slots);
@@ -526,8 +530,10 @@ fn finish(
             ));
         }
     }
+    let mut roots = Vec::new();
     for (t, sub) in built {
         let base = index[t];
+        roots.push((base, sub.len()));
         for (q, mut node) in sub.into_iter().enumerate() {
             if node.right != 0 {
                 node.right += base as u32;
@@ -536,7 +542,12 @@ fn finish(
         }
     }
     nodes.sort_by_key(|(i, _)| *i);
-    TreeInParts { nodes, part, slots }
+    TreeInParts {
+        nodes,
+        part,
+        slots,
+        roots,
+    }
 }
 
 #[cfg(test)]

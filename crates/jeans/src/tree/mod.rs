@@ -11,6 +11,7 @@ use bounds::Bounds;
 mod bounds;
 pub mod cluster;
 pub mod distributed;
+pub mod essential;
 mod simd;
 pub mod walk;
 pub use cluster::Dissimilarity;
@@ -98,6 +99,42 @@ pub struct Tree {
     pub leaves: Vec<u32>,
     pub boundary: Boundary,
     pub leaf_size: usize,
+    /// Where this is one rank's part of a global tree ([`essential::Essential`]): each
+    /// node's particle count in the global tree, which decides the groups (the nodes' own
+    /// counts are of the particles this rank holds), and the flag a walk raises when it
+    /// reaches a node whose particles this rank was not sent.
+    pub part_of: Option<PartOf>,
+}
+
+/// See [`Tree::part_of`].
+#[derive(Clone, Debug, Default)]
+pub struct PartOf {
+    pub global_count: Vec<u32>,
+    pub missing: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl Tree {
+    /// Whether node `i` is one group of [`Self::for_each_group`] ([`Node::is_group`] on the
+    /// global tree's count where this tree is part of one).
+    #[inline(always)]
+    pub fn is_group(&self, i: usize, group_size: usize) -> bool {
+        let n = &self.nodes[i];
+        match &self.part_of {
+            None => n.is_group(group_size),
+            Some(g) => n.is_leaf() || g.global_count[i] as usize <= group_size,
+        }
+    }
+
+    /// A walk reached leaf `i` within its search: if this rank holds none of a node the
+    /// global tree has particles in, the walk's answer would be wrong; flag it.
+    #[inline(always)]
+    pub fn note_reached(&self, i: usize) {
+        if let Some(g) = &self.part_of {
+            if self.nodes[i].count == 0 && g.global_count[i] > 0 {
+                g.missing.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        }
+    }
 }
 
 /// A subset of the particles (tree order), the active ones of a block time step, with the
@@ -218,6 +255,7 @@ impl Tree {
                 leaves,
                 boundary,
                 leaf_size,
+                part_of: None,
             },
             order,
         )
@@ -295,7 +333,7 @@ impl Tree {
         f: &impl Fn(&mut S, usize, &mut [T]),
     ) {
         let n = &self.nodes[i];
-        if n.is_group(group) {
+        if self.is_group(i, group) {
             f(scratch, i, out);
             return;
         }
@@ -314,7 +352,7 @@ impl Tree {
             let Some(n) = self.nodes.get(i) else {
                 continue;
             };
-            if n.is_group(group_size) {
+            if self.is_group(i, group_size) {
                 starts.push(n.start as usize);
             } else {
                 stack.push(n.right as usize);

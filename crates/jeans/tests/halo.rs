@@ -1,0 +1,235 @@
+//! The distributed form's density pass (docs/mpi.md): each rank holds only its own
+//! particles and the halo its searches reach, on its part of the global tree, and gets the
+//! bits one process gets for every particle it owns.
+
+use jeans::boundary::Boundary;
+use jeans::domain::{Communicator, ThreadRanks};
+use jeans::hydro::density::{compute_density_counted, first_searches, DensityParams, GROUP_SIZE};
+use jeans::kernel::CubicSpline;
+use jeans::tree::distributed::{build_midpoint_in_parts, Part};
+use jeans::tree::essential::{essential_tree, Reach};
+use jeans::tree::{ActiveSet, SplitRule, Tree, DEFAULT_LEAF_SIZE};
+use jeans::Particles;
+use std::ops::Range;
+
+/// Per rank: (global slot, h, rho, omega, div_v, curl_v, neighbours) of its particles, the
+/// halo's size, and the tries the halo took.
+type Owned = (Vec<(usize, [f64; 5], u32)>, usize, usize);
+
+fn solve_on_ranks(p: &Particles, boundary: Boundary, ranks: usize, margin: f64) -> Vec<Owned> {
+    let n = p.len();
+    let params = DensityParams::default();
+    let slots: Vec<Range<usize>> = (0..ranks)
+        .map(|r| r * n / ranks..(r + 1) * n / ranks)
+        .collect();
+    std::thread::scope(|s| {
+        let hs: Vec<_> = ThreadRanks::new(ranks)
+            .into_iter()
+            .map(|comm| {
+                let slots = &slots;
+                s.spawn(move || {
+                    let r = slots[comm.rank()].clone();
+                    let part = Part {
+                        x: std::array::from_fn(|k| p.pos[r.clone()].iter().map(|x| x[k]).collect()),
+                        idx: r.clone().map(|i| i as u32).collect(),
+                    };
+                    let tip = build_midpoint_in_parts(
+                        &comm,
+                        slots,
+                        part,
+                        DEFAULT_LEAF_SIZE,
+                        Some(GROUP_SIZE),
+                    );
+                    // This rank's particles, in its slots' order (the fields that would
+                    // travel with them, taken here from the input by index).
+                    let own_idx: Vec<usize> = tip.part.idx.iter().map(|&i| i as usize).collect();
+                    let own = subset(p, &own_idx);
+                    // What its solve will search first, from the tree of its own particles.
+                    let bare =
+                        essential_tree(&comm, &tip, boundary, DEFAULT_LEAF_SIZE, &[], 0, |_, _| {});
+                    let searches = first_searches(&bare.tree, &own, &params, None);
+                    let pack = |i: usize, out: &mut Vec<f64>| {
+                        out.extend(own.pos[i]);
+                        out.extend(own.vel[i]);
+                        out.extend([own.mass[i], own.h[i]]);
+                    };
+                    let mut widen = margin;
+                    let mut tries = 0;
+                    loop {
+                        tries += 1;
+                        let reach: Vec<Reach> = searches
+                            .iter()
+                            .map(|q| Reach {
+                                r: q.r * widen,
+                                ..*q
+                            })
+                            .collect();
+                        let ess = essential_tree(
+                            &comm,
+                            &tip,
+                            boundary,
+                            DEFAULT_LEAF_SIZE,
+                            &reach,
+                            8,
+                            pack,
+                        );
+                        let m = ess.slot.len();
+                        let mut local = Particles::with_len(m);
+                        let mut h = 0;
+                        for l in 0..m {
+                            if ess.own.contains(&l) {
+                                let i = l - ess.own.start;
+                                local.pos[l] = own.pos[i];
+                                local.vel[l] = own.vel[i];
+                                local.mass[l] = own.mass[i];
+                                local.h[l] = own.h[i];
+                            } else {
+                                let v = &ess.halo[8 * h..8 * h + 8];
+                                local.pos[l] = [v[0], v[1], v[2]];
+                                local.vel[l] = [v[3], v[4], v[5]];
+                                local.mass[l] = v[6];
+                                local.h[l] = v[7];
+                                h += 1;
+                            }
+                        }
+                        let mask = ActiveSet::new((0..m).map(|l| ess.own.contains(&l)).collect());
+                        compute_density_counted::<CubicSpline>(
+                            &ess.tree,
+                            &mut local,
+                            &params,
+                            Some(&mask),
+                            None,
+                        );
+                        let short = comm.all_gather(&[ess.missing() as u8 as f64]);
+                        if short.iter().any(|&v| v != 0.0) {
+                            assert!(tries < 8, "the halo is still short after {tries} tries");
+                            widen *= 2.0;
+                            continue;
+                        }
+                        let out = ess
+                            .own
+                            .clone()
+                            .map(|l| {
+                                let v = [
+                                    local.h[l],
+                                    local.rho[l],
+                                    local.omega[l],
+                                    local.div_v[l],
+                                    local.curl_v[l],
+                                ];
+                                (ess.slot[l], v, local.n_neighbours[l])
+                            })
+                            .collect();
+                        return (out, m - ess.own.len(), tries);
+                    }
+                })
+            })
+            .collect();
+        hs.into_iter().map(|h| h.join().unwrap()).collect()
+    })
+}
+
+/// The particles `idx` of `p` (position, velocity, mass, h), in that order.
+fn subset(p: &Particles, idx: &[usize]) -> Particles {
+    let mut s = Particles::from_state(
+        idx.iter().map(|&i| p.pos[i]).collect(),
+        idx.iter().map(|&i| p.vel[i]).collect(),
+        idx.iter().map(|&i| p.mass[i]).collect(),
+    );
+    s.h = idx.iter().map(|&i| p.h[i]).collect();
+    s
+}
+
+/// One process's solve, in tree order, against every rank's particles.
+fn check(name: &str, p: &Particles, boundary: Boundary, ranks: usize, margin: f64) -> Vec<Owned> {
+    let (tree, order) = Tree::build(&p.pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, boundary);
+    let mut one = p.clone();
+    one.permute(&order);
+    compute_density_counted::<CubicSpline>(&tree, &mut one, &DensityParams::default(), None, None);
+    let got = solve_on_ranks(p, boundary, ranks, margin);
+    let mut seen = vec![false; p.len()];
+    for (r, (owned, _, _)) in got.iter().enumerate() {
+        for &(s, v, nb) in owned {
+            let want = [
+                one.h[s],
+                one.rho[s],
+                one.omega[s],
+                one.div_v[s],
+                one.curl_v[s],
+            ];
+            assert_eq!(
+                (v.map(f64::to_bits), nb),
+                (want.map(f64::to_bits), one.n_neighbours[s]),
+                "{name}, {ranks} ranks: rank {r}, slot {s}: {v:?} against {want:?}"
+            );
+            assert!(!seen[s], "{name}: slot {s} owned twice");
+            seen[s] = true;
+        }
+    }
+    assert!(seen.iter().all(|&s| s), "{name}: a particle no rank owns");
+    got
+}
+
+/// A Plummer sphere with random velocities and first guesses of h off by up to a factor 2
+/// either way (so the solve iterates and searches again).
+fn plummer(n: usize) -> Particles {
+    let (pos, vel, mass) = jeans::ics::sphere::plummer(n, 1.0, 1.0, 3.0, 7);
+    let mut p = Particles::from_state(pos, vel, mass);
+    let (tree, order) = Tree::build(
+        &p.pos,
+        DEFAULT_LEAF_SIZE,
+        SplitRule::Midpoint,
+        Boundary::Open,
+    );
+    let mut t = p.clone();
+    t.permute(&order);
+    let d = jeans::neighbours::knn_distance(&tree, &t.pos, 40);
+    for (q, &i) in order.iter().enumerate() {
+        p.h[i] = 0.5 * d[q] * (0.5 + ((i * 7919) % 1000) as f64 / 666.0);
+    }
+    p
+}
+
+#[test]
+fn each_rank_solves_its_particles_with_the_bits_of_one_process() {
+    let p = plummer(20_000);
+    for ranks in [1, 2, 3, 4] {
+        check("Plummer", &p, Boundary::Open, ranks, 1.3);
+    }
+    let (mut b, boundary) = jeans::ics::lattice::uniform_box(24, 1.0, 1.0, 0.3, 3, 1.2);
+    for (i, v) in b.vel.iter_mut().enumerate() {
+        *v = [
+            (i % 7) as f64 * 0.1,
+            (i % 5) as f64 * -0.1,
+            (i % 3) as f64 * 0.2,
+        ];
+    }
+    for ranks in [2, 3] {
+        let got = check("periodic box", &b, boundary, ranks, 1.3);
+        // A halo, not everything: on 2 ranks each holds a slab of 12 lattice spacings, and
+        // its searches (2 h x 1.08 x 1.3, h ~ 1.2 spacings) reach ~3.4 spacings past either
+        // face, ~60% of the other slab.
+        if ranks == 2 {
+            for (owned, halo, _) in &got {
+                let others = b.len() - owned.len();
+                assert!(*halo < others * 3 / 4, "a halo of {halo} of {others}");
+            }
+        }
+    }
+}
+
+/// A halo too small for the solve's wider searches is detected, never silently used: with
+/// no margin over the first searches and guesses of h too small by half, some rank must
+/// ask again, and the bits still agree.
+#[test]
+fn a_halo_too_small_is_asked_for_again() {
+    let mut p = plummer(6000);
+    for h in &mut p.h {
+        *h *= 0.5;
+    }
+    let got = check("Plummer, h too small", &p, Boundary::Open, 3, 1.0);
+    assert!(
+        got.iter().any(|(_, _, tries)| *tries > 1),
+        "no rank's halo was ever short"
+    );
+}
