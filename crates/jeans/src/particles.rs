@@ -128,4 +128,93 @@ impl Particles {
         }
         for_each_field!(self, apply);
     }
+
+    /// Appends particle `i`'s every field to `out` as [`Self::PACKED`] values (integers as
+    /// their bits or exactly), for the particles that move between ranks.
+    pub fn pack(&self, i: usize, out: &mut Vec<f64>) {
+        macro_rules! put {
+            ($v:expr) => {
+                $v[i].put(out);
+            };
+        }
+        for_each_field!(self, put);
+    }
+
+    /// The particles of `values` ([`Self::pack`]'s, one after another), the same bits.
+    pub fn from_packed(values: &[f64]) -> Self {
+        assert_eq!(values.len() % Self::PACKED, 0, "whole particles");
+        let n = values.len() / Self::PACKED;
+        let mut p = Particles::with_len(n);
+        for (i, v) in values.chunks(Self::PACKED).enumerate() {
+            let mut at = 0;
+            macro_rules! take {
+                ($f:expr) => {
+                    $f[i] = Packed::take(&v[at..]);
+                    at += Packed::width(&$f[i]);
+                };
+            }
+            for_each_field!(p, take);
+            debug_assert_eq!(at, Self::PACKED);
+        }
+        p
+    }
+
+    /// Values per particle in [`Self::pack`].
+    pub const PACKED: usize = 24;
+}
+
+/// A particle field's values as f64s, bit for bit.
+trait Packed: Sized {
+    fn put(&self, out: &mut Vec<f64>);
+    fn take(v: &[f64]) -> Self;
+    fn width(&self) -> usize;
+}
+
+impl Packed for f64 {
+    fn put(&self, out: &mut Vec<f64>) {
+        out.push(*self);
+    }
+    fn take(v: &[f64]) -> Self {
+        v[0]
+    }
+    fn width(&self) -> usize {
+        1
+    }
+}
+
+impl Packed for [f64; 3] {
+    fn put(&self, out: &mut Vec<f64>) {
+        out.extend_from_slice(self);
+    }
+    fn take(v: &[f64]) -> Self {
+        [v[0], v[1], v[2]]
+    }
+    fn width(&self) -> usize {
+        3
+    }
+}
+
+impl Packed for u64 {
+    // The bits, not the value: ids may pass 2^53.
+    fn put(&self, out: &mut Vec<f64>) {
+        out.push(f64::from_bits(*self));
+    }
+    fn take(v: &[f64]) -> Self {
+        v[0].to_bits()
+    }
+    fn width(&self) -> usize {
+        1
+    }
+}
+
+impl Packed for u32 {
+    fn put(&self, out: &mut Vec<f64>) {
+        out.push(f64::from(*self));
+    }
+    fn take(v: &[f64]) -> Self {
+        v[0] as u32
+    }
+    fn width(&self) -> usize {
+        1
+    }
 }

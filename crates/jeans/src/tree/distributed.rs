@@ -175,6 +175,47 @@ pub fn build_midpoint_in_parts(
     finish(comm, slots, part, &top, leaf_size)
 }
 
+/// After [`build_midpoint_in_parts`] from the slots `before`: the values of the particles
+/// now in this rank's slots (`idx`, the tree in parts' `part.idx`: indices into the global
+/// array of `before`), `width` each, as `pack(i, out)` wrote them on the rank that held
+/// them (its part's `i`-th particle). The particles' other fields follow their positions
+/// so: one all-to-all of the indices wanted, one of the values, each rank's answers in the
+/// order asked.
+pub fn fetch(
+    comm: &dyn Communicator,
+    before: &[Range<usize>],
+    idx: &[u32],
+    width: usize,
+    pack: impl Fn(usize, &mut Vec<f64>),
+) -> Vec<f64> {
+    let holder = |i: usize| before.partition_point(|s| s.end <= i);
+    let mut asks: Vec<Vec<f64>> = vec![Vec::new(); comm.size()];
+    for &i in idx {
+        asks[holder(i as usize)].push(i as f64);
+    }
+    let asked = comm.all_to_all(&asks);
+    let answers: Vec<Vec<f64>> = asked
+        .iter()
+        .map(|m| {
+            let mut out = Vec::with_capacity(m.len() * width);
+            let start = before[comm.rank()].start;
+            for &i in m {
+                pack(i as usize - start, &mut out);
+            }
+            out
+        })
+        .collect();
+    let got = comm.all_to_all(&answers);
+    let mut at = vec![0usize; comm.size()];
+    let mut out = Vec::with_capacity(idx.len() * width);
+    for &i in idx {
+        let r = holder(i as usize);
+        out.extend_from_slice(&got[r][at[r]..at[r] + width]);
+        at[r] += width;
+    }
+    out
+}
+
 /// The rank whose slots hold all of `a..b`, if one does.
 fn owner(slots: &[Range<usize>], a: usize, b: usize) -> Option<usize> {
     slots.iter().position(|s| s.start <= a && b <= s.end)
@@ -622,6 +663,72 @@ mod tests {
             }
         }
         assert!(seen.iter().all(|&s| s), "{ranks} ranks: a node no rank has");
+    }
+
+    /// Every field of every particle arrives where the tree in parts put it, the same bits.
+    #[test]
+    fn the_particles_follow_their_positions_with_all_their_fields() {
+        let (pos, vel, mass) = crate::ics::sphere::plummer(5000, 1.0, 1.0, 20.0, 11);
+        let n = pos.len();
+        let mut p = crate::Particles::from_state(pos, vel, mass);
+        for i in 0..n {
+            p.id[i] = (1u64 << 60) + 3 * i as u64;
+            p.n_neighbours[i] = i as u32;
+            p.u[i] = (i as f64).sqrt();
+            p.alpha[i] = -(i as f64);
+        }
+        let (_, order) = Tree::build(&p.pos, 8, SplitRule::Midpoint, Boundary::Open);
+        let mut want = p.clone();
+        want.permute(&order);
+        for ranks in [1, 2, 3, 5] {
+            let before: Vec<Range<usize>> = (0..ranks)
+                .map(|r| r * n / ranks..(r + 1) * n / ranks)
+                .collect();
+            let got: Vec<(Range<usize>, crate::Particles)> = std::thread::scope(|s| {
+                let hs: Vec<_> = ThreadRanks::new(ranks)
+                    .into_iter()
+                    .map(|comm| {
+                        let (before, p) = (&before, &p);
+                        s.spawn(move || {
+                            let r = before[comm.rank()].clone();
+                            let part = Part {
+                                x: std::array::from_fn(|k| {
+                                    p.pos[r.clone()].iter().map(|x| x[k]).collect()
+                                }),
+                                idx: r.clone().map(|i| i as u32).collect(),
+                            };
+                            let tip = build_midpoint_in_parts(&comm, before, part, 8, Some(32));
+                            let pack = |i: usize, out: &mut Vec<f64>| p.pack(r.start + i, out);
+                            let v =
+                                fetch(&comm, before, &tip.part.idx, crate::Particles::PACKED, pack);
+                            (
+                                tip.slots[comm.rank()].clone(),
+                                crate::Particles::from_packed(&v),
+                            )
+                        })
+                    })
+                    .collect();
+                hs.into_iter().map(|h| h.join().unwrap()).collect()
+            });
+            for (slots, mine) in got {
+                let mut v = Vec::new();
+                for s in slots.clone() {
+                    want.pack(s, &mut v);
+                }
+                assert_eq!(
+                    mine,
+                    crate::Particles::from_packed(&v),
+                    "{ranks} ranks, {slots:?}"
+                );
+                // Field by field, not only through the packing.
+                for (q, s) in slots.enumerate() {
+                    assert_eq!(
+                        (mine.id[q], mine.pos[q], mine.n_neighbours[q], mine.alpha[q]),
+                        (want.id[s], want.pos[s], want.n_neighbours[s], want.alpha[s])
+                    );
+                }
+            }
+        }
     }
 
     #[test]
