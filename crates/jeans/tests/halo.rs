@@ -1,13 +1,19 @@
-//! The distributed form's density pass (docs/mpi.md): each rank holds only its own
-//! particles and the halo its searches reach, on its part of the global tree, and gets the
-//! bits one process gets for every particle it owns.
+//! The distributed form's density and force passes (docs/mpi.md): each rank holds only its
+//! own particles and the halo its searches reach, on its part of the global tree, and gets
+//! the bits one process gets for every particle it owns.
 
 use jeans::boundary::Boundary;
 use jeans::domain::{Communicator, ThreadRanks};
 use jeans::hydro::density::{compute_density_counted, first_searches, DensityParams, GROUP_SIZE};
+use jeans::hydro::eos::EquationOfState;
+use jeans::hydro::force::{
+    apply_eos, compute_hydro_forces, compute_hydro_forces_active, ActiveForces, WALK_LEAF,
+};
+use jeans::hydro::viscosity::ViscosityParams;
 use jeans::kernel::CubicSpline;
+use jeans::kernel::SUPPORT;
 use jeans::tree::distributed::{build_midpoint_in_parts, Part};
-use jeans::tree::essential::{essential_tree, Reach};
+use jeans::tree::essential::{essential_tree, symmetric_searches, Reach, Searches};
 use jeans::tree::{ActiveSet, SplitRule, Tree, DEFAULT_LEAF_SIZE};
 use jeans::Particles;
 use std::ops::Range;
@@ -15,6 +21,13 @@ use std::ops::Range;
 /// Per rank: (global slot, h, rho, omega, div_v, curl_v, neighbours) of its particles, the
 /// halo's size, and the tries the halo took.
 type Owned = (Vec<(usize, [f64; 5], u32)>, usize, usize);
+
+/// The density's searches: gathers, no node whole.
+const GATHER: Searches = Searches {
+    reach: &[],
+    h_scale: 0.0,
+    whole_below: 0,
+};
 
 fn solve_on_ranks(p: &Particles, boundary: Boundary, ranks: usize, margin: f64) -> Vec<Owned> {
     let n = p.len();
@@ -45,8 +58,15 @@ fn solve_on_ranks(p: &Particles, boundary: Boundary, ranks: usize, margin: f64) 
                     let own_idx: Vec<usize> = tip.part.idx.iter().map(|&i| i as usize).collect();
                     let own = subset(p, &own_idx);
                     // What its solve will search first, from the tree of its own particles.
-                    let bare =
-                        essential_tree(&comm, &tip, boundary, DEFAULT_LEAF_SIZE, &[], 0, |_, _| {});
+                    let bare = essential_tree(
+                        &comm,
+                        &tip,
+                        boundary,
+                        DEFAULT_LEAF_SIZE,
+                        GATHER,
+                        0,
+                        |_, _| {},
+                    );
                     let searches = first_searches(&bare.tree, &own, &params, None);
                     let pack = |i: usize, out: &mut Vec<f64>| {
                         out.extend(own.pos[i]);
@@ -69,7 +89,10 @@ fn solve_on_ranks(p: &Particles, boundary: Boundary, ranks: usize, margin: f64) 
                             &tip,
                             boundary,
                             DEFAULT_LEAF_SIZE,
-                            &reach,
+                            Searches {
+                                reach: &reach,
+                                ..GATHER
+                            },
                             8,
                             pack,
                         );
@@ -232,4 +255,175 @@ fn a_halo_too_small_is_asked_for_again() {
         got.iter().any(|(_, _, tries)| *tries > 1),
         "no rank's halo was ever short"
     );
+}
+
+/// Per rank: (global slot, acc, du/dt, v_sig) of its particles, and the tries.
+type Forces = (Vec<(usize, [f64; 5])>, usize);
+
+/// The state after one process's density and equation of state, in input order, and the
+/// one-process forces in tree order.
+fn forces_of_one(p: &Particles, boundary: Boundary) -> (Particles, Particles) {
+    let (mut tree, order) = Tree::build(&p.pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, boundary);
+    let mut one = p.clone();
+    one.permute(&order);
+    compute_density_counted::<CubicSpline>(&tree, &mut one, &DensityParams::default(), None, None);
+    apply_eos(&mut one, &EquationOfState::Adiabatic { gamma: 5.0 / 3.0 });
+    let mut inv = vec![0; order.len()];
+    for (q, &i) in order.iter().enumerate() {
+        inv[i] = q;
+    }
+    let mut input = one.clone();
+    input.permute(&inv);
+    tree.update_h_max(&one.h);
+    compute_hydro_forces::<CubicSpline>(&tree, &mut one, Some(&ViscosityParams::default()), None);
+    (input, one)
+}
+
+fn forces_on_ranks(p: &Particles, boundary: Boundary, ranks: usize) -> Vec<Forces> {
+    let n = p.len();
+    let slots: Vec<Range<usize>> = (0..ranks)
+        .map(|r| r * n / ranks..(r + 1) * n / ranks)
+        .collect();
+    std::thread::scope(|s| {
+        let hs: Vec<_> = ThreadRanks::new(ranks)
+            .into_iter()
+            .map(|comm| {
+                let slots = &slots;
+                s.spawn(move || {
+                    let r = slots[comm.rank()].clone();
+                    let part = Part {
+                        x: std::array::from_fn(|k| p.pos[r.clone()].iter().map(|x| x[k]).collect()),
+                        idx: r.clone().map(|i| i as u32).collect(),
+                    };
+                    let mut tip = build_midpoint_in_parts(
+                        &comm,
+                        slots,
+                        part,
+                        DEFAULT_LEAF_SIZE,
+                        Some(GROUP_SIZE),
+                    );
+                    let mut v = Vec::new();
+                    for &i in &tip.part.idx {
+                        p.pack(i as usize, &mut v);
+                    }
+                    let own = Particles::from_packed(&v);
+                    tip.update_h_max(&own.h);
+                    let bare = essential_tree(
+                        &comm,
+                        &tip,
+                        boundary,
+                        DEFAULT_LEAF_SIZE,
+                        GATHER,
+                        0,
+                        |_, _| {},
+                    );
+                    let mut widen = 1.0 + 1e-9;
+                    let mut tries = 0;
+                    loop {
+                        tries += 1;
+                        let reach = symmetric_searches(&bare, SUPPORT * widen);
+                        let searches = Searches {
+                            reach: &reach,
+                            h_scale: SUPPORT * widen,
+                            whole_below: WALK_LEAF,
+                        };
+                        let ess = essential_tree(
+                            &comm,
+                            &tip,
+                            boundary,
+                            DEFAULT_LEAF_SIZE,
+                            searches,
+                            Particles::PACKED,
+                            |i, out| own.pack(i, out),
+                        );
+                        let m = ess.slot.len();
+                        let mut v = Vec::with_capacity(m * Particles::PACKED);
+                        let w = Particles::PACKED;
+                        let split = ess.own.start * w;
+                        v.extend_from_slice(&ess.halo[..split]);
+                        for i in 0..own.len() {
+                            own.pack(i, &mut v);
+                        }
+                        v.extend_from_slice(&ess.halo[split..]);
+                        let mut local = Particles::from_packed(&v);
+                        let mask = ActiveSet::new((0..m).map(|l| ess.own.contains(&l)).collect());
+                        let rate = vec![0.0; m];
+                        let active = ActiveForces {
+                            set: &mask,
+                            rate: &rate,
+                        };
+                        compute_hydro_forces_active::<CubicSpline>(
+                            &ess.tree,
+                            &mut local,
+                            Some(&ViscosityParams::default()),
+                            None,
+                            Some(&active),
+                        );
+                        let short = comm.all_gather(&[ess.missing() as u8 as f64]);
+                        if short.iter().any(|&v| v != 0.0) {
+                            assert!(tries < 8, "the halo is still short after {tries} tries");
+                            widen *= 2.0;
+                            continue;
+                        }
+                        let out = ess
+                            .own
+                            .clone()
+                            .map(|l| {
+                                let a = local.acc[l];
+                                (
+                                    ess.slot[l],
+                                    [a[0], a[1], a[2], local.du_dt[l], local.v_sig[l]],
+                                )
+                            })
+                            .collect();
+                        return (out, tries);
+                    }
+                })
+            })
+            .collect();
+        hs.into_iter().map(|h| h.join().unwrap()).collect()
+    })
+}
+
+/// The hydrodynamic forces (pressure, viscosity with the Balsara switch, du/dt, v_sig)
+/// of each rank's particles on its essential tree are the bits of one process: the
+/// symmetric walk visits the pairs it would visit on one process, in the same order.
+#[test]
+fn each_rank_gets_the_forces_of_one_process() {
+    for (name, p, boundary) in [("Plummer", plummer(20_000), Boundary::Open), {
+        let (mut b, boundary) = jeans::ics::lattice::uniform_box(20, 1.0, 1.0, 0.3, 3, 1.2);
+        for (i, v) in b.vel.iter_mut().enumerate() {
+            *v = [
+                (i % 7) as f64 * 0.1,
+                (i % 5) as f64 * -0.1,
+                (i % 3) as f64 * 0.2,
+            ];
+        }
+        b.u = vec![1.0; b.len()];
+        ("periodic box", b, boundary)
+    }] {
+        let mut p = p;
+        if p.u.iter().all(|&u| u == 0.0) {
+            p.u = (0..p.len()).map(|i| 0.5 + (i % 11) as f64 * 0.05).collect();
+        }
+        let (input, one) = forces_of_one(&p, boundary);
+        for ranks in [2, 3, 4] {
+            let got = forces_on_ranks(&input, boundary, ranks);
+            let mut seen = vec![false; p.len()];
+            for (r, (owned, tries)) in got.iter().enumerate() {
+                assert!(*tries <= 3, "{name}: {tries} tries");
+                for &(s, v) in owned {
+                    let a = one.acc[s];
+                    let want = [a[0], a[1], a[2], one.du_dt[s], one.v_sig[s]];
+                    assert_eq!(
+                        v.map(f64::to_bits),
+                        want.map(f64::to_bits),
+                        "{name}, {ranks} ranks: rank {r}, slot {s}: {v:?} against {want:?}"
+                    );
+                    seen[s] = true;
+                }
+            }
+            assert!(seen.iter().all(|&s| s), "{name}: a particle no rank owns");
+        }
+    }
 }

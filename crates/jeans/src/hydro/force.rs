@@ -323,7 +323,7 @@ struct HydroPairs<'a, K> {
 /// branch-free tests stay cheap. `jeans bench sph --n 1000000 --threads 1`, force stage
 /// against the density stage of the same run (the same code, as a control for this box's
 /// drift): 1.31-1.38 with the tree's leaves, 0.94-1.02 from 24 to 96 (flat), 48 in the middle.
-const WALK_LEAF: u32 = 48;
+pub const WALK_LEAF: u32 = 48;
 
 /// Partners of one particle tested per block in the leaf loops.
 const BLOCK: usize = 16;

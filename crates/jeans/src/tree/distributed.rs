@@ -45,6 +45,8 @@ pub struct TreeInParts {
     /// This rank's subtrees: the global pre-order index of each root and its number of
     /// nodes (the subtree's nodes are the indices `root..root + size`).
     pub roots: Vec<(usize, usize)>,
+    /// The rank this is.
+    pub rank: usize,
 }
 
 /// A node of the top tree while it is built.
@@ -105,6 +107,7 @@ pub fn build_midpoint_in_parts(
             part,
             slots,
             roots: Vec::new(),
+            rank: me,
         };
     }
     classify(&mut top, 0, leaf_size, &slots);
@@ -588,6 +591,7 @@ fn finish(
         part,
         slots,
         roots,
+        rank: me,
     }
 }
 

@@ -22,12 +22,74 @@ use std::collections::HashMap;
 use std::ops::Range;
 use std::sync::atomic::Ordering;
 
-/// A search a walk will make: every leaf whose box comes within `r` of the box `lo..hi`.
+/// A search a walk will make: every leaf whose box comes within `r` of the box `lo..hi`
+/// (or, with [`Searches::h_scale`], within `h_scale` times the leaf's `h_max`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Reach {
     pub lo: [f64; 3],
     pub hi: [f64; 3],
     pub r: f64,
+}
+
+/// What a rank asks its halo for.
+#[derive(Clone, Copy, Debug)]
+pub struct Searches<'a> {
+    pub reach: &'a [Reach],
+    /// The symmetric search of the force pass (`r < 2 max(h_a, h_b)`): a node is also
+    /// reached within `h_scale` times its own `h_max` (0: the gather of the density).
+    pub h_scale: f64,
+    /// A node of at most this many particles that a search reaches comes whole: the force
+    /// walk takes such nodes as its leaves (0: none).
+    pub whole_below: u32,
+}
+
+impl Searches<'_> {
+    /// Whether search `q` reaches node `n`: the walks' test, the same arithmetic.
+    fn within(&self, boundary: &Boundary, q: &Reach, n: &Node) -> bool {
+        let r = q.r.max(self.h_scale * n.h_max);
+        box_distance2(boundary, &q.lo, &q.hi, &n.lo, &n.hi) < r * r
+    }
+}
+
+/// The symmetric searches of the force pass on a rank's tree `bare` (an [`Essential`] of
+/// its own particles, which knows the global `h_max` of every node it has): one per node
+/// holding any of its particles, its box with `scale` times its `h_max`. Every node the
+/// walk pairs with one of these then comes with its inside.
+pub fn symmetric_searches(bare: &Essential, scale: f64) -> Vec<Reach> {
+    bare.tree
+        .nodes
+        .iter()
+        .filter(|n| n.count > 0)
+        .map(|n| Reach {
+            lo: n.lo,
+            hi: n.hi,
+            r: scale * n.h_max,
+        })
+        .collect()
+}
+
+impl TreeInParts {
+    /// Sets the `h_max` of this rank's subtrees' nodes from `h`, its particles' smoothing
+    /// lengths in slot order (the top nodes' follow in [`essential_tree`]).
+    pub fn update_h_max(&mut self, h: &[f64]) {
+        let start = self.slots[self.rank].start;
+        for &(root, size) in &self.roots {
+            let at = self.nodes.partition_point(|(i, _)| *i < root);
+            for q in (at..at + size).rev() {
+                let n = self.nodes[q].1;
+                let hm = if n.is_leaf() {
+                    let r = n.range();
+                    h[r.start - start..r.end - start]
+                        .iter()
+                        .fold(0.0f64, |a, &b| a.max(b))
+                } else {
+                    let child = |g: usize| self.nodes[at + (g - root)].1.h_max;
+                    child(self.nodes[q].0 + 1).max(child(n.right as usize))
+                };
+                self.nodes[q].1.h_max = hm;
+            }
+        }
+    }
 }
 
 /// A rank's tree over its own particles and its halo, in the global tree order.
@@ -68,19 +130,21 @@ enum Known {
 const NODE_WIDTH: usize = 12;
 
 /// This rank's essential tree: its own particles (`tip.part`, in slot order) and the halo
-/// that the searches `reach` of this rank need, each halo particle carrying the `width`
-/// values `pack(i, out)` appends for its owner's particle `i` (an index into the owner's
-/// part). Collective: every rank calls it, with its own `reach`. `tip` must come from a
-/// build with the groups aligned, so that no leaf spans ranks.
+/// that its `searches` need, each halo particle carrying the `width` values `pack(i, out)`
+/// appends for its owner's particle `i` (an index into the owner's part). Collective:
+/// every rank calls it, with its own searches. `tip` must come from a build with the
+/// groups aligned, so that no leaf spans ranks; the nodes' `h_max` are the subtrees' own
+/// ([`TreeInParts::update_h_max`]) and the top nodes' follow from every rank's roots.
 pub fn essential_tree(
     comm: &dyn Communicator,
     tip: &TreeInParts,
     boundary: Boundary,
     leaf_size: usize,
-    reach: &[Reach],
+    searches: Searches,
     width: usize,
     pack: impl Fn(usize, &mut Vec<f64>),
 ) -> Essential {
+    let reach = searches.reach;
     let me = comm.rank();
     let size = comm.size();
     let mine = tip.slots[me].clone();
@@ -115,9 +179,24 @@ pub fn essential_tree(
         roots_of[r].push((i, node));
         known.entry(i).or_insert((node, Known::Bounds));
     }
-    // The searches each other rank's subtrees may answer.
-    let within =
-        |q: &Reach, n: &Node| box_distance2(&boundary, &q.lo, &q.hi, &n.lo, &n.hi) < q.r * q.r;
+    // The top nodes' h_max from their children's (children come later in pre-order).
+    let mut top: Vec<usize> = tip
+        .nodes
+        .iter()
+        .map(|&(i, _)| i)
+        .filter(|&i| !is_own(i))
+        .collect();
+    top.sort_unstable();
+    for &i in top.iter().rev() {
+        let n = known[&i].0;
+        let h = known[&(i + 1)]
+            .0
+            .h_max
+            .max(known[&(n.right as usize)].0.h_max);
+        known.get_mut(&i).expect("a top node").0.h_max = h;
+    }
+    let within = |q: &Reach, n: &Node| searches.within(&boundary, q, n);
+    let whole = |n: &Node| n.is_leaf() || n.count <= searches.whole_below;
     let requests: Vec<Vec<f64>> = (0..size)
         .map(|r| {
             let mut m = Vec::new();
@@ -146,15 +225,27 @@ pub fn essential_tree(
                     r: c[6],
                 };
                 for &(root, _) in &tip.roots {
-                    let mut stack = vec![root];
-                    while let Some(i) = stack.pop() {
+                    // A root inside a small top node that the search reaches comes whole.
+                    let rn = known[&root].0;
+                    let inside_whole = top.iter().any(|&t| {
+                        let tn = &known[&t].0;
+                        tn.start <= rn.start
+                            && rn.start + rn.count <= tn.start + tn.count
+                            && whole(tn)
+                            && within(&q, tn)
+                    });
+                    // (node, its whole subtree wanted)
+                    let mut stack = vec![(root, inside_whole)];
+                    while let Some((i, all)) = stack.pop() {
                         let node = known[&i].0;
-                        let k = match (within(&q, &node), node.is_leaf()) {
+                        let reached = all || within(&q, &node);
+                        let k = match (reached, node.is_leaf()) {
                             (false, _) => Known::Bounds,
                             (true, true) => Known::Held,
                             (true, false) => {
-                                stack.push(node.right as usize);
-                                stack.push(i + 1);
+                                let all = all || whole(&node);
+                                stack.push((node.right as usize, all));
+                                stack.push((i + 1, all));
                                 Known::Opened
                             }
                         };

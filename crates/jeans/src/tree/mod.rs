@@ -129,10 +129,37 @@ impl Tree {
     /// global tree has particles in, the walk's answer would be wrong; flag it.
     #[inline(always)]
     pub fn note_reached(&self, i: usize) {
+        if self.incomplete(i) {
+            self.flag_missing();
+        }
+    }
+
+    /// Node `i`'s particle count in the global tree: what the walks' decisions read.
+    #[inline(always)]
+    pub fn walk_count(&self, i: usize) -> u32 {
+        match &self.part_of {
+            None => self.nodes[i].count,
+            Some(g) => g.global_count[i],
+        }
+    }
+
+    /// Whether this rank lacks some of node `i`'s particles.
+    #[inline(always)]
+    pub fn incomplete(&self, i: usize) -> bool {
+        self.part_of
+            .as_ref()
+            .is_some_and(|g| self.nodes[i].count < g.global_count[i])
+    }
+
+    /// Whether node `i` is known by its bounds only: none of its particles or children here.
+    #[inline(always)]
+    pub fn pruned(&self, i: usize) -> bool {
+        self.nodes[i].is_leaf() && self.nodes[i].count == 0 && self.incomplete(i)
+    }
+
+    pub(crate) fn flag_missing(&self) {
         if let Some(g) = &self.part_of {
-            if self.nodes[i].count == 0 && g.global_count[i] > 0 {
-                g.missing.store(true, std::sync::atomic::Ordering::Relaxed);
-            }
+            g.missing.store(true, std::sync::atomic::Ordering::Relaxed);
         }
     }
 }

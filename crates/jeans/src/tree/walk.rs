@@ -59,7 +59,10 @@ impl Tree {
             return;
         }
         let n = &self.nodes[i];
-        if n.is_leaf() || n.count <= v.walk_leaf_size() {
+        if n.is_leaf() || self.walk_count(i) <= v.walk_leaf_size() {
+            if self.incomplete(i) {
+                return self.flag_missing();
+            }
             v.leaf_self(self, i, out, s);
             return;
         }
@@ -89,19 +92,30 @@ impl Tree {
         if !v.interacts(self, a, b) {
             return;
         }
+        // On a rank's part of the global tree: a node it lacks the inside of, in reach of
+        // a wanted one, would lose the pairs the global walk finds there.
+        if self.pruned(a) || self.pruned(b) {
+            return self.flag_missing();
+        }
         let (na, nb) = (&self.nodes[a], &self.nodes[b]);
         let w = v.walk_leaf_size();
-        match (na.is_leaf() || na.count <= w, nb.is_leaf() || nb.count <= w) {
-            (true, true) => v.leaf_pair(self, a, b, out_a, out_b, s),
+        let (ca, cb) = (self.walk_count(a), self.walk_count(b));
+        match (na.is_leaf() || ca <= w, nb.is_leaf() || cb <= w) {
+            (true, true) => {
+                if self.incomplete(a) || self.incomplete(b) {
+                    return self.flag_missing();
+                }
+                v.leaf_pair(self, a, b, out_a, out_b, s)
+            }
             (false, true) => self.split_one(v, a, b, out_a, out_b, false, s),
             (true, false) => self.split_one(v, b, a, out_b, out_a, true, s),
             (false, false) => {
                 // Split the larger node alone while the two differ much in size; this keeps
                 // the walk close to pairs of similar cells.
-                if na.count > 2 * nb.count {
+                if ca > 2 * cb {
                     return self.split_one(v, a, b, out_a, out_b, false, s);
                 }
-                if nb.count > 2 * na.count {
+                if cb > 2 * ca {
                     return self.split_one(v, b, a, out_b, out_a, true, s);
                 }
                 let (a1, a2) = (a + 1, na.right as usize);
