@@ -12,9 +12,10 @@
 //!
 //! This is the first part of the distributed domain decomposition (docs/mpi.md): the
 //! domains are whole subtrees of the global tree, so that the walks over a rank's own nodes
-//! and the ones it receives can visit them in the global order. Particles move between
-//! ranks here by all-gathers of the misplaced ones (each rank receives all of them), which
-//! is simple and exact but not the point-to-point exchange a large run needs.
+//! and the ones it receives can visit them in the global order. The misplaced particles of
+//! each level's splits go point to point (an all-to-all), each to the rank whose slot it
+//! takes; only the counts are all-gathered. (The rare split by count, where rounding put a
+//! cut on an extreme, gathers that node's particles on every rank.)
 
 use super::bounds::{grow, Bounds, EMPTY};
 use super::{build_subtree, longest_axis, median_partition, Columns, Item, Node};
@@ -362,9 +363,11 @@ fn combine(parts: impl Iterator<Item = Vec<f64>>) -> Bounds {
     (b.0.map(|v| v + 0.0), b.1.map(|v| v + 0.0))
 }
 
-/// The swaps of the splits `(node, (axis, cut), nl)`: every rank sends its misplaced
-/// particles (position and index), and puts in each of its misplaced slots the particle
-/// of the same rank on the other list.
+/// The swaps of the splits `(node, (axis, cut), nl)`: the `t`-th misplaced particle of a
+/// split's left part (in slot order over all ranks) trades places with the `t`-th of its
+/// right part. The ranks' counts are all-gathered, so each rank knows where its misplaced
+/// particles' partners are; the particles then go point to point (one all-to-all), each
+/// to the rank whose slot it takes.
 fn exchange_misplaced(
     comm: &dyn Communicator,
     slots: &[Range<usize>],
@@ -375,7 +378,7 @@ fn exchange_misplaced(
     if swaps.is_empty() {
         return;
     }
-    let me = comm.rank();
+    let (me, size) = (comm.rank(), comm.size());
     let mine = slots[me].clone();
     // Per split: this rank's misplaced local positions on the left and on the right.
     let lists: Vec<(Vec<usize>, Vec<usize>)> = swaps
@@ -398,55 +401,72 @@ fn exchange_misplaced(
             )
         })
         .collect();
-    let mut buf = Vec::new();
-    for (l, r) in &lists {
-        buf.push(l.len() as f64);
-        buf.push(r.len() as f64);
-        for &i in l.iter().chain(r) {
-            buf.extend([part.x[0][i], part.x[1][i], part.x[2][i], part.idx[i] as f64]);
-        }
-    }
-    let all = comm.all_gather(&buf);
-    // Each rank's segment, parsed in turn: the misplaced particles of every split, the left
-    // lists and the right lists in global (rank, then slot) order.
-    let mut lefts: Vec<Vec<[f64; 4]>> = vec![Vec::new(); swaps.len()];
-    let mut rights: Vec<Vec<[f64; 4]>> = vec![Vec::new(); swaps.len()];
-    // Where this rank's own entries start in those lists.
-    let mut my_left_at = vec![0; swaps.len()];
-    let mut my_right_at = vec![0; swaps.len()];
-    let mut at = 0;
-    for r in 0..comm.size() {
-        for j in 0..swaps.len() {
-            let (kl, kr) = (all[at] as usize, all[at + 1] as usize);
-            at += 2;
-            if r == me {
-                (my_left_at[j], my_right_at[j]) = (lefts[j].len(), rights[j].len());
-            }
-            for q in 0..kl + kr {
-                let v = [all[at], all[at + 1], all[at + 2], all[at + 3]];
-                at += 4;
-                if q < kl {
-                    lefts[j].push(v);
-                } else {
-                    rights[j].push(v);
+    let counts: Vec<f64> = lists
+        .iter()
+        .flat_map(|(l, r)| [l.len() as f64, r.len() as f64])
+        .collect();
+    let all = comm.all_gather(&counts);
+    // prefix[j][side][r]: where rank r's misplaced particles start in split j's list.
+    let prefix: Vec<[Vec<usize>; 2]> = (0..swaps.len())
+        .map(|j| {
+            std::array::from_fn(|side| {
+                let mut p = vec![0usize; size + 1];
+                for r in 0..size {
+                    p[r + 1] = p[r] + all[r * 2 * swaps.len() + 2 * j + side] as usize;
                 }
+                p
+            })
+        })
+        .collect();
+    let holder = |p: &[usize], t: usize| p.partition_point(|&a| a <= t) - 1;
+    assert!(
+        prefix.iter().all(|p| p[0][size] == p[1][size]),
+        "the two misplaced lists pair up"
+    );
+    // Each misplaced particle to the rank holding its partner: split by split, this
+    // rank's left ones, then its right ones, each in list order.
+    let mut send: Vec<Vec<f64>> = vec![Vec::new(); size];
+    for (j, (l, r)) in lists.iter().enumerate() {
+        for (side, list) in [l, r].into_iter().enumerate() {
+            let other = &prefix[j][1 - side];
+            for (q, &i) in list.iter().enumerate() {
+                let t = prefix[j][side][me] + q;
+                let to = holder(other, t);
+                send[to].extend([part.x[0][i], part.x[1][i], part.x[2][i], part.idx[i] as f64]);
             }
         }
     }
-    assert_eq!(at, all.len());
+    let got = comm.all_to_all(&send);
+    let mut at = vec![0usize; size];
+    let mut take = |from: usize| {
+        let m = &got[from];
+        let v = [
+            m[at[from]],
+            m[at[from] + 1],
+            m[at[from] + 2],
+            m[at[from] + 3],
+        ];
+        at[from] += 4;
+        v
+    };
     for (j, (l, r)) in lists.iter().enumerate() {
-        assert_eq!(
-            lefts[j].len(),
-            rights[j].len(),
-            "the two misplaced lists pair up"
-        );
-        for (q, &i) in l.iter().enumerate() {
-            put(part, i, rights[j][my_left_at[j] + q]);
-        }
+        // What each sender sent for split j: its left ones (for this rank's right slots)
+        // before its right ones (for the left slots).
         for (q, &i) in r.iter().enumerate() {
-            put(part, i, lefts[j][my_right_at[j] + q]);
+            let t = prefix[j][1][me] + q;
+            let v = take(holder(&prefix[j][0], t));
+            put(part, i, v);
+        }
+        for (q, &i) in l.iter().enumerate() {
+            let t = prefix[j][0][me] + q;
+            let v = take(holder(&prefix[j][1], t));
+            put(part, i, v);
         }
     }
+    assert!(
+        (0..size).all(|r| at[r] == got[r].len()),
+        "every particle received has its slot"
+    );
 }
 
 fn put(part: &mut Part, i: usize, v: [f64; 4]) {
