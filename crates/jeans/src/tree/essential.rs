@@ -52,15 +52,17 @@ impl Searches<'_> {
 }
 
 /// The symmetric searches of the force pass on a rank's tree `bare` (an [`Essential`] of
-/// its own particles, which knows the global `h_max` of every node it has): one per node
-/// holding any of its particles, its box with `scale` times its `h_max`. Every node the
-/// walk pairs with one of these then comes with its inside.
+/// its own particles, which knows the global `h_max` of every node it has): one per node of
+/// its own subtrees, its box with `scale` times its `h_max`. Every node the walk pairs
+/// with one of these then comes with its inside; the top nodes above them, which hold
+/// other ranks' particles too, are not searches (the root's would reach everything).
 pub fn symmetric_searches(bare: &Essential, scale: f64) -> Vec<Reach> {
-    bare.tree
-        .nodes
+    let t = &bare.tree;
+    t.nodes
         .iter()
-        .filter(|n| n.count > 0)
-        .map(|n| Reach {
+        .enumerate()
+        .filter(|&(i, n)| n.count > 0 && !t.incomplete(i))
+        .map(|(_, n)| Reach {
             lo: n.lo,
             hi: n.hi,
             r: scale * n.h_max,
@@ -103,6 +105,8 @@ pub struct Essential {
     /// The halo particles' values (`width` each, as the owners' `pack` wrote them), in the
     /// order of `tree` with the own particles left out.
     pub halo: Vec<f64>,
+    /// Bytes this rank sent to others: its searches, and its answers to theirs.
+    pub bytes_sent: u64,
 }
 
 impl Essential {
@@ -273,6 +277,13 @@ pub fn essential_tree(
             out
         })
         .collect();
+    let bytes_sent = 8 * requests
+        .iter()
+        .chain(&answers)
+        .enumerate()
+        .filter(|(q, _)| q % size != me)
+        .map(|(_, m)| m.len() as u64)
+        .sum::<u64>();
     let got = comm.all_to_all(&answers);
     // The halo particles by slot, with where their values are.
     let mut halo_at: HashMap<usize, (usize, usize)> = HashMap::new();
@@ -348,6 +359,7 @@ pub fn essential_tree(
         slot,
         own,
         halo,
+        bytes_sent,
     }
 }
 

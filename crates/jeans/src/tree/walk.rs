@@ -93,9 +93,28 @@ impl Tree {
             return;
         }
         // On a rank's part of the global tree: a node it lacks the inside of, in reach of
-        // a wanted one, would lose the pairs the global walk finds there.
+        // a wanted node whose particles it holds, would lose the pairs the global walk finds
+        // there. Against a node it holds in part, the other node is split first: only the
+        // held parts' pairs with it matter, and its own pairs are none here.
         if self.pruned(a) || self.pruned(b) {
-            return self.flag_missing();
+            let (p, o, out_o, swapped) = match self.pruned(a) {
+                true => (a, b, out_b, true),
+                false => (b, a, out_a, false),
+            };
+            let no = &self.nodes[o];
+            if self.pruned(o) || !self.incomplete(o) || no.is_leaf() {
+                return self.flag_missing();
+            }
+            let (o1, o2) = (o + 1, no.right as usize);
+            let (oo1, oo2) = out_o.split_at_mut(self.nodes[o1].count as usize);
+            let mut none: [V::Acc; 0] = [];
+            for (c, oc) in [(o1, oo1), (o2, oo2)] {
+                match swapped {
+                    true => self.walk_mutual(v, p, c, &mut none, oc, s),
+                    false => self.walk_mutual(v, c, p, oc, &mut none, s),
+                }
+            }
+            return;
         }
         let (na, nb) = (&self.nodes[a], &self.nodes[b]);
         let w = v.walk_leaf_size();
