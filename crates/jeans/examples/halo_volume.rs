@@ -131,7 +131,7 @@ fn main() {
                             8,
                             pack8,
                         );
-                        let sym = symmetric_searches(&bare, SUPPORT);
+                        let sym = symmetric_searches(&bare, SUPPORT, None);
                         let forces = Searches {
                             reach: &sym,
                             h_scale: SUPPORT,

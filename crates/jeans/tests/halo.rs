@@ -257,12 +257,24 @@ fn a_halo_too_small_is_asked_for_again() {
     );
 }
 
-/// Per rank: (global slot, acc, du/dt, v_sig) of its particles, and the tries.
-type Forces = (Vec<(usize, [f64; 5])>, usize);
+/// Per rank: (global slot, acc, du/dt, v_sig, the neighbours' largest step rate) of its
+/// particles (its active ones on a block step), and the tries.
+type Forces = (Vec<(usize, [f64; 6])>, usize);
+
+/// A block step: which particles (by id) are active, and every particle's step rate.
+type Block = Option<fn(u64) -> bool>;
+
+fn rate_of(id: u64) -> f64 {
+    (1u64 << (id % 5)) as f64
+}
 
 /// The state after one process's density and equation of state, in input order, and the
 /// one-process forces in tree order.
-fn forces_of_one(p: &Particles, boundary: Boundary) -> (Particles, Particles) {
+fn forces_of_one(
+    p: &Particles,
+    boundary: Boundary,
+    block: Block,
+) -> (Particles, Particles, Vec<f64>) {
     let (mut tree, order) = Tree::build(&p.pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, boundary);
     let mut one = p.clone();
     one.permute(&order);
@@ -275,11 +287,26 @@ fn forces_of_one(p: &Particles, boundary: Boundary) -> (Particles, Particles) {
     let mut input = one.clone();
     input.permute(&inv);
     tree.update_h_max(&one.h);
-    compute_hydro_forces::<CubicSpline>(&tree, &mut one, Some(&ViscosityParams::default()), None);
-    (input, one)
+    let visc = Some(&ViscosityParams::default());
+    let rates = match block {
+        None => {
+            compute_hydro_forces::<CubicSpline>(&tree, &mut one, visc, None);
+            Vec::new()
+        }
+        Some(is_active) => {
+            let set = ActiveSet::new(one.id.iter().map(|&i| is_active(i)).collect());
+            let rate: Vec<f64> = one.id.iter().map(|&i| rate_of(i)).collect();
+            let active = ActiveForces {
+                set: &set,
+                rate: &rate,
+            };
+            compute_hydro_forces_active::<CubicSpline>(&tree, &mut one, visc, None, Some(&active))
+        }
+    };
+    (input, one, rates)
 }
 
-fn forces_on_ranks(p: &Particles, boundary: Boundary, ranks: usize) -> Vec<Forces> {
+fn forces_on_ranks(p: &Particles, boundary: Boundary, ranks: usize, block: Block) -> Vec<Forces> {
     let n = p.len();
     let slots: Vec<Range<usize>> = (0..ranks)
         .map(|r| r * n / ranks..(r + 1) * n / ranks)
@@ -317,28 +344,30 @@ fn forces_on_ranks(p: &Particles, boundary: Boundary, ranks: usize) -> Vec<Force
                         0,
                         |_, _| {},
                     );
+                    let own_active =
+                        block.map(|f| ActiveSet::new(own.id.iter().map(|&i| f(i)).collect()));
                     let mut widen = 1.0 + 1e-9;
                     let mut tries = 0;
                     loop {
                         tries += 1;
-                        let reach = symmetric_searches(&bare, SUPPORT * widen);
+                        let reach = symmetric_searches(&bare, SUPPORT * widen, own_active.as_ref());
                         let searches = Searches {
                             reach: &reach,
                             h_scale: SUPPORT * widen,
                             whole_below: WALK_LEAF,
                         };
+                        let w = Particles::PACKED;
                         let ess = essential_tree(
                             &comm,
                             &tip,
                             boundary,
                             DEFAULT_LEAF_SIZE,
                             searches,
-                            Particles::PACKED,
+                            w,
                             |i, out| own.pack(i, out),
                         );
                         let m = ess.slot.len();
-                        let mut v = Vec::with_capacity(m * Particles::PACKED);
-                        let w = Particles::PACKED;
+                        let mut v = Vec::with_capacity(m * w);
                         let split = ess.own.start * w;
                         v.extend_from_slice(&ess.halo[..split]);
                         for i in 0..own.len() {
@@ -346,16 +375,22 @@ fn forces_on_ranks(p: &Particles, boundary: Boundary, ranks: usize) -> Vec<Force
                         }
                         v.extend_from_slice(&ess.halo[split..]);
                         let mut local = Particles::from_packed(&v);
-                        let mask = ActiveSet::new((0..m).map(|l| ess.own.contains(&l)).collect());
-                        let rate = vec![0.0; m];
+                        let is_active = |l: usize| block.is_none_or(|f| f(local.id[l]));
+                        let mask = ActiveSet::new(
+                            (0..m)
+                                .map(|l| ess.own.contains(&l) && is_active(l))
+                                .collect(),
+                        );
+                        let rate: Vec<f64> = local.id.iter().map(|&i| rate_of(i)).collect();
                         let active = ActiveForces {
                             set: &mask,
                             rate: &rate,
                         };
-                        compute_hydro_forces_active::<CubicSpline>(
+                        let visc = Some(&ViscosityParams::default());
+                        let rates = compute_hydro_forces_active::<CubicSpline>(
                             &ess.tree,
                             &mut local,
-                            Some(&ViscosityParams::default()),
+                            visc,
                             None,
                             Some(&active),
                         );
@@ -365,14 +400,14 @@ fn forces_on_ranks(p: &Particles, boundary: Boundary, ranks: usize) -> Vec<Force
                             widen *= 2.0;
                             continue;
                         }
-                        let out = ess
-                            .own
-                            .clone()
+                        let out = (0..m)
+                            .filter(|&l| mask.mask[l])
                             .map(|l| {
                                 let a = local.acc[l];
+                                let rate = if block.is_some() { rates[l] } else { 0.0 };
                                 (
                                     ess.slot[l],
-                                    [a[0], a[1], a[2], local.du_dt[l], local.v_sig[l]],
+                                    [a[0], a[1], a[2], local.du_dt[l], local.v_sig[l], rate],
                                 )
                             })
                             .collect();
@@ -385,45 +420,53 @@ fn forces_on_ranks(p: &Particles, boundary: Boundary, ranks: usize) -> Vec<Force
     })
 }
 
-/// The hydrodynamic forces (pressure, viscosity with the Balsara switch, du/dt, v_sig)
-/// of each rank's particles on its essential tree are the bits of one process: the
-/// symmetric walk visits the pairs it would visit on one process, in the same order.
+/// The hydrodynamic forces (pressure, viscosity with the Balsara switch, du/dt, v_sig, and
+/// on a block step the neighbours' largest step rate) of each rank's particles on its
+/// essential tree are the bits of one process: the symmetric walk visits the pairs it
+/// would visit on one process, in the same order.
 #[test]
 fn each_rank_gets_the_forces_of_one_process() {
-    for (name, p, boundary) in [("Plummer", plummer(20_000), Boundary::Open), {
-        let (mut b, boundary) = jeans::ics::lattice::uniform_box(20, 1.0, 1.0, 0.3, 3, 1.2);
-        for (i, v) in b.vel.iter_mut().enumerate() {
-            *v = [
-                (i % 7) as f64 * 0.1,
-                (i % 5) as f64 * -0.1,
-                (i % 3) as f64 * 0.2,
-            ];
-        }
-        b.u = vec![1.0; b.len()];
-        ("periodic box", b, boundary)
-    }] {
-        let mut p = p;
-        if p.u.iter().all(|&u| u == 0.0) {
-            p.u = (0..p.len()).map(|i| 0.5 + (i % 11) as f64 * 0.05).collect();
-        }
-        let (input, one) = forces_of_one(&p, boundary);
-        for ranks in [2, 3, 4] {
-            let got = forces_on_ranks(&input, boundary, ranks);
-            let mut seen = vec![false; p.len()];
-            for (r, (owned, tries)) in got.iter().enumerate() {
-                assert!(*tries <= 3, "{name}: {tries} tries");
-                for &(s, v) in owned {
-                    let a = one.acc[s];
-                    let want = [a[0], a[1], a[2], one.du_dt[s], one.v_sig[s]];
-                    assert_eq!(
-                        v.map(f64::to_bits),
-                        want.map(f64::to_bits),
-                        "{name}, {ranks} ranks: rank {r}, slot {s}: {v:?} against {want:?}"
-                    );
-                    seen[s] = true;
+    let (mut b, box_boundary) = jeans::ics::lattice::uniform_box(20, 1.0, 1.0, 0.3, 3, 1.2);
+    for (i, v) in b.vel.iter_mut().enumerate() {
+        *v = [
+            (i % 7) as f64 * 0.1,
+            (i % 5) as f64 * -0.1,
+            (i % 3) as f64 * 0.2,
+        ];
+    }
+    for (name, mut p, boundary) in [
+        ("Plummer", plummer(20_000), Boundary::Open),
+        ("periodic box", b, box_boundary),
+    ] {
+        p.u = (0..p.len()).map(|i| 0.5 + (i % 11) as f64 * 0.05).collect();
+        p.id = (0..p.len() as u64).collect();
+        // All particles, then a block step with a quarter of them active.
+        for block in [None, Some((|i| i % 4 == 1) as fn(u64) -> bool)] {
+            let (input, one, rates) = forces_of_one(&p, boundary, block);
+            for ranks in [2, 3, 4] {
+                let got = forces_on_ranks(&input, boundary, ranks, block);
+                let mut seen = vec![false; p.len()];
+                for (r, (owned, tries)) in got.iter().enumerate() {
+                    assert!(*tries <= 3, "{name}: {tries} tries");
+                    for &(s, v) in owned {
+                        let a = one.acc[s];
+                        let rate = if block.is_some() { rates[s] } else { 0.0 };
+                        let want = [a[0], a[1], a[2], one.du_dt[s], one.v_sig[s], rate];
+                        assert_eq!(
+                            v.map(f64::to_bits),
+                            want.map(f64::to_bits),
+                            "{name}, {ranks} ranks, block {}: rank {r}, slot {s}: {v:?} against {want:?}",
+                            block.is_some()
+                        );
+                        seen[s] = true;
+                    }
                 }
+                let wanted = |s: usize| block.is_none_or(|f| f(one.id[s]));
+                assert!(
+                    (0..p.len()).all(|s| seen[s] == wanted(s)),
+                    "{name}: the targets differ"
+                );
             }
-            assert!(seen.iter().all(|&s| s), "{name}: a particle no rank owns");
         }
     }
 }

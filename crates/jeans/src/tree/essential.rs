@@ -56,12 +56,20 @@ impl Searches<'_> {
 /// its own subtrees, its box with `scale` times its `h_max`. Every node the walk pairs
 /// with one of these then comes with its inside; the top nodes above them, which hold
 /// other ranks' particles too, are not searches (the root's would reach everything).
-pub fn symmetric_searches(bare: &Essential, scale: f64) -> Vec<Reach> {
+///
+/// With `active` (the rank's own particles, in `bare`'s order), only the nodes holding an
+/// active particle: the pairs of a block step's force pass have an active side, and the
+/// pairs of another rank's active particles with this rank's are that rank's searches.
+pub fn symmetric_searches(
+    bare: &Essential,
+    scale: f64,
+    active: Option<&super::ActiveSet>,
+) -> Vec<Reach> {
     let t = &bare.tree;
     t.nodes
         .iter()
         .enumerate()
-        .filter(|&(i, n)| n.count > 0 && !t.incomplete(i))
+        .filter(|&(i, n)| n.count > 0 && !t.incomplete(i) && active.is_none_or(|a| a.any_in(t, i)))
         .map(|(_, n)| Reach {
             lo: n.lo,
             hi: n.hi,
