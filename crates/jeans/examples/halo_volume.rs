@@ -1,17 +1,17 @@
 //! What the distributed form's halos cost: for R ranks (threads of this process), each
-//! rank's halo and the bytes it sends per particle it owns, for the density pass and the
-//! force pass, against the replicated form's all-gather (88 (R - 1) bytes per particle and
-//! step for the SPH passes). docs/scaling.md quotes it.
+//! rank's halo and the bytes it sends per particle it owns in the density pass and the
+//! force pass (`jeans::distributed::Rank`), against the replicated form's all-gather
+//! (88 (R - 1) bytes per particle and step for the SPH passes). docs/scaling.md quotes it.
 //!
 //! `cargo run --release -p jeans --example halo_volume -- [n] [max ranks]`
 
 use jeans::boundary::Boundary;
+use jeans::distributed::Rank;
 use jeans::domain::{Communicator, ThreadRanks};
-use jeans::hydro::density::{compute_density_counted, first_searches, DensityParams, GROUP_SIZE};
-use jeans::hydro::force::WALK_LEAF;
-use jeans::kernel::{CubicSpline, SUPPORT};
-use jeans::tree::distributed::{build_midpoint_in_parts, Part};
-use jeans::tree::essential::{essential_tree, symmetric_searches, Reach, Searches};
+use jeans::hydro::density::{compute_density_counted, DensityParams};
+use jeans::hydro::force::apply_eos;
+use jeans::hydro::{EquationOfState, ViscosityParams};
+use jeans::kernel::CubicSpline;
 use jeans::tree::{SplitRule, Tree, DEFAULT_LEAF_SIZE};
 use jeans::Particles;
 use std::ops::Range;
@@ -62,110 +62,41 @@ fn main() {
     let max_ranks = args.get(1).copied().unwrap_or(8);
     let p = ball(n);
     let n = p.len();
-    println!("{n} particles (Evrard-like ball, h solved); per rank: halo particles per own particle, bytes sent per own particle");
-    println!("ranks | density halo | density bytes | force halo | force bytes | replicated all-gather bytes");
+    println!("{n} particles (Evrard-like ball, h solved); per rank: halo particles per own particle, bytes sent per own particle, asks");
+    println!("ranks | density halo | density bytes | force halo | force bytes | asks | replicated all-gather bytes");
     for ranks in 2..=max_ranks {
         let slots: Vec<Range<usize>> = (0..ranks)
             .map(|r| r * n / ranks..(r + 1) * n / ranks)
             .collect();
-        let per: Vec<[f64; 4]> = std::thread::scope(|s| {
+        let per: Vec<[f64; 5]> = std::thread::scope(|s| {
             let hs: Vec<_> = ThreadRanks::new(ranks)
                 .into_iter()
                 .map(|comm| {
                     let (slots, p) = (&slots, &p);
                     s.spawn(move || {
-                        let r = slots[comm.rank()].clone();
-                        let part = Part {
-                            x: std::array::from_fn(|k| {
-                                p.pos[r.clone()].iter().map(|x| x[k]).collect()
-                            }),
-                            idx: r.clone().map(|i| i as u32).collect(),
-                        };
-                        let mut tip = build_midpoint_in_parts(
-                            &comm,
-                            slots,
-                            part,
-                            DEFAULT_LEAF_SIZE,
-                            Some(GROUP_SIZE),
-                        );
                         let mut v = Vec::new();
-                        for &i in &tip.part.idx {
-                            p.pack(i as usize, &mut v);
+                        for i in slots[comm.rank()].clone() {
+                            p.pack(i, &mut v);
                         }
-                        let own = Particles::from_packed(&v);
-                        tip.update_h_max(&own.h);
-                        let gather = Searches {
-                            reach: &[],
-                            h_scale: 0.0,
-                            whole_below: 0,
-                        };
-                        let bare = essential_tree(
-                            &comm,
-                            &tip,
-                            Boundary::Open,
-                            DEFAULT_LEAF_SIZE,
-                            gather,
-                            0,
-                            |_, _| {},
+                        let mine = Particles::from_packed(&v);
+                        let mut rank = Rank::build(&comm, slots, &mine, Boundary::Open);
+                        rank.density::<CubicSpline>(&DensityParams::default(), None)
+                            .unwrap();
+                        let d = rank.stats;
+                        apply_eos(
+                            &mut rank.own,
+                            &EquationOfState::Isothermal { sound_speed: 1.0 },
                         );
-                        // The density's first searches with the margin of tests/halo.rs.
-                        let first: Vec<Reach> =
-                            first_searches(&bare.tree, &own, &DensityParams::default(), None)
-                                .into_iter()
-                                .map(|q| Reach { r: 1.3 * q.r, ..q })
-                                .collect();
-                        let pack8 = |i: usize, out: &mut Vec<f64>| {
-                            out.extend(own.pos[i]);
-                            out.extend(own.vel[i]);
-                            out.extend([own.mass[i], own.h[i]]);
-                        };
-                        let dens = essential_tree(
-                            &comm,
-                            &tip,
-                            Boundary::Open,
-                            DEFAULT_LEAF_SIZE,
-                            Searches {
-                                reach: &first,
-                                ..gather
-                            },
-                            8,
-                            pack8,
-                        );
-                        let sym = symmetric_searches(&bare, SUPPORT, None);
-                        let forces = Searches {
-                            reach: &sym,
-                            h_scale: SUPPORT,
-                            whole_below: WALK_LEAF,
-                        };
-                        // The force pass's 15 values (position, velocity, mass, h, rho, Omega,
-                        // P, c_s, div v, curl v, alpha).
-                        let pack15 = |i: usize, out: &mut Vec<f64>| {
-                            pack8(i, out);
-                            out.extend([
-                                own.rho[i],
-                                own.omega[i],
-                                own.pressure[i],
-                                own.sound_speed[i],
-                                own.div_v[i],
-                                own.curl_v[i],
-                                own.alpha[i],
-                            ]);
-                        };
-                        let frc = essential_tree(
-                            &comm,
-                            &tip,
-                            Boundary::Open,
-                            DEFAULT_LEAF_SIZE,
-                            forces,
-                            15,
-                            pack15,
-                        );
-                        let m = own.len().max(1) as f64;
+                        rank.forces::<CubicSpline>(Some(&ViscosityParams::default()), None)
+                            .unwrap();
+                        let f = rank.stats;
+                        let m = rank.own.len().max(1) as f64;
                         [
-                            (dens.slot.len() - dens.own.len()) as f64 / m,
-                            dens.bytes_sent as f64 / m,
-                            (frc.slot.len() - frc.own.len()) as f64 / m,
-                            frc.bytes_sent as f64 / m,
+                            d.halo as f64 / d.asks as f64 / m,
+                            d.bytes_sent as f64 / m,
+                            (f.halo - d.halo) as f64 / (f.asks - d.asks) as f64 / m,
+                            (f.bytes_sent - d.bytes_sent) as f64 / m,
+                            f.asks as f64,
                         ]
                     })
                 })
@@ -175,8 +106,8 @@ fn main() {
         let mean = |k: usize| per.iter().map(|v| v[k]).sum::<f64>() / ranks as f64;
         let max = |k: usize| per.iter().map(|v| v[k]).fold(0.0, f64::max);
         println!(
-            "{ranks} | {:.2} (max {:.2}) | {:.0} (max {:.0}) | {:.2} (max {:.2}) | {:.0} (max {:.0}) | {}",
-            mean(0), max(0), mean(1), max(1), mean(2), max(2), mean(3), max(3), 88 * (ranks - 1)
+            "{ranks} | {:.2} (max {:.2}) | {:.0} (max {:.0}) | {:.2} (max {:.2}) | {:.0} (max {:.0}) | {:.0} | {}",
+            mean(0), max(0), mean(1), max(1), mean(2), max(2), mean(3), max(3), max(4), 88 * (ranks - 1)
         );
     }
 }

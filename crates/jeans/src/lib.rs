@@ -12,6 +12,7 @@ pub use particles::Particles;
 pub mod boundary;
 pub mod clumps;
 pub mod diagnostics;
+pub mod distributed;
 pub mod domain;
 pub mod exact;
 pub mod forces;

@@ -3,17 +3,17 @@
 //! the bits one process gets for every particle it owns.
 
 use jeans::boundary::Boundary;
+use jeans::distributed::Rank;
 use jeans::domain::{Communicator, ThreadRanks};
 use jeans::hydro::density::{compute_density_counted, first_searches, DensityParams, GROUP_SIZE};
 use jeans::hydro::eos::EquationOfState;
 use jeans::hydro::force::{
-    apply_eos, compute_hydro_forces, compute_hydro_forces_active, ActiveForces, WALK_LEAF,
+    apply_eos, compute_hydro_forces, compute_hydro_forces_active, ActiveForces,
 };
 use jeans::hydro::viscosity::ViscosityParams;
 use jeans::kernel::CubicSpline;
-use jeans::kernel::SUPPORT;
 use jeans::tree::distributed::{build_midpoint_in_parts, Part};
-use jeans::tree::essential::{essential_tree, symmetric_searches, Reach, Searches};
+use jeans::tree::essential::{essential_tree, Reach, Searches};
 use jeans::tree::{ActiveSet, SplitRule, Tree, DEFAULT_LEAF_SIZE};
 use jeans::Particles;
 use std::ops::Range;
@@ -317,107 +317,41 @@ fn forces_on_ranks(p: &Particles, boundary: Boundary, ranks: usize, block: Block
             .map(|comm| {
                 let slots = &slots;
                 s.spawn(move || {
-                    let r = slots[comm.rank()].clone();
-                    let part = Part {
-                        x: std::array::from_fn(|k| p.pos[r.clone()].iter().map(|x| x[k]).collect()),
-                        idx: r.clone().map(|i| i as u32).collect(),
-                    };
-                    let mut tip = build_midpoint_in_parts(
-                        &comm,
-                        slots,
-                        part,
-                        DEFAULT_LEAF_SIZE,
-                        Some(GROUP_SIZE),
-                    );
-                    let mut v = Vec::new();
-                    for &i in &tip.part.idx {
-                        p.pack(i as usize, &mut v);
-                    }
-                    let own = Particles::from_packed(&v);
-                    tip.update_h_max(&own.h);
-                    let bare = essential_tree(
-                        &comm,
-                        &tip,
-                        boundary,
-                        DEFAULT_LEAF_SIZE,
-                        GATHER,
-                        0,
-                        |_, _| {},
-                    );
-                    let own_active =
+                    let mine = subset_all(p, slots[comm.rank()].clone());
+                    let mut rank = Rank::build(&comm, slots, &mine, boundary);
+                    let own = &rank.own;
+                    let active =
                         block.map(|f| ActiveSet::new(own.id.iter().map(|&i| f(i)).collect()));
-                    let mut widen = 1.0 + 1e-9;
-                    let mut tries = 0;
-                    loop {
-                        tries += 1;
-                        let reach = symmetric_searches(&bare, SUPPORT * widen, own_active.as_ref());
-                        let searches = Searches {
-                            reach: &reach,
-                            h_scale: SUPPORT * widen,
-                            whole_below: WALK_LEAF,
-                        };
-                        let w = Particles::PACKED;
-                        let ess = essential_tree(
-                            &comm,
-                            &tip,
-                            boundary,
-                            DEFAULT_LEAF_SIZE,
-                            searches,
-                            w,
-                            |i, out| own.pack(i, out),
-                        );
-                        let m = ess.slot.len();
-                        let mut v = Vec::with_capacity(m * w);
-                        let split = ess.own.start * w;
-                        v.extend_from_slice(&ess.halo[..split]);
-                        for i in 0..own.len() {
-                            own.pack(i, &mut v);
-                        }
-                        v.extend_from_slice(&ess.halo[split..]);
-                        let mut local = Particles::from_packed(&v);
-                        let is_active = |l: usize| block.is_none_or(|f| f(local.id[l]));
-                        let mask = ActiveSet::new(
-                            (0..m)
-                                .map(|l| ess.own.contains(&l) && is_active(l))
-                                .collect(),
-                        );
-                        let rate: Vec<f64> = local.id.iter().map(|&i| rate_of(i)).collect();
-                        let active = ActiveForces {
-                            set: &mask,
-                            rate: &rate,
-                        };
-                        let visc = Some(&ViscosityParams::default());
-                        let rates = compute_hydro_forces_active::<CubicSpline>(
-                            &ess.tree,
-                            &mut local,
-                            visc,
-                            None,
-                            Some(&active),
-                        );
-                        let short = comm.all_gather(&[ess.missing() as u8 as f64]);
-                        if short.iter().any(|&v| v != 0.0) {
-                            assert!(tries < 8, "the halo is still short after {tries} tries");
-                            widen *= 2.0;
-                            continue;
-                        }
-                        let out = (0..m)
-                            .filter(|&l| mask.mask[l])
-                            .map(|l| {
-                                let a = local.acc[l];
-                                let rate = if block.is_some() { rates[l] } else { 0.0 };
-                                (
-                                    ess.slot[l],
-                                    [a[0], a[1], a[2], local.du_dt[l], local.v_sig[l], rate],
-                                )
-                            })
-                            .collect();
-                        return (out, tries);
-                    }
+                    let rate: Vec<f64> = own.id.iter().map(|&i| rate_of(i)).collect();
+                    let visc = Some(&ViscosityParams::default());
+                    let rates = rank
+                        .forces::<CubicSpline>(visc, active.as_ref().map(|a| (a, rate.as_slice())))
+                        .unwrap();
+                    let own = &rank.own;
+                    let out = (0..own.len())
+                        .filter(|&i| active.as_ref().is_none_or(|a| a.mask[i]))
+                        .map(|i| {
+                            let a = own.acc[i];
+                            let rate = if block.is_some() { rates[i] } else { 0.0 };
+                            let slot = rank.tip.slots[comm.rank()].start + i;
+                            (slot, [a[0], a[1], a[2], own.du_dt[i], own.v_sig[i], rate])
+                        })
+                        .collect();
+                    (out, rank.stats.asks as usize)
                 })
             })
             .collect();
         hs.into_iter().map(|h| h.join().unwrap()).collect()
     })
+}
+
+/// The particles `range` of `p`, every field.
+fn subset_all(p: &Particles, range: Range<usize>) -> Particles {
+    let mut v = Vec::new();
+    for i in range {
+        p.pack(i, &mut v);
+    }
+    Particles::from_packed(&v)
 }
 
 /// The hydrodynamic forces (pressure, viscosity with the Balsara switch, du/dt, v_sig, and
@@ -447,7 +381,7 @@ fn each_rank_gets_the_forces_of_one_process() {
                 let got = forces_on_ranks(&input, boundary, ranks, block);
                 let mut seen = vec![false; p.len()];
                 for (r, (owned, tries)) in got.iter().enumerate() {
-                    assert!(*tries <= 3, "{name}: {tries} tries");
+                    assert_eq!(*tries, 1, "{name}: the force halo asked {tries} times");
                     for &(s, v) in owned {
                         let a = one.acc[s];
                         let rate = if block.is_some() { rates[s] } else { 0.0 };
@@ -465,6 +399,78 @@ fn each_rank_gets_the_forces_of_one_process() {
                 assert!(
                     (0..p.len()).all(|s| seen[s] == wanted(s)),
                     "{name}: the targets differ"
+                );
+            }
+        }
+    }
+}
+
+/// The whole of the distributed SPH passes (`jeans::distributed::Rank`): the tree in parts
+/// from the ranks' shares of the input, the particles moved with all their fields, the
+/// density with its halo, the equation of state, the forces with theirs.
+#[test]
+fn the_distributed_passes_give_the_bits_of_one_process() {
+    let mut p = plummer(15_000);
+    p.u = (0..p.len()).map(|i| 0.5 + (i % 11) as f64 * 0.05).collect();
+    let eos = EquationOfState::Adiabatic { gamma: 5.0 / 3.0 };
+    let visc = ViscosityParams::default();
+    let (mut tree, order) = Tree::build(
+        &p.pos,
+        DEFAULT_LEAF_SIZE,
+        SplitRule::Midpoint,
+        Boundary::Open,
+    );
+    let mut one = p.clone();
+    one.permute(&order);
+    compute_density_counted::<CubicSpline>(&tree, &mut one, &DensityParams::default(), None, None);
+    apply_eos(&mut one, &eos);
+    tree.update_h_max(&one.h);
+    compute_hydro_forces::<CubicSpline>(&tree, &mut one, Some(&visc), None);
+    let n = p.len();
+    for ranks in [2, 3] {
+        let slots: Vec<Range<usize>> = (0..ranks)
+            .map(|r| r * n / ranks..(r + 1) * n / ranks)
+            .collect();
+        let got: Vec<(Range<usize>, Particles)> = std::thread::scope(|s| {
+            let hs: Vec<_> = ThreadRanks::new(ranks)
+                .into_iter()
+                .map(|comm| {
+                    let (slots, p) = (&slots, &p);
+                    s.spawn(move || {
+                        let mine = subset_all(p, slots[comm.rank()].clone());
+                        let mut rank = Rank::build(&comm, slots, &mine, Boundary::Open);
+                        rank.density::<CubicSpline>(&DensityParams::default(), None)
+                            .unwrap();
+                        apply_eos(&mut rank.own, &eos);
+                        rank.forces::<CubicSpline>(Some(&visc), None).unwrap();
+                        (rank.tip.slots[comm.rank()].clone(), rank.own)
+                    })
+                })
+                .collect();
+            hs.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        for (slots, own) in got {
+            for (i, s) in slots.enumerate() {
+                let a = (
+                    own.h[i],
+                    own.rho[i],
+                    own.pressure[i],
+                    own.acc[i],
+                    own.du_dt[i],
+                    own.v_sig[i],
+                );
+                let b = (
+                    one.h[s],
+                    one.rho[s],
+                    one.pressure[s],
+                    one.acc[s],
+                    one.du_dt[s],
+                    one.v_sig[s],
+                );
+                assert_eq!(a, b, "{ranks} ranks, slot {s}");
+                assert_eq!(
+                    own.id[i], one.id[s],
+                    "{ranks} ranks, slot {s}: another particle"
                 );
             }
         }

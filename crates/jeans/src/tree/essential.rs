@@ -60,16 +60,23 @@ impl Searches<'_> {
 /// With `active` (the rank's own particles, in `bare`'s order), only the nodes holding an
 /// active particle: the pairs of a block step's force pass have an active side, and the
 /// pairs of another rank's active particles with this rank's are that rank's searches.
+///
+/// A top node of at most `whole_below` particles that holds some of this rank's is a
+/// search too: the walk takes it as one leaf, whose pairs need all its particles.
 pub fn symmetric_searches(
     bare: &Essential,
     scale: f64,
+    whole_below: u32,
     active: Option<&super::ActiveSet>,
 ) -> Vec<Reach> {
     let t = &bare.tree;
     t.nodes
         .iter()
         .enumerate()
-        .filter(|&(i, n)| n.count > 0 && !t.incomplete(i) && active.is_none_or(|a| a.any_in(t, i)))
+        .filter(|&(i, n)| {
+            let whole = !t.incomplete(i) || t.walk_count(i) <= whole_below;
+            n.count > 0 && whole && active.is_none_or(|a| a.any_in(t, i))
+        })
         .map(|(_, n)| Reach {
             lo: n.lo,
             hi: n.hi,

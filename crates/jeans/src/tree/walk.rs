@@ -92,17 +92,17 @@ impl Tree {
         if !v.interacts(self, a, b) {
             return;
         }
-        // On a rank's part of the global tree: a node it lacks the inside of, in reach of
-        // a wanted node whose particles it holds, would lose the pairs the global walk finds
-        // there. Against a node it holds in part, the other node is split first: only the
-        // held parts' pairs with it matter, and its own pairs are none here.
+        // On a rank's part of the global tree: a node it lacks the inside of, in reach of a
+        // wanted walk leaf, would lose the pairs the global walk finds there. A larger node
+        // against it is split first: it may hold other ranks' particles (not wanted) next
+        // to it and this rank's (which its searches cover) further off.
         if self.pruned(a) || self.pruned(b) {
             let (p, o, out_o, swapped) = match self.pruned(a) {
                 true => (a, b, out_b, true),
                 false => (b, a, out_a, false),
             };
             let no = &self.nodes[o];
-            if self.pruned(o) || !self.incomplete(o) || no.is_leaf() {
+            if self.pruned(o) || no.is_leaf() || self.walk_count(o) <= v.walk_leaf_size() {
                 return self.flag_missing();
             }
             let (o1, o2) = (o + 1, no.right as usize);
