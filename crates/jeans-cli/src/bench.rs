@@ -3,13 +3,18 @@
 //! work among the ranks as a run does and report the exchange's bytes and the balance.
 
 use crate::ranks::World;
-use jeans::domain::{DomainStats, Domains};
+use jeans::boundary::Boundary;
+use jeans::distributed::Rank;
+use jeans::domain::{Communicator, DomainStats, Domains, ThreadRanks};
+use jeans::hydro::ViscosityParams;
 use jeans::hydro::{DensityParams, EquationOfState};
 use jeans::ics::lattice::uniform_box;
 use jeans::ics::random::SplitMix64;
 use jeans::integrate::timestep::TimestepParams;
+use jeans::kernel::CubicSpline;
 use jeans::kernel::KernelKind;
 use jeans::sim::{Simulation, SphConfig, StageTimes};
+use jeans::Particles;
 use std::time::Instant;
 
 /// `println!` on rank 0 only.
@@ -155,6 +160,173 @@ pub fn sph(
         }
     }
     Ok(())
+}
+
+/// The distributed SPH passes on `world`'s ranks (or `ranks` thread ranks without mpirun):
+/// the bench sph box, each rank starting from its share of the particles in input order.
+pub fn halo(n: usize, ranks: usize, threads: usize, world: &World) -> Result<(), String> {
+    let n_side = ((n as f64).cbrt().round() as usize).max(4);
+    let (mut p, boundary) = uniform_box(n_side, 1.0, 1.0, 0.1, 7, 1.2);
+    let mut rng = SplitMix64::new(8);
+    for v in p.vel.iter_mut() {
+        let g = rng.gaussian3();
+        *v = [0.1 * g[0], 0.1 * g[1], 0.1 * g[2]];
+    }
+    let n = p.len();
+    // A pool per rank: ranks as threads wait for each other inside their pools.
+    let run = |comm: &dyn Communicator| -> Result<HaloRun, String> {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .build()
+            .map_err(|e| e.to_string())?
+            .install(|| halo_rank(comm, &p, boundary))
+    };
+    let results: Vec<HaloRun> = match &world.comm {
+        Some(c) => vec![run(c.as_ref())?],
+        None => std::thread::scope(|s| {
+            let hs: Vec<_> = ThreadRanks::new(ranks.max(1))
+                .into_iter()
+                .map(|c| s.spawn(move || run(&c)))
+                .collect();
+            hs.into_iter()
+                .map(|h| {
+                    h.join()
+                        .map_err(|_| "a rank's thread panicked".to_string())?
+                })
+                .collect::<Result<Vec<_>, String>>()
+        })?,
+    };
+    let r = &results[0];
+    let size = r.size;
+    say!("bench halo: {n} particles ({n_side}^3 periodic lattice as bench sph), cubic spline, {size} ranks x {threads} threads; each rank holds its particles and a halo");
+    let per = |b: f64| b / (n as f64);
+    say!(
+        "build {:.3}, density {:.3}, forces {:.3} us wall/particle (slowest rank); halo particles per particle {:.3} (density) {:.3} (forces); bytes sent per particle {:.1} (density) {:.1} (forces), replicated form {}; asks {}; the same bits as one process: {}",
+        r.wall[0] * 1e6 / n as f64,
+        r.wall[1] * 1e6 / n as f64,
+        r.wall[2] * 1e6 / n as f64,
+        per(r.totals[0]),
+        per(r.totals[1]),
+        per(r.totals[2]),
+        per(r.totals[3]),
+        88 * (size - 1),
+        r.asks,
+        if r.same { "yes" } else { "NO" }
+    );
+    if results.iter().any(|r| !r.same) {
+        return Err("the distributed passes differ from one process".into());
+    }
+    Ok(())
+}
+
+/// What one rank reports of [`halo`]: every rank's totals, the slowest wall times.
+struct HaloRun {
+    size: usize,
+    /// Halo particles (density, forces), bytes sent (density, forces), all ranks.
+    totals: [f64; 4],
+    /// The slowest rank's build, density and force times.
+    wall: [f64; 3],
+    asks: u64,
+    same: bool,
+}
+
+fn halo_rank(
+    comm: &dyn Communicator,
+    p: &Particles,
+    boundary: Boundary,
+) -> Result<HaloRun, String> {
+    let (me, size, n) = (comm.rank(), comm.size(), p.len());
+    let slots: Vec<std::ops::Range<usize>> = (0..size)
+        .map(|r| r * n / size..(r + 1) * n / size)
+        .collect();
+    let mut mine = Vec::new();
+    for i in slots[me].clone() {
+        p.pack(i, &mut mine);
+    }
+    let mine = Particles::from_packed(&mine);
+    let eos = EquationOfState::Isothermal { sound_speed: 1.0 };
+    let visc = ViscosityParams::default();
+    let params = DensityParams::default();
+    let t = Instant::now();
+    let mut rank = Rank::build(comm, &slots, &mine, boundary);
+    let build = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    rank.density::<CubicSpline>(&params, None)?;
+    let density = t.elapsed().as_secs_f64();
+    let d = rank.stats;
+    jeans::hydro::apply_eos(&mut rank.own, &eos);
+    let t = Instant::now();
+    rank.forces::<CubicSpline>(Some(&visc), None)?;
+    let forces = t.elapsed().as_secs_f64();
+    let f = rank.stats;
+    // Every rank's results in slot order, against one process's (each rank computes it:
+    // a check, not part of the timing).
+    let own = &rank.own;
+    let mut mine = Vec::new();
+    for i in 0..own.len() {
+        mine.push(rank.tip.slots[me].start as f64 + i as f64);
+        mine.extend([
+            own.h[i],
+            own.rho[i],
+            own.acc[i][0],
+            own.acc[i][1],
+            own.acc[i][2],
+        ]);
+        mine.extend([own.du_dt[i], own.v_sig[i]]);
+    }
+    let all = comm.all_gather(&mine);
+    let (mut tree, order) = jeans::tree::Tree::build(
+        &p.pos,
+        jeans::tree::DEFAULT_LEAF_SIZE,
+        jeans::tree::SplitRule::Midpoint,
+        boundary,
+    );
+    let mut one = p.clone();
+    one.permute(&order);
+    jeans::hydro::density::compute_density_counted::<CubicSpline>(
+        &tree, &mut one, &params, None, None,
+    );
+    jeans::hydro::apply_eos(&mut one, &eos);
+    tree.update_h_max(&one.h);
+    jeans::hydro::compute_hydro_forces::<CubicSpline>(&tree, &mut one, Some(&visc), None);
+    let same = all.len() == 8 * n
+        && all.chunks(8).all(|c| {
+            let s = c[0] as usize;
+            let a = one.acc[s];
+            let want = [
+                one.h[s],
+                one.rho[s],
+                a[0],
+                a[1],
+                a[2],
+                one.du_dt[s],
+                one.v_sig[s],
+            ];
+            c[1..]
+                .iter()
+                .zip(want)
+                .all(|(x, y)| x.to_bits() == y.to_bits())
+        });
+    let mine = [
+        d.halo as f64,
+        (f.halo - d.halo) as f64,
+        d.bytes_sent as f64,
+        (f.bytes_sent - d.bytes_sent) as f64,
+        build,
+        density,
+        forces,
+        f.asks as f64,
+    ];
+    let all = comm.all_gather(&mine);
+    let sum = |k: usize| all.chunks(8).map(|v| v[k]).sum::<f64>();
+    let max = |k: usize| all.chunks(8).map(|v| v[k]).fold(0.0, f64::max);
+    Ok(HaloRun {
+        size,
+        totals: [sum(0), sum(1), sum(2), sum(3)],
+        wall: [max(4), max(5), max(6)],
+        asks: max(7) as u64,
+        same,
+    })
 }
 
 pub fn gravity(

@@ -320,6 +320,21 @@ enum BenchKind {
         #[arg(long, value_delimiter = ',', default_value = "1,2")]
         threads: Vec<usize>,
     },
+    /// The distributed form's SPH passes (docs/mpi.md): each rank holds only its particles
+    /// and a halo. Density and forces on the bench sph box, timed, with each rank's halo
+    /// and bytes sent, checked bit for bit against one process. Under mpirun on its ranks;
+    /// otherwise on --ranks threads-as-ranks of this process.
+    Halo {
+        /// Number of particles (rounded to a cube).
+        #[arg(long, default_value_t = 300_000)]
+        n: usize,
+        /// Ranks as threads of this process, when not started by mpirun.
+        #[arg(long, default_value_t = 2)]
+        ranks: usize,
+        /// Threads per rank.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+    },
 }
 
 /// The commands that share their work among the ranks of mpirun.
@@ -328,7 +343,9 @@ fn shares_ranks(c: &Command) -> bool {
         c,
         Command::Run { .. }
             | Command::Bench {
-                what: BenchKind::Sph { .. } | BenchKind::Gravity { table: false, .. }
+                what: BenchKind::Sph { .. }
+                    | BenchKind::Gravity { table: false, .. }
+                    | BenchKind::Halo { .. }
             }
     )
 }
@@ -548,6 +565,9 @@ fn main() -> ExitCode {
                     threads,
                 },
         } => bench::sph(n, steps, &kernel, eta, &threads, &world),
+        Command::Bench {
+            what: BenchKind::Halo { n, ranks, threads },
+        } => bench::halo(n, ranks, threads, &world),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

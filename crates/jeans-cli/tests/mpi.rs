@@ -1,7 +1,8 @@
 //! `mpirun -np R jeans run`: the rotating collapse and the Evrard collapse write the
 //! snapshots of one process on 2 and 3 ranks, byte for byte (so momentum is conserved to
 //! round-off as on one); a 2-rank run killed between checkpoints continues on 3 ranks to
-//! the same snapshots; a set-up with fewer particles than ranks is refused in one line.
+//! the same snapshots; a set-up with fewer particles than ranks is refused in one line; the
+//! distributed form's SPH passes (`jeans bench halo`) give the bits of one process.
 //!
 //! Built with `--features mpi` only (`cargo test --release -p jeans-cli --features mpi
 //! --test mpi`; `.ci/run` does). mpirun runs in a network namespace of its own with only
@@ -304,5 +305,21 @@ fn bad_set_ups_under_mpirun_are_refused_in_one_line() {
     let err = stderr(&o);
     assert_eq!(err.matches("jeans: error:").count(), 1, "{err}");
     assert!(err.contains("this command runs as one process"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The distributed form's SPH passes (`jeans bench halo`) on 2 and 3 real ranks, through
+/// MPI's all-to-all: each rank holds only its particles and a halo, and every particle's
+/// density and forces are the bits of one process.
+#[test]
+fn the_distributed_passes_on_2_and_3_ranks_give_the_bits_of_one_process() {
+    let dir = scratch("halo");
+    for np in [2, 3] {
+        let o = mpirun(np, &dir, &["bench", "halo", "--n", "8000"]);
+        let out = String::from_utf8_lossy(&o.stdout).to_string();
+        assert!(o.status.success(), "{np} ranks: {}{}", out, stderr(&o));
+        assert!(out.contains(&format!("{np} ranks x 1 threads")), "{out}");
+        assert!(out.contains("the same bits as one process: yes"), "{out}");
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
