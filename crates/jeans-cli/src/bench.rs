@@ -183,18 +183,9 @@ pub fn halo(n: usize, ranks: usize, threads: usize, world: &World) -> Result<(),
     };
     let results: Vec<HaloRun> = match &world.comm {
         Some(c) => vec![run(c.as_ref())?],
-        None => std::thread::scope(|s| {
-            let hs: Vec<_> = ThreadRanks::new(ranks.max(1))
-                .into_iter()
-                .map(|c| s.spawn(move || run(&c)))
-                .collect();
-            hs.into_iter()
-                .map(|h| {
-                    h.join()
-                        .map_err(|_| "a rank's thread panicked".to_string())?
-                })
-                .collect::<Result<Vec<_>, String>>()
-        })?,
+        None => ThreadRanks::run(ranks.max(1), |c| run(c))
+            .into_iter()
+            .collect::<Result<Vec<_>, String>>()?,
     };
     let r = &results[0];
     let size = r.size;
@@ -253,12 +244,12 @@ fn halo_rank(
     let t = Instant::now();
     rank.density::<CubicSpline>(&params, None)?;
     let density = t.elapsed().as_secs_f64();
-    let d = rank.stats;
+    let d = rank.stats();
     jeans::hydro::apply_eos(&mut rank.own, &eos);
     let t = Instant::now();
     rank.forces::<CubicSpline>(Some(&visc), None)?;
     let forces = t.elapsed().as_secs_f64();
-    let f = rank.stats;
+    let f = rank.stats();
     // Every rank's results in slot order, against one process's (each rank computes it:
     // a check, not part of the timing).
     let own = &rank.own;

@@ -7,14 +7,13 @@
 
 use jeans::boundary::Boundary;
 use jeans::distributed::Rank;
-use jeans::domain::{Communicator, ThreadRanks};
+use jeans::domain::{even_slots, Communicator, ThreadRanks};
 use jeans::hydro::density::{compute_density_counted, DensityParams};
 use jeans::hydro::force::apply_eos;
 use jeans::hydro::{EquationOfState, ViscosityParams};
 use jeans::kernel::CubicSpline;
 use jeans::tree::{SplitRule, Tree, DEFAULT_LEAF_SIZE};
 use jeans::Particles;
-use std::ops::Range;
 
 /// An Evrard-like ball (rho ~ 1/r) on a stretched lattice, h from one density solve.
 fn ball(n: usize) -> Particles {
@@ -65,43 +64,32 @@ fn main() {
     println!("{n} particles (Evrard-like ball, h solved); per rank: halo particles per own particle, bytes sent per own particle, asks");
     println!("ranks | density halo | density bytes | force halo | force bytes | asks | replicated all-gather bytes");
     for ranks in 2..=max_ranks {
-        let slots: Vec<Range<usize>> = (0..ranks)
-            .map(|r| r * n / ranks..(r + 1) * n / ranks)
-            .collect();
-        let per: Vec<[f64; 5]> = std::thread::scope(|s| {
-            let hs: Vec<_> = ThreadRanks::new(ranks)
-                .into_iter()
-                .map(|comm| {
-                    let (slots, p) = (&slots, &p);
-                    s.spawn(move || {
-                        let mut v = Vec::new();
-                        for i in slots[comm.rank()].clone() {
-                            p.pack(i, &mut v);
-                        }
-                        let mine = Particles::from_packed(&v);
-                        let mut rank = Rank::build(&comm, slots, &mine, Boundary::Open);
-                        rank.density::<CubicSpline>(&DensityParams::default(), None)
-                            .unwrap();
-                        let d = rank.stats;
-                        apply_eos(
-                            &mut rank.own,
-                            &EquationOfState::Isothermal { sound_speed: 1.0 },
-                        );
-                        rank.forces::<CubicSpline>(Some(&ViscosityParams::default()), None)
-                            .unwrap();
-                        let f = rank.stats;
-                        let m = rank.own.len().max(1) as f64;
-                        [
-                            d.halo as f64 / d.asks as f64 / m,
-                            d.bytes_sent as f64 / m,
-                            (f.halo - d.halo) as f64 / (f.asks - d.asks) as f64 / m,
-                            (f.bytes_sent - d.bytes_sent) as f64 / m,
-                            f.asks as f64,
-                        ]
-                    })
-                })
-                .collect();
-            hs.into_iter().map(|h| h.join().unwrap()).collect()
+        let slots = even_slots(n, ranks);
+        let per: Vec<[f64; 5]> = ThreadRanks::run(ranks, |comm| {
+            let mut v = Vec::new();
+            for i in slots[comm.rank()].clone() {
+                p.pack(i, &mut v);
+            }
+            let mine = Particles::from_packed(&v);
+            let mut rank = Rank::build(comm, &slots, &mine, Boundary::Open);
+            rank.density::<CubicSpline>(&DensityParams::default(), None)
+                .unwrap();
+            let d = rank.stats();
+            apply_eos(
+                &mut rank.own,
+                &EquationOfState::Isothermal { sound_speed: 1.0 },
+            );
+            rank.forces::<CubicSpline>(Some(&ViscosityParams::default()), None)
+                .unwrap();
+            let f = rank.stats();
+            let m = rank.own.len().max(1) as f64;
+            [
+                d.halo as f64 / d.asks as f64 / m,
+                d.bytes_sent as f64 / m,
+                (f.halo - d.halo) as f64 / (f.asks - d.asks) as f64 / m,
+                (f.bytes_sent - d.bytes_sent) as f64 / m,
+                f.asks as f64,
+            ]
         });
         let mean = |k: usize| per.iter().map(|v| v[k]).sum::<f64>() / ranks as f64;
         let max = |k: usize| per.iter().map(|v| v[k]).fold(0.0, f64::max);

@@ -52,7 +52,9 @@ pub struct Rank<'a> {
     pub tip: TreeInParts,
     /// This rank's particles, in its slots' order (the global tree order).
     pub own: Particles,
-    pub stats: HaloStats,
+    /// What the halos cost so far ([`Self::stats`]; a cell, so that a pass counts while
+    /// `own` is lent to its halo's packing).
+    stats: std::cell::Cell<HaloStats>,
 }
 
 impl<'a> Rank<'a> {
@@ -78,8 +80,13 @@ impl<'a> Rank<'a> {
             boundary,
             own: Particles::from_packed(&values),
             tip,
-            stats: HaloStats::default(),
+            stats: Default::default(),
         }
+    }
+
+    /// What this rank's halos cost so far.
+    pub fn stats(&self) -> HaloStats {
+        self.stats.get()
     }
 
     /// The rank's tree of its own particles only, knowing every node's global h_max.
@@ -140,16 +147,7 @@ impl<'a> Rank<'a> {
                 h_scale: 0.0,
                 whole_below: 0,
             };
-            let ess = essential_tree(
-                self.comm,
-                &self.tip,
-                self.boundary,
-                DEFAULT_LEAF_SIZE,
-                searches,
-                8,
-                pack,
-            );
-            count(&mut self.stats, &ess);
+            let ess = self.ask(searches, 8, pack);
             let mut local = Particles::with_len(ess.slot.len());
             let mut h = ess.halo.chunks(8);
             for l in 0..local.len() {
@@ -178,7 +176,10 @@ impl<'a> Rank<'a> {
                 (p.div_v[i], p.curl_v[i]) = (local.div_v[l], local.curl_v[l]);
                 p.n_neighbours[i] = local.n_neighbours[l];
             }
-            self.stats.passes += 1;
+            self.stats.set(HaloStats {
+                passes: self.stats.get().passes + 1,
+                ..self.stats.get()
+            });
             return Ok(out);
         }
         Err(format!(
@@ -222,16 +223,7 @@ impl<'a> Rank<'a> {
                 h_scale: SUPPORT * widen,
                 whole_below: WALK_LEAF,
             };
-            let ess = essential_tree(
-                self.comm,
-                &self.tip,
-                self.boundary,
-                DEFAULT_LEAF_SIZE,
-                searches,
-                W,
-                pack,
-            );
-            count(&mut self.stats, &ess);
+            let ess = self.ask(searches, W, pack);
             let m = ess.slot.len();
             let mut local = Particles::with_len(m);
             let mut rate = vec![0.0; m];
@@ -276,19 +268,40 @@ impl<'a> Rank<'a> {
                 (p.acc[i], p.du_dt[i], p.v_sig[i]) = (local.acc[l], local.du_dt[l], local.v_sig[l]);
                 out[i] = rates[l];
             }
-            self.stats.passes += 1;
+            self.stats.set(HaloStats {
+                passes: self.stats.get().passes + 1,
+                ..self.stats.get()
+            });
             return Ok(out);
         }
         Err(format!(
             "the force pass's halo was still short after {MAX_ASKS} asks"
         ))
     }
-}
 
-fn count(stats: &mut HaloStats, ess: &Essential) {
-    stats.bytes_sent += ess.bytes_sent;
-    stats.halo += (ess.slot.len() - ess.own.len()) as u64;
-    stats.asks += 1;
+    /// The essential tree for `searches`, its halo's values from `pack`; counted.
+    fn ask(
+        &self,
+        searches: Searches,
+        width: usize,
+        pack: impl Fn(usize, &mut Vec<f64>),
+    ) -> Essential {
+        let ess = essential_tree(
+            self.comm,
+            &self.tip,
+            self.boundary,
+            DEFAULT_LEAF_SIZE,
+            searches,
+            width,
+            pack,
+        );
+        let mut st = self.stats.get();
+        st.bytes_sent += ess.bytes_sent;
+        st.halo += (ess.slot.len() - ess.own.len()) as u64;
+        st.asks += 1;
+        self.stats.set(st);
+        ess
+    }
 }
 
 /// The targets on an essential tree: its own particles, the `active` ones (over `own`).

@@ -285,6 +285,30 @@ impl ThreadRanks {
     }
 }
 
+impl ThreadRanks {
+    /// `f` on `size` ranks, each a thread of this process with its communicator; their
+    /// results in rank order.
+    pub fn run<T: Send>(size: usize, f: impl Fn(&ThreadRanks) -> T + Sync) -> Vec<T> {
+        std::thread::scope(|s| {
+            let f = &f;
+            let hs: Vec<_> = ThreadRanks::new(size)
+                .into_iter()
+                .map(|c| s.spawn(move || f(&c)))
+                .collect();
+            hs.into_iter()
+                .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+                .collect()
+        })
+    }
+}
+
+/// `0..n` cut into `ranks` contiguous ranges of equal size (to within one).
+pub fn even_slots(n: usize, ranks: usize) -> Vec<Range<usize>> {
+    (0..ranks)
+        .map(|r| r * n / ranks..(r + 1) * n / ranks)
+        .collect()
+}
+
 impl Communicator for ThreadRanks {
     fn rank(&self) -> usize {
         self.rank

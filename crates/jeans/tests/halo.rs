@@ -4,7 +4,7 @@
 
 use jeans::boundary::Boundary;
 use jeans::distributed::Rank;
-use jeans::domain::{Communicator, ThreadRanks};
+use jeans::domain::{even_slots, Communicator, ThreadRanks};
 use jeans::hydro::density::{compute_density_counted, first_searches, DensityParams, GROUP_SIZE};
 use jeans::hydro::eos::EquationOfState;
 use jeans::hydro::force::{
@@ -32,123 +32,107 @@ const GATHER: Searches = Searches {
 fn solve_on_ranks(p: &Particles, boundary: Boundary, ranks: usize, margin: f64) -> Vec<Owned> {
     let n = p.len();
     let params = DensityParams::default();
-    let slots: Vec<Range<usize>> = (0..ranks)
-        .map(|r| r * n / ranks..(r + 1) * n / ranks)
-        .collect();
-    std::thread::scope(|s| {
-        let hs: Vec<_> = ThreadRanks::new(ranks)
-            .into_iter()
-            .map(|comm| {
-                let slots = &slots;
-                s.spawn(move || {
-                    let r = slots[comm.rank()].clone();
-                    let part = Part {
-                        x: std::array::from_fn(|k| p.pos[r.clone()].iter().map(|x| x[k]).collect()),
-                        idx: r.clone().map(|i| i as u32).collect(),
-                    };
-                    let tip = build_midpoint_in_parts(
-                        &comm,
-                        slots,
-                        part,
-                        DEFAULT_LEAF_SIZE,
-                        Some(GROUP_SIZE),
-                    );
-                    // This rank's particles, in its slots' order (the fields that would
-                    // travel with them, taken here from the input by index).
-                    let own_idx: Vec<usize> = tip.part.idx.iter().map(|&i| i as usize).collect();
-                    let own = subset(p, &own_idx);
-                    // What its solve will search first, from the tree of its own particles.
-                    let bare = essential_tree(
-                        &comm,
-                        &tip,
-                        boundary,
-                        DEFAULT_LEAF_SIZE,
-                        GATHER,
-                        0,
-                        |_, _| {},
-                    );
-                    let searches = first_searches(&bare.tree, &own, &params, None);
-                    let pack = |i: usize, out: &mut Vec<f64>| {
-                        out.extend(own.pos[i]);
-                        out.extend(own.vel[i]);
-                        out.extend([own.mass[i], own.h[i]]);
-                    };
-                    let mut widen = margin;
-                    let mut tries = 0;
-                    loop {
-                        tries += 1;
-                        let reach: Vec<Reach> = searches
-                            .iter()
-                            .map(|q| Reach {
-                                r: q.r * widen,
-                                ..*q
-                            })
-                            .collect();
-                        let ess = essential_tree(
-                            &comm,
-                            &tip,
-                            boundary,
-                            DEFAULT_LEAF_SIZE,
-                            Searches {
-                                reach: &reach,
-                                ..GATHER
-                            },
-                            8,
-                            pack,
-                        );
-                        let m = ess.slot.len();
-                        let mut local = Particles::with_len(m);
-                        let mut h = 0;
-                        for l in 0..m {
-                            if ess.own.contains(&l) {
-                                let i = l - ess.own.start;
-                                local.pos[l] = own.pos[i];
-                                local.vel[l] = own.vel[i];
-                                local.mass[l] = own.mass[i];
-                                local.h[l] = own.h[i];
-                            } else {
-                                let v = &ess.halo[8 * h..8 * h + 8];
-                                local.pos[l] = [v[0], v[1], v[2]];
-                                local.vel[l] = [v[3], v[4], v[5]];
-                                local.mass[l] = v[6];
-                                local.h[l] = v[7];
-                                h += 1;
-                            }
-                        }
-                        let mask = ActiveSet::new((0..m).map(|l| ess.own.contains(&l)).collect());
-                        compute_density_counted::<CubicSpline>(
-                            &ess.tree,
-                            &mut local,
-                            &params,
-                            Some(&mask),
-                            None,
-                        );
-                        let short = comm.all_gather(&[ess.missing() as u8 as f64]);
-                        if short.iter().any(|&v| v != 0.0) {
-                            assert!(tries < 8, "the halo is still short after {tries} tries");
-                            widen *= 2.0;
-                            continue;
-                        }
-                        let out = ess
-                            .own
-                            .clone()
-                            .map(|l| {
-                                let v = [
-                                    local.h[l],
-                                    local.rho[l],
-                                    local.omega[l],
-                                    local.div_v[l],
-                                    local.curl_v[l],
-                                ];
-                                (ess.slot[l], v, local.n_neighbours[l])
-                            })
-                            .collect();
-                        return (out, m - ess.own.len(), tries);
-                    }
+    let slots = even_slots(n, ranks);
+    ThreadRanks::run(ranks, |comm| {
+        let slots = &slots;
+        let r = slots[comm.rank()].clone();
+        let part = Part {
+            x: std::array::from_fn(|k| p.pos[r.clone()].iter().map(|x| x[k]).collect()),
+            idx: r.clone().map(|i| i as u32).collect(),
+        };
+        let tip = build_midpoint_in_parts(comm, slots, part, DEFAULT_LEAF_SIZE, Some(GROUP_SIZE));
+        // This rank's particles, in its slots' order (the fields that would
+        // travel with them, taken here from the input by index).
+        let own_idx: Vec<usize> = tip.part.idx.iter().map(|&i| i as usize).collect();
+        let own = subset(p, &own_idx);
+        // What its solve will search first, from the tree of its own particles.
+        let bare = essential_tree(
+            comm,
+            &tip,
+            boundary,
+            DEFAULT_LEAF_SIZE,
+            GATHER,
+            0,
+            |_, _| {},
+        );
+        let searches = first_searches(&bare.tree, &own, &params, None);
+        let pack = |i: usize, out: &mut Vec<f64>| {
+            out.extend(own.pos[i]);
+            out.extend(own.vel[i]);
+            out.extend([own.mass[i], own.h[i]]);
+        };
+        let mut widen = margin;
+        let mut tries = 0;
+        loop {
+            tries += 1;
+            let reach: Vec<Reach> = searches
+                .iter()
+                .map(|q| Reach {
+                    r: q.r * widen,
+                    ..*q
                 })
-            })
-            .collect();
-        hs.into_iter().map(|h| h.join().unwrap()).collect()
+                .collect();
+            let ess = essential_tree(
+                comm,
+                &tip,
+                boundary,
+                DEFAULT_LEAF_SIZE,
+                Searches {
+                    reach: &reach,
+                    ..GATHER
+                },
+                8,
+                pack,
+            );
+            let m = ess.slot.len();
+            let mut local = Particles::with_len(m);
+            let mut h = 0;
+            for l in 0..m {
+                if ess.own.contains(&l) {
+                    let i = l - ess.own.start;
+                    local.pos[l] = own.pos[i];
+                    local.vel[l] = own.vel[i];
+                    local.mass[l] = own.mass[i];
+                    local.h[l] = own.h[i];
+                } else {
+                    let v = &ess.halo[8 * h..8 * h + 8];
+                    local.pos[l] = [v[0], v[1], v[2]];
+                    local.vel[l] = [v[3], v[4], v[5]];
+                    local.mass[l] = v[6];
+                    local.h[l] = v[7];
+                    h += 1;
+                }
+            }
+            let mask = ActiveSet::new((0..m).map(|l| ess.own.contains(&l)).collect());
+            compute_density_counted::<CubicSpline>(
+                &ess.tree,
+                &mut local,
+                &params,
+                Some(&mask),
+                None,
+            );
+            let short = comm.all_gather(&[ess.missing() as u8 as f64]);
+            if short.iter().any(|&v| v != 0.0) {
+                assert!(tries < 8, "the halo is still short after {tries} tries");
+                widen *= 2.0;
+                continue;
+            }
+            let out = ess
+                .own
+                .clone()
+                .map(|l| {
+                    let v = [
+                        local.h[l],
+                        local.rho[l],
+                        local.omega[l],
+                        local.div_v[l],
+                        local.curl_v[l],
+                    ];
+                    (ess.slot[l], v, local.n_neighbours[l])
+                })
+                .collect();
+            return (out, m - ess.own.len(), tries);
+        }
     })
 }
 
@@ -308,40 +292,29 @@ fn forces_of_one(
 
 fn forces_on_ranks(p: &Particles, boundary: Boundary, ranks: usize, block: Block) -> Vec<Forces> {
     let n = p.len();
-    let slots: Vec<Range<usize>> = (0..ranks)
-        .map(|r| r * n / ranks..(r + 1) * n / ranks)
-        .collect();
-    std::thread::scope(|s| {
-        let hs: Vec<_> = ThreadRanks::new(ranks)
-            .into_iter()
-            .map(|comm| {
-                let slots = &slots;
-                s.spawn(move || {
-                    let mine = subset_all(p, slots[comm.rank()].clone());
-                    let mut rank = Rank::build(&comm, slots, &mine, boundary);
-                    let own = &rank.own;
-                    let active =
-                        block.map(|f| ActiveSet::new(own.id.iter().map(|&i| f(i)).collect()));
-                    let rate: Vec<f64> = own.id.iter().map(|&i| rate_of(i)).collect();
-                    let visc = Some(&ViscosityParams::default());
-                    let rates = rank
-                        .forces::<CubicSpline>(visc, active.as_ref().map(|a| (a, rate.as_slice())))
-                        .unwrap();
-                    let own = &rank.own;
-                    let out = (0..own.len())
-                        .filter(|&i| active.as_ref().is_none_or(|a| a.mask[i]))
-                        .map(|i| {
-                            let a = own.acc[i];
-                            let rate = if block.is_some() { rates[i] } else { 0.0 };
-                            let slot = rank.tip.slots[comm.rank()].start + i;
-                            (slot, [a[0], a[1], a[2], own.du_dt[i], own.v_sig[i], rate])
-                        })
-                        .collect();
-                    (out, rank.stats.asks as usize)
-                })
+    let slots = even_slots(n, ranks);
+    ThreadRanks::run(ranks, |comm| {
+        let slots = &slots;
+        let mine = subset_all(p, slots[comm.rank()].clone());
+        let mut rank = Rank::build(comm, slots, &mine, boundary);
+        let own = &rank.own;
+        let active = block.map(|f| ActiveSet::new(own.id.iter().map(|&i| f(i)).collect()));
+        let rate: Vec<f64> = own.id.iter().map(|&i| rate_of(i)).collect();
+        let visc = Some(&ViscosityParams::default());
+        let rates = rank
+            .forces::<CubicSpline>(visc, active.as_ref().map(|a| (a, rate.as_slice())))
+            .unwrap();
+        let own = &rank.own;
+        let out = (0..own.len())
+            .filter(|&i| active.as_ref().is_none_or(|a| a.mask[i]))
+            .map(|i| {
+                let a = own.acc[i];
+                let rate = if block.is_some() { rates[i] } else { 0.0 };
+                let slot = rank.tip.slots[comm.rank()].start + i;
+                (slot, [a[0], a[1], a[2], own.du_dt[i], own.v_sig[i], rate])
             })
             .collect();
-        hs.into_iter().map(|h| h.join().unwrap()).collect()
+        (out, rank.stats().asks as usize)
     })
 }
 
@@ -428,26 +401,15 @@ fn the_distributed_passes_give_the_bits_of_one_process() {
     compute_hydro_forces::<CubicSpline>(&tree, &mut one, Some(&visc), None);
     let n = p.len();
     for ranks in [2, 3] {
-        let slots: Vec<Range<usize>> = (0..ranks)
-            .map(|r| r * n / ranks..(r + 1) * n / ranks)
-            .collect();
-        let got: Vec<(Range<usize>, Particles)> = std::thread::scope(|s| {
-            let hs: Vec<_> = ThreadRanks::new(ranks)
-                .into_iter()
-                .map(|comm| {
-                    let (slots, p) = (&slots, &p);
-                    s.spawn(move || {
-                        let mine = subset_all(p, slots[comm.rank()].clone());
-                        let mut rank = Rank::build(&comm, slots, &mine, Boundary::Open);
-                        rank.density::<CubicSpline>(&DensityParams::default(), None)
-                            .unwrap();
-                        apply_eos(&mut rank.own, &eos);
-                        rank.forces::<CubicSpline>(Some(&visc), None).unwrap();
-                        (rank.tip.slots[comm.rank()].clone(), rank.own)
-                    })
-                })
-                .collect();
-            hs.into_iter().map(|h| h.join().unwrap()).collect()
+        let slots = even_slots(n, ranks);
+        let got = ThreadRanks::run(ranks, |comm| {
+            let mine = subset_all(&p, slots[comm.rank()].clone());
+            let mut rank = Rank::build(comm, &slots, &mine, Boundary::Open);
+            rank.density::<CubicSpline>(&DensityParams::default(), None)
+                .unwrap();
+            apply_eos(&mut rank.own, &eos);
+            rank.forces::<CubicSpline>(Some(&visc), None).unwrap();
+            (rank.tip.slots[comm.rank()].clone(), rank.own)
         });
         for (slots, own) in got {
             for (i, s) in slots.enumerate() {

@@ -627,27 +627,14 @@ mod tests {
     fn check(pos: &[[f64; 3]], ranks: usize, leaf_size: usize, group: Option<usize>) {
         let (tree, order) = Tree::build(pos, leaf_size, SplitRule::Midpoint, Boundary::Open);
         let n = pos.len();
-        let slots: Vec<Range<usize>> = (0..ranks)
-            .map(|r| r * n / ranks..(r + 1) * n / ranks)
-            .collect();
-        let results: Vec<TreeInParts> = std::thread::scope(|s| {
-            let hs: Vec<_> = ThreadRanks::new(ranks)
-                .into_iter()
-                .map(|comm| {
-                    let slots = &slots;
-                    s.spawn(move || {
-                        let r = slots[comm.rank()].clone();
-                        let part = Part {
-                            x: std::array::from_fn(|k| {
-                                pos[r.clone()].iter().map(|p| p[k]).collect()
-                            }),
-                            idx: r.clone().map(|i| i as u32).collect(),
-                        };
-                        build_midpoint_in_parts(&comm, slots, part, leaf_size, group)
-                    })
-                })
-                .collect();
-            hs.into_iter().map(|h| h.join().unwrap()).collect()
+        let slots = crate::domain::even_slots(n, ranks);
+        let results: Vec<TreeInParts> = ThreadRanks::run(ranks, |comm| {
+            let r = slots[comm.rank()].clone();
+            let part = Part {
+                x: std::array::from_fn(|k| pos[r.clone()].iter().map(|p| p[k]).collect()),
+                idx: r.clone().map(|i| i as u32).collect(),
+            };
+            build_midpoint_in_parts(comm, &slots, part, leaf_size, group)
         });
         let mut seen = vec![false; tree.nodes.len()];
         // Every rank ends with the same slots, which cover 0..n in rank order; with groups
@@ -705,34 +692,20 @@ mod tests {
         let mut want = p.clone();
         want.permute(&order);
         for ranks in [1, 2, 3, 5] {
-            let before: Vec<Range<usize>> = (0..ranks)
-                .map(|r| r * n / ranks..(r + 1) * n / ranks)
-                .collect();
-            let got: Vec<(Range<usize>, crate::Particles)> = std::thread::scope(|s| {
-                let hs: Vec<_> = ThreadRanks::new(ranks)
-                    .into_iter()
-                    .map(|comm| {
-                        let (before, p) = (&before, &p);
-                        s.spawn(move || {
-                            let r = before[comm.rank()].clone();
-                            let part = Part {
-                                x: std::array::from_fn(|k| {
-                                    p.pos[r.clone()].iter().map(|x| x[k]).collect()
-                                }),
-                                idx: r.clone().map(|i| i as u32).collect(),
-                            };
-                            let tip = build_midpoint_in_parts(&comm, before, part, 8, Some(32));
-                            let pack = |i: usize, out: &mut Vec<f64>| p.pack(r.start + i, out);
-                            let v =
-                                fetch(&comm, before, &tip.part.idx, crate::Particles::PACKED, pack);
-                            (
-                                tip.slots[comm.rank()].clone(),
-                                crate::Particles::from_packed(&v),
-                            )
-                        })
-                    })
-                    .collect();
-                hs.into_iter().map(|h| h.join().unwrap()).collect()
+            let before = crate::domain::even_slots(n, ranks);
+            let got: Vec<(Range<usize>, crate::Particles)> = ThreadRanks::run(ranks, |comm| {
+                let r = before[comm.rank()].clone();
+                let part = Part {
+                    x: std::array::from_fn(|k| p.pos[r.clone()].iter().map(|x| x[k]).collect()),
+                    idx: r.clone().map(|i| i as u32).collect(),
+                };
+                let tip = build_midpoint_in_parts(comm, &before, part, 8, Some(32));
+                let pack = |i: usize, out: &mut Vec<f64>| p.pack(r.start + i, out);
+                let v = fetch(comm, &before, &tip.part.idx, crate::Particles::PACKED, pack);
+                (
+                    tip.slots[comm.rank()].clone(),
+                    crate::Particles::from_packed(&v),
+                )
             });
             for (slots, mine) in got {
                 let mut v = Vec::new();
