@@ -1,7 +1,7 @@
 //! Upward pass: the FMM's leaves, then P2M at the leaves and M2M up the tree, with each
 //! node's centre of mass, radius and softening support.
 
-use crate::gravity::multipole::Tables;
+use crate::gravity::multipole::{Tables, MAX_ORDER};
 use crate::tree::Tree;
 
 /// Per-node data of the upward pass (read-only during the walk).
@@ -67,6 +67,9 @@ impl GravityLeaves {
     }
 }
 
+/// The upward pass, in parallel over subtrees as the walk (each node's arithmetic is the
+/// same for any thread count; serial it was a quarter of the solve's wall time at 1e6 on 2
+/// threads).
 pub(in crate::gravity) fn upward(
     tree: &Tree,
     leaves: &GravityLeaves,
@@ -77,6 +80,7 @@ pub(in crate::gravity) fn upward(
 ) -> Upward {
     let nn = tree.nodes.len();
     let nt = t.len();
+    let nc = t.compact_len();
     let mut slot = vec![u32::MAX; nn];
     let mut n_active = 0;
     for i in 0..nn {
@@ -85,72 +89,109 @@ pub(in crate::gravity) fn upward(
             n_active += 1;
         }
     }
-    // Full multipoles for the M2M, by slot; pre-order, so a parent's slot precedes its
-    // children's.
-    let mut mult = vec![0.0; n_active * nt];
-    let mut up = Upward {
-        geom: vec![Geom::default(); nn],
-        slot,
-        reduced: vec![0.0; n_active * t.compact_len()],
-        nsub: vec![0; nn],
-        tolerance: None,
-    };
+    // Visited nodes per subtree (the walk slices its outputs by them, and so does this pass).
+    let mut nsub = vec![0; nn];
     for i in (0..nn).rev() {
-        let node = tree.nodes[i];
-        if !leaves.active[i] {
-            continue;
+        if leaves.active[i] {
+            nsub[i] = 1;
+            if !leaves.leaf[i] {
+                nsub[i] += nsub[i + 1] + nsub[tree.nodes[i].right as usize];
+            }
         }
-        if leaves.leaf[i] {
-            let (mut m, mut c) = (0.0, [0.0; 3]);
+    }
+    let mut geom = vec![Geom::default(); nn];
+    let mut reduced = vec![0.0; n_active * nc];
+    let pass = Pass {
+        tree,
+        leaves,
+        t,
+        pos,
+        mass,
+        eps,
+        nsub: &nsub,
+    };
+    pass.node(0, &mut geom, &mut reduced, &mut [0.0; MAX_LEN][..nt]);
+    Upward {
+        geom,
+        slot,
+        reduced,
+        nsub,
+        tolerance: None,
+    }
+}
+
+/// What [`upward`]'s recursion reads.
+struct Pass<'a> {
+    tree: &'a Tree,
+    leaves: &'a GravityLeaves,
+    t: &'a Tables,
+    pos: &'a [[f64; 3]],
+    mass: &'a [f64],
+    eps: &'a [f64],
+    nsub: &'a [u32],
+}
+
+impl Pass<'_> {
+    /// Subtree `i`: `geom` starts at node i (pre-order, so its subtree's nodes follow it),
+    /// `reduced` at its slot (its subtree's slots follow it); node i's full multipoles are
+    /// added to `m` (zero on entry). A node's full multipoles live only until its parent's
+    /// M2M, on the stack: stored for every node they were 100 MB at 1e6, whose first-touch
+    /// page faults cost more than the P2M.
+    fn node(&self, i: usize, geom: &mut [Geom], reduced: &mut [f64], m: &mut [f64]) {
+        let (t, pos, mass) = (self.t, self.pos, self.mass);
+        let (nt, nc) = (t.len(), t.compact_len());
+        let node = self.tree.nodes[i];
+        let (g, geom) = geom.split_first_mut().expect("node i's geometry");
+        if self.leaves.leaf[i] {
+            let (mut mt, mut c) = (0.0, [0.0; 3]);
             for a in node.range() {
-                m += mass[a];
+                mt += mass[a];
                 for k in 0..3 {
                     c[k] += mass[a] * pos[a][k];
                 }
-                up.geom[i].hsoft = up.geom[i]
+                g.hsoft = g
                     .hsoft
-                    .max(crate::gravity::softening::SUPPORT_PER_EPS * eps[a]);
+                    .max(crate::gravity::softening::SUPPORT_PER_EPS * self.eps[a]);
             }
-            let z = if m > 0.0 {
-                [c[0] / m, c[1] / m, c[2] / m]
+            let z = if mt > 0.0 {
+                [c[0] / mt, c[1] / mt, c[2] / mt]
             } else {
                 centre(&node.lo, &node.hi)
             };
             let mut r2: f64 = 0.0;
-            let si = up.slot[i] as usize;
-            let mult = &mut mult[si * nt..(si + 1) * nt];
             for a in node.range() {
                 let d = [pos[a][0] - z[0], pos[a][1] - z[1], pos[a][2] - z[2]];
                 r2 = r2.max(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-                t.p2m(mass[a], pos[a], z, mult);
+                t.p2m(mass[a], pos[a], z, m);
             }
-            up.geom[i].z = z;
-            up.geom[i].rmax = r2.sqrt();
-            up.geom[i].mass = m;
+            g.z = z;
+            g.rmax = r2.sqrt();
+            g.mass = mt;
         } else {
             let (l, r) = (i + 1, node.right as usize);
-            let m = up.geom[l].mass + up.geom[r].mass;
-            let z = if m > 0.0 {
-                [0, 1, 2].map(|k| {
-                    (up.geom[l].mass * up.geom[l].z[k] + up.geom[r].mass * up.geom[r].z[k]) / m
-                })
+            let (gl, gr) = geom.split_at_mut(r - l);
+            let (rl, rr) = reduced[nc..].split_at_mut(self.nsub[l] as usize * nc);
+            let (mut ml, mut mr) = ([0.0; MAX_LEN], [0.0; MAX_LEN]);
+            let (ml, mr) = (&mut ml[..nt], &mut mr[..nt]);
+            if node.count as usize > super::TASK_CUTOFF {
+                rayon::join(|| self.node(l, gl, rl, ml), || self.node(r, gr, rr, mr));
+            } else {
+                self.node(l, gl, rl, ml);
+                self.node(r, gr, rr, mr);
+            }
+            let (cl, cr) = (gl[0], gr[0]);
+            let mt = cl.mass + cr.mass;
+            let z = if mt > 0.0 {
+                [0, 1, 2].map(|k| (cl.mass * cl.z[k] + cr.mass * cr.z[k]) / mt)
             } else {
                 centre(&node.lo, &node.hi)
             };
-            // Children come after their parent in pre-order: M2M straight into the parent's slot.
-            let si = up.slot[i] as usize;
-            let (head, tail) = mult.split_at_mut((si + 1) * nt);
-            let parent = &mut head[si * nt..];
+            // M2M of each child into the parent, left then right.
             let mut rmax: f64 = 0.0;
-            for c in [l, r] {
-                let d = [
-                    up.geom[c].z[0] - z[0],
-                    up.geom[c].z[1] - z[1],
-                    up.geom[c].z[2] - z[2],
-                ];
-                let off = (up.slot[c] as usize - si - 1) * nt;
-                t.m2m(&tail[off..off + nt], d, parent);
-                rmax = rmax.max((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() + up.geom[c].rmax);
+            for (c, src) in [(cl, &*ml), (cr, &*mr)] {
+                let d = [c.z[0] - z[0], c.z[1] - z[1], c.z[2] - z[2]];
+                t.m2m(src, d, m);
+                rmax = rmax.max((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() + c.rmax);
             }
             // The box's farthest corner bounds the radius too; take the tighter bound.
             let corner = (0..3)
@@ -162,32 +203,19 @@ pub(in crate::gravity) fn upward(
                 })
                 .sum::<f64>()
                 .sqrt();
-            up.geom[i].rmax = rmax.min(corner);
-
-            up.geom[i].z = z;
-            up.geom[i].hsoft = up.geom[l].hsoft.max(up.geom[r].hsoft);
-            up.geom[i].mass = m;
+            g.rmax = rmax.min(corner);
+            g.z = z;
+            g.hsoft = cl.hsoft.max(cr.hsoft);
+            g.mass = mt;
         }
+        let mut full = [0.0; MAX_LEN];
+        t.reduce_multipoles(m, &mut full[..nt]);
+        t.to_compact(&full[..nt], &mut reduced[..nc]);
     }
-    // Visited nodes per subtree (the walk slices its outputs by them).
-    for i in (0..nn).rev() {
-        if leaves.active[i] {
-            up.nsub[i] = 1;
-            if !leaves.leaf[i] {
-                up.nsub[i] += up.nsub[i + 1] + up.nsub[tree.nodes[i].right as usize];
-            }
-        }
-    }
-    let mut full = vec![0.0; nt];
-    for (m, r) in mult
-        .chunks_exact(nt)
-        .zip(up.reduced.chunks_exact_mut(t.compact_len()))
-    {
-        t.reduce_multipoles(m, &mut full);
-        t.to_compact(&full, r);
-    }
-    up
 }
+
+/// Coefficients of a full expansion at the highest order.
+const MAX_LEN: usize = (MAX_ORDER + 1) * (MAX_ORDER + 2) * (MAX_ORDER + 3) / 6;
 
 pub(in crate::gravity) fn centre(lo: &[f64; 3], hi: &[f64; 3]) -> [f64; 3] {
     [
