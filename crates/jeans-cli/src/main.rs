@@ -227,6 +227,9 @@ enum BenchKind {
         /// Tree builder: midpoint, median, cluster-centroid, cluster-ward, cluster-radius.
         #[arg(long, default_value = "midpoint")]
         tree: String,
+        /// Arithmetic of the leaf pairs: double, or mixed (the Newtonian pairs in f32).
+        #[arg(long, default_value = "double", value_parser = jeans::gravity::fmm::Precision::parse)]
+        precision: jeans::gravity::fmm::Precision,
         /// Print the error-versus-theta table for orders 1..6 (docs/gravity-accuracy.md)
         /// instead of timing one setting.
         #[arg(long)]
@@ -472,6 +475,7 @@ fn main() -> ExitCode {
                     fmm_leaf,
                     tree,
                     repeat,
+                    precision,
                     ..
                 },
         } => bench::gravity(
@@ -485,6 +489,7 @@ fn main() -> ExitCode {
                 tolerance,
                 g: 1.0,
                 leaf_size: fmm_leaf,
+                precision,
             },
             sample,
             &threads,

@@ -2,7 +2,7 @@
 
 use jeans::boundary::Boundary;
 use jeans::gravity::direct::direct_gravity;
-use jeans::gravity::fmm::{fmm_gravity, GravityParams};
+use jeans::gravity::fmm::{fmm_gravity, GravityParams, Precision};
 use jeans::ics::sphere::plummer;
 use jeans::tree::{SplitRule, Tree, DEFAULT_LEAF_SIZE};
 
@@ -199,15 +199,6 @@ fn fmm_is_independent_of_thread_count() {
     let tpos: Vec<_> = order.iter().map(|&i| pos[i]).collect();
     let tmass: Vec<_> = order.iter().map(|&i| mass[i]).collect();
     let eps = vec![1e-3; n];
-    let run = |threads: usize| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| fmm_gravity(&tree, &tpos, &tmass, &eps, &GravityParams::default()))
-            .unwrap()
-    };
-    let (one, two) = (run(1), run(2));
     let bits = |r: &jeans::gravity::fmm::GravityResult| -> Vec<u64> {
         r.acc
             .iter()
@@ -215,5 +206,96 @@ fn fmm_is_independent_of_thread_count() {
             .chain(r.pot.iter().map(|v| v.to_bits()))
             .collect()
     };
-    assert_eq!(bits(&one), bits(&two));
+    for precision in [Precision::Double, Precision::Mixed] {
+        let params = GravityParams {
+            precision,
+            ..GravityParams::default()
+        };
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| fmm_gravity(&tree, &tpos, &tmass, &eps, &params))
+                .unwrap()
+        };
+        let (one, two) = (run(1), run(2));
+        assert_eq!(bits(&one), bits(&two), "{precision:?}");
+    }
+}
+
+/// `Precision::Mixed` (the Newtonian leaf pairs in f32) against the direct sum and against
+/// the double-precision FMM, in code units and in cgs (lengths 1e17, masses 1e33, G =
+/// 6.674e-8, where r^-3 alone would underflow f32: the kernels' frame is scaled). f32
+/// rounds positions relative to the pair's frame to 6e-8 of its size and the sums to 6e-8 of
+/// their largest terms; over a particle's few hundred pairs that is ~1e-6 of its
+/// acceleration at worst, three orders below the expansions' own error: the 99th
+/// percentile against the direct sum is the double's within 1%, and no particle's
+/// acceleration moves by more than 1e-5 of itself.
+#[test]
+fn mixed_precision_matches_direct_sum() {
+    let n = 20_000;
+    let (pos, _, mass) = plummer(n, 1.0, 1.0, 50.0, 5);
+    let model = Model::new(&pos, &mass, 1e-3);
+    for (order, theta) in [(5, 0.55), (7, 0.8)] {
+        let double = GravityParams {
+            order,
+            theta,
+            ..GravityParams::default()
+        };
+        let mixed = GravityParams {
+            precision: Precision::Mixed,
+            ..double
+        };
+        let (ed, ad, _) = model.errors(&double);
+        let (em, am, pot) = model.errors(&mixed);
+        let (pd, pm) = (pct(&ed, 0.99), pct(&em, 0.99));
+        let shift = (0..n)
+            .map(|i| {
+                let d = [0, 1, 2].map(|k| am[i][k] - ad[i][k]);
+                (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+                    / (ad[i][0].powi(2) + ad[i][1].powi(2) + ad[i][2].powi(2)).sqrt()
+            })
+            .fold(0.0, f64::max);
+        println!("p = {order}, theta = {theta}: 99% double {pd:.3e} mixed {pm:.3e}; largest shift {shift:.2e}; potential max {pot:.2e}");
+        assert!(
+            (pm - pd).abs() <= 0.01 * pd,
+            "99th percentile {pm} against {pd}"
+        );
+        assert!(
+            shift <= 1e-5,
+            "mixed moved an acceleration by {shift} of itself"
+        );
+    }
+    // The same sphere in cgs: the relative shift is that of code units.
+    let (l, m, g) = (1e17, 1e33, 6.674e-8);
+    let cpos: Vec<[f64; 3]> = model.pos.iter().map(|x| x.map(|c| c * l)).collect();
+    let cmass: Vec<f64> = model.mass.iter().map(|&x| x * m).collect();
+    let ceps: Vec<f64> = model.eps.iter().map(|&e| e * l).collect();
+    let (tree, _) = Tree::build(
+        &cpos,
+        DEFAULT_LEAF_SIZE,
+        SplitRule::Midpoint,
+        Boundary::Open,
+    );
+    let run = |precision| {
+        let params = GravityParams {
+            precision,
+            g,
+            ..GravityParams::default()
+        };
+        fmm_gravity(&tree, &cpos, &cmass, &ceps, &params).unwrap()
+    };
+    let (d, x) = (run(Precision::Double), run(Precision::Mixed));
+    for i in 0..n {
+        let norm = |a: [f64; 3]| (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+        let diff = norm([0, 1, 2].map(|k| x.acc[i][k] - d.acc[i][k]));
+        assert!(
+            diff <= 1e-5 * norm(d.acc[i]),
+            "cgs particle {i}: {x:?} against {d:?}",
+            x = x.acc[i],
+            d = d.acc[i]
+        );
+        assert!((x.pot[i] - d.pot[i]).abs() <= 1e-5 * d.pot[i].abs());
+    }
 }

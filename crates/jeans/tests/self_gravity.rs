@@ -40,6 +40,7 @@ const GRAVITY: GravityConfig = GravityConfig {
         tolerance: None,
         g: 1.0,
         leaf_size: jeans::gravity::fmm::DEFAULT_FMM_LEAF,
+        precision: jeans::gravity::fmm::Precision::Double,
     },
     softening: 0.02,
     collisionless_softening: 0.02,

@@ -253,7 +253,14 @@ unsafe fn rows_avx512<const R: usize, const ROW: bool, const SINK: bool>(
 ) -> [[f64; 4]; R] {
     use std::arch::x86_64::*;
     let n = b.x.len();
-    let v: [[__m512d; 4]; R] = xs.map(|x| x.map(|c| _mm512_set1_pd(c)));
+    // Loops, not `map` closures: a closure in a `#[target_feature]` function was left
+    // out of line (perf).
+    let mut v = [[_mm512_setzero_pd(); 4]; R];
+    for r in 0..R {
+        for c in 0..4 {
+            v[r][c] = _mm512_set1_pd(xs[r][c]);
+        }
+    }
     let (half, three_halves) = (_mm512_set1_pd(0.5), _mm512_set1_pd(1.5));
     let mut acc = [[_mm512_setzero_pd(); 4]; R];
     let mut c = 0;
@@ -325,7 +332,13 @@ unsafe fn rows_avx512<const R: usize, const ROW: bool, const SINK: bool>(
     if !ROW {
         return [[0.0; 4]; R];
     }
-    acc.map(|a| a.map(|v| _mm512_reduce_add_pd(v)))
+    let mut out = [[0.0; 4]; R];
+    for r in 0..R {
+        for c in 0..4 {
+            out[r][c] = _mm512_reduce_add_pd(acc[r][c]);
+        }
+    }
+    out
 }
 
 /// Two rows of [`p2p_row`] at once (`[x, y, z, G m]` each), equal to two calls bit for bit;
@@ -513,6 +526,228 @@ unsafe fn row_near_avx512(
         ],
         left,
     )
+}
+
+/// Target-side buffers of one leaf for the mixed-precision kernels: positions relative to a
+/// reference point and scaled by a power of two, and scaled `G m`, in f32, padded to a
+/// multiple of [`PAD32`] with zero-mass copies of its first particle.
+pub(super) struct LeafBuf32<'a> {
+    pub x: &'a [f32],
+    pub y: &'a [f32],
+    pub z: &'a [f32],
+    pub gm: &'a [f32],
+    pub ax: &'a mut [f32],
+    pub ay: &'a mut [f32],
+    pub az: &'a mut [f32],
+    pub pot: &'a mut [f32],
+}
+
+/// Every mixed-precision path pads to this many lanes (16 f32 in an AVX-512 register).
+pub(super) const PAD32: usize = 16;
+
+/// The mixed-precision [`p2p_rows2_sides`]: two rows `[x, y, z, G m]` (f32, in the buffer's
+/// frame and scale) against `b`; each row's `[a_x, a_y, a_z, phi]` in that scale (zero
+/// unless `ROW`) and, with `SINK`, `b`'s accumulators updated. As in the f64 kernels, each
+/// accumulator takes its terms in row order and lanes are independent, so the one-sided
+/// forms give the same bits as the mutual one.
+#[inline]
+pub(super) fn p2p_rows2_mixed<const ROW: bool, const SINK: bool>(
+    isa: Isa,
+    xs: [[f32; 4]; 2],
+    b: &mut LeafBuf32,
+) -> [[f32; 4]; 2] {
+    debug_assert_eq!(b.x.len() % PAD32, 0);
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: `isa()` returned Avx512 only where the CPU has AVX-512F.
+        return unsafe { rows32_avx512::<2, ROW, SINK>(xs, b) };
+    }
+    let _ = isa;
+    rows32_portable::<2, ROW, SINK>(xs, b)
+}
+
+/// One row of [`p2p_rows2_mixed`].
+#[inline]
+pub(super) fn p2p_row_mixed<const ROW: bool, const SINK: bool>(
+    isa: Isa,
+    x: [f32; 4],
+    b: &mut LeafBuf32,
+) -> [f32; 4] {
+    debug_assert_eq!(b.x.len() % PAD32, 0);
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: `isa()` returned Avx512 only where the CPU has AVX-512F.
+        return unsafe { rows32_avx512::<1, ROW, SINK>([x], b)[0] };
+    }
+    let _ = isa;
+    rows32_portable::<1, ROW, SINK>([x], b)[0]
+}
+
+/// [`p2p_rows2_mixed`] in portable code: the exact f32 `1/sqrt`, 16 lanes summed in order.
+fn rows32_portable<const R: usize, const ROW: bool, const SINK: bool>(
+    xs: [[f32; 4]; R],
+    b: &mut LeafBuf32,
+) -> [[f32; 4]; R] {
+    const L: usize = PAD32;
+    let mut acc = [[[0.0f32; L]; 4]; R];
+    for c in (0..b.x.len()).step_by(L) {
+        for (r, &[xi, yi, zi, gmi]) in xs.iter().enumerate() {
+            for l in 0..L {
+                let j = c + l;
+                let (dx, dy, dz) = (xi - b.x[j], yi - b.y[j], zi - b.z[j]);
+                let rinv = 1.0 / (dx * dx + dy * dy + dz * dz).sqrt();
+                let f = rinv * rinv * rinv;
+                let (fx, fy, fz) = (f * dx, f * dy, f * dz);
+                if ROW {
+                    let a = &mut acc[r];
+                    a[0][l] -= b.gm[j] * fx;
+                    a[1][l] -= b.gm[j] * fy;
+                    a[2][l] -= b.gm[j] * fz;
+                    a[3][l] -= b.gm[j] * rinv;
+                }
+                if SINK {
+                    b.ax[j] += gmi * fx;
+                    b.ay[j] += gmi * fy;
+                    b.az[j] += gmi * fz;
+                    b.pot[j] -= gmi * rinv;
+                }
+            }
+        }
+    }
+    acc.map(|a| a.map(|v| v.iter().sum::<f32>()))
+}
+
+/// `R` rows against `b` in 16 f32 lanes: `1/sqrt` from `vrsqrt14ps` and one Newton step
+/// (relative error ~1e-8, below f32's rounding), as SWIFT's gravity pair kernels (Schaller
+/// et al. 2024, MNRAS 530, 2378: single precision relative to the cell).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn rows32_avx512<const R: usize, const ROW: bool, const SINK: bool>(
+    xs: [[f32; 4]; R],
+    b: &mut LeafBuf32,
+) -> [[f32; 4]; R] {
+    use std::arch::x86_64::*;
+    let n = b.x.len();
+    let mut v = [[_mm512_setzero_ps(); 4]; R];
+    for r in 0..R {
+        for c in 0..4 {
+            v[r][c] = _mm512_set1_ps(xs[r][c]);
+        }
+    }
+    let (half, three_halves) = (_mm512_set1_ps(0.5), _mm512_set1_ps(1.5));
+    let mut acc = [[_mm512_setzero_ps(); 4]; R];
+    let mut c = 0;
+    while c < n {
+        // SAFETY: c + 16 <= n for every slice (all have the padded length n).
+        let (bx, by, bz, bg) = (
+            _mm512_loadu_ps(b.x.as_ptr().add(c)),
+            _mm512_loadu_ps(b.y.as_ptr().add(c)),
+            _mm512_loadu_ps(b.z.as_ptr().add(c)),
+            _mm512_loadu_ps(b.gm.as_ptr().add(c)),
+        );
+        let (pax, pay, paz, pp) = (
+            b.ax.as_mut_ptr().add(c),
+            b.ay.as_mut_ptr().add(c),
+            b.az.as_mut_ptr().add(c),
+            b.pot.as_mut_ptr().add(c),
+        );
+        let mut target = if SINK {
+            [
+                _mm512_loadu_ps(pax),
+                _mm512_loadu_ps(pay),
+                _mm512_loadu_ps(paz),
+                _mm512_loadu_ps(pp),
+            ]
+        } else {
+            [_mm512_setzero_ps(); 4]
+        };
+        for r in 0..R {
+            let [vx, vy, vz, vg] = v[r];
+            let (dx, dy, dz) = (
+                _mm512_sub_ps(vx, bx),
+                _mm512_sub_ps(vy, by),
+                _mm512_sub_ps(vz, bz),
+            );
+            let r2 = _mm512_fmadd_ps(dx, dx, _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dz, dz)));
+            let mut y = _mm512_rsqrt14_ps(r2);
+            let hr2 = _mm512_mul_ps(half, r2);
+            y = _mm512_mul_ps(y, _mm512_fnmadd_ps(hr2, _mm512_mul_ps(y, y), three_halves));
+            let f = _mm512_mul_ps(_mm512_mul_ps(y, y), y);
+            let (fx, fy, fz) = (
+                _mm512_mul_ps(f, dx),
+                _mm512_mul_ps(f, dy),
+                _mm512_mul_ps(f, dz),
+            );
+            if ROW {
+                let a = &mut acc[r];
+                a[0] = _mm512_fnmadd_ps(bg, fx, a[0]);
+                a[1] = _mm512_fnmadd_ps(bg, fy, a[1]);
+                a[2] = _mm512_fnmadd_ps(bg, fz, a[2]);
+                a[3] = _mm512_fnmadd_ps(bg, y, a[3]);
+            }
+            if SINK {
+                target[0] = _mm512_fmadd_ps(vg, fx, target[0]);
+                target[1] = _mm512_fmadd_ps(vg, fy, target[1]);
+                target[2] = _mm512_fmadd_ps(vg, fz, target[2]);
+                target[3] = _mm512_fnmadd_ps(vg, y, target[3]);
+            }
+        }
+        if SINK {
+            _mm512_storeu_ps(pax, target[0]);
+            _mm512_storeu_ps(pay, target[1]);
+            _mm512_storeu_ps(paz, target[2]);
+            _mm512_storeu_ps(pp, target[3]);
+        }
+        c += 16;
+    }
+    if !ROW {
+        return [[0.0; 4]; R];
+    }
+    let mut all = [_mm512_setzero_ps(); 8];
+    for r in 0..R {
+        all[4 * r..4 * r + 4].copy_from_slice(&acc[r]);
+    }
+    let s = reduce8_ps(all);
+    let mut out = [[0.0; 4]; R];
+    for r in 0..R {
+        out[r].copy_from_slice(&s[4 * r..4 * r + 4]);
+    }
+    out
+}
+
+/// The lane sums of eight registers at once, by shuffles between them (24 instructions
+/// instead of eight separate reductions of ~9 each).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn reduce8_ps(v: [std::arch::x86_64::__m512; 8]) -> [f32; 8] {
+    use std::arch::x86_64::*;
+    // Pairs: the halves of a and b added, a in the low 256 bits and b in the high.
+    macro_rules! blocks {
+        ($a:expr, $b:expr, $lo:literal, $hi:literal) => {
+            _mm512_add_ps(
+                _mm512_shuffle_f32x4::<$lo>($a, $b),
+                _mm512_shuffle_f32x4::<$hi>($a, $b),
+            )
+        };
+    }
+    let s01 = blocks!(v[0], v[1], 0b01_00_01_00, 0b11_10_11_10);
+    let s23 = blocks!(v[2], v[3], 0b01_00_01_00, 0b11_10_11_10);
+    let s45 = blocks!(v[4], v[5], 0b01_00_01_00, 0b11_10_11_10);
+    let s67 = blocks!(v[6], v[7], 0b01_00_01_00, 0b11_10_11_10);
+    // Quads: 128-bit block k holds four partial sums of register k (of the four).
+    let t0 = blocks!(s01, s23, 0b10_00_10_00, 0b11_01_11_01);
+    let t4 = blocks!(s45, s67, 0b10_00_10_00, 0b11_01_11_01);
+    // Block k: [v_k two sums, v_{k+4} two sums], then one each.
+    let u = _mm512_add_ps(
+        _mm512_shuffle_ps::<0b01_00_01_00>(t0, t4),
+        _mm512_shuffle_ps::<0b11_10_11_10>(t0, t4),
+    );
+    let w = _mm512_add_ps(u, _mm512_shuffle_ps::<0b10_11_00_01>(u, u));
+    let mut a = [0.0f32; 16];
+    _mm512_storeu_ps(a.as_mut_ptr(), w);
+    [a[0], a[4], a[8], a[12], a[2], a[6], a[10], a[14]]
 }
 
 /// Defines `$name(isa, args)`: the lane-generic `$generic` on [`F8`], compiled for AVX-512

@@ -69,6 +69,43 @@ pub struct GravityParams {
     /// The walk treats every node of at most this many particles as a leaf (0: the tree's
     /// own leaves), so that the FMM can take larger leaves than the SPH search's tree.
     pub leaf_size: usize,
+    /// Arithmetic of the leaf-pair (P2P) sums ([`Precision`]).
+    pub precision: Precision,
+}
+
+/// Arithmetic of the FMM's leaf-pair sums.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Precision {
+    /// Everything in f64 (the default; simulations' bits).
+    #[default]
+    Double,
+    /// The Newtonian leaf pairs (those beyond the softening, most of the P2P work) in f32,
+    /// positions relative to the pair's frame, sums added to the f64 totals per leaf pair
+    /// (SWIFT's choice); all else in f64. Accelerations move by ~1e-6 of themselves, far
+    /// below the expansions' error (1e-4 to 1e-3); the same bits on any thread count, but
+    /// momentum is conserved to f32 round-off only (a pair's two sides round apart).
+    Mixed,
+}
+
+impl Precision {
+    /// The name of the parameter files and `jeans.gravity`: "double" or "mixed".
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::Double => "double",
+            Precision::Mixed => "mixed",
+        }
+    }
+
+    /// [`Precision`] by its [`Precision::name`]; the error names the values allowed.
+    pub fn parse(s: &str) -> Result<Precision, String> {
+        match s {
+            "double" => Ok(Precision::Double),
+            "mixed" => Ok(Precision::Mixed),
+            _ => Err(format!(
+                "precision = \"{s}\": must be one of \"double\", \"mixed\""
+            )),
+        }
+    }
 }
 
 impl Default for GravityParams {
@@ -85,6 +122,7 @@ impl Default for GravityParams {
             tolerance: None,
             g: 1.0,
             leaf_size: DEFAULT_FMM_LEAF,
+            precision: Precision::Double,
         }
     }
 }
@@ -216,6 +254,7 @@ fn solve_with(
                 tolerance: None,
                 g: params.g,
                 leaf_size: params.leaf_size,
+                precision: params.precision,
             };
             let first = solve_with(tree, pos, mass, eps, &rough, None, batched)?;
             Some((tol, smallest_acceleration(tree, &leaves, &first.acc)))
@@ -239,6 +278,7 @@ fn solve_with(
         soa: Soa::new(pos, mass, params.g),
         isa: arch::isa(),
         batched,
+        mixed: params.precision == Precision::Mixed,
         leaf: &leaves.leaf,
         targets: &targets,
     };
@@ -345,6 +385,10 @@ mod tests {
             GravityParams {
                 order: 8,
                 theta: 0.7,
+                ..GravityParams::default()
+            },
+            GravityParams {
+                precision: Precision::Mixed,
                 ..GravityParams::default()
             },
         ];

@@ -84,7 +84,11 @@ impl Walk<'_> {
         na.p2p += (ra.len() * rb.len()) as u64;
         if rb.len() <= P2P_MAX {
             if self.beyond_softening(a, b) {
-                self.p2p_newtonian(ra, pa, rb, pb);
+                if self.mixed {
+                    self.p2p_newtonian_mixed(a, ra, pa, b, rb, pb);
+                } else {
+                    self.p2p_newtonian(ra, pa, rb, pb);
+                }
             } else {
                 self.p2p_near(ra, pa, Some((rb, pb)));
             }
@@ -171,6 +175,16 @@ impl Walk<'_> {
     ) {
         if rb.len() <= P2P_MAX {
             let newtonian = self.beyond_softening(a, b);
+            if newtonian && self.mixed {
+                let fr = self.frame(a, b);
+                if !ka.is_empty() {
+                    self.p2p_rows_mixed(ka, ra.start, pa, rb.clone(), &fr);
+                }
+                if !kb.is_empty() {
+                    self.p2p_to_targets_mixed(ra, kb, rb.start, pb, &fr);
+                }
+                return;
+            }
             if !ka.is_empty() {
                 self.p2p_rows(ka, ra.start, pa, rb.clone(), newtonian);
             }
@@ -360,6 +374,222 @@ impl Walk<'_> {
     }
 }
 
+/// The frame of the mixed-precision leaf-pair kernels for leaves A and B: positions
+/// relative to B's box centre `c` divided by a power of two `s` at least the pair's extent
+/// (so |x'| <= 1 and nothing over- or underflows f32 whatever the units), and `G m` times a
+/// power of two `k` with `k G (M_A + M_B) <= 1`; the kernels' sums are then `k s^2` times the
+/// acceleration and `k s` times the potential. Computed from the two nodes alone, so the
+/// mutual and the one-sided kernels of a pair share it (and the same bits).
+pub(super) struct Frame {
+    c: [f64; 3],
+    inv_s: f64,
+    k: f64,
+    acc: f64,
+    pot: f64,
+}
+
+impl Frame {
+    /// Row `[x', y', z', k G m]` of particle `i`.
+    #[inline(always)]
+    fn row(&self, s: &Soa<'_>, i: usize) -> [f32; 4] {
+        let [x, y, z, gm] = s.row(i);
+        [
+            ((x - self.c[0]) * self.inv_s) as f32,
+            ((y - self.c[1]) * self.inv_s) as f32,
+            ((z - self.c[2]) * self.inv_s) as f32,
+            (gm * self.k) as f32,
+        ]
+    }
+
+    /// Adds a kernel's scaled `[a_x, a_y, a_z, phi]` to a particle.
+    #[inline(always)]
+    fn add(&self, o: &mut ParticleAcc, f: [f32; 4]) {
+        o.acc[0] += f[0] as f64 * self.acc;
+        o.acc[1] += f[1] as f64 * self.acc;
+        o.acc[2] += f[2] as f64 * self.acc;
+        o.pot += f[3] as f64 * self.pot;
+    }
+}
+
+/// The power of two `2^ceil(log2 x)` for finite `x > 0`, else 1.
+fn pow2_above(x: f64) -> f64 {
+    if x > 0.0 && x.is_finite() {
+        x.log2().ceil().exp2()
+    } else {
+        1.0
+    }
+}
+
+impl Walk<'_> {
+    /// [`Frame`] of leaves a and b.
+    pub(super) fn frame(&self, a: usize, b: usize) -> Frame {
+        let (na, nb) = (&self.tree.nodes[a], &self.tree.nodes[b]);
+        let ext = (0..3)
+            .map(|k| na.hi[k].max(nb.hi[k]) - na.lo[k].min(nb.lo[k]))
+            .fold(0.0, f64::max);
+        let s = pow2_above(ext);
+        let k = 1.0 / pow2_above(self.g * (self.up.geom[a].mass + self.up.geom[b].mass));
+        Frame {
+            c: [0, 1, 2].map(|d| 0.5 * (nb.lo[d] + nb.hi[d])),
+            inv_s: 1.0 / s,
+            k,
+            acc: 1.0 / (k * s * s),
+            pot: 1.0 / (k * s),
+        }
+    }
+
+    /// [`Self::p2p_newtonian`] in single precision (`Precision::Mixed`): positions relative
+    /// to B's centre in f32, 16 lanes, the sums in f32 per leaf pair and added to the f64
+    /// totals ([`Frame`]).
+    pub(super) fn p2p_newtonian_mixed(
+        &self,
+        a: usize,
+        ra: std::ops::Range<usize>,
+        pa: &mut [ParticleAcc],
+        b: usize,
+        rb: std::ops::Range<usize>,
+        pb: &mut [ParticleAcc],
+    ) {
+        let (s, fr) = (&self.soa, self.frame(a, b));
+        let nb = rb.len();
+        let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
+        P2P_SCRATCH32.with_borrow_mut(|w| {
+            w.fill(s, &fr, nb, padded, |j| rb.start + j);
+            let mut buf = w.buffer(padded);
+            let mut pairs = pa[..ra.len()].chunks_exact_mut(2);
+            for (c, o) in (&mut pairs).enumerate() {
+                let i = ra.start + 2 * c;
+                let rows = [fr.row(s, i), fr.row(s, i + 1)];
+                let [f0, f1] = simd::p2p_rows2_mixed::<true, true>(self.isa, rows, &mut buf);
+                fr.add(&mut o[0], f0);
+                fr.add(&mut o[1], f1);
+            }
+            if let [oi] = pairs.into_remainder() {
+                let row = fr.row(s, ra.end - 1);
+                fr.add(
+                    oi,
+                    simd::p2p_row_mixed::<true, true>(self.isa, row, &mut buf),
+                );
+            }
+            for (k, o) in pb.iter_mut().enumerate().take(nb) {
+                fr.add(o, [w.ax[k], w.ay[k], w.az[k], w.pot[k]]);
+            }
+        });
+    }
+
+    /// The rows of A's particles `rows` against all of B in single precision, B's sums
+    /// dropped: the rows' half of [`Self::p2p_newtonian_mixed`], the same bits.
+    pub(super) fn p2p_rows_mixed(
+        &self,
+        rows: &[u32],
+        a0: usize,
+        pa: &mut [ParticleAcc],
+        rb: std::ops::Range<usize>,
+        fr: &Frame,
+    ) {
+        let s = &self.soa;
+        let nb = rb.len();
+        let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
+        P2P_SCRATCH32.with_borrow_mut(|w| {
+            w.fill(s, fr, nb, padded, |j| rb.start + j);
+            let mut buf = w.buffer(padded);
+            let mut two = rows.chunks_exact(2);
+            for c in &mut two {
+                let (i, k) = (c[0] as usize, c[1] as usize);
+                let x = [fr.row(s, i), fr.row(s, k)];
+                let [f0, f1] = simd::p2p_rows2_mixed::<true, false>(self.isa, x, &mut buf);
+                fr.add(&mut pa[i - a0], f0);
+                fr.add(&mut pa[k - a0], f1);
+            }
+            if let [i] = two.remainder() {
+                let i = *i as usize;
+                let f = simd::p2p_row_mixed::<true, false>(self.isa, fr.row(s, i), &mut buf);
+                fr.add(&mut pa[i - a0], f);
+            }
+        });
+    }
+
+    /// Every row of A against B's particles `targets` alone in single precision, A's sums
+    /// dropped: B's half of [`Self::p2p_newtonian_mixed`], the same bits.
+    pub(super) fn p2p_to_targets_mixed(
+        &self,
+        ra: std::ops::Range<usize>,
+        targets: &[u32],
+        b0: usize,
+        pb: &mut [ParticleAcc],
+        fr: &Frame,
+    ) {
+        let s = &self.soa;
+        let nb = targets.len();
+        let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
+        P2P_SCRATCH32.with_borrow_mut(|w| {
+            w.fill(s, fr, nb, padded, |j| targets[j] as usize);
+            let mut buf = w.buffer(padded);
+            let mut i = ra.start;
+            while i + 1 < ra.end {
+                let x = [fr.row(s, i), fr.row(s, i + 1)];
+                simd::p2p_rows2_mixed::<false, true>(self.isa, x, &mut buf);
+                i += 2;
+            }
+            if i < ra.end {
+                simd::p2p_row_mixed::<false, true>(self.isa, fr.row(s, i), &mut buf);
+            }
+            for (k, &j) in targets.iter().enumerate() {
+                fr.add(
+                    &mut pb[j as usize - b0],
+                    [w.ax[k], w.ay[k], w.az[k], w.pot[k]],
+                );
+            }
+        });
+    }
+}
+
+/// [`P2pScratch`] in f32 for the mixed-precision kernels.
+pub(super) struct P2pScratch32 {
+    x: [f32; P2P_MAX],
+    y: [f32; P2P_MAX],
+    z: [f32; P2P_MAX],
+    gm: [f32; P2P_MAX],
+    ax: [f32; P2P_MAX],
+    ay: [f32; P2P_MAX],
+    az: [f32; P2P_MAX],
+    pot: [f32; P2P_MAX],
+}
+
+impl P2pScratch32 {
+    /// As [`fill_target`], in the frame `fr`.
+    fn fill(
+        &mut self,
+        s: &Soa<'_>,
+        fr: &Frame,
+        nb: usize,
+        padded: usize,
+        src: impl Fn(usize) -> usize,
+    ) {
+        for j in 0..padded {
+            let r = fr.row(s, src(if j < nb { j } else { 0 }));
+            (self.x[j], self.y[j], self.z[j]) = (r[0], r[1], r[2]);
+            self.gm[j] = if j < nb { r[3] } else { 0.0 };
+        }
+        for acc in [&mut self.ax, &mut self.ay, &mut self.az, &mut self.pot] {
+            acc[..padded].fill(0.0);
+        }
+    }
+
+    fn buffer(&mut self, padded: usize) -> simd::LeafBuf32<'_> {
+        simd::LeafBuf32 {
+            x: &self.x[..padded],
+            y: &self.y[..padded],
+            z: &self.z[..padded],
+            gm: &self.gm[..padded],
+            ax: &mut self.ax[..padded],
+            ay: &mut self.ay[..padded],
+            az: &mut self.az[..padded],
+            pot: &mut self.pot[..padded],
+        }
+    }
+}
+
 /// Adds a kernel's `[a_x, a_y, a_z, phi]` to a particle.
 #[inline(always)]
 pub(super) fn add_field(o: &mut ParticleAcc, f: [f64; 4]) {
@@ -436,6 +666,18 @@ pub(super) struct P2pScratch {
 }
 
 thread_local! {
+    static P2P_SCRATCH32: std::cell::RefCell<P2pScratch32> = const {
+        std::cell::RefCell::new(P2pScratch32 {
+            x: [0.0; P2P_MAX],
+            y: [0.0; P2P_MAX],
+            z: [0.0; P2P_MAX],
+            gm: [0.0; P2P_MAX],
+            ax: [0.0; P2P_MAX],
+            ay: [0.0; P2P_MAX],
+            az: [0.0; P2P_MAX],
+            pot: [0.0; P2P_MAX],
+        })
+    };
     static P2P_SCRATCH: std::cell::RefCell<P2pScratch> = const {
         std::cell::RefCell::new(P2pScratch {
             x: [0.0; P2P_MAX],

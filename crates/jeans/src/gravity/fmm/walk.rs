@@ -50,6 +50,8 @@ pub(super) struct Walk<'a> {
     pub(super) isa: arch::Isa,
     /// Whether the M2L, M2P and L2P take the batched kernels (AVX-512).
     pub(super) batched: bool,
+    /// Whether the Newtonian leaf pairs take the f32 kernels ([`super::Precision::Mixed`]).
+    pub(super) mixed: bool,
     /// Gravity leaves ([`super::upward::GravityLeaves`]).
     pub(super) leaf: &'a [bool],
     pub(super) targets: &'a Targets,
