@@ -19,7 +19,7 @@ use std::ffi::CString;
 
 use jeans::boundary::Boundary;
 use jeans::gravity::direct::direct_gravity;
-use jeans::gravity::fmm::{fmm_gravity, GravityParams};
+use jeans::gravity::fmm::{fmm_gravity, GravityParams, Precision};
 use jeans::gravity::multipole::MAX_ORDER;
 use jeans::hydro::operators::{self, OperatorForm};
 use jeans::hydro::{compute_density, DensityParams, DensityReport};
@@ -329,6 +329,11 @@ fn acc_pot(py: Python<'_>, acc: Vec<f64>, pot: Vec<f64>) -> AccPot<'_> {
 /// threads : int, optional
 ///     Threads to use (0: all cores, or ``RAYON_NUM_THREADS``). Results are the same bits
 ///     for any number.
+/// precision : str, optional
+///     ``"double"`` (default): everything in float64. ``"mixed"``: the particle pairs of
+///     neighbouring leaves beyond the softening (most of the work) in float32 relative to
+///     the pair, as SWIFT does; accelerations move by ~1e-6 of themselves, far below the
+///     expansion's error, and the results are still the same bits for any thread count.
 ///
 /// Returns
 /// -------
@@ -337,8 +342,8 @@ fn acc_pot(py: Python<'_>, acc: Vec<f64>, pot: Vec<f64>) -> AccPot<'_> {
 ///     ``G sum_b m_b phi(r_ab)``, self excluded (negative).
 #[pyfunction]
 #[pyo3(
-    signature = (pos, mass, softening=None, order=None, theta=None, tolerance=None, G=None, threads=None),
-    text_signature = "(pos, mass, softening=0.0, order=5, theta=0.55, tolerance=None, G=1.0, threads=0)"
+    signature = (pos, mass, softening=None, order=None, theta=None, tolerance=None, G=None, threads=None, precision=None),
+    text_signature = "(pos, mass, softening=0.0, order=5, theta=0.55, tolerance=None, G=1.0, threads=0, precision='double')"
 )]
 #[allow(non_snake_case)]
 fn gravity<'py>(
@@ -351,8 +356,21 @@ fn gravity<'py>(
     tolerance: Option<&Bound<'py, PyAny>>,
     G: Option<&Bound<'py, PyAny>>,
     threads: Option<&Bound<'py, PyAny>>,
+    precision: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<AccPot<'py>> {
     let defaults = GravityParams::default();
+    let precision = match precision.filter(|p| !p.is_none()) {
+        None => defaults.precision,
+        Some(p) => {
+            let name: String = p.extract().map_err(|_| {
+                PyTypeError::new_err(format!(
+                    "precision = {}: expected \"double\" or \"mixed\" (str)",
+                    p.repr().map(|r| r.to_string()).unwrap_or_default()
+                ))
+            })?;
+            Precision::parse(&name).map_err(PyValueError::new_err)?
+        }
+    };
     let order = opt(order, "order", integer)?.unwrap_or(defaults.order as i64);
     let theta = opt(theta, "theta", number)?.unwrap_or(defaults.theta);
     let tolerance = opt(tolerance, "tolerance", number)?;
@@ -378,6 +396,7 @@ fn gravity<'py>(
         theta,
         tolerance,
         g: G,
+        precision,
         ..GravityParams::default()
     };
     let GravityInput { pos, mass, eps } = input;

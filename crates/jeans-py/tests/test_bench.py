@@ -36,9 +36,11 @@ def test_direct_reference_is_exact():
 
 def test_gravity_settings_are_rows(capsys):
     rows = jeans.bench.main(["--n", "2000", "--repeats", "1", "--targets", "50", "--no-peers",
-                             "--gravity", "4,0.6", "6,0.8"])
+                             "--gravity", "4,0.6", "6,0.8", "6,0.8,mixed"])
     capsys.readouterr()
     labels = [r["settings"] for r in rows if r["code"] == "jeans.gravity"]
-    assert labels == ["p = 4, theta = 0.6, acc + pot", "p = 6, theta = 0.8, acc + pot"]
-    with pytest.raises(SystemExit):
-        jeans.bench.main(["--gravity", "six"])
+    assert labels == ["p = 4, theta = 0.6, acc + pot", "p = 6, theta = 0.8, acc + pot",
+                      "p = 6, theta = 0.8, mixed, acc + pot"]
+    for bad in ["six", "6,0.8,half"]:
+        with pytest.raises(SystemExit):
+            jeans.bench.main(["--gravity", bad])

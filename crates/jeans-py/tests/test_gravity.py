@@ -173,3 +173,24 @@ def test_gil_is_released():
     assert work.seconds > 0.05, "the call was too short to tell"
     # Held GIL: this loop would stall for the whole call. Released: it ticks throughout.
     assert max(gaps[1:] or [0]) < 0.5 * work.seconds and ticks > 10, (max(gaps), work.seconds)
+
+
+def test_mixed_precision():
+    """precision="mixed" (near leaf pairs in float32) moves the accelerations by ~1e-6 of
+    themselves (float32 rounding over a few hundred pairs; bound 1e-5), keeps the error
+    against the direct sum, and gives the same bits on 1 and 2 threads."""
+    p = jeans.ics.plummer(20_000, seed=8)
+    pos, mass = p["pos"], p["mass"]
+    acc, pot = jeans.gravity(pos, mass, order=7, theta=0.8)
+    mixed = [jeans.gravity(pos, mass, order=7, theta=0.8, precision="mixed", threads=t)
+             for t in (1, 2)]
+    am, pm = mixed[0]
+    assert np.array_equal(am, mixed[1][0]) and np.array_equal(pm, mixed[1][1])
+    shift = np.linalg.norm(am - acc, axis=1) / np.linalg.norm(acc, axis=1)
+    assert shift.max() < 1e-5
+    assert np.abs(pm - pot).max() < 1e-5 * np.abs(pot).max()
+    idx = np.arange(0, 20_000, 97)
+    ref = jeans.bench.direct_accel(pos, mass, idx)
+    e_d = np.linalg.norm(acc[idx] - ref, axis=1) / np.linalg.norm(ref, axis=1)
+    e_m = np.linalg.norm(am[idx] - ref, axis=1) / np.linalg.norm(ref, axis=1)
+    assert np.percentile(e_m, 99) == pytest.approx(np.percentile(e_d, 99), rel=1e-2)

@@ -21,8 +21,10 @@ def gravity(
     tolerance: Optional[float] = None,
     G: float = 1.0,
     threads: int = 0,
+    precision: str = "double",
 ) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """FMM gravity: (accel (N, 3), potential (N,)); softening is Plummer-equivalent."""
+    """FMM gravity: (accel (N, 3), potential (N,)); softening is Plummer-equivalent;
+    precision "double" or "mixed" (near leaf pairs in float32)."""
 
 def gravity_direct(
     pos: _Floats,

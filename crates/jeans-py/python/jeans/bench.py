@@ -3,8 +3,8 @@ cKDTree density estimate, on a Plummer sphere (M = a = G = 1, jeans.ics.plummer)
 N = 1e5 and 1e6 (``--n``), printed as a Markdown table.
 
 - Gravity: ``jeans.gravity`` (accelerations and potentials in one call) at the
-  ``--gravity ORDER,THETA`` settings (by default its own p = 5, theta = 0.55 and three with
-  theta 0.7 or 0.8), against pytreegrav's ``Accel`` and ``Potential``
+  ``--gravity ORDER,THETA[,PRECISION]`` settings (by default its own p = 5, theta = 0.55,
+  three with theta 0.7 or 0.8 and the fastest found with ``precision="mixed"``), against pytreegrav's ``Accel`` and ``Potential``
   (``theta=0.7, parallel=True, method="tree"``: its tree on all numba threads; and
   ``Accel`` with ``parallel=False``, pytreegrav's default, on one thread). No
   softening, so both codes approximate the same Newtonian sum; each one's force error is
@@ -120,9 +120,10 @@ def best_of(repeats, sides):
 #: jeans.gravity's own (order, theta).
 DEFAULT_SETTING = (5, 0.55)
 
-#: The (order, theta) settings of jeans.gravity timed by default: its defaults, and the
-#: fastest at p99 <= 1e-3 found on the 1e6 Plummer sphere (docs/python.md).
-SETTINGS = (DEFAULT_SETTING, (6, 0.7), (5, 0.7), (7, 0.8))
+#: The (order, theta[, precision]) settings of jeans.gravity timed by default: its
+#: defaults, and the fastest at p99 <= 1e-3 found on the 1e6 Plummer sphere, in double and
+#: mixed precision (docs/python.md).
+SETTINGS = (DEFAULT_SETTING, (6, 0.7), (5, 0.7), (7, 0.8), (7, 0.8, "mixed"))
 
 
 def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, peers=True, log=None,
@@ -147,10 +148,11 @@ def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, pee
         ref = direct_accel(pos, mass, idx)
         # ---- gravity
         sides = {}
-        for order, theta in settings:
-            sides[("jeans", order, theta)] = (
-                lambda o=order, t=theta: _jeans.gravity(pos, mass, order=o, theta=t,
-                                                        threads=threads))
+        for setting in settings:
+            order, theta, precision = _full(setting)
+            sides[("jeans",) + tuple(setting)] = (
+                lambda o=order, t=theta, pr=precision: _jeans.gravity(
+                    pos, mass, order=o, theta=t, threads=threads, precision=pr))
         if ptg is not None:
             kw = dict(theta=0.7, parallel=True, method="tree")
             sides["ptg accel"] = lambda: ptg.Accel(pos, mass, None, **kw)
@@ -163,10 +165,13 @@ def run(ns=(100_000, 1_000_000), repeats=3, targets=1000, threads=0, seed=1, pee
         peer_t = times.get("ptg accel")
         both_t = None if ptg is None else peer_t + times["ptg pot"]
         serial_t = times.get("ptg serial")
-        for order, theta in settings:
-            key = ("jeans", order, theta)
+        for setting in settings:
+            order, theta, precision = _full(setting)
+            key = ("jeans",) + tuple(setting)
             label = f"p = {order}, theta = {theta:g}"
-            if (order, theta) == DEFAULT_SETTING:
+            if precision != "double":
+                label += f", {precision}"
+            if (order, theta, precision) == _full(DEFAULT_SETTING):
                 label += " (defaults)"
             label += ", acc + pot"
             p50, p99 = percentiles(res[key][0][idx], ref)
@@ -233,13 +238,23 @@ def table(rows):
     return "\n".join(out)
 
 
+def _full(setting):
+    """(order, theta[, precision]) -> (order, theta, precision)."""
+    return tuple(setting) + ("double",) * (3 - len(setting))
+
+
 def _setting(text):
-    """``ORDER,THETA`` -> (int, float), for --gravity."""
+    """``ORDER,THETA[,PRECISION]`` -> (int, float[, str]), for --gravity."""
     try:
-        order, theta = text.split(",")
+        parts = text.split(",")
+        if len(parts) == 3 and parts[2] in ("double", "mixed"):
+            return int(parts[0]), float(parts[1]), parts[2]
+        order, theta = parts
         return int(order), float(theta)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected ORDER,THETA (e.g. 6,0.7), got {text!r}")
+        pass
+    raise argparse.ArgumentTypeError(
+        f"expected ORDER,THETA[,double|mixed] (e.g. 6,0.7 or 7,0.8,mixed), got {text!r}")
 
 
 def main(argv=None):
@@ -250,9 +265,10 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=0, help="jeans and scipy threads (0: all)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--no-peers", action="store_true", help="jeans alone")
-    ap.add_argument("--gravity", nargs="+", metavar="ORDER,THETA", type=_setting,
+    ap.add_argument("--gravity", nargs="+", metavar="ORDER,THETA[,PRECISION]", type=_setting,
                     default=list(SETTINGS), help="jeans.gravity settings to time "
-                    "(default: " + " ".join(f"{o},{t:g}" for o, t in SETTINGS) + ")")
+                    "(default: " + " ".join(",".join(f"{v:g}" if isinstance(v, float) else str(v)
+                                                     for v in s) for s in SETTINGS) + ")")
     a = ap.parse_args(argv)
     rows = run([int(n) for n in a.n], a.repeats, a.targets, a.threads, a.seed, not a.no_peers,
                settings=a.gravity)
