@@ -1,6 +1,6 @@
 //! `[gravity]`: self-gravity by the fast multipole method, and the [`GravityConfig`] it gives.
 
-use jeans::gravity::fmm::GravityParams;
+use jeans::gravity::fmm::{GravityParams, Precision};
 use jeans::sim::GravityConfig;
 
 use super::table::section;
@@ -22,6 +22,8 @@ section! {
             "opening angle of the multipole acceptance criterion, {range}";
         tolerance: f64 = 0.0, rule Real("in [0, 1)"),
             "relative force tolerance of the accuracy-driven acceptance (99th percentile error ~ tolerance), {range}; 0 = theta alone";
+        precision: String = Precision::default().name().to_owned(), rule OneOf(Precision::NAMES),
+            "arithmetic of the near leaf pairs, {names}: mixed takes those beyond the softening in f32 (accelerations move by ~1e-6 of themselves; momentum conserved to f32 round-off), double is all f64";
     }
 }
 
@@ -34,6 +36,7 @@ impl GravitySection {
                 theta: self.theta,
                 tolerance: (self.tolerance > 0.0).then_some(self.tolerance),
                 g: self.g,
+                precision: Precision::parse(&self.precision).expect("checked by its rule"),
                 ..Default::default()
             },
             softening: self.softening,

@@ -88,6 +88,9 @@ pub enum Precision {
 }
 
 impl Precision {
+    /// Every [`Precision::name`].
+    pub const NAMES: &'static [&'static str] = &["double", "mixed"];
+
     /// The name of the parameter files and `jeans.gravity`: "double" or "mixed".
     pub fn name(self) -> &'static str {
         match self {
