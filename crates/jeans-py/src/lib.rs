@@ -334,6 +334,9 @@ fn acc_pot(py: Python<'_>, acc: Vec<f64>, pot: Vec<f64>) -> AccPot<'_> {
 ///     neighbouring leaves beyond the softening (most of the work) in float32 relative to
 ///     the pair, as SWIFT does; accelerations move by ~1e-6 of themselves, far below the
 ///     expansion's error, and the results are still the same bits for any thread count.
+/// leaf_size : int, optional
+///     The FMM treats cells of at most this many particles as leaves (1..4096; default 32,
+///     and 64 with ``precision="mixed"``, whose cheaper leaf pairs make larger leaves pay).
 ///
 /// Returns
 /// -------
@@ -342,8 +345,8 @@ fn acc_pot(py: Python<'_>, acc: Vec<f64>, pot: Vec<f64>) -> AccPot<'_> {
 ///     ``G sum_b m_b phi(r_ab)``, self excluded (negative).
 #[pyfunction]
 #[pyo3(
-    signature = (pos, mass, softening=None, order=None, theta=None, tolerance=None, G=None, threads=None, precision=None),
-    text_signature = "(pos, mass, softening=0.0, order=5, theta=0.55, tolerance=None, G=1.0, threads=0, precision='double')"
+    signature = (pos, mass, softening=None, order=None, theta=None, tolerance=None, G=None, threads=None, precision=None, leaf_size=None),
+    text_signature = "(pos, mass, softening=0.0, order=5, theta=0.55, tolerance=None, G=1.0, threads=0, precision='double', leaf_size=None)"
 )]
 #[allow(non_snake_case)]
 fn gravity<'py>(
@@ -357,6 +360,7 @@ fn gravity<'py>(
     G: Option<&Bound<'py, PyAny>>,
     threads: Option<&Bound<'py, PyAny>>,
     precision: Option<&Bound<'py, PyAny>>,
+    leaf_size: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<AccPot<'py>> {
     let defaults = GravityParams::default();
     let precision = match precision.filter(|p| !p.is_none()) {
@@ -376,6 +380,14 @@ fn gravity<'py>(
     let tolerance = opt(tolerance, "tolerance", number)?;
     let G = opt(G, "G", number)?.unwrap_or(1.0);
     let threads = threads_arg(threads)?;
+    let leaf_size = opt(leaf_size, "leaf_size", integer)?;
+    if leaf_size.is_some_and(|l| !(1..=4096).contains(&l)) {
+        return Err(PyValueError::new_err(format!(
+            "gravity: leaf_size = {} must be in 1..=4096",
+            leaf_size.unwrap_or_default()
+        )));
+    }
+    let leaf_size = leaf_size.map_or(precision.default_leaf_size(), |l| l as usize);
     let (pos_a, mass_a) = (float_array(py, pos, "pos")?, float_array(py, mass, "mass")?);
     let input = gravity_input(py, &pos_a, &mass_a, softening, G)?;
     let order_ok = order >= 1 && order as usize <= MAX_ORDER;
@@ -397,6 +409,7 @@ fn gravity<'py>(
         tolerance,
         g: G,
         precision,
+        leaf_size,
         ..GravityParams::default()
     };
     let GravityInput { pos, mass, eps } = input;

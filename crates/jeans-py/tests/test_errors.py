@@ -47,6 +47,7 @@ GRAVITY_CASES = [
     (lambda: jeans.gravity(POS, MASS, precision="half"), ValueError,
      'precision = "half": must be one of "double", "mixed"'),
     (lambda: jeans.gravity(POS, MASS, precision=32), TypeError, 'precision = 32: expected "double" or "mixed"'),
+    (lambda: jeans.gravity(POS, MASS, leaf_size=0), ValueError, "gravity: leaf_size = 0 must be in 1..=4096"),
     (lambda: jeans.gravity(POS, MASS, theta="wide"), TypeError, "theta = 'wide': expected a number, got str"),
     (lambda: jeans.gravity(POS, MASS, order=2.5), TypeError, "order = 2.5: expected an integer, got float"),
     (lambda: jeans.gravity_direct(POS, MASS, G="1"), TypeError, "G = '1': expected a number, got str"),

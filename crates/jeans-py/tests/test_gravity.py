@@ -177,13 +177,14 @@ def test_gil_is_released():
 
 def test_mixed_precision():
     """precision="mixed" (near leaf pairs in float32) moves the accelerations by ~1e-6 of
-    themselves (float32 rounding over a few hundred pairs; bound 1e-5), keeps the error
-    against the direct sum, and gives the same bits on 1 and 2 threads."""
+    themselves at the same leaf size (float32 rounding over a few hundred pairs; bound
+    1e-5), keeps the error against the direct sum, and gives the same bits on 1 and 2
+    threads; its default leaves of 64 are no less accurate."""
     p = jeans.ics.plummer(20_000, seed=8)
     pos, mass = p["pos"], p["mass"]
     acc, pot = jeans.gravity(pos, mass, order=7, theta=0.8)
-    mixed = [jeans.gravity(pos, mass, order=7, theta=0.8, precision="mixed", threads=t)
-             for t in (1, 2)]
+    mixed = [jeans.gravity(pos, mass, order=7, theta=0.8, precision="mixed", leaf_size=32,
+                           threads=t) for t in (1, 2)]
     am, pm = mixed[0]
     assert np.array_equal(am, mixed[1][0]) and np.array_equal(pm, mixed[1][1])
     shift = np.linalg.norm(am - acc, axis=1) / np.linalg.norm(acc, axis=1)
@@ -194,3 +195,6 @@ def test_mixed_precision():
     e_d = np.linalg.norm(acc[idx] - ref, axis=1) / np.linalg.norm(ref, axis=1)
     e_m = np.linalg.norm(am[idx] - ref, axis=1) / np.linalg.norm(ref, axis=1)
     assert np.percentile(e_m, 99) == pytest.approx(np.percentile(e_d, 99), rel=1e-2)
+    wide, _ = jeans.gravity(pos, mass, order=7, theta=0.8, precision="mixed")
+    e_w = np.linalg.norm(wide[idx] - ref, axis=1) / np.linalg.norm(ref, axis=1)
+    assert np.percentile(e_w, 99) <= 1.1 * np.percentile(e_d, 99)

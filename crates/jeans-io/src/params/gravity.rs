@@ -23,20 +23,22 @@ section! {
         tolerance: f64 = 0.0, rule Real("in [0, 1)"),
             "relative force tolerance of the accuracy-driven acceptance (99th percentile error ~ tolerance), {range}; 0 = theta alone";
         precision: String = Precision::default().name().to_owned(), rule OneOf(Precision::NAMES),
-            "arithmetic of the near leaf pairs, {names}: mixed takes those beyond the softening in f32 (accelerations move by ~1e-6 of themselves; momentum conserved to f32 round-off), double is all f64";
+            "arithmetic of the near leaf pairs, {names}: mixed takes those beyond the softening in f32, with FMM leaves of 64 (accelerations move by ~1e-6 of themselves; momentum conserved to f32 round-off), double is all f64";
     }
 }
 
 impl GravitySection {
     /// The FMM and softening (None when off).
     pub fn gravity_config(&self) -> Option<GravityConfig> {
+        let precision = Precision::parse(&self.precision).expect("checked by its rule");
         self.enabled.then(|| GravityConfig {
             params: GravityParams {
                 order: self.order,
                 theta: self.theta,
                 tolerance: (self.tolerance > 0.0).then_some(self.tolerance),
                 g: self.g,
-                precision: Precision::parse(&self.precision).expect("checked by its rule"),
+                precision,
+                leaf_size: precision.default_leaf_size(),
                 ..Default::default()
             },
             softening: self.softening,

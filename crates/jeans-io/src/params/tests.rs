@@ -55,6 +55,7 @@ adaptive_softening = true
 order = 3
 theta = 0.6
 tolerance = 0.001
+precision = "mixed"
 
 [sinks]
 enabled = true
@@ -205,7 +206,7 @@ fn integers_are_accepted_for_floats_and_inline_tables_work() {
 #[test]
 fn flatten_lists_every_parameter() {
     let flat = RunParams::default().flatten();
-    assert_eq!(flat.len(), 70);
+    assert_eq!(flat.len(), 71);
     let get = |k: &str| flat.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
     assert_eq!(get("simulation:name"), Some("jeans"));
     assert_eq!(get("hydro:eta"), Some("default"));

@@ -22,9 +22,11 @@ def gravity(
     G: float = 1.0,
     threads: int = 0,
     precision: str = "double",
+    leaf_size: Optional[int] = None,
 ) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """FMM gravity: (accel (N, 3), potential (N,)); softening is Plummer-equivalent;
-    precision "double" or "mixed" (near leaf pairs in float32)."""
+    precision "double" or "mixed" (near leaf pairs in float32); leaf_size: FMM leaves
+    (default 32, 64 for mixed)."""
 
 def gravity_direct(
     pos: _Floats,

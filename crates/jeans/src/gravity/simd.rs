@@ -716,6 +716,164 @@ unsafe fn rows32_avx512<const R: usize, const ROW: bool, const SINK: bool>(
     out
 }
 
+/// The mixed-precision [`p2p_row_near`]: row `xi` (f32, the buffer's frame) against the
+/// entries `j0 <= j < nb` of `b`, those with `r^2 >= max(h2i, h2[j])` and `r^2 > 0` (the
+/// squared supports in the same scale) done here, the others returned as bits of the mask.
+/// `ROW`, `SINK` as in [`p2p_rows2_mixed`].
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub(super) fn p2p_row_near_mixed<const ROW: bool, const SINK: bool>(
+    isa: Isa,
+    xi: [f32; 4],
+    h2i: f32,
+    j0: usize,
+    nb: usize,
+    b: &mut LeafBuf32,
+    h2: &[f32],
+) -> ([f32; 4], u64) {
+    debug_assert!(nb <= 64 && b.x.len().is_multiple_of(PAD32) && h2.len() == b.x.len());
+    if j0 >= nb {
+        return ([0.0; 4], 0);
+    }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: `isa()` returned Avx512 only where the CPU has AVX-512F.
+        return unsafe { row_near32_avx512::<ROW, SINK>(xi, h2i, j0, nb, b, h2) };
+    }
+    let _ = isa;
+    row_near32_portable::<ROW, SINK>(xi, h2i, j0, nb, b, h2)
+}
+
+/// [`p2p_row_near_mixed`] one pair at a time, the row's sum in 16 partial sums as on
+/// AVX-512's lanes.
+fn row_near32_portable<const ROW: bool, const SINK: bool>(
+    xi: [f32; 4],
+    h2i: f32,
+    j0: usize,
+    nb: usize,
+    b: &mut LeafBuf32,
+    h2: &[f32],
+) -> ([f32; 4], u64) {
+    let [x, y, z, gmi] = xi;
+    let mut out = [[0.0f32; PAD32]; 4];
+    let mut left = 0u64;
+    for j in j0..nb {
+        let (dx, dy, dz) = (x - b.x[j], y - b.y[j], z - b.z[j]);
+        let r2 = dx * dx + dy * dy + dz * dz;
+        if !(r2 >= h2i.max(h2[j]) && r2 > 0.0) {
+            left |= 1 << j;
+            continue;
+        }
+        let rinv = 1.0 / r2.sqrt();
+        let f = rinv * rinv * rinv;
+        let (fx, fy, fz, l) = (f * dx, f * dy, f * dz, j % PAD32);
+        if ROW {
+            out[0][l] -= b.gm[j] * fx;
+            out[1][l] -= b.gm[j] * fy;
+            out[2][l] -= b.gm[j] * fz;
+            out[3][l] -= b.gm[j] * rinv;
+        }
+        if SINK {
+            b.ax[j] += gmi * fx;
+            b.ay[j] += gmi * fy;
+            b.az[j] += gmi * fz;
+            b.pot[j] -= gmi * rinv;
+        }
+    }
+    (out.map(|v| v.iter().sum::<f32>()), left)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn row_near32_avx512<const ROW: bool, const SINK: bool>(
+    xi: [f32; 4],
+    h2i: f32,
+    j0: usize,
+    nb: usize,
+    b: &mut LeafBuf32,
+    h2: &[f32],
+) -> ([f32; 4], u64) {
+    use std::arch::x86_64::*;
+    let n = b.x.len();
+    let (vx, vy, vz, vg) = (
+        _mm512_set1_ps(xi[0]),
+        _mm512_set1_ps(xi[1]),
+        _mm512_set1_ps(xi[2]),
+        _mm512_set1_ps(xi[3]),
+    );
+    let vh2 = _mm512_set1_ps(h2i);
+    let (half, three_halves, zero) = (
+        _mm512_set1_ps(0.5),
+        _mm512_set1_ps(1.5),
+        _mm512_setzero_ps(),
+    );
+    // Lanes j in [j0, nb) as a 64-bit mask over the whole buffer.
+    let lanes = (if nb >= 64 { u64::MAX } else { (1u64 << nb) - 1 }) & !((1u64 << j0) - 1);
+    let mut left = 0u64;
+    let mut acc = [_mm512_setzero_ps(); 4];
+    let mut c = j0 / PAD32 * PAD32;
+    while c < n {
+        let valid = (lanes >> c) as u16;
+        if valid == 0 {
+            break;
+        }
+        // SAFETY: c + 16 <= n for every slice (all have the padded length n).
+        let (bx, by, bz, bg, bh2) = (
+            _mm512_loadu_ps(b.x.as_ptr().add(c)),
+            _mm512_loadu_ps(b.y.as_ptr().add(c)),
+            _mm512_loadu_ps(b.z.as_ptr().add(c)),
+            _mm512_loadu_ps(b.gm.as_ptr().add(c)),
+            _mm512_loadu_ps(h2.as_ptr().add(c)),
+        );
+        let (dx, dy, dz) = (
+            _mm512_sub_ps(vx, bx),
+            _mm512_sub_ps(vy, by),
+            _mm512_sub_ps(vz, bz),
+        );
+        let r2 = _mm512_fmadd_ps(dx, dx, _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dz, dz)));
+        let newtonian = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(r2, _mm512_max_ps(vh2, bh2))
+            & _mm512_cmp_ps_mask::<_CMP_GT_OQ>(r2, zero);
+        let act = valid & newtonian;
+        left |= ((valid & !newtonian) as u64) << c;
+        // Zero in the lanes not done here (an r2 of 0 would give inf).
+        let mut y = _mm512_rsqrt14_ps(r2);
+        let hr2 = _mm512_mul_ps(half, r2);
+        y = _mm512_mul_ps(y, _mm512_fnmadd_ps(hr2, _mm512_mul_ps(y, y), three_halves));
+        let y = _mm512_maskz_mov_ps(act, y);
+        let f = _mm512_mul_ps(_mm512_mul_ps(y, y), y);
+        let (fx, fy, fz) = (
+            _mm512_mul_ps(f, dx),
+            _mm512_mul_ps(f, dy),
+            _mm512_mul_ps(f, dz),
+        );
+        if ROW {
+            acc[0] = _mm512_fnmadd_ps(bg, fx, acc[0]);
+            acc[1] = _mm512_fnmadd_ps(bg, fy, acc[1]);
+            acc[2] = _mm512_fnmadd_ps(bg, fz, acc[2]);
+            acc[3] = _mm512_fnmadd_ps(bg, y, acc[3]);
+        }
+        if SINK {
+            let (pax, pay, paz, pp) = (
+                b.ax.as_mut_ptr().add(c),
+                b.ay.as_mut_ptr().add(c),
+                b.az.as_mut_ptr().add(c),
+                b.pot.as_mut_ptr().add(c),
+            );
+            _mm512_storeu_ps(pax, _mm512_fmadd_ps(vg, fx, _mm512_loadu_ps(pax)));
+            _mm512_storeu_ps(pay, _mm512_fmadd_ps(vg, fy, _mm512_loadu_ps(pay)));
+            _mm512_storeu_ps(paz, _mm512_fmadd_ps(vg, fz, _mm512_loadu_ps(paz)));
+            _mm512_storeu_ps(pp, _mm512_fnmadd_ps(vg, y, _mm512_loadu_ps(pp)));
+        }
+        c += PAD32;
+    }
+    if !ROW {
+        return ([0.0; 4], left);
+    }
+    let z = _mm512_setzero_ps();
+    let s = reduce8_ps([acc[0], acc[1], acc[2], acc[3], z, z, z, z]);
+    ([s[0], s[1], s[2], s[3]], left)
+}
+
 /// The lane sums of eight registers at once, by shuffles between them (24 instructions
 /// instead of eight separate reductions of ~9 each).
 #[cfg(target_arch = "x86_64")]

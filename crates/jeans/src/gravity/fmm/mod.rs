@@ -99,6 +99,18 @@ impl Precision {
         }
     }
 
+    /// The FMM leaf size ([`GravityParams::leaf_size`]) to take with this precision unless
+    /// told otherwise: [`DEFAULT_FMM_LEAF`] in double; 64 in mixed, whose leaf pairs cost
+    /// less, so that larger leaves, with fewer M2Ls, pay (1e6 Plummer, p = 7, theta 0.8: CPU
+    /// time 0.91x that of leaves of 32, and the 99th percentile error 6.5e-4 against 8.1e-4;
+    /// docs/design-notes.md).
+    pub fn default_leaf_size(self) -> usize {
+        match self {
+            Precision::Double => DEFAULT_FMM_LEAF,
+            Precision::Mixed => 64,
+        }
+    }
+
     /// [`Precision`] by its [`Precision::name`]; the error names the values allowed.
     pub fn parse(s: &str) -> Result<Precision, String> {
         match s {

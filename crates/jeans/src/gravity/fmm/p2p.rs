@@ -51,7 +51,11 @@ impl Walk<'_> {
         let rg = self.tree.nodes[a].range();
         na.p2p += (rg.len() * rg.len().saturating_sub(1) / 2) as u64;
         if rg.len() <= P2P_MAX {
-            self.p2p_near(rg, pa, None);
+            if self.mixed {
+                self.p2p_near_mixed(a, rg, pa, None);
+            } else {
+                self.p2p_near(rg, pa, None);
+            }
             return;
         }
         for i in 0..rg.len() {
@@ -89,6 +93,8 @@ impl Walk<'_> {
                 } else {
                     self.p2p_newtonian(ra, pa, rb, pb);
                 }
+            } else if self.mixed {
+                self.p2p_near_mixed(a, ra, pa, Some((b, rb, pb)));
             } else {
                 self.p2p_near(ra, pa, Some((rb, pb)));
             }
@@ -175,13 +181,13 @@ impl Walk<'_> {
     ) {
         if rb.len() <= P2P_MAX {
             let newtonian = self.beyond_softening(a, b);
-            if newtonian && self.mixed {
+            if self.mixed {
                 let fr = self.frame(a, b);
                 if !ka.is_empty() {
-                    self.p2p_rows_mixed(ka, ra.start, pa, rb.clone(), &fr);
+                    self.p2p_rows_mixed(ka, ra.start, pa, rb.clone(), &fr, newtonian);
                 }
                 if !kb.is_empty() {
-                    self.p2p_to_targets_mixed(ra, kb, rb.start, pb, &fr);
+                    self.p2p_to_targets_mixed(ra, kb, rb.start, pb, &fr, newtonian);
                 }
                 return;
             }
@@ -401,6 +407,13 @@ impl Frame {
         ]
     }
 
+    /// Particle `i`'s squared softening support `(3 eps)^2` in the frame's scale.
+    #[inline(always)]
+    fn support2(&self, w: &Walk<'_>, i: usize) -> f32 {
+        let h = SUPPORT_PER_EPS * w.eps[i] * self.inv_s;
+        (h * h) as f32
+    }
+
     /// Adds a kernel's scaled `[a_x, a_y, a_z, phi]` to a particle.
     #[inline(always)]
     fn add(&self, o: &mut ParticleAcc, f: [f32; 4]) {
@@ -411,13 +424,20 @@ impl Frame {
     }
 }
 
-/// The power of two `2^ceil(log2 x)` for finite `x > 0`, else 1.
+/// The power of two `2^ceil(log2 x)` for finite `x > 0` (by the exponent bits: libm's
+/// `log2` and `exp2` per leaf pair showed in perf), else 1; capped at `2^1023`, and
+/// `2^-1022` for subnormal `x`.
 fn pow2_above(x: f64) -> f64 {
-    if x > 0.0 && x.is_finite() {
-        x.log2().ceil().exp2()
-    } else {
-        1.0
+    if !(x > 0.0 && x.is_finite()) {
+        return 1.0;
     }
+    let bits = x.to_bits();
+    let (e, frac) = (bits >> 52, bits & ((1 << 52) - 1));
+    if e == 0 {
+        return f64::MIN_POSITIVE;
+    }
+    let e = if frac == 0 { e } else { (e + 1).min(2046) };
+    f64::from_bits(e << 52)
 }
 
 impl Walk<'_> {
@@ -486,12 +506,33 @@ impl Walk<'_> {
         pa: &mut [ParticleAcc],
         rb: std::ops::Range<usize>,
         fr: &Frame,
+        newtonian: bool,
     ) {
         let s = &self.soa;
         let nb = rb.len();
         let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
         P2P_SCRATCH32.with_borrow_mut(|w| {
             w.fill(s, fr, nb, padded, |j| rb.start + j);
+            if !newtonian {
+                w.fill_h2(self, fr, nb, padded, |j| rb.start + j);
+                let (mut buf, h2) = w.buffers(padded);
+                let mut spare = ParticleAcc::default();
+                for &i in rows {
+                    let i = i as usize;
+                    let (row, h2i) = (fr.row(s, i), fr.support2(self, i));
+                    let (f, mut left) = simd::p2p_row_near_mixed::<true, false>(
+                        self.isa, row, h2i, 0, nb, &mut buf, h2,
+                    );
+                    let oi = &mut pa[i - a0];
+                    fr.add(oi, f);
+                    while left != 0 {
+                        let j = left.trailing_zeros() as usize;
+                        left &= left - 1;
+                        self.pair(i, rb.start + j, oi, &mut spare);
+                    }
+                }
+                return;
+            }
             let mut buf = w.buffer(padded);
             let mut two = rows.chunks_exact(2);
             for c in &mut two {
@@ -518,12 +559,36 @@ impl Walk<'_> {
         b0: usize,
         pb: &mut [ParticleAcc],
         fr: &Frame,
+        newtonian: bool,
     ) {
         let s = &self.soa;
         let nb = targets.len();
         let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
         P2P_SCRATCH32.with_borrow_mut(|w| {
             w.fill(s, fr, nb, padded, |j| targets[j] as usize);
+            if !newtonian {
+                w.fill_h2(self, fr, nb, padded, |j| targets[j] as usize);
+                let (mut buf, h2) = w.buffers(padded);
+                let mut spare = ParticleAcc::default();
+                for i in ra {
+                    let (row, h2i) = (fr.row(s, i), fr.support2(self, i));
+                    let (_, mut left) = simd::p2p_row_near_mixed::<false, true>(
+                        self.isa, row, h2i, 0, nb, &mut buf, h2,
+                    );
+                    while left != 0 {
+                        let j = targets[left.trailing_zeros() as usize] as usize;
+                        left &= left - 1;
+                        self.pair(i, j, &mut spare, &mut pb[j - b0]);
+                    }
+                }
+                for (k, &j) in targets.iter().enumerate() {
+                    fr.add(
+                        &mut pb[j as usize - b0],
+                        [w.ax[k], w.ay[k], w.az[k], w.pot[k]],
+                    );
+                }
+                return;
+            }
             let mut buf = w.buffer(padded);
             let mut i = ra.start;
             while i + 1 < ra.end {
@@ -544,8 +609,62 @@ impl Walk<'_> {
     }
 }
 
+impl Walk<'_> {
+    /// [`Self::p2p_near`] in single precision: leaf A (node `a`) with leaf B (`Some`) or with
+    /// itself (`None`), the pairs beyond the softening by the f32 kernel
+    /// ([`simd::p2p_row_near_mixed`], [`Frame`]), the others by the exact f64 kernel.
+    pub(super) fn p2p_near_mixed(
+        &self,
+        a: usize,
+        ra: std::ops::Range<usize>,
+        pa: &mut [ParticleAcc],
+        mut other: Option<(usize, std::ops::Range<usize>, &mut [ParticleAcc])>,
+    ) {
+        let s = &self.soa;
+        let (b, rb) = other
+            .as_ref()
+            .map_or((a, ra.clone()), |o| (o.0, o.1.clone()));
+        let fr = self.frame(a, b);
+        let nb = rb.len();
+        let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
+        P2P_SCRATCH32.with_borrow_mut(|w| {
+            w.fill(s, &fr, nb, padded, |j| rb.start + j);
+            w.fill_h2(self, &fr, nb, padded, |j| rb.start + j);
+            let (mut buf, h2) = w.buffers(padded);
+            for (k, i) in ra.clone().enumerate() {
+                let j0 = if other.is_none() { k + 1 } else { 0 };
+                let (row, h2i) = (fr.row(s, i), fr.support2(self, i));
+                let (f, mut left) = simd::p2p_row_near_mixed::<true, true>(
+                    self.isa, row, h2i, j0, nb, &mut buf, h2,
+                );
+                fr.add(&mut pa[k], f);
+                // The pairs within the softening, by the exact kernel.
+                while left != 0 {
+                    let j = left.trailing_zeros() as usize;
+                    left &= left - 1;
+                    match other.as_mut() {
+                        Some((_, _, pb)) => self.pair(i, rb.start + j, &mut pa[k], &mut pb[j]),
+                        None => {
+                            let (lo, hi) = pa.split_at_mut(j);
+                            self.pair(i, rb.start + j, &mut lo[k], &mut hi[0]);
+                        }
+                    }
+                }
+            }
+            let pb = match other {
+                Some((_, _, pb)) => pb,
+                None => pa,
+            };
+            for (k, o) in pb.iter_mut().enumerate().take(nb) {
+                fr.add(o, [w.ax[k], w.ay[k], w.az[k], w.pot[k]]);
+            }
+        });
+    }
+}
+
 /// [`P2pScratch`] in f32 for the mixed-precision kernels.
 pub(super) struct P2pScratch32 {
+    h2: [f32; P2P_MAX],
     x: [f32; P2P_MAX],
     y: [f32; P2P_MAX],
     z: [f32; P2P_MAX],
@@ -574,6 +693,37 @@ impl P2pScratch32 {
         for acc in [&mut self.ax, &mut self.ay, &mut self.az, &mut self.pot] {
             acc[..padded].fill(0.0);
         }
+    }
+
+    /// The squared softening supports of the entries [`Self::fill`] wrote.
+    fn fill_h2(
+        &mut self,
+        w: &Walk<'_>,
+        fr: &Frame,
+        nb: usize,
+        padded: usize,
+        src: impl Fn(usize) -> usize,
+    ) {
+        for j in 0..padded {
+            self.h2[j] = fr.support2(w, src(if j < nb { j } else { 0 }));
+        }
+    }
+
+    /// The target buffer and the squared supports, as [`P2pScratch::buffers`].
+    fn buffers(&mut self, padded: usize) -> (simd::LeafBuf32<'_>, &[f32]) {
+        (
+            simd::LeafBuf32 {
+                x: &self.x[..padded],
+                y: &self.y[..padded],
+                z: &self.z[..padded],
+                gm: &self.gm[..padded],
+                ax: &mut self.ax[..padded],
+                ay: &mut self.ay[..padded],
+                az: &mut self.az[..padded],
+                pot: &mut self.pot[..padded],
+            },
+            &self.h2[..padded],
+        )
     }
 
     fn buffer(&mut self, padded: usize) -> simd::LeafBuf32<'_> {
@@ -668,6 +818,7 @@ pub(super) struct P2pScratch {
 thread_local! {
     static P2P_SCRATCH32: std::cell::RefCell<P2pScratch32> = const {
         std::cell::RefCell::new(P2pScratch32 {
+            h2: [0.0; P2P_MAX],
             x: [0.0; P2P_MAX],
             y: [0.0; P2P_MAX],
             z: [0.0; P2P_MAX],
