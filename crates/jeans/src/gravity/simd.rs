@@ -3,6 +3,9 @@
 //!   two Newton steps), AVX2 + FMA (4 lanes, the f32 `rsqrtps` refined by three), else
 //!   portable code the compiler vectorises for the baseline; on AVX-512 two source
 //!   particles per pass over the target leaf ([`p2p_rows2`]);
+//! - the mixed-precision leaf-pair kernels (`Precision::Mixed`: [`p2p_rows2_mixed`],
+//!   [`p2p_row_near_mixed`]): f32 in 16 AVX-512 lanes, `1/sqrt` from `vrsqrt14ps` and one
+//!   Newton step, or portable code;
 //! - the batched M2L, M2P and L2P (`m2l_batch`, `m2p_batch`, `l2p_batch`, and the
 //!   one-sided `m2l_batch_a`, `m2l_batch_b`, `m2p_only_batch`, `p2l_batch` for
 //!   interactions with targets on one side; AVX-512 only): eight cell pairs or particles per
