@@ -51,7 +51,11 @@ impl Walk<'_> {
         let rg = self.tree.nodes[a].range();
         na.p2p += (rg.len() * rg.len().saturating_sub(1) / 2) as u64;
         if rg.len() <= P2P_MAX {
-            self.p2p_near(rg, pa, None);
+            if self.mixed {
+                self.p2p_near_mixed(a, rg, pa, None);
+            } else {
+                self.p2p_near(rg, pa, None);
+            }
             return;
         }
         for i in 0..rg.len() {
@@ -84,7 +88,13 @@ impl Walk<'_> {
         na.p2p += (ra.len() * rb.len()) as u64;
         if rb.len() <= P2P_MAX {
             if self.beyond_softening(a, b) {
-                self.p2p_newtonian(ra, pa, rb, pb);
+                if self.mixed {
+                    self.p2p_newtonian_mixed(a, ra, pa, b, rb, pb);
+                } else {
+                    self.p2p_newtonian(ra, pa, rb, pb);
+                }
+            } else if self.mixed {
+                self.p2p_near_mixed(a, ra, pa, Some((b, rb, pb)));
             } else {
                 self.p2p_near(ra, pa, Some((rb, pb)));
             }
@@ -171,6 +181,16 @@ impl Walk<'_> {
     ) {
         if rb.len() <= P2P_MAX {
             let newtonian = self.beyond_softening(a, b);
+            if self.mixed {
+                let fr = self.frame(a, b);
+                if !ka.is_empty() {
+                    self.p2p_rows_mixed(ka, ra.start, pa, rb.clone(), &fr, newtonian);
+                }
+                if !kb.is_empty() {
+                    self.p2p_to_targets_mixed(ra, kb, rb.start, pb, &fr, newtonian);
+                }
+                return;
+            }
             if !ka.is_empty() {
                 self.p2p_rows(ka, ra.start, pa, rb.clone(), newtonian);
             }
@@ -360,6 +380,366 @@ impl Walk<'_> {
     }
 }
 
+/// The frame of the mixed-precision leaf-pair kernels for leaves A and B: positions
+/// relative to B's box centre `c` divided by a power of two `s` at least the pair's extent
+/// (so |x'| <= 1 and nothing over- or underflows f32 whatever the units), and `G m` times a
+/// power of two `k` with `k G (M_A + M_B) <= 1`; the kernels' sums are then `k s^2` times the
+/// acceleration and `k s` times the potential. Computed from the two nodes alone, so the
+/// mutual and the one-sided kernels of a pair share it (and the same bits).
+pub(super) struct Frame {
+    c: [f64; 3],
+    inv_s: f64,
+    k: f64,
+    acc: f64,
+    pot: f64,
+}
+
+impl Frame {
+    /// Row `[x', y', z', k G m]` of particle `i`.
+    #[inline(always)]
+    fn row(&self, s: &Soa<'_>, i: usize) -> [f32; 4] {
+        let [x, y, z, gm] = s.row(i);
+        [
+            ((x - self.c[0]) * self.inv_s) as f32,
+            ((y - self.c[1]) * self.inv_s) as f32,
+            ((z - self.c[2]) * self.inv_s) as f32,
+            (gm * self.k) as f32,
+        ]
+    }
+
+    /// Particle `i`'s squared softening support `(3 eps)^2` in the frame's scale.
+    #[inline(always)]
+    fn support2(&self, w: &Walk<'_>, i: usize) -> f32 {
+        let h = SUPPORT_PER_EPS * w.eps[i] * self.inv_s;
+        (h * h) as f32
+    }
+
+    /// Adds a kernel's scaled `[a_x, a_y, a_z, phi]` to a particle.
+    #[inline(always)]
+    fn add(&self, o: &mut ParticleAcc, f: [f32; 4]) {
+        o.acc[0] += f[0] as f64 * self.acc;
+        o.acc[1] += f[1] as f64 * self.acc;
+        o.acc[2] += f[2] as f64 * self.acc;
+        o.pot += f[3] as f64 * self.pot;
+    }
+}
+
+/// The power of two `2^ceil(log2 x)` for finite `x > 0` (by the exponent bits: libm's
+/// `log2` and `exp2` per leaf pair showed in perf), else 1; capped at `2^1023`, and
+/// `2^-1022` for subnormal `x`.
+fn pow2_above(x: f64) -> f64 {
+    if !(x > 0.0 && x.is_finite()) {
+        return 1.0;
+    }
+    let bits = x.to_bits();
+    let (e, frac) = (bits >> 52, bits & ((1 << 52) - 1));
+    if e == 0 {
+        return f64::MIN_POSITIVE;
+    }
+    let e = if frac == 0 { e } else { (e + 1).min(2046) };
+    f64::from_bits(e << 52)
+}
+
+impl Walk<'_> {
+    /// [`Frame`] of leaves a and b.
+    pub(super) fn frame(&self, a: usize, b: usize) -> Frame {
+        let (na, nb) = (&self.tree.nodes[a], &self.tree.nodes[b]);
+        let ext = (0..3)
+            .map(|k| na.hi[k].max(nb.hi[k]) - na.lo[k].min(nb.lo[k]))
+            .fold(0.0, f64::max);
+        let s = pow2_above(ext);
+        let k = 1.0 / pow2_above(self.g * (self.up.geom[a].mass + self.up.geom[b].mass));
+        Frame {
+            c: [0, 1, 2].map(|d| 0.5 * (nb.lo[d] + nb.hi[d])),
+            inv_s: 1.0 / s,
+            k,
+            acc: 1.0 / (k * s * s),
+            pot: 1.0 / (k * s),
+        }
+    }
+
+    /// [`Self::p2p_newtonian`] in single precision (`Precision::Mixed`): positions relative
+    /// to B's centre in f32, 16 lanes, the sums in f32 per leaf pair and added to the f64
+    /// totals ([`Frame`]).
+    pub(super) fn p2p_newtonian_mixed(
+        &self,
+        a: usize,
+        ra: std::ops::Range<usize>,
+        pa: &mut [ParticleAcc],
+        b: usize,
+        rb: std::ops::Range<usize>,
+        pb: &mut [ParticleAcc],
+    ) {
+        let (s, fr) = (&self.soa, self.frame(a, b));
+        let nb = rb.len();
+        let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
+        P2P_SCRATCH32.with_borrow_mut(|w| {
+            w.fill(s, &fr, nb, padded, |j| rb.start + j);
+            let mut buf = w.buffer(padded);
+            let mut pairs = pa[..ra.len()].chunks_exact_mut(2);
+            for (c, o) in (&mut pairs).enumerate() {
+                let i = ra.start + 2 * c;
+                let rows = [fr.row(s, i), fr.row(s, i + 1)];
+                let [f0, f1] = simd::p2p_rows2_mixed::<true, true>(self.isa, rows, &mut buf);
+                fr.add(&mut o[0], f0);
+                fr.add(&mut o[1], f1);
+            }
+            if let [oi] = pairs.into_remainder() {
+                let row = fr.row(s, ra.end - 1);
+                fr.add(
+                    oi,
+                    simd::p2p_row_mixed::<true, true>(self.isa, row, &mut buf),
+                );
+            }
+            for (k, o) in pb.iter_mut().enumerate().take(nb) {
+                fr.add(o, [w.ax[k], w.ay[k], w.az[k], w.pot[k]]);
+            }
+        });
+    }
+
+    /// The rows of A's particles `rows` against all of B in single precision, B's sums
+    /// dropped: the rows' half of [`Self::p2p_newtonian_mixed`], the same bits.
+    pub(super) fn p2p_rows_mixed(
+        &self,
+        rows: &[u32],
+        a0: usize,
+        pa: &mut [ParticleAcc],
+        rb: std::ops::Range<usize>,
+        fr: &Frame,
+        newtonian: bool,
+    ) {
+        let s = &self.soa;
+        let nb = rb.len();
+        let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
+        P2P_SCRATCH32.with_borrow_mut(|w| {
+            w.fill(s, fr, nb, padded, |j| rb.start + j);
+            if !newtonian {
+                w.fill_h2(self, fr, nb, padded, |j| rb.start + j);
+                let (mut buf, h2) = w.buffers(padded);
+                let mut spare = ParticleAcc::default();
+                for &i in rows {
+                    let i = i as usize;
+                    let (row, h2i) = (fr.row(s, i), fr.support2(self, i));
+                    let (f, mut left) = simd::p2p_row_near_mixed::<true, false>(
+                        self.isa, row, h2i, 0, nb, &mut buf, h2,
+                    );
+                    let oi = &mut pa[i - a0];
+                    fr.add(oi, f);
+                    while left != 0 {
+                        let j = left.trailing_zeros() as usize;
+                        left &= left - 1;
+                        self.pair(i, rb.start + j, oi, &mut spare);
+                    }
+                }
+                return;
+            }
+            let mut buf = w.buffer(padded);
+            let mut two = rows.chunks_exact(2);
+            for c in &mut two {
+                let (i, k) = (c[0] as usize, c[1] as usize);
+                let x = [fr.row(s, i), fr.row(s, k)];
+                let [f0, f1] = simd::p2p_rows2_mixed::<true, false>(self.isa, x, &mut buf);
+                fr.add(&mut pa[i - a0], f0);
+                fr.add(&mut pa[k - a0], f1);
+            }
+            if let [i] = two.remainder() {
+                let i = *i as usize;
+                let f = simd::p2p_row_mixed::<true, false>(self.isa, fr.row(s, i), &mut buf);
+                fr.add(&mut pa[i - a0], f);
+            }
+        });
+    }
+
+    /// Every row of A against B's particles `targets` alone in single precision, A's sums
+    /// dropped: B's half of [`Self::p2p_newtonian_mixed`], the same bits.
+    pub(super) fn p2p_to_targets_mixed(
+        &self,
+        ra: std::ops::Range<usize>,
+        targets: &[u32],
+        b0: usize,
+        pb: &mut [ParticleAcc],
+        fr: &Frame,
+        newtonian: bool,
+    ) {
+        let s = &self.soa;
+        let nb = targets.len();
+        let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
+        P2P_SCRATCH32.with_borrow_mut(|w| {
+            w.fill(s, fr, nb, padded, |j| targets[j] as usize);
+            if !newtonian {
+                w.fill_h2(self, fr, nb, padded, |j| targets[j] as usize);
+                let (mut buf, h2) = w.buffers(padded);
+                let mut spare = ParticleAcc::default();
+                for i in ra {
+                    let (row, h2i) = (fr.row(s, i), fr.support2(self, i));
+                    let (_, mut left) = simd::p2p_row_near_mixed::<false, true>(
+                        self.isa, row, h2i, 0, nb, &mut buf, h2,
+                    );
+                    while left != 0 {
+                        let j = targets[left.trailing_zeros() as usize] as usize;
+                        left &= left - 1;
+                        self.pair(i, j, &mut spare, &mut pb[j - b0]);
+                    }
+                }
+                for (k, &j) in targets.iter().enumerate() {
+                    fr.add(
+                        &mut pb[j as usize - b0],
+                        [w.ax[k], w.ay[k], w.az[k], w.pot[k]],
+                    );
+                }
+                return;
+            }
+            let mut buf = w.buffer(padded);
+            let mut i = ra.start;
+            while i + 1 < ra.end {
+                let x = [fr.row(s, i), fr.row(s, i + 1)];
+                simd::p2p_rows2_mixed::<false, true>(self.isa, x, &mut buf);
+                i += 2;
+            }
+            if i < ra.end {
+                simd::p2p_row_mixed::<false, true>(self.isa, fr.row(s, i), &mut buf);
+            }
+            for (k, &j) in targets.iter().enumerate() {
+                fr.add(
+                    &mut pb[j as usize - b0],
+                    [w.ax[k], w.ay[k], w.az[k], w.pot[k]],
+                );
+            }
+        });
+    }
+}
+
+impl Walk<'_> {
+    /// [`Self::p2p_near`] in single precision: leaf A (node `a`) with leaf B (`Some`) or with
+    /// itself (`None`), the pairs beyond the softening by the f32 kernel
+    /// ([`simd::p2p_row_near_mixed`], [`Frame`]), the others by the exact f64 kernel.
+    pub(super) fn p2p_near_mixed(
+        &self,
+        a: usize,
+        ra: std::ops::Range<usize>,
+        pa: &mut [ParticleAcc],
+        mut other: Option<(usize, std::ops::Range<usize>, &mut [ParticleAcc])>,
+    ) {
+        let s = &self.soa;
+        let (b, rb) = other
+            .as_ref()
+            .map_or((a, ra.clone()), |o| (o.0, o.1.clone()));
+        let fr = self.frame(a, b);
+        let nb = rb.len();
+        let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
+        P2P_SCRATCH32.with_borrow_mut(|w| {
+            w.fill(s, &fr, nb, padded, |j| rb.start + j);
+            w.fill_h2(self, &fr, nb, padded, |j| rb.start + j);
+            let (mut buf, h2) = w.buffers(padded);
+            for (k, i) in ra.clone().enumerate() {
+                let j0 = if other.is_none() { k + 1 } else { 0 };
+                let (row, h2i) = (fr.row(s, i), fr.support2(self, i));
+                let (f, mut left) = simd::p2p_row_near_mixed::<true, true>(
+                    self.isa, row, h2i, j0, nb, &mut buf, h2,
+                );
+                fr.add(&mut pa[k], f);
+                // The pairs within the softening, by the exact kernel.
+                while left != 0 {
+                    let j = left.trailing_zeros() as usize;
+                    left &= left - 1;
+                    match other.as_mut() {
+                        Some((_, _, pb)) => self.pair(i, rb.start + j, &mut pa[k], &mut pb[j]),
+                        None => {
+                            let (lo, hi) = pa.split_at_mut(j);
+                            self.pair(i, rb.start + j, &mut lo[k], &mut hi[0]);
+                        }
+                    }
+                }
+            }
+            let pb = match other {
+                Some((_, _, pb)) => pb,
+                None => pa,
+            };
+            for (k, o) in pb.iter_mut().enumerate().take(nb) {
+                fr.add(o, [w.ax[k], w.ay[k], w.az[k], w.pot[k]]);
+            }
+        });
+    }
+}
+
+/// [`P2pScratch`] in f32 for the mixed-precision kernels.
+pub(super) struct P2pScratch32 {
+    h2: [f32; P2P_MAX],
+    x: [f32; P2P_MAX],
+    y: [f32; P2P_MAX],
+    z: [f32; P2P_MAX],
+    gm: [f32; P2P_MAX],
+    ax: [f32; P2P_MAX],
+    ay: [f32; P2P_MAX],
+    az: [f32; P2P_MAX],
+    pot: [f32; P2P_MAX],
+}
+
+impl P2pScratch32 {
+    /// As [`fill_target`], in the frame `fr`.
+    fn fill(
+        &mut self,
+        s: &Soa<'_>,
+        fr: &Frame,
+        nb: usize,
+        padded: usize,
+        src: impl Fn(usize) -> usize,
+    ) {
+        for j in 0..padded {
+            let r = fr.row(s, src(if j < nb { j } else { 0 }));
+            (self.x[j], self.y[j], self.z[j]) = (r[0], r[1], r[2]);
+            self.gm[j] = if j < nb { r[3] } else { 0.0 };
+        }
+        for acc in [&mut self.ax, &mut self.ay, &mut self.az, &mut self.pot] {
+            acc[..padded].fill(0.0);
+        }
+    }
+
+    /// The squared softening supports of the entries [`Self::fill`] wrote.
+    fn fill_h2(
+        &mut self,
+        w: &Walk<'_>,
+        fr: &Frame,
+        nb: usize,
+        padded: usize,
+        src: impl Fn(usize) -> usize,
+    ) {
+        for j in 0..padded {
+            self.h2[j] = fr.support2(w, src(if j < nb { j } else { 0 }));
+        }
+    }
+
+    /// The target buffer and the squared supports, as [`P2pScratch::buffers`].
+    fn buffers(&mut self, padded: usize) -> (simd::LeafBuf32<'_>, &[f32]) {
+        (
+            simd::LeafBuf32 {
+                x: &self.x[..padded],
+                y: &self.y[..padded],
+                z: &self.z[..padded],
+                gm: &self.gm[..padded],
+                ax: &mut self.ax[..padded],
+                ay: &mut self.ay[..padded],
+                az: &mut self.az[..padded],
+                pot: &mut self.pot[..padded],
+            },
+            &self.h2[..padded],
+        )
+    }
+
+    fn buffer(&mut self, padded: usize) -> simd::LeafBuf32<'_> {
+        simd::LeafBuf32 {
+            x: &self.x[..padded],
+            y: &self.y[..padded],
+            z: &self.z[..padded],
+            gm: &self.gm[..padded],
+            ax: &mut self.ax[..padded],
+            ay: &mut self.ay[..padded],
+            az: &mut self.az[..padded],
+            pot: &mut self.pot[..padded],
+        }
+    }
+}
+
 /// Adds a kernel's `[a_x, a_y, a_z, phi]` to a particle.
 #[inline(always)]
 pub(super) fn add_field(o: &mut ParticleAcc, f: [f64; 4]) {
@@ -436,6 +816,19 @@ pub(super) struct P2pScratch {
 }
 
 thread_local! {
+    static P2P_SCRATCH32: std::cell::RefCell<P2pScratch32> = const {
+        std::cell::RefCell::new(P2pScratch32 {
+            h2: [0.0; P2P_MAX],
+            x: [0.0; P2P_MAX],
+            y: [0.0; P2P_MAX],
+            z: [0.0; P2P_MAX],
+            gm: [0.0; P2P_MAX],
+            ax: [0.0; P2P_MAX],
+            ay: [0.0; P2P_MAX],
+            az: [0.0; P2P_MAX],
+            pot: [0.0; P2P_MAX],
+        })
+    };
     static P2P_SCRATCH: std::cell::RefCell<P2pScratch> = const {
         std::cell::RefCell::new(P2pScratch {
             x: [0.0; P2P_MAX],
