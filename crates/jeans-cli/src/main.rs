@@ -1,5 +1,6 @@
 //! The `jeans` program: `run`, `bench`, `render`, `plot`, `info`.
 
+mod allocator;
 mod bench;
 mod eta;
 mod forces;
@@ -334,6 +335,7 @@ fn shares_ranks(c: &Command) -> bool {
 }
 
 fn main() -> ExitCode {
+    allocator::return_freed_memory();
     let cli = Cli::parse();
     let world = match ranks::join() {
         Ok(w) => w,
