@@ -128,6 +128,46 @@ impl DatasetValues {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+
+    /// The kind of values held.
+    pub fn kind(&self) -> ValueKind {
+        match self {
+            Self::F64(_) => ValueKind::F64,
+            Self::F64x3(_) => ValueKind::F64x3,
+            Self::U64(_) => ValueKind::U64,
+        }
+    }
+
+    /// Writes the values as the file stores them: little-endian, row by row.
+    fn write_le(&self, w: &mut impl Write) -> std::io::Result<()> {
+        match self {
+            Self::F64(v) => v.iter().try_for_each(|x| w.write_all(&x.to_le_bytes())),
+            Self::F64x3(v) => v
+                .iter()
+                .flatten()
+                .try_for_each(|x| w.write_all(&x.to_le_bytes())),
+            Self::U64(v) => v.iter().try_for_each(|x| w.write_all(&x.to_le_bytes())),
+        }
+    }
+}
+
+/// What a [`DatasetValues`] holds, without the values: the file's layout of a dataset
+/// made only when it is written ([`Values::Make`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ValueKind {
+    F64,
+    F64x3,
+    U64,
+}
+
+impl ValueKind {
+    /// Bytes per particle in the file.
+    fn width(self) -> usize {
+        match self {
+            ValueKind::F64 | ValueKind::U64 => 8,
+            ValueKind::F64x3 => 24,
+        }
+    }
 }
 
 /// One particle property of a particle type, e.g. `Coordinates` or `Masses`.
@@ -157,14 +197,22 @@ pub struct ParticleGroup {
 /// field into ID order only while it is written).
 pub enum Values<'a> {
     Ready(&'a DatasetValues),
-    Make(Box<dyn Fn() -> DatasetValues + 'a>),
+    /// Values of this kind, made by the function.
+    Make(ValueKind, Box<dyn Fn() -> DatasetValues + 'a>),
 }
 
 impl Values<'_> {
+    fn kind(&self) -> ValueKind {
+        match self {
+            Values::Ready(v) => v.kind(),
+            Values::Make(k, _) => *k,
+        }
+    }
+
     fn get(&self) -> std::borrow::Cow<'_, DatasetValues> {
         match self {
             Values::Ready(v) => std::borrow::Cow::Borrowed(*v),
-            Values::Make(f) => std::borrow::Cow::Owned(f()),
+            Values::Make(_, f) => std::borrow::Cow::Owned(f()),
         }
     }
 }
@@ -366,8 +414,73 @@ pub fn write_snapshot_from(
     snap: &Snapshot,
     groups: &[GroupSource<'_>],
 ) -> Result<(), SnapshotError> {
-    let builder = build_file(path, snap, groups)?;
-    write_atomically(path, |file| builder.finish_to(file))
+    let builder = build_file(path, snap, groups, IN_PLACE_BYTES)?;
+    write_atomically(path, |file, tmp| {
+        builder
+            .finish_to(&mut *file)
+            .map_err(|e| (e, "file".into()))?;
+        fill_in_place(file, tmp, groups, IN_PLACE_BYTES)
+    })
+}
+
+/// Datasets of at least this many bytes are laid out by the builder with zeros (calloc's
+/// untouched pages, not resident) and their values written into the file afterwards, one
+/// dataset at a time: the builder would otherwise hold a copy of every dataset until the
+/// file is written (issue 27: peak memory). The bytes are the same either way.
+const IN_PLACE_BYTES: usize = 1 << 16;
+
+fn in_place(ds: &DatasetSource<'_>, min_bytes: usize) -> bool {
+    ds.len * ds.values.kind().width() >= min_bytes
+}
+
+/// Writes the values of the datasets [`in_place`] at their contiguous storage in the file
+/// just written (read back from its metadata).
+fn fill_in_place(
+    file: &mut fs::File,
+    tmp: &Path,
+    groups: &[GroupSource<'_>],
+    min_bytes: usize,
+) -> Result<(), (hdf5_pure::Error, String)> {
+    use std::io::{BufWriter, Seek, SeekFrom};
+    let in_place = |d: &&DatasetSource<'_>| in_place(d, min_bytes);
+    if !groups
+        .iter()
+        .flat_map(|g| &g.datasets)
+        .any(|d| in_place(&d))
+    {
+        return Ok(());
+    }
+    file.flush().map_err(|e| (e.into(), "file".into()))?;
+    let written = hdf5_pure::File::open_streaming(tmp).map_err(|e| (e, "file".into()))?;
+    for group in groups {
+        for ds in group.datasets.iter().filter(in_place) {
+            let object = format!("PartType{}/{}", group.part_type, ds.name);
+            let layout = written
+                .dataset(&object)
+                .and_then(|d| d.layout())
+                .map_err(|e| (e, object.clone()))?;
+            let values = ds.values.get();
+            let bytes = (values.len() * values.kind().width()) as u64;
+            let address = match layout {
+                hdf5_pure::Layout::Contiguous {
+                    address: Some(a),
+                    size,
+                } if size == bytes => a,
+                other => {
+                    let why = format!("not the contiguous storage of its values: {other:?}");
+                    return Err((hdf5_pure::Error::Io(std::io::Error::other(why)), object));
+                }
+            };
+            file.seek(SeekFrom::Start(address))
+                .and_then(|_| {
+                    let mut w = BufWriter::with_capacity(1 << 20, &mut *file);
+                    values.write_le(&mut w)?;
+                    w.flush()
+                })
+                .map_err(|e| (e.into(), object))?;
+        }
+    }
+    Ok(())
 }
 
 /// Reads a snapshot written by [`write_snapshot`] (or a SWIFT snapshot of the
@@ -488,7 +601,9 @@ pub fn write_raw(path: &Path, groups: &[RawGroup]) -> Result<(), SnapshotError> 
         }
         b.add_group(g.finish());
     }
-    write_atomically(path, |file| b.finish_to(file))
+    write_atomically(path, |file, _| {
+        b.finish_to(file).map_err(|e| (e, "file".into()))
+    })
 }
 
 /// Reads every root-level group's attributes, and of each group the datasets that `wanted`
@@ -574,10 +689,11 @@ fn temp_path(path: &Path) -> Option<PathBuf> {
     Some(path.with_file_name(name))
 }
 
-/// Writes through `fill` to a temporary file, then renames it over `path`.
+/// Writes through `fill` (given the file and its path; an error names the object it was
+/// writing) to a temporary file, then renames it over `path`.
 fn write_atomically(
     path: &Path,
-    fill: impl FnOnce(&mut fs::File) -> Result<(), hdf5_pure::Error>,
+    fill: impl FnOnce(&mut fs::File, &Path) -> Result<(), (hdf5_pure::Error, String)>,
 ) -> Result<(), SnapshotError> {
     let io_err = |p: &Path, action: &str, source| SnapshotError::Io {
         path: p.to_path_buf(),
@@ -596,11 +712,11 @@ fn write_atomically(
         .open(&tmp)
         .map_err(|e| io_err(&tmp, "creating the temporary file", e))?;
     let result = (|| {
-        fill(&mut file).map_err(|source| match source {
+        fill(&mut file, &tmp).map_err(|(source, object)| match source {
             hdf5_pure::Error::Io(e) => io_err(&tmp, "writing the temporary file", e),
             source => SnapshotError::Hdf5 {
                 path: path.to_path_buf(),
-                object: "file".into(),
+                object,
                 source,
             },
         })?;
@@ -796,10 +912,12 @@ fn validate(
 }
 
 /// Builds the whole file in an hdf5-pure builder (nothing is written yet).
+/// Datasets of `min_in_place` bytes or more get zeros, for [`fill_in_place`].
 fn build_file(
     path: &Path,
     snap: &Snapshot,
     groups: &[GroupSource<'_>],
+    min_in_place: usize,
 ) -> Result<FileBuilder, SnapshotError> {
     let counts = validate(path, snap, groups)?;
     let h = &snap.header;
@@ -944,19 +1062,38 @@ fn build_file(
 
     for group in groups {
         let mut g = b.create_group(&format!("PartType{}", group.part_type));
-        add_datasets(&mut g, &group.datasets, u);
+        add_datasets(&mut g, &group.datasets, u, min_in_place);
         b.add_group(g.finish());
     }
     Ok(b)
 }
 
-fn add_datasets(g: &mut GroupBuilder, datasets: &[DatasetSource<'_>], units: &UnitSystem) {
+fn add_datasets(
+    g: &mut GroupBuilder,
+    datasets: &[DatasetSource<'_>],
+    units: &UnitSystem,
+    min_in_place: usize,
+) {
     g.set_attr(
         DATASET_ORDER_ATTR,
         string_array_attr(datasets.iter().map(|d| d.name.clone()).collect()),
     );
     for ds in datasets {
         let d = g.create_dataset(&ds.name);
+        if in_place(ds, min_in_place) {
+            // Zeros in the layout of the values, filled in later (`fill_in_place`).
+            let (kind, n) = (ds.values.kind(), ds.len as u64);
+            let zeros = vec![0u8; ds.len * kind.width()];
+            match kind {
+                ValueKind::F64 => d.with_raw_data(hdf5_pure::make_f64_type(), zeros, n),
+                ValueKind::F64x3 => d
+                    .with_raw_data(hdf5_pure::make_f64_type(), zeros, 3 * n)
+                    .with_shape(&[n, 3]),
+                ValueKind::U64 => d.with_raw_data(hdf5_pure::make_u64_type(), zeros, n),
+            };
+            set_dataset_attrs(d, ds, units);
+            continue;
+        }
         // The builder copies the values: a made dataset is dropped once it is in.
         let values = ds.values.get();
         match &*values {
@@ -971,6 +1108,16 @@ fn add_datasets(g: &mut GroupBuilder, datasets: &[DatasetSource<'_>], units: &Un
                 d.with_u64_data(v);
             }
         }
+        set_dataset_attrs(d, ds, units);
+    }
+}
+
+fn set_dataset_attrs(
+    d: &mut hdf5_pure::DatasetBuilder,
+    ds: &DatasetSource<'_>,
+    units: &UnitSystem,
+) {
+    {
         for (attr, e) in UNIT_EXPONENT_ATTRS.iter().zip(ds.units.as_array()) {
             d.set_attr(attr, f64_1(e));
         }
@@ -1577,6 +1724,55 @@ mod tests {
         assert!(!temp_path(&path).unwrap().exists());
     }
 
+    /// The datasets written in place after the builder's layout give the bytes of the file
+    /// whose builder held every value, for any threshold (every non-empty dataset in place,
+    /// some, none), and large gas datasets as a run writes them.
+    #[test]
+    fn in_place_values_give_the_same_bytes() {
+        let dir = TempDir::new("inplace");
+        let mut snap = sample_snapshot();
+        let n = 20_000;
+        snap.groups[0].datasets = vec![
+            Dataset {
+                name: "Coordinates".into(),
+                values: DatasetValues::F64x3((0..n).map(|i| [i as f64, -0.5, 1e-300]).collect()),
+                units: UnitExponents::default(),
+                description: "positions".into(),
+            },
+            Dataset {
+                name: "Masses".into(),
+                values: DatasetValues::F64((0..n).map(|i| 1.0 / (1 + i) as f64).collect()),
+                units: UnitExponents::default(),
+                description: "masses".into(),
+            },
+            Dataset {
+                name: "ParticleIDs".into(),
+                values: DatasetValues::U64((0..n as u64).rev().collect()),
+                units: UnitExponents::default(),
+                description: "IDs".into(),
+            },
+        ];
+        let write = |name: &str, min: usize| {
+            let path = dir.0.join(name);
+            let groups = sources(&snap);
+            let b = build_file(&path, &snap, &groups, min).unwrap();
+            write_atomically(&path, |file, tmp| {
+                b.finish_to(&mut *file).map_err(|e| (e, "file".into()))?;
+                fill_in_place(file, tmp, &groups, min)
+            })
+            .unwrap();
+            fs::read(&path).unwrap()
+        };
+        let held = write("held.hdf5", usize::MAX);
+        for min in [1, 1000, IN_PLACE_BYTES] {
+            assert!(write("in_place.hdf5", min) == held, "threshold {min}");
+        }
+        let path = dir.0.join("snap.hdf5");
+        write_snapshot(&path, &snap).unwrap();
+        assert!(fs::read(&path).unwrap() == held);
+        assert_eq!(read_snapshot(&path).unwrap(), snap);
+    }
+
     #[test]
     fn empty_and_periodic_snapshot_round_trips() {
         let dir = TempDir::new("empty");
@@ -1835,10 +2031,11 @@ mod tests {
         let mut newer = snap.clone();
         newer.header.time = 9.0;
         for left in [0, 1, 5000, before.len() - 1] {
-            let err = write_atomically(&path, |file| {
-                build_file(&path, &newer, &sources(&newer))
+            let err = write_atomically(&path, |file, _| {
+                build_file(&path, &newer, &sources(&newer), IN_PLACE_BYTES)
                     .unwrap()
                     .finish_to(FillsAfter { inner: file, left })
+                    .map_err(|e| (e, "file".into()))
             })
             .unwrap_err();
             assert!(matches!(err, SnapshotError::Io { .. }), "{err}");
@@ -1861,13 +2058,14 @@ mod tests {
             );
         }
         // With the whole file let through, the same path writes the newer snapshot.
-        write_atomically(&path, |file| {
-            build_file(&path, &newer, &sources(&newer))
+        write_atomically(&path, |file, _| {
+            build_file(&path, &newer, &sources(&newer), IN_PLACE_BYTES)
                 .unwrap()
                 .finish_to(FillsAfter {
                     inner: file,
                     left: usize::MAX,
                 })
+                .map_err(|e| (e, "file".into()))
         })
         .unwrap();
         assert_eq!(read_snapshot(&path).unwrap(), newer);

@@ -3,7 +3,7 @@
 
 use crate::hdf5_snapshot::{
     write_snapshot_from, DatasetSource, DatasetValues, GroupSource, Header, ParticleGroup,
-    Snapshot, SnapshotError, UnitExponents, UnitSystem, Values,
+    Snapshot, SnapshotError, UnitExponents, UnitSystem, ValueKind, Values,
 };
 use jeans::boundary::Boundary;
 use jeans::kernel::{KernelKind, SUPPORT};
@@ -254,13 +254,13 @@ fn map<'a>(
 ) -> (usize, Values<'a>) {
     let o = Rc::clone(order);
     let make = move || DatasetValues::F64(o.iter().map(|&i| f(v[i])).collect());
-    (order.len(), Values::Make(Box::new(make)))
+    (order.len(), Values::Make(ValueKind::F64, Box::new(make)))
 }
 
 fn gather3<'a>(order: &Rc<Vec<usize>>, v: &'a [[f64; 3]]) -> (usize, Values<'a>) {
     let o = Rc::clone(order);
     let make = move || DatasetValues::F64x3(o.iter().map(|&i| v[i]).collect());
-    (order.len(), Values::Make(Box::new(make)))
+    (order.len(), Values::Make(ValueKind::F64x3, Box::new(make)))
 }
 
 /// The PartType3 group: SWIFT's sink datasets (src/sink/*/sink_io.h) where SWIFT has one,
@@ -345,7 +345,7 @@ fn body_datasets<'a>(
     vec![
         dataset(
             "Coordinates",
-            (n, Values::Make(Box::new(coords))),
+            (n, Values::Make(ValueKind::F64x3, Box::new(coords))),
             ue(0.0, 1.0, 0.0),
             &format!(
                 "Co-moving positions of the {noun} (shifted by Header/Shift for isolated runs)"
@@ -365,7 +365,7 @@ fn body_datasets<'a>(
         ),
         dataset(
             "ParticleIDs",
-            (n, Values::Make(Box::new(ids))),
+            (n, Values::Make(ValueKind::U64, Box::new(ids))),
             ue(0.0, 0.0, 0.0),
             &format!("Unique IDs of the {noun}"),
         ),
