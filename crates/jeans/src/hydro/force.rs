@@ -88,6 +88,12 @@ pub fn compute_hydro_forces_active<K: Kernel>(
     if all {
         (p.acc, p.du_dt, p.v_sig) = (Vec::new(), Vec::new(), Vec::new());
     }
+    // The positions (and with viscosity the densities) live in the walk's copies until it
+    // ends: moved there, not copied, and moved back.
+    let x: [Vec<f64>; 3] = {
+        let pos = std::mem::take(&mut p.pos);
+        [0, 1, 2].map(|k| pos.par_iter().map(|x| x[k]).collect())
+    };
     let visitor = {
         let p = &*p;
         // The pair's alpha is `alpha` times the mean of the two factors: with the switch,
@@ -102,7 +108,7 @@ pub fn compute_hydro_forces_active<K: Kernel>(
             }
         };
         HydroPairs::<K> {
-            x: [0, 1, 2].map(|k| p.pos.par_iter().map(|x| x[k]).collect()),
+            x,
             support2: p.h.par_iter().map(|&h| (SUPPORT * h).powi(2)).collect(),
             gas: Gas {
                 rec: (0..n)
@@ -132,10 +138,32 @@ pub fn compute_hydro_forces_active<K: Kernel>(
             kernel: std::marker::PhantomData,
         }
     };
+    if viscosity.is_some() {
+        p.rho = Vec::new();
+    }
     let mut out = vec![Acc::default(); n];
     tree.mutual_walk(&visitor, &mut out);
-    // The walk's copies of the particle data are not needed for the sums below.
-    drop(visitor);
+    // The walk's copies of the particle data are not needed for the sums below: freed first,
+    // then the positions and densities moved back, one array at a time.
+    let HydroPairs {
+        x, support2, gas, ..
+    } = visitor;
+    let Gas { rec, rho_fswitch } = gas;
+    drop((support2, rec));
+    p.pos = (0..n)
+        .into_par_iter()
+        .with_min_len(PAR_MIN_LEN)
+        .map(|i| [x[0][i], x[1][i], x[2][i]])
+        .collect();
+    drop(x);
+    if viscosity.is_some() {
+        p.rho = rho_fswitch
+            .par_iter()
+            .with_min_len(PAR_MIN_LEN)
+            .map(|r| r[0])
+            .collect();
+    }
+    drop(rho_fswitch);
     let is_active = |i: usize| active.is_none_or(|a| a.set.mask[i]);
     let du_dt = |p: &Particles, i: usize, o: &Acc| pterm(p, i) * o.du_p + o.du_visc;
     let v_sig = |p: &Particles, i: usize, o: &Acc| o.vsig.max(2.0 * p.sound_speed[i]);
