@@ -181,7 +181,12 @@ impl Simulation {
                 false => active,
             };
             let t_gravity = Instant::now();
+            // Pressure and sound speed are the EOS's of rho and u, which gravity leaves: freed
+            // while the FMM's arrays are held and made again, the same bits (issue 27).
+            let p = &mut self.particles;
+            (p.pressure, p.sound_speed) = (Vec::new(), Vec::new());
             solved = self.compute_gravity(&g, gravity_targets);
+            crate::hydro::eos_pressure(&mut self.particles, &cfg.eos);
             compute += t_gravity.elapsed();
         }
         if let (Some(d), Some((ranges, _))) = (domains, &split) {
@@ -313,7 +318,12 @@ impl Simulation {
         }
         if c.is_empty() {
             let eps: Vec<f64> = (0..p.len()).map(gas_eps).collect();
-            let res = fmm_gravity(&self.tree, &p.pos, &p.mass, &eps, &g.params)?;
+            let n = p.len();
+            // A solve for all particles overwrites the potential: freed while it runs (zero
+            // after a refusal).
+            p.pot = Vec::new();
+            let res = fmm_gravity(&self.tree, &p.pos, &p.mass, &eps, &g.params)
+                .inspect_err(|_| p.pot = vec![0.0; n])?;
             add(p, &res.acc, &res.pot);
             return Ok(());
         }

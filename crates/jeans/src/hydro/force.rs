@@ -19,21 +19,23 @@ use rayon::prelude::*;
 
 /// Sets `pressure` and `sound_speed` from the EOS (and `u` for EOSs that fix it).
 pub fn apply_eos(p: &mut Particles, eos: &EquationOfState) {
-    let out: Vec<(f64, f64)> = p
-        .rho
-        .par_iter()
-        .zip(p.u.par_iter())
-        .map(|(&rho, &u)| eos.pressure_and_sound_speed(rho, u))
-        .collect();
-    for (i, (pr, c)) in out.into_iter().enumerate() {
-        p.pressure[i] = pr;
-        p.sound_speed[i] = c;
-    }
+    eos_pressure(p, eos);
     if !eos.evolves_internal_energy() {
         for i in 0..p.len() {
             p.u[i] = eos.internal_energy(p.rho[i], p.u[i]);
         }
     }
+}
+
+/// `pressure` and `sound_speed` made anew from `rho` and `u` by the EOS (which, where it
+/// fixes `u`, reads only `rho`: so the same values before and after [`apply_eos`]).
+pub fn eos_pressure(p: &mut Particles, eos: &EquationOfState) {
+    (p.pressure, p.sound_speed) = p
+        .rho
+        .par_iter()
+        .zip(p.u.par_iter())
+        .map(|(&rho, &u)| eos.pressure_and_sound_speed(rho, u))
+        .unzip();
 }
 
 /// Computes `acc`, `du_dt` and `v_sig` for every particle (tree order). Needs density,

@@ -10,7 +10,9 @@ pub mod viscosity;
 
 pub use density::{compute_density, compute_density_active, DensityParams, DensityReport};
 pub use eos::EquationOfState;
-pub use force::{apply_eos, compute_hydro_forces, compute_hydro_forces_active, ActiveForces};
+pub use force::{
+    apply_eos, compute_hydro_forces, compute_hydro_forces_active, eos_pressure, ActiveForces,
+};
 pub use viscosity::ViscosityParams;
 
 /// The two builds of the `dispatch!` passes (density and force) give the same bits, and
