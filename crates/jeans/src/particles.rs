@@ -1,6 +1,8 @@
 //! Struct-of-arrays particle set. Every per-particle quantity is one `Vec`, so
 //! the hot loops stream through exactly the fields they need.
 
+use rayon::prelude::*;
+
 /// Particles per rayon task in the per-particle loops (the permutation, the leapfrog):
 /// a few microseconds of work each, far more than a task costs.
 pub(crate) const PAR_MIN_LEN: usize = 4096;
@@ -115,17 +117,55 @@ impl Particles {
     /// in parallel (rayon): each output element is written once from its own source, so
     /// the result does not depend on the thread count.
     pub fn permute(&mut self, order: &[usize]) {
-        use rayon::prelude::*;
         assert_eq!(order.len(), self.len());
         macro_rules! apply {
             ($v:expr) => {
-                $v = order
-                    .par_iter()
-                    .with_min_len(PAR_MIN_LEN)
-                    .map(|&i| $v[i])
-                    .collect();
+                $v = gather(&$v, order);
             };
         }
         for_each_field!(self, apply);
+    }
+}
+
+/// `v` reordered by `order`. A field of zeros only (`alpha` without the time-dependent
+/// switch, `pot` without gravity) is made as zeros, which calloc leaves in untouched pages
+/// that are not resident until written (issue 27: peak memory).
+fn gather<T: Zero>(v: &[T], order: &[usize]) -> Vec<T> {
+    if v.iter().all(T::is_zero) {
+        return vec![T::default(); v.len()];
+    }
+    order
+        .par_iter()
+        .with_min_len(PAR_MIN_LEN)
+        .map(|&i| v[i])
+        .collect()
+}
+
+/// A field's element whose zero is all bits zero (`+0.0`, not `-0.0`).
+trait Zero: Copy + Default + Send + Sync {
+    fn is_zero(&self) -> bool;
+}
+
+impl Zero for f64 {
+    fn is_zero(&self) -> bool {
+        self.to_bits() == 0
+    }
+}
+
+impl Zero for [f64; 3] {
+    fn is_zero(&self) -> bool {
+        self.iter().all(Zero::is_zero)
+    }
+}
+
+impl Zero for u64 {
+    fn is_zero(&self) -> bool {
+        *self == 0
+    }
+}
+
+impl Zero for u32 {
+    fn is_zero(&self) -> bool {
+        *self == 0
     }
 }
