@@ -133,6 +133,14 @@ impl Simulation {
         }
         self.timers.integrate += t0.elapsed();
         let order = self.rebuild_tree();
+        // The half-step values in tree order now, so that the permutation is not held
+        // through the force stage (issue 27: peak memory).
+        let v_half: Vec<[f64; 3]> = order.par_iter().map(|&o| v_half[o]).collect();
+        let u_half: Vec<f64> = match evolve_u {
+            true => order.par_iter().map(|&o| u_half[o]).collect(),
+            false => Vec::new(),
+        };
+        drop(order);
         self.compute_forces_active(None, StepSpan::All(dt))?;
         self.sinks.kick(half);
         let c = &mut self.collisionless;
@@ -141,23 +149,19 @@ impl Simulation {
         }
         let t1 = Instant::now();
         let p = &mut self.particles;
-        // The closing kick, per particle in tree order (`order` maps back to the half-step
-        // values), in parallel as above.
+        // The closing kick, per particle in tree order, in parallel as above.
         p.vel
             .par_iter_mut()
-            .zip(&order)
+            .zip(&v_half)
             .zip(&p.acc)
             .with_min_len(PAR_MIN_LEN)
-            .for_each(|((v, &o), a)| {
-                let vh = v_half[o];
-                *v = advance(vh, *a, half);
-            });
+            .for_each(|((v, vh), a)| *v = advance(*vh, *a, half));
         if evolve_u {
             p.u.par_iter_mut()
-                .zip(&order)
+                .zip(&u_half)
                 .zip(&p.du_dt)
                 .with_min_len(PAR_MIN_LEN)
-                .for_each(|((u, &o), &du)| *u = positive_energy(u_half[o], u_half[o] + half * du));
+                .for_each(|((u, &uh), &du)| *u = positive_energy(uh, uh + half * du));
         }
         if !evolve_u {
             // The trapezoid, as the leapfrog integrates u of an adiabatic gas.
