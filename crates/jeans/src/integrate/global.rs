@@ -11,6 +11,18 @@ use crate::sim::{SimError, Simulation, StepInfo};
 use rayon::prelude::*;
 use std::time::Instant;
 
+/// `v` (in the order before the tree build) in tree order, `v` freed (empty stays empty).
+fn in_tree_order<T: Copy + Send + Sync>(v: Vec<T>, order: &[usize]) -> Vec<T> {
+    if v.is_empty() {
+        return v;
+    }
+    order
+        .par_iter()
+        .with_min_len(PAR_MIN_LEN)
+        .map(|&o| v[o])
+        .collect()
+}
+
 impl Simulation {
     /// The next global timestep from the current forces.
     pub fn next_timestep(&self) -> (f64, usize) {
@@ -135,11 +147,8 @@ impl Simulation {
         let order = self.rebuild_tree();
         // The half-step values in tree order now, so that the permutation is not held
         // through the force stage (issue 27: peak memory).
-        let v_half: Vec<[f64; 3]> = order.par_iter().map(|&o| v_half[o]).collect();
-        let u_half: Vec<f64> = match evolve_u {
-            true => order.par_iter().map(|&o| u_half[o]).collect(),
-            false => Vec::new(),
-        };
+        let v_half: Vec<[f64; 3]> = in_tree_order(v_half, &order);
+        let u_half: Vec<f64> = in_tree_order(u_half, &order);
         drop(order);
         self.compute_forces_active(None, StepSpan::All(dt))?;
         self.sinks.kick(half);
