@@ -167,6 +167,7 @@ impl Simulation {
                 cfg.viscosity.as_ref(),
                 extra,
                 forces.as_ref(),
+                false,
             )
         );
         compute += t_force.elapsed();

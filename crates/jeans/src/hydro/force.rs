@@ -58,7 +58,7 @@ pub fn compute_hydro_forces<K: Kernel>(
     viscosity: Option<&ViscosityParams>,
     extra: Option<&[f64]>,
 ) {
-    compute_hydro_forces_active::<K>(tree, p, viscosity, extra, None);
+    compute_hydro_forces_active::<K>(tree, p, viscosity, extra, None, false);
 }
 
 /// The particles a block time step's force pass is for, and each particle's current step
@@ -72,13 +72,32 @@ pub struct ActiveForces<'a> {
 /// only pairs with an active side are evaluated and only active particles' `acc`, `du_dt`
 /// and `v_sig` are written. With an active set it returns, per particle, the largest step
 /// rate `1/dt` among its neighbours (zero for inactive particles): the input of the
-/// neighbour time-step limiter (Saitoh & Makino 2009).
+/// neighbour time-step limiter (Saitoh & Makino 2009). With `consume_vel` the velocities
+/// are left empty: read by this pass only (the predicted ones of a global step, whose
+/// closing kick sets them).
 pub fn compute_hydro_forces_active<K: Kernel>(
     tree: &Tree,
     p: &mut Particles,
     viscosity: Option<&ViscosityParams>,
     extra: Option<&[f64]>,
     active: Option<&ActiveForces>,
+    consume_vel: bool,
+) -> Vec<f64> {
+    // The neighbour step rates only where they are recorded: 8 bytes a particle less.
+    match active.is_some_and(|a| !a.rate.is_empty()) {
+        true => forces_with::<K, WithRate>(tree, p, viscosity, extra, active, consume_vel),
+        false => forces_with::<K, Acc>(tree, p, viscosity, extra, active, consume_vel),
+    }
+}
+
+/// [`compute_hydro_forces_active`] with the walk's sums `A`.
+fn forces_with<K: Kernel, A: Sums>(
+    tree: &Tree,
+    p: &mut Particles,
+    viscosity: Option<&ViscosityParams>,
+    extra: Option<&[f64]>,
+    active: Option<&ActiveForces>,
+    consume_vel: bool,
 ) -> Vec<f64> {
     let n = p.len();
     let balsara_on = matches!(viscosity, Some(v) if v.balsara);
@@ -90,12 +109,13 @@ pub fn compute_hydro_forces_active<K: Kernel>(
     if all {
         (p.acc, p.du_dt, p.v_sig) = (Vec::new(), Vec::new(), Vec::new());
     }
-    // The positions (and with viscosity the densities) live in the walk's copies until it
-    // ends: moved there, not copied, and moved back.
+    // The positions, velocities, masses (and with viscosity the densities) live in the
+    // walk's copies until it ends: moved there, not copied, and moved back.
     let x: [Vec<f64>; 3] = {
         let pos = std::mem::take(&mut p.pos);
         [0, 1, 2].map(|k| pos.par_iter().map(|x| x[k]).collect())
     };
+    let (vel, mass) = (std::mem::take(&mut p.vel), std::mem::take(&mut p.mass));
     let visitor = {
         let p = &*p;
         // The pair's alpha is `alpha` times the mean of the two factors: with the switch,
@@ -109,18 +129,18 @@ pub fn compute_hydro_forces_active<K: Kernel>(
                 1.0
             }
         };
-        HydroPairs::<K> {
+        HydroPairs::<K, A> {
             x,
             support2: p.h.par_iter().map(|&h| (SUPPORT * h).powi(2)).collect(),
             gas: Gas {
                 rec: (0..n)
                     .into_par_iter()
                     .map(|i| {
-                        let v = p.vel[i];
+                        let v = vel[i];
                         let hsup = SUPPORT * p.h[i];
                         let fterm = pterm(p, i) + extra.map_or(0.0, |e| e[i] / p.omega[i]);
                         let c = p.sound_speed[i];
-                        Record([v[0], v[1], v[2], p.mass[i], 1.0 / hsup, hsup, fterm, c])
+                        Record([v[0], v[1], v[2], mass[i], 1.0 / hsup, hsup, fterm, c])
                     })
                     .collect(),
                 rho_fswitch: match viscosity {
@@ -140,18 +160,20 @@ pub fn compute_hydro_forces_active<K: Kernel>(
             kernel: std::marker::PhantomData,
         }
     };
+    drop((vel, mass));
     if viscosity.is_some() {
         p.rho = Vec::new();
     }
-    let mut out = vec![Acc::default(); n];
+    let mut out = vec![A::default(); n];
     tree.mutual_walk(&visitor, &mut out);
-    // The walk's copies of the particle data are not needed for the sums below: freed first,
-    // then the positions and densities moved back, one array at a time.
+    // The walk's copies of the particle data are not needed for the sums below: freed, or
+    // moved back into the particles (positions, densities, masses, velocities), one array
+    // at a time.
     let HydroPairs {
         x, support2, gas, ..
     } = visitor;
     let Gas { rec, rho_fswitch } = gas;
-    drop((support2, rec));
+    drop(support2);
     p.pos = (0..n)
         .into_par_iter()
         .with_min_len(PAR_MIN_LEN)
@@ -166,15 +188,28 @@ pub fn compute_hydro_forces_active<K: Kernel>(
             .collect();
     }
     drop(rho_fswitch);
+    p.mass = rec
+        .par_iter()
+        .with_min_len(PAR_MIN_LEN)
+        .map(|r| r.0[M])
+        .collect();
+    if !consume_vel {
+        p.vel = rec
+            .par_iter()
+            .with_min_len(PAR_MIN_LEN)
+            .map(|r| [r.0[VX], r.0[VY], r.0[VZ]])
+            .collect();
+    }
+    drop(rec);
     let is_active = |i: usize| active.is_none_or(|a| a.set.mask[i]);
-    let du_dt = |p: &Particles, i: usize, o: &Acc| pterm(p, i) * o.du_p + o.du_visc;
-    let v_sig = |p: &Particles, i: usize, o: &Acc| o.vsig.max(2.0 * p.sound_speed[i]);
+    let du_dt = |p: &Particles, i: usize, o: &A| pterm(p, i) * o.get().du_p + o.get().du_visc;
+    let v_sig = |p: &Particles, i: usize, o: &A| o.get().vsig.max(2.0 * p.sound_speed[i]);
     if all {
         let each = || out.par_iter().enumerate().with_min_len(PAR_MIN_LEN);
         p.acc = out
             .par_iter()
             .with_min_len(PAR_MIN_LEN)
-            .map(|o| o.acc)
+            .map(|o| o.get().acc)
             .collect();
         p.du_dt = each().map(|(i, o)| du_dt(p, i, o)).collect();
         p.v_sig = each().map(|(i, o)| v_sig(p, i, o)).collect();
@@ -185,7 +220,7 @@ pub fn compute_hydro_forces_active<K: Kernel>(
             .collect();
         for (i, (o, (du_dt, v_sig))) in out.iter().zip(du).enumerate() {
             if is_active(i) {
-                p.acc[i] = o.acc;
+                p.acc[i] = o.get().acc;
                 p.du_dt[i] = du_dt;
                 p.v_sig[i] = v_sig;
             }
@@ -195,7 +230,7 @@ pub fn compute_hydro_forces_active<K: Kernel>(
         Some(_) => out
             .iter()
             .enumerate()
-            .map(|(i, o)| if is_active(i) { o.rate_max } else { 0.0 })
+            .map(|(i, o)| if is_active(i) { o.rate_max() } else { 0.0 })
             .collect(),
         None => Vec::new(),
     }
@@ -331,11 +366,53 @@ struct Acc {
     du_p: f64,
     du_visc: f64,
     vsig: f64,
-    /// Largest neighbour step rate `1/dt` (block time steps only).
+}
+
+/// [`Acc`] and the largest neighbour step rate `1/dt` (block time steps only).
+#[derive(Clone, Copy, Debug, Default)]
+struct WithRate {
+    acc: Acc,
     rate_max: f64,
 }
 
-struct HydroPairs<'a, K> {
+/// A particle's sums in the force walk: [`Acc`], with or without the step rate.
+trait Sums: Copy + Default + Send + Sync {
+    fn get(&self) -> &Acc;
+    fn get_mut(&mut self) -> &mut Acc;
+    /// Raises the largest neighbour step rate to `rate` (not recorded: nothing).
+    fn raise_rate(&mut self, rate: f64);
+    fn rate_max(&self) -> f64;
+}
+
+impl Sums for Acc {
+    fn get(&self) -> &Acc {
+        self
+    }
+    fn get_mut(&mut self) -> &mut Acc {
+        self
+    }
+    fn raise_rate(&mut self, _: f64) {}
+    fn rate_max(&self) -> f64 {
+        0.0
+    }
+}
+
+impl Sums for WithRate {
+    fn get(&self) -> &Acc {
+        &self.acc
+    }
+    fn get_mut(&mut self) -> &mut Acc {
+        &mut self.acc
+    }
+    fn raise_rate(&mut self, rate: f64) {
+        self.rate_max = self.rate_max.max(rate);
+    }
+    fn rate_max(&self) -> f64 {
+        self.rate_max
+    }
+}
+
+struct HydroPairs<'a, K, A> {
     /// Positions and `(SUPPORT h)^2` by coordinate, tree order: the pair tests' data.
     x: [Vec<f64>; 3],
     support2: Vec<f64>,
@@ -345,7 +422,7 @@ struct HydroPairs<'a, K> {
     active: Option<&'a ActiveSet>,
     /// ...and records each one's largest neighbour step rate (empty: not recorded).
     rate: &'a [f64],
-    kernel: std::marker::PhantomData<K>,
+    kernel: std::marker::PhantomData<(K, A)>,
 }
 
 /// Nodes of up to this many particles are the force walk's leaves: fewer, larger leaf pairs
@@ -400,7 +477,7 @@ impl Batch {
     }
 }
 
-impl<K: Kernel> HydroPairs<'_, K> {
+impl<K: Kernel, A: Sums> HydroPairs<'_, K, A> {
     /// The contributions of every pair of the batch: [`pair_force`] lane by lane over
     /// blocks of 8 pairs, which the compiler vectorises.
     #[inline(always)]
@@ -495,17 +572,17 @@ impl<K: Kernel> HydroPairs<'_, K> {
     /// found, so that each particle's sums run in the order of the pair loop whatever the
     /// batch boundaries; `out` holds both particles of every pair (`i < j`), from `base`.
     #[inline(always)]
-    fn flush_self(&self, bt: &mut Batch, out: &mut [Acc], base: usize) {
+    fn flush_self(&self, bt: &mut Batch, out: &mut [A], base: usize) {
         evaluate_dispatch(self, bt);
         let visc = self.visc.is_some();
         for k in 0..bt.n {
             let (i, j) = (bt.i[k] as usize - base, bt.j[k] as usize - base);
             let (lo, hi) = out.split_at_mut(j);
-            apply(bt, k, visc, &mut lo[i], &mut hi[0]);
+            apply(bt, k, visc, lo[i].get_mut(), hi[0].get_mut());
             if !self.rate.is_empty() {
                 let (pi, pj) = (bt.i[k] as usize, bt.j[k] as usize);
-                lo[i].rate_max = lo[i].rate_max.max(self.rate[pj]);
-                hi[0].rate_max = hi[0].rate_max.max(self.rate[pi]);
+                lo[i].raise_rate(self.rate[pj]);
+                hi[0].raise_rate(self.rate[pi]);
             }
         }
         bt.n = 0;
@@ -517,20 +594,20 @@ impl<K: Kernel> HydroPairs<'_, K> {
     fn flush_pair(
         &self,
         bt: &mut Batch,
-        out_a: &mut [Acc],
+        out_a: &mut [A],
         base_a: usize,
-        out_b: &mut [Acc],
+        out_b: &mut [A],
         base_b: usize,
     ) {
         evaluate_dispatch(self, bt);
         let visc = self.visc.is_some();
         for k in 0..bt.n {
             let (i, j) = (bt.i[k] as usize - base_a, bt.j[k] as usize - base_b);
-            apply(bt, k, visc, &mut out_a[i], &mut out_b[j]);
+            apply(bt, k, visc, out_a[i].get_mut(), out_b[j].get_mut());
             if !self.rate.is_empty() {
                 let (pi, pj) = (bt.i[k] as usize, bt.j[k] as usize);
-                out_a[i].rate_max = out_a[i].rate_max.max(self.rate[pj]);
-                out_b[j].rate_max = out_b[j].rate_max.max(self.rate[pi]);
+                out_a[i].raise_rate(self.rate[pj]);
+                out_b[j].raise_rate(self.rate[pi]);
             }
         }
         bt.n = 0;
@@ -610,10 +687,10 @@ impl Default for ForceScratch {
     }
 }
 
-impl<K: Kernel> HydroPairs<'_, K> {
+impl<K: Kernel, A: Sums> HydroPairs<'_, K, A> {
     /// All pairs inside leaf `a`.
     #[inline(always)]
-    fn leaf_self_impl(&self, tree: &Tree, a: usize, out: &mut [Acc], bt: &mut Batch) {
+    fn leaf_self_impl(&self, tree: &Tree, a: usize, out: &mut [A], bt: &mut Batch) {
         let na = &tree.nodes[a];
         let rg = na.range();
         // Shift zero when the leaf and its reach fit in half the box; else minimum images.
@@ -643,8 +720,8 @@ impl<K: Kernel> HydroPairs<'_, K> {
         tree: &Tree,
         a: usize,
         b: usize,
-        out_a: &mut [Acc],
-        out_b: &mut [Acc],
+        out_a: &mut [A],
+        out_b: &mut [A],
         bt: &mut Batch,
     ) {
         let (na, nb) = (&tree.nodes[a], &tree.nodes[b]);
@@ -707,7 +784,7 @@ impl<K: Kernel> HydroPairs<'_, K> {
 
 dispatch! {
     /// [`HydroPairs::evaluate_any`] on the best instruction set.
-    fn evaluate_dispatch[K: Kernel](v: &HydroPairs<K>, bt: &mut Batch) => |WIDE| {
+    fn evaluate_dispatch[K: Kernel, A: Sums](v: &HydroPairs<K, A>, bt: &mut Batch) => |WIDE| {
         v.evaluate_any::<WIDE>(bt)
     }
 }
@@ -716,11 +793,11 @@ dispatch! {
     /// The force pass's leaf loops (pair tests, batching, accumulation) on the best
     /// instruction set: with AVX-512 the box tests of a leaf pair vectorise and the batch
     /// evaluation and pair test inline into them.
-    fn leaf_self_dispatch[K: Kernel](
-        v: &HydroPairs<K>,
+    fn leaf_self_dispatch[K: Kernel, A: Sums](
+        v: &HydroPairs<K, A>,
         tree: &Tree,
         a: usize,
-        out: &mut [Acc],
+        out: &mut [A],
         bt: &mut Batch,
     ) => |WIDE| {
         v.leaf_self_impl(tree, a, out, bt)
@@ -729,21 +806,21 @@ dispatch! {
 
 dispatch! {
     /// As [`leaf_self_dispatch`] for the pairs between leaves `a` and `b`.
-    fn leaf_pair_dispatch[K: Kernel](
-        v: &HydroPairs<K>,
+    fn leaf_pair_dispatch[K: Kernel, A: Sums](
+        v: &HydroPairs<K, A>,
         tree: &Tree,
         a: usize,
         b: usize,
-        out_a: &mut [Acc],
-        out_b: &mut [Acc],
+        out_a: &mut [A],
+        out_b: &mut [A],
         bt: &mut Batch,
     ) => |WIDE| {
         v.leaf_pair_impl(tree, a, b, out_a, out_b, bt)
     }
 }
 
-impl<K: Kernel> PairVisitor for HydroPairs<'_, K> {
-    type Acc = Acc;
+impl<K: Kernel, A: Sums> PairVisitor for HydroPairs<'_, K, A> {
+    type Acc = A;
     type Scratch = ForceScratch;
 
     #[inline(always)]
@@ -762,7 +839,7 @@ impl<K: Kernel> PairVisitor for HydroPairs<'_, K> {
         WALK_LEAF
     }
 
-    fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [Acc], s: &mut ForceScratch) {
+    fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [A], s: &mut ForceScratch) {
         leaf_self_dispatch(self, tree, a, out, &mut s.0)
     }
 
@@ -771,8 +848,8 @@ impl<K: Kernel> PairVisitor for HydroPairs<'_, K> {
         tree: &Tree,
         a: usize,
         b: usize,
-        out_a: &mut [Acc],
-        out_b: &mut [Acc],
+        out_a: &mut [A],
+        out_b: &mut [A],
         s: &mut ForceScratch,
     ) {
         leaf_pair_dispatch(self, tree, a, b, out_a, out_b, &mut s.0)
