@@ -19,7 +19,9 @@ use std::time::{Duration, Instant};
 pub(crate) enum StepSpan {
     /// No step: the first pass, or a pass again at the same time (after sink events).
     None,
-    /// One global step of this length.
+    /// One global step of this length, whose closing kick sets every velocity: the
+    /// predicted velocities are freed once the force pass has read them (issue 27: peak
+    /// memory; `Particles::vel` is empty from then until the kick).
     All(f64),
     /// Each active particle's own step of the block scheme.
     Own,
@@ -69,6 +71,16 @@ impl Simulation {
         });
         // The particles this process computes: its domain's share of the active ones.
         let targets = split.as_ref().map(|(_, mine)| mine).or(active);
+        if targets.is_none() {
+            // A pass for all particles overwrites these, unread until then: freed before
+            // the density pass (issue 27: peak memory; the potential is zero after a
+            // refused solve).
+            let p = &mut self.particles;
+            (p.acc, p.du_dt, p.v_sig) = (Vec::new(), Vec::new(), Vec::new());
+            if self.gravity.is_some() {
+                p.pot = Vec::new();
+            }
+        }
         let mut compute = Duration::ZERO;
         let t0 = Instant::now();
         let cfg = self.config;
@@ -167,7 +179,7 @@ impl Simulation {
                 cfg.viscosity.as_ref(),
                 extra,
                 forces.as_ref(),
-                false,
+                matches!(span, StepSpan::All(_)),
             )
         );
         compute += t_force.elapsed();
@@ -187,7 +199,11 @@ impl Simulation {
             let p = &mut self.particles;
             (p.pressure, p.sound_speed) = (Vec::new(), Vec::new());
             solved = self.compute_gravity(&g, gravity_targets);
-            crate::hydro::eos_pressure(&mut self.particles, &cfg.eos);
+            let p = &mut self.particles;
+            crate::hydro::eos_pressure(p, &cfg.eos);
+            if p.pot.is_empty() {
+                p.pot = vec![0.0; p.len()];
+            }
             compute += t_gravity.elapsed();
         }
         if let (Some(d), Some((ranges, _))) = (domains, &split) {
@@ -319,12 +335,7 @@ impl Simulation {
         }
         if c.is_empty() {
             let eps: Vec<f64> = (0..p.len()).map(gas_eps).collect();
-            let n = p.len();
-            // A solve for all particles overwrites the potential: freed while it runs (zero
-            // after a refusal).
-            p.pot = Vec::new();
-            let res = fmm_gravity(&self.tree, &p.pos, &p.mass, &eps, &g.params)
-                .inspect_err(|_| p.pot = vec![0.0; n])?;
+            let res = fmm_gravity(&self.tree, &p.pos, &p.mass, &eps, &g.params)?;
             add(p, &res.acc, &res.pot);
             return Ok(());
         }

@@ -150,7 +150,14 @@ impl Simulation {
         let v_half: Vec<[f64; 3]> = in_tree_order(v_half, &order);
         let u_half: Vec<f64> = in_tree_order(u_half, &order);
         drop(order);
-        self.compute_forces_active(None, StepSpan::All(dt))?;
+        if let Err(e) = self.compute_forces_active(None, StepSpan::All(dt)) {
+            // A failed step leaves the half-step velocities (the predicted ones are freed).
+            let p = &mut self.particles;
+            if p.vel.is_empty() {
+                p.vel = v_half;
+            }
+            return Err(e);
+        }
         self.sinks.kick(half);
         let c = &mut self.collisionless;
         for ((v, vh), a) in c.vel.iter_mut().zip(&c_half).zip(&c.acc) {
@@ -158,13 +165,15 @@ impl Simulation {
         }
         let t1 = Instant::now();
         let p = &mut self.particles;
-        // The closing kick, per particle in tree order, in parallel as above.
-        p.vel
-            .par_iter_mut()
-            .zip(&v_half)
+        // The closing kick, per particle in tree order, in parallel as above (the force
+        // stage freed the predicted velocities).
+        p.vel = v_half
+            .par_iter()
             .zip(&p.acc)
             .with_min_len(PAR_MIN_LEN)
-            .for_each(|((v, vh), a)| *v = advance(*vh, *a, half));
+            .map(|(vh, a)| advance(*vh, *a, half))
+            .collect();
+        drop(v_half);
         if evolve_u {
             p.u.par_iter_mut()
                 .zip(&u_half)
