@@ -19,7 +19,9 @@ use std::time::{Duration, Instant};
 pub(crate) enum StepSpan {
     /// No step: the first pass, or a pass again at the same time (after sink events).
     None,
-    /// One global step of this length.
+    /// One global step of this length, whose closing kick sets every velocity: the
+    /// predicted velocities are freed once the force pass has read them (issue 27: peak
+    /// memory; `Particles::vel` is empty from then until the kick).
     All(f64),
     /// Each active particle's own step of the block scheme.
     Own,
@@ -69,6 +71,16 @@ impl Simulation {
         });
         // The particles this process computes: its domain's share of the active ones.
         let targets = split.as_ref().map(|(_, mine)| mine).or(active);
+        if targets.is_none() {
+            // A pass for all particles overwrites these, unread until then: freed before
+            // the density pass (issue 27: peak memory; the potential is zero after a
+            // refused solve).
+            let p = &mut self.particles;
+            (p.acc, p.du_dt, p.v_sig) = (Vec::new(), Vec::new(), Vec::new());
+            if self.gravity.is_some() {
+                p.pot = Vec::new();
+            }
+        }
         let mut compute = Duration::ZERO;
         let t0 = Instant::now();
         let cfg = self.config;
@@ -167,6 +179,7 @@ impl Simulation {
                 cfg.viscosity.as_ref(),
                 extra,
                 forces.as_ref(),
+                matches!(span, StepSpan::All(_)),
             )
         );
         compute += t_force.elapsed();
@@ -181,7 +194,16 @@ impl Simulation {
                 false => active,
             };
             let t_gravity = Instant::now();
+            // Pressure and sound speed are the EOS's of rho and u, which gravity leaves: freed
+            // while the FMM's arrays are held and made again, the same bits (issue 27).
+            let p = &mut self.particles;
+            (p.pressure, p.sound_speed) = (Vec::new(), Vec::new());
             solved = self.compute_gravity(&g, gravity_targets);
+            let p = &mut self.particles;
+            crate::hydro::eos_pressure(p, &cfg.eos);
+            if p.pot.is_empty() {
+                p.pot = vec![0.0; p.len()];
+            }
             compute += t_gravity.elapsed();
         }
         if let (Some(d), Some((ranges, _))) = (domains, &split) {

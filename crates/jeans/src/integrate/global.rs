@@ -11,6 +11,18 @@ use crate::sim::{SimError, Simulation, StepInfo};
 use rayon::prelude::*;
 use std::time::Instant;
 
+/// `v` (in the order before the tree build) in tree order, `v` freed (empty stays empty).
+fn in_tree_order<T: Copy + Send + Sync>(v: Vec<T>, order: &[usize]) -> Vec<T> {
+    if v.is_empty() {
+        return v;
+    }
+    order
+        .par_iter()
+        .with_min_len(PAR_MIN_LEN)
+        .map(|&o| v[o])
+        .collect()
+}
+
 impl Simulation {
     /// The next global timestep from the current forces.
     pub fn next_timestep(&self) -> (f64, usize) {
@@ -133,7 +145,19 @@ impl Simulation {
         }
         self.timers.integrate += t0.elapsed();
         let order = self.rebuild_tree();
-        self.compute_forces_active(None, StepSpan::All(dt))?;
+        // The half-step values in tree order now, so that the permutation is not held
+        // through the force stage (issue 27: peak memory).
+        let v_half: Vec<[f64; 3]> = in_tree_order(v_half, &order);
+        let u_half: Vec<f64> = in_tree_order(u_half, &order);
+        drop(order);
+        if let Err(e) = self.compute_forces_active(None, StepSpan::All(dt)) {
+            // A failed step leaves the half-step velocities (the predicted ones are freed).
+            let p = &mut self.particles;
+            if p.vel.is_empty() {
+                p.vel = v_half;
+            }
+            return Err(e);
+        }
         self.sinks.kick(half);
         let c = &mut self.collisionless;
         for ((v, vh), a) in c.vel.iter_mut().zip(&c_half).zip(&c.acc) {
@@ -141,23 +165,21 @@ impl Simulation {
         }
         let t1 = Instant::now();
         let p = &mut self.particles;
-        // The closing kick, per particle in tree order (`order` maps back to the half-step
-        // values), in parallel as above.
-        p.vel
-            .par_iter_mut()
-            .zip(&order)
+        // The closing kick, per particle in tree order, in parallel as above (the force
+        // stage freed the predicted velocities).
+        p.vel = v_half
+            .par_iter()
             .zip(&p.acc)
             .with_min_len(PAR_MIN_LEN)
-            .for_each(|((v, &o), a)| {
-                let vh = v_half[o];
-                *v = advance(vh, *a, half);
-            });
+            .map(|(vh, a)| advance(*vh, *a, half))
+            .collect();
+        drop(v_half);
         if evolve_u {
             p.u.par_iter_mut()
-                .zip(&order)
+                .zip(&u_half)
                 .zip(&p.du_dt)
                 .with_min_len(PAR_MIN_LEN)
-                .for_each(|((u, &o), &du)| *u = positive_energy(u_half[o], u_half[o] + half * du));
+                .for_each(|((u, &uh), &du)| *u = positive_energy(uh, uh + half * du));
         }
         if !evolve_u {
             // The trapezoid, as the leapfrog integrates u of an adiabatic gas.
