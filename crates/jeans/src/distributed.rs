@@ -255,6 +255,7 @@ impl<'a> Rank<'a> {
                 viscosity,
                 None,
                 Some(&set),
+                false,
             );
             if self.any_missing(&ess) {
                 widen *= 2.0;

@@ -284,7 +284,14 @@ fn forces_of_one(
                 set: &set,
                 rate: &rate,
             };
-            compute_hydro_forces_active::<CubicSpline>(&tree, &mut one, visc, None, Some(&active))
+            compute_hydro_forces_active::<CubicSpline>(
+                &tree,
+                &mut one,
+                visc,
+                None,
+                Some(&active),
+                false,
+            )
         }
     };
     (input, one, rates)
