@@ -40,8 +40,6 @@ pub struct HaloStats {
     pub halo: u64,
     /// Essential trees built (a pass that asked again counts twice).
     pub asks: u64,
-    /// Passes run.
-    pub passes: u64,
 }
 
 /// One rank's share of the distributed form.
@@ -176,10 +174,6 @@ impl<'a> Rank<'a> {
                 (p.div_v[i], p.curl_v[i]) = (local.div_v[l], local.curl_v[l]);
                 p.n_neighbours[i] = local.n_neighbours[l];
             }
-            self.stats.set(HaloStats {
-                passes: self.stats.get().passes + 1,
-                ..self.stats.get()
-            });
             return Ok(out);
         }
         Err(format!(
@@ -228,11 +222,12 @@ impl<'a> Rank<'a> {
             let mut local = Particles::with_len(m);
             let mut rate = vec![0.0; m];
             let mut h = ess.halo.chunks(W);
+            let mut buf = Vec::with_capacity(W);
             for l in 0..m {
-                let mut v = Vec::new();
                 let v: &[f64] = if ess.own.contains(&l) {
-                    pack(l - ess.own.start, &mut v);
-                    &v
+                    buf.clear();
+                    pack(l - ess.own.start, &mut buf);
+                    &buf
                 } else {
                     h.next().expect("a halo particle's values")
                 };
@@ -269,10 +264,6 @@ impl<'a> Rank<'a> {
                 (p.acc[i], p.du_dt[i], p.v_sig[i]) = (local.acc[l], local.du_dt[l], local.v_sig[l]);
                 out[i] = rates[l];
             }
-            self.stats.set(HaloStats {
-                passes: self.stats.get().passes + 1,
-                ..self.stats.get()
-            });
             return Ok(out);
         }
         Err(format!(

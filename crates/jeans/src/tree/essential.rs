@@ -231,11 +231,29 @@ pub fn essential_tree(
         })
         .collect();
     let asked = comm.all_to_all(&requests);
+    // For each own root, the small top nodes above it (come whole if a search reaches them).
+    let small_tops: Vec<Vec<usize>> = tip
+        .roots
+        .iter()
+        .map(|&(root, _)| {
+            let rn = known[&root].0;
+            top.iter()
+                .copied()
+                .filter(|t| {
+                    let tn = &known[t].0;
+                    tn.start <= rn.start && rn.start + rn.count <= tn.start + tn.count && whole(tn)
+                })
+                .collect()
+        })
+        .collect();
     // The answers: the nodes of this rank's subtrees that each requester's searches open,
     // their children, and the particles of the leaves they reach.
     let answers: Vec<Vec<f64>> = asked
         .iter()
         .map(|m| {
+            if m.is_empty() {
+                return Vec::new();
+            }
             let mut marks: HashMap<usize, Known> = HashMap::new();
             for c in m.chunks(7) {
                 let q = Reach {
@@ -243,16 +261,9 @@ pub fn essential_tree(
                     hi: [c[3], c[4], c[5]],
                     r: c[6],
                 };
-                for &(root, _) in &tip.roots {
+                for (&(root, _), tops) in tip.roots.iter().zip(&small_tops) {
                     // A root inside a small top node that the search reaches comes whole.
-                    let rn = known[&root].0;
-                    let inside_whole = top.iter().any(|&t| {
-                        let tn = &known[&t].0;
-                        tn.start <= rn.start
-                            && rn.start + rn.count <= tn.start + tn.count
-                            && whole(tn)
-                            && within(&q, tn)
-                    });
+                    let inside_whole = tops.iter().any(|t| within(&q, &known[t].0));
                     // (node, its whole subtree wanted)
                     let mut stack = vec![(root, inside_whole)];
                     while let Some((i, all)) = stack.pop() {

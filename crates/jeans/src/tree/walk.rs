@@ -102,7 +102,8 @@ impl Tree {
                 false => (b, a, out_a, false),
             };
             let no = &self.nodes[o];
-            if self.pruned(o) || no.is_leaf() || self.walk_count(o) <= v.walk_leaf_size() {
+            // (Two pruned nodes hold no wanted particle: `interacts` said no.)
+            if no.is_leaf() || self.walk_count(o) <= v.walk_leaf_size() {
                 return self.flag_missing();
             }
             let (o1, o2) = (o + 1, no.right as usize);
