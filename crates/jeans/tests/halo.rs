@@ -420,23 +420,33 @@ fn the_distributed_passes_give_the_bits_of_one_process() {
         });
         for (slots, own) in got {
             for (i, s) in slots.enumerate() {
-                let a = (
+                let a = own.acc[i];
+                let b = one.acc[s];
+                let got = [
                     own.h[i],
                     own.rho[i],
                     own.pressure[i],
-                    own.acc[i],
+                    a[0],
+                    a[1],
+                    a[2],
                     own.du_dt[i],
                     own.v_sig[i],
-                );
-                let b = (
+                ];
+                let want = [
                     one.h[s],
                     one.rho[s],
                     one.pressure[s],
-                    one.acc[s],
+                    b[0],
+                    b[1],
+                    b[2],
                     one.du_dt[s],
                     one.v_sig[s],
+                ];
+                assert_eq!(
+                    got.map(f64::to_bits),
+                    want.map(f64::to_bits),
+                    "{ranks} ranks, slot {s}: {got:?} against {want:?}"
                 );
-                assert_eq!(a, b, "{ranks} ranks, slot {s}");
                 assert_eq!(
                     own.id[i], one.id[s],
                     "{ranks} ranks, slot {s}: another particle"
