@@ -266,38 +266,41 @@ fn halo_rank(
         mine.extend([own.du_dt[i], own.v_sig[i]]);
     }
     let all = comm.all_gather(&mine);
-    let (mut tree, order) = jeans::tree::Tree::build(
-        &p.pos,
-        jeans::tree::DEFAULT_LEAF_SIZE,
-        jeans::tree::SplitRule::Midpoint,
-        boundary,
-    );
-    let mut one = p.clone();
-    one.permute(&order);
-    jeans::hydro::density::compute_density_counted::<CubicSpline>(
-        &tree, &mut one, &params, None, None,
-    );
-    jeans::hydro::apply_eos(&mut one, &eos);
-    tree.update_h_max(&one.h);
-    jeans::hydro::compute_hydro_forces::<CubicSpline>(&tree, &mut one, Some(&visc), None);
-    let same = all.len() == 8 * n
-        && all.chunks(8).all(|c| {
-            let s = c[0] as usize;
-            let a = one.acc[s];
-            let want = [
-                one.h[s],
-                one.rho[s],
-                a[0],
-                a[1],
-                a[2],
-                one.du_dt[s],
-                one.v_sig[s],
-            ];
-            c[1..]
-                .iter()
-                .zip(want)
-                .all(|(x, y)| x.to_bits() == y.to_bits())
-        });
+    // The check on rank 0 alone; its verdict travels with the figures below.
+    let same = me != 0 || {
+        let (mut tree, order) = jeans::tree::Tree::build(
+            &p.pos,
+            jeans::tree::DEFAULT_LEAF_SIZE,
+            jeans::tree::SplitRule::Midpoint,
+            boundary,
+        );
+        let mut one = p.clone();
+        one.permute(&order);
+        jeans::hydro::density::compute_density_counted::<CubicSpline>(
+            &tree, &mut one, &params, None, None,
+        );
+        jeans::hydro::apply_eos(&mut one, &eos);
+        tree.update_h_max(&one.h);
+        jeans::hydro::compute_hydro_forces::<CubicSpline>(&tree, &mut one, Some(&visc), None);
+        all.len() == 8 * n
+            && all.chunks(8).all(|c| {
+                let s = c[0] as usize;
+                let a = one.acc[s];
+                let want = [
+                    one.h[s],
+                    one.rho[s],
+                    a[0],
+                    a[1],
+                    a[2],
+                    one.du_dt[s],
+                    one.v_sig[s],
+                ];
+                c[1..]
+                    .iter()
+                    .zip(want)
+                    .all(|(x, y)| x.to_bits() == y.to_bits())
+            })
+    };
     let mine = [
         d.halo as f64,
         (f.halo - d.halo) as f64,
@@ -307,16 +310,17 @@ fn halo_rank(
         density,
         forces,
         f.asks as f64,
+        same as u8 as f64,
     ];
     let all = comm.all_gather(&mine);
-    let sum = |k: usize| all.chunks(8).map(|v| v[k]).sum::<f64>();
-    let max = |k: usize| all.chunks(8).map(|v| v[k]).fold(0.0, f64::max);
+    let sum = |k: usize| all.chunks(9).map(|v| v[k]).sum::<f64>();
+    let max = |k: usize| all.chunks(9).map(|v| v[k]).fold(0.0, f64::max);
     Ok(HaloRun {
         size,
         totals: [sum(0), sum(1), sum(2), sum(3)],
         wall: [max(4), max(5), max(6)],
         asks: max(7) as u64,
-        same,
+        same: all.chunks(9).all(|v| v[8] != 0.0),
     })
 }
 
