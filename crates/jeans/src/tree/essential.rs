@@ -120,6 +120,11 @@ pub struct Essential {
     /// The halo particles' values (`width` each, as the owners' `pack` wrote them), in the
     /// order of `tree` with the own particles left out.
     pub halo: Vec<f64>,
+    /// Each node's index in the global tree.
+    pub global: Vec<usize>,
+    /// The values an owner sent with each node it answered with (`node_width` each, NaN
+    /// for the nodes not received so: this rank's own, the top nodes, the roots).
+    pub node_extra: Vec<f64>,
     /// Bytes this rank sent to others: its searches, and its answers to theirs.
     pub bytes_sent: u64,
 }
@@ -136,7 +141,7 @@ impl Essential {
 
 /// What a rank knows of a node.
 #[derive(Clone, Copy, Debug, PartialEq, PartialOrd)]
-enum Known {
+pub(crate) enum Known {
     /// Its bounds only: a walk that reaches it lacks its particles.
     Bounds,
     /// Its children are known.
@@ -163,65 +168,15 @@ pub fn essential_tree(
     width: usize,
     pack: impl Fn(usize, &mut Vec<f64>),
 ) -> Essential {
-    let reach = searches.reach;
-    let me = comm.rank();
-    let size = comm.size();
-    let mine = tip.slots[me].clone();
-    let mut known: HashMap<usize, (Node, Known)> = HashMap::new();
-    let own_sub: Vec<Range<usize>> = tip.roots.iter().map(|&(r, s)| r..r + s).collect();
-    let is_own = |i: usize| own_sub.iter().any(|s| s.contains(&i));
-    for &(i, node) in &tip.nodes {
-        let k = match (is_own(i), node.is_leaf()) {
-            (true, true) => Known::Held,
-            (_, false) => Known::Opened,
-            (false, true) => unreachable!("a top leaf spans ranks: build with the groups aligned"),
-        };
-        known.insert(i, (node, k));
-    }
-    // Every rank's subtree roots, so that a walk can tell which ranks its searches reach.
-    let mut buf = Vec::new();
-    for &(r, _) in &tip.roots {
-        let node = known[&r].0;
-        push_node(&mut buf, r, Known::Bounds, &node);
-    }
-    let all = comm.all_gather(&buf);
-    let mut roots_of: Vec<Vec<(usize, Node)>> = vec![Vec::new(); size];
-    for c in all.chunks(NODE_WIDTH) {
-        let (i, _, node) = read_node(c);
-        let r = tip
-            .slots
-            .iter()
-            .position(|s| {
-                s.start <= node.start as usize && (node.start + node.count) as usize <= s.end
-            })
-            .expect("a subtree lies in one rank's slots");
-        roots_of[r].push((i, node));
-        known.entry(i).or_insert((node, Known::Bounds));
-    }
-    // The top nodes' h_max from their children's (children come later in pre-order).
-    let mut top: Vec<usize> = tip
-        .nodes
-        .iter()
-        .map(|&(i, _)| i)
-        .filter(|&i| !is_own(i))
-        .collect();
-    top.sort_unstable();
-    for &i in top.iter().rev() {
-        let n = known[&i].0;
-        let h = known[&(i + 1)]
-            .0
-            .h_max
-            .max(known[&(n.right as usize)].0.h_max);
-        known.get_mut(&i).expect("a top node").0.h_max = h;
-    }
+    let halo = Halo::new(comm, tip, boundary);
     let within = |q: &Reach, n: &Node| searches.within(&boundary, q, n);
     let whole = |n: &Node| n.is_leaf() || n.count <= searches.whole_below;
-    let requests: Vec<Vec<f64>> = (0..size)
+    let requests: Vec<Vec<f64>> = (0..halo.size)
         .map(|r| {
             let mut m = Vec::new();
-            if r != me {
-                for q in reach {
-                    if roots_of[r].iter().any(|(_, n)| within(q, n)) {
+            if r != halo.me {
+                for q in searches.reach {
+                    if halo.roots_of[r].iter().any(|(_, n)| within(q, n)) {
                         m.extend(q.lo.iter().chain(&q.hi));
                         m.push(q.r);
                     }
@@ -230,163 +185,308 @@ pub fn essential_tree(
             m
         })
         .collect();
-    let asked = comm.all_to_all(&requests);
     // For each own root, the small top nodes above it (come whole if a search reaches them).
     let small_tops: Vec<Vec<usize>> = tip
         .roots
         .iter()
         .map(|&(root, _)| {
-            let rn = known[&root].0;
-            top.iter()
-                .copied()
+            let rn = halo.known[&root].0;
+            (halo.top.iter().copied())
                 .filter(|t| {
-                    let tn = &known[t].0;
+                    let tn = &halo.known[t].0;
                     tn.start <= rn.start && rn.start + rn.count <= tn.start + tn.count && whole(tn)
                 })
                 .collect()
         })
         .collect();
-    // The answers: the nodes of this rank's subtrees that each requester's searches open,
-    // their children, and the particles of the leaves they reach.
-    let answers: Vec<Vec<f64>> = asked
-        .iter()
-        .map(|m| {
-            if m.is_empty() {
-                return Vec::new();
+    // The nodes of this rank's subtrees that a requester's searches open, their children,
+    // and the leaves they reach.
+    let mark = |m: &[f64]| {
+        let mut marks: HashMap<usize, Known> = HashMap::new();
+        for c in m.chunks(7) {
+            let q = Reach {
+                lo: [c[0], c[1], c[2]],
+                hi: [c[3], c[4], c[5]],
+                r: c[6],
+            };
+            for (&(root, _), tops) in tip.roots.iter().zip(&small_tops) {
+                // A root inside a small top node that the search reaches comes whole.
+                let inside_whole = tops.iter().any(|t| within(&q, &halo.known[t].0));
+                // (node, its whole subtree wanted)
+                let mut stack = vec![(root, inside_whole)];
+                while let Some((i, all)) = stack.pop() {
+                    let node = halo.known[&i].0;
+                    let reached = all || within(&q, &node);
+                    let k = match (reached, node.is_leaf()) {
+                        (false, _) => Known::Bounds,
+                        (true, true) => Known::Held,
+                        (true, false) => {
+                            let all = all || whole(&node);
+                            stack.push((node.right as usize, all));
+                            stack.push((i + 1, all));
+                            Known::Opened
+                        }
+                    };
+                    raise(&mut marks, i, k);
+                }
             }
-            let mut marks: HashMap<usize, Known> = HashMap::new();
-            for c in m.chunks(7) {
-                let q = Reach {
-                    lo: [c[0], c[1], c[2]],
-                    hi: [c[3], c[4], c[5]],
-                    r: c[6],
-                };
-                for (&(root, _), tops) in tip.roots.iter().zip(&small_tops) {
-                    // A root inside a small top node that the search reaches comes whole.
-                    let inside_whole = tops.iter().any(|t| within(&q, &known[t].0));
-                    // (node, its whole subtree wanted)
-                    let mut stack = vec![(root, inside_whole)];
-                    while let Some((i, all)) = stack.pop() {
-                        let node = known[&i].0;
-                        let reached = all || within(&q, &node);
-                        let k = match (reached, node.is_leaf()) {
-                            (false, _) => Known::Bounds,
-                            (true, true) => Known::Held,
-                            (true, false) => {
-                                let all = all || whole(&node);
-                                stack.push((node.right as usize, all));
-                                stack.push((i + 1, all));
-                                Known::Opened
-                            }
-                        };
-                        let e = marks.entry(i).or_insert(k);
-                        if k > *e {
-                            *e = k;
+        }
+        marks
+    };
+    halo.exchange(leaf_size, &requests, mark, width, pack, 0, |_, _| {})
+}
+
+/// Raises what is marked of node `i` to at least `k`.
+pub(crate) fn raise(marks: &mut HashMap<usize, Known>, i: usize, k: Known) {
+    let e = marks.entry(i).or_insert(k);
+    if k > *e {
+        *e = k;
+    }
+}
+
+/// What every rank knows before it asks for a halo: the top nodes, its own subtrees and
+/// every rank's subtree roots (by their bounds), and which rank owns each root.
+pub(crate) struct Halo<'a> {
+    pub(crate) comm: &'a dyn Communicator,
+    pub(crate) tip: &'a TreeInParts,
+    pub(crate) boundary: Boundary,
+    pub(crate) me: usize,
+    pub(crate) size: usize,
+    /// Every node known, by global index, with the global tree's own fields (`right` is
+    /// the global index).
+    pub(crate) known: HashMap<usize, (Node, Known)>,
+    /// Each rank's subtree roots.
+    pub(crate) roots_of: Vec<Vec<(usize, Node)>>,
+    /// The top nodes (those not in this rank's subtrees, roots of others excepted), by
+    /// increasing index.
+    pub(crate) top: Vec<usize>,
+}
+
+impl<'a> Halo<'a> {
+    /// Gathers every rank's subtree roots and sets the top nodes' `h_max`. Collective.
+    pub(crate) fn new(
+        comm: &'a dyn Communicator,
+        tip: &'a TreeInParts,
+        boundary: Boundary,
+    ) -> Self {
+        let me = comm.rank();
+        let size = comm.size();
+        let mut known: HashMap<usize, (Node, Known)> = HashMap::new();
+        let own_sub: Vec<Range<usize>> = tip.roots.iter().map(|&(r, s)| r..r + s).collect();
+        let is_own = |i: usize| own_sub.iter().any(|s| s.contains(&i));
+        for &(i, node) in &tip.nodes {
+            let k = match (is_own(i), node.is_leaf()) {
+                (true, true) => Known::Held,
+                (_, false) => Known::Opened,
+                (false, true) => {
+                    unreachable!("a top leaf spans ranks: build with the groups aligned")
+                }
+            };
+            known.insert(i, (node, k));
+        }
+        // Every rank's subtree roots, so that a walk can tell which ranks its searches reach.
+        let mut buf = Vec::new();
+        for &(r, _) in &tip.roots {
+            let node = known[&r].0;
+            push_node(&mut buf, r, Known::Bounds, &node);
+        }
+        let all = comm.all_gather(&buf);
+        let mut roots_of: Vec<Vec<(usize, Node)>> = vec![Vec::new(); size];
+        for c in all.chunks(NODE_WIDTH) {
+            let (i, _, node) = read_node(c);
+            roots_of[tip.owner(&node)].push((i, node));
+            known.entry(i).or_insert((node, Known::Bounds));
+        }
+        // The top nodes' h_max from their children's (children come later in pre-order).
+        let mut top: Vec<usize> = (tip.nodes.iter().map(|&(i, _)| i))
+            .filter(|&i| !is_own(i))
+            .collect();
+        top.sort_unstable();
+        for &i in top.iter().rev() {
+            let n = known[&i].0;
+            let h = known[&(i + 1)]
+                .0
+                .h_max
+                .max(known[&(n.right as usize)].0.h_max);
+            known.get_mut(&i).expect("a top node").0.h_max = h;
+        }
+        Halo {
+            comm,
+            tip,
+            boundary,
+            me,
+            size,
+            known,
+            roots_of,
+            top,
+        }
+    }
+
+    /// Sends each rank `r` its `requests[r]`; each owner answers a request with the nodes
+    /// of its subtrees that `mark(request)` names (an opened node's children come too, as
+    /// bounds), each followed by the `node_width` values `node_pack(global index, out)`
+    /// appends, and the particles of the held leaves with their `width` values from `pack`.
+    /// Then lays out the essential tree. Collective.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn exchange(
+        &self,
+        leaf_size: usize,
+        requests: &[Vec<f64>],
+        mark: impl Fn(&[f64]) -> HashMap<usize, Known>,
+        width: usize,
+        pack: impl Fn(usize, &mut Vec<f64>),
+        node_width: usize,
+        node_pack: impl Fn(usize, &mut Vec<f64>),
+    ) -> Essential {
+        let (me, size) = (self.me, self.size);
+        let mine = self.tip.slots[me].clone();
+        let asked = self.comm.all_to_all(requests);
+        let answers: Vec<Vec<f64>> = asked
+            .iter()
+            .map(|m| {
+                if m.is_empty() {
+                    return Vec::new();
+                }
+                let mut marks = mark(m);
+                // An opened node's children are known by their bounds at least.
+                let opened: Vec<usize> = (marks.iter())
+                    .filter(|(_, &k)| k == Known::Opened)
+                    .map(|(&i, _)| i)
+                    .collect();
+                for i in opened {
+                    let n = self.known[&i].0;
+                    for c in [i + 1, n.right as usize] {
+                        raise(&mut marks, c, Known::Bounds);
+                    }
+                }
+                let mut ids: Vec<(usize, Known)> = marks.into_iter().collect();
+                ids.sort_by_key(|&(i, _)| i);
+                let mut out = vec![ids.len() as f64];
+                for &(i, k) in &ids {
+                    push_node(&mut out, i, k, &self.known[&i].0);
+                    node_pack(i, &mut out);
+                }
+                for &(i, k) in &ids {
+                    if k == Known::Held {
+                        for s in self.known[&i].0.range() {
+                            out.push(s as f64);
+                            pack(s - mine.start, &mut out);
                         }
                     }
                 }
+                out
+            })
+            .collect();
+        let bytes_sent = 8 * requests
+            .iter()
+            .chain(&answers)
+            .enumerate()
+            .filter(|(q, _)| q % size != me)
+            .map(|(_, m)| m.len() as u64)
+            .sum::<u64>();
+        let got = self.comm.all_to_all(&answers);
+        let mut known = self.known.clone();
+        // The halo particles by slot, with where their values are; each received node's
+        // extra values.
+        let mut halo_at: HashMap<usize, (usize, usize)> = HashMap::new();
+        let mut extra_at: HashMap<usize, (usize, usize)> = HashMap::new();
+        let record = NODE_WIDTH + node_width;
+        for (r, m) in got.iter().enumerate() {
+            if m.is_empty() {
+                continue;
             }
-            let mut ids: Vec<(usize, Known)> = marks.into_iter().collect();
-            ids.sort_by_key(|&(i, _)| i);
-            let mut out = vec![ids.len() as f64];
-            for &(i, k) in &ids {
-                push_node(&mut out, i, k, &known[&i].0);
-            }
-            for &(i, k) in &ids {
+            let n = m[0] as usize;
+            let mut at = 1 + n * record;
+            for (j, c) in m[1..at].chunks(record).enumerate() {
+                let (i, k, node) = read_node(c);
+                extra_at.insert(i, (r, 1 + j * record + NODE_WIDTH));
+                let e = known.entry(i).or_insert((node, k));
+                if k > e.1 {
+                    e.1 = k;
+                }
                 if k == Known::Held {
-                    for s in known[&i].0.range() {
-                        out.push(s as f64);
-                        pack(s - mine.start, &mut out);
+                    for _ in node.range() {
+                        halo_at.insert(m[at] as usize, (r, at + 1));
+                        at += 1 + width;
                     }
                 }
             }
-            out
-        })
-        .collect();
-    let bytes_sent = 8 * requests
-        .iter()
-        .chain(&answers)
-        .enumerate()
-        .filter(|(q, _)| q % size != me)
-        .map(|(_, m)| m.len() as u64)
-        .sum::<u64>();
-    let got = comm.all_to_all(&answers);
-    // The halo particles by slot, with where their values are.
-    let mut halo_at: HashMap<usize, (usize, usize)> = HashMap::new();
-    for (r, m) in got.iter().enumerate() {
-        if m.is_empty() {
-            continue;
+            assert_eq!(at, m.len(), "an answer's particles follow its nodes");
         }
-        let n = m[0] as usize;
-        let mut at = 1 + n * NODE_WIDTH;
-        for c in m[1..at].chunks(NODE_WIDTH) {
-            let (i, k, node) = read_node(c);
-            let e = known.entry(i).or_insert((node, k));
-            if k > e.1 {
-                e.1 = k;
-            }
-            if k == Known::Held {
-                for _ in node.range() {
-                    halo_at.insert(m[at] as usize, (r, at + 1));
-                    at += 1 + width;
+        // The tree in global pre-order, each node's particles those held here.
+        let mut lay = Layout::default();
+        let mut halo = Vec::new();
+        let mut own = usize::MAX..usize::MAX;
+        if !known.is_empty() {
+            let mut put = |s: usize, slot: &mut Vec<usize>| {
+                if mine.contains(&s) {
+                    if own.start == usize::MAX {
+                        own = slot.len()..slot.len();
+                    }
+                    own.end = slot.len() + 1;
+                } else {
+                    let (r, at) = halo_at[&s];
+                    halo.extend_from_slice(&got[r][at..at + width]);
                 }
+                slot.push(s);
+            };
+            lay_out(0, &known, &mut lay, &mut put);
+        }
+        if own.start == usize::MAX {
+            own = 0..0;
+        }
+        let mut node_extra = vec![f64::NAN; lay.nodes.len() * node_width];
+        for (l, g) in lay.global.iter().enumerate() {
+            if let Some(&(r, at)) = extra_at.get(g) {
+                node_extra[l * node_width..(l + 1) * node_width]
+                    .copy_from_slice(&got[r][at..at + node_width]);
             }
         }
-        assert_eq!(at, m.len(), "an answer's particles follow its nodes");
+        let leaves = (lay.nodes.iter().enumerate())
+            .filter(|(_, n): &(usize, &Node)| n.is_leaf())
+            .map(|(i, _)| i as u32)
+            .collect();
+        Essential {
+            tree: Tree {
+                nodes: lay.nodes,
+                leaves,
+                boundary: self.boundary,
+                leaf_size,
+                part_of: Some(PartOf {
+                    global_count: lay.global_count,
+                    leaf: lay.leaf,
+                    missing: Default::default(),
+                }),
+            },
+            slot: lay.slot,
+            own,
+            halo,
+            global: lay.global,
+            node_extra,
+            bytes_sent,
+        }
     }
-    // The tree in global pre-order, each node's particles those held here.
-    let mut nodes = Vec::new();
-    let mut global_count = Vec::new();
-    let mut slot = Vec::new();
-    let mut halo = Vec::new();
-    let mut own = usize::MAX..usize::MAX;
-    if !known.is_empty() {
-        let mut put = |s: usize, slot: &mut Vec<usize>| {
-            if mine.contains(&s) {
-                if own.start == usize::MAX {
-                    own = slot.len()..slot.len();
-                }
-                own.end = slot.len() + 1;
-            } else {
-                let (r, at) = halo_at[&s];
-                halo.extend_from_slice(&got[r][at..at + width]);
-            }
-            slot.push(s);
-        };
-        lay_out(
-            0,
-            &known,
-            &mut nodes,
-            &mut global_count,
-            &mut slot,
-            &mut put,
-        );
+}
+
+impl TreeInParts {
+    /// The rank whose slots hold `node` (a node of one rank's subtrees).
+    pub(crate) fn owner(&self, node: &Node) -> usize {
+        (self.slots.iter())
+            .position(|s| {
+                s.start <= node.start as usize && (node.start + node.count) as usize <= s.end
+            })
+            .expect("a subtree lies in one rank's slots")
     }
-    if own.start == usize::MAX {
-        own = 0..0;
-    }
-    let leaves = nodes
-        .iter()
-        .enumerate()
-        .filter(|(_, n): &(usize, &Node)| n.is_leaf())
-        .map(|(i, _)| i as u32)
-        .collect();
-    Essential {
-        tree: Tree {
-            nodes,
-            leaves,
-            boundary,
-            leaf_size,
-            part_of: Some(PartOf {
-                global_count,
-                missing: Default::default(),
-            }),
-        },
-        slot,
-        own,
-        halo,
-        bytes_sent,
-    }
+}
+
+/// The essential tree while [`lay_out`] builds it.
+#[derive(Default)]
+struct Layout {
+    nodes: Vec<Node>,
+    global_count: Vec<u32>,
+    leaf: Vec<bool>,
+    global: Vec<usize>,
+    slot: Vec<usize>,
 }
 
 /// Appends node `i` (global) and its subtree as far as it is known, in pre-order, with
@@ -394,36 +494,36 @@ pub fn essential_tree(
 fn lay_out(
     i: usize,
     known: &HashMap<usize, (Node, Known)>,
-    nodes: &mut Vec<Node>,
-    global_count: &mut Vec<u32>,
-    slot: &mut Vec<usize>,
+    lay: &mut Layout,
     put: &mut impl FnMut(usize, &mut Vec<usize>),
 ) {
     let (node, k) = known[&i];
-    let at = nodes.len();
-    let start = slot.len();
-    nodes.push(Node {
+    let at = lay.nodes.len();
+    let start = lay.slot.len();
+    lay.nodes.push(Node {
         start: start as u32,
         count: 0,
         right: 0,
         ..node
     });
-    global_count.push(node.count);
+    lay.global_count.push(node.count);
+    lay.leaf.push(node.is_leaf());
+    lay.global.push(i);
     match k {
         Known::Bounds => {}
         Known::Held => {
             for s in node.range() {
-                put(s, slot);
+                put(s, &mut lay.slot);
             }
         }
         Known::Opened => {
-            lay_out(i + 1, known, nodes, global_count, slot, put);
-            let right = nodes.len();
-            lay_out(node.right as usize, known, nodes, global_count, slot, put);
-            nodes[at].right = right as u32;
+            lay_out(i + 1, known, lay, put);
+            let right = lay.nodes.len();
+            lay_out(node.right as usize, known, lay, put);
+            lay.nodes[at].right = right as u32;
         }
     }
-    nodes[at].count = (slot.len() - start) as u32;
+    lay.nodes[at].count = (lay.slot.len() - start) as u32;
 }
 
 fn push_node(out: &mut Vec<f64>, i: usize, k: Known, n: &Node) {

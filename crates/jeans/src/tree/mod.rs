@@ -110,6 +110,9 @@ pub struct Tree {
 #[derive(Clone, Debug, Default)]
 pub struct PartOf {
     pub global_count: Vec<u32>,
+    /// Whether each node is a leaf of the global tree (a node known by its bounds alone
+    /// is a leaf here whatever it is there).
+    pub leaf: Vec<bool>,
     pub missing: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
@@ -155,6 +158,15 @@ impl Tree {
     #[inline(always)]
     pub fn pruned(&self, i: usize) -> bool {
         self.nodes[i].is_leaf() && self.nodes[i].count == 0 && self.incomplete(i)
+    }
+
+    /// Whether node `i` is a leaf of the global tree.
+    #[inline(always)]
+    pub fn global_leaf(&self, i: usize) -> bool {
+        match &self.part_of {
+            None => self.nodes[i].is_leaf(),
+            Some(g) => g.leaf[i],
+        }
     }
 
     pub(crate) fn flag_missing(&self) {

@@ -75,24 +75,33 @@ impl Walk<'_> {
         }
     }
 
-    /// Multipole acceptance of two sides at distance `dist` between their expansion centres:
-    /// well separated by theta (or, with a tolerance, by the error estimate, with theta
-    /// only capping how close they may be so that the expansion converges), and beyond the
-    /// softening, so that the Newtonian expansion is exact for every pair it replaces.
+    /// Multipole acceptance of two sides at distance `dist` ([`acceptable`]).
     pub(super) fn acceptable(&self, dist: f64, a: Side, b: Side) -> bool {
-        let up = self.up;
-        let sum = a.radius + b.radius;
-        let separated = match &up.tolerance {
-            Some((tol, amin, p, g)) => {
-                let err = g * sum.powi(*p) / dist.powi(*p + 2);
-                sum < 0.8 * dist
-                    && err * b.mass <= tol * amin[a.node]
-                    && err * a.mass <= tol * amin[b.node]
-            }
-            None => a.rcrit + b.rcrit < dist,
-        };
-        separated && dist - sum > a.soft.max(b.soft)
+        acceptable(&self.up.tolerance, dist, a, b)
     }
+}
+
+/// Multipole acceptance of two sides at distance `dist` between their expansion centres:
+/// well separated by theta (or, with a tolerance, by the error estimate, with theta only
+/// capping how close they may be so that the expansion converges), and beyond the
+/// softening, so that the Newtonian expansion is exact for every pair it replaces.
+pub(super) fn acceptable(
+    tolerance: &Option<(f64, Vec<f64>, i32, f64)>,
+    dist: f64,
+    a: Side,
+    b: Side,
+) -> bool {
+    let sum = a.radius + b.radius;
+    let separated = match tolerance {
+        Some((tol, amin, p, g)) => {
+            let err = g * sum.powi(*p) / dist.powi(*p + 2);
+            sum < 0.8 * dist
+                && err * b.mass <= tol * amin[a.node]
+                && err * a.mass <= tol * amin[b.node]
+        }
+        None => a.rcrit + b.rcrit < dist,
+    };
+    separated && dist - sum > a.soft.max(b.soft)
 }
 
 /// The smallest |a| of each visited node from a first solve's accelerations `acc` (tree

@@ -24,11 +24,13 @@ mod downward;
 mod m2l;
 mod m2p;
 mod p2p;
+mod parts;
 mod targets;
 mod upward;
 mod walk;
 
 pub(super) use accept::set_critical_radii;
+pub use parts::{fmm_gravity_in_parts, PartsGravity};
 pub(super) use upward::{upward, Geom, GravityLeaves};
 
 use super::multipole::Tables;
@@ -281,10 +283,38 @@ fn solve_with(
     if let Some((tol, amin)) = amin {
         up.tolerance = Some((tol, amin, params.order as i32, params.g));
     }
-    let targets = Targets::new(tree, &leaves, &up.slot, up.nsub[0] as usize, n, active);
+    let sources = Sources { pos, mass, eps };
+    Ok(walk_down(
+        tree, &leaves, &t, up, sources, params, active, batched,
+    ))
+}
+
+/// The particles that source the field (tree order).
+#[derive(Clone, Copy)]
+pub(super) struct Sources<'a> {
+    pub(super) pos: &'a [[f64; 3]],
+    pub(super) mass: &'a [f64],
+    pub(super) eps: &'a [f64],
+}
+
+/// The walk and the downward pass, after the upward pass `up`: the field at the targets.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn walk_down(
+    tree: &Tree,
+    leaves: &GravityLeaves,
+    t: &Tables,
+    up: upward::Upward,
+    sources: Sources,
+    params: &GravityParams,
+    active: Option<&[bool]>,
+    batched: bool,
+) -> GravityResult {
+    let Sources { pos, mass, eps } = sources;
+    let n = pos.len();
+    let targets = Targets::new(tree, leaves, &up.slot, up.nsub[0] as usize, n, active);
     let walk = Walk {
         tree,
-        t: &t,
+        t,
         up: &up,
         pos,
         mass,
@@ -324,7 +354,7 @@ fn solve_with(
     );
     // Freed before the results are copied out, which would otherwise sit beside them.
     drop((up, local, counts, targets));
-    Ok(GravityResult {
+    GravityResult {
         acc: (parts.iter().enumerate())
             .map(|(i, p)| if target(i) { p.acc } else { [0.0; 3] })
             .collect(),
@@ -334,7 +364,7 @@ fn solve_with(
         m2l,
         m2p,
         p2p_pairs,
-    })
+    }
 }
 
 /// The boundary, theta and order checks every FMM solve makes.

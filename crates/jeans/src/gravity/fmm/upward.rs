@@ -21,6 +21,8 @@ pub(in crate::gravity) struct Upward {
     pub(in crate::gravity) nsub: Vec<u32>,
     /// Accuracy-driven acceptance: tolerance, smallest |a| per node, order, G.
     pub(in crate::gravity) tolerance: Option<(f64, Vec<f64>, i32, f64)>,
+    /// The full multipoles of [`Given::roots_only`]'s roots, in their order (else empty).
+    pub(in crate::gravity) roots_full: Vec<Vec<f64>>,
 }
 
 /// A node's expansion centre, radii, mass and softening support, in one cache line (the
@@ -57,8 +59,10 @@ impl GravityLeaves {
             if !active[i] {
                 continue;
             }
-            leaf[i] = node.is_leaf() || node.count as usize <= leaf_size;
-            if !leaf[i] {
+            // On one rank's part of a global tree: the global tree's leaves and counts, and
+            // no children where only the node's bounds are known.
+            leaf[i] = tree.global_leaf(i) || tree.walk_count(i) as usize <= leaf_size;
+            if !leaf[i] && !node.is_leaf() {
                 active[i + 1] = true;
                 active[node.right as usize] = true;
             }
@@ -78,9 +82,16 @@ pub(in crate::gravity) fn upward(
     mass: &[f64],
     eps: &[f64],
 ) -> Upward {
+    upward_from(tree, leaves, t, pos, mass, eps, &Given::default(), None)
+}
+
+/// Each visited node's slot ([`Upward::slot`]), the visited nodes in each subtree
+/// ([`Upward::nsub`]) and their number.
+pub(in crate::gravity) fn slots(
+    tree: &Tree,
+    leaves: &GravityLeaves,
+) -> (Vec<u32>, Vec<u32>, usize) {
     let nn = tree.nodes.len();
-    let nt = t.len();
-    let nc = t.compact_len();
     let mut slot = vec![u32::MAX; nn];
     let mut n_active = 0;
     for i in 0..nn {
@@ -94,13 +105,52 @@ pub(in crate::gravity) fn upward(
     for i in (0..nn).rev() {
         if leaves.active[i] {
             nsub[i] = 1;
-            if !leaves.leaf[i] {
+            if !leaves.leaf[i] && !tree.nodes[i].is_leaf() {
                 nsub[i] += nsub[i + 1] + nsub[tree.nodes[i].right as usize];
             }
         }
     }
-    let mut geom = vec![Geom::default(); nn];
-    let mut reduced = vec![0.0; n_active * nc];
+    (slot, nsub, n_active)
+}
+
+/// Nodes of a rank's part of a global tree whose expansions come from elsewhere
+/// ([`upward_from`]), by the node's index in this tree.
+#[derive(Default)]
+pub(in crate::gravity) struct Given<'a> {
+    /// Subtree roots: geometry and full (not reduced) multipoles, which the M2M of the top
+    /// nodes above them reads.
+    pub(in crate::gravity) roots: std::collections::HashMap<usize, (Geom, &'a [f64])>,
+    /// Whether only the listed `roots` are computed here (their subtrees from the particles):
+    /// the first stage, before any rank knows the others' roots.
+    pub(in crate::gravity) roots_only: Option<&'a [usize]>,
+}
+
+/// [`upward`] on a tree that may be one rank's part of a global tree: a node whose
+/// particles are all here is computed from them; a node in `given.roots` takes its
+/// expansion from there; the top nodes above follow by M2M, left then right, as one
+/// process does, so every node gets one process's bits. Nodes below a given root are not
+/// touched (their callers fill them). With `prior`, its arrays are kept where this pass
+/// does not write (the subtrees of the given roots).
+pub(in crate::gravity) fn upward_from(
+    tree: &Tree,
+    leaves: &GravityLeaves,
+    t: &Tables,
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    eps: &[f64],
+    given: &Given,
+    prior: Option<Upward>,
+) -> Upward {
+    let nt = t.len();
+    let nc = t.compact_len();
+    let (slot, nsub, mut geom, mut reduced) = match prior {
+        Some(up) => (up.slot, up.nsub, up.geom, up.reduced),
+        None => {
+            let (slot, nsub, n_active) = slots(tree, leaves);
+            let geom = vec![Geom::default(); tree.nodes.len()];
+            (slot, nsub, geom, vec![0.0; n_active * nc])
+        }
+    };
     let pass = Pass {
         tree,
         leaves,
@@ -109,14 +159,27 @@ pub(in crate::gravity) fn upward(
         mass,
         eps,
         nsub: &nsub,
+        given,
     };
-    pass.node(0, &mut geom, &mut reduced, &mut [0.0; MAX_LEN][..nt]);
+    let mut roots_full = Vec::new();
+    match given.roots_only {
+        None => pass.node(0, &mut geom, &mut reduced, &mut [0.0; MAX_LEN][..nt]),
+        Some(roots) => {
+            for &i in roots {
+                let at = slot[i] as usize * nc;
+                let mut m = vec![0.0; nt];
+                pass.node(i, &mut geom[i..], &mut reduced[at..], &mut m);
+                roots_full.push(m);
+            }
+        }
+    }
     Upward {
         geom,
         slot,
         reduced,
         nsub,
         tolerance: None,
+        roots_full,
     }
 }
 
@@ -129,6 +192,7 @@ struct Pass<'a> {
     mass: &'a [f64],
     eps: &'a [f64],
     nsub: &'a [u32],
+    given: &'a Given<'a>,
 }
 
 impl Pass<'_> {
@@ -142,7 +206,10 @@ impl Pass<'_> {
         let (nt, nc) = (t.len(), t.compact_len());
         let node = self.tree.nodes[i];
         let (g, geom) = geom.split_first_mut().expect("node i's geometry");
-        if self.leaves.leaf[i] {
+        if let Some(&(gi, full)) = self.given.roots.get(&i) {
+            *g = gi;
+            m.copy_from_slice(full);
+        } else if self.leaves.leaf[i] {
             let (mut mt, mut c) = (0.0, [0.0; 3]);
             for a in node.range() {
                 mt += mass[a];

@@ -93,6 +93,9 @@ impl Walk<'_> {
             // Every pair within has no target on either side.
             return;
         }
+        if self.lacks(i) {
+            return;
+        }
         if self.leaf[i] {
             self.p2p_self(i, &mut sub.counts[0], sub.parts);
             return;
@@ -140,22 +143,38 @@ impl Walk<'_> {
             });
             return;
         }
-        let (ta, tb) = (&self.tree.nodes[a], &self.tree.nodes[b]);
         match (self.leaf[a], self.leaf[b]) {
-            (true, true) => self.p2p_mutual(a, &mut sa.counts[0], sa.parts, b, sb.parts),
+            (true, true) => {
+                if !self.lacks(a) && !self.lacks(b) {
+                    self.p2p_mutual(a, &mut sa.counts[0], sa.parts, b, sb.parts)
+                }
+            }
+            // The leaf-cell test reads the leaf's particles only for a leaf at least as wide
+            // as the cell.
             (false, true) => {
+                if self.up.geom[b].rmax >= self.up.geom[a].rmax && self.lacks(b) {
+                    return;
+                }
                 if !self.leaf_cell(b, sb.parts, a, sa) {
                     self.split_first(a, sa, b, sb, q)
                 }
             }
             (true, false) => {
+                if self.up.geom[a].rmax >= self.up.geom[b].rmax && self.lacks(a) {
+                    return;
+                }
                 if !self.leaf_cell(a, sa.parts, b, sb) {
                     self.split_second(a, sa, b, sb, q)
                 }
             }
             (false, false) => {
                 let (ra, rb) = (self.up.geom[a].rmax, self.up.geom[b].rmax);
-                if (ta.count + tb.count) as usize > TASK_CUTOFF && ra < 2.0 * rb && rb < 2.0 * ra {
+                // The global tree's counts, so that a rank's part walks as one process.
+                let count = self.tree.walk_count(a) + self.tree.walk_count(b);
+                if count as usize > TASK_CUTOFF && ra < 2.0 * rb && rb < 2.0 * ra {
+                    if self.lacks(a) || self.lacks(b) {
+                        return;
+                    }
                     // Both split; the two pairs of each round touch disjoint subtrees.
                     let xa = self.split(a, sa);
                     let xb = self.split(b, sb);
@@ -186,6 +205,9 @@ impl Walk<'_> {
         sb: &mut Sub,
         q: &mut Vec<M2lPair>,
     ) {
+        if self.lacks(a) {
+            return;
+        }
         let s = self.split(a, sa);
         let ((a1, mut sa1), (a2, mut sa2)) = (s.left, s.right);
         self.mutual(a1, &mut sa1, b, sb, q);
@@ -200,10 +222,35 @@ impl Walk<'_> {
         sb: &mut Sub,
         q: &mut Vec<M2lPair>,
     ) {
+        if self.lacks(b) {
+            return;
+        }
         let s = self.split(b, sb);
         let ((b1, mut sb1), (b2, mut sb2)) = (s.left, s.right);
         self.mutual(a, sa, b1, &mut sb1, q);
         self.mutual(a, sa, b2, &mut sb2, q);
+    }
+}
+
+impl Walk<'_> {
+    /// On one rank's part of a global tree: whether the walk lacks what it needs of node
+    /// `i` (a leaf's particles, a cell's children) to go on; if so it flags the tree's
+    /// [`crate::tree::PartOf::missing`], and the caller's answers would be wrong.
+    #[inline(always)]
+    fn lacks(&self, i: usize) -> bool {
+        let tree = self.tree;
+        if tree.part_of.is_none() {
+            return false;
+        }
+        let lacks = if self.leaf[i] {
+            tree.incomplete(i)
+        } else {
+            tree.nodes[i].is_leaf()
+        };
+        if lacks {
+            tree.flag_missing();
+        }
+        lacks
     }
 }
 
