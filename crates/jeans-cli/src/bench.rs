@@ -324,6 +324,163 @@ fn halo_rank(
     })
 }
 
+/// `jeans bench gravity --distributed`: the FMM on ranks that hold the particles in parts
+/// (gravity's locally essential tree), on the Plummer sphere of [`gravity`]. Times the
+/// tree's build and the solve (the minimum of `repeat`, the slowest rank), reports the halo
+/// (particles, nodes, bytes per particle) and the load imbalance (the slowest rank's solve
+/// over the mean), and checks every particle's bits against one process. Under mpirun on
+/// its ranks, otherwise on `ranks` threads-as-ranks.
+pub fn gravity_parts(
+    n: usize,
+    params: jeans::gravity::fmm::GravityParams,
+    ranks: usize,
+    threads: usize,
+    repeat: usize,
+    world: &World,
+) -> Result<(), String> {
+    if n < 2 {
+        return Err(format!("--n {n}: need at least 2 particles"));
+    }
+    let (pos, _, mass) = jeans::ics::sphere::plummer(n, 1.0, 1.0, 100.0, 1);
+    let eps = vec![1e-3; n];
+    let run = |comm: &dyn Communicator| -> Result<PartsRun, String> {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .build()
+            .map_err(|e| e.to_string())?
+            .install(|| gravity_parts_rank(comm, &pos, &mass, &eps, &params, repeat))
+    };
+    let results: Vec<PartsRun> = match &world.comm {
+        Some(c) => vec![run(c.as_ref())?],
+        None => ThreadRanks::run(ranks.max(1), |c| run(c))
+            .into_iter()
+            .collect::<Result<Vec<_>, String>>()?,
+    };
+    let r = &results[0];
+    let per = |v: f64| v / n as f64;
+    say!(
+        "bench gravity --distributed: Plummer sphere, N = {n}, eps = 1e-3, {} ranks x {threads} threads, {params:?}",
+        r.size
+    );
+    say!(
+        "build {:.3} us/particle, solve {:.4} s (slowest rank, min of {repeat}), load imbalance {:.3} (the slowest rank's walk over the mean); per particle: halo particles {:.3}, halo nodes {:.3}, bytes sent {:.1}; the same bits as one process: {}",
+        r.build * 1e6 / n as f64,
+        r.solve,
+        r.imbalance,
+        per(r.totals[0]),
+        per(r.totals[1]),
+        per(r.totals[2]),
+        if r.same { "yes" } else { "NO" }
+    );
+    if results.iter().any(|r| !r.same) {
+        return Err("the distributed FMM differs from one process".into());
+    }
+    Ok(())
+}
+
+/// What one rank reports of [`gravity_parts`].
+struct PartsRun {
+    size: usize,
+    /// Halo particles, halo nodes, bytes sent: all ranks.
+    totals: [f64; 3],
+    /// The slowest rank's build and solve.
+    build: f64,
+    solve: f64,
+    imbalance: f64,
+    same: bool,
+}
+
+fn gravity_parts_rank(
+    comm: &dyn Communicator,
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    eps: &[f64],
+    params: &jeans::gravity::fmm::GravityParams,
+    repeat: usize,
+) -> Result<PartsRun, String> {
+    use jeans::gravity::fmm::{fmm_gravity, fmm_gravity_in_parts};
+    use jeans::tree::distributed::{build_midpoint_in_parts, Part};
+    let (me, size, n) = (comm.rank(), comm.size(), pos.len());
+    let slots = jeans::domain::even_slots(n, size);
+    let r = slots[me].clone();
+    let part = Part {
+        x: std::array::from_fn(|k| pos[r.clone()].iter().map(|x| x[k]).collect()),
+        idx: r.clone().map(|i| i as u32).collect(),
+    };
+    let t = Instant::now();
+    let tip = build_midpoint_in_parts(
+        comm,
+        &slots,
+        part,
+        jeans::tree::DEFAULT_LEAF_SIZE,
+        Some(jeans::hydro::density::GROUP_SIZE),
+    );
+    let build = t.elapsed().as_secs_f64();
+    // Masses and softenings follow the particles (from the input by index here).
+    let idx: Vec<usize> = tip.part.idx.iter().map(|&i| i as usize).collect();
+    let p: Vec<[f64; 3]> = idx.iter().map(|&i| pos[i]).collect();
+    let m: Vec<f64> = idx.iter().map(|&i| mass[i]).collect();
+    let e: Vec<f64> = idx.iter().map(|&i| eps[i]).collect();
+    let (mut best, mut walk) = (f64::INFINITY, f64::INFINITY);
+    let mut out = None;
+    for _ in 0..repeat.max(1) {
+        let t = Instant::now();
+        let o = fmm_gravity_in_parts(comm, &tip, &p, &m, &e, params, None)?;
+        best = best.min(t.elapsed().as_secs_f64());
+        walk = walk.min(o.walk_seconds);
+        out = Some(o);
+    }
+    let out = out.expect("one solve at least");
+    let start = tip.slots[me].start;
+    let mut mine = Vec::with_capacity(5 * p.len());
+    for i in 0..p.len() {
+        mine.push((start + i) as f64);
+        mine.extend(out.acc[i]);
+        mine.push(out.pot[i]);
+    }
+    let all = comm.all_gather(&mine);
+    // The check on rank 0 alone; its verdict travels with the figures below.
+    let same = me != 0 || {
+        let (tree, order) = jeans::tree::Tree::build(
+            pos,
+            jeans::tree::DEFAULT_LEAF_SIZE,
+            jeans::tree::SplitRule::Midpoint,
+            Boundary::Open,
+        );
+        let sorted = |v: &[f64]| order.iter().map(|&i| v[i]).collect::<Vec<f64>>();
+        let p1: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
+        let one = fmm_gravity(&tree, &p1, &sorted(mass), &sorted(eps), params)?;
+        all.len() == 5 * n
+            && all.chunks(5).all(|c| {
+                let s = c[0] as usize;
+                let want = [one.acc[s][0], one.acc[s][1], one.acc[s][2], one.pot[s]];
+                c[1..]
+                    .iter()
+                    .zip(want)
+                    .all(|(x, y)| x.to_bits() == y.to_bits())
+            })
+    };
+    let mine = [
+        out.halo as f64,
+        out.nodes as f64,
+        out.bytes_sent as f64,
+        build,
+        best,
+        walk,
+        same as u8 as f64,
+    ];
+    let all = comm.all_gather(&mine);
+    let col = |k: usize| all.chunks(7).map(move |v| v[k]);
+    Ok(PartsRun {
+        size,
+        totals: [col(0).sum(), col(1).sum(), col(2).sum()],
+        build: col(3).fold(0.0, f64::max),
+        solve: col(4).fold(0.0, f64::max),
+        imbalance: col(5).fold(0.0, f64::max) / (col(5).sum::<f64>() / size as f64),
+        same: col(6).all(|v| v != 0.0),
+    })
+}
+
 pub fn gravity(
     n: usize,
     leaf_size: usize,

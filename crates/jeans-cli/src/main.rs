@@ -242,6 +242,15 @@ enum BenchKind {
         /// the minimum (and the median): on a shared machine the minimum is least inflated.
         #[arg(long, default_value_t = 1)]
         repeat: usize,
+        /// The distributed form (docs/mpi.md): each rank holds its particles and the halo
+        /// its walk reads (gravity's locally essential tree), checked bit for bit against
+        /// one process. Under mpirun on its ranks, otherwise on --ranks threads-as-ranks
+        /// with the first of --threads each.
+        #[arg(long)]
+        distributed: bool,
+        /// Ranks as threads of this process for --distributed, when not started by mpirun.
+        #[arg(long, default_value_t = 2)]
+        ranks: usize,
     },
     /// Sink-gas gravity (both ways) by the direct sum and by the FMM on a Plummer sphere of
     /// gas with sinks at gas positions: the minimum time of each over alternating repeats,
@@ -480,6 +489,38 @@ fn main() -> ExitCode {
         Command::Bench {
             what: BenchKind::Gravity { n, table: true, .. },
         } => bench::gravity_table(n),
+        Command::Bench {
+            what:
+                BenchKind::Gravity {
+                    n,
+                    order,
+                    theta,
+                    mass_dependent_theta,
+                    tolerance,
+                    threads,
+                    fmm_leaf,
+                    repeat,
+                    precision,
+                    distributed: true,
+                    ranks,
+                    ..
+                },
+        } => bench::gravity_parts(
+            n,
+            jeans::gravity::fmm::GravityParams {
+                order,
+                theta,
+                mass_dependent_theta,
+                tolerance,
+                g: 1.0,
+                leaf_size: fmm_leaf,
+                precision,
+            },
+            ranks,
+            threads.first().copied().unwrap_or(1),
+            repeat,
+            &world,
+        ),
         Command::Bench {
             what:
                 BenchKind::Gravity {

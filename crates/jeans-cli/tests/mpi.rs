@@ -308,18 +308,30 @@ fn bad_set_ups_under_mpirun_are_refused_in_one_line() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// The distributed form's SPH passes (`jeans bench halo`) on 2 and 3 real ranks, through
-/// MPI's all-to-all: each rank holds only its particles and a halo, and every particle's
-/// density and forces are the bits of one process.
+/// The distributed form's SPH passes (`jeans bench halo`) and gravity (`jeans bench
+/// gravity --distributed`, the locally essential tree) on 2 and 3 real ranks, through MPI's
+/// all-to-all: each rank holds only its particles and a halo, and every particle's
+/// density, forces and gravity are the bits of one process.
 #[test]
 fn the_distributed_passes_on_2_and_3_ranks_give_the_bits_of_one_process() {
     let dir = scratch("halo");
+    let gravity = [
+        "bench",
+        "gravity",
+        "--distributed",
+        "--n",
+        "6000",
+        "--threads",
+        "1",
+    ];
     for np in [2, 3] {
-        let o = mpirun(np, &dir, &["bench", "halo", "--n", "8000"]);
-        let out = String::from_utf8_lossy(&o.stdout).to_string();
-        assert!(o.status.success(), "{np} ranks: {}{}", out, stderr(&o));
-        assert!(out.contains(&format!("{np} ranks x 1 threads")), "{out}");
-        assert!(out.contains("the same bits as one process: yes"), "{out}");
+        for args in [&["bench", "halo", "--n", "8000"][..], &gravity] {
+            let o = mpirun(np, &dir, args);
+            let out = String::from_utf8_lossy(&o.stdout).to_string();
+            assert!(o.status.success(), "{np} ranks: {}{}", out, stderr(&o));
+            assert!(out.contains(&format!("{np} ranks x 1 threads")), "{out}");
+            assert!(out.contains("the same bits as one process: yes"), "{out}");
+        }
     }
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -45,6 +45,9 @@ pub struct PartsGravity {
     pub nodes: u64,
     /// Bytes sent to other ranks: the skeleton, the roots' expansions, the answers.
     pub bytes_sent: u64,
+    /// Wall seconds of this rank's walk and downward pass: its own work, without the
+    /// exchanges' waiting (what a load balance evens out).
+    pub walk_seconds: f64,
 }
 
 /// Values per node of the skeleton: global index, centre, r_max, r_crit, softening
@@ -336,6 +339,7 @@ pub fn fmm_gravity_in_parts(
         eps: &eeps,
     };
     let batched = arch::isa() == arch::Isa::Avx512;
+    let clock = std::time::Instant::now();
     let out = walk_down(
         &ess.tree,
         &leaves_e,
@@ -346,6 +350,7 @@ pub fn fmm_gravity_in_parts(
         Some(&targets),
         batched,
     );
+    let walk_seconds = clock.elapsed().as_secs_f64();
     let missing = comm.all_gather(&[ess.missing() as u8 as f64]);
     if missing.iter().any(|&v| v != 0.0) {
         return Err("gravity: a rank's walk reached a node its essential tree lacks (a fault of the distributed FMM, please report it)".into());
@@ -366,6 +371,7 @@ pub fn fmm_gravity_in_parts(
         halo: (ess.slot.len() - own.len()) as u64,
         nodes,
         bytes_sent,
+        walk_seconds,
     })
 }
 
