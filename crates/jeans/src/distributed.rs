@@ -5,12 +5,14 @@
 //! particles that its searches reach. Each rank's particles get the bits one process gives
 //! them (`tests/halo.rs`).
 //!
-//! Not yet here: gravity's locally essential tree, the adaptive softening's correction
-//! term, and the rest of a step (time steps, kick and drift, outputs); runs use the
-//! replicated form ([`crate::domain`]).
+//! Gravity runs on the rank's locally essential tree
+//! ([`crate::gravity::fmm::fmm_gravity_in_parts`]). Not yet here: the adaptive softening's
+//! correction term, and the rest of a step (time steps, kick and drift, outputs); runs use
+//! the replicated form ([`crate::domain`]).
 
 use crate::boundary::Boundary;
 use crate::domain::Communicator;
+use crate::gravity::fmm::{fmm_gravity_in_parts, GravityParams, PartsGravity};
 use crate::hydro::density::{
     compute_density_counted, first_searches, DensityCounts, DensityParams, DensityReport,
     GROUP_SIZE,
@@ -269,6 +271,33 @@ impl<'a> Rank<'a> {
         Err(format!(
             "the force pass's halo was still short after {MAX_ASKS} asks"
         ))
+    }
+
+    /// Softened self-gravity of this rank's active particles (all if None): their
+    /// accelerations and potentials (own order, zero where not active), with `eps` each own
+    /// particle's softening, as one process's FMM gives them. Collective.
+    pub fn gravity(
+        &self,
+        params: &GravityParams,
+        eps: &[f64],
+        active: Option<&ActiveSet>,
+    ) -> Result<PartsGravity, String> {
+        let own = &self.own;
+        let out = fmm_gravity_in_parts(
+            self.comm,
+            &self.tip,
+            &own.pos,
+            &own.mass,
+            eps,
+            params,
+            active.map(|a| &a.mask[..]),
+        )?;
+        let mut st = self.stats.get();
+        st.bytes_sent += out.bytes_sent;
+        st.halo += out.halo;
+        st.asks += 1;
+        self.stats.set(st);
+        Ok(out)
     }
 
     /// The essential tree for `searches`, its halo's values from `pack`; counted.

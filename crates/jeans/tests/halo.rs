@@ -5,6 +5,7 @@
 use jeans::boundary::Boundary;
 use jeans::distributed::Rank;
 use jeans::domain::{even_slots, Communicator, ThreadRanks};
+use jeans::gravity::fmm::{fmm_gravity, GravityParams};
 use jeans::hydro::density::{compute_density_counted, first_searches, DensityParams, GROUP_SIZE};
 use jeans::hydro::eos::EquationOfState;
 use jeans::hydro::force::{
@@ -385,9 +386,10 @@ fn each_rank_gets_the_forces_of_one_process() {
     }
 }
 
-/// The whole of the distributed SPH passes (`jeans::distributed::Rank`): the tree in parts
+/// The whole of the distributed passes (`jeans::distributed::Rank`): the tree in parts
 /// from the ranks' shares of the input, the particles moved with all their fields, the
-/// density with its halo, the equation of state, the forces with theirs.
+/// density with its halo, the equation of state, the forces with theirs, and gravity on
+/// the locally essential tree with softenings from h.
 #[test]
 fn the_distributed_passes_give_the_bits_of_one_process() {
     let mut p = plummer(15_000);
@@ -406,6 +408,9 @@ fn the_distributed_passes_give_the_bits_of_one_process() {
     apply_eos(&mut one, &eos);
     tree.update_h_max(&one.h);
     compute_hydro_forces::<CubicSpline>(&tree, &mut one, Some(&visc), None);
+    let gp = GravityParams::default();
+    let soft = |h: &[f64]| h.iter().map(|h| 0.5 * h).collect::<Vec<f64>>();
+    let grav = fmm_gravity(&tree, &one.pos, &one.mass, &soft(&one.h), &gp).unwrap();
     let n = p.len();
     for ranks in [2, 3] {
         let slots = even_slots(n, ranks);
@@ -416,10 +421,17 @@ fn the_distributed_passes_give_the_bits_of_one_process() {
                 .unwrap();
             apply_eos(&mut rank.own, &eos);
             rank.forces::<CubicSpline>(Some(&visc), None).unwrap();
-            (rank.tip.slots[comm.rank()].clone(), rank.own)
+            let g = rank.gravity(&gp, &soft(&rank.own.h), None).unwrap();
+            (rank.tip.slots[comm.rank()].clone(), rank.own, g)
         });
-        for (slots, own) in got {
+        for (slots, own, g) in got {
             for (i, s) in slots.enumerate() {
+                let (x, y) = (g.acc[i], grav.acc[s]);
+                assert_eq!(
+                    [x[0], x[1], x[2], g.pot[i]].map(f64::to_bits),
+                    [y[0], y[1], y[2], grav.pot[s]].map(f64::to_bits),
+                    "{ranks} ranks, slot {s}: gravity"
+                );
                 let a = own.acc[i];
                 let b = one.acc[s];
                 let got = [
