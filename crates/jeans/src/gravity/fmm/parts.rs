@@ -240,16 +240,73 @@ pub fn fmm_gravity_in_parts(
         skeleton.extend([leaves_b.leaf[b] as u8 as f64, right as f64]);
         skeleton.extend(node.lo.iter().chain(&node.hi));
     }
+    // Each owner gets the part of the skeleton that its subtrees leave open: this rank
+    // first replays the walk against the owner's subtree roots (whose expansions it has)
+    // and sends the subtrees of its nodes in the pairs it cannot decide, with their
+    // ancestors.
+    let mine_map: HashMap<usize, &[f64]> = skeleton
+        .chunks(SKELETON)
+        .map(|c| (c[0] as usize, c))
+        .collect();
+    let range_of = |g: usize| {
+        let n = &halo.known[&g].0;
+        n.start as usize..(n.start + n.count) as usize
+    };
     let requests: Vec<Vec<f64>> = (0..halo.size)
         .map(|r| {
             if r == halo.me {
-                Vec::new()
-            } else {
-                skeleton.clone()
+                return Vec::new();
             }
+            let theirs = &tip.slots[r];
+            let root_of_r = |g: usize| halo.roots_of[r].iter().any(|&(i, _)| i == g);
+            let has_r = |g: usize| {
+                let x = range_of(g);
+                x.start < theirs.end && theirs.start < x.end
+            };
+            let mut sim = Replay {
+                asker: mine_map.clone(),
+                bare: &bare,
+                up: &up_b,
+                leaves: &leaves_b,
+                halo: &halo,
+                own_node: &root_of_r,
+                owner_has: &has_r,
+                own_roots: &[],
+                local: true,
+                marks: HashMap::new(),
+                whole: Vec::new(),
+            };
+            sim.self_interaction(0);
+            let mut ranges: Vec<Range<usize>> = sim.whole.iter().map(|&g| range_of(g)).collect();
+            ranges.sort_by_key(|x| x.start);
+            // Their union, as disjoint ranges in order.
+            let mut open: Vec<Range<usize>> = Vec::new();
+            for x in ranges {
+                match open.last_mut() {
+                    Some(o) if x.start <= o.end => o.end = o.end.max(x.end),
+                    _ => open.push(x),
+                }
+            }
+            // Tree ranges nest or are disjoint: a node meets an open one iff it lies in it
+            // or above it.
+            let meets = |x: &Range<usize>| {
+                let k = open.partition_point(|o| o.end <= x.start);
+                k < open.len() && open[k].start < x.end
+            };
+            (skeleton.chunks(SKELETON))
+                .filter(|c| meets(&range_of(c[0] as usize)))
+                .flatten()
+                .copied()
+                .collect()
         })
         .collect();
     let own_node = |g: usize| is_own(g);
+    let owner_has = |g: usize| {
+        (bare.global.binary_search(&g)).is_ok_and(|b| {
+            let r = bare.tree.nodes[b].range();
+            own_before[r.end] > own_before[r.start]
+        })
+    };
     let replay = |m: &[f64]| {
         let asker: HashMap<usize, &[f64]> =
             m.chunks(SKELETON).map(|c| (c[0] as usize, c)).collect();
@@ -260,8 +317,9 @@ pub fn fmm_gravity_in_parts(
             leaves: &leaves_b,
             halo: &halo,
             own_node: &own_node,
+            owner_has: &owner_has,
             own_roots: &tip.roots,
-            own_before: &own_before,
+            local: false,
             marks: HashMap::new(),
             whole: Vec::new(),
         };
@@ -430,13 +488,16 @@ struct Replay<'a> {
     up: &'a Upward,
     leaves: &'a GravityLeaves,
     halo: &'a Halo<'a>,
+    /// Whether a node is one of the owner's (of its subtrees).
     own_node: &'a dyn Fn(usize) -> bool,
+    /// Whether a node holds particles of the owner.
+    owner_has: &'a dyn Fn(usize) -> bool,
     own_roots: &'a [(usize, usize)],
-    /// This rank's particles before each of the bare tree's (its halo of small top nodes
-    /// aside).
-    own_before: &'a [u32],
+    /// The asker's own replay against another rank's subtree roots: a pair it cannot
+    /// decide there puts its asker's side in `whole` (what that rank must see).
+    local: bool,
     marks: HashMap<usize, Known>,
-    /// Nodes whose particles the asker needs.
+    /// Nodes whose particles the asker needs (in `local`, the asker's nodes to send).
     whole: Vec<usize>,
 }
 
@@ -531,12 +592,8 @@ impl Replay<'_> {
         self.asker.contains_key(&g)
     }
 
-    /// Whether node `g` holds particles of this rank.
     fn owner_has(&self, g: usize) -> bool {
-        (self.bare.global.binary_search(&g)).is_ok_and(|b| {
-            let r = self.bare.tree.nodes[b].range();
-            self.own_before[r.end] > self.own_before[r.start]
-        })
+        (self.owner_has)(g)
     }
 
     fn self_interaction(&mut self, g: usize) {
@@ -545,7 +602,11 @@ impl Replay<'_> {
         }
         let Some(i) = self.info(g) else { return };
         if i.leaf {
-            self.need(g);
+            if self.local {
+                self.whole.push(g);
+            } else {
+                self.need(g);
+            }
             return;
         }
         let Some((l, r)) = i.children else { return };
@@ -568,6 +629,19 @@ impl Replay<'_> {
         let dist = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
         if acceptable(&None, dist, ia.side(), ib.side()) {
             return;
+        }
+        if self.local {
+            // The owner's roots' insides, and the particles of a leaf holding some of its,
+            // are the owner's to decide.
+            let touches = |x: usize, i: &Info| (self.own_node)(x) || (i.leaf && self.owner_has(x));
+            if touches(a, &ia) || touches(b, &ib) {
+                for x in [a, b] {
+                    if self.asker_has(x) {
+                        self.whole.push(x);
+                    }
+                }
+                return;
+            }
         }
         match (ia.leaf, ib.leaf) {
             (true, true) => {
