@@ -56,8 +56,7 @@ impl Walk<'_> {
         sb.counts[0].m2p += range.len() as u64;
         let lb_node = &mut sb.local[..nc];
         // Particles (or batches of them) without a target take the P2L alone.
-        let before = &self.targets.before;
-        let has_target = |r: std::ops::Range<usize>| before[r.end] > before[r.start];
+        let has_target = |r: std::ops::Range<usize>| self.targets.any_in(r);
         if !self.batched {
             // One particle at a time, as for the M2L (see `flush_m2l`).
             let mut d = [0.0; 165];

@@ -18,8 +18,9 @@ pub(super) struct Targets {
     /// The same by slot, for the M2L queue (which holds slots).
     pub(super) slot: Vec<u8>,
     /// Targets before each tree-order particle (`n + 1` entries): those of node i are
-    /// `list[before[start]..before[end]]`.
-    pub(super) before: Vec<u32>,
+    /// `list[before[start]..before[end]]`. `None` where every particle is a target, the
+    /// identity then (issue 27: 4 bytes a particle less at the solve's peak).
+    pub(super) before: Option<Vec<u32>>,
     /// The targets' tree-order indices, increasing.
     pub(super) list: Vec<u32>,
 }
@@ -33,15 +34,25 @@ impl Targets {
         n: usize,
         active: Option<&[bool]>,
     ) -> Targets {
-        let mut before = Vec::with_capacity(n + 1);
-        let mut list = Vec::with_capacity(active.map_or(n, |_| 0));
-        before.push(0);
-        for i in 0..n {
-            if active.is_none_or(|a| a[i]) {
-                list.push(i as u32);
+        let (before, list) = match active {
+            None => (None, (0..n as u32).collect()),
+            Some(a) => {
+                let mut before = Vec::with_capacity(n + 1);
+                let mut list = Vec::new();
+                before.push(0);
+                for (i, &on) in a.iter().enumerate() {
+                    if on {
+                        list.push(i as u32);
+                    }
+                    before.push(list.len() as u32);
+                }
+                (Some(before), list)
             }
-            before.push(list.len() as u32);
-        }
+        };
+        let count = |r: std::ops::Range<usize>| match &before {
+            None => r.len(),
+            Some(b) => (b[r.end] - b[r.start]) as usize,
+        };
         let mut node = vec![NO_SINKS; tree.nodes.len()];
         let mut by_slot = vec![NO_SINKS; n_slots];
         for (i, nd) in tree.nodes.iter().enumerate() {
@@ -49,7 +60,7 @@ impl Targets {
                 continue;
             }
             let r = nd.range();
-            let k = (before[r.end] - before[r.start]) as usize;
+            let k = count(r.clone());
             node[i] = match k {
                 0 => NO_SINKS,
                 k if k == r.len() => ALL_SINKS,
@@ -68,6 +79,18 @@ impl Targets {
     /// The targets of node i (tree-order indices).
     pub(super) fn of(&self, tree: &Tree, i: usize) -> &[u32] {
         let r = tree.nodes[i].range();
-        &self.list[self.before[r.start] as usize..self.before[r.end] as usize]
+        match &self.before {
+            None => &self.list[r],
+            Some(b) => &self.list[b[r.start] as usize..b[r.end] as usize],
+        }
+    }
+
+    /// Whether any of the tree-order particles `r` is a target.
+    #[inline(always)]
+    pub(super) fn any_in(&self, r: std::ops::Range<usize>) -> bool {
+        match &self.before {
+            None => !r.is_empty(),
+            Some(b) => b[r.end] > b[r.start],
+        }
     }
 }
