@@ -370,6 +370,9 @@ impl Simulation {
     /// permutation applied, so that callers can reorder their own per-particle arrays.
     pub fn rebuild_tree(&mut self) -> Vec<usize> {
         let t0 = Instant::now();
+        // The build does not read the old tree: freed first, so that it does not sit beside
+        // the build's scratch and the new tree (issue 27: the peak at a step's start).
+        (self.tree.nodes, self.tree.leaves) = (Vec::new(), Vec::new());
         let (tree, order) = Tree::build_with_masses(
             &self.particles.pos,
             &self.particles.mass,
