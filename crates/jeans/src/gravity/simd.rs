@@ -244,102 +244,169 @@ unsafe fn row_avx512<const ROW: bool, const SINK: bool>(
     rows_avx512::<1, ROW, SINK>([[xi, yi, zi, gmi]], b)[0]
 }
 
-/// `R` particles `[x, y, z, G m]` against `b` in one pass: `b`'s coordinates are loaded and
-/// its accumulators read and written once per `R` rows. Each accumulator takes the rows'
-/// terms in row order, so the result equals `R` calls of the one-row kernel bit for bit.
+/// Defines `$name::<R, ROW, SINK>(xs, b)`: `R` particles `[x, y, z, G m]` against `b` in
+/// one pass on AVX-512, in f64 ([`LeafBuf`], 8 lanes) or f32 ([`LeafBuf32`], 16 lanes), the
+/// one loop of both: `b`'s coordinates are loaded and its accumulators read and written
+/// once per `R` rows. Each accumulator takes the rows' terms in row order, so the result
+/// equals `R` calls of the one-row kernel bit for bit, and `ROW`, `SINK` (whether the
+/// rows' sums and `b`'s accumulators are kept) leave the kept side's operations as they are.
+/// `$inv_r(r2)` gives `(1/r, 1/r^3)` up to constant factors; `fold` takes `G m / r^3`
+/// first (one multiplication fewer per pair and side; f64 keeps its bits without it);
+/// `$reduce` sums each row's lanes.
+macro_rules! rows_avx512 {
+    ($name:ident: $buf:ident, $t:ty, $lanes:literal, fold $fold:literal,
+     $set1:ident, $zero:ident, $load:ident, $store:ident, $sub:ident, $mul:ident,
+     $fmadd:ident, $fnmadd:ident, $inv_r:ident, $reduce:ident) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f")]
+        #[inline]
+        unsafe fn $name<const R: usize, const ROW: bool, const SINK: bool>(
+            xs: [[$t; 4]; R],
+            b: &mut $buf,
+        ) -> [[$t; 4]; R] {
+            use std::arch::x86_64::*;
+            let n = b.x.len();
+            // Loops, not `map` closures: a closure in a `#[target_feature]` function was
+            // left out of line (perf).
+            let mut v = [[$zero(); 4]; R];
+            for r in 0..R {
+                for c in 0..4 {
+                    v[r][c] = $set1(xs[r][c]);
+                }
+            }
+            let mut acc = [[$zero(); 4]; R];
+            let mut c = 0;
+            while c < n {
+                // SAFETY: c + $lanes <= n for every slice (all have the padded length n).
+                let (bx, by, bz, bg) = (
+                    $load(b.x.as_ptr().add(c)),
+                    $load(b.y.as_ptr().add(c)),
+                    $load(b.z.as_ptr().add(c)),
+                    $load(b.gm.as_ptr().add(c)),
+                );
+                let (pax, pay, paz, pp) = (
+                    b.ax.as_mut_ptr().add(c),
+                    b.ay.as_mut_ptr().add(c),
+                    b.az.as_mut_ptr().add(c),
+                    b.pot.as_mut_ptr().add(c),
+                );
+                let mut target = if SINK {
+                    [$load(pax), $load(pay), $load(paz), $load(pp)]
+                } else {
+                    [$zero(); 4]
+                };
+                for r in 0..R {
+                    let [vx, vy, vz, vg] = v[r];
+                    let d = [$sub(vx, bx), $sub(vy, by), $sub(vz, bz)];
+                    let r2 = $fmadd(d[0], d[0], $fmadd(d[1], d[1], $mul(d[2], d[2])));
+                    let (y, f) = $inv_r(r2);
+                    if $fold {
+                        if ROW {
+                            let (a, bf) = (&mut acc[r], $mul(bg, f));
+                            for k in 0..3 {
+                                a[k] = $fnmadd(bf, d[k], a[k]);
+                            }
+                            a[3] = $fnmadd(bg, y, a[3]);
+                        }
+                        if SINK {
+                            let gf = $mul(vg, f);
+                            for k in 0..3 {
+                                target[k] = $fmadd(gf, d[k], target[k]);
+                            }
+                            target[3] = $fnmadd(vg, y, target[3]);
+                        }
+                    } else {
+                        let fd = [$mul(f, d[0]), $mul(f, d[1]), $mul(f, d[2])];
+                        if ROW {
+                            let a = &mut acc[r];
+                            for k in 0..3 {
+                                a[k] = $fnmadd(bg, fd[k], a[k]);
+                            }
+                            a[3] = $fnmadd(bg, y, a[3]);
+                        }
+                        if SINK {
+                            for k in 0..3 {
+                                target[k] = $fmadd(vg, fd[k], target[k]);
+                            }
+                            target[3] = $fnmadd(vg, y, target[3]);
+                        }
+                    }
+                }
+                if SINK {
+                    $store(pax, target[0]);
+                    $store(pay, target[1]);
+                    $store(paz, target[2]);
+                    $store(pp, target[3]);
+                }
+                c += $lanes;
+            }
+            if !ROW {
+                return [[0.0; 4]; R];
+            }
+            $reduce(acc)
+        }
+    };
+}
+
+rows_avx512!(rows_avx512: LeafBuf, f64, 8, fold false,
+    _mm512_set1_pd, _mm512_setzero_pd, _mm512_loadu_pd, _mm512_storeu_pd, _mm512_sub_pd,
+    _mm512_mul_pd, _mm512_fmadd_pd, _mm512_fnmadd_pd, inv_r_pd, reduce_rows_pd);
+
+rows_avx512!(rows32_avx512: LeafBuf32, f32, 16, fold true,
+    _mm512_set1_ps, _mm512_setzero_ps, _mm512_loadu_ps, _mm512_storeu_ps, _mm512_sub_ps,
+    _mm512_mul_ps, _mm512_fmadd_ps, _mm512_fnmadd_ps, inv_r_ps, reduce_rows_ps);
+
+/// `(1/r, 1/r^3)` in f64: the 14-bit estimate and two Newton steps `y (3/2 - r2/2 y^2)`, to
+/// ~1 ulp.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn rows_avx512<const R: usize, const ROW: bool, const SINK: bool>(
-    xs: [[f64; 4]; R],
-    b: &mut LeafBuf,
+unsafe fn inv_r_pd(
+    r2: std::arch::x86_64::__m512d,
+) -> (std::arch::x86_64::__m512d, std::arch::x86_64::__m512d) {
+    use std::arch::x86_64::*;
+    let (half, three_halves) = (_mm512_set1_pd(0.5), _mm512_set1_pd(1.5));
+    let hr2 = _mm512_mul_pd(half, r2);
+    let mut y = _mm512_rsqrt14_pd(r2);
+    y = _mm512_mul_pd(y, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves));
+    y = _mm512_mul_pd(y, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves));
+    (y, _mm512_mul_pd(_mm512_mul_pd(y, y), y))
+}
+
+/// Each row's lane sums, register by register.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn reduce_rows_pd<const R: usize>(
+    acc: [[std::arch::x86_64::__m512d; 4]; R],
 ) -> [[f64; 4]; R] {
     use std::arch::x86_64::*;
-    let n = b.x.len();
-    // Loops, not `map` closures: a closure in a `#[target_feature]` function was left
-    // out of line (perf).
-    let mut v = [[_mm512_setzero_pd(); 4]; R];
-    for r in 0..R {
-        for c in 0..4 {
-            v[r][c] = _mm512_set1_pd(xs[r][c]);
-        }
-    }
-    let (half, three_halves) = (_mm512_set1_pd(0.5), _mm512_set1_pd(1.5));
-    let mut acc = [[_mm512_setzero_pd(); 4]; R];
-    let mut c = 0;
-    while c < n {
-        // SAFETY: c + 8 <= n for every slice (all have the padded length n).
-        let (bx, by, bz, bg) = (
-            _mm512_loadu_pd(b.x.as_ptr().add(c)),
-            _mm512_loadu_pd(b.y.as_ptr().add(c)),
-            _mm512_loadu_pd(b.z.as_ptr().add(c)),
-            _mm512_loadu_pd(b.gm.as_ptr().add(c)),
-        );
-        let (pax, pay, paz, pp) = (
-            b.ax.as_mut_ptr().add(c),
-            b.ay.as_mut_ptr().add(c),
-            b.az.as_mut_ptr().add(c),
-            b.pot.as_mut_ptr().add(c),
-        );
-        let mut target = if SINK {
-            [
-                _mm512_loadu_pd(pax),
-                _mm512_loadu_pd(pay),
-                _mm512_loadu_pd(paz),
-                _mm512_loadu_pd(pp),
-            ]
-        } else {
-            [_mm512_setzero_pd(); 4]
-        };
-        for r in 0..R {
-            let [vx, vy, vz, vg] = v[r];
-            let (dx, dy, dz) = (
-                _mm512_sub_pd(vx, bx),
-                _mm512_sub_pd(vy, by),
-                _mm512_sub_pd(vz, bz),
-            );
-            let r2 = _mm512_fmadd_pd(dx, dx, _mm512_fmadd_pd(dy, dy, _mm512_mul_pd(dz, dz)));
-            // 1/sqrt(r2): 14-bit estimate, two Newton steps y <- y (3/2 - r2/2 y^2) to ~1 ulp.
-            let hr2 = _mm512_mul_pd(half, r2);
-            let mut y = _mm512_rsqrt14_pd(r2);
-            y = _mm512_mul_pd(y, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves));
-            y = _mm512_mul_pd(y, _mm512_fnmadd_pd(hr2, _mm512_mul_pd(y, y), three_halves));
-            let f = _mm512_mul_pd(_mm512_mul_pd(y, y), y);
-            let (fx, fy, fz) = (
-                _mm512_mul_pd(f, dx),
-                _mm512_mul_pd(f, dy),
-                _mm512_mul_pd(f, dz),
-            );
-            if ROW {
-                let a = &mut acc[r];
-                a[0] = _mm512_fnmadd_pd(bg, fx, a[0]);
-                a[1] = _mm512_fnmadd_pd(bg, fy, a[1]);
-                a[2] = _mm512_fnmadd_pd(bg, fz, a[2]);
-                a[3] = _mm512_fnmadd_pd(bg, y, a[3]);
-            }
-            if SINK {
-                target[0] = _mm512_fmadd_pd(vg, fx, target[0]);
-                target[1] = _mm512_fmadd_pd(vg, fy, target[1]);
-                target[2] = _mm512_fmadd_pd(vg, fz, target[2]);
-                target[3] = _mm512_fnmadd_pd(vg, y, target[3]);
-            }
-        }
-        if SINK {
-            _mm512_storeu_pd(pax, target[0]);
-            _mm512_storeu_pd(pay, target[1]);
-            _mm512_storeu_pd(paz, target[2]);
-            _mm512_storeu_pd(pp, target[3]);
-        }
-        c += 8;
-    }
-    if !ROW {
-        return [[0.0; 4]; R];
-    }
     let mut out = [[0.0; 4]; R];
     for r in 0..R {
         for c in 0..4 {
             out[r][c] = _mm512_reduce_add_pd(acc[r][c]);
         }
+    }
+    out
+}
+
+/// Each row's lane sums, up to two rows' eight registers at once ([`reduce8_ps`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn reduce_rows_ps<const R: usize>(
+    acc: [[std::arch::x86_64::__m512; 4]; R],
+) -> [[f32; 4]; R] {
+    use std::arch::x86_64::*;
+    debug_assert!(R <= 2);
+    let mut all = [_mm512_setzero_ps(); 8];
+    for r in 0..R {
+        all[4 * r..4 * r + 4].copy_from_slice(&acc[r]);
+    }
+    let s = reduce8_ps(all);
+    let mut out = [[0.0; 4]; R];
+    for r in 0..R {
+        out[r].copy_from_slice(&s[4 * r..4 * r + 4]);
     }
     out
 }
@@ -586,6 +653,18 @@ pub(super) fn p2p_row_mixed<const ROW: bool, const SINK: bool>(
     rows32_portable::<1, ROW, SINK>([x], b)[0]
 }
 
+/// The f32 kernels' `(2/r, 8/r^3)` from `1/r`: the AVX-512 Newton step gives `2/r` without
+/// its factor 1/2 (one operation fewer), and the powers of two go to [`PAIR_SCALE`].
+#[inline(always)]
+fn inv_r_scaled(rinv: f32) -> (f32, f32) {
+    let y = 2.0 * rinv;
+    (y, y * y * y)
+}
+
+/// What the f32 kernels' sums are in units of: `[a_x, a_y, a_z, phi]` come out times
+/// `PAIR_SCALE` (the factors of [`inv_r_scaled`]; exact powers of two).
+pub(super) const PAIR_SCALE: [f32; 4] = [8.0, 8.0, 8.0, 2.0];
+
 /// [`p2p_rows2_mixed`] in portable code: the exact f32 `1/sqrt`, 16 lanes summed in order.
 fn rows32_portable<const R: usize, const ROW: bool, const SINK: bool>(
     xs: [[f32; 4]; R],
@@ -598,21 +677,20 @@ fn rows32_portable<const R: usize, const ROW: bool, const SINK: bool>(
             for l in 0..L {
                 let j = c + l;
                 let (dx, dy, dz) = (xi - b.x[j], yi - b.y[j], zi - b.z[j]);
-                let rinv = 1.0 / (dx * dx + dy * dy + dz * dz).sqrt();
-                let f = rinv * rinv * rinv;
-                let (fx, fy, fz) = (f * dx, f * dy, f * dz);
+                let (y, f) = inv_r_scaled(1.0 / (dx * dx + dy * dy + dz * dz).sqrt());
                 if ROW {
-                    let a = &mut acc[r];
-                    a[0][l] -= b.gm[j] * fx;
-                    a[1][l] -= b.gm[j] * fy;
-                    a[2][l] -= b.gm[j] * fz;
-                    a[3][l] -= b.gm[j] * rinv;
+                    let (a, bf) = (&mut acc[r], b.gm[j] * f);
+                    a[0][l] -= bf * dx;
+                    a[1][l] -= bf * dy;
+                    a[2][l] -= bf * dz;
+                    a[3][l] -= b.gm[j] * y;
                 }
                 if SINK {
-                    b.ax[j] += gmi * fx;
-                    b.ay[j] += gmi * fy;
-                    b.az[j] += gmi * fz;
-                    b.pot[j] -= gmi * rinv;
+                    let gf = gmi * f;
+                    b.ax[j] += gf * dx;
+                    b.ay[j] += gf * dy;
+                    b.az[j] += gf * dz;
+                    b.pot[j] -= gmi * y;
                 }
             }
         }
@@ -620,103 +698,23 @@ fn rows32_portable<const R: usize, const ROW: bool, const SINK: bool>(
     acc.map(|a| a.map(|v| v.iter().sum::<f32>()))
 }
 
-/// `R` rows against `b` in 16 f32 lanes: `1/sqrt` from `vrsqrt14ps` and one Newton step
-/// (relative error ~1e-8, below f32's rounding), as SWIFT's gravity pair kernels (Schaller
-/// et al. 2024, MNRAS 530, 2378: single precision relative to the cell).
+/// [`inv_r_scaled`] on 16 lanes: `y = vrsqrt14ps(r2)` and one Newton step `y (3 - r2 y^2)`
+/// (relative error ~1e-8, below f32's rounding), which is `2/r`: the step's factor 1/2 is
+/// left out, as the 8 of its cube ([`PAIR_SCALE`]). As SWIFT's gravity pair kernels
+/// (Schaller et al. 2024, MNRAS 530, 2378: single precision relative to the cell).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn rows32_avx512<const R: usize, const ROW: bool, const SINK: bool>(
-    xs: [[f32; 4]; R],
-    b: &mut LeafBuf32,
-) -> [[f32; 4]; R] {
+unsafe fn inv_r_ps(
+    r2: std::arch::x86_64::__m512,
+) -> (std::arch::x86_64::__m512, std::arch::x86_64::__m512) {
     use std::arch::x86_64::*;
-    let n = b.x.len();
-    let mut v = [[_mm512_setzero_ps(); 4]; R];
-    for r in 0..R {
-        for c in 0..4 {
-            v[r][c] = _mm512_set1_ps(xs[r][c]);
-        }
-    }
-    let (half, three_halves) = (_mm512_set1_ps(0.5), _mm512_set1_ps(1.5));
-    let mut acc = [[_mm512_setzero_ps(); 4]; R];
-    let mut c = 0;
-    while c < n {
-        // SAFETY: c + 16 <= n for every slice (all have the padded length n).
-        let (bx, by, bz, bg) = (
-            _mm512_loadu_ps(b.x.as_ptr().add(c)),
-            _mm512_loadu_ps(b.y.as_ptr().add(c)),
-            _mm512_loadu_ps(b.z.as_ptr().add(c)),
-            _mm512_loadu_ps(b.gm.as_ptr().add(c)),
-        );
-        let (pax, pay, paz, pp) = (
-            b.ax.as_mut_ptr().add(c),
-            b.ay.as_mut_ptr().add(c),
-            b.az.as_mut_ptr().add(c),
-            b.pot.as_mut_ptr().add(c),
-        );
-        let mut target = if SINK {
-            [
-                _mm512_loadu_ps(pax),
-                _mm512_loadu_ps(pay),
-                _mm512_loadu_ps(paz),
-                _mm512_loadu_ps(pp),
-            ]
-        } else {
-            [_mm512_setzero_ps(); 4]
-        };
-        for r in 0..R {
-            let [vx, vy, vz, vg] = v[r];
-            let (dx, dy, dz) = (
-                _mm512_sub_ps(vx, bx),
-                _mm512_sub_ps(vy, by),
-                _mm512_sub_ps(vz, bz),
-            );
-            let r2 = _mm512_fmadd_ps(dx, dx, _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dz, dz)));
-            let mut y = _mm512_rsqrt14_ps(r2);
-            let hr2 = _mm512_mul_ps(half, r2);
-            y = _mm512_mul_ps(y, _mm512_fnmadd_ps(hr2, _mm512_mul_ps(y, y), three_halves));
-            let f = _mm512_mul_ps(_mm512_mul_ps(y, y), y);
-            let (fx, fy, fz) = (
-                _mm512_mul_ps(f, dx),
-                _mm512_mul_ps(f, dy),
-                _mm512_mul_ps(f, dz),
-            );
-            if ROW {
-                let a = &mut acc[r];
-                a[0] = _mm512_fnmadd_ps(bg, fx, a[0]);
-                a[1] = _mm512_fnmadd_ps(bg, fy, a[1]);
-                a[2] = _mm512_fnmadd_ps(bg, fz, a[2]);
-                a[3] = _mm512_fnmadd_ps(bg, y, a[3]);
-            }
-            if SINK {
-                target[0] = _mm512_fmadd_ps(vg, fx, target[0]);
-                target[1] = _mm512_fmadd_ps(vg, fy, target[1]);
-                target[2] = _mm512_fmadd_ps(vg, fz, target[2]);
-                target[3] = _mm512_fnmadd_ps(vg, y, target[3]);
-            }
-        }
-        if SINK {
-            _mm512_storeu_ps(pax, target[0]);
-            _mm512_storeu_ps(pay, target[1]);
-            _mm512_storeu_ps(paz, target[2]);
-            _mm512_storeu_ps(pp, target[3]);
-        }
-        c += 16;
-    }
-    if !ROW {
-        return [[0.0; 4]; R];
-    }
-    let mut all = [_mm512_setzero_ps(); 8];
-    for r in 0..R {
-        all[4 * r..4 * r + 4].copy_from_slice(&acc[r]);
-    }
-    let s = reduce8_ps(all);
-    let mut out = [[0.0; 4]; R];
-    for r in 0..R {
-        out[r].copy_from_slice(&s[4 * r..4 * r + 4]);
-    }
-    out
+    let y = _mm512_rsqrt14_ps(r2);
+    let y = _mm512_mul_ps(
+        y,
+        _mm512_fnmadd_ps(r2, _mm512_mul_ps(y, y), _mm512_set1_ps(3.0)),
+    );
+    (y, _mm512_mul_ps(_mm512_mul_ps(y, y), y))
 }
 
 /// The mixed-precision [`p2p_row_near`]: row `xi` (f32, the buffer's frame) against the
@@ -767,20 +765,21 @@ fn row_near32_portable<const ROW: bool, const SINK: bool>(
             left |= 1 << j;
             continue;
         }
-        let rinv = 1.0 / r2.sqrt();
-        let f = rinv * rinv * rinv;
-        let (fx, fy, fz, l) = (f * dx, f * dy, f * dz, j % PAD32);
+        let (y, f) = inv_r_scaled(1.0 / r2.sqrt());
+        let l = j % PAD32;
         if ROW {
-            out[0][l] -= b.gm[j] * fx;
-            out[1][l] -= b.gm[j] * fy;
-            out[2][l] -= b.gm[j] * fz;
-            out[3][l] -= b.gm[j] * rinv;
+            let bf = b.gm[j] * f;
+            out[0][l] -= bf * dx;
+            out[1][l] -= bf * dy;
+            out[2][l] -= bf * dz;
+            out[3][l] -= b.gm[j] * y;
         }
         if SINK {
-            b.ax[j] += gmi * fx;
-            b.ay[j] += gmi * fy;
-            b.az[j] += gmi * fz;
-            b.pot[j] -= gmi * rinv;
+            let gf = gmi * f;
+            b.ax[j] += gf * dx;
+            b.ay[j] += gf * dy;
+            b.az[j] += gf * dz;
+            b.pot[j] -= gmi * y;
         }
     }
     (out.map(|v| v.iter().sum::<f32>()), left)
@@ -805,11 +804,7 @@ unsafe fn row_near32_avx512<const ROW: bool, const SINK: bool>(
         _mm512_set1_ps(xi[3]),
     );
     let vh2 = _mm512_set1_ps(h2i);
-    let (half, three_halves, zero) = (
-        _mm512_set1_ps(0.5),
-        _mm512_set1_ps(1.5),
-        _mm512_setzero_ps(),
-    );
+    let zero = _mm512_setzero_ps();
     // Lanes j in [j0, nb) as a 64-bit mask over the whole buffer.
     let lanes = (if nb >= 64 { u64::MAX } else { (1u64 << nb) - 1 }) & !((1u64 << j0) - 1);
     let mut left = 0u64;
@@ -838,21 +833,14 @@ unsafe fn row_near32_avx512<const ROW: bool, const SINK: bool>(
             & _mm512_cmp_ps_mask::<_CMP_GT_OQ>(r2, zero);
         let act = valid & newtonian;
         left |= ((valid & !newtonian) as u64) << c;
-        // Zero in the lanes not done here (an r2 of 0 would give inf).
-        let mut y = _mm512_rsqrt14_ps(r2);
-        let hr2 = _mm512_mul_ps(half, r2);
-        y = _mm512_mul_ps(y, _mm512_fnmadd_ps(hr2, _mm512_mul_ps(y, y), three_halves));
-        let y = _mm512_maskz_mov_ps(act, y);
-        let f = _mm512_mul_ps(_mm512_mul_ps(y, y), y);
-        let (fx, fy, fz) = (
-            _mm512_mul_ps(f, dx),
-            _mm512_mul_ps(f, dy),
-            _mm512_mul_ps(f, dz),
-        );
+        let (y, f) = inv_r_ps(r2);
+        // Zero in the lanes not done here (an r2 of 0 gives inf).
+        let (y, f) = (_mm512_maskz_mov_ps(act, y), _mm512_maskz_mov_ps(act, f));
         if ROW {
-            acc[0] = _mm512_fnmadd_ps(bg, fx, acc[0]);
-            acc[1] = _mm512_fnmadd_ps(bg, fy, acc[1]);
-            acc[2] = _mm512_fnmadd_ps(bg, fz, acc[2]);
+            let bf = _mm512_mul_ps(bg, f);
+            acc[0] = _mm512_fnmadd_ps(bf, dx, acc[0]);
+            acc[1] = _mm512_fnmadd_ps(bf, dy, acc[1]);
+            acc[2] = _mm512_fnmadd_ps(bf, dz, acc[2]);
             acc[3] = _mm512_fnmadd_ps(bg, y, acc[3]);
         }
         if SINK {
@@ -862,9 +850,10 @@ unsafe fn row_near32_avx512<const ROW: bool, const SINK: bool>(
                 b.az.as_mut_ptr().add(c),
                 b.pot.as_mut_ptr().add(c),
             );
-            _mm512_storeu_ps(pax, _mm512_fmadd_ps(vg, fx, _mm512_loadu_ps(pax)));
-            _mm512_storeu_ps(pay, _mm512_fmadd_ps(vg, fy, _mm512_loadu_ps(pay)));
-            _mm512_storeu_ps(paz, _mm512_fmadd_ps(vg, fz, _mm512_loadu_ps(paz)));
+            let gf = _mm512_mul_ps(vg, f);
+            _mm512_storeu_ps(pax, _mm512_fmadd_ps(gf, dx, _mm512_loadu_ps(pax)));
+            _mm512_storeu_ps(pay, _mm512_fmadd_ps(gf, dy, _mm512_loadu_ps(pay)));
+            _mm512_storeu_ps(paz, _mm512_fmadd_ps(gf, dz, _mm512_loadu_ps(paz)));
             _mm512_storeu_ps(pp, _mm512_fnmadd_ps(vg, y, _mm512_loadu_ps(pp)));
         }
         c += PAD32;

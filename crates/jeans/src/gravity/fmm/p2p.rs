@@ -3,6 +3,7 @@
 //! their one-sided forms for leaves with few targets.
 
 use super::walk::{Counts, ParticleAcc, Walk};
+use crate::arch::{dispatch, Isa};
 use crate::gravity::simd;
 use crate::gravity::softening::{pair_potential_and_force, SUPPORT_PER_EPS};
 
@@ -383,9 +384,10 @@ impl Walk<'_> {
 /// The frame of the mixed-precision leaf-pair kernels for leaves A and B: positions
 /// relative to B's box centre `c` divided by a power of two `s` at least the pair's extent
 /// (so |x'| <= 1 and nothing over- or underflows f32 whatever the units), and `G m` times a
-/// power of two `k` with `k G (M_A + M_B) <= 1`; the kernels' sums are then `k s^2` times the
-/// acceleration and `k s` times the potential. Computed from the two nodes alone, so the
-/// mutual and the one-sided kernels of a pair share it (and the same bits).
+/// power of two `k` with `k G (M_A + M_B) <= 1`; the kernels' sums are then `8 k s^2` times
+/// the acceleration and `2 k s` times the potential ([`simd::PAIR_SCALE`]). Computed from the
+/// two nodes alone, so the mutual and the one-sided kernels of a pair share it (and the same
+/// bits).
 pub(super) struct Frame {
     c: [f64; 3],
     inv_s: f64,
@@ -449,12 +451,13 @@ impl Walk<'_> {
             .fold(0.0, f64::max);
         let s = pow2_above(ext);
         let k = 1.0 / pow2_above(self.g * (self.up.geom[a].mass + self.up.geom[b].mass));
+        let [ka, _, _, kp] = simd::PAIR_SCALE.map(f64::from);
         Frame {
             c: [0, 1, 2].map(|d| 0.5 * (nb.lo[d] + nb.hi[d])),
             inv_s: 1.0 / s,
             k,
-            acc: 1.0 / (k * s * s),
-            pot: 1.0 / (k * s),
+            acc: 1.0 / (ka * k * s * s),
+            pot: 1.0 / (kp * k * s),
         }
     }
 
@@ -470,31 +473,8 @@ impl Walk<'_> {
         rb: std::ops::Range<usize>,
         pb: &mut [ParticleAcc],
     ) {
-        let (s, fr) = (&self.soa, self.frame(a, b));
-        let nb = rb.len();
-        let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
-        P2P_SCRATCH32.with_borrow_mut(|w| {
-            w.fill(s, &fr, nb, padded, |j| rb.start + j);
-            let mut buf = w.buffer(padded);
-            let mut pairs = pa[..ra.len()].chunks_exact_mut(2);
-            for (c, o) in (&mut pairs).enumerate() {
-                let i = ra.start + 2 * c;
-                let rows = [fr.row(s, i), fr.row(s, i + 1)];
-                let [f0, f1] = simd::p2p_rows2_mixed::<true, true>(self.isa, rows, &mut buf);
-                fr.add(&mut o[0], f0);
-                fr.add(&mut o[1], f1);
-            }
-            if let [oi] = pairs.into_remainder() {
-                let row = fr.row(s, ra.end - 1);
-                fr.add(
-                    oi,
-                    simd::p2p_row_mixed::<true, true>(self.isa, row, &mut buf),
-                );
-            }
-            for (k, o) in pb.iter_mut().enumerate().take(nb) {
-                fr.add(o, [w.ax[k], w.ay[k], w.az[k], w.pot[k]]);
-            }
-        });
+        let fr = self.frame(a, b);
+        P2P_SCRATCH32.with_borrow_mut(|w| newtonian_mixed_wide(self, &fr, ra, pa, rb, pb, w));
     }
 
     /// The rows of A's particles `rows` against all of B in single precision, B's sums
@@ -618,47 +598,125 @@ impl Walk<'_> {
         a: usize,
         ra: std::ops::Range<usize>,
         pa: &mut [ParticleAcc],
-        mut other: Option<(usize, std::ops::Range<usize>, &mut [ParticleAcc])>,
+        other: Option<(usize, std::ops::Range<usize>, &mut [ParticleAcc])>,
     ) {
-        let s = &self.soa;
-        let (b, rb) = other
-            .as_ref()
-            .map_or((a, ra.clone()), |o| (o.0, o.1.clone()));
+        let b = other.as_ref().map_or(a, |o| o.0);
         let fr = self.frame(a, b);
-        let nb = rb.len();
-        let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
-        P2P_SCRATCH32.with_borrow_mut(|w| {
-            w.fill(s, &fr, nb, padded, |j| rb.start + j);
-            w.fill_h2(self, &fr, nb, padded, |j| rb.start + j);
-            let (mut buf, h2) = w.buffers(padded);
-            for (k, i) in ra.clone().enumerate() {
-                let j0 = if other.is_none() { k + 1 } else { 0 };
-                let (row, h2i) = (fr.row(s, i), fr.support2(self, i));
-                let (f, mut left) = simd::p2p_row_near_mixed::<true, true>(
-                    self.isa, row, h2i, j0, nb, &mut buf, h2,
-                );
-                fr.add(&mut pa[k], f);
-                // The pairs within the softening, by the exact kernel.
-                while left != 0 {
-                    let j = left.trailing_zeros() as usize;
-                    left &= left - 1;
-                    match other.as_mut() {
-                        Some((_, _, pb)) => self.pair(i, rb.start + j, &mut pa[k], &mut pb[j]),
-                        None => {
-                            let (lo, hi) = pa.split_at_mut(j);
-                            self.pair(i, rb.start + j, &mut lo[k], &mut hi[0]);
-                        }
-                    }
+        P2P_SCRATCH32.with_borrow_mut(|w| near_mixed_wide(self, &fr, ra, pa, other, w));
+    }
+}
+
+// The mixed leaf-pair paths' bookkeeping (the frame's conversions to f32 and back, the
+// buffers) compiled for AVX-512 with the kernels inlined: in baseline code it was a third of
+// the kernels' own time (perf). The same operations in the same order: the same bits.
+
+/// The body of [`Walk::p2p_newtonian_mixed`].
+#[inline(always)]
+fn newtonian_mixed(
+    walk: &Walk<'_>,
+    fr: &Frame,
+    ra: std::ops::Range<usize>,
+    pa: &mut [ParticleAcc],
+    rb: std::ops::Range<usize>,
+    pb: &mut [ParticleAcc],
+    w: &mut P2pScratch32,
+) {
+    let s = &walk.soa;
+    let nb = rb.len();
+    let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
+    w.fill(s, fr, nb, padded, |j| rb.start + j);
+    let mut buf = w.buffer(padded);
+    let mut pairs = pa[..ra.len()].chunks_exact_mut(2);
+    for (c, o) in (&mut pairs).enumerate() {
+        let i = ra.start + 2 * c;
+        let rows = [fr.row(s, i), fr.row(s, i + 1)];
+        let [f0, f1] = simd::p2p_rows2_mixed::<true, true>(walk.isa, rows, &mut buf);
+        fr.add(&mut o[0], f0);
+        fr.add(&mut o[1], f1);
+    }
+    if let [oi] = pairs.into_remainder() {
+        let row = fr.row(s, ra.end - 1);
+        fr.add(
+            oi,
+            simd::p2p_row_mixed::<true, true>(walk.isa, row, &mut buf),
+        );
+    }
+    for (k, o) in pb.iter_mut().enumerate().take(nb) {
+        fr.add(o, [w.ax[k], w.ay[k], w.az[k], w.pot[k]]);
+    }
+}
+
+dispatch! {
+    /// [`newtonian_mixed`], for AVX-512 where the CPU has it.
+    fn newtonian_mixed_wide(
+        walk: &Walk<'_>,
+        fr: &Frame,
+        ra: std::ops::Range<usize>,
+        pa: &mut [ParticleAcc],
+        rb: std::ops::Range<usize>,
+        pb: &mut [ParticleAcc],
+        w: &mut P2pScratch32
+    ) where walk.isa == Isa::Avx512 => |WIDE| {
+        newtonian_mixed(walk, fr, ra, pa, rb, pb, w)
+    }
+}
+
+/// The body of [`Walk::p2p_near_mixed`].
+#[inline(always)]
+fn near_mixed(
+    walk: &Walk<'_>,
+    fr: &Frame,
+    ra: std::ops::Range<usize>,
+    pa: &mut [ParticleAcc],
+    mut other: Option<(usize, std::ops::Range<usize>, &mut [ParticleAcc])>,
+    w: &mut P2pScratch32,
+) {
+    let s = &walk.soa;
+    let rb = other.as_ref().map_or(ra.clone(), |o| o.1.clone());
+    let nb = rb.len();
+    let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
+    w.fill(s, fr, nb, padded, |j| rb.start + j);
+    w.fill_h2(walk, fr, nb, padded, |j| rb.start + j);
+    let (mut buf, h2) = w.buffers(padded);
+    for (k, i) in ra.clone().enumerate() {
+        let j0 = if other.is_none() { k + 1 } else { 0 };
+        let (row, h2i) = (fr.row(s, i), fr.support2(walk, i));
+        let (f, mut left) =
+            simd::p2p_row_near_mixed::<true, true>(walk.isa, row, h2i, j0, nb, &mut buf, h2);
+        fr.add(&mut pa[k], f);
+        // The pairs within the softening, by the exact kernel.
+        while left != 0 {
+            let j = left.trailing_zeros() as usize;
+            left &= left - 1;
+            match other.as_mut() {
+                Some((_, _, pb)) => walk.pair(i, rb.start + j, &mut pa[k], &mut pb[j]),
+                None => {
+                    let (lo, hi) = pa.split_at_mut(j);
+                    walk.pair(i, rb.start + j, &mut lo[k], &mut hi[0]);
                 }
             }
-            let pb = match other {
-                Some((_, _, pb)) => pb,
-                None => pa,
-            };
-            for (k, o) in pb.iter_mut().enumerate().take(nb) {
-                fr.add(o, [w.ax[k], w.ay[k], w.az[k], w.pot[k]]);
-            }
-        });
+        }
+    }
+    let pb = match other {
+        Some((_, _, pb)) => pb,
+        None => pa,
+    };
+    for (k, o) in pb.iter_mut().enumerate().take(nb) {
+        fr.add(o, [w.ax[k], w.ay[k], w.az[k], w.pot[k]]);
+    }
+}
+
+dispatch! {
+    /// [`near_mixed`], for AVX-512 where the CPU has it.
+    fn near_mixed_wide(
+        walk: &Walk<'_>,
+        fr: &Frame,
+        ra: std::ops::Range<usize>,
+        pa: &mut [ParticleAcc],
+        other: Option<(usize, std::ops::Range<usize>, &mut [ParticleAcc])>,
+        w: &mut P2pScratch32
+    ) where walk.isa == Isa::Avx512 => |WIDE| {
+        near_mixed(walk, fr, ra, pa, other, w)
     }
 }
 
@@ -677,6 +735,7 @@ pub(super) struct P2pScratch32 {
 
 impl P2pScratch32 {
     /// As [`fill_target`], in the frame `fr`.
+    #[inline(always)]
     fn fill(
         &mut self,
         s: &Soa<'_>,
@@ -696,6 +755,7 @@ impl P2pScratch32 {
     }
 
     /// The squared softening supports of the entries [`Self::fill`] wrote.
+    #[inline(always)]
     fn fill_h2(
         &mut self,
         w: &Walk<'_>,
