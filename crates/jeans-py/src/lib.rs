@@ -275,21 +275,39 @@ fn fmm_input_order(
     eps: &[f64],
     params: &GravityParams,
 ) -> Result<(Vec<f64>, Vec<f64>), String> {
+    use rayon::prelude::*;
     let n = pos.len();
     if n == 0 {
         return Ok((Vec::new(), Vec::new()));
     }
-    let (tree, order) = Tree::build(pos, DEFAULT_LEAF_SIZE, SplitRule::Midpoint, Boundary::Open);
-    let tpos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
-    let tmass: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
-    let teps: Vec<f64> = order.iter().map(|&i| eps[i]).collect();
+    // In mixed precision the tree stops at the FMM's leaves: the same leaves, fewer levels
+    // and nodes to build. Double keeps the leaves of 12, which set the particles' order
+    // within an FMM leaf and so its bits.
+    let leaf = match params.precision {
+        Precision::Mixed => params.leaf_size.max(DEFAULT_LEAF_SIZE),
+        Precision::Double => DEFAULT_LEAF_SIZE,
+    };
+    let (tree, order) = Tree::build(pos, leaf, SplitRule::Midpoint, Boundary::Open);
+    let tpos: Vec<[f64; 3]> = order.par_iter().map(|&i| pos[i]).collect();
+    let tmass: Vec<f64> = order.par_iter().map(|&i| mass[i]).collect();
+    let teps: Vec<f64> = order.par_iter().map(|&i| eps[i]).collect();
     let r = fmm_gravity(&tree, &tpos, &tmass, &teps, params)?;
+    drop((tpos, tmass, teps));
+    // Back to input order by a gather in parallel (the inverse permutation's scatter is
+    // the one serial pass, of 4 bytes a particle).
+    let mut at = vec![0u32; n];
+    for (k, &i) in order.iter().enumerate() {
+        at[i] = k as u32;
+    }
     let mut acc = vec![0.0; 3 * n];
     let mut pot = vec![0.0; n];
-    for (k, &i) in order.iter().enumerate() {
-        acc[3 * i..3 * i + 3].copy_from_slice(&r.acc[k]);
-        pot[i] = r.pot[k];
-    }
+    (acc.par_chunks_mut(3)
+        .zip(pot.par_iter_mut())
+        .zip(at.par_iter()))
+    .for_each(|((a, p), &k)| {
+        a.copy_from_slice(&r.acc[k as usize]);
+        *p = r.pot[k as usize];
+    });
     Ok((acc, pot))
 }
 
