@@ -497,38 +497,6 @@ fn main() -> ExitCode {
                     theta,
                     mass_dependent_theta,
                     tolerance,
-                    threads,
-                    fmm_leaf,
-                    repeat,
-                    precision,
-                    distributed: true,
-                    ranks,
-                    ..
-                },
-        } => bench::gravity_parts(
-            n,
-            jeans::gravity::fmm::GravityParams {
-                order,
-                theta,
-                mass_dependent_theta,
-                tolerance,
-                g: 1.0,
-                leaf_size: fmm_leaf,
-                precision,
-            },
-            ranks,
-            threads.first().copied().unwrap_or(1),
-            repeat,
-            &world,
-        ),
-        Command::Bench {
-            what:
-                BenchKind::Gravity {
-                    n,
-                    order,
-                    theta,
-                    mass_dependent_theta,
-                    tolerance,
                     sample,
                     threads,
                     leaf_size,
@@ -536,13 +504,12 @@ fn main() -> ExitCode {
                     tree,
                     repeat,
                     precision,
+                    distributed,
+                    ranks,
                     ..
                 },
-        } => bench::gravity(
-            n,
-            leaf_size,
-            &tree,
-            jeans::gravity::fmm::GravityParams {
+        } => {
+            let params = jeans::gravity::fmm::GravityParams {
                 order,
                 theta,
                 mass_dependent_theta,
@@ -550,12 +517,16 @@ fn main() -> ExitCode {
                 g: 1.0,
                 leaf_size: fmm_leaf,
                 precision,
-            },
-            sample,
-            &threads,
-            repeat,
-            &world,
-        ),
+            };
+            if distributed {
+                let t = threads.first().copied().unwrap_or(1);
+                bench::gravity_parts(n, params, ranks, t, repeat, &world)
+            } else {
+                bench::gravity(
+                    n, leaf_size, &tree, params, sample, &threads, repeat, &world,
+                )
+            }
+        }
         Command::Bench {
             what:
                 BenchKind::Sinks {
