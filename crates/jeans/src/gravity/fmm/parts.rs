@@ -264,7 +264,7 @@ pub fn fmm_gravity_in_parts(
                 x.start < theirs.end && theirs.start < x.end
             };
             let mut sim = Replay {
-                asker: mine_map.clone(),
+                asker: &mine_map,
                 bare: &bare,
                 up: &up_b,
                 leaves: &leaves_b,
@@ -300,7 +300,6 @@ pub fn fmm_gravity_in_parts(
                 .collect()
         })
         .collect();
-    let own_node = |g: usize| is_own(g);
     let owner_has = |g: usize| {
         (bare.global.binary_search(&g)).is_ok_and(|b| {
             let r = bare.tree.nodes[b].range();
@@ -311,12 +310,12 @@ pub fn fmm_gravity_in_parts(
         let asker: HashMap<usize, &[f64]> =
             m.chunks(SKELETON).map(|c| (c[0] as usize, c)).collect();
         let mut sim = Replay {
-            asker,
+            asker: &asker,
             bare: &bare,
             up: &up_b,
             leaves: &leaves_b,
             halo: &halo,
-            own_node: &own_node,
+            own_node: &is_own,
             owner_has: &owner_has,
             own_roots: &tip.roots,
             local: false,
@@ -483,7 +482,7 @@ fn get_geom(c: &[f64]) -> Geom {
 /// own, marking what the asker will need of its subtrees.
 struct Replay<'a> {
     /// The asker's skeleton, by global index.
-    asker: HashMap<usize, &'a [f64]>,
+    asker: &'a HashMap<usize, &'a [f64]>,
     bare: &'a Essential,
     up: &'a Upward,
     leaves: &'a GravityLeaves,
