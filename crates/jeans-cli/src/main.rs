@@ -47,6 +47,11 @@ enum Command {
         /// Worker threads (overrides [simulation] threads; 0 = all cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// Under mpirun, each rank holds only its domain's particles and the halos it needs
+        /// (the distributed form; the same bits). Global time steps without sinks or
+        /// collisionless particles only, for now (docs/mpi.md).
+        #[arg(long)]
+        distributed: bool,
     },
     /// Print every parameter with its default value, as a TOML file to start from.
     Params,
@@ -383,12 +388,14 @@ fn main() -> ExitCode {
             output,
             resume,
             threads,
+            distributed,
         } => match run::run(
             params.as_deref(),
             output,
             threads,
             resume.as_deref(),
             &world,
+            distributed,
         ) {
             // 128 + signal, the shell's convention for a run ended by a signal.
             Ok(run::RunEnd::Interrupted(sig)) => {

@@ -4,7 +4,8 @@
 //! process that finds itself one of several ranks stops with a clear line, rather than
 //! run the same simulation R times into the same folder.
 
-use jeans::domain::{Communicator, Domains};
+use jeans::domain::{Communicator, Domains, ThreadRanks};
+use jeans::sim::Simulation;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -48,6 +49,21 @@ impl World {
     /// The domains of a simulation on these ranks (None alone).
     pub fn domains(&self) -> Option<Domains> {
         self.comm.clone().map(Domains::new)
+    }
+
+    /// `sim` shared among these ranks: the replicated form's domains, or with
+    /// `distributed` the distributed form (`Simulation::in_parts`; on one rank of its own
+    /// when this process runs alone).
+    pub fn share(&self, mut sim: Simulation, distributed: bool) -> Result<Simulation, String> {
+        if !distributed {
+            sim.domains = self.domains();
+            return Ok(sim);
+        }
+        let comm = match self.comm.clone() {
+            Some(c) => c,
+            None => Arc::new(ThreadRanks::new(1).remove(0)),
+        };
+        sim.in_parts(comm).map_err(|e| e.to_string())
     }
 
     /// The ranks' common decision on a signal and a checkpoint due (each reads its own

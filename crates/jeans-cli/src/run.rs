@@ -4,6 +4,7 @@ use crate::ranks::{note, World};
 use crate::restart::Signals;
 use crate::sinklog::{SinkCsv, SINKS_CSV};
 use indicatif::{HumanDuration, ProgressBar, ProgressStyle};
+use jeans::diagnostics::Budget;
 use jeans::exact::l1_error;
 use jeans::hydro::EquationOfState;
 use jeans::problems::Reference;
@@ -42,6 +43,7 @@ pub fn run(
     threads: Option<usize>,
     resume: Option<&Path>,
     world: &World,
+    distributed: bool,
 ) -> Result<RunEnd, String> {
     let (params, source, out_dir, start) = match resume {
         None => {
@@ -76,6 +78,7 @@ pub fn run(
         .map(Path::to_path_buf)
         .unwrap_or_default();
     let signals = crate::restart::Signals::install()?;
+    let world = (world, distributed);
     pool.install(|| drive(&params, &source, &out_dir, &base, start, &signals, world))
 }
 
@@ -133,7 +136,7 @@ fn start_fresh(
     source: &str,
     out_dir: &Path,
     base: &Path,
-    world: &World,
+    (world, distributed): (&World, bool),
 ) -> Result<(Simulation, Snapshots, Option<Log>, f64, Reference), String> {
     let config = sph_config(params)?;
     let state = initial_conditions(params, &config, base).map_err(|e| format!("{source}: {e}"))?;
@@ -166,14 +169,15 @@ fn start_fresh(
             u.mass_name, u.mass_cgs, u.length_name, u.length_cgs, u.time_cgs, u.g_code
         );
     }
-    let mut sim = start_simulation(params, config, state)?;
-    sim.domains = world.domains();
+    let sim = start_simulation(params, config, state)?;
+    let mut sim = world.share(sim, distributed)?;
     let mut snapshots = Snapshots::new(params, out_dir);
-    snapshots.write(&sim, params, world)?;
+    snapshots.write(&mut sim, params, world)?;
     let mut log = None;
+    let budget = sim.budget();
     world.on_root(|| {
         let mut l = Log::create(out_dir)?;
-        l.write(&sim, 0.0, 0.0)?;
+        l.write(&sim, &budget, 0.0, 0.0)?;
         log = Some(l);
         Ok(())
     })?;
@@ -187,7 +191,7 @@ fn start_resumed(
     source: &str,
     out_dir: &Path,
     ck: Checkpoint<'static>,
-    world: &World,
+    (world, distributed): (&World, bool),
 ) -> Result<(Simulation, Snapshots, Option<Log>, f64, Reference), String> {
     let mut log = None;
     world.on_root(|| {
@@ -196,9 +200,10 @@ fn start_resumed(
     })?;
     let (snapshot_count, last_snapshot, next_output) =
         (ck.snapshot_count, ck.last_snapshot.clone(), ck.next_output);
-    let mut sim = resume_simulation(params, ck, source)?;
+    let sim = resume_simulation(params, ck, source)?;
     check_ranks(sim.particles.len(), world)?;
-    sim.domains = world.domains();
+    let n = sim.particles.len() + sim.collisionless.len();
+    let sim = world.share(sim, distributed)?;
     world.on_root(|| write_used_parameters(params, out_dir))?;
     note!(
         "jeans: resuming {} from {source}: step {}, t = {} of t_end = {}, {} particles",
@@ -206,7 +211,7 @@ fn start_resumed(
         sim.step,
         time_text(params, sim.time),
         time_text(params, params.time.t_end),
-        sim.particles.len() + sim.collisionless.len(),
+        n,
     );
     let mut snapshots = Snapshots::new(params, out_dir);
     snapshots.count = usize::try_from(snapshot_count).unwrap_or(usize::MAX);
@@ -280,17 +285,18 @@ fn drive(
     base: &Path,
     start: Start,
     signals: &Signals,
-    world: &World,
+    (world, distributed): (&World, bool),
 ) -> Result<RunEnd, String> {
     let wall0 = Instant::now();
+    let shared = (world, distributed);
     let (mut sim, mut snapshots, mut log, mut next_output, reference, wall_before) = match start {
         Start::Fresh => {
-            let (sim, s, l, o, r) = start_fresh(params, source, out_dir, base, world)?;
+            let (sim, s, l, o, r) = start_fresh(params, source, out_dir, base, shared)?;
             (sim, s, l, o, r, 0.0)
         }
         Start::Resume(ck) => {
             let wall = ck.wall_seconds;
-            let (sim, s, l, o, r) = start_resumed(params, source, out_dir, *ck, world)?;
+            let (sim, s, l, o, r) = start_resumed(params, source, out_dir, *ck, shared)?;
             (sim, s, l, o, r, wall)
         }
     };
@@ -332,9 +338,11 @@ fn drive(
         // cycle: the log has a row per cycle, its dt and wall time the cycle's.
         steps_wall += step_start.elapsed().as_secs_f64();
         let synchronised = sim.synchronised();
-        world.on_root(|| match (log.as_mut(), synchronised) {
-            (Some(log), true) => log.write(&sim, sim.time - logged_time, steps_wall),
-            (Some(log), false) => {
+        // Every rank: in the distributed form the budget sums over all of them.
+        let budget = synchronised.then(|| sim.budget());
+        world.on_root(|| match (log.as_mut(), budget) {
+            (Some(log), Some(b)) => log.write(&sim, &b, sim.time - logged_time, steps_wall),
+            (Some(log), None) => {
                 log.write_sinks_between(&sim, interval / crate::sinklog::ROWS_PER_SNAPSHOT)
             }
             (None, _) => Ok(()),
@@ -351,7 +359,7 @@ fn drive(
             });
         }
         if reached(sim.time, next_output) {
-            snapshots.write(&sim, params, world)?;
+            snapshots.write(&mut sim, params, world)?;
             next_output = (next_output + interval).min(t_end);
         }
         eta_clock.record(loop_start.elapsed().as_secs_f64(), sim.time);
@@ -382,8 +390,10 @@ fn drive(
             false => (None, false),
         };
         if signal.is_some() || due {
+            let whole = sim.gathered();
+            let state = whole.as_ref().unwrap_or(&sim);
             world.on_root(|| {
-                save_checkpoint(params, &sim, &snapshots, &mut log, next_output, wall())
+                save_checkpoint(params, state, &snapshots, &mut log, next_output, wall())
             })?;
             schedule.written();
         }
@@ -402,9 +412,12 @@ fn drive(
     }
     bar.finish_and_clear();
     if snapshots.last_time != Some(sim.time) {
-        snapshots.write(&sim, params, world)?;
+        snapshots.write(&mut sim, params, world)?;
     }
     let ck = out_dir.join(CHECKPOINT_FILE);
+    // The distributed form's particles gathered on rank 0: what one process holds.
+    let whole = sim.gathered();
+    let sim = whole.unwrap_or(sim);
     world.on_root(|| save_checkpoint(params, &sim, &snapshots, &mut log, next_output, wall()))?;
     if !crate::ranks::is_root() {
         return Ok(RunEnd::Finished);
@@ -533,10 +546,18 @@ impl Snapshots {
         }
     }
 
-    fn write(&mut self, sim: &Simulation, params: &RunParams, world: &World) -> Result<(), String> {
+    /// Collective in the distributed form, whose particles are gathered on rank 0 for it.
+    fn write(
+        &mut self,
+        sim: &mut Simulation,
+        params: &RunParams,
+        world: &World,
+    ) -> Result<(), String> {
         let path = self
             .dir
             .join(format!("{}_{:04}.hdf5", self.prefix, self.count));
+        let whole = sim.gathered();
+        let sim = whole.as_ref().unwrap_or(sim);
         world.on_root(|| write_simulation_snapshot(&path, sim, params))?;
         self.count += 1;
         self.last = Some(path);
@@ -643,8 +664,14 @@ impl Log {
         format!("cannot write {}: {e}", self.path.display())
     }
 
-    fn write(&mut self, sim: &Simulation, dt: f64, wall_step: f64) -> Result<(), String> {
-        let b = sim.budget();
+    /// A row of the state `sim` with its budget `b` ([`Simulation::budget`]).
+    fn write(
+        &mut self,
+        sim: &Simulation,
+        b: &Budget,
+        dt: f64,
+        wall_step: f64,
+    ) -> Result<(), String> {
         let t = &sim.timers;
         let d = &sim.last_density;
         let potential = b.potential;

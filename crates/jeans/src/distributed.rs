@@ -6,25 +6,39 @@
 //! them (`tests/halo.rs`).
 //!
 //! Gravity runs on the rank's locally essential tree
-//! ([`crate::gravity::fmm::fmm_gravity_in_parts`]). Not yet here: the adaptive softening's
-//! correction term, and the rest of a step (time steps, kick and drift, outputs); runs use
-//! the replicated form ([`crate::domain`]).
+//! ([`crate::gravity::fmm::fmm_gravity_in_parts`]).
+//!
+//! A [`Simulation`] in this form ([`Simulation::in_parts`], [`Parts`]) runs global steps so:
+//! the kick and drift on the rank's own particles, the tree built in parts with the
+//! particles (and their half-step values) moving to their new ranks, the force stage on
+//! the rank's essential trees, the time step the smallest of all ranks', the budgets exact
+//! sums merged over the ranks, and snapshots and checkpoints written from the particles
+//! gathered on rank 0 ([`Simulation::gathered`]). Not yet in this form: individual time
+//! steps, sinks and collisionless particles (runs with them use the replicated form,
+//! [`crate::domain`]).
 
 use crate::boundary::Boundary;
+use crate::diagnostics::ExactSum;
 use crate::domain::Communicator;
+use crate::forces::{advance_switch, combine_reports, pressure_terms, StepSpan};
 use crate::gravity::fmm::{fmm_gravity_in_parts, GravityParams, PartsGravity};
+use crate::hydro::apply_eos;
 use crate::hydro::density::{
     compute_density_counted, first_searches, DensityCounts, DensityParams, DensityReport,
     GROUP_SIZE,
 };
 use crate::hydro::force::{compute_hydro_forces_active, ActiveForces, WALK_LEAF};
 use crate::hydro::viscosity::ViscosityParams;
+use crate::kernel::with_kernel;
 use crate::kernel::{Kernel, SUPPORT};
+use crate::sim::{SimError, Simulation};
 use crate::tree::distributed::{build_midpoint_in_parts, fetch, Part, TreeInParts};
 use crate::tree::essential::{essential_tree, symmetric_searches, Essential, Reach, Searches};
 use crate::tree::{ActiveSet, DEFAULT_LEAF_SIZE};
 use crate::Particles;
 use std::ops::Range;
+use std::sync::Arc;
+use std::time::Instant;
 
 /// The density's first searches are asked for this much wider: h's usual growth within a
 /// step then needs no second ask (the second costs one more exchange, not accuracy).
@@ -124,6 +138,18 @@ impl<'a> Rank<'a> {
         params: &DensityParams,
         active: Option<&ActiveSet>,
     ) -> Result<(DensityReport, DensityCounts), String> {
+        let (report, counts, _) = self.density_with::<K>(params, active, false)?;
+        Ok((report, counts))
+    }
+
+    /// [`Self::density`], with the adaptive softening's sums `sum_b m_b dphi/dh` of each own
+    /// particle over its density neighbours if `dphi_dh` ([`crate::gravity::adaptive`]).
+    pub fn density_with<K: Kernel>(
+        &mut self,
+        params: &DensityParams,
+        active: Option<&ActiveSet>,
+        dphi_dh: bool,
+    ) -> Result<(DensityReport, DensityCounts, Option<Vec<f64>>), String> {
         let bare = self.bare();
         let first = first_searches(&bare.tree, &self.own, params, active);
         drop(bare);
@@ -162,8 +188,14 @@ impl<'a> Rank<'a> {
                 }
             }
             let mask = targets(&ess, active);
-            let out =
-                compute_density_counted::<K>(&ess.tree, &mut local, params, Some(&mask), None);
+            let mut sums = dphi_dh.then(Vec::new);
+            let (report, counts) = compute_density_counted::<K>(
+                &ess.tree,
+                &mut local,
+                params,
+                Some(&mask),
+                sums.as_mut(),
+            );
             if self.any_missing(&ess) {
                 widen *= 2.0;
                 continue;
@@ -176,7 +208,8 @@ impl<'a> Rank<'a> {
                 (p.div_v[i], p.curl_v[i]) = (local.div_v[l], local.curl_v[l]);
                 p.n_neighbours[i] = local.n_neighbours[l];
             }
-            return Ok(out);
+            let sums = sums.map(|s| s[o..o + p.len()].to_vec());
+            return Ok((report, counts, sums));
         }
         Err(format!(
             "the density's halo was still short after {MAX_ASKS} asks"
@@ -193,12 +226,24 @@ impl<'a> Rank<'a> {
         viscosity: Option<&ViscosityParams>,
         active: Option<(&ActiveSet, &[f64])>,
     ) -> Result<Vec<f64>, String> {
+        self.forces_with::<K>(viscosity, active, None)
+    }
+
+    /// [`Self::forces`] with a term added to each particle's `P / rho^2` in the momentum
+    /// equation (`extra`, one per own particle: the adaptive softening's correction, an
+    /// external pressure's), as [`compute_hydro_forces_active`] takes it.
+    pub fn forces_with<K: Kernel>(
+        &mut self,
+        viscosity: Option<&ViscosityParams>,
+        active: Option<(&ActiveSet, &[f64])>,
+        extra: Option<&[f64]>,
+    ) -> Result<Vec<f64>, String> {
         self.tip.update_h_max(&self.own.h);
         let bare = self.bare();
         let own = &self.own;
         let rate_of = |i: usize| active.map_or(0.0, |(_, r)| r[i]);
-        // Position, velocity, mass, h, rho, Omega, P, c_s, div v, curl v, alpha, rate.
-        const W: usize = 16;
+        // Position, velocity, mass, h, rho, Omega, P, c_s, div v, curl v, alpha, rate, extra.
+        const W: usize = 17;
         let pack = |i: usize, out: &mut Vec<f64>| {
             out.extend(own.pos[i]);
             out.extend(own.vel[i]);
@@ -209,7 +254,7 @@ impl<'a> Rank<'a> {
                 own.div_v[i],
                 own.curl_v[i],
             ]);
-            out.extend([own.alpha[i], rate_of(i)]);
+            out.extend([own.alpha[i], rate_of(i), extra.map_or(0.0, |e| e[i])]);
         };
         let mut widen = 1.0 + 1e-9;
         for _ in 0..MAX_ASKS {
@@ -223,6 +268,7 @@ impl<'a> Rank<'a> {
             let m = ess.slot.len();
             let mut local = Particles::with_len(m);
             let mut rate = vec![0.0; m];
+            let mut local_extra = vec![0.0; if extra.is_some() { m } else { 0 }];
             let mut h = ess.halo.chunks(W);
             let mut buf = Vec::with_capacity(W);
             for l in 0..m {
@@ -240,6 +286,9 @@ impl<'a> Rank<'a> {
                 (local.pressure[l], local.sound_speed[l]) = (v[10], v[11]);
                 (local.div_v[l], local.curl_v[l], local.alpha[l]) = (v[12], v[13], v[14]);
                 rate[l] = v[15];
+                if extra.is_some() {
+                    local_extra[l] = v[16];
+                }
             }
             let mask = targets(&ess, active.map(|a| a.0));
             let set = ActiveForces {
@@ -250,7 +299,7 @@ impl<'a> Rank<'a> {
                 &ess.tree,
                 &mut local,
                 viscosity,
-                None,
+                extra.map(|_| &local_extra[..]),
                 Some(&set),
                 false,
             );
@@ -333,4 +382,321 @@ fn targets(ess: &Essential, active: Option<&ActiveSet>) -> ActiveSet {
             .map(|l| o.contains(&l) && active.is_none_or(|a| a.mask[l - o.start]))
             .collect(),
     )
+}
+
+/// The distributed form's state in a [`Simulation`] (docs/mpi.md): the ranks, every rank's
+/// slots of the global tree order, and what this rank knows of the last global tree. The
+/// simulation's `particles` are then this rank's only.
+#[derive(Clone)]
+pub struct Parts {
+    pub comm: Arc<dyn Communicator>,
+    /// Every rank's slots of the global array (contiguous, in rank order, covering it).
+    pub slots: Vec<Range<usize>>,
+    /// The global tree of the last build (None before the first step's).
+    pub tip: Option<TreeInParts>,
+    /// What the halos cost so far.
+    pub stats: HaloStats,
+}
+
+impl std::fmt::Debug for Parts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Parts")
+            .field("rank", &self.comm.rank())
+            .field("size", &self.comm.size())
+            .field("slots", &self.slots)
+            .field("stats", &self.stats)
+            .finish()
+    }
+}
+
+impl Parts {
+    /// The exact sums of every rank's parts merged, in place: on every rank, the whole
+    /// set's ([`ExactSum`] does not depend on the order of its terms). Collective.
+    pub fn merge_sums(&self, sums: &mut [ExactSum]) {
+        let mut mine = Vec::new();
+        for s in sums.iter() {
+            mine.push(s.partials().len() as f64);
+            mine.extend_from_slice(s.partials());
+        }
+        let all = gather_each(&*self.comm, &mine);
+        for s in sums.iter_mut() {
+            *s = ExactSum::default();
+        }
+        for part in &all {
+            let mut at = 0;
+            for s in sums.iter_mut() {
+                let len = part[at] as usize;
+                s.merge(&ExactSum::from_partials(&part[at + 1..at + 1 + len]));
+                at += 1 + len;
+            }
+        }
+    }
+
+    /// Whether any rank says `yes`. Collective.
+    pub fn any(&self, yes: bool) -> bool {
+        self.comm
+            .all_gather(&[yes as u8 as f64])
+            .iter()
+            .any(|&v| v != 0.0)
+    }
+}
+
+/// Every rank's `mine` (of any length), in rank order. Collective.
+fn gather_each(comm: &dyn Communicator, mine: &[f64]) -> Vec<Vec<f64>> {
+    let mut msg = Vec::with_capacity(mine.len() + 1);
+    msg.push(mine.len() as f64);
+    msg.extend_from_slice(mine);
+    let all = comm.all_gather(&msg);
+    let mut out = Vec::with_capacity(comm.size());
+    let mut at = 0;
+    while at < all.len() {
+        let len = all[at] as usize;
+        out.push(all[at + 1..at + 1 + len].to_vec());
+        at += 1 + len;
+    }
+    out
+}
+
+/// Builds the global tree in parts over `mine` (the particles of `slots[rank]`) and moves
+/// every particle with all its fields, and its `width` values of `carried` (in `mine`'s
+/// order), to the rank and slot the tree gives it. Collective.
+fn migrate(
+    comm: &dyn Communicator,
+    slots: &[Range<usize>],
+    mine: &Particles,
+    carried: &[f64],
+    width: usize,
+) -> (TreeInParts, Particles, Vec<f64>) {
+    let part = Part {
+        x: std::array::from_fn(|k| mine.pos.iter().map(|x| x[k]).collect()),
+        idx: slots[comm.rank()].clone().map(|i| i as u32).collect(),
+    };
+    let tip = build_midpoint_in_parts(comm, slots, part, DEFAULT_LEAF_SIZE, Some(GROUP_SIZE));
+    let stride = Particles::PACKED + width;
+    let values = fetch(comm, slots, &tip.part.idx, stride, |i, out| {
+        mine.pack(i, out);
+        out.extend_from_slice(&carried[i * width..(i + 1) * width]);
+    });
+    let own = Particles::from_packed_strided(&values, stride);
+    let rest = values
+        .chunks(stride)
+        .flat_map(|v| v[Particles::PACKED..].iter().copied())
+        .collect();
+    (tip, own, rest)
+}
+
+impl Simulation {
+    /// This simulation in the distributed form on the ranks of `comm` (docs/mpi.md): every
+    /// rank calls it with the same state (a new or a resumed simulation, its forces
+    /// computed), keeps an even share of the particles in their current order, and from
+    /// the next step on holds only its domain, whose tree, halos and gravity are those of
+    /// [`Rank`]. The run gives the bits of one process. Not yet in this form (refused with
+    /// a message): individual time steps, sinks, collisionless particles.
+    pub fn in_parts(mut self, comm: Arc<dyn Communicator>) -> Result<Simulation, SimError> {
+        let refuse = |what: &str| {
+            Err(SimError::InvalidConfig(format!(
+                "{what} cannot run in the distributed form yet (docs/mpi.md): run without it"
+            )))
+        };
+        if self.timestep.bins > 0 {
+            return refuse("individual time steps ([time] bins > 0)");
+        }
+        if self.sink_params.is_some() || !self.sinks.is_empty() {
+            return refuse("sinks");
+        }
+        if !self.collisionless.is_empty() {
+            return refuse("collisionless particles");
+        }
+        if self.config.split != crate::tree::SplitRule::Midpoint {
+            return refuse("a tree split rule other than midpoint ([tree] split)");
+        }
+        if self.config.leaf_size != DEFAULT_LEAF_SIZE {
+            return refuse("a tree leaf size other than the default ([tree] leaf_size)");
+        }
+        if self.domains.is_some() || self.parts.is_some() {
+            return Err(SimError::InvalidConfig(
+                "the simulation is already shared among ranks".into(),
+            ));
+        }
+        let (n, size) = (self.particles.len(), comm.size());
+        if n < size {
+            return Err(SimError::InvalidConfig(format!(
+                "{n} particles cannot be shared among {size} ranks: run on fewer ranks, or with more particles"
+            )));
+        }
+        let slots = crate::domain::even_slots(n, size);
+        let mut values = Vec::with_capacity(slots[comm.rank()].len() * Particles::PACKED);
+        for i in slots[comm.rank()].clone() {
+            self.particles.pack(i, &mut values);
+        }
+        self.particles = Particles::from_packed(&values);
+        self.tree = crate::tree::Tree::build(&[], 1, self.config.split, self.boundary).0;
+        self.parts = Some(Parts {
+            comm,
+            slots,
+            tip: None,
+            stats: HaloStats::default(),
+        });
+        Ok(self)
+    }
+
+    /// In the distributed form, the whole simulation gathered: on rank 0 every particle
+    /// in the global order (what one process holds), on the other ranks none. None
+    /// outside the distributed form (the simulation is whole). For writing snapshots and
+    /// checkpoints. Collective.
+    pub fn gathered(&mut self) -> Option<Simulation> {
+        let parts = self.parts.as_ref()?;
+        let comm = &*parts.comm;
+        let p = &self.particles;
+        let mut send = vec![Vec::new(); comm.size()];
+        send[0].reserve(p.len() * Particles::PACKED);
+        for i in 0..p.len() {
+            p.pack(i, &mut send[0]);
+        }
+        let got = comm.all_to_all(&send);
+        drop(send);
+        let own = std::mem::take(&mut self.particles);
+        let mut whole = self.clone();
+        self.particles = own;
+        whole.parts = None;
+        whole.particles = Particles::from_packed(&got.concat());
+        Some(whole)
+    }
+
+    /// The tree built in parts at a step's start, the particles moved to their new ranks
+    /// with `v_half` and `u_half` (empty or one per particle), returned in the new order.
+    pub(crate) fn rebuild_in_parts(
+        &mut self,
+        v_half: Vec<[f64; 3]>,
+        u_half: Vec<f64>,
+    ) -> (Vec<[f64; 3]>, Vec<f64>) {
+        let t0 = Instant::now();
+        let parts = self.parts.as_mut().expect("the distributed form");
+        let with_u = !u_half.is_empty();
+        let width = 3 + with_u as usize;
+        let mut carried = Vec::with_capacity(v_half.len() * width);
+        for (i, v) in v_half.iter().enumerate() {
+            carried.extend_from_slice(v);
+            if with_u {
+                carried.push(u_half[i]);
+            }
+        }
+        drop((v_half, u_half));
+        parts.tip = None;
+        let (tip, own, rest) =
+            migrate(&*parts.comm, &parts.slots, &self.particles, &carried, width);
+        drop(carried);
+        parts.slots = tip.slots.clone();
+        parts.tip = Some(tip);
+        self.particles = own;
+        let v_half = rest.chunks(width).map(|c| [c[0], c[1], c[2]]).collect();
+        let u_half = match with_u {
+            true => rest.chunks(width).map(|c| c[3]).collect(),
+            false => Vec::new(),
+        };
+        self.timers.tree += t0.elapsed();
+        (v_half, u_half)
+    }
+
+    /// The force stage of the distributed form, for every particle (global steps): density
+    /// on the rank's essential tree, the EOS and the viscosity switch on its own particles,
+    /// the hydrodynamic forces, then gravity on its locally essential tree.
+    pub(crate) fn force_stage_in_parts(&mut self, span: StepSpan) -> Result<(), SimError> {
+        let mut parts = self.parts.take().expect("the distributed form");
+        let tip = parts
+            .tip
+            .take()
+            .expect("the tree is built before the force stage");
+        let mut rank = Rank {
+            comm: &*parts.comm,
+            boundary: self.boundary,
+            tip,
+            own: std::mem::take(&mut self.particles),
+            stats: std::cell::Cell::new(parts.stats),
+        };
+        let done = self.passes_on(&mut rank, span);
+        parts.stats = rank.stats.get();
+        self.particles = rank.own;
+        parts.tip = Some(rank.tip);
+        self.parts = Some(parts);
+        done
+    }
+
+    fn passes_on(&mut self, rank: &mut Rank, span: StepSpan) -> Result<(), SimError> {
+        let (time, step) = (self.time, self.step);
+        let failed = |why: String| SimError::Distributed { why, time, step };
+        let t0 = Instant::now();
+        let cfg = self.config;
+        let switch = cfg.viscosity.and_then(|v| v.switch);
+        let div_old = switch
+            .filter(|_| span != StepSpan::None)
+            .map(|_| rank.own.div_v.clone());
+        let adaptive = matches!(self.gravity, Some(g) if g.adaptive_softening);
+        let (report, counts, sums) = with_kernel!(
+            cfg.kernel,
+            K,
+            rank.density_with::<K>(&cfg.density, None, adaptive)
+        )
+        .map_err(failed)?;
+        self.last_density = combine_reports(rank.comm, (report, counts));
+        apply_eos(&mut rank.own, &cfg.eos);
+        if let (Some(sw), Some(div_old)) = (switch, div_old) {
+            advance_switch(&mut rank.own, sw, &div_old, None, span, None);
+        }
+        let zeta = match (self.gravity, sums) {
+            (Some(g), Some(sum)) => Some(crate::gravity::adaptive::correction_from_sums(
+                &rank.own, g.params.g, &sum,
+            )),
+            _ => None,
+        };
+        let bounded = pressure_terms(&rank.own, zeta.as_deref(), cfg.external_pressure);
+        let extra = bounded.as_deref().or(zeta.as_deref());
+        let t1 = Instant::now();
+        self.timers.density += t1 - t0;
+        with_kernel!(
+            cfg.kernel,
+            K,
+            rank.forces_with::<K>(cfg.viscosity.as_ref(), None, extra)
+        )
+        .map_err(failed)?;
+        let t2 = Instant::now();
+        self.timers.force += t2 - t1;
+        if let Some(g) = self.gravity {
+            let eps = self.gas_softening_of(&g, &rank.own);
+            let solved = rank.gravity(&g.params, &eps, None);
+            self.timers.gravity += t2.elapsed();
+            let res = solved.map_err(|why| SimError::Gravity { why, time, step })?;
+            let p = &mut rank.own;
+            for (a, ga) in p.acc.iter_mut().zip(&res.acc) {
+                for k in 0..3 {
+                    a[k] += ga[k];
+                }
+            }
+            p.pot = res.pot;
+        }
+        Ok(())
+    }
+
+    /// The global step's limit from every rank's particles: the smallest step, and the id
+    /// and h of the particle that sets it (the first in the global order). Collective in
+    /// the distributed form.
+    pub(crate) fn timestep_everywhere(&self, (dt, i): (f64, usize)) -> (f64, u64, f64) {
+        let p = &self.particles;
+        let (id, h) = (
+            p.id.get(i).copied().unwrap_or(0),
+            p.h.get(i).copied().unwrap_or(0.0),
+        );
+        let Some(parts) = &self.parts else {
+            return (dt, id, h);
+        };
+        // The id's bits travel as an f64's.
+        let all = parts.comm.all_gather(&[dt, f64::from_bits(id), h]);
+        all.chunks(3).map(|v| (v[0], v[1].to_bits(), v[2])).fold(
+            (f64::INFINITY, 0, 0.0),
+            |best, v| match v.0 < best.0 {
+                true => v,
+                false => best,
+            },
+        )
+    }
 }

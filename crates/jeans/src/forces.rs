@@ -2,7 +2,7 @@
 //! hydrodynamic forces and self-gravity, for all particles or the active ones of individual
 //! time steps, on the tree of the current positions.
 
-use crate::domain::Domains;
+use crate::domain::{Communicator, Domains};
 use crate::hydro::density::{compute_density_counted, DensityCounts};
 use crate::hydro::{apply_eos, compute_hydro_forces_active, ActiveForces, DensityReport};
 use crate::integrate::blocks::BlockState;
@@ -45,6 +45,13 @@ impl Simulation {
         blocks: Option<(&ActiveSet, &mut BlockState)>,
         span: StepSpan,
     ) -> Result<(), SimError> {
+        if self.parts.is_some() {
+            assert!(
+                blocks.is_none(),
+                "the distributed form has global steps only"
+            );
+            return self.force_stage_in_parts(span);
+        }
         let mut domains = self.domains.take();
         let done = self.force_stage(blocks, span, domains.as_mut());
         self.domains = domains;
@@ -107,31 +114,15 @@ impl Simulation {
         self.last_density = match (domains.as_deref_mut(), &split) {
             (Some(d), Some((ranges, _))) => {
                 exchange_density(d, ranges, active, &mut self.particles, dphi_dh.as_mut());
-                combine_reports(d, counted)
+                combine_reports(&*d.comm, counted)
             }
             _ => counted.0,
         };
         self.tree.update_h_max(&self.particles.h);
         apply_eos(&mut self.particles, &cfg.eos);
         if let (Some(sw), Some(div_old)) = (switch, div_old) {
-            let (p, b) = (&mut self.particles, blocks.as_deref());
-            // Each particle from its own fields only: the same bits for any thread count.
-            p.alpha
-                .par_iter_mut()
-                .enumerate()
-                .with_min_len(crate::particles::PAR_MIN_LEN)
-                .for_each(|(i, a)| {
-                    if active.is_some_and(|set| !set.mask[i]) {
-                        return;
-                    }
-                    let dt_i = match (span, b) {
-                        (StepSpan::All(dt), _) => dt,
-                        (StepSpan::Own, Some(b)) => b.step_dt(b.bin[i]),
-                        (StepSpan::Own, None) | (StepSpan::None, _) => return,
-                    };
-                    let (c, h) = (p.sound_speed[i], p.h[i]);
-                    *a = sw.update(*a, div_old[i], p.div_v[i], p.curl_v[i], c, h, dt_i);
-                });
+            let b = blocks.as_deref();
+            advance_switch(&mut self.particles, sw, &div_old, active, span, b);
         }
         let mut fresh = match (self.gravity, dphi_dh) {
             (Some(g), Some(sum)) => Some(crate::gravity::adaptive::correction_from_sums(
@@ -153,14 +144,7 @@ impl Simulation {
             (Some(b), Some(g)) if g.adaptive_softening => Some(&b.zeta),
             _ => fresh.as_deref(),
         };
-        // P - P_ext in the momentum equation: -P_ext / rho^2 beside P / rho^2.
-        let bounded: Option<Vec<f64>> = (cfg.external_pressure != 0.0).then(|| {
-            let (p, p_ext) = (&self.particles, cfg.external_pressure);
-            (0..p.len())
-                .into_par_iter()
-                .map(|i| zeta.map_or(0.0, |z| z[i]) - p_ext / (p.rho[i] * p.rho[i]))
-                .collect()
-        });
+        let bounded = pressure_terms(&self.particles, zeta, cfg.external_pressure);
         let extra = bounded.as_deref().or(zeta);
         let t1 = Instant::now();
         self.timers.density += t1 - t0;
@@ -241,7 +225,11 @@ impl Simulation {
     /// The Plummer-equivalent gravitational softening of each gas particle: `2h/3` with
     /// adaptive softening, else the fixed one.
     pub fn gas_softening(&self, g: &GravityConfig) -> Vec<f64> {
-        let p = &self.particles;
+        self.gas_softening_of(g, &self.particles)
+    }
+
+    /// [`Self::gas_softening`] of the gas particles `p`.
+    pub(crate) fn gas_softening_of(&self, g: &GravityConfig, p: &Particles) -> Vec<f64> {
         (0..p.len())
             .map(|i| {
                 if g.adaptive_softening {
@@ -432,8 +420,11 @@ fn exchange_forces(
     });
 }
 
-/// The density report of all ranks' shares together, the same on every rank.
-fn combine_reports(d: &Domains, (r, c): (DensityReport, DensityCounts)) -> DensityReport {
+/// The density report of all ranks' shares together, the same on every rank. Collective.
+pub(crate) fn combine_reports(
+    comm: &dyn Communicator,
+    (r, c): (DensityReport, DensityCounts),
+) -> DensityReport {
     let mine = [
         r.max_iterations as f64,
         r.unconverged as f64,
@@ -445,9 +436,9 @@ fn combine_reports(d: &Domains, (r, c): (DensityReport, DensityCounts)) -> Densi
         c.neighbours as f64,
         c.iterations as f64,
     ];
-    let parts: Vec<(DensityReport, DensityCounts)> = d
-        .gather_small(&mine)
-        .iter()
+    let parts: Vec<(DensityReport, DensityCounts)> = comm
+        .all_gather(&mine)
+        .chunks(mine.len())
         .map(|v| {
             let report = DensityReport {
                 max_iterations: v[0] as usize,
@@ -467,4 +458,47 @@ fn combine_reports(d: &Domains, (r, c): (DensityReport, DensityCounts)) -> Densi
         })
         .collect();
     DensityReport::combine(&parts)
+}
+
+/// The time-dependent viscosity switch's alpha of the `active` particles (all if None),
+/// advanced over the step that ends here (`span`; with the block scheme `blocks`, each
+/// particle's own step) from `div_old`, the previous pass's div v. Each particle from its
+/// own fields only: the same bits for any thread count.
+pub(crate) fn advance_switch(
+    p: &mut Particles,
+    sw: crate::hydro::viscosity::CullenDehnen,
+    div_old: &[f64],
+    active: Option<&ActiveSet>,
+    span: StepSpan,
+    blocks: Option<&BlockState>,
+) {
+    let (sound_speed, h, div_v, curl_v) = (&p.sound_speed, &p.h, &p.div_v, &p.curl_v);
+    p.alpha
+        .par_iter_mut()
+        .enumerate()
+        .with_min_len(crate::particles::PAR_MIN_LEN)
+        .for_each(|(i, a)| {
+            if active.is_some_and(|set| !set.mask[i]) {
+                return;
+            }
+            let dt_i = match (span, blocks) {
+                (StepSpan::All(dt), _) => dt,
+                (StepSpan::Own, Some(b)) => b.step_dt(b.bin[i]),
+                (StepSpan::Own, None) | (StepSpan::None, _) => return,
+            };
+            let (c, h) = (sound_speed[i], h[i]);
+            *a = sw.update(*a, div_old[i], div_v[i], curl_v[i], c, h, dt_i);
+        });
+}
+
+/// With an external pressure, the term added to each particle's `P / rho^2` in the
+/// momentum equation: the adaptive softening's correction `zeta` (if given) less `P_ext /
+/// rho^2` (the momentum equation takes `P - P_ext`). None without one: the term is `zeta`.
+pub(crate) fn pressure_terms(p: &Particles, zeta: Option<&[f64]>, p_ext: f64) -> Option<Vec<f64>> {
+    (p_ext != 0.0).then(|| {
+        (0..p.len())
+            .into_par_iter()
+            .map(|i| zeta.map_or(0.0, |z| z[i]) - p_ext / (p.rho[i] * p.rho[i]))
+            .collect()
+    })
 }

@@ -139,10 +139,19 @@ impl Particles {
 
     /// The particles of `values` ([`Self::pack`]'s, one after another), the same bits.
     pub fn from_packed(values: &[f64]) -> Self {
-        assert_eq!(values.len() % Self::PACKED, 0, "whole particles");
-        let n = values.len() / Self::PACKED;
+        Self::from_packed_strided(values, Self::PACKED)
+    }
+
+    /// [`Self::from_packed`] of records `stride` values apart, each starting with
+    /// [`Self::pack`]'s (other values carried beside a particle follow them).
+    pub fn from_packed_strided(values: &[f64], stride: usize) -> Self {
+        assert!(
+            stride >= Self::PACKED && values.len() % stride == 0,
+            "whole particles"
+        );
+        let n = values.len() / stride;
         let mut p = Particles::with_len(n);
-        for (i, v) in values.chunks(Self::PACKED).enumerate() {
+        for (i, v) in values.chunks(stride).enumerate() {
             let mut at = 0;
             macro_rules! take {
                 ($f:expr) => {

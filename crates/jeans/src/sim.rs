@@ -5,7 +5,7 @@
 //! ([`crate::integrate::blocks`]) — with a timer per stage.
 
 use crate::boundary::Boundary;
-use crate::diagnostics::{Budget, Neumaier};
+use crate::diagnostics::{Budget, BudgetSums, ExactSum};
 use crate::hydro::{DensityParams, DensityReport, EquationOfState, ViscosityParams};
 use crate::integrate::timestep::TimestepParams;
 use crate::integrate::Scheme;
@@ -106,6 +106,8 @@ pub enum SimError {
     InvalidConfig(String),
     /// The gravity solve refused or failed: the step cannot go on without it.
     Gravity { why: String, time: f64, step: u64 },
+    /// An exchange between the ranks of the distributed form failed.
+    Distributed { why: String, time: f64, step: u64 },
 }
 
 impl std::fmt::Display for SimError {
@@ -119,6 +121,7 @@ impl std::fmt::Display for SimError {
             SimError::NonFinite { field, id, time, step } => write!(f, "non-finite {field} of particle {id} at t = {time}, step {step}"),
             SimError::InvalidConfig(why) => write!(f, "{why}"),
             SimError::Gravity { why, time, step } => write!(f, "gravity solve failed at t = {time}, step {step}: {why}"),
+            SimError::Distributed { why, time, step } => write!(f, "the ranks' step failed at t = {time}, step {step}: {why}"),
         }
     }
 }
@@ -191,6 +194,8 @@ pub struct Simulation {
     pub accreted: f64,
     /// The ranks sharing the force stage ([`crate::domain`]; None: this process alone).
     pub domains: Option<crate::domain::Domains>,
+    /// The distributed form ([`Simulation::in_parts`]): `particles` are this rank's only.
+    pub parts: Option<crate::distributed::Parts>,
 }
 
 impl Simulation {
@@ -276,6 +281,7 @@ impl Simulation {
             sink_params: None,
             accreted: 0.0,
             domains: None,
+            parts: None,
         })
     }
 
@@ -361,6 +367,7 @@ impl Simulation {
             sink_params: None,
             accreted: 0.0,
             domains: None,
+            parts: None,
         };
         sim.check_finite()?;
         Ok(sim)
@@ -441,25 +448,64 @@ impl Simulation {
     }
 
     /// Energy, momentum and angular-momentum budget of the current state.
+    /// Energy, momentum and angular-momentum budget of the current state. Collective in
+    /// the distributed form (exact sums over every rank's particles).
     pub fn budget(&self) -> Budget {
-        let mut b = Budget::of(&self.particles).plus(&Budget::of(&self.collisionless));
+        let p = &self.particles;
+        let mut gas = BudgetSums::of(p);
+        let mut volume = [ExactSum::default()];
+        if self.config.external_pressure != 0.0 {
+            for i in 0..p.len() {
+                volume[0].add(p.mass[i] / p.rho[i]);
+            }
+        }
+        if let Some(parts) = &self.parts {
+            parts.merge_sums(&mut gas.0);
+            parts.merge_sums(&mut volume);
+        }
+        let mut b = Budget::from_sums(&gas).plus(&Budget::of(&self.collisionless));
         if !self.sinks.is_empty() {
             b = b.plus(&crate::sinks::sinks_budget(&self.sinks));
         }
         b.radiated = self.radiated;
         b.accreted = self.accreted;
         if self.config.external_pressure != 0.0 {
-            let p = &self.particles;
-            let mut volume = Neumaier::default();
-            for i in 0..p.len() {
-                volume.add(p.mass[i] / p.rho[i]);
-            }
-            b.external = self.config.external_pressure * volume.total();
+            b.external = self.config.external_pressure * volume[0].total();
         }
         b
     }
 
+    /// Every value finite: the first bad one's error otherwise, in the distributed form the
+    /// first rank's that has one, on every rank. Collective in the distributed form.
     pub(crate) fn check_finite(&self) -> Result<(), SimError> {
+        let here = self.check_finite_here();
+        let Some(parts) = &self.parts else {
+            return here;
+        };
+        let (code, id) = match &here {
+            Err(SimError::NonFinite { field, id, .. }) => {
+                let k = NON_FINITE_FIELDS.iter().position(|f| f == field);
+                (k.map_or(NON_FINITE_FIELDS.len(), |k| k) as f64 + 1.0, *id)
+            }
+            _ => (0.0, 0),
+        };
+        let all = parts.comm.all_gather(&[code, f64::from_bits(id)]);
+        match all.chunks(2).find(|v| v[0] != 0.0) {
+            None => Ok(()),
+            Some(v) => Err(SimError::NonFinite {
+                field: NON_FINITE_FIELDS
+                    .get(v[0] as usize - 1)
+                    .copied()
+                    .unwrap_or("value"),
+                id: v[1].to_bits(),
+                time: self.time,
+                step: self.step,
+            }),
+        }
+    }
+
+    /// [`Self::check_finite`] of this process's particles alone.
+    fn check_finite_here(&self) -> Result<(), SimError> {
         let p = &self.particles;
         let bad = |field: &'static str, i: usize| {
             Err(SimError::NonFinite {
@@ -517,6 +563,17 @@ impl Simulation {
         Ok(())
     }
 }
+
+/// The fields [`Simulation::check_finite`] names, for sending one's name between ranks.
+const NON_FINITE_FIELDS: [&str; 7] = [
+    "position",
+    "velocity",
+    "acceleration",
+    "density",
+    "internal energy or smoothing length",
+    "collisionless position, velocity or acceleration",
+    "sink position, velocity, acceleration or mass",
+];
 
 /// Collisionless particles need finite positions and velocities and positive masses.
 fn validate_collisionless(c: &Particles) -> Result<(), SimError> {

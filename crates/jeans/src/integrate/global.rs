@@ -4,7 +4,7 @@
 
 use super::timestep::global_timestep;
 use super::{advance, positive_energy};
-use crate::diagnostics::Neumaier;
+use crate::diagnostics::ExactSum;
 use crate::forces::StepSpan;
 use crate::particles::PAR_MIN_LEN;
 use crate::sim::{SimError, Simulation, StepInfo};
@@ -65,17 +65,16 @@ impl Simulation {
 
     /// One step of the global scheme ([`Self::step`] with `bins = 0`).
     pub(crate) fn global_step(&mut self, dt_limit: f64) -> Result<StepInfo, SimError> {
-        let (dt_free, limiting) = self.next_timestep();
+        let (dt_free, limiting_id, h) = self.timestep_everywhere(self.next_timestep());
         let dt = dt_free.min(dt_limit);
         if !(dt >= self.timestep.dt_min) && dt_free < dt_limit {
-            let p = &self.particles;
             return Err(SimError::TimestepCollapse {
                 dt,
                 dt_min: self.timestep.dt_min,
                 time: self.time,
                 step: self.step,
-                limiting_id: p.id.get(limiting).copied().unwrap_or(0),
-                h: p.h.get(limiting).copied().unwrap_or(0.0),
+                limiting_id,
+                h,
             });
         }
         let t0 = Instant::now();
@@ -144,12 +143,16 @@ impl Simulation {
             *x = advance(*x, *vh, dt);
         }
         self.timers.integrate += t0.elapsed();
-        let order = self.rebuild_tree();
-        // The half-step values in tree order now, so that the permutation is not held
-        // through the force stage (issue 27: peak memory).
-        let v_half: Vec<[f64; 3]> = in_tree_order(v_half, &order);
-        let u_half: Vec<f64> = in_tree_order(u_half, &order);
-        drop(order);
+        let (v_half, u_half) = match self.parts.is_some() {
+            true => self.rebuild_in_parts(v_half, u_half),
+            false => {
+                let order = self.rebuild_tree();
+                // The half-step values in tree order now, so that the permutation is not
+                // held through the force stage (issue 27: peak memory).
+                let v_half: Vec<[f64; 3]> = in_tree_order(v_half, &order);
+                (v_half, in_tree_order(u_half, &order))
+            }
+        };
         if let Err(e) = self.compute_forces_active(None, StepSpan::All(dt)) {
             // A failed step leaves the half-step velocities (the predicted ones are freed).
             let p = &mut self.particles;
@@ -192,14 +195,18 @@ impl Simulation {
         self.step_done(dt)
     }
 
-    /// `sum m u` and `sum m du/dt` of the gas (compensated sums).
+    /// `sum m u` and `sum m du/dt` of the gas (exact sums; over every rank's particles in
+    /// the distributed form, collective there).
     pub(crate) fn internal_energy_and_rate(&self) -> (f64, f64) {
         let p = &self.particles;
-        let (mut u, mut du) = (Neumaier::default(), Neumaier::default());
+        let mut s = [ExactSum::default(), ExactSum::default()];
         for i in 0..p.len() {
-            u.add(p.mass[i] * p.u[i]);
-            du.add(p.mass[i] * p.du_dt[i]);
+            s[0].add(p.mass[i] * p.u[i]);
+            s[1].add(p.mass[i] * p.du_dt[i]);
         }
-        (u.total(), du.total())
+        if let Some(parts) = &self.parts {
+            parts.merge_sums(&mut s);
+        }
+        (s[0].total(), s[1].total())
     }
 }

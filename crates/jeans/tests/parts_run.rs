@@ -1,0 +1,270 @@
+//! Simulations in the distributed form ([`Simulation::in_parts`]: each rank holds only its
+//! domain, the tree is built in parts and the particles migrate every step) give the bits
+//! of one process on any number of ranks: ranks as threads of this process, the same
+//! collective calls as MPI. The rank's particles gathered on rank 0 are compared field by
+//! field with one process's; the budgets (exact sums merged over the ranks) to the bit.
+//! Equal bits mean that momentum is conserved to round-off on any number of ranks, as on one.
+
+use jeans::boundary::Boundary;
+use jeans::domain::{Communicator, ThreadRanks};
+use jeans::gravity::fmm::GravityParams;
+use jeans::hydro::EquationOfState;
+use jeans::integrate::timestep::TimestepParams;
+use jeans::kernel::KernelKind;
+use jeans::sim::{GravityConfig, SimError, Simulation, SphConfig};
+use jeans::Particles;
+use std::sync::Arc;
+
+mod common;
+use common::evrard_ball;
+
+fn gravity(softening: Option<f64>) -> GravityConfig {
+    GravityConfig {
+        params: GravityParams::default(),
+        softening: softening.unwrap_or(0.0),
+        collisionless_softening: 0.0,
+        adaptive_softening: softening.is_none(),
+    }
+}
+
+/// Evrard's collapse of an adiabatic gas sphere, fixed softening, one global step.
+fn evrard() -> Simulation {
+    let config = SphConfig::with_kernel(
+        KernelKind::WendlandC2,
+        EquationOfState::Adiabatic { gamma: 5.0 / 3.0 },
+    );
+    let ts = TimestepParams::default();
+    let none = Particles::default();
+    Simulation::with_gravity(
+        evrard_ball(14),
+        none,
+        Boundary::Open,
+        config,
+        ts,
+        0.0,
+        gravity(Some(0.02)),
+    )
+    .unwrap()
+}
+
+/// The BB79 cloud (barotropic, rotating) with the Cullen & Dehnen switch and the adaptive
+/// softening's correction term, one global step.
+fn rotating_collapse() -> Simulation {
+    use jeans::problems::rotating_collapse as rc;
+    let mut config = SphConfig::with_kernel(
+        KernelKind::WendlandC2,
+        EquationOfState::Barotropic {
+            sound_speed: rc::sound_speed(),
+            rho_crit: rc::rho_crit(),
+        },
+    );
+    if let Some(v) = config.viscosity.as_mut() {
+        v.switch = Some(Default::default());
+    }
+    let ts = TimestepParams::default();
+    let (gas, none) = (rc::cloud_on_tiles(10, 7), Particles::default());
+    Simulation::with_gravity(gas, none, Boundary::Open, config, ts, 0.0, gravity(None)).unwrap()
+}
+
+/// Isothermal gas in a periodic box with a shear flow: no gravity, particles crossing the
+/// box's faces.
+fn periodic_shear() -> Simulation {
+    let (mut p, b) = jeans::ics::lattice::uniform_box(12, 1.0, 1.0, 0.2, 5, 1.3);
+    for (v, x) in p.vel.iter_mut().zip(&p.pos) {
+        let s = (2.0 * std::f64::consts::PI * x[1]).sin();
+        *v = [0.8 * s, 0.1, -0.3 * s];
+    }
+    let config = SphConfig::with_kernel(
+        KernelKind::WendlandC2,
+        EquationOfState::Isothermal { sound_speed: 1.0 },
+    );
+    Simulation::new(p, b, config, TimestepParams::default(), 0.0).unwrap()
+}
+
+/// The first field and particle where two states differ (None: the same bits).
+fn difference(a: &Particles, b: &Particles) -> Option<String> {
+    if a == b {
+        return None;
+    }
+    if a.len() != b.len() {
+        return Some(format!("{} particles against {}", a.len(), b.len()));
+    }
+    type Field = fn(&Particles, usize) -> Vec<f64>;
+    let fields: [(&str, Field); 11] = [
+        ("pos", |p, i| p.pos[i].to_vec()),
+        ("vel", |p, i| p.vel[i].to_vec()),
+        ("acc", |p, i| p.acc[i].to_vec()),
+        ("h", |p, i| vec![p.h[i]]),
+        ("rho", |p, i| vec![p.rho[i]]),
+        ("u", |p, i| vec![p.u[i]]),
+        ("du_dt", |p, i| vec![p.du_dt[i]]),
+        ("pot", |p, i| vec![p.pot[i]]),
+        ("alpha", |p, i| vec![p.alpha[i]]),
+        ("div_v", |p, i| vec![p.div_v[i]]),
+        ("v_sig", |p, i| vec![p.v_sig[i]]),
+    ];
+    for i in 0..a.len() {
+        if a.id[i] != b.id[i] {
+            return Some(format!("particle order differs at {i}"));
+        }
+        for (name, f) in &fields {
+            if f(a, i) != f(b, i) {
+                return Some(format!(
+                    "{name} of particle {} differs: {:?} vs {:?}",
+                    a.id[i],
+                    f(a, i),
+                    f(b, i)
+                ));
+            }
+        }
+    }
+    Some("a field not compared here differs".into())
+}
+
+/// What a rank ends with: its state gathered (rank 0: every particle), its budget.
+struct RankEnd {
+    whole: Simulation,
+    budget: jeans::diagnostics::Budget,
+    own: usize,
+    bytes_sent: u64,
+}
+
+/// `steps` steps of `make`'s simulation in the distributed form on `ranks` ranks.
+fn on_ranks(make: &(dyn Fn() -> Simulation + Sync), ranks: usize, steps: usize) -> Vec<RankEnd> {
+    std::thread::scope(|s| {
+        let runs: Vec<_> = ThreadRanks::new(ranks)
+            .into_iter()
+            .map(|comm| {
+                s.spawn(move || {
+                    let comm: Arc<dyn Communicator> = Arc::new(comm);
+                    let mut sim = make().in_parts(comm).unwrap();
+                    for _ in 0..steps {
+                        sim.step(f64::INFINITY).unwrap();
+                    }
+                    let budget = sim.budget();
+                    let own = sim.particles.len();
+                    let bytes_sent = sim.parts.as_ref().unwrap().stats.bytes_sent;
+                    let whole = sim.gathered().unwrap();
+                    RankEnd {
+                        whole,
+                        budget,
+                        own,
+                        bytes_sent,
+                    }
+                })
+            })
+            .collect();
+        runs.into_iter().map(|r| r.join().unwrap()).collect()
+    })
+}
+
+fn same_bits(what: &str, make: &(dyn Fn() -> Simulation + Sync), steps: usize) {
+    let mut alone = make();
+    for _ in 0..steps {
+        alone.step(f64::INFINITY).unwrap();
+    }
+    let budget = alone.budget();
+    for ranks in 1..=4 {
+        let ends = on_ranks(make, ranks, steps);
+        let owned: usize = ends.iter().map(|e| e.own).sum();
+        assert_eq!(
+            owned,
+            alone.particles.len(),
+            "{what}: every particle on one rank"
+        );
+        for (r, end) in ends.iter().enumerate() {
+            let at = format!("{what}: rank {r} of {ranks}");
+            let sim = &end.whole;
+            assert_eq!(sim.step, alone.step, "{at}: steps");
+            assert_eq!(sim.time.to_bits(), alone.time.to_bits(), "{at}: time");
+            assert_eq!(
+                sim.radiated.to_bits(),
+                alone.radiated.to_bits(),
+                "{at}: radiated"
+            );
+            assert_eq!(sim.last_density, alone.last_density, "{at}: density report");
+            // Every field to the bit (PartialEq of f64 would let -0 and 0 pass).
+            let bits = |b: &jeans::diagnostics::Budget| format!("{b:?}");
+            assert_eq!(bits(&end.budget), bits(&budget), "{at}: budget");
+            if r == 0 {
+                if let Some(d) = difference(&sim.particles, &alone.particles) {
+                    panic!("{at}: {d}");
+                }
+            } else {
+                assert!(sim.particles.is_empty(), "{at}: gathered on rank 0 only");
+            }
+            if ranks > 1 {
+                assert!(end.own < alone.particles.len(), "{at}: holds a domain only");
+                assert!(end.bytes_sent > 0, "{at}: nothing sent");
+            }
+        }
+    }
+}
+
+#[test]
+fn evrard_collapse_in_parts_has_the_bits_of_one_process() {
+    same_bits("Evrard, global steps", &evrard, 6);
+}
+
+#[test]
+fn rotating_collapse_in_parts_has_the_bits_of_one_process() {
+    same_bits(
+        "rotating collapse, switch, adaptive softening",
+        &rotating_collapse,
+        6,
+    );
+}
+
+#[test]
+fn periodic_box_in_parts_has_the_bits_of_one_process() {
+    same_bits("periodic shear", &periodic_shear, 8);
+}
+
+/// A checkpoint is the gathered state: resumed on another number of ranks (or alone) it
+/// continues to the bits of the uninterrupted run.
+#[test]
+fn a_gathered_state_resumes_on_another_number_of_ranks() {
+    let steps = (3, 3);
+    let mut alone = evrard();
+    for _ in 0..steps.0 + steps.1 {
+        alone.step(f64::INFINITY).unwrap();
+    }
+    let first = on_ranks(&evrard, 2, steps.0);
+    let saved = &first[0].whole;
+    let resumed = |s: &Simulation| {
+        Simulation::from_saved_state(
+            s.particles.clone(),
+            Particles::default(),
+            s.boundary,
+            s.config,
+            s.timestep,
+            s.gravity,
+            (s.time, s.step, s.radiated),
+            s.timers,
+            s.last_density,
+        )
+        .unwrap()
+    };
+    let ends = on_ranks(&|| resumed(saved), 3, steps.1);
+    let d = difference(&ends[0].whole.particles, &alone.particles);
+    assert!(d.is_none(), "resumed on 3 ranks: {}", d.unwrap());
+}
+
+/// What the distributed form does not run yet is refused with a message, not run wrong.
+#[test]
+fn the_distributed_form_refuses_what_it_lacks() {
+    let comm = || -> Arc<dyn Communicator> { Arc::new(ThreadRanks::new(1).remove(0)) };
+    let mut sim = evrard();
+    sim.timestep.bins = 4;
+    let e = sim.in_parts(comm()).unwrap_err();
+    assert!(
+        matches!(&e, SimError::InvalidConfig(m) if m.contains("individual time steps")),
+        "{e}"
+    );
+    // More ranks than particles: refused before any exchange, so one rank can be asked.
+    let sim = evrard();
+    let n = sim.particles.len();
+    let rank0 = ThreadRanks::new(n + 1).remove(0);
+    let e = sim.in_parts(Arc::new(rank0)).unwrap_err();
+    assert!(e.to_string().contains("cannot be shared among"), "{e}");
+}
