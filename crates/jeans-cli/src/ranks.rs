@@ -63,7 +63,10 @@ impl World {
             Some(c) => c,
             None => Arc::new(ThreadRanks::new(1).remove(0)),
         };
-        sim.in_parts(comm).map_err(|e| e.to_string())
+        let size = comm.size();
+        let sim = sim.in_parts(comm).map_err(|e| e.to_string())?;
+        note!("jeans: the distributed form: each of {size} ranks holds its domain's particles only");
+        Ok(sim)
     }
 
     /// The ranks' common decision on a signal and a checkpoint due (each reads its own

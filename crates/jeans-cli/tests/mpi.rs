@@ -2,7 +2,9 @@
 //! snapshots of one process on 2 and 3 ranks, byte for byte (so momentum is conserved to
 //! round-off as on one); a 2-rank run killed between checkpoints continues on 3 ranks to
 //! the same snapshots; a set-up with fewer particles than ranks is refused in one line; the
-//! distributed form's SPH passes (`jeans bench halo`) give the bits of one process.
+//! distributed form's SPH passes (`jeans bench halo`) give the bits of one process; runs in
+//! the distributed form (`jeans run --distributed`) write one process's snapshots, and one
+//! killed on 2 ranks continues on 3.
 //!
 //! Built with `--features mpi` only (`cargo test --release -p jeans-cli --features mpi
 //! --test mpi`; `.ci/run` does). mpirun runs in a network namespace of its own with only
@@ -89,6 +91,11 @@ fn assert_same_run(one: &Path, many: &Path) {
 
 /// One process, then 2 and 3 ranks, of the parameter file `params` in `dir`.
 fn same_on_ranks(dir: &Path, params: &str) {
+    same_on_ranks_with(dir, params, &[]);
+}
+
+/// [`same_on_ranks`] with `form` added to the ranks' `jeans run` (`--distributed`).
+fn same_on_ranks_with(dir: &Path, params: &str, form: &[&str]) {
     let file = write_file(dir, "params.toml", params);
     jeans_ok(&[
         "run",
@@ -100,11 +107,9 @@ fn same_on_ranks(dir: &Path, params: &str) {
     ]);
     for np in [2, 3] {
         let out = format!("ranks{np}");
-        let o = mpirun(
-            np,
-            dir,
-            &["run", "params.toml", "--output", &out, "--threads", "1"],
-        );
+        let mut args = vec!["run", "params.toml", "--output", &out, "--threads", "1"];
+        args.extend_from_slice(form);
+        let o = mpirun(np, dir, &args);
         assert!(o.status.success(), "{np} ranks: {}", stderr(&o));
         // Rank 0 alone prints.
         assert_eq!(
@@ -113,6 +118,9 @@ fn same_on_ranks(dir: &Path, params: &str) {
             "{}",
             stderr(&o)
         );
+        if !form.is_empty() {
+            assert!(stderr(&o).contains("the distributed form"), "{}", stderr(&o));
+        }
         assert_same_run(&dir.join("one"), &dir.join(&out));
     }
     // The total momentum (px, py, pz) keeps its initial value to round-off.
@@ -148,10 +156,10 @@ fn the_rotating_collapse_on_2_and_3_ranks_writes_the_snapshots_of_one() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-#[test]
-fn the_evrard_collapse_on_2_and_3_ranks_writes_the_snapshots_of_one() {
+/// Evrard's sphere of 2000 particles written as an IC file in `dir`, and the parameters of
+/// its collapse to `t_end` (adiabatic, fixed softening, one global step).
+fn evrard_set_up(dir: &Path, t_end: f64) -> String {
     use jeans_io::snapshot::{gas_snapshot, SnapshotMeta, CODE_UNITS};
-    let dir = scratch("evrard");
     let gas = jeans::ics::sphere::evrard_sphere(2000, 0.05, 1);
     let meta = SnapshotMeta {
         time: 0.0,
@@ -164,7 +172,7 @@ fn the_evrard_collapse_on_2_and_3_ranks_writes_the_snapshots_of_one() {
     };
     jeans_io::hdf5_snapshot::write_snapshot(&dir.join("evrard.hdf5"), &gas_snapshot(&gas, &meta))
         .unwrap();
-    let params = r#"
+    r#"
 [initial_conditions]
 kind = "file"
 file = "evrard.hdf5"
@@ -175,11 +183,31 @@ gamma = 1.6666666666666667
 enabled = true
 softening = 0.02
 [time]
-t_end = 0.3
+t_end = T_END
 [output]
 snapshot_interval = 0.1
-"#;
-    same_on_ranks(&dir, params);
+"#
+    .replace("T_END", &t_end.to_string())
+}
+
+#[test]
+fn the_evrard_collapse_on_2_and_3_ranks_writes_the_snapshots_of_one() {
+    let dir = scratch("evrard");
+    same_on_ranks(&dir, &evrard_set_up(&dir, 0.3));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The distributed form (`--distributed`: each rank holds its domain, the tree built in
+/// parts, the particles migrating): the Evrard collapse and the rotating collapse with one
+/// global step write one process's snapshots and logs on 2 and 3 ranks.
+#[test]
+fn the_distributed_form_on_2_and_3_ranks_writes_the_snapshots_of_one() {
+    let dir = scratch("distributed-evrard");
+    same_on_ranks_with(&dir, &evrard_set_up(&dir, 0.3), &["--distributed"]);
+    std::fs::remove_dir_all(&dir).ok();
+    let dir = scratch("distributed-rotating");
+    let global = rotating_collapse(12, 0.2).replace("bins = 10", "bins = 0");
+    same_on_ranks_with(&dir, &global, &["--distributed"]);
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -193,26 +221,41 @@ fn logged_step(dir: &Path) -> Option<u64> {
 /// ranks: the snapshots and logs of the uninterrupted run on one process.
 #[test]
 fn a_killed_2_rank_run_continues_on_3_ranks() {
-    use std::os::unix::process::CommandExt;
     let dir = scratch("kill");
-    let params =
-        rotating_collapse(14, 1.2).replace("[output]", "[output]\ncheckpoint_every_steps = 8");
-    let file = write_file(&dir, "params.toml", &params);
+    let params = rotating_collapse(14, 1.2);
+    killed_and_resumed(&dir, &params, &[]);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The same in the distributed form: the checkpoint holds the particles gathered on rank
+/// 0, and the 3 ranks resume from it.
+#[test]
+fn a_killed_2_rank_distributed_run_continues_on_3_ranks() {
+    let dir = scratch("kill-distributed");
+    let params = evrard_set_up(&dir, 0.6);
+    killed_and_resumed(&dir, &params, &["--distributed"]);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The run of `params` in `dir` on one process, on 2 ranks (with `form`) killed after step
+/// 17 with checkpoints every 8 steps, and resumed on 3: the same snapshots and logs.
+fn killed_and_resumed(dir: &Path, params: &str, form: &[&str]) {
+    use std::os::unix::process::CommandExt;
+    let params = params.replace("[output]", "[output]\ncheckpoint_every_steps = 8");
+    let file = write_file(dir, "params.toml", &params);
     let full = dir.join("full");
     jeans_ok(&["run", s(&file), "--output", s(&full), "--threads", "1"]);
     let last = logged_step(&full).unwrap();
     assert!(last >= 24, "only {last} steps");
 
-    let mut child = mpirun_command(
-        2,
-        &dir,
-        &["run", "params.toml", "--output", "killed", "--threads", "1"],
-    )
-    .process_group(0)
-    .stdout(Stdio::null())
-    .stderr(Stdio::null())
-    .spawn()
-    .unwrap();
+    let mut args = vec!["run", "params.toml", "--output", "killed", "--threads", "1"];
+    args.extend_from_slice(form);
+    let mut child = mpirun_command(2, dir, &args)
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
     let t0 = Instant::now();
     while logged_step(&dir.join("killed")).is_none_or(|s| s < 17) {
         assert!(
@@ -234,11 +277,12 @@ fn a_killed_2_rank_run_continues_on_3_ranks() {
     let at_kill = logged_step(&dir.join("killed")).unwrap();
     assert!(at_kill < last, "killed at step {at_kill} of {last}");
 
-    let o = mpirun(3, &dir, &["run", "--resume", "killed", "--threads", "1"]);
+    let mut args = vec!["run", "--resume", "killed", "--threads", "1"];
+    args.extend_from_slice(form);
+    let o = mpirun(3, dir, &args);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("resuming"), "{}", stderr(&o));
     assert_same_run(&full, &dir.join("killed"));
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

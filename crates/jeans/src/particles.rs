@@ -146,7 +146,7 @@ impl Particles {
     /// [`Self::pack`]'s (other values carried beside a particle follow them).
     pub fn from_packed_strided(values: &[f64], stride: usize) -> Self {
         assert!(
-            stride >= Self::PACKED && values.len() % stride == 0,
+            stride >= Self::PACKED && values.len().is_multiple_of(stride),
             "whole particles"
         );
         let n = values.len() / stride;
