@@ -65,7 +65,9 @@ impl World {
         };
         let size = comm.size();
         let sim = sim.in_parts(comm).map_err(|e| e.to_string())?;
-        note!("jeans: the distributed form: each of {size} ranks holds its domain's particles only");
+        note!(
+            "jeans: the distributed form: each of {size} ranks holds its domain's particles only"
+        );
         Ok(sim)
     }
 

@@ -119,7 +119,11 @@ fn same_on_ranks_with(dir: &Path, params: &str, form: &[&str]) {
             stderr(&o)
         );
         if !form.is_empty() {
-            assert!(stderr(&o).contains("the distributed form"), "{}", stderr(&o));
+            assert!(
+                stderr(&o).contains("the distributed form"),
+                "{}",
+                stderr(&o)
+            );
         }
         assert_same_run(&dir.join("one"), &dir.join(&out));
     }

@@ -29,6 +29,7 @@ use crate::hydro::density::{
 };
 use crate::hydro::force::{compute_hydro_forces_active, ActiveForces, WALK_LEAF};
 use crate::hydro::viscosity::ViscosityParams;
+use crate::integrate::blocks::BlockState;
 use crate::kernel::with_kernel;
 use crate::kernel::{Kernel, SUPPORT};
 use crate::sim::{SimError, Simulation};
@@ -349,6 +350,60 @@ impl<'a> Rank<'a> {
         Ok(out)
     }
 
+    /// One output per own particle from a walk over the symmetric SPH pairs (`r < SUPPORT
+    /// max(h_a, h_b)`) of this rank's `active` particles (all if None) on its essential
+    /// tree: `value` (one per own particle: a mass, a step rate) comes with the halo, and
+    /// `walk` gets the tree, the local particles' positions, h and values and the targets,
+    /// and returns one output per local particle. Collective.
+    pub(crate) fn symmetric_pass(
+        &mut self,
+        active: Option<&ActiveSet>,
+        value: &[f64],
+        walk: impl Fn(&crate::tree::Tree, &[[f64; 3]], &[f64], &[f64], &ActiveSet) -> Vec<f64>,
+    ) -> Result<Vec<f64>, String> {
+        self.tip.update_h_max(&self.own.h);
+        let bare = self.bare();
+        let own = &self.own;
+        let pack = |i: usize, out: &mut Vec<f64>| {
+            out.extend(own.pos[i]);
+            out.extend([own.h[i], value[i]]);
+        };
+        let mut widen = 1.0 + 1e-9;
+        for _ in 0..MAX_ASKS {
+            let reach = symmetric_searches(&bare, SUPPORT * widen, WALK_LEAF, active);
+            let searches = Searches {
+                reach: &reach,
+                h_scale: SUPPORT * widen,
+                whole_below: WALK_LEAF,
+            };
+            let ess = self.ask(searches, 5, pack);
+            let m = ess.slot.len();
+            let (mut pos, mut h, mut val) = (vec![[0.0; 3]; m], vec![0.0; m], vec![0.0; m]);
+            let mut halo = ess.halo.chunks(5);
+            let mut buf = Vec::with_capacity(5);
+            for l in 0..m {
+                let v: &[f64] = if ess.own.contains(&l) {
+                    buf.clear();
+                    pack(l - ess.own.start, &mut buf);
+                    &buf
+                } else {
+                    halo.next().expect("a halo particle's values")
+                };
+                (pos[l], h[l], val[l]) = ([v[0], v[1], v[2]], v[3], v[4]);
+            }
+            let mask = targets(&ess, active);
+            let out = walk(&ess.tree, &pos, &h, &val, &mask);
+            if self.any_missing(&ess) {
+                widen *= 2.0;
+                continue;
+            }
+            return Ok(out[ess.own.clone()].to_vec());
+        }
+        Err(format!(
+            "a neighbour pass's halo was still short after {MAX_ASKS} asks"
+        ))
+    }
+
     /// The essential tree for `searches`, its halo's values from `pack`; counted.
     fn ask(
         &self,
@@ -490,16 +545,19 @@ impl Simulation {
     /// rank calls it with the same state (a new or a resumed simulation, its forces
     /// computed), keeps an even share of the particles in their current order, and from
     /// the next step on holds only its domain, whose tree, halos and gravity are those of
-    /// [`Rank`]. The run gives the bits of one process. Not yet in this form (refused with
-    /// a message): individual time steps, sinks, collisionless particles.
+    /// [`Rank`]. The run gives the bits of one process, with one global step or individual
+    /// ones. Not yet in this form (refused with a message): sinks, collisionless particles.
     pub fn in_parts(mut self, comm: Arc<dyn Communicator>) -> Result<Simulation, SimError> {
         let refuse = |what: &str| {
             Err(SimError::InvalidConfig(format!(
                 "{what} cannot run in the distributed form yet (docs/mpi.md): run without it"
             )))
         };
-        if self.timestep.bins > 0 {
-            return refuse("individual time steps ([time] bins > 0)");
+        if !self.synchronised() {
+            return Err(SimError::InvalidConfig(
+                "a simulation is shared among ranks at the end of a cycle of time steps only"
+                    .into(),
+            ));
         }
         if self.sink_params.is_some() || !self.sinks.is_empty() {
             return refuse("sinks");
@@ -531,6 +589,10 @@ impl Simulation {
         }
         self.particles = Particles::from_packed(&values);
         self.tree = crate::tree::Tree::build(&[], 1, self.config.split, self.boundary).0;
+        // A cycle's start sets every particle's block state afresh.
+        if let crate::integrate::Scheme::Blocks(b) = &mut self.scheme {
+            b.clear_particles();
+        }
         self.parts = Some(Parts {
             comm,
             slots,
@@ -570,18 +632,36 @@ impl Simulation {
         v_half: Vec<[f64; 3]>,
         u_half: Vec<f64>,
     ) -> (Vec<[f64; 3]>, Vec<f64>) {
-        let t0 = Instant::now();
-        let parts = self.parts.as_mut().expect("the distributed form");
         let with_u = !u_half.is_empty();
         let width = 3 + with_u as usize;
-        let mut carried = Vec::with_capacity(v_half.len() * width);
-        for (i, v) in v_half.iter().enumerate() {
-            carried.extend_from_slice(v);
+        let rest = self.rebuild_in_parts_with(width, |i, out| {
+            out.extend_from_slice(&v_half[i]);
             if with_u {
-                carried.push(u_half[i]);
+                out.push(u_half[i]);
             }
+        });
+        let v_half = rest.chunks(width).map(|c| [c[0], c[1], c[2]]).collect();
+        let u_half = match with_u {
+            true => rest.chunks(width).map(|c| c[3]).collect(),
+            false => Vec::new(),
+        };
+        (v_half, u_half)
+    }
+
+    /// The tree built in parts, the particles moved to their new ranks with `width` more
+    /// values each (`carry(i, out)` of the particle now at `i`), which are returned in the
+    /// particles' new order. Collective.
+    pub(crate) fn rebuild_in_parts_with(
+        &mut self,
+        width: usize,
+        carry: impl Fn(usize, &mut Vec<f64>),
+    ) -> Vec<f64> {
+        let t0 = Instant::now();
+        let parts = self.parts.as_mut().expect("the distributed form");
+        let mut carried = Vec::with_capacity(self.particles.len() * width);
+        for i in 0..self.particles.len() {
+            carry(i, &mut carried);
         }
-        drop((v_half, u_half));
         parts.tip = None;
         let (tip, own, rest) =
             migrate(&*parts.comm, &parts.slots, &self.particles, &carried, width);
@@ -589,24 +669,22 @@ impl Simulation {
         parts.slots = tip.slots.clone();
         parts.tip = Some(tip);
         self.particles = own;
-        let v_half = rest.chunks(width).map(|c| [c[0], c[1], c[2]]).collect();
-        let u_half = match with_u {
-            true => rest.chunks(width).map(|c| c[3]).collect(),
-            false => Vec::new(),
-        };
         self.timers.tree += t0.elapsed();
-        (v_half, u_half)
+        rest
     }
 
-    /// The force stage of the distributed form, for every particle (global steps): density
-    /// on the rank's essential tree, the EOS and the viscosity switch on its own particles,
-    /// the hydrodynamic forces, then gravity on its locally essential tree.
-    pub(crate) fn force_stage_in_parts(&mut self, span: StepSpan) -> Result<(), SimError> {
+    /// [`Self::rebuild_in_parts_with`] carrying the block scheme's per-particle state.
+    pub(crate) fn rebuild_in_parts_blocks(&mut self, b: &mut BlockState) {
+        let width = b.carried_width();
+        let rest = self.rebuild_in_parts_with(width, |i, out| b.pack_particle(i, out));
+        b.unpack_particles(&rest, width);
+    }
+
+    /// `f` on this rank's [`Rank`], which holds the particles meanwhile (the simulation's
+    /// `particles` and `parts` are out of it during the call).
+    fn with_rank<T>(&mut self, f: impl FnOnce(&mut Simulation, &mut Rank) -> T) -> T {
         let mut parts = self.parts.take().expect("the distributed form");
-        let tip = parts
-            .tip
-            .take()
-            .expect("the tree is built before the force stage");
+        let tip = parts.tip.take().expect("the tree is built before a pass");
         let mut rank = Rank {
             comm: &*parts.comm,
             boundary: self.boundary,
@@ -614,15 +692,36 @@ impl Simulation {
             own: std::mem::take(&mut self.particles),
             stats: std::cell::Cell::new(parts.stats),
         };
-        let done = self.passes_on(&mut rank, span);
+        let out = f(self, &mut rank);
         parts.stats = rank.stats.get();
         self.particles = rank.own;
         parts.tip = Some(rank.tip);
         self.parts = Some(parts);
-        done
+        out
     }
 
-    fn passes_on(&mut self, rank: &mut Rank, span: StepSpan) -> Result<(), SimError> {
+    /// The force stage of the distributed form for the particles of `blocks`' active set
+    /// (all if None), with the block scheme's state: density on the rank's essential tree,
+    /// the EOS and the viscosity switch on its own particles, the hydrodynamic forces, then
+    /// gravity on its locally essential tree; as [`Simulation::compute_forces_active`].
+    pub(crate) fn force_stage_in_parts(
+        &mut self,
+        blocks: Option<(&ActiveSet, &mut BlockState)>,
+        span: StepSpan,
+    ) -> Result<(), SimError> {
+        self.with_rank(|sim, rank| sim.passes_on(rank, blocks, span))
+    }
+
+    fn passes_on(
+        &mut self,
+        rank: &mut Rank,
+        blocks: Option<(&ActiveSet, &mut BlockState)>,
+        span: StepSpan,
+    ) -> Result<(), SimError> {
+        let (active, mut blocks) = match blocks {
+            Some((set, b)) => (Some(set), Some(b)),
+            None => (None, None),
+        };
         let (time, step) = (self.time, self.step);
         let failed = |why: String| SimError::Distributed { why, time, step };
         let t0 = Instant::now();
@@ -635,46 +734,153 @@ impl Simulation {
         let (report, counts, sums) = with_kernel!(
             cfg.kernel,
             K,
-            rank.density_with::<K>(&cfg.density, None, adaptive)
+            rank.density_with::<K>(&cfg.density, active, adaptive)
         )
         .map_err(failed)?;
         self.last_density = combine_reports(rank.comm, (report, counts));
         apply_eos(&mut rank.own, &cfg.eos);
         if let (Some(sw), Some(div_old)) = (switch, div_old) {
-            advance_switch(&mut rank.own, sw, &div_old, None, span, None);
+            let b = blocks.as_deref();
+            advance_switch(&mut rank.own, sw, &div_old, active, span, b);
         }
-        let zeta = match (self.gravity, sums) {
+        let mut fresh = match (self.gravity, sums) {
             (Some(g), Some(sum)) => Some(crate::gravity::adaptive::correction_from_sums(
                 &rank.own, g.params.g, &sum,
             )),
             _ => None,
         };
-        let bounded = pressure_terms(&rank.own, zeta.as_deref(), cfg.external_pressure);
-        let extra = bounded.as_deref().or(zeta.as_deref());
+        if let (Some(set), Some(b)) = (active, blocks.as_deref_mut()) {
+            // Inactive particles keep the term of their last pass.
+            for (i, zi) in fresh.take().into_iter().flatten().enumerate() {
+                if set.mask[i] {
+                    b.zeta[i] = zi;
+                }
+            }
+        }
+        let zeta: Option<&[f64]> = match (blocks.as_deref(), adaptive) {
+            (Some(b), true) => Some(&b.zeta),
+            _ => fresh.as_deref(),
+        };
+        let bounded = pressure_terms(&rank.own, zeta, cfg.external_pressure);
+        let extra = bounded.as_deref().or(zeta);
         let t1 = Instant::now();
         self.timers.density += t1 - t0;
-        with_kernel!(
+        let rate: Vec<f64> = match blocks.as_deref() {
+            Some(b) => b.bin.iter().map(|&k| 1.0 / b.step_dt(k)).collect(),
+            None => Vec::new(),
+        };
+        let with_rates = active.map(|set| (set, &rate[..]));
+        let rate_nb = with_kernel!(
             cfg.kernel,
             K,
-            rank.forces_with::<K>(cfg.viscosity.as_ref(), None, extra)
+            rank.forces_with::<K>(cfg.viscosity.as_ref(), with_rates, extra)
         )
         .map_err(failed)?;
+        if let (Some(set), Some(b)) = (active, blocks.as_deref_mut()) {
+            for (i, r) in rate_nb.into_iter().enumerate() {
+                if set.mask[i] {
+                    b.rate_neighbours[i] = r;
+                }
+            }
+        }
         let t2 = Instant::now();
         self.timers.force += t2 - t1;
         if let Some(g) = self.gravity {
             let eps = self.gas_softening_of(&g, &rank.own);
-            let solved = rank.gravity(&g.params, &eps, None);
+            let solved = rank.gravity(&g.params, &eps, active);
             self.timers.gravity += t2.elapsed();
             let res = solved.map_err(|why| SimError::Gravity { why, time, step })?;
             let p = &mut rank.own;
-            for (a, ga) in p.acc.iter_mut().zip(&res.acc) {
+            for i in (0..p.len()).filter(|&i| active.is_none_or(|a| a.mask[i])) {
                 for k in 0..3 {
-                    a[k] += ga[k];
+                    p.acc[i][k] += res.acc[i][k];
                 }
+                p.pot[i] = res.pot[i];
             }
-            p.pot = res.pot;
         }
         Ok(())
+    }
+
+    /// The adaptive softening's correction term of every own particle
+    /// ([`crate::gravity::adaptive::correction_terms`]) over the pairs on this rank's
+    /// essential tree. Collective.
+    pub(crate) fn correction_terms_in_parts(&mut self, g: f64) -> Result<Vec<f64>, SimError> {
+        use crate::gravity::adaptive::{correction_from_sums, dphi_dh_sums};
+        let (time, step) = (self.time, self.step);
+        self.with_rank(|_, rank| {
+            let mass = rank.own.mass.clone();
+            let sums = rank.symmetric_pass(None, &mass, |tree, pos, h, m, t| {
+                dphi_dh_sums(tree, pos, m, h, Some(t))
+            })?;
+            Ok(correction_from_sums(&rank.own, g, &sums))
+        })
+        .map_err(|why| SimError::Distributed { why, time, step })
+    }
+
+    /// [`crate::integrate::blocks::neighbour_max_rate`] of every own particle over the
+    /// pairs on this rank's essential tree (`rate` one per own particle). Collective.
+    pub(crate) fn neighbour_max_rate_in_parts(
+        &mut self,
+        rate: &[f64],
+    ) -> Result<Vec<f64>, SimError> {
+        use crate::integrate::blocks::neighbour_max_rate_of;
+        let (time, step) = (self.time, self.step);
+        self.with_rank(|_, rank| {
+            rank.symmetric_pass(None, rate, |tree, pos, h, r, t| {
+                neighbour_max_rate_of(tree, pos, h, r, Some(t))
+            })
+        })
+        .map_err(|why| SimError::Distributed { why, time, step })
+    }
+
+    /// The largest of every rank's `x` (`x` itself outside the distributed form).
+    /// Collective in the distributed form.
+    pub(crate) fn max_everywhere(&self, x: f64) -> f64 {
+        match &self.parts {
+            None => x,
+            Some(p) => p.comm.all_gather(&[x]).into_iter().fold(x, f64::max),
+        }
+    }
+
+    /// The first rank's `here` that is given (a time step's collapse: its length, the
+    /// particle's id and h). Collective in the distributed form.
+    pub(crate) fn first_everywhere(
+        &self,
+        here: Option<(f64, u64, f64)>,
+    ) -> Option<(f64, u64, f64)> {
+        let Some(p) = &self.parts else {
+            return here;
+        };
+        let (dt, id, h) = here.unwrap_or((0.0, 0, 0.0));
+        let mine = [here.is_some() as u8 as f64, dt, f64::from_bits(id), h];
+        p.comm
+            .all_gather(&mine)
+            .chunks(4)
+            .find(|v| v[0] != 0.0)
+            .map(|v| (v[1], v[2].to_bits(), v[3]))
+    }
+
+    /// The smallest of every rank's `x` (`x` itself outside the distributed form).
+    /// Collective in the distributed form.
+    pub(crate) fn min_everywhere(&self, x: f64) -> f64 {
+        match &self.parts {
+            None => x,
+            Some(p) => p.comm.all_gather(&[x]).into_iter().fold(x, f64::min),
+        }
+    }
+
+    /// The sum of every rank's count `k` (exact below 2^53). Collective in the distributed
+    /// form.
+    pub(crate) fn count_everywhere(&self, k: u64) -> u64 {
+        match &self.parts {
+            None => k,
+            Some(p) => p
+                .comm
+                .all_gather(&[k as f64])
+                .iter()
+                .map(|&v| v as u64)
+                .sum(),
+        }
     }
 
     /// The global step's limit from every rank's particles: the smallest step, and the id

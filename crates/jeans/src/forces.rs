@@ -46,11 +46,7 @@ impl Simulation {
         span: StepSpan,
     ) -> Result<(), SimError> {
         if self.parts.is_some() {
-            assert!(
-                blocks.is_none(),
-                "the distributed form has global steps only"
-            );
-            return self.force_stage_in_parts(span);
+            return self.force_stage_in_parts(blocks, span);
         }
         let mut domains = self.domains.take();
         let done = self.force_stage(blocks, span, domains.as_mut());

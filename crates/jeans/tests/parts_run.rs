@@ -29,27 +29,33 @@ fn gravity(softening: Option<f64>) -> GravityConfig {
 
 /// Evrard's collapse of an adiabatic gas sphere, fixed softening, one global step.
 fn evrard() -> Simulation {
+    evrard_with(0, Some(0.02))
+}
+
+/// Evrard's collapse at `bins` levels of individual steps (0: one global step), with the
+/// fixed `softening` or adaptive softening.
+fn evrard_with(bins: u32, softening: Option<f64>) -> Simulation {
     let config = SphConfig::with_kernel(
         KernelKind::WendlandC2,
         EquationOfState::Adiabatic { gamma: 5.0 / 3.0 },
     );
-    let ts = TimestepParams::default();
-    let none = Particles::default();
-    Simulation::with_gravity(
-        evrard_ball(14),
-        none,
-        Boundary::Open,
-        config,
-        ts,
-        0.0,
-        gravity(Some(0.02)),
-    )
-    .unwrap()
+    let ts = TimestepParams {
+        bins,
+        ..TimestepParams::default()
+    };
+    let (gas, none) = (evrard_ball(14), Particles::default());
+    let g = gravity(softening);
+    Simulation::with_gravity(gas, none, Boundary::Open, config, ts, 0.0, g).unwrap()
 }
 
 /// The BB79 cloud (barotropic, rotating) with the Cullen & Dehnen switch and the adaptive
 /// softening's correction term, one global step.
 fn rotating_collapse() -> Simulation {
+    rotating_collapse_with(0)
+}
+
+/// The same at `bins` levels of individual steps.
+fn rotating_collapse_with(bins: u32) -> Simulation {
     use jeans::problems::rotating_collapse as rc;
     let mut config = SphConfig::with_kernel(
         KernelKind::WendlandC2,
@@ -61,7 +67,10 @@ fn rotating_collapse() -> Simulation {
     if let Some(v) = config.viscosity.as_mut() {
         v.switch = Some(Default::default());
     }
-    let ts = TimestepParams::default();
+    let ts = TimestepParams {
+        bins,
+        ..TimestepParams::default()
+    };
     let (gas, none) = (rc::cloud_on_tiles(10, 7), Particles::default());
     Simulation::with_gravity(gas, none, Boundary::Open, config, ts, 0.0, gravity(None)).unwrap()
 }
@@ -215,6 +224,23 @@ fn rotating_collapse_in_parts_has_the_bits_of_one_process() {
     );
 }
 
+/// Individual time steps: each tick's active particles, the block state moving with them,
+/// the cycle's length and the next tick agreed by all ranks; with the adaptive softening's
+/// correction (its start-of-cycle pass on the essential tree) and the neighbour limiter.
+#[test]
+fn individual_steps_in_parts_have_the_bits_of_one_process() {
+    same_bits(
+        "Evrard, bins, adaptive softening",
+        &|| evrard_with(6, None),
+        24,
+    );
+    same_bits(
+        "rotating collapse, bins, switch",
+        &|| rotating_collapse_with(6),
+        24,
+    );
+}
+
 #[test]
 fn periodic_box_in_parts_has_the_bits_of_one_process() {
     same_bits("periodic shear", &periodic_shear, 8);
@@ -255,10 +281,12 @@ fn a_gathered_state_resumes_on_another_number_of_ranks() {
 fn the_distributed_form_refuses_what_it_lacks() {
     let comm = || -> Arc<dyn Communicator> { Arc::new(ThreadRanks::new(1).remove(0)) };
     let mut sim = evrard();
-    sim.timestep.bins = 4;
+    let sinks = jeans::sinks::SinkParams::new(1e6, 0.01);
+    sim.enable_sinks(jeans::sinks::Sinks::default(), sinks)
+        .unwrap();
     let e = sim.in_parts(comm()).unwrap_err();
     assert!(
-        matches!(&e, SimError::InvalidConfig(m) if m.contains("individual time steps")),
+        matches!(&e, SimError::InvalidConfig(m) if m.contains("sinks")),
         "{e}"
     );
     // More ranks than particles: refused before any exchange, so one rank can be asked.

@@ -35,14 +35,31 @@ pub fn softening_from_h(h: &[f64]) -> Vec<f64> {
 /// ([`crate::hydro::compute_density_active`]); this walk serves where no density pass
 /// has just run (the start of a cycle of individual time steps).
 pub fn correction_terms(tree: &Tree, p: &Particles, g: f64) -> Vec<f64> {
-    let visitor = DphiDh {
-        pos: &p.pos,
-        mass: &p.mass,
-        support: p.h.iter().map(|&h| SUPPORT * h).collect(),
-    };
-    let mut sum = vec![0.0; p.len()];
-    tree.mutual_walk(&SymmetricSearch(&visitor), &mut sum);
+    let sum = dphi_dh_sums(tree, &p.pos, &p.mass, &p.h, None);
     correction_from_sums(p, g, &sum)
+}
+
+/// `sum_{b != a} m_b dphi(r_ab, H_a)/dH_a` of every particle over the symmetric pairs, or
+/// of the `targets` only (the others' entries are partial).
+pub(crate) fn dphi_dh_sums(
+    tree: &Tree,
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    h: &[f64],
+    targets: Option<&crate::tree::ActiveSet>,
+) -> Vec<f64> {
+    let visitor = DphiDh {
+        pos,
+        mass,
+        support: h.iter().map(|&h| SUPPORT * h).collect(),
+    };
+    let mut sum = vec![0.0; pos.len()];
+    let search = SymmetricSearch(&visitor);
+    match targets {
+        None => tree.mutual_walk(&search, &mut sum),
+        Some(t) => tree.mutual_walk(&crate::tree::walk::OnTargets(&search, t), &mut sum),
+    }
+    sum
 }
 
 /// `G zeta_a / 2` from the sums `sum_{b != a} m_b dphi(r_ab, H_a)/dH_a` (the pair walk's

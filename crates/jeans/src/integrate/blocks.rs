@@ -27,6 +27,7 @@
 
 use super::timestep::{particle_timestep, TimestepParams};
 use super::{advance, positive_energy};
+use crate::diagnostics::ExactSum;
 use crate::forces::StepSpan;
 use crate::kernel::SUPPORT;
 use crate::neighbours::{SphPairs, SymmetricSearch};
@@ -121,11 +122,115 @@ impl BlockState {
         apply(&mut self.zeta, order);
         apply(&mut self.rate_neighbours, order);
     }
+
+    /// The per-particle arrays as columns of f64s (each one wide but `v_kick`; the bins
+    /// and ticks exactly, below 2^53), the empty ones left out: what moves with a particle
+    /// to another rank ([`Self::pack_particle`], [`Self::unpack_particles`]).
+    fn columns(&self) -> [(usize, bool); 8] {
+        [
+            (1, !self.bin.is_empty()),
+            (1, !self.tick_begin.is_empty()),
+            (3, !self.v_kick.is_empty()),
+            (1, !self.u_kick.is_empty()),
+            (1, !self.u_begin.is_empty()),
+            (1, !self.du_begin.is_empty()),
+            (1, !self.zeta.is_empty()),
+            (1, !self.rate_neighbours.is_empty()),
+        ]
+    }
+
+    /// Values per particle of [`Self::pack_particle`].
+    pub(crate) fn carried_width(&self) -> usize {
+        self.columns().iter().filter(|c| c.1).map(|c| c.0).sum()
+    }
+
+    /// Particle `i`'s entries of the non-empty per-particle arrays.
+    pub(crate) fn pack_particle(&self, i: usize, out: &mut Vec<f64>) {
+        let on = self.columns().map(|c| c.1);
+        if on[0] {
+            out.push(self.bin[i] as f64);
+        }
+        if on[1] {
+            out.push(self.tick_begin[i] as f64);
+        }
+        if on[2] {
+            out.extend_from_slice(&self.v_kick[i]);
+        }
+        for (k, v) in [
+            &self.u_kick,
+            &self.u_begin,
+            &self.du_begin,
+            &self.zeta,
+            &self.rate_neighbours,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            if on[3 + k] {
+                out.push(v[i]);
+            }
+        }
+    }
+
+    /// The per-particle arrays from [`Self::pack_particle`]'s records (`width` apart), in
+    /// their order: the particles' new order after a migration.
+    pub(crate) fn unpack_particles(&mut self, values: &[f64], width: usize) {
+        let on = self.columns().map(|c| c.1);
+        let rows = || values.chunks(width);
+        let mut at = 0;
+        let mut column = |on: bool, w: usize| {
+            let start = at;
+            at += if on { w } else { 0 };
+            (on, start)
+        };
+        let (c_bin, c_tick, c_v) = (column(on[0], 1), column(on[1], 1), column(on[2], 3));
+        let rest: Vec<(bool, usize)> = (3..8).map(|k| column(on[k], 1)).collect();
+        if c_bin.0 {
+            self.bin = rows().map(|r| r[c_bin.1] as u8).collect();
+        }
+        if c_tick.0 {
+            self.tick_begin = rows().map(|r| r[c_tick.1] as u64).collect();
+        }
+        if c_v.0 {
+            let k = c_v.1;
+            self.v_kick = rows().map(|r| [r[k], r[k + 1], r[k + 2]]).collect();
+        }
+        let targets = [
+            &mut self.u_kick,
+            &mut self.u_begin,
+            &mut self.du_begin,
+            &mut self.zeta,
+            &mut self.rate_neighbours,
+        ];
+        for (v, &(on, k)) in targets.into_iter().zip(&rest) {
+            if on {
+                *v = rows().map(|r| r[k]).collect();
+            }
+        }
+    }
+
+    /// Empties the per-particle arrays (a cycle's start sets them all afresh).
+    pub(crate) fn clear_particles(&mut self) {
+        (self.bin, self.tick_begin, self.v_kick) = (Vec::new(), Vec::new(), Vec::new());
+        (self.u_kick, self.u_begin, self.du_begin) = (Vec::new(), Vec::new(), Vec::new());
+        (self.zeta, self.rate_neighbours) = (Vec::new(), Vec::new());
+    }
 }
 
 /// For every particle (tree order) the largest `rate` among its SPH neighbours (pairs within
 /// either's support, as the force pass finds them). Needs [`Tree::update_h_max`].
 pub fn neighbour_max_rate(tree: &Tree, pos: &[[f64; 3]], h: &[f64], rate: &[f64]) -> Vec<f64> {
+    neighbour_max_rate_of(tree, pos, h, rate, None)
+}
+
+/// [`neighbour_max_rate`] of the `targets` only (the others' entries are partial).
+pub(crate) fn neighbour_max_rate_of(
+    tree: &Tree,
+    pos: &[[f64; 3]],
+    h: &[f64],
+    rate: &[f64],
+    targets: Option<&ActiveSet>,
+) -> Vec<f64> {
     struct MaxRate<'a> {
         pos: &'a [[f64; 3]],
         support2: Vec<f64>,
@@ -150,7 +255,11 @@ pub fn neighbour_max_rate(tree: &Tree, pos: &[[f64; 3]], h: &[f64], rate: &[f64]
         rate,
     };
     let mut out = vec![0.0; pos.len()];
-    tree.mutual_walk(&SymmetricSearch(&visitor), &mut out);
+    let search = SymmetricSearch(&visitor);
+    match targets {
+        None => tree.mutual_walk(&search, &mut out),
+        Some(t) => tree.mutual_walk(&crate::tree::walk::OnTargets(&search, t), &mut out),
+    }
     out
 }
 
@@ -215,16 +324,25 @@ impl Simulation {
         let bins = ts.bins.min(MAX_BINS);
         // A fresh tree over the synchronised state (also after a restart, whose tree is
         // empty): a cycle then starts the same way whether or not the run was resumed.
-        self.rebuild_tree_with(b);
-        self.tree.update_h_max(&self.particles.h);
-        let p = &self.particles;
-        let n = p.len();
+        let in_parts = self.parts.is_some();
+        if in_parts {
+            // Every per-particle array is set afresh below: none moves with the particles.
+            b.clear_particles();
+            self.rebuild_in_parts_blocks(b);
+        } else {
+            self.rebuild_tree_with(b);
+            self.tree.update_h_max(&self.particles.h);
+        }
         let zeta = match self.gravity {
-            Some(g) if g.adaptive_softening => {
-                crate::gravity::adaptive::correction_terms(&self.tree, p, g.params.g)
+            Some(g) if g.adaptive_softening && in_parts => {
+                self.correction_terms_in_parts(g.params.g)?
             }
-            _ => vec![0.0; n],
+            Some(g) if g.adaptive_softening => {
+                crate::gravity::adaptive::correction_terms(&self.tree, &self.particles, g.params.g)
+            }
+            _ => vec![0.0; self.particles.len()],
         };
+        let n = self.particles.len();
         // The particles' own steps, then the neighbour limiter on them (one pass; it spreads
         // further as the particles choose their next steps within the cycle).
         let own: Vec<f64> = (0..n)
@@ -233,7 +351,15 @@ impl Simulation {
             .map(|i| self.gas_timestep(i, &ts, evolve_u))
             .collect();
         let own_rate: Vec<f64> = own.iter().map(|&dt| 1.0 / dt).collect();
-        let nb = neighbour_max_rate(&self.tree, &p.pos, &p.h, &own_rate);
+        let nb = match in_parts {
+            true => self.neighbour_max_rate_in_parts(&own_rate)?,
+            false => neighbour_max_rate(
+                &self.tree,
+                &self.particles.pos,
+                &self.particles.h,
+                &own_rate,
+            ),
+        };
         let wanted: Vec<f64> = own
             .iter()
             .zip(&nb)
@@ -255,6 +381,11 @@ impl Simulation {
         if n == 0 && dt_sinks.is_finite() {
             dt_longest = dt_sinks;
         }
+        // Over every rank's particles in the distributed form (the first in the global
+        // order limits, as on one process).
+        let (dt_min, limiting_id, limiting_h) = self.timestep_everywhere((dt_min, limiting));
+        let dt_longest = self.max_everywhere(dt_longest);
+        let p = &self.particles;
         b.rate_neighbours = vec![0.0; n];
         b.zeta = zeta;
         // The cycle is the shortest step times the largest power of two that the longest
@@ -274,8 +405,8 @@ impl Simulation {
                 dt_min: ts.dt_min,
                 time: self.time,
                 step: self.step,
-                limiting_id: p.id.get(limiting).copied().unwrap_or(0),
-                h: p.h.get(limiting).copied().unwrap_or(0.0),
+                limiting_id,
+                h: limiting_h,
             });
         }
         b.cycle_start = self.time;
@@ -332,6 +463,8 @@ impl Simulation {
         if sinks_on {
             next = next.min(b.tick + b.step_ticks(b.sink_bin));
         }
+        // Ticks are below 2^53: exact as f64s.
+        let next = self.min_everywhere(next as f64) as u64;
         let t_next = b.time_of(next);
         let dt = t_next - self.time;
         let boundary = self.boundary;
@@ -369,21 +502,26 @@ impl Simulation {
         self.time = t_next;
         b.tick = next;
         self.timers.integrate += t0.elapsed();
-        self.rebuild_tree_with(b);
+        match self.parts.is_some() {
+            true => self.rebuild_in_parts_blocks(b),
+            false => {
+                self.rebuild_tree_with(b);
+            }
+        }
         let set = ActiveSet::new(
             (0..b.bin.len())
                 .map(|i| b.tick_begin[i] + b.step_ticks(b.bin[i]) == next)
                 .collect(),
         );
         self.compute_forces_active(Some((&set, &mut *b)), StepSpan::Own)?;
-        b.updates += set.count() as u64;
+        b.updates += self.count_everywhere(set.count() as u64);
         self.sinks.kick(0.5 * dt);
         let t1 = Instant::now();
         let ts = self.timestep;
         let bins = ts.bins.min(MAX_BINS);
         let p = &mut self.particles;
         let end = b.synchronised();
-        let mut radiated = 0.0;
+        let mut radiated = ExactSum::default();
         for i in 0..p.len() {
             if !set.mask[i] {
                 continue;
@@ -396,11 +534,17 @@ impl Simulation {
                 p.u[i] = positive_energy(uk, uk + half_old * p.du_dt[i]);
             } else {
                 // The trapezoid of the global scheme, for this particle's step.
-                radiated +=
-                    p.mass[i] * (half_old * (b.du_begin[i] + p.du_dt[i]) - (p.u[i] - b.u_begin[i]));
+                radiated.add(
+                    p.mass[i] * (half_old * (b.du_begin[i] + p.du_dt[i]) - (p.u[i] - b.u_begin[i])),
+                );
             }
         }
-        self.radiated += radiated;
+        // An exact sum, over every rank's particles in the distributed form.
+        let mut radiated = [radiated];
+        if let Some(parts) = &self.parts {
+            parts.merge_sums(&mut radiated);
+        }
+        self.radiated += radiated[0].total();
         self.timers.integrate += t1.elapsed();
         // Accretion and creation among the gas synchronised now (forces computed again for
         // what remains, if gas left).
@@ -464,15 +608,21 @@ impl Simulation {
         }
         self.step += 1;
         self.timers.integrate += t1.elapsed();
-        if let Some((dt_bad, i)) = collapse {
-            let p = &self.particles;
+        // The first collapse in the global order (the first rank's that has one, in the
+        // distributed form).
+        let p = &self.particles;
+        let here = collapse.map(|(dt, i)| {
+            let id = p.id.get(i).copied().unwrap_or(0);
+            (dt, id, p.h.get(i).copied().unwrap_or(0.0))
+        });
+        if let Some((dt_bad, limiting_id, h)) = self.first_everywhere(here) {
             return Err(SimError::TimestepCollapse {
                 dt: dt_bad,
                 dt_min: ts.dt_min,
                 time: self.time,
                 step: self.step,
-                limiting_id: p.id.get(i).copied().unwrap_or(0),
-                h: p.h.get(i).copied().unwrap_or(0.0),
+                limiting_id,
+                h,
             });
         }
         self.step_done(dt)

@@ -42,6 +42,45 @@ pub trait PairVisitor: Sync {
     );
 }
 
+/// A visitor's pairs restricted to those with a target (an active particle, or a rank's own
+/// on its essential tree): node pairs and self-interactions without one are skipped, so
+/// every target's pairs, and the order its sums take them in, are those of the walk over
+/// all particles.
+pub struct OnTargets<'a, V>(pub &'a V, pub &'a super::ActiveSet);
+
+impl<V: PairVisitor> PairVisitor for OnTargets<'_, V> {
+    type Acc = V::Acc;
+    type Scratch = V::Scratch;
+
+    fn interacts(&self, tree: &Tree, a: usize, b: usize) -> bool {
+        (self.1.any_in(tree, a) || self.1.any_in(tree, b)) && self.0.interacts(tree, a, b)
+    }
+
+    fn wants_self(&self, tree: &Tree, a: usize) -> bool {
+        self.1.any_in(tree, a) && self.0.wants_self(tree, a)
+    }
+
+    fn walk_leaf_size(&self) -> u32 {
+        self.0.walk_leaf_size()
+    }
+
+    fn leaf_self(&self, tree: &Tree, a: usize, out: &mut [Self::Acc], s: &mut Self::Scratch) {
+        self.0.leaf_self(tree, a, out, s)
+    }
+
+    fn leaf_pair(
+        &self,
+        tree: &Tree,
+        a: usize,
+        b: usize,
+        out_a: &mut [Self::Acc],
+        out_b: &mut [Self::Acc],
+        s: &mut Self::Scratch,
+    ) {
+        self.0.leaf_pair(tree, a, b, out_a, out_b, s)
+    }
+}
+
 /// Below this many particles in a task the walk runs on one thread.
 const TASK_CUTOFF: usize = 2048;
 
