@@ -48,8 +48,8 @@ enum Command {
         #[arg(long)]
         threads: Option<usize>,
         /// Under mpirun, each rank holds only its domain's particles and the halos it needs
-        /// (the distributed form; the same bits). Global time steps without sinks or
-        /// collisionless particles only, for now (docs/mpi.md).
+        /// (the distributed form; the same bits). Not yet with sinks or collisionless
+        /// particles (docs/mpi.md).
         #[arg(long)]
         distributed: bool,
     },

@@ -202,16 +202,16 @@ fn the_evrard_collapse_on_2_and_3_ranks_writes_the_snapshots_of_one() {
 }
 
 /// The distributed form (`--distributed`: each rank holds its domain, the tree built in
-/// parts, the particles migrating): the Evrard collapse and the rotating collapse with one
-/// global step write one process's snapshots and logs on 2 and 3 ranks.
+/// parts, the particles migrating): the Evrard collapse (one global step) and the rotating
+/// collapse (individual steps, adaptive softening, the viscosity switch) write one
+/// process's snapshots and logs on 2 and 3 ranks.
 #[test]
 fn the_distributed_form_on_2_and_3_ranks_writes_the_snapshots_of_one() {
     let dir = scratch("distributed-evrard");
     same_on_ranks_with(&dir, &evrard_set_up(&dir, 0.3), &["--distributed"]);
     std::fs::remove_dir_all(&dir).ok();
     let dir = scratch("distributed-rotating");
-    let global = rotating_collapse(12, 0.2).replace("bins = 10", "bins = 0");
-    same_on_ranks_with(&dir, &global, &["--distributed"]);
+    same_on_ranks_with(&dir, &rotating_collapse(12, 0.2), &["--distributed"]);
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -236,7 +236,7 @@ fn a_killed_2_rank_run_continues_on_3_ranks() {
 #[test]
 fn a_killed_2_rank_distributed_run_continues_on_3_ranks() {
     let dir = scratch("kill-distributed");
-    let params = evrard_set_up(&dir, 0.6);
+    let params = rotating_collapse(12, 1.2);
     killed_and_resumed(&dir, &params, &["--distributed"]);
     std::fs::remove_dir_all(&dir).ok();
 }
