@@ -51,24 +51,30 @@ impl World {
         self.comm.clone().map(Domains::new)
     }
 
-    /// `sim` shared among these ranks: the replicated form's domains, or with
-    /// `distributed` the distributed form (`Simulation::in_parts`; on one rank of its own
-    /// when this process runs alone).
-    pub fn share(&self, mut sim: Simulation, distributed: bool) -> Result<Simulation, String> {
-        if !distributed {
-            sim.domains = self.domains();
-            return Ok(sim);
-        }
+    /// The ranks of the distributed form: these, or one rank of its own when this process
+    /// runs alone.
+    pub fn parts(&self) -> Arc<dyn Communicator> {
         let comm = match self.comm.clone() {
             Some(c) => c,
             None => Arc::new(ThreadRanks::new(1).remove(0)),
         };
-        let size = comm.size();
-        let sim = sim.in_parts(comm).map_err(|e| e.to_string())?;
         note!(
-            "jeans: the distributed form: each of {size} ranks holds its domain's particles only"
+            "jeans: the distributed form: each of {} ranks holds its domain's particles only",
+            comm.size()
         );
-        Ok(sim)
+        comm
+    }
+
+    /// `sim` shared among these ranks: the replicated form's domains, or with
+    /// `distributed` the distributed form (`Simulation::in_parts`).
+    pub fn share(&self, mut sim: Simulation, distributed: bool) -> Result<Simulation, String> {
+        match distributed {
+            true => sim.in_parts(self.parts()).map_err(|e| e.to_string()),
+            false => {
+                sim.domains = self.domains();
+                Ok(sim)
+            }
+        }
     }
 
     /// The ranks' common decision on a signal and a checkpoint due (each reads its own

@@ -14,7 +14,8 @@ use jeans_io::checkpoint::{write_checkpoint, Checkpoint, CHECKPOINT_FILE};
 use jeans_io::params::RunParams;
 use jeans_io::setup::{
     check_initial_state, checkpoint_of, initial_conditions, reached, reference_of,
-    resume_simulation, sph_config, start_simulation, write_simulation_snapshot, OutputState,
+    resume_simulation, sph_config, start_simulation, start_simulation_on,
+    write_simulation_snapshot, OutputState,
 };
 use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Seek, SeekFrom, Write};
@@ -169,8 +170,11 @@ fn start_fresh(
             u.mass_name, u.mass_cgs, u.length_name, u.length_cgs, u.time_cgs, u.g_code
         );
     }
-    let sim = start_simulation(params, config, state)?;
-    let mut sim = world.share(sim, distributed)?;
+    // The distributed form computes the first forces in parts already.
+    let mut sim = match distributed {
+        true => start_simulation_on(params, config, state, Some(world.parts()))?,
+        false => world.share(start_simulation(params, config, state)?, false)?,
+    };
     let mut snapshots = Snapshots::new(params, out_dir);
     snapshots.write(&mut sim, params, world)?;
     let mut log = None;

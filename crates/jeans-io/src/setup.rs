@@ -202,6 +202,17 @@ pub fn start_simulation(
     config: SphConfig,
     state: InitialState,
 ) -> Result<Simulation, String> {
+    start_simulation_on(params, config, state, None)
+}
+
+/// [`start_simulation`], in the distributed form on the ranks of `comm` if given
+/// (`Simulation::new_on`): every rank gives the same initial state.
+pub fn start_simulation_on(
+    params: &RunParams,
+    config: SphConfig,
+    state: InitialState,
+    comm: Option<std::sync::Arc<dyn jeans::domain::Communicator>>,
+) -> Result<Simulation, String> {
     check_initial_state(params, &state)?;
     let InitialState {
         gas,
@@ -212,8 +223,11 @@ pub fn start_simulation(
     } = state;
     let ts = timestep_params(params);
     let mut sim = match gravity_config(params) {
-        Some(g) => Simulation::with_gravity(gas, collisionless, boundary, config, ts, 0.0, g),
-        None => Simulation::new(gas, boundary, config, ts, 0.0),
+        Some(g) => {
+            let state = (gas, collisionless, boundary);
+            Simulation::with_gravity_on(state, (config, ts, 0.0), g, comm)
+        }
+        None => Simulation::new_on(gas, boundary, config, ts, 0.0, comm),
     }
     .map_err(|e| e.to_string())?;
     if let Some(sp) = sink_params(params) {

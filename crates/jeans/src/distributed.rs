@@ -542,9 +542,10 @@ fn migrate(
 
 impl Simulation {
     /// This simulation in the distributed form on the ranks of `comm` (docs/mpi.md): every
-    /// rank calls it with the same state (a new or a resumed simulation, its forces
-    /// computed), keeps an even share of the particles in their current order, and from
-    /// the next step on holds only its domain, whose tree, halos and gravity are those of
+    /// rank calls it with the same state (a resumed simulation, or a new one with its
+    /// forces computed; [`Simulation::new_on`] and [`Simulation::with_gravity_on`] start one
+    /// in this form), keeps an even share of the particles in their current order, and
+    /// from the next step on holds only its domain, whose tree, halos and gravity are those of
     /// [`Rank`]. The run gives the bits of one process, with one global step or individual
     /// ones. Not yet in this form (refused with a message): sinks, collisionless particles.
     pub fn in_parts(mut self, comm: Arc<dyn Communicator>) -> Result<Simulation, SimError> {
@@ -678,6 +679,13 @@ impl Simulation {
         let width = b.carried_width();
         let rest = self.rebuild_in_parts_with(width, |i, out| b.pack_particle(i, out));
         b.unpack_particles(&rest, width);
+    }
+
+    /// The first forces in the distributed form: the tree built in parts and the passes
+    /// over every particle ([`Simulation::compute_forces`]'s). Collective.
+    pub(crate) fn compute_forces_in_parts(&mut self) -> Result<(), SimError> {
+        self.rebuild_in_parts_with(0, |_, _| {});
+        self.force_stage_in_parts(None, StepSpan::None)
     }
 
     /// `f` on this rank's [`Rank`], which holds the particles meanwhile (the simulation's

@@ -207,10 +207,40 @@ impl Simulation {
         timestep: TimestepParams,
         time: f64,
     ) -> Result<Self, SimError> {
-        let mut sim = Simulation::prepare(particles, boundary, config, timestep, time)?;
-        sim.compute_forces()?;
-        sim.check_finite()?;
-        Ok(sim)
+        Self::new_on(particles, boundary, config, timestep, time, None)
+    }
+
+    /// [`Self::new`], in the distributed form on the ranks of `comm` if given
+    /// ([`Self::in_parts`]): every rank gives the same particles, keeps its share, and the
+    /// first forces are computed in parts.
+    pub fn new_on(
+        particles: Particles,
+        boundary: Boundary,
+        config: SphConfig,
+        timestep: TimestepParams,
+        time: f64,
+        comm: Option<std::sync::Arc<dyn crate::domain::Communicator>>,
+    ) -> Result<Self, SimError> {
+        let sim = Simulation::prepare(particles, boundary, config, timestep, time)?;
+        sim.start(comm)
+    }
+
+    /// The first forces, on this process or in the distributed form on `comm`.
+    fn start(
+        mut self,
+        comm: Option<std::sync::Arc<dyn crate::domain::Communicator>>,
+    ) -> Result<Self, SimError> {
+        match comm {
+            None => {
+                self.compute_forces()?;
+            }
+            Some(c) => {
+                self = self.in_parts(c)?;
+                self.compute_forces_in_parts()?;
+            }
+        }
+        self.check_finite()?;
+        Ok(self)
     }
 
     /// Checks and sets up everything but the forces.
@@ -296,6 +326,21 @@ impl Simulation {
         time: f64,
         gravity: GravityConfig,
     ) -> Result<Self, SimError> {
+        let (state, setting) = (
+            (particles, collisionless, boundary),
+            (config, timestep, time),
+        );
+        Self::with_gravity_on(state, setting, gravity, None)
+    }
+
+    /// [`Self::with_gravity`], in the distributed form on the ranks of `comm` if given (as
+    /// [`Self::new_on`]).
+    pub fn with_gravity_on(
+        (particles, collisionless, boundary): (Particles, Particles, Boundary),
+        (config, timestep, time): (SphConfig, TimestepParams, f64),
+        gravity: GravityConfig,
+        comm: Option<std::sync::Arc<dyn crate::domain::Communicator>>,
+    ) -> Result<Self, SimError> {
         validate_collisionless(&collisionless)?;
         if let Boundary::Periodic(_) = boundary {
             return Err(SimError::InvalidConfig("self-gravity needs an open boundary: periodic gravity (Ewald summation) is not implemented".into()));
@@ -327,9 +372,7 @@ impl Simulation {
         let mut sim = Simulation::prepare(particles, boundary, config, timestep, time)?;
         sim.gravity = Some(gravity);
         sim.collisionless = collisionless;
-        sim.compute_forces()?;
-        sim.check_finite()?;
-        Ok(sim)
+        sim.start(comm)
     }
 
     /// A simulation continuing from saved state (a checkpoint), bit-identically: the

@@ -78,6 +78,11 @@ fn rotating_collapse_with(bins: u32) -> Simulation {
 /// Isothermal gas in a periodic box with a shear flow: no gravity, particles crossing the
 /// box's faces.
 fn periodic_shear() -> Simulation {
+    let (p, b, config) = periodic_shear_state();
+    Simulation::new(p, b, config, TimestepParams::default(), 0.0).unwrap()
+}
+
+fn periodic_shear_state() -> (Particles, Boundary, SphConfig) {
     let (mut p, b) = jeans::ics::lattice::uniform_box(12, 1.0, 1.0, 0.2, 5, 1.3);
     for (v, x) in p.vel.iter_mut().zip(&p.pos) {
         let s = (2.0 * std::f64::consts::PI * x[1]).sin();
@@ -87,7 +92,7 @@ fn periodic_shear() -> Simulation {
         KernelKind::WendlandC2,
         EquationOfState::Isothermal { sound_speed: 1.0 },
     );
-    Simulation::new(p, b, config, TimestepParams::default(), 0.0).unwrap()
+    (p, b, config)
 }
 
 /// The first field and particle where two states differ (None: the same bits).
@@ -140,13 +145,22 @@ struct RankEnd {
 
 /// `steps` steps of `make`'s simulation in the distributed form on `ranks` ranks.
 fn on_ranks(make: &(dyn Fn() -> Simulation + Sync), ranks: usize, steps: usize) -> Vec<RankEnd> {
+    started_on_ranks(&|comm| make().in_parts(comm).unwrap(), ranks, steps)
+}
+
+/// `steps` steps of the simulation `start` makes in the distributed form on the ranks of
+/// its communicator, on `ranks` ranks.
+fn started_on_ranks(
+    start: &(dyn Fn(Arc<dyn Communicator>) -> Simulation + Sync),
+    ranks: usize,
+    steps: usize,
+) -> Vec<RankEnd> {
     std::thread::scope(|s| {
         let runs: Vec<_> = ThreadRanks::new(ranks)
             .into_iter()
             .map(|comm| {
                 s.spawn(move || {
-                    let comm: Arc<dyn Communicator> = Arc::new(comm);
-                    let mut sim = make().in_parts(comm).unwrap();
+                    let mut sim = start(Arc::new(comm));
                     for _ in 0..steps {
                         sim.step(f64::INFINITY).unwrap();
                     }
@@ -168,13 +182,23 @@ fn on_ranks(make: &(dyn Fn() -> Simulation + Sync), ranks: usize, steps: usize) 
 }
 
 fn same_bits(what: &str, make: &(dyn Fn() -> Simulation + Sync), steps: usize) {
+    same_bits_started(what, make, &|comm| make().in_parts(comm).unwrap(), steps);
+}
+
+/// One process's `make` against `start`'s in the distributed form, after `steps` steps.
+fn same_bits_started(
+    what: &str,
+    make: &(dyn Fn() -> Simulation + Sync),
+    start: &(dyn Fn(Arc<dyn Communicator>) -> Simulation + Sync),
+    steps: usize,
+) {
     let mut alone = make();
     for _ in 0..steps {
         alone.step(f64::INFINITY).unwrap();
     }
     let budget = alone.budget();
     for ranks in 1..=4 {
-        let ends = on_ranks(make, ranks, steps);
+        let ends = started_on_ranks(start, ranks, steps);
         let owned: usize = ends.iter().map(|e| e.own).sum();
         assert_eq!(
             owned,
@@ -239,6 +263,36 @@ fn individual_steps_in_parts_have_the_bits_of_one_process() {
         &|| rotating_collapse_with(6),
         24,
     );
+}
+
+/// A simulation started in the distributed form (`with_gravity_on`, `new_on`: the first
+/// forces computed in parts) is the one started on one process.
+#[test]
+fn a_simulation_started_in_parts_has_the_bits_of_one_process() {
+    let start = |comm: Arc<dyn Communicator>| {
+        let config = SphConfig::with_kernel(
+            KernelKind::WendlandC2,
+            EquationOfState::Adiabatic { gamma: 5.0 / 3.0 },
+        );
+        let ts = TimestepParams {
+            bins: 6,
+            ..TimestepParams::default()
+        };
+        let state = (evrard_ball(14), Particles::default(), Boundary::Open);
+        Simulation::with_gravity_on(state, (config, ts, 0.0), gravity(None), Some(comm)).unwrap()
+    };
+    same_bits_started(
+        "started in parts, bins",
+        &|| evrard_with(6, None),
+        &start,
+        8,
+    );
+    let start = |comm: Arc<dyn Communicator>| {
+        let (p, b, config) = periodic_shear_state();
+        let ts = TimestepParams::default();
+        Simulation::new_on(p, b, config, ts, 0.0, Some(comm)).unwrap()
+    };
+    same_bits_started("started in parts, periodic", &periodic_shear, &start, 3);
 }
 
 #[test]

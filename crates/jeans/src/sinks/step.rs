@@ -51,6 +51,11 @@ impl Simulation {
         if self.gravity.is_none() {
             return bad("sinks need self-gravity ([gravity] enabled = true)".into());
         }
+        if self.parts.is_some() {
+            return bad(
+                "sinks cannot run in the distributed form yet (docs/mpi.md): run without it".into(),
+            );
+        }
         if !self.synchronised() {
             return bad("sinks can be turned on only at the end of a cycle of time steps".into());
         }
