@@ -784,7 +784,7 @@ impl Simulation {
             rank.forces_with::<K>(cfg.viscosity.as_ref(), with_rates, extra)
         )
         .map_err(failed)?;
-        if let (Some(set), Some(b)) = (active, blocks.as_deref_mut()) {
+        if let (Some(set), Some(b)) = (active, blocks) {
             for (i, r) in rate_nb.into_iter().enumerate() {
                 if set.mask[i] {
                     b.rate_neighbours[i] = r;
