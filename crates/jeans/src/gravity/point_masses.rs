@@ -170,6 +170,7 @@ struct Field {
 struct Walk<'a> {
     tree: &'a Tree,
     t: &'a Tables,
+    /// By slot ([`Self::geom`] by node).
     geom: &'a [super::fmm::Geom],
     reduced: &'a [f64],
     slot: &'a [u32],
@@ -186,11 +187,17 @@ struct Walk<'a> {
 }
 
 impl Walk<'_> {
+    /// The FMM's geometry of visited node b (stored by slot).
+    #[inline]
+    fn geom(&self, b: usize) -> &super::fmm::Geom {
+        &self.geom[self.slot[b] as usize]
+    }
+
     /// `x_s - z_B` if point s and cell b are accepted for M2P/P2L: point s is a side of
     /// radius zero in the FMM's test, and beyond both softenings.
     #[inline]
     fn accept(&self, s: usize, b: usize) -> Option<[f64; 3]> {
-        let (x, g) = (self.points.pos[s], &self.geom[b]);
+        let (x, g) = (self.points.pos[s], self.geom(b));
         let r = [x[0] - g.z[0], x[1] - g.z[1], x[2] - g.z[2]];
         let dist = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
         (g.rcrit < dist && dist - g.rmax > g.hsoft.max(self.support[s])).then_some(r)
@@ -227,7 +234,7 @@ impl Walk<'_> {
         counts: &mut (u64, u64),
     ) -> Vec<Field> {
         let (t, nt, nc) = (self.t, self.t.len(), self.t.compact_len());
-        let z = self.geom[b].z;
+        let z = self.geom(b).z;
         // Below no target only the points' side is computed: M2P without P2L, no L2L.
         let wanted = self.has_targets(b);
         let mut compact = [0.0; MAX_NC];

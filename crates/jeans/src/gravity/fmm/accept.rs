@@ -6,7 +6,8 @@ use super::walk::Walk;
 use super::GravityParams;
 use crate::tree::Tree;
 
-/// theta(M) per cell (Dehnen 2002 eq. 13, written for order p) and the MAC radii.
+/// theta(M) per visited cell (Dehnen 2002 eq. 13, written for order p) and the MAC radii,
+/// by slot (the root's is slot 0).
 pub(in crate::gravity) fn set_critical_radii(up: &mut Upward, params: &GravityParams) {
     let p = params.order as i32;
     let t0 = params.theta;
@@ -54,11 +55,8 @@ impl Walk<'_> {
     /// The separation `z_a - z_b` if cells a and b are accepted for an M2L
     /// ([`Self::acceptable`]).
     pub(super) fn accept(&self, a: usize, b: usize) -> Option<[f64; 3]> {
-        let r = [
-            self.up.geom[a].z[0] - self.up.geom[b].z[0],
-            self.up.geom[a].z[1] - self.up.geom[b].z[1],
-            self.up.geom[a].z[2] - self.up.geom[b].z[2],
-        ];
+        let (za, zb) = (self.up.geom_of(a).z, self.up.geom_of(b).z);
+        let r = [za[0] - zb[0], za[1] - zb[1], za[2] - zb[2]];
         let dist = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
         self.acceptable(dist, self.cell(a), self.cell(b))
             .then_some(r)
@@ -66,12 +64,13 @@ impl Walk<'_> {
 
     /// A node as one side of the acceptance test.
     pub(super) fn cell(&self, i: usize) -> Side {
+        let g = self.up.geom_of(i);
         Side {
-            radius: self.up.geom[i].rmax,
-            rcrit: self.up.geom[i].rcrit,
-            mass: self.up.geom[i].mass,
+            radius: g.rmax,
+            rcrit: g.rcrit,
+            mass: g.mass,
             node: i,
-            soft: self.up.geom[i].hsoft,
+            soft: g.hsoft,
         }
     }
 

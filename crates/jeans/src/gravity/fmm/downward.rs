@@ -37,7 +37,7 @@ impl Walk<'_> {
             return;
         }
         if self.leaf[i] {
-            let z = self.up.geom[i].z;
+            let z = self.up.geom_of(i).z;
             if self.batched {
                 // Eight particles per L2P, one per lane (the same bits as one at a time);
                 // unused lanes evaluate at the centre and are dropped.
@@ -79,11 +79,8 @@ impl Walk<'_> {
                 if self.targets.node[c] == NO_SINKS {
                     continue;
                 }
-                let d = [
-                    self.up.geom[c].z[0] - self.up.geom[i].z[0],
-                    self.up.geom[c].z[1] - self.up.geom[i].z[1],
-                    self.up.geom[c].z[2] - self.up.geom[i].z[2],
-                ];
+                let (zc, zi) = (self.up.geom_of(c).z, self.up.geom_of(i).z);
+                let d = [zc[0] - zi[0], zc[1] - zi[1], zc[2] - zi[2]];
                 s.child_local.iter_mut().for_each(|v| *v = 0.0);
                 t.l2l(&s.local, d, &mut s.child_local);
                 for (dst, &k) in tail[slot * nc..(slot + 1) * nc].iter_mut().zip(&t.compact) {
@@ -115,7 +112,7 @@ impl Walk<'_> {
     /// The L2P of [`Self::downward`] at the targets of leaf `i` alone (eight to a batch on
     /// AVX-512, whose lanes are independent: the same bits as at every particle).
     pub(super) fn l2p_targets(&self, i: usize, parts: &mut [ParticleAcc], local: &[f64]) {
-        let z = self.up.geom[i].z;
+        let z = self.up.geom_of(i).z;
         let start = self.tree.nodes[i].start as usize;
         let list = self.targets.of(self.tree, i);
         if self.batched {

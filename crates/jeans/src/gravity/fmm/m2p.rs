@@ -21,10 +21,10 @@ impl Walk<'_> {
         b: usize,
         sb: &mut Sub,
     ) -> bool {
-        let zb = self.up.geom[b].z;
-        let rb = self.up.geom[b].rmax;
+        let zb = self.up.geom_of(b).z;
+        let rb = self.up.geom_of(b).rmax;
         let range = self.tree.nodes[a].range();
-        if self.up.geom[a].rmax < rb {
+        if self.up.geom_of(a).rmax < rb {
             return false;
         }
         for i in range.clone() {

@@ -119,7 +119,7 @@ impl Walk<'_> {
             let g = (nb.lo[k] - na.hi[k]).max(na.lo[k] - nb.hi[k]).max(0.0);
             gap2 += g * g;
         }
-        let h = self.up.geom[a].hsoft.max(self.up.geom[b].hsoft);
+        let h = self.up.geom_of(a).hsoft.max(self.up.geom_of(b).hsoft);
         gap2 > h * h && gap2 > 0.0
     }
 
@@ -450,7 +450,7 @@ impl Walk<'_> {
             .map(|k| na.hi[k].max(nb.hi[k]) - na.lo[k].min(nb.lo[k]))
             .fold(0.0, f64::max);
         let s = pow2_above(ext);
-        let k = 1.0 / pow2_above(self.g * (self.up.geom[a].mass + self.up.geom[b].mass));
+        let k = 1.0 / pow2_above(self.g * (self.up.geom_of(a).mass + self.up.geom_of(b).mass));
         let [ka, _, _, kp] = simd::PAIR_SCALE.map(f64::from);
         Frame {
             c: [0, 1, 2].map(|d| 0.5 * (nb.lo[d] + nb.hi[d])),

@@ -180,7 +180,7 @@ pub fn fmm_gravity_in_parts(
     let mut msg = Vec::new();
     for (&b, full) in own_roots.iter().zip(&up1.roots_full) {
         msg.push(bare.global[b] as f64);
-        put_geom(&mut msg, &up1.geom[b]);
+        put_geom(&mut msg, up1.geom_of(b));
         msg.extend_from_slice(full);
     }
     let mut bytes_sent = bare.bytes_sent + 8 * (msg.len() * (halo.size - 1)) as u64;
@@ -222,7 +222,7 @@ pub fn fmm_gravity_in_parts(
         if !leaves_b.active[b] || before[r.end] == before[r.start] {
             continue;
         }
-        let g = &up_b.geom[b];
+        let g = up_b.geom_of(b);
         let right = if node.is_leaf() {
             0
         } else {
@@ -334,7 +334,7 @@ pub fn fmm_gravity_in_parts(
     };
     let node_pack = |g: usize, out: &mut Vec<f64>| {
         let b = local(&bare, g).expect("an own node");
-        put_geom(out, &up_b.geom[b]);
+        put_geom(out, &up_b.geom_or_default(b));
         match up_b.slot[b] {
             u32::MAX => out.extend(std::iter::repeat_n(f64::NAN, nc)),
             s => out.extend_from_slice(&up_b.reduced[s as usize * nc..(s as usize + 1) * nc]),
@@ -353,7 +353,7 @@ pub fn fmm_gravity_in_parts(
     // The essential tree's expansions: what the bare tree has, and what came with the nodes.
     let leaves_e = GravityLeaves::new(&ess.tree, leaf_size);
     let (slot, nsub, n_active) = slots(&ess.tree, &leaves_e);
-    let mut geom = vec![Geom::default(); ess.tree.nodes.len()];
+    let mut geom = vec![Geom::default(); n_active];
     let mut reduced = vec![0.0; n_active * nc];
     let mut nodes = 0;
     for (l, &g) in ess.global.iter().enumerate() {
@@ -364,13 +364,13 @@ pub fn fmm_gravity_in_parts(
         let dst = &mut reduced[at..at + nc];
         match local(&bare, g) {
             Some(b) => {
-                geom[l] = up_b.geom[b];
+                geom[slot[l] as usize] = up_b.geom_or_default(b);
                 let s = up_b.slot[b] as usize * nc;
                 dst.copy_from_slice(&up_b.reduced[s..s + nc]);
             }
             None => {
                 let e = &ess.node_extra[l * (GEOM + nc)..(l + 1) * (GEOM + nc)];
-                geom[l] = get_geom(e);
+                geom[slot[l] as usize] = get_geom(e);
                 dst.copy_from_slice(&e[GEOM..]);
                 nodes += 1;
             }
@@ -570,7 +570,7 @@ impl Replay<'_> {
         }
         let b = self.bare.global.binary_search(&g).ok()?;
         let node = &self.bare.tree.nodes[b];
-        let geom = &self.up.geom[b];
+        let geom = self.up.geom_or_default(b);
         let leaf = self.leaves.leaf[b];
         Some(Info {
             z: geom.z,

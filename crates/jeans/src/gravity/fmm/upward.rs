@@ -6,7 +6,9 @@ use crate::tree::Tree;
 
 /// Per-node data of the upward pass (read-only during the walk).
 pub(in crate::gravity) struct Upward {
-    /// Expansion centre, radii, mass and softening support of each node.
+    /// Expansion centre, radii, mass and softening support of each visited node, by slot
+    /// ([`Upward::geom_of`] by node): held for every tree node it was 9.5 bytes a particle
+    /// more at the solve's peak (issue 27), for nodes below the gravity leaves never read.
     pub(in crate::gravity) geom: Vec<Geom>,
     /// Each node's position among the nodes the walk visits (`u32::MAX` below the gravity
     /// leaves): the multipoles are stored densely by it, so that the walk's reads stay in
@@ -23,6 +25,23 @@ pub(in crate::gravity) struct Upward {
     pub(in crate::gravity) tolerance: Option<(f64, Vec<f64>, i32, f64)>,
     /// The full multipoles of [`Given::roots_only`]'s roots, in their order (else empty).
     pub(in crate::gravity) roots_full: Vec<Vec<f64>>,
+}
+
+impl Upward {
+    /// The geometry of visited node `i` (by its index in the tree).
+    #[inline(always)]
+    pub(in crate::gravity) fn geom_of(&self, i: usize) -> &Geom {
+        &self.geom[self.slot[i] as usize]
+    }
+
+    /// [`Self::geom_of`], or the zeros of [`Geom::default`] for a node the walk does not
+    /// visit (below a gravity leaf: what a node's geometry held before it was stored by slot).
+    pub(in crate::gravity) fn geom_or_default(&self, i: usize) -> Geom {
+        match self.slot[i] {
+            u32::MAX => Geom::default(),
+            s => self.geom[s as usize],
+        }
+    }
 }
 
 /// A node's expansion centre, radii, mass and softening support, in one cache line (the
@@ -147,7 +166,7 @@ pub(in crate::gravity) fn upward_from(
         Some(up) => (up.slot, up.nsub, up.geom, up.reduced),
         None => {
             let (slot, nsub, n_active) = slots(tree, leaves);
-            let geom = vec![Geom::default(); tree.nodes.len()];
+            let geom = vec![Geom::default(); n_active];
             (slot, nsub, geom, vec![0.0; n_active * nc])
         }
     };
@@ -166,9 +185,9 @@ pub(in crate::gravity) fn upward_from(
         None => pass.node(0, &mut geom, &mut reduced, &mut [0.0; MAX_LEN][..nt]),
         Some(roots) => {
             for &i in roots {
-                let at = slot[i] as usize * nc;
+                let at = slot[i] as usize;
                 let mut m = vec![0.0; nt];
-                pass.node(i, &mut geom[i..], &mut reduced[at..], &mut m);
+                pass.node(i, &mut geom[at..], &mut reduced[at * nc..], &mut m);
                 roots_full.push(m);
             }
         }
@@ -196,8 +215,8 @@ struct Pass<'a> {
 }
 
 impl Pass<'_> {
-    /// Subtree `i`: `geom` starts at node i (pre-order, so its subtree's nodes follow it),
-    /// `reduced` at its slot (its subtree's slots follow it); node i's full multipoles are
+    /// Subtree `i`: `geom` and `reduced` start at its slot (its subtree's slots follow it,
+    /// pre-order); node i's full multipoles are
     /// added to `m` (zero on entry). A node's full multipoles live only until its parent's
     /// M2M, on the stack: stored for every node they were 100 MB at 1e6, whose first-touch
     /// page faults cost more than the P2M.
@@ -236,7 +255,7 @@ impl Pass<'_> {
             g.mass = mt;
         } else {
             let (l, r) = (i + 1, node.right as usize);
-            let (gl, gr) = geom.split_at_mut(r - l);
+            let (gl, gr) = geom.split_at_mut(self.nsub[l] as usize);
             let (rl, rr) = reduced[nc..].split_at_mut(self.nsub[l] as usize * nc);
             let (mut ml, mut mr) = ([0.0; MAX_LEN], [0.0; MAX_LEN]);
             let (ml, mr) = (&mut ml[..nt], &mut mr[..nt]);

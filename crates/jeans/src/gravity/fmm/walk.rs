@@ -152,7 +152,7 @@ impl Walk<'_> {
             // The leaf-cell test reads the leaf's particles only for a leaf at least as wide
             // as the cell.
             (false, true) => {
-                if self.up.geom[b].rmax >= self.up.geom[a].rmax && self.lacks(b) {
+                if self.up.geom_of(b).rmax >= self.up.geom_of(a).rmax && self.lacks(b) {
                     return;
                 }
                 if !self.leaf_cell(b, sb.parts, a, sa) {
@@ -160,7 +160,7 @@ impl Walk<'_> {
                 }
             }
             (true, false) => {
-                if self.up.geom[a].rmax >= self.up.geom[b].rmax && self.lacks(a) {
+                if self.up.geom_of(a).rmax >= self.up.geom_of(b).rmax && self.lacks(a) {
                     return;
                 }
                 if !self.leaf_cell(a, sa.parts, b, sb) {
@@ -168,7 +168,7 @@ impl Walk<'_> {
                 }
             }
             (false, false) => {
-                let (ra, rb) = (self.up.geom[a].rmax, self.up.geom[b].rmax);
+                let (ra, rb) = (self.up.geom_of(a).rmax, self.up.geom_of(b).rmax);
                 // The global tree's counts, so that a rank's part walks as one process.
                 let count = self.tree.walk_count(a) + self.tree.walk_count(b);
                 if count as usize > TASK_CUTOFF && ra < 2.0 * rb && rb < 2.0 * ra {
