@@ -301,7 +301,7 @@ impl Simulation {
         g: &GravityConfig,
         active: Option<&ActiveSet>,
     ) -> Result<(), String> {
-        use crate::gravity::fmm::{fmm_gravity, fmm_gravity_active};
+        use crate::gravity::fmm::{fmm_gravity_softened, Softening};
         let (p, c) = (&mut self.particles, &mut self.collisionless);
         let add = |q: &mut Particles, acc: &[[f64; 3]], pot: &[f64]| {
             for (a, ga) in q.acc.iter_mut().zip(acc) {
@@ -319,10 +319,19 @@ impl Simulation {
                 g.softening
             }
         };
+        // A fixed softening goes as one value: an array of it was 8 bytes a particle at the
+        // solve's peak (issue 27). (The union below makes its own.)
+        let each: Vec<f64>;
+        let eps = if g.adaptive_softening && (active.is_some() || c.is_empty()) {
+            each = (0..p.len()).map(gas_eps).collect();
+            Softening::Each(&each)
+        } else {
+            Softening::All(g.softening)
+        };
         if let Some(set) = active {
-            let eps: Vec<f64> = (0..p.len()).map(gas_eps).collect();
             let (tree, params) = (&self.tree, &g.params);
-            let res = fmm_gravity_active(tree, &p.pos, &p.mass, &eps, params, &set.mask)?;
+            let mask = Some(&set.mask[..]);
+            let res = fmm_gravity_softened(tree, &p.pos, &p.mass, eps, params, mask)?;
             for (i, &on) in set.mask.iter().enumerate() {
                 if on {
                     for k in 0..3 {
@@ -334,8 +343,7 @@ impl Simulation {
             return Ok(());
         }
         if c.is_empty() {
-            let eps: Vec<f64> = (0..p.len()).map(gas_eps).collect();
-            let res = fmm_gravity(&self.tree, &p.pos, &p.mass, &eps, &g.params)?;
+            let res = fmm_gravity_softened(&self.tree, &p.pos, &p.mass, eps, &g.params, None)?;
             add(p, &res.acc, &res.pot);
             return Ok(());
         }

@@ -33,7 +33,9 @@
 //! opening angle (theta(M) from it with [`GravityParams::mass_dependent_theta`]);
 //! [`GravityParams::tolerance`] is not used here.
 
-use super::fmm::{check, set_critical_radii, upward, GravityLeaves, GravityParams, TASK_CUTOFF};
+use super::fmm::{
+    check, set_critical_radii, upward, GravityLeaves, GravityParams, Softening, TASK_CUTOFF,
+};
 use super::multipole::Tables;
 use super::softening::{pair_potential_and_force, SUPPORT_PER_EPS};
 use crate::tree::Tree;
@@ -118,7 +120,7 @@ pub fn fmm_point_masses(
     }
     let leaves = GravityLeaves::new(tree, params.leaf_size);
     let t = Tables::new(params.order);
-    let mut up = upward(tree, &leaves, &t, pos, mass, eps);
+    let mut up = upward(tree, &leaves, &t, pos, mass, Softening::Each(eps));
     let narrow = GravityParams {
         theta: POINT_THETA_FRACTION * params.theta,
         ..*params

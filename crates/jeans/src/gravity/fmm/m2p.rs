@@ -40,7 +40,7 @@ impl Walk<'_> {
                 rcrit: 0.0,
                 mass: self.mass[i],
                 node: a,
-                soft: SUPPORT_PER_EPS * self.eps[i],
+                soft: SUPPORT_PER_EPS * self.eps.at(i),
             };
             if !self.acceptable(dist, point, self.cell(b)) {
                 return false;

@@ -162,6 +162,27 @@ pub struct GravityResult {
 /// Below this many particles in a task the walk runs on one thread.
 pub(super) const TASK_CUTOFF: usize = 4096;
 
+/// The particles' Plummer-equivalent softenings (support `3 eps`) as the FMM takes them.
+#[derive(Clone, Copy, Debug)]
+pub enum Softening<'a> {
+    /// One per particle (tree order).
+    Each(&'a [f64]),
+    /// The same for every particle: no array (8 bytes a particle at the solve's peak,
+    /// issue 27), the same bits as [`Softening::Each`] of that value.
+    All(f64),
+}
+
+impl Softening<'_> {
+    /// Particle i's softening.
+    #[inline(always)]
+    pub fn at(&self, i: usize) -> f64 {
+        match *self {
+            Softening::Each(e) => e[i],
+            Softening::All(e) => e,
+        }
+    }
+}
+
 /// Softened self-gravity of the particles (tree order) by the FMM. `eps` is each particle's
 /// Plummer-equivalent softening (support `3 eps`). Isolated boundary only.
 pub fn fmm_gravity(
@@ -171,7 +192,32 @@ pub fn fmm_gravity(
     eps: &[f64],
     params: &GravityParams,
 ) -> Result<GravityResult, String> {
-    solve(tree, pos, mass, eps, params, None)
+    solve(tree, pos, mass, Softening::Each(eps), params, None)
+}
+
+/// [`fmm_gravity`] (`active` None) or [`fmm_gravity_active`] with the softenings as a
+/// [`Softening`], so that a constant one needs no array.
+pub fn fmm_gravity_softened(
+    tree: &Tree,
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    eps: Softening<'_>,
+    params: &GravityParams,
+    active: Option<&[bool]>,
+) -> Result<GravityResult, String> {
+    if let Softening::Each(e) = eps {
+        if e.len() != pos.len() {
+            return Err(format!(
+                "gravity: {} softenings for {} particles",
+                e.len(),
+                pos.len()
+            ));
+        }
+    }
+    match active {
+        Some(a) => active_solve(tree, pos, mass, eps, params, a),
+        None => solve(tree, pos, mass, eps, params, None),
+    }
 }
 
 /// As [`fmm_gravity`], but accelerations and potentials are computed only for the particles
@@ -202,6 +248,18 @@ pub fn fmm_gravity_active(
     params: &GravityParams,
     active: &[bool],
 ) -> Result<GravityResult, String> {
+    active_solve(tree, pos, mass, Softening::Each(eps), params, active)
+}
+
+/// [`fmm_gravity_active`] with a [`Softening`].
+fn active_solve(
+    tree: &Tree,
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    eps: Softening<'_>,
+    params: &GravityParams,
+    active: &[bool],
+) -> Result<GravityResult, String> {
     if active.len() != pos.len() {
         return Err(format!(
             "gravity: {} activity flags for {} particles",
@@ -217,7 +275,7 @@ fn solve(
     tree: &Tree,
     pos: &[[f64; 3]],
     mass: &[f64],
-    eps: &[f64],
+    eps: Softening<'_>,
     params: &GravityParams,
     active: Option<&[bool]>,
 ) -> Result<GravityResult, String> {
@@ -231,7 +289,7 @@ fn solve_with(
     tree: &Tree,
     pos: &[[f64; 3]],
     mass: &[f64],
-    eps: &[f64],
+    eps: Softening<'_>,
     params: &GravityParams,
     active: Option<&[bool]>,
     batched: bool,
@@ -294,7 +352,7 @@ fn solve_with(
 pub(super) struct Sources<'a> {
     pub(super) pos: &'a [[f64; 3]],
     pub(super) mass: &'a [f64],
-    pub(super) eps: &'a [f64],
+    pub(super) eps: Softening<'a>,
 }
 
 /// The walk and the downward pass, after the upward pass `up`: the field at the targets.
@@ -395,6 +453,44 @@ mod tests {
     use crate::ics::sphere::plummer;
     use crate::tree::{SplitRule, DEFAULT_LEAF_SIZE};
 
+    /// A constant softening given as one value takes the bits of the same value per
+    /// particle, for every particle and for a subset of targets, in both precisions.
+    #[test]
+    fn one_softening_for_all_gives_the_per_particle_bits() {
+        let n = 6_000;
+        let (pos, _, mass) = plummer(n, 1.0, 1.0, 20.0, 5);
+        let (tree, order) = Tree::build_with_masses(
+            &pos,
+            &mass,
+            DEFAULT_LEAF_SIZE,
+            SplitRule::Midpoint,
+            Boundary::Open,
+        );
+        let pos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
+        let mass: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
+        // Large enough that many leaf pairs lie within the softening.
+        let eps = 0.05;
+        let each = vec![eps; n];
+        let mask: Vec<bool> = (0..n).map(|i| i % 7 == 0).collect();
+        for precision in [Precision::Double, Precision::Mixed] {
+            let params = GravityParams {
+                precision,
+                ..GravityParams::default()
+            };
+            for active in [None, Some(&mask[..])] {
+                let one =
+                    fmm_gravity_softened(&tree, &pos, &mass, Softening::All(eps), &params, active)
+                        .unwrap();
+                let per = match active {
+                    None => fmm_gravity(&tree, &pos, &mass, &each, &params),
+                    Some(a) => fmm_gravity_active(&tree, &pos, &mass, &each, &params, a),
+                }
+                .unwrap();
+                assert_eq!(one, per, "{precision:?}, active {}", active.is_some());
+            }
+        }
+    }
+
     /// The one-sided kernels in the walk, on both paths (the batched one emulated lane by
     /// lane where this CPU has no AVX-512): the targets take the full solve's bits, for
     /// scattered targets (windows of mixed M2L kinds), a clustered run of them and all.
@@ -439,10 +535,11 @@ mod tests {
         ];
         for batched in [false, true] {
             for params in &settings {
-                let full = solve_with(&tree, &pos, &mass, &eps, params, None, batched).unwrap();
+                let eps = Softening::Each(&eps);
+                let full = solve_with(&tree, &pos, &mass, eps, params, None, batched).unwrap();
                 for mask in &masks {
                     let part =
-                        solve_with(&tree, &pos, &mass, &eps, params, Some(mask), batched).unwrap();
+                        solve_with(&tree, &pos, &mass, eps, params, Some(mask), batched).unwrap();
                     for i in (0..n).filter(|&i| mask[i]) {
                         assert_eq!(
                             (part.acc[i].map(f64::to_bits), part.pot[i].to_bits()),

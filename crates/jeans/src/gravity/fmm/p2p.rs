@@ -38,7 +38,7 @@ impl Walk<'_> {
         let (xi, xj) = (self.pos[i], self.pos[j]);
         let d = [xi[0] - xj[0], xi[1] - xj[1], xi[2] - xj[2]];
         let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-        let (phi, f) = pair_potential_and_force(r2, self.eps[i], self.eps[j]);
+        let (phi, f) = pair_potential_and_force(r2, self.eps.at(i), self.eps.at(j));
         let (gi, gj) = (self.g * self.mass[j], self.g * self.mass[i]);
         for k in 0..3 {
             oi.acc[k] -= gi * f * d[k];
@@ -229,7 +229,7 @@ impl Walk<'_> {
         let s = &self.soa;
         let nb = rb.len();
         let padded = nb.div_ceil(simd::PAD) * simd::PAD;
-        let support2 = |i: usize| (SUPPORT_PER_EPS * self.eps[i]).powi(2);
+        let support2 = |i: usize| (SUPPORT_PER_EPS * self.eps.at(i)).powi(2);
         let row = |i: usize| s.row(i);
         P2P_SCRATCH.with_borrow_mut(|w| {
             fill_target(w, s, nb, padded, |j| rb.start + j);
@@ -288,7 +288,7 @@ impl Walk<'_> {
         // which the padding would touch, are dropped here).
         let pad = simd::pad_for(self.isa);
         let padded = nb.div_ceil(pad) * pad;
-        let support2 = |i: usize| (SUPPORT_PER_EPS * self.eps[i]).powi(2);
+        let support2 = |i: usize| (SUPPORT_PER_EPS * self.eps.at(i)).powi(2);
         let row = |i: usize| s.row(i);
         P2P_SCRATCH.with_borrow_mut(|w| {
             fill_target(w, s, nb, padded, |j| targets[j] as usize);
@@ -343,7 +343,7 @@ impl Walk<'_> {
         let rb = other.as_ref().map_or(ra.clone(), |o| o.0.clone());
         let nb = rb.len();
         let padded = nb.div_ceil(simd::PAD) * simd::PAD;
-        let support2 = |i: usize| (SUPPORT_PER_EPS * self.eps[i]).powi(2);
+        let support2 = |i: usize| (SUPPORT_PER_EPS * self.eps.at(i)).powi(2);
         P2P_SCRATCH.with_borrow_mut(|w| {
             fill_target(w, s, nb, padded, |j| rb.start + j);
             for j in 0..padded {
@@ -412,7 +412,7 @@ impl Frame {
     /// Particle `i`'s squared softening support `(3 eps)^2` in the frame's scale.
     #[inline(always)]
     fn support2(&self, w: &Walk<'_>, i: usize) -> f32 {
-        let h = SUPPORT_PER_EPS * w.eps[i] * self.inv_s;
+        let h = SUPPORT_PER_EPS * w.eps.at(i) * self.inv_s;
         (h * h) as f32
     }
 

@@ -17,7 +17,7 @@
 
 use super::accept::{acceptable, set_critical_radii, Side};
 use super::upward::{slots, upward_from, Geom, Given, GravityLeaves, Upward};
-use super::{check, walk_down, GravityParams, Sources};
+use super::{check, walk_down, GravityParams, Softening, Sources};
 use crate::arch;
 use crate::boundary::Boundary;
 use crate::domain::Communicator;
@@ -173,7 +173,7 @@ pub fn fmm_gravity_in_parts(
         &t,
         &bpos,
         &bmass,
-        &beps,
+        Softening::Each(&beps),
         &first_pass,
         None,
     );
@@ -201,7 +201,7 @@ pub fn fmm_gravity_in_parts(
         &t,
         &bpos,
         &bmass,
-        &beps,
+        Softening::Each(&beps),
         &second_pass,
         Some(up1),
     );
@@ -393,7 +393,7 @@ pub fn fmm_gravity_in_parts(
     let sources = Sources {
         pos: &epos,
         mass: &emass,
-        eps: &eeps,
+        eps: Softening::Each(&eeps),
     };
     let batched = arch::isa() == arch::Isa::Avx512;
     let clock = std::time::Instant::now();

@@ -1,6 +1,7 @@
 //! Upward pass: the FMM's leaves, then P2M at the leaves and M2M up the tree, with each
 //! node's centre of mass, radius and softening support.
 
+use super::Softening;
 use crate::gravity::multipole::{Tables, MAX_ORDER};
 use crate::tree::Tree;
 
@@ -99,7 +100,7 @@ pub(in crate::gravity) fn upward(
     t: &Tables,
     pos: &[[f64; 3]],
     mass: &[f64],
-    eps: &[f64],
+    eps: Softening<'_>,
 ) -> Upward {
     upward_from(tree, leaves, t, pos, mass, eps, &Given::default(), None)
 }
@@ -156,7 +157,7 @@ pub(in crate::gravity) fn upward_from(
     t: &Tables,
     pos: &[[f64; 3]],
     mass: &[f64],
-    eps: &[f64],
+    eps: Softening<'_>,
     given: &Given,
     prior: Option<Upward>,
 ) -> Upward {
@@ -209,7 +210,7 @@ struct Pass<'a> {
     t: &'a Tables,
     pos: &'a [[f64; 3]],
     mass: &'a [f64],
-    eps: &'a [f64],
+    eps: Softening<'a>,
     nsub: &'a [u32],
     given: &'a Given<'a>,
 }
@@ -237,7 +238,7 @@ impl Pass<'_> {
                 }
                 g.hsoft = g
                     .hsoft
-                    .max(crate::gravity::softening::SUPPORT_PER_EPS * self.eps[a]);
+                    .max(crate::gravity::softening::SUPPORT_PER_EPS * self.eps.at(a));
             }
             let z = if mt > 0.0 {
                 [c[0] / mt, c[1] / mt, c[2] / mt]

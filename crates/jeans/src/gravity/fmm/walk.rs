@@ -7,6 +7,7 @@ use super::m2l::M2lPair;
 use super::p2p::Soa;
 use super::targets::{Targets, NO_SINKS};
 use super::upward::Upward;
+use super::Softening;
 use super::TASK_CUTOFF;
 use crate::arch;
 use crate::gravity::multipole::Tables;
@@ -44,7 +45,7 @@ pub(super) struct Walk<'a> {
     pub(super) up: &'a Upward,
     pub(super) pos: &'a [[f64; 3]],
     pub(super) mass: &'a [f64],
-    pub(super) eps: &'a [f64],
+    pub(super) eps: Softening<'a>,
     pub(super) g: f64,
     pub(super) soa: Soa<'a>,
     pub(super) isa: arch::Isa,
