@@ -167,19 +167,15 @@ fn forces_with<K: Kernel, A: Sums>(
     let mut out = vec![A::default(); n];
     tree.mutual_walk(&visitor, &mut out);
     // The walk's copies of the particle data are not needed for the sums below: freed, or
-    // moved back into the particles (positions, densities, masses, velocities), one array
-    // at a time.
+    // moved back into the particles (densities, masses, velocities, positions), one array
+    // at a time, each source freed as soon as it is read out. The positions come last:
+    // made first, beside the records, densities and sums, they were 16 bytes a particle
+    // above the walk's own plateau (issue 27); made last they are not.
     let HydroPairs {
         x, support2, gas, ..
     } = visitor;
     let Gas { rec, rho_fswitch } = gas;
     drop(support2);
-    p.pos = (0..n)
-        .into_par_iter()
-        .with_min_len(PAR_MIN_LEN)
-        .map(|i| [x[0][i], x[1][i], x[2][i]])
-        .collect();
-    drop(x);
     if viscosity.is_some() {
         p.rho = rho_fswitch
             .par_iter()
@@ -201,6 +197,12 @@ fn forces_with<K: Kernel, A: Sums>(
             .collect();
     }
     drop(rec);
+    p.pos = (0..n)
+        .into_par_iter()
+        .with_min_len(PAR_MIN_LEN)
+        .map(|i| [x[0][i], x[1][i], x[2][i]])
+        .collect();
+    drop(x);
     let is_active = |i: usize| active.is_none_or(|a| a.set.mask[i]);
     let du_dt = |p: &Particles, i: usize, o: &A| pterm(p, i) * o.get().du_p + o.get().du_visc;
     let v_sig = |p: &Particles, i: usize, o: &A| o.get().vsig.max(2.0 * p.sound_speed[i]);
