@@ -119,15 +119,15 @@ impl Walk<'_> {
             const B: usize = arch::BATCH;
             for chunk in list.chunks(B) {
                 let mut r = [[0.0; B]; 3];
-                for (l, &a) in chunk.iter().enumerate() {
-                    let x = self.pos[a as usize];
+                for (l, a) in chunk.iter().enumerate() {
+                    let x = self.pos[a];
                     for k in 0..3 {
                         r[k][l] = x[k] - z[k];
                     }
                 }
                 let f = simd::l2p_batch(self.isa, self.t.order, local, r);
-                for (l, &a) in chunk.iter().enumerate() {
-                    let pa = &mut parts[a as usize - start];
+                for (l, a) in chunk.iter().enumerate() {
+                    let pa = &mut parts[a - start];
                     pa.pot += f[0][l];
                     for k in 0..3 {
                         pa.acc[k] += f[1 + k][l];
@@ -136,10 +136,10 @@ impl Walk<'_> {
             }
             return;
         }
-        for &a in list {
-            let x = self.pos[a as usize];
+        for a in list.iter() {
+            let x = self.pos[a];
             let (phi, acc) = self.t.l2p(local, [x[0] - z[0], x[1] - z[1], x[2] - z[2]]);
-            let pa = &mut parts[a as usize - start];
+            let pa = &mut parts[a - start];
             pa.pot += phi;
             for k in 0..3 {
                 pa.acc[k] += acc[k];

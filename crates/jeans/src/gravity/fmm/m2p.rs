@@ -142,8 +142,7 @@ impl Walk<'_> {
         };
         if !self.batched {
             let mut d = [0.0; 165];
-            for &i in list {
-                let i = i as usize;
+            for i in list.iter() {
                 self.t.derivatives_reduced(rel(i), &mut d[..nt]);
                 let (phi, acc) = self.t.m2p_reduced(&d[..nt], self.g, mb);
                 let oi = &mut pa[i - start];
@@ -157,15 +156,15 @@ impl Walk<'_> {
         const B: usize = arch::BATCH;
         for chunk in list.chunks(B) {
             let mut r = [[1.0; B], [0.0; B], [0.0; B]];
-            for (l, &i) in chunk.iter().enumerate() {
-                let x = rel(i as usize);
+            for (l, i) in chunk.iter().enumerate() {
+                let x = rel(i);
                 for k in 0..3 {
                     r[k][l] = x[k];
                 }
             }
             let f = simd::m2p_only_batch(self.isa, self.t.order, r, self.g, mb);
-            for (l, &i) in chunk.iter().enumerate() {
-                let oi = &mut pa[i as usize - start];
+            for (l, i) in chunk.iter().enumerate() {
+                let oi = &mut pa[i - start];
                 oi.pot += f[0][l];
                 for k in 0..3 {
                     oi.acc[k] += f[1 + k][l];

@@ -2,6 +2,7 @@
 //! (Newtonian, or with the pairs inside the softening handed back to the exact kernel), and
 //! their one-sided forms for leaves with few targets.
 
+use super::targets::Ids;
 use super::walk::{Counts, ParticleAcc, Walk};
 use crate::arch::{dispatch, Isa};
 use crate::gravity::simd;
@@ -172,11 +173,11 @@ impl Walk<'_> {
     pub(super) fn p2p_targets(
         &self,
         ra: std::ops::Range<usize>,
-        ka: &[u32],
+        ka: Ids<'_>,
         pa: &mut [ParticleAcc],
         a: usize,
         rb: std::ops::Range<usize>,
-        kb: &[u32],
+        kb: Ids<'_>,
         pb: &mut [ParticleAcc],
         b: usize,
     ) {
@@ -201,15 +202,13 @@ impl Walk<'_> {
             return;
         }
         let mut spare = ParticleAcc::default();
-        for &i in ka {
-            let i = i as usize;
+        for i in ka.iter() {
             for j in rb.clone() {
                 self.pair(i, j, &mut pa[i - ra.start], &mut spare);
             }
         }
         for i in ra {
-            for &j in kb {
-                let j = j as usize;
+            for j in kb.iter() {
                 self.pair(i, j, &mut spare, &mut pb[j - rb.start]);
             }
         }
@@ -220,7 +219,7 @@ impl Walk<'_> {
     /// [`Self::p2p_near`]; B's sums are dropped.
     pub(super) fn p2p_rows(
         &self,
-        rows: &[u32],
+        rows: Ids<'_>,
         a0: usize,
         pa: &mut [ParticleAcc],
         rb: std::ops::Range<usize>,
@@ -236,16 +235,16 @@ impl Walk<'_> {
             if newtonian {
                 let (mut buf, _) = w.buffers(padded);
                 // The rows' sums alone: B's are not wanted.
-                let mut two = rows.chunks_exact(2);
-                for c in &mut two {
-                    let (i, k) = (c[0] as usize, c[1] as usize);
+                let nr = rows.len();
+                for c in 0..nr / 2 {
+                    let (i, k) = (rows.get(2 * c), rows.get(2 * c + 1));
                     let [f0, f1] =
                         simd::p2p_rows2_sides::<true, false>(self.isa, [row(i), row(k)], &mut buf);
                     add_field(&mut pa[i - a0], f0);
                     add_field(&mut pa[k - a0], f1);
                 }
-                if let [i] = two.remainder() {
-                    let i = *i as usize;
+                if nr % 2 == 1 {
+                    let i = rows.get(nr - 1);
                     let f = simd::p2p_row_sides::<true, false>(self.isa, row(i), &mut buf);
                     add_field(&mut pa[i - a0], f);
                 }
@@ -256,8 +255,7 @@ impl Walk<'_> {
             }
             let (mut buf, h2) = w.buffers(padded);
             let mut spare = ParticleAcc::default();
-            for &i in rows {
-                let i = i as usize;
+            for i in rows.iter() {
                 let oi = &mut pa[i - a0];
                 let (f, mut left) =
                     simd::p2p_row_near(self.isa, row(i), support2(i), 0, nb, &mut buf, h2);
@@ -277,7 +275,7 @@ impl Walk<'_> {
     pub(super) fn p2p_to_targets(
         &self,
         ra: std::ops::Range<usize>,
-        targets: &[u32],
+        targets: Ids<'_>,
         b0: usize,
         pb: &mut [ParticleAcc],
         newtonian: bool,
@@ -291,7 +289,7 @@ impl Walk<'_> {
         let support2 = |i: usize| (SUPPORT_PER_EPS * self.eps.at(i)).powi(2);
         let row = |i: usize| s.row(i);
         P2P_SCRATCH.with_borrow_mut(|w| {
-            fill_target(w, s, nb, padded, |j| targets[j] as usize);
+            fill_target(w, s, nb, padded, |j| targets.get(j));
             if newtonian {
                 // The target buffer's sums alone: the rows' are not wanted.
                 let (mut buf, _) = w.buffers(padded);
@@ -305,7 +303,7 @@ impl Walk<'_> {
                 }
             } else {
                 for j in 0..padded {
-                    w.h2[j] = support2(targets[if j < nb { j } else { 0 }] as usize);
+                    w.h2[j] = support2(targets.get(if j < nb { j } else { 0 }));
                 }
                 let (mut buf, h2) = w.buffers(padded);
                 let mut spare = ParticleAcc::default();
@@ -313,14 +311,14 @@ impl Walk<'_> {
                     let (_, mut left) =
                         simd::p2p_row_near(self.isa, row(i), support2(i), 0, nb, &mut buf, h2);
                     while left != 0 {
-                        let j = targets[left.trailing_zeros() as usize] as usize;
+                        let j = targets.get(left.trailing_zeros() as usize);
                         left &= left - 1;
                         self.pair(i, j, &mut spare, &mut pb[j - b0]);
                     }
                 }
             }
-            for (k, &j) in targets.iter().enumerate() {
-                let oj = &mut pb[j as usize - b0];
+            for (k, j) in targets.iter().enumerate() {
+                let oj = &mut pb[j - b0];
                 oj.acc[0] += w.ax[k];
                 oj.acc[1] += w.ay[k];
                 oj.acc[2] += w.az[k];
@@ -481,7 +479,7 @@ impl Walk<'_> {
     /// dropped: the rows' half of [`Self::p2p_newtonian_mixed`], the same bits.
     pub(super) fn p2p_rows_mixed(
         &self,
-        rows: &[u32],
+        rows: Ids<'_>,
         a0: usize,
         pa: &mut [ParticleAcc],
         rb: std::ops::Range<usize>,
@@ -497,8 +495,7 @@ impl Walk<'_> {
                 w.fill_h2(self, fr, nb, padded, |j| rb.start + j);
                 let (mut buf, h2) = w.buffers(padded);
                 let mut spare = ParticleAcc::default();
-                for &i in rows {
-                    let i = i as usize;
+                for i in rows.iter() {
                     let (row, h2i) = (fr.row(s, i), fr.support2(self, i));
                     let (f, mut left) = simd::p2p_row_near_mixed::<true, false>(
                         self.isa, row, h2i, 0, nb, &mut buf, h2,
@@ -514,16 +511,16 @@ impl Walk<'_> {
                 return;
             }
             let mut buf = w.buffer(padded);
-            let mut two = rows.chunks_exact(2);
-            for c in &mut two {
-                let (i, k) = (c[0] as usize, c[1] as usize);
+            let nr = rows.len();
+            for c in 0..nr / 2 {
+                let (i, k) = (rows.get(2 * c), rows.get(2 * c + 1));
                 let x = [fr.row(s, i), fr.row(s, k)];
                 let [f0, f1] = simd::p2p_rows2_mixed::<true, false>(self.isa, x, &mut buf);
                 fr.add(&mut pa[i - a0], f0);
                 fr.add(&mut pa[k - a0], f1);
             }
-            if let [i] = two.remainder() {
-                let i = *i as usize;
+            if nr % 2 == 1 {
+                let i = rows.get(nr - 1);
                 let f = simd::p2p_row_mixed::<true, false>(self.isa, fr.row(s, i), &mut buf);
                 fr.add(&mut pa[i - a0], f);
             }
@@ -535,7 +532,7 @@ impl Walk<'_> {
     pub(super) fn p2p_to_targets_mixed(
         &self,
         ra: std::ops::Range<usize>,
-        targets: &[u32],
+        targets: Ids<'_>,
         b0: usize,
         pb: &mut [ParticleAcc],
         fr: &Frame,
@@ -545,9 +542,9 @@ impl Walk<'_> {
         let nb = targets.len();
         let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
         P2P_SCRATCH32.with_borrow_mut(|w| {
-            w.fill(s, fr, nb, padded, |j| targets[j] as usize);
+            w.fill(s, fr, nb, padded, |j| targets.get(j));
             if !newtonian {
-                w.fill_h2(self, fr, nb, padded, |j| targets[j] as usize);
+                w.fill_h2(self, fr, nb, padded, |j| targets.get(j));
                 let (mut buf, h2) = w.buffers(padded);
                 let mut spare = ParticleAcc::default();
                 for i in ra {
@@ -556,16 +553,13 @@ impl Walk<'_> {
                         self.isa, row, h2i, 0, nb, &mut buf, h2,
                     );
                     while left != 0 {
-                        let j = targets[left.trailing_zeros() as usize] as usize;
+                        let j = targets.get(left.trailing_zeros() as usize);
                         left &= left - 1;
                         self.pair(i, j, &mut spare, &mut pb[j - b0]);
                     }
                 }
-                for (k, &j) in targets.iter().enumerate() {
-                    fr.add(
-                        &mut pb[j as usize - b0],
-                        [w.ax[k], w.ay[k], w.az[k], w.pot[k]],
-                    );
+                for (k, j) in targets.iter().enumerate() {
+                    fr.add(&mut pb[j - b0], [w.ax[k], w.ay[k], w.az[k], w.pot[k]]);
                 }
                 return;
             }
@@ -579,11 +573,8 @@ impl Walk<'_> {
             if i < ra.end {
                 simd::p2p_row_mixed::<false, true>(self.isa, fr.row(s, i), &mut buf);
             }
-            for (k, &j) in targets.iter().enumerate() {
-                fr.add(
-                    &mut pb[j as usize - b0],
-                    [w.ax[k], w.ay[k], w.az[k], w.pot[k]],
-                );
+            for (k, j) in targets.iter().enumerate() {
+                fr.add(&mut pb[j - b0], [w.ax[k], w.ay[k], w.az[k], w.pot[k]]);
             }
         });
     }

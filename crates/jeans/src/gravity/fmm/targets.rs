@@ -18,11 +18,62 @@ pub(super) struct Targets {
     /// The same by slot, for the M2L queue (which holds slots).
     pub(super) slot: Vec<u8>,
     /// Targets before each tree-order particle (`n + 1` entries): those of node i are
-    /// `list[before[start]..before[end]]`. `None` where every particle is a target, the
-    /// identity then (issue 27: 4 bytes a particle less at the solve's peak).
+    /// `list[before[start]..before[end]]`. `None` where every particle is a target.
     pub(super) before: Option<Vec<u32>>,
-    /// The targets' tree-order indices, increasing.
+    /// The targets' tree-order indices, increasing; empty where every particle is a target
+    /// (a node's are then its range, [`Ids::Range`]: the identity list and the offsets were
+    /// 8 bytes a particle at the solve's peak, issue 27).
     pub(super) list: Vec<u32>,
+}
+
+/// Some targets' tree-order indices, increasing: a node's particles (every particle a
+/// target) or part of [`Targets::list`].
+#[derive(Clone, Copy)]
+pub(super) enum Ids<'a> {
+    /// `start..end`.
+    Range(usize, usize),
+    List(&'a [u32]),
+}
+
+impl<'a> Ids<'a> {
+    #[inline(always)]
+    pub(super) fn len(&self) -> usize {
+        match *self {
+            Ids::Range(a, b) => b - a,
+            Ids::List(l) => l.len(),
+        }
+    }
+
+    #[inline(always)]
+    pub(super) fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The j-th index.
+    #[inline(always)]
+    pub(super) fn get(&self, j: usize) -> usize {
+        match *self {
+            Ids::Range(a, _) => a + j,
+            Ids::List(l) => l[j] as usize,
+        }
+    }
+
+    #[inline(always)]
+    pub(super) fn iter(self) -> impl Iterator<Item = usize> + 'a {
+        (0..self.len()).map(move |j| self.get(j))
+    }
+
+    /// Consecutive runs of `n` indices (the last one shorter), as `slice::chunks`.
+    pub(super) fn chunks(self, n: usize) -> impl Iterator<Item = Ids<'a>> {
+        let len = self.len();
+        (0..len).step_by(n).map(move |s| {
+            let e = len.min(s + n);
+            match self {
+                Ids::Range(a, _) => Ids::Range(a + s, a + e),
+                Ids::List(l) => Ids::List(&l[s..e]),
+            }
+        })
+    }
 }
 
 impl Targets {
@@ -35,7 +86,7 @@ impl Targets {
         active: Option<&[bool]>,
     ) -> Targets {
         let (before, list) = match active {
-            None => (None, (0..n as u32).collect()),
+            None => (None, Vec::new()),
             Some(a) => {
                 let mut before = Vec::with_capacity(n + 1);
                 let mut list = Vec::new();
@@ -76,12 +127,12 @@ impl Targets {
         }
     }
 
-    /// The targets of node i (tree-order indices).
-    pub(super) fn of(&self, tree: &Tree, i: usize) -> &[u32] {
+    /// The targets of node i.
+    pub(super) fn of(&self, tree: &Tree, i: usize) -> Ids<'_> {
         let r = tree.nodes[i].range();
         match &self.before {
-            None => &self.list[r],
-            Some(b) => &self.list[b[r.start] as usize..b[r.end] as usize],
+            None => Ids::Range(r.start, r.end),
+            Some(b) => Ids::List(&self.list[b[r.start] as usize..b[r.end] as usize]),
         }
     }
 
