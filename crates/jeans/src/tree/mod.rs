@@ -602,8 +602,12 @@ fn build_midpoint(pos: &[[f64; 3]], leaf_size: usize, simd: bool) -> (Vec<Node>,
         order: &mut order,
         simd,
     };
-    let nodes = build_subtree(root, 0, lo, hi, leaf_size);
-    (nodes, order)
+    let (pieces, total) = build_pieces(root, 0, lo, hi, leaf_size);
+    // The coordinate columns and index buffers are freed before the pieces are joined, which
+    // holds the nodes twice: beside them it was the tree build's peak, 32 bytes a particle
+    // above what is left (issue 27).
+    drop((x, idx, scratch));
+    (join_pieces(pieces, total), order)
 }
 
 /// Builds the subtree over `items` (tight bounds `lo..hi`), whose first particle has global
@@ -616,6 +620,12 @@ fn build_subtree<B: Bisect>(
     leaf_size: usize,
 ) -> Vec<Node> {
     let (pieces, total) = build_pieces(items, offset, lo, hi, leaf_size);
+    join_pieces(pieces, total)
+}
+
+/// [`build_pieces`]'s pieces (`total` nodes) as one pre-order array, `right` made relative
+/// to the subtree's root.
+fn join_pieces(pieces: Vec<Vec<Node>>, total: usize) -> Vec<Node> {
     let mut nodes = Vec::with_capacity(total);
     for p in pieces {
         nodes.extend_from_slice(&p);
