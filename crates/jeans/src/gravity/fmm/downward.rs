@@ -37,7 +37,7 @@ impl Walk<'_> {
             return;
         }
         if self.leaf[i] {
-            let z = self.up.geom[i].z;
+            let z = self.up.geom_of(i).z;
             if self.batched {
                 // Eight particles per L2P, one per lane (the same bits as one at a time);
                 // unused lanes evaluate at the centre and are dropped.
@@ -79,11 +79,8 @@ impl Walk<'_> {
                 if self.targets.node[c] == NO_SINKS {
                     continue;
                 }
-                let d = [
-                    self.up.geom[c].z[0] - self.up.geom[i].z[0],
-                    self.up.geom[c].z[1] - self.up.geom[i].z[1],
-                    self.up.geom[c].z[2] - self.up.geom[i].z[2],
-                ];
+                let (zc, zi) = (self.up.geom_of(c).z, self.up.geom_of(i).z);
+                let d = [zc[0] - zi[0], zc[1] - zi[1], zc[2] - zi[2]];
                 s.child_local.iter_mut().for_each(|v| *v = 0.0);
                 t.l2l(&s.local, d, &mut s.child_local);
                 for (dst, &k) in tail[slot * nc..(slot + 1) * nc].iter_mut().zip(&t.compact) {
@@ -115,22 +112,22 @@ impl Walk<'_> {
     /// The L2P of [`Self::downward`] at the targets of leaf `i` alone (eight to a batch on
     /// AVX-512, whose lanes are independent: the same bits as at every particle).
     pub(super) fn l2p_targets(&self, i: usize, parts: &mut [ParticleAcc], local: &[f64]) {
-        let z = self.up.geom[i].z;
+        let z = self.up.geom_of(i).z;
         let start = self.tree.nodes[i].start as usize;
         let list = self.targets.of(self.tree, i);
         if self.batched {
             const B: usize = arch::BATCH;
             for chunk in list.chunks(B) {
                 let mut r = [[0.0; B]; 3];
-                for (l, &a) in chunk.iter().enumerate() {
-                    let x = self.pos[a as usize];
+                for (l, a) in chunk.iter().enumerate() {
+                    let x = self.pos[a];
                     for k in 0..3 {
                         r[k][l] = x[k] - z[k];
                     }
                 }
                 let f = simd::l2p_batch(self.isa, self.t.order, local, r);
-                for (l, &a) in chunk.iter().enumerate() {
-                    let pa = &mut parts[a as usize - start];
+                for (l, a) in chunk.iter().enumerate() {
+                    let pa = &mut parts[a - start];
                     pa.pot += f[0][l];
                     for k in 0..3 {
                         pa.acc[k] += f[1 + k][l];
@@ -139,10 +136,10 @@ impl Walk<'_> {
             }
             return;
         }
-        for &a in list {
-            let x = self.pos[a as usize];
+        for a in list.iter() {
+            let x = self.pos[a];
             let (phi, acc) = self.t.l2p(local, [x[0] - z[0], x[1] - z[1], x[2] - z[2]]);
-            let pa = &mut parts[a as usize - start];
+            let pa = &mut parts[a - start];
             pa.pot += phi;
             for k in 0..3 {
                 pa.acc[k] += acc[k];

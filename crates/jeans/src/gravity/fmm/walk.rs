@@ -7,6 +7,7 @@ use super::m2l::M2lPair;
 use super::p2p::Soa;
 use super::targets::{Targets, NO_SINKS};
 use super::upward::Upward;
+use super::Softening;
 use super::TASK_CUTOFF;
 use crate::arch;
 use crate::gravity::multipole::Tables;
@@ -44,7 +45,7 @@ pub(super) struct Walk<'a> {
     pub(super) up: &'a Upward,
     pub(super) pos: &'a [[f64; 3]],
     pub(super) mass: &'a [f64],
-    pub(super) eps: &'a [f64],
+    pub(super) eps: Softening<'a>,
     pub(super) g: f64,
     pub(super) soa: Soa<'a>,
     pub(super) isa: arch::Isa,
@@ -152,7 +153,7 @@ impl Walk<'_> {
             // The leaf-cell test reads the leaf's particles only for a leaf at least as wide
             // as the cell.
             (false, true) => {
-                if self.up.geom[b].rmax >= self.up.geom[a].rmax && self.lacks(b) {
+                if self.up.geom_of(b).rmax >= self.up.geom_of(a).rmax && self.lacks(b) {
                     return;
                 }
                 if !self.leaf_cell(b, sb.parts, a, sa) {
@@ -160,7 +161,7 @@ impl Walk<'_> {
                 }
             }
             (true, false) => {
-                if self.up.geom[a].rmax >= self.up.geom[b].rmax && self.lacks(a) {
+                if self.up.geom_of(a).rmax >= self.up.geom_of(b).rmax && self.lacks(a) {
                     return;
                 }
                 if !self.leaf_cell(a, sa.parts, b, sb) {
@@ -168,7 +169,7 @@ impl Walk<'_> {
                 }
             }
             (false, false) => {
-                let (ra, rb) = (self.up.geom[a].rmax, self.up.geom[b].rmax);
+                let (ra, rb) = (self.up.geom_of(a).rmax, self.up.geom_of(b).rmax);
                 // The global tree's counts, so that a rank's part walks as one process.
                 let count = self.tree.walk_count(a) + self.tree.walk_count(b);
                 if count as usize > TASK_CUTOFF && ra < 2.0 * rb && rb < 2.0 * ra {
