@@ -475,7 +475,14 @@ impl Simulation {
     pub fn particle_updates(&self) -> u64 {
         match &self.scheme {
             Scheme::Blocks(b) => b.updates,
-            Scheme::Global => self.particles.len() as u64 * self.step,
+            Scheme::Global => {
+                // In the distributed form, every rank's particles (the slots cover them).
+                let n = match &self.parts {
+                    Some(p) => p.slots.last().map_or(0, |s| s.end),
+                    None => self.particles.len(),
+                };
+                n as u64 * self.step
+            }
         }
     }
 
