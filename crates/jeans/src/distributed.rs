@@ -20,7 +20,7 @@
 use crate::boundary::Boundary;
 use crate::diagnostics::ExactSum;
 use crate::domain::Communicator;
-use crate::forces::{advance_switch, combine_reports, pressure_terms, StepSpan};
+use crate::forces::{advance_switch, combine_reports, fresh_corrections, pressure_terms, StepSpan};
 use crate::gravity::fmm::{fmm_gravity_in_parts, GravityParams, PartsGravity};
 use crate::hydro::apply_eos;
 use crate::hydro::density::{
@@ -751,20 +751,7 @@ impl Simulation {
             let b = blocks.as_deref();
             advance_switch(&mut rank.own, sw, &div_old, active, span, b);
         }
-        let mut fresh = match (self.gravity, sums) {
-            (Some(g), Some(sum)) => Some(crate::gravity::adaptive::correction_from_sums(
-                &rank.own, g.params.g, &sum,
-            )),
-            _ => None,
-        };
-        if let (Some(set), Some(b)) = (active, blocks.as_deref_mut()) {
-            // Inactive particles keep the term of their last pass.
-            for (i, zi) in fresh.take().into_iter().flatten().enumerate() {
-                if set.mask[i] {
-                    b.zeta[i] = zi;
-                }
-            }
-        }
+        let fresh = fresh_corrections(&rank.own, self.gravity, sums, active, &mut blocks);
         let zeta: Option<&[f64]> = match (blocks.as_deref(), adaptive) {
             (Some(b), true) => Some(&b.zeta),
             _ => fresh.as_deref(),

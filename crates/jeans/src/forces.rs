@@ -120,22 +120,7 @@ impl Simulation {
             let b = blocks.as_deref();
             advance_switch(&mut self.particles, sw, &div_old, active, span, b);
         }
-        let mut fresh = match (self.gravity, dphi_dh) {
-            (Some(g), Some(sum)) => Some(crate::gravity::adaptive::correction_from_sums(
-                &self.particles,
-                g.params.g,
-                &sum,
-            )),
-            _ => None,
-        };
-        if let (Some(set), Some(b)) = (active, blocks.as_deref_mut()) {
-            // Inactive particles keep the term of their last pass.
-            for (i, zi) in fresh.take().into_iter().flatten().enumerate() {
-                if set.mask[i] {
-                    b.zeta[i] = zi;
-                }
-            }
-        }
+        let fresh = fresh_corrections(&self.particles, self.gravity, dphi_dh, active, &mut blocks);
         let zeta: Option<&[f64]> = match (blocks.as_deref(), self.gravity) {
             (Some(b), Some(g)) if g.adaptive_softening => Some(&b.zeta),
             _ => fresh.as_deref(),
@@ -462,6 +447,35 @@ pub(crate) fn combine_reports(
         })
         .collect();
     DensityReport::combine(&parts)
+}
+
+/// The adaptive softening's correction terms from the density pass's sums (None without
+/// them). With the block scheme the `active` particles' terms go into its state, where the
+/// inactive ones keep the term of their last pass, and None is returned.
+pub(crate) fn fresh_corrections(
+    p: &Particles,
+    gravity: Option<GravityConfig>,
+    sums: Option<Vec<f64>>,
+    active: Option<&ActiveSet>,
+    blocks: &mut Option<&mut BlockState>,
+) -> Option<Vec<f64>> {
+    let fresh = match (gravity, sums) {
+        (Some(g), Some(sum)) => Some(crate::gravity::adaptive::correction_from_sums(
+            p, g.params.g, &sum,
+        )),
+        _ => None,
+    };
+    match (active, blocks.as_deref_mut()) {
+        (Some(set), Some(b)) => {
+            for (i, zi) in fresh.into_iter().flatten().enumerate() {
+                if set.mask[i] {
+                    b.zeta[i] = zi;
+                }
+            }
+            None
+        }
+        _ => fresh,
+    }
 }
 
 /// The time-dependent viscosity switch's alpha of the `active` particles (all if None),

@@ -15,7 +15,7 @@ use jeans::Particles;
 use std::sync::Arc;
 
 mod common;
-use common::evrard_ball;
+use common::{difference, evrard_ball};
 
 /// Self-gravity of the gas on `config`'s method at `bins` levels of individual steps (0:
 /// one global step), adaptive softening or the fixed `softening`.
@@ -89,41 +89,6 @@ fn on_ranks(make: &(dyn Fn() -> Simulation + Sync), ranks: usize, steps: usize) 
             .collect();
         runs.into_iter().map(|r| r.join().unwrap()).collect()
     })
-}
-
-/// The first field and particle where two states differ (None: the same bits).
-fn difference(a: &Particles, b: &Particles) -> Option<String> {
-    if a == b {
-        return None;
-    }
-    type Field = fn(&Particles, usize) -> Vec<f64>;
-    let fields: [(&str, Field); 9] = [
-        ("pos", |p, i| p.pos[i].to_vec()),
-        ("vel", |p, i| p.vel[i].to_vec()),
-        ("acc", |p, i| p.acc[i].to_vec()),
-        ("h", |p, i| vec![p.h[i]]),
-        ("rho", |p, i| vec![p.rho[i]]),
-        ("u", |p, i| vec![p.u[i]]),
-        ("du_dt", |p, i| vec![p.du_dt[i]]),
-        ("pot", |p, i| vec![p.pot[i]]),
-        ("alpha", |p, i| vec![p.alpha[i]]),
-    ];
-    for i in 0..a.len().min(b.len()) {
-        if a.id[i] != b.id[i] {
-            return Some(format!("particle order differs at {i}"));
-        }
-        for (name, f) in &fields {
-            if f(a, i) != f(b, i) {
-                return Some(format!(
-                    "{name} of particle {} differs: {:?} vs {:?}",
-                    a.id[i],
-                    f(a, i),
-                    f(b, i)
-                ));
-            }
-        }
-    }
-    Some("a field not compared here differs".into())
 }
 
 fn same_bits(what: &str, make: &(dyn Fn() -> Simulation + Sync), steps: usize) {

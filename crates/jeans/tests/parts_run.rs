@@ -16,7 +16,7 @@ use jeans::Particles;
 use std::sync::Arc;
 
 mod common;
-use common::evrard_ball;
+use common::{difference, evrard_ball};
 
 fn gravity(softening: Option<f64>) -> GravityConfig {
     GravityConfig {
@@ -93,46 +93,6 @@ fn periodic_shear_state() -> (Particles, Boundary, SphConfig) {
         EquationOfState::Isothermal { sound_speed: 1.0 },
     );
     (p, b, config)
-}
-
-/// The first field and particle where two states differ (None: the same bits).
-fn difference(a: &Particles, b: &Particles) -> Option<String> {
-    if a == b {
-        return None;
-    }
-    if a.len() != b.len() {
-        return Some(format!("{} particles against {}", a.len(), b.len()));
-    }
-    type Field = fn(&Particles, usize) -> Vec<f64>;
-    let fields: [(&str, Field); 11] = [
-        ("pos", |p, i| p.pos[i].to_vec()),
-        ("vel", |p, i| p.vel[i].to_vec()),
-        ("acc", |p, i| p.acc[i].to_vec()),
-        ("h", |p, i| vec![p.h[i]]),
-        ("rho", |p, i| vec![p.rho[i]]),
-        ("u", |p, i| vec![p.u[i]]),
-        ("du_dt", |p, i| vec![p.du_dt[i]]),
-        ("pot", |p, i| vec![p.pot[i]]),
-        ("alpha", |p, i| vec![p.alpha[i]]),
-        ("div_v", |p, i| vec![p.div_v[i]]),
-        ("v_sig", |p, i| vec![p.v_sig[i]]),
-    ];
-    for i in 0..a.len() {
-        if a.id[i] != b.id[i] {
-            return Some(format!("particle order differs at {i}"));
-        }
-        for (name, f) in &fields {
-            if f(a, i) != f(b, i) {
-                return Some(format!(
-                    "{name} of particle {} differs: {:?} vs {:?}",
-                    a.id[i],
-                    f(a, i),
-                    f(b, i)
-                ));
-            }
-        }
-    }
-    Some("a field not compared here differs".into())
 }
 
 /// What a rank ends with: its state gathered (rank 0: every particle), its budget.
