@@ -760,10 +760,7 @@ impl Simulation {
         let extra = bounded.as_deref().or(zeta);
         let t1 = Instant::now();
         self.timers.density += t1 - t0;
-        let rate: Vec<f64> = match blocks.as_deref() {
-            Some(b) => b.bin.iter().map(|&k| 1.0 / b.step_dt(k)).collect(),
-            None => Vec::new(),
-        };
+        let rate = blocks.as_deref().map_or(Vec::new(), BlockState::step_rates);
         let with_rates = active.map(|set| (set, &rate[..]));
         let rate_nb = with_kernel!(
             cfg.kernel,
@@ -772,11 +769,7 @@ impl Simulation {
         )
         .map_err(failed)?;
         if let (Some(set), Some(b)) = (active, blocks) {
-            for (i, r) in rate_nb.into_iter().enumerate() {
-                if set.mask[i] {
-                    b.rate_neighbours[i] = r;
-                }
-            }
+            b.keep_rate_neighbours(set, rate_nb);
         }
         let t2 = Instant::now();
         self.timers.force += t2 - t1;

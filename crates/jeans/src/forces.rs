@@ -129,10 +129,7 @@ impl Simulation {
         let extra = bounded.as_deref().or(zeta);
         let t1 = Instant::now();
         self.timers.density += t1 - t0;
-        let rate: Vec<f64> = match blocks.as_deref() {
-            Some(b) => b.bin.iter().map(|&k| 1.0 / b.step_dt(k)).collect(),
-            None => Vec::new(),
-        };
+        let rate = blocks.as_deref().map_or(Vec::new(), BlockState::step_rates);
         let forces = targets.map(|set| ActiveForces { set, rate: &rate });
         let t_force = Instant::now();
         let mut rate_nb = with_kernel!(
@@ -183,11 +180,7 @@ impl Simulation {
             d.stats.compute += compute;
         }
         if let (Some(set), Some(b)) = (active, blocks) {
-            for (i, r) in rate_nb.into_iter().enumerate() {
-                if set.mask[i] {
-                    b.rate_neighbours[i] = r;
-                }
-            }
+            b.keep_rate_neighbours(set, rate_nb);
         }
         if let Some(g) = self.gravity {
             // The sinks' gravity on every rank alike, after the exchange: few sinks, and

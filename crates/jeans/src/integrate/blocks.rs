@@ -123,6 +123,20 @@ impl BlockState {
         apply(&mut self.rate_neighbours, order);
     }
 
+    /// Each particle's step rate `1/dt` from its bin (what the neighbour limiter reads).
+    pub(crate) fn step_rates(&self) -> Vec<f64> {
+        self.bin.iter().map(|&k| 1.0 / self.step_dt(k)).collect()
+    }
+
+    /// A force pass's neighbour rates (one per particle) kept for the `set`'s particles.
+    pub(crate) fn keep_rate_neighbours(&mut self, set: &ActiveSet, rates: Vec<f64>) {
+        for (i, r) in rates.into_iter().enumerate() {
+            if set.mask[i] {
+                self.rate_neighbours[i] = r;
+            }
+        }
+    }
+
     /// The per-particle arrays as columns of f64s (each one wide but `v_kick`; the bins
     /// and ticks exactly, below 2^53), the empty ones left out: what moves with a particle
     /// to another rank ([`Self::pack_particle`], [`Self::unpack_particles`]).

@@ -453,12 +453,9 @@ mod tests {
     use crate::ics::sphere::plummer;
     use crate::tree::{SplitRule, DEFAULT_LEAF_SIZE};
 
-    /// A constant softening given as one value takes the bits of the same value per
-    /// particle, for every particle and for a subset of targets, in both precisions.
-    #[test]
-    fn one_softening_for_all_gives_the_per_particle_bits() {
-        let n = 6_000;
-        let (pos, _, mass) = plummer(n, 1.0, 1.0, 20.0, 5);
+    /// A Plummer sphere of `n` particles (seed `seed`) and its midpoint tree, in tree order.
+    fn plummer_in_tree_order(n: usize, seed: u64) -> (Tree, Vec<[f64; 3]>, Vec<f64>) {
+        let (pos, _, mass) = plummer(n, 1.0, 1.0, 20.0, seed);
         let (tree, order) = Tree::build_with_masses(
             &pos,
             &mass,
@@ -468,6 +465,15 @@ mod tests {
         );
         let pos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
         let mass: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
+        (tree, pos, mass)
+    }
+
+    /// A constant softening given as one value takes the bits of the same value per
+    /// particle, for every particle and for a subset of targets, in both precisions.
+    #[test]
+    fn one_softening_for_all_gives_the_per_particle_bits() {
+        let n = 6_000;
+        let (tree, pos, mass) = plummer_in_tree_order(n, 5);
         // Large enough that many leaf pairs lie within the softening.
         let eps = 0.05;
         let each = vec![eps; n];
@@ -497,16 +503,7 @@ mod tests {
     #[test]
     fn one_sided_walk_gives_the_targets_the_full_solve_s_bits() {
         let n = 12_000;
-        let (pos, _, mass) = plummer(n, 1.0, 1.0, 20.0, 3);
-        let (tree, order) = Tree::build_with_masses(
-            &pos,
-            &mass,
-            DEFAULT_LEAF_SIZE,
-            SplitRule::Midpoint,
-            Boundary::Open,
-        );
-        let pos: Vec<[f64; 3]> = order.iter().map(|&i| pos[i]).collect();
-        let mass: Vec<f64> = order.iter().map(|&i| mass[i]).collect();
+        let (tree, pos, mass) = plummer_in_tree_order(n, 3);
         let mut rng = SplitMix64::new(17);
         let eps: Vec<f64> = (0..n).map(|_| 0.005 + 0.01 * rng.next_f64()).collect();
         let u: Vec<f64> = (0..n).map(|_| rng.next_f64()).collect();
