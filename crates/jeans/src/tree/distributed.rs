@@ -193,16 +193,22 @@ pub fn fetch(
     pack: impl Fn(usize, &mut Vec<f64>),
 ) -> Vec<f64> {
     let holder = |i: usize| before.partition_point(|s| s.end <= i);
+    let me = comm.rank();
+    let start = before[me].start;
+    // The particles that stay on this rank are packed here, not sent.
     let mut asks: Vec<Vec<f64>> = vec![Vec::new(); comm.size()];
     for &i in idx {
-        asks[holder(i as usize)].push(i as f64);
+        let r = holder(i as usize);
+        if r != me {
+            asks[r].push(i as f64);
+        }
     }
     let asked = comm.all_to_all(&asks);
+    drop(asks);
     let answers: Vec<Vec<f64>> = asked
         .iter()
         .map(|m| {
             let mut out = Vec::with_capacity(m.len() * width);
-            let start = before[comm.rank()].start;
             for &i in m {
                 pack(i as usize - start, &mut out);
             }
@@ -210,12 +216,17 @@ pub fn fetch(
         })
         .collect();
     let got = comm.all_to_all(&answers);
+    drop(answers);
     let mut at = vec![0usize; comm.size()];
     let mut out = Vec::with_capacity(idx.len() * width);
     for &i in idx {
         let r = holder(i as usize);
-        out.extend_from_slice(&got[r][at[r]..at[r] + width]);
-        at[r] += width;
+        if r == me {
+            pack(i as usize - start, &mut out);
+        } else {
+            out.extend_from_slice(&got[r][at[r]..at[r] + width]);
+            at[r] += width;
+        }
     }
     out
 }

@@ -18,7 +18,6 @@ use super::{Node, PartOf, Tree};
 use crate::boundary::Boundary;
 use crate::domain::Communicator;
 use crate::neighbours::box_distance2;
-use std::collections::HashMap;
 use std::ops::Range;
 use std::sync::atomic::Ordering;
 
@@ -140,7 +139,7 @@ impl Essential {
 }
 
 /// What a rank knows of a node.
-#[derive(Clone, Copy, Debug, PartialEq, PartialOrd)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub(crate) enum Known {
     /// Its bounds only: a walk that reaches it lacks its particles.
     Bounds,
@@ -190,10 +189,10 @@ pub fn essential_tree(
         .roots
         .iter()
         .map(|&(root, _)| {
-            let rn = halo.known[&root].0;
+            let rn = halo.node(root);
             (halo.top.iter().copied())
-                .filter(|t| {
-                    let tn = &halo.known[t].0;
+                .filter(|&t| {
+                    let tn = halo.node(t);
                     tn.start <= rn.start && rn.start + rn.count <= tn.start + tn.count && whole(tn)
                 })
                 .collect()
@@ -201,33 +200,37 @@ pub fn essential_tree(
         .collect();
     // The nodes of this rank's subtrees that a requester's searches open, their children,
     // and the leaves they reach.
+    // (An own subtree's nodes are consecutive in `halo.known`, so its walk goes by
+    // positions: node `i` at `p` has its right child at `p + right - i`.)
+    let root_at: Vec<usize> = tip.roots.iter().map(|&(r, _)| halo.at(r)).collect();
     let mark = |m: &[f64]| {
-        let mut marks: HashMap<usize, Known> = HashMap::new();
+        let mut marks = halo.marks();
+        let mut stack = Vec::new();
         for c in m.chunks(7) {
             let q = Reach {
                 lo: [c[0], c[1], c[2]],
                 hi: [c[3], c[4], c[5]],
                 r: c[6],
             };
-            for (&(root, _), tops) in tip.roots.iter().zip(&small_tops) {
+            for (&at, tops) in root_at.iter().zip(&small_tops) {
                 // A root inside a small top node that the search reaches comes whole.
-                let inside_whole = tops.iter().any(|t| within(&q, &halo.known[t].0));
-                // (node, its whole subtree wanted)
-                let mut stack = vec![(root, inside_whole)];
-                while let Some((i, all)) = stack.pop() {
-                    let node = halo.known[&i].0;
-                    let reached = all || within(&q, &node);
+                let inside_whole = tops.iter().any(|&t| within(&q, halo.node(t)));
+                // (node's position, its whole subtree wanted)
+                stack.push((at, inside_whole));
+                while let Some((p, all)) = stack.pop() {
+                    let (i, node, _) = &halo.known[p];
+                    let reached = all || within(&q, node);
                     let k = match (reached, node.is_leaf()) {
                         (false, _) => Known::Bounds,
                         (true, true) => Known::Held,
                         (true, false) => {
-                            let all = all || whole(&node);
-                            stack.push((node.right as usize, all));
-                            stack.push((i + 1, all));
+                            let all = all || whole(node);
+                            stack.push((p + node.right as usize - i, all));
+                            stack.push((p + 1, all));
                             Known::Opened
                         }
                     };
-                    raise(&mut marks, i, k);
+                    marks.raise_at(p, k);
                 }
             }
         }
@@ -236,11 +239,17 @@ pub fn essential_tree(
     halo.exchange(leaf_size, &requests, mark, width, pack, 0, |_, _| {})
 }
 
-/// Raises what is marked of node `i` to at least `k`.
-pub(crate) fn raise(marks: &mut HashMap<usize, Known>, i: usize, k: Known) {
-    let e = marks.entry(i).or_insert(k);
-    if k > *e {
-        *e = k;
+/// What an owner's answer will send of each node it knows, by position in
+/// [`Halo::known`] (None: not sent).
+pub(crate) struct Marks(Vec<Option<Known>>);
+
+impl Marks {
+    /// Raises what is marked of the node at position `p` to at least `k`.
+    pub(crate) fn raise_at(&mut self, p: usize, k: Known) {
+        let e = &mut self.0[p];
+        if e.is_none_or(|e| k > e) {
+            *e = Some(k);
+        }
     }
 }
 
@@ -252,9 +261,9 @@ pub(crate) struct Halo<'a> {
     pub(crate) boundary: Boundary,
     pub(crate) me: usize,
     pub(crate) size: usize,
-    /// Every node known, by global index, with the global tree's own fields (`right` is
-    /// the global index).
-    pub(crate) known: HashMap<usize, (Node, Known)>,
+    /// Every node known, by increasing global index (the tree's pre-order), with the
+    /// global tree's own fields (`right` is the global index).
+    pub(crate) known: Vec<(usize, Node, Known)>,
     /// Each rank's subtree roots.
     pub(crate) roots_of: Vec<Vec<(usize, Node)>>,
     /// The top nodes (those not in this rank's subtrees, roots of others excepted), by
@@ -271,44 +280,49 @@ impl<'a> Halo<'a> {
     ) -> Self {
         let me = comm.rank();
         let size = comm.size();
-        let mut known: HashMap<usize, (Node, Known)> = HashMap::new();
         let own_sub: Vec<Range<usize>> = tip.roots.iter().map(|&(r, s)| r..r + s).collect();
         let is_own = |i: usize| own_sub.iter().any(|s| s.contains(&i));
-        for &(i, node) in &tip.nodes {
-            let k = match (is_own(i), node.is_leaf()) {
-                (true, true) => Known::Held,
-                (_, false) => Known::Opened,
-                (false, true) => {
-                    unreachable!("a top leaf spans ranks: build with the groups aligned")
-                }
-            };
-            known.insert(i, (node, k));
-        }
+        let mine: Vec<(usize, Node, Known)> = (tip.nodes.iter())
+            .map(|&(i, node)| {
+                let k = match (is_own(i), node.is_leaf()) {
+                    (true, true) => Known::Held,
+                    (_, false) => Known::Opened,
+                    (false, true) => {
+                        unreachable!("a top leaf spans ranks: build with the groups aligned")
+                    }
+                };
+                (i, node, k)
+            })
+            .collect();
+        let at_in = |v: &[(usize, Node, Known)], g: usize| v.binary_search_by_key(&g, |e| e.0);
         // Every rank's subtree roots, so that a walk can tell which ranks its searches reach.
         let mut buf = Vec::new();
         for &(r, _) in &tip.roots {
-            let node = known[&r].0;
+            let node = mine[at_in(&mine, r).expect("an own root")].1;
             push_node(&mut buf, r, Known::Bounds, &node);
         }
         let all = comm.all_gather(&buf);
         let mut roots_of: Vec<Vec<(usize, Node)>> = vec![Vec::new(); size];
+        let mut others = Vec::new();
         for c in all.chunks(NODE_WIDTH) {
             let (i, _, node) = read_node(c);
             roots_of[tip.owner(&node)].push((i, node));
-            known.entry(i).or_insert((node, Known::Bounds));
+            if at_in(&mine, i).is_err() {
+                others.push((i, node, Known::Bounds));
+            }
         }
+        // (Each rank's roots come in the order of its build, not the global one.)
+        others.sort_unstable_by_key(|e| e.0);
+        let mut known = merge(mine, others);
         // The top nodes' h_max from their children's (children come later in pre-order).
-        let mut top: Vec<usize> = (tip.nodes.iter().map(|&(i, _)| i))
+        let top: Vec<usize> = (tip.nodes.iter().map(|&(i, _)| i))
             .filter(|&i| !is_own(i))
             .collect();
-        top.sort_unstable();
         for &i in top.iter().rev() {
-            let n = known[&i].0;
-            let h = known[&(i + 1)]
-                .0
-                .h_max
-                .max(known[&(n.right as usize)].0.h_max);
-            known.get_mut(&i).expect("a top node").0.h_max = h;
+            let p = at_in(&known, i).expect("a top node");
+            let right = known[p].1.right as usize;
+            let h_of = |g: usize| known[at_in(&known, g).expect("a top node's child")].1.h_max;
+            known[p].1.h_max = h_of(i + 1).max(h_of(right));
         }
         Halo {
             comm,
@@ -322,6 +336,26 @@ impl<'a> Halo<'a> {
         }
     }
 
+    /// The position in [`Self::known`] of global node `g`, which must be known.
+    pub(crate) fn at(&self, g: usize) -> usize {
+        (self.known.binary_search_by_key(&g, |e| e.0)).expect("a known node")
+    }
+
+    /// Known global node `g`.
+    pub(crate) fn node(&self, g: usize) -> &Node {
+        &self.known[self.at(g)].1
+    }
+
+    /// No node marked.
+    pub(crate) fn marks(&self) -> Marks {
+        Marks(vec![None; self.known.len()])
+    }
+
+    /// Raises what is marked of global node `g` to at least `k`.
+    pub(crate) fn raise(&self, marks: &mut Marks, g: usize, k: Known) {
+        marks.raise_at(self.at(g), k);
+    }
+
     /// Sends each rank `r` its `requests[r]`; each owner answers a request with the nodes
     /// of its subtrees that `mark(request)` names (an opened node's children come too, as
     /// bounds), each followed by the `node_width` values `node_pack(global index, out)`
@@ -332,7 +366,7 @@ impl<'a> Halo<'a> {
         &self,
         leaf_size: usize,
         requests: &[Vec<f64>],
-        mark: impl Fn(&[f64]) -> HashMap<usize, Known>,
+        mark: impl Fn(&[f64]) -> Marks,
         width: usize,
         pack: impl Fn(usize, &mut Vec<f64>),
         node_width: usize,
@@ -348,27 +382,27 @@ impl<'a> Halo<'a> {
                     return Vec::new();
                 }
                 let mut marks = mark(m);
-                // An opened node's children are known by their bounds at least.
-                let opened: Vec<usize> = (marks.iter())
-                    .filter(|(_, &k)| k == Known::Opened)
-                    .map(|(&i, _)| i)
-                    .collect();
-                for i in opened {
-                    let n = self.known[&i].0;
-                    for c in [i + 1, n.right as usize] {
-                        raise(&mut marks, c, Known::Bounds);
+                // An opened node's children are known by their bounds at least (children
+                // come after their parent: one pass in order sees every opened node).
+                for p in 0..marks.0.len() {
+                    if marks.0[p] == Some(Known::Opened) {
+                        let (_, n, _) = self.known[p];
+                        marks.raise_at(p + 1, Known::Bounds);
+                        self.raise(&mut marks, n.right as usize, Known::Bounds);
                     }
                 }
-                let mut ids: Vec<(usize, Known)> = marks.into_iter().collect();
-                ids.sort_by_key(|&(i, _)| i);
+                let ids: Vec<(usize, Known)> = (marks.0.iter().enumerate())
+                    .filter_map(|(p, k)| k.map(|k| (p, k)))
+                    .collect();
                 let mut out = vec![ids.len() as f64];
-                for &(i, k) in &ids {
-                    push_node(&mut out, i, k, &self.known[&i].0);
-                    node_pack(i, &mut out);
+                for &(p, k) in &ids {
+                    let (i, node, _) = &self.known[p];
+                    push_node(&mut out, *i, k, node);
+                    node_pack(*i, &mut out);
                 }
-                for &(i, k) in &ids {
+                for &(p, k) in &ids {
                     if k == Known::Held {
-                        for s in self.known[&i].0.range() {
+                        for s in self.known[p].1.range() {
                             out.push(s as f64);
                             pack(s - mine.start, &mut out);
                         }
@@ -385,11 +419,11 @@ impl<'a> Halo<'a> {
             .map(|(_, m)| m.len() as u64)
             .sum::<u64>();
         let got = self.comm.all_to_all(&answers);
-        let mut known = self.known.clone();
-        // The halo particles by slot, with where their values are; each received node's
-        // extra values.
-        let mut halo_at: HashMap<usize, (usize, usize)> = HashMap::new();
-        let mut extra_at: HashMap<usize, (usize, usize)> = HashMap::new();
+        // The received nodes, each with where its extra values are, and the halo
+        // particles by slot with where their values are.
+        let mut received = Vec::new();
+        let mut extra_of = Vec::new();
+        let mut halo_at: Vec<(usize, usize, usize)> = Vec::new();
         let record = NODE_WIDTH + node_width;
         for (r, m) in got.iter().enumerate() {
             if m.is_empty() {
@@ -399,25 +433,28 @@ impl<'a> Halo<'a> {
             let mut at = 1 + n * record;
             for (j, c) in m[1..at].chunks(record).enumerate() {
                 let (i, k, node) = read_node(c);
-                extra_at.insert(i, (r, 1 + j * record + NODE_WIDTH));
-                let e = known.entry(i).or_insert((node, k));
-                if k > e.1 {
-                    e.1 = k;
-                }
+                received.push((i, node, k));
+                extra_of.push((i, (r, 1 + j * record + NODE_WIDTH)));
                 if k == Known::Held {
                     for _ in node.range() {
-                        halo_at.insert(m[at] as usize, (r, at + 1));
+                        halo_at.push((m[at] as usize, r, at + 1));
                         at += 1 + width;
                     }
                 }
             }
             assert_eq!(at, m.len(), "an answer's particles follow its nodes");
         }
-        // The tree in global pre-order, each node's particles those held here.
+        received.sort_unstable_by_key(|e| e.0);
+        extra_of.sort_unstable_by_key(|e| e.0);
+        halo_at.sort_unstable_by_key(|e| e.0);
+        let known = merge(self.known.clone(), received);
+        // The tree in global pre-order, each node's particles those held here; the held
+        // leaves come in slot order, so the halo particles are taken in turn.
         let mut lay = Layout::default();
         let mut halo = Vec::new();
         let mut own = usize::MAX..usize::MAX;
         if !known.is_empty() {
+            let mut next = halo_at.iter();
             let mut put = |s: usize, slot: &mut Vec<usize>| {
                 if mine.contains(&s) {
                     if own.start == usize::MAX {
@@ -425,7 +462,8 @@ impl<'a> Halo<'a> {
                     }
                     own.end = slot.len() + 1;
                 } else {
-                    let (r, at) = halo_at[&s];
+                    let &(s_at, r, at) = next.next().expect("a halo particle's values");
+                    assert_eq!(s_at, s, "the halo particles come in slot order");
                     halo.extend_from_slice(&got[r][at..at + width]);
                 }
                 slot.push(s);
@@ -436,10 +474,13 @@ impl<'a> Halo<'a> {
             own = 0..0;
         }
         let mut node_extra = vec![f64::NAN; lay.nodes.len() * node_width];
-        for (l, g) in lay.global.iter().enumerate() {
-            if let Some(&(r, at)) = extra_at.get(g) {
-                node_extra[l * node_width..(l + 1) * node_width]
-                    .copy_from_slice(&got[r][at..at + node_width]);
+        if node_width > 0 {
+            for (l, g) in lay.global.iter().enumerate() {
+                if let Ok(e) = extra_of.binary_search_by_key(g, |e| e.0) {
+                    let (r, at) = extra_of[e].1;
+                    node_extra[l * node_width..(l + 1) * node_width]
+                        .copy_from_slice(&got[r][at..at + node_width]);
+                }
             }
         }
         let leaves = (lay.nodes.iter().enumerate())
@@ -489,15 +530,42 @@ struct Layout {
     slot: Vec<usize>,
 }
 
-/// Appends node `i` (global) and its subtree as far as it is known, in pre-order, with
-/// local particle ranges; `put(slot)` takes each held particle in order.
+/// `a` and `b` (each by increasing global index) as one list; a node in both keeps `a`'s
+/// fields and the more that either knows of it.
+fn merge(a: Vec<(usize, Node, Known)>, b: Vec<(usize, Node, Known)>) -> Vec<(usize, Node, Known)> {
+    let mut out: Vec<(usize, Node, Known)> = Vec::with_capacity(a.len() + b.len());
+    let (mut a, mut b) = (a.into_iter().peekable(), b.into_iter().peekable());
+    loop {
+        let next = match (a.peek(), b.peek()) {
+            (Some(x), Some(y)) if x.0 == y.0 => {
+                let k = x.2.max(y.2);
+                b.next();
+                a.next().map(|(i, n, _)| (i, n, k))
+            }
+            (Some(x), Some(y)) if y.0 < x.0 => b.next(),
+            (Some(_), _) => a.next(),
+            (None, _) => b.next(),
+        };
+        match next {
+            Some(e) => match out.last_mut() {
+                // Within `b`, one node from two answers: the more known.
+                Some(l) if l.0 == e.0 => l.2 = l.2.max(e.2),
+                _ => out.push(e),
+            },
+            None => return out,
+        }
+    }
+}
+
+/// Appends the node at position `p` of `known` and its subtree as far as it is known, in
+/// pre-order, with local particle ranges; `put(slot)` takes each held particle in order.
 fn lay_out(
-    i: usize,
-    known: &HashMap<usize, (Node, Known)>,
+    p: usize,
+    known: &[(usize, Node, Known)],
     lay: &mut Layout,
     put: &mut impl FnMut(usize, &mut Vec<usize>),
 ) {
-    let (node, k) = known[&i];
+    let (i, node, k) = known[p];
     let at = lay.nodes.len();
     let start = lay.slot.len();
     lay.nodes.push(Node {
@@ -517,9 +585,12 @@ fn lay_out(
             }
         }
         Known::Opened => {
-            lay_out(i + 1, known, lay, put);
+            let at_of = |g: usize| {
+                (known.binary_search_by_key(&g, |e| e.0)).expect("an opened node's children")
+            };
+            lay_out(at_of(i + 1), known, lay, put);
             let right = lay.nodes.len();
-            lay_out(node.right as usize, known, lay, put);
+            lay_out(at_of(node.right as usize), known, lay, put);
             lay.nodes[at].right = right as u32;
         }
     }

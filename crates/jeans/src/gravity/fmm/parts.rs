@@ -23,7 +23,7 @@ use crate::boundary::Boundary;
 use crate::domain::Communicator;
 use crate::gravity::multipole::Tables;
 use crate::tree::distributed::TreeInParts;
-use crate::tree::essential::{raise, Essential, Halo, Known};
+use crate::tree::essential::{Essential, Halo, Known, Marks};
 use crate::tree::{Node, DEFAULT_LEAF_SIZE};
 use std::collections::HashMap;
 use std::ops::Range;
@@ -92,19 +92,18 @@ pub fn fmm_gravity_in_parts(
     // build keeps on one rank) are computed from their particles: every rank gets them.
     let small_tops: Vec<usize> = (halo.top.iter().copied())
         .filter(|&i| {
-            let n = &halo.known[&i].0;
+            let n = halo.node(i);
             let anc = |j: usize| {
-                let a = &halo.known[&j].0;
+                let a = halo.node(j);
                 j < i && a.start <= n.start && n.start < a.start + a.count
             };
-            gleaf_of(n)
-                && !(halo.top.iter().copied()).any(|j| anc(j) && gleaf_of(&halo.known[&j].0))
+            gleaf_of(n) && !(halo.top.iter().copied()).any(|j| anc(j) && gleaf_of(halo.node(j)))
         })
         .collect();
     let own_sub: Vec<Range<usize>> = tip.roots.iter().map(|&(r, s)| r..r + s).collect();
     let is_own = |g: usize| own_sub.iter().any(|s| s.contains(&g));
     let under = |top: usize, g: usize| {
-        let (a, b) = (&halo.known[&top].0, &halo.known[&g].0);
+        let (a, b) = (halo.node(top), halo.node(g));
         a.start <= b.start && b.start + b.count <= a.start + a.count
     };
     let first: Vec<Vec<f64>> = (0..halo.size)
@@ -124,20 +123,22 @@ pub fn fmm_gravity_in_parts(
         out.extend(pos[i]);
         out.extend([mass[i], eps[i]]);
     };
-    let mark_whole = |marks: &mut HashMap<usize, Known>, g: usize| {
-        let mut stack = vec![g];
-        while let Some(i) = stack.pop() {
-            let node = halo.known[&i].0;
+    // (A subtree's nodes are consecutive in `halo.known`: node `i` at `p` has its right
+    // child at `p + right - i`.)
+    let mark_whole = |marks: &mut Marks, g: usize| {
+        let mut stack = vec![halo.at(g)];
+        while let Some(p) = stack.pop() {
+            let (i, node, _) = &halo.known[p];
             if node.is_leaf() {
-                raise(marks, i, Known::Held);
+                marks.raise_at(p, Known::Held);
             } else {
-                raise(marks, i, Known::Opened);
-                stack.extend([i + 1, node.right as usize]);
+                marks.raise_at(p, Known::Opened);
+                stack.extend([p + 1, p + node.right as usize - i]);
             }
         }
     };
     let mark_small_tops = |_: &[f64]| {
-        let mut marks = HashMap::new();
+        let mut marks = halo.marks();
         for &(g, _) in &tip.roots {
             if small_tops.iter().any(|&s| under(s, g)) {
                 mark_whole(&mut marks, g);
@@ -244,14 +245,8 @@ pub fn fmm_gravity_in_parts(
     // first replays the walk against the owner's subtree roots (whose expansions it has)
     // and sends the subtrees of its nodes in the pairs it cannot decide, with their
     // ancestors.
-    let mine_map: HashMap<usize, &[f64]> = skeleton
-        .chunks(SKELETON)
-        .map(|c| (c[0] as usize, c))
-        .collect();
-    let range_of = |g: usize| {
-        let n = &halo.known[&g].0;
-        n.start as usize..(n.start + n.count) as usize
-    };
+    let mine_nodes = ReplayNodes::new(&skeleton, &bare, &up_b, &leaves_b);
+    let range_of = |g: usize| halo.node(g).range();
     let requests: Vec<Vec<f64>> = (0..halo.size)
         .map(|r| {
             if r == halo.me {
@@ -259,24 +254,21 @@ pub fn fmm_gravity_in_parts(
             }
             let theirs = &tip.slots[r];
             let root_of_r = |g: usize| halo.roots_of[r].iter().any(|&(i, _)| i == g);
-            let has_r = |g: usize| {
+            let has_r = |_: u32, g: usize| {
                 let x = range_of(g);
                 x.start < theirs.end && theirs.start < x.end
             };
             let mut sim = Replay {
-                asker: &mine_map,
-                bare: &bare,
-                up: &up_b,
-                leaves: &leaves_b,
+                nodes: &mine_nodes,
                 halo: &halo,
                 own_node: &root_of_r,
                 owner_has: &has_r,
                 own_roots: &[],
                 local: true,
-                marks: HashMap::new(),
+                marks: halo.marks(),
                 whole: Vec::new(),
             };
-            sim.self_interaction(0);
+            sim.start();
             let mut ranges: Vec<Range<usize>> = sim.whole.iter().map(|&g| range_of(g)).collect();
             ranges.sort_by_key(|x| x.start);
             // Their union, as disjoint ranges in order.
@@ -300,33 +292,33 @@ pub fn fmm_gravity_in_parts(
                 .collect()
         })
         .collect();
-    let owner_has = |g: usize| {
-        (bare.global.binary_search(&g)).is_ok_and(|b| {
-            let r = bare.tree.nodes[b].range();
+    let owner_has = |b: u32, _: usize| {
+        b != u32::MAX && {
+            let r = bare.tree.nodes[b as usize].range();
             own_before[r.end] > own_before[r.start]
-        })
+        }
     };
     let replay = |m: &[f64]| {
-        let asker: HashMap<usize, &[f64]> =
-            m.chunks(SKELETON).map(|c| (c[0] as usize, c)).collect();
+        let nodes = ReplayNodes::new(m, &bare, &up_b, &leaves_b);
         let mut sim = Replay {
-            asker: &asker,
-            bare: &bare,
-            up: &up_b,
-            leaves: &leaves_b,
+            nodes: &nodes,
             halo: &halo,
             own_node: &is_own,
             owner_has: &owner_has,
             own_roots: &tip.roots,
             local: false,
-            marks: HashMap::new(),
+            marks: halo.marks(),
             whole: Vec::new(),
         };
-        sim.self_interaction(0);
+        sim.start();
         let Replay {
-            mut marks, whole, ..
+            mut marks,
+            mut whole,
+            ..
         } = sim;
-        // Nodes whose particles are wanted come whole.
+        // Nodes whose particles are wanted come whole (each once: many pairs need one).
+        whole.sort_unstable();
+        whole.dedup();
         for g in whole {
             mark_whole(&mut marks, g);
         }
@@ -481,23 +473,98 @@ fn get_geom(c: &[f64]) -> Geom {
 /// An owner's replay of the walk's decisions for the pairs of an asker's nodes with its
 /// own, marking what the asker will need of its subtrees.
 struct Replay<'a> {
-    /// The asker's skeleton, by global index.
-    asker: &'a HashMap<usize, &'a [f64]>,
-    bare: &'a Essential,
-    up: &'a Upward,
-    leaves: &'a GravityLeaves,
+    /// The nodes the decisions read.
+    nodes: &'a ReplayNodes,
     halo: &'a Halo<'a>,
-    /// Whether a node is one of the owner's (of its subtrees).
+    /// Whether a node (global index) is one of the owner's (of its subtrees).
     own_node: &'a dyn Fn(usize) -> bool,
-    /// Whether a node holds particles of the owner.
-    owner_has: &'a dyn Fn(usize) -> bool,
+    /// Whether a node (its position in the bare tree, `u32::MAX` if none there, and its
+    /// global index) holds particles of the owner.
+    owner_has: &'a dyn Fn(u32, usize) -> bool,
     own_roots: &'a [(usize, usize)],
     /// The asker's own replay against another rank's subtree roots: a pair it cannot
     /// decide there puts its asker's side in `whole` (what that rank must see).
     local: bool,
-    marks: HashMap<usize, Known>,
+    marks: Marks,
     /// Nodes whose particles the asker needs (in `local`, the asker's nodes to send).
     whole: Vec<usize>,
+}
+
+/// What a replay reads of the nodes, by increasing global index: an asker's skeleton
+/// records and, for the nodes without one, the owner's bare tree. Looked up once, so that
+/// the replay's pairs go by position (children included: `NONE` where not known).
+struct ReplayNodes {
+    global: Vec<usize>,
+    info: Vec<Info>,
+    /// Whether the asker has a record of the node (it holds the asker's targets).
+    asker: Vec<bool>,
+    /// The node's position in the bare tree (`u32::MAX`: not there).
+    bare: Vec<u32>,
+}
+
+const NONE: usize = usize::MAX;
+
+impl ReplayNodes {
+    /// From an asker's skeleton (records of [`SKELETON`] values, by increasing global
+    /// index) and the owner's bare tree.
+    fn new(asker: &[f64], bare: &Essential, up: &Upward, leaves: &GravityLeaves) -> Self {
+        let records = asker.chunks(SKELETON);
+        let mut global: Vec<usize> = records.clone().map(|c| c[0] as usize).collect();
+        global.extend_from_slice(&bare.global);
+        global.sort_unstable();
+        global.dedup();
+        let at = |g: usize| global.binary_search(&g).unwrap_or(NONE);
+        let mut info: Vec<Option<Info>> = vec![None; global.len()];
+        let mut has = vec![false; global.len()];
+        let mut in_bare = vec![u32::MAX; global.len()];
+        for (b, &g) in bare.global.iter().enumerate() {
+            let p = at(g);
+            in_bare[p] = b as u32;
+            let node = &bare.tree.nodes[b];
+            let geom = up.geom_or_default(b);
+            let leaf = leaves.leaf[b];
+            info[p] = Some(Info {
+                z: geom.z,
+                rmax: geom.rmax,
+                rcrit: geom.rcrit,
+                hsoft: geom.hsoft,
+                count: bare.tree.walk_count(b),
+                leaf,
+                children: (!leaf && !node.is_leaf())
+                    .then(|| (at(g + 1), at(bare.global[node.right as usize]))),
+                lo: node.lo,
+                hi: node.hi,
+            });
+        }
+        // An asker's record overrides the bare tree's (it knows the node's targets).
+        for c in records {
+            let g = c[0] as usize;
+            let p = at(g);
+            let leaf = c[8] != 0.0;
+            let right = c[9] as usize;
+            has[p] = true;
+            info[p] = Some(Info {
+                z: [c[1], c[2], c[3]],
+                rmax: c[4],
+                rcrit: c[5],
+                hsoft: c[6],
+                count: c[7] as u32,
+                leaf,
+                children: (!leaf && right != 0).then(|| (at(g + 1), at(right))),
+                lo: [c[10], c[11], c[12]],
+                hi: [c[13], c[14], c[15]],
+            });
+        }
+        ReplayNodes {
+            global,
+            info: info
+                .into_iter()
+                .map(|i| i.expect("every node read"))
+                .collect(),
+            asker: has,
+            bare: in_bare,
+        }
+    }
 }
 
 /// What the walk's decisions read of a node.
@@ -552,59 +619,33 @@ impl Info {
 }
 
 impl Replay<'_> {
-    fn info(&self, g: usize) -> Option<Info> {
-        if let Some(c) = self.asker.get(&g) {
-            let leaf = c[8] != 0.0;
-            let right = c[9] as usize;
-            return Some(Info {
-                z: [c[1], c[2], c[3]],
-                rmax: c[4],
-                rcrit: c[5],
-                hsoft: c[6],
-                count: c[7] as u32,
-                leaf,
-                children: (!leaf && right != 0).then_some((g + 1, right)),
-                lo: [c[10], c[11], c[12]],
-                hi: [c[13], c[14], c[15]],
-            });
+    /// The replay of the walk from the root.
+    fn start(&mut self) {
+        if let Ok(p) = self.nodes.global.binary_search(&0) {
+            self.self_interaction(p);
         }
-        let b = self.bare.global.binary_search(&g).ok()?;
-        let node = &self.bare.tree.nodes[b];
-        let geom = self.up.geom_or_default(b);
-        let leaf = self.leaves.leaf[b];
-        Some(Info {
-            z: geom.z,
-            rmax: geom.rmax,
-            rcrit: geom.rcrit,
-            hsoft: geom.hsoft,
-            count: self.bare.tree.walk_count(b),
-            leaf,
-            children: (!leaf && !node.is_leaf())
-                .then(|| (g + 1, self.bare.global[node.right as usize])),
-            lo: node.lo,
-            hi: node.hi,
-        })
     }
 
-    /// Whether node `g` holds the asker's targets.
-    fn asker_has(&self, g: usize) -> bool {
-        self.asker.contains_key(&g)
+    /// Whether the node at `p` holds the asker's targets.
+    fn asker_has(&self, p: usize) -> bool {
+        p != NONE && self.nodes.asker[p]
     }
 
-    fn owner_has(&self, g: usize) -> bool {
-        (self.owner_has)(g)
+    fn owner_has(&self, p: usize) -> bool {
+        p != NONE && (self.owner_has)(self.nodes.bare[p], self.nodes.global[p])
     }
 
-    fn self_interaction(&mut self, g: usize) {
-        if !(self.asker_has(g) && self.owner_has(g)) {
+    fn self_interaction(&mut self, p: usize) {
+        if !(self.asker_has(p) && self.owner_has(p)) {
             return;
         }
-        let Some(i) = self.info(g) else { return };
+        let i = self.nodes.info[p];
+        let g = self.nodes.global[p];
         if i.leaf {
             if self.local {
                 self.whole.push(g);
             } else {
-                self.need(g);
+                self.need(p);
             }
             return;
         }
@@ -621,9 +662,8 @@ impl Replay<'_> {
         if !relevant {
             return;
         }
-        let (Some(ia), Some(ib)) = (self.info(a), self.info(b)) else {
-            return;
-        };
+        // (Both are known: an unknown node has neither side's particles.)
+        let (ia, ib) = (self.nodes.info[a], self.nodes.info[b]);
         let r = [ia.z[0] - ib.z[0], ia.z[1] - ib.z[1], ia.z[2] - ib.z[2]];
         let dist = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
         if acceptable(&None, dist, ia.side(), ib.side()) {
@@ -632,11 +672,13 @@ impl Replay<'_> {
         if self.local {
             // The owner's roots' insides, and the particles of a leaf holding some of its,
             // are the owner's to decide.
-            let touches = |x: usize, i: &Info| (self.own_node)(x) || (i.leaf && self.owner_has(x));
+            let touches = |x: usize, i: &Info| {
+                (self.own_node)(self.nodes.global[x]) || (i.leaf && self.owner_has(x))
+            };
             if touches(a, &ia) || touches(b, &ib) {
                 for x in [a, b] {
                     if self.asker_has(x) {
-                        self.whole.push(x);
+                        self.whole.push(self.nodes.global[x]);
                     }
                 }
                 return;
@@ -704,24 +746,26 @@ impl Replay<'_> {
         }
     }
 
-    fn open(&mut self, g: usize) {
+    fn open(&mut self, p: usize) {
+        let g = self.nodes.global[p];
         if (self.own_node)(g) {
-            raise(&mut self.marks, g, Known::Opened);
+            self.halo.raise(&mut self.marks, g, Known::Opened);
         }
     }
 
-    /// The asker needs node `g`'s particles: this rank's under it.
-    fn need(&mut self, g: usize) {
+    /// The asker needs the particles of the node at `p`: this rank's under it.
+    fn need(&mut self, p: usize) {
+        let g = self.nodes.global[p];
         if (self.own_node)(g) {
             self.whole.push(g);
             return;
         }
-        if !self.owner_has(g) {
+        if !self.owner_has(p) {
             return;
         }
-        let top = self.halo.known[&g].0;
+        let top = *self.halo.node(g);
         for &(root, _) in self.own_roots {
-            let n = &self.halo.known[&root].0;
+            let n = self.halo.node(root);
             if top.start <= n.start && n.start + n.count <= top.start + top.count {
                 self.whole.push(root);
             }
