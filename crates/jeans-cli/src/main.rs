@@ -382,7 +382,12 @@ fn main() -> ExitCode {
         ranks::note!("jeans: error: this command runs as one process: start it without mpirun (under mpirun: `jeans run`, `jeans bench sph`, `jeans bench gravity`)");
         return ExitCode::FAILURE;
     }
-    let result = match cli.command {
+    world.stopping_all_on_panic(|| command(cli.command, &world))
+}
+
+/// Runs one command of the CLI.
+fn command(command: Command, world: &ranks::World) -> ExitCode {
+    let result = match command {
         Command::Run {
             params,
             output,

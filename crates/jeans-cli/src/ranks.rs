@@ -79,6 +79,23 @@ impl World {
 
     /// The ranks' common decision on a signal and a checkpoint due (each reads its own
     /// signals and clock): the first signal any rank received, and whether any is due.
+    /// `f`, and if it panics on a rank of several, every rank stopped (MPI_Abort): the
+    /// others would wait in their next exchange, and this one in MPI_Finalize, for ever.
+    /// The panic's message is printed first, as always.
+    pub fn stopping_all_on_panic<T>(&self, f: impl FnOnce() -> T) -> T {
+        match std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)) {
+            Ok(v) => v,
+            Err(payload) => {
+                #[cfg(feature = "mpi")]
+                if self.size() > 1 {
+                    use mpi::traits::Communicator as _;
+                    mpi::topology::SimpleCommunicator::world().abort(101);
+                }
+                std::panic::resume_unwind(payload)
+            }
+        }
+    }
+
     pub fn agree(&self, signal: Option<i32>, due: bool) -> (Option<i32>, bool) {
         let Some(c) = self.comm.as_ref() else {
             return (signal, due);
