@@ -399,7 +399,7 @@ fn command(command: Command, world: &ranks::World) -> ExitCode {
             output,
             threads,
             resume.as_deref(),
-            &world,
+            world,
             distributed,
         ) {
             // 128 + signal, the shell's convention for a run ended by a signal.
@@ -532,11 +532,9 @@ fn command(command: Command, world: &ranks::World) -> ExitCode {
             };
             if distributed {
                 let t = threads.first().copied().unwrap_or(1);
-                bench::gravity_parts(n, params, ranks, t, repeat, &world)
+                bench::gravity_parts(n, params, ranks, t, repeat, world)
             } else {
-                bench::gravity(
-                    n, leaf_size, &tree, params, sample, &threads, repeat, &world,
-                )
+                bench::gravity(n, leaf_size, &tree, params, sample, &threads, repeat, world)
             }
         }
         Command::Bench {
@@ -595,10 +593,10 @@ fn command(command: Command, world: &ranks::World) -> ExitCode {
                     eta,
                     threads,
                 },
-        } => bench::sph(n, steps, &kernel, eta, &threads, &world),
+        } => bench::sph(n, steps, &kernel, eta, &threads, world),
         Command::Bench {
             what: BenchKind::Halo { n, ranks, threads },
-        } => bench::halo(n, ranks, threads, &world),
+        } => bench::halo(n, ranks, threads, world),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
