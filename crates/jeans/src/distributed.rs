@@ -57,6 +57,9 @@ pub struct HaloStats {
     pub halo: u64,
     /// Essential trees built (a pass that asked again counts twice).
     pub asks: u64,
+    /// Seconds this rank spent in its passes' own work (the density solve, the force
+    /// pass and the gravity walk on its essential trees), not waiting for other ranks.
+    pub busy: f64,
 }
 
 /// One rank's share of the distributed form.
@@ -190,6 +193,7 @@ impl<'a> Rank<'a> {
             }
             let mask = targets(&ess, active);
             let mut sums = dphi_dh.then(Vec::new);
+            let clock = Instant::now();
             let (report, counts) = compute_density_counted::<K>(
                 &ess.tree,
                 &mut local,
@@ -197,6 +201,7 @@ impl<'a> Rank<'a> {
                 Some(&mask),
                 sums.as_mut(),
             );
+            self.add_busy(clock.elapsed().as_secs_f64());
             if self.any_missing(&ess) {
                 widen *= 2.0;
                 continue;
@@ -296,6 +301,7 @@ impl<'a> Rank<'a> {
                 set: &mask,
                 rate: &rate,
             };
+            let clock = Instant::now();
             let rates = compute_hydro_forces_active::<K>(
                 &ess.tree,
                 &mut local,
@@ -304,6 +310,7 @@ impl<'a> Rank<'a> {
                 Some(&set),
                 false,
             );
+            self.add_busy(clock.elapsed().as_secs_f64());
             if self.any_missing(&ess) {
                 widen *= 2.0;
                 continue;
@@ -346,6 +353,7 @@ impl<'a> Rank<'a> {
         st.bytes_sent += out.bytes_sent;
         st.halo += out.halo;
         st.asks += 1;
+        st.busy += out.walk_seconds;
         self.stats.set(st);
         Ok(out)
     }
@@ -404,6 +412,12 @@ impl<'a> Rank<'a> {
         ))
     }
 
+    fn add_busy(&self, seconds: f64) {
+        let mut st = self.stats.get();
+        st.busy += seconds;
+        self.stats.set(st);
+    }
+
     /// The essential tree for `searches`, its halo's values from `pack`; counted.
     fn ask(
         &self,
@@ -451,6 +465,89 @@ pub struct Parts {
     pub tip: Option<TreeInParts>,
     /// What the halos cost so far.
     pub stats: HaloStats,
+    /// `stats.busy` when the domains were last cut.
+    pub busy_at_cut: f64,
+    /// The domains are cut again by work when the busiest rank's time since the last cut
+    /// exceeds the mean by this factor ([`DEFAULT_REBALANCE`]).
+    pub rebalance: f64,
+    /// How many times the domains were cut by work.
+    pub cuts: u64,
+    /// Builds since the work's window began.
+    pub window: usize,
+}
+
+/// The builds after which the work's window begins again without a cut.
+const WINDOW: usize = 8;
+
+/// A particle's cost beyond its neighbours' in the work estimate: about what the gravity
+/// walk and the integration cost against one neighbour's pair terms.
+const WORK_PER_PARTICLE: f64 = 32.0;
+
+/// The imbalance (busiest rank's work over the mean) above which the domains are cut
+/// again: SWIFT's default repartition trigger is 5%; a cut costs one exchange of the
+/// particles that cross it, and the ranks' timers on a shared machine wander by a few
+/// percent.
+pub const DEFAULT_REBALANCE: f64 = 1.1;
+
+/// New slots of equal work: every rank's `busy` seconds since the last cut are its
+/// particles' work, shared among them by their cost estimate `n_neighbours + 32` (the
+/// density's and force pass's cost grows with the neighbours; gravity's per particle is
+/// about constant: [`WORK_PER_PARTICLE`]); `cost` is this rank's estimates, in slot order. None if the ranks are
+/// within `rebalance` of the mean or no work was measured. Collective.
+fn cut_by_work(
+    comm: &dyn Communicator,
+    slots: &[Range<usize>],
+    busy: f64,
+    cost: &[f64],
+    rebalance: f64,
+) -> Option<Vec<Range<usize>>> {
+    let size = comm.size();
+    let busy_all = comm.all_gather(&[busy]);
+    let mean = busy_all.iter().sum::<f64>() / size as f64;
+    let most = busy_all.iter().fold(0.0f64, |a, &b| a.max(b));
+    if size < 2 || mean <= 0.0 || most <= rebalance * mean {
+        return None;
+    }
+    let me = comm.rank();
+    let total_cost: f64 = cost.iter().sum();
+    let scale = if total_cost > 0.0 {
+        busy / total_cost
+    } else {
+        0.0
+    };
+    // Each goal k W / R is found by the rank whose range of the work holds it: the first
+    // slot before which the work reaches it (the same sums on every rank).
+    let total: f64 = busy_all.iter().sum();
+    let before: f64 = busy_all[..me].iter().sum();
+    let after = match me + 1 == size {
+        true => f64::INFINITY,
+        false => busy_all[..=me].iter().sum(),
+    };
+    let (mut at, mut j) = (before, 0);
+    let mut mine = Vec::new();
+    for k in 1..size {
+        let goal = total * k as f64 / size as f64;
+        if goal < before || goal >= after {
+            continue;
+        }
+        while j < cost.len() && at < goal {
+            at += cost[j] * scale;
+            j += 1;
+        }
+        mine.extend([k as f64, (slots[me].start + j) as f64]);
+    }
+    let all = comm.all_gather(&mine);
+    let n = slots.last().map_or(0, |s| s.end);
+    let mut bounds = vec![n; size + 1];
+    bounds[0] = 0;
+    for c in all.chunks(2) {
+        bounds[c[0] as usize] = c[1] as usize;
+    }
+    // Monotone, and every rank keeps at least one particle.
+    for r in 1..size {
+        bounds[r] = bounds[r].max(bounds[r - 1] + 1).min(n - (size - r));
+    }
+    Some((0..size).map(|r| bounds[r]..bounds[r + 1]).collect())
 }
 
 impl std::fmt::Debug for Parts {
@@ -522,12 +619,12 @@ fn migrate(
     carried: &[f64],
     width: usize,
 ) -> (TreeInParts, Particles, Vec<f64>) {
+    let stride = Particles::PACKED + width;
     let part = Part {
         x: std::array::from_fn(|k| mine.pos.iter().map(|x| x[k]).collect()),
         idx: slots[comm.rank()].clone().map(|i| i as u32).collect(),
     };
     let tip = build_midpoint_in_parts(comm, slots, part, DEFAULT_LEAF_SIZE, Some(GROUP_SIZE));
-    let stride = Particles::PACKED + width;
     let values = fetch(comm, slots, &tip.part.idx, stride, |i, out| {
         mine.pack(i, out);
         out.extend_from_slice(&carried[i * width..(i + 1) * width]);
@@ -599,6 +696,10 @@ impl Simulation {
             slots,
             tip: None,
             stats: HaloStats::default(),
+            busy_at_cut: 0.0,
+            rebalance: DEFAULT_REBALANCE,
+            cuts: 0,
+            window: 0,
         });
         Ok(self)
     }
@@ -664,8 +765,33 @@ impl Simulation {
             carry(i, &mut carried);
         }
         parts.tip = None;
-        let (tip, own, rest) =
-            migrate(&*parts.comm, &parts.slots, &self.particles, &carried, width);
+        let comm = &*parts.comm;
+        // The domains cut again by the work measured since the window began (it begins
+        // again after a cut, and every WINDOW builds).
+        let busy = parts.stats.busy - parts.busy_at_cut;
+        let cost: Vec<f64> = (self.particles.n_neighbours.iter())
+            .map(|&k| k as f64 + WORK_PER_PARTICLE)
+            .collect();
+        parts.window += 1;
+        if let Some(new) = cut_by_work(comm, &parts.slots, busy, &cost, parts.rebalance) {
+            let stride = Particles::PACKED + width;
+            let want: Vec<u32> = new[comm.rank()].clone().map(|i| i as u32).collect();
+            let values = fetch(comm, &parts.slots, &want, stride, |i, out| {
+                self.particles.pack(i, out);
+                out.extend_from_slice(&carried[i * width..(i + 1) * width]);
+            });
+            self.particles = Particles::from_packed_strided(&values, stride);
+            carried = (values.chunks(stride))
+                .flat_map(|v| v[Particles::PACKED..].iter().copied())
+                .collect();
+            parts.slots = new;
+            parts.cuts += 1;
+            parts.window = WINDOW;
+        }
+        if parts.window >= WINDOW {
+            (parts.busy_at_cut, parts.window) = (parts.stats.busy, 0);
+        }
+        let (tip, own, rest) = migrate(comm, &parts.slots, &self.particles, &carried, width);
         drop(carried);
         parts.slots = tip.slots.clone();
         parts.tip = Some(tip);
@@ -892,5 +1018,38 @@ impl Simulation {
                 false => best,
             },
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::ThreadRanks;
+
+    /// Two ranks of 50 particles each, of equal cost, the first three times as busy: the
+    /// cut moves to where the work before it is half the total (2 of 4: 2 / (3/50) = 33.3
+    /// particles, the first slot after them is 34); within the threshold, no cut.
+    #[test]
+    fn the_cut_by_work_halves_the_measured_work() {
+        let slots = [0..50, 50..100];
+        let cut = |busy: [f64; 2], rebalance: f64| {
+            ThreadRanks::run(2, |comm| {
+                let r = comm.rank();
+                cut_by_work(comm, &slots, busy[r], &[1.0; 50], rebalance)
+            })
+        };
+        for new in cut([3.0, 1.0], 1.1) {
+            assert_eq!(new, Some(vec![0..34, 34..100]));
+        }
+        for new in cut([1.0, 3.0], 1.1) {
+            assert_eq!(new, Some(vec![0..67, 67..100]));
+        }
+        for new in cut([1.05, 1.0], 1.1) {
+            assert_eq!(new, None);
+        }
+        // Nothing measured: no cut.
+        for new in cut([0.0, 0.0], 1.0) {
+            assert_eq!(new, None);
+        }
     }
 }

@@ -101,6 +101,7 @@ struct RankEnd {
     budget: jeans::diagnostics::Budget,
     own: usize,
     bytes_sent: u64,
+    cuts: u64,
 }
 
 /// `steps` steps of `make`'s simulation in the distributed form on `ranks` ranks.
@@ -127,12 +128,14 @@ fn started_on_ranks(
                     let budget = sim.budget();
                     let own = sim.particles.len();
                     let bytes_sent = sim.parts.as_ref().unwrap().stats.bytes_sent;
+                    let cuts = sim.parts.as_ref().unwrap().cuts;
                     let whole = sim.gathered().unwrap();
                     RankEnd {
                         whole,
                         budget,
                         own,
                         bytes_sent,
+                        cuts,
                     }
                 })
             })
@@ -222,6 +225,32 @@ fn individual_steps_in_parts_have_the_bits_of_one_process() {
         "rotating collapse, bins, switch",
         &|| rotating_collapse_with(6),
         24,
+    );
+}
+
+/// The domains cut again by the measured work at every build (any imbalance triggers it):
+/// the particles move to their new ranks with their leapfrog or block state, and the run
+/// keeps the bits of one process, the cuts being wherever the ranks' timers put them.
+#[test]
+fn domains_cut_by_work_keep_the_bits_of_one_process() {
+    let eager = |sim: Simulation, comm| {
+        let mut sim = sim.in_parts(comm).unwrap();
+        sim.parts.as_mut().unwrap().rebalance = 1.0;
+        sim
+    };
+    let global = |comm| eager(evrard(), comm);
+    let bins = |comm| eager(evrard_with(6, None), comm);
+    same_bits_started("Evrard, cut by work", &evrard, &global, 6);
+    same_bits_started(
+        "Evrard, bins, cut by work",
+        &|| evrard_with(6, None),
+        &bins,
+        24,
+    );
+    let ends = started_on_ranks(&global, 3, 6);
+    assert!(
+        ends.iter().all(|e| e.cuts > 0),
+        "the domains were cut by work"
     );
 }
 
