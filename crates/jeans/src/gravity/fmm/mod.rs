@@ -370,6 +370,12 @@ pub(super) fn walk_down(
     let Sources { pos, mass, eps } = sources;
     let n = pos.len();
     let targets = Targets::new(tree, leaves, &up.slot, up.nsub[0] as usize, n, active);
+    let mixed = params.precision == Precision::Mixed;
+    let leaf32 = if mixed {
+        p2p::leaf32(tree, &up, &leaves.leaf, pos, mass, params.g)
+    } else {
+        Vec::new()
+    };
     let walk = Walk {
         tree,
         t,
@@ -381,7 +387,8 @@ pub(super) fn walk_down(
         soa: Soa::new(pos, mass, params.g),
         isa: arch::isa(),
         batched,
-        mixed: params.precision == Precision::Mixed,
+        mixed,
+        leaf32: &leaf32,
         leaf: &leaves.leaf,
         targets: &targets,
     };
@@ -411,7 +418,7 @@ pub(super) fn walk_down(
         counts.iter().map(|n| n.p2p).sum(),
     );
     // Freed before the results are copied out, which would otherwise sit beside them.
-    drop((up, local, counts, targets));
+    drop((up, local, counts, targets, leaf32));
     GravityResult {
         acc: (parts.iter().enumerate())
             .map(|(i, p)| if target(i) { p.acc } else { [0.0; 3] })

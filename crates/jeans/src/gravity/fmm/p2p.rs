@@ -3,10 +3,12 @@
 //! their one-sided forms for leaves with few targets.
 
 use super::targets::Ids;
+use super::upward::Upward;
 use super::walk::{Counts, ParticleAcc, Walk};
 use crate::arch::{dispatch, Isa};
 use crate::gravity::simd;
 use crate::gravity::softening::{pair_potential_and_force, SUPPORT_PER_EPS};
+use crate::tree::Tree;
 
 /// Each particle's position and `G m` as the vectorised leaf-pair kernels take them, read
 /// from the particle arrays in place (a struct-of-arrays copy cost 32 bytes per particle;
@@ -32,6 +34,16 @@ impl<'a> Soa<'a> {
 
 /// Largest leaf the vectorised P2P takes (larger ones use the scalar loop).
 pub(super) const P2P_MAX: usize = 64;
+
+/// The f32 P2P's cost of `rows` particles against `lanes` ones, in passes of one lane
+/// vector: two rows at a time, each pair of rows also reduced and converted (about one
+/// pass, perf). Beyond [`P2P_MAX`] lanes, the scalar loop (never chosen).
+fn rows_cost(rows: usize, lanes: usize) -> usize {
+    if lanes > P2P_MAX {
+        return usize::MAX;
+    }
+    rows.div_ceil(2) * (lanes.div_ceil(simd::PAD32) + 1)
+}
 
 impl Walk<'_> {
     #[inline(always)]
@@ -69,6 +81,25 @@ impl Walk<'_> {
     }
 
     pub(super) fn p2p_mutual(
+        &self,
+        a: usize,
+        na: &mut Counts,
+        pa: &mut [ParticleAcc],
+        b: usize,
+        pb: &mut [ParticleAcc],
+    ) {
+        let (ra, rb) = (self.tree.nodes[a].range(), self.tree.nodes[b].range());
+        if self.mixed && rows_cost(rb.len(), ra.len()) < rows_cost(ra.len(), rb.len()) {
+            // B's rows against A's lanes: the same pair, fewer passes (the one-sided paths
+            // below take the same roles, so targets keep the full solve's bits).
+            self.p2p_oriented(b, na, pb, a, pa);
+        } else {
+            self.p2p_oriented(a, na, pa, b, pb);
+        }
+    }
+
+    /// [`Self::p2p_mutual`] with A's particles as the kernels' rows and B's as their lanes.
+    fn p2p_oriented(
         &self,
         a: usize,
         na: &mut Counts,
@@ -379,31 +410,117 @@ impl Walk<'_> {
     }
 }
 
+/// Each particle's position and `G m` in f32 relative to its gravity leaf L, for the
+/// mixed-precision leaf pairs: `x' = (x - c_L) / s_L` about L's box centre `c_L`, with `s_L`
+/// the power of two at least L's extent, and `G m k_L`, `k_L` the power of two with
+/// `k_L G M_L <= 1` ([`leaf_scales`]). Made once per solve (16 bytes a particle, mixed only),
+/// so that a leaf pair's [`Frame`] takes its particles by exact power-of-two products
+/// instead of f64 conversions per pair (a fifth of the mixed kernels' time in perf).
+pub(super) type Leaf32 = Vec<[f32; 4]>;
+
+/// `(c_L, s_L, k_L, whether L has extent, whether it has mass)` of gravity leaf `l` ([`Leaf32`]).
+fn leaf_scales(tree: &Tree, up: &Upward, g: f64, l: usize) -> ([f64; 3], f64, f64, bool, bool) {
+    let nd = &tree.nodes[l];
+    let ext = (0..3).map(|k| nd.hi[k] - nd.lo[k]).fold(0.0, f64::max);
+    let gm = g * up.geom_of(l).mass;
+    let c = [0, 1, 2].map(|d| 0.5 * (nd.lo[d] + nd.hi[d]));
+    (
+        c,
+        pow2_above(ext),
+        1.0 / pow2_above(gm),
+        ext > 0.0,
+        gm > 0.0,
+    )
+}
+
+/// The [`Leaf32`] of every particle (tree order), by the gravity leaves `leaf` (which tile
+/// the particles), in parallel over them.
+pub(super) fn leaf32(
+    tree: &Tree,
+    up: &Upward,
+    leaf: &[bool],
+    pos: &[[f64; 3]],
+    mass: &[f64],
+    g: f64,
+) -> Leaf32 {
+    use rayon::prelude::*;
+    let leaves: Vec<usize> = (0..tree.nodes.len()).filter(|&l| leaf[l]).collect();
+    let one = |l: usize, i: usize| {
+        let (c, s, k, _, _) = leaf_scales(tree, up, g, l);
+        let inv_s = 1.0 / s;
+        let x = pos[i];
+        [
+            ((x[0] - c[0]) * inv_s) as f32,
+            ((x[1] - c[1]) * inv_s) as f32,
+            ((x[2] - c[2]) * inv_s) as f32,
+            (g * mass[i] * k) as f32,
+        ]
+    };
+    // Pre-order leaves follow each other in the particle order.
+    let tiled = leaves.first().is_none_or(|&l| tree.nodes[l].start == 0)
+        && leaves
+            .windows(2)
+            .all(|w| tree.nodes[w[0]].range().end == tree.nodes[w[1]].start as usize)
+        && leaves.last().map_or(0, |&l| tree.nodes[l].range().end) == pos.len();
+    if tiled {
+        return leaves
+            .par_iter()
+            .flat_map_iter(|&l| tree.nodes[l].range().map(move |i| one(l, i)))
+            .collect();
+    }
+    let mut out = vec![[0.0; 4]; pos.len()];
+    for &l in &leaves {
+        for i in tree.nodes[l].range() {
+            out[i] = one(l, i);
+        }
+    }
+    out
+}
+
 /// The frame of the mixed-precision leaf-pair kernels for leaves A and B: positions
 /// relative to B's box centre `c` divided by a power of two `s` at least the pair's extent
 /// (so |x'| <= 1 and nothing over- or underflows f32 whatever the units), and `G m` times a
 /// power of two `k` with `k G (M_A + M_B) <= 1`; the kernels' sums are then `8 k s^2` times
-/// the acceleration and `2 k s` times the potential ([`simd::PAIR_SCALE`]). Computed from the
-/// two nodes alone, so the mutual and the one-sided kernels of a pair share it (and the same
-/// bits).
+/// the acceleration and `2 k s` times the potential ([`simd::PAIR_SCALE`]). A particle's
+/// entries are its [`Leaf32`] times the powers of two `s_L / s` and `k / k_L` (exact), A's
+/// plus the f32 offset `(c_A - c)/s` (one rounding, as the f64 conversion had). Computed
+/// from the two nodes alone, so the mutual and the one-sided kernels of a pair share it (and
+/// the same bits).
 pub(super) struct Frame {
-    c: [f64; 3],
+    /// A's `s_A / s`, B's `s_B / s` (0 for a leaf without extent, whose entries are 0).
+    sa: f32,
+    sb: f32,
+    /// A's `k / k_A`, B's `k / k_B` (0 for a leaf without mass).
+    ka: f32,
+    kb: f32,
+    delta: [f32; 3],
     inv_s: f64,
-    k: f64,
     acc: f64,
     pot: f64,
 }
 
 impl Frame {
-    /// Row `[x', y', z', k G m]` of particle `i`.
+    /// Row `[x', y', z', k G m]` of particle `i` of leaf A.
     #[inline(always)]
-    fn row(&self, s: &Soa<'_>, i: usize) -> [f32; 4] {
-        let [x, y, z, gm] = s.row(i);
+    fn row_a(&self, w: &Walk<'_>, i: usize) -> [f32; 4] {
+        let p = w.leaf32[i];
         [
-            ((x - self.c[0]) * self.inv_s) as f32,
-            ((y - self.c[1]) * self.inv_s) as f32,
-            ((z - self.c[2]) * self.inv_s) as f32,
-            (gm * self.k) as f32,
+            p[0] * self.sa + self.delta[0],
+            p[1] * self.sa + self.delta[1],
+            p[2] * self.sa + self.delta[2],
+            p[3] * self.ka,
+        ]
+    }
+
+    /// Entry `[x', y', z', k G m]` of particle `j` of leaf B.
+    #[inline(always)]
+    fn row_b(&self, w: &Walk<'_>, j: usize) -> [f32; 4] {
+        let p = w.leaf32[j];
+        [
+            p[0] * self.sb,
+            p[1] * self.sb,
+            p[2] * self.sb,
+            p[3] * self.kb,
         ]
     }
 
@@ -449,12 +566,21 @@ impl Walk<'_> {
             .fold(0.0, f64::max);
         let s = pow2_above(ext);
         let k = 1.0 / pow2_above(self.g * (self.up.geom_of(a).mass + self.up.geom_of(b).mass));
-        let [ka, _, _, kp] = simd::PAIR_SCALE.map(f64::from);
+        let [kacc, _, _, kp] = simd::PAIR_SCALE.map(f64::from);
+        let (ca, sa, ka, xa, ma) = leaf_scales(self.tree, self.up, self.g, a);
+        let (cb, sb, kb, xb, mb) = leaf_scales(self.tree, self.up, self.g, b);
+        let inv_s = 1.0 / s;
+        // Powers of two at most 1 (a leaf's extent and mass are at most the pair's), exact
+        // in f32 but where they underflow, for a leaf 2^126 times smaller than the pair.
+        let ratio = |on: bool, r: f64| if on { r as f32 } else { 0.0 };
         Frame {
-            c: [0, 1, 2].map(|d| 0.5 * (nb.lo[d] + nb.hi[d])),
-            inv_s: 1.0 / s,
-            k,
-            acc: 1.0 / (ka * k * s * s),
+            sa: ratio(xa, sa * inv_s),
+            sb: ratio(xb, sb * inv_s),
+            ka: ratio(ma, k / ka),
+            kb: ratio(mb, k / kb),
+            delta: [0, 1, 2].map(|d| ((ca[d] - cb[d]) * inv_s) as f32),
+            inv_s,
+            acc: 1.0 / (kacc * k * s * s),
             pot: 1.0 / (kp * k * s),
         }
     }
@@ -486,17 +612,16 @@ impl Walk<'_> {
         fr: &Frame,
         newtonian: bool,
     ) {
-        let s = &self.soa;
         let nb = rb.len();
         let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
         P2P_SCRATCH32.with_borrow_mut(|w| {
-            w.fill(s, fr, nb, padded, |j| rb.start + j);
+            w.fill(self, fr, nb, padded, |j| rb.start + j);
             if !newtonian {
                 w.fill_h2(self, fr, nb, padded, |j| rb.start + j);
                 let (mut buf, h2) = w.buffers(padded);
                 let mut spare = ParticleAcc::default();
                 for i in rows.iter() {
-                    let (row, h2i) = (fr.row(s, i), fr.support2(self, i));
+                    let (row, h2i) = (fr.row_a(self, i), fr.support2(self, i));
                     let (f, mut left) = simd::p2p_row_near_mixed::<true, false>(
                         self.isa, row, h2i, 0, nb, &mut buf, h2,
                     );
@@ -514,14 +639,14 @@ impl Walk<'_> {
             let nr = rows.len();
             for c in 0..nr / 2 {
                 let (i, k) = (rows.get(2 * c), rows.get(2 * c + 1));
-                let x = [fr.row(s, i), fr.row(s, k)];
+                let x = [fr.row_a(self, i), fr.row_a(self, k)];
                 let [f0, f1] = simd::p2p_rows2_mixed::<true, false>(self.isa, x, &mut buf);
                 fr.add(&mut pa[i - a0], f0);
                 fr.add(&mut pa[k - a0], f1);
             }
             if nr % 2 == 1 {
                 let i = rows.get(nr - 1);
-                let f = simd::p2p_row_mixed::<true, false>(self.isa, fr.row(s, i), &mut buf);
+                let f = simd::p2p_row_mixed::<true, false>(self.isa, fr.row_a(self, i), &mut buf);
                 fr.add(&mut pa[i - a0], f);
             }
         });
@@ -538,17 +663,16 @@ impl Walk<'_> {
         fr: &Frame,
         newtonian: bool,
     ) {
-        let s = &self.soa;
         let nb = targets.len();
         let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
         P2P_SCRATCH32.with_borrow_mut(|w| {
-            w.fill(s, fr, nb, padded, |j| targets.get(j));
+            w.fill(self, fr, nb, padded, |j| targets.get(j));
             if !newtonian {
                 w.fill_h2(self, fr, nb, padded, |j| targets.get(j));
                 let (mut buf, h2) = w.buffers(padded);
                 let mut spare = ParticleAcc::default();
                 for i in ra {
-                    let (row, h2i) = (fr.row(s, i), fr.support2(self, i));
+                    let (row, h2i) = (fr.row_a(self, i), fr.support2(self, i));
                     let (_, mut left) = simd::p2p_row_near_mixed::<false, true>(
                         self.isa, row, h2i, 0, nb, &mut buf, h2,
                     );
@@ -566,12 +690,12 @@ impl Walk<'_> {
             let mut buf = w.buffer(padded);
             let mut i = ra.start;
             while i + 1 < ra.end {
-                let x = [fr.row(s, i), fr.row(s, i + 1)];
+                let x = [fr.row_a(self, i), fr.row_a(self, i + 1)];
                 simd::p2p_rows2_mixed::<false, true>(self.isa, x, &mut buf);
                 i += 2;
             }
             if i < ra.end {
-                simd::p2p_row_mixed::<false, true>(self.isa, fr.row(s, i), &mut buf);
+                simd::p2p_row_mixed::<false, true>(self.isa, fr.row_a(self, i), &mut buf);
             }
             for (k, j) in targets.iter().enumerate() {
                 fr.add(&mut pb[j - b0], [w.ax[k], w.ay[k], w.az[k], w.pot[k]]);
@@ -612,21 +736,20 @@ fn newtonian_mixed(
     pb: &mut [ParticleAcc],
     w: &mut P2pScratch32,
 ) {
-    let s = &walk.soa;
     let nb = rb.len();
     let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
-    w.fill(s, fr, nb, padded, |j| rb.start + j);
+    w.fill(walk, fr, nb, padded, |j| rb.start + j);
     let mut buf = w.buffer(padded);
     let mut pairs = pa[..ra.len()].chunks_exact_mut(2);
     for (c, o) in (&mut pairs).enumerate() {
         let i = ra.start + 2 * c;
-        let rows = [fr.row(s, i), fr.row(s, i + 1)];
+        let rows = [fr.row_a(walk, i), fr.row_a(walk, i + 1)];
         let [f0, f1] = simd::p2p_rows2_mixed::<true, true>(walk.isa, rows, &mut buf);
         fr.add(&mut o[0], f0);
         fr.add(&mut o[1], f1);
     }
     if let [oi] = pairs.into_remainder() {
-        let row = fr.row(s, ra.end - 1);
+        let row = fr.row_a(walk, ra.end - 1);
         fr.add(
             oi,
             simd::p2p_row_mixed::<true, true>(walk.isa, row, &mut buf),
@@ -662,16 +785,15 @@ fn near_mixed(
     mut other: Option<(usize, std::ops::Range<usize>, &mut [ParticleAcc])>,
     w: &mut P2pScratch32,
 ) {
-    let s = &walk.soa;
     let rb = other.as_ref().map_or(ra.clone(), |o| o.1.clone());
     let nb = rb.len();
     let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
-    w.fill(s, fr, nb, padded, |j| rb.start + j);
+    w.fill(walk, fr, nb, padded, |j| rb.start + j);
     w.fill_h2(walk, fr, nb, padded, |j| rb.start + j);
     let (mut buf, h2) = w.buffers(padded);
     for (k, i) in ra.clone().enumerate() {
         let j0 = if other.is_none() { k + 1 } else { 0 };
-        let (row, h2i) = (fr.row(s, i), fr.support2(walk, i));
+        let (row, h2i) = (fr.row_a(walk, i), fr.support2(walk, i));
         let (f, mut left) =
             simd::p2p_row_near_mixed::<true, true>(walk.isa, row, h2i, j0, nb, &mut buf, h2);
         fr.add(&mut pa[k], f);
@@ -729,14 +851,14 @@ impl P2pScratch32 {
     #[inline(always)]
     fn fill(
         &mut self,
-        s: &Soa<'_>,
+        walk: &Walk<'_>,
         fr: &Frame,
         nb: usize,
         padded: usize,
         src: impl Fn(usize) -> usize,
     ) {
         for j in 0..padded {
-            let r = fr.row(s, src(if j < nb { j } else { 0 }));
+            let r = fr.row_b(walk, src(if j < nb { j } else { 0 }));
             (self.x[j], self.y[j], self.z[j]) = (r[0], r[1], r[2]);
             self.gm[j] = if j < nb { r[3] } else { 0.0 };
         }
