@@ -19,7 +19,7 @@ use std::ffi::CString;
 
 use jeans::boundary::Boundary;
 use jeans::gravity::direct::direct_gravity;
-use jeans::gravity::fmm::{fmm_gravity, GravityParams, Precision};
+use jeans::gravity::fmm::{fmm_gravity_softened, GravityParams, Precision, Softening};
 use jeans::gravity::multipole::MAX_ORDER;
 use jeans::hydro::operators::{self, OperatorForm};
 use jeans::hydro::{compute_density, DensityParams, DensityReport};
@@ -206,10 +206,27 @@ fn with_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result
 }
 
 /// Softening: one value for all, or one per particle (Plummer-equivalent, >= 0).
-fn softenings(py: Python<'_>, obj: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<f64>> {
+/// One value stays one value: the FMM takes it without an array ([`Softening::All`], the
+/// same bits as an array of it).
+enum Eps {
+    All(f64),
+    Each(Vec<f64>),
+}
+
+impl Eps {
+    /// Each particle's softening as an array (the direct sum's form).
+    fn to_vec(&self, n: usize) -> Vec<f64> {
+        match self {
+            Eps::All(e) => vec![*e; n],
+            Eps::Each(v) => v.clone(),
+        }
+    }
+}
+
+fn softenings(py: Python<'_>, obj: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Eps> {
     let bad = |v: f64| !(v.is_finite() && v >= 0.0);
     let Some(obj) = obj.filter(|o| !o.is_none()) else {
-        return Ok(vec![0.0; n]);
+        return Ok(Eps::All(0.0));
     };
     let is_array = match obj.cast::<numpy::PyUntypedArray>() {
         Ok(a) => a.ndim() > 0,
@@ -230,7 +247,7 @@ fn softenings(py: Python<'_>, obj: Option<&Bound<'_, PyAny>>, n: usize) -> PyRes
                 "gravity softening = {e} must be finite and >= 0"
             )));
         }
-        return Ok(vec![e; n]);
+        return Ok(Eps::All(e));
     }
     let a = float_array(py, obj, "softening")?;
     let eps = values(&a, "softening", n)?;
@@ -240,14 +257,14 @@ fn softenings(py: Python<'_>, obj: Option<&Bound<'_, PyAny>>, n: usize) -> PyRes
             eps[i]
         )));
     }
-    Ok(eps.into_owned())
+    Ok(Eps::Each(eps.into_owned()))
 }
 
 /// Positions, masses and softenings of a gravity call, checked.
 struct GravityInput<'a> {
     pos: Cow<'a, [[f64; 3]]>,
     mass: Cow<'a, [f64]>,
-    eps: Vec<f64>,
+    eps: Eps,
 }
 
 fn gravity_input<'a>(
@@ -272,7 +289,7 @@ fn gravity_input<'a>(
 fn fmm_input_order(
     pos: &[[f64; 3]],
     mass: &[f64],
-    eps: &[f64],
+    eps: &Eps,
     params: &GravityParams,
 ) -> Result<(Vec<f64>, Vec<f64>), String> {
     use rayon::prelude::*;
@@ -290,8 +307,15 @@ fn fmm_input_order(
     let (tree, order) = Tree::build(pos, leaf, SplitRule::Midpoint, Boundary::Open);
     let tpos: Vec<[f64; 3]> = order.par_iter().map(|&i| pos[i]).collect();
     let tmass: Vec<f64> = order.par_iter().map(|&i| mass[i]).collect();
-    let teps: Vec<f64> = order.par_iter().map(|&i| eps[i]).collect();
-    let r = fmm_gravity(&tree, &tpos, &tmass, &teps, params)?;
+    let teps: Vec<f64> = match eps {
+        Eps::All(_) => Vec::new(),
+        Eps::Each(e) => order.par_iter().map(|&i| e[i]).collect(),
+    };
+    let soft = match eps {
+        Eps::All(e) => Softening::All(*e),
+        Eps::Each(_) => Softening::Each(&teps),
+    };
+    let r = fmm_gravity_softened(&tree, &tpos, &tmass, soft, params, None)?;
     drop((tpos, tmass, teps));
     // Back to input order by a gather in parallel (the inverse permutation's scatter is
     // the one serial pass, of 4 bytes a particle).
@@ -462,7 +486,7 @@ fn gravity_direct<'py>(
     let (acc, pot) = py
         .detach(|| {
             with_threads(threads, || {
-                let d = direct_gravity(&pos, &mass, &eps, G);
+                let d = direct_gravity(&pos, &mass, &eps.to_vec(pos.len()), G);
                 (d.acc.into_iter().flatten().collect::<Vec<f64>>(), d.pot)
             })
         })

@@ -57,9 +57,14 @@ impl Walk<'_> {
     pub(super) fn accept(&self, a: usize, b: usize) -> Option<[f64; 3]> {
         let (za, zb) = (self.up.geom_of(a).z, self.up.geom_of(b).z);
         let r = [za[0] - zb[0], za[1] - zb[1], za[2] - zb[2]];
-        let dist = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
-        self.acceptable(dist, self.cell(a), self.cell(b))
-            .then_some(r)
+        let d2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+        let (ca, cb) = (self.cell(a), self.cell(b));
+        if self.up.tolerance.is_none() {
+            if let Some(yes) = clearly_acceptable(d2, ca, cb) {
+                return yes.then_some(r);
+            }
+        }
+        self.acceptable(d2.sqrt(), ca, cb).then_some(r)
     }
 
     /// A node as one side of the acceptance test.
@@ -101,6 +106,40 @@ pub(super) fn acceptable(
         None => a.rcrit + b.rcrit < dist,
     };
     separated && dist - sum > a.soft.max(b.soft)
+}
+
+/// [`acceptable`] by the geometric criterion from the squared distance `d2`, where the
+/// squares decide it with a margin far above their rounding (relative 1e-12): `None` near
+/// the boundary, where the caller takes the square root and [`acceptable`], so the answer
+/// is always [`acceptable`]'s. Most cell pairs are far from it; the square root's latency
+/// was a quarter of the walk's decisions (perf).
+#[inline(always)]
+fn clearly_acceptable(d2: f64, a: Side, b: Side) -> Option<bool> {
+    const M: f64 = 1e-12;
+    let (lo, hi) = (d2 * (1.0 - M), d2 * (1.0 + M));
+    // rcrit_a + rcrit_b < dist.
+    let s = a.rcrit + b.rcrit;
+    let s2 = s * s;
+    if s2 > hi {
+        return Some(false);
+    }
+    if !(s2 < lo) {
+        return None;
+    }
+    // dist - (r_a + r_b) > h; with h = 0 implied by the above (rcrit >= r).
+    let h = a.soft.max(b.soft);
+    if h == 0.0 && a.rcrit >= a.radius && b.rcrit >= b.radius {
+        return Some(true);
+    }
+    let t = a.radius + b.radius + h;
+    let t2 = t * t;
+    if t2 < lo {
+        Some(true)
+    } else if t2 > hi {
+        Some(false)
+    } else {
+        None
+    }
 }
 
 /// The smallest |a| of each visited node from a first solve's accelerations `acc` (tree

@@ -372,9 +372,9 @@ pub(super) fn walk_down(
     let targets = Targets::new(tree, leaves, &up.slot, up.nsub[0] as usize, n, active);
     let mixed = params.precision == Precision::Mixed;
     let leaf32 = if mixed {
-        p2p::leaf32(tree, &up, &leaves.leaf, pos, mass, params.g)
+        p2p::Leaf32::new(tree, &up, &leaves.leaf, pos, mass, params.g)
     } else {
-        Vec::new()
+        p2p::Leaf32::default()
     };
     let walk = Walk {
         tree,
@@ -419,11 +419,14 @@ pub(super) fn walk_down(
     );
     // Freed before the results are copied out, which would otherwise sit beside them.
     drop((up, local, counts, targets, leaf32));
+    // Copied out in parallel (64 bytes a particle read and written; on one thread the
+    // others wait).
+    use rayon::prelude::*;
     GravityResult {
-        acc: (parts.iter().enumerate())
+        acc: (parts.par_iter().enumerate())
             .map(|(i, p)| if target(i) { p.acc } else { [0.0; 3] })
             .collect(),
-        pot: (parts.iter().enumerate())
+        pot: (parts.par_iter().enumerate())
             .map(|(i, p)| if target(i) { p.pot } else { 0.0 })
             .collect(),
         m2l,

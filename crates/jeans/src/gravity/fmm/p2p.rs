@@ -415,8 +415,15 @@ impl Walk<'_> {
 /// the power of two at least L's extent, and `G m k_L`, `k_L` the power of two with
 /// `k_L G M_L <= 1` ([`leaf_scales`]). Made once per solve (16 bytes a particle, mixed only),
 /// so that a leaf pair's [`Frame`] takes its particles by exact power-of-two products
-/// instead of f64 conversions per pair (a fifth of the mixed kernels' time in perf).
-pub(super) type Leaf32 = Vec<[f32; 4]>;
+/// instead of f64 conversions per pair, and as arrays (tree order) that the leaf buffers
+/// copy in vector registers.
+#[derive(Default)]
+pub(super) struct Leaf32 {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    gm: Vec<f32>,
+}
 
 /// `(c_L, s_L, k_L, whether L has extent, whether it has mass)` of gravity leaf `l` ([`Leaf32`]).
 fn leaf_scales(tree: &Tree, up: &Upward, g: f64, l: usize) -> ([f64; 3], f64, f64, bool, bool) {
@@ -433,48 +440,56 @@ fn leaf_scales(tree: &Tree, up: &Upward, g: f64, l: usize) -> ([f64; 3], f64, f6
     )
 }
 
-/// The [`Leaf32`] of every particle (tree order), by the gravity leaves `leaf` (which tile
-/// the particles), in parallel over them.
-pub(super) fn leaf32(
-    tree: &Tree,
-    up: &Upward,
-    leaf: &[bool],
-    pos: &[[f64; 3]],
-    mass: &[f64],
-    g: f64,
-) -> Leaf32 {
-    use rayon::prelude::*;
-    let leaves: Vec<usize> = (0..tree.nodes.len()).filter(|&l| leaf[l]).collect();
-    let one = |l: usize, i: usize| {
-        let (c, s, k, _, _) = leaf_scales(tree, up, g, l);
-        let inv_s = 1.0 / s;
-        let x = pos[i];
-        [
-            ((x[0] - c[0]) * inv_s) as f32,
-            ((x[1] - c[1]) * inv_s) as f32,
-            ((x[2] - c[2]) * inv_s) as f32,
-            (g * mass[i] * k) as f32,
-        ]
-    };
-    // Pre-order leaves follow each other in the particle order.
-    let tiled = leaves.first().is_none_or(|&l| tree.nodes[l].start == 0)
-        && leaves
-            .windows(2)
-            .all(|w| tree.nodes[w[0]].range().end == tree.nodes[w[1]].start as usize)
-        && leaves.last().map_or(0, |&l| tree.nodes[l].range().end) == pos.len();
-    if tiled {
-        return leaves
-            .par_iter()
-            .flat_map_iter(|&l| tree.nodes[l].range().map(move |i| one(l, i)))
-            .collect();
-    }
-    let mut out = vec![[0.0; 4]; pos.len()];
-    for &l in &leaves {
-        for i in tree.nodes[l].range() {
-            out[i] = one(l, i);
+impl Leaf32 {
+    /// The [`Leaf32`] of every particle (tree order), by the gravity leaves `leaf` (which
+    /// tile the particles), in parallel over them.
+    pub(super) fn new(
+        tree: &Tree,
+        up: &Upward,
+        leaf: &[bool],
+        pos: &[[f64; 3]],
+        mass: &[f64],
+        g: f64,
+    ) -> Leaf32 {
+        use rayon::prelude::*;
+        let leaves: Vec<usize> = (0..tree.nodes.len()).filter(|&l| leaf[l]).collect();
+        let one = |l: usize, i: usize| {
+            let (c, s, k, _, _) = leaf_scales(tree, up, g, l);
+            let inv_s = 1.0 / s;
+            let x = pos[i];
+            [
+                ((x[0] - c[0]) * inv_s) as f32,
+                ((x[1] - c[1]) * inv_s) as f32,
+                ((x[2] - c[2]) * inv_s) as f32,
+                (g * mass[i] * k) as f32,
+            ]
+        };
+        // Pre-order leaves follow each other in the particle order.
+        let ends = |l: usize| tree.nodes[l].range();
+        let tiled = leaves.first().is_none_or(|&l| ends(l).start == 0)
+            && leaves
+                .windows(2)
+                .all(|w| ends(w[0]).end == ends(w[1]).start)
+            && leaves.last().map_or(0, |&l| ends(l).end) == pos.len();
+        let mut out = Leaf32::default();
+        if tiled {
+            let (x, (y, (z, gm))) = leaves
+                .par_iter()
+                .flat_map_iter(|&l| ends(l).map(move |i| one(l, i)))
+                .map(|p| (p[0], (p[1], (p[2], p[3]))))
+                .unzip();
+            (out.x, out.y, out.z, out.gm) = (x, y, z, gm);
+            return out;
         }
+        let n = pos.len();
+        (out.x, out.y, out.z, out.gm) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        for &l in &leaves {
+            for i in ends(l) {
+                [out.x[i], out.y[i], out.z[i], out.gm[i]] = one(l, i);
+            }
+        }
+        out
     }
-    out
 }
 
 /// The frame of the mixed-precision leaf-pair kernels for leaves A and B: positions
@@ -503,24 +518,24 @@ impl Frame {
     /// Row `[x', y', z', k G m]` of particle `i` of leaf A.
     #[inline(always)]
     fn row_a(&self, w: &Walk<'_>, i: usize) -> [f32; 4] {
-        let p = w.leaf32[i];
+        let l = w.leaf32;
         [
-            p[0] * self.sa + self.delta[0],
-            p[1] * self.sa + self.delta[1],
-            p[2] * self.sa + self.delta[2],
-            p[3] * self.ka,
+            l.x[i] * self.sa + self.delta[0],
+            l.y[i] * self.sa + self.delta[1],
+            l.z[i] * self.sa + self.delta[2],
+            l.gm[i] * self.ka,
         ]
     }
 
     /// Entry `[x', y', z', k G m]` of particle `j` of leaf B.
     #[inline(always)]
     fn row_b(&self, w: &Walk<'_>, j: usize) -> [f32; 4] {
-        let p = w.leaf32[j];
+        let l = w.leaf32;
         [
-            p[0] * self.sb,
-            p[1] * self.sb,
-            p[2] * self.sb,
-            p[3] * self.kb,
+            l.x[j] * self.sb,
+            l.y[j] * self.sb,
+            l.z[j] * self.sb,
+            l.gm[j] * self.kb,
         ]
     }
 
@@ -615,7 +630,7 @@ impl Walk<'_> {
         let nb = rb.len();
         let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
         P2P_SCRATCH32.with_borrow_mut(|w| {
-            w.fill(self, fr, nb, padded, |j| rb.start + j);
+            w.fill_range(self, fr, rb.start, nb, padded);
             if !newtonian {
                 w.fill_h2(self, fr, nb, padded, |j| rb.start + j);
                 let (mut buf, h2) = w.buffers(padded);
@@ -738,7 +753,7 @@ fn newtonian_mixed(
 ) {
     let nb = rb.len();
     let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
-    w.fill(walk, fr, nb, padded, |j| rb.start + j);
+    w.fill_range(walk, fr, rb.start, nb, padded);
     let mut buf = w.buffer(padded);
     let mut pairs = pa[..ra.len()].chunks_exact_mut(2);
     for (c, o) in (&mut pairs).enumerate() {
@@ -788,7 +803,7 @@ fn near_mixed(
     let rb = other.as_ref().map_or(ra.clone(), |o| o.1.clone());
     let nb = rb.len();
     let padded = nb.div_ceil(simd::PAD32) * simd::PAD32;
-    w.fill(walk, fr, nb, padded, |j| rb.start + j);
+    w.fill_range(walk, fr, rb.start, nb, padded);
     w.fill_h2(walk, fr, nb, padded, |j| rb.start + j);
     let (mut buf, h2) = w.buffers(padded);
     for (k, i) in ra.clone().enumerate() {
@@ -847,7 +862,7 @@ pub(super) struct P2pScratch32 {
 }
 
 impl P2pScratch32 {
-    /// As [`fill_target`], in the frame `fr`.
+    /// As [`fill_target`], in the frame `fr` (B's entries, [`Frame::row_b`]).
     #[inline(always)]
     fn fill(
         &mut self,
@@ -857,13 +872,39 @@ impl P2pScratch32 {
         padded: usize,
         src: impl Fn(usize) -> usize,
     ) {
-        for j in 0..padded {
-            let r = fr.row_b(walk, src(if j < nb { j } else { 0 }));
-            (self.x[j], self.y[j], self.z[j]) = (r[0], r[1], r[2]);
-            self.gm[j] = if j < nb { r[3] } else { 0.0 };
+        for j in 0..nb {
+            [self.x[j], self.y[j], self.z[j], self.gm[j]] = fr.row_b(walk, src(j));
         }
+        self.pad(nb, padded);
+    }
+
+    /// [`Self::fill`] of the particles `start..start + nb` (a leaf), in vector registers.
+    #[inline(always)]
+    fn fill_range(&mut self, walk: &Walk<'_>, fr: &Frame, start: usize, nb: usize, padded: usize) {
+        let l = walk.leaf32;
+        let (s, k) = (fr.sb, fr.kb);
+        for (dst, src, f) in [
+            (&mut self.x, &l.x, s),
+            (&mut self.y, &l.y, s),
+            (&mut self.z, &l.z, s),
+            (&mut self.gm, &l.gm, k),
+        ] {
+            for (d, v) in dst[..nb].iter_mut().zip(&src[start..start + nb]) {
+                *d = v * f;
+            }
+        }
+        self.pad(nb, padded);
+    }
+
+    /// Entries `nb..padded` as zero-mass copies of entry 0, and the accumulators zeroed.
+    #[inline(always)]
+    fn pad(&mut self, nb: usize, padded: usize) {
+        for j in nb..padded {
+            (self.x[j], self.y[j], self.z[j], self.gm[j]) = (self.x[0], self.y[0], self.z[0], 0.0);
+        }
+        // Whole arrays: a fixed length is a few vector stores, not calls of memset.
         for acc in [&mut self.ax, &mut self.ay, &mut self.az, &mut self.pot] {
-            acc[..padded].fill(0.0);
+            *acc = [0.0; P2P_MAX];
         }
     }
 

@@ -54,7 +54,7 @@ pub(super) struct Walk<'a> {
     /// Whether the Newtonian leaf pairs take the f32 kernels ([`super::Precision::Mixed`]).
     pub(super) mixed: bool,
     /// The particles in their leaves' f32 frames ([`super::p2p::Leaf32`]; empty in double).
-    pub(super) leaf32: &'a [[f32; 4]],
+    pub(super) leaf32: &'a super::p2p::Leaf32,
     /// Gravity leaves ([`super::upward::GravityLeaves`]).
     pub(super) leaf: &'a [bool],
     pub(super) targets: &'a Targets,
