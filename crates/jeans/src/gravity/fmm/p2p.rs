@@ -452,42 +452,62 @@ impl Leaf32 {
         g: f64,
     ) -> Leaf32 {
         use rayon::prelude::*;
-        let leaves: Vec<usize> = (0..tree.nodes.len()).filter(|&l| leaf[l]).collect();
-        let one = |l: usize, i: usize| {
+        let n = pos.len();
+        let mut out = Leaf32 {
+            x: vec![0.0; n],
+            y: vec![0.0; n],
+            z: vec![0.0; n],
+            gm: vec![0.0; n],
+        };
+        // One leaf's particles `range` into its slices of the four arrays.
+        let one = |l: usize, range: std::ops::Range<usize>, dst: [&mut [f32]; 4]| {
             let (c, s, k, _, _) = leaf_scales(tree, up, g, l);
             let inv_s = 1.0 / s;
-            let x = pos[i];
-            [
-                ((x[0] - c[0]) * inv_s) as f32,
-                ((x[1] - c[1]) * inv_s) as f32,
-                ((x[2] - c[2]) * inv_s) as f32,
-                (g * mass[i] * k) as f32,
-            ]
+            let [x, y, z, gm] = dst;
+            for (j, i) in range.enumerate() {
+                let p = pos[i];
+                x[j] = ((p[0] - c[0]) * inv_s) as f32;
+                y[j] = ((p[1] - c[1]) * inv_s) as f32;
+                z[j] = ((p[2] - c[2]) * inv_s) as f32;
+                gm[j] = (g * mass[i] * k) as f32;
+            }
         };
-        // Pre-order leaves follow each other in the particle order.
-        let ends = |l: usize| tree.nodes[l].range();
-        let tiled = leaves.first().is_none_or(|&l| ends(l).start == 0)
+        // Pre-order leaves follow each other in the particle order: the arrays split into
+        // their slices, filled in parallel.
+        let leaves: Vec<usize> = (0..tree.nodes.len()).filter(|&l| leaf[l]).collect();
+        let range = |l: usize| tree.nodes[l].range();
+        let tiled = leaves.first().is_none_or(|&l| range(l).start == 0)
             && leaves
                 .windows(2)
-                .all(|w| ends(w[0]).end == ends(w[1]).start)
-            && leaves.last().map_or(0, |&l| ends(l).end) == pos.len();
-        let mut out = Leaf32::default();
-        if tiled {
-            let (x, (y, (z, gm))) = leaves
-                .par_iter()
-                .flat_map_iter(|&l| ends(l).map(move |i| one(l, i)))
-                .map(|p| (p[0], (p[1], (p[2], p[3]))))
-                .unzip();
-            (out.x, out.y, out.z, out.gm) = (x, y, z, gm);
+                .all(|w| range(w[0]).end == range(w[1]).start)
+            && leaves.last().map_or(0, |&l| range(l).end) == n;
+        if !tiled {
+            for &l in &leaves {
+                let r = range(l);
+                let [x, y, z, gm] = [&mut out.x, &mut out.y, &mut out.z, &mut out.gm];
+                let dst = [x, y, z, gm].map(|a| &mut a[r.clone()]);
+                one(l, r, dst);
+            }
             return out;
         }
-        let n = pos.len();
-        (out.x, out.y, out.z, out.gm) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        let mut jobs = Vec::with_capacity(leaves.len());
+        let mut rest = [
+            &mut out.x[..],
+            &mut out.y[..],
+            &mut out.z[..],
+            &mut out.gm[..],
+        ];
         for &l in &leaves {
-            for i in ends(l) {
-                [out.x[i], out.y[i], out.z[i], out.gm[i]] = one(l, i);
+            let len = range(l).len();
+            let mut head: [&mut [f32]; 4] = Default::default();
+            for (h, r) in head.iter_mut().zip(rest.iter_mut()) {
+                let (a, b) = std::mem::take(r).split_at_mut(len);
+                (*h, *r) = (a, b);
             }
+            jobs.push((l, head));
         }
+        jobs.into_par_iter()
+            .for_each(|(l, dst)| one(l, range(l), dst));
         out
     }
 }
