@@ -370,6 +370,12 @@ pub(super) fn walk_down(
     let Sources { pos, mass, eps } = sources;
     let n = pos.len();
     let targets = Targets::new(tree, leaves, &up.slot, up.nsub[0] as usize, n, active);
+    let mixed = params.precision == Precision::Mixed;
+    let leaf32 = if mixed {
+        p2p::Leaf32::new(tree, &up, &leaves.leaf, pos, mass, params.g)
+    } else {
+        p2p::Leaf32::default()
+    };
     let walk = Walk {
         tree,
         t,
@@ -381,7 +387,8 @@ pub(super) fn walk_down(
         soa: Soa::new(pos, mass, params.g),
         isa: arch::isa(),
         batched,
-        mixed: params.precision == Precision::Mixed,
+        mixed,
+        leaf32: &leaf32,
         leaf: &leaves.leaf,
         targets: &targets,
     };
@@ -411,12 +418,15 @@ pub(super) fn walk_down(
         counts.iter().map(|n| n.p2p).sum(),
     );
     // Freed before the results are copied out, which would otherwise sit beside them.
-    drop((up, local, counts, targets));
+    drop((up, local, counts, targets, leaf32));
+    // Copied out in parallel (64 bytes a particle read and written; on one thread the
+    // others wait).
+    use rayon::prelude::*;
     GravityResult {
-        acc: (parts.iter().enumerate())
+        acc: (parts.par_iter().enumerate())
             .map(|(i, p)| if target(i) { p.acc } else { [0.0; 3] })
             .collect(),
-        pot: (parts.iter().enumerate())
+        pot: (parts.par_iter().enumerate())
             .map(|(i, p)| if target(i) { p.pot } else { 0.0 })
             .collect(),
         m2l,
