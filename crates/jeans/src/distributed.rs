@@ -275,16 +275,7 @@ impl<'a> Rank<'a> {
             let mut local = Particles::with_len(m);
             let mut rate = vec![0.0; m];
             let mut local_extra = vec![0.0; if extra.is_some() { m } else { 0 }];
-            let mut h = ess.halo.chunks(W);
-            let mut buf = Vec::with_capacity(W);
-            for l in 0..m {
-                let v: &[f64] = if ess.own.contains(&l) {
-                    buf.clear();
-                    pack(l - ess.own.start, &mut buf);
-                    &buf
-                } else {
-                    h.next().expect("a halo particle's values")
-                };
+            each_local(&ess, W, &pack, |l, v| {
                 local.pos[l] = [v[0], v[1], v[2]];
                 local.vel[l] = [v[3], v[4], v[5]];
                 (local.mass[l], local.h[l], local.rho[l], local.omega[l]) =
@@ -295,7 +286,7 @@ impl<'a> Rank<'a> {
                 if extra.is_some() {
                     local_extra[l] = v[16];
                 }
-            }
+            });
             let mask = targets(&ess, active.map(|a| a.0));
             let set = ActiveForces {
                 set: &mask,
@@ -387,18 +378,9 @@ impl<'a> Rank<'a> {
             let ess = self.ask(searches, 5, pack);
             let m = ess.slot.len();
             let (mut pos, mut h, mut val) = (vec![[0.0; 3]; m], vec![0.0; m], vec![0.0; m]);
-            let mut halo = ess.halo.chunks(5);
-            let mut buf = Vec::with_capacity(5);
-            for l in 0..m {
-                let v: &[f64] = if ess.own.contains(&l) {
-                    buf.clear();
-                    pack(l - ess.own.start, &mut buf);
-                    &buf
-                } else {
-                    halo.next().expect("a halo particle's values")
-                };
+            each_local(&ess, 5, &pack, |l, v| {
                 (pos[l], h[l], val[l]) = ([v[0], v[1], v[2]], v[3], v[4]);
-            }
+            });
             let mask = targets(&ess, active);
             let out = walk(&ess.tree, &pos, &h, &val, &mask);
             if self.any_missing(&ess) {
@@ -443,6 +425,27 @@ impl<'a> Rank<'a> {
     }
 }
 
+/// Each particle `l` of `ess`'s tree with its `width` values: an own particle's from
+/// `pack` (of its index among the own), a halo particle's as its owner packed them.
+fn each_local(
+    ess: &Essential,
+    width: usize,
+    pack: &impl Fn(usize, &mut Vec<f64>),
+    mut put: impl FnMut(usize, &[f64]),
+) {
+    let mut halo = ess.halo.chunks(width);
+    let mut buf = Vec::with_capacity(width);
+    for l in 0..ess.slot.len() {
+        if ess.own.contains(&l) {
+            buf.clear();
+            pack(l - ess.own.start, &mut buf);
+            put(l, &buf);
+        } else {
+            put(l, halo.next().expect("a halo particle's values"));
+        }
+    }
+}
+
 /// The targets on an essential tree: its own particles, the `active` ones (over `own`).
 fn targets(ess: &Essential, active: Option<&ActiveSet>) -> ActiveSet {
     let o = ess.own.clone();
@@ -465,9 +468,10 @@ pub struct Parts {
     pub tip: Option<TreeInParts>,
     /// What the halos cost so far.
     pub stats: HaloStats,
-    /// `stats.busy` when the domains were last cut.
-    pub busy_at_cut: f64,
-    /// The domains are cut again by work when the busiest rank's time since the last cut
+    /// `stats.busy` when the work's window began (at the last cut, or [`WINDOW`] builds
+    /// ago).
+    pub busy_at_window: f64,
+    /// The domains are cut again by work when the busiest rank's time in the window
     /// exceeds the mean by this factor ([`DEFAULT_REBALANCE`]).
     pub rebalance: f64,
     /// How many times the domains were cut by work.
@@ -479,10 +483,6 @@ pub struct Parts {
 /// The builds after which the work's window begins again without a cut.
 const WINDOW: usize = 8;
 
-/// A particle's cost beyond its neighbours' in the work estimate: about what the gravity
-/// walk and the integration cost against one neighbour's pair terms.
-const WORK_PER_PARTICLE: f64 = 32.0;
-
 /// The imbalance (busiest rank's work over the mean) above which the domains are cut
 /// again: SWIFT's default repartition trigger is 5%; a cut costs one exchange of the
 /// particles that cross it, and the ranks' timers on a shared machine wander by a few
@@ -492,7 +492,7 @@ pub const DEFAULT_REBALANCE: f64 = 1.1;
 /// New slots of equal work: every rank's `busy` seconds since the last cut are its
 /// particles' work, shared among them by their cost estimate `n_neighbours + 32` (the
 /// density's and force pass's cost grows with the neighbours; gravity's per particle is
-/// about constant: [`WORK_PER_PARTICLE`]); `cost` is this rank's estimates, in slot order. None if the ranks are
+/// about constant: [`crate::domain::WORK_PER_PARTICLE`]); `cost` is this rank's estimates, in slot order. None if the ranks are
 /// within `rebalance` of the mean or no work was measured. Collective.
 fn cut_by_work(
     comm: &dyn Communicator,
@@ -696,7 +696,7 @@ impl Simulation {
             slots,
             tip: None,
             stats: HaloStats::default(),
-            busy_at_cut: 0.0,
+            busy_at_window: 0.0,
             rebalance: DEFAULT_REBALANCE,
             cuts: 0,
             window: 0,
@@ -768,11 +768,12 @@ impl Simulation {
         let comm = &*parts.comm;
         // The domains cut again by the work measured since the window began (it begins
         // again after a cut, and every WINDOW builds).
-        let busy = parts.stats.busy - parts.busy_at_cut;
+        let busy = parts.stats.busy - parts.busy_at_window;
         let cost: Vec<f64> = (self.particles.n_neighbours.iter())
-            .map(|&k| k as f64 + WORK_PER_PARTICLE)
+            .map(|&k| (k as u64 + crate::domain::WORK_PER_PARTICLE) as f64)
             .collect();
         parts.window += 1;
+        let cuts_before = parts.cuts;
         if let Some(new) = cut_by_work(comm, &parts.slots, busy, &cost, parts.rebalance) {
             let stride = Particles::PACKED + width;
             let want: Vec<u32> = new[comm.rank()].clone().map(|i| i as u32).collect();
@@ -786,10 +787,9 @@ impl Simulation {
                 .collect();
             parts.slots = new;
             parts.cuts += 1;
-            parts.window = WINDOW;
         }
-        if parts.window >= WINDOW {
-            (parts.busy_at_cut, parts.window) = (parts.stats.busy, 0);
+        if parts.window >= WINDOW || parts.cuts > cuts_before {
+            (parts.busy_at_window, parts.window) = (parts.stats.busy, 0);
         }
         let (tip, own, rest) = migrate(comm, &parts.slots, &self.particles, &carried, width);
         drop(carried);

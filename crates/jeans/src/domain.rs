@@ -83,7 +83,7 @@ impl std::fmt::Debug for Domains {
 /// A particle's work in the split, on top of its neighbours: the density and force passes
 /// cost about one unit per neighbour pair, and the per-particle work (the h solve's set-up,
 /// gravity's share) about as much as this many pairs.
-const WORK_PER_PARTICLE: u64 = 32;
+pub(crate) const WORK_PER_PARTICLE: u64 = 32;
 
 impl Domains {
     pub fn new(comm: Arc<dyn Communicator>) -> Self {
